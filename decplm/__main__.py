@@ -1,0 +1,5 @@
+import sys
+
+from decplm.cli import main
+
+sys.exit(main())

@@ -1,0 +1,27 @@
+"""Errors a user can fix. The CLI prints them as one line and exits non-zero."""
+
+from __future__ import annotations
+
+
+class DecplmError(Exception):
+    """Bad input or an impossible request, with a message that names the problem."""
+
+    exit_code = 2
+
+
+class NotBuiltError(DecplmError):
+    """A verb of the command line whose implementation does not exist yet."""
+
+    exit_code = 3
+
+
+class ForceClosureError(DecplmError):
+    """A contact set that cannot hold the payload (the force-closure LP is infeasible)."""
+
+
+class UsdFormatError(DecplmError):
+    """A USD file that is unreadable or lacks what decplm needs (a rigid body, collision shapes, a mass)."""
+
+
+class CheckpointMismatchError(DecplmError):
+    """A checkpoint made for another observation layout, action layout or config."""

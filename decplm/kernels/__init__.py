@@ -1,0 +1,1 @@
+"""Pure Warp kernels over (world, robot, ...) arrays. No torch, no stateful classes."""

@@ -1,0 +1,1 @@
+"""Newton scenes, buffers and launch order: the environments."""

@@ -1,0 +1,1 @@
+"""PyTorch trainers (PPO, MAPPO). Sees torch tensors only, through one env interface."""
