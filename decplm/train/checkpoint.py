@@ -1,0 +1,137 @@
+"""Training checkpoints: written atomically, checked against the environment before they are used.
+
+A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) holding:
+
+* ``format_version``, ``git_commit``, ``iteration`` (completed updates), ``global_step`` (world steps);
+* ``config`` (the :class:`decplm.train.runner.RunnerConfig` as a dict), ``observation_layout``
+  (:meth:`decplm.train.env.ObservationLayout.to_dict`), ``action_size``, ``agent_count``;
+* ``model`` (the :class:`decplm.train.models.ActorCritic` state, normalizer statistics included),
+  ``algorithm`` (optimizer state and adapted learning rate), ``rng`` (torch, CUDA, NumPy and Python states),
+  ``runner`` (pending observations, running episode counters) and ``env`` (the env's own state, or None).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from decplm.errors import CheckpointMismatchError
+from decplm.train.env import ObservationLayout
+from decplm.train.models import ActorCritic, ModelConfig
+
+FORMAT_VERSION = 1
+"""Bumped when the checkpoint dict changes incompatibly."""
+
+
+def git_commit(directory: Path | str | None = None) -> str:
+    """``git rev-parse HEAD`` of the repository holding ``directory`` (this package by default), or ``"unknown"``."""
+    directory = Path(directory) if directory is not None else Path(__file__).resolve().parent
+    try:
+        result = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=directory, capture_output=True, text=True, timeout=10, check=True
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return result.stdout.strip() or "unknown"
+
+
+def rng_state() -> dict[str, Any]:
+    """Every global random state a training run draws from (tensors only, so ``weights_only`` loading works)."""
+    numpy_state = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "numpy": [numpy_state[0], torch.from_numpy(numpy_state[1].copy()), *numpy_state[2:]],
+        "python": random.getstate(),
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Restore :func:`rng_state`."""
+    torch.set_rng_state(state["torch"])
+    if state["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    name, keys, *rest = state["numpy"]
+    np.random.set_state((name, keys.numpy(), *rest))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+
+
+def save_checkpoint(path: Path | str, checkpoint: dict[str, Any]) -> None:
+    """Write ``checkpoint`` to ``path`` atomically: a temporary file in the same folder, then a rename.
+
+    A run killed while saving leaves the previous file intact, never a truncated one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(temporary, "wb") as file:
+        torch.save(checkpoint, file)
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(temporary, path)
+
+
+def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") -> dict[str, Any]:
+    """Read a checkpoint written by :func:`save_checkpoint` (tensors moved to ``map_location``)."""
+    checkpoint = torch.load(Path(path), map_location=map_location, weights_only=True)
+    if checkpoint.get("format_version") != FORMAT_VERSION:
+        raise CheckpointMismatchError(
+            f"{path}: checkpoint format {checkpoint.get('format_version')}, this decplm reads {FORMAT_VERSION}"
+        )
+    return checkpoint
+
+
+def check_compatible(
+    checkpoint: dict[str, Any],
+    observation_layout: ObservationLayout,
+    action_size: int,
+    agent_count: int | None = None,
+    model_config: ModelConfig | None = None,
+) -> None:
+    """Raise :class:`~decplm.errors.CheckpointMismatchError` naming what differs between a checkpoint and a run.
+
+    Args:
+        checkpoint: from :func:`load_checkpoint`.
+        observation_layout: the environment's.
+        action_size: the environment's.
+        agent_count: the environment's, when the critics matter (training); None to skip (deployment).
+        model_config: the run's network config, when it must match (resuming); None to skip.
+    """
+    problems = ObservationLayout.from_dict(checkpoint["observation_layout"]).differences(observation_layout)
+    if checkpoint["action_size"] != action_size:
+        problems.append(f"action size: checkpoint has {checkpoint['action_size']}, environment has {action_size}")
+    if agent_count is not None and checkpoint["agent_count"] != agent_count:
+        problems.append(f"agent count: checkpoint has {checkpoint['agent_count']}, environment has {agent_count}")
+    if model_config is not None:
+        saved = model_config_from_dict(checkpoint["config"]["model"])
+        for name in model_config.__dataclass_fields__:
+            if getattr(saved, name) != getattr(model_config, name):
+                problems.append(f"model.{name}: checkpoint has {getattr(saved, name)!r}, run has {getattr(model_config, name)!r}")
+    if problems:
+        raise CheckpointMismatchError("checkpoint does not fit: " + "; ".join(problems))
+
+
+def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
+    """A :class:`ModelConfig` from its JSON form (lists become tuples)."""
+    return ModelConfig(**{key: tuple(value) if isinstance(value, list) else value for key, value in data.items()})
+
+
+def actor_critic_from_checkpoint(checkpoint: dict[str, Any], device: torch.device | str = "cpu") -> ActorCritic:
+    """Rebuild the trained networks (with normalizer statistics) from a checkpoint, for export or evaluation."""
+    layout = ObservationLayout.from_dict(checkpoint["observation_layout"])
+    actor_critic = ActorCritic(
+        layout.size("policy"),
+        layout.size("critic"),
+        checkpoint["action_size"],
+        checkpoint["agent_count"],
+        model_config_from_dict(checkpoint["config"]["model"]),
+    )
+    actor_critic.load_state_dict(checkpoint["model"])
+    return actor_critic.to(device)

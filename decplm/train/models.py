@@ -1,0 +1,261 @@
+"""Networks for PPO and MAPPO: a Gaussian MLP actor, shared or per-agent critics, running normalizers.
+
+Every module acts on the last axis (or, for the per-agent critic, on the last two: ``(..., agent, size)``),
+so the same module serves a rollout step ``(world, agent, size)`` and a minibatch ``(sample, agent, size)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
+"""Activation names a :class:`ModelConfig` may use."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Network shapes and normalization (rsl_rl's Go2 flat defaults)."""
+
+    actor_hidden_sizes: tuple[int, ...] = (128, 128, 128)
+    """Widths of the actor MLP's hidden layers."""
+    critic_hidden_sizes: tuple[int, ...] = (128, 128, 128)
+    """Widths of each critic MLP's hidden layers."""
+    activation: str = "elu"
+    """Hidden-layer activation, a key of :data:`ACTIVATIONS`."""
+    init_noise_std: float = 1.0
+    """Initial standard deviation of the Gaussian policy, in action units (learned, state-independent)."""
+    critic_per_agent: bool = True
+    """One critic network per agent index (MAPPO), run as one batched module; False: one shared critic."""
+    normalize_observations: bool = False
+    """Normalize each observation group by running mean and std (rsl_rl's ``empirical_normalization``)."""
+    normalize_values: bool = False
+    """Train the critic on returns normalized by their running mean and std (MAPPO's value normalization)."""
+
+
+class RunningMeanStd(nn.Module):
+    """Running mean and variance of a stream of vectors, merged batch by batch (Chan et al.).
+
+    The statistics are buffers, so they live in ``state_dict`` and therefore in checkpoints and ONNX files.
+
+    Args:
+        size: length of the vectors (the last axis).
+        epsilon: added to the variance before the square root, so constant inputs do not divide by zero.
+        clip: normalized values are clipped to ``[-clip, clip]``.
+    """
+
+    def __init__(self, size: int, epsilon: float = 1e-8, clip: float = 10.0):
+        super().__init__()
+        self.epsilon = epsilon
+        self.clip = clip
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("var", torch.ones(size))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge a batch into the statistics.
+
+        Args:
+            x: ``(..., size)``; every leading index is one sample.
+        """
+        x = x.reshape(-1, x.shape[-1])
+        batch_count = x.shape[0]
+        batch_mean = x.mean(dim=0)
+        batch_var = x.var(dim=0, unbiased=False)
+        total = self.count + batch_count
+        # Weights in float64 so that the count can grow to billions of samples without rounding.
+        batch_weight = (batch_count / total).to(x.dtype)
+        delta = batch_mean - self.mean
+        self.mean += delta * batch_weight
+        self.var.copy_(
+            self.var * (1 - batch_weight) + batch_var * batch_weight + delta.square() * batch_weight * (1 - batch_weight)
+        )
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalize ``x`` ``(..., size)`` with the current statistics."""
+        return ((x - self.mean) / torch.sqrt(self.var + self.epsilon)).clamp(-self.clip, self.clip)
+
+    def denormalize(self, y: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`forward` (without the clip)."""
+        return y * torch.sqrt(self.var + self.epsilon) + self.mean
+
+
+def make_mlp(input_size: int, hidden_sizes: tuple[int, ...], output_size: int, activation: str) -> nn.Sequential:
+    """A plain MLP: ``Linear, act, ..., Linear`` with PyTorch's default initialization (as rsl_rl)."""
+    sizes = (input_size, *hidden_sizes)
+    layers: list[nn.Module] = []
+    for size_in, size_out in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(size_in, size_out), ACTIVATIONS[activation]()]
+    layers.append(nn.Linear(sizes[-1], output_size))
+    return nn.Sequential(*layers)
+
+
+class GaussianActor(nn.Module):
+    """Diagonal Gaussian policy: an MLP gives the mean, a learned state-independent log std the spread.
+
+    Args:
+        observation_size: policy observation length.
+        action_size: action length.
+        hidden_sizes: MLP hidden widths.
+        activation: a key of :data:`ACTIVATIONS`.
+        init_noise_std: initial standard deviation, in action units.
+    """
+
+    def __init__(
+        self, observation_size: int, action_size: int, hidden_sizes: tuple[int, ...], activation: str, init_noise_std: float
+    ):
+        super().__init__()
+        self.mean_net = make_mlp(observation_size, hidden_sizes, action_size, activation)
+        self.log_std = nn.Parameter(torch.full((action_size,), math.log(init_noise_std)))
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """Deterministic action (the mean), ``(..., action_size)``; what runs on the robot."""
+        return self.mean_net(observation)
+
+    def distribution(self, observation: torch.Tensor) -> torch.distributions.Normal:
+        """The action distribution for ``observation`` ``(..., observation_size)``."""
+        mean = self.mean_net(observation)
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+
+
+class BatchedLinear(nn.Module):
+    """``agent_count`` independent linear layers applied in one batched matmul, one per agent index.
+
+    Weights are stored like :class:`torch.nn.Linear`'s, stacked: ``weight (agent, out, in)``,
+    ``bias (agent, out)``, and initialized exactly as ``agent_count`` separate ``nn.Linear`` layers would be.
+    """
+
+    def __init__(self, agent_count: int, input_size: int, output_size: int):
+        super().__init__()
+        layers = [nn.Linear(input_size, output_size) for _ in range(agent_count)]
+        self.weight = nn.Parameter(torch.stack([layer.weight.detach() for layer in layers]))
+        self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Apply agent ``a``'s layer to ``x[..., a, :]``.
+
+        Args:
+            x: ``(..., agent, in)``.
+
+        Returns:
+            ``(..., agent, out)``.
+        """
+        # einsum lowers to one bmm over the agent axis: (agent, batch, in) @ (agent, in, out).
+        return torch.einsum("...ai,aoi->...ao", x, self.weight) + self.bias
+
+
+class BatchedMLP(nn.Module):
+    """One MLP per agent index, all evaluated together (a stack of :class:`BatchedLinear`).
+
+    Args:
+        agent_count: number of separate networks.
+        input_size: input length of each network.
+        hidden_sizes: hidden widths (the same for every network).
+        output_size: output length of each network.
+        activation: a key of :data:`ACTIVATIONS`.
+    """
+
+    def __init__(self, agent_count: int, input_size: int, hidden_sizes: tuple[int, ...], output_size: int, activation: str):
+        super().__init__()
+        sizes = (input_size, *hidden_sizes)
+        layers: list[nn.Module] = []
+        for size_in, size_out in zip(sizes[:-1], sizes[1:]):
+            layers += [BatchedLinear(agent_count, size_in, size_out), ACTIVATIONS[activation]()]
+        layers.append(BatchedLinear(agent_count, sizes[-1], output_size))
+        self.layers = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(..., agent, input_size) -> (..., agent, output_size)``."""
+        return self.layers(x)
+
+    @torch.no_grad()
+    def load_from_mlps(self, mlps: list[nn.Sequential]) -> None:
+        """Copy the weights of ``agent_count`` separate :func:`make_mlp` networks (same shapes) into the stack."""
+        linears = [m for m in self.layers if isinstance(m, BatchedLinear)]
+        for agent, mlp in enumerate(mlps):
+            for batched, linear in zip(linears, [m for m in mlp if isinstance(m, nn.Linear)]):
+                batched.weight[agent].copy_(linear.weight)
+                batched.bias[agent].copy_(linear.bias)
+
+
+class Critic(nn.Module):
+    """State-value function: one network per agent index (batched) or one shared by all agents.
+
+    Args:
+        observation_size: critic observation length.
+        agent_count: agents per world.
+        hidden_sizes: MLP hidden widths.
+        activation: a key of :data:`ACTIVATIONS`.
+        per_agent: one network per agent index if True, else one shared network.
+    """
+
+    def __init__(self, observation_size: int, agent_count: int, hidden_sizes: tuple[int, ...], activation: str, per_agent: bool):
+        super().__init__()
+        self.per_agent = per_agent
+        if per_agent:
+            self.net: nn.Module = BatchedMLP(agent_count, observation_size, hidden_sizes, 1, activation)
+        else:
+            self.net = make_mlp(observation_size, hidden_sizes, 1, activation)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """Values (in the critic's own, possibly normalized, scale).
+
+        Args:
+            observation: ``(..., agent, observation_size)``.
+
+        Returns:
+            ``(..., agent)``.
+        """
+        return self.net(observation).squeeze(-1)
+
+
+class ActorCritic(nn.Module):
+    """Everything PPO learns or tracks: actor, critic(s) and the running normalizers.
+
+    Args:
+        policy_observation_size: length of the ``"policy"`` group.
+        critic_observation_size: length of the ``"critic"`` group.
+        action_size: action length.
+        agent_count: agents per world (sets the number of per-agent critics).
+        config: shapes and switches.
+    """
+
+    def __init__(
+        self,
+        policy_observation_size: int,
+        critic_observation_size: int,
+        action_size: int,
+        agent_count: int,
+        config: ModelConfig,
+    ):
+        super().__init__()
+        self.config = config
+        self.actor = GaussianActor(
+            policy_observation_size, action_size, config.actor_hidden_sizes, config.activation, config.init_noise_std
+        )
+        self.critic = Critic(
+            critic_observation_size, agent_count, config.critic_hidden_sizes, config.activation, config.critic_per_agent
+        )
+        normalizer = (lambda size: RunningMeanStd(size)) if config.normalize_observations else (lambda size: nn.Identity())
+        self.policy_normalizer = normalizer(policy_observation_size)
+        self.critic_normalizer = normalizer(critic_observation_size)
+        # Return targets are never clipped: a large return must still pull the value up.
+        self.value_normalizer = RunningMeanStd(1, clip=math.inf) if config.normalize_values else None
+
+    def update_normalizers(self, policy_observation: torch.Tensor, critic_observation: torch.Tensor) -> None:
+        """Merge raw observations ``(..., size)`` into the running statistics (no-op when disabled)."""
+        if self.config.normalize_observations:
+            self.policy_normalizer.update(policy_observation)
+            self.critic_normalizer.update(critic_observation)
+
+    def value(self, critic_observation: torch.Tensor) -> torch.Tensor:
+        """Value in return units for an already normalized critic observation ``(..., agent, size)`` -> ``(..., agent)``."""
+        raw = self.critic(critic_observation)
+        if self.value_normalizer is None:
+            return raw
+        return self.value_normalizer.denormalize(raw.unsqueeze(-1)).squeeze(-1)

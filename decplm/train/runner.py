@@ -1,0 +1,411 @@
+"""The training loop: collect ``steps_per_env`` steps in every world, update, log, checkpoint.
+
+Entry point: :func:`train`. Layout of a run directory::
+
+    run_dir/config.json                      the RunnerConfig (rewritten at every start)
+    run_dir/events.out.tfevents.*            TensorBoard scalars (x axis: global world steps)
+    run_dir/checkpoints/iteration_000050.pt  every save_interval iterations
+    run_dir/checkpoints/last.pt              the newest checkpoint (also written on a clean exit)
+
+A run stopped by Ctrl-C or SIGTERM finishes its current iteration, saves and returns; a run killed
+outright resumes from its newest checkpoint (``train(..., resume=True)``) with the same iteration counter,
+optimizer, normalizers, RNG and (for an env with ``state_dict``) env state, and continues its TensorBoard
+curves from that step.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import signal
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from decplm.train.checkpoint import (
+    FORMAT_VERSION,
+    check_compatible,
+    git_commit,
+    load_checkpoint,
+    model_config_from_dict,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from decplm.train.env import CRITIC, POLICY, Observations, SupportsStateDict, VecEnv
+from decplm.train.models import ActorCritic, ModelConfig
+from decplm.train.ppo import PPO, PPOConfig
+from decplm.train.storage import RolloutStorage
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """Everything a training run needs besides the env (rsl_rl's Go2 flat defaults)."""
+
+    steps_per_env: int = 24
+    """Policy steps collected per world per iteration (rsl_rl ``num_steps_per_env``)."""
+    max_iterations: int = 300
+    """Total updates of the run, counted from the first iteration (a resumed run stops at the same number)."""
+    save_interval: int = 50
+    """Iterations between checkpoints (another is written on a clean exit)."""
+    seed: int = 0
+    """Seed of torch, NumPy and Python's global random generators (the env seeds its own)."""
+    log_interval: int = 1
+    """Iterations between TensorBoard writes."""
+    progress_bar: bool = True
+    """Show a tqdm bar with steps per second."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """Algorithm hyper-parameters."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Network shapes and normalization."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly nested dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunnerConfig:
+        """Inverse of :meth:`to_dict`."""
+        data = dict(data)
+        ppo = PPOConfig(**data.pop("ppo"))
+        model = model_config_from_dict(data.pop("model"))
+        return cls(ppo=ppo, model=model, **data)
+
+
+class _StopRequest:
+    """Turns the first SIGINT/SIGTERM into a request to stop at the end of the iteration; the second is fatal."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> _StopRequest:
+        # Signal handlers can only be installed from the main thread (not e.g. under a notebook worker).
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+
+def _synchronize(device: torch.device) -> None:
+    # Timings must include queued GPU work.
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+class Runner:
+    """PPO/MAPPO on a :class:`~decplm.train.env.VecEnv`.
+
+    Args:
+        env: the environment.
+        config: the run's configuration.
+        run_dir: where config, TensorBoard events and checkpoints go.
+    """
+
+    def __init__(self, env: VecEnv, config: RunnerConfig, run_dir: Path | str):
+        self.env = env
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.device = torch.device(env.device)
+        layout = env.observation_layout
+        self.policy_observation_size = layout.size(POLICY)
+        self.critic_observation_size = layout.size(CRITIC)
+        self.actor_critic = ActorCritic(
+            self.policy_observation_size, self.critic_observation_size, env.action_size, env.agent_count, config.model
+        ).to(self.device)
+        self.algorithm = PPO(self.actor_critic, config.ppo)
+        self.storage = RolloutStorage(
+            config.steps_per_env,
+            env.world_count,
+            env.agent_count,
+            self.policy_observation_size,
+            self.critic_observation_size,
+            env.action_size,
+            self.device,
+        )
+        self.iteration = 0
+        """Completed updates."""
+        self.global_step = 0
+        """World steps collected (``world_count * steps_per_env`` per iteration)."""
+        self.observations: Observations | None = None
+        """Observations the next step starts from (None until the env is reset)."""
+        self.episode_return = torch.zeros(env.world_count, env.agent_count, device=self.device)
+        """``(world, agent)`` reward summed over the running episode."""
+        self.episode_length = torch.zeros(env.world_count, device=self.device)
+        """``(world,)`` steps of the running episode."""
+        self._last_saved_iteration = -1
+
+    # -- checkpoints ------------------------------------------------------------------------------------
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        """``run_dir/checkpoints``."""
+        return self.run_dir / "checkpoints"
+
+    def state_dict(self) -> dict[str, Any]:
+        """The checkpoint dict (see :mod:`decplm.train.checkpoint`)."""
+        env_state = self.env.state_dict() if isinstance(self.env, SupportsStateDict) else None
+        return {
+            "format_version": FORMAT_VERSION,
+            "git_commit": git_commit(),
+            "iteration": self.iteration,
+            "global_step": self.global_step,
+            "config": self.config.to_dict(),
+            "observation_layout": self.env.observation_layout.to_dict(),
+            "action_size": self.env.action_size,
+            "agent_count": self.env.agent_count,
+            "model": self.actor_critic.state_dict(),
+            "algorithm": self.algorithm.state_dict(),
+            "rng": rng_state(),
+            "runner": {
+                "observations": self.observations,
+                "episode_return": self.episode_return,
+                "episode_length": self.episode_length,
+            },
+            "env": env_state,
+        }
+
+    def save(self) -> Path:
+        """Write ``iteration_<n>.pt`` and ``last.pt`` atomically; returns the numbered file."""
+        checkpoint = self.state_dict()
+        path = self.checkpoint_dir / f"iteration_{self.iteration:06d}.pt"
+        save_checkpoint(path, checkpoint)
+        save_checkpoint(self.checkpoint_dir / "last.pt", checkpoint)
+        self._last_saved_iteration = self.iteration
+        return path
+
+    def load(self, path: Path | str) -> None:
+        """Continue from a checkpoint; raises CheckpointMismatchError if it was made for another env or model."""
+        checkpoint = load_checkpoint(path, map_location=self.device)
+        check_compatible(
+            checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model
+        )
+        self.actor_critic.load_state_dict(checkpoint["model"])
+        self.algorithm.load_state_dict(checkpoint["algorithm"])
+        self.iteration = checkpoint["iteration"]
+        self.global_step = checkpoint["global_step"]
+        set_rng_state(checkpoint["rng"])
+        runner_state = checkpoint["runner"]
+        if checkpoint["env"] is not None and isinstance(self.env, SupportsStateDict):
+            self.env.load_state_dict(checkpoint["env"])
+            self.observations = runner_state["observations"]
+            self.episode_return.copy_(runner_state["episode_return"])
+            self.episode_length.copy_(runner_state["episode_length"])
+        else:
+            # Without the env's state the pending episode cannot be continued: start fresh ones.
+            self.observations = None
+        self._last_saved_iteration = self.iteration
+
+    # -- the loop ---------------------------------------------------------------------------------------
+
+    def _reset(self) -> None:
+        observations = self.env.reset()
+        expected = {
+            POLICY: (self.env.world_count, self.env.agent_count, self.policy_observation_size),
+            CRITIC: (self.env.world_count, self.env.agent_count, self.critic_observation_size),
+        }
+        for group, shape in expected.items():
+            if tuple(observations[group].shape) != shape:
+                raise ValueError(
+                    f"env observation group '{group}' has shape {tuple(observations[group].shape)}, "
+                    f"its observation_layout says {shape} (world, agent, size)"
+                )
+        self.observations = observations
+        self.episode_return.zero_()
+        self.episode_length.zero_()
+
+    @torch.no_grad()
+    def collect(self) -> dict[str, torch.Tensor]:
+        """Fill the storage with ``steps_per_env`` steps and compute advantages and returns.
+
+        Returns:
+            Device-side sums for logging (read once per iteration, so collection never waits on the host).
+        """
+        env, actor_critic, storage = self.env, self.actor_critic, self.storage
+        zero = lambda: torch.zeros((), device=self.device)  # noqa: E731
+        sums: dict[str, torch.Tensor] = {"return": zero(), "length": zero(), "ended": zero()}
+        reward_sums: dict[str, torch.Tensor] = {}
+        episode_stat_sums: dict[str, torch.Tensor] = {}
+        storage.clear()
+        observations = self.observations
+        assert observations is not None
+        for _ in range(self.config.steps_per_env):
+            actor_critic.update_normalizers(observations[POLICY], observations[CRITIC])
+            policy_observations = actor_critic.policy_normalizer(observations[POLICY])
+            critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
+            actions, log_probs, means, stds = self.algorithm.act(policy_observations)
+            values = actor_critic.value(critic_observations)
+
+            observations, reward, terminated, truncated, extras = env.step(actions)
+
+            final = extras.get("final_observation")
+            # A time-out's future is worth the value of the state reached; without it, of the state left.
+            bootstrap_values = values if final is None else actor_critic.value(actor_critic.critic_normalizer(final[CRITIC]))
+            storage.add(
+                policy_observations,
+                critic_observations,
+                actions,
+                log_probs,
+                means,
+                stds,
+                values,
+                reward,
+                terminated,
+                truncated,
+                bootstrap_values,
+            )
+
+            ended = (terminated | truncated).float()  # (world,)
+            self.episode_return += reward
+            self.episode_length += 1.0
+            sums["return"] += (self.episode_return.mean(-1) * ended).sum()
+            sums["length"] += (self.episode_length * ended).sum()
+            sums["ended"] += ended.sum()
+            self.episode_return *= (1.0 - ended)[:, None]
+            self.episode_length *= 1.0 - ended
+            for name, term in _reward_terms(extras).items():
+                reward_sums[name] = reward_sums.get(name, 0.0) + term.mean()
+            for name, stat in extras.get("episode_stats", {}).items():
+                episode_stat_sums[name] = episode_stat_sums.get(name, 0.0) + (stat.float() * ended).sum()
+
+        self.observations = observations
+        critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
+        storage.compute_returns(actor_critic.value(critic_observations), self.config.ppo.gamma, self.config.ppo.gae_lambda)
+        sums.update({f"reward/{name}": total / self.config.steps_per_env for name, total in reward_sums.items()})
+        sums.update({f"episode/{name}": total for name, total in episode_stat_sums.items()})
+        return sums
+
+    def learn(self) -> dict[str, float]:
+        """Run iterations until ``max_iterations``, or until asked to stop; save on the way out.
+
+        Returns:
+            The scalars of the last logged iteration.
+        """
+        config = self.config
+        if self.observations is None:
+            self._reset()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        # purge_step drops events a killed run wrote after its last checkpoint, so curves continue cleanly.
+        writer = SummaryWriter(str(self.run_dir), purge_step=self.global_step if self.iteration > 0 else None)
+        progress = tqdm(
+            total=config.max_iterations, initial=self.iteration, unit="it", disable=not config.progress_bar, dynamic_ncols=True
+        )
+        scalars: dict[str, float] = {}
+        at_iteration_boundary = True
+        try:
+            with _StopRequest() as stop:
+                while self.iteration < config.max_iterations and not stop.requested:
+                    at_iteration_boundary = False
+                    start = time.perf_counter()
+                    sums = self.collect()
+                    _synchronize(self.device)
+                    collected = time.perf_counter()
+                    stats = self.algorithm.update(self.storage)
+                    _synchronize(self.device)
+                    updated = time.perf_counter()
+                    self.iteration += 1
+                    self.global_step += self.env.world_count * config.steps_per_env
+                    at_iteration_boundary = True
+
+                    scalars = self._scalars(sums, stats, collected - start, updated - collected)
+                    if self.iteration % config.log_interval == 0:
+                        for name, value in scalars.items():
+                            writer.add_scalar(name, value, self.global_step)
+                    progress.update(1)
+                    progress.set_postfix(
+                        sps=f"{scalars['perf/steps_per_second']:.0f}",
+                        ret=f"{scalars.get('charts/episode_return', float('nan')):.3f}",
+                    )
+                    if self.iteration % config.save_interval == 0:
+                        self.save()
+        finally:
+            # Only a state between iterations is consistent (a half-collected rollout is not resumable).
+            if at_iteration_boundary and self._last_saved_iteration != self.iteration:
+                self.save()
+            progress.close()
+            writer.close()
+        return scalars
+
+    def _scalars(
+        self, sums: dict[str, torch.Tensor], stats: dict[str, float], collection_time: float, update_time: float
+    ) -> dict[str, float]:
+        host = {name: value.item() for name, value in sums.items()}
+        ended = host.pop("ended")
+        scalars: dict[str, float] = {}
+        if ended > 0:
+            scalars["charts/episode_return"] = host["return"] / ended
+            scalars["charts/episode_length"] = host["length"] / ended
+            scalars.update({name: value / ended for name, value in host.items() if name.startswith("episode/")})
+        scalars["charts/learning_rate"] = stats["learning_rate"]
+        scalars["charts/action_std"] = self.actor_critic.actor.log_std.exp().mean().item()
+        scalars["charts/iteration"] = float(self.iteration)
+        for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl", "explained_var"):
+            scalars[f"losses/{name}"] = stats[name]
+        scalars.update({name: value for name, value in host.items() if name.startswith("reward/")})
+        step_count = self.env.world_count * self.config.steps_per_env
+        scalars["perf/steps_per_second"] = step_count / (collection_time + update_time)
+        scalars["perf/collection_time"] = collection_time
+        scalars["perf/update_time"] = update_time
+        return scalars
+
+
+def _reward_terms(extras: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """``extras["reward_terms"]`` as a dict name -> ``(world, agent)``, whichever form the env used."""
+    terms = extras.get("reward_terms")
+    if terms is None:
+        return {}
+    if isinstance(terms, dict):
+        return terms
+    names = extras["reward_term_names"]
+    return {name: terms[..., index] for index, name in enumerate(names)}
+
+
+def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool | Path | str = False) -> Runner:
+    """Train a policy on ``env``; the library entry point behind ``decplm train``.
+
+    Args:
+        env: the environment (its device is the training device).
+        config: the run's configuration.
+        run_dir: output folder (config.json, TensorBoard events, checkpoints/).
+        resume: False to start fresh; True to continue from ``run_dir/checkpoints/last.pt`` if it exists;
+            a path to continue from that checkpoint. The checkpoint must fit the env and ``config.model``
+            (else :class:`~decplm.errors.CheckpointMismatchError`); the other config fields may change,
+            e.g. a larger ``max_iterations`` to train on.
+
+    Returns:
+        The runner after training (its ``actor_critic`` holds the trained networks).
+    """
+    run_dir = Path(run_dir)
+    checkpoint_path: Path | None = None
+    if resume is True:
+        candidate = run_dir / "checkpoints" / "last.pt"
+        checkpoint_path = candidate if candidate.exists() else None
+    elif resume:
+        checkpoint_path = Path(resume)
+    # Seed before the networks are built so that their initialization is reproducible too.
+    torch.manual_seed(config.seed)
+    random.seed(config.seed)
+    np.random.seed(config.seed)
+    runner = Runner(env, config, run_dir)
+    if checkpoint_path is not None:
+        runner.load(checkpoint_path)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    runner.learn()
+    return runner
