@@ -1,0 +1,93 @@
+"""Export a trained actor (with its observation normalizer) to ONNX for deployment, and check it.
+
+The exported graph maps raw ``"policy"`` observations ``(batch, policy_size)`` (one row per robot) to the
+deterministic action ``(batch, action_size)``: ``actor(normalize(obs))``. The exploration noise is not part
+of it.
+"""
+
+from __future__ import annotations
+
+import copy
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from decplm.train.models import ActorCritic
+
+
+class DeployedActor(nn.Module):
+    """Observation normalizer then actor mean, as one module (what runs on the robot).
+
+    Args:
+        actor_critic: the trained networks (copied, so the export never touches training state).
+    """
+
+    def __init__(self, actor_critic: ActorCritic):
+        super().__init__()
+        self.normalizer = copy.deepcopy(actor_critic.policy_normalizer).cpu()
+        self.actor = copy.deepcopy(actor_critic.actor).cpu()
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """``(batch, policy_size)`` raw observation -> ``(batch, action_size)`` action."""
+        return self.actor(self.normalizer(observation))
+
+
+def export_actor_onnx(
+    actor_critic: ActorCritic, path: Path | str, check: bool = True, tolerance: float = 1e-5
+) -> Path:
+    """Write the deployed actor to ``path`` as ONNX (dynamic batch axis), optionally checked.
+
+    Args:
+        actor_critic: trained networks.
+        path: output ``.onnx`` file.
+        check: run the file with onnxruntime on random observations and compare with torch.
+        tolerance: largest accepted absolute difference of the check.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        AssertionError: if the check finds a difference larger than ``tolerance``.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    module = DeployedActor(actor_critic).eval()
+    observation_size = module.actor.mean_net[0].in_features
+    example = torch.zeros(1, observation_size)
+    with warnings.catch_warnings():
+        # The TorchScript-based exporter is deprecated in favour of the dynamo one, which needs onnxscript.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            module,
+            (example,),
+            str(path),
+            dynamo=False,
+            input_names=["observation"],
+            output_names=["action"],
+            dynamic_axes={"observation": {0: "batch"}, "action": {0: "batch"}},
+            opset_version=17,
+        )
+    if check:
+        observations = torch.randn(64, observation_size, generator=torch.Generator().manual_seed(0))
+        difference = np.abs(run_onnx(path, observations.numpy()) - module(observations).detach().numpy()).max()
+        assert difference <= tolerance, f"ONNX and torch actions differ by {difference:.3g} (> {tolerance:g})"
+    return path
+
+
+def run_onnx(path: Path | str, observations: np.ndarray) -> np.ndarray:
+    """Actions from an exported actor with onnxruntime on the CPU.
+
+    Args:
+        path: the ``.onnx`` file.
+        observations: ``(batch, policy_size)`` float32.
+
+    Returns:
+        ``(batch, action_size)`` float32.
+    """
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return session.run(["action"], {"observation": observations.astype(np.float32)})[0]

@@ -1,0 +1,80 @@
+"""Networks: the batched per-agent critic equals separate MLPs, running statistics equal batch statistics."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from decplm.train.models import ActorCritic, BatchedMLP, Critic, GaussianActor, ModelConfig, RunningMeanStd, make_mlp
+
+
+def test_batched_per_agent_critic_equals_separate_mlps():
+    torch.manual_seed(0)
+    agent_count, size, hidden = 3, 5, (16, 8)
+    mlps = [make_mlp(size, hidden, 1, "elu") for _ in range(agent_count)]
+    critic = Critic(size, agent_count, hidden, "elu", per_agent=True)
+    critic.net.load_from_mlps(mlps)
+    observations = torch.randn(7, 4, agent_count, size)  # (step, world, agent, size)
+
+    values = critic(observations)
+
+    assert values.shape == (7, 4, agent_count)
+    for agent, mlp in enumerate(mlps):
+        torch.testing.assert_close(values[..., agent], mlp(observations[..., agent, :]).squeeze(-1))
+    # The networks really are different: agent 0's weights on agent 1's input give another value.
+    assert not torch.allclose(values[..., 1], mlps[0](observations[..., 1, :]).squeeze(-1))
+
+
+def test_batched_mlp_gradients_equal_separate_mlps():
+    torch.manual_seed(1)
+    mlps = [make_mlp(4, (8,), 2, "elu") for _ in range(2)]
+    batched = BatchedMLP(2, 4, (8,), 2, "elu")
+    batched.load_from_mlps(mlps)
+    x = torch.randn(10, 2, 4)
+    batched(x).square().sum().backward()
+    sum(mlp(x[:, agent]).square().sum() for agent, mlp in enumerate(mlps)).backward()
+    first_layer = batched.layers[0]
+    torch.testing.assert_close(first_layer.weight.grad[1], mlps[1][0].weight.grad)
+
+
+def test_shared_critic_gives_one_value_per_agent():
+    critic = Critic(5, 3, (8,), "elu", per_agent=False)
+    observations = torch.randn(4, 3, 5)
+    observations[:, 2] = observations[:, 0]
+    values = critic(observations)
+    assert values.shape == (4, 3)
+    torch.testing.assert_close(values[:, 2], values[:, 0])  # one network: same input, same value
+
+
+def test_running_mean_std_equals_statistics_of_all_batches():
+    torch.manual_seed(2)
+    normalizer = RunningMeanStd(3)
+    batches = [torch.randn(n, 2, 3) * 4.0 + 7.0 for n in (5, 50, 1)]
+    for batch in batches:
+        normalizer.update(batch)
+    everything = torch.cat([b.reshape(-1, 3) for b in batches])
+    torch.testing.assert_close(normalizer.mean, everything.mean(0))
+    torch.testing.assert_close(normalizer.var, everything.var(0, unbiased=False))
+    assert normalizer.count.item() == everything.shape[0]
+    y = normalizer(everything)
+    torch.testing.assert_close(y.mean(0), torch.zeros(3), atol=1e-5, rtol=0)
+    torch.testing.assert_close(normalizer.denormalize(y), everything)
+
+
+def test_actor_starts_with_the_configured_noise_and_samples_it():
+    actor = GaussianActor(4, 3, (8,), "elu", init_noise_std=0.5)
+    distribution = actor.distribution(torch.zeros(2000, 4))
+    torch.testing.assert_close(distribution.stddev[0], torch.full((3,), 0.5))
+    assert distribution.sample().std(0).sub(0.5).abs().max() < 0.05
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_normalizer_statistics_are_in_the_state_dict(normalize):
+    model = ActorCritic(4, 6, 2, 2, ModelConfig(normalize_observations=normalize, normalize_values=True))
+    keys = model.state_dict().keys()
+    assert ("policy_normalizer.mean" in keys) == normalize
+    assert ("critic_normalizer.var" in keys) == normalize
+    assert "value_normalizer.mean" in keys
+    assert math.isinf(model.value_normalizer.clip)
