@@ -1,0 +1,208 @@
+"""Per-world domain randomization (SPEC 5): every randomized quantity drawn within configured ranges for
+the worlds that reset, and Gaussian action noise per step.
+
+Streams are counter-based (see :mod:`decplm.kernels.rng`): a world's draws depend only on the seed, the step
+counter at its reset and its index, so a run is reproducible from its seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import warp as wp
+
+from decplm.kernels.commands import PHASE_PINCH
+from decplm.kernels.rng import stream_for
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Ranges of the randomized quantities (uniform unless said otherwise)."""
+
+    link_mass_scale_range: tuple[float, float] = (0.9, 1.1)
+    """Factor [-] on each robot link's mass, drawn per link."""
+    base_com_offset: tuple[float, float, float] = (0.02, 0.02, 0.01)
+    """Half-range [m] per axis (x, y, z, base frame) of the base COM offset, drawn in ±half-range."""
+    kp_scale_range: tuple[float, float] = (0.9, 1.1)
+    """Factor [-] on the joint PD stiffness, per robot."""
+    kd_scale_range: tuple[float, float] = (0.9, 1.1)
+    """Factor [-] on the joint PD damping, per robot."""
+    friction_range: tuple[float, float] = (0.6, 1.0)
+    """Friction coefficient [-] of the pad–payload contact, per world."""
+    payload_mass_range: tuple[float, float] = (0.1, 2.0)
+    """Payload mass [kg], per world (phase 1 pins it at 100 kg: see :meth:`for_phase`)."""
+    payload_force: float = 2.0
+    """Half-range [N] per axis of the constant external force on the payload (world frame)."""
+    payload_torque: float = 0.5
+    """Half-range [N·m] per axis of the constant external torque on the payload (world frame)."""
+    base_force: float = 5.0
+    """Half-range [N] per axis of the constant external force on each robot base (world frame)."""
+    base_torque: float = 1.0
+    """Half-range [N·m] per axis of the constant external torque on each robot base (world frame)."""
+    initial_position_offset: float = 0.05
+    """Half-range [m] of each robot's initial x and y offset from its nominal start."""
+    initial_yaw_offset: float = 0.1
+    """Half-range [rad] of each robot's initial yaw offset from its nominal start."""
+    action_noise_std: float = 0.02
+    """Standard deviation [-] of the Gaussian noise added to every high-level action, per step."""
+    pinch_payload_mass: float = 100.0
+    """Payload mass [kg] in phase 1, heavy so it does not move while robots learn to pinch."""
+
+    def for_phase(self, phase: int) -> RandomizationConfig:
+        """This config with the phase's payload mass (phase 1: fixed ``pinch_payload_mass``)."""
+        if phase == PHASE_PINCH:
+            return replace(self, payload_mass_range=(self.pinch_payload_mass, self.pinch_payload_mass))
+        return self
+
+
+@wp.kernel
+def sample_world_randomization_kernel(
+    reset_mask: wp.array(dtype=wp.int32),
+    seed: int,
+    step_counter: wp.array(dtype=wp.int32),
+    link_mass_scale_range: wp.vec2,
+    base_com_offset: wp.vec3,
+    kp_scale_range: wp.vec2,
+    kd_scale_range: wp.vec2,
+    friction_range: wp.vec2,
+    payload_mass_range: wp.vec2,
+    payload_wrench_limits: wp.vec2,
+    base_wrench_limits: wp.vec2,
+    initial_offset_limits: wp.vec2,
+    payload_mass: wp.array(dtype=float),
+    friction: wp.array(dtype=float),
+    payload_force: wp.array(dtype=wp.vec3),
+    payload_torque: wp.array(dtype=wp.vec3),
+    link_mass_scale: wp.array3d(dtype=float),
+    base_com: wp.array2d(dtype=wp.vec3),
+    pd_gain_scale: wp.array2d(dtype=wp.vec2),
+    base_force: wp.array2d(dtype=wp.vec3),
+    base_torque: wp.array2d(dtype=wp.vec3),
+    initial_pose_offset: wp.array2d(dtype=wp.vec3),
+):
+    world = wp.tid()
+    if reset_mask[world] == 0:
+        return
+    # One stream per world, drawn in a fixed order: world quantities, then robot by robot.
+    state = stream_for(seed, step_counter[0], world)
+    payload_mass[world] = wp.randf(state, payload_mass_range[0], payload_mass_range[1])
+    friction[world] = wp.randf(state, friction_range[0], friction_range[1])
+    f = payload_wrench_limits[0]
+    payload_force[world] = wp.vec3(wp.randf(state, -f, f), wp.randf(state, -f, f), wp.randf(state, -f, f))
+    tau = payload_wrench_limits[1]
+    payload_torque[world] = wp.vec3(wp.randf(state, -tau, tau), wp.randf(state, -tau, tau), wp.randf(state, -tau, tau))
+    for robot in range(base_com.shape[1]):
+        for link in range(link_mass_scale.shape[2]):
+            link_mass_scale[world, robot, link] = wp.randf(state, link_mass_scale_range[0], link_mass_scale_range[1])
+        c = base_com_offset
+        base_com[world, robot] = wp.vec3(wp.randf(state, -c[0], c[0]), wp.randf(state, -c[1], c[1]), wp.randf(state, -c[2], c[2]))
+        kp = wp.randf(state, kp_scale_range[0], kp_scale_range[1])
+        kd = wp.randf(state, kd_scale_range[0], kd_scale_range[1])
+        pd_gain_scale[world, robot] = wp.vec2(kp, kd)
+        fb = base_wrench_limits[0]
+        base_force[world, robot] = wp.vec3(wp.randf(state, -fb, fb), wp.randf(state, -fb, fb), wp.randf(state, -fb, fb))
+        tb = base_wrench_limits[1]
+        base_torque[world, robot] = wp.vec3(wp.randf(state, -tb, tb), wp.randf(state, -tb, tb), wp.randf(state, -tb, tb))
+        p = initial_offset_limits[0]
+        yaw = initial_offset_limits[1]
+        initial_pose_offset[world, robot] = wp.vec3(wp.randf(state, -p, p), wp.randf(state, -p, p), wp.randf(state, -yaw, yaw))
+
+
+@wp.kernel
+def add_action_noise_kernel(
+    actions: wp.array3d(dtype=float),
+    std: float,
+    seed: int,
+    step_counter: wp.array(dtype=wp.int32),
+    noisy_actions: wp.array3d(dtype=float),
+):
+    world, robot = wp.tid()
+    state = stream_for(seed, step_counter[0], world * actions.shape[1] + robot)
+    for k in range(actions.shape[2]):
+        noisy_actions[world, robot, k] = actions[world, robot, k] + std * wp.randn(state)
+
+
+def sample_world_randomization(
+    reset_mask: wp.array,
+    seed: int,
+    step_counter: wp.array,
+    config: RandomizationConfig,
+    payload_mass: wp.array,
+    friction: wp.array,
+    payload_force: wp.array,
+    payload_torque: wp.array,
+    link_mass_scale: wp.array,
+    base_com: wp.array,
+    pd_gain_scale: wp.array,
+    base_force: wp.array,
+    base_torque: wp.array,
+    initial_pose_offset: wp.array,
+) -> None:
+    """Draws every randomized quantity for the worlds whose ``reset_mask`` is set (others untouched).
+
+    Args:
+        reset_mask: ``(world,)`` int32, 1 where a world starts a new episode.
+        seed: run seed (use a different one from the observation noise's).
+        step_counter: ``(1,)`` int32 global step index on the device (monotonic over the run).
+        config: ranges (pass ``config.for_phase(phase)`` for the phase's payload mass).
+        payload_mass: ``(world,)`` float output [kg].
+        friction: ``(world,)`` float output, pad–payload friction coefficient [-].
+        payload_force: ``(world,)`` vec3 output, external force on the payload [N, world frame].
+        payload_torque: ``(world,)`` vec3 output, external torque on the payload [N·m, world frame].
+        link_mass_scale: ``(world, robot, link)`` float output, factor on each link's mass [-].
+        base_com: ``(world, robot)`` vec3 output, base COM offset [m, base frame].
+        pd_gain_scale: ``(world, robot)`` vec2 output, (stiffness, damping) factors [-].
+        base_force: ``(world, robot)`` vec3 output, external force on the base [N, world frame].
+        base_torque: ``(world, robot)`` vec3 output, external torque on the base [N·m, world frame].
+        initial_pose_offset: ``(world, robot)`` vec3 output, (dx [m], dy [m], dyaw [rad]) start offset.
+    """
+    wp.launch(
+        sample_world_randomization_kernel,
+        dim=payload_mass.shape[0],
+        inputs=[
+            reset_mask,
+            seed,
+            step_counter,
+            wp.vec2(*config.link_mass_scale_range),
+            wp.vec3(*config.base_com_offset),
+            wp.vec2(*config.kp_scale_range),
+            wp.vec2(*config.kd_scale_range),
+            wp.vec2(*config.friction_range),
+            wp.vec2(*config.payload_mass_range),
+            wp.vec2(config.payload_force, config.payload_torque),
+            wp.vec2(config.base_force, config.base_torque),
+            wp.vec2(config.initial_position_offset, config.initial_yaw_offset),
+        ],
+        outputs=[
+            payload_mass,
+            friction,
+            payload_force,
+            payload_torque,
+            link_mass_scale,
+            base_com,
+            pd_gain_scale,
+            base_force,
+            base_torque,
+            initial_pose_offset,
+        ],
+        device=payload_mass.device,
+    )
+
+
+def add_action_noise(actions: wp.array, std: float, seed: int, step_counter: wp.array, noisy_actions: wp.array) -> None:
+    """Adds Gaussian noise of standard deviation ``std`` to every action, one stream per (step, world, robot).
+
+    Args:
+        actions: ``(world, robot, action)`` float high-level actions [-].
+        std: noise standard deviation [-] (``RandomizationConfig.action_noise_std``).
+        seed: run seed.
+        step_counter: ``(1,)`` int32 global step index on the device.
+        noisy_actions: ``(world, robot, action)`` float output.
+    """
+    wp.launch(
+        add_action_noise_kernel,
+        dim=actions.shape[:2],
+        inputs=[actions, float(std), seed, step_counter],
+        outputs=[noisy_actions],
+        device=noisy_actions.device,
+    )

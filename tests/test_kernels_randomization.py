@@ -1,0 +1,95 @@
+"""Randomization kernels against a NumPy reference of Warp's random streams; ranges and reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+from test_kernels_reference import SIZES, PcgStream, from_warp, stream_for
+
+from decplm.kernels import randomization
+from decplm.kernels.commands import PHASE_LIFT, PHASE_PINCH
+
+LINKS = 7
+CONFIG = randomization.RandomizationConfig()
+
+
+def allocate(world_count, robot_count, device):
+    return dict(
+        payload_mass=wp.full(world_count, -1.0, dtype=float, device=device),
+        friction=wp.full(world_count, -1.0, dtype=float, device=device),
+        payload_force=wp.zeros(world_count, dtype=wp.vec3, device=device),
+        payload_torque=wp.zeros(world_count, dtype=wp.vec3, device=device),
+        link_mass_scale=wp.zeros((world_count, robot_count, LINKS), dtype=float, device=device),
+        base_com=wp.zeros((world_count, robot_count), dtype=wp.vec3, device=device),
+        pd_gain_scale=wp.zeros((world_count, robot_count), dtype=wp.vec2, device=device),
+        base_force=wp.zeros((world_count, robot_count), dtype=wp.vec3, device=device),
+        base_torque=wp.zeros((world_count, robot_count), dtype=wp.vec3, device=device),
+        initial_pose_offset=wp.zeros((world_count, robot_count), dtype=wp.vec3, device=device),
+    )
+
+
+def reference(world_count, robot_count, seed, step, config):
+    s = PcgStream(stream_for(seed, step, np.arange(world_count)))
+    sym = lambda half: s.randf(-half, half)  # noqa: E731
+    out = {
+        "payload_mass": s.randf(*config.payload_mass_range),
+        "friction": s.randf(*config.friction_range),
+        "payload_force": np.stack([sym(config.payload_force) for _ in range(3)], -1),
+        "payload_torque": np.stack([sym(config.payload_torque) for _ in range(3)], -1),
+    }
+    per_robot = {k: [] for k in ("link_mass_scale", "base_com", "pd_gain_scale", "base_force", "base_torque", "initial_pose_offset")}
+    for _ in range(robot_count):
+        per_robot["link_mass_scale"].append(np.stack([s.randf(*config.link_mass_scale_range) for _ in range(LINKS)], -1))
+        per_robot["base_com"].append(np.stack([sym(h) for h in config.base_com_offset], -1))
+        per_robot["pd_gain_scale"].append(np.stack([s.randf(*config.kp_scale_range), s.randf(*config.kd_scale_range)], -1))
+        per_robot["base_force"].append(np.stack([sym(config.base_force) for _ in range(3)], -1))
+        per_robot["base_torque"].append(np.stack([sym(config.base_torque) for _ in range(3)], -1))
+        p, yaw = config.initial_position_offset, config.initial_yaw_offset
+        per_robot["initial_pose_offset"].append(np.stack([sym(p), sym(p), sym(yaw)], -1))
+    out.update({k: np.stack(v, axis=1) for k, v in per_robot.items()})
+    return out
+
+
+@pytest.mark.parametrize("world_count,robot_count", SIZES)
+def test_world_randomization_matches_reference(device, world_count, robot_count):
+    rng = np.random.default_rng(world_count + robot_count)
+    mask = (rng.uniform(size=world_count) < 0.5).astype(np.int32)
+    mask[0] = 1
+    out = allocate(world_count, robot_count, device)
+    config = CONFIG.for_phase(PHASE_LIFT)
+    randomization.sample_world_randomization(wp.array(mask, device=device), 3, wp.array([11], dtype=wp.int32, device=device), config, **out)
+    expected = reference(world_count, robot_count, 3, 11, config)
+    reset = mask == 1
+    for name, array in out.items():
+        np.testing.assert_allclose(from_warp(array)[reset], expected[name][reset], atol=1e-5, err_msg=name)
+    # Worlds that did not reset keep their previous values.
+    assert np.all(out["payload_mass"].numpy()[~reset] == -1.0)
+    mass = out["payload_mass"].numpy()[reset]
+    assert np.all((mass >= config.payload_mass_range[0]) & (mass <= config.payload_mass_range[1]))
+
+
+def test_phase_one_payload_is_heavy(device):
+    out = allocate(16, 2, device)
+    randomization.sample_world_randomization(
+        wp.ones(16, dtype=wp.int32, device=device), 0, wp.zeros(1, dtype=wp.int32, device=device), CONFIG.for_phase(PHASE_PINCH), **out
+    )
+    np.testing.assert_allclose(out["payload_mass"].numpy(), CONFIG.pinch_payload_mass)
+
+
+def _action_noise(device, seed, step, shape=(4096, 10, 9)):
+    out = wp.empty(shape, dtype=float, device=device)
+    randomization.add_action_noise(wp.zeros(shape, dtype=float, device=device), CONFIG.action_noise_std, seed, wp.array([step], dtype=wp.int32, device=device), out)
+    return out.numpy()
+
+
+def test_action_noise_matches_reference_and_statistics(device):
+    sample = _action_noise(device, 21, 4)
+    stream = PcgStream(stream_for(21, 4, np.arange(4096 * 10)))
+    expected = CONFIG.action_noise_std * np.stack([stream.randn() for _ in range(9)], -1).reshape(sample.shape)
+    np.testing.assert_allclose(sample, expected, atol=1e-6)
+    # 368640 draws: the sample std is within ~0.2 % of the configured value, the mean within ~0.5 % of it.
+    np.testing.assert_allclose(sample.std() / CONFIG.action_noise_std, 1.0, atol=0.01)
+    np.testing.assert_allclose(sample.mean() / CONFIG.action_noise_std, 0.0, atol=0.01)
+    np.testing.assert_array_equal(sample, _action_noise(device, 21, 4))
+    assert not np.allclose(sample, _action_noise(device, 22, 4))
