@@ -150,6 +150,7 @@ class Runner:
         self.episode_length = torch.zeros(env.world_count, device=self.device)
         """``(world,)`` steps of the running episode."""
         self._last_saved_iteration = -1
+        self._writer: SummaryWriter | None = None
 
     # -- checkpoints ------------------------------------------------------------------------------------
 
@@ -183,6 +184,9 @@ class Runner:
 
     def save(self) -> Path:
         """Write ``iteration_<n>.pt`` and ``last.pt`` atomically; returns the numbered file."""
+        if self._writer is not None:
+            # The writer buffers events; a run killed later must still have every curve up to its checkpoint.
+            self._writer.flush()
         checkpoint = self.state_dict()
         path = self.checkpoint_dir / f"iteration_{self.iteration:06d}.pt"
         save_checkpoint(path, checkpoint)
@@ -301,8 +305,10 @@ class Runner:
         if self.observations is None:
             self._reset()
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        # purge_step drops events a killed run wrote after its last checkpoint, so curves continue cleanly.
-        writer = SummaryWriter(str(self.run_dir), purge_step=self.global_step if self.iteration > 0 else None)
+        # purge_step drops the events a killed run wrote after its last checkpoint (those at steps >= it),
+        # so that the curves continue cleanly from the checkpoint's own last point.
+        writer = SummaryWriter(str(self.run_dir), purge_step=self.global_step + 1 if self.iteration > 0 else None)
+        self._writer = writer
         progress = tqdm(
             total=config.max_iterations, initial=self.iteration, unit="it", disable=not config.progress_bar, dynamic_ncols=True
         )
@@ -340,6 +346,7 @@ class Runner:
                 self.save()
             progress.close()
             writer.close()
+            self._writer = None
         return scalars
 
     def _scalars(

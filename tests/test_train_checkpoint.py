@@ -1,0 +1,192 @@
+"""Checkpoints: round trip, layout checks, and resumed runs identical to uninterrupted ones."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from decplm.errors import CheckpointMismatchError
+from decplm.train.checkpoint import actor_critic_from_checkpoint, load_checkpoint
+from decplm.train.env import POLICY, ObservationLayout, ObservationTerm
+from decplm.train.models import ModelConfig
+from decplm.train.ppo import PPOConfig
+from decplm.train.runner import Runner, RunnerConfig, train
+from decplm.train.toy import TargetReachingEnv
+
+ITERATIONS = 8
+WORLDS, AGENTS, STEPS = 16, 2, 8
+
+
+def _env() -> TargetReachingEnv:
+    return TargetReachingEnv(WORLDS, agent_count=AGENTS, episode_length=10, seed=5)
+
+
+def _config(max_iterations: int = ITERATIONS, save_interval: int = 2) -> RunnerConfig:
+    # Normalizers on and an adaptive learning rate, so that their state must survive the resume too.
+    return RunnerConfig(
+        steps_per_env=STEPS,
+        max_iterations=max_iterations,
+        save_interval=save_interval,
+        seed=11,
+        progress_bar=False,
+        ppo=PPOConfig(minibatch_count=2, epoch_count=2),
+        model=ModelConfig(actor_hidden_sizes=(16,), critic_hidden_sizes=(16,), normalize_observations=True,
+                          normalize_values=True),
+    )
+
+
+def _assert_same_training_state(a: Runner, b: Runner) -> None:
+    assert (a.iteration, a.global_step) == (b.iteration, b.global_step)
+    for (name, x), (_, y) in zip(a.actor_critic.state_dict().items(), b.actor_critic.state_dict().items()):
+        assert torch.equal(x, y), f"{name} differs"
+    assert a.algorithm.learning_rate == b.algorithm.learning_rate
+    for state_a, state_b in zip(a.algorithm.optimizer.state.values(), b.algorithm.optimizer.state.values()):
+        assert torch.equal(state_a["exp_avg_sq"], state_b["exp_avg_sq"])
+    for key, value in a.env.state_dict().items():
+        assert torch.equal(value, b.env.state_dict()[key]), f"env {key} differs"
+
+
+def _next_second() -> None:
+    """Wait for the clock's next whole second.
+
+    TensorBoard reads a run's event files in name order, and names start with the whole second the writer
+    opened; a resume in the same second as the first start could sort before it (a real resume comes later).
+    """
+    start = int(time.time())
+    while int(time.time()) == start:
+        time.sleep(0.01)
+
+
+def _logged_steps(run_dir: Path) -> list[int]:
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    return [event.step for event in events.Scalars("charts/iteration")]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> tuple[Runner, list[int], torch.Tensor]:
+    run_dir = tmp_path_factory.mktemp("uninterrupted")
+    runner = train(_env(), _config(), run_dir)
+    return runner, _logged_steps(run_dir), torch.get_rng_state()
+
+
+def test_checkpoint_round_trip(uninterrupted, tmp_path):
+    reference, _, _ = uninterrupted
+    checkpoint = load_checkpoint(reference.run_dir / "checkpoints" / "last.pt")
+    assert checkpoint["iteration"] == ITERATIONS and checkpoint["global_step"] == ITERATIONS * WORLDS * STEPS
+    assert checkpoint["git_commit"] == "unknown" or len(checkpoint["git_commit"]) == 40
+    assert checkpoint["config"] == _config().to_dict()
+    assert RunnerConfig.from_dict(checkpoint["config"]) == _config()
+    assert checkpoint["observation_layout"] == _env().observation_layout.to_dict()
+    assert (reference.run_dir / "checkpoints" / "iteration_000004.pt").exists()
+
+    restored = Runner(_env(), _config(), tmp_path)
+    restored.load(reference.run_dir / "checkpoints" / "last.pt")
+    _assert_same_training_state(reference, restored)
+    assert restored.actor_critic.policy_normalizer.count.item() == ITERATIONS * STEPS * WORLDS * AGENTS
+    assert torch.equal(torch.get_rng_state(), uninterrupted[2])  # the RNG state at the end of the run
+
+    actor_critic = actor_critic_from_checkpoint(checkpoint)
+    observation = torch.randn(3, AGENTS, 4)
+    torch.testing.assert_close(actor_critic.actor(observation), reference.actor_critic.actor(observation))
+
+
+def test_mismatched_observation_layout_or_action_size_raises(uninterrupted, tmp_path):
+    path = uninterrupted[0].run_dir / "checkpoints" / "last.pt"
+    env = _env()
+    env.observation_layout = ObservationLayout(
+        {**env.observation_layout.groups, POLICY: (ObservationTerm("target_offset", 2), ObservationTerm("velocity", 2))}
+    )
+    with pytest.raises(CheckpointMismatchError, match="'policy' term 1: checkpoint has 'position' \\(2\\), environment has 'velocity'"):
+        Runner(env, _config(), tmp_path).load(path)
+
+    env = _env()
+    env.action_size = 3
+    with pytest.raises(CheckpointMismatchError, match="action size: checkpoint has 2, environment has 3"):
+        Runner(env, _config(), tmp_path).load(path)
+
+    wider = RunnerConfig(**{**_config().__dict__, "model": ModelConfig(actor_hidden_sizes=(32,))})
+    with pytest.raises(CheckpointMismatchError, match="model.actor_hidden_sizes"):
+        Runner(_env(), wider, tmp_path).load(path)
+
+
+def test_stopped_then_resumed_run_equals_uninterrupted(uninterrupted, tmp_path):
+    reference, reference_steps, _ = uninterrupted
+    first = train(_env(), _config(max_iterations=3), tmp_path)  # stops off the save interval: saved on exit
+    assert first.iteration == 3
+    _next_second()
+    resumed = train(_env(), _config(), tmp_path, resume=True)
+    assert torch.equal(torch.get_rng_state(), uninterrupted[2])
+    _assert_same_training_state(reference, resumed)
+    assert _logged_steps(tmp_path) == reference_steps
+
+
+class _TerminatedAt:
+    """The toy env, which sends this process SIGTERM (as a scheduler would) at a given step."""
+
+    def __init__(self, env: TargetReachingEnv, step: int):
+        self.env, self.step_to_signal, self.step_count = env, step, 0
+        for name in ("world_count", "agent_count", "action_size", "device", "observation_layout"):
+            setattr(self, name, getattr(env, name))
+
+    def reset(self):
+        return self.env.reset()
+
+    def step(self, actions):
+        self.step_count += 1
+        if self.step_count == self.step_to_signal:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return self.env.step(actions)
+
+    def state_dict(self):
+        return self.env.state_dict()
+
+    def load_state_dict(self, state):
+        self.env.load_state_dict(state)
+
+
+def test_sigterm_finishes_the_iteration_saves_and_resumes(uninterrupted, tmp_path):
+    handler_before = signal.getsignal(signal.SIGTERM)
+    env = _TerminatedAt(_env(), step=2 * STEPS + 3)  # in the middle of iteration 3
+    stopped = train(env, _config(), tmp_path)
+    assert stopped.iteration == 3
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] == 3
+    assert signal.getsignal(signal.SIGTERM) is handler_before  # the runner's handler is gone again
+    resumed = train(_env(), _config(), tmp_path, resume=True)
+    _assert_same_training_state(uninterrupted[0], resumed)
+
+
+_CHILD = f"""
+import sys
+from tests.test_train_checkpoint import _config, _env
+from decplm.train.runner import train
+train(_env(), _config(max_iterations=100000), sys.argv[1])
+"""
+
+
+def test_killed_run_resumes_from_its_last_checkpoint(uninterrupted, tmp_path):
+    repository = Path(__file__).resolve().parents[1]
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(tmp_path)], cwd=repository,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    last = tmp_path / "checkpoints" / "last.pt"
+    deadline = time.monotonic() + 60
+    while not last.exists() and child.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    child.kill()  # SIGKILL: no handler runs, nothing is saved on the way out
+    _, stderr = child.communicate()
+    assert last.exists(), stderr.decode()
+    killed_at = load_checkpoint(last)["iteration"]
+    assert 2 <= killed_at < ITERATIONS, "the child ran past the reference length before it was killed"
+    _next_second()
+
+    resumed = train(_env(), _config(), tmp_path, resume=True)
+    _assert_same_training_state(uninterrupted[0], resumed)
+    assert _logged_steps(tmp_path) == uninterrupted[1]  # events the child wrote after its checkpoint are purged

@@ -1,0 +1,60 @@
+"""The toy task honours the env contract: shapes, auto-reset, terminations kept apart from time-outs."""
+
+from __future__ import annotations
+
+import torch
+
+from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, SupportsStateDict, VecEnv
+from decplm.train.toy import TargetReachingEnv
+
+
+def test_toy_env_shapes_follow_the_contract():
+    env = TargetReachingEnv(5, agent_count=2, episode_length=4)
+    assert isinstance(env, VecEnv) and isinstance(env, SupportsStateDict)
+    observations = env.reset()
+    assert observations[POLICY].shape == (5, 2, env.observation_layout.size(POLICY)) == (5, 2, 4)
+    assert observations[CRITIC].shape == (5, 2, env.observation_layout.size(CRITIC)) == (5, 2, 9)
+    observations, reward, terminated, truncated, extras = env.step(torch.zeros(5, 2, 2))
+    assert reward.shape == (5, 2) and terminated.shape == (5,) and truncated.shape == (5,)
+    assert extras["reward_terms"].shape == (5, 2, len(extras["reward_term_names"]))
+    torch.testing.assert_close(extras["reward_terms"].sum(-1), reward)
+
+
+def test_time_out_and_termination_are_apart_and_reset_the_world():
+    env = TargetReachingEnv(2, agent_count=1, episode_length=3, step_length=1.0, arena_half_size=1.5)
+    env.reset()
+    env.step_count.zero_()
+    env.position.zero_()
+    actions = torch.tensor([[[1.0, 0.0]], [[0.0, 0.0]]])  # world 0 walks out of the arena on step 2
+    _, _, terminated, truncated, _ = env.step(actions)
+    assert not terminated.any() and not truncated.any()
+    observations, reward, terminated, truncated, extras = env.step(actions)
+    assert terminated.tolist() == [True, False] and truncated.tolist() == [False, False]
+    assert reward[0, 0] <= -1.0  # the out-of-bounds penalty
+    # The final observation is the state reached (x = 2), the returned one is the new episode's.
+    assert extras["final_observation"][POLICY][0, 0, 2] == 2.0
+    assert observations[POLICY][0, 0, 2:].abs().max() <= 1.0 and env.step_count[0] == 0
+    _, _, terminated, truncated, _ = env.step(actions)
+    assert truncated.tolist() == [False, True] and not terminated[1]  # world 1 timed out after 3 steps
+
+
+def test_state_dict_replays_the_same_future():
+    env = TargetReachingEnv(4, agent_count=2, seed=3)
+    env.reset()
+    state = {k: v.clone() for k, v in env.state_dict().items()}
+    actions = torch.randn(40, 4, 2, 2)
+    first = [env.step(a)[1] for a in actions]
+    env.load_state_dict(state)
+    second = [env.step(a)[1] for a in actions]
+    torch.testing.assert_close(torch.stack(first), torch.stack(second))
+
+
+def test_observation_layout_names_its_differences():
+    a = ObservationLayout({POLICY: (ObservationTerm("q", 12), ObservationTerm("dq", 12))})
+    b = ObservationLayout({POLICY: (ObservationTerm("q", 12), ObservationTerm("dq", 6)), CRITIC: ()})
+    assert a.differences(a) == []
+    assert a.differences(b) == [
+        "group 'critic' is in the environment but not in the checkpoint",
+        "group 'policy' term 1: checkpoint has 'dq' (12), environment has 'dq' (6)",
+    ]
+    assert ObservationLayout.from_dict(b.to_dict()) == b
