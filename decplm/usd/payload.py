@@ -289,7 +289,10 @@ def read_payload_usd(path: str | Path, mass: float | None = None) -> Payload:
         authored_mass = float(value) if value else None
     if mass is None and not authored_mass:
         raise UsdFormatError(f"{path}: rigid body {prim.GetPath()} has no mass (author MassAPI physics:mass)")
-    meters = UsdGeom.GetStageMetersPerUnit(stage) or 1.0
+    # Like Newton's importer: unauthored metersPerUnit means metres; other units are refused below.
+    meters = UsdGeom.GetStageMetersPerUnit(stage) if UsdGeom.StageHasAuthoredMetersPerUnit(stage) else 1.0
+    if abs(meters - 1.0) > 1e-9:
+        raise UsdFormatError(f"{path}: metersPerUnit is {meters:g}; author the payload in metres (metersPerUnit = 1)")
     cache = UsdGeom.XformCache()
     body_inv = np.linalg.inv(np.array(cache.GetLocalToWorldTransform(prim)).T)
     shapes: list[PayloadShape] = []

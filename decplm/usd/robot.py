@@ -163,9 +163,9 @@ class RobotConfig:
 
     arm_preset: str = "sim"
     """Arm actuator preset: ``sim`` (training strength) or ``d1`` (real servo limits)."""
-    leg_stiffness: float = 40.0
-    """Leg PD stiffness [N·m/rad]; unitree_rl_lab's Go2 velocity task (§3.1), stiffer than Isaac Lab's 25 so
-    the trunk carries the 3 kg arm without sagging."""
+    leg_stiffness: float = 50.0
+    """Leg PD stiffness [N·m/rad]: Menagerie's Go2 MJX actuators (§1.5), stiffer than Isaac Lab's 25 so the
+    trunk carries the 3 kg arm under plain PD with about 2 cm of sag."""
     leg_damping: float = 1.0
     """Leg PD damping [N·m·s/rad] (§3.1, unitree_rl_lab)."""
     joint_armature: float = 0.01

@@ -1,0 +1,211 @@
+"""Load an authored scene USD into a Newton model with ``world_count`` independent copies and a MuJoCo-Warp solver.
+
+The scene file is imported once into a template builder, replicated ``world_count`` times (worlds never touch
+each other), a ground plane is added to the global world, and the model is finalized on ``cpu`` or ``cuda``.
+Index arrays shaped ``(world, robot, ...)`` locate each robot's bodies, joints and shapes in Newton's flat arrays.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from decplm.errors import DecplmError, UsdFormatError
+from decplm.usd.robot import JOINT_NAMES, LEG_NAMES
+from decplm.usd.scene import SceneDescription, read_scene
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """MuJoCo-Warp settings. The friction-pinch choices follow Newton's grasp recipe (facts/newton.md §3.1)."""
+
+    physics_dt: float = 0.005
+    """Physics step [s] (200 Hz)."""
+    cone: str = "elliptic"
+    """Friction cone; elliptic holds a pinch without the slip the pyramidal cone shows (facts §6)."""
+    impratio: float = 100.0
+    """Frictional-to-normal impedance ratio; high values make static friction stiff (no creep under a pinch)."""
+    iterations: int = 20
+    """Main solver iterations."""
+    ls_iterations: int = 50
+    """Line-search iterations (20 ran out with two robots standing; Newton's grasp examples use 100)."""
+    integrator: str = "implicitfast"
+    """Integrator; implicitfast treats joint damping implicitly, stable with stiff PD."""
+    enable_multiccd: bool = True
+    """Several contacts per pair (a flat pad on a face needs more than one or the payload pivots)."""
+    njmax: int = 600
+    """Constraint rows per world (capacity)."""
+    nconmax: int = 150
+    """Contacts per world (capacity)."""
+    ground_friction: float = 0.8
+    """Ground friction [-] (MuJoCo takes the pair's larger value)."""
+
+
+@dataclass
+class LoadedScene:
+    """A finalized Newton model of ``world_count`` copies of a scene, with its solver and index arrays."""
+
+    model: object
+    solver: object
+    description: SceneDescription
+    world_count: int
+    robot_count: int
+    solver_config: SolverConfig
+    base_body: np.ndarray
+    """(world, robot) body index of each robot's base."""
+    pad_body: np.ndarray
+    """(world, robot) body index of the link carrying the pad (arm_link6)."""
+    payload_body: np.ndarray
+    """(world,) body index of the payload."""
+    joint_q_index: np.ndarray
+    """(world, robot, 18) index into ``joint_q`` of each robot joint, in policy order."""
+    joint_qd_index: np.ndarray
+    """(world, robot, 18) index into ``joint_qd`` of each robot joint."""
+    root_q_index: np.ndarray
+    """(world, robot) start of each robot's free-joint coordinates (7: position, quaternion xyzw)."""
+    payload_q_index: np.ndarray
+    """(world,) start of the payload's free-joint coordinates."""
+    pad_shape: np.ndarray
+    """(world, robot) shape index of each pad."""
+    foot_shape: np.ndarray
+    """(world, robot, 4) shape index of each foot sphere, in FL, FR, RL, RR order."""
+    payload_shapes: np.ndarray
+    """(world, shapes_per_payload) shape indices of the payload."""
+    timings: dict = field(default_factory=dict)
+
+
+def _index_by_label(labels: list[str], per_world: int, world_count: int, wanted: list[str], what: str) -> np.ndarray:
+    local = {label: i for i, label in enumerate(labels[:per_world])}
+    missing = [w for w in wanted if w not in local]
+    if missing:
+        raise UsdFormatError(f"scene is missing {what} {missing[0]!r}")
+    base = np.array([local[w] for w in wanted])
+    return (np.arange(world_count)[:, None] * per_world + base[None, :]).astype(np.int32)
+
+
+def load_scene(
+    scene: str | Path,
+    world_count: int = 1,
+    device: str | None = None,
+    solver_config: SolverConfig = SolverConfig(),
+) -> LoadedScene:
+    """Import a scene USD into Newton with ``world_count`` worlds, ground plane and MuJoCo-Warp solver.
+
+    Args:
+        scene: path of a scene written by ``decplm author scene``.
+        world_count: number of independent copies.
+        device: Warp device (``cpu``, ``cuda``, ``cuda:N``); default: Warp's preferred device.
+        solver_config: MuJoCo-Warp settings.
+
+    Raises:
+        UsdFormatError: the file is not a decplm scene.
+        DecplmError: world_count < 1.
+    """
+    import time
+
+    import newton
+    import warp as wp
+    from newton._src.usd.schemas import SchemaResolverNewton, SchemaResolverPhysx
+
+    if world_count < 1:
+        raise DecplmError(f"world_count must be at least 1, got {world_count}")
+    timings = {}
+    start = time.perf_counter()
+    description = read_scene(scene)
+    template = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(template)
+    template.rigid_gap = 0.01  # detection gap [m]: small, to keep contact buffers small
+    template.add_usd(
+        str(scene),
+        schema_resolvers=[SchemaResolverNewton(), SchemaResolverPhysx()],
+        enable_self_collisions=False,
+        collapse_fixed_joints=False,
+    )
+    builder = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
+    builder.replicate(template, copy_count=world_count)
+    ground = newton.ModelBuilder.ShapeConfig(mu=solver_config.ground_friction)
+    builder.add_ground_plane(cfg=ground)
+    timings["build_s"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    model = builder.finalize(device=device)
+    timings["finalize_s"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    solver = newton.solvers.SolverMuJoCo(
+        model,
+        cone=solver_config.cone,
+        impratio=solver_config.impratio,
+        iterations=solver_config.iterations,
+        ls_iterations=solver_config.ls_iterations,
+        integrator=solver_config.integrator,
+        enable_multiccd=solver_config.enable_multiccd,
+        njmax=solver_config.njmax,
+        nconmax=solver_config.nconmax,
+    )
+    timings["solver_s"] = time.perf_counter() - start
+
+    robots = description.robot_paths
+    bodies_per_world = template.body_count
+    shapes_per_world = template.shape_count
+    joints_per_world = template.joint_count
+    body_labels = list(template.body_label)
+    shape_labels = list(template.shape_label)
+    joint_labels = list(template.joint_label)
+    base_body = _index_by_label(body_labels, bodies_per_world, world_count, [f"{r}/base" for r in robots], "body")
+    pad_body = _index_by_label(body_labels, bodies_per_world, world_count, [f"{r}/arm_link6" for r in robots], "body")
+    payload_body = _index_by_label(body_labels, bodies_per_world, world_count, [description.payload_path], "body")[:, 0]
+    pad_shape = _index_by_label(shape_labels, shapes_per_world, world_count, [f"{r}/arm_link6/pad" for r in robots], "shape")
+    foot_shape = _index_by_label(
+        shape_labels, shapes_per_world, world_count, [f"{r}/{leg}_calf/{leg}_foot" for r in robots for leg in LEG_NAMES], "shape"
+    ).reshape(world_count, len(robots), 4)
+    payload_shape_local = [label for label in shape_labels if label.startswith(description.payload_path + "/")]
+    payload_shapes = _index_by_label(shape_labels, shapes_per_world, world_count, payload_shape_local, "shape")
+
+    # Joint coordinates: the template's q/qd starts, offset per world by the template's coordinate counts.
+    q_start = np.array(template.joint_q_start)
+    qd_start = np.array(template.joint_qd_start)
+    local_joint = {label: i for i, label in enumerate(joint_labels[:joints_per_world])}
+    joint_ids = []
+    for r in robots:
+        ids = []
+        for name in JOINT_NAMES:
+            label = f"{r}/joints/{name}"
+            if label not in local_joint:
+                raise UsdFormatError(f"scene is missing joint {label!r}")
+            ids.append(local_joint[label])
+        joint_ids.append(ids)
+    joint_ids = np.array(joint_ids)
+    coords, dofs = template.joint_coord_count, template.joint_dof_count
+    world = np.arange(world_count)[:, None, None]
+    joint_q_index = (world * coords + q_start[joint_ids][None]).astype(np.int32)
+    joint_qd_index = (world * dofs + qd_start[joint_ids][None]).astype(np.int32)
+    # Free joints: the joint whose child is the robot's base / the payload.
+    child = np.array(template.joint_child)
+    base_local = base_body[0] - 0
+    root_joint = np.array([int(np.flatnonzero(child == b)[0]) for b in base_local])
+    payload_joint = int(np.flatnonzero(child == payload_body[0])[0])
+    root_q_index = (np.arange(world_count)[:, None] * coords + q_start[root_joint][None]).astype(np.int32)
+    payload_q_index = (np.arange(world_count) * coords + q_start[payload_joint]).astype(np.int32)
+    if model.body_count != bodies_per_world * world_count or model.joint_coord_count != coords * world_count:
+        raise DecplmError("unexpected model layout after replication (global bodies or joints present)")
+    return LoadedScene(
+        model=model, solver=solver, description=description, world_count=world_count, robot_count=len(robots),
+        solver_config=solver_config, base_body=base_body, pad_body=pad_body, payload_body=payload_body,
+        joint_q_index=joint_q_index, joint_qd_index=joint_qd_index, root_q_index=root_q_index,
+        payload_q_index=payload_q_index, pad_shape=pad_shape, foot_shape=foot_shape, payload_shapes=payload_shapes,
+        timings=timings,
+    )
+
+
+def default_device() -> str:
+    """``cuda:0`` when Warp sees a GPU (and CUDA_VISIBLE_DEVICES does not hide it), else ``cpu``."""
+    import warp as wp
+
+    if os.environ.get("CUDA_VISIBLE_DEVICES", None) == "":
+        return "cpu"
+    return "cuda:0" if wp.is_cuda_available() else "cpu"

@@ -1,0 +1,49 @@
+"""Small shared pieces for tests that simulate: stepping a loaded scene eagerly or through a captured graph."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Stepper:
+    """Steps a :class:`decplm.sim.scene.LoadedScene` with its own states; graph-captured on the CPU too."""
+
+    def __init__(self, scene, capture: bool = True):
+        import newton
+        import warp as wp
+
+        self.scene = scene
+        model = scene.model
+        self.state_0, self.state_1 = model.state(), model.state()
+        self.control = model.control()
+        newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
+        self.dt = scene.solver_config.physics_dt
+        self._step_pair()  # warm-up (compiles kernels) before capture
+        self.graph = None
+        if capture:
+            with wp.ScopedCapture(device=model.device) as cap:
+                self._step_pair()
+            self.graph = cap.graph
+
+    def _step_pair(self):
+        for _ in range(2):
+            self.state_0.clear_forces()
+            self.scene.solver.step(self.state_0, self.state_1, self.control, None, self.dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+
+    def run(self, seconds: float) -> None:
+        import warp as wp
+
+        pairs = int(round(seconds / self.dt / 2))
+        for _ in range(pairs):
+            if self.graph is not None:
+                wp.capture_launch(self.graph)
+            else:
+                self._step_pair()
+        wp.synchronize()
+
+    def joint_q(self) -> np.ndarray:
+        return self.state_0.joint_q.numpy()
+
+    def joint_qd(self) -> np.ndarray:
+        return self.state_0.joint_qd.numpy()

@@ -1,0 +1,52 @@
+"""The command line: help on every verb, authoring writes files, bad input exits non-zero with one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from decplm.cli import build_parser, main
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "decplm", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "verb",
+    [["author", "robot"], ["author", "payload"], ["author", "scene"], ["train", "locomotion"], ["train", "plm"],
+     ["eval", "locomotion"], ["eval", "plm"], ["bench"], ["export"], ["demo"]],
+)
+def test_every_verb_has_help(verb, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args([*verb, "--help"])
+    assert exit_info.value.code == 0
+    assert "usage: decplm" in capsys.readouterr().out
+
+
+def test_author_all_kinds(tmp_path):
+    assert main(["author", "robot", "-o", str(tmp_path / "r.usda"), "--arm", "d1"]) == 0
+    assert main(["author", "payload", "--kind", "couch", "-o", str(tmp_path / "c.usda")]) == 0
+    assert main(["author", "scene", "--payload", "barrel", "--robots", "3", "-o", str(tmp_path / "s.usda")]) == 0
+    assert main(["author", "scene", "--payload", str(tmp_path / "c.usda"), "--robots", "4", "-o", str(tmp_path / "s2.usda")]) == 0
+    for name in ("r.usda", "c.usda", "s.usda", "s2.usda"):
+        assert (tmp_path / name).stat().st_size > 1000
+
+
+def test_bad_input_is_one_line_and_non_zero(tmp_path):
+    result = run("author", "scene", "--payload", "box", "--robots", "0", "-o", str(tmp_path / "x.usda"))
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "robot count must be between 1 and 10" in result.stderr
+    result = run("author", "scene", "--payload", "piano", "--robots", "2", "-o", str(tmp_path / "x.usda"))
+    assert result.returncode == 2 and "unknown payload 'piano'" in result.stderr
+    (tmp_path / "empty.usda").write_text("#usda 1.0\n")
+    result = run("author", "scene", "--payload", str(tmp_path / "empty.usda"), "--robots", "2", "-o", str(tmp_path / "x.usda"))
+    assert result.returncode == 2 and "no default prim" in result.stderr
+    assert not (tmp_path / "x.usda").exists()
+
+
+def test_unbuilt_verbs_say_so(tmp_path):
+    result = run("train", "plm")
+    assert result.returncode != 0 and "not built yet" in result.stderr

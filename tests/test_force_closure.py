@@ -1,0 +1,71 @@
+"""The force-closure LP accepts graspable contact sets and refuses the rest, saying why."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from decplm.errors import ForceClosureError
+from decplm.usd.contacts import (
+    ForceClosureConfig,
+    check_force_closure,
+    contact_frame_rotation,
+    place_contact_frames,
+    require_force_closure,
+    sample_box_contact_sets,
+)
+from decplm.usd.payload import make_payload
+
+
+def test_antipodal_pair_is_accepted_with_the_expected_squeeze():
+    positions = [[0.25, 0.0, 0.0], [-0.25, 0.0, 0.0]]
+    normals = [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+    result = check_force_closure(positions, normals, mass=2.0, config=ForceClosureConfig(friction=0.8))
+    assert result.feasible, result.reason
+    # Weight alone: friction 0.8 on two pads holds 2 kg with N = m g / (2 μ) = 19.62 / 1.6 = 12.26 N per pad.
+    np.testing.assert_allclose(result.normal_forces, [2 * 9.81 / (2 * 0.8)] * 2, rtol=1e-6)
+
+
+def test_two_pads_on_the_same_face_are_refused():
+    positions = [[0.25, 0.1, 0.0], [0.25, -0.1, 0.0]]
+    normals = [[-1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]
+    result = check_force_closure(positions, normals, mass=2.0)
+    assert not result.feasible and "cannot resist weight" in result.reason
+    with pytest.raises(ForceClosureError, match="not force closure"):
+        require_force_closure(positions, normals, mass=2.0)
+
+
+def test_squeeze_limit_makes_heavy_payloads_infeasible():
+    positions = [[0.25, 0.0, 0.0], [-0.25, 0.0, 0.0]]
+    normals = [[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+    # 50 kg needs 306 N per pad at μ 0.8; a 200 N limit cannot hold it.
+    result = check_force_closure(positions, normals, mass=50.0, config=ForceClosureConfig(max_normal_force=200.0))
+    assert not result.feasible and "200 N" in result.reason
+
+
+def test_contact_frame_axes():
+    rotation = contact_frame_rotation(np.array([0.0, -1.0, 0.0]))
+    np.testing.assert_allclose(rotation[:, 0], [0, -1, 0])
+    np.testing.assert_allclose(rotation[:, 2], [0, 0, 1])
+    np.testing.assert_allclose(np.cross(rotation[:, 2], rotation[:, 0]), rotation[:, 1])
+    np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
+
+
+def test_random_box_sets_are_force_closure_and_on_faces():
+    rng = np.random.default_rng(3)
+    size = np.array([1.0, 1.5, 0.7])
+    for frames in sample_box_contact_sets(size, robot_count=3, set_count=8, rng=rng):
+        assert check_force_closure(frames.positions, frames.normals, mass=2.0).feasible
+        # Each contact lies on the face its normal points into.
+        for p, n in zip(frames.positions, frames.normals):
+            axis = int(np.argmax(np.abs(n)))
+            assert p[axis] == pytest.approx(-np.sign(n[axis]) * size[axis] / 2)
+            assert np.all(np.abs(p) <= size / 2 + 1e-9)
+
+
+@pytest.mark.parametrize("kind,count", [("barrel", 4), ("log", 2), ("couch", 5)])
+def test_automatic_placement_is_force_closure(kind, count):
+    payload = make_payload(kind)
+    frames = place_contact_frames(payload, count)
+    com, _ = payload.mass_properties()
+    assert check_force_closure(frames.positions, frames.normals, payload.mass, com).feasible
