@@ -38,12 +38,11 @@ def save(stage: Usd.Stage, path: str | Path) -> Path:
     return path
 
 
-def add_physics_scene(stage: Usd.Stage, path: str = "/World/PhysicsScene", time_steps_per_second: int = 200) -> None:
-    """A UsdPhysics scene with gravity −z 9.81 m/s² and the physics rate (Newton reads ``newton:timeStepsPerSecond``)."""
+def add_physics_scene(stage: Usd.Stage, path: str = "/World/PhysicsScene") -> None:
+    """A UsdPhysics scene with gravity −z 9.81 m/s² (the physics rate is the solver config's, not the file's)."""
     scene = UsdPhysics.Scene.Define(stage, path)
     scene.CreateGravityDirectionAttr(Gf.Vec3f(0.0, 0.0, -1.0))
     scene.CreateGravityMagnitudeAttr(9.81)
-    scene.GetPrim().CreateAttribute("newton:timeStepsPerSecond", Sdf.ValueTypeNames.Int).Set(int(time_steps_per_second))
 
 
 def quat_from_matrix(rotation: np.ndarray) -> Gf.Quatf:
