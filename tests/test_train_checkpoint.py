@@ -105,7 +105,8 @@ def test_mismatched_observation_layout_or_action_size_raises(uninterrupted, tmp_
     env.observation_layout = ObservationLayout(
         {**env.observation_layout.groups, POLICY: (ObservationTerm("target_offset", 2), ObservationTerm("velocity", 2))}
     )
-    with pytest.raises(CheckpointMismatchError, match="'policy' term 1: checkpoint has 'position' \\(2\\), environment has 'velocity'"):
+    expected = "'policy' term 1: checkpoint has 'position' \\(2\\), environment has 'velocity'"
+    with pytest.raises(CheckpointMismatchError, match=expected):
         Runner(env, _config(), tmp_path).load(path)
 
     env = _env()

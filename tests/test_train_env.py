@@ -58,3 +58,16 @@ def test_observation_layout_names_its_differences():
         "group 'policy' term 1: checkpoint has 'dq' (12), environment has 'dq' (6)",
     ]
     assert ObservationLayout.from_dict(b.to_dict()) == b
+
+
+def test_trainer_imports_neither_warp_nor_newton():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, decplm.train, decplm.train.toy, decplm.train.export, decplm.train.checkpoint\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('warp', 'newton') "
+        "or m.startswith(('decplm.sim', 'decplm.kernels', 'decplm.usd'))))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "[]", result.stdout + result.stderr

@@ -113,7 +113,9 @@ def check_compatible(
         saved = model_config_from_dict(checkpoint["config"]["model"])
         for name in model_config.__dataclass_fields__:
             if getattr(saved, name) != getattr(model_config, name):
-                problems.append(f"model.{name}: checkpoint has {getattr(saved, name)!r}, run has {getattr(model_config, name)!r}")
+                problems.append(
+                    f"model.{name}: checkpoint has {getattr(saved, name)!r}, run has {getattr(model_config, name)!r}"
+                )
     if problems:
         raise CheckpointMismatchError("checkpoint does not fit: " + "; ".join(problems))
 

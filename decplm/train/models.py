@@ -72,7 +72,9 @@ class RunningMeanStd(nn.Module):
         delta = batch_mean - self.mean
         self.mean += delta * batch_weight
         self.var.copy_(
-            self.var * (1 - batch_weight) + batch_var * batch_weight + delta.square() * batch_weight * (1 - batch_weight)
+            self.var * (1 - batch_weight)
+            + batch_var * batch_weight
+            + delta.square() * batch_weight * (1 - batch_weight)
         )
         self.count.copy_(total)
 
@@ -107,7 +109,12 @@ class GaussianActor(nn.Module):
     """
 
     def __init__(
-        self, observation_size: int, action_size: int, hidden_sizes: tuple[int, ...], activation: str, init_noise_std: float
+        self,
+        observation_size: int,
+        action_size: int,
+        hidden_sizes: tuple[int, ...],
+        activation: str,
+        init_noise_std: float,
     ):
         super().__init__()
         self.mean_net = make_mlp(observation_size, hidden_sizes, action_size, activation)
@@ -160,7 +167,9 @@ class BatchedMLP(nn.Module):
         activation: a key of :data:`ACTIVATIONS`.
     """
 
-    def __init__(self, agent_count: int, input_size: int, hidden_sizes: tuple[int, ...], output_size: int, activation: str):
+    def __init__(
+        self, agent_count: int, input_size: int, hidden_sizes: tuple[int, ...], output_size: int, activation: str
+    ):
         super().__init__()
         sizes = (input_size, *hidden_sizes)
         layers: list[nn.Module] = []
@@ -194,7 +203,9 @@ class Critic(nn.Module):
         per_agent: one network per agent index if True, else one shared network.
     """
 
-    def __init__(self, observation_size: int, agent_count: int, hidden_sizes: tuple[int, ...], activation: str, per_agent: bool):
+    def __init__(
+        self, observation_size: int, agent_count: int, hidden_sizes: tuple[int, ...], activation: str, per_agent: bool
+    ):
         super().__init__()
         self.per_agent = per_agent
         if per_agent:
@@ -241,9 +252,12 @@ class ActorCritic(nn.Module):
         self.critic = Critic(
             critic_observation_size, agent_count, config.critic_hidden_sizes, config.activation, config.critic_per_agent
         )
-        normalizer = (lambda size: RunningMeanStd(size)) if config.normalize_observations else (lambda size: nn.Identity())
-        self.policy_normalizer = normalizer(policy_observation_size)
-        self.critic_normalizer = normalizer(critic_observation_size)
+        # Identity when disabled, so callers normalize unconditionally.
+        self.policy_normalizer: nn.Module = nn.Identity()
+        self.critic_normalizer: nn.Module = nn.Identity()
+        if config.normalize_observations:
+            self.policy_normalizer = RunningMeanStd(policy_observation_size)
+            self.critic_normalizer = RunningMeanStd(critic_observation_size)
         # Return targets are never clipped: a large return must still pull the value up.
         self.value_normalizer = RunningMeanStd(1, clip=math.inf) if config.normalize_values else None
 
@@ -254,7 +268,7 @@ class ActorCritic(nn.Module):
             self.critic_normalizer.update(critic_observation)
 
     def value(self, critic_observation: torch.Tensor) -> torch.Tensor:
-        """Value in return units for an already normalized critic observation ``(..., agent, size)`` -> ``(..., agent)``."""
+        """Value in return units of a normalized critic observation: ``(..., agent, size) -> (..., agent)``."""
         raw = self.critic(critic_observation)
         if self.value_normalizer is None:
             return raw

@@ -77,10 +77,14 @@ class LossTerms:
     kl: torch.Tensor
 
 
-def gaussian_kl(mean_old: torch.Tensor, std_old: torch.Tensor, mean_new: torch.Tensor, std_new: torch.Tensor) -> torch.Tensor:
+def gaussian_kl(
+    mean_old: torch.Tensor, std_old: torch.Tensor, mean_new: torch.Tensor, std_new: torch.Tensor
+) -> torch.Tensor:
     """KL(old || new) of diagonal Gaussians, summed over the last (action) axis."""
     return (
-        torch.log(std_new / std_old) + (std_old.square() + (mean_old - mean_new).square()) / (2.0 * std_new.square()) - 0.5
+        torch.log(std_new / std_old)
+        + (std_old.square() + (mean_old - mean_new).square()) / (2.0 * std_new.square())
+        - 0.5
     ).sum(-1)
 
 
@@ -169,7 +173,8 @@ class PPO:
         if self.actor_critic.value_normalizer is not None:
             self.actor_critic.value_normalizer.update(storage.returns.reshape(-1, 1))
 
-        sums = {name: torch.zeros((), device=storage.values.device) for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl")}
+        names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl")
+        sums = {name: torch.zeros((), device=storage.values.device) for name in names}
         update_count = 0
         for batch in storage.minibatches(config.minibatch_count, config.epoch_count):
             losses = self.compute_losses(batch)

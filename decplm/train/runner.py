@@ -260,7 +260,10 @@ class Runner:
 
             final = extras.get("final_observation")
             # A time-out's future is worth the value of the state reached; without it, of the state left.
-            bootstrap_values = values if final is None else actor_critic.value(actor_critic.critic_normalizer(final[CRITIC]))
+            if final is None:
+                bootstrap_values = values
+            else:
+                bootstrap_values = actor_critic.value(actor_critic.critic_normalizer(final[CRITIC]))
             storage.add(
                 policy_observations,
                 critic_observations,
@@ -290,7 +293,8 @@ class Runner:
 
         self.observations = observations
         critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
-        storage.compute_returns(actor_critic.value(critic_observations), self.config.ppo.gamma, self.config.ppo.gae_lambda)
+        last_values = actor_critic.value(critic_observations)
+        storage.compute_returns(last_values, self.config.ppo.gamma, self.config.ppo.gae_lambda)
         sums.update({f"reward/{name}": total / self.config.steps_per_env for name, total in reward_sums.items()})
         sums.update({f"episode/{name}": total for name, total in episode_stat_sums.items()})
         return sums
@@ -310,7 +314,11 @@ class Runner:
         writer = SummaryWriter(str(self.run_dir), purge_step=self.global_step + 1 if self.iteration > 0 else None)
         self._writer = writer
         progress = tqdm(
-            total=config.max_iterations, initial=self.iteration, unit="it", disable=not config.progress_bar, dynamic_ncols=True
+            total=config.max_iterations,
+            initial=self.iteration,
+            unit="it",
+            disable=not config.progress_bar,
+            dynamic_ncols=True,
         )
         scalars: dict[str, float] = {}
         at_iteration_boundary = True

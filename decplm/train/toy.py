@@ -50,7 +50,9 @@ class TargetReachingEnv:
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         agent_terms = (ObservationTerm("target_offset", 2), ObservationTerm("position", 2))
         critic_terms = tuple(
-            ObservationTerm(f"agent{agent}_{term.name}", term.size) for agent in range(agent_count) for term in agent_terms
+            ObservationTerm(f"agent{agent}_{term.name}", term.size)
+            for agent in range(agent_count)
+            for term in agent_terms
         )
         self.observation_layout = ObservationLayout(
             {POLICY: agent_terms, CRITIC: (*critic_terms, ObservationTerm("time_left", 1))}
@@ -97,9 +99,9 @@ class TargetReachingEnv:
         distance = (self.target - self.position).norm(dim=-1)  # (world, agent)
         terminated = (self.position.abs() > self.arena_half_size).flatten(1).any(dim=1)  # (world,)
         truncated = (self.step_count >= self.episode_length) & ~terminated
-        terms = torch.stack(
-            [-distance, -0.01 * actions.square().sum(-1), -1.0 * terminated[:, None].float().expand_as(distance)], dim=-1
-        )  # (world, agent, term)
+        out_of_bounds = terminated[:, None].float().expand_as(distance)
+        terms = torch.stack([-distance, -0.01 * actions.square().sum(-1), -1.0 * out_of_bounds], dim=-1)
+        # terms: (world, agent, term), in the order of reward_term_names
         reward = terms.sum(-1)
         ended = terminated | truncated
         extras: dict[str, Any] = {
