@@ -84,6 +84,7 @@ def _load_benchmark(name: str):
     spec = importlib.util.spec_from_file_location(f"decplm_benchmarks_{name}", path)
     module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
+    sys.modules[spec.name] = module  # dataclasses look their module up here while the file executes
     spec.loader.exec_module(module)
     return module
 
