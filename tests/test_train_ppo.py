@@ -15,7 +15,7 @@ def _collected_runner(tmp_path, ppo: PPOConfig, model: ModelConfig) -> Runner:
     torch.manual_seed(0)
     env = TargetReachingEnv(16, agent_count=2, seed=0)
     runner = Runner(env, RunnerConfig(steps_per_env=8, ppo=ppo, model=model, progress_bar=False), tmp_path)
-    runner._reset()
+    runner.reset_env()
     runner.collect()
     return runner
 

@@ -218,7 +218,8 @@ class Runner:
 
     # -- the loop ---------------------------------------------------------------------------------------
 
-    def _reset(self) -> None:
+    def reset_env(self) -> None:
+        """Start fresh episodes everywhere (checking the observation shapes against the layout)."""
         observations = self.env.reset()
         expected = {
             POLICY: (self.env.world_count, self.env.agent_count, self.policy_observation_size),
@@ -307,7 +308,7 @@ class Runner:
         """
         config = self.config
         if self.observations is None:
-            self._reset()
+            self.reset_env()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # purge_step drops the events a killed run wrote after its last checkpoint (those at steps >= it),
         # so that the curves continue cleanly from the checkpoint's own last point.

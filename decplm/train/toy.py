@@ -132,7 +132,7 @@ class TargetReachingEnv:
         self.position.copy_(state["position"])
         self.target.copy_(state["target"])
         self.step_count.copy_(state["step_count"])
-        self.generator.set_state(state["generator"])
+        self.generator.set_state(state["generator"].cpu())  # generator states live on the CPU
 
 
 def mean_reward(env: TargetReachingEnv, policy: Callable[[Observations], torch.Tensor], step_count: int) -> float:
