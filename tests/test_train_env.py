@@ -71,3 +71,46 @@ def test_trainer_imports_neither_warp_nor_newton():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]", result.stdout + result.stderr
+
+
+class _WithoutFinalObservation:
+    """The toy env with a plainer contract: no final observation, reward terms as a dict."""
+
+    def __init__(self, env: TargetReachingEnv):
+        self.env = env
+        for name in ("world_count", "agent_count", "action_size", "device", "observation_layout"):
+            setattr(self, name, getattr(env, name))
+
+    def reset(self):
+        return self.env.reset()
+
+    def step(self, actions):
+        observations, reward, terminated, truncated, extras = self.env.step(actions)
+        terms = extras.pop("reward_terms")
+        extras["reward_terms"] = {name: terms[..., i] for i, name in enumerate(extras.pop("reward_term_names"))}
+        del extras["final_observation"]
+        return observations, reward, terminated, truncated, extras
+
+
+def test_time_outs_bootstrap_from_the_final_observation_or_else_the_last_value(tmp_path):
+    from decplm.train.models import ModelConfig
+    from decplm.train.runner import Runner, RunnerConfig
+
+    config = RunnerConfig(steps_per_env=12, progress_bar=False, model=ModelConfig((8,), (8,)))
+    torch.manual_seed(0)
+    with_final = Runner(TargetReachingEnv(8, agent_count=2, episode_length=5), config, tmp_path)
+    with_final.reset_env()
+    with_final.collect()
+    storage = with_final.storage
+    timed_out = storage.truncated & ~storage.terminated
+    assert timed_out.any()
+    # With the final observation the bootstrap is the value of the state reached, not of the state left.
+    assert not torch.equal(storage.bootstrap_values[timed_out], storage.values[timed_out])
+
+    without_final = Runner(_WithoutFinalObservation(TargetReachingEnv(8, agent_count=2, episode_length=5)),
+                           config, tmp_path)
+    without_final.reset_env()
+    sums = without_final.collect()
+    assert torch.equal(without_final.storage.bootstrap_values, without_final.storage.values)
+    assert set(name for name in sums if name.startswith("reward/")) == {
+        "reward/distance", "reward/effort", "reward/out_of_bounds"}
