@@ -114,3 +114,45 @@ def test_time_outs_bootstrap_from_the_final_observation_or_else_the_last_value(t
     assert torch.equal(without_final.storage.bootstrap_values, without_final.storage.values)
     assert set(name for name in sums if name.startswith("reward/")) == {
         "reward/distance", "reward/effort", "reward/out_of_bounds"}
+
+
+class _ZeroCopy:
+    """The toy env returning the same buffers every step, overwritten in place (as the Warp bridge does)."""
+
+    def __init__(self, env: TargetReachingEnv):
+        self.env = env
+        for name in ("world_count", "agent_count", "action_size", "device", "observation_layout"):
+            setattr(self, name, getattr(env, name))
+        self.buffers = None
+
+    def _into_buffers(self, observations):
+        if self.buffers is None:
+            self.buffers = {group: tensor.clone() for group, tensor in observations.items()}
+        for group, tensor in observations.items():
+            self.buffers[group].copy_(tensor)
+        return self.buffers
+
+    def reset(self):
+        return self._into_buffers(self.env.reset())
+
+    def step(self, actions):
+        observations, *rest = self.env.step(actions)
+        return (self._into_buffers(observations), *rest)
+
+
+def test_rollout_of_a_zero_copy_env_equals_that_of_a_copying_env(tmp_path):
+    from decplm.train.models import ModelConfig
+    from decplm.train.runner import Runner, RunnerConfig
+
+    config = RunnerConfig(steps_per_env=6, progress_bar=False, model=ModelConfig((8,), (8,)))
+    storages = []
+    for wrap in (lambda env: env, _ZeroCopy):
+        torch.manual_seed(0)
+        runner = Runner(wrap(TargetReachingEnv(4, agent_count=2, seed=1)), config, tmp_path)
+        runner.reset_env()
+        runner.collect()
+        storages.append(runner.storage)
+    copying, zero_copy = storages
+    assert torch.equal(copying.policy_observations, zero_copy.policy_observations)
+    assert torch.equal(copying.critic_observations, zero_copy.critic_observations)
+    assert torch.equal(copying.returns, zero_copy.returns)

@@ -56,12 +56,10 @@ def test_storage_shares_a_world_done_flag_among_its_agents():
     rewards = [1.0, 2.0, 0.5]
     values = [0.5, 1.0, 2.0]
     for t in range(3):
-        storage.add(
-            torch.zeros(1, 2, 1), torch.zeros(1, 2, 1), torch.zeros(1, 2, 1), torch.zeros(1, 2),
-            torch.zeros(1, 2, 1), torch.ones(1, 2, 1),
-            torch.full((1, 2), values[t]), torch.full((1, 2), rewards[t]),
-            torch.tensor([t == 0]), torch.tensor([t == 1]), torch.full((1, 2), 3.0 if t == 1 else 9.0),
-        )
+        storage.add_observations(torch.zeros(1, 2, 1), torch.zeros(1, 2, 1), torch.zeros(1, 2, 1), torch.zeros(1, 2),
+                                 torch.zeros(1, 2, 1), torch.ones(1, 2, 1), torch.full((1, 2), values[t]))
+        storage.add_outcome(torch.full((1, 2), rewards[t]), torch.tensor([t == 0]), torch.tensor([t == 1]),
+                            torch.full((1, 2), 3.0 if t == 1 else 9.0))
     storage.compute_returns(torch.full((1, 2), 4.0), GAMMA, LAMBDA)
     # Same numbers as world 0 of the hand-worked example, for both agents.
     torch.testing.assert_close(storage.advantages[:, 0], torch.tensor([[0.5, 0.5], [3.7, 3.7], [2.1, 2.1]]))

@@ -256,6 +256,7 @@ class Runner:
             critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
             actions, log_probs, means, stds = self.algorithm.act(policy_observations)
             values = actor_critic.value(critic_observations)
+            storage.add_observations(policy_observations, critic_observations, actions, log_probs, means, stds, values)
 
             observations, reward, terminated, truncated, extras = env.step(actions)
 
@@ -265,19 +266,7 @@ class Runner:
                 bootstrap_values = values
             else:
                 bootstrap_values = actor_critic.value(actor_critic.critic_normalizer(final[CRITIC]))
-            storage.add(
-                policy_observations,
-                critic_observations,
-                actions,
-                log_probs,
-                means,
-                stds,
-                values,
-                reward,
-                terminated,
-                truncated,
-                bootstrap_values,
-            )
+            storage.add_outcome(reward, terminated, truncated, bootstrap_values)
 
             ended = (terminated | truncated).float()  # (world,)
             self.episode_return += reward

@@ -132,7 +132,7 @@ class RolloutStorage:
         self.returns = zeros()
         self.step = 0
 
-    def add(
+    def add_observations(
         self,
         policy_observations: torch.Tensor,
         critic_observations: torch.Tensor,
@@ -141,12 +141,12 @@ class RolloutStorage:
         action_means: torch.Tensor,
         action_stds: torch.Tensor,
         values: torch.Tensor,
-        rewards: torch.Tensor,
-        terminated: torch.Tensor,
-        truncated: torch.Tensor,
-        bootstrap_values: torch.Tensor,
     ) -> None:
-        """Copy one step's tensors (shapes as the buffers without the leading ``step``) into place."""
+        """First half of a step, written *before* ``env.step``: what the policy saw and did.
+
+        It must come before the env steps because a zero-copy env overwrites its observation buffers in place.
+        Shapes are the buffers' without the leading ``step``.
+        """
         if self.step >= self.step_count:
             raise IndexError("rollout storage is full; call clear() after the update")
         t = self.step
@@ -157,6 +157,23 @@ class RolloutStorage:
         self.action_means[t].copy_(action_means)
         self.action_stds[t].copy_(action_stds)
         self.values[t].copy_(values)
+
+    def add_outcome(
+        self,
+        rewards: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        bootstrap_values: torch.Tensor,
+    ) -> None:
+        """Second half of a step, after ``env.step``: what came of it; then move to the next step.
+
+        Args:
+            rewards: ``(world, agent)``.
+            terminated: ``(world,)`` bool.
+            truncated: ``(world,)`` bool.
+            bootstrap_values: ``(world, agent)`` value of the state a time-out reached.
+        """
+        t = self.step
         self.rewards[t].copy_(rewards)
         self.terminated[t].copy_(terminated)
         self.truncated[t].copy_(truncated)
