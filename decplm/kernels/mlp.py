@@ -1,0 +1,179 @@
+"""Inference of a frozen MLP over ``(world, robot, in) -> (world, robot, out)`` arrays.
+
+The network is the trainer's deployed actor: observation normalizer, then ``Linear, act, ..., Linear``.
+The normalizer (``(x - mean) / std``, clipped to ``±clip``) is folded into the first layer's kernel, so the
+raw observation goes in and the action comes out. Hidden layers use one activation (ELU for the low-level
+policy); the output layer is linear.
+
+Each layer is one launch over ``(world, robot, out)``: a thread computes one output unit's dot product.
+Weights live in preallocated ``wp.array`` (filled by :mod:`decplm.sim.policy_weights`), hidden activations in
+preallocated scratch arrays, so :func:`evaluate_mlp` allocates nothing and can be captured in a CUDA graph
+(the high-level environment runs the frozen low-level policy inside its own step this way).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import warp as wp
+
+ACTIVATION_NONE = wp.constant(0)
+"""Identity (the output layer)."""
+ACTIVATION_ELU = wp.constant(1)
+"""``x`` for ``x > 0`` else ``exp(x) - 1`` (torch's ``nn.ELU`` with alpha 1)."""
+ACTIVATION_RELU = wp.constant(2)
+"""``max(x, 0)``."""
+ACTIVATION_TANH = wp.constant(3)
+"""``tanh(x)``."""
+
+ACTIVATIONS = {"none": 0, "elu": 1, "relu": 2, "tanh": 3}
+"""Activation name (as in :class:`decplm.train.models.ModelConfig`) -> the code the kernels take."""
+
+
+# ----------------------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------------------
+
+
+@wp.func
+def activate(x: float, activation: int) -> float:
+    """``x`` through the activation named by its code (see :data:`ACTIVATIONS`)."""
+    if activation == ACTIVATION_ELU:
+        return wp.where(x > 0.0, x, wp.exp(x) - 1.0)
+    if activation == ACTIVATION_RELU:
+        return wp.max(x, 0.0)
+    if activation == ACTIVATION_TANH:
+        return wp.tanh(x)
+    return x
+
+
+# ----------------------------------------------------------------------------------------------------
+# kernels
+# ----------------------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def evaluate_normalized_dense_layer_kernel(
+    inputs: wp.array3d(dtype=float),
+    input_mean: wp.array(dtype=float),
+    input_inv_std: wp.array(dtype=float),
+    input_clip: float,
+    weight: wp.array2d(dtype=float),
+    bias: wp.array(dtype=float),
+    activation: int,
+    outputs: wp.array3d(dtype=float),
+):
+    world, robot, unit = wp.tid()
+    total = bias[unit]
+    for i in range(weight.shape[1]):
+        x = wp.clamp((inputs[world, robot, i] - input_mean[i]) * input_inv_std[i], -input_clip, input_clip)
+        total += weight[unit, i] * x
+    outputs[world, robot, unit] = activate(total, activation)
+
+
+@wp.kernel
+def evaluate_dense_layer_kernel(
+    inputs: wp.array3d(dtype=float),
+    weight: wp.array2d(dtype=float),
+    bias: wp.array(dtype=float),
+    activation: int,
+    outputs: wp.array3d(dtype=float),
+):
+    world, robot, unit = wp.tid()
+    total = bias[unit]
+    for i in range(weight.shape[1]):
+        total += weight[unit, i] * inputs[world, robot, i]
+    outputs[world, robot, unit] = activate(total, activation)
+
+
+# ----------------------------------------------------------------------------------------------------
+# launchers
+# ----------------------------------------------------------------------------------------------------
+
+
+def evaluate_normalized_dense_layer(
+    inputs: wp.array,
+    input_mean: wp.array,
+    input_inv_std: wp.array,
+    input_clip: float,
+    weight: wp.array,
+    bias: wp.array,
+    activation: int,
+    outputs: wp.array,
+) -> None:
+    """``outputs = act(W · clip((x − mean) · inv_std, ±clip) + b)`` per (world, robot).
+
+    Args:
+        inputs: ``(world, robot, in)`` float raw inputs.
+        input_mean: ``(in,)`` float normalizer mean.
+        input_inv_std: ``(in,)`` float ``1 / sqrt(var + eps)`` of the normalizer.
+        input_clip: normalized inputs are clipped to ``[-input_clip, input_clip]``.
+        weight: ``(out, in)`` float, torch's ``nn.Linear.weight`` layout.
+        bias: ``(out,)`` float.
+        activation: a value of :data:`ACTIVATIONS`.
+        outputs: ``(world, robot, out)`` float output.
+    """
+    wp.launch(
+        evaluate_normalized_dense_layer_kernel,
+        dim=outputs.shape,
+        inputs=[inputs, input_mean, input_inv_std, float(input_clip), weight, bias, int(activation)],
+        outputs=[outputs],
+        device=outputs.device,
+    )
+
+
+def evaluate_dense_layer(inputs: wp.array, weight: wp.array, bias: wp.array, activation: int, outputs: wp.array) -> None:
+    """``outputs = act(W · x + b)`` per (world, robot).
+
+    Args:
+        inputs: ``(world, robot, in)`` float.
+        weight: ``(out, in)`` float.
+        bias: ``(out,)`` float.
+        activation: a value of :data:`ACTIVATIONS`.
+        outputs: ``(world, robot, out)`` float output.
+    """
+    wp.launch(
+        evaluate_dense_layer_kernel,
+        dim=outputs.shape,
+        inputs=[inputs, weight, bias, int(activation)],
+        outputs=[outputs],
+        device=outputs.device,
+    )
+
+
+def evaluate_mlp(
+    inputs: wp.array,
+    input_mean: wp.array,
+    input_inv_std: wp.array,
+    input_clip: float,
+    weights: Sequence[wp.array],
+    biases: Sequence[wp.array],
+    hidden_activation: int,
+    hidden: Sequence[wp.array],
+    outputs: wp.array,
+) -> None:
+    """The whole network: normalize, hidden layers with ``hidden_activation``, linear output layer.
+
+    Args:
+        inputs: ``(world, robot, in)`` float raw observations.
+        input_mean: ``(in,)`` float normalizer mean (zeros for none).
+        input_inv_std: ``(in,)`` float normalizer ``1 / std`` (ones for none).
+        input_clip: clip of the normalized inputs (a large number for none).
+        weights: per layer ``(out_k, in_k)`` float.
+        biases: per layer ``(out_k,)`` float.
+        hidden_activation: a value of :data:`ACTIVATIONS`, applied after every layer but the last.
+        hidden: per hidden layer a ``(world, robot, out_k)`` float scratch array (``len(weights) - 1`` of them).
+        outputs: ``(world, robot, out)`` float output.
+    """
+    if len(weights) != len(biases) or len(hidden) != len(weights) - 1:
+        raise ValueError("evaluate_mlp needs one bias per weight and one scratch array per hidden layer")
+    layer_inputs = [inputs, *hidden]
+    layer_outputs = [*hidden, outputs]
+    for k, (weight, bias) in enumerate(zip(weights, biases)):
+        activation = hidden_activation if k < len(weights) - 1 else 0
+        if k == 0:
+            evaluate_normalized_dense_layer(
+                layer_inputs[k], input_mean, input_inv_std, input_clip, weight, bias, activation, layer_outputs[k]
+            )
+        else:
+            evaluate_dense_layer(layer_inputs[k], weight, bias, activation, layer_outputs[k])
