@@ -33,7 +33,7 @@ class WarpEnv(Protocol):
         reward: ``(world, agent)`` float32.
         reward_terms: ``(world, agent, term)`` float32, weighted per-term contributions.
         reward_term_names: names of the terms, in order.
-        terminated, truncated: ``(world,)`` bool.
+        terminated, truncated: ``(world,)`` int32 (1 = ended); the bridge hands the trainer bools.
         episode_stats: name -> ``(world,)`` float32, meaningful where an episode ended.
         observation_fields: group -> ((name, size), ...) in concatenation order.
     """
@@ -94,7 +94,7 @@ class TorchVecEnv:
             "final_observation": self._final,
             "episode_stats": self._stats,
         }
-        return self._observations, self._reward, self._terminated, self._truncated, extras
+        return self._observations, self._reward, self._terminated.bool(), self._truncated.bool(), extras
 
     def state_dict(self) -> dict[str, Any]:
         state = getattr(self.env, "state_dict", None)

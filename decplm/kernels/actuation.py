@@ -1,0 +1,217 @@
+"""Actuation: high-level actions to joint targets, PD torque estimates, pad contact from sensed forces, resets.
+
+Per-robot joint order is 12 legs then 6 arm joints (docs/conventions.md); high-level actions are 6 arm-joint
+offsets then a base velocity command (v_x, v_y, w_z) for the low-level policy.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+ARM_START = wp.constant(12)
+JOINTS = wp.constant(18)
+
+
+@wp.func
+def clamp_symmetric(value: float, limit: float) -> float:
+    return wp.clamp(value, -limit, limit)
+
+
+@wp.kernel
+def compose_joint_targets_kernel(
+    actions: wp.array3d(dtype=float),
+    arm_reference: wp.array3d(dtype=float),
+    leg_targets: wp.array3d(dtype=float),
+    arm_action_scale: float,
+    lower: wp.array3d(dtype=float),
+    upper: wp.array3d(dtype=float),
+    base_command_limits: wp.vec3,
+    joint_targets: wp.array3d(dtype=float),
+    base_commands: wp.array2d(dtype=wp.vec3),
+):
+    world, robot = wp.tid()
+    for j in range(12):
+        joint_targets[world, robot, j] = wp.clamp(leg_targets[world, robot, j], lower[world, robot, j], upper[world, robot, j])
+    for j in range(6):
+        target = arm_reference[world, robot, j] + arm_action_scale * actions[world, robot, j]
+        joint_targets[world, robot, ARM_START + j] = wp.clamp(target, lower[world, robot, ARM_START + j], upper[world, robot, ARM_START + j])
+    base_commands[world, robot] = wp.vec3(
+        clamp_symmetric(actions[world, robot, 6], base_command_limits[0]),
+        clamp_symmetric(actions[world, robot, 7], base_command_limits[1]),
+        clamp_symmetric(actions[world, robot, 8], base_command_limits[2]),
+    )
+
+
+@wp.kernel
+def scatter_joint_targets_kernel(
+    joint_targets: wp.array3d(dtype=float), q_start: wp.array2d(dtype=wp.int32), flat_targets: wp.array(dtype=float)
+):
+    world, robot, joint = wp.tid()
+    flat_targets[q_start[world, robot] + joint] = joint_targets[world, robot, joint]
+
+
+@wp.kernel
+def estimate_pd_torques_kernel(
+    joint_targets: wp.array3d(dtype=float),
+    joint_positions: wp.array3d(dtype=float),
+    joint_velocities: wp.array3d(dtype=float),
+    stiffness: wp.array3d(dtype=float),
+    damping: wp.array3d(dtype=float),
+    effort_limit: wp.array3d(dtype=float),
+    torques: wp.array3d(dtype=float),
+):
+    world, robot, joint = wp.tid()
+    tau = stiffness[world, robot, joint] * (joint_targets[world, robot, joint] - joint_positions[world, robot, joint])
+    tau -= damping[world, robot, joint] * joint_velocities[world, robot, joint]
+    torques[world, robot, joint] = clamp_symmetric(tau, effort_limit[world, robot, joint])
+
+
+@wp.kernel
+def compute_pad_contact_kernel(
+    pad_forces: wp.array2d(dtype=wp.vec3),
+    pad_poses: wp.array2d(dtype=wp.transform),
+    threshold: float,
+    normal_force: wp.array2d(dtype=float),
+    in_contact: wp.array2d(dtype=wp.int32),
+):
+    world, robot = wp.tid()
+    # The payload pushes the pad back along −x of the pad frame: the normal force is −F · x_pad.
+    outward = wp.quat_rotate(wp.transform_get_rotation(pad_poses[world, robot]), wp.vec3(1.0, 0.0, 0.0))
+    f = -wp.dot(pad_forces[world, robot], outward)
+    if not wp.isfinite(f):
+        f = 0.0
+    normal_force[world, robot] = wp.max(f, 0.0)
+    in_contact[world, robot] = wp.where(f > threshold, 1, 0)
+
+
+@wp.kernel
+def sum_counterpart_forces_kernel(
+    force_matrix: wp.array2d(dtype=wp.vec3), robot_count: int, pad_forces: wp.array2d(dtype=wp.vec3)
+):
+    world, robot = wp.tid()
+    row = world * robot_count + robot
+    total = wp.vec3(0.0)
+    for c in range(force_matrix.shape[1]):
+        total += force_matrix[row, c]
+    pad_forces[world, robot] = total
+
+
+# ----------------------------------------------------------------------------------------------------
+# launch wrappers
+# ----------------------------------------------------------------------------------------------------
+
+
+def compose_joint_targets(
+    actions: wp.array,
+    arm_reference: wp.array,
+    leg_targets: wp.array,
+    arm_action_scale: float,
+    lower: wp.array,
+    upper: wp.array,
+    base_command_limits: tuple[float, float, float],
+    joint_targets: wp.array,
+    base_commands: wp.array,
+) -> None:
+    """Joint targets from the high-level action and the low-level policy's leg targets.
+
+    Args:
+        actions: ``(world, robot, 9)`` float high-level actions [-]: 6 arm offsets, then (v_x, v_y, w_z).
+        arm_reference: ``(world, robot, 6)`` float arm pose the offsets are added to [rad].
+        leg_targets: ``(world, robot, 12)`` float leg joint targets from the low-level policy [rad].
+        arm_action_scale: radians per unit of arm action [rad].
+        lower, upper: ``(world, robot, 18)`` float joint limits [rad]; targets are clamped inside them.
+        base_command_limits: limits on |v_x| [m/s], |v_y| [m/s], |w_z| [rad/s].
+        joint_targets: ``(world, robot, 18)`` float output [rad].
+        base_commands: ``(world, robot)`` vec3 output, base velocity command for the low-level policy.
+    """
+    wp.launch(
+        compose_joint_targets_kernel,
+        dim=joint_targets.shape[:2],
+        inputs=[actions, arm_reference, leg_targets, arm_action_scale, lower, upper, wp.vec3(*base_command_limits)],
+        outputs=[joint_targets, base_commands],
+        device=joint_targets.device,
+    )
+
+
+def scatter_joint_targets(joint_targets: wp.array, q_start: wp.array, flat_targets: wp.array) -> None:
+    """Write ``(world, robot, 18)`` targets into Newton's flat ``Control.joint_target_q`` at each robot's
+    first revolute coordinate ``q_start`` ``(world, robot)`` (the 18 are contiguous)."""
+    wp.launch(scatter_joint_targets_kernel, dim=joint_targets.shape, inputs=[joint_targets, q_start], outputs=[flat_targets], device=flat_targets.device)
+
+
+def estimate_pd_torques(
+    joint_targets: wp.array,
+    joint_positions: wp.array,
+    joint_velocities: wp.array,
+    stiffness: wp.array,
+    damping: wp.array,
+    effort_limit: wp.array,
+    torques: wp.array,
+) -> None:
+    """The solver's PD torque ``clip(k_p (q* − q) − k_d q̇, ±τ_max)`` per joint [N·m], all ``(world, robot, 18)``.
+
+    MuJoCo applies this force inside its step; recomputing it here from the same gains avoids reading solver
+    internals, and matches to the integrator's implicit damping term.
+    """
+    wp.launch(
+        estimate_pd_torques_kernel,
+        dim=torques.shape,
+        inputs=[joint_targets, joint_positions, joint_velocities, stiffness, damping, effort_limit],
+        outputs=[torques],
+        device=torques.device,
+    )
+
+
+def sum_counterpart_forces(force_matrix: wp.array, robot_count: int, pad_forces: wp.array) -> None:
+    """Per-pad contact force from the payload [N]: the sensor's ``(world·robot, counterparts)`` rows summed
+    into ``(world, robot)`` vec3."""
+    wp.launch(sum_counterpart_forces_kernel, dim=pad_forces.shape, inputs=[force_matrix, robot_count], outputs=[pad_forces], device=pad_forces.device)
+
+
+def compute_pad_contact(pad_forces: wp.array, pad_poses: wp.array, threshold: float, normal_force: wp.array, in_contact: wp.array) -> None:
+    """Normal force [N] and contact flag per pad.
+
+    Args:
+        pad_forces: ``(world, robot)`` vec3 contact force on the pad from the payload, world frame [N].
+        pad_poses: ``(world, robot)`` transform of the pad frame (+x outward normal).
+        threshold: normal force [N] above which the pad counts as touching.
+        normal_force: ``(world, robot)`` float output [N].
+        in_contact: ``(world, robot)`` int32 output.
+    """
+    wp.launch(compute_pad_contact_kernel, dim=in_contact.shape, inputs=[pad_forces, pad_poses, threshold], outputs=[normal_force, in_contact], device=in_contact.device)
+
+
+@wp.kernel
+def apply_external_wrenches_kernel(
+    payload_body: wp.array(dtype=wp.int32),
+    payload_force: wp.array(dtype=wp.vec3),
+    payload_torque: wp.array(dtype=wp.vec3),
+    base_body: wp.array2d(dtype=wp.int32),
+    base_force: wp.array2d(dtype=wp.vec3),
+    base_torque: wp.array2d(dtype=wp.vec3),
+    body_f: wp.array(dtype=wp.spatial_vector),
+):
+    world = wp.tid()
+    body_f[payload_body[world]] = wp.spatial_vector(payload_force[world], payload_torque[world])
+    for robot in range(base_body.shape[1]):
+        body_f[base_body[world, robot]] = wp.spatial_vector(base_force[world, robot], base_torque[world, robot])
+
+
+def apply_external_wrenches(
+    payload_body: wp.array,
+    payload_force: wp.array,
+    payload_torque: wp.array,
+    base_body: wp.array,
+    base_force: wp.array,
+    base_torque: wp.array,
+    body_f: wp.array,
+) -> None:
+    """Constant disturbance wrenches (world frame, at the COM) on payloads ``(world,)`` and bases ``(world, robot)``,
+    written into Newton's ``State.body_f`` (force [N] then torque [N·m])."""
+    wp.launch(
+        apply_external_wrenches_kernel,
+        dim=payload_body.shape,
+        inputs=[payload_body, payload_force, payload_torque, base_body, base_force, base_torque],
+        outputs=[body_f],
+        device=body_f.device,
+    )

@@ -1,0 +1,584 @@
+"""The multi-robot pinch-lift-move environment: ``world_count`` worlds × N robots around one payload each.
+
+One control step (50 Hz) does, all on the device with buffers made once (no host sync, capturable):
+
+1. high-level actions (+ action noise) → arm joint targets (offsets around each robot's arm contact pose) and a
+   base velocity command; the low-level controller turns the base command into 12 leg targets;
+2. four physics substeps at 200 Hz (joint PD inside MuJoCo-Warp), with constant disturbance wrenches;
+3. contact sensing (pad ↔ payload forces), state gathers, clocks, commands, target payload pose;
+4. reward terms, terminations and the instability detector; the last observation of worlds that end;
+5. per-world resets of ended (or unstable) worlds; observations of the new state (with noise).
+
+Model properties that MuJoCo-Warp must re-derive constants for (payload mass, friction) are randomized per
+world by :meth:`PLMEnv.randomize_model`, outside the step (between rollouts), not inside the captured graph.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import warp as wp
+
+from decplm.errors import DecplmError
+from decplm.kernels import actuation, commands, constellation, observations, randomization, resets, rewards, state, terminations
+from decplm.kernels.commands import CommandSampling, CommandTimeline
+from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfig
+from decplm.kernels.randomization import RandomizationConfig
+from decplm.kernels.rewards import TERM_COUNT, TERM_NAMES, RewardConfig
+from decplm.kernels.terminations import TerminationConfig
+from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
+from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
+
+ACTION_SIZE = 9
+PHASE_EPISODE_LENGTH = {1: 7.0, 2: 14.0, 3: 14.0}
+
+
+@dataclass(frozen=True)
+class PLMEnvConfig:
+    """Everything that shapes the pinch-lift-move environment."""
+
+    world_count: int = 2
+    """Parallel worlds."""
+    device: str | None = None
+    """Warp device (``cpu``, ``cuda:0``); default: the GPU when present."""
+    seed: int = 0
+    """Seed of every random stream (noise, commands, resets, randomization)."""
+    phase: int = 3
+    """Curriculum phase: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    """Reward terms, weights, windows, phases; ``use_constellation`` picks const+ / const−."""
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    """cf+ (default) or cf_init, and the contact-frame update rate."""
+    noise: ObservationNoiseConfig = field(default_factory=ObservationNoiseConfig)
+    """Per-channel observation noise."""
+    observation_noise: bool = True
+    """Add observation noise to the actor's inputs."""
+    timeline: CommandTimeline = field(default_factory=CommandTimeline)
+    """When height and move commands become active."""
+    sampling: CommandSampling = field(default_factory=CommandSampling)
+    """Command ranges for phases 2 and 3."""
+    terminations: TerminationConfig = field(default_factory=TerminationConfig)
+    """Drop and fall thresholds (the episode length is the phase's)."""
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    """Domain randomization ranges."""
+    randomize: bool = True
+    """Apply domain randomization (disturbance wrenches, start offsets, action noise, model properties)."""
+    arm_action_scale: float = 0.5
+    """Arm joint offset per unit action [rad]."""
+    base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
+    contact_force_threshold: float = 1.0
+    """Pad normal force [N] above which a pad counts as touching the payload."""
+    substeps: int = 4
+    """Physics substeps per control step (200 Hz physics under 50 Hz control)."""
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    """MuJoCo-Warp settings (see its docstrings for the pinch choices)."""
+    capture_graph: bool = True
+    """Capture the step as a graph after one warm-up step (CUDA, and the CPU in Warp >= 1.19)."""
+
+    def __post_init__(self) -> None:
+        if self.phase not in PHASE_EPISODE_LENGTH:
+            raise DecplmError(f"phase must be 1, 2 or 3, got {self.phase}")
+        if self.world_count < 1:
+            raise DecplmError(f"world_count must be at least 1, got {self.world_count}")
+
+    @property
+    def control_dt(self) -> float:
+        return self.solver.physics_dt * self.substeps
+
+    @property
+    def episode_length(self) -> float:
+        return PHASE_EPISODE_LENGTH[self.phase]
+
+
+@dataclass(frozen=True)
+class ContactSetBank:
+    """Contact sets a world may start an episode with, and each robot's arm poses for them.
+
+    Shapes: ``(set, robot, 4, 4)`` for the transforms, ``(set, robot, 6)`` for the arm poses.
+    """
+
+    pl_T_cf: np.ndarray
+    cf_T_base: np.ndarray
+    arm_contact_pose: np.ndarray
+    arm_ready_pose: np.ndarray
+
+    @classmethod
+    def from_scene(cls, scene: LoadedScene) -> "ContactSetBank":
+        d = scene.description
+        return cls(d.pl_T_cf[None], d.cf_T_base[None], d.arm_contact_pose[None], d.arm_ready_pose[None])
+
+
+class LowLevelController(Protocol):
+    """Turns base velocity commands into leg joint targets, on the device, inside the step."""
+
+    def compute(self, env: "PLMEnv") -> None:
+        """Write ``env.leg_targets`` ``(world, robot, 12)`` from ``env.base_commands`` and the robot state."""
+        ...
+
+
+class StandInLocomotion:
+    """Holds the nominal stance whatever the base command: the interface of the low-level policy without it."""
+
+    def compute(self, env: "PLMEnv") -> None:
+        return None  # env.leg_targets was filled with the nominal stance once
+
+
+def _transforms(matrices: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) matrices → (..., 7) (p, quaternion xyzw) for wp.transform arrays."""
+    from scipy.spatial.transform import Rotation
+
+    flat = matrices.reshape(-1, 4, 4)
+    quat = Rotation.from_matrix(flat[:, :3, :3]).as_quat()
+    return np.concatenate([flat[:, :3, 3], quat], axis=1).reshape(*matrices.shape[:-2], 7).astype(np.float32)
+
+
+class PLMEnv:
+    """Pinch-lift-move on Newton + MuJoCo-Warp; implements :class:`decplm.sim.torch_bridge.WarpEnv`."""
+
+    def __init__(
+        self,
+        scene: str | Path | LoadedScene,
+        config: PLMEnvConfig = PLMEnvConfig(),
+        contact_sets: ContactSetBank | None = None,
+        low_level: LowLevelController | None = None,
+    ):
+        import newton
+        from newton.sensors import SensorContact
+
+        self.config = config
+        if isinstance(scene, LoadedScene):
+            self.scene = scene
+        else:
+            device = config.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
+            self.scene = load_scene(scene, config.world_count, device, config.solver)
+        scene = self.scene
+        self.model = scene.model
+        self.device = self.model.device
+        self.world_count = scene.world_count
+        self.agent_count = scene.robot_count
+        self.robot_count = scene.robot_count
+        self.action_size = ACTION_SIZE
+        self.low_level = low_level or StandInLocomotion()
+        W, R, dev = self.world_count, self.robot_count, self.device
+        self.bank = contact_sets or ContactSetBank.from_scene(scene)
+        if self.bank.pl_T_cf.shape[1] != R:
+            raise DecplmError(f"contact-set bank is for {self.bank.pl_T_cf.shape[1]} robots, the scene has {R}")
+
+        # --- Newton objects ------------------------------------------------------------------------------
+        self.state_0, self.state_1 = self.model.state(), self.model.state()
+        self.control = self.model.control()
+        wp.copy(self.control.joint_target_q, self.model.joint_target_q)
+        self.solver = scene.solver
+        pad_shapes = [int(i) for i in scene.pad_shape.ravel()]
+        payload_shapes = [int(i) for i in scene.payload_shapes.ravel()]
+        self.contact_sensor = SensorContact(
+            self.model, sensing_shapes=pad_shapes, counterpart_shapes=payload_shapes, request_contact_attributes=False
+        )
+        self.collision = newton.CollisionPipeline(self.model, rigid_contact_max=self.solver.get_max_contact_count(), soft_contact_max=0)
+        self.contacts = self.collision.contacts()
+        self.observables = self.solver.observables(kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts)
+
+        # --- index arrays ---------------------------------------------------------------------------------
+        q_index, qd_index = scene.joint_q_index, scene.joint_qd_index
+        if not (np.all(np.diff(q_index, axis=2) == 1) and np.all(np.diff(qd_index, axis=2) == 1)):
+            raise DecplmError("each robot's 18 joint coordinates must be contiguous in Newton's arrays")
+        as_i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=dev)  # noqa: E731
+        self.base_body = as_i32(scene.base_body)
+        self.pad_body = as_i32(scene.pad_body)
+        self.payload_body = as_i32(scene.payload_body)
+        self.joint_q_start = as_i32(q_index[:, :, 0])
+        self.joint_qd_start = as_i32(qd_index[:, :, 0])
+        self.root_q_start = as_i32(scene.root_q_index)
+        self.payload_q_start = as_i32(scene.payload_q_index)
+        # Free joints have 7 coordinates and 6 dofs; derive dof starts from Newton's own tables.
+        q_start = self.model.joint_q_start.numpy()
+        qd_start = self.model.joint_qd_start.numpy()
+        coord_to_dof = {int(q): int(d) for q, d in zip(q_start[:-1], qd_start[:-1])}
+        self.root_qd_start = as_i32(np.vectorize(coord_to_dof.get)(scene.root_q_index))
+        self.payload_qd_start = as_i32(np.vectorize(coord_to_dof.get)(scene.payload_q_index))
+
+        gather = lambda flat: np.stack([flat[qd_index[w]] for w in range(W)]).astype(np.float32)  # noqa: E731
+        as_f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
+        lower, upper = self.model.joint_limit_lower.numpy(), self.model.joint_limit_upper.numpy()
+        self.joint_lower = as_f32(gather(lower))
+        self.joint_upper = as_f32(gather(upper))
+        self.joint_stiffness = as_f32(gather(self.model.joint_target_ke.numpy()))
+        self.joint_damping = as_f32(gather(self.model.joint_target_kd.numpy()))
+        self.joint_effort = as_f32(gather(self.model.joint_effort_limit.numpy()))
+        nominal = np.concatenate([nominal_leg_angles(), np.zeros(6)]).astype(np.float32)
+        self.nominal_joint_positions = as_f32(nominal)
+        self.nominal_legs = as_f32(nominal[:12])
+
+        # --- contact-set bank on the device -------------------------------------------------------------
+        self.bank_pl_T_cf = wp.array(_transforms(self.bank.pl_T_cf), dtype=wp.transform, device=dev)
+        self.bank_cf_T_base = wp.array(_transforms(self.bank.cf_T_base), dtype=wp.transform, device=dev)
+        self.bank_arm_contact = as_f32(self.bank.arm_contact_pose)
+        self.bank_arm_ready = as_f32(self.bank.arm_ready_pose)
+        rest = scene.description.payload_rest_height
+        self.payload_rest_pose = wp.transform(wp.vec3(0.0, 0.0, rest), wp.quat_identity())
+        self.payload_rest_height = as_f32(np.full(W, rest))
+
+        # --- buffers (made once) ---------------------------------------------------------------------------
+        z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        self.actions = z((W, R, ACTION_SIZE))
+        self.noisy_actions = z((W, R, ACTION_SIZE))
+        self.previous_actions = z((W, R, ACTION_SIZE))
+        self.leg_targets = as_f32(np.broadcast_to(nominal[:12], (W, R, 12)))
+        self.joint_targets = z((W, R, 18))
+        self.base_commands = z((W, R), wp.vec3)
+        self.joint_positions = z((W, R, 18))
+        self.joint_velocities = z((W, R, 18))
+        self.previous_joint_velocities = z((W, R, 18))
+        self.joint_torques = z((W, R, 18))
+        self.base_poses = z((W, R), wp.transform)
+        self.base_velocities = z((W, R), wp.spatial_vector)
+        self.pad_poses = z((W, R), wp.transform)
+        self.payload_poses = z(W, wp.transform)
+        self.payload_velocities = z(W, wp.spatial_vector)
+        self.previous_payload_velocities = z(W, wp.spatial_vector)
+        self.target_payload_poses = z(W, wp.transform)
+        self.payload_commands = z(W, wp.vec4)
+        self.active_commands = z(W, wp.vec4)
+        self.contact_frame_commands = z((W, R), wp.vec4)
+        self.payload_T_contact_frame = z((W, R), wp.transform)
+        self.contact_frame_T_base = z((W, R), wp.transform)
+        self.arm_contact_pose = z((W, R, 6))
+        self.arm_ready_pose = z((W, R, 6))
+        self.held_contact_frames = z((W, R), wp.transform)
+        self.pad_forces = z((W, R), wp.vec3)
+        self.pad_normal_force = z((W, R))
+        self.in_contact = z((W, R), wp.int32)
+        self.contact_established = z((W, R), wp.int32)
+        self.episode_time = z(W)
+        self.episode_step = z(W, wp.int32)
+        self.step_counter = z(1, wp.int32)
+        self.reset_mask = z(W, wp.int32)
+        self.forced_reset = z(W, wp.int32)
+        self.solver_reset_mask = z(W + 1, wp.bool)
+        self.unstable = z(W, wp.int32)
+        self.unstable_count = z(1, wp.int32)
+        self.payload_dropped = z(W, wp.int32)
+        self.robot_fallen = z((W, R), wp.int32)
+        self.terminated = z(W, wp.int32)
+        self.truncated = z(W, wp.int32)
+        self.reward = z((W, R))
+        self.reward_terms = z((W, R, TERM_COUNT))
+        self.reward_term_names = TERM_NAMES
+        self.term_weights = z(TERM_COUNT)
+        self.term_windows = z(TERM_COUNT, wp.vec2)
+        self.world_origin = z(W, wp.vec3)
+        actor_size = observations.ACTOR_OBSERVATION_SIZE
+        critic_size = observations.critic_observation_size(R)
+        self.clean_actor_observations = z((W, R, actor_size))
+        self.observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
+        self.final_observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
+        self.episode_stats = {"payload_dropped": z(W), "robot_fallen": z(W), "unstable": z(W)}
+        self.observation_fields = {
+            "policy": tuple((f.name, f.size) for f in observations.actor_observation_layout()),
+            "critic": tuple((f.name, f.size) for f in observations.critic_observation_layout(R)),
+        }
+        self.channel_std = as_f32(config.noise.channel_std() if config.observation_noise else np.zeros(actor_size))
+        # Randomized quantities (per world / robot).
+        self.rand_payload_mass = z(W)
+        self.rand_friction = z(W)
+        self.payload_force = z(W, wp.vec3)
+        self.payload_torque = z(W, wp.vec3)
+        self.link_mass_scale = z((W, R, 19))
+        self.base_com = z((W, R), wp.vec3)
+        self.pd_gain_scale = z((W, R), wp.vec2)
+        self.base_force = z((W, R), wp.vec3)
+        self.base_torque = z((W, R), wp.vec3)
+        self.initial_pose_offset = z((W, R), wp.vec3)
+        self.body_world = self.model.body_world
+        self.termination_config = replace(config.terminations, episode_length=config.episode_length)
+        self.randomization_config = config.randomization.for_phase(config.phase)
+        self._payload_mass0 = float(self.model.body_mass.numpy()[scene.payload_body[0]])
+        self._payload_inertia0 = self.model.body_inertia.numpy()[scene.payload_body[0]].copy()
+        self._pad_mu0 = float(self.model.shape_material_mu.numpy()[scene.pad_shape[0, 0]])
+        self.set_phase(config.phase)
+        self.graph = None
+        self.reset()
+        self.randomize_model()
+
+    # -------------------------------------------------------------------------------------------------------
+    # public API
+    # -------------------------------------------------------------------------------------------------------
+    def set_phase(self, phase: int) -> None:
+        """Switch the curriculum phase (reward tables, episode length, payload mass). Host call, between steps."""
+        if phase not in PHASE_EPISODE_LENGTH:
+            raise DecplmError(f"phase must be 1, 2 or 3, got {phase}")
+        self.phase = phase
+        rewards.write_reward_term_tables(self.config.rewards, phase, self.term_weights, self.term_windows)
+        self.termination_config = replace(self.config.terminations, episode_length=PHASE_EPISODE_LENGTH[phase])
+        self.randomization_config = self.config.randomization.for_phase(phase)
+        self.graph = None  # scalar kernel arguments changed: recapture
+
+    def reset(self) -> None:
+        """Start a new episode in every world."""
+        self.reset_mask.fill_(1)
+        self.solver_reset_mask.fill_(True)
+        self._reset_masked_worlds()
+        self._observe()
+
+    def reset_worlds(self, mask: np.ndarray) -> None:
+        """Start new episodes in the worlds where ``mask`` (``(world,)`` bool) is set, touching no other."""
+        mask = np.asarray(mask, dtype=bool)
+        self.reset_mask.assign(mask.astype(np.int32))
+        self.solver_reset_mask.assign(np.append(mask, False))
+        self._reset_masked_worlds()
+        self._observe()
+
+    def step(self) -> None:
+        """One control step for every world (reads ``self.actions``). Captured as a graph after the first call
+        on devices that allow it."""
+        if self.graph is not None:
+            wp.capture_launch(self.graph)
+            return
+        # Warp 1.19 captures graphs on the CPU too (about 10x faster there); CUDA needs the mempool.
+        capture = self.config.capture_graph and (self.device.is_cpu or wp.is_mempool_enabled(self.device))
+        if capture and getattr(self, "_warm", False):
+            with wp.ScopedCapture(device=self.device) as cap:
+                self._step()
+            self.graph = cap.graph
+            wp.capture_launch(self.graph)
+            return
+        self._step()
+        self._warm = True
+
+    def randomize_model(self) -> None:
+        """Write the per-world payload mass (the phase's: 100 kg in phase 1, U(0.1, 2) kg after when randomizing,
+        else the scene's) and pad friction into the model and let MuJoCo-Warp re-derive its constants.
+
+        A host call between rollouts (it synchronizes): these properties cannot change inside a captured step.
+        """
+        import newton
+
+        payload = self.scene.payload_body
+        if self.phase == 1:
+            masses = np.full(self.world_count, self.randomization_config.pinch_payload_mass)
+        elif self.config.randomize:
+            masses = self.rand_payload_mass.numpy().astype(np.float64)
+        else:
+            masses = np.full(self.world_count, self._payload_mass0)
+        self.set_payload_mass(masses)
+        mu = self.model.shape_material_mu.numpy()
+        pads = self.scene.pad_shape
+        mu[pads] = (self.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
+        self.model.shape_material_mu.assign(mu)
+        self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
+
+    def set_payload_mass(self, masses: np.ndarray) -> None:
+        """Set each world's payload mass [kg] ``(world,)``, scaling its inertia with it (host call)."""
+        import newton
+
+        masses = np.asarray(masses, dtype=np.float64)
+        if masses.shape != (self.world_count,) or not np.all(masses > 0):
+            raise DecplmError(f"payload masses must be {self.world_count} positive values, got {masses}")
+        payload = self.scene.payload_body
+        body_mass = self.model.body_mass.numpy()
+        inv_mass = self.model.body_inv_mass.numpy()
+        inertia = self.model.body_inertia.numpy()
+        inv_inertia = self.model.body_inv_inertia.numpy()
+        body_mass[payload] = masses
+        inv_mass[payload] = 1.0 / masses
+        scaled = self._payload_inertia0[None] * (masses / self._payload_mass0)[:, None, None]
+        inertia[payload] = scaled
+        inv_inertia[payload] = np.linalg.inv(scaled)
+        self.model.body_mass.assign(body_mass)
+        self.model.body_inv_mass.assign(inv_mass)
+        self.model.body_inertia.assign(inertia)
+        self.model.body_inv_inertia.assign(inv_inertia)
+        self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+        self.payload_masses = masses
+
+    @property
+    def unstable_world_count(self) -> int:
+        """Worlds reset because their state went non-finite or exploded (host read)."""
+        return int(self.unstable_count.numpy()[0])
+
+    # -------------------------------------------------------------------------------------------------------
+    # the step
+    # -------------------------------------------------------------------------------------------------------
+    def _step(self) -> None:
+        cfg = self.config
+        dev = self.device
+        if cfg.randomize and self.randomization_config.action_noise_std > 0:
+            randomization.add_action_noise(self.actions, self.randomization_config.action_noise_std, cfg.seed + 2, self.step_counter, self.noisy_actions)
+        else:
+            wp.copy(self.noisy_actions, self.actions)
+        self.low_level.compute(self)
+        actuation.compose_joint_targets(
+            self.noisy_actions, self.arm_contact_pose, self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper,
+            cfg.base_command_limits, self.joint_targets, self.base_commands,
+        )
+        actuation.scatter_joint_targets(self.joint_targets, self.joint_q_start, self.control.joint_target_q)
+        wp.copy(self.previous_payload_velocities, self.payload_velocities)
+        wp.copy(self.previous_joint_velocities, self.joint_velocities)
+        for _ in range(cfg.substeps):
+            self.state_0.clear_forces()
+            if cfg.randomize:
+                actuation.apply_external_wrenches(
+                    self.payload_body, self.payload_force, self.payload_torque, self.base_body, self.base_force, self.base_torque, self.state_0.body_f
+                )
+            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+        self.contact_sensor.update(self.state_0, self.contacts, observables=self.observables)
+        wp.launch(resets.advance_clock_kernel, dim=self.world_count, inputs=[cfg.control_dt, self.episode_time, self.episode_step, self.step_counter], device=dev)
+        self._gather()
+        actuation.sum_counterpart_forces(self.contact_sensor.force_matrix, self.robot_count, self.pad_forces)
+        actuation.compute_pad_contact(self.pad_forces, self.pad_poses, cfg.contact_force_threshold, self.pad_normal_force, self.in_contact)
+        self.reset_mask.zero_()
+        rewards.update_contact_established(self.reset_mask, self.in_contact, self.contact_established)
+        commands.compute_active_commands(self.payload_commands, self.episode_time, cfg.timeline, self.active_commands)
+        commands.integrate_target_payload_poses(self.active_commands, self.payload_rest_height, cfg.control_dt, self.target_payload_poses)
+        actuation.estimate_pd_torques(
+            self.joint_targets, self.joint_positions, self.joint_velocities, self.joint_stiffness, self.joint_damping, self.joint_effort, self.joint_torques
+        )
+        rewards.compute_reward_terms(
+            self.pad_poses, self.base_poses, self.payload_poses, self.target_payload_poses, self.payload_T_contact_frame,
+            self.contact_frame_T_base, self.in_contact, self.contact_established, self.joint_torques, self.joint_velocities,
+            self.previous_joint_velocities, self.noisy_actions, self.previous_actions, self.payload_velocities,
+            self.previous_payload_velocities, self.payload_rest_height, self.active_commands, self.episode_time,
+            self.term_weights, self.term_windows, cfg.rewards, self.reward_terms, self.reward,
+        )
+        terminations.compute_terminations(
+            self.payload_poses, self.payload_rest_height, self.active_commands, self.base_poses, self.episode_time,
+            self.termination_config, self.payload_dropped, self.robot_fallen, self.terminated, self.truncated,
+        )
+        terminations.detect_unstable_worlds(self.state_0.body_q, self.state_0.body_qd, self.body_world, self.world_origin, self.termination_config, self.unstable)
+        wp.launch(
+            _sanitize_unstable_kernel, dim=(self.world_count, self.robot_count),
+            inputs=[self.unstable], outputs=[self.reward, self.reward_terms, self.terminated, self.truncated], device=dev,
+        )
+        wp.copy(self.previous_actions, self.noisy_actions)
+        # The last observation of every world (kept for worlds that end now), then resets, then new observations.
+        self._observe()
+        wp.copy(self.final_observations["policy"], self.observations["policy"])
+        wp.copy(self.final_observations["critic"], self.observations["critic"])
+        wp.launch(
+            _episode_stats_kernel, dim=self.world_count,
+            inputs=[self.payload_dropped, self.robot_fallen, self.unstable],
+            outputs=[self.episode_stats["payload_dropped"], self.episode_stats["robot_fallen"], self.episode_stats["unstable"]], device=dev,
+        )
+        wp.launch(
+            resets.mask_from_flags_kernel, dim=self.world_count,
+            inputs=[self.terminated, self.truncated, self.unstable, self.forced_reset],
+            outputs=[self.reset_mask, self.solver_reset_mask, self.unstable_count], device=dev,
+        )
+        self.forced_reset.zero_()
+        self._reset_masked_worlds()
+        self._observe()
+
+    def _gather(self) -> None:
+        body_q, body_qd = self.state_0.body_q, self.state_0.body_qd
+        state.gather_body_poses(body_q, self.base_body, self.base_poses)
+        state.gather_body_velocities(body_qd, self.base_body, self.base_velocities)
+        state.gather_offset_poses(body_q, self.pad_body, wp.transform(wp.vec3(PAD_OFFSET, 0.0, 0.0), wp.quat_identity()), self.pad_poses)
+        state.gather_world_body_poses(body_q, self.payload_body, self.payload_poses)
+        state.gather_world_body_velocities(body_qd, self.payload_body, self.payload_velocities)
+        state.gather_joint_values(self.state_0.joint_q, self.joint_q_start, self.joint_positions)
+        state.gather_joint_values(self.state_0.joint_qd, self.joint_qd_start, self.joint_velocities)
+
+    def _observe(self) -> None:
+        cfg = self.config
+        commands.compute_contact_frame_commands(self.active_commands, self.payload_T_contact_frame, self.contact_frame_commands)
+        observations.update_held_contact_frame_poses(
+            self.base_poses, self.payload_poses, self.payload_T_contact_frame, self.episode_step, cfg.observation, self.held_contact_frames
+        )
+        observations.assemble_actor_observations(
+            self.base_poses, self.base_velocities, self.joint_positions, self.nominal_joint_positions, self.joint_velocities,
+            self.held_contact_frames, self.contact_frame_commands, self.episode_time, self.previous_actions, cfg.observation,
+            self.clean_actor_observations,
+        )
+        observations.add_observation_noise(self.clean_actor_observations, self.channel_std, cfg.seed + 1, self.step_counter, self.observations["policy"])
+        observations.assemble_critic_observations(
+            self.clean_actor_observations, self.payload_poses, self.target_payload_poses, self.payload_velocities, self.observations["critic"]
+        )
+
+    def _reset_masked_worlds(self) -> None:
+        import newton
+
+        cfg = self.config
+        dev = self.device
+        if cfg.randomize:
+            randomization.sample_world_randomization(
+                self.reset_mask, cfg.seed + 3, self.step_counter, self.randomization_config, self.rand_payload_mass, self.rand_friction,
+                self.payload_force, self.payload_torque, self.link_mass_scale, self.base_com, self.pd_gain_scale, self.base_force,
+                self.base_torque, self.initial_pose_offset,
+            )
+        wp.launch(
+            resets.select_contact_sets_kernel, dim=self.world_count,
+            inputs=[self.reset_mask, cfg.seed + 4, self.step_counter, self.bank_pl_T_cf, self.bank_cf_T_base, self.bank_arm_contact, self.bank_arm_ready],
+            outputs=[self.payload_T_contact_frame, self.contact_frame_T_base, self.arm_contact_pose, self.arm_ready_pose], device=dev,
+        )
+        self.solver.reset(self.state_0, world_mask=self.solver_reset_mask)
+        wp.launch(
+            resets.reset_world_states_kernel, dim=self.world_count,
+            inputs=[
+                self.reset_mask, self.payload_rest_pose, self.payload_T_contact_frame, self.contact_frame_T_base, self.initial_pose_offset,
+                self.nominal_legs, self.arm_ready_pose, self.root_q_start, self.joint_q_start, self.root_qd_start, self.joint_qd_start,
+                self.payload_q_start, self.payload_qd_start,
+            ],
+            outputs=[self.state_0.joint_q, self.state_0.joint_qd], device=dev,
+        )
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        wp.launch(
+            resets.reset_episode_buffers_kernel, dim=self.world_count,
+            inputs=[self.reset_mask], outputs=[self.episode_time, self.episode_step, self.previous_actions, self.previous_joint_velocities], device=dev,
+        )
+        commands.sample_payload_commands(self.reset_mask, cfg.seed + 5, self.step_counter, self.phase, cfg.sampling, self.payload_commands)
+        self._gather()
+        commands.reset_target_payload_poses(self.reset_mask, self.payload_poses, self.target_payload_poses)
+        commands.compute_active_commands(self.payload_commands, self.episode_time, cfg.timeline, self.active_commands)
+        wp.launch(_clear_contact_latch_kernel, dim=(self.world_count, self.robot_count), inputs=[self.reset_mask], outputs=[self.contact_established, self.in_contact], device=dev)
+
+
+@wp.kernel
+def _sanitize_unstable_kernel(
+    unstable: wp.array(dtype=wp.int32),
+    reward: wp.array2d(dtype=float),
+    reward_terms: wp.array3d(dtype=float),
+    terminated: wp.array(dtype=wp.int32),
+    truncated: wp.array(dtype=wp.int32),
+):
+    # A world whose state went bad ends its episode with no reward: its NaNs never reach the batch.
+    world, robot = wp.tid()
+    if unstable[world] == 0 and wp.isfinite(reward[world, robot]):
+        return
+    reward[world, robot] = 0.0
+    for k in range(reward_terms.shape[2]):
+        reward_terms[world, robot, k] = 0.0
+    terminated[world] = 1
+    truncated[world] = 0
+
+
+@wp.kernel
+def _episode_stats_kernel(
+    payload_dropped: wp.array(dtype=wp.int32),
+    robot_fallen: wp.array2d(dtype=wp.int32),
+    unstable: wp.array(dtype=wp.int32),
+    dropped_out: wp.array(dtype=float),
+    fallen_out: wp.array(dtype=float),
+    unstable_out: wp.array(dtype=float),
+):
+    world = wp.tid()
+    dropped_out[world] = wp.where(payload_dropped[world] != 0, 1.0, 0.0)
+    any_fallen = float(0.0)
+    for robot in range(robot_fallen.shape[1]):
+        if robot_fallen[world, robot] != 0:
+            any_fallen = 1.0
+    fallen_out[world] = any_fallen
+    unstable_out[world] = wp.where(unstable[world] != 0, 1.0, 0.0)
+
+
+@wp.kernel
+def _clear_contact_latch_kernel(reset_mask: wp.array(dtype=wp.int32), contact_established: wp.array2d(dtype=wp.int32), in_contact: wp.array2d(dtype=wp.int32)):
+    world, robot = wp.tid()
+    if reset_mask[world] != 0:
+        contact_established[world, robot] = 0
+        in_contact[world, robot] = 0
