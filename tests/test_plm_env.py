@@ -1,0 +1,199 @@
+"""The pinch-lift-move environment: shapes, determinism, masked resets, reward sums, phases, NaN isolation,
+graph == eager, and physics that can do the task (a scripted pinch lifts the box; 100 kg does not move)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
+from decplm.kernels.rewards import TERM_COUNT, TERM_NAMES
+from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
+from decplm.sim.scene import load_scene
+from decplm.sim.scripted import ScriptedPinchLift
+from decplm.usd.scene import SceneConfig, write_scene_usd
+
+
+@pytest.fixture(scope="module")
+def scene_path(tmp_path_factory):
+    return write_scene_usd(tmp_path_factory.mktemp("plm") / "box2.usda", SceneConfig(payload="box", robot_count=2))
+
+
+def make_env(scene_path, **overrides) -> PLMEnv:
+    config = PLMEnvConfig(**{"world_count": 2, "device": "cpu", "phase": 3, **overrides})
+    return PLMEnv(scene_path, config)
+
+
+def random_actions(rng, env) -> np.ndarray:
+    return rng.uniform(-0.3, 0.3, size=(env.world_count, env.robot_count, env.action_size)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def env(scene_path):
+    return make_env(scene_path, seed=7)
+
+
+def test_shapes_match_declared_sizes(env):
+    W, R = 2, 2
+    assert env.observations["policy"].shape == (W, R, ACTOR_OBSERVATION_SIZE)
+    assert env.observations["critic"].shape == (W, R, critic_observation_size(R))
+    assert sum(size for _, size in env.observation_fields["policy"]) == ACTOR_OBSERVATION_SIZE
+    assert sum(size for _, size in env.observation_fields["critic"]) == critic_observation_size(R)
+    env.actions.zero_()
+    env.step()
+    assert env.reward.shape == (W, R) and env.reward_terms.shape == (W, R, TERM_COUNT)
+    assert env.terminated.shape == (W,) and env.truncated.shape == (W,)
+    assert len(env.reward_term_names) == TERM_COUNT
+    assert np.all(np.isfinite(env.observations["policy"].numpy()))
+
+
+def test_per_term_rewards_sum_to_the_reward(env):
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        env.actions.assign(random_actions(rng, env))
+        env.step()
+        weights = env.term_weights.numpy()
+        np.testing.assert_allclose((env.reward_terms.numpy() * weights).sum(axis=2), env.reward.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_same_seed_same_observations_after_20_steps(scene_path, env):
+    other = make_env(scene_path, seed=7, world_count=2)
+    third = make_env(scene_path, seed=8, world_count=2)
+    env.reset()
+    env.step_counter.zero_()
+    for e in (other, third):
+        e.reset()
+        e.step_counter.zero_()
+    for e in (env, other, third):
+        e.reset()
+    rng_a, rng_b, rng_c = (np.random.default_rng(1) for _ in range(3))
+    for _ in range(20):
+        for e, rng in ((env, rng_a), (other, rng_b), (third, rng_c)):
+            e.actions.assign(random_actions(rng, e))
+            e.step()
+    a, b, c = (e.observations["policy"].numpy() for e in (env, other, third))
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c), "a different seed should give different noise and starts"
+
+
+def test_masked_reset_touches_only_masked_worlds(env):
+    rng = np.random.default_rng(2)
+    env.reset()
+    start = env.state_0.joint_q.numpy().copy()
+    for _ in range(10):
+        env.actions.assign(random_actions(rng, env))
+        env.step()
+    moved = env.state_0.joint_q.numpy().copy()
+    time_before = env.episode_time.numpy().copy()
+    env.reset_worlds(np.array([True, False]))
+    after = env.state_0.joint_q.numpy()
+    q_per_world = len(after) // 2
+    np.testing.assert_array_equal(after[q_per_world:], moved[q_per_world:])  # world 1 untouched
+    assert not np.allclose(after[:q_per_world], moved[:q_per_world])
+    assert env.episode_time.numpy()[0] == 0.0 and env.episode_time.numpy()[1] == time_before[1]
+    # The reset world starts where a reset puts it (payload at rest at the origin).
+    payload = env.scene.payload_q_index[0]
+    np.testing.assert_allclose(after[payload : payload + 3], start[payload : payload + 3], atol=1e-6)
+
+
+def test_phases_switch_terms_and_episode_length(scene_path):
+    env = make_env(scene_path, phase=1, randomize=False, observation_noise=False)
+    weights = dict(zip(TERM_NAMES, env.term_weights.numpy()))
+    assert weights["height_tracking"] == 0.0 and weights["linear_velocity_tracking"] == 0.0
+    assert weights["leg_motion"] > 0.0 and weights["contact_constellation"] > 0.0
+    assert np.all(env.payload_masses == 100.0)
+    truncated_at = None
+    env.actions.zero_()
+    for step in range(1, 400):
+        env.step()
+        if env.truncated.numpy()[0]:
+            truncated_at = step * env.config.control_dt
+            break
+    assert truncated_at == pytest.approx(7.0, abs=0.03)
+    assert env.episode_time.numpy()[0] == 0.0  # it reset itself
+    env.set_phase(3)
+    weights = dict(zip(TERM_NAMES, env.term_weights.numpy()))
+    assert weights["linear_velocity_tracking"] > 0.0 and weights["leg_motion"] == 0.0
+    env.randomize_model()
+    assert np.all(env.payload_masses < 100.0)
+
+
+def test_nan_in_one_world_resets_it_and_spares_the_other(scene_path):
+    config = dict(randomize=False, observation_noise=False, seed=3)
+    env, reference = make_env(scene_path, **config), make_env(scene_path, **config)
+    for e in (env, reference):
+        e.actions.zero_()
+        for _ in range(5):
+            e.step()
+    qd = env.state_0.joint_qd.numpy()
+    qd[: len(qd) // 2] = np.nan  # poison world 0
+    env.state_0.joint_qd.assign(qd)
+    env.step()
+    reference.step()
+    assert env.unstable_world_count == 1
+    assert env.terminated.numpy()[0] == 1 and env.episode_time.numpy()[0] == 0.0
+    assert np.all(np.isfinite(env.state_0.joint_q.numpy()))
+    assert np.all(np.isfinite(env.reward.numpy())) and np.all(np.isfinite(env.observations["critic"].numpy()))
+    half = len(qd) // 2
+    np.testing.assert_allclose(env.state_0.joint_q.numpy()[half:], reference.state_0.joint_q.numpy()[half:], atol=1e-5)
+    np.testing.assert_allclose(env.reward.numpy()[1], reference.reward.numpy()[1], atol=1e-5)
+
+
+def test_graph_and_eager_steps_agree(scene_path):
+    config = dict(randomize=True, observation_noise=True, seed=11)
+    graph, eager = make_env(scene_path, **config), make_env(scene_path, capture_graph=False, **config)
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    for _ in range(12):
+        graph.actions.assign(random_actions(rng_a, graph))
+        eager.actions.assign(random_actions(rng_b, eager))
+        graph.step()
+        eager.step()
+    assert graph.graph is not None and eager.graph is None
+    np.testing.assert_allclose(graph.observations["critic"].numpy(), eager.observations["critic"].numpy(), atol=1e-5)
+    np.testing.assert_allclose(graph.reward.numpy(), eager.reward.numpy(), atol=1e-5)
+
+
+def test_torch_bridge_is_zero_copy(env):
+    import torch
+
+    from decplm.sim.torch_bridge import TorchVecEnv
+
+    vec = TorchVecEnv(env)
+    obs = vec.reset()
+    assert obs["policy"].data_ptr() == env.observations["policy"].ptr
+    actions = torch.full((2, 2, 9), 0.1)
+    obs, reward, terminated, truncated, extras = vec.step(actions)
+    np.testing.assert_allclose(env.actions.numpy(), 0.1)
+    assert reward.data_ptr() == env.reward.ptr and terminated.dtype == torch.bool
+    assert extras["reward_terms"].shape == (2, 2, TERM_COUNT)
+    assert vec.observation_layout.size("critic") == critic_observation_size(2)
+
+
+def _scripted_lift(scene_path, phase: int, seconds: float):
+    env = make_env(scene_path, phase=phase, randomize=False, observation_noise=False)
+    controller = ScriptedPinchLift(env)
+    rest = env.payload_poses.numpy()[:, 2].copy()
+    heights, forces = [], []
+
+    def record(e):
+        heights.append(e.payload_poses.numpy()[:, 2] - rest)
+        forces.append(e.pad_normal_force.numpy())
+
+    controller.run(seconds, record)
+    return env, np.array(heights), np.array(forces)
+
+
+def test_scripted_pinch_lifts_the_2kg_box_and_holds_it(scene_path):
+    """Contact-only pinching works: two robots lift the 2 kg box >= 10 cm and hold it for 3 s (lift ends at 4 s)."""
+    env, heights, forces = _scripted_lift(scene_path, phase=2, seconds=7.5)
+    dt = env.config.control_dt
+    held = heights[int(4.5 / dt) :]  # from 4.5 s to 7.5 s: 3 s
+    assert held.min() > 0.10, f"lowest height while holding: {held.min():.3f} m"
+    assert forces[int(4.5 / dt) :].min() > 5.0  # both pads press the whole time
+    assert env.unstable_world_count == 0
+
+
+def test_100kg_payload_does_not_move_in_phase_1(scene_path):
+    env, heights, _ = _scripted_lift(scene_path, phase=1, seconds=5.0)
+    assert np.abs(heights).max() < 0.005, f"the 100 kg payload moved {np.abs(heights).max() * 100:.1f} cm"
