@@ -79,6 +79,8 @@ class PLMEnvConfig:
     """MuJoCo-Warp settings (see its docstrings for the pinch choices)."""
     capture_graph: bool = True
     """Capture the step as a graph after one warm-up step (CUDA, and the CPU in Warp >= 1.19)."""
+    simulate_physics: bool = True
+    """Run the solver; ``False`` only for benchmarks that time everything else in the step."""
 
     def __post_init__(self) -> None:
         if self.phase not in PHASE_EPISODE_LENGTH:
@@ -396,6 +398,13 @@ class PLMEnv:
         self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
         self.payload_masses = masses
 
+    def step_physics_only(self) -> None:
+        """The solver's substeps alone, with the targets as they are: the benchmarks' baseline."""
+        for _ in range(self.config.substeps):
+            self.state_0.clear_forces()
+            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.config.solver.physics_dt, observables=self.observables)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+
     @property
     def unstable_world_count(self) -> int:
         """Worlds reset because their state went non-finite or exploded (host read)."""
@@ -425,8 +434,9 @@ class PLMEnv:
                 actuation.apply_external_wrenches(
                     self.payload_body, self.payload_force, self.payload_torque, self.base_body, self.base_force, self.base_torque, self.state_0.body_f
                 )
-            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
-            self.state_0, self.state_1 = self.state_1, self.state_0
+            if cfg.simulate_physics:
+                self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
+                self.state_0, self.state_1 = self.state_1, self.state_0
         self.contact_sensor.update(self.state_0, self.contacts, observables=self.observables)
         wp.launch(resets.advance_clock_kernel, dim=self.world_count, inputs=[cfg.control_dt, self.episode_time, self.episode_step, self.step_counter], device=dev)
         self._gather()
