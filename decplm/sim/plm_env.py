@@ -297,6 +297,7 @@ class PLMEnv:
         self.base_torque = z((W, R), wp.vec3)
         self.initial_pose_offset = z((W, R), wp.vec3)
         self.body_world = self.model.body_world
+        self.articulation_mask = z(self.model.articulation_count, wp.bool)
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
         self.randomization_config = config.randomization.for_phase(config.phase)
         self._payload_mass0 = float(self.model.body_mass.numpy()[scene.payload_body[0]])
@@ -536,7 +537,9 @@ class PLMEnv:
             ],
             outputs=[self.state_0.joint_q, self.state_0.joint_qd], device=dev,
         )
-        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        # Forward kinematics for the reset worlds' articulations only (other worlds keep their exact state).
+        wp.launch(_articulation_mask_kernel, dim=self.model.articulation_count, inputs=[self.reset_mask, self.model.articulation_world], outputs=[self.articulation_mask], device=dev)
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.articulation_mask)
         wp.launch(
             resets.reset_episode_buffers_kernel, dim=self.world_count,
             inputs=[self.reset_mask], outputs=[self.episode_time, self.episode_step, self.previous_actions, self.previous_joint_velocities], device=dev,
@@ -592,3 +595,10 @@ def _clear_contact_latch_kernel(reset_mask: wp.array(dtype=wp.int32), contact_es
     if reset_mask[world] != 0:
         contact_established[world, robot] = 0
         in_contact[world, robot] = 0
+
+
+@wp.kernel
+def _articulation_mask_kernel(reset_mask: wp.array(dtype=wp.int32), articulation_world: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.bool)):
+    articulation = wp.tid()
+    world = articulation_world[articulation]
+    mask[articulation] = world >= 0 and reset_mask[world] != 0
