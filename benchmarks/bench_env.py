@@ -78,8 +78,10 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 actions = rng.uniform(-0.2, 0.2, size=(world_count, robot_count, 9)).astype(np.float32)
                 env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False))
                 env.actions.assign(actions)
-                row["physics_ms"] = 1e3 * _time(_graph(env.step_physics_only, device), device, seconds)
+                # The full step first: it writes the targets and brings the robots into contact, so the
+                # physics-only baseline that follows solves the same kind of states (solver cost depends on them).
                 row["full_graph_ms"] = 1e3 * _time(_graph(env._step, device), device, seconds)
+                row["physics_ms"] = 1e3 * _time(_graph(env.step_physics_only, device), device, seconds)
                 row["full_eager_ms"] = 1e3 * _time(env._step, device, seconds, min_iterations=3)
                 kernels_env = PLMEnv(
                     loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, simulate_physics=False)
