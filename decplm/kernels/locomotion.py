@@ -501,11 +501,13 @@ def compute_locomotion_terminations_kernel(
     for robot in range(robot_count):
         pose = base_poses[world, robot]
         trunk = wp.transform_multiply(pose, trunk_offset)
-        height = wp.transform_get_translation(pose)[2]
+        position = wp.transform_get_translation(pose)
+        height = position[2]
         fallen = trunk_lowest_corner(trunk, trunk_half_extents) < base_contact_height
         fallen = fallen or tilt_of(wp.transform_get_rotation(pose)) > max_base_tilt or height < min_base_height
         # NaN fails every comparison above; a non-finite pose always ends the episode.
-        fallen = fallen or not wp.isfinite(height)
+        finite = wp.isfinite(position[0]) and wp.isfinite(position[1]) and wp.isfinite(height)
+        fallen = fallen or not finite
         any_fallen = any_fallen or fallen
         lin_sum += lin_vel_error_sum[world, robot]
         ang_sum += ang_vel_error_sum[world, robot]
