@@ -546,6 +546,7 @@ def update_arm_disturbance_kernel(
     max_step: float,
     draw_probability: float,
     folded_probability: float,
+    advance_others: int,
     seed: int,
     step_counter: wp.array(dtype=wp.int32),
     arm_goals: wp.array3d(dtype=float),
@@ -554,6 +555,8 @@ def update_arm_disturbance_kernel(
     world, robot = wp.tid()
     state = stream_for(seed, step_counter[0], world * arm_goals.shape[1] + robot)
     reset = reset_mask[world] != 0
+    if not reset and advance_others == 0:
+        return
     if reset:
         for j in range(ARM_JOINTS):
             arm_targets[world, robot, j] = arm_nominal[j]
@@ -579,12 +582,15 @@ def update_pushes_kernel(
     pad_draw_probability: float,
     push_velocity: float,
     push_probability: float,
+    advance_others: int,
     seed: int,
     step_counter: wp.array(dtype=wp.int32),
     pad_forces: wp.array2d(dtype=wp.vec3),
     push_velocities: wp.array2d(dtype=wp.vec3),
 ):
     world, robot = wp.tid()
+    if reset_mask[world] == 0 and advance_others == 0:
+        return
     state = stream_for(seed, step_counter[0], world * pad_forces.shape[1] + robot)
     f = pad_force_limit
     force = wp.vec3(wp.randf(state, -f, f), wp.randf(state, -f, f), wp.randf(state, -f, f))
@@ -968,10 +974,12 @@ def update_arm_disturbance(
     step_counter: wp.array,
     arm_goals: wp.array,
     arm_targets: wp.array,
+    advance_others: bool = True,
 ) -> None:
     """Slowly moving random arm targets: goals drawn now and then, targets moving to them at ``max_speed``.
 
-    At a reset the target restarts at the nominal pose and a new goal is drawn.
+    At a reset the target restarts at the nominal pose and a new goal is drawn. With ``advance_others``
+    False only resetting worlds are touched (a host-side masked reset between steps).
 
     Args:
         reset_mask: ``(world,)`` int32.
@@ -984,13 +992,14 @@ def update_arm_disturbance(
         step_counter: ``(1,)`` int32 device step counter.
         arm_goals: ``(world, robot, 6)`` float goals [rad], updated.
         arm_targets: ``(world, robot, 6)`` float PD targets [rad], updated.
+        advance_others: also advance the worlds that do not reset.
     """
     wp.launch(
         update_arm_disturbance_kernel,
         dim=arm_goals.shape[:2],
         inputs=[
             reset_mask, arm_nominal, arm_lower, arm_upper, float(config.range_fraction), float(config.max_speed * dt),
-            float(min(dt / config.hold_time, 1.0)), float(config.folded_probability), int(seed), step_counter,
+            float(min(dt / config.hold_time, 1.0)), float(config.folded_probability), int(advance_others), int(seed), step_counter,
         ],
         outputs=[arm_goals, arm_targets],
         device=arm_goals.device,
@@ -998,9 +1007,18 @@ def update_arm_disturbance(
 
 
 def update_pushes(
-    reset_mask: wp.array, config: PushConfig, dt: float, seed: int, step_counter: wp.array, pad_forces: wp.array, push_velocities: wp.array
+    reset_mask: wp.array,
+    config: PushConfig,
+    dt: float,
+    seed: int,
+    step_counter: wp.array,
+    pad_forces: wp.array,
+    push_velocities: wp.array,
+    advance_others: bool = True,
 ) -> None:
     """Draws the held pad force (now and then) and this step's base velocity kick (rarely).
+
+    With ``advance_others`` False only resetting worlds are touched.
 
     Args:
         reset_mask: ``(world,)`` int32; resetting worlds get no force and no kick.
@@ -1010,6 +1028,7 @@ def update_pushes(
         step_counter: ``(1,)`` int32 device step counter.
         pad_forces: ``(world, robot)`` vec3 force on the pad link [N, world frame], updated.
         push_velocities: ``(world, robot)`` vec3 output, planar kick of the base this step [m/s, world].
+        advance_others: also draw for the worlds that do not reset.
     """
     wp.launch(
         update_pushes_kernel,
@@ -1017,7 +1036,7 @@ def update_pushes(
         inputs=[
             reset_mask, float(config.pad_force), float(config.pad_force_probability),
             float(min(dt / config.pad_force_hold_time, 1.0)), float(config.push_velocity),
-            float(min(dt / config.push_interval, 1.0)), int(seed), step_counter,
+            float(min(dt / config.push_interval, 1.0)), int(advance_others), int(seed), step_counter,
         ],
         outputs=[pad_forces, push_velocities],
         device=pad_forces.device,

@@ -390,8 +390,13 @@ class LocomotionEnv:
             self.nominal_joint_positions, self.commands, self.last_actions, self.foot_contact, policy, critic,
         )
 
-    def _reset_phase(self) -> None:
-        """Resets the worlds flagged in ``reset_mask`` and prepares everything the next step reads."""
+    def _reset_phase(self, advance_others: bool = True) -> None:
+        """Resets the worlds flagged in ``reset_mask`` and prepares everything the next step reads.
+
+        Args:
+            advance_others: also advance the disturbances of the other worlds (the in-step call); False for a
+                host-side masked reset between steps, which must leave the other worlds exactly as they were.
+        """
         import newton
 
         c, seeds, s = self.config, self._seeds, self.state_0
@@ -408,9 +413,12 @@ class LocomotionEnv:
         L.sample_velocity_commands(self.reset_mask, self.episode_step, self.command_parameters, seeds["commands"], self.step_counter, self.commands)
         L.update_arm_disturbance(
             self.reset_mask, self.arm_nominal, self.arm_lower, self.arm_upper, c.arm, c.control_dt, seeds["arm"],
-            self.step_counter, self.arm_goals, self.arm_targets,
+            self.step_counter, self.arm_goals, self.arm_targets, advance_others,
         )
-        L.update_pushes(self.reset_mask, c.pushes, c.control_dt, seeds["pushes"], self.step_counter, self.pad_forces, self.push_velocities)
+        L.update_pushes(
+            self.reset_mask, c.pushes, c.control_dt, seeds["pushes"], self.step_counter, self.pad_forces,
+            self.push_velocities, advance_others,
+        )
         self._gather()
         wp.copy(self.previous_joint_velocities, self.joint_velocities)
         self._assemble(self.clean_policy_observations, self.observations["critic"])
@@ -490,5 +498,5 @@ class LocomotionEnv:
             array.assign(array.numpy() * keep[:, None])
         self.terminated.assign(np.zeros(self.world_count, dtype=bool))
         self.truncated.assign(np.zeros(self.world_count, dtype=bool))
-        self._reset_phase()
+        self._reset_phase(advance_others=False)
         self.reset_mask.zero_()
