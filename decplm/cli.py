@@ -76,6 +76,139 @@ def _not_built(verb: str, issue: int) -> Callable[[argparse.Namespace], None]:
     return run
 
 
+# ----------------------------------------------------------------------------------------------------
+# locomotion (issue 5)
+# ----------------------------------------------------------------------------------------------------
+
+LOCOMOTION_CONFIG_ENV = "DECPLM_LOCOMOTION_CONFIG"
+"""Environment variable naming a JSON file of overrides ``{"env": {...}, "runner": {...}}`` for
+``decplm train locomotion`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``) and
+``{"env": {...}}`` for ``decplm eval locomotion``."""
+LOCOMOTION_ENV_FILE = "locomotion_env.json"
+"""The environment config a training run writes into its run directory (read back by resume and eval)."""
+
+
+def _merge(base: dict, overrides: dict) -> dict:
+    merged = dict(base)
+    for key, value in overrides.items():
+        merged[key] = _merge(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) else value
+    return merged
+
+
+def _locomotion_overrides() -> dict:
+    import json
+
+    path = os.environ.get(LOCOMOTION_CONFIG_ENV)
+    if not path:
+        return {}
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise DecplmError(f"cannot read {LOCOMOTION_CONFIG_ENV}={path}: {exc}") from exc
+
+
+def _cmd_train_locomotion(args: argparse.Namespace) -> None:
+    import json
+    import time
+
+    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
+    from decplm.sim.scene import default_device
+    from decplm.sim.torch_bridge import TorchVecEnv
+    from decplm.train import RunnerConfig, train
+
+    device = args.device or default_device()
+    overrides = _locomotion_overrides()
+    if args.resume:
+        run_dir = Path(args.resume)
+        if not (run_dir / "checkpoints" / "last.pt").exists():
+            raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
+    else:
+        run_dir = Path(args.out or f"runs/locomotion-{time.strftime('%Y%m%d-%H%M%S')}")
+    env_data = LocomotionEnvConfig().to_dict()
+    saved = run_dir / LOCOMOTION_ENV_FILE
+    if args.resume and saved.exists():
+        env_data = json.loads(saved.read_text())
+    env_data = _merge(env_data, overrides.get("env", {}))
+    default_worlds = 4096 if device.startswith("cuda") else 64
+    env_data["world_count"] = args.worlds or (env_data["world_count"] if args.resume else default_worlds)
+    env_config = LocomotionEnvConfig.from_dict(env_data)
+    runner_data = RunnerConfig().to_dict()
+    if args.resume and (run_dir / "config.json").exists():
+        runner_data = json.loads((run_dir / "config.json").read_text())
+    runner_data = _merge(runner_data, overrides.get("runner", {}))
+    if args.iterations:
+        runner_data["max_iterations"] = args.iterations
+    runner_config = RunnerConfig.from_dict(runner_data)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    saved.write_text(json.dumps(env_config.to_dict(), indent=2) + "\n")
+    print(f"decplm: training locomotion on {device}, {env_config.world_count} worlds, run dir {run_dir}")
+    env = LocomotionEnv(env_config, device=device)
+    train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume))
+    print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
+
+
+def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
+    import dataclasses
+    import json
+
+    import warp as wp
+
+    from decplm.errors import CheckpointMismatchError
+    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig, LocomotionEvalConfig, evaluate_locomotion
+    from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
+    from decplm.sim.scene import default_device
+    from decplm.train.checkpoint import git_commit, load_checkpoint
+    from decplm.train.env import ObservationLayout, ObservationTerm
+
+    policy_path = Path(args.policy)
+    if not policy_path.exists():
+        raise DecplmError(f"policy {policy_path} does not exist")
+    checkpoint = load_checkpoint(policy_path)
+    layout = ObservationLayout({g: tuple(ObservationTerm(n, s) for n, s in f) for g, f in LocomotionEnv.observation_fields.items()})
+    differences = ObservationLayout.from_dict(checkpoint["observation_layout"]).differences(layout)
+    if differences or checkpoint["action_size"] != LocomotionEnv.action_size:
+        raise CheckpointMismatchError(f"{policy_path} is not a locomotion policy: " + "; ".join(differences or ["action size"]))
+    weights = mlp_weights_from_state_dict(checkpoint["model"], activation=checkpoint["config"]["model"]["activation"])
+    device = args.device or default_device()
+    # The run's own env config where it sits beside the checkpoint (run_dir/checkpoints/x.pt), else defaults.
+    env_data = LocomotionEnvConfig().to_dict()
+    saved = policy_path.parent.parent / LOCOMOTION_ENV_FILE
+    if saved.exists():
+        env_data = json.loads(saved.read_text())
+    env_data = _merge(env_data, _locomotion_overrides().get("env", {}))
+    env_data["world_count"] = min(args.episodes, 500 if device.startswith("cuda") else 32)
+    env_data["seed"] = args.seed
+    env_config = LocomotionEnvConfig.from_dict(env_data)
+    env_config = dataclasses.replace(
+        env_config,
+        noise=dataclasses.replace(env_config.noise, enabled=True),
+        terminations=dataclasses.replace(env_config.terminations, episode_length=_locomotion_overrides().get("eval_episode_length", 14.0)),
+    )
+    env = LocomotionEnv(env_config, device=device)
+    policy = FrozenMLP(weights, env.world_count, 1, env.device)
+    results = evaluate_locomotion(env, policy, LocomotionEvalConfig(episodes=args.episodes))
+    first = next(iter(results.values()))
+    report = {
+        "lin_vel_error": first["lin_vel_error"],
+        "ang_vel_error": first["ang_vel_error"],
+        "fall_rate": first["fall_rate"],
+        "command_sets": results,
+        "episodes": args.episodes,
+        "episode_length": env_config.terminations.episode_length,
+        "policy": str(policy_path),
+        "seed": args.seed,
+        "device": wp.get_device(device).name if device.startswith("cuda") else "cpu",
+        "commit": git_commit(),
+    }
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    for name, row in results.items():
+        print(f"{name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
+              f"fall_rate {row['fall_rate']:.1f} %")
+    print(f"wrote {out}")
+
+
 def _load_benchmark(name: str):
     """Benchmarks live in the source tree's ``benchmarks/`` folder, beside the package."""
     path = Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py"
@@ -146,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=_positive_int)
     p.add_argument("--resume", help="run directory to resume from")
     p.add_argument("--out", help="run directory to write")
-    p.set_defaults(func=_not_built("train locomotion", 5))
+    p.set_defaults(func=_cmd_train_locomotion)
     p = train_kinds.add_parser("plm", help="MAPPO for the high-level pinch-lift-move policy")
     p.add_argument("--variant", default="const+,cf+")
     p.add_argument("--robots", type=_positive_int, default=2)
@@ -166,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", required=True)
-    p.set_defaults(func=_not_built("eval locomotion", 5))
+    p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene")
     p.add_argument("--policy", required=True)
     p.add_argument("--payload", required=True)

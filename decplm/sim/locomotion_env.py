@@ -500,3 +500,70 @@ class LocomotionEnv:
         self.truncated.assign(np.zeros(self.world_count, dtype=bool))
         self._reset_phase(advance_others=False)
         self.reset_mask.zero_()
+
+
+# ----------------------------------------------------------------------------------------------------
+# evaluation
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LocomotionEvalConfig:
+    """The locomotion evaluation protocol: fixed commands per episode, randomization and noise on."""
+
+    episodes: int = 500
+    """Episodes per command set."""
+    command_sets: tuple[tuple[str, float], ...] = (("uniform_0.4", 0.4), ("uniform_1.0", 1.0))
+    """(name, half-range): v_x, v_y [m/s] and w_z [rad/s] each ~ U(±half-range), held for the episode. The
+    first set is the paper's protocol (SPEC §6)."""
+    progress_bar: bool = True
+    """Show a tqdm bar per command set."""
+
+
+def evaluate_locomotion(env: LocomotionEnv, policy: Any, config: LocomotionEvalConfig = LocomotionEvalConfig()) -> dict[str, dict[str, float]]:
+    """Run the frozen policy on ``env`` and measure velocity tracking and falls, per command set.
+
+    The policy (a :class:`decplm.sim.policy_weights.FrozenMLP` over ``(world, 1)``) reads the noisy policy
+    observation and writes the env's actions, on the device. Each world records its episodes until
+    ``config.episodes`` are recorded in all (worlds share them out evenly, so short falling episodes do not
+    crowd out long ones). Errors are averaged over every step of an episode, from the standing start.
+
+    Returns:
+        set name -> ``lin_vel_error`` (RMS over x, y and steps [m/s]), ``ang_vel_error`` (RMS [rad/s]),
+        ``fall_rate`` [%], ``episodes``.
+    """
+    from tqdm import tqdm
+
+    from decplm.kernels.locomotion import VelocityCommandConfig
+
+    W = env.world_count
+    quota = np.full(W, config.episodes // W) + (np.arange(W) < config.episodes % W)
+    results = {}
+    for name, half_range in config.command_sets:
+        env.set_command_config(VelocityCommandConfig(half_range, half_range, half_range, 0.0, math.inf))
+        env.reset()
+        recorded = np.zeros(W, dtype=np.int64)
+        lin_sq = ang_sq = steps = falls = 0.0
+        progress = tqdm(total=int(quota.sum()), desc=f"eval {name}", unit="ep", disable=not config.progress_bar, dynamic_ncols=True)
+        while (recorded < quota).any():
+            policy.evaluate(env.observations["policy"], env.actions)
+            env.step()
+            ended = env.terminated.numpy() | env.truncated.numpy()
+            take = ended & (recorded < quota)
+            if take.any():
+                n = env.episode_stats["steps"].numpy()[take].astype(np.float64)
+                lin_sq += float((env.episode_stats["lin_vel_error"].numpy()[take].astype(np.float64) ** 2 * n).sum())
+                ang_sq += float((env.episode_stats["ang_vel_error"].numpy()[take].astype(np.float64) ** 2 * n).sum())
+                steps += float(n.sum())
+                falls += float(env.episode_stats["fell"].numpy()[take].sum())
+                recorded += take
+                progress.update(int(take.sum()))
+        progress.close()
+        total = int(quota.sum())
+        results[name] = {
+            "lin_vel_error": math.sqrt(lin_sq / steps),
+            "ang_vel_error": math.sqrt(ang_sq / steps),
+            "fall_rate": 100.0 * falls / total,
+            "episodes": total,
+        }
+    return results
