@@ -197,3 +197,45 @@ def test_scripted_pinch_lifts_the_2kg_box_and_holds_it(scene_path):
 def test_100kg_payload_does_not_move_in_phase_1(scene_path):
     env, heights, _ = _scripted_lift(scene_path, phase=1, seconds=5.0)
     assert np.abs(heights).max() < 0.005, f"the 100 kg payload moved {np.abs(heights).max() * 100:.1f} cm"
+
+
+def test_frozen_low_level_policy_runs_inside_the_captured_step(scene_path):
+    """The low-level MLP (random weights here) runs in the step; graph and eager agree; legs follow it."""
+    from decplm.sim.low_level import ACTION_SCALE, FrozenLocomotionController
+    from decplm.sim.policy_weights import MLPWeights
+
+    rng = np.random.default_rng(5)
+    sizes = [54, 128, 128, 128, 12]
+    weights = MLPWeights(
+        weights=tuple(rng.normal(0, 0.05, (o, i)).astype(np.float32) for i, o in zip(sizes[:-1], sizes[1:])),
+        biases=tuple(rng.normal(0, 0.05, o).astype(np.float32) for o in sizes[1:]),
+        input_mean=np.zeros(54, np.float32),
+        input_inv_std=np.ones(54, np.float32),
+    )
+    envs = []
+    for capture in (True, False):
+        loaded = load_scene(scene_path, 2, "cpu")
+        low = FrozenLocomotionController(weights, 2, 2, "cpu")
+        envs.append(PLMEnv(loaded, PLMEnvConfig(world_count=2, device="cpu", randomize=False, observation_noise=False, capture_graph=capture), low_level=low))
+    for _ in range(6):
+        for e in envs:
+            e.actions.assign(np.full((2, 2, 9), 0.1, np.float32))
+            e.step()
+    graph_env, eager_env = envs
+    assert graph_env.graph is not None
+    np.testing.assert_allclose(graph_env.leg_targets.numpy(), eager_env.leg_targets.numpy(), atol=1e-5)
+    # Leg targets are nominal + 0.25·a with a = the MLP's output on the last observation (not the stand-in's nominal).
+    low = graph_env.low_level
+    offsets = graph_env.leg_targets.numpy() - low.nominal.numpy()[:12]
+    np.testing.assert_allclose(offsets, ACTION_SCALE * low.last_actions.numpy(), atol=1e-6)
+    assert np.abs(offsets).max() > 1e-4
+
+
+def test_low_level_policy_with_the_wrong_layout_is_refused():
+    from decplm.errors import CheckpointMismatchError
+    from decplm.sim.low_level import FrozenLocomotionController
+    from decplm.sim.policy_weights import MLPWeights
+
+    weights = MLPWeights((np.zeros((12, 48), np.float32),), (np.zeros(12, np.float32),), np.zeros(48, np.float32), np.ones(48, np.float32))
+    with pytest.raises(CheckpointMismatchError, match="48 -> 12"):
+        FrozenLocomotionController(weights, 1, 2, "cpu")

@@ -1,0 +1,90 @@
+"""The frozen low-level locomotion policy inside the pinch-lift-move step.
+
+:class:`FrozenLocomotionController` implements :class:`decplm.sim.plm_env.LowLevelController`: every control
+step it assembles each robot's 54-number locomotion observation from the PLM environment's gathered state and the
+high level's base command (``decplm.kernels.locomotion``), runs the frozen 3×128 ELU MLP as Warp kernels
+(:class:`decplm.sim.policy_weights.FrozenMLP`), and writes leg targets ``q_nominal + 0.25·clip(a)``. Everything is
+preallocated and launched on the device, so the whole step stays capturable in a graph. The low-level policy sees
+the robot's state without observation noise (the noise model belongs to the high level's inputs).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from decplm.errors import CheckpointMismatchError
+from decplm.kernels import locomotion
+from decplm.sim.policy_weights import FrozenMLP, MLPWeights, mlp_weights_from_state_dict
+from decplm.usd.robot import ARM_FOLDED, nominal_leg_angles
+
+ACTION_SCALE = 0.25
+"""Leg target offset per unit action [rad] (Isaac Lab Go2)."""
+ACTION_CLIP = 100.0
+"""Clip on raw actions before scaling [-] (rsl_rl's default)."""
+
+
+@wp.kernel
+def _legs_from_actions_kernel(
+    actions: wp.array3d(dtype=float),
+    nominal: wp.array(dtype=float),
+    scale: float,
+    clip: float,
+    leg_targets: wp.array3d(dtype=float),
+    last_actions: wp.array3d(dtype=float),
+):
+    world, robot, joint = wp.tid()
+    a = actions[world, robot, joint]
+    if not wp.isfinite(a):
+        a = 0.0
+    a = wp.clamp(a, -clip, clip)
+    leg_targets[world, robot, joint] = nominal[joint] + scale * a
+    last_actions[world, robot, joint] = a
+
+
+@wp.kernel
+def _clear_reset_rows_kernel(reset_mask: wp.array(dtype=wp.int32), last_actions: wp.array3d(dtype=float)):
+    world, robot, joint = wp.tid()
+    if reset_mask[world] != 0:
+        last_actions[world, robot, joint] = 0.0
+
+
+class FrozenLocomotionController:
+    """The trained low-level policy, frozen, for ``world_count × robot_count`` robots."""
+
+    def __init__(self, weights: MLPWeights, world_count: int, robot_count: int, device):
+        if weights.input_size != locomotion.OBSERVATION_SIZE or weights.output_size != 12:
+            raise CheckpointMismatchError(
+                f"low-level policy maps {weights.input_size} -> {weights.output_size}; the locomotion layout needs "
+                f"{locomotion.OBSERVATION_SIZE} -> 12"
+            )
+        shape = (world_count, robot_count)
+        self.policy = FrozenMLP(weights, world_count, robot_count, device)
+        self.critic_scratch = wp.zeros((*shape, locomotion.CRITIC_SIZE), dtype=float, device=device)
+        self.last_actions = wp.zeros((*shape, 12), dtype=float, device=device)
+        self.foot_contact = wp.zeros((*shape, 4), dtype=wp.int32, device=device)
+        nominal = np.concatenate([nominal_leg_angles(), np.asarray(ARM_FOLDED)]).astype(np.float32)
+        self.nominal = wp.array(nominal, dtype=float, device=device)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, world_count: int, robot_count: int, device) -> "FrozenLocomotionController":
+        """Load the actor of a ``decplm train locomotion`` checkpoint."""
+        from decplm.train.checkpoint import load_checkpoint
+
+        checkpoint = load_checkpoint(path)
+        activation = checkpoint.get("config", {}).get("model", {}).get("activation", "elu")
+        return cls(mlp_weights_from_state_dict(checkpoint["model"], activation=activation), world_count, robot_count, device)
+
+    def compute(self, env) -> None:
+        wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.reset_mask], outputs=[self.last_actions], device=env.device)
+        locomotion.assemble_locomotion_observations(
+            env.base_poses, env.base_velocities, env.joint_positions, env.joint_velocities, self.nominal, env.base_commands,
+            self.last_actions, self.foot_contact, self.policy.inputs, self.critic_scratch,
+        )
+        self.policy.evaluate()
+        wp.launch(
+            _legs_from_actions_kernel, dim=self.last_actions.shape,
+            inputs=[self.policy.outputs, self.nominal, ACTION_SCALE, ACTION_CLIP], outputs=[env.leg_targets, self.last_actions], device=env.device,
+        )
