@@ -239,3 +239,19 @@ def test_low_level_policy_with_the_wrong_layout_is_refused():
     weights = MLPWeights((np.zeros((12, 48), np.float32),), (np.zeros(12, np.float32),), np.zeros(48, np.float32), np.ones(48, np.float32))
     with pytest.raises(CheckpointMismatchError, match="48 -> 12"):
         FrozenLocomotionController(weights, 1, 2, "cpu")
+
+
+def test_robot_collisions_are_detected_only_between_different_robots(scene_path):
+    env = make_env(scene_path, randomize=False, observation_noise=False, detect_robot_collisions=True)
+    env.actions.zero_()
+    for _ in range(3):
+        env.step()
+    assert env.robot_collision.numpy().tolist() == [0, 0]  # standing apart, pads on the box: no robot-robot contact
+    # Put robot 1 of world 0 right onto robot 0 (same base position, raised a little) and step.
+    q = env.state_0.joint_q.numpy()
+    r0, r1 = env.scene.root_q_index[0]
+    q[r1 : r1 + 7] = q[r0 : r0 + 7]
+    q[r1 + 2] += 0.05
+    env.state_0.joint_q.assign(q)
+    env.step()
+    assert env.robot_collision.numpy().tolist() == [1, 0]

@@ -79,6 +79,11 @@ class PLMEnvConfig:
     """MuJoCo-Warp settings (see its docstrings for the pinch choices)."""
     capture_graph: bool = True
     """Capture the step as a graph after one warm-up step (CUDA, and the CPU in Warp >= 1.19)."""
+    detect_robot_collisions: bool = False
+    """Sense contacts between different robots of a world (``robot_collision``); costs a second contact sensor
+    of (robots × 19 bodies)² entries per world, so evaluation turns it on and training leaves it off."""
+    robot_collision_threshold: float = 1.0
+    """Contact force [N] between two robots' bodies above which they count as colliding."""
     simulate_physics: bool = True
     """Run the solver; ``False`` only for benchmarks that time everything else in the step."""
 
@@ -184,6 +189,10 @@ class PLMEnv:
         self.collision = newton.CollisionPipeline(self.model, rigid_contact_max=self.solver.get_max_contact_count(), soft_contact_max=0)
         self.contacts = self.collision.contacts()
         self.observables = self.solver.observables(kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts)
+        self.robot_collision = wp.zeros(scene.world_count, dtype=wp.int32, device=self.model.device)
+        self.robot_sensor = None
+        if config.detect_robot_collisions and scene.robot_count > 1:
+            self._make_robot_collision_sensor(SensorContact)
 
         # --- index arrays ---------------------------------------------------------------------------------
         q_index, qd_index = scene.joint_q_index, scene.joint_qd_index
@@ -399,6 +408,37 @@ class PLMEnv:
         self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
         self.payload_masses = masses
 
+    def _make_robot_collision_sensor(self, SensorContact) -> None:
+        """A sensor over every robot body (but the welded arm base) against the same bodies, and a mask of
+        which (row, column) pairs belong to different robots."""
+        labels = list(self.model.body_label)
+        scene = self.scene
+        owner = {}
+        rows = []
+        for w in range(self.world_count):
+            for r, path in enumerate(scene.description.robot_paths):
+                prefix = path + "/"
+                base = int(scene.base_body[w, r])
+                # The robot's bodies are contiguous in the template world; find them by label from its base.
+                b = base
+                while b < len(labels) and labels[b].startswith(prefix):
+                    if not labels[b].endswith("/arm_base"):
+                        rows.append(b)
+                        owner[b] = (w, r)
+                    b += 1
+        self.robot_sensor = SensorContact(self.model, sensing_bodies=rows, counterpart_bodies=rows, request_contact_attributes=False, measure_total=False)
+        columns = self.robot_sensor.counterpart_indices
+        width = self.robot_sensor.force_matrix.shape[1]
+        other = np.zeros((len(rows), width), dtype=np.int32)
+        row_world = np.zeros(len(rows), dtype=np.int32)
+        for i, b in enumerate(self.robot_sensor.sensing_indices):
+            w, r = owner[b]
+            row_world[i] = w
+            for j, c in enumerate(columns[i]):
+                other[i, j] = 1 if c in owner and owner[c][1] != r else 0
+        self._robot_pair_mask = wp.array(other, dtype=wp.int32, device=self.device)
+        self._robot_row_world = wp.array(row_world, dtype=wp.int32, device=self.device)
+
     def step_physics_only(self) -> None:
         """The solver's substeps alone, with the targets as they are: the benchmarks' baseline."""
         for _ in range(self.config.substeps):
@@ -439,6 +479,14 @@ class PLMEnv:
                 self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
                 self.state_0, self.state_1 = self.state_1, self.state_0
         self.contact_sensor.update(self.state_0, self.contacts, observables=self.observables)
+        if self.robot_sensor is not None:
+            self.robot_sensor.update(self.state_0, self.contacts, observables=self.observables)
+            self.robot_collision.zero_()
+            wp.launch(
+                _robot_collision_kernel, dim=self.robot_sensor.force_matrix.shape,
+                inputs=[self.robot_sensor.force_matrix, self._robot_pair_mask, self._robot_row_world, self.config.robot_collision_threshold],
+                outputs=[self.robot_collision], device=dev,
+            )
         wp.launch(resets.advance_clock_kernel, dim=self.world_count, inputs=[cfg.control_dt, self.episode_time, self.episode_step, self.step_counter], device=dev)
         self._gather()
         actuation.sum_counterpart_forces(self.contact_sensor.force_matrix, self.robot_count, self.pad_forces)
@@ -602,3 +650,16 @@ def _articulation_mask_kernel(reset_mask: wp.array(dtype=wp.int32), articulation
     articulation = wp.tid()
     world = articulation_world[articulation]
     mask[articulation] = world >= 0 and reset_mask[world] != 0
+
+
+@wp.kernel
+def _robot_collision_kernel(
+    force_matrix: wp.array2d(dtype=wp.vec3),
+    pair_mask: wp.array2d(dtype=wp.int32),
+    row_world: wp.array(dtype=wp.int32),
+    threshold: float,
+    robot_collision: wp.array(dtype=wp.int32),
+):
+    row, column = wp.tid()
+    if pair_mask[row, column] != 0 and wp.length(force_matrix[row, column]) > threshold:
+        robot_collision[row_world[row]] = 1
