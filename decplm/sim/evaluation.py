@@ -1,0 +1,495 @@
+"""The paper's evaluation protocol for pinch-lift-move teams (SPEC 6), on :class:`decplm.sim.plm_env.PLMEnv`.
+
+Protocol: 14 s episodes in phase 3 (pinch from 0 s, lift command from 3 s, move commands from 5 s); commands
+``v_x, v_y, w_z ~ U[-0.4, 0.4]`` (m/s, rad/s) and ``h ~ U[0.1, 0.3]`` m, never zeroed
+(:meth:`CommandSampling.evaluation`); dynamics randomization (disturbance wrenches, link masses, gains, pad
+friction, action noise) and observation noise on; robots start near their frames with small random offsets
+(±5 cm, ±0.1 rad); the payload has the evaluated mass in every world. Any team size 2..10, any payload (the 4
+built-in kinds, a payload USD from anywhere, or an authored scene).
+
+Episodes run in rounds of ``world_count`` worlds that all start together; a world's episode ends at its first
+termination (drop, fall, unstable state) or at the episode length, and what the world does after that (the
+environment resets it by itself) is ignored. Per step the host reads the few per-world buffers the metrics need
+(:class:`decplm.evaluation_metrics.EpisodeTraces`); the metrics and their time windows are defined in
+:mod:`decplm.evaluation_metrics`.
+
+Robot-robot collisions are detected from the physics contacts (Newton's ``Contacts`` after each control step,
+i.e. the last substep's contact set, which includes pairs within the 1 cm detection gap): any contact between
+shapes of two different robots of a world marks both robots.
+
+A policy is anything that writes ``env.actions`` ``(world, robot, 9)`` from ``env.observations["policy"]``
+``(world, robot, 66)`` (:class:`Policy`): a trained actor run by Warp kernels (:class:`MLPPolicy`), the scripted
+pinch-lift controller (:class:`ScriptedPolicy`), or one ONNX session per robot
+(:class:`decplm.sim.decentralized.DecentralizedOnnxPolicy`).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Mapping, Protocol
+
+import numpy as np
+import warp as wp
+
+from decplm import evaluation_metrics as metrics
+from decplm.errors import CheckpointMismatchError, DecplmError, UsdFormatError
+from decplm.kernels.commands import CommandSampling
+from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout
+from decplm.sim.plm_env import ACTION_SIZE, LowLevelController, PLMEnv, PLMEnvConfig
+from decplm.usd.scene import MAX_ROBOTS
+
+MIN_ROBOTS = 2
+"""Smallest evaluated team (one robot cannot pinch)."""
+BUILT_IN_PAYLOADS = ("box", "log", "barrel", "couch")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """One evaluated configuration: payload, team, mass, episodes, device."""
+
+    payload: str = "box"
+    """A built-in payload (box, log, barrel, couch), a payload USD file, or a scene USD file."""
+    robot_count: int | None = 2
+    """Team size N (2..10); None takes a scene file's own (required for payloads)."""
+    mass: float | None = None
+    """Payload mass [kg]; None keeps the payload's (or scene's) own."""
+    episodes: int = 500
+    """Episodes to evaluate (the paper: 500 per configuration)."""
+    world_count: int | None = None
+    """Worlds simulated together; None: ``min(episodes, 500)`` on CUDA, ``min(episodes, 4)`` on the CPU."""
+    seed: int = 0
+    """Seed of every random stream (commands, noise, randomization, start offsets)."""
+    device: str | None = None
+    """Warp device; default: the GPU when present."""
+    episode_length: float = 14.0
+    """Episode length [s]; the protocol's is 14 s (shorter only for quick checks: the windows are clipped)."""
+    windows: metrics.MetricWindows = field(default_factory=metrics.MetricWindows)
+    """Metric time windows and the lift tolerance."""
+    randomize: bool = True
+    """Dynamics randomization and start offsets (the protocol: on)."""
+    observation_noise: bool = True
+    """Observation noise on the actor's inputs (the protocol: on)."""
+    detect_robot_contacts: bool = True
+    """Count robot-robot contacts as failures (reads the contact buffers every step)."""
+
+    def __post_init__(self) -> None:
+        if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:
+            raise DecplmError(f"team size must be between {MIN_ROBOTS} and {MAX_ROBOTS} robots, got {self.robot_count}")
+        if self.mass is not None and not (self.mass > 0 and math.isfinite(self.mass)):
+            raise DecplmError(f"payload mass must be a positive number of kilograms, got {self.mass}")
+        if self.episodes < 1:
+            raise DecplmError(f"episodes must be at least 1, got {self.episodes}")
+        if self.world_count is not None and self.world_count < 1:
+            raise DecplmError(f"world count must be at least 1, got {self.world_count}")
+        if not self.episode_length > 0:
+            raise DecplmError(f"episode length must be positive, got {self.episode_length}")
+
+
+# ----------------------------------------------------------------------------------------------------
+# policies
+# ----------------------------------------------------------------------------------------------------
+
+
+class Policy(Protocol):
+    """Maps the env's ``(world, robot, 66)`` policy observations to its ``(world, robot, 9)`` actions."""
+
+    name: str
+    """What the results call it (``scripted``, a checkpoint path, ...)."""
+
+    def bind(self, env: PLMEnv) -> None:
+        """Called once with the environment it will drive (allocate per-batch buffers here)."""
+
+    def reset(self, env: PLMEnv) -> None:
+        """Called after every round's reset (all worlds start new episodes)."""
+
+    def act(self, env: PLMEnv) -> None:
+        """Write ``env.actions`` from the current state / observations."""
+
+
+class ScriptedPolicy:
+    """The scripted pinch-lift controller (:class:`decplm.sim.scripted.ScriptedPinchLift`): IK on the host, a
+    pinch and a 15 cm lift, zero base commands. It ignores the move commands, so its velocity errors show what
+    standing still scores."""
+
+    name = "scripted"
+
+    def __init__(self) -> None:
+        self.controller = None
+
+    def bind(self, env: PLMEnv) -> None:
+        self.reset(env)
+
+    def reset(self, env: PLMEnv) -> None:
+        from decplm.sim.scripted import ScriptedPinchLift
+
+        self.controller = ScriptedPinchLift(env)
+
+    def act(self, env: PLMEnv) -> None:
+        env.actions.assign(self.controller.actions())
+
+
+def check_actor_layout(checkpoint: Mapping[str, Any], label: str = "policy") -> None:
+    """Raise :class:`CheckpointMismatchError` unless a checkpoint's actor reads this env's 66 policy observations
+    and writes 9 actions (the critic, which depends on the team size, is not checked: any N may run it)."""
+    expected = [(f.name, f.size) for f in actor_observation_layout()]
+    layout = checkpoint.get("observation_layout", {}) if isinstance(checkpoint, Mapping) else {}
+    saved = [(str(n), int(s)) for n, s in layout.get("policy", [])]
+    problems = []
+    for index in range(max(len(saved), len(expected))):
+        a = saved[index] if index < len(saved) else None
+        b = expected[index] if index < len(expected) else None
+        if a != b:
+            describe = lambda t: "nothing" if t is None else f"'{t[0]}' ({t[1]})"  # noqa: E731
+            problems.append(f"policy term {index}: checkpoint has {describe(a)}, the PLM environment has {describe(b)}")
+    if checkpoint.get("action_size") != ACTION_SIZE:
+        problems.append(f"action size: checkpoint has {checkpoint.get('action_size')}, the PLM environment has {ACTION_SIZE}")
+    if problems:
+        raise CheckpointMismatchError(f"{label} is not a pinch-lift-move policy: " + "; ".join(problems[:3]) + ("; ..." if len(problems) > 3 else ""))
+
+
+class MLPPolicy:
+    """A trained actor (normalizer + MLP) run by Warp kernels on the env's device, all robots in one launch.
+
+    Args:
+        weights: the actor's parameters (:func:`decplm.sim.policy_weights.mlp_weights_from_state_dict`).
+        name: what results call it (e.g. the checkpoint path).
+    """
+
+    def __init__(self, weights, name: str = "mlp"):
+        if weights.input_size != ACTOR_OBSERVATION_SIZE or weights.output_size != ACTION_SIZE:
+            raise CheckpointMismatchError(
+                f"{name}: actor maps {weights.input_size} -> {weights.output_size}, the PLM environment needs "
+                f"{ACTOR_OBSERVATION_SIZE} -> {ACTION_SIZE}"
+            )
+        self.weights = weights
+        self.name = name
+        self.network = None
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: Mapping[str, Any], name: str = "checkpoint") -> MLPPolicy:
+        """The actor of a training checkpoint dict (as :func:`decplm.train.checkpoint.load_checkpoint` returns),
+        after checking its observation layout and action size."""
+        from decplm.sim.policy_weights import mlp_weights_from_state_dict
+
+        check_actor_layout(checkpoint, name)
+        activation = checkpoint.get("config", {}).get("model", {}).get("activation", "elu")
+        return cls(mlp_weights_from_state_dict(checkpoint["model"], activation=activation), name)
+
+    def bind(self, env: PLMEnv) -> None:
+        from decplm.sim.policy_weights import FrozenMLP
+
+        self.network = FrozenMLP(self.weights, env.world_count, env.robot_count, env.device)
+
+    def reset(self, env: PLMEnv) -> None:
+        return None
+
+    def act(self, env: PLMEnv) -> None:
+        self.network.evaluate(env.observations["policy"], env.actions)
+
+
+# ----------------------------------------------------------------------------------------------------
+# scenes
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ResolvedScene:
+    """The scene file an evaluation runs and what it holds."""
+
+    path: Path
+    """Scene USD (authored into a temporary folder unless one was given)."""
+    payload: str
+    """Payload label for results: the kind, or the file's name."""
+    robot_count: int
+    mass: float
+    """Evaluated payload mass [kg]."""
+
+
+def is_scene_file(path: str | Path) -> bool:
+    """Whether a USD file is a decplm scene (``/World`` with ``decplm:robotCount``), not a bare payload.
+
+    Raises:
+        UsdFormatError: the file does not exist or is not readable as USD.
+    """
+    from pxr import Usd
+
+    path = Path(path)
+    if not path.exists():
+        raise UsdFormatError(f"payload or scene file {path} does not exist")
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as exc:  # pxr raises Tf.ErrorException with a multi-line message
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsdFormatError(f"cannot read {path} as USD: {first}") from exc
+    if stage is None:
+        raise UsdFormatError(f"cannot read {path} as USD")
+    world = stage.GetPrimAtPath("/World")
+    return bool(world) and bool(world.GetAttribute("decplm:robotCount"))
+
+
+def resolve_scene(config: EvaluationConfig, work_dir: str | Path | None = None) -> ResolvedScene:
+    """The scene of an evaluation: an authored scene as given, or one authored for a payload kind or file.
+
+    Raises:
+        DecplmError: unknown payload, a team size that does not fit, a scene whose team size differs from
+            ``robot_count``.
+        UsdFormatError: an unreadable USD file or one that is neither a scene nor a payload rigid body.
+    """
+    from decplm.usd.scene import SceneConfig, read_scene, write_scene_usd
+
+    payload = config.payload
+    if payload not in BUILT_IN_PAYLOADS:
+        path = Path(payload)
+        if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
+            raise DecplmError(f"unknown payload {payload!r}; choose one of {', '.join(BUILT_IN_PAYLOADS)} or give a .usd(a) file")
+        if is_scene_file(path):
+            description = read_scene(path)
+            if config.robot_count is not None and config.robot_count != description.robot_count:
+                raise DecplmError(f"scene {path} has {description.robot_count} robots, {config.robot_count} were asked for")
+            if not MIN_ROBOTS <= description.robot_count <= MAX_ROBOTS:
+                raise DecplmError(f"team size must be between {MIN_ROBOTS} and {MAX_ROBOTS} robots, scene {path} has {description.robot_count}")
+            mass = config.mass if config.mass is not None else description.payload_mass
+            return ResolvedScene(path, path.name, description.robot_count, float(mass))
+    if config.robot_count is None:
+        raise DecplmError("give the team size (robots) for a payload; only a scene file fixes its own")
+    work_dir = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="decplm-eval-"))
+    stem = Path(payload).stem if payload not in BUILT_IN_PAYLOADS else payload
+    scene_path = work_dir / f"scene_{stem}_{config.robot_count}r.usda"
+    write_scene_usd(scene_path, SceneConfig(payload=payload, robot_count=config.robot_count, mass=config.mass))
+    description = read_scene(scene_path)
+    label = payload if payload in BUILT_IN_PAYLOADS else Path(payload).name
+    return ResolvedScene(scene_path, label, config.robot_count, float(description.payload_mass))
+
+
+def _default_world_count(config: EvaluationConfig, device: str) -> int:
+    if config.world_count is not None:
+        return min(config.world_count, config.episodes)
+    return min(config.episodes, 500 if str(device).startswith("cuda") else 4)
+
+
+# ----------------------------------------------------------------------------------------------------
+# robot-robot contacts
+# ----------------------------------------------------------------------------------------------------
+
+
+class RobotContactDetector:
+    """Marks robots that touch another robot, from the contact set Newton holds after a step.
+
+    Shape → robot index comes from each shape's body label (``<robot path>/...``); shapes of the payload and the
+    ground map to -1. Worlds never collide with each other, so a pair of robot shapes is always of one world.
+    """
+
+    def __init__(self, env: PLMEnv):
+        model = env.model
+        bodies_per_world = model.body_count // env.world_count
+        labels = list(model.body_label)
+        robot_paths = env.scene.description.robot_paths
+        body_robot = np.full(model.body_count, -1, dtype=np.int64)
+        for body, label in enumerate(labels):
+            for r, path in enumerate(robot_paths):
+                if label == path or label.startswith(path + "/"):
+                    body_robot[body] = r
+                    break
+        shape_body = model.shape_body.numpy()
+        self.shape_robot = np.where(shape_body >= 0, body_robot[np.maximum(shape_body, 0)], -1)
+        self.shape_world = np.where(shape_body >= 0, shape_body // bodies_per_world, -1)
+        self.contacts = env.contacts
+        self.world_count = env.world_count
+        self.robot_count = env.robot_count
+
+    def touching(self) -> np.ndarray:
+        """``(world, robot)`` bool: the robot has a contact with another robot now (host read)."""
+        out = np.zeros((self.world_count, self.robot_count), dtype=bool)
+        count = int(self.contacts.rigid_contact_count.numpy()[0])
+        if count == 0:
+            return out
+        count = min(count, self.contacts.rigid_contact_shape0.shape[0])
+        shape0 = self.contacts.rigid_contact_shape0.numpy()[:count]
+        shape1 = self.contacts.rigid_contact_shape1.numpy()[:count]
+        valid = (shape0 >= 0) & (shape1 >= 0)
+        shape0, shape1 = shape0[valid], shape1[valid]
+        robot0, robot1 = self.shape_robot[shape0], self.shape_robot[shape1]
+        pair = (robot0 >= 0) & (robot1 >= 0) & (robot0 != robot1)
+        world = self.shape_world[shape0[pair]]
+        out[world, robot0[pair]] = True
+        out[world, robot1[pair]] = True
+        return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# the evaluation loop
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class EvaluationResult:
+    """What one evaluated configuration gives."""
+
+    summary: dict
+    """:func:`decplm.evaluation_metrics.summarize` plus ``robots``, ``payload``, ``mass``, ``seed``, ``device``,
+    ``episode_length``, ``world_count``, ``policy``."""
+    traces: metrics.EpisodeTraces
+    """Every episode's recorded samples."""
+    replay_body_q: np.ndarray | None = None
+    """``(T, bodies_per_world, 7)`` body poses (position, quaternion xyzw) of world 0's first episode from its
+    start (t = 0) while it ran, one per control step, when asked for."""
+    control_dt: float = 0.02
+    """Seconds between samples [s]."""
+    env: PLMEnv | None = None
+    """The environment that ran (its model and scene describe the replay's bodies and shapes)."""
+
+
+def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_level: LowLevelController | None = None) -> PLMEnv:
+    """The phase-3 environment of the protocol for ``scene`` (commands, randomization and noise as SPEC 6)."""
+    from decplm.sim.scene import default_device
+
+    device = config.device or default_device()
+    env_config = PLMEnvConfig(
+        world_count=_default_world_count(config, device),
+        device=device,
+        seed=config.seed,
+        phase=3,
+        sampling=CommandSampling.evaluation(),
+        randomize=config.randomize,
+        observation_noise=config.observation_noise,
+    )
+    return PLMEnv(scene.path, env_config, low_level=low_level)
+
+
+def _device_label(env: PLMEnv) -> str:
+    return "cpu" if env.device.is_cpu else str(env.device.name)
+
+
+def evaluate_plm(
+    config: EvaluationConfig,
+    policy: Policy,
+    *,
+    low_level: LowLevelController | None = None,
+    record_replay: bool = False,
+    progress: Callable[[int], None] | None = None,
+    work_dir: str | Path | None = None,
+    env: PLMEnv | None = None,
+    scene: ResolvedScene | None = None,
+) -> EvaluationResult:
+    """Evaluate ``policy`` on one configuration with the paper's protocol.
+
+    Args:
+        config: payload, team, mass, episodes, seed, device.
+        policy: writes the actions (see :class:`Policy`).
+        low_level: the low-level controller inside the env's step (default: the env's stand-in, legs hold).
+        record_replay: keep world 0's body poses of the first episode (for :mod:`decplm.sim.replay`).
+        progress: called with the number of control steps done since the last call (a progress bar's update).
+        work_dir: where scenes authored for payloads are written (default: a temporary folder).
+        env: an environment made by :func:`make_evaluation_env` to reuse (``scene`` must then be given too).
+        scene: the resolved scene of ``env``.
+
+    Returns:
+        The summary (SPEC 7 keys and counts), all traces, and the replay poses when asked for.
+    """
+    if env is None:
+        scene = resolve_scene(config, work_dir)
+        env = make_evaluation_env(scene, config, low_level)
+    elif scene is None:
+        raise DecplmError("evaluate_plm: an env given without its scene")
+    W, R = env.world_count, env.robot_count
+    dt = env.config.control_dt
+    steps = int(round(min(config.episode_length, env.config.episode_length) / dt))
+    rounds = math.ceil(config.episodes / W)
+    policy.bind(env)
+    detector = RobotContactDetector(env) if config.detect_robot_contacts else None
+    bodies_per_world = env.model.body_count // W
+    parts: list[metrics.EpisodeTraces] = []
+    replay: list[np.ndarray] = []
+    time = np.arange(1, steps + 1) * dt
+    for round_index in range(rounds):
+        env.reset()
+        if config.randomize:
+            env.randomize_model()  # pad friction of the new draw
+        env.set_payload_mass(np.full(W, scene.mass))
+        policy.reset(env)
+        take = min(W, config.episodes - round_index * W)
+        trace = _allocate(W, steps, R)
+        trace.rest_height[:] = env.payload_rest_height.numpy()
+        ended = np.zeros(W, dtype=bool)
+        if record_replay and round_index == 0:
+            replay.append(env.state_0.body_q.numpy()[:bodies_per_world].copy())  # t = 0
+        for k in range(steps):
+            policy.act(env)
+            env.step()
+            terminated = env.terminated.numpy().astype(bool)
+            truncated = env.truncated.numpy().astype(bool)
+            unstable = env.unstable.numpy().astype(bool)
+            running = ~ended
+            # Flags of the step a world ends on are its final ones; its state is already the next episode's.
+            trace.payload_dropped |= running & env.payload_dropped.numpy().astype(bool)
+            trace.robot_fallen |= running[:, None] & env.robot_fallen.numpy().astype(bool)
+            trace.unstable |= running & unstable
+            finishing = terminated | truncated | unstable
+            alive = running & ~finishing
+            trace.alive[:, k] = alive
+            if detector is not None:
+                trace.robot_contact |= running[:, None] & detector.touching()
+            pose = env.payload_poses.numpy()
+            velocity = env.payload_velocities.numpy()
+            trace.payload_position[:, k] = pose[:, :3]
+            trace.payload_rotation[:, k] = pose[:, 3:7]
+            trace.payload_linear_velocity[:, k] = velocity[:, :3]
+            trace.payload_angular_velocity[:, k] = velocity[:, 3:6]
+            trace.command[:, k] = env.active_commands.numpy()
+            trace.normal_force[:, k] = env.pad_normal_force.numpy()
+            if record_replay and round_index == 0 and alive[0]:
+                replay.append(env.state_0.body_q.numpy()[:bodies_per_world].copy())
+            ended |= finishing
+            if progress is not None:
+                progress(1)
+        parts.append(_take(trace, take, time))
+    traces = metrics.concatenate(parts)
+    summary = metrics.summarize(traces, config.windows)
+    summary.update(
+        robots=R,
+        payload=scene.payload,
+        mass=scene.mass,
+        policy=policy.name,
+        seed=config.seed,
+        device=_device_label(env),
+        episode_length=steps * dt,
+        world_count=W,
+    )
+    return EvaluationResult(summary, traces, np.array(replay) if record_replay else None, dt, env)
+
+
+def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
+    return metrics.EpisodeTraces(
+        time=np.zeros(T),
+        alive=np.zeros((W, T), dtype=bool),
+        payload_position=np.zeros((W, T, 3), dtype=np.float32),
+        payload_rotation=np.zeros((W, T, 4), dtype=np.float32),
+        payload_linear_velocity=np.zeros((W, T, 3), dtype=np.float32),
+        payload_angular_velocity=np.zeros((W, T, 3), dtype=np.float32),
+        command=np.zeros((W, T, 4), dtype=np.float32),
+        rest_height=np.zeros(W, dtype=np.float32),
+        normal_force=np.zeros((W, T, R), dtype=np.float32),
+        payload_dropped=np.zeros(W, dtype=bool),
+        robot_fallen=np.zeros((W, R), dtype=bool),
+        robot_contact=np.zeros((W, R), dtype=bool),
+        unstable=np.zeros(W, dtype=bool),
+    )
+
+
+def _take(trace: metrics.EpisodeTraces, count: int, time: np.ndarray) -> metrics.EpisodeTraces:
+    fields = {name: getattr(trace, name)[:count] for name in metrics.EpisodeTraces.__dataclass_fields__ if name != "time"}
+    return metrics.EpisodeTraces(time=time, **fields)
+
+
+def report(result: EvaluationResult, commit: str) -> dict:
+    """The ``eval plm`` JSON (SPEC 7 keys first, then counts and settings)."""
+    s = result.summary
+    keys = ("lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate", "normal_force_per_robot",
+            "episodes", "robots", "payload", "mass", "policy", "seed", "device")
+    out = {key: s[key] for key in keys}
+    out["commit"] = commit
+    out.update({key: value for key, value in s.items() if key not in out})
+    return out
