@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import tempfile
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from decplm.kernels import locomotion as L
 from decplm.kernels.observations import add_observation_noise
 from decplm.kernels.state import gather_body_poses, gather_body_velocities, gather_joint_values
 from decplm.kernels.terminations import TerminationConfig, detect_unstable_worlds
-from decplm.sim.scene import SolverConfig, default_device
+from decplm.sim.scene import SolverConfig, default_device, import_usd_template, replicate_worlds
 from decplm.usd.robot import ARM_FOLDED, JOINT_NAMES, LEG_NAMES, RobotConfig, nominal_joint_angles
 
 
@@ -200,7 +200,6 @@ class LocomotionEnv:
 
     def __init__(self, config: LocomotionEnvConfig = LocomotionEnvConfig(), device: str | None = None):
         import newton
-        from newton._src.usd.schemas import SchemaResolverNewton, SchemaResolverPhysx
 
         self.config = config
         self.device = wp.get_device(device or default_device())
@@ -212,21 +211,12 @@ class LocomotionEnv:
         with tempfile.TemporaryDirectory() as folder:
             from decplm.usd.robot import write_robot_usd
 
-            robot_path = write_robot_usd(Path(folder) / "robot.usda", robot_config)
-            template = newton.ModelBuilder()
-            newton.solvers.SolverMuJoCo.register_custom_attributes(template)
-            template.rigid_gap = 0.01
-            template.add_usd(
-                str(robot_path),
-                schema_resolvers=[SchemaResolverNewton(), SchemaResolverPhysx()],
-                enable_self_collisions=False,
-                collapse_fixed_joints=False,
-            )
-        builder = newton.ModelBuilder()
-        newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
-        builder.replicate(template, copy_count=world_count)
-        builder.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=config.dynamics.friction_range[0]))
-        self.model = model = builder.finalize(device=self.device)
+            template = import_usd_template(write_robot_usd(Path(folder) / "robot.usda", robot_config))
+        # The ground's friction is the range's low end: MuJoCo takes a pair's larger value, so the feet's
+        # per-world randomized friction decides the foot-ground contact.
+        ground = replace(config.solver, ground_friction=config.dynamics.friction_range[0])
+        self.model, self.solver, _ = replicate_worlds(template, world_count, self.device, ground)
+        model = self.model
         self._layout_indices(template)
         self.standing_height = float(np.array(template.joint_q)[2])
 
@@ -234,11 +224,6 @@ class LocomotionEnv:
         self._nominal_body_mass = model.body_mass.numpy().copy()
         self._nominal_body_inertia = model.body_inertia.numpy().copy()
         self._write_dynamics()
-        s = config.solver
-        self.solver = newton.solvers.SolverMuJoCo(
-            model, cone=s.cone, impratio=s.impratio, iterations=s.iterations, ls_iterations=s.ls_iterations,
-            integrator=s.integrator, enable_multiccd=s.enable_multiccd, njmax=s.njmax, nconmax=s.nconmax,
-        )
         self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()

@@ -86,6 +86,49 @@ def _index_by_label(labels: list[str], per_world: int, world_count: int, wanted:
     return (np.arange(world_count)[:, None] * per_world + base[None, :]).astype(np.int32)
 
 
+def import_usd_template(path: str | Path):
+    """One world's ``newton.ModelBuilder`` from a decplm USD file (robot or scene): joint initial states read
+    from ``state:angular:physics:position``, self-collisions off, a 1 cm contact-detection gap."""
+    import newton
+    from newton._src.usd.schemas import SchemaResolverNewton, SchemaResolverPhysx
+
+    template = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(template)
+    template.rigid_gap = 0.01  # detection gap [m]: small, to keep contact buffers small
+    template.add_usd(
+        str(path),
+        schema_resolvers=[SchemaResolverNewton(), SchemaResolverPhysx()],
+        enable_self_collisions=False,
+        collapse_fixed_joints=False,
+    )
+    return template
+
+
+def replicate_worlds(template, world_count: int, device: str | None, solver_config: SolverConfig):
+    """``world_count`` copies of ``template`` (worlds that never touch), a global ground plane, the finalized
+    model and its MuJoCo-Warp solver. Returns ``(model, solver, timings)``."""
+    import time
+
+    import newton
+
+    timings = {}
+    start = time.perf_counter()
+    builder = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
+    builder.replicate(template, copy_count=world_count)
+    builder.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=solver_config.ground_friction))
+    model = builder.finalize(device=device)
+    timings["finalize_s"] = time.perf_counter() - start
+    start = time.perf_counter()
+    s = solver_config
+    solver = newton.solvers.SolverMuJoCo(
+        model, cone=s.cone, impratio=s.impratio, iterations=s.iterations, ls_iterations=s.ls_iterations,
+        integrator=s.integrator, enable_multiccd=s.enable_multiccd, njmax=s.njmax, nconmax=s.nconmax,
+    )
+    timings["solver_s"] = time.perf_counter() - start
+    return model, solver, timings
+
+
 def load_scene(
     scene: str | Path,
     world_count: int = 1,
@@ -106,48 +149,15 @@ def load_scene(
     """
     import time
 
-    import newton
-    import warp as wp
-    from newton._src.usd.schemas import SchemaResolverNewton, SchemaResolverPhysx
-
     if world_count < 1:
         raise DecplmError(f"world_count must be at least 1, got {world_count}")
     timings = {}
     start = time.perf_counter()
     description = read_scene(scene)
-    template = newton.ModelBuilder()
-    newton.solvers.SolverMuJoCo.register_custom_attributes(template)
-    template.rigid_gap = 0.01  # detection gap [m]: small, to keep contact buffers small
-    template.add_usd(
-        str(scene),
-        schema_resolvers=[SchemaResolverNewton(), SchemaResolverPhysx()],
-        enable_self_collisions=False,
-        collapse_fixed_joints=False,
-    )
-    builder = newton.ModelBuilder()
-    newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
-    builder.replicate(template, copy_count=world_count)
-    ground = newton.ModelBuilder.ShapeConfig(mu=solver_config.ground_friction)
-    builder.add_ground_plane(cfg=ground)
+    template = import_usd_template(scene)
     timings["build_s"] = time.perf_counter() - start
-
-    start = time.perf_counter()
-    model = builder.finalize(device=device)
-    timings["finalize_s"] = time.perf_counter() - start
-
-    start = time.perf_counter()
-    solver = newton.solvers.SolverMuJoCo(
-        model,
-        cone=solver_config.cone,
-        impratio=solver_config.impratio,
-        iterations=solver_config.iterations,
-        ls_iterations=solver_config.ls_iterations,
-        integrator=solver_config.integrator,
-        enable_multiccd=solver_config.enable_multiccd,
-        njmax=solver_config.njmax,
-        nconmax=solver_config.nconmax,
-    )
-    timings["solver_s"] = time.perf_counter() - start
+    model, solver, model_timings = replicate_worlds(template, world_count, device, solver_config)
+    timings.update(model_timings)
 
     robots = description.robot_paths
     bodies_per_world = template.body_count
