@@ -1,0 +1,127 @@
+"""Banks of random force-closure contact sets on a box, for training episodes.
+
+Each world starts its episode on a contact set drawn from a :class:`~decplm.sim.plm_env.ContactSetBank`
+(``resets.select_contact_sets_kernel``). :func:`sample_box_bank` fills one: contact sets from
+:func:`decplm.usd.contacts.sample_box_contact_sets` (random points on the box's side faces that pass the
+force-closure LP), then each robot's standoff pose and arm contact/ready poses from the same planner the scene
+author uses (:func:`decplm.usd.scene.lay_out_team`), so a robot starts near its frame and reaches it without
+walking.
+
+The planner's inverse kinematics costs about 20 ms per robot on a CPU (a 128-set, 2-robot bank: ~5 s), so
+banks are cached as ``.npz`` files keyed by everything that shapes them (box, team size, count, seed, robot
+geometry).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from decplm.errors import DecplmError
+from decplm.sim.plm_env import ContactSetBank
+from decplm.usd.contacts import sample_box_contact_sets
+from decplm.usd.payload import Payload
+from decplm.usd.robot import RobotConfig, build_link_specs
+from decplm.usd.scene import lay_out_team
+
+DEFAULT_SET_COUNT = 128
+"""Contact sets in a training bank: enough variety per world, ~5 s of inverse kinematics for 2 robots."""
+BANK_FORMAT_VERSION = 1
+"""Part of the cache key: bumped when the bank's contents change meaning."""
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/decplm/contact_banks`` (``~/.cache/decplm/contact_banks`` by default)."""
+    root = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return root / "decplm" / "contact_banks"
+
+
+def _box_size(payload: Payload) -> np.ndarray:
+    if payload.kind != "box" or len(payload.shapes) != 1:
+        raise DecplmError(f"training contact banks need a box payload, got {payload.describe()}")
+    lo, hi = payload.bounds
+    return hi - lo
+
+
+def _cache_key(payload: Payload, robot_count: int, set_count: int, seed: int, arm_preset: str, links) -> str:
+    description = {
+        "version": BANK_FORMAT_VERSION,
+        "size": [round(float(v), 6) for v in _box_size(payload)],
+        "mass": round(float(payload.mass), 6),
+        "robot_count": robot_count,
+        "set_count": set_count,
+        "seed": seed,
+        "arm_preset": arm_preset,
+        # The robot's geometry decides the standoff and arm poses: a changed robot must not reuse old plans.
+        "links": hashlib.sha256(repr(links).encode()).hexdigest(),
+    }
+    return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def sample_box_bank(
+    payload: Payload,
+    robot_count: int,
+    set_count: int = DEFAULT_SET_COUNT,
+    seed: int = 0,
+    arm_preset: str = "sim",
+    cache_dir: Path | str | None = None,
+) -> ContactSetBank:
+    """Random force-closure contact sets on a box, with every robot's standoff and arm poses planned.
+
+    Args:
+        payload: a box payload (its size and mass set the sampling and the force-closure check).
+        robot_count: robots per set.
+        set_count: sets in the bank.
+        seed: seed of the sampling (the same seed gives the same bank).
+        arm_preset: arm actuator preset of the robots (part of the robot description the planner reads).
+        cache_dir: folder of cached banks; None plans from scratch and writes nothing.
+
+    Returns:
+        A bank of ``set_count`` sets: ``pl_T_cf`` and ``cf_T_base`` ``(set, robot, 4, 4)``, arm poses
+        ``(set, robot, 6)`` [rad].
+
+    Raises:
+        DecplmError: the payload is not a box, or too few feasible sets could be found.
+    """
+    if set_count < 1:
+        raise DecplmError(f"a contact-set bank needs at least one set, got {set_count}")
+    size = _box_size(payload)
+    links = build_link_specs(RobotConfig(arm_preset=arm_preset))
+    cache_path = None
+    if cache_dir is not None:
+        cache_path = Path(cache_dir) / f"box_{robot_count}r_{_cache_key(payload, robot_count, set_count, seed, arm_preset, links)}.npz"
+        if cache_path.exists():
+            with np.load(cache_path) as data:
+                return ContactSetBank(data["pl_T_cf"], data["cf_T_base"], data["arm_contact_pose"], data["arm_ready_pose"])
+
+    rng = np.random.default_rng(seed)
+    pl_T_cf, cf_T_base, contact_pose, ready_pose = [], [], [], []
+    rejected = 0
+    while len(pl_T_cf) < set_count:
+        frames = sample_box_contact_sets(size, robot_count, 1, rng, mass=payload.mass, rest_height=payload.rest_height)[0]
+        try:
+            placements = lay_out_team(payload, frames, links)
+        except DecplmError:
+            # Out of the arm's reach, or two robots' actual standoff poses too close: draw another set.
+            rejected += 1
+            if rejected > 4 * set_count:
+                raise DecplmError(f"could not plan {set_count} contact sets for {robot_count} robots on a {size.tolist()} m box")
+            continue
+        frame_matrices = np.tile(np.eye(4), (robot_count, 1, 1))
+        frame_matrices[:, :3, :3] = frames.rotations
+        frame_matrices[:, :3, 3] = frames.positions
+        pl_T_cf.append(frame_matrices)
+        cf_T_base.append(np.stack([p.cf_T_base for p in placements]))
+        contact_pose.append(np.stack([p.plan.contact_pose for p in placements]))
+        ready_pose.append(np.stack([p.plan.ready_pose for p in placements]))
+    bank = ContactSetBank(np.array(pl_T_cf), np.array(cf_T_base), np.array(contact_pose), np.array(ready_pose))
+    if cache_path is not None:
+        cache_path.parent.mkdir(parents=True, exist_ok=True)
+        temporary = cache_path.with_name(f".{cache_path.stem}.tmp{os.getpid()}.npz")
+        np.savez(temporary, pl_T_cf=bank.pl_T_cf, cf_T_base=bank.cf_T_base, arm_contact_pose=bank.arm_contact_pose, arm_ready_pose=bank.arm_ready_pose)
+        os.replace(temporary, cache_path)  # atomic: a parallel run never reads a half-written bank
+    return bank

@@ -1,0 +1,632 @@
+"""MAPPO for the high-level pinch-lift-move policy: variants, baselines, curriculum and annealing.
+
+The PPO core (:mod:`~decplm.train.ppo`, :mod:`~decplm.train.runner`) already is MAPPO when the actor is
+shared and the critic is one network per agent index; this module adds what the PLM task needs around it.
+
+**Method and baselines** (:attr:`PLMTrainingConfig.baseline`):
+
+* ``mappo`` (default, the paper's CTDE): one actor shared by all robots over the local ``policy`` group
+  (66 numbers, the previous action included); one critic per robot index over the ``critic`` group (the
+  robot's own inputs, the other robots' and the payload's privileged state: 66N + 13), batched; values
+  normalized.
+* ``ippo``: the same, but each robot's critic sees only its own local observation
+  (:class:`LocalCriticEnv` hands the ``policy`` group to the critic).
+* ``centralized``: one network for the whole team, joint observation in, joint action out
+  (:class:`CentralizedTeamEnv` folds the robots into one agent). It runs only on its own team size.
+
+**Variants** (:class:`Variant`): ``const+``/``const−`` picks the constellation reward terms or the separate
+position/orientation errors; ``cf+`` shows ``bT_cf`` all episode at 50 Hz, ``cf_init`` anneals what the policy
+sees (:class:`AnnealingConfig`): the pose is shown all episode, refreshed at 50 → 25 → 5 → 0.25 Hz, then
+the deployment mode: the first step's pose, shown for the first 2 s and masked after.
+
+**Curriculum** (:class:`CurriculumConfig`): phase 1 (pinch) → 2 (+ lift) → 3 (+ move). With ``auto``
+advance, a phase ends when its success measure, averaged over the last ``success_window`` iterations that
+measured it, reaches its threshold after at least ``min_phase_iterations`` iterations, or at the latest after
+``max_phase_iterations`` (so that a run never stalls):
+
+* phase 1 → 2: the share of robots whose pad touches the payload at 4 s (``pinch_contact_share``) ≥ 0.9;
+* phase 2 → 3: the share of lift commands whose payload is within 3 cm of its commanded height at 6 s
+  (``lift_success_share``) ≥ 0.8.
+
+At a switch the environment changes phase (episode length, payload mass, command pool, reward tables),
+re-randomizes its model and every world starts a fresh episode. Phase, annealing stage and the recent success
+measures are in every checkpoint, so a resumed run continues in the same phase and stage.
+
+This module sees torch only. The environment side (phase switches, the success measures, the contact-frame
+observation mode) comes through :class:`CurriculumEnv`, implemented by :mod:`decplm.sim.plm_training`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from decplm.errors import CheckpointMismatchError, DecplmError
+from decplm.train.checkpoint import check_compatible, load_checkpoint
+from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, Observations, VecEnv
+from decplm.train.models import ModelConfig, RunningMeanStd
+from decplm.train.runner import Runner, RunnerConfig
+
+BASELINES = ("mappo", "ippo", "centralized")
+"""Training schemes: MAPPO (CTDE, the default), IPPO (local critics), one centralized team policy."""
+PHASES = (1, 2, 3)
+"""Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
+DEFAULT_CONTACT_FRAME_RATE = 50.0
+"""Contact-frame refresh rate [Hz] of ``cf+`` (every control step)."""
+
+
+# ----------------------------------------------------------------------------------------------------
+# configuration
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One of the paper's four training variants, ``const+/const−`` × ``cf+/cf_init``."""
+
+    constellation: bool = True
+    """``const+``: constellation reward terms; ``False`` for ``const−`` (separate position/orientation errors)."""
+    cf_init: bool = False
+    """``cf_init``: ``bT_cf`` annealed to the first 2 s only; ``False`` for ``cf+`` (shown at 50 Hz throughout)."""
+
+    @property
+    def name(self) -> str:
+        """``"const+,cf+"`` and so on (ASCII ``-`` for the minus)."""
+        return f"{'const+' if self.constellation else 'const-'},{'cf_init' if self.cf_init else 'cf+'}"
+
+    @classmethod
+    def parse(cls, text: str) -> Variant:
+        """Read ``"const+,cf+"``, ``"const-,cf_init"`` (``−`` accepted), either order.
+
+        Raises:
+            DecplmError: an unknown or missing part.
+        """
+        parts = [part.strip().replace("−", "-").lower() for part in text.split(",") if part.strip()]
+        constellation = {"const+": True, "const-": False}
+        contact_frame = {"cf+": False, "cf_init": True, "cf-init": True}
+        const = [constellation[p] for p in parts if p in constellation]
+        cf = [contact_frame[p] for p in parts if p in contact_frame]
+        unknown = [p for p in parts if p not in constellation and p not in contact_frame]
+        if unknown or len(const) != 1 or len(cf) != 1:
+            raise DecplmError(f"variant must be const+|const- and cf+|cf_init, e.g. 'const+,cf+'; got {text!r}")
+        return cls(constellation=const[0], cf_init=cf[0])
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Which phase a run starts in and when it moves on (see the module docstring for the rule)."""
+
+    start_phase: int = 1
+    """Phase of the first iteration (1, 2 or 3)."""
+    auto_advance: bool = True
+    """Advance phases by the rule; ``False`` trains in ``start_phase`` only (``--phase 1|2|3``)."""
+    min_phase_iterations: int = 200
+    """Iterations a phase lasts at least before its success measure may end it."""
+    max_phase_iterations: tuple[int, int] = (1500, 3000)
+    """Iterations after which phase 1, phase 2 end whatever their success."""
+    pinch_success_threshold: float = 0.9
+    """Share [-] of robots in contact at ``SuccessConfig.contact_check_time`` that ends phase 1."""
+    lift_success_threshold: float = 0.8
+    """Share [-] of lift commands within ``SuccessConfig.lift_tolerance`` at the check time that ends phase 2."""
+    success_window: int = 20
+    """Iterations (those that measured something) the success measure is averaged over."""
+
+    def __post_init__(self) -> None:
+        if self.start_phase not in PHASES:
+            raise DecplmError(f"start phase must be 1, 2 or 3, got {self.start_phase}")
+        if self.min_phase_iterations < 0 or min(self.max_phase_iterations) < 1 or self.success_window < 1:
+            raise DecplmError("curriculum iteration counts must be positive")
+
+
+@dataclass(frozen=True)
+class SuccessConfig:
+    """How the environment measures the curriculum's success (read by :mod:`decplm.sim.plm_training`)."""
+
+    contact_check_time: float = 4.0
+    """Episode time [s] at which the pads should touch the payload (the pinch reward's 4 s)."""
+    lift_check_time: float = 6.0
+    """Episode time [s] at which a lift should have reached its height (3 s after lift commands start)."""
+    lift_tolerance: float = 0.03
+    """Height error [m] within which a lift counts as reached."""
+
+
+@dataclass(frozen=True)
+class AnnealingConfig:
+    """The ``cf_init`` schedule: the contact-frame refresh rate steps down every ``stage_iterations``."""
+
+    rates: tuple[float, ...] = (50.0, 25.0, 5.0, 0.25, 0.0)
+    """Refresh rates [Hz], one per stage; the last stage (0 Hz) is the deployment mode (shown 2 s, masked after)."""
+    stage_iterations: int = 300
+    """Iterations spent at each rate before the next (the last stage lasts to the end)."""
+
+    def __post_init__(self) -> None:
+        if not self.rates or self.rates[-1] != 0.0 or self.stage_iterations < 1:
+            raise DecplmError("annealing needs rates ending at 0 Hz and a positive stage length")
+
+
+def default_plm_runner_config() -> RunnerConfig:
+    """The high-level policy's trainer settings: a 2×128 actor, wider critics, normalized values."""
+    return RunnerConfig(
+        steps_per_env=24,
+        max_iterations=6000,
+        save_interval=100,
+        model=ModelConfig(
+            actor_hidden_sizes=(128, 128),
+            critic_hidden_sizes=(256, 256, 128),
+            init_noise_std=0.5,
+            critic_per_agent=True,
+            normalize_observations=True,
+            normalize_values=True,
+        ),
+    )
+
+
+@dataclass(frozen=True)
+class PLMTrainingConfig:
+    """Everything a pinch-lift-move training run is, besides the device."""
+
+    variant: Variant = field(default_factory=Variant)
+    """Reward and contact-frame variant."""
+    baseline: str = "mappo"
+    """Training scheme, one of :data:`BASELINES`."""
+    robot_count: int = 2
+    """Robots per world during training (the trained actor runs on any team size)."""
+    world_count: int = 2048
+    """Parallel worlds (the paper used 2048)."""
+    seed: int = 0
+    """Seed of the environment's random streams, the contact-set bank and the trainer."""
+    contact_set_count: int = 128
+    """Random force-closure contact sets a world may start an episode with."""
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    """Phases and the rule that advances them."""
+    success: SuccessConfig = field(default_factory=SuccessConfig)
+    """How success is measured for the curriculum."""
+    annealing: AnnealingConfig = field(default_factory=AnnealingConfig)
+    """The ``cf_init`` contact-frame schedule (unused for ``cf+``)."""
+    runner: RunnerConfig = field(default_factory=default_plm_runner_config)
+    """PPO, network and loop settings."""
+
+    def __post_init__(self) -> None:
+        if self.baseline not in BASELINES:
+            raise DecplmError(f"baseline must be one of {', '.join(BASELINES)}, got {self.baseline!r}")
+        if self.robot_count < 1 or self.world_count < 1 or self.contact_set_count < 1:
+            raise DecplmError("robot, world and contact-set counts must be positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly nested dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PLMTrainingConfig:
+        """Inverse of :meth:`to_dict` (lists become tuples)."""
+        data = dict(data)
+        tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
+        return cls(
+            variant=Variant(**data.pop("variant")),
+            curriculum=CurriculumConfig(**tuples(data.pop("curriculum"))),
+            success=SuccessConfig(**data.pop("success")),
+            annealing=AnnealingConfig(**tuples(data.pop("annealing"))),
+            runner=RunnerConfig.from_dict(data.pop("runner")),
+            **data,
+        )
+
+
+# ----------------------------------------------------------------------------------------------------
+# the environment side of the curriculum
+# ----------------------------------------------------------------------------------------------------
+
+
+@runtime_checkable
+class CurriculumEnv(Protocol):
+    """What the curriculum asks of the environment (host calls, between iterations only)."""
+
+    def set_phase(self, phase: int) -> None:
+        """Switch the curriculum phase and re-randomize the model; the caller then resets every world."""
+        ...
+
+    def set_contact_frame_observation(self, update_rate: float, masked: bool) -> None:
+        """Refresh ``bT_cf`` at ``update_rate`` Hz; ``masked``: show it for the first 2 s only (``cf_init``)."""
+        ...
+
+    def prepare_rollout(self) -> None:
+        """Between rollouts: write the per-world randomized model properties (payload mass, friction)."""
+        ...
+
+    def success_metrics(self) -> dict[str, float]:
+        """Success measures since the last call (``pinch_contact_share``, ``lift_success_share``; NaN where
+        nothing was measured) and how many samples each had (``*_count``); resets the tallies."""
+        ...
+
+
+class VecEnvWrapper:
+    """A :class:`VecEnv` around another; attributes it does not define (the curriculum hooks) pass through."""
+
+    def __init__(self, env: VecEnv):
+        self.env = env
+        self.world_count = env.world_count
+        self.agent_count = env.agent_count
+        self.action_size = env.action_size
+        self.device = env.device
+        self.observation_layout = env.observation_layout
+
+    def __getattr__(self, name: str) -> Any:
+        # Only reached for names this wrapper lacks; "env" itself must exist to avoid recursion.
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def reset(self) -> Observations:
+        return self.env.reset()
+
+    def step(self, actions: torch.Tensor):
+        return self.env.step(actions)
+
+
+class LocalCriticEnv(VecEnvWrapper):
+    """IPPO: the critic group is the policy group, so robot ``r``'s critic sees only robot ``r``'s local inputs."""
+
+    def __init__(self, env: VecEnv):
+        super().__init__(env)
+        groups = dict(env.observation_layout.groups)
+        groups[CRITIC] = groups[POLICY]
+        self.observation_layout = ObservationLayout(groups)
+
+    @staticmethod
+    def _local(observations: Observations) -> Observations:
+        return {**observations, CRITIC: observations[POLICY]}
+
+    def reset(self) -> Observations:
+        return self._local(self.env.reset())
+
+    def step(self, actions: torch.Tensor):
+        observations, reward, terminated, truncated, extras = self.env.step(actions)
+        extras = dict(extras)
+        if "final_observation" in extras:
+            extras["final_observation"] = self._local(extras["final_observation"])
+        return self._local(observations), reward, terminated, truncated, extras
+
+
+class CentralizedTeamEnv(VecEnvWrapper):
+    """The centralized baseline: the whole team as one agent (joint observation in, joint action out).
+
+    Policy observation ``(world, 1, N * 66)``: the robots' local observations side by side; critic observation
+    ``(world, 1, 66N + 13)``: robot 0's critic group (every robot's inputs and the payload's state); action
+    ``(world, 1, N * 9)``; reward and reward terms: the team mean.
+    """
+
+    def __init__(self, env: VecEnv):
+        super().__init__(env)
+        count = env.agent_count
+        policy_terms = env.observation_layout.groups[POLICY]
+        joint = tuple(ObservationTerm(f"robot{r}/{t.name}", t.size) for r in range(count) for t in policy_terms)
+        groups = dict(env.observation_layout.groups)
+        groups[POLICY] = joint
+        self.observation_layout = ObservationLayout(groups)
+        self.team_size = count
+        self.agent_count = 1
+        self.action_size = env.action_size * count
+
+    def _join(self, observations: Observations) -> Observations:
+        # Views, not copies: (world, robot, size) is contiguous, so the joint vector is a reshape.
+        world_count = observations[POLICY].shape[0]
+        return {
+            **observations,
+            POLICY: observations[POLICY].reshape(world_count, 1, -1),
+            CRITIC: observations[CRITIC][:, :1],
+        }
+
+    def reset(self) -> Observations:
+        return self._join(self.env.reset())
+
+    def step(self, actions: torch.Tensor):
+        team_actions = actions.reshape(actions.shape[0], self.team_size, -1)
+        observations, reward, terminated, truncated, extras = self.env.step(team_actions)
+        extras = dict(extras)
+        if "final_observation" in extras:
+            extras["final_observation"] = self._join(extras["final_observation"])
+        terms = extras.get("reward_terms")
+        if isinstance(terms, torch.Tensor):
+            extras["reward_terms"] = terms.mean(dim=1, keepdim=True)
+        elif isinstance(terms, dict):
+            extras["reward_terms"] = {name: term.mean(dim=1, keepdim=True) for name, term in terms.items()}
+        return self._join(observations), reward.mean(dim=1, keepdim=True), terminated, truncated, extras
+
+
+def wrap_for_baseline(env: VecEnv, baseline: str) -> VecEnv:
+    """The environment as the chosen training scheme sees it (MAPPO: unchanged)."""
+    if baseline == "mappo":
+        return env
+    if baseline == "ippo":
+        return LocalCriticEnv(env)
+    if baseline == "centralized":
+        return CentralizedTeamEnv(env)
+    raise DecplmError(f"baseline must be one of {', '.join(BASELINES)}, got {baseline!r}")
+
+
+# ----------------------------------------------------------------------------------------------------
+# curriculum state and runner
+# ----------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class CurriculumState:
+    """Where a run is in the curriculum and the ``cf_init`` annealing (stored in checkpoints)."""
+
+    phase: int = 1
+    """Current phase."""
+    phase_iterations: int = 0
+    """Iterations completed in the current phase."""
+    anneal_stage: int = 0
+    """Index into :attr:`AnnealingConfig.rates`."""
+    stage_iterations: int = 0
+    """Iterations completed at the current annealing stage."""
+    recent_success: list[float] = field(default_factory=list)
+    """The current phase's success measure of its last iterations that measured one (newest last)."""
+    switches: list[list[int]] = field(default_factory=list)
+    """``[iteration, from_phase, to_phase]`` of every phase switch so far."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> CurriculumState:
+        return cls(**data)
+
+
+SUCCESS_MEASURE = {1: "pinch_contact_share", 2: "lift_success_share"}
+"""The success measure that ends each phase (phase 3 is the last)."""
+
+
+def advance_curriculum(
+    state: CurriculumState, metrics: dict[str, float], config: PLMTrainingConfig, iteration: int
+) -> bool:
+    """Count one finished iteration into ``state`` and apply the curriculum and annealing rules.
+
+    Args:
+        state: updated in place.
+        metrics: the iteration's :meth:`CurriculumEnv.success_metrics`.
+        config: thresholds and schedules.
+        iteration: the run's completed iterations (recorded with a switch).
+
+    Returns:
+        True when the phase changed (the caller switches the environment and resets it).
+    """
+    curriculum = config.curriculum
+    state.phase_iterations += 1
+    state.stage_iterations += 1
+    if config.variant.cf_init and state.anneal_stage < len(config.annealing.rates) - 1:
+        if state.stage_iterations >= config.annealing.stage_iterations:
+            state.anneal_stage += 1
+            state.stage_iterations = 0
+    measure = SUCCESS_MEASURE.get(state.phase)
+    if measure is not None:
+        value = metrics.get(measure, math.nan)
+        if math.isfinite(value):
+            state.recent_success = (state.recent_success + [float(value)])[-curriculum.success_window :]
+    if not curriculum.auto_advance or state.phase == PHASES[-1]:
+        return False
+    threshold = curriculum.pinch_success_threshold if state.phase == 1 else curriculum.lift_success_threshold
+    succeeded = (
+        state.phase_iterations >= curriculum.min_phase_iterations
+        and len(state.recent_success) > 0
+        and float(np.mean(state.recent_success)) >= threshold
+    )
+    timed_out = state.phase_iterations >= curriculum.max_phase_iterations[state.phase - 1]
+    if not (succeeded or timed_out):
+        return False
+    state.switches.append([iteration, state.phase, state.phase + 1])
+    state.phase += 1
+    state.phase_iterations = 0
+    state.recent_success = []
+    return True
+
+
+def contact_frame_observation(config: PLMTrainingConfig, state: CurriculumState) -> tuple[float, bool]:
+    """``(update_rate [Hz], masked)`` of the contact-frame observation at ``state``."""
+    if not config.variant.cf_init:
+        return DEFAULT_CONTACT_FRAME_RATE, False
+    rate = config.annealing.rates[state.anneal_stage]
+    # Every stage before the last shows the pose all episode; the last (0 Hz) is cf_init itself.
+    return rate, state.anneal_stage == len(config.annealing.rates) - 1
+
+
+class PLMRunner(Runner):
+    """The :class:`~decplm.train.runner.Runner` with the curriculum and annealing between iterations.
+
+    Args:
+        env: the environment, seen through the baseline's wrapper; must implement :class:`CurriculumEnv`.
+        config: the run's configuration.
+        run_dir: where config, TensorBoard events and checkpoints go.
+    """
+
+    def __init__(self, env: VecEnv, config: PLMTrainingConfig, run_dir: Path | str):
+        if not isinstance(env, CurriculumEnv):
+            raise DecplmError("PLM training needs an environment with the curriculum hooks (decplm.sim.plm_training)")
+        super().__init__(env, config.runner, run_dir)
+        self.plm_config = config
+        self.curriculum = CurriculumState(phase=config.curriculum.start_phase)
+        self._applied: tuple[int, float, bool] | None = None
+
+    def apply_curriculum(self) -> None:
+        """Put the environment in the state's phase and contact-frame mode (resetting it if either changed)."""
+        rate, masked = contact_frame_observation(self.plm_config, self.curriculum)
+        wanted = (self.curriculum.phase, rate, masked)
+        if wanted == self._applied:
+            return
+        if self._applied is None or self._applied[0] != self.curriculum.phase:
+            self.env.set_phase(self.curriculum.phase)
+        self.env.set_contact_frame_observation(rate, masked)
+        self._applied = wanted
+        self.reset_env()
+
+    def learn(self) -> dict[str, float]:
+        self.apply_curriculum()
+        return super().learn()
+
+    def _scalars(self, sums, stats, collection_time: float, update_time: float) -> dict[str, float]:
+        # Called once per iteration, after the update and before logging and saving: the curriculum's hook.
+        scalars = super()._scalars(sums, stats, collection_time, update_time)
+        metrics = self.env.success_metrics()
+        state = self.curriculum
+        rate, masked = contact_frame_observation(self.plm_config, state)
+        scalars["curriculum/phase"] = float(state.phase)
+        scalars["curriculum/contact_frame_update_rate"] = rate
+        scalars["curriculum/contact_frame_masked"] = float(masked)
+        for name, value in metrics.items():
+            if not name.endswith("_count") and math.isfinite(value):
+                scalars[f"curriculum/{name}"] = value
+                scalars[f"curriculum/phase{state.phase}/{name}"] = value
+        previous_phase = state.phase
+        if advance_curriculum(state, metrics, self.plm_config, self.iteration):
+            tqdm.write(f"curriculum: phase {previous_phase} -> {state.phase} after iteration {self.iteration}")
+        scalars["curriculum/phase_switches"] = float(len(state.switches))
+        before = self._applied
+        self.apply_curriculum()
+        if self._applied == before:
+            self.env.prepare_rollout()  # fresh per-world payload masses and friction for the next rollout
+        return scalars
+
+    def state_dict(self) -> dict[str, Any]:
+        checkpoint = super().state_dict()
+        checkpoint["curriculum"] = self.curriculum.to_dict()
+        checkpoint["plm"] = self.plm_config.to_dict()
+        return checkpoint
+
+    def load(self, path: Path | str) -> None:
+        super().load(path)
+        checkpoint = load_checkpoint(path, map_location="cpu")
+        if "curriculum" in checkpoint:
+            self.curriculum = CurriculumState.from_dict(checkpoint["curriculum"])
+        # The env's physics state is not in the checkpoint: the resumed run starts fresh episodes in the
+        # restored phase and contact-frame mode.
+        self._applied = None
+        self.observations = None
+
+    def initialize_from(self, path: Path | str) -> None:
+        """Warm-start the networks and normalizers (not the optimizer or counters) from another run's checkpoint,
+        e.g. phase 2 from a phase-1 policy; the ``cf_init`` annealing stage carries over."""
+        checkpoint = load_checkpoint(path, map_location=self.device)
+        check_compatible(checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model)
+        self.actor_critic.load_state_dict(checkpoint["model"])
+        saved = checkpoint.get("curriculum")
+        if saved is not None:
+            self.curriculum.anneal_stage = int(saved["anneal_stage"])
+            self.curriculum.stage_iterations = int(saved["stage_iterations"])
+
+
+def train_plm(
+    env: VecEnv,
+    config: PLMTrainingConfig,
+    run_dir: Path | str,
+    resume: bool | Path | str = False,
+    init: Path | str | None = None,
+) -> PLMRunner:
+    """Train the high-level policy; the library entry point behind ``decplm train plm``.
+
+    Args:
+        env: the PLM environment with the curriculum hooks, already wrapped for ``config.baseline``
+            (:func:`decplm.sim.plm_training.make_plm_training_env` builds it).
+        config: the run's configuration.
+        run_dir: output folder (``plm_config.json``, ``config.json``, TensorBoard events, checkpoints/).
+        resume: False to start fresh; True to continue from ``run_dir/checkpoints/last.pt`` if it exists; a
+            path to continue from that checkpoint (iteration counter, optimizer, curriculum state).
+        init: a checkpoint to take the networks from (ignored when resuming from a checkpoint).
+
+    Returns:
+        The runner after training.
+    """
+    run_dir = Path(run_dir)
+    checkpoint_path: Path | None = None
+    if resume is True:
+        candidate = run_dir / "checkpoints" / "last.pt"
+        checkpoint_path = candidate if candidate.exists() else None
+    elif resume:
+        checkpoint_path = Path(resume)
+    torch.manual_seed(config.seed)
+    random.seed(config.seed)
+    np.random.seed(config.seed)
+    runner = PLMRunner(env, config, run_dir)
+    if checkpoint_path is not None:
+        runner.load(checkpoint_path)
+    elif init is not None:
+        runner.initialize_from(init)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(config.runner.to_dict(), indent=2) + "\n")
+    (run_dir / "plm_config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    runner.learn()
+    return runner
+
+
+# ----------------------------------------------------------------------------------------------------
+# deployment: the shared actor on any team size
+# ----------------------------------------------------------------------------------------------------
+
+
+class PLMActor(nn.Module):
+    """The trained shared actor with its observation normalizer: ``(..., robot, 66) -> (..., robot, 9)``.
+
+    It sees one robot's local observation at a time, so it runs on any number of robots.
+    """
+
+    def __init__(self, normalizer: nn.Module, mean_net: nn.Module):
+        super().__init__()
+        self.normalizer = normalizer
+        self.mean_net = mean_net
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions (the Gaussian's mean) for raw ``policy`` observations."""
+        return self.mean_net(self.normalizer(observations))
+
+
+def load_plm_actor(path: Path | str, policy_terms: tuple[ObservationTerm, ...], action_size: int) -> PLMActor:
+    """The shared actor of a PLM checkpoint, checked against an environment's per-robot observation.
+
+    Only the ``policy`` group must match: the critics (whose input grows with the team) are not needed.
+
+    Raises:
+        CheckpointMismatchError: the policy group or the action size differs (e.g. a centralized checkpoint).
+    """
+    from decplm.train.checkpoint import actor_critic_from_checkpoint
+
+    checkpoint = load_checkpoint(path)
+    saved = ObservationLayout.from_dict(checkpoint["observation_layout"])
+    problems = ObservationLayout({POLICY: saved.groups[POLICY]}).differences(ObservationLayout({POLICY: tuple(policy_terms)}))
+    if checkpoint["action_size"] != action_size:
+        problems.append(f"action size: checkpoint has {checkpoint['action_size']}, environment has {action_size}")
+    if problems:
+        raise CheckpointMismatchError(f"{path} does not fit this team's robots: " + "; ".join(problems))
+    actor_critic = actor_critic_from_checkpoint(checkpoint)
+    normalizer = actor_critic.policy_normalizer
+    if not isinstance(normalizer, RunningMeanStd):
+        normalizer = nn.Identity()
+    return PLMActor(normalizer, actor_critic.actor.mean_net).eval()
+
+
+__all__ = [
+    "BASELINES",
+    "AnnealingConfig",
+    "CentralizedTeamEnv",
+    "CurriculumConfig",
+    "CurriculumEnv",
+    "CurriculumState",
+    "LocalCriticEnv",
+    "PLMActor",
+    "PLMRunner",
+    "PLMTrainingConfig",
+    "SuccessConfig",
+    "Variant",
+    "advance_curriculum",
+    "contact_frame_observation",
+    "load_plm_actor",
+    "train_plm",
+    "wrap_for_baseline",
+]
