@@ -209,6 +209,285 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     print(f"wrote {out}")
 
 
+# ----------------------------------------------------------------------------------------------------
+# pinch-lift-move evaluation, sweeps, export and the demo (issue 7)
+# ----------------------------------------------------------------------------------------------------
+
+SHIPPED_POLICIES = Path(__file__).resolve().parent.parent / "assets" / "policies"
+"""Where shipped policies live in a source checkout: ``high_level.pt`` (a PLM training checkpoint) or
+``high_level.onnx`` (an exported actor)."""
+
+
+class _NativeStdoutSilenced:
+    """Sends file descriptor 1 to /dev/null while a rollout runs: MuJoCo-Warp's kernels ``printf`` solver
+    iteration warnings straight to it, one per substep, which would bury the progress bar (on stderr)."""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.close(devnull)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import warp as wp
+
+        wp.synchronize()
+        sys.stdout.flush()
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+
+
+def _quiet_warp() -> None:
+    import warp as wp
+
+    wp.config.quiet = True
+    if hasattr(wp, "LOG_WARNING"):  # Warp >= 1.19 reports module loads at INFO level
+        wp.config.log_level = wp.LOG_WARNING
+
+
+def _load_training_checkpoint(path: Path) -> dict:
+    from decplm.train.checkpoint import load_checkpoint
+
+    if not path.exists():
+        raise DecplmError(f"policy {path} does not exist")
+    try:
+        return load_checkpoint(path)
+    except DecplmError:
+        raise
+    except Exception as exc:  # torch.load's errors on a file that is not a checkpoint
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DecplmError(f"cannot read {path} as a decplm checkpoint: {first[:200]}") from exc
+
+
+def _make_plm_policy(spec: str):
+    """``scripted``, an exported ``.onnx`` actor (one session per robot) or a training checkpoint (Warp MLP)."""
+    from decplm.sim.evaluation import MLPPolicy, ScriptedPolicy
+
+    if spec == "scripted":
+        return ScriptedPolicy()
+    path = Path(spec)
+    if path.suffix.lower() == ".onnx":
+        from decplm.sim.decentralized import DecentralizedOnnxPolicy
+
+        return DecentralizedOnnxPolicy(path)
+    return MLPPolicy.from_checkpoint(_load_training_checkpoint(path), name=str(path))
+
+
+EVAL_EPISODE_LENGTH_ENV = "DECPLM_EVAL_EPISODE_LENGTH"
+"""Environment variable overriding the 14 s episode length of ``eval plm``, ``sweep`` and ``demo`` [s]: for smoke
+tests only (the protocol's metrics windows are clipped to it)."""
+
+
+def _run_plm_evaluation(config, policy, *, replay: bool, work_dir=None, description: str = "eval"):
+    """Build the env, run the protocol behind a progress bar; returns the result."""
+    import dataclasses
+    import math
+
+    from tqdm import tqdm
+
+    from decplm.sim.evaluation import evaluate_plm, make_evaluation_env, resolve_scene
+
+    if os.environ.get(EVAL_EPISODE_LENGTH_ENV):
+        config = dataclasses.replace(config, episode_length=float(os.environ[EVAL_EPISODE_LENGTH_ENV]))
+    scene = resolve_scene(config, work_dir)
+    env = make_evaluation_env(scene, config)
+    steps = int(round(min(config.episode_length, env.config.episode_length) / env.config.control_dt))
+    total = math.ceil(config.episodes / env.world_count) * steps
+    print(f"decplm: {description}: {policy.name} on {scene.payload} ({scene.mass:g} kg), {scene.robot_count} robots, "
+          f"{config.episodes} episodes in {env.world_count} worlds on {env.device}")
+    with tqdm(total=total, unit="step", desc=description, file=sys.stderr) as bar, _NativeStdoutSilenced():
+        result = evaluate_plm(config, policy, record_replay=replay, progress=bar.update, env=env, scene=scene)
+    return result
+
+
+def _print_plm_summary(summary: dict) -> None:
+    forces = ", ".join(f"{f:.1f}" for f in summary["normal_force_per_robot"])
+    print(
+        f"lin_vel_error {summary['lin_vel_error']:.3f} m/s, ang_vel_error {summary['ang_vel_error']:.3f} rad/s, "
+        f"height_error {summary['height_error']:.3f} m, drop_rate {summary['drop_rate']:.1f} %, "
+        f"fall_rate {summary['fall_rate']:.1f} %, normal force per robot [{forces}] N"
+    )
+
+
+def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
+    from decplm.sim.replay import render_replay_png, write_replay_from_result
+
+    command = result.traces.command[0, -1] if result.traces.alive[0].any() else None
+    metadata = {"policy": result.summary["policy"], "payload": result.summary["payload"], "robots": result.summary["robots"],
+                "mass": result.summary["mass"], "command": None if command is None else [round(float(c), 3) for c in command]}
+    usd = write_replay_from_result(path, result, metadata)
+    frames = len(result.replay_body_q)
+    # The snapshot at the middle of the move window (or the last frame of a short episode).
+    time_code = min(frames - 1, int(round(9.0 / result.control_dt)))
+    png = render_replay_png(usd, path.with_suffix(".png"), time_code=time_code, title=title)
+    return usd, png
+
+
+def _cmd_eval_plm(args: argparse.Namespace) -> None:
+    import json
+
+    from decplm.sim.evaluation import EvaluationConfig, report
+    from decplm.train.checkpoint import git_commit
+
+    _quiet_warp()
+    policy = _make_plm_policy(args.policy)
+    config = EvaluationConfig(
+        payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
+        seed=args.seed, device=args.device,
+    )
+    result = _run_plm_evaluation(config, policy, replay=bool(args.replay))
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
+    _print_plm_summary(result.summary)
+    print(f"wrote {out}")
+    if args.replay:
+        usd, png = _write_replay(result, Path(args.replay), f"{policy.name}, {result.summary['payload']}, {result.summary['robots']} robots")
+        print(f"wrote {usd} and {png}")
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of numbers, got {text!r}") from exc
+    if not values or any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return values
+
+
+def _policy_pair(text: str) -> tuple[str, str]:
+    """``NAME=POLICY`` (split at the first ``=``), or a bare ``POLICY`` named after itself."""
+    name, _, spec = text.partition("=") if "=" in text else (text, "", text)
+    if not name.strip() or not spec.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=POLICY, got {text!r}")
+    return name.strip(), spec.strip()
+
+
+def _cmd_sweep(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from decplm.sim.sweep import SweepConfig, pending_jobs, run_sweep, write_sweep_outputs
+    from decplm.train.checkpoint import git_commit
+
+    _quiet_warp()
+    out = Path(args.out)
+    if not args.plot_only:
+        config = SweepConfig(
+            policies=tuple(args.policies or [("scripted", "scripted")]), parts=tuple(p.strip() for p in args.parts.split(",") if p.strip()),
+            team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
+            episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
+            episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, 14.0)),
+        )
+        for _, spec in config.policies:
+            _make_plm_policy(spec)  # fail on a bad policy before hours of sweeping
+        jobs = pending_jobs(config, out / "sweep.csv")
+        print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
+        with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
+            def on_job(job, index, total):
+                if index:
+                    bar.update(1)
+                bar.set_postfix_str(f"{job['part']} {job['policy']} {job['payload']} N={job['robots']} m={job['mass'] or 'own'}")
+
+            run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job)
+            bar.update(bar.total - bar.n)
+    if not (out / "sweep.csv").exists():
+        raise DecplmError(f"no sweep results in {out / 'sweep.csv'}")
+    for path in write_sweep_outputs(out / "sweep.csv", out):
+        print(f"wrote {path}")
+
+
+def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
+    """Export a checkpoint's actor (with normalizer) to ONNX, check it against torch, write a JSON sidecar."""
+    import json
+
+    import numpy as np
+    import torch
+
+    from decplm.errors import CheckpointMismatchError
+    from decplm.sim.evaluation import check_actor_layout
+    from decplm.sim.locomotion_env import LocomotionEnv
+    from decplm.train.checkpoint import actor_critic_from_checkpoint, git_commit
+    from decplm.train.export import DeployedActor, export_actor_onnx, run_onnx
+
+    kind = "high_level"
+    try:
+        check_actor_layout(checkpoint, source)
+    except CheckpointMismatchError as plm_error:
+        expected = [[n, s] for n, s in LocomotionEnv.observation_fields["policy"]]
+        saved = [[str(n), int(s)] for n, s in checkpoint.get("observation_layout", {}).get("policy", [])]
+        if saved != expected or checkpoint.get("action_size") != LocomotionEnv.action_size:
+            raise CheckpointMismatchError(f"{plm_error}; nor is it a low-level locomotion policy") from None
+        kind = "low_level"
+    actor_critic = actor_critic_from_checkpoint(checkpoint)
+    export_actor_onnx(actor_critic, onnx_path, check=True)
+    deployed = DeployedActor(actor_critic).eval()
+    size = deployed.actor.mean_net[0].in_features
+    observations = torch.randn(256, size, generator=torch.Generator().manual_seed(1)) * 2.0
+    difference = float(np.abs(run_onnx(onnx_path, observations.numpy()) - deployed(observations).detach().numpy()).max())
+    sidecar = {
+        "kind": kind, "input": "observation", "output": "action", "observation_size": size,
+        "action_size": checkpoint["action_size"], "observation_layout": checkpoint["observation_layout"]["policy"],
+        "source": source, "source_commit": checkpoint.get("git_commit", "unknown"), "export_commit": git_commit(),
+        "onnx_vs_torch_max_abs_difference": difference,
+    }
+    onnx_path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
+    return sidecar
+
+
+def _cmd_export(args: argparse.Namespace) -> None:
+    out = Path(args.onnx)
+    checkpoint = _load_training_checkpoint(Path(args.policy))
+    exported = [(out, _export_one(checkpoint, args.policy, out))]
+    low_level = None
+    if args.low_level:
+        low_level = (_load_training_checkpoint(Path(args.low_level)), args.low_level)
+    elif isinstance(checkpoint.get("low_level"), dict) and "model" in checkpoint["low_level"]:
+        low_level = (checkpoint["low_level"], f"{args.policy} (bundled low-level policy)")
+    if low_level is not None:
+        path = out.with_name(out.stem + ".low_level.onnx")
+        exported.append((path, _export_one(low_level[0], low_level[1], path)))
+    for path, sidecar in exported:
+        print(f"wrote {path} ({sidecar['kind']}: observation ({sidecar['observation_size']},) -> action "
+              f"({sidecar['action_size']},), onnxruntime vs torch max |diff| {sidecar['onnx_vs_torch_max_abs_difference']:.2g})")
+
+
+def _cmd_demo(args: argparse.Namespace) -> None:
+    import json
+    import time
+
+    from decplm.sim.evaluation import EvaluationConfig, MLPPolicy, ScriptedPolicy, report
+    from decplm.sim.replay import plot_episode
+    from decplm.train.checkpoint import git_commit
+
+    _quiet_warp()
+    start = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
+    if checkpoint_path.exists():
+        policy = MLPPolicy.from_checkpoint(_load_training_checkpoint(checkpoint_path), name=str(checkpoint_path))
+    elif onnx_path.exists():
+        from decplm.sim.decentralized import DecentralizedOnnxPolicy
+
+        policy = DecentralizedOnnxPolicy(onnx_path)
+    else:
+        print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the scripted pinch-lift controller instead")
+        policy = ScriptedPolicy()
+    config = EvaluationConfig(payload="box", robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device)
+    result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
+    (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
+    _print_plm_summary(result.summary)
+    title = f"{policy.name}, box, 2 robots"
+    usd, png = _write_replay(result, out / "replay.usda", title)
+    plot = plot_episode(result.traces, 0, out / "episode.png", title=f"{title}: episode 0")
+    for path in (out / "metrics.json", usd, png, plot):
+        print(f"wrote {path}")
+    print(f"decplm: demo done in {time.perf_counter() - start:.0f} s")
+
+
 def _load_benchmark(name: str):
     """Benchmarks live in the source tree's ``benchmarks/`` folder, beside the package."""
     path = Path(__file__).resolve().parent.parent / "benchmarks" / f"{name}.py"
@@ -300,17 +579,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
-    p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene")
-    p.add_argument("--policy", required=True)
-    p.add_argument("--payload", required=True)
-    p.add_argument("--robots", type=_positive_int)
-    p.add_argument("--mass", type=float)
-    p.add_argument("--episodes", type=_positive_int, default=500)
+    p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")
+    p.add_argument("--policy", required=True, help="a PLM training checkpoint (.pt), an exported actor (.onnx, one "
+                   "session per robot) or 'scripted' (the scripted pinch-lift controller)")
+    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) or a scene .usd(a)")
+    p.add_argument("--robots", type=_positive_int, help="team size 2..10 (a scene file brings its own)")
+    p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
+    p.add_argument("--episodes", type=_positive_int, default=500, help="episodes of 14 s (default: 500)")
+    p.add_argument("--worlds", type=_positive_int, help="worlds run together (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default=None)
-    p.add_argument("--json", required=True)
-    p.add_argument("--replay")
-    p.set_defaults(func=_not_built("eval plm", 7))
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--json", required=True, help="output JSON (SPEC 7 keys)")
+    p.add_argument("--replay", help="write the first episode as time-sampled USD (and a PNG snapshot beside it)")
+    p.set_defaults(func=_cmd_eval_plm)
+
+    # sweep -------------------------------------------------------------------------------------------
+    p = verbs.add_parser("sweep", help="the paper's sweeps: team sizes, masses, out-of-distribution payloads")
+    p.add_argument("--policy", dest="policies", action="append", type=_policy_pair, metavar="NAME=POLICY",
+                   help="a variant to sweep, repeatable: e.g. --policy 'const+,cf+=runs/a/last.pt' --policy "
+                   "'const+,cf_init=runs/b/last.pt'; POLICY as for eval plm (default: scripted)")
+    p.add_argument("--parts", default="team,mass,ood", help="which sweeps: team,mass,ood (default: all)")
+    p.add_argument("--robots", type=_int_list, default=list(range(2, 11)), help="team sizes of the team sweep (default: 2..10)")
+    p.add_argument("--masses", type=_float_list, default=[2.0, 5.0, 10.0, 15.0, 20.0], help="masses [kg] of the mass sweep")
+    p.add_argument("--mass-robots", type=_positive_int, default=2, help="team size of the mass sweep (default: 2)")
+    p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
+    p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), figures, ood_table.md")
+    p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
+    p.set_defaults(func=_cmd_sweep)
 
     # bench -------------------------------------------------------------------------------------------
     p = verbs.add_parser("bench", help="benchmark kernels, the environment or training")
@@ -323,12 +621,18 @@ def build_parser() -> argparse.ArgumentParser:
     # export / demo -----------------------------------------------------------------------------------
     p = verbs.add_parser("export", help="export policies as ONNX")
     p.add_argument("--policy", required=True)
-    p.add_argument("--onnx", required=True)
-    p.set_defaults(func=_not_built("export", 7))
+    p.add_argument("--onnx", required=True, help="output .onnx (a .json with layout and parity check is written beside)")
+    p.add_argument("--low-level", help="a low-level locomotion checkpoint to export too, as OUT.low_level.onnx "
+                   "(default: the one bundled in the policy checkpoint, if any)")
+    p.set_defaults(func=_cmd_export)
 
     p = verbs.add_parser("demo", help="the main job: shipped policies, 2 robots, box")
-    p.add_argument("--device", default=None)
-    p.set_defaults(func=_not_built("demo", 7))
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--out", default="demo_out", help="output folder (default: ./demo_out)")
+    p.add_argument("--episodes", type=_positive_int, default=2, help="episodes of 14 s (default: 2)")
+    p.add_argument("--worlds", type=_positive_int, default=2, help="worlds run together (default: 2)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_demo)
     return parser
 
 

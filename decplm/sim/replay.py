@@ -285,3 +285,44 @@ def write_replay_from_result(path: str | Path, result, metadata: dict | None = N
     if result.replay_body_q is None or result.env is None:
         raise ValueError("the evaluation was run without record_replay=True")
     return write_replay_usd(path, result.env.model, result.env.world_count, result.replay_body_q, result.control_dt, metadata=metadata)
+
+
+def plot_episode(traces, episode: int, png_path: str | Path, title: str | None = None) -> Path:
+    """Commanded vs actual payload height, planar velocity and yaw rate, and pad normal forces, for one
+    recorded episode (:class:`decplm.evaluation_metrics.EpisodeTraces`), the samples while it ran."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from decplm import evaluation_metrics as metrics
+
+    alive = traces.alive[episode]
+    t = traces.time[alive]
+    command = traces.command[episode][alive]
+    height = metrics.payload_heights(traces)[episode][alive]
+    yaw = metrics.yaw_of_quaternions(traces.payload_rotation[episode][alive])
+    velocity = metrics.heading_frame_planar_velocity(traces.payload_linear_velocity[episode][alive], yaw)
+    figure, axes = plt.subplots(1, 4, figsize=(16, 3.4))
+    panels = (
+        ("payload height [m]", [(height, "h"), (command[:, 3], "h command")]),
+        ("payload velocity, heading frame [m/s]", [(velocity[:, 0], "v_x"), (command[:, 0], "v_x command"),
+                                                    (velocity[:, 1], "v_y"), (command[:, 1], "v_y command")]),
+        ("yaw rate [rad/s]", [(traces.payload_angular_velocity[episode][alive][:, 2], "w_z"), (command[:, 2], "w_z command")]),
+        ("pad normal force [N]", [(traces.normal_force[episode][alive][:, r], f"robot {r}") for r in range(traces.robot_count)]),
+    )
+    for ax, (label, curves) in zip(axes, panels):
+        for k, (values, name) in enumerate(curves):
+            ax.plot(t, values, "--" if "command" in name else "-", label=name, linewidth=1.2)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("episode time [s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    png_path = Path(png_path)
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(png_path, dpi=100)
+    plt.close(figure)
+    return png_path

@@ -1,0 +1,316 @@
+"""The paper's sweeps: team sizes, payload masses and out-of-distribution payloads, into a CSV and figures.
+
+A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each), in three parts:
+
+* ``team``: the box (2 kg; 0.5 x 0.4 x 0.7 m for N = 2, 1.0 x 1.5 x 0.7 m otherwise), N = 2..10;
+* ``mass``: the box with ``mass_robot_count`` robots, masses 2..20 kg;
+* ``ood``: the log (2 robots), the barrel (3) and the couch (5) at their own masses.
+
+Every job is run for every policy (variant). Rows are appended to ``sweep.csv`` as jobs finish and a job whose
+row is already there is skipped, so a sweep cut off by a time limit continues where it stopped. The figures
+(:func:`plot_sweep`) and the Markdown table of the out-of-distribution payloads beside the paper's numbers
+(:func:`ood_table_markdown`) are made from the CSV alone.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from decplm.sim.evaluation import EvaluationConfig, Policy, evaluate_plm
+
+SWEEP_PARTS = ("team", "mass", "ood")
+OOD_TEAMS = {"log": 2, "barrel": 3, "couch": 5}
+"""Team size of each out-of-distribution payload (SPEC 6)."""
+METRICS = (
+    ("lin_vel_error", "linear velocity error [m/s]"),
+    ("ang_vel_error", "yaw-rate error [rad/s]"),
+    ("height_error", "height error [m]"),
+    ("drop_rate", "drop rate [%]"),
+    ("fall_rate", "robot failure rate [%]"),
+)
+COLUMNS = (
+    "part", "policy", "payload", "robots", "mass", "episodes", "seed", "lin_vel_error", "ang_vel_error",
+    "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
+    "device", "wall_s", "commit",
+)
+
+PAPER_OOD = {
+    ("log", "const+,cf+"): {"lin_vel_error": 0.103, "ang_vel_error": 0.290, "height_error": 0.017, "drop_rate": 0.3, "fall_rate": 0.0},
+}
+"""The paper's numbers for the out-of-distribution payloads (SPEC 6): the log, 2 robots, ``const+, cf+``."""
+PAPER_TEAM = {"lin_vel_error": {2: 0.1, 10: 0.02}, "drop_rate": {2: 5.0, 10: 1.0}}
+"""Approximate paper values on the box for N = 2 and N = 10 (SPEC 6: "about 0.1 to 0.02 m/s", "about 5 % to
+under 1 %"), drawn as reference marks."""
+PAPER_MASS = {"drop_rate": {("cf+", 15.0): 18.0, ("cf_init", 15.0): 60.0}, "fall_rate": {("cf+", 15.0): 5.0, ("cf_init", 15.0): 40.0}}
+"""The paper's 15 kg results per contact-frame mode (SPEC 6)."""
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """What a sweep runs."""
+
+    policies: tuple[tuple[str, str], ...] = (("scripted", "scripted"),)
+    """(variant name, policy) pairs; the policy is whatever the caller's ``make_policy`` understands."""
+    parts: tuple[str, ...] = SWEEP_PARTS
+    """Which parts to run (``team``, ``mass``, ``ood``)."""
+    team_sizes: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8, 9, 10)
+    """Team sizes of the ``team`` part."""
+    masses: tuple[float, ...] = (2.0, 5.0, 10.0, 15.0, 20.0)
+    """Payload masses [kg] of the ``mass`` part."""
+    mass_robot_count: int = 2
+    """Team size of the ``mass`` part."""
+    ood_payloads: tuple[str, ...] = ("log", "barrel", "couch")
+    """Payloads of the ``ood`` part (team sizes from :data:`OOD_TEAMS`)."""
+    episodes: int = 500
+    """Episodes per job."""
+    world_count: int | None = None
+    """Worlds per job (default: :class:`EvaluationConfig`'s)."""
+    seed: int = 0
+    """Seed of every job."""
+    device: str | None = None
+    """Warp device."""
+    episode_length: float = 14.0
+    """Episode length [s] (the protocol's 14 s; shorter only for quick checks)."""
+
+    def __post_init__(self) -> None:
+        from decplm.errors import DecplmError
+
+        unknown = [p for p in self.parts if p not in SWEEP_PARTS]
+        if unknown:
+            raise DecplmError(f"unknown sweep part {unknown[0]!r}; choose from {', '.join(SWEEP_PARTS)}")
+        unknown = [p for p in self.ood_payloads if p not in OOD_TEAMS]
+        if unknown:
+            raise DecplmError(f"unknown out-of-distribution payload {unknown[0]!r}; choose from {', '.join(OOD_TEAMS)}")
+        if not self.policies:
+            raise DecplmError("a sweep needs at least one policy")
+
+
+def sweep_jobs(config: SweepConfig) -> list[dict]:
+    """Every (part, policy, payload, robots, mass) the sweep runs, in order; mass None = the payload's own."""
+    jobs = []
+    for name, spec in config.policies:
+        if "team" in config.parts:
+            jobs += [dict(part="team", policy=name, spec=spec, payload="box", robots=n, mass=None) for n in config.team_sizes]
+        if "mass" in config.parts:
+            jobs += [dict(part="mass", policy=name, spec=spec, payload="box", robots=config.mass_robot_count, mass=float(m)) for m in config.masses]
+        if "ood" in config.parts:
+            jobs += [dict(part="ood", policy=name, spec=spec, payload=p, robots=OOD_TEAMS[p], mass=None) for p in config.ood_payloads]
+    return jobs
+
+
+def read_rows(csv_path: str | Path) -> list[dict]:
+    """Rows of a sweep CSV with numbers parsed (``normal_force_per_robot`` as a list)."""
+    csv_path = Path(csv_path)
+    if not csv_path.exists():
+        return []
+    rows = []
+    with open(csv_path, newline="") as file:
+        for row in csv.DictReader(file):
+            for key in ("robots", "episodes", "seed", "unstable_episodes"):
+                row[key] = int(row[key])
+            for key in ("mass", "lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate", "normal_force_mean", "wall_s"):
+                row[key] = float(row[key]) if row[key] not in ("", "nan") else math.nan
+            row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
+            rows.append(row)
+    return rows
+
+
+def run_sweep(
+    config: SweepConfig,
+    out_dir: str | Path,
+    make_policy: Callable[[str, str], Policy],
+    commit: str = "unknown",
+    on_job: Callable[[dict, int, int], None] | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Path:
+    """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
+
+    Args:
+        config: what to run.
+        out_dir: where ``sweep.csv`` and the authored scenes go.
+        make_policy: ``(variant name, policy spec) -> Policy``.
+        commit: recorded in each row.
+        on_job: called ``(job, index, total)`` before each job (for a progress line).
+        progress: passed to :func:`evaluate_plm` (control steps done).
+
+    Returns:
+        The CSV path.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path = out_dir / "sweep.csv"
+    jobs = pending_jobs(config, csv_path)
+    scenes = out_dir / "scenes"
+    scenes.mkdir(exist_ok=True)
+    policies: dict[str, Policy] = {}
+    for index, job in enumerate(jobs):
+        evaluation = EvaluationConfig(
+            payload=job["payload"], robot_count=job["robots"], mass=job["mass"], episodes=config.episodes,
+            world_count=config.world_count, seed=config.seed, device=config.device, episode_length=config.episode_length,
+        )
+        if on_job is not None:
+            on_job(job, index, len(jobs))
+        if job["policy"] not in policies:
+            policies[job["policy"]] = make_policy(job["policy"], job["spec"])
+        start = time.perf_counter()
+        result = evaluate_plm(evaluation, policies[job["policy"]], progress=progress, work_dir=scenes)
+        summary = result.summary
+        forces = summary["normal_force_per_robot"]
+        row = {
+            "part": job["part"], "policy": job["policy"], "payload": job["payload"], "robots": job["robots"],
+            "mass": summary["mass"], "episodes": summary["episodes"], "seed": config.seed,
+            **{name: summary[name] for name, _ in METRICS},
+            "normal_force_mean": float(np.nanmean(forces)) if forces else math.nan,
+            "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
+            "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
+            "wall_s": round(time.perf_counter() - start, 2), "commit": commit,
+        }
+        new_file = not csv_path.exists()
+        with open(csv_path, "a", newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=COLUMNS)
+            if new_file:
+                writer.writeheader()
+            writer.writerow(row)
+    return csv_path
+
+
+def pending_jobs(config: SweepConfig, csv_path: str | Path) -> list[dict]:
+    """Jobs of ``config`` whose row is not in the CSV yet (mass None matches the payload's own mass row)."""
+    rows = read_rows(csv_path)
+    have = {(r["part"], r["policy"], r["payload"], r["robots"], r["episodes"], r["seed"], r["mass"]) for r in rows}
+    have_any_mass = {k[:-1] for k in have}
+    out = []
+    for job in sweep_jobs(config):
+        base = (job["part"], job["policy"], job["payload"], job["robots"], config.episodes, config.seed)
+        if job["mass"] is None and base in have_any_mass:
+            continue
+        if job["mass"] is not None and base + (job["mass"],) in have:
+            continue
+        out.append(job)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# figures and tables
+# ----------------------------------------------------------------------------------------------------
+
+
+def _contact_frame_mode(policy: str) -> str | None:
+    return "cf_init" if "cf_init" in policy else ("cf+" if "cf+" in policy else None)
+
+
+def plot_sweep(rows: list[dict], out_dir: str | Path) -> list[Path]:
+    """Figures of a sweep's rows: metrics vs team size, metrics vs mass, normal force per robot after lift.
+
+    Returns:
+        The PNG files written (parts with no rows are skipped).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    policies = sorted({r["policy"] for r in rows})
+    for part, x_key, x_label, paper in (("team", "robots", "team size N", PAPER_TEAM), ("mass", "mass", "payload mass [kg]", None)):
+        part_rows = [r for r in rows if r["part"] == part]
+        if not part_rows:
+            continue
+        figure, axes = plt.subplots(1, len(METRICS), figsize=(4.0 * len(METRICS), 3.4))
+        for ax, (metric, label) in zip(axes, METRICS):
+            for policy in policies:
+                mine = sorted((r for r in part_rows if r["policy"] == policy), key=lambda r: r[x_key])
+                if mine:
+                    ax.plot([r[x_key] for r in mine], [r[metric] for r in mine], marker="o", label=policy)
+            if part == "team" and metric in PAPER_TEAM:
+                points = PAPER_TEAM[metric]
+                ax.plot(list(points), list(points.values()), "kx", markersize=9, label="paper (approx.)")
+            if part == "mass" and metric in PAPER_MASS:
+                for (mode, mass), value in PAPER_MASS[metric].items():
+                    ax.plot([mass], [value], "kx" if mode == "cf+" else "k+", markersize=9, label=f"paper {mode}")
+            ax.set_xlabel(x_label)
+            ax.set_title(label, fontsize=10)
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        figure.suptitle(f"box, {'2 kg, ' if part == 'team' else ''}{rows[0]['episodes']} episodes per point")
+        figure.tight_layout()
+        path = out_dir / f"sweep_{part}.png"
+        figure.savefig(path, dpi=110)
+        plt.close(figure)
+        written.append(path)
+
+    force_parts = [(p, k, lab) for p, k, lab in (("team", "robots", "team size N"), ("mass", "mass", "payload mass [kg]"))
+                   if any(r["part"] == p for r in rows)]
+    if force_parts:
+        figure, axes = plt.subplots(1, len(force_parts), figsize=(6.5 * len(force_parts), 3.6), squeeze=False)
+        for ax, (part, x_key, x_label) in zip(axes[0], force_parts):
+            xs = sorted({r[x_key] for r in rows if r["part"] == part})
+            width = 0.8 / max(len(policies), 1)
+            for k, policy in enumerate(policies):
+                by_x = {r[x_key]: r for r in rows if r["part"] == part and r["policy"] == policy}
+                positions = [i + (k - (len(policies) - 1) / 2) * width for i, x in enumerate(xs) if x in by_x]
+                values = [by_x[x]["normal_force_mean"] for x in xs if x in by_x]
+                spread = [np.ptp(by_x[x]["normal_force_per_robot"]) / 2 if by_x[x]["normal_force_per_robot"] else 0.0 for x in xs if x in by_x]
+                ax.bar(positions, values, width=width, yerr=spread, capsize=2, label=policy)
+            ax.set_xticks(range(len(xs)))
+            ax.set_xticklabels([f"{x:g}" for x in xs])
+            ax.set_xlabel(x_label)
+            ax.set_ylabel("pad normal force after lift [N]")
+            ax.set_title("mean per robot (bar: half the spread across robots)", fontsize=9)
+            ax.grid(alpha=0.3, axis="y")
+        axes[0][0].legend(fontsize=8)
+        figure.tight_layout()
+        path = out_dir / "sweep_normal_force.png"
+        figure.savefig(path, dpi=110)
+        plt.close(figure)
+        written.append(path)
+    return written
+
+
+def _fmt(value: float, digits: int) -> str:
+    return "—" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def ood_table_markdown(rows: list[dict]) -> str:
+    """The out-of-distribution payloads as a Markdown table, ours beside the paper's (SPEC 6) where it has one."""
+    lines = [
+        "| payload | robots | mass [kg] | policy | lin. vel. err. [m/s] | yaw-rate err. [rad/s] | height err. [m] | drop [%] | falls [%] | episodes |",
+        "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in sorted((r for r in rows if r["part"] == "ood"), key=lambda r: (r["robots"], r["payload"], r["policy"])):
+        lines.append(
+            f"| {r['payload']} | {r['robots']} | {r['mass']:g} | {r['policy']} | {_fmt(r['lin_vel_error'], 3)} | "
+            f"{_fmt(r['ang_vel_error'], 3)} | {_fmt(r['height_error'], 3)} | {_fmt(r['drop_rate'], 1)} | {_fmt(r['fall_rate'], 1)} | {r['episodes']} |"
+        )
+    for (payload, policy), paper in PAPER_OOD.items():
+        robots = OOD_TEAMS[payload]
+        lines.append(
+            f"| {payload} | {robots} | — | paper ({policy}) | {paper['lin_vel_error']:.3f} | {paper['ang_vel_error']:.3f} | "
+            f"{paper['height_error']:.3f} | {paper['drop_rate']:.1f} | {paper['fall_rate']:.1f} | 500 |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_sweep_outputs(csv_path: str | Path, out_dir: str | Path) -> list[Path]:
+    """Figures and ``ood_table.md`` from a sweep CSV; returns the files written."""
+    rows = read_rows(csv_path)
+    out_dir = Path(out_dir)
+    written = plot_sweep(rows, out_dir)
+    if any(r["part"] == "ood" for r in rows):
+        table = out_dir / "ood_table.md"
+        table.write_text(ood_table_markdown(rows))
+        written.append(table)
+    summary = out_dir / "sweep_summary.json"
+    summary.write_text(json.dumps(rows, indent=1, default=float) + "\n")
+    written.append(summary)
+    return written
