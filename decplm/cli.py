@@ -108,6 +108,27 @@ def _locomotion_overrides() -> dict:
 
 
 def _cmd_train_locomotion(args: argparse.Namespace) -> None:
+    from decplm.train.distributed import init_distributed, launched_by_torchrun, shutdown_distributed
+
+    if launched_by_torchrun() and not args.distributed:
+        raise DecplmError("started by torchrun with several processes: add --distributed (else each trains alone)")
+    if not args.distributed:
+        _train_locomotion(args, None)
+        return
+    from decplm.sim.scene import default_device
+
+    device = args.device or default_device()
+    # One GPU per process: "cuda" or "cuda:N" becomes cuda:<local rank>.
+    context = init_distributed("cuda" if device.startswith("cuda") else device)
+    try:
+        _train_locomotion(args, context)
+    finally:
+        shutdown_distributed()
+
+
+def _train_locomotion(args: argparse.Namespace, context) -> None:
+    """``train locomotion`` in this process; ``context`` (a DistributedContext) when several processes train."""
+    import dataclasses
     import json
     import time
 
@@ -115,8 +136,10 @@ def _cmd_train_locomotion(args: argparse.Namespace) -> None:
     from decplm.sim.scene import default_device
     from decplm.sim.torch_bridge import TorchVecEnv
     from decplm.train import RunnerConfig, train
+    from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
 
-    device = args.device or default_device()
+    context = context or DistributedContext()
+    device = str(context.device) if context.enabled else args.device or default_device()
     overrides = _locomotion_overrides()
     if args.resume:
         run_dir = Path(args.resume)
@@ -124,6 +147,8 @@ def _cmd_train_locomotion(args: argparse.Namespace) -> None:
             raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
     else:
         run_dir = Path(args.out or f"runs/locomotion-{time.strftime('%Y%m%d-%H%M%S')}")
+        if context.enabled:
+            run_dir = Path(broadcast_object(str(run_dir)))  # rank 0's clock names the one shared folder
     env_data = LocomotionEnvConfig().to_dict()
     saved = run_dir / LOCOMOTION_ENV_FILE
     if args.resume and saved.exists():
@@ -139,12 +164,19 @@ def _cmd_train_locomotion(args: argparse.Namespace) -> None:
     if args.iterations:
         runner_data["max_iterations"] = args.iterations
     runner_config = RunnerConfig.from_dict(runner_data)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    saved.write_text(json.dumps(env_config.to_dict(), indent=2) + "\n")
-    print(f"decplm: training locomotion on {device}, {env_config.world_count} worlds, run dir {run_dir}")
+    context.barrier()  # every process has read the saved configs before rank 0 rewrites them
+    if context.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        saved.write_text(json.dumps(env_config.to_dict(), indent=2) + "\n")
+        processes = f" x {context.process_count} processes" if context.enabled else ""
+        print(f"decplm: training locomotion on {device}, {env_config.world_count} worlds{processes}, run dir {run_dir}")
+    if context.enabled:
+        # Each process simulates its own worlds: its own seed (the run dir keeps the run's seed).
+        env_config = dataclasses.replace(env_config, seed=process_seed(env_config.seed, context.rank))
     env = LocomotionEnv(env_config, device=device)
     train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume))
-    print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
+    if context.is_main:
+        print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
 
 def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
@@ -207,6 +239,70 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
         print(f"{name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
               f"fall_rate {row['fall_rate']:.1f} %")
     print(f"wrote {out}")
+
+
+# ----------------------------------------------------------------------------------------------------
+# pinch-lift-move training (issue 6)
+# ----------------------------------------------------------------------------------------------------
+
+PLM_CONFIG_ENV = "DECPLM_PLM_CONFIG"
+"""Environment variable naming a JSON file of overrides of :class:`decplm.train.plm.PLMTrainingConfig` for
+``decplm train plm`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``)."""
+PLM_CONFIG_FILE = "plm_config.json"
+"""The PLM training config a run writes into its run directory (read back by resume)."""
+
+
+def _cmd_train_plm(args: argparse.Namespace) -> None:
+    import dataclasses
+    import json
+    import time
+
+    from decplm.sim.plm_training import make_plm_training_env
+    from decplm.sim.scene import default_device
+    from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
+
+    if args.init and args.resume:
+        raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
+    if args.init and not Path(args.init).exists():
+        raise DecplmError(f"--init checkpoint {args.init} does not exist")
+    device = args.device or default_device()
+    overrides = {}
+    if os.environ.get(PLM_CONFIG_ENV):
+        try:
+            overrides = json.loads(Path(os.environ[PLM_CONFIG_ENV]).read_text())
+        except (OSError, ValueError) as exc:
+            raise DecplmError(f"cannot read {PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: {exc}") from exc
+    if args.resume:
+        run_dir = Path(args.resume)
+        if not (run_dir / "checkpoints" / "last.pt").exists():
+            raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
+        saved = run_dir / PLM_CONFIG_FILE
+        if not saved.exists():
+            raise DecplmError(f"{run_dir} is not a PLM run directory (no {PLM_CONFIG_FILE})")
+        data = json.loads(saved.read_text())
+    else:
+        run_dir = Path(args.out or f"runs/plm-{time.strftime('%Y%m%d-%H%M%S')}")
+        data = PLMTrainingConfig().to_dict()
+        data["variant"] = dataclasses.asdict(Variant.parse(args.variant))
+        data["robot_count"] = args.robots
+        data["baseline"] = args.baseline
+        data["seed"] = args.seed
+        data["world_count"] = 2048 if device.startswith("cuda") else 64
+        if args.phase != "auto":
+            data["curriculum"].update(start_phase=int(args.phase), auto_advance=False)
+    data = _merge(data, overrides)
+    if args.worlds:
+        data["world_count"] = args.worlds
+    if args.iterations:
+        data["runner"]["max_iterations"] = args.iterations
+    config = PLMTrainingConfig.from_dict(data)
+    print(
+        f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {device}, "
+        f"{config.world_count} worlds, phase {args.phase if not args.resume else 'as saved'}, run dir {run_dir}"
+    )
+    env = make_plm_training_env(config, device, run_dir)
+    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init)
+    print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -554,20 +650,28 @@ def build_parser() -> argparse.ArgumentParser:
     train_kinds = train.add_subparsers(dest="what", required=True, metavar="WHAT")
     p = train_kinds.add_parser("locomotion", help="PPO for the low-level velocity-tracking policy")
     p.add_argument("--device", default=None)
-    p.add_argument("--worlds", type=_positive_int)
+    p.add_argument("--worlds", type=_positive_int, help="parallel worlds (per process with --distributed)")
     p.add_argument("--iterations", type=_positive_int)
     p.add_argument("--resume", help="run directory to resume from")
     p.add_argument("--out", help="run directory to write")
+    p.add_argument("--distributed", action="store_true",
+                   help="one of several processes started by torchrun (one per GPU; NCCL on GPUs, gloo on CPUs)")
     p.set_defaults(func=_cmd_train_locomotion)
     p = train_kinds.add_parser("plm", help="MAPPO for the high-level pinch-lift-move policy")
-    p.add_argument("--variant", default="const+,cf+")
-    p.add_argument("--robots", type=_positive_int, default=2)
-    p.add_argument("--phase", default="auto", choices=("1", "2", "3", "auto"))
-    p.add_argument("--init")
-    p.add_argument("--resume")
-    p.add_argument("--out")
-    p.add_argument("--device", default=None)
-    p.set_defaults(func=_not_built("train plm", 6))
+    p.add_argument("--variant", default="const+,cf+", help="const+|const- , cf+|cf_init (default: const+,cf+)")
+    p.add_argument("--robots", type=_positive_int, default=2, help="robots per world while training (default: 2)")
+    p.add_argument("--phase", default="auto", choices=("1", "2", "3", "auto"),
+                   help="train one curriculum phase only, or auto: 1 -> 2 -> 3 by the success rule (default)")
+    p.add_argument("--init", help="checkpoint to take the networks from (e.g. phase 2 from a phase-1 run)")
+    p.add_argument("--resume", help="run directory to resume from")
+    p.add_argument("--out", help="run directory to write")
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--worlds", type=_positive_int, help="parallel worlds (default: 2048 on a GPU, 64 on a CPU)")
+    p.add_argument("--iterations", type=_positive_int, help="total iterations of the run")
+    p.add_argument("--baseline", choices=("mappo", "ippo", "centralized"), default="mappo",
+                   help="mappo (per-robot centralized critics, default), ippo (local critics), centralized (one team policy)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the env, the contact-set bank and the trainer")
+    p.set_defaults(func=_cmd_train_plm)
 
     # eval --------------------------------------------------------------------------------------------
     evaluate = verbs.add_parser("eval", help="evaluate a policy with the paper's protocol")

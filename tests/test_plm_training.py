@@ -1,0 +1,313 @@
+"""PLM training: every variant and baseline trains and checkpoints, critic inputs per team size, a 2-robot actor
+on 6 robots, the curriculum rule and annealing, a killed CLI run resumed where it stopped."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from decplm.errors import CheckpointMismatchError, DecplmError
+from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
+from decplm.train.checkpoint import load_checkpoint
+from decplm.train.plm import (
+    AnnealingConfig,
+    CurriculumConfig,
+    CurriculumState,
+    PLMRunner,
+    PLMTrainingConfig,
+    SuccessConfig,
+    Variant,
+    advance_curriculum,
+    contact_frame_observation,
+    default_plm_runner_config,
+    load_plm_actor,
+    train_plm,
+)
+from decplm.train.ppo import PPOConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    # Two shared cores: torch's second intra-op thread only fights the Warp kernels for them.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def bank_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("contact_banks")
+
+
+def small_config(**overrides) -> PLMTrainingConfig:
+    runner = replace(
+        default_plm_runner_config(),
+        steps_per_env=4,
+        max_iterations=2,
+        save_interval=1,
+        progress_bar=False,
+        ppo=PPOConfig(epoch_count=2, minibatch_count=2),
+    )
+    base = dict(world_count=2, contact_set_count=2, runner=runner)
+    return PLMTrainingConfig(**{**base, **overrides})
+
+
+def make_env(config: PLMTrainingConfig, work_dir: Path, bank_cache: Path):
+    from decplm.sim.plm_training import make_plm_training_env
+
+    return make_plm_training_env(config, "cpu", work_dir, bank_cache_dir=bank_cache)
+
+
+# ------------------------------------------------------------------------------------------------------
+# pure-python parts: variants, curriculum rule, annealing
+# ------------------------------------------------------------------------------------------------------
+
+
+def test_variant_names_parse_both_ways():
+    assert Variant.parse("const+,cf+") == Variant(True, False)
+    assert Variant.parse("cf_init, const−") == Variant(False, True)
+    assert Variant.parse("const-,cf_init").name == "const-,cf_init"
+    for bad in ("const+", "const+,cf+,cf_init", "constellation,cf+"):
+        with pytest.raises(DecplmError):
+            Variant.parse(bad)
+
+
+def test_phase_advances_on_success_only_after_the_minimum_and_on_time_out():
+    config = small_config(curriculum=CurriculumConfig(min_phase_iterations=3, max_phase_iterations=(10, 6), success_window=2))
+    state = CurriculumState(phase=1)
+    assert not advance_curriculum(state, {"pinch_contact_share": 0.95}, config, 1)
+    assert not advance_curriculum(state, {"pinch_contact_share": math.nan}, config, 2)  # nothing measured: not counted
+    assert state.recent_success == [0.95]
+    assert advance_curriculum(state, {"pinch_contact_share": 0.93}, config, 3)
+    assert state.phase == 2 and state.phase_iterations == 0 and state.switches == [[3, 1, 2]]
+    # Phase 2 below its threshold: stays until its time-out of 6 iterations.
+    for iteration in range(4, 9):
+        assert not advance_curriculum(state, {"lift_success_share": 0.5}, config, iteration)
+    assert advance_curriculum(state, {"lift_success_share": 0.5}, config, 9)
+    assert state.phase == 3
+    assert not advance_curriculum(state, {}, config, 10)  # the last phase
+    fixed = small_config(curriculum=CurriculumConfig(start_phase=2, auto_advance=False, max_phase_iterations=(1, 1)))
+    state = CurriculumState(phase=2)
+    assert not any(advance_curriculum(state, {"lift_success_share": 1.0}, fixed, i) for i in range(5))
+
+
+def test_cf_init_anneals_the_update_rate_then_masks_and_cf_plus_never_does():
+    annealing = AnnealingConfig(stage_iterations=2)
+    cf_init = small_config(variant=Variant.parse("const+,cf_init"), annealing=annealing)
+    state = CurriculumState(phase=1)
+    seen = [contact_frame_observation(cf_init, state)]
+    for iteration in range(1, 12):
+        advance_curriculum(state, {}, cf_init, iteration)
+        seen.append(contact_frame_observation(cf_init, state))
+    rates = [rate for rate, _ in seen]
+    assert rates[0] == 50.0 and rates[2] == 25.0 and rates[4] == 5.0 and rates[6] == 0.25 and rates[8:] == [0.0] * 4
+    assert [masked for _, masked in seen] == [False] * 8 + [True] * 4
+    cf_plus = small_config(annealing=annealing)
+    state = CurriculumState(phase=1)
+    for iteration in range(1, 12):
+        advance_curriculum(state, {}, cf_plus, iteration)
+    assert contact_frame_observation(cf_plus, state) == (50.0, False)
+
+
+# ------------------------------------------------------------------------------------------------------
+# training runs
+# ------------------------------------------------------------------------------------------------------
+
+RUNS = {
+    "mappo-const+,cf+": ("mappo", "const+,cf+"),
+    "mappo-const-,cf+": ("mappo", "const-,cf+"),
+    "mappo-const+,cf_init": ("mappo", "const+,cf_init"),
+    "mappo-const-,cf_init": ("mappo", "const-,cf_init"),
+    "ippo": ("ippo", "const+,cf+"),
+    "centralized": ("centralized", "const+,cf+"),
+}
+EXPECTED_SIZES = {  # (agents, policy input, critic input, action) for 2 robots
+    "mappo": (2, ACTOR_OBSERVATION_SIZE, critic_observation_size(2), 9),
+    "ippo": (2, ACTOR_OBSERVATION_SIZE, ACTOR_OBSERVATION_SIZE, 9),
+    "centralized": (1, 2 * ACTOR_OBSERVATION_SIZE, critic_observation_size(2), 18),
+}
+
+
+@pytest.fixture(scope="module")
+def trained_runs(tmp_path_factory, bank_cache):
+    """Two iterations of every variant and baseline (shared by the tests below)."""
+    runs = {}
+    for name, (baseline, variant) in RUNS.items():
+        run_dir = tmp_path_factory.mktemp(name.replace(",", "_"))
+        config = small_config(baseline=baseline, variant=Variant.parse(variant))
+        env = make_env(config, run_dir, bank_cache)
+        torch.manual_seed(config.seed)  # as train_plm seeds before it builds the networks: the same initial actor
+        initial = [p.detach().clone() for p in PLMRunner(env, config, run_dir / "unused").actor_critic.actor.parameters()]
+        runner = train_plm(env, config, run_dir)
+        runs[name] = (runner, run_dir, initial)
+    return runs
+
+
+@pytest.mark.parametrize("name", list(RUNS))
+def test_every_variant_and_baseline_trains_and_writes_checkpoints(trained_runs, name):
+    runner, run_dir, initial = trained_runs[name]
+    baseline, variant = RUNS[name]
+    assert runner.iteration == 2
+    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert (run_dir / "checkpoints" / "iteration_000001.pt").exists()
+    assert checkpoint["iteration"] == 2 and len(checkpoint["git_commit"]) >= 7
+    assert checkpoint["plm"]["baseline"] == baseline and Variant(**checkpoint["plm"]["variant"]) == Variant.parse(variant)
+    assert checkpoint["curriculum"]["phase"] == 1
+    agents, policy_size, critic_size, action_size = EXPECTED_SIZES[baseline]
+    layout = runner.env.observation_layout
+    assert (runner.env.agent_count, layout.size("policy"), layout.size("critic"), runner.env.action_size) == (
+        agents, policy_size, critic_size, action_size
+    )
+    first_critic_layer = runner.actor_critic.critic.net.layers[0].weight
+    assert tuple(first_critic_layer.shape[::2]) == (agents, critic_size)  # (agent, out, in): one critic per robot
+    assert runner.actor_critic.actor.mean_net[0].in_features == policy_size
+    trained = list(runner.actor_critic.actor.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(initial, trained)), "the actor did not change in two updates"
+    plm_env = runner.env.plm_env
+    assert plm_env.config.rewards.use_constellation == variant.startswith("const+")
+    assert plm_env.config.observation.contact_frame_update_rate == 50.0 and not plm_env.config.observation.cf_init
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"curriculum/phase", "reward/contact_constellation", "reward/lost_contact", "losses/value_loss"} <= tags
+    assert sum(tag.startswith("reward/") for tag in tags) == len(plm_env.reward_term_names)
+
+
+def test_critic_inputs_grow_with_three_robots(tmp_path, bank_cache):
+    config = small_config(robot_count=3)
+    env = make_env(config, tmp_path, bank_cache)
+    runner = PLMRunner(env, config, tmp_path)
+    runner.apply_curriculum()
+    runner.collect()
+    assert runner.storage.critic_observations.shape[-2:] == (3, critic_observation_size(3))
+    assert runner.actor_critic.critic.net.layers[0].weight.shape == (3, 256, critic_observation_size(3))
+    values = runner.actor_critic.value(runner.storage.critic_observations[0])
+    assert values.shape == (2, 3) and torch.isfinite(values).all()
+
+
+def test_two_robot_actor_runs_on_six_robots(trained_runs, tmp_path):
+    from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
+    from decplm.usd.scene import SceneConfig, write_scene_usd
+
+    _, run_dir, _ = trained_runs["mappo-const+,cf+"]
+    scene = write_scene_usd(tmp_path / "box6.usda", SceneConfig(payload="box", robot_count=6))
+    env = PLMEnv(scene, PLMEnvConfig(world_count=1, device="cpu", phase=2))
+    actor = load_plm_actor(run_dir / "checkpoints" / "last.pt", tuple_terms(env), env.action_size)
+    import warp as wp
+
+    observations = wp.to_torch(env.observations["policy"])
+    for _ in range(3):
+        with torch.no_grad():
+            actions = actor(observations)
+        assert actions.shape == (1, 6, 9) and torch.isfinite(actions).all()
+        wp.to_torch(env.actions).copy_(actions)
+        env.step()
+    assert np.isfinite(env.reward.numpy()).all()
+    # Robots with the same observation get the same action: one shared actor, no robot index inside.
+    same = observations[:, :1].expand(1, 6, -1)
+    with torch.no_grad():
+        out = actor(same)
+    assert torch.allclose(out, out[:, :1].expand_as(out))
+    _, centralized_dir, _ = trained_runs["centralized"]
+    with pytest.raises(CheckpointMismatchError):
+        load_plm_actor(centralized_dir / "checkpoints" / "last.pt", tuple_terms(env), env.action_size)
+
+
+def tuple_terms(env):
+    from decplm.train.env import ObservationTerm
+
+    return tuple(ObservationTerm(name, size) for name, size in env.observation_fields["policy"])
+
+
+def test_phase_switch_by_measured_success_is_logged_and_switches_the_env(tmp_path, bank_cache):
+    # The contact check moved to 0.08 s (4 steps) so that a 4-step rollout measures it; threshold 0 so the
+    # switch depends only on a measurement arriving through the env's device-side tallies.
+    config = small_config(
+        success=SuccessConfig(contact_check_time=0.08),
+        curriculum=CurriculumConfig(min_phase_iterations=1, max_phase_iterations=(100, 100), pinch_success_threshold=0.0),
+    )
+    env = make_env(config, tmp_path, bank_cache)
+    runner = train_plm(env, config, tmp_path)
+    assert runner.curriculum.switches == [[1, 1, 2]]
+    plm_env = runner.env.plm_env
+    assert plm_env.phase == 2 and plm_env.termination_config.episode_length == 14.0
+    assert np.all(plm_env.payload_masses < 100.0)  # phase 2 randomizes the mass in (0.1, 2) kg
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tmp_path))
+    events.Reload()
+    assert [e.value for e in events.Scalars("curriculum/phase")] == [1.0, 2.0]
+    share = events.Scalars("curriculum/phase1/pinch_contact_share")
+    assert len(share) == 1 and 0.0 <= share[0].value <= 1.0
+
+
+# ------------------------------------------------------------------------------------------------------
+# the command line: a run killed mid-way resumes where it stopped
+# ------------------------------------------------------------------------------------------------------
+
+
+def _cli(args, overrides: Path, cache: Path):
+    env = {**os.environ, "DECPLM_PLM_CONFIG": str(overrides), "XDG_CACHE_HOME": str(cache), "OMP_NUM_THREADS": "1",
+           "CUDA_VISIBLE_DEVICES": ""}
+    return subprocess.Popen([sys.executable, "-m", "decplm", "train", "plm", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path):
+    overrides = tmp_path / "overrides.json"
+    overrides.write_text(json.dumps({
+        "contact_set_count": 2,
+        "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
+        "curriculum": {"min_phase_iterations": 1, "max_phase_iterations": [2, 100]},
+    }))
+    run_dir = tmp_path / "run"
+    process = _cli(["--worlds", "2", "--iterations", "200", "--device", "cpu", "--out", str(run_dir)], overrides, tmp_path)
+    deadline = time.monotonic() + 150
+    while not (run_dir / "checkpoints" / "iteration_000003.pt").exists():
+        assert process.poll() is None, process.stdout.read()[-3000:]
+        assert time.monotonic() < deadline, "the run wrote no third checkpoint in time"
+        time.sleep(0.2)
+    process.send_signal(signal.SIGKILL)  # no clean exit, no final save
+    process.wait()
+    killed_at = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    stopped = killed_at["iteration"]
+    assert stopped >= 3 and killed_at["curriculum"]["phase"] == 2 and killed_at["curriculum"]["switches"] == [[2, 1, 2]]
+
+    resumed = _cli(["--resume", str(run_dir), "--iterations", str(stopped + 2)], overrides, tmp_path)
+    output, _ = resumed.communicate(timeout=150)
+    assert resumed.returncode == 0, output[-3000:]
+    final = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert final["iteration"] == stopped + 2
+    assert final["curriculum"]["phase"] == 2 and final["curriculum"]["switches"] == [[2, 1, 2]]
+    assert final["curriculum"]["phase_iterations"] == killed_at["curriculum"]["phase_iterations"] + 2
+    assert final["global_step"] == killed_at["global_step"] + 2 * 2 * 4
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    phases = [e.value for e in events.Scalars("curriculum/phase")]
+    assert phases[:2] == [1.0, 1.0] and set(phases[2:]) == {2.0}
+
+
+def test_cli_rejects_a_bad_variant_in_one_line(capsys):
+    from decplm.cli import main
+
+    assert main(["train", "plm", "--variant", "const+,cf_maybe", "--device", "cpu"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "variant" in err[0]
