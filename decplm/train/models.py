@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+import torch.distributed as dist
 from torch import nn
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
@@ -54,18 +55,24 @@ class RunningMeanStd(nn.Module):
         self.register_buffer("mean", torch.zeros(size))
         self.register_buffer("var", torch.ones(size))
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.distributed = False
+        """Merge the batches of every training process (``torch.distributed``) so that all keep the same
+        statistics; the runner turns it on when several processes train (not saved in ``state_dict``)."""
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
-        """Merge a batch into the statistics.
+        """Merge a batch into the statistics (with :attr:`distributed`, the union of every process's batch).
 
         Args:
             x: ``(..., size)``; every leading index is one sample.
         """
         x = x.reshape(-1, x.shape[-1])
-        batch_count = x.shape[0]
-        batch_mean = x.mean(dim=0)
-        batch_var = x.var(dim=0, unbiased=False)
+        if self.distributed:
+            batch_count, batch_mean, batch_var = self._all_processes_moments(x)
+        else:
+            batch_count = x.shape[0]
+            batch_mean = x.mean(dim=0)
+            batch_var = x.var(dim=0, unbiased=False)
         total = self.count + batch_count
         # Weights in float64 so that the count can grow to billions of samples without rounding.
         batch_weight = (batch_count / total).to(x.dtype)
@@ -77,6 +84,22 @@ class RunningMeanStd(nn.Module):
             + delta.square() * batch_weight * (1 - batch_weight)
         )
         self.count.copy_(total)
+
+    def _all_processes_moments(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Count, mean and (biased) variance of the union of every process's ``x`` ``(sample, size)``.
+
+        Each process sums its samples' deviations from the running mean, which is the same everywhere; the
+        sums of count, deviations and squared deviations add up over processes of any batch size (a mean of
+        means would weigh a small batch like a large one), and the shift keeps float64 sums accurate.
+        """
+        shifted = x.double() - self.mean.double()
+        moments = torch.cat([shifted.new_full((1,), float(x.shape[0])), shifted.sum(0), shifted.square().sum(0)])
+        dist.all_reduce(moments, op=dist.ReduceOp.SUM)
+        size = x.shape[-1]
+        count, deviation_sum, square_sum = moments[0], moments[1 : 1 + size], moments[1 + size :]
+        deviation_mean = deviation_sum / count
+        variance = (square_sum / count - deviation_mean.square()).clamp_min(0.0)
+        return count, (self.mean.double() + deviation_mean).to(x.dtype), variance.to(x.dtype)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Normalize ``x`` ``(..., size)`` with the current statistics."""

@@ -13,6 +13,12 @@ from typing import Any
 import torch
 from torch import nn
 
+from decplm.train.distributed import (
+    DistributedContext,
+    all_reduce_gradients_,
+    all_reduce_mean_,
+    global_mean_std,
+)
 from decplm.train.models import ActorCritic
 from decplm.train.storage import Batch, RolloutStorage
 
@@ -94,11 +100,15 @@ class PPO:
     Args:
         actor_critic: the networks to train.
         config: hyper-parameters.
+        distributed: the training processes; with several, gradients, advantage statistics, the KL that drives
+            the learning rate and the returned statistics are reduced over all of them (see
+            :mod:`decplm.train.distributed`). None: a single process.
     """
 
-    def __init__(self, actor_critic: ActorCritic, config: PPOConfig):
+    def __init__(self, actor_critic: ActorCritic, config: PPOConfig, distributed: DistributedContext | None = None):
         self.actor_critic = actor_critic
         self.config = config
+        self.distributed = distributed or DistributedContext()
         self.learning_rate = config.learning_rate
         self.optimizer = torch.optim.Adam(actor_critic.parameters(), lr=config.learning_rate)
 
@@ -164,12 +174,17 @@ class PPO:
         Returns:
             Means over the minibatches of the loss terms (``policy_loss``, ``value_loss``, ``entropy``,
             ``approx_kl``, ``clipfrac``, ``kl``), plus ``explained_var`` of the collecting critic and the final
-            ``learning_rate``.
+            ``learning_rate``; with several processes, each averaged over them.
         """
         config = self.config
+        distributed = self.distributed.enabled
         if config.normalize_advantages:
             advantages = storage.advantages
-            advantages.copy_((advantages - advantages.mean()) / (advantages.std() + 1e-8))
+            if distributed:
+                mean, std = global_mean_std(advantages)
+            else:
+                mean, std = advantages.mean(), advantages.std()
+            advantages.copy_((advantages - mean) / (std + 1e-8))
         if self.actor_critic.value_normalizer is not None:
             self.actor_critic.value_normalizer.update(storage.returns.reshape(-1, 1))
 
@@ -180,9 +195,14 @@ class PPO:
             losses = self.compute_losses(batch)
             if config.schedule == "adaptive":
                 # One host sync per minibatch, as in rsl_rl; the update is not part of the captured step.
-                self._adapt_learning_rate(losses.kl.item())
+                # Every process adapts to the same (averaged) KL, so their learning rates stay equal.
+                kl = all_reduce_mean_(losses.kl.clone()) if distributed else losses.kl
+                self._adapt_learning_rate(kl.item())
             self.optimizer.zero_grad(set_to_none=True)
             losses.total.backward()
+            if distributed:
+                # Averaged before clipping, so every process clips the same gradient and takes the same step.
+                all_reduce_gradients_(self.actor_critic.parameters())
             nn.utils.clip_grad_norm_(self.actor_critic.parameters(), config.max_grad_norm)
             self.optimizer.step()
             for name, value in (
@@ -198,6 +218,9 @@ class PPO:
 
         stats = {name: (total / update_count).item() for name, total in sums.items()}
         stats["explained_var"] = explained_variance(storage.values, storage.returns)
+        if distributed:
+            local = torch.tensor([stats[name] for name in (*names, "explained_var")], device=storage.values.device)
+            stats.update(zip((*names, "explained_var"), all_reduce_mean_(local).tolist()))
         stats["learning_rate"] = self.learning_rate
         return stats
 

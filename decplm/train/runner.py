@@ -11,6 +11,14 @@ A run stopped by Ctrl-C or SIGTERM finishes its current iteration, saves and ret
 outright resumes from its newest checkpoint (``train(..., resume=True)``) with the same iteration counter,
 optimizer, normalizers, RNG and (for an env with ``state_dict``) env state, and continues its TensorBoard
 curves from that step.
+
+Several processes (torchrun, one per GPU; see :mod:`decplm.train.distributed`) train one policy when a
+``torch.distributed`` process group is up before :func:`train`: each steps its own env, gradients and
+normalizer statistics are merged, ``global_step`` counts the worlds of all processes, and rank 0 alone
+writes config, events, the progress bar and checkpoints. Every process resumes from the same checkpoint,
+on any number of processes. The RNG, env state and pending episodes are per process, so they are restored
+only when a single-process checkpoint is resumed by a single process; otherwise every process reseeds
+(:func:`~decplm.train.distributed.process_seed`) and starts fresh episodes from ``env.reset()``.
 """
 
 from __future__ import annotations
@@ -39,8 +47,15 @@ from decplm.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from decplm.train.distributed import (
+    all_reduce_sum_,
+    broadcast_module_,
+    current_context,
+    max_over_processes,
+    process_seed,
+)
 from decplm.train.env import CRITIC, POLICY, Observations, SupportsStateDict, VecEnv
-from decplm.train.models import ActorCritic, ModelConfig
+from decplm.train.models import ActorCritic, ModelConfig, RunningMeanStd
 from decplm.train.ppo import PPO, PPOConfig
 from decplm.train.storage import RolloutStorage
 
@@ -129,7 +144,17 @@ class Runner:
         self.actor_critic = ActorCritic(
             self.policy_observation_size, self.critic_observation_size, env.action_size, env.agent_count, config.model
         ).to(self.device)
-        self.algorithm = PPO(self.actor_critic, config.ppo)
+        self.distributed = current_context(self.device)
+        """The training processes (a single one unless a ``torch.distributed`` group is up)."""
+        self.algorithm = PPO(self.actor_critic, config.ppo, self.distributed)
+        self.total_world_count = env.world_count
+        """Worlds stepped per policy step by all processes together."""
+        if self.distributed.enabled:
+            for module in self.actor_critic.modules():
+                if isinstance(module, RunningMeanStd):
+                    module.distributed = True
+            world_count = torch.tensor(env.world_count, device=self.device)
+            self.total_world_count = int(all_reduce_sum_(world_count).item())
         self.storage = RolloutStorage(
             config.steps_per_env,
             env.world_count,
@@ -142,7 +167,7 @@ class Runner:
         self.iteration = 0
         """Completed updates."""
         self.global_step = 0
-        """World steps collected (``world_count * steps_per_env`` per iteration)."""
+        """World steps collected by all processes (``total_world_count * steps_per_env`` per iteration)."""
         self.observations: Observations | None = None
         """Observations the next step starts from (None until the env is reset)."""
         self.episode_return = torch.zeros(env.world_count, env.agent_count, device=self.device)
@@ -167,6 +192,7 @@ class Runner:
             "git_commit": git_commit(),
             "iteration": self.iteration,
             "global_step": self.global_step,
+            "process_count": self.distributed.process_count,
             "config": self.config.to_dict(),
             "observation_layout": self.env.observation_layout.to_dict(),
             "action_size": self.env.action_size,
@@ -183,15 +209,17 @@ class Runner:
         }
 
     def save(self) -> Path:
-        """Write ``iteration_<n>.pt`` and ``last.pt`` atomically; returns the numbered file."""
+        """Write ``iteration_<n>.pt`` and ``last.pt`` atomically (rank 0 only); returns the numbered file."""
+        path = self.checkpoint_dir / f"iteration_{self.iteration:06d}.pt"
+        self._last_saved_iteration = self.iteration
+        if not self.distributed.is_main:
+            return path
         if self._writer is not None:
             # The writer buffers events; a run killed later must still have every curve up to its checkpoint.
             self._writer.flush()
         checkpoint = self.state_dict()
-        path = self.checkpoint_dir / f"iteration_{self.iteration:06d}.pt"
         save_checkpoint(path, checkpoint)
         save_checkpoint(self.checkpoint_dir / "last.pt", checkpoint)
-        self._last_saved_iteration = self.iteration
         return path
 
     def load(self, path: Path | str) -> None:
@@ -204,9 +232,14 @@ class Runner:
         self.algorithm.load_state_dict(checkpoint["algorithm"])
         self.iteration = checkpoint["iteration"]
         self.global_step = checkpoint["global_step"]
-        set_rng_state(checkpoint["rng"])
+        # The RNG, env and episode state of a multi-process run are rank 0's alone (and fit no other layout).
+        restore_process_state = checkpoint.get("process_count", 1) == 1 and not self.distributed.enabled
+        if restore_process_state:
+            set_rng_state(checkpoint["rng"])
+        else:
+            _seed_all(process_seed(self.config.seed, self.distributed.rank, self.iteration))
         runner_state = checkpoint["runner"]
-        if checkpoint["env"] is not None and isinstance(self.env, SupportsStateDict):
+        if restore_process_state and checkpoint["env"] is not None and isinstance(self.env, SupportsStateDict):
             self.env.load_state_dict(checkpoint["env"])
             self.observations = runner_state["observations"]
             self.episode_return.copy_(runner_state["episode_return"])
@@ -296,25 +329,32 @@ class Runner:
             The scalars of the last logged iteration.
         """
         config = self.config
+        is_main = self.distributed.is_main
+        if self.distributed.enabled:
+            # Same start everywhere, whatever each process initialized or loaded.
+            broadcast_module_(self.actor_critic)
         if self.observations is None:
             self.reset_env()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # purge_step drops the events a killed run wrote after its last checkpoint (those at steps >= it),
         # so that the curves continue cleanly from the checkpoint's own last point.
-        writer = SummaryWriter(str(self.run_dir), purge_step=self.global_step + 1 if self.iteration > 0 else None)
+        writer = None
+        if is_main:
+            purge_step = self.global_step + 1 if self.iteration > 0 else None
+            writer = SummaryWriter(str(self.run_dir), purge_step=purge_step)
         self._writer = writer
         progress = tqdm(
             total=config.max_iterations,
             initial=self.iteration,
             unit="it",
-            disable=not config.progress_bar,
+            disable=not (config.progress_bar and is_main),
             dynamic_ncols=True,
         )
         scalars: dict[str, float] = {}
         at_iteration_boundary = True
         try:
             with _StopRequest() as stop:
-                while self.iteration < config.max_iterations and not stop.requested:
+                while self.iteration < config.max_iterations and not self._stop_requested(stop):
                     at_iteration_boundary = False
                     start = time.perf_counter()
                     sums = self.collect()
@@ -324,11 +364,11 @@ class Runner:
                     _synchronize(self.device)
                     updated = time.perf_counter()
                     self.iteration += 1
-                    self.global_step += self.env.world_count * config.steps_per_env
+                    self.global_step += self.total_world_count * config.steps_per_env
                     at_iteration_boundary = True
 
                     scalars = self._scalars(sums, stats, collected - start, updated - collected)
-                    if self.iteration % config.log_interval == 0:
+                    if writer is not None and self.iteration % config.log_interval == 0:
                         for name, value in scalars.items():
                             writer.add_scalar(name, value, self.global_step)
                     progress.update(1)
@@ -343,13 +383,38 @@ class Runner:
             if at_iteration_boundary and self._last_saved_iteration != self.iteration:
                 self.save()
             progress.close()
-            writer.close()
+            if writer is not None:
+                writer.close()
             self._writer = None
         return scalars
+
+    def _stop_requested(self, stop: _StopRequest) -> bool:
+        # A signal may reach the processes at different iterations; they must all stop at the same one.
+        if not self.distributed.enabled:
+            return stop.requested
+        return max_over_processes(stop.requested, self.device)
+
+    def _sum_over_processes(
+        self, sums: dict[str, torch.Tensor], steps_per_second: float
+    ) -> tuple[dict[str, torch.Tensor], float]:
+        """Collection sums of all processes (reward terms averaged, being per-process means) and summed speed."""
+        names = sorted(sums)  # the same order on every process
+        speed = torch.tensor(steps_per_second, dtype=torch.float64, device=self.device)
+        flat = all_reduce_sum_(torch.stack([*(sums[name].double() for name in names), speed])).cpu()
+        process_count = self.distributed.process_count
+        total = {
+            name: value / process_count if name.startswith("reward/") else value
+            for name, value in zip(names, flat[:-1])
+        }
+        return total, flat[-1].item()
 
     def _scalars(
         self, sums: dict[str, torch.Tensor], stats: dict[str, float], collection_time: float, update_time: float
     ) -> dict[str, float]:
+        step_count = self.env.world_count * self.config.steps_per_env
+        steps_per_second = step_count / (collection_time + update_time)
+        if self.distributed.enabled:
+            sums, steps_per_second = self._sum_over_processes(sums, steps_per_second)
         host = {name: value.item() for name, value in sums.items()}
         ended = host.pop("ended")
         scalars: dict[str, float] = {}
@@ -363,8 +428,7 @@ class Runner:
         for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl", "explained_var"):
             scalars[f"losses/{name}"] = stats[name]
         scalars.update({name: value for name, value in host.items() if name.startswith("reward/")})
-        step_count = self.env.world_count * self.config.steps_per_env
-        scalars["perf/steps_per_second"] = step_count / (collection_time + update_time)
+        scalars["perf/steps_per_second"] = steps_per_second
         scalars["perf/collection_time"] = collection_time
         scalars["perf/update_time"] = update_time
         return scalars
@@ -393,6 +457,10 @@ def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool |
             (else :class:`~decplm.errors.CheckpointMismatchError`); the other config fields may change,
             e.g. a larger ``max_iterations`` to train on.
 
+    Under torchrun, with the process group up (:func:`decplm.train.distributed.init_distributed`), every
+    process calls this with its own env (seeded with :func:`~decplm.train.distributed.process_seed`, on its
+    own device) and the same ``config``, ``run_dir`` and ``resume``; ``run_dir`` must be one shared folder.
+
     Returns:
         The runner after training (its ``actor_critic`` holds the trained networks).
     """
@@ -404,13 +472,22 @@ def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool |
     elif resume:
         checkpoint_path = Path(resume)
     # Seed before the networks are built so that their initialization is reproducible too.
-    torch.manual_seed(config.seed)
-    random.seed(config.seed)
-    np.random.seed(config.seed)
+    _seed_all(config.seed)
     runner = Runner(env, config, run_dir)
+    if runner.distributed.enabled:
+        # The networks above are alike on every process; the rollouts and minibatches drawn from here differ.
+        _seed_all(process_seed(config.seed, runner.distributed.rank))
     if checkpoint_path is not None:
         runner.load(checkpoint_path)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    if runner.distributed.is_main:
+        (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     runner.learn()
     return runner
+
+
+def _seed_all(seed: int) -> None:
+    """Seed torch's, NumPy's and Python's global generators (the env seeds its own)."""
+    torch.manual_seed(seed)
+    random.seed(seed)
+    np.random.seed(seed)
