@@ -1,0 +1,223 @@
+"""The PLM evaluation protocol on the CPU: a tiny run gives well-formed SPEC 7 JSON, a payload USD written with
+plain pxr is evaluated, robot-robot contacts are seen, the ONNX decentralized runner matches the batched Warp
+policy, and bad input fails with a clear message."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from decplm.errors import CheckpointMismatchError, DecplmError, UsdFormatError
+from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout, critic_observation_layout
+from decplm.sim.evaluation import (
+    EvaluationConfig,
+    MLPPolicy,
+    RobotContactDetector,
+    check_actor_layout,
+    evaluate_plm,
+    make_evaluation_env,
+    report,
+    resolve_scene,
+)
+from decplm.usd.scene import SceneConfig, write_scene_usd
+
+SPEC_KEYS = {
+    "lin_vel_error": float, "ang_vel_error": float, "height_error": float, "drop_rate": float, "fall_rate": float,
+    "normal_force_per_robot": list, "episodes": int, "robots": int, "payload": str, "mass": float, "policy": str,
+    "seed": int, "device": str, "commit": str,
+}
+
+
+def untrained_checkpoint(robot_count: int = 2, seed: int = 0) -> dict:
+    """A checkpoint dict of an untrained PLM actor (normalizer on, non-trivial statistics)."""
+    from decplm.train.models import ActorCritic, ModelConfig
+
+    torch.manual_seed(seed)
+    layout = {
+        "policy": [[f.name, f.size] for f in actor_observation_layout()],
+        "critic": [[f.name, f.size] for f in critic_observation_layout(robot_count)],
+    }
+    config = ModelConfig(actor_hidden_sizes=(32, 32), critic_hidden_sizes=(8,), normalize_observations=True)
+    model = ActorCritic(ACTOR_OBSERVATION_SIZE, sum(s for _, s in layout["critic"]), 9, robot_count, config)
+    model.update_normalizers(torch.randn(256, ACTOR_OBSERVATION_SIZE) * 0.5, torch.randn(256, sum(s for _, s in layout["critic"])))
+    with torch.no_grad():
+        model.actor.mean_net[-1].weight.mul_(0.2)  # gentle actions: the robots should stay up for a short run
+    return {
+        "format_version": 1, "git_commit": "test", "iteration": 0, "global_step": 0,
+        "config": {"model": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}},
+        "observation_layout": layout, "action_size": 9, "agent_count": robot_count, "model": model.state_dict(),
+    }
+
+
+@pytest.fixture(scope="module")
+def box_scene(tmp_path_factory):
+    return write_scene_usd(tmp_path_factory.mktemp("eval") / "box2.usda", SceneConfig(payload="box", robot_count=2))
+
+
+def short(payload, **overrides) -> EvaluationConfig:
+    return EvaluationConfig(**{"payload": str(payload), "robot_count": None, "episodes": 2, "world_count": 2, "device": "cpu",
+                               "episode_length": 1.0, **overrides})
+
+
+def test_tiny_evaluation_gives_well_formed_json(box_scene):
+    steps = []
+    result = evaluate_plm(short(box_scene, episodes=3), MLPPolicy.from_checkpoint(untrained_checkpoint(), "untrained"), progress=steps.append)
+    data = json.loads(json.dumps(report(result, "abc123")))
+    for key, kind in SPEC_KEYS.items():
+        assert isinstance(data[key], kind), (key, data[key])
+    assert data["episodes"] == 3 and data["robots"] == 2 and data["payload"] == "box2.usda" and data["policy"] == "untrained"
+    assert data["mass"] == pytest.approx(2.0) and len(data["normal_force_per_robot"]) == 2
+    assert 0.0 <= data["drop_rate"] <= 100.0 and 0.0 <= data["fall_rate"] <= 100.0
+    # 3 episodes in 2 worlds: two rounds of 50 steps, the second with one episode kept.
+    assert sum(steps) == 100 and result.traces.episode_count == 3
+    assert result.traces.alive[:, :10].all()  # nothing ends in the first 0.2 s
+    # The protocol's commands: h in [0.1, 0.3] from 3 s, never zero (here only the pinch phase ran).
+    assert np.all(result.traces.command == 0.0)
+
+
+def test_payload_usd_written_with_plain_pxr_is_evaluated(tmp_path):
+    from pxr import Gf, Usd, UsdGeom, UsdPhysics
+
+    path = tmp_path / "crate.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    body = UsdGeom.Xform.Define(stage, "/Crate")
+    UsdPhysics.RigidBodyAPI.Apply(body.GetPrim())
+    UsdPhysics.MassAPI.Apply(body.GetPrim()).CreateMassAttr(3.0)
+    cube = UsdGeom.Cube.Define(stage, "/Crate/shell")
+    cube.CreateSizeAttr(1.0)
+    cube.AddScaleOp().Set(Gf.Vec3f(0.6, 0.45, 0.6))
+    UsdPhysics.CollisionAPI.Apply(cube.GetPrim())
+    stage.SetDefaultPrim(body.GetPrim())
+    stage.GetRootLayer().Save()
+
+    config = EvaluationConfig(payload=str(path), robot_count=2, episodes=1, world_count=1, device="cpu", episode_length=0.4)
+    result = evaluate_plm(config, MLPPolicy.from_checkpoint(untrained_checkpoint(), "untrained"), work_dir=tmp_path)
+    assert result.summary["payload"] == "crate.usda" and result.summary["mass"] == pytest.approx(3.0)
+    assert result.summary["episodes"] == 1 and result.summary["robots"] == 2
+    # The crate rests where the authored scene put it: its root at half its height (0.3 m) above the ground.
+    np.testing.assert_allclose(result.traces.payload_position[0, 0, 2], 0.3, atol=0.01)
+
+
+def test_robot_robot_contacts_are_found_from_the_contact_buffers(box_scene):
+    scene = resolve_scene(short(box_scene))
+    env = make_evaluation_env(scene, short(box_scene))
+    detector = RobotContactDetector(env)
+    env.actions.zero_()
+    env.step()
+    assert not detector.touching().any()  # standing at their frames, robots are far apart
+    # Plant one contact between a shape of robot 0 and one of robot 1 in world 1 (and keep the ground one).
+    shape_body = env.model.shape_body.numpy()
+    robot0 = int(np.flatnonzero(shape_body == env.scene.base_body[1, 0])[0])
+    robot1 = int(np.flatnonzero(shape_body == env.scene.pad_body[1, 1])[0])
+    contacts = env.contacts
+    shape0, shape1 = contacts.rigid_contact_shape0.numpy(), contacts.rigid_contact_shape1.numpy()
+    shape0[0], shape1[0] = robot0, robot1
+    contacts.rigid_contact_shape0.assign(shape0)
+    contacts.rigid_contact_shape1.assign(shape1)
+    contacts.rigid_contact_count.assign(np.array([max(1, int(contacts.rigid_contact_count.numpy()[0]))], dtype=np.int32))
+    np.testing.assert_array_equal(detector.touching(), [[False, False], [True, True]])
+
+
+def test_decentralized_onnx_runner_gives_the_batched_metrics(box_scene, tmp_path):
+    from decplm.sim.decentralized import DecentralizedOnnxPolicy
+    from decplm.train.checkpoint import actor_critic_from_checkpoint
+    from decplm.train.export import export_actor_onnx
+
+    checkpoint = untrained_checkpoint(seed=3)
+    onnx_path = export_actor_onnx(actor_critic_from_checkpoint(checkpoint), tmp_path / "actor.onnx")
+    config = short(box_scene, episode_length=6.0)  # through lift (3 s) into the move window (5 s)
+    batched = evaluate_plm(config, MLPPolicy.from_checkpoint(checkpoint, "batched"))
+    decentralized_policy = DecentralizedOnnxPolicy(onnx_path)
+    decentralized = evaluate_plm(config, decentralized_policy)
+    steps = int(round(6.0 / 0.02))
+    assert decentralized_policy.calls == 2 * 2 * steps  # every robot of every world, every step, alone
+    # Float32 rounding differs between onnxruntime and the Warp kernels; contact makes it grow, but only a little.
+    np.testing.assert_allclose(decentralized.traces.payload_position, batched.traces.payload_position, atol=5e-3)
+    for key in ("drop_rate", "fall_rate", "episodes"):
+        assert decentralized.summary[key] == batched.summary[key]
+    for key in ("lin_vel_error", "ang_vel_error", "height_error"):
+        assert np.isfinite(batched.summary[key])
+        assert decentralized.summary[key] == pytest.approx(batched.summary[key], rel=0.05, abs=2e-3), key
+    np.testing.assert_allclose(decentralized.summary["normal_force_per_robot"], batched.summary["normal_force_per_robot"], rtol=0.05, atol=0.5)
+
+
+def test_warp_actor_matches_torch_on_the_env_observations(box_scene):
+    from decplm.train.checkpoint import actor_critic_from_checkpoint
+    from decplm.train.export import DeployedActor
+
+    checkpoint = untrained_checkpoint(seed=5)
+    config = short(box_scene)
+    env = make_evaluation_env(resolve_scene(config), config)
+    policy = MLPPolicy.from_checkpoint(checkpoint)
+    policy.bind(env)
+    policy.act(env)
+    observations = torch.from_numpy(env.observations["policy"].numpy())
+    expected = DeployedActor(actor_critic_from_checkpoint(checkpoint))(observations).detach().numpy()
+    np.testing.assert_allclose(env.actions.numpy(), expected, atol=1e-4, rtol=1e-4)
+
+
+def test_a_policy_for_another_observation_layout_is_refused():
+    checkpoint = untrained_checkpoint()
+    checkpoint["observation_layout"]["policy"][6] = ["contact_frame_pose", 3]
+    with pytest.raises(CheckpointMismatchError, match="policy term 6: checkpoint has 'contact_frame_pose' \\(3\\)"):
+        check_actor_layout(checkpoint, "other.pt")
+    locomotion_like = untrained_checkpoint()
+    locomotion_like["action_size"] = 12
+    with pytest.raises(CheckpointMismatchError, match="action size: checkpoint has 12"):
+        MLPPolicy.from_checkpoint(locomotion_like)
+
+
+@pytest.mark.parametrize("robots", [0, 1, 11])
+def test_team_sizes_outside_2_to_10_are_refused(robots):
+    with pytest.raises(DecplmError, match="team size must be between 2 and 10 robots"):
+        EvaluationConfig(robot_count=robots)
+
+
+def test_unreadable_usd_is_refused(tmp_path):
+    bad = tmp_path / "broken.usda"
+    bad.write_text("#usda 1.0\n( this is not usd\n")
+    with pytest.raises(UsdFormatError, match="cannot read .*broken.usda as USD"):
+        resolve_scene(EvaluationConfig(payload=str(bad), robot_count=2))
+    with pytest.raises(UsdFormatError, match="does not exist"):
+        resolve_scene(EvaluationConfig(payload=str(tmp_path / "missing.usda"), robot_count=2))
+    with pytest.raises(DecplmError, match="unknown payload 'piano'"):
+        resolve_scene(EvaluationConfig(payload="piano", robot_count=2))
+
+
+def test_scene_with_another_team_size_is_refused(box_scene):
+    with pytest.raises(DecplmError, match="has 2 robots, 3 were asked for"):
+        resolve_scene(EvaluationConfig(payload=str(box_scene), robot_count=3))
+
+
+def run_cli(*args: str, **env) -> subprocess.CompletedProcess:
+    import os
+
+    return subprocess.run([sys.executable, "-m", "decplm", *args], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "CUDA_VISIBLE_DEVICES": "", **env})
+
+
+def test_cli_bad_input_is_one_line_and_non_zero(tmp_path, box_scene):
+    from decplm.train.checkpoint import save_checkpoint
+
+    wrong = untrained_checkpoint()
+    wrong["observation_layout"]["policy"] = wrong["observation_layout"]["policy"][:-1]
+    save_checkpoint(tmp_path / "wrong.pt", wrong)
+    result = run_cli("eval", "plm", "--policy", str(tmp_path / "wrong.pt"), "--payload", "box", "--robots", "2", "--json", str(tmp_path / "x.json"))
+    assert result.returncode == 2 and result.stderr.strip().count("\n") == 0
+    assert "is not a pinch-lift-move policy" in result.stderr and "previous_action" in result.stderr
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    result = run_cli("eval", "plm", "--policy", str(tmp_path / "junk.pt"), "--payload", "box", "--robots", "2", "--json", str(tmp_path / "x.json"))
+    assert result.returncode == 2 and "cannot read" in result.stderr and result.stderr.strip().count("\n") == 0
+    result = run_cli("eval", "plm", "--policy", "scripted", "--payload", str(box_scene), "--robots", "4", "--json", str(tmp_path / "x.json"))
+    assert result.returncode == 2 and "has 2 robots, 4 were asked for" in result.stderr
+    result = run_cli("eval", "plm", "--policy", "scripted", "--payload", "box", "--robots", "0", "--json", str(tmp_path / "x.json"))
+    assert result.returncode == 2 and "--robots" in result.stderr
+    assert not (tmp_path / "x.json").exists()
