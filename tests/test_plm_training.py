@@ -263,7 +263,7 @@ def test_phase_switch_by_measured_success_is_logged_and_switches_the_env(tmp_pat
 
 
 def _cli(args, overrides: Path, cache: Path):
-    env = {**os.environ, "DECPLM_PLM_CONFIG": str(overrides), "XDG_CACHE_HOME": str(cache), "OMP_NUM_THREADS": "1",
+    env = {**os.environ, "DECPLM_PLM_CONFIG": str(overrides), "DECPLM_CONTACT_BANK_CACHE": str(cache), "OMP_NUM_THREADS": "1",
            "CUDA_VISIBLE_DEVICES": ""}
     return subprocess.Popen([sys.executable, "-m", "decplm", "train", "plm", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

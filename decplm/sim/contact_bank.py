@@ -34,8 +34,14 @@ BANK_FORMAT_VERSION = 1
 """Part of the cache key: bumped when the bank's contents change meaning."""
 
 
+CACHE_DIR_ENV = "DECPLM_CONTACT_BANK_CACHE"
+"""Environment variable overriding the folder of cached banks."""
+
+
 def default_cache_dir() -> Path:
-    """``$XDG_CACHE_HOME/decplm/contact_banks`` (``~/.cache/decplm/contact_banks`` by default)."""
+    """``$DECPLM_CONTACT_BANK_CACHE``, else ``$XDG_CACHE_HOME/decplm/contact_banks`` (``~/.cache/...`` by default)."""
+    if os.environ.get(CACHE_DIR_ENV):
+        return Path(os.environ[CACHE_DIR_ENV])
     root = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     return root / "decplm" / "contact_banks"
 
