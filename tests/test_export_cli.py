@@ -1,0 +1,69 @@
+"""``decplm export``: the high-level actor (and a low-level policy) as ONNX, checked against torch."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import asdict
+
+import numpy as np
+import torch
+
+from decplm.train.checkpoint import save_checkpoint
+from decplm.train.export import DeployedActor, run_onnx
+from decplm.train.models import ActorCritic, ModelConfig
+
+
+def checkpoint_for(fields: dict, action_size: int, seed: int) -> tuple[dict, ActorCritic]:
+    torch.manual_seed(seed)
+    layout = {group: [[n, s] for n, s in terms] for group, terms in fields.items()}
+    sizes = {group: sum(s for _, s in terms) for group, terms in fields.items()}
+    config = ModelConfig(actor_hidden_sizes=(32, 16), critic_hidden_sizes=(8,), normalize_observations=True)
+    model = ActorCritic(sizes["policy"], sizes["critic"], action_size, 1, config)
+    model.update_normalizers(torch.randn(300, sizes["policy"]) * 2.0 + 1.0, torch.randn(300, sizes["critic"]))
+    checkpoint = {
+        "format_version": 1, "git_commit": "test", "iteration": 0, "global_step": 0,
+        "config": {"model": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}},
+        "observation_layout": layout, "action_size": action_size, "agent_count": 1, "model": model.state_dict(),
+    }
+    return checkpoint, model
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "decplm", *args], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
+
+
+def test_export_writes_checked_onnx_for_both_levels(tmp_path):
+    from decplm.kernels.observations import actor_observation_layout, critic_observation_layout
+    from decplm.sim.locomotion_env import LocomotionEnv
+
+    plm_fields = {"policy": [(f.name, f.size) for f in actor_observation_layout()],
+                  "critic": [(f.name, f.size) for f in critic_observation_layout(1)]}
+    high, high_model = checkpoint_for(plm_fields, 9, seed=0)
+    low, low_model = checkpoint_for(dict(LocomotionEnv.observation_fields), LocomotionEnv.action_size, seed=1)
+    save_checkpoint(tmp_path / "plm.pt", high)
+    save_checkpoint(tmp_path / "loco.pt", low)
+    out = tmp_path / "deploy" / "actor.onnx"
+    result = run_cli("export", "--policy", str(tmp_path / "plm.pt"), "--onnx", str(out), "--low-level", str(tmp_path / "loco.pt"))
+    assert result.returncode == 0, result.stderr
+    low_path = out.with_name("actor.low_level.onnx")
+    for path, model, kind in ((out, high_model, "high_level"), (low_path, low_model, "low_level")):
+        sidecar = json.loads(path.with_suffix(".json").read_text())
+        assert sidecar["kind"] == kind and sidecar["onnx_vs_torch_max_abs_difference"] < 1e-5
+        size = sidecar["observation_size"]
+        observations = torch.randn(5, size) * 2.0 + 1.0  # one row per robot, own observation only
+        expected = DeployedActor(model)(observations).detach().numpy()
+        np.testing.assert_allclose(run_onnx(path, observations.numpy()), expected, atol=1e-5, rtol=1e-5)
+    assert json.loads(out.with_suffix(".json").read_text())["observation_size"] == 66
+
+
+def test_export_refuses_a_checkpoint_of_neither_layout(tmp_path):
+    odd, _ = checkpoint_for({"policy": [("something", 7)], "critic": [("else", 3)]}, 2, seed=2)
+    save_checkpoint(tmp_path / "odd.pt", odd)
+    result = run_cli("export", "--policy", str(tmp_path / "odd.pt"), "--onnx", str(tmp_path / "odd.onnx"))
+    assert result.returncode == 2 and result.stderr.strip().count("\n") == 0
+    assert "not a pinch-lift-move policy" in result.stderr and "nor is it a low-level locomotion policy" in result.stderr
+    assert not (tmp_path / "odd.onnx").exists()
