@@ -168,7 +168,7 @@ def run_sweep(
             "part": job["part"], "policy": job["policy"], "payload": job["payload"], "robots": job["robots"],
             "mass": summary["mass"], "episodes": summary["episodes"], "seed": config.seed,
             **{name: summary[name] for name, _ in METRICS},
-            "normal_force_mean": float(np.nanmean(forces)) if forces else math.nan,
+            "normal_force_mean": float(np.mean(finite)) if (finite := [f for f in forces if math.isfinite(f)]) else math.nan,
             "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
             "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
             "wall_s": round(time.perf_counter() - start, 2), "commit": commit,

@@ -1,0 +1,80 @@
+"""Sweeps: jobs run once (a second run skips what the CSV holds), figures and the OOD table come from the CSV."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from decplm.sim.sweep import SweepConfig, ood_table_markdown, pending_jobs, plot_sweep, read_rows, run_sweep, sweep_jobs
+
+
+class StillPolicy:
+    """Zero actions: the arms stay at their contact reference, the base command is zero."""
+
+    name = "still"
+
+    def bind(self, env):
+        pass
+
+    def reset(self, env):
+        pass
+
+    def act(self, env):
+        env.actions.zero_()
+
+
+def test_jobs_cover_team_mass_and_ood_parts_per_policy():
+    config = SweepConfig(policies=(("a", "x"), ("b", "y")), team_sizes=(2, 5), masses=(2.0, 15.0), ood_payloads=("log", "couch"))
+    jobs = sweep_jobs(config)
+    assert len(jobs) == 2 * (2 + 2 + 2)
+    assert {(j["payload"], j["robots"]) for j in jobs if j["part"] == "ood"} == {("log", 2), ("couch", 5)}
+    assert {j["mass"] for j in jobs if j["part"] == "mass"} == {2.0, 15.0}
+    with pytest.raises(Exception, match="unknown sweep part 'teams'"):
+        SweepConfig(parts=("teams",))
+
+
+def test_sweep_appends_rows_and_resumes(tmp_path):
+    made = []
+
+    def make_policy(name, spec):
+        made.append(name)
+        return StillPolicy()
+
+    config = SweepConfig(policies=(("still", "still"),), parts=("team", "mass"), team_sizes=(2,), masses=(5.0,),
+                         episodes=1, world_count=1, device="cpu", episode_length=0.3)
+    csv_path = run_sweep(config, tmp_path, make_policy, commit="abc")
+    rows = read_rows(csv_path)
+    assert [(r["part"], r["robots"], r["mass"]) for r in rows] == [("team", 2, 2.0), ("mass", 2, 5.0)]
+    assert all(r["commit"] == "abc" and r["episodes"] == 1 and len(r["normal_force_per_robot"]) == 2 for r in rows)
+    assert pending_jobs(config, csv_path) == []
+    run_sweep(config, tmp_path, make_policy)
+    assert len(read_rows(csv_path)) == 2 and made == ["still"]  # nothing ran the second time
+
+
+def synthetic_rows() -> list[dict]:
+    rows = []
+    for policy, scale in (("const+,cf+", 1.0), ("const+,cf_init", 2.0)):
+        for n in range(2, 11):
+            rows.append(dict(part="team", policy=policy, payload="box", robots=n, mass=2.0, episodes=500, seed=0,
+                             lin_vel_error=scale * 0.2 / n, ang_vel_error=0.3, height_error=0.02, drop_rate=scale * 10 / n,
+                             fall_rate=1.0, normal_force_mean=40.0 / n, normal_force_per_robot=[40.0 / n] * n))
+        for mass in (2.0, 10.0, 20.0):
+            rows.append(dict(part="mass", policy=policy, payload="box", robots=2, mass=mass, episodes=500, seed=0,
+                             lin_vel_error=0.1, ang_vel_error=0.3, height_error=0.02, drop_rate=scale * mass, fall_rate=mass / 4,
+                             normal_force_mean=10 * mass, normal_force_per_robot=[10 * mass, 10 * mass]))
+    rows.append(dict(part="ood", policy="const+,cf+", payload="log", robots=2, mass=2.0, episodes=500, seed=0,
+                     lin_vel_error=0.111, ang_vel_error=0.222, height_error=0.0333, drop_rate=1.25, fall_rate=math.nan,
+                     normal_force_mean=20.0, normal_force_per_robot=[20.0, 20.0]))
+    return rows
+
+
+def test_figures_and_ood_table_from_rows(tmp_path):
+    written = plot_sweep(synthetic_rows(), tmp_path)
+    assert sorted(p.name for p in written) == ["sweep_mass.png", "sweep_normal_force.png", "sweep_team.png"]
+    assert all(p.stat().st_size > 20_000 for p in written)
+    table = ood_table_markdown(synthetic_rows())
+    lines = table.strip().splitlines()
+    assert lines[0].startswith("| payload | robots |") and len(lines) == 4
+    assert "| log | 2 | 2 | const+,cf+ | 0.111 | 0.222 | 0.033 | 1.2 | — | 500 |" in table  # NaN shows as a dash
+    assert "| log | 2 | — | paper (const+,cf+) | 0.103 | 0.290 | 0.017 | 0.3 | 0.0 | 500 |" in table
