@@ -47,6 +47,7 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path):
     assert not (tmp_path / "x.usda").exists()
 
 
-def test_unbuilt_verbs_say_so(tmp_path):
-    result = run("train", "plm")
-    assert result.returncode != 0 and "not built yet" in result.stderr
+def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path):
+    # 'train plm' is built (issue 6); run without arguments it would start a full training run.
+    result = run("train", "plm", "--variant", "const+,cf_sometimes", "--device", "cpu", "--out", str(tmp_path / "run"))
+    assert result.returncode != 0 and result.stderr.strip().count("\n") == 0 and "variant" in result.stderr
