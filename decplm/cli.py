@@ -291,6 +291,9 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
         if args.phase != "auto":
             data["curriculum"].update(start_phase=int(args.phase), auto_advance=False)
     data = _merge(data, overrides)
+    if args.worlds and args.resume and args.worlds != data["world_count"]:
+        # The checkpoint's pending episodes and counters are per world.
+        raise DecplmError(f"a resumed run keeps its {data['world_count']} worlds; drop --worlds or start a new run with --init")
     if args.worlds:
         data["world_count"] = args.worlds
     if args.iterations:

@@ -123,6 +123,33 @@ def test_cf_init_anneals_the_update_rate_then_masks_and_cf_plus_never_does():
     assert contact_frame_observation(cf_plus, state) == (50.0, False)
 
 
+def test_bank_sets_lie_on_the_box_sides_are_cached_and_start_robots_at_reach(tmp_path, bank_cache):
+    from decplm.sim.contact_bank import sample_box_bank
+    from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
+    from decplm.usd.payload import SMALL_BOX_SIZE, make_payload
+    from decplm.usd.scene import READY_RETRACT, SceneConfig, write_scene_usd
+
+    box = make_payload("box", size=SMALL_BOX_SIZE)
+    bank = sample_box_bank(box, 2, 3, seed=5, cache_dir=tmp_path)
+    again = sample_box_bank(box, 2, 3, seed=5, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npz"))) == 1
+    np.testing.assert_array_equal(bank.arm_contact_pose, again.arm_contact_pose)
+    positions, inward = bank.pl_T_cf[..., :3, 3], bank.pl_T_cf[..., :3, 0]
+    half = np.array(SMALL_BOX_SIZE) / 2
+    on_side = np.isclose(np.abs(positions[..., 0]), half[0]) | np.isclose(np.abs(positions[..., 1]), half[1])
+    assert on_side.all() and np.allclose(inward[..., 2], 0.0)
+    assert np.all(np.einsum("srk,srk->sr", inward[..., :2], positions[..., :2]) < 0)  # +x points into the box
+    assert not np.allclose(bank.pl_T_cf[0], bank.pl_T_cf[1])
+    # Every world starts with its robots' pads READY_RETRACT short of their (bank) contact frames.
+    scene = write_scene_usd(tmp_path / "box2.usda", SceneConfig(payload="box", robot_count=2))
+    env = PLMEnv(scene, PLMEnvConfig(world_count=3, device="cpu", phase=1, randomize=False, observation_noise=False), bank)
+    pads = env.pad_poses.numpy()[..., :3]
+    frames = env.payload_poses.numpy()[:, None, :3] + env.payload_T_contact_frame.numpy()[..., :3]  # payload unrotated
+    np.testing.assert_allclose(np.linalg.norm(pads - frames, axis=-1), READY_RETRACT, atol=0.01)
+    with pytest.raises(DecplmError):
+        sample_box_bank(make_payload("barrel"), 2, 1)
+
+
 # ------------------------------------------------------------------------------------------------------
 # training runs
 # ------------------------------------------------------------------------------------------------------
@@ -227,6 +254,22 @@ def test_two_robot_actor_runs_on_six_robots(trained_runs, tmp_path):
     _, centralized_dir, _ = trained_runs["centralized"]
     with pytest.raises(CheckpointMismatchError):
         load_plm_actor(centralized_dir / "checkpoints" / "last.pt", tuple_terms(env), env.action_size)
+
+
+def test_init_takes_the_networks_and_annealing_stage_but_not_the_counters(trained_runs, tmp_path):
+    runner, run_dir, _ = trained_runs["mappo-const+,cf_init"]
+    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    checkpoint["curriculum"]["anneal_stage"] = 2  # as if the first run had annealed to 5 Hz
+    torch.save(checkpoint, tmp_path / "init.pt")
+    config = small_config(variant=Variant.parse("const+,cf_init"), curriculum=CurriculumConfig(start_phase=2, auto_advance=False))
+    warm = PLMRunner(runner.env, config, tmp_path / "warm")
+    warm.initialize_from(tmp_path / "init.pt")
+    assert warm.iteration == 0 and warm.curriculum.phase == 2 and warm.curriculum.anneal_stage == 2
+    for name, value in warm.actor_critic.state_dict().items():
+        assert torch.equal(value, checkpoint["model"][name]), name
+    warm.apply_curriculum()
+    observation = runner.env.plm_env.config.observation
+    assert runner.env.plm_env.phase == 2 and observation.contact_frame_update_rate == 5.0 and not observation.cf_init
 
 
 def tuple_terms(env):
