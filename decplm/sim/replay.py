@@ -312,8 +312,10 @@ def plot_episode(traces, episode: int, png_path: str | Path, title: str | None =
         ("pad normal force [N]", [(traces.normal_force[episode][alive][:, r], f"robot {r}") for r in range(traces.robot_count)]),
     )
     for ax, (label, curves) in zip(axes, panels):
+        paired = any("command" in name for _, name in curves)
         for k, (values, name) in enumerate(curves):
-            ax.plot(t, values, "--" if "command" in name else "-", label=name, linewidth=1.2)
+            # A command is drawn dashed in its signal's colour.
+            ax.plot(t, values, "--" if "command" in name else "-", color=f"C{k // 2 if paired else k}", label=name, linewidth=1.2)
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("episode time [s]")
         ax.grid(alpha=0.3)
