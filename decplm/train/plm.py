@@ -626,6 +626,7 @@ __all__ = [
     "Variant",
     "advance_curriculum",
     "contact_frame_observation",
+    "default_plm_runner_config",
     "load_plm_actor",
     "train_plm",
     "wrap_for_baseline",
