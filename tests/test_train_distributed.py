@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from decplm.train.checkpoint import load_checkpoint
+from decplm.train.distributed import backend_for_device, device_for_local_rank, init_distributed, process_seed
 from decplm.train.models import ModelConfig, RunningMeanStd
 from decplm.train.ppo import PPOConfig
 from decplm.train.runner import Runner, RunnerConfig, train
@@ -47,7 +48,7 @@ from pathlib import Path
 
 import torch
 
-from decplm.train.distributed import init_distributed, process_seed, shutdown_distributed
+from decplm.train.distributed import global_mean_std, init_distributed, process_seed, shutdown_distributed
 from decplm.train.models import RunningMeanStd
 from decplm.train.runner import train
 from decplm.train.toy import TargetReachingEnv
@@ -62,6 +63,7 @@ try:
     normalizer = RunningMeanStd(4)
     normalizer.distributed = True
     normalizer.update(_normalizer_batch(rank))
+    advantage_mean, advantage_std = global_mean_std(_normalizer_batch(rank))
     env = TargetReachingEnv(WORLDS, agent_count=AGENTS, episode_length=10, seed=process_seed(ENV_SEED, rank))
     runner = train(env, _config(), out / "run")
     torch.save({
@@ -70,6 +72,7 @@ try:
         "global_step": runner.global_step,
         "position": env.position,
         "normalizer": normalizer.state_dict(),
+        "advantage_mean_std": torch.stack([advantage_mean, advantage_std]),
     }, out / f"rank{rank}.pt")
 finally:
     shutdown_distributed()
@@ -114,13 +117,29 @@ def test_both_ranks_end_with_identical_parameters_and_statistics(two_process_run
     assert ranks[0]["global_step"] == PROCESSES * ITERATIONS * STEPS * WORLDS
 
     # The merged statistics are those of the union of the two ranks' batches.
+    batches = torch.cat([_normalizer_batch(rank) for rank in range(PROCESSES)])
     union = RunningMeanStd(4)
-    union.update(torch.cat([_normalizer_batch(rank) for rank in range(PROCESSES)]))
+    union.update(batches)
     for rank in range(PROCESSES):
         merged = ranks[rank]["normalizer"]
         assert merged["count"].item() == union.count.item()
         torch.testing.assert_close(merged["mean"], union.mean, rtol=1e-6, atol=1e-6)
         torch.testing.assert_close(merged["var"], union.var, rtol=1e-5, atol=1e-6)
+        # Advantages are standardized with the mean and std of every process's samples.
+        torch.testing.assert_close(ranks[rank]["advantage_mean_std"], torch.stack([batches.mean(), batches.std()]))
+
+
+def test_process_seeds_devices_and_backends(monkeypatch):
+    seeds = {process_seed(seed, rank, iteration) for seed in range(3) for rank in range(3) for iteration in (0, 7)}
+    assert len(seeds) == 18 and all(0 <= seed < 2**31 for seed in seeds)
+    assert process_seed(4, 1) == process_seed(4, 1)
+    assert device_for_local_rank(3, "cuda") == torch.device("cuda", 3)
+    assert device_for_local_rank(3, "cpu") == torch.device("cpu")
+    assert backend_for_device(torch.device("cuda", 1)) == "nccl" and backend_for_device(torch.device("cpu")) == "gloo"
+    for name in ("RANK", "LOCAL_RANK", "WORLD_SIZE"):
+        monkeypatch.delenv(name, raising=False)
+    single = init_distributed("cpu")  # without torchrun's variables: a single process, no group
+    assert not single.enabled and single.is_main and single.backend is None
 
 
 def test_rank_zero_alone_writes(two_process_run):
