@@ -287,6 +287,10 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
         data["robot_count"] = args.robots
         data["baseline"] = args.baseline
         data["seed"] = args.seed
+        if args.low_level:
+            if not Path(args.low_level).exists():
+                raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
+            data["low_level_policy"] = str(Path(args.low_level).resolve())
         data["world_count"] = 2048 if device.startswith("cuda") else 64
         if args.phase != "auto":
             data["curriculum"].update(start_phase=int(args.phase), auto_advance=False)
@@ -671,6 +675,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_positive_int, help="parallel worlds (default: 2048 on a GPU, 64 on a CPU)")
     p.add_argument("--iterations", type=_positive_int, help="total iterations of the run")
+    p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: hold the stance; no walking)")
     p.add_argument("--baseline", choices=("mappo", "ippo", "centralized"), default="mappo",
                    help="mappo (per-robot centralized critics, default), ippo (local critics), centralized (one team policy)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env, the contact-set bank and the trainer")

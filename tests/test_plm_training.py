@@ -354,3 +354,31 @@ def test_cli_rejects_a_bad_variant_in_one_line(capsys):
     assert main(["train", "plm", "--variant", "const+,cf_maybe", "--device", "cpu"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "variant" in err[0]
+
+
+def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
+    """``--low-level`` plugs a ``decplm train locomotion`` checkpoint into the PLM step as Warp kernels."""
+    loco_overrides = tmp_path / "loco.json"
+    loco_overrides.write_text(json.dumps({"runner": {"steps_per_env": 4, "progress_bar": False}}))
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "OMP_NUM_THREADS": "1", "DECPLM_LOCOMOTION_CONFIG": str(loco_overrides)}
+    loco = subprocess.run(
+        [sys.executable, "-m", "decplm", "train", "locomotion", "--device", "cpu", "--worlds", "2", "--iterations", "1",
+         "--out", str(tmp_path / "loco")], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert loco.returncode == 0, loco.stderr[-3000:]
+    checkpoint = tmp_path / "loco" / "checkpoints" / "last.pt"
+    overrides = tmp_path / "plm.json"
+    overrides.write_text(json.dumps({
+        "contact_set_count": 2,
+        "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
+    }))
+    process = _cli(["--worlds", "2", "--iterations", "1", "--device", "cpu", "--phase", "3", "--low-level", str(checkpoint),
+                    "--out", str(tmp_path / "plm")], overrides, tmp_path)
+    output, _ = process.communicate(timeout=300)
+    assert process.returncode == 0, output[-3000:]
+    config = json.loads((tmp_path / "plm" / "plm_config.json").read_text())
+    assert config["low_level_policy"] == str(checkpoint.resolve())
+    bad = _cli(["--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level", str(tmp_path / "none.pt"),
+                "--out", str(tmp_path / "plm2")], overrides, tmp_path)
+    output, _ = bad.communicate(timeout=120)
+    assert bad.returncode == 2 and "does not exist" in output

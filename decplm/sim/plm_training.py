@@ -122,7 +122,8 @@ def make_plm_training_env(
         config: the run's configuration (variant, team size, world count, seeds, start phase).
         device: Warp device (``cpu``, ``cuda:0``).
         work_dir: where the training scene USD is written (the run directory).
-        low_level: the frozen locomotion controller; None holds the nominal stance (no walking).
+        low_level: the frozen locomotion controller; None loads ``config.low_level_policy`` if it names one,
+            else holds the nominal stance (no walking).
         bank_cache_dir: folder of cached contact-set banks; ``"default"`` for :func:`default_cache_dir`,
             None to plan without a cache.
 
@@ -146,5 +147,9 @@ def make_plm_training_env(
         rewards=RewardConfig(use_constellation=config.variant.constellation),
         observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate),
     )
+    if low_level is None and config.low_level_policy:
+        from decplm.sim.low_level import FrozenLocomotionController
+
+        low_level = FrozenLocomotionController.from_checkpoint(config.low_level_policy, config.world_count, config.robot_count, device)
     env = PLMEnv(scene_path, env_config, contact_sets=bank, low_level=low_level)
     return wrap_for_baseline(PLMTrainingEnv(env, config.success), config.baseline)

@@ -186,6 +186,9 @@ class PLMTrainingConfig:
     """Seed of the environment's random streams, the contact-set bank and the trainer."""
     contact_set_count: int = 128
     """Random force-closure contact sets a world may start an episode with."""
+    low_level_policy: str | None = None
+    """Checkpoint of the frozen low-level locomotion policy (``decplm train locomotion``); None holds the
+    nominal stance and ignores base commands, so phase 3's moves cannot be learned without one."""
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     """Phases and the rule that advances them."""
     success: SuccessConfig = field(default_factory=SuccessConfig)
