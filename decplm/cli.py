@@ -378,6 +378,20 @@ def _make_plm_policy(spec: str):
     return MLPPolicy.from_checkpoint(_load_training_checkpoint(path), name=str(path))
 
 
+def _policy_training_context(spec: str) -> tuple[str | None, str]:
+    """(low-level checkpoint, contact-frame mode) a PLM training checkpoint was trained with; defaults otherwise."""
+    path = Path(spec)
+    if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
+        return None, "cf+"
+    from decplm.train.checkpoint import load_checkpoint
+
+    plm = load_checkpoint(path).get("plm") or {}
+    variant = plm.get("variant") or {}
+    mode = "cf_init" if variant.get("cf_init") else "cf+"
+    low_level = plm.get("low_level_policy")
+    return (low_level if low_level and Path(low_level).exists() else None), mode
+
+
 EVAL_EPISODE_LENGTH_ENV = "DECPLM_EVAL_EPISODE_LENGTH"
 """Environment variable overriding the 14 s episode length of ``eval plm``, ``sweep`` and ``demo`` [s]: for smoke
 tests only (the protocol's metrics windows are clipped to it)."""
@@ -436,9 +450,14 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
+    low_level, mode = _policy_training_context(args.policy)
+    if args.low_level:
+        if not Path(args.low_level).exists():
+            raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
+        low_level = args.low_level
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
-        seed=args.seed, device=args.device,
+        seed=args.seed, device=args.device, low_level_policy=low_level, contact_frame_mode=mode,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay))
     out = Path(args.json)
@@ -702,6 +721,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--json", required=True, help="output JSON (SPEC 7 keys)")
+    p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: the one the policy was trained with, else hold the stance)")
     p.add_argument("--replay", help="write the first episode as time-sampled USD (and a PNG snapshot beside it)")
     p.set_defaults(func=_cmd_eval_plm)
 

@@ -17,7 +17,7 @@ def run(*args: str) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize(
     "verb",
     [["author", "robot"], ["author", "payload"], ["author", "scene"], ["train", "locomotion"], ["train", "plm"],
-     ["eval", "locomotion"], ["eval", "plm"], ["bench"], ["export"], ["demo"]],
+     ["eval", "locomotion"], ["eval", "plm"], ["sweep"], ["bench"], ["export"], ["demo"]],
 )
 def test_every_verb_has_help(verb, capsys):
     with pytest.raises(SystemExit) as exit_info:
@@ -51,3 +51,18 @@ def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path):
     # 'train plm' is built (issue 6); run without arguments it would start a full training run.
     result = run("train", "plm", "--variant", "const+,cf_sometimes", "--device", "cpu", "--out", str(tmp_path / "run"))
     assert result.returncode != 0 and result.stderr.strip().count("\n") == 0 and "variant" in result.stderr
+
+
+def test_evaluation_takes_the_contact_frame_mode_and_low_level_policy_from_the_checkpoint(tmp_path):
+    import torch
+
+    from decplm.cli import _policy_training_context
+    from decplm.train.checkpoint import FORMAT_VERSION
+
+    low = tmp_path / "locomotion.pt"
+    low.write_bytes(b"x")
+    for cf_init, expected in ((True, "cf_init"), (False, "cf+")):
+        path = tmp_path / f"plm_{expected}.pt"
+        torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"constellation": True, "cf_init": cf_init}, "low_level_policy": str(low)}}, path)
+        assert _policy_training_context(str(path)) == (str(low), expected)
+    assert _policy_training_context("scripted") == (None, "cf+")

@@ -39,7 +39,7 @@ from decplm.errors import CheckpointMismatchError, DecplmError, UsdFormatError
 from decplm.kernels.commands import CommandSampling
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout
 from decplm.sim.plm_env import ACTION_SIZE, LowLevelController, PLMEnv, PLMEnvConfig
-from decplm.usd.scene import MAX_ROBOTS
+from decplm.usd.scene import MAX_ROBOTS, read_scene
 
 MIN_ROBOTS = 2
 """Smallest evaluated team (one robot cannot pinch)."""
@@ -74,6 +74,11 @@ class EvaluationConfig:
     """Observation noise on the actor's inputs (the protocol: on)."""
     detect_robot_contacts: bool = True
     """Count robot-robot contacts as failures (reads the contact buffers every step)."""
+    low_level_policy: str | None = None
+    """Checkpoint of the frozen low-level locomotion policy run inside the step; None holds the stance."""
+    contact_frame_mode: str = "cf+"
+    """``cf+`` (``bT_cf`` shown all episode at 50 Hz) or ``cf_init`` (shown for 2 s from the first step, masked
+    after: the deployment mode of cf_init policies)."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:
@@ -86,6 +91,8 @@ class EvaluationConfig:
             raise DecplmError(f"world count must be at least 1, got {self.world_count}")
         if not self.episode_length > 0:
             raise DecplmError(f"episode length must be positive, got {self.episode_length}")
+        if self.contact_frame_mode not in ("cf+", "cf_init"):
+            raise DecplmError(f"contact-frame mode must be cf+ or cf_init, got {self.contact_frame_mode!r}")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -346,16 +353,26 @@ def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_leve
     """The phase-3 environment of the protocol for ``scene`` (commands, randomization and noise as SPEC 6)."""
     from decplm.sim.scene import default_device
 
+    from decplm.kernels.observations import ObservationConfig
+
     device = config.device or default_device()
+    world_count = _default_world_count(config, device)
+    cf_init = config.contact_frame_mode == "cf_init"
     env_config = PLMEnvConfig(
-        world_count=_default_world_count(config, device),
+        world_count=world_count,
         device=device,
         seed=config.seed,
         phase=3,
         sampling=CommandSampling.evaluation(),
         randomize=config.randomize,
         observation_noise=config.observation_noise,
+        observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
     )
+    if low_level is None and config.low_level_policy:
+        from decplm.sim.low_level import FrozenLocomotionController
+
+        robots = config.robot_count or read_scene(scene.path).robot_count
+        low_level = FrozenLocomotionController.from_checkpoint(config.low_level_policy, world_count, robots, device)
     return PLMEnv(scene.path, env_config, low_level=low_level)
 
 
