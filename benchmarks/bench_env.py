@@ -16,8 +16,6 @@ Robot control steps per second = world_count x robot_count / step time. The over
 from __future__ import annotations
 
 import json
-import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -50,19 +48,8 @@ def _graph(fn, device):
     return lambda: wp.capture_launch(capture.graph)
 
 
-def device_name(device: str) -> str:
-    if device.startswith("cuda"):
-        return wp.get_device(device).name
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
-
-
 def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: float) -> list[dict]:
+    from decplm.sim.devices import device_name
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.sim.scene import load_scene
     from decplm.usd.scene import SceneConfig, write_scene_usd
@@ -117,16 +104,10 @@ def write_markdown(rows: list[dict], path: Path) -> None:
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str) -> None:
     """Entry point of ``decplm bench env``."""
-    wp.config.quiet = True
-    wp.init()
-    if device is None:
-        device = "cuda:0" if wp.is_cuda_available() else "cpu"
-    if device == "cuda":
-        device = "cuda:0"
-    if device.startswith("cuda") and not wp.is_cuda_available():
-        from decplm.errors import DecplmError
+    from decplm.sim.devices import resolve_device
 
-        raise DecplmError(f"device '{device}' asked for, but Warp sees no CUDA device")
+    wp.config.quiet = True
+    device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
     rows = run(device, worlds, ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5)
     out = Path(json_path)

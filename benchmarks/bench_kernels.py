@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -580,15 +579,9 @@ def copy_bandwidth(wp_device: str) -> float:
 
 
 def _device_name(wp_device: str) -> str:
-    if wp_device.startswith("cuda"):
-        return torch.cuda.get_device_name(torch.device(wp_device))
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
+    from decplm.sim.devices import device_name
+
+    return device_name(wp_device)
 
 
 def _agreement(family: Family) -> float:
@@ -680,16 +673,10 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
         world_counts: world counts to sweep; default 256, 1024, 4096, 16384.
         json_path: output JSON (one row per family × world count × robot count); a ``.md`` table beside it.
     """
-    wp.config.quiet = True
-    wp.init()
-    if device is None:
-        device = "cuda:0" if wp.is_cuda_available() else "cpu"
-    if device == "cuda":
-        device = "cuda:0"
-    if device.startswith("cuda") and not wp.is_cuda_available():
-        from decplm.errors import DecplmError
+    from decplm.sim.devices import resolve_device
 
-        raise DecplmError(f"device '{device}' asked for, but Warp sees no CUDA device")
+    wp.config.quiet = True
+    device = resolve_device(device)
     if device == "cpu":
         torch.set_num_threads(os.cpu_count() or 1)
     rows = run(device, world_counts or DEFAULT_WORLD_COUNTS)

@@ -8,20 +8,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
 def main() -> None:
@@ -35,6 +24,7 @@ def main() -> None:
     import warp as wp
 
     wp.config.quiet = True
+    from decplm.sim.devices import device_name
     from decplm.sim.scene import load_scene
     from decplm.usd.scene import SceneConfig, write_scene_usd
 
@@ -49,7 +39,7 @@ def main() -> None:
             total_s = time.perf_counter() - start
             rows.append(
                 {
-                    "device": wp.get_device(args.device).name if args.device != "cpu" else f"{cpu_name()} ({os.cpu_count()} cores)",
+                    "device": device_name(args.device),
                     "world_count": world_count,
                     "robot_count": 2,
                     "author_s": round(author_s, 3),

@@ -17,6 +17,12 @@ def clamp_symmetric(value: float, limit: float) -> float:
     return wp.clamp(value, -limit, limit)
 
 
+@wp.func
+def pd_torque(stiffness: float, damping: float, effort_limit: float, target: float, position: float, velocity: float) -> float:
+    """The joint PD law MuJoCo applies: ``clip(k_p (q* − q) − k_d q̇, ±τ_max)`` [N·m]."""
+    return clamp_symmetric(stiffness * (target - position) - damping * velocity, effort_limit)
+
+
 @wp.kernel
 def compose_joint_targets_kernel(
     actions: wp.array3d(dtype=float),
@@ -61,9 +67,10 @@ def estimate_pd_torques_kernel(
     torques: wp.array3d(dtype=float),
 ):
     world, robot, joint = wp.tid()
-    tau = stiffness[world, robot, joint] * (joint_targets[world, robot, joint] - joint_positions[world, robot, joint])
-    tau -= damping[world, robot, joint] * joint_velocities[world, robot, joint]
-    torques[world, robot, joint] = clamp_symmetric(tau, effort_limit[world, robot, joint])
+    torques[world, robot, joint] = pd_torque(
+        stiffness[world, robot, joint], damping[world, robot, joint], effort_limit[world, robot, joint],
+        joint_targets[world, robot, joint], joint_positions[world, robot, joint], joint_velocities[world, robot, joint],
+    )
 
 
 @wp.kernel

@@ -38,6 +38,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import warp as wp
 
+from decplm.kernels.actuation import pd_torque
 from decplm.kernels.frames import projected_gravity
 from decplm.kernels.rng import stream_for
 
@@ -393,9 +394,10 @@ def estimate_leg_torques_kernel(
     torques: wp.array3d(dtype=float),
 ):
     world, robot, joint = wp.tid()
-    tau = stiffness[joint] * (leg_targets[world, robot, joint] - joint_positions[world, robot, joint])
-    tau = tau - damping[joint] * joint_velocities[world, robot, joint]
-    torques[world, robot, joint] = wp.clamp(tau, -effort_limit[joint], effort_limit[joint])
+    torques[world, robot, joint] = pd_torque(
+        stiffness[joint], damping[joint], effort_limit[joint],
+        leg_targets[world, robot, joint], joint_positions[world, robot, joint], joint_velocities[world, robot, joint],
+    )
 
 
 # ----------------------------------------------------------------------------------------------------

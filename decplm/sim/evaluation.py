@@ -221,18 +221,9 @@ def is_scene_file(path: str | Path) -> bool:
     Raises:
         UsdFormatError: the file does not exist or is not readable as USD.
     """
-    from pxr import Usd
+    from decplm.usd.stage import open_stage
 
-    path = Path(path)
-    if not path.exists():
-        raise UsdFormatError(f"payload or scene file {path} does not exist")
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # pxr raises Tf.ErrorException with a multi-line message
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise UsdFormatError(f"cannot read {path} as USD: {first}") from exc
-    if stage is None:
-        raise UsdFormatError(f"cannot read {path} as USD")
+    stage = open_stage(path, "payload or scene file")
     world = stage.GetPrimAtPath("/World")
     return bool(world) and bool(world.GetAttribute("decplm:robotCount"))
 

@@ -214,8 +214,6 @@ def load_scene(
 
 def default_device() -> str:
     """``cuda:0`` when Warp sees a GPU (and CUDA_VISIBLE_DEVICES does not hide it), else ``cpu``."""
-    import warp as wp
+    from decplm.sim.devices import resolve_device
 
-    if os.environ.get("CUDA_VISIBLE_DEVICES", None) == "":
-        return "cpu"
-    return "cuda:0" if wp.is_cuda_available() else "cpu"
+    return resolve_device(None)

@@ -268,16 +268,10 @@ def read_payload_usd(path: str | Path, mass: float | None = None) -> Payload:
     """
     from pxr import Usd, UsdGeom, UsdPhysics
 
+    from decplm.usd.stage import open_stage
+
     path = Path(path)
-    if not path.exists():
-        raise UsdFormatError(f"payload file {path} does not exist")
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Exception as exc:  # pxr raises Tf.ErrorException with a multi-line message
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise UsdFormatError(f"cannot read {path} as USD: {first}") from exc
-    if stage is None:
-        raise UsdFormatError(f"cannot read {path} as USD")
+    stage = open_stage(path, "payload file")
     prim = stage.GetDefaultPrim()
     if not prim or not prim.IsValid():
         raise UsdFormatError(f"{path} has no default prim; the payload must be the stage's default prim")

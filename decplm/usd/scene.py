@@ -262,14 +262,10 @@ def read_scene(stage_or_path) -> SceneDescription:
     from pxr import Usd, UsdGeom, UsdPhysics
 
     if isinstance(stage_or_path, (str, Path)):
-        path = Path(stage_or_path)
-        if not path.exists():
-            raise UsdFormatError(f"scene file {path} does not exist")
-        try:
-            stage = Usd.Stage.Open(str(path))
-        except Exception as exc:
-            raise UsdFormatError(f"cannot read {path} as USD: {str(exc).strip().splitlines()[0] if str(exc).strip() else exc}") from exc
-        label = str(path)
+        from decplm.usd.stage import open_stage
+
+        stage = open_stage(stage_or_path, "scene file")
+        label = str(stage_or_path)
     else:
         stage, label = stage_or_path, "scene stage"
     world = stage.GetPrimAtPath("/World")

@@ -30,6 +30,24 @@ def new_stage(path: str | Path | None = None) -> Usd.Stage:
     return stage
 
 
+def open_stage(path: str | Path, what: str = "USD file") -> Usd.Stage:
+    """Open a USD file, or raise :class:`decplm.errors.UsdFormatError` naming the file and the first line of
+    pxr's complaint (``what`` names the file's role in the message, e.g. ``"payload file"``)."""
+    from decplm.errors import UsdFormatError
+
+    path = Path(path)
+    if not path.exists():
+        raise UsdFormatError(f"{what} {path} does not exist")
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as exc:  # pxr raises Tf.ErrorException with a multi-line message
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsdFormatError(f"cannot read {path} as USD: {first}") from exc
+    if stage is None:
+        raise UsdFormatError(f"cannot read {path} as USD")
+    return stage
+
+
 def save(stage: Usd.Stage, path: str | Path) -> Path:
     """Write the stage to ``path`` (``.usda`` or ``.usd``); returns the path."""
     path = Path(path)
