@@ -253,19 +253,40 @@ PLM_CONFIG_FILE = "plm_config.json"
 
 
 def _cmd_train_plm(args: argparse.Namespace) -> None:
+    from decplm.train.distributed import init_distributed, launched_by_torchrun, shutdown_distributed
+
+    if launched_by_torchrun() and not args.distributed:
+        raise DecplmError("started by torchrun with several processes: add --distributed (else each trains alone)")
+    if not args.distributed:
+        _train_plm(args, None)
+        return
+    from decplm.sim.scene import default_device
+
+    device = args.device or default_device()
+    context = init_distributed("cuda" if device.startswith("cuda") else device)  # cuda:<local rank> per process
+    try:
+        _train_plm(args, context)
+    finally:
+        shutdown_distributed()
+
+
+def _train_plm(args: argparse.Namespace, context) -> None:
+    """``train plm`` in this process; ``context`` (a DistributedContext) when several processes train."""
     import dataclasses
     import json
     import time
 
     from decplm.sim.plm_training import make_plm_training_env
     from decplm.sim.scene import default_device
+    from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
     from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
 
+    context = context or DistributedContext()
     if args.init and args.resume:
         raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
     if args.init and not Path(args.init).exists():
         raise DecplmError(f"--init checkpoint {args.init} does not exist")
-    device = args.device or default_device()
+    device = str(context.device) if context.enabled else args.device or default_device()
     overrides = {}
     if os.environ.get(PLM_CONFIG_ENV):
         try:
@@ -282,6 +303,8 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
         data = json.loads(saved.read_text())
     else:
         run_dir = Path(args.out or f"runs/plm-{time.strftime('%Y%m%d-%H%M%S')}")
+        if context.enabled:
+            run_dir = Path(broadcast_object(str(run_dir)))  # rank 0's clock names the one shared folder
         data = PLMTrainingConfig().to_dict()
         data["variant"] = dataclasses.asdict(Variant.parse(args.variant))
         data["robot_count"] = args.robots
@@ -303,13 +326,23 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
     if args.iterations:
         data["runner"]["max_iterations"] = args.iterations
     config = PLMTrainingConfig.from_dict(data)
-    print(
-        f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {device}, "
-        f"{config.world_count} worlds, phase {args.phase if not args.resume else 'as saved'}, run dir {run_dir}"
-    )
-    env = make_plm_training_env(config, device, run_dir)
+    context.barrier()  # every process has read the saved configs before rank 0 rewrites them
+    if context.is_main:
+        processes = f" x {context.process_count} processes" if context.enabled else ""
+        print(
+            f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {device}, "
+            f"{config.world_count} worlds{processes}, phase {args.phase if not args.resume else 'as saved'}, run dir {run_dir}"
+        )
+    env_config, work_dir = config, run_dir
+    if context.enabled:
+        # Each process simulates its own worlds (its own seed, so its own contact-set bank too) and writes its
+        # training scene into its own folder; the run's config keeps the run's seed.
+        env_config = dataclasses.replace(config, seed=process_seed(config.seed, context.rank))
+        work_dir = run_dir / f"rank_{context.rank}"
+    env = make_plm_training_env(env_config, device, work_dir)
     train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init)
-    print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
+    if context.is_main:
+        print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -694,6 +727,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_positive_int, help="parallel worlds (default: 2048 on a GPU, 64 on a CPU)")
     p.add_argument("--iterations", type=_positive_int, help="total iterations of the run")
+    p.add_argument("--distributed", action="store_true",
+                   help="one process per GPU under torchrun: torchrun --standalone --nproc_per_node=N -m decplm train plm --distributed ...")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: hold the stance; no walking)")
     p.add_argument("--baseline", choices=("mappo", "ippo", "centralized"), default="mappo",
                    help="mappo (per-robot centralized critics, default), ippo (local critics), centralized (one team policy)")

@@ -382,3 +382,28 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
                 "--out", str(tmp_path / "plm2")], overrides, tmp_path)
     output, _ = bad.communicate(timeout=120)
     assert bad.returncode == 2 and "does not exist" in output
+
+
+def test_distributed_train_plm_keeps_two_processes_in_lockstep(tmp_path):
+    """``torchrun -m decplm train plm --distributed`` with 2 gloo processes on the CPU: one run directory, one
+    checkpoint, each process with its own worlds (its own training scene folder) and the same networks."""
+    overrides = tmp_path / "overrides.json"
+    overrides.write_text(json.dumps({
+        "contact_set_count": 2,
+        "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
+    }))
+    env = {**os.environ, "DECPLM_PLM_CONFIG": str(overrides), "DECPLM_CONTACT_BANK_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
+           "CUDA_VISIBLE_DEVICES": ""}
+    run_dir = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "decplm", "train", "plm",
+         "--distributed", "--device", "cpu", "--worlds", "2", "--iterations", "2", "--phase", "1", "--out", str(run_dir)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=400,
+    )
+    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
+    assert (run_dir / "rank_0").is_dir() and (run_dir / "rank_1").is_dir()
+    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert checkpoint["iteration"] == 2 and checkpoint["process_count"] == 2
+    # Both processes' worlds count: 2 processes x 2 worlds x 4 steps x 2 iterations.
+    assert checkpoint["global_step"] == 2 * 2 * 4 * 2
+    assert len(list(run_dir.rglob("events.out.tfevents*"))) == 1

@@ -19,11 +19,9 @@ keeps a full copy of the networks. The trainer keeps the copies identical:
 "Process count" is torch's *world size*; it is never called that here, where a world is a simulated scene.
 With one process nothing in this module calls ``torch.distributed``, so a plain run is unchanged.
 
-Not wired yet: ``decplm train plm`` (:func:`decplm.train.plm.train_plm`). Its ``PLMRunner`` inherits all of the
-above, but the entry point would also have to seed each process's env with :func:`process_seed`, reseed the
-global generators per process after building the networks (as :func:`decplm.train.runner.train` does), write
-its config files (and whatever the env builder puts in the run directory) on rank 0 only, and reduce the
-curriculum's success metrics over the processes so that all of them switch phase at the same iteration.
+``decplm train plm --distributed`` works the same way: each process builds its env (and contact-set bank) from
+its own seed in ``RUN/rank_<r>/``, and the curriculum's success shares are pooled over the processes
+(count-weighted) so that every process switches phase at the same iteration.
 """
 
 from __future__ import annotations

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import math
-import random
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -52,9 +51,10 @@ from tqdm import tqdm
 
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.train.checkpoint import check_compatible, load_checkpoint
+from decplm.train.distributed import all_reduce_sum_, process_seed
 from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, Observations, VecEnv
 from decplm.train.models import ModelConfig, RunningMeanStd
-from decplm.train.runner import Runner, RunnerConfig
+from decplm.train.runner import Runner, RunnerConfig, _seed_all
 
 BASELINES = ("mappo", "ippo", "centralized")
 """Training schemes: MAPPO (CTDE, the default), IPPO (local critics), one centralized team policy."""
@@ -479,6 +479,8 @@ class PLMRunner(Runner):
         # Called once per iteration, after the update and before logging and saving: the curriculum's hook.
         scalars = super()._scalars(sums, stats, collection_time, update_time)
         metrics = self.env.success_metrics()
+        if self.distributed.enabled:
+            metrics = _success_over_processes(metrics, self.device)
         state = self.curriculum
         rate, masked = contact_frame_observation(self.plm_config, state)
         scalars["curriculum/phase"] = float(state.phase)
@@ -554,19 +556,39 @@ def train_plm(
         checkpoint_path = candidate if candidate.exists() else None
     elif resume:
         checkpoint_path = Path(resume)
-    torch.manual_seed(config.seed)
-    random.seed(config.seed)
-    np.random.seed(config.seed)
+    _seed_all(config.seed)  # before the networks are built: the same initialization on every process
     runner = PLMRunner(env, config, run_dir)
+    if runner.distributed.enabled:
+        # The networks are alike on every process; the rollouts and minibatches drawn from here differ.
+        _seed_all(process_seed(config.seed, runner.distributed.rank))
     if checkpoint_path is not None:
         runner.load(checkpoint_path)
     elif init is not None:
         runner.initialize_from(init)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(config.runner.to_dict(), indent=2) + "\n")
-    (run_dir / "plm_config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    if runner.distributed.is_main:
+        (run_dir / "config.json").write_text(json.dumps(config.runner.to_dict(), indent=2) + "\n")
+        (run_dir / "plm_config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     runner.learn()
     return runner
+
+
+def _success_over_processes(metrics: dict[str, float], device: torch.device) -> dict[str, float]:
+    """Each ``<name>_share`` with its ``<name>_count`` pooled over the processes (count-weighted), so every
+    process sees the same success and switches curriculum phase at the same iteration."""
+    stems = sorted(name[: -len("_share")] for name in metrics if name.endswith("_share") and f"{name[:-6]}_count" in metrics)
+    values = []
+    for stem in stems:
+        count = float(metrics[f"{stem}_count"])
+        share = float(metrics[f"{stem}_share"])
+        values += [share * count if count > 0 and math.isfinite(share) else 0.0, count]
+    pooled = all_reduce_sum_(torch.tensor(values, dtype=torch.float64, device=device)).tolist()
+    out = dict(metrics)
+    for k, stem in enumerate(stems):
+        total, count = pooled[2 * k], pooled[2 * k + 1]
+        out[f"{stem}_share"] = total / count if count > 0 else math.nan
+        out[f"{stem}_count"] = count
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------
