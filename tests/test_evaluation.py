@@ -18,7 +18,6 @@ from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observatio
 from decplm.sim.evaluation import (
     EvaluationConfig,
     MLPPolicy,
-    RobotContactDetector,
     check_actor_layout,
     evaluate_plm,
     make_evaluation_env,
@@ -106,24 +105,20 @@ def test_payload_usd_written_with_plain_pxr_is_evaluated(tmp_path):
     np.testing.assert_allclose(result.traces.payload_position[0, 0, 2], 0.3, atol=0.01)
 
 
-def test_robot_robot_contacts_are_found_from_the_contact_buffers(box_scene):
+def test_evaluation_counts_robot_robot_collisions_as_failures(box_scene):
     scene = resolve_scene(short(box_scene))
     env = make_evaluation_env(scene, short(box_scene))
-    detector = RobotContactDetector(env)
+    assert env.robot_sensor is not None  # the protocol senses robot-robot contact forces
     env.actions.zero_()
     env.step()
-    assert not detector.touching().any()  # standing at their frames, robots are far apart
-    # Plant one contact between a shape of robot 0 and one of robot 1 in world 1 (and keep the ground one).
-    shape_body = env.model.shape_body.numpy()
-    robot0 = int(np.flatnonzero(shape_body == env.scene.base_body[1, 0])[0])
-    robot1 = int(np.flatnonzero(shape_body == env.scene.pad_body[1, 1])[0])
-    contacts = env.contacts
-    shape0, shape1 = contacts.rigid_contact_shape0.numpy(), contacts.rigid_contact_shape1.numpy()
-    shape0[0], shape1[0] = robot0, robot1
-    contacts.rigid_contact_shape0.assign(shape0)
-    contacts.rigid_contact_shape1.assign(shape1)
-    contacts.rigid_contact_count.assign(np.array([max(1, int(contacts.rigid_contact_count.numpy()[0]))], dtype=np.int32))
-    np.testing.assert_array_equal(detector.touching(), [[False, False], [True, True]])
+    assert not env.robot_collision.numpy().any()  # standing at their frames, robots are far apart
+    q = env.state_0.joint_q.numpy()
+    r0, r1 = env.scene.root_q_index[1]
+    q[r1 : r1 + 7] = q[r0 : r0 + 7]  # world 1: robot 1 onto robot 0
+    q[r1 + 2] += 0.05
+    env.state_0.joint_q.assign(q)
+    env.step()
+    assert env.robot_collision.numpy().tolist() == [0, 1]
 
 
 def test_decentralized_onnx_runner_gives_the_batched_metrics(box_scene, tmp_path):

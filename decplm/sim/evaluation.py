@@ -73,7 +73,8 @@ class EvaluationConfig:
     observation_noise: bool = True
     """Observation noise on the actor's inputs (the protocol: on)."""
     detect_robot_contacts: bool = True
-    """Count robot-robot contacts as failures (reads the contact buffers every step)."""
+    """Count robot-robot collisions as failures: the env's robot contact sensor (a contact force above
+    ``PLMEnvConfig.robot_collision_threshold``, 1 N, between bodies of two different robots of a world)."""
     low_level_policy: str | None = None
     """Checkpoint of the frozen low-level locomotion policy run inside the step; None holds the stance."""
     contact_frame_mode: str = "cf+"
@@ -273,50 +274,6 @@ def _default_world_count(config: EvaluationConfig, device: str) -> int:
 # ----------------------------------------------------------------------------------------------------
 
 
-class RobotContactDetector:
-    """Marks robots that touch another robot, from the contact set Newton holds after a step.
-
-    Shape → robot index comes from each shape's body label (``<robot path>/...``); shapes of the payload and the
-    ground map to -1. Worlds never collide with each other, so a pair of robot shapes is always of one world.
-    """
-
-    def __init__(self, env: PLMEnv):
-        model = env.model
-        bodies_per_world = model.body_count // env.world_count
-        labels = list(model.body_label)
-        robot_paths = env.scene.description.robot_paths
-        body_robot = np.full(model.body_count, -1, dtype=np.int64)
-        for body, label in enumerate(labels):
-            for r, path in enumerate(robot_paths):
-                if label == path or label.startswith(path + "/"):
-                    body_robot[body] = r
-                    break
-        shape_body = model.shape_body.numpy()
-        self.shape_robot = np.where(shape_body >= 0, body_robot[np.maximum(shape_body, 0)], -1)
-        self.shape_world = np.where(shape_body >= 0, shape_body // bodies_per_world, -1)
-        self.contacts = env.contacts
-        self.world_count = env.world_count
-        self.robot_count = env.robot_count
-
-    def touching(self) -> np.ndarray:
-        """``(world, robot)`` bool: the robot has a contact with another robot now (host read)."""
-        out = np.zeros((self.world_count, self.robot_count), dtype=bool)
-        count = int(self.contacts.rigid_contact_count.numpy()[0])
-        if count == 0:
-            return out
-        count = min(count, self.contacts.rigid_contact_shape0.shape[0])
-        shape0 = self.contacts.rigid_contact_shape0.numpy()[:count]
-        shape1 = self.contacts.rigid_contact_shape1.numpy()[:count]
-        valid = (shape0 >= 0) & (shape1 >= 0)
-        shape0, shape1 = shape0[valid], shape1[valid]
-        robot0, robot1 = self.shape_robot[shape0], self.shape_robot[shape1]
-        pair = (robot0 >= 0) & (robot1 >= 0) & (robot0 != robot1)
-        world = self.shape_world[shape0[pair]]
-        out[world, robot0[pair]] = True
-        out[world, robot1[pair]] = True
-        return out
-
-
 # ----------------------------------------------------------------------------------------------------
 # the evaluation loop
 # ----------------------------------------------------------------------------------------------------
@@ -358,6 +315,7 @@ def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_leve
         randomize=config.randomize,
         observation_noise=config.observation_noise,
         observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
+        detect_robot_collisions=config.detect_robot_contacts,
     )
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController
@@ -407,7 +365,6 @@ def evaluate_plm(
     steps = int(round(min(config.episode_length, env.config.episode_length) / dt))
     rounds = math.ceil(config.episodes / W)
     policy.bind(env)
-    detector = RobotContactDetector(env) if config.detect_robot_contacts else None
     bodies_per_world = env.model.body_count // W
     parts: list[metrics.EpisodeTraces] = []
     replay: list[np.ndarray] = []
@@ -438,8 +395,9 @@ def evaluate_plm(
             finishing = terminated | truncated | unstable
             alive = running & ~finishing
             trace.alive[:, k] = alive
-            if detector is not None:
-                trace.robot_contact |= running[:, None] & detector.touching()
+            if config.detect_robot_contacts:
+                # A collision is a world's event: every robot of that world is marked.
+                trace.robot_contact |= (running & env.robot_collision.numpy().astype(bool))[:, None]
             pose = env.payload_poses.numpy()
             velocity = env.payload_velocities.numpy()
             trace.payload_position[:, k] = pose[:, :3]
