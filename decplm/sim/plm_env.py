@@ -15,7 +15,6 @@ world by :meth:`PLMEnv.randomize_model`, outside the step (between rollouts), no
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
@@ -24,7 +23,7 @@ import numpy as np
 import warp as wp
 
 from decplm.errors import DecplmError
-from decplm.kernels import actuation, commands, constellation, observations, randomization, resets, rewards, state, terminations
+from decplm.kernels import actuation, commands, observations, randomization, resets, rewards, state, terminations
 from decplm.kernels.commands import CommandSampling, CommandTimeline
 from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfig
 from decplm.kernels.randomization import RandomizationConfig
@@ -329,6 +328,12 @@ class PLMEnv:
         self.termination_config = replace(self.config.terminations, episode_length=PHASE_EPISODE_LENGTH[phase])
         self.randomization_config = self.config.randomization.for_phase(phase)
         self.graph = None  # scalar kernel arguments changed: recapture
+
+    def set_observation(self, observation: ObservationConfig) -> None:
+        """Switch how the contact frame is shown (cf+ / cf_init, update rate). Host call, between steps; the step
+        is recaptured because the observation kernels take these as scalar arguments."""
+        self.config = replace(self.config, observation=observation)
+        self.graph = None
 
     def reset(self) -> None:
         """Start a new episode in every world."""

@@ -84,9 +84,7 @@ class PLMTrainingEnv(TorchVecEnv):
 
     def set_contact_frame_observation(self, update_rate: float, masked: bool) -> None:
         env = self.plm_env
-        observation = replace(env.config.observation, contact_frame_update_rate=float(update_rate), cf_init=bool(masked))
-        env.config = replace(env.config, observation=observation)
-        env.graph = None  # the observation kernels' scalar arguments changed: recapture the step
+        env.set_observation(replace(env.config.observation, contact_frame_update_rate=float(update_rate), cf_init=bool(masked)))
 
     def prepare_rollout(self) -> None:
         self.plm_env.randomize_model()
