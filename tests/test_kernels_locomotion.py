@@ -177,7 +177,9 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
     }
     expected = np.stack([getattr(config, n) * values[n] * dt for n in L.TERM_NAMES], -1)
     np.testing.assert_allclose(from_warp(terms), expected, rtol=2e-4, atol=1e-6)
-    np.testing.assert_allclose(from_warp(total), expected.sum(-1), rtol=2e-4, atol=1e-5)
+    np.testing.assert_allclose(from_warp(total), np.maximum(expected.sum(-1), 0.0), rtol=2e-4, atol=1e-5)
+    if W * R > 16:
+        assert (expected.sum(-1) < 0).any() and (expected.sum(-1) > 0).any()  # both sides of the clip are exercised
     np.testing.assert_allclose(from_warp(lin_sum), lin_sum0 + 0.5 * (e[..., 0] ** 2 + e[..., 1] ** 2), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(from_warp(ang_sum), ang_sum0 + e[..., 2] ** 2, rtol=1e-5, atol=1e-6)
 

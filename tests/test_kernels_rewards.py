@@ -143,6 +143,7 @@ def reference(inputs, config: rewards.RewardConfig, phase: int):
         "payload_acceleration": per_world(-acceleration_sq),
         "outside_contact_region": np.where(touching & (tangential > config.contact_region_radius), -1.0, 0.0),
         "lost_contact": np.where((x["contact_established"] != 0) & ~touching, -1.0, 0.0),
+        "termination": np.zeros_like(touching, dtype=float),  # written later, by apply_termination_penalty
     }
     t = x["episode_time"][:, None]
     terms = np.zeros((*touching.shape, rewards.TERM_COUNT))
@@ -237,3 +238,18 @@ def test_contact_latch(device):
     rewards.update_contact_established(reset, in_contact, established)
     # World 0 latches its new contact and keeps the old one; world 1 resets and has no contact.
     np.testing.assert_array_equal(established.numpy(), [[1, 1], [0, 0]])
+
+
+def test_termination_penalty_hits_every_robot_of_an_ended_world(device):
+    config = rewards.RewardConfig()
+    weights = wp.zeros(rewards.TERM_COUNT, dtype=float, device=device)
+    windows = wp.zeros(rewards.TERM_COUNT, dtype=wp.vec2, device=device)
+    rewards.write_reward_term_tables(config, 2, weights, windows)
+    terms = wp.zeros((3, 2, rewards.TERM_COUNT), dtype=float, device=device)
+    total = wp.array(np.full((3, 2), 0.5, np.float32), dtype=float, device=device)
+    terminated = wp.array([0, 1, 0], dtype=wp.int32, device=device)
+    episode_time = wp.array([1.0, 2.0, 3.0], dtype=float, device=device)
+    rewards.apply_termination_penalty(terminated, episode_time, weights, windows, terms, total)
+    k = rewards.TERM_NAMES.index("termination")
+    np.testing.assert_allclose(terms.numpy()[..., k], [[0, 0], [-1, -1], [0, 0]])
+    np.testing.assert_allclose(total.numpy(), [[0.5, 0.5], [0.5 - config.termination.weight] * 2, [0.5, 0.5]])

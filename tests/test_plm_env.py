@@ -255,3 +255,20 @@ def test_robot_collisions_are_detected_only_between_different_robots(scene_path)
     env.state_0.joint_q.assign(q)
     env.step()
     assert env.robot_collision.numpy().tolist() == [1, 0]
+
+
+def test_a_fall_ends_the_episode_with_the_termination_penalty(scene_path):
+    env = make_env(scene_path, randomize=False, observation_noise=False, phase=2)
+    env.actions.zero_()
+    env.step()
+    q = env.state_0.joint_q.numpy()
+    root = env.scene.root_q_index[1, 0]
+    q[root + 3 : root + 7] = [0.7071068, 0.0, 0.0, 0.7071068]  # world 1, robot 0 rolled onto its side
+    env.state_0.joint_q.assign(q)
+    env.step()
+    assert env.terminated.numpy().tolist() == [0, 1]
+    k = TERM_NAMES.index("termination")
+    np.testing.assert_allclose(env.reward_terms.numpy()[..., k], [[0, 0], [-1, -1]])
+    weights = env.term_weights.numpy()
+    np.testing.assert_allclose((env.reward_terms.numpy() * weights).sum(axis=2), env.reward.numpy(), rtol=1e-5, atol=1e-5)
+    assert env.episode_stats["robot_fallen"].numpy().tolist() == [0.0, 1.0]

@@ -146,6 +146,11 @@ class LocomotionRewardConfig:
     """Air time [s] a step must last to earn a positive air-time reward."""
     feet_air_time_min_command: float = 0.1
     """Planar command speed [m/s] below which the air-time reward is off."""
+    clip_total_at_zero: bool = True
+    """Clip each step's total reward at 0 from below (MuJoCo Playground's Go1 recipe, facts §4). With the arm's
+    extra 3 kg the PD torque penalty alone outweighs the tracking rewards of a standing robot, and a policy
+    trained on a negative per-step total learns to end its episodes early (seen: episodes fell from 6 s to 0.3 s
+    over 150 CPU iterations); clipped, living is never worse than falling. Per-term buffers stay unclipped."""
 
     def weights(self) -> np.ndarray:
         """``(term,)`` float32 weights in :data:`TERM_NAMES` order."""
@@ -422,6 +427,7 @@ def compute_locomotion_reward_terms_kernel(
     air_time_threshold: float,
     air_time_min_command: float,
     dt: float,
+    clip_total_at_zero: int,
     terms: wp.array3d(dtype=float),
     total: wp.array2d(dtype=float),
     lin_vel_error_sum: wp.array2d(dtype=float),
@@ -460,6 +466,8 @@ def compute_locomotion_reward_terms_kernel(
     reward += store_term(terms, world, robot, TERM_ACTION_RATE, weights, -action_rate, dt)
     reward += store_term(terms, world, robot, TERM_FEET_AIR_TIME, weights, wp.where(moving, air, 0.0), dt)
     reward += store_term(terms, world, robot, TERM_FLAT_ORIENTATION, weights, -(gravity[0] * gravity[0] + gravity[1] * gravity[1]), dt)
+    if clip_total_at_zero != 0:
+        reward = wp.max(reward, 0.0)
     total[world, robot] = reward
     # Tracking errors summed over the episode, for evaluation: mean over x and y of the squared error.
     lin_vel_error_sum[world, robot] = lin_vel_error_sum[world, robot] + finite_or_zero(0.5 * (ex * ex + ey * ey))
@@ -888,7 +896,7 @@ def compute_locomotion_reward_terms(
         config: the terms' parameters.
         dt: control step [s].
         terms: ``(world, robot, term)`` float output, weighted contributions ``weight · value · dt``.
-        total: ``(world, robot)`` float output, their sum.
+        total: ``(world, robot)`` float output, their sum (clipped at 0 from below if the config says so).
         lin_vel_error_sum: ``(world, robot)`` float, ``+= (e_x² + e_y²) / 2`` [m²/s²].
         ang_vel_error_sum: ``(world, robot)`` float, ``+= e_wz²`` [rad²/s²].
     """
@@ -899,6 +907,7 @@ def compute_locomotion_reward_terms(
             base_poses, base_velocities, commands, joint_velocities, previous_joint_velocities, leg_torques, actions,
             last_actions, last_air_time, first_contact, weights, float(config.tracking_sigma_squared),
             float(config.feet_air_time_threshold), float(config.feet_air_time_min_command), float(dt),
+            int(config.clip_total_at_zero),
         ],
         outputs=[terms, total, lin_vel_error_sum, ang_vel_error_sum],
         device=total.device,

@@ -48,6 +48,7 @@ TERM_NAMES: tuple[str, ...] = (
     "payload_acceleration",
     "outside_contact_region",
     "lost_contact",
+    "termination",
 )
 """Stable term names, in buffer order; logged as ``reward/<name>``."""
 
@@ -80,6 +81,7 @@ TERM_PAYLOAD_LEVELNESS = wp.constant(TERM_NAMES.index("payload_levelness"))
 TERM_PAYLOAD_ACCELERATION = wp.constant(TERM_NAMES.index("payload_acceleration"))
 TERM_OUTSIDE_CONTACT_REGION = wp.constant(TERM_NAMES.index("outside_contact_region"))
 TERM_LOST_CONTACT = wp.constant(TERM_NAMES.index("lost_contact"))
+TERM_TERMINATION = wp.constant(TERM_NAMES.index("termination"))
 
 _TIMELINE = CommandTimeline()
 _FOREVER = math.inf
@@ -159,6 +161,10 @@ class RewardConfig:
     """``−1`` [-] while the pad touches the payload farther than ``contact_region_radius`` from its frame."""
     lost_contact: RewardTerm = RewardTerm(1.0)
     """``−1`` [-] while a pad that touched the payload earlier in the episode no longer does."""
+    termination: RewardTerm = RewardTerm(20.0)
+    """``−1`` [-] on the step a world's episode ends by a drop or a fall (not a time-out), for every robot of
+    it. Most terms are penalties, so without it a policy could raise its return by ending episodes early.
+    Written by :func:`apply_termination_penalty` after the terminations are known."""
 
     use_constellation: bool = True
     """``True`` for ``const+`` (constellation terms), ``False`` for the ``const−`` ablation (separate errors)."""
@@ -336,6 +342,7 @@ def compute_reward_terms_kernel(
     )
     raw[TERM_OUTSIDE_CONTACT_REGION] = wp.where(touching and tangential > contact_region_radius, -1.0, 0.0)
     raw[TERM_LOST_CONTACT] = wp.where(contact_established[world, robot] != 0 and not touching, -1.0, 0.0)
+    raw[TERM_TERMINATION] = 0.0  # known only after the terminations: apply_termination_penalty writes it
 
     weighted_sum = float(0.0)
     for k in range(TERM_COUNT):
@@ -344,6 +351,22 @@ def compute_reward_terms_kernel(
         terms[world, robot, k] = value
         weighted_sum += weight * value
     total[world, robot] = weighted_sum
+
+
+@wp.kernel
+def apply_termination_penalty_kernel(
+    terminated: wp.array(dtype=wp.int32),
+    episode_time: wp.array(dtype=float),
+    term_weights: wp.array(dtype=float),
+    term_windows: wp.array(dtype=wp.vec2),
+    terms: wp.array3d(dtype=float),
+    total: wp.array2d(dtype=float),
+):
+    world, robot = wp.tid()
+    weight = term_weights[TERM_TERMINATION]
+    value = gate(wp.where(terminated[world] != 0, -1.0, 0.0), weight, term_windows[TERM_TERMINATION], episode_time[world])
+    terms[world, robot, TERM_TERMINATION] = value
+    total[world, robot] = total[world, robot] + weight * value
 
 
 @wp.kernel
@@ -465,6 +488,28 @@ def compute_reward_terms(
             config.contact_region_radius,
             config.control_dt,
         ],
+        outputs=[terms, total],
+        device=total.device,
+    )
+
+
+def apply_termination_penalty(
+    terminated: wp.array, episode_time: wp.array, term_weights: wp.array, term_windows: wp.array, terms: wp.array, total: wp.array
+) -> None:
+    """Writes the ``termination`` term (−1 where a world's episode ended by a drop or a fall) and adds its
+    weighted value to ``total``; call after :func:`compute_reward_terms` and the terminations.
+
+    Args:
+        terminated: ``(world,)`` int32, 1 where the episode ended by a drop or a fall (time-outs excluded).
+        episode_time: ``(world,)`` float [s].
+        term_weights, term_windows: the tables of :func:`write_reward_term_tables`.
+        terms: ``(world, robot, term)`` float, updated in place at the ``termination`` index.
+        total: ``(world, robot)`` float, updated in place.
+    """
+    wp.launch(
+        apply_termination_penalty_kernel,
+        dim=total.shape,
+        inputs=[terminated, episode_time, term_weights, term_windows],
         outputs=[terms, total],
         device=total.device,
     )
