@@ -272,3 +272,23 @@ def test_a_fall_ends_the_episode_with_the_termination_penalty(scene_path):
     weights = env.term_weights.numpy()
     np.testing.assert_allclose((env.reward_terms.numpy() * weights).sum(axis=2), env.reward.numpy(), rtol=1e-5, atol=1e-5)
     assert env.episode_stats["robot_fallen"].numpy().tolist() == [0.0, 1.0]
+
+
+def test_model_randomization_changes_only_robot_links_and_payload_within_ranges(scene_path):
+    env = make_env(scene_path, phase=2, seed=13)
+    mass = env.model.body_mass.numpy()
+    bodies = env.robot_bodies
+    nominal = env._robot_mass0
+    ratio = mass[bodies] / nominal
+    low, high = env.config.randomization.link_mass_scale_range
+    assert np.all(ratio >= low - 1e-6) and np.all(ratio <= high + 1e-6) and np.ptp(ratio) > 0.01
+    np.testing.assert_allclose(ratio, env.link_mass_scale.numpy(), rtol=1e-5)
+    com_shift = env.model.body_com.numpy()[env.scene.base_body] - env._base_com0
+    np.testing.assert_allclose(com_shift, env.base_com.numpy(), atol=1e-6)
+    assert np.all(np.abs(com_shift) <= np.array(env.config.randomization.base_com_offset) + 1e-6)
+    payload_mass = mass[env.scene.payload_body]
+    lo, hi = env.config.randomization.payload_mass_range
+    assert np.all((payload_mass >= lo) & (payload_mass <= hi))
+    # Without randomization the authored values come back.
+    plain = make_env(scene_path, phase=2, randomize=False)
+    np.testing.assert_allclose(plain.model.body_mass.numpy()[plain.robot_bodies], plain._robot_mass0, rtol=1e-6)

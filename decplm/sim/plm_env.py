@@ -33,6 +33,8 @@ from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
 ACTION_SIZE = 9
+MOVING_LINKS = 19
+"""Links of a robot that move (base, 12 leg links, 6 arm links; the arm base is welded to the trunk)."""
 PHASE_EPISODE_LENGTH = {1: 7.0, 2: 14.0, 3: 14.0}
 
 
@@ -188,6 +190,7 @@ class PLMEnv:
         self.collision = newton.CollisionPipeline(self.model, rigid_contact_max=self.solver.get_max_contact_count(), soft_contact_max=0)
         self.contacts = self.collision.contacts()
         self.observables = self.solver.observables(kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts)
+        self.robot_bodies = self._robot_body_table()
         self.robot_collision = wp.zeros(scene.world_count, dtype=wp.int32, device=self.model.device)
         self.robot_sensor = None
         if config.detect_robot_collisions and scene.robot_count > 1:
@@ -298,7 +301,7 @@ class PLMEnv:
         self.rand_friction = z(W)
         self.payload_force = z(W, wp.vec3)
         self.payload_torque = z(W, wp.vec3)
-        self.link_mass_scale = z((W, R, 19))
+        self.link_mass_scale = z((W, R, MOVING_LINKS))
         self.base_com = z((W, R), wp.vec3)
         self.pd_gain_scale = z((W, R), wp.vec2)
         self.base_force = z((W, R), wp.vec3)
@@ -369,7 +372,8 @@ class PLMEnv:
 
     def randomize_model(self) -> None:
         """Write the per-world payload mass (the phase's: 100 kg in phase 1, U(0.1, 2) kg after when randomizing,
-        else the scene's) and pad friction into the model and let MuJoCo-Warp re-derive its constants.
+        else the scene's), pad friction, robot link masses and base centres of mass into the model and let
+        MuJoCo-Warp re-derive its constants.
 
         A host call between rollouts (it synchronizes): these properties cannot change inside a captured step.
         """
@@ -382,12 +386,40 @@ class PLMEnv:
             masses = self.rand_payload_mass.numpy().astype(np.float64)
         else:
             masses = np.full(self.world_count, self._payload_mass0)
+        self._write_robot_inertia(randomized=self.config.randomize)
         self.set_payload_mass(masses)
         mu = self.model.shape_material_mu.numpy()
         pads = self.scene.pad_shape
         mu[pads] = (self.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
         self.model.shape_material_mu.assign(mu)
         self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
+
+    def _write_robot_inertia(self, randomized: bool) -> None:
+        """Robot link masses (× the sampled per-link scale, inertia scaled alike) and base centres of mass (+ the
+        sampled offset, base frame), or the authored values when not randomizing. Written to the model only; the
+        caller's :meth:`set_payload_mass` notifies the solver once for both."""
+        bodies = self.robot_bodies
+        if not hasattr(self, "_robot_mass0"):
+            self._robot_mass0 = self.model.body_mass.numpy()[bodies].astype(np.float64)
+            self._robot_inertia0 = self.model.body_inertia.numpy()[bodies].astype(np.float64)
+            self._base_com0 = self.model.body_com.numpy()[self.scene.base_body].astype(np.float64)
+        scale = self.link_mass_scale.numpy().astype(np.float64) if randomized else np.ones(bodies.shape)
+        offset = self.base_com.numpy().astype(np.float64) if randomized else np.zeros((*self.scene.base_body.shape, 3))
+        body_mass, inv_mass = self.model.body_mass.numpy(), self.model.body_inv_mass.numpy()
+        inertia, inv_inertia = self.model.body_inertia.numpy(), self.model.body_inv_inertia.numpy()
+        com = self.model.body_com.numpy()
+        mass = self._robot_mass0 * scale
+        body_mass[bodies] = mass
+        inv_mass[bodies] = 1.0 / mass
+        scaled = self._robot_inertia0 * scale[..., None, None]
+        inertia[bodies] = scaled
+        inv_inertia[bodies] = np.linalg.inv(scaled)
+        com[self.scene.base_body] = self._base_com0 + offset
+        self.model.body_mass.assign(body_mass)
+        self.model.body_inv_mass.assign(inv_mass)
+        self.model.body_inertia.assign(inertia)
+        self.model.body_inv_inertia.assign(inv_inertia)
+        self.model.body_com.assign(com)
 
     def set_payload_mass(self, masses: np.ndarray) -> None:
         """Set each world's payload mass [kg] ``(world,)``, scaling its inertia with it (host call)."""
@@ -413,24 +445,36 @@ class PLMEnv:
         self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
         self.payload_masses = masses
 
+    def _robot_body_table(self) -> np.ndarray:
+        """``(world, robot, 19)`` body indices of each robot's moving links (all but the welded arm base), in the
+        template's order; the robot's bodies are contiguous from its base."""
+        labels = list(self.model.body_label)
+        table = []
+        for w in range(self.world_count):
+            row = []
+            for r, path in enumerate(self.scene.description.robot_paths):
+                b, bodies = int(self.scene.base_body[w, r]), []
+                while b < len(labels) and labels[b].startswith(path + "/"):
+                    if not labels[b].endswith("/arm_base"):
+                        bodies.append(b)
+                    b += 1
+                row.append(bodies)
+            table.append(row)
+        table = np.array(table, dtype=np.int64)
+        if table.shape != (self.world_count, self.robot_count, MOVING_LINKS):
+            raise DecplmError(f"expected {MOVING_LINKS} moving links per robot, found {table.shape[2]}")
+        return table
+
     def _make_robot_collision_sensor(self, SensorContact) -> None:
         """A sensor over every robot body (but the welded arm base) against the same bodies, and a mask of
         which (row, column) pairs belong to different robots."""
-        labels = list(self.model.body_label)
-        scene = self.scene
         owner = {}
         rows = []
         for w in range(self.world_count):
-            for r, path in enumerate(scene.description.robot_paths):
-                prefix = path + "/"
-                base = int(scene.base_body[w, r])
-                # The robot's bodies are contiguous in the template world; find them by label from its base.
-                b = base
-                while b < len(labels) and labels[b].startswith(prefix):
-                    if not labels[b].endswith("/arm_base"):
-                        rows.append(b)
-                        owner[b] = (w, r)
-                    b += 1
+            for r in range(self.robot_count):
+                for b in self.robot_bodies[w, r]:
+                    rows.append(int(b))
+                    owner[int(b)] = (w, r)
         self.robot_sensor = SensorContact(self.model, sensing_bodies=rows, counterpart_bodies=rows, request_contact_attributes=False, measure_total=False)
         columns = self.robot_sensor.counterpart_indices
         width = self.robot_sensor.force_matrix.shape[1]
