@@ -322,9 +322,10 @@ def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path):
     run_dir = tmp_path / "run"
     process = _cli(["--worlds", "2", "--iterations", "200", "--device", "cpu", "--out", str(run_dir)], overrides, tmp_path)
     deadline = time.monotonic() + 150
-    while not (run_dir / "checkpoints" / "iteration_000003.pt").exists():
+    # iteration_<n>.pt is written before last.pt: once iteration 4's file exists, last.pt holds iteration >= 3.
+    while not (run_dir / "checkpoints" / "iteration_000004.pt").exists():
         assert process.poll() is None, process.stdout.read()[-3000:]
-        assert time.monotonic() < deadline, "the run wrote no third checkpoint in time"
+        assert time.monotonic() < deadline, "the run wrote no fourth checkpoint in time"
         time.sleep(0.2)
     process.send_signal(signal.SIGKILL)  # no clean exit, no final save
     process.wait()

@@ -184,3 +184,14 @@ def test_scene_layout(payload, count, tmp_path):
     # The nominal base sits behind its frame, facing it, at the standoff distance.
     offsets = scene.cf_T_base[:, :3, 3]
     assert np.all(offsets[:, 0] < -0.4) and np.allclose(offsets[:, 1], 0.0, atol=1e-6)
+
+
+def test_a_rewritten_scene_is_read_anew(tmp_path):
+    """USD caches opened layers; writing the same path again must not leave readers with the old contents."""
+    path = tmp_path / "scene.usda"
+    write_scene_usd(path, SceneConfig(payload="box", robot_count=2, mass=2.0))
+    first = read_scene(path)
+    stage = Usd.Stage.Open(str(path))  # keep the layer alive in USD's registry
+    write_scene_usd(path, SceneConfig(payload="box", robot_count=2, mass=5.0))
+    assert first.payload_mass == 2.0 and read_scene(path).payload_mass == 5.0
+    assert stage is not None

@@ -39,6 +39,9 @@ def open_stage(path: str | Path, what: str = "USD file") -> Usd.Stage:
     if not path.exists():
         raise UsdFormatError(f"{what} {path} does not exist")
     try:
+        existing = Sdf.Layer.Find(str(path))
+        if existing:
+            existing.Reload(force=True)  # the registry's copy may be older than the file (rewritten since)
         stage = Usd.Stage.Open(str(path))
     except Exception as exc:  # pxr raises Tf.ErrorException with a multi-line message
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -53,6 +56,11 @@ def save(stage: Usd.Stage, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     stage.GetRootLayer().Export(str(path))
+    # USD keeps opened layers in a registry: if this file was opened before (and is still alive), a later
+    # Usd.Stage.Open would hand back the old contents. Reload it so readers see what was just written.
+    existing = Sdf.Layer.Find(str(path))
+    if existing:
+        existing.Reload(force=True)
     return path
 
 
