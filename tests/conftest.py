@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("CUDA_VISIBLE_DEVICES", "")
+# CI and the 2-core machines have no GPU; on a GPU machine, DECPLM_TEST_DEVICES=cuda runs the tests that take a
+# ``device`` on cuda:0 as well.
+if os.environ.get("DECPLM_TEST_DEVICES") != "cuda":
+    os.environ.setdefault("CUDA_VISIBLE_DEVICES", "")
 
 import pytest  # noqa: E402
 

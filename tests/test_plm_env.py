@@ -140,8 +140,9 @@ def test_nan_in_one_world_resets_it_and_spares_the_other(scene_path):
     np.testing.assert_allclose(env.reward.numpy()[1], reference.reward.numpy()[1], atol=1e-5)
 
 
-def test_graph_and_eager_steps_agree(scene_path):
-    config = dict(randomize=True, observation_noise=True, seed=11)
+def test_graph_and_eager_steps_agree(scene_path, device):
+    """On every device present (cpu; cuda:0 with DECPLM_TEST_DEVICES=cuda): a captured step equals an eager one."""
+    config = dict(randomize=True, observation_noise=True, seed=11, device=device)
     graph, eager = make_env(scene_path, **config), make_env(scene_path, capture_graph=False, **config)
     rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
     for _ in range(12):
