@@ -793,6 +793,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the one bundled in the policy checkpoint, if any)")
     p.set_defaults(func=_cmd_export)
 
+    p = verbs.add_parser("plot", help="draw a training run's learning curves")
+    plot_kinds = p.add_subparsers(dest="what", required=True, metavar="WHAT")
+    p = plot_kinds.add_parser("curves", help="a run's TensorBoard scalars as a PNG (and a CSV beside it)")
+    p.add_argument("run", help="run directory (the --out of decplm train)")
+    p.add_argument("--png", required=True, help="output PNG; the same numbers go to a .csv beside it")
+    p.add_argument("--tags", default=None, help="comma-separated scalar tags (default: return, length, std, "
+                   "speed and every episode/* and curriculum/* tag)")
+    p.add_argument("--title", default=None)
+    p.set_defaults(func=_cmd_plot_curves)
+
     p = verbs.add_parser("demo", help="the main job: shipped policies, 2 robots, box")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", default="demo_out", help="output folder (default: ./demo_out)")
@@ -801,6 +811,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_demo)
     return parser
+
+
+def _cmd_plot_curves(args: argparse.Namespace) -> None:
+    from decplm.train.curves import plot_curves
+
+    tags = [tag for tag in args.tags.split(",") if tag] if args.tags else None
+    try:
+        png, table = plot_curves(args.run, args.png, tags=tags, title=args.title)
+    except (FileNotFoundError, KeyError) as exc:
+        raise DecplmError(str(exc).strip("'\"")) from exc
+    print(f"wrote {png} and {table}")
 
 
 def main(argv: list[str] | None = None) -> int:
