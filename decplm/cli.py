@@ -276,7 +276,7 @@ def _train_plm(args: argparse.Namespace, context) -> None:
     import json
     import time
 
-    from decplm.sim.plm_training import make_plm_training_env
+    from decplm.train.plm_task import make_plm_training_env
     from decplm.sim.scene import default_device
     from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
     from decplm.train.plm import PLMTrainingConfig, Variant, train_plm

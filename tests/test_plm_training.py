@@ -67,7 +67,7 @@ def small_config(**overrides) -> PLMTrainingConfig:
 
 
 def make_env(config: PLMTrainingConfig, work_dir: Path, bank_cache: Path):
-    from decplm.sim.plm_training import make_plm_training_env
+    from decplm.train.plm_task import make_plm_training_env
 
     return make_plm_training_env(config, "cpu", work_dir, bank_cache_dir=bank_cache)
 

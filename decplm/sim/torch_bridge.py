@@ -11,6 +11,8 @@ Because the tensors are views, their contents change at the next ``step``; the t
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
 from typing import Any, Protocol
 
 import torch
@@ -104,3 +106,75 @@ class TorchVecEnv:
         load = getattr(self.env, "load_state_dict", None)
         if load and state:
             load(state)
+
+
+class PLMTrainingEnv(TorchVecEnv):
+    """A :class:`PLMEnv` seen through torch views, with the curriculum hooks.
+
+    Its curriculum hooks are those of :class:`decplm.train.plm.CurriculumEnv`: phase switches, the ``cf_init``
+    contact-frame mode, the per-rollout model randomization, and the success measures, tallied on the device
+    inside the step (torch ops on views of the env's arrays, no host sync) and read once per iteration.
+
+    Args:
+        env: the :class:`~decplm.sim.plm_env.PLMEnv`.
+        success: when and how success is measured (a :class:`decplm.train.plm.SuccessConfig`:
+            ``contact_check_time`` [s], ``lift_check_time`` [s], ``lift_tolerance`` [m]).
+    """
+
+    def __init__(self, env, success):
+        super().__init__(env)
+        self.plm_env = env
+        self.success = success
+        self._in_contact = wp.to_torch(env.in_contact)
+        self._episode_time = wp.to_torch(env.episode_time)
+        self._payload_height = wp.to_torch(env.payload_poses)[:, 2]
+        self._rest_height = wp.to_torch(env.payload_rest_height)
+        self._height_command = wp.to_torch(env.payload_commands)[:, 3]
+        zero = lambda: torch.zeros((), device=self.device)  # noqa: E731
+        self._tallies = {"pinch_sum": zero(), "pinch_count": zero(), "lift_sum": zero(), "lift_count": zero()}
+
+    def step(self, actions: torch.Tensor):
+        result = super().step(actions)
+        self._tally()
+        return result
+
+    @torch.no_grad()
+    def _tally(self) -> None:
+        # Worlds that ended this step were reset inside it (time 0), so they never count as crossing.
+        dt = self.plm_env.config.control_dt
+        time = self._episode_time
+        eps = 0.25 * dt
+        at_contact_check = ((time >= self.success.contact_check_time - eps) & (time - dt < self.success.contact_check_time - eps)).float()
+        touching = self._in_contact.float().mean(dim=1)
+        self._tallies["pinch_sum"] += (touching * at_contact_check).sum()
+        self._tallies["pinch_count"] += at_contact_check.sum()
+        at_lift_check = (time >= self.success.lift_check_time - eps) & (time - dt < self.success.lift_check_time - eps)
+        lifting = (at_lift_check & (self._height_command > 0.0)).float()
+        reached = ((self._payload_height - self._rest_height - self._height_command).abs() < self.success.lift_tolerance).float()
+        self._tallies["lift_sum"] += (reached * lifting).sum()
+        self._tallies["lift_count"] += lifting.sum()
+
+    # -- decplm.train.plm.CurriculumEnv --------------------------------------------------------------------
+
+    def set_phase(self, phase: int) -> None:
+        self.plm_env.set_phase(phase)
+        self.plm_env.randomize_model()
+
+    def set_contact_frame_observation(self, update_rate: float, masked: bool) -> None:
+        env = self.plm_env
+        env.set_observation(replace(env.config.observation, contact_frame_update_rate=float(update_rate), cf_init=bool(masked)))
+
+    def prepare_rollout(self) -> None:
+        self.plm_env.randomize_model()
+
+    def success_metrics(self) -> dict[str, float]:
+        host = {name: value.item() for name, value in self._tallies.items()}
+        for value in self._tallies.values():
+            value.zero_()
+        share = lambda total, count: total / count if count > 0 else math.nan  # noqa: E731
+        return {
+            "pinch_contact_share": share(host["pinch_sum"], host["pinch_count"]),
+            "pinch_contact_count": host["pinch_count"],
+            "lift_success_share": share(host["lift_sum"], host["lift_count"]),
+            "lift_success_count": host["lift_count"],
+        }

@@ -33,7 +33,7 @@ re-randomizes its model and every world starts a fresh episode. Phase, annealing
 measures are in every checkpoint, so a resumed run continues in the same phase and stage.
 
 This module sees torch only. The environment side (phase switches, the success measures, the contact-frame
-observation mode) comes through :class:`CurriculumEnv`, implemented by :mod:`decplm.sim.plm_training`.
+observation mode) comes through :class:`CurriculumEnv`, implemented by :class:`decplm.sim.torch_bridge.PLMTrainingEnv`.
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ class CurriculumConfig:
 
 @dataclass(frozen=True)
 class SuccessConfig:
-    """How the environment measures the curriculum's success (read by :mod:`decplm.sim.plm_training`)."""
+    """How the environment measures the curriculum's success (read by :class:`decplm.sim.torch_bridge.PLMTrainingEnv`)."""
 
     contact_check_time: float = 4.0
     """Episode time [s] at which the pads should touch the payload (the pinch reward's 4 s)."""
@@ -453,7 +453,7 @@ class PLMRunner(Runner):
 
     def __init__(self, env: VecEnv, config: PLMTrainingConfig, run_dir: Path | str):
         if not isinstance(env, CurriculumEnv):
-            raise DecplmError("PLM training needs an environment with the curriculum hooks (decplm.sim.plm_training)")
+            raise DecplmError("PLM training needs an environment with the curriculum hooks (decplm.sim.torch_bridge.PLMTrainingEnv)")
         super().__init__(env, config.runner, run_dir)
         self.plm_config = config
         self.curriculum = CurriculumState(phase=config.curriculum.start_phase)
@@ -539,7 +539,7 @@ def train_plm(
 
     Args:
         env: the PLM environment with the curriculum hooks, already wrapped for ``config.baseline``
-            (:func:`decplm.sim.plm_training.make_plm_training_env` builds it).
+            (:func:`decplm.train.plm_task.make_plm_training_env` builds it).
         config: the run's configuration.
         run_dir: output folder (``plm_config.json``, ``config.json``, TensorBoard events, checkpoints/).
         resume: False to start fresh; True to continue from ``run_dir/checkpoints/last.pt`` if it exists; a

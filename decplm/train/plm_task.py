@@ -1,0 +1,77 @@
+"""The PLM training task: the training scene, its contact-set bank and the environment a baseline trains on.
+
+:func:`make_plm_training_env` authors the training scene (a box and N robots), samples a cached bank of
+random force-closure contact sets on the box (:mod:`decplm.sim.contact_bank`), builds the
+:class:`~decplm.sim.plm_env.PLMEnv` for the chosen variant, sees it through the zero-copy bridge
+(:class:`decplm.sim.torch_bridge.PLMTrainingEnv`, which also carries the curriculum hooks) and wraps it as the
+chosen baseline sees it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from decplm.kernels.observations import ObservationConfig
+from decplm.kernels.rewards import RewardConfig
+from decplm.sim.contact_bank import default_cache_dir, sample_box_bank
+from decplm.sim.plm_env import LowLevelController, PLMEnv, PLMEnvConfig
+from decplm.sim.torch_bridge import PLMTrainingEnv
+from decplm.train.env import VecEnv
+from decplm.train.plm import (
+    CurriculumState,
+    PLMTrainingConfig,
+    contact_frame_observation,
+    wrap_for_baseline,
+)
+from decplm.usd.scene import SceneConfig, resolve_payload, write_scene_usd
+
+
+def training_scene_config(robot_count: int) -> SceneConfig:
+    """The training scene: the paper's box for the team size (0.5 × 0.4 × 0.7 m for 2 robots)."""
+    return SceneConfig(payload="box", robot_count=robot_count)
+
+
+def make_plm_training_env(
+    config: PLMTrainingConfig,
+    device: str,
+    work_dir: Path | str,
+    low_level: LowLevelController | None = None,
+    bank_cache_dir: Path | str | None = "default",
+) -> VecEnv:
+    """The training environment of a run, wrapped for its baseline.
+
+    Args:
+        config: the run's configuration (variant, team size, world count, seeds, start phase).
+        device: Warp device (``cpu``, ``cuda:0``).
+        work_dir: where the training scene USD is written (the run directory).
+        low_level: the frozen locomotion controller; None loads ``config.low_level_policy`` if it names one,
+            else holds the nominal stance (no walking).
+        bank_cache_dir: folder of cached contact-set banks; ``"default"`` for :func:`default_cache_dir`,
+            None to plan without a cache.
+
+    Returns:
+        A :class:`~decplm.train.env.VecEnv` with the :class:`~decplm.train.plm.CurriculumEnv` hooks.
+    """
+    scene_config = training_scene_config(config.robot_count)
+    work_dir = Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    scene_path = write_scene_usd(work_dir / f"training_scene_{config.robot_count}r.usda", scene_config)
+    cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir
+    bank = sample_box_bank(
+        resolve_payload(scene_config), config.robot_count, config.contact_set_count, seed=config.seed, cache_dir=cache
+    )
+    rate, masked = contact_frame_observation(config, CurriculumState(phase=config.curriculum.start_phase))
+    env_config = PLMEnvConfig(
+        world_count=config.world_count,
+        device=device,
+        seed=config.seed,
+        phase=config.curriculum.start_phase,
+        rewards=RewardConfig(use_constellation=config.variant.constellation),
+        observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate),
+    )
+    if low_level is None and config.low_level_policy:
+        from decplm.sim.low_level import FrozenLocomotionController
+
+        low_level = FrozenLocomotionController.from_checkpoint(config.low_level_policy, config.world_count, config.robot_count, device)
+    env = PLMEnv(scene_path, env_config, contact_sets=bank, low_level=low_level)
+    return wrap_for_baseline(PLMTrainingEnv(env, config.success), config.baseline)
