@@ -7,7 +7,18 @@ with the device synchronized before each clock stops:
 * ``full_graph``: the whole control step (actions, low-level controller, physics, contact sensing, rewards,
   terminations, resets, observations), graph-captured;
 * ``full_eager``: the same step launched eagerly;
-* ``kernels``: the whole step with the solver switched off (everything that is not physics), graph-captured.
+* ``kernels``: the whole step with the solver switched off (everything that is not physics), graph-captured;
+* ``low_level``: the frozen low-level policy alone (locomotion observations, the 3×128 ELU MLP in Warp, leg
+  targets), graph-captured: the policy-inference share of the step;
+* ``actor``: the high-level actor (2×128 ELU MLP in torch) over every robot's observation, as the trainer calls
+  it between steps (outside the env step), in a CUDA graph on the GPU and eagerly on the CPU.
+
+The low-level policy has random weights of the trained policy's shape: its cost does not depend on the values.
+
+The solver's cost depends on what it solves: joint targets that jump every step (the action noise of domain
+randomization, 0.02 per action) take it about twice the iterations of steady targets. The physics baseline holds
+the targets fixed, so ``full_graph`` is timed with the action noise off (the same solver work, so the difference
+is the step's own overhead); ``full_graph_noisy`` is the training condition, noise on.
 
 Robot control steps per second = world_count x robot_count / step time. The overhead is full_graph / physics − 1.
 ``decplm bench env --device cuda --worlds 256,1024,4096,8192,16384 --json OUT.json`` (Markdown beside it).
@@ -18,6 +29,7 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +60,58 @@ def _graph(fn, device):
     return lambda: wp.capture_launch(capture.graph)
 
 
-def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: float) -> list[dict]:
+def _random_low_level(world_count: int, robot_count: int, device):
+    """A frozen locomotion controller with random weights of the trained policy's shape (54 → 3×128 → 12)."""
+    from decplm.kernels import locomotion
+    from decplm.sim.low_level import FrozenLocomotionController
+    from decplm.sim.policy_weights import MLPWeights
+
+    rng = np.random.default_rng(1)
+    sizes = [locomotion.OBSERVATION_SIZE, 128, 128, 128, 12]
+    weights = tuple((rng.standard_normal((o, i)) * 0.3 / np.sqrt(i)).astype(np.float32) for i, o in zip(sizes, sizes[1:]))
+    biases = tuple(np.zeros(o, dtype=np.float32) for o in sizes[1:])
+    mlp = MLPWeights(weights, biases, np.zeros(sizes[0], np.float32), np.ones(sizes[0], np.float32))
+    return FrozenLocomotionController(mlp, world_count, robot_count, device)
+
+
+def _time_actor(observations: wp.array, device: str, seconds: float) -> float:
+    """Seconds per forward pass of the high-level actor (2×128 ELU) over every robot's observation."""
+    import torch
+
+    x = wp.to_torch(observations).reshape(-1, observations.shape[-1])
+    actor = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 128), torch.nn.ELU(), torch.nn.Linear(128, 128),
+                                torch.nn.ELU(), torch.nn.Linear(128, 9)).to(x.device)
+    out = torch.empty((x.shape[0], 9), device=x.device)
+
+    def forward():
+        with torch.no_grad():
+            out.copy_(actor(x))
+
+    fn = forward
+    if x.is_cuda:
+        stream = torch.cuda.Stream()
+        stream.wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(stream):
+            for _ in range(3):
+                forward()
+        torch.cuda.current_stream().wait_stream(stream)
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            forward()
+        fn = graph.replay
+    fn()
+    torch.cuda.synchronize() if x.is_cuda else None
+    iterations, start = 0, time.perf_counter()
+    while iterations < 5 or time.perf_counter() - start < seconds:
+        fn()
+        iterations += 1
+    torch.cuda.synchronize() if x.is_cuda else None
+    return (time.perf_counter() - start) / iterations
+
+
+def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: float,
+        on_row=None) -> list[dict]:
+    """Time every configuration; ``on_row(rows)`` is called after each (so a cut-short run keeps its rows)."""
     from decplm.sim.devices import device_name
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.sim.scene import load_scene
@@ -63,18 +126,25 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 loaded = load_scene(path, world_count, device)
                 rng = np.random.default_rng(0)
                 actions = rng.uniform(-0.2, 0.2, size=(world_count, robot_count, 9)).astype(np.float32)
-                env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False))
+                env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False),
+                             low_level=_random_low_level(world_count, robot_count, device))
                 env.actions.assign(actions)
+                row["full_graph_noisy_ms"] = 1e3 * _time(_graph(env._step, device), device, seconds)
+                env.randomization_config = replace(env.randomization_config, action_noise_std=0.0)
                 # The full step first: it writes the targets and brings the robots into contact, so the
                 # physics-only baseline that follows solves the same kind of states (solver cost depends on them).
                 row["full_graph_ms"] = 1e3 * _time(_graph(env._step, device), device, seconds)
                 row["physics_ms"] = 1e3 * _time(_graph(env.step_physics_only, device), device, seconds)
                 row["full_eager_ms"] = 1e3 * _time(env._step, device, seconds, min_iterations=3)
                 kernels_env = PLMEnv(
-                    loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, simulate_physics=False)
+                    loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, simulate_physics=False),
+                    low_level=_random_low_level(world_count, robot_count, device),
                 )
                 kernels_env.actions.assign(actions)
+                kernels_env.randomization_config = env.randomization_config
                 row["kernels_ms"] = 1e3 * _time(_graph(kernels_env._step, device), device, seconds)
+                row["low_level_ms"] = 1e3 * _time(_graph(lambda: env.low_level.compute(env), device), device, seconds)
+                row["actor_ms"] = 1e3 * _time_actor(env.observations["policy"], device, seconds)
                 finite = bool(np.all(np.isfinite(env.observations["critic"].numpy())))
                 row["sane"] = finite and env.unstable_world_count < max(1, world_count // 100)
                 robots = world_count * robot_count
@@ -85,18 +155,20 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 row["unstable_worlds"] = env.unstable_world_count
                 print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
                 rows.append(row)
+                if on_row is not None:
+                    on_row(rows)
                 del env, kernels_env, loaded
     return rows
 
 
 def write_markdown(rows: list[dict], path: Path) -> None:
-    keys = ["device", "robot_count", "world_count", "physics_ms", "full_graph_ms", "full_eager_ms", "kernels_ms",
-            "robot_steps_per_s_full_graph", "overhead_vs_physics", "graph_speedup", "sane"]
+    keys = ["device", "robot_count", "world_count", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms", "kernels_ms",
+            "low_level_ms", "actor_ms", "robot_steps_per_s_full_graph", "overhead_vs_physics", "graph_speedup", "sane"]
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for row in rows:
         cells = []
         for k in keys:
-            v = row[k]
+            v = row.get(k, "")
             cells.append(f"{v:,.0f}" if k.startswith("robot_steps") else f"{v:.3f}" if isinstance(v, float) else str(v))
         lines.append("| " + " | ".join(cells) + " |")
     path.write_text("\n".join(lines) + "\n")
@@ -109,9 +181,12 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     wp.config.quiet = True
     device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
-    rows = run(device, worlds, ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5)
     out = Path(json_path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"rows": rows, "warp": wp.__version__}, indent=2) + "\n")
-    write_markdown(rows, out.with_suffix(".md"))
+
+    def write(rows: list[dict]) -> None:
+        out.write_text(json.dumps({"rows": rows, "warp": wp.__version__}, indent=2) + "\n")
+        write_markdown(rows, out.with_suffix(".md"))
+
+    write(run(device, worlds, ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5, on_row=write))
     print(f"wrote {out} and {out.with_suffix('.md')}")

@@ -599,7 +599,8 @@ def _agreement(family: Family) -> float:
     return worst
 
 
-def run(wp_device: str, world_counts: list[int]) -> list[dict]:
+def run(wp_device: str, world_counts: list[int], on_row=None) -> list[dict]:
+    """Time every family at every size; ``on_row(rows)`` is called after each row (a cut-short run keeps its rows)."""
     torch_device = "cuda:" + wp_device.split(":")[1] if wp_device.startswith("cuda") else "cpu"
     on_cuda = wp_device.startswith("cuda")
     device_name = _device_name(wp_device)
@@ -634,9 +635,13 @@ def run(wp_device: str, world_counts: list[int]) -> list[dict]:
                 if on_cuda:
                     row["warp_graph_over_torch_graph"] = row["warp_graph_s"] / row["torch_graph_s"]
                 rows.append(row)
+                if on_row is not None:
+                    on_row(rows)
+                graphs = (f"  graphs warp {row['warp_graph_s']*1e3:.3f} torch {row['torch_graph_s']*1e3:.3f} ms"
+                          if on_cuda else "")
                 print(f"{family.name:14s} W={world_count:6d} R={robot_count:2d} warp {row['warp_s']*1e3:8.3f} ms  "
                       f"torch {row['torch_s']*1e3:8.3f} ms  ratio {row['warp_over_torch']:.3f}  "
-                      f"{row['warp_bandwidth_gbs']:.2f} GB/s ({100*row['warp_bandwidth_fraction']:.1f}% of copy)", flush=True)
+                      f"{row['warp_bandwidth_gbs']:.2f} GB/s ({100*row['warp_bandwidth_fraction']:.1f}% of copy){graphs}", flush=True)
     return rows
 
 
@@ -679,9 +684,12 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     device = resolve_device(device)
     if device == "cpu":
         torch.set_num_threads(os.cpu_count() or 1)
-    rows = run(device, world_counts or DEFAULT_WORLD_COUNTS)
     out = Path(json_path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"rows": rows, "torch": torch.__version__, "warp": wp.__version__}, indent=2) + "\n")
-    write_markdown(rows, out.with_suffix(".md"))
+
+    def write(rows: list[dict]) -> None:
+        out.write_text(json.dumps({"rows": rows, "torch": torch.__version__, "warp": wp.__version__}, indent=2) + "\n")
+        write_markdown(rows, out.with_suffix(".md"))
+
+    write(run(device, world_counts or DEFAULT_WORLD_COUNTS, on_row=write))
     print(f"wrote {out} and {out.with_suffix('.md')}")
