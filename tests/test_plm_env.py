@@ -293,3 +293,24 @@ def test_model_randomization_changes_only_robot_links_and_payload_within_ranges(
     # Without randomization the authored values come back.
     plain = make_env(scene_path, phase=2, randomize=False)
     np.testing.assert_allclose(plain.model.body_mass.numpy()[plain.robot_bodies], plain._robot_mass0, rtol=1e-6)
+
+
+def test_joint_gains_are_randomized_per_robot_and_reach_the_solver(scene_path):
+    env = make_env(scene_path, phase=2, seed=21)
+    dofs = env._robot_dof_index
+    ratio_ke = env.model.joint_target_ke.numpy()[dofs] / env._joint_ke0[dofs]
+    ratio_kd = env.model.joint_target_kd.numpy()[dofs] / env._joint_kd0[dofs]
+    scale = env.pd_gain_scale.numpy()
+    np.testing.assert_allclose(ratio_ke, np.broadcast_to(scale[..., :1], ratio_ke.shape), rtol=1e-5)
+    np.testing.assert_allclose(ratio_kd, np.broadcast_to(scale[..., 1:], ratio_kd.shape), rtol=1e-5)
+    assert np.ptp(scale[..., 0]) > 1e-3
+    np.testing.assert_allclose(env.joint_stiffness.numpy(), env.model.joint_target_ke.numpy()[dofs], rtol=1e-6)
+
+    # The solver uses them: with half the stiffness (and damping) a world's legs sag about twice as far.
+    plain = make_env(scene_path, phase=2, randomize=False)
+    plain.pd_gain_scale.assign(np.array([[[1.0, 1.0]] * 2, [[0.5, 0.5]] * 2], dtype=np.float32))
+    plain._write_joint_gains(randomized=True)
+    for _ in range(40):
+        plain.step()
+    error = np.abs(plain.joint_positions.numpy() - plain.joint_targets.numpy())[:, :, :12].mean(axis=(1, 2))
+    assert error[1] > 1.6 * error[0], error

@@ -215,6 +215,7 @@ class PLMEnv:
         self.root_qd_start = as_i32(np.vectorize(coord_to_dof.get)(scene.root_q_index))
         self.payload_qd_start = as_i32(np.vectorize(coord_to_dof.get)(scene.payload_q_index))
 
+        self._robot_dof_index = np.asarray(qd_index, dtype=np.int64)
         gather = lambda flat: np.stack([flat[qd_index[w]] for w in range(W)]).astype(np.float32)  # noqa: E731
         as_f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
         lower, upper = self.model.joint_limit_lower.numpy(), self.model.joint_limit_upper.numpy()
@@ -372,8 +373,8 @@ class PLMEnv:
 
     def randomize_model(self) -> None:
         """Write the per-world payload mass (the phase's: 100 kg in phase 1, U(0.1, 2) kg after when randomizing,
-        else the scene's), pad friction, robot link masses and base centres of mass into the model and let
-        MuJoCo-Warp re-derive its constants.
+        else the scene's), pad friction, robot link masses, base centres of mass and joint PD gains into the model
+        and let MuJoCo-Warp re-derive its constants.
 
         A host call between rollouts (it synchronizes): these properties cannot change inside a captured step.
         """
@@ -387,12 +388,33 @@ class PLMEnv:
         else:
             masses = np.full(self.world_count, self._payload_mass0)
         self._write_robot_inertia(randomized=self.config.randomize)
+        self._write_joint_gains(randomized=self.config.randomize)
         self.set_payload_mass(masses)
         mu = self.model.shape_material_mu.numpy()
         pads = self.scene.pad_shape
         mu[pads] = (self.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
         self.model.shape_material_mu.assign(mu)
         self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
+
+    def _write_joint_gains(self, randomized: bool) -> None:
+        """Every robot's 18 joint PD gains (stiffness and damping, × the sampled per-robot factors), or the
+        authored gains when not randomizing, into the model (the solver's actuators) and into the copies the
+        torque estimate of the rewards reads."""
+        import newton
+
+        dofs = self._robot_dof_index  # (world, robot, 18)
+        if not hasattr(self, "_joint_ke0"):
+            self._joint_ke0 = self.model.joint_target_ke.numpy().astype(np.float64)
+            self._joint_kd0 = self.model.joint_target_kd.numpy().astype(np.float64)
+        scale = self.pd_gain_scale.numpy().astype(np.float64) if randomized else np.ones((*dofs.shape[:2], 2))
+        ke, kd = self._joint_ke0.copy(), self._joint_kd0.copy()
+        ke[dofs] *= scale[..., 0:1]
+        kd[dofs] *= scale[..., 1:2]
+        self.model.joint_target_ke.assign(ke.astype(np.float32))
+        self.model.joint_target_kd.assign(kd.astype(np.float32))
+        self.joint_stiffness.assign(ke[dofs].astype(np.float32))
+        self.joint_damping.assign(kd[dofs].astype(np.float32))
+        self.solver.notify_model_changed(newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES)
 
     def _write_robot_inertia(self, randomized: bool) -> None:
         """Robot link masses (× the sampled per-link scale, inertia scaled alike) and base centres of mass (+ the
