@@ -408,3 +408,18 @@ def test_distributed_train_plm_keeps_two_processes_in_lockstep(tmp_path):
     # Both processes' worlds count: 2 processes x 2 worlds x 4 steps x 2 iterations.
     assert checkpoint["global_step"] == 2 * 2 * 4 * 2
     assert len(list(run_dir.rglob("events.out.tfevents*"))) == 1
+
+
+def test_logged_reward_terms_are_contributions_that_sum_to_the_reward(tmp_path, bank_cache):
+    from decplm.train.runner import Runner
+
+    config = small_config(curriculum=CurriculumConfig(start_phase=1))
+    env = make_env(config, tmp_path, bank_cache)
+    runner = Runner(env, config.runner, tmp_path / "run")
+    runner.reset_env()
+    sums = runner.collect()
+    terms = {name: value.item() for name, value in sums.items() if name.startswith("reward/")}
+    assert len(terms) == 20
+    # Weighted: the phase-1 leg-motion penalty carries its 10x phase scale, and the terms add up to the reward.
+    assert sum(terms.values()) == pytest.approx(runner.storage.rewards.mean().item(), rel=1e-4, abs=1e-6)
+    assert terms["reward/leg_motion"] <= 0.0 and terms["reward/height_tracking"] == 0.0

@@ -518,6 +518,12 @@ class PLMEnv:
             self.state_0, self.state_1 = self.state_1, self.state_0
 
     @property
+    def reward_term_weights(self) -> wp.array:
+        """``(term,)`` float effective weight of each term in the current phase (``reward = Σ weight · term``);
+        :attr:`reward_terms` holds the unweighted gated terms."""
+        return self.term_weights
+
+    @property
     def unstable_world_count(self) -> int:
         """Worlds reset because their state went non-finite or exploded (host read)."""
         return int(self.unstable_count.numpy()[0])

@@ -33,7 +33,8 @@ class WarpEnv(Protocol):
         observations: group name (``"policy"``, ``"critic"``) -> ``(world, agent, size)`` float32.
         final_observations: same groups, the last observation of worlds that ended in the last step.
         reward: ``(world, agent)`` float32.
-        reward_terms: ``(world, agent, term)`` float32, weighted per-term contributions.
+        reward_terms: ``(world, agent, term)`` float32, per-term contributions to the reward, or raw terms
+            when the env also has ``reward_term_weights`` (optional, ``(term,)`` float32, updated in place).
         reward_term_names: names of the terms, in order.
         terminated, truncated: ``(world,)`` int32 (1 = ended); the bridge hands the trainer bools.
         episode_stats: name -> ``(world,)`` float32, meaningful where an episode ended.
@@ -79,6 +80,8 @@ class TorchVecEnv:
         self._terminated = wp.to_torch(env.terminated)
         self._truncated = wp.to_torch(env.truncated)
         self._stats = {name: wp.to_torch(array) for name, array in env.episode_stats.items()}
+        weights = getattr(env, "reward_term_weights", None)
+        self._term_weights = None if weights is None else wp.to_torch(weights)
         self.device = self._reward.device
         if POLICY not in self._observations or CRITIC not in self._observations:
             raise ValueError("a WarpEnv must expose 'policy' and 'critic' observation groups")
@@ -96,6 +99,8 @@ class TorchVecEnv:
             "final_observation": self._final,
             "episode_stats": self._stats,
         }
+        if self._term_weights is not None:
+            extras["reward_term_weights"] = self._term_weights
         return self._observations, self._reward, self._terminated.bool(), self._truncated.bool(), extras
 
     def state_dict(self) -> dict[str, Any]:

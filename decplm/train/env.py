@@ -15,7 +15,9 @@ pure-torch toy task of :mod:`decplm.train.toy`) implements :class:`VecEnv`:
 ``extras`` (a dict) may carry:
 
 * ``"reward_terms"``: either a dict ``name -> (world, agent)`` tensor, or a ``(world, agent, term)`` tensor
-  with its names in ``extras["reward_term_names"]``; logged as ``reward/<name>`` (mean per agent step);
+  with its names in ``extras["reward_term_names"]``; logged as ``reward/<name>`` (mean per agent step). Terms
+  are the contributions to the reward (they sum to it), or, with ``extras["reward_term_weights"]`` (a
+  ``(term,)`` tensor), raw terms that the trainer multiplies by those weights before logging;
 * ``"final_observation"``: a dict group -> ``(world, agent, size)`` holding, for worlds that ended this step,
   the last observation before the reset (other rows are ignored). With it the trainer bootstraps a time-out
   with the critic's value of the state actually reached; without it, with the value of the state the step

@@ -279,6 +279,9 @@ class Runner:
         zero = lambda: torch.zeros((), device=self.device)  # noqa: E731
         sums: dict[str, torch.Tensor] = {"return": zero(), "length": zero(), "ended": zero()}
         reward_sums: dict[str, torch.Tensor] = {}
+        term_sum: torch.Tensor | None = None
+        term_names: tuple[str, ...] = ()
+        term_weights: torch.Tensor | None = None
         episode_stat_sums: dict[str, torch.Tensor] = {}
         storage.clear()
         observations = self.observations
@@ -309,8 +312,13 @@ class Runner:
             sums["ended"] += ended.sum()
             self.episode_return *= (1.0 - ended)[:, None]
             self.episode_length *= 1.0 - ended
-            for name, term in _reward_terms(extras).items():
-                reward_sums[name] = reward_sums.get(name, 0.0) + term.mean()
+            terms = extras.get("reward_terms")
+            if isinstance(terms, torch.Tensor):  # (world, agent, term): one reduction for all terms
+                term_sum = terms.mean(dim=(0, 1)) if term_sum is None else term_sum + terms.mean(dim=(0, 1))
+                term_names, term_weights = extras["reward_term_names"], extras.get("reward_term_weights")
+            else:
+                for name, term in (terms or {}).items():
+                    reward_sums[name] = reward_sums.get(name, 0.0) + term.mean()
             for name, stat in extras.get("episode_stats", {}).items():
                 episode_stat_sums[name] = episode_stat_sums.get(name, 0.0) + (stat.float() * ended).sum()
 
@@ -318,6 +326,10 @@ class Runner:
         critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
         last_values = actor_critic.value(critic_observations)
         storage.compute_returns(last_values, self.config.ppo.gamma, self.config.ppo.gae_lambda)
+        if term_sum is not None:
+            # Logged as contributions to the reward (weight × term) where the env gives raw terms and weights.
+            term_sum = term_sum * term_weights if term_weights is not None else term_sum
+            reward_sums.update({name: term_sum[k] for k, name in enumerate(term_names)})
         sums.update({f"reward/{name}": total / self.config.steps_per_env for name, total in reward_sums.items()})
         sums.update({f"episode/{name}": total for name, total in episode_stat_sums.items()})
         return sums
@@ -432,17 +444,6 @@ class Runner:
         scalars["perf/collection_time"] = collection_time
         scalars["perf/update_time"] = update_time
         return scalars
-
-
-def _reward_terms(extras: dict[str, Any]) -> dict[str, torch.Tensor]:
-    """``extras["reward_terms"]`` as a dict name -> ``(world, agent)``, whichever form the env used."""
-    terms = extras.get("reward_terms")
-    if terms is None:
-        return {}
-    if isinstance(terms, dict):
-        return terms
-    names = extras["reward_term_names"]
-    return {name: terms[..., index] for index, name in enumerate(names)}
 
 
 def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool | Path | str = False) -> Runner:
