@@ -26,7 +26,7 @@ from decplm.sim.plm_env import ContactSetBank
 from decplm.usd.contacts import sample_box_contact_sets
 from decplm.usd.payload import Payload
 from decplm.usd.robot import RobotConfig, build_link_specs
-from decplm.usd.scene import lay_out_team
+from decplm.usd.scene import PRESS_DEPTH, lay_out_team
 
 DEFAULT_SET_COUNT = 128
 """Contact sets in a training bank: enough variety per world, ~5 s of inverse kinematics for 2 robots."""
@@ -62,6 +62,7 @@ def _cache_key(payload: Payload, robot_count: int, set_count: int, seed: int, ar
         "set_count": set_count,
         "seed": seed,
         "arm_preset": arm_preset,
+        "press_depth": PRESS_DEPTH,
         # The robot's geometry decides the standoff and arm poses: a changed robot must not reuse old plans.
         "links": hashlib.sha256(repr(links).encode()).hexdigest(),
     }

@@ -13,7 +13,7 @@ Prim layout::
     /World/payload/contact_frames/cf_<i>   Xform = plT_cf of robot i (+x inward normal)
     /World/robot_<i>               articulation root at the robot's base pose
         decplm:cfT_base            nominal base pose in its contact frame (4x4, row-major, translation last row)
-        decplm:armContactPose      arm joint angles with the pad on the frame [rad]
+        decplm:armContactPose      arm joint angles aiming the pad PRESS_DEPTH through the frame [rad]
         decplm:armReadyPose        arm joint angles the robot starts with [rad]
 """
 
@@ -40,6 +40,12 @@ from decplm.usd.robot import (
 
 MAX_ROBOTS = 10
 READY_RETRACT = 0.08  # the pad starts this far short of its contact frame [m]
+# The arm's contact pose (the high-level policy's zero arm action) aims the pad this far through its frame, along
+# the inward normal. Aimed exactly at the frame, the pad stops about 2 cm short (the stance sags 1.9 cm under PD
+# and the arm droops under its own weight) and never touches; aimed 4 cm through, it touches and squeezes with
+# the arm's PD stiffness, as a pinch needs, with room for the start offsets (±5 cm, ±0.1 rad). Where the arm
+# cannot reach that deep with the pad square to the face, the deepest of 3, 2, 1 cm (or 0) that it can.
+PRESS_DEPTH = 0.04
 STANDOFF_RANGE = (0.45, 0.72)  # base-to-contact horizontal distance [m]: the head clears the payload by >= 0.1 m
 ARM_PREFERRED = np.array([0.0, 0.6, 0.4, 0.0, -1.0, 0.0])  # elbow up, wrist bent down: keeps IK solutions alike
 
@@ -89,7 +95,7 @@ class ArmPlan:
     contact_height_in_base: float
     """Contact height relative to the base origin [m]."""
     contact_pose: np.ndarray
-    """(6,) arm angles with the pad on the frame [rad]."""
+    """(6,) arm angles aiming the pad up to ``PRESS_DEPTH`` through the frame [rad] (the zero arm action)."""
     ready_pose: np.ndarray
     """(6,) arm angles with the pad ``READY_RETRACT`` short of the frame [rad]."""
 
@@ -131,9 +137,18 @@ def plan_arm(links, contact_height_in_base: float) -> ArmPlan:
             f"contact at {contact_height_in_base:+.2f} m from the base height is out of the arm's reach "
             f"(pad misses by {error * 100:.1f} cm)"
         )
+    # The deepest press within reach, PRESS_DEPTH down to 0 (low contacts leave the wrist little room).
+    press = contact
+    for depth in np.linspace(PRESS_DEPTH, 0.0, 5)[:-1]:
+        target = np.array([standoff + depth, 0.0, contact_height_in_base])
+        candidate = least_squares(lambda a: _arm_residual(a, links, target, legs, 0.02), contact, bounds=(lower, upper)).x
+        candidate_pad = pad_pose_in_base(links, np.concatenate([legs, candidate]))
+        if np.linalg.norm(candidate_pad[:3, 3] - target) <= 0.005 and candidate_pad[0, 0] >= 0.99:
+            press = candidate
+            break
     ready_target = np.array([standoff - READY_RETRACT, 0.0, contact_height_in_base])
     ready = least_squares(lambda a: _arm_residual(a, links, ready_target, legs, 0.02), contact, bounds=(lower, upper)).x
-    return ArmPlan(standoff, contact_height_in_base, contact, ready)
+    return ArmPlan(standoff, contact_height_in_base, press, ready)
 
 
 @dataclass(frozen=True)
