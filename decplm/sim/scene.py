@@ -40,6 +40,11 @@ class SolverConfig:
     """Constraint rows per world (capacity)."""
     nconmax: int = 150
     """Contacts per world (capacity)."""
+    print_iteration_limits: bool = False
+    """Print MuJoCo-Warp's "iterations limit reached" warnings. Off: reaching ``iterations`` or
+    ``ls_iterations`` is a budget, not a fault (the solver keeps its last iterate and still sets the world's bit in
+    its overflow flags), and printed it is one line per world and substep from the device's threads: thousands
+    of lines per step at GPU world counts. Contact and constraint-capacity overflows are always printed."""
     ground_friction: float = 0.8
     """Ground friction [-] (MuJoCo takes the pair's larger value)."""
 
@@ -125,6 +130,11 @@ def replicate_worlds(template, world_count: int, device: str | None, solver_conf
         model, cone=s.cone, impratio=s.impratio, iterations=s.iterations, ls_iterations=s.ls_iterations,
         integrator=s.integrator, enable_multiccd=s.enable_multiccd, njmax=s.njmax, nconmax=s.nconmax,
     )
+    if solver.mjw_model is not None and not s.print_iteration_limits:
+        import mujoco_warp
+
+        quiet = mujoco_warp.OverflowType.ITERATIONS | mujoco_warp.OverflowType.LS_ITERATIONS
+        solver.mjw_model.opt.warn_overflow = int(solver.mjw_model.opt.warn_overflow) & ~int(quiet)
     timings["solver_s"] = time.perf_counter() - start
     return model, solver, timings
 
