@@ -162,7 +162,10 @@ def default_plm_runner_config() -> RunnerConfig:
         model=ModelConfig(
             actor_hidden_sizes=(128, 128),
             critic_hidden_sizes=(256, 256, 128),
-            init_noise_std=0.5,
+            # The pinch is fragile to arm noise: with the zero action 61 % of pads touch at 4 s (start offsets on),
+            # 25 % at action noise 0.2 and 8 % at 0.5. Phase-1 CPU runs (32 worlds x 2 robots, 2-core Xeon) held
+            # contact at 4 s in 42-48 % of robots after 140-214 iterations from 0.25, against 20-28 % from 0.5.
+            init_noise_std=0.25,
             critic_per_agent=True,
             normalize_observations=True,
             normalize_values=True,
