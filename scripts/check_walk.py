@@ -1,4 +1,8 @@
-"""Shared check: a locomotion checkpoint, run on the CPU, walks forward when told to (used by the shipped-policy test)."""
+"""Does a locomotion checkpoint walk? Commanded forward, how far each robot goes along its starting heading.
+
+``python scripts/check_walk.py CHECKPOINT [SPEED] [SECONDS]`` on the CPU, before shipping a policy as
+``assets/policies/locomotion.pt`` (issue 5 asks a test of the shipped policy: 0.3 m/s for 3 s covers >= 0.5 m
+without a fall; that test uses :func:`forward_distance`)."""
 
 from __future__ import annotations
 
@@ -35,3 +39,12 @@ def forward_distance(policy_path: str | Path, speed: float = 0.3, seconds: float
         fell |= env.terminated.numpy().astype(bool)
     end = env.base_poses.numpy()[:, 0]
     return ((end[:, :2] - start[:, :2]) * heading).sum(axis=1), fell
+
+
+if __name__ == "__main__":
+    import sys
+
+    speed = float(sys.argv[2]) if len(sys.argv) > 2 else 0.3
+    seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 3.0
+    distance, fell = forward_distance(sys.argv[1], speed, seconds)
+    print(f"commanded {speed} m/s for {seconds} s: distance {[round(float(x), 3) for x in distance]} m, fell {fell.tolist()}")
