@@ -2,12 +2,12 @@
 # GPU run for issue 5: train (or resume) the locomotion policy for TRAIN_S seconds, then evaluate it.
 # The run directory lives in /tmp (it survives between calls on a warm machine); a tarball goes to $OUT.
 set -uo pipefail
-run=/tmp/decplm-runs/loco
+run=${RUNS:-/tmp/decplm-runs}/loco
 resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
 # SIGTERM: the trainer finishes its iteration, saves and returns.
-timeout -s TERM "${TRAIN_S:-420}" python -m decplm train locomotion --device cuda --worlds "${WORLDS:-4096}" \
+timeout -s TERM "${TRAIN_S:-420}" python -m decplm train locomotion --device "${DEVICE:-cuda}" --worlds "${WORLDS:-4096}" \
   --iterations "${ITERATIONS:-1500}" --out "$run" "${resume[@]}" 2>&1 | tr '\r' '\n' | grep -v '^\s*$' | awk 'NR%20==1' | tail -30
-timeout "${EVAL_S:-120}" python -m decplm eval locomotion --policy "$run/checkpoints/last.pt" --device cuda \
+timeout "${EVAL_S:-120}" python -m decplm eval locomotion --policy "$run/checkpoints/last.pt" --device "${DEVICE:-cuda}" \
   --episodes "${EPISODES:-500}" --json "$OUT/loco_eval.json" 2>&1 | tail -20
 tar -C "$run" -czf "$OUT/loco_run.tgz" --exclude 'iteration_*.pt' .
 ls -la "$OUT"

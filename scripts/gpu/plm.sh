@@ -3,12 +3,12 @@
 # a quick phase-appropriate evaluation. The run directory lives in /tmp (kept on a warm machine); a tarball of it
 # (without the periodic checkpoints) goes to $OUT. LOW_LEVEL defaults to the shipped or the just-trained policy.
 set -uo pipefail
-run=/tmp/decplm-runs/plm
+run=${RUNS:-/tmp/decplm-runs}/plm
 low=${LOW_LEVEL:-assets/policies/locomotion.pt}
-[ -f "$low" ] || low=/tmp/decplm-runs/loco/checkpoints/last.pt
+[ -f "$low" ] || low=${RUNS:-/tmp/decplm-runs}/loco/checkpoints/last.pt
 resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
 timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 --phase auto \
-  --low-level "$low" --worlds "${WORLDS:-2048}" --iterations "${ITERATIONS:-6000}" --device cuda --out "$run" "${resume[@]}" \
+  --low-level "$low" --worlds "${WORLDS:-2048}" --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${resume[@]}" \
   2>&1 | tr '\r' '\n' | grep -v '^\s*$' | grep -v 'iterations limit\|warn_overflow' | awk 'NR%25==1' | tail -30
 tar -C "$run" -czf "$OUT/plm_run.tgz" --exclude 'iteration_*.pt' .
 ls -la "$OUT"
