@@ -306,8 +306,12 @@ def test_joint_gains_are_randomized_per_robot_and_reach_the_solver(scene_path):
     assert np.ptp(scale[..., 0]) > 1e-3
     np.testing.assert_allclose(env.joint_stiffness.numpy(), env.model.joint_target_ke.numpy()[dofs], rtol=1e-6)
 
-    # The solver uses them: with half the stiffness (and damping) a world's legs sag about twice as far.
+    # The solver uses them, also inside a step captured before they changed (the model's arrays are written in
+    # place): with half the stiffness (and damping) a world's legs sag about twice as far.
     plain = make_env(scene_path, phase=2, randomize=False)
+    for _ in range(3):
+        plain.step()
+    assert plain.graph is not None
     plain.pd_gain_scale.assign(np.array([[[1.0, 1.0]] * 2, [[0.5, 0.5]] * 2], dtype=np.float32))
     plain._write_joint_gains(randomized=True)
     for _ in range(40):
