@@ -318,3 +318,23 @@ def test_joint_gains_are_randomized_per_robot_and_reach_the_solver(scene_path):
         plain.step()
     error = np.abs(plain.joint_positions.numpy() - plain.joint_targets.numpy())[:, :, :12].mean(axis=(1, 2))
     assert error[1] > 1.6 * error[0], error
+
+
+def test_solver_iteration_limit_share_is_counted_per_episode(scene_path):
+    from decplm.sim.scene import SolverConfig
+
+    starved = make_env(scene_path, phase=1, solver=SolverConfig(iterations=1, ls_iterations=1))
+    for _ in range(5):
+        starved.step()
+    # One iteration never converges a scene with contacts and gravity: every step counts.
+    np.testing.assert_array_equal(starved.solver_limit_steps.numpy(), [5.0, 5.0])
+    np.testing.assert_allclose(starved.episode_stats["solver_iteration_limit"].numpy(), [1.0, 1.0])
+    starved.forced_reset.fill_(1)
+    starved.step()
+    np.testing.assert_array_equal(starved.solver_limit_steps.numpy(), [0.0, 0.0])  # a new episode starts at 0
+    share = make_env(scene_path, phase=1)
+    for _ in range(5):
+        share.step()
+    stat = share.episode_stats["solver_iteration_limit"].numpy()
+    assert np.all((stat >= 0.0) & (stat <= 1.0))
+    np.testing.assert_allclose(stat, share.solver_limit_steps.numpy() / share.episode_step.numpy())

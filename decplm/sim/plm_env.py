@@ -291,7 +291,9 @@ class PLMEnv:
         self.clean_actor_observations = z((W, R, actor_size))
         self.observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
         self.final_observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
-        self.episode_stats = {"payload_dropped": z(W), "robot_fallen": z(W), "unstable": z(W)}
+        self.episode_stats = {"payload_dropped": z(W), "robot_fallen": z(W), "unstable": z(W), "solver_iteration_limit": z(W)}
+        self.solver_limit_steps = z(W)
+        """``(world,)`` float control steps of the episode whose last substep's solve used all its iterations."""
         self.observation_fields = {
             "policy": tuple((f.name, f.size) for f in observations.actor_observation_layout()),
             "critic": tuple((f.name, f.size) for f in observations.critic_observation_layout(R)),
@@ -555,6 +557,12 @@ class PLMEnv:
             if cfg.simulate_physics:
                 self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
                 self.state_0, self.state_1 = self.state_1, self.state_0
+        if cfg.simulate_physics:
+            wp.launch(
+                _count_solver_limit_kernel, dim=self.world_count,
+                inputs=[self.solver.mjw_data.solver_niter, int(self.solver.mjw_model.opt.iterations)],
+                outputs=[self.solver_limit_steps], device=dev,
+            )
         self.contact_sensor.update(self.state_0, self.contacts, observables=self.observables)
         if self.robot_sensor is not None:
             self.robot_sensor.update(self.state_0, self.contacts, observables=self.observables)
@@ -599,8 +607,9 @@ class PLMEnv:
         wp.copy(self.final_observations["critic"], self.observations["critic"])
         wp.launch(
             _episode_stats_kernel, dim=self.world_count,
-            inputs=[self.payload_dropped, self.robot_fallen, self.unstable],
-            outputs=[self.episode_stats["payload_dropped"], self.episode_stats["robot_fallen"], self.episode_stats["unstable"]], device=dev,
+            inputs=[self.payload_dropped, self.robot_fallen, self.unstable, self.solver_limit_steps, self.episode_step],
+            outputs=[self.episode_stats["payload_dropped"], self.episode_stats["robot_fallen"], self.episode_stats["unstable"],
+                     self.episode_stats["solver_iteration_limit"]], device=dev,
         )
         wp.launch(
             resets.mask_from_flags_kernel, dim=self.world_count,
@@ -642,6 +651,7 @@ class PLMEnv:
 
         cfg = self.config
         dev = self.device
+        wp.launch(_clear_masked_kernel, dim=self.world_count, inputs=[self.reset_mask], outputs=[self.solver_limit_steps], device=dev)
         if cfg.randomize:
             randomization.sample_world_randomization(
                 self.reset_mask, cfg.seed + 3, self.step_counter, self.randomization_config, self.rand_payload_mass, self.rand_friction,
@@ -697,13 +707,30 @@ def _sanitize_unstable_kernel(
 
 
 @wp.kernel
+def _count_solver_limit_kernel(solver_niter: wp.array(dtype=int), iterations: int, limit_steps: wp.array(dtype=float)):
+    world = wp.tid()
+    if solver_niter[world] >= iterations:
+        limit_steps[world] = limit_steps[world] + 1.0
+
+
+@wp.kernel
+def _clear_masked_kernel(reset_mask: wp.array(dtype=wp.int32), values: wp.array(dtype=float)):
+    world = wp.tid()
+    if reset_mask[world] != 0:
+        values[world] = 0.0
+
+
+@wp.kernel
 def _episode_stats_kernel(
     payload_dropped: wp.array(dtype=wp.int32),
     robot_fallen: wp.array2d(dtype=wp.int32),
     unstable: wp.array(dtype=wp.int32),
+    solver_limit_steps: wp.array(dtype=float),
+    episode_step: wp.array(dtype=wp.int32),
     dropped_out: wp.array(dtype=float),
     fallen_out: wp.array(dtype=float),
     unstable_out: wp.array(dtype=float),
+    solver_limit_out: wp.array(dtype=float),
 ):
     world = wp.tid()
     dropped_out[world] = wp.where(payload_dropped[world] != 0, 1.0, 0.0)
@@ -713,6 +740,8 @@ def _episode_stats_kernel(
             any_fallen = 1.0
     fallen_out[world] = any_fallen
     unstable_out[world] = wp.where(unstable[world] != 0, 1.0, 0.0)
+    # Share of the episode's control steps at which the solver stopped at its iteration limit (not converged).
+    solver_limit_out[world] = solver_limit_steps[world] / float(wp.max(episode_step[world], 1))
 
 
 @wp.kernel
