@@ -15,15 +15,21 @@ import numpy as np
 def forward_distance(policy_path: str | Path, speed: float = 0.3, seconds: float = 3.0, world_count: int = 4,
                      seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Distance [m] each world's base covers along its starting heading while commanded ``speed`` forward, and
-    whether it fell, over ``seconds``: ``((world,), (world,) bool)``."""
-    from decplm.kernels.locomotion import VelocityCommandConfig
+    whether it fell, over ``seconds``: ``((world,), (world,) bool)``. Arm folded, no pushes."""
+    from decplm.kernels.locomotion import ArmDisturbanceConfig, PushConfig, VelocityCommandConfig
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
     from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
     from decplm.train.checkpoint import load_checkpoint
 
     checkpoint = load_checkpoint(policy_path)
     weights = mlp_weights_from_state_dict(checkpoint["model"], activation=checkpoint["config"]["model"]["activation"])
-    env = LocomotionEnv(LocomotionEnvConfig(world_count=world_count, seed=seed), device="cpu")
+    # Friction, mass and observation noise as in training; the arm folded and no pushes, so the distance
+    # measures walking alone (the disturbances are what the evaluation's fall rate covers).
+    config = LocomotionEnvConfig(
+        world_count=world_count, seed=seed, arm=ArmDisturbanceConfig(range_fraction=0.0, folded_probability=1.0),
+        pushes=PushConfig(pad_force=0.0, push_velocity=0.0),
+    )
+    env = LocomotionEnv(config, device="cpu")
     policy = FrozenMLP(weights, world_count, 1, env.device)
     env.set_command_config(VelocityCommandConfig(0.0, 0.0, 0.0, 0.0, math.inf))
     env.reset()

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# GPU run for issue 6: train (or resume) the const+,cf+ team for TRAIN_S seconds with the frozen low level, then
-# a quick phase-appropriate evaluation. The run directory lives in /tmp (kept on a warm machine); a tarball of it
-# (without the periodic checkpoints) goes to $OUT. LOW_LEVEL defaults to the shipped or the just-trained policy.
+# GPU run for issue 6: train (or resume) the const+,cf+ team for TRAIN_S seconds with the frozen low level.
+# The run directory lives in /tmp (kept on a warm machine); a tarball of it
+# (without the periodic checkpoints) goes to $OUT. LOW_LEVEL defaults to the policy loco.sh just trained, else the shipped one.
 set -uo pipefail
 run=${RUNS:-/tmp/decplm-runs}/plm
-low=${LOW_LEVEL:-assets/policies/locomotion.pt}
-[ -f "$low" ] || low=${RUNS:-/tmp/decplm-runs}/loco/checkpoints/last.pt
+low=${LOW_LEVEL:-${RUNS:-/tmp/decplm-runs}/loco/checkpoints/last.pt}
+[ -f "$low" ] || low=assets/policies/locomotion.pt
 resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
 timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 --phase auto \
   --low-level "$low" --worlds "${WORLDS:-2048}" --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${resume[@]}" \
