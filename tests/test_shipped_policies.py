@@ -1,0 +1,29 @@
+"""The shipped low-level policy, loaded from ``assets/policies/`` and run on the CPU, walks when told to."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+LOCOMOTION_POLICY = ROOT / "assets" / "policies" / "locomotion.pt"
+
+
+def _check_walk():
+    spec = importlib.util.spec_from_file_location("check_walk", ROOT / "scripts" / "check_walk.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_shipped_locomotion_policy_walks_forward_without_falling():
+    distance, fell = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.3, seconds=3.0, world_count=4, seed=3)
+    assert not fell.any(), f"fell: {fell}"
+    assert np.all(distance >= 0.5), f"covered {distance} m in 3 s at 0.3 m/s"
+
+
+def test_shipped_locomotion_policy_stands_when_told_to():
+    distance, fell = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.0, seconds=3.0, world_count=4, seed=3)
+    assert not fell.any() and np.all(np.abs(distance) < 0.25), distance
