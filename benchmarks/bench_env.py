@@ -87,18 +87,15 @@ def _time_actor(observations: wp.array, device: str, seconds: float) -> float:
         with torch.no_grad():
             out.copy_(actor(x))
 
-    fn = forward
-    if x.is_cuda:
-        stream = torch.cuda.Stream()
-        stream.wait_stream(torch.cuda.current_stream())
-        with torch.cuda.stream(stream):
-            for _ in range(3):
-                forward()
-        torch.cuda.current_stream().wait_stream(stream)
-        graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(graph):
-            forward()
-        fn = graph.replay
+    # The kernel benchmark's capture of a torch callable in a CUDA graph (benchmarks are loaded by path).
+    import sys
+
+    kernels = sys.modules.get("decplm_benchmarks_bench_kernels")
+    if kernels is None:
+        from decplm.cli import _load_benchmark
+
+        kernels = _load_benchmark("bench_kernels")
+    fn = kernels._torch_graph(forward) if x.is_cuda else forward
     fn()
     torch.cuda.synchronize() if x.is_cuda else None
     iterations, start = 0, time.perf_counter()
