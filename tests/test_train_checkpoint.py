@@ -191,3 +191,18 @@ def test_killed_run_resumes_from_its_last_checkpoint(uninterrupted, tmp_path):
     resumed = train(_env(), _config(), tmp_path, resume=True)
     _assert_same_training_state(uninterrupted[0], resumed)
     assert _logged_steps(tmp_path) == uninterrupted[1]  # events the child wrote after its checkpoint are purged
+
+
+def test_resume_with_another_world_count_keeps_the_learned_state(tmp_path, capsys):
+    # E.g. a stage trained on the CPU with few worlds, continued on a GPU with many.
+    first = train(_env(), _config(max_iterations=3), tmp_path)
+    saved = {name: value.clone() for name, value in first.actor_critic.state_dict().items()}
+    wider = TargetReachingEnv(2 * WORLDS, agent_count=AGENTS, episode_length=10, seed=5)
+    resumed = Runner(wider, _config(max_iterations=5), tmp_path)
+    resumed.load(tmp_path / "checkpoints" / "last.pt")
+    assert "saved with 16 worlds, this run has 32" in capsys.readouterr().out
+    assert resumed.iteration == 3 and resumed.observations is None  # fresh episodes, not the saved ones
+    for name, value in resumed.actor_critic.state_dict().items():
+        assert torch.equal(value, saved[name]), f"{name} was not restored"
+    resumed.learn()
+    assert resumed.iteration == 5 and resumed.episode_return.shape == (2 * WORLDS, AGENTS)

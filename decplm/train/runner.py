@@ -239,7 +239,20 @@ class Runner:
         else:
             _seed_all(process_seed(self.config.seed, self.distributed.rank, self.iteration))
         runner_state = checkpoint["runner"]
-        if restore_process_state and checkpoint["env"] is not None and isinstance(self.env, SupportsStateDict):
+        # A run resumed with another world count (e.g. a CPU-trained stage continued on the GPU) keeps the learned
+        # state (weights, optimizer, normalizers, iteration) but cannot continue the pending episodes.
+        same_worlds = tuple(runner_state["episode_return"].shape) == tuple(self.episode_return.shape)
+        if not same_worlds:
+            print(
+                f"decplm: {path} was saved with {runner_state['episode_return'].shape[0]} worlds, this run has "
+                f"{self.env.world_count}: starting fresh episodes"
+            )
+        if (
+            restore_process_state
+            and same_worlds
+            and checkpoint["env"] is not None
+            and isinstance(self.env, SupportsStateDict)
+        ):
             self.env.load_state_dict(checkpoint["env"])
             self.observations = runner_state["observations"]
             self.episode_return.copy_(runner_state["episode_return"])

@@ -3,10 +3,16 @@
 # The run directory lives in /tmp (it survives between calls on a warm machine); a tarball goes to $OUT.
 set -uo pipefail
 run=${RUNS:-/tmp/decplm-runs}/loco
+# WARM_START=CHECKPOINT starts a new run from a checkpoint of the same task (its weights, optimizer, normalizer and
+# iteration count), e.g. the CPU-trained stage of assets/policies/locomotion.pt; the env config is then the defaults
+# (the full task) merged with DECPLM_LOCOMOTION_CONFIG.
+if [ -n "${WARM_START:-}" ] && [ ! -f "$run/checkpoints/last.pt" ]; then
+  mkdir -p "$run/checkpoints" && cp "$WARM_START" "$run/checkpoints/last.pt"
+fi
 resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
 # SIGTERM: the trainer finishes its iteration, saves and returns.
 timeout -s TERM "${TRAIN_S:-420}" python -m decplm train locomotion --device "${DEVICE:-cuda}" --worlds "${WORLDS:-4096}" \
-  --iterations "${ITERATIONS:-1500}" --out "$run" "${resume[@]}" 2>&1 | tr '\r' '\n' | grep -v '^\s*$' | awk 'NR%20==1' | tail -30
+  --iterations "${ITERATIONS:-20000}" --out "$run" "${resume[@]}" 2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | awk 'NR%20==1' | tail -30
 timeout "${EVAL_S:-120}" python -m decplm eval locomotion --policy "$run/checkpoints/last.pt" --device "${DEVICE:-cuda}" \
   --episodes "${EPISODES:-500}" --json "$OUT/loco_eval.json" 2>&1 | tail -20
 tar -C "$run" -czf "$OUT/loco_run.tgz" --exclude 'iteration_*.pt' .

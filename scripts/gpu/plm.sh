@@ -9,6 +9,6 @@ low=${LOW_LEVEL:-${RUNS:-/tmp/decplm-runs}/loco/checkpoints/last.pt}
 resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
 timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 --phase auto \
   --low-level "$low" --worlds "${WORLDS:-2048}" --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${resume[@]}" \
-  2>&1 | tr '\r' '\n' | grep -v '^\s*$' | grep -v 'iterations limit\|warn_overflow' | awk 'NR%25==1' | tail -30
+  2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | grep -v 'iterations limit\|warn_overflow' | awk 'NR%25==1' | tail -30
 tar -C "$run" -czf "$OUT/plm_run.tgz" --exclude 'iteration_*.pt' .
 ls -la "$OUT"
