@@ -13,9 +13,10 @@ import numpy as np
 
 
 def forward_distance(policy_path: str | Path, speed: float = 0.3, seconds: float = 3.0, world_count: int = 4,
-                     seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """Distance [m] each world's base covers along its starting heading while commanded ``speed`` forward, and
-    whether it fell, over ``seconds``: ``((world,), (world,) bool)``. Arm folded, no pushes."""
+                     seed: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance [m] each world's base covers along its starting heading while commanded ``speed`` forward,
+    whether it fell, and its mean base height [m] over the second half (a crouching gait shows there), over
+    ``seconds``: ``((world,), (world,) bool, (world,))``. Arm folded, no pushes."""
     from decplm.kernels.locomotion import ArmDisturbanceConfig, PushConfig, VelocityCommandConfig
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
     from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
@@ -39,12 +40,16 @@ def forward_distance(policy_path: str | Path, speed: float = 0.3, seconds: float
     heading = np.stack([1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qz * qw)], axis=1)
     heading /= np.linalg.norm(heading, axis=1, keepdims=True)
     fell = np.zeros(world_count, dtype=bool)
-    for _ in range(round(seconds / env.config.control_dt)):
+    steps = round(seconds / env.config.control_dt)
+    heights = []
+    for step in range(steps):
         policy.evaluate(env.observations["policy"], env.actions)
         env.step()
         fell |= env.terminated.numpy().astype(bool)
+        if 2 * step >= steps:
+            heights.append(env.base_poses.numpy()[:, 0, 2].copy())
     end = env.base_poses.numpy()[:, 0]
-    return ((end[:, :2] - start[:, :2]) * heading).sum(axis=1), fell
+    return ((end[:, :2] - start[:, :2]) * heading).sum(axis=1), fell, np.mean(heights, axis=0)
 
 
 if __name__ == "__main__":
@@ -52,5 +57,6 @@ if __name__ == "__main__":
 
     speed = float(sys.argv[2]) if len(sys.argv) > 2 else 0.3
     seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 3.0
-    distance, fell = forward_distance(sys.argv[1], speed, seconds)
-    print(f"commanded {speed} m/s for {seconds} s: distance {[round(float(x), 3) for x in distance]} m, fell {fell.tolist()}")
+    distance, fell, height = forward_distance(sys.argv[1], speed, seconds)
+    print(f"commanded {speed} m/s for {seconds} s: distance {[round(float(x), 3) for x in distance]} m, "
+          f"fell {fell.tolist()}, base height {[round(float(x), 3) for x in height]} m")

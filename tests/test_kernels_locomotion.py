@@ -174,6 +174,7 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
         "action_rate": -((actions - last) ** 2).sum(-1),
         "feet_air_time": np.where(moving, ((last_air - 0.5) * first).sum(-1), 0.0),
         "flat_orientation": -(g[..., 0] ** 2 + g[..., 1] ** 2),
+        "base_height": -((poses[..., 2] - config.base_height_target) ** 2),
     }
     expected = np.stack([getattr(config, n) * values[n] * dt for n in L.TERM_NAMES], -1)
     np.testing.assert_allclose(from_warp(terms), expected, rtol=2e-4, atol=1e-6)

@@ -19,11 +19,11 @@ def _check_walk():
 
 
 def test_shipped_locomotion_policy_walks_forward_without_falling():
-    distance, fell = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.3, seconds=3.0, world_count=4, seed=3)
+    distance, fell, _ = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.3, seconds=3.0, world_count=4, seed=3)
     assert not fell.any(), f"fell: {fell}"
     assert np.all(distance >= 0.5), f"covered {distance} m in 3 s at 0.3 m/s"
 
 
 def test_shipped_locomotion_policy_stands_when_told_to():
-    distance, fell = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.0, seconds=3.0, world_count=4, seed=3)
+    distance, fell, _ = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.0, seconds=3.0, world_count=4, seed=3)
     assert not fell.any() and np.all(np.abs(distance) < 0.25), distance

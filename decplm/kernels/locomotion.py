@@ -99,6 +99,7 @@ TERM_NAMES: tuple[str, ...] = (
     "action_rate",
     "feet_air_time",
     "flat_orientation",
+    "base_height",
 )
 """Reward term names in buffer order; logged as ``reward/<name>``."""
 TERM_COUNT = len(TERM_NAMES)
@@ -111,6 +112,7 @@ TERM_JOINT_ACCELERATIONS = wp.constant(5)
 TERM_ACTION_RATE = wp.constant(6)
 TERM_FEET_AIR_TIME = wp.constant(7)
 TERM_FLAT_ORIENTATION = wp.constant(8)
+TERM_BASE_HEIGHT = wp.constant(9)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -140,6 +142,15 @@ class LocomotionRewardConfig:
     """``Σ_feet (t_air − threshold) · first_contact`` [s], only while ``‖v_cmd,xy‖ > feet_air_time_min_command``."""
     flat_orientation: float = 2.5
     """``−(g_x² + g_y²)`` [-], horizontal part of projected gravity."""
+    base_height: float = 50.0
+    """``−(z_base − base_height_target)²`` [m²], base origin height over the flat ground. Not in Isaac Lab's Go2
+    flat recipe (legged_gym has the term at weight 0): without it the CPU-trained policy walked crouched, its base
+    at 0.13-0.19 m instead of ~0.29 m within a second of the start, which lowers the arm by as much and breaks the
+    high level's contact geometry (``docs/results/loco_cpu_probe.md``). At 50, a 15 cm crouch costs half the
+    tracking reward."""
+    base_height_target: float = 0.29
+    """[m] the height the robot stands at with zero actions (measured: 0.28-0.30 m, nominal stance 0.32 m less
+    the legs' PD sag under the arm's 3 kg)."""
     tracking_sigma_squared: float = 0.25
     """σ² of both tracking exponentials [m²/s², rad²/s²]."""
     feet_air_time_threshold: float = 0.5
@@ -426,6 +437,7 @@ def compute_locomotion_reward_terms_kernel(
     tracking_sigma_squared: float,
     air_time_threshold: float,
     air_time_min_command: float,
+    base_height_target: float,
     dt: float,
     clip_total_at_zero: int,
     terms: wp.array3d(dtype=float),
@@ -466,6 +478,8 @@ def compute_locomotion_reward_terms_kernel(
     reward += store_term(terms, world, robot, TERM_ACTION_RATE, weights, -action_rate, dt)
     reward += store_term(terms, world, robot, TERM_FEET_AIR_TIME, weights, wp.where(moving, air, 0.0), dt)
     reward += store_term(terms, world, robot, TERM_FLAT_ORIENTATION, weights, -(gravity[0] * gravity[0] + gravity[1] * gravity[1]), dt)
+    dz = wp.transform_get_translation(base_poses[world, robot])[2] - base_height_target
+    reward += store_term(terms, world, robot, TERM_BASE_HEIGHT, weights, -(dz * dz), dt)
     if clip_total_at_zero != 0:
         reward = wp.max(reward, 0.0)
     total[world, robot] = reward
@@ -906,8 +920,8 @@ def compute_locomotion_reward_terms(
         inputs=[
             base_poses, base_velocities, commands, joint_velocities, previous_joint_velocities, leg_torques, actions,
             last_actions, last_air_time, first_contact, weights, float(config.tracking_sigma_squared),
-            float(config.feet_air_time_threshold), float(config.feet_air_time_min_command), float(dt),
-            int(config.clip_total_at_zero),
+            float(config.feet_air_time_threshold), float(config.feet_air_time_min_command),
+            float(config.base_height_target), float(dt), int(config.clip_total_at_zero),
         ],
         outputs=[terms, total, lin_vel_error_sum, ang_vel_error_sum],
         device=total.device,
