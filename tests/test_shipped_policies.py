@@ -19,9 +19,12 @@ def _check_walk():
 
 
 def test_shipped_locomotion_policy_walks_forward_without_falling():
-    distance, fell, _ = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.3, seconds=3.0, world_count=4, seed=3)
+    distance, fell, height = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.3, seconds=3.0, world_count=4, seed=3)
     assert not fell.any(), f"fell: {fell}"
     assert np.all(distance >= 0.5), f"covered {distance} m in 3 s at 0.3 m/s"
+    # Upright, not crouched: the high level's arm geometry assumes the base near its 0.29 m stance (a policy
+    # trained without the base-height term walked at 0.16 m).
+    assert np.all(height >= 0.25), f"walked with its base at {height} m"
 
 
 def test_shipped_locomotion_policy_stands_when_told_to():
