@@ -421,8 +421,27 @@ def _policy_training_context(spec: str) -> tuple[str | None, str]:
     plm = load_checkpoint(path).get("plm") or {}
     variant = plm.get("variant") or {}
     mode = "cf_init" if variant.get("cf_init") else "cf+"
-    low_level = plm.get("low_level_policy")
-    return (low_level if low_level and Path(low_level).exists() else None), mode
+    return _find_low_level(plm.get("low_level_policy"), path), mode
+
+
+def _find_low_level(recorded: str | None, checkpoint: Path) -> str | None:
+    """The low-level checkpoint a PLM run recorded, found on this machine.
+
+    Runs record the absolute path they loaded, which names another machine's checkout when a policy trained on
+    the GPU machine is shipped. When it is gone, a file at the same place under ``assets/policies/`` of this
+    checkout (or beside the high-level checkpoint) stands in for it, and a note says so; None if neither exists."""
+    if not recorded:
+        return None
+    if Path(recorded).exists():
+        return recorded
+    parts = Path(recorded).parts
+    tail = Path(*parts[parts.index("assets"):]) if "assets" in parts else Path(Path(recorded).name)
+    for candidate in (SHIPPED_POLICIES.parent.parent / tail, checkpoint.parent / Path(recorded).name):
+        if candidate.exists():
+            print(f"decplm: low-level policy {recorded} (recorded in {checkpoint.name}) is not on this machine; using {candidate}")
+            return str(candidate)
+    print(f"decplm: low-level policy {recorded} (recorded in {checkpoint.name}) is not on this machine; bases hold their stance")
+    return None
 
 
 EVAL_EPISODE_LENGTH_ENV = "DECPLM_EVAL_EPISODE_LENGTH"
@@ -622,8 +641,10 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
+    low_level, mode = None, "cf+"
     if checkpoint_path.exists():
         policy = MLPPolicy.from_checkpoint(_load_training_checkpoint(checkpoint_path), name=str(checkpoint_path))
+        low_level, mode = _policy_training_context(str(checkpoint_path))
     elif onnx_path.exists():
         from decplm.sim.decentralized import DecentralizedOnnxPolicy
 
@@ -631,7 +652,10 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     else:
         print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the scripted pinch-lift controller instead")
         policy = ScriptedPolicy()
-    config = EvaluationConfig(payload="box", robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device)
+    config = EvaluationConfig(
+        payload="box", robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
+        low_level_policy=low_level, contact_frame_mode=mode,
+    )
     result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
     (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
     _print_plm_summary(result.summary)

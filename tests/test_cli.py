@@ -66,3 +66,19 @@ def test_evaluation_takes_the_contact_frame_mode_and_low_level_policy_from_the_c
         torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"constellation": True, "cf_init": cf_init}, "low_level_policy": str(low)}}, path)
         assert _policy_training_context(str(path)) == (str(low), expected)
     assert _policy_training_context("scripted") == (None, "cf+")
+
+
+def test_a_low_level_path_from_another_machine_resolves_to_this_checkout(tmp_path):
+    import torch
+
+    from decplm.cli import SHIPPED_POLICIES, _policy_training_context
+    from decplm.train.checkpoint import FORMAT_VERSION
+
+    path = tmp_path / "plm.pt"
+    elsewhere = "/nonexistent/gpu-machine/checkout/assets/policies/locomotion.pt"
+    torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"cf_init": False}, "low_level_policy": elsewhere}}, path)
+    assert _policy_training_context(str(path)) == (str(SHIPPED_POLICIES / "locomotion.pt"), "cf+")
+    torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {}, "low_level_policy": "/nonexistent/run/low.pt"}}, path)
+    assert _policy_training_context(str(path)) == (None, "cf+")
+    (tmp_path / "low.pt").write_bytes(b"x")
+    assert _policy_training_context(str(path)) == (str(tmp_path / "low.pt"), "cf+")
