@@ -362,6 +362,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
             per_world(-(g[:, 0] ** 2 + g[:, 1] ** 2)), per_world(-accel),
             torch.where(touching & (tangential > cfg.contact_region_radius), -1.0, 0.0),
             torch.where((t["established"] != 0) & ~touching, -1.0, 0.0),
+            torch.zeros_like(tangential),  # termination: written after the terminations are known, as the kernel does
         ]
         raw_t = torch.stack(raw, -1)
         time_ = t["episode_time"][:, None, None]
