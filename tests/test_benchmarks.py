@@ -1,0 +1,24 @@
+"""The benchmarks run: each checks its own figures' sanity (the kernel benchmark compares Warp with torch)."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture
+def bench_kernels(monkeypatch):
+    from decplm.cli import _load_benchmark
+
+    module = _load_benchmark("bench_kernels")
+    monkeypatch.setattr(module, "TIMING_BUDGET_S", 0.02)
+    return module
+
+
+def test_kernel_benchmark_agrees_with_torch_for_every_family(bench_kernels):
+    # A torch reference that falls out of step with a kernel (a new reward term, say) fails here, not on the GPU.
+    rows = bench_kernels.run("cpu", [4])
+    families = {row["family"] for row in rows}
+    assert {"rewards", "observations", "pipeline"} <= families
+    assert len(rows) == len(families) * len(bench_kernels.ROBOT_COUNTS)
+    for row in rows:
+        assert row["max_relative_error"] <= bench_kernels.TOLERANCE and row["warp_s"] > 0 and row["torch_s"] > 0
