@@ -107,12 +107,17 @@ def _time_actor(observations: wp.array, device: str, seconds: float) -> float:
 
 
 def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: float,
-        on_row=None) -> list[dict]:
-    """Time every configuration; ``on_row(rows)`` is called after each (so a cut-short run keeps its rows)."""
+        on_row=None, solver: dict | None = None) -> list[dict]:
+    """Time every configuration; ``on_row(rows)`` is called after each (so a cut-short run keeps its rows).
+
+    ``solver`` changes fields of the scene's :class:`~decplm.sim.scene.SolverConfig` (for A/B runs of solver
+    settings); the changes are recorded in each row."""
     from decplm.sim.devices import device_name
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
-    from decplm.sim.scene import load_scene
+    from decplm.sim.scene import SolverConfig, load_scene
     from decplm.usd.scene import SceneConfig, write_scene_usd
+
+    solver_config = replace(SolverConfig(), **(solver or {}))
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -120,10 +125,12 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
             path = write_scene_usd(Path(tmp) / f"scene{robot_count}.usda", SceneConfig(payload="box", robot_count=robot_count))
             for world_count in world_counts:
                 row = {"device": device_name(device), "world_count": world_count, "robot_count": robot_count}
-                loaded = load_scene(path, world_count, device)
+                if solver:
+                    row["solver"] = dict(solver)
+                loaded = load_scene(path, world_count, device, solver_config)
                 rng = np.random.default_rng(0)
                 actions = rng.uniform(-0.2, 0.2, size=(world_count, robot_count, 9)).astype(np.float32)
-                env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False),
+                env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, solver=solver_config),
                              low_level=_random_low_level(world_count, robot_count, device))
                 env.actions.assign(actions)
                 row["full_graph_noisy_ms"] = 1e3 * _time(_graph(env._step, device), device, seconds)
@@ -134,7 +141,7 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 row["physics_ms"] = 1e3 * _time(_graph(env.step_physics_only, device), device, seconds)
                 row["full_eager_ms"] = 1e3 * _time(env._step, device, seconds, min_iterations=3)
                 kernels_env = PLMEnv(
-                    loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, simulate_physics=False),
+                    loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, simulate_physics=False, solver=solver_config),
                     low_level=_random_low_level(world_count, robot_count, device),
                 )
                 kernels_env.actions.assign(actions)
@@ -171,7 +178,8 @@ def write_markdown(rows: list[dict], path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str) -> None:
+def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, robot_counts: list[int] | None = None,
+                 solver: dict | None = None) -> None:
     """Entry point of ``decplm bench env``."""
     from decplm.sim.devices import resolve_device
 
@@ -185,5 +193,5 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
         out.write_text(json.dumps({"rows": rows, "warp": wp.__version__}, indent=2) + "\n")
         write_markdown(rows, out.with_suffix(".md"))
 
-    write(run(device, worlds, ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5, on_row=write))
+    write(run(device, worlds, robot_counts or ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5, on_row=write, solver=solver))
     print(f"wrote {out} and {out.with_suffix('.md')}")

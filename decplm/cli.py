@@ -687,7 +687,36 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         issue = {"kernels": 3, "env": 4, "train": 5}[args.target]
         raise NotBuiltError(f"'decplm bench {args.target}' is not built yet (tracked in issue {issue})")
     module = _load_benchmark(module_name)
-    module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json)
+    extra = {}
+    if args.robots is not None or args.solver is not None:
+        if args.target != "env":
+            raise DecplmError("--robots and --solver apply to 'decplm bench env' only")
+        extra = {"robot_counts": args.robots, "solver": _solver_overrides(args.solver)}
+    module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
+
+
+def _solver_overrides(text: str | None) -> dict:
+    """``--solver`` JSON: SolverConfig fields to change, checked by name and type."""
+    import dataclasses
+    import json
+
+    from decplm.sim.scene import SolverConfig
+
+    if not text:
+        return {}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DecplmError(f"--solver is not JSON: {exc}") from exc
+    fields = {f.name: f for f in dataclasses.fields(SolverConfig)}
+    if not isinstance(data, dict) or set(data) - set(fields):
+        known = ", ".join(fields)
+        raise DecplmError(f"--solver takes an object of SolverConfig fields ({known}); got {text}")
+    for key, value in data.items():
+        default = getattr(SolverConfig(), key)
+        if not isinstance(value, type(default)) and not (isinstance(default, float) and isinstance(value, int)):
+            raise DecplmError(f"--solver {key} must be {type(default).__name__}, got {value!r}")
+    return data
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -807,6 +836,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_int_list, default=None, help="comma-separated world counts")
     p.add_argument("--json", required=True, help="output JSON path (a Markdown table is written beside it)")
+    p.add_argument("--robots", type=_int_list, default=None, help="env: comma-separated team sizes (default 2,4)")
+    p.add_argument("--solver", default=None, help='env: SolverConfig fields to change, as JSON, e.g. \'{"iterations": 10}\' '
+                   "(recorded in each row)")
     p.set_defaults(func=_cmd_bench)
 
     # export / demo -----------------------------------------------------------------------------------

@@ -22,3 +22,15 @@ def test_kernel_benchmark_agrees_with_torch_for_every_family(bench_kernels):
     assert len(rows) == len(families) * len(bench_kernels.ROBOT_COUNTS)
     for row in rows:
         assert row["max_relative_error"] <= bench_kernels.TOLERANCE and row["warp_s"] > 0 and row["torch_s"] > 0
+
+
+def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
+    import json
+
+    from decplm.cli import main
+
+    out = tmp_path / "env.json"
+    assert main(["bench", "env", "--device", "cpu", "--worlds", "2", "--robots", "2", "--solver", '{"iterations": 5}', "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["robot_count"] == 2 and row["solver"] == {"iterations": 5} and row["sane"] and row["physics_ms"] > 0
+    assert main(["bench", "env", "--solver", '{"iters": 5}', "--json", str(out)]) != 0
