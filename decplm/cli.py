@@ -122,8 +122,10 @@ def _cmd_train_locomotion(args: argparse.Namespace) -> None:
     context = init_distributed("cuda" if device.startswith("cuda") else device)
     try:
         _train_locomotion(args, context)
-    finally:
-        shutdown_distributed()
+    except BaseException:
+        shutdown_distributed(barrier=False)
+        raise
+    shutdown_distributed()
 
 
 def _train_locomotion(args: argparse.Namespace, context) -> None:
@@ -266,8 +268,10 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
     context = init_distributed("cuda" if device.startswith("cuda") else device)  # cuda:<local rank> per process
     try:
         _train_plm(args, context)
-    finally:
-        shutdown_distributed()
+    except BaseException:
+        shutdown_distributed(barrier=False)
+        raise
+    shutdown_distributed()
 
 
 def _train_plm(args: argparse.Namespace, context) -> None:

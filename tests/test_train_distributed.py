@@ -74,8 +74,10 @@ try:
         "normalizer": normalizer.state_dict(),
         "advantage_mean_std": torch.stack([advantage_mean, advantage_std]),
     }, out / f"rank{rank}.pt")
-finally:
-    shutdown_distributed()
+except BaseException:
+    shutdown_distributed(barrier=False)
+    raise
+shutdown_distributed()
 """
 
 

@@ -127,10 +127,21 @@ def init_distributed(device: str | torch.device | None = None) -> DistributedCon
     return DistributedContext(rank, local_rank, process_count, resolved, backend)
 
 
-def shutdown_distributed() -> None:
-    """Leave the process group, if one is up."""
+def shutdown_distributed(barrier: bool = True) -> None:
+    """Leave the process group, if one is up.
+
+    Args:
+        barrier: meet the other processes first (a normal end). A process that tears its gloo group down while a
+            peer is still in its last collective can abort that peer ("terminate called without an active
+            exception", seen once in a full test-suite run on a loaded 2-core machine). Pass False when leaving
+            on an error: the peers may never reach the barrier.
+    """
     if dist.is_available() and dist.is_initialized():
-        dist.destroy_process_group()
+        try:
+            if barrier:
+                dist.barrier()
+        finally:
+            dist.destroy_process_group()
 
 
 def current_context(device: str | torch.device = "cpu") -> DistributedContext:
