@@ -182,3 +182,21 @@ def test_overlap_check_sees_a_robot_pushed_into_the_payload(two_robot_scene):
     payload = scene.payload_q_index[0]
     q[start : start + 2] += 0.5 * (q[payload : payload + 2] - q[start : start + 2])  # halfway to the payload
     assert ("payload", "robot_0") in _overlapping_pairs(scene, q)
+
+
+def test_contact_capacities_grow_with_the_team_and_explicit_ones_are_kept(tmp_path):
+    from decplm.sim.scene import SolverConfig, contact_capacities, load_scene
+
+    capacities = {}
+    for count in (2, 10):
+        path = write_scene_usd(tmp_path / f"s{count}.usda", SceneConfig(payload="box", robot_count=count))
+        scene = load_scene(path, 2, "cpu")
+        data = scene.solver.mjw_data
+        capacities[count] = (int(data.njmax), int(data.naconmax) // 2)
+        assert capacities[count] == (scene.solver_config.njmax, scene.solver_config.nconmax)
+    # 10 robots pinching a box made ~247 constraint rows and ~167 contacts per world (a fixed 150 overflowed).
+    assert capacities[10][0] >= 400 and capacities[10][1] >= 250
+    assert capacities[2][0] < 200  # the 2-robot solver does not launch its per-row kernels over 600 rows
+    assert capacities[2] == contact_capacities(2, 1)
+    explicit = load_scene(tmp_path / "s2.usda", 1, "cpu", SolverConfig(njmax=300, nconmax=120))
+    assert (int(explicit.solver.mjw_data.njmax), int(explicit.solver.mjw_data.naconmax)) == (300, 120)

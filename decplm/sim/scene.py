@@ -8,7 +8,7 @@ Index arrays shaped ``(world, robot, ...)`` locate each robot's bodies, joints a
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,10 +36,10 @@ class SolverConfig:
     """Integrator; implicitfast treats joint damping implicitly, stable with stiff PD."""
     enable_multiccd: bool = True
     """Several contacts per pair (a flat pad on a face needs more than one or the payload pivots)."""
-    njmax: int = 600
-    """Constraint rows per world (capacity)."""
-    nconmax: int = 150
-    """Contacts per world (capacity)."""
+    njmax: int | None = None
+    """Constraint rows per world (capacity); None sizes it to the scene (:func:`contact_capacities`)."""
+    nconmax: int | None = None
+    """Contacts per world (capacity); None sizes it to the scene (:func:`contact_capacities`)."""
     print_iteration_limits: bool = False
     """Print MuJoCo-Warp's "iterations limit reached" warnings. Off: reaching ``iterations`` or
     ``ls_iterations`` is a budget, not a fault (the solver keeps its last iterate and still sets the world's bit in
@@ -109,6 +109,18 @@ def import_usd_template(path: str | Path):
     return template
 
 
+def contact_capacities(robot_count: int, payload_shape_count: int) -> tuple[int, int]:
+    """``(njmax, nconmax)`` per world for a scene of ``robot_count`` robots and a payload of that many shapes.
+
+    Measured with the box payload (CPU, 8 worlds, 350 control steps of the scripted pinch-lift, and of random
+    actions three times the action range): at most ~25 constraint rows and ~17 contacts per robot (2 robots: 58
+    rows; 4: 105; 10: 247 rows and 167 contacts). The capacities leave about twice that. A fixed 150 contacts
+    overflowed with 10 robots (MuJoCo-Warp then drops contacts); a fixed 600 rows made the solver's per-row kernels
+    launch over ten times the rows a 2-robot world uses.
+    """
+    return 32 + 48 * robot_count + 12 * payload_shape_count, 16 + 32 * robot_count + 8 * payload_shape_count
+
+
 def replicate_worlds(template, world_count: int, device: str | None, solver_config: SolverConfig):
     """``world_count`` copies of ``template`` (worlds that never touch), a global ground plane, the finalized
     model and its MuJoCo-Warp solver. Returns ``(model, solver, timings)``."""
@@ -166,6 +178,10 @@ def load_scene(
     description = read_scene(scene)
     template = import_usd_template(scene)
     timings["build_s"] = time.perf_counter() - start
+    if solver_config.njmax is None or solver_config.nconmax is None:
+        payload_shape_count = sum(1 for label in template.shape_label if label.startswith(description.payload_path + "/"))
+        njmax, nconmax = contact_capacities(len(description.robot_paths), payload_shape_count)
+        solver_config = replace(solver_config, njmax=solver_config.njmax or njmax, nconmax=solver_config.nconmax or nconmax)
     model, solver, model_timings = replicate_worlds(template, world_count, device, solver_config)
     timings.update(model_timings)
 
