@@ -712,14 +712,17 @@ def _solver_overrides(text: str | None) -> dict:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DecplmError(f"--solver is not JSON: {exc}") from exc
-    fields = {f.name: f for f in dataclasses.fields(SolverConfig)}
+    # Each field's annotation (a string under postponed evaluation, e.g. "int | None") names the JSON types it takes.
+    json_types = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "None": (type(None),)}
+    fields = {f.name: str(f.type) for f in dataclasses.fields(SolverConfig)}
     if not isinstance(data, dict) or set(data) - set(fields):
         known = ", ".join(fields)
         raise DecplmError(f"--solver takes an object of SolverConfig fields ({known}); got {text}")
     for key, value in data.items():
-        default = getattr(SolverConfig(), key)
-        if not isinstance(value, type(default)) and not (isinstance(default, float) and isinstance(value, int)):
-            raise DecplmError(f"--solver {key} must be {type(default).__name__}, got {value!r}")
+        names = [name.strip() for name in fields[key].split("|")]
+        allowed = tuple(t for name in names for t in json_types[name])
+        if not isinstance(value, allowed) or (isinstance(value, bool) and "bool" not in names):
+            raise DecplmError(f"--solver {key} must be {fields[key]}, got {value!r}")
     return data
 
 

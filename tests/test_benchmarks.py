@@ -30,7 +30,9 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     from decplm.cli import main
 
     out = tmp_path / "env.json"
-    assert main(["bench", "env", "--device", "cpu", "--worlds", "2", "--robots", "2", "--solver", '{"iterations": 5}', "--json", str(out)]) == 0
+    solver = '{"iterations": 5, "njmax": 600, "nconmax": 150}'  # the old fixed capacities, for an A/B run
+    assert main(["bench", "env", "--device", "cpu", "--worlds", "2", "--robots", "2", "--solver", solver, "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
-    assert row["robot_count"] == 2 and row["solver"] == {"iterations": 5} and row["sane"] and row["physics_ms"] > 0
-    assert main(["bench", "env", "--solver", '{"iters": 5}', "--json", str(out)]) != 0
+    assert row["robot_count"] == 2 and row["solver"] == json.loads(solver) and row["sane"] and row["physics_ms"] > 0
+    for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
+        assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
