@@ -108,7 +108,7 @@ def _locomotion_overrides() -> dict:
 
 
 def _cmd_train_locomotion(args: argparse.Namespace) -> None:
-    from decplm.train.distributed import init_distributed, launched_by_torchrun, shutdown_distributed
+    from decplm.train.distributed import distributed_process_group, launched_by_torchrun
 
     if launched_by_torchrun() and not args.distributed:
         raise DecplmError("started by torchrun with several processes: add --distributed (else each trains alone)")
@@ -119,13 +119,8 @@ def _cmd_train_locomotion(args: argparse.Namespace) -> None:
 
     device = args.device or default_device()
     # One GPU per process: "cuda" or "cuda:N" becomes cuda:<local rank>.
-    context = init_distributed("cuda" if device.startswith("cuda") else device)
-    try:
+    with distributed_process_group("cuda" if device.startswith("cuda") else device) as context:
         _train_locomotion(args, context)
-    except BaseException:
-        shutdown_distributed(barrier=False)
-        raise
-    shutdown_distributed()
 
 
 def _train_locomotion(args: argparse.Namespace, context) -> None:
@@ -255,7 +250,7 @@ PLM_CONFIG_FILE = "plm_config.json"
 
 
 def _cmd_train_plm(args: argparse.Namespace) -> None:
-    from decplm.train.distributed import init_distributed, launched_by_torchrun, shutdown_distributed
+    from decplm.train.distributed import distributed_process_group, launched_by_torchrun
 
     if launched_by_torchrun() and not args.distributed:
         raise DecplmError("started by torchrun with several processes: add --distributed (else each trains alone)")
@@ -265,13 +260,8 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
     from decplm.sim.scene import default_device
 
     device = args.device or default_device()
-    context = init_distributed("cuda" if device.startswith("cuda") else device)  # cuda:<local rank> per process
-    try:
+    with distributed_process_group("cuda" if device.startswith("cuda") else device) as context:  # cuda:<local rank> per process
         _train_plm(args, context)
-    except BaseException:
-        shutdown_distributed(barrier=False)
-        raise
-    shutdown_distributed()
 
 
 def _train_plm(args: argparse.Namespace, context) -> None:

@@ -48,7 +48,7 @@ from pathlib import Path
 
 import torch
 
-from decplm.train.distributed import global_mean_std, init_distributed, process_seed, shutdown_distributed
+from decplm.train.distributed import distributed_process_group, global_mean_std, process_seed
 from decplm.train.models import RunningMeanStd
 from decplm.train.runner import train
 from decplm.train.toy import TargetReachingEnv
@@ -56,8 +56,7 @@ from tests.test_train_distributed import AGENTS, ENV_SEED, WORLDS, _config, _nor
 
 torch.set_num_threads(1)
 out = Path(sys.argv[1])
-context = init_distributed("cpu")
-try:
+with distributed_process_group("cpu") as context:
     assert context.enabled and context.backend == "gloo", context
     rank = context.rank
     normalizer = RunningMeanStd(4)
@@ -74,10 +73,6 @@ try:
         "normalizer": normalizer.state_dict(),
         "advantage_mean_std": torch.stack([advantage_mean, advantage_std]),
     }, out / f"rank{rank}.pt")
-except BaseException:
-    shutdown_distributed(barrier=False)
-    raise
-shutdown_distributed()
 """
 
 

@@ -26,9 +26,10 @@ its own seed in ``RUN/rank_<r>/``, and the curriculum's success shares are poole
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 import torch
@@ -142,6 +143,19 @@ def shutdown_distributed(barrier: bool = True) -> None:
                 dist.barrier()
         finally:
             dist.destroy_process_group()
+
+
+@contextlib.contextmanager
+def distributed_process_group(device: str | torch.device | None = None) -> Iterator[DistributedContext]:
+    """:func:`init_distributed` for a ``with`` block; leaves the group at its end (meeting the other processes at a
+    barrier on a normal end, not on an error)."""
+    context = init_distributed(device)
+    try:
+        yield context
+    except BaseException:
+        shutdown_distributed(barrier=False)
+        raise
+    shutdown_distributed()
 
 
 def current_context(device: str | torch.device = "cpu") -> DistributedContext:
