@@ -247,13 +247,13 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
 
     # state -----------------------------------------------------------------------------------------
     def warp_state():
-        state.gather_body_poses(a["body_q"], a["base_index"], o["base"])
-        state.gather_offset_poses(a["body_q"], a["pad_index"], pad_offset, o["pad"])
-        state.gather_body_velocities(a["body_qd"], a["base_index"], o["base_qd"])
-        state.gather_world_body_poses(a["body_q"], a["payload_index"], o["payload"])
-        state.gather_world_body_velocities(a["body_qd"], a["payload_index"], o["payload_qd"])
-        state.gather_joint_values(a["joint_q"], a["joint_start"], o["q"])
-        state.gather_joint_values(a["joint_qd"], a["joint_start"], o["qd"])
+        # The environment's fused gather (one launch), plus the torques the rewards read (the environment
+        # estimates those from its PD law; a gather stands in for that here, on both sides).
+        state.gather_team_state(
+            a["body_q"], a["body_qd"], a["joint_q"], a["joint_qd"], a["base_index"], a["pad_index"], a["payload_index"],
+            a["joint_start"], a["joint_start"], pad_offset,
+            o["base"], o["base_qd"], o["pad"], o["payload"], o["payload_qd"], o["q"], o["qd"],
+        )
         state.gather_joint_values(a["joint_tau"], a["joint_start"], o["tau"])
 
     joint_range = torch.arange(JOINTS, device=torch_device)

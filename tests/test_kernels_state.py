@@ -59,3 +59,50 @@ def test_joint_gather_and_scatter_round_trip(device, world_count, robot_count):
     expected_flat = flat.copy()
     expected_flat[starts[..., None] + np.arange(joints)] = targets
     np.testing.assert_allclose(from_warp(flat_out), expected_flat, atol=1e-6)
+
+
+@pytest.mark.parametrize("world_count,robot_count", SIZES)
+def test_team_state_gather_matches_numpy_indexing(device, world_count, robot_count):
+    """The fused gather the environment step uses gives what the separate gathers' NumPy references give."""
+    rng = np.random.default_rng(3 * world_count + robot_count)
+    joints, body_count = 18, world_count * (robot_count * 3 + 1)
+    body_q = random_transforms(rng, (body_count,))
+    body_qd = rng.normal(size=(body_count, 6))
+    bodies = rng.permutation(body_count)
+    base = bodies[: world_count * robot_count].reshape(world_count, robot_count).astype(np.int32)
+    pad = bodies[world_count * robot_count : 2 * world_count * robot_count].reshape(world_count, robot_count).astype(np.int32)
+    payload = bodies[-world_count:].astype(np.int32)
+    # A floating base has 7 coordinates and 6 dofs before the robot's joints: the two starts differ.
+    q_start = (np.arange(world_count * robot_count) * (joints + 7) + 7).reshape(world_count, robot_count).astype(np.int32)
+    qd_start = (np.arange(world_count * robot_count) * (joints + 6) + 6).reshape(world_count, robot_count).astype(np.int32)
+    joint_q = rng.normal(size=world_count * robot_count * (joints + 7))
+    joint_qd = rng.normal(size=world_count * robot_count * (joints + 6))
+    offset = random_transforms(rng, ())
+
+    shape2, shape3 = (world_count, robot_count), (world_count, robot_count, joints)
+    out = {
+        "base": wp.empty(shape2, dtype=wp.transform, device=device),
+        "base_qd": wp.empty(shape2, dtype=wp.spatial_vector, device=device),
+        "pad": wp.empty(shape2, dtype=wp.transform, device=device),
+        "payload": wp.empty(world_count, dtype=wp.transform, device=device),
+        "payload_qd": wp.empty(world_count, dtype=wp.spatial_vector, device=device),
+        "q": wp.empty(shape3, dtype=float, device=device),
+        "qd": wp.empty(shape3, dtype=float, device=device),
+    }
+    index = {k: wp.array(v, dtype=wp.int32, device=device) for k, v in
+             {"base": base, "pad": pad, "payload": payload, "q": q_start, "qd": qd_start}.items()}
+    state.gather_team_state(
+        to_warp(body_q, wp.transform, device), to_warp(body_qd, wp.spatial_vector, device),
+        to_warp(joint_q, float, device), to_warp(joint_qd, float, device),
+        index["base"], index["pad"], index["payload"], index["q"], index["qd"], wp.transform(*offset.astype(np.float32)),
+        *out.values(),
+    )
+    np.testing.assert_allclose(from_warp(out["base"]), body_q[base], atol=1e-7)
+    np.testing.assert_allclose(from_warp(out["base_qd"]), body_qd[base], atol=1e-7)
+    pad_expected = transform_multiply(body_q[pad], offset)
+    np.testing.assert_allclose(from_warp(out["pad"])[..., :3], pad_expected[..., :3], atol=2e-5)
+    np.testing.assert_allclose(np.abs(np.sum(from_warp(out["pad"])[..., 3:] * pad_expected[..., 3:], -1)), 1.0, atol=1e-5)
+    np.testing.assert_allclose(from_warp(out["payload"]), body_q[payload], atol=1e-7)
+    np.testing.assert_allclose(from_warp(out["payload_qd"]), body_qd[payload], atol=1e-7)
+    np.testing.assert_allclose(from_warp(out["q"]), joint_q[q_start[..., None] + np.arange(joints)], atol=1e-6)
+    np.testing.assert_allclose(from_warp(out["qd"]), joint_qd[qd_start[..., None] + np.arange(joints)], atol=1e-6)

@@ -82,6 +82,42 @@ def scatter_joint_values_kernel(
     flat_values[joint_start[world, robot] + joint] = values[world, robot, joint]
 
 
+@wp.kernel
+def gather_team_state_kernel(
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    joint_q: wp.array(dtype=float),
+    joint_qd: wp.array(dtype=float),
+    base_index: wp.array2d(dtype=wp.int32),
+    pad_index: wp.array2d(dtype=wp.int32),
+    payload_index: wp.array(dtype=wp.int32),
+    joint_q_start: wp.array2d(dtype=wp.int32),
+    joint_qd_start: wp.array2d(dtype=wp.int32),
+    pad_offset: wp.transform,
+    base_poses: wp.array2d(dtype=wp.transform),
+    base_velocities: wp.array2d(dtype=wp.spatial_vector),
+    pad_poses: wp.array2d(dtype=wp.transform),
+    payload_poses: wp.array(dtype=wp.transform),
+    payload_velocities: wp.array(dtype=wp.spatial_vector),
+    joint_positions: wp.array3d(dtype=float),
+    joint_velocities: wp.array3d(dtype=float),
+):
+    world, robot = wp.tid()
+    base = base_index[world, robot]
+    base_poses[world, robot] = body_q[base]
+    base_velocities[world, robot] = body_qd[base]
+    pad_poses[world, robot] = wp.transform_multiply(body_q[pad_index[world, robot]], pad_offset)
+    q0 = joint_q_start[world, robot]
+    qd0 = joint_qd_start[world, robot]
+    for j in range(joint_positions.shape[2]):
+        joint_positions[world, robot, j] = joint_q[q0 + j]
+        joint_velocities[world, robot, j] = joint_qd[qd0 + j]
+    if robot == 0:
+        payload = payload_index[world]
+        payload_poses[world] = body_q[payload]
+        payload_velocities[world] = body_qd[payload]
+
+
 def gather_body_poses(body_q: wp.array, body_index: wp.array, poses: wp.array) -> None:
     """Per-slot body poses.
 
@@ -165,3 +201,38 @@ def scatter_joint_values(values: wp.array, joint_start: wp.array, flat_values: w
         flat_values: ``(coordinate,)`` float, updated in place.
     """
     wp.launch(scatter_joint_values_kernel, dim=values.shape, inputs=[values, joint_start], outputs=[flat_values], device=flat_values.device)
+
+
+def gather_team_state(
+    body_q: wp.array, body_qd: wp.array, joint_q: wp.array, joint_qd: wp.array,
+    base_index: wp.array, pad_index: wp.array, payload_index: wp.array, joint_q_start: wp.array, joint_qd_start: wp.array,
+    pad_offset: wp.transform,
+    base_poses: wp.array, base_velocities: wp.array, pad_poses: wp.array, payload_poses: wp.array, payload_velocities: wp.array,
+    joint_positions: wp.array, joint_velocities: wp.array,
+) -> None:
+    """Everything the pinch-lift-move step reads from Newton's state, in one launch over ``(world, robot)``.
+
+    The same values as :func:`gather_body_poses` (base), :func:`gather_body_velocities` (base),
+    :func:`gather_offset_poses` (pad), :func:`gather_world_body_poses` / :func:`gather_world_body_velocities`
+    (payload, written by robot 0 of each world) and :func:`gather_joint_values` (positions, velocities) together;
+    one launch instead of seven, since at these sizes a launch costs more than the memory it moves.
+
+    Args:
+        body_q, body_qd: ``(body,)`` Newton's flat body poses [m, unit quaternion] and velocities (COM linear
+            [m/s], angular [rad/s], world frame).
+        joint_q, joint_qd: ``(coordinate,)`` and ``(dof,)`` float, flat joint positions and velocities.
+        base_index, pad_index: ``(world, robot)`` int32 body of each robot's base and of its pad link.
+        payload_index: ``(world,)`` int32 payload body per world.
+        joint_q_start, joint_qd_start: ``(world, robot)`` int32 first coordinate / dof of each robot's joints.
+        pad_offset: the pad frame in the pad link's frame [m, unit quaternion].
+        base_poses, pad_poses: ``(world, robot)`` transform outputs.
+        base_velocities: ``(world, robot)`` spatial_vector output.
+        payload_poses, payload_velocities: ``(world,)`` outputs.
+        joint_positions, joint_velocities: ``(world, robot, joint)`` float outputs.
+    """
+    wp.launch(
+        gather_team_state_kernel, dim=base_poses.shape,
+        inputs=[body_q, body_qd, joint_q, joint_qd, base_index, pad_index, payload_index, joint_q_start, joint_qd_start, pad_offset],
+        outputs=[base_poses, base_velocities, pad_poses, payload_poses, payload_velocities, joint_positions, joint_velocities],
+        device=base_poses.device,
+    )

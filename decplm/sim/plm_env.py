@@ -621,14 +621,13 @@ class PLMEnv:
         self._observe()
 
     def _gather(self) -> None:
-        body_q, body_qd = self.state_0.body_q, self.state_0.body_qd
-        state.gather_body_poses(body_q, self.base_body, self.base_poses)
-        state.gather_body_velocities(body_qd, self.base_body, self.base_velocities)
-        state.gather_offset_poses(body_q, self.pad_body, wp.transform(wp.vec3(PAD_OFFSET, 0.0, 0.0), wp.quat_identity()), self.pad_poses)
-        state.gather_world_body_poses(body_q, self.payload_body, self.payload_poses)
-        state.gather_world_body_velocities(body_qd, self.payload_body, self.payload_velocities)
-        state.gather_joint_values(self.state_0.joint_q, self.joint_q_start, self.joint_positions)
-        state.gather_joint_values(self.state_0.joint_qd, self.joint_qd_start, self.joint_velocities)
+        s = self.state_0
+        state.gather_team_state(
+            s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.base_body, self.pad_body, self.payload_body, self.joint_q_start,
+            self.joint_qd_start, wp.transform(wp.vec3(PAD_OFFSET, 0.0, 0.0), wp.quat_identity()),
+            self.base_poses, self.base_velocities, self.pad_poses, self.payload_poses, self.payload_velocities,
+            self.joint_positions, self.joint_velocities,
+        )
 
     def _observe(self) -> None:
         cfg = self.config
