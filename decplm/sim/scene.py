@@ -29,7 +29,11 @@ class SolverConfig:
     impratio: float = 100.0
     """Frictional-to-normal impedance ratio; high values make static friction stiff (no creep under a pinch)."""
     iterations: int = 20
-    """Main solver iterations."""
+    """Main solver iterations. 20 is converged for the pinch: the scripted lift of the 2 kg box (2 robots, no
+    randomization, CPU) reads 46.9 N per pad at 20 and at 40 iterations alike, while 12 and 10 still lift and hold it
+    (14.3 and 14.0 cm against 14.6) but read 62 and 80 N, an unconverged contact force; 8 loses a pad's contact
+    in one of 8 randomized worlds. Fewer iterations would buy GPU time (the solver loops until every world converges
+    or reaches this) at the cost of the force metrics."""
     ls_iterations: int = 50
     """Line-search iterations (20 ran out with two robots standing; Newton's grasp examples use 100)."""
     integrator: str = "implicitfast"
