@@ -9,6 +9,11 @@ run=${RUNS:-/tmp/decplm-runs}/loco
 if [ -n "${WARM_START:-}" ] && [ ! -f "$run/checkpoints/last.pt" ]; then
   mkdir -p "$run/checkpoints" && cp "$WARM_START" "$run/checkpoints/last.pt"
 fi
+# FROM_TGZ=PATH continues a run of an earlier session: the loco_run.tgz it left in $OUT, carried back to this machine
+# (run with `carry` naming it, e.g. runs_carry/, ignored by git); it is unpacked only where no run is here yet.
+if [ -n "${FROM_TGZ:-}" ] && [ ! -f "$run/checkpoints/last.pt" ]; then
+  mkdir -p "$run" && tar -C "$run" -xzf "$FROM_TGZ" || exit 1
+fi
 resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
 # SIGTERM: the trainer finishes its iteration, saves and returns.
 timeout -s TERM "${TRAIN_S:-420}" python -m decplm train locomotion --device "${DEVICE:-cuda}" --worlds "${WORLDS:-4096}" \

@@ -6,6 +6,11 @@ set -uo pipefail
 run=${RUNS:-/tmp/decplm-runs}/plm
 low=${LOW_LEVEL:-${RUNS:-/tmp/decplm-runs}/loco/checkpoints/last.pt}
 [ -f "$low" ] || low=assets/policies/locomotion.pt
+# FROM_TGZ=PATH continues a run of an earlier session: the plm_run.tgz it left in $OUT, carried back to this machine
+# (run with `carry` naming it, e.g. runs_carry/, ignored by git); it is unpacked only where no run is here yet.
+if [ -n "${FROM_TGZ:-}" ] && [ ! -f "$run/checkpoints/last.pt" ]; then
+  mkdir -p "$run" && tar -C "$run" -xzf "$FROM_TGZ" || exit 1
+fi
 resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
 timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 --phase auto \
   --low-level "$low" --worlds "${WORLDS:-2048}" --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${resume[@]}" \
