@@ -36,3 +36,20 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     assert row["robot_count"] == 2 and row["solver"] == json.loads(solver) and row["sane"] and row["physics_ms"] > 0
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
+
+
+def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
+    """`decplm bench train` trains both tasks briefly and reports the trainer's own per-iteration timings."""
+    import json
+
+    from decplm.cli import main
+
+    out = tmp_path / "train.json"
+    assert main(["bench", "train", "--device", "cpu", "--worlds", "4", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(row["task"], row["world_count"]) for row in rows] == [("locomotion", 4), ("plm", 4)]
+    for row in rows:
+        assert row["iterations_timed"] >= 1 and row["collection_s"] > 0 and row["update_s"] > 0
+        assert abs(row["env_steps_per_s"] * row["iteration_s"] - 4 * row["steps_per_env"]) < 1e-6 * row["env_steps_per_s"] + 1e-6
+    assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
+    assert (tmp_path / "train.md").read_text().count("\n") == 4

@@ -1,0 +1,141 @@
+"""Training benchmark: how fast the two trainers learn, in environment steps per second including the updates.
+
+For each task and world count it trains a fresh run for a few iterations in a temporary folder with the task's
+own trainer and default configuration (``decplm train locomotion`` / ``decplm train plm`` as they run), drops
+the first iterations (kernel compilation, graph capture, the first rollouts' memory), and reports the medians
+of what the trainer itself measured per iteration (TensorBoard ``perf/``):
+
+* ``collection_s``: one rollout of ``steps_per_env`` control steps in every world (environment, policy inference,
+  storage);
+* ``update_s``: the PPO / MAPPO update on that rollout;
+* ``env_steps_per_s``: world control steps per second over both, the figure issue 5 asks for. For the
+  pinch-lift-move task ``robot_steps_per_s`` multiplies it by the team size.
+
+The locomotion task is one robot per world; the PLM task is ``const+, cf+`` with two robots in phase 1 with the
+frozen low-level policy shipped in ``assets/policies/locomotion.pt`` when present (else the stance is held,
+which is recorded in the row).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+DEFAULT_GPU_WORLDS = [4096, 2048]  # the two trainers' defaults: locomotion 4096, PLM 2048
+DEFAULT_CPU_WORLDS = [16]
+TASKS = ("locomotion", "plm")
+SHIPPED_LOW_LEVEL = Path(__file__).resolve().parent.parent / "assets" / "policies" / "locomotion.pt"
+
+
+def _perf_scalars(run_dir: Path) -> dict[str, list[float]]:
+    """The ``perf/`` scalars of a run's TensorBoard events, in iteration order."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    values: dict[str, list[float]] = {}
+    for events in sorted(run_dir.glob("events.out.tfevents.*")):
+        accumulator = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        accumulator.Reload()
+        for tag in accumulator.Tags()["scalars"]:
+            if tag.startswith("perf/"):
+                values.setdefault(tag, []).extend(event.value for event in accumulator.Scalars(tag))
+    return values
+
+
+def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: Path) -> dict:
+    from dataclasses import replace
+
+    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
+    from decplm.sim.torch_bridge import TorchVecEnv
+    from decplm.train import RunnerConfig, train
+
+    config = replace(RunnerConfig(), max_iterations=iterations, save_interval=10**9)
+    env = LocomotionEnv(LocomotionEnvConfig(world_count=world_count), device=device)
+    train(TorchVecEnv(env), config, run_dir)
+    return {"robot_count": 1, "steps_per_env": config.steps_per_env, "low_level": None}
+
+
+def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path) -> dict:
+    from dataclasses import replace
+
+    from decplm.train.plm import PLMTrainingConfig, train_plm
+    from decplm.train.plm_task import make_plm_training_env
+
+    config = PLMTrainingConfig(world_count=world_count, low_level_policy=str(SHIPPED_LOW_LEVEL) if SHIPPED_LOW_LEVEL.exists() else None)
+    config = replace(config, runner=replace(config.runner, max_iterations=iterations, save_interval=10**9))
+    env = make_plm_training_env(config, device, run_dir)
+    train_plm(env, config, run_dir)
+    low_level = "assets/policies/locomotion.pt" if config.low_level_policy else "stance held"
+    return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
+            "variant": config.variant.name, "phase": config.curriculum.start_phase}
+
+
+def run(device: str, world_counts: list[int], tasks: tuple[str, ...] = TASKS, iterations: int = 6, warmup: int = 2,
+        on_row=None) -> list[dict]:
+    """Train each task for ``warmup + iterations`` iterations per world count; one row per (task, world count)."""
+    from decplm.sim.devices import device_name
+
+    trainers = {"locomotion": _train_locomotion, "plm": _train_plm}
+    rows = []
+    for task in tasks:
+        for world_count in world_counts:
+            with tempfile.TemporaryDirectory() as tmp:
+                run_dir = Path(tmp) / "run"
+                start = time.perf_counter()
+                row = {"device": device_name(device), "task": task, "world_count": world_count}
+                row.update(trainers[task](world_count, device, warmup + iterations, run_dir))
+                row["wall_s"] = time.perf_counter() - start
+                perf = _perf_scalars(run_dir)
+            measured = {name: values[warmup:] for name, values in perf.items()}
+            if not measured.get("perf/collection_time"):
+                raise RuntimeError(f"{task} at {world_count} worlds logged no perf/ scalars after the warm-up")
+            row["iterations_timed"] = len(measured["perf/collection_time"])
+            row["collection_s"] = statistics.median(measured["perf/collection_time"])
+            row["update_s"] = statistics.median(measured["perf/update_time"])
+            row["iteration_s"] = row["collection_s"] + row["update_s"]
+            row["env_steps_per_s"] = world_count * row["steps_per_env"] / row["iteration_s"]
+            row["robot_steps_per_s"] = row["env_steps_per_s"] * row["robot_count"]
+            row["update_share"] = row["update_s"] / row["iteration_s"]
+            print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            rows.append(row)
+            if on_row is not None:
+                on_row(rows)
+    return rows
+
+
+def write_markdown(rows: list[dict], path: Path) -> None:
+    keys = ["device", "task", "world_count", "robot_count", "low_level", "collection_s", "update_s", "env_steps_per_s",
+            "robot_steps_per_s", "update_share", "iterations_timed"]
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for row in rows:
+        cells = []
+        for key in keys:
+            value = row.get(key, "")
+            if key.endswith("steps_per_s"):
+                cells.append(f"{value:,.0f}")
+            else:
+                cells.append(f"{value:.3f}" if isinstance(value, float) else str(value))
+        lines.append("| " + " | ".join(cells) + " |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str) -> None:
+    """Entry point of ``decplm bench train``."""
+    import warp as wp
+
+    from decplm.sim.devices import resolve_device
+
+    wp.config.quiet = True
+    device = resolve_device(device)
+    worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
+    out = Path(json_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(rows: list[dict]) -> None:
+        out.write_text(json.dumps({"rows": rows, "warp": wp.__version__}, indent=2) + "\n")
+        write_markdown(rows, out.with_suffix(".md"))
+
+    write(run(device, worlds, on_row=write))
+    print(f"wrote {out} and {out.with_suffix('.md')}")
