@@ -179,7 +179,7 @@ def _scripted_lift(scene_path, phase: int, seconds: float):
 
     def record(e):
         heights.append(e.payload_poses.numpy()[:, 2] - rest)
-        forces.append(e.pad_normal_force.numpy())
+        forces.append(e.pad_normal_force.numpy().copy())  # numpy() of a CPU array is a view: copy each step's
 
     controller.run(seconds, record)
     return env, np.array(heights), np.array(forces)
