@@ -200,3 +200,19 @@ def test_contact_capacities_grow_with_the_team_and_explicit_ones_are_kept(tmp_pa
     assert capacities[2] == contact_capacities(2, 1)
     explicit = load_scene(tmp_path / "s2.usda", 1, "cpu", SolverConfig(njmax=300, nconmax=120))
     assert (int(explicit.solver.mjw_data.njmax), int(explicit.solver.mjw_data.naconmax)) == (300, 120)
+
+
+def test_solver_settings_reach_mujoco_warp(tmp_path):
+    from decplm.sim.scene import SolverConfig, load_scene
+
+    path = write_scene_usd(tmp_path / "s2.usda", SceneConfig(payload="box", robot_count=2))
+
+    def value(field):  # a scalar, or a per-world Warp array of them
+        return float(np.ravel(field.numpy() if hasattr(field, "numpy") else field)[0])
+
+    default = load_scene(path, 1, "cpu").solver.mjw_model.opt
+    assert (int(default.iterations), int(default.ls_iterations)) == (SolverConfig.iterations, SolverConfig.ls_iterations)
+    assert value(default.tolerance) == pytest.approx(1e-6) and value(default.ls_tolerance) == pytest.approx(0.01)  # Newton's
+    opt = load_scene(path, 1, "cpu", SolverConfig(iterations=7, tolerance=1e-5, ls_tolerance=0.05)).solver.mjw_model.opt
+    assert int(opt.iterations) == 7
+    assert value(opt.tolerance) == pytest.approx(1e-5) and value(opt.ls_tolerance) == pytest.approx(0.05)

@@ -29,13 +29,21 @@ class SolverConfig:
     impratio: float = 100.0
     """Frictional-to-normal impedance ratio; high values make static friction stiff (no creep under a pinch)."""
     iterations: int = 20
-    """Main solver iterations. 20 is converged for the pinch: the scripted lift of the 2 kg box (2 robots, no
-    randomization, CPU) reads 46.9 N per pad at 20 and at 40 iterations alike, while 12 and 10 still lift and hold it
-    (14.3 and 14.0 cm against 14.6) but read 62 and 80 N, an unconverged contact force; 8 loses a pad's contact
-    in one of 8 randomized worlds. Fewer iterations would buy GPU time (the solver loops until every world converges
-    or reaches this) at the cost of the force metrics."""
+    """Main solver iterations. 20 is converged for the pinch, and fewer save little or nothing: in the scripted lift of
+    the 2 kg box (2 robots, no randomization, CPU) 20 and 40 give the same run (pads 45.8-51.4 N while held, 4.8
+    iterations per solve on average; up to 20 only while squeezing and lifting, 4 % of steps). With 12 the
+    squeeze's solves are cut short, a pad loses contact for a moment while the box is held and the solver then
+    needs 8.9 iterations per solve; with 10 the pads press 105 N on average and nearly every solve runs to the
+    limit. MuJoCo-Warp loops a batch's solve until its last world converges (``capture_while`` on the count of
+    worlds still solving), so on the GPU a step costs the worst world's iterations."""
     ls_iterations: int = 50
     """Line-search iterations (20 ran out with two robots standing; Newton's grasp examples use 100)."""
+    tolerance: float | None = None
+    """Solver convergence tolerance (None: Newton's default, 1e-6); a world stops iterating below it. With 1e-5
+    the scripted lift rose the same 14.6 cm with 4.1 iterations per solve instead of 4.2, and 15 instead of 20 at
+    the worst (which is what a GPU step pays; see ``iterations``)."""
+    ls_tolerance: float | None = None
+    """Line-search tolerance (None: Newton's default, 0.01)."""
     integrator: str = "implicitfast"
     """Integrator; implicitfast treats joint damping implicitly, stable with stiff PD."""
     enable_multiccd: bool = True
@@ -145,6 +153,7 @@ def replicate_worlds(template, world_count: int, device: str | None, solver_conf
     solver = newton.solvers.SolverMuJoCo(
         model, cone=s.cone, impratio=s.impratio, iterations=s.iterations, ls_iterations=s.ls_iterations,
         integrator=s.integrator, enable_multiccd=s.enable_multiccd, njmax=s.njmax, nconmax=s.nconmax,
+        tolerance=s.tolerance, ls_tolerance=s.ls_tolerance,
     )
     if solver.mjw_model is not None and not s.print_iteration_limits:
         import mujoco_warp

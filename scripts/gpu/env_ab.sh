@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # GPU run for issue 4, part 2: the environment benchmark at WORLDS x 2 robots with the contact capacities sized to
-# the scene, against the old fixed capacities (600 rows, 150 contacts) and 12 solver iterations (for the record: 12
-# reads unconverged pad forces on the CPU, see SolverConfig.iterations), in one call so the rows share a machine. Each variant writes its own JSON (a cut-short call keeps the finished ones).
+# the scene against the old fixed capacities (600 rows, 150 contacts), then with a looser solver tolerance (1e-5:
+# on the CPU it cut the worst solve from 20 to 15 iterations), in one call so the rows share a machine.
+# Fewer solver iterations are no way out (SolverConfig.iterations says why). Each variant writes its own JSON (a
+# cut-short call keeps the finished ones).
 set -uo pipefail
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
 worlds=${ENV_WORLDS:-8192}
-variants=("sized:{}" "old:{\"njmax\": 600, \"nconmax\": 150}" "it12:{\"iterations\": 12}")
+variants=("sized:{}" "old:{\"njmax\": 600, \"nconmax\": 150}" "tol1e-5:{\"tolerance\": 1e-5}")
 for v in "${variants[@]}"; do
   name=${v%%:*}; solver=${v#*:}
   args=(); [ "$solver" != "{}" ] && args=(--solver "$solver")
