@@ -70,6 +70,22 @@ def test_actor_starts_with_the_configured_noise_and_samples_it():
     assert distribution.sample().std(0).sub(0.5).abs().max() < 0.05
 
 
+def test_actor_takes_one_initial_noise_per_action_and_rejects_a_wrong_count():
+    from decplm.errors import DecplmError
+    from decplm.train.checkpoint import model_config_from_dict
+
+    stds = (0.25, 0.25, 0.05)
+    actor = GaussianActor(4, 3, (8,), "elu", init_noise_std=stds)
+    distribution = actor.distribution(torch.zeros(4000, 4))
+    torch.testing.assert_close(distribution.stddev[0], torch.tensor(stds))
+    assert torch.allclose(distribution.sample().std(0), torch.tensor(stds), rtol=0.1)
+    # A JSON config (a run's config.json, DECPLM_PLM_CONFIG) gives a list; it becomes the tuple.
+    assert model_config_from_dict({"init_noise_std": list(stds)}).init_noise_std == stds
+    for bad in ((0.25, 0.25), (0.25, 0.0, 0.1)):
+        with pytest.raises(DecplmError, match="init_noise_std"):
+            GaussianActor(4, 3, (8,), "elu", init_noise_std=bad)
+
+
 @pytest.mark.parametrize("normalize", [False, True])
 def test_normalizer_statistics_are_in_the_state_dict(normalize):
     model = ActorCritic(4, 6, 2, 2, ModelConfig(normalize_observations=normalize, normalize_values=True))

@@ -13,6 +13,8 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from decplm.errors import DecplmError
+
 ACTIVATIONS: dict[str, type[nn.Module]] = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
 """Activation names a :class:`ModelConfig` may use."""
 
@@ -27,8 +29,10 @@ class ModelConfig:
     """Widths of each critic MLP's hidden layers."""
     activation: str = "elu"
     """Hidden-layer activation, a key of :data:`ACTIVATIONS`."""
-    init_noise_std: float = 1.0
-    """Initial standard deviation of the Gaussian policy, in action units (learned, state-independent)."""
+    init_noise_std: float | tuple[float, ...] = 1.0
+    """Initial standard deviation of the Gaussian policy, in action units (learned, state-independent): one for
+    every action, or one per action (e.g. less exploration on a high-level policy's base-velocity commands than on
+    its arm targets)."""
     critic_per_agent: bool = True
     """One critic network per agent index (MAPPO), run as one batched module; False: one shared critic."""
     normalize_observations: bool = False
@@ -128,7 +132,7 @@ class GaussianActor(nn.Module):
         action_size: action length.
         hidden_sizes: MLP hidden widths.
         activation: a key of :data:`ACTIVATIONS`.
-        init_noise_std: initial standard deviation, in action units.
+        init_noise_std: initial standard deviation, in action units: one value, or one per action.
     """
 
     def __init__(
@@ -137,11 +141,16 @@ class GaussianActor(nn.Module):
         action_size: int,
         hidden_sizes: tuple[int, ...],
         activation: str,
-        init_noise_std: float,
+        init_noise_std: float | tuple[float, ...],
     ):
         super().__init__()
         self.mean_net = make_mlp(observation_size, hidden_sizes, action_size, activation)
-        self.log_std = nn.Parameter(torch.full((action_size,), math.log(init_noise_std)))
+        std = torch.as_tensor(init_noise_std, dtype=torch.float32)
+        if std.ndim > 1 or (std.ndim == 1 and std.numel() != action_size):
+            raise DecplmError(f"init_noise_std has {std.numel()} values for {action_size} actions: give one, or one per action")
+        if not bool(torch.all(std > 0)):
+            raise DecplmError(f"init_noise_std must be positive, got {init_noise_std}")
+        self.log_std = nn.Parameter(torch.log(std).expand(action_size).clone())
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """Deterministic action (the mean), ``(..., action_size)``; what runs on the robot."""
