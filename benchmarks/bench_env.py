@@ -26,7 +26,6 @@ Robot control steps per second = world_count x robot_count / step time. The over
 
 from __future__ import annotations
 
-import json
 import tempfile
 import time
 from dataclasses import replace
@@ -34,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 import warp as wp
+
+from decplm.benchmark_results import markdown_table, results_writer
 
 DEFAULT_GPU_WORLDS = [256, 1024, 4096, 8192, 16384]
 DEFAULT_CPU_WORLDS = [2, 8]
@@ -165,17 +166,9 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
     return rows
 
 
-def write_markdown(rows: list[dict], path: Path) -> None:
-    keys = ["device", "robot_count", "world_count", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms", "kernels_ms",
-            "low_level_ms", "actor_ms", "robot_steps_per_s_full_graph", "overhead_vs_physics", "graph_speedup", "sane"]
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    for row in rows:
-        cells = []
-        for k in keys:
-            v = row.get(k, "")
-            cells.append(f"{v:,.0f}" if k.startswith("robot_steps") else f"{v:.3f}" if isinstance(v, float) else str(v))
-        lines.append("| " + " | ".join(cells) + " |")
-    path.write_text("\n".join(lines) + "\n")
+MARKDOWN_KEYS = ["device", "robot_count", "world_count", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
+                 "kernels_ms", "low_level_ms", "actor_ms", "robot_steps_per_s_full_graph", "overhead_vs_physics", "graph_speedup",
+                 "sane"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, robot_counts: list[int] | None = None,
@@ -186,12 +179,6 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     wp.config.quiet = True
     device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
-    out = Path(json_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-
-    def write(rows: list[dict]) -> None:
-        out.write_text(json.dumps({"rows": rows, "warp": wp.__version__}, indent=2) + "\n")
-        write_markdown(rows, out.with_suffix(".md"))
-
+    write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
     write(run(device, worlds, robot_counts or ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5, on_row=write, solver=solver))
-    print(f"wrote {out} and {out.with_suffix('.md')}")
+    print(f"wrote {json_path} and its .md table")

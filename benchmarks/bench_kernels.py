@@ -13,18 +13,17 @@ table is written beside the JSON).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import torch
 import warp as wp
 
+from decplm.benchmark_results import results_writer
 from decplm.kernels import commands, constellation, observations, randomization, rewards, state, terminations
 
 DEFAULT_WORLD_COUNTS = [256, 1024, 4096, 16384]
@@ -646,7 +645,7 @@ def run(wp_device: str, world_counts: list[int], on_row=None) -> list[dict]:
     return rows
 
 
-def write_markdown(rows: list[dict], path: Path) -> None:
+def markdown(rows: list[dict]) -> str:
     on_cuda = any("warp_graph_s" in row for row in rows)
     header = ["family", "worlds", "robots", "warp [ms]", "torch [ms]", "warp/torch"]
     if on_cuda:
@@ -668,7 +667,7 @@ def write_markdown(rows: list[dict], path: Path) -> None:
             cells += [f"{row['warp_graph_s']*1e3:.3f}", f"{row['torch_graph_s']*1e3:.3f}", f"{row['warp_graph_over_torch_graph']:.3f}"]
         cells += [f"{row['warp_bandwidth_gbs']:.2f}", f"{100*row['warp_bandwidth_fraction']:.1f}", f"{row['max_relative_error']:.1e}"]
         lines.append("| " + " | ".join(cells) + " |")
-    path.write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str) -> None:
@@ -685,12 +684,6 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     device = resolve_device(device)
     if device == "cpu":
         torch.set_num_threads(os.cpu_count() or 1)
-    out = Path(json_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-
-    def write(rows: list[dict]) -> None:
-        out.write_text(json.dumps({"rows": rows, "torch": torch.__version__, "warp": wp.__version__}, indent=2) + "\n")
-        write_markdown(rows, out.with_suffix(".md"))
-
+    write = results_writer(json_path, markdown, torch=torch.__version__, warp=wp.__version__)
     write(run(device, world_counts or DEFAULT_WORLD_COUNTS, on_row=write))
-    print(f"wrote {out} and {out.with_suffix('.md')}")
+    print(f"wrote {json_path} and its .md table")

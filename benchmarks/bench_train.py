@@ -18,11 +18,12 @@ which is recorded in the row).
 
 from __future__ import annotations
 
-import json
 import statistics
 import tempfile
 import time
 from pathlib import Path
+
+from decplm.benchmark_results import markdown_table, results_writer
 
 DEFAULT_GPU_WORLDS = [4096, 2048]  # the two trainers' defaults: locomotion 4096, PLM 2048
 DEFAULT_CPU_WORLDS = [16]
@@ -105,20 +106,8 @@ def run(device: str, world_counts: list[int], tasks: tuple[str, ...] = TASKS, it
     return rows
 
 
-def write_markdown(rows: list[dict], path: Path) -> None:
-    keys = ["device", "task", "world_count", "robot_count", "low_level", "collection_s", "update_s", "env_steps_per_s",
-            "robot_steps_per_s", "update_share", "iterations_timed"]
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    for row in rows:
-        cells = []
-        for key in keys:
-            value = row.get(key, "")
-            if key.endswith("steps_per_s"):
-                cells.append(f"{value:,.0f}")
-            else:
-                cells.append(f"{value:.3f}" if isinstance(value, float) else str(value))
-        lines.append("| " + " | ".join(cells) + " |")
-    path.write_text("\n".join(lines) + "\n")
+MARKDOWN_KEYS = ["device", "task", "world_count", "robot_count", "low_level", "collection_s", "update_s", "env_steps_per_s",
+                 "robot_steps_per_s", "update_share", "iterations_timed"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str) -> None:
@@ -130,12 +119,6 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     wp.config.quiet = True
     device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
-    out = Path(json_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-
-    def write(rows: list[dict]) -> None:
-        out.write_text(json.dumps({"rows": rows, "warp": wp.__version__}, indent=2) + "\n")
-        write_markdown(rows, out.with_suffix(".md"))
-
+    write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
     write(run(device, worlds, on_row=write))
-    print(f"wrote {out} and {out.with_suffix('.md')}")
+    print(f"wrote {json_path} and its .md table")
