@@ -86,6 +86,16 @@ def test_actor_takes_one_initial_noise_per_action_and_rejects_a_wrong_count():
             GaussianActor(4, 3, (8,), "elu", init_noise_std=bad)
 
 
+def test_a_small_output_gain_starts_the_policy_at_the_zero_action():
+    torch.manual_seed(0)
+    observations = torch.randn(1000, 4)
+    default = GaussianActor(4, 3, (8,), "elu", init_noise_std=0.25)(observations)
+    small = GaussianActor(4, 3, (8,), "elu", init_noise_std=0.25, output_gain=0.01)(observations)
+    assert default.abs().mean() > 0.05  # PyTorch's initialization: a random bias and spread of ~0.1
+    assert small.abs().max() < 0.02 * default.abs().max() + 1e-6
+    assert ActorCritic(4, 6, 3, 2, ModelConfig(actor_output_gain=0.01)).actor(observations).abs().max() < 0.02
+
+
 @pytest.mark.parametrize("normalize", [False, True])
 def test_normalizer_statistics_are_in_the_state_dict(normalize):
     model = ActorCritic(4, 6, 2, 2, ModelConfig(normalize_observations=normalize, normalize_values=True))

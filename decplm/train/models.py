@@ -33,6 +33,11 @@ class ModelConfig:
     """Initial standard deviation of the Gaussian policy, in action units (learned, state-independent): one for
     every action, or one per action (e.g. less exploration on a high-level policy's base-velocity commands than on
     its arm targets)."""
+    actor_output_gain: float = 1.0
+    """Scale of the actor's output layer at initialization (its bias starts at 0). Below 1 the untrained policy's
+    mean action starts near the zero action (0.01 is CleanRL's policy-head gain): where the zero action is a
+    designed prior, e.g. the high level's arm press and still base, PyTorch's default initialization instead
+    starts each robot with a random bias of about ±0.1 per action (0.1 m/s of base command walks 40 cm by 4 s)."""
     critic_per_agent: bool = True
     """One critic network per agent index (MAPPO), run as one batched module; False: one shared critic."""
     normalize_observations: bool = False
@@ -133,6 +138,7 @@ class GaussianActor(nn.Module):
         hidden_sizes: MLP hidden widths.
         activation: a key of :data:`ACTIVATIONS`.
         init_noise_std: initial standard deviation, in action units: one value, or one per action.
+        output_gain: scale of the output layer's initial weights (its bias starts at 0 when not 1).
     """
 
     def __init__(
@@ -142,9 +148,15 @@ class GaussianActor(nn.Module):
         hidden_sizes: tuple[int, ...],
         activation: str,
         init_noise_std: float | tuple[float, ...],
+        output_gain: float = 1.0,
     ):
         super().__init__()
         self.mean_net = make_mlp(observation_size, hidden_sizes, action_size, activation)
+        if output_gain != 1.0:
+            output = self.mean_net[-1]
+            with torch.no_grad():
+                output.weight.mul_(output_gain)
+                output.bias.zero_()
         std = torch.as_tensor(init_noise_std, dtype=torch.float32)
         if std.ndim > 1 or (std.ndim == 1 and std.numel() != action_size):
             raise DecplmError(f"init_noise_std has {std.numel()} values for {action_size} actions: give one, or one per action")
@@ -279,7 +291,8 @@ class ActorCritic(nn.Module):
         super().__init__()
         self.config = config
         self.actor = GaussianActor(
-            policy_observation_size, action_size, config.actor_hidden_sizes, config.activation, config.init_noise_std
+            policy_observation_size, action_size, config.actor_hidden_sizes, config.activation, config.init_noise_std,
+            config.actor_output_gain,
         )
         self.critic = Critic(
             critic_observation_size, agent_count, config.critic_hidden_sizes, config.activation, config.critic_per_agent
