@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -163,9 +163,16 @@ def default_plm_runner_config() -> RunnerConfig:
             actor_hidden_sizes=(128, 128),
             critic_hidden_sizes=(256, 256, 128),
             # The pinch is fragile to arm noise: with the zero action 61 % of pads touch at 4 s (start offsets on),
-            # 25 % at action noise 0.2 and 8 % at 0.5. Phase-1 CPU runs (32 worlds x 2 robots, 2-core Xeon) held
-            # contact at 4 s in 42-48 % of robots after 140-214 iterations from 0.25, against 20-28 % from 0.5.
-            init_noise_std=0.25,
+            # 25 % at action noise 0.2 and 8 % at 0.5. With the stance held, phase-1 CPU runs (32 worlds x 2
+            # robots, 2-core Xeon) held contact at 4 s in 42-48 % of robots after 140-214 iterations from 0.25,
+            # against 20-28 % from 0.5. With the low-level policy walking the base, noise on the base command
+            # moves the robots away and 0.25 everywhere held contact in 0-1 % of robots through 180 iterations;
+            # 0.1 on the arm and 0.05 on the base command, from the zero action (output gain below), 10-15 %
+            # (docs/results/plm_phase1_cpu_probe.md).
+            init_noise_std=(0.1,) * 6 + (0.05,) * 3,
+            # Start at the zero action (the 4 cm press with the base still): PyTorch's initialization gives each
+            # action a random bias of about 0.1, i.e. a base command that walks the robot 40 cm away by 4 s.
+            actor_output_gain=0.01,
             critic_per_agent=True,
             normalize_observations=True,
             normalize_values=True,
@@ -457,7 +464,13 @@ class PLMRunner(Runner):
     def __init__(self, env: VecEnv, config: PLMTrainingConfig, run_dir: Path | str):
         if not isinstance(env, CurriculumEnv):
             raise DecplmError("PLM training needs an environment with the curriculum hooks (decplm.sim.torch_bridge.PLMTrainingEnv)")
-        super().__init__(env, config.runner, run_dir)
+        runner_config = config.runner
+        std = runner_config.model.init_noise_std
+        if isinstance(std, tuple) and len(std) != env.action_size and env.action_size % len(std) == 0:
+            # The centralized baseline acts for the whole team: each robot's share of the action gets the same noise.
+            model = replace(runner_config.model, init_noise_std=std * (env.action_size // len(std)))
+            runner_config = replace(runner_config, model=model)
+        super().__init__(env, runner_config, run_dir)
         self.plm_config = config
         self.curriculum = CurriculumState(phase=config.curriculum.start_phase)
         self._applied: tuple[int, float, bool] | None = None
