@@ -29,13 +29,15 @@ class SolverConfig:
     impratio: float = 100.0
     """Frictional-to-normal impedance ratio; high values make static friction stiff (no creep under a pinch)."""
     iterations: int = 20
-    """Main solver iterations. 20 is converged for the pinch, and fewer save little or nothing: in the scripted lift of
-    the 2 kg box (2 robots, no randomization, CPU) 20 and 40 give the same run (pads 45.8-51.4 N while held, 4.8
+    """Main solver iterations. 20 is converged for the pinch; fewer change the grasp. In the scripted lift of the
+    2 kg box (2 robots, no randomization, CPU) 20 and 40 give the same run (pads 45.8-51.4 N while held, 4.8
     iterations per solve on average; up to 20 only while squeezing and lifting, 4 % of steps). With 12 the
     squeeze's solves are cut short, a pad loses contact for a moment while the box is held and the solver then
-    needs 8.9 iterations per solve; with 10 the pads press 105 N on average and nearly every solve runs to the
-    limit. MuJoCo-Warp loops a batch's solve until its last world converges (``capture_while`` on the count of
-    worlds still solving), so on the GPU a step costs the worst world's iterations."""
+    needs 8.9 iterations per solve on average; with 10 the pads press 105 N on average and nearly every solve runs
+    to the limit. (With randomization, 8 worlds: the box held above 10 cm in 5, 6, 7 and 5 worlds at 20, 12, 10 and
+    8 iterations, the mean pad force rising 36, 39, 52, 79 N.) MuJoCo-Warp loops a batch's solve until its last
+    world converges (``capture_while`` on the count of worlds still solving), so a GPU step pays its worst world's
+    iterations: a lower cap would bound that, at the price above."""
     ls_iterations: int = 50
     """Line-search iterations (20 ran out with two robots standing; Newton's grasp examples use 100)."""
     tolerance: float | None = None

@@ -2,12 +2,12 @@
 # GPU run for issue 4, part 2: the environment benchmark at WORLDS x 2 robots with the contact capacities sized to
 # the scene against the old fixed capacities (600 rows, 150 contacts), then with a looser solver tolerance (1e-5:
 # on the CPU it cut the worst solve from 20 to 15 iterations), in one call so the rows share a machine.
-# Fewer solver iterations are no way out (SolverConfig.iterations says why). Each variant writes its own JSON (a
-# cut-short call keeps the finished ones).
+# Last, 12 solver iterations: what a lower cap would buy (it changes the grasp: SolverConfig.iterations). Each
+# variant writes its own JSON (a cut-short call keeps the finished ones).
 set -uo pipefail
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
 worlds=${ENV_WORLDS:-8192}
-variants=("sized:{}" "old:{\"njmax\": 600, \"nconmax\": 150}" "tol1e-5:{\"tolerance\": 1e-5}")
+variants=("sized:{}" "old:{\"njmax\": 600, \"nconmax\": 150}" "tol1e-5:{\"tolerance\": 1e-5}" "it12:{\"iterations\": 12}")
 for v in "${variants[@]}"; do
   name=${v%%:*}; solver=${v#*:}
   args=(); [ "$solver" != "{}" ] && args=(--solver "$solver")
