@@ -167,8 +167,8 @@ def default_plm_runner_config() -> RunnerConfig:
             # robots, 2-core Xeon) held contact at 4 s in 42-48 % of robots after 140-214 iterations from 0.25,
             # against 20-28 % from 0.5. With the low-level policy walking the base, noise on the base command
             # moves the robots away and 0.25 everywhere held contact in 0-1 % of robots through 180 iterations;
-            # 0.1 on the arm and 0.05 on the base command, from the zero action (output gain below), 10-15 %
-            # (docs/results/plm_phase1_cpu_probe.md).
+            # 0.1 on the arm and 0.05 on the base command, from the zero action (output gain below), 7-15 % in
+            # the first 200 iterations and 32-53 % after 200-404 (docs/results/plm_phase1_cpu_probe.md).
             init_noise_std=(0.1,) * 6 + (0.05,) * 3,
             # Start at the zero action (the 4 cm press with the base still): PyTorch's initialization gives each
             # action a random bias of about 0.1, i.e. a base command that walks the robot 40 cm away by 4 s.
