@@ -206,3 +206,13 @@ def test_resume_with_another_world_count_keeps_the_learned_state(tmp_path, capsy
         assert torch.equal(value, saved[name]), f"{name} was not restored"
     resumed.learn()
     assert resumed.iteration == 5 and resumed.episode_return.shape == (2 * WORLDS, AGENTS)
+
+
+def test_checkpoints_record_the_commit_the_run_started_from(tmp_path, monkeypatch):
+    """A commit made while a run trains does not relabel its checkpoints: the code they came from is the start's."""
+    import decplm.train.runner as runner_module
+
+    commits = iter(["a" * 40, "b" * 40])
+    monkeypatch.setattr(runner_module, "git_commit", lambda: next(commits))
+    train(_env(), _config(), tmp_path)
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["git_commit"] == "a" * 40

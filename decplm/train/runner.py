@@ -175,6 +175,8 @@ class Runner:
         self.episode_length = torch.zeros(env.world_count, device=self.device)
         """``(world,)`` steps of the running episode."""
         self._last_saved_iteration = -1
+        # The code this process runs is the checkout's at start: later commits to the working tree do not change it.
+        self._commit = git_commit()
         self._writer: SummaryWriter | None = None
 
     # -- checkpoints ------------------------------------------------------------------------------------
@@ -189,7 +191,7 @@ class Runner:
         env_state = self.env.state_dict() if isinstance(self.env, SupportsStateDict) else None
         return {
             "format_version": FORMAT_VERSION,
-            "git_commit": git_commit(),
+            "git_commit": self._commit,
             "iteration": self.iteration,
             "global_step": self.global_step,
             "process_count": self.distributed.process_count,
