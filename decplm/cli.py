@@ -878,8 +878,11 @@ def _cmd_plot_curves(args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from decplm.provenance import git_commit
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    git_commit()  # the code this process runs, before anything can commit to the checkout
     try:
         args.func(args)
     except DecplmError as exc:

@@ -216,3 +216,25 @@ def test_checkpoints_record_the_commit_the_run_started_from(tmp_path, monkeypatc
     monkeypatch.setattr(runner_module, "git_commit", lambda: next(commits))
     train(_env(), _config(), tmp_path)
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["git_commit"] == "a" * 40
+
+
+def test_the_commit_is_read_once_per_process(tmp_path):
+    """Evaluation reports and sweeps call git_commit() when they finish: a commit made meanwhile must not show."""
+    import shutil
+    import subprocess
+
+    from decplm.provenance import git_commit
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+
+    def commit(message: str) -> None:
+        (tmp_path / "file.txt").write_text(message)
+        subprocess.run(["git", "add", "file.txt"], cwd=tmp_path, check=True)
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", message], cwd=tmp_path, check=True)
+
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
+    commit("first")
+    first = git_commit(tmp_path)
+    commit("second")
+    assert git_commit(tmp_path) == first and len(first) == 40

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import random
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -22,23 +21,12 @@ import numpy as np
 import torch
 
 from decplm.errors import CheckpointMismatchError
+from decplm.provenance import git_commit
 from decplm.train.env import ObservationLayout
 from decplm.train.models import ActorCritic, ModelConfig
 
 FORMAT_VERSION = 1
 """Bumped when the checkpoint dict changes incompatibly."""
-
-
-def git_commit(directory: Path | str | None = None) -> str:
-    """``git rev-parse HEAD`` of the repository holding ``directory`` (this package by default), or ``"unknown"``."""
-    directory = Path(directory) if directory is not None else Path(__file__).resolve().parent
-    try:
-        result = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=directory, capture_output=True, text=True, timeout=10, check=True
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return result.stdout.strip() or "unknown"
 
 
 def rng_state() -> dict[str, Any]:
