@@ -327,14 +327,20 @@ def _train_plm(args: argparse.Namespace, context) -> None:
             f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {device}, "
             f"{config.world_count} worlds{processes}, phase {args.phase if not args.resume else 'as saved'}, run dir {run_dir}"
         )
+    config, bundle = _plm_low_level(args, config, run_dir, verbose=context.is_main)
     env_config, work_dir = config, run_dir
     if context.enabled:
         # Each process simulates its own worlds (its own seed, so its own contact-set bank too) and writes its
         # training scene into its own folder; the run's config keeps the run's seed.
         env_config = dataclasses.replace(config, seed=process_seed(config.seed, context.rank))
         work_dir = run_dir / f"rank_{context.rank}"
-    env = make_plm_training_env(env_config, device, work_dir)
-    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init)
+    low_level = None
+    if bundle is not None:
+        from decplm.sim.low_level import FrozenLocomotionController
+
+        low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, device)
+    env = make_plm_training_env(env_config, device, work_dir, low_level=low_level)
+    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle)
     if context.is_main:
         print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
@@ -405,6 +411,39 @@ def _make_plm_policy(spec: str):
     return MLPPolicy.from_checkpoint(_load_training_checkpoint(path), name=str(path))
 
 
+def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: bool):
+    """``(config, bundle)``: the low-level policy a ``train plm`` run drives, as a bundle
+    (:func:`decplm.sim.low_level.low_level_bundle`; None for the held stance), and the config naming its source.
+
+    A resumed run keeps the one bundled in its last checkpoint, even where the file it was read from has changed
+    since (a note says so); a warm start (``--init``) without ``--low-level`` takes the one its checkpoint bundles,
+    so phase 2 runs on the legs phase 1 learned with; otherwise ``config.low_level_policy``'s file, if any."""
+    import dataclasses
+
+    from decplm.sim.low_level import file_sha256, low_level_bundle
+    from decplm.train.checkpoint import load_checkpoint
+
+    bundled = None
+    if args.resume:
+        bundled = load_checkpoint(Path(run_dir) / "checkpoints" / "last.pt").get("low_level")
+    elif args.init and not args.low_level:
+        bundled = load_checkpoint(args.init).get("low_level")
+        if bundled is not None:
+            config = dataclasses.replace(config, low_level_policy=str(Path(args.init).resolve()))
+            if verbose:
+                print(f"decplm: low-level policy from {args.init} (trained on {bundled.get('source')})")
+    if isinstance(bundled, dict):
+        recorded = config.low_level_policy
+        if args.resume and verbose and recorded and file_sha256(recorded) not in (None, bundled.get("sha256")):
+            print(f"decplm: {recorded} has changed since this run began; using the low-level policy its checkpoint bundles")
+        return config, bundled
+    if not config.low_level_policy:
+        return config, None
+    if not Path(config.low_level_policy).is_file():
+        raise DecplmError(f"low-level policy {config.low_level_policy} does not exist (and the run bundles none)")
+    return config, low_level_bundle(config.low_level_policy)
+
+
 def _policy_training_context(spec: str) -> tuple[str | None, str]:
     """(low-level checkpoint, contact-frame mode) a PLM training checkpoint was trained with; defaults otherwise."""
     path = Path(spec)
@@ -412,9 +451,12 @@ def _policy_training_context(spec: str) -> tuple[str | None, str]:
         return None, "cf+"
     from decplm.train.checkpoint import load_checkpoint
 
-    plm = load_checkpoint(path).get("plm") or {}
+    checkpoint = load_checkpoint(path)
+    plm = checkpoint.get("plm") or {}
     variant = plm.get("variant") or {}
     mode = "cf_init" if variant.get("cf_init") else "cf+"
+    if isinstance(checkpoint.get("low_level"), dict):
+        return str(path), mode  # the low level it trained on travels inside it (decplm.sim.low_level.low_level_bundle)
     return _find_low_level(plm.get("low_level_policy"), path), mode
 
 

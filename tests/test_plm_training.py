@@ -379,10 +379,52 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
     assert process.returncode == 0, output[-3000:]
     config = json.loads((tmp_path / "plm" / "plm_config.json").read_text())
     assert config["low_level_policy"] == str(checkpoint.resolve())
+    # The high-level checkpoint carries the low level it trained on: replacing the file (as shipping a better
+    # locomotion policy replaces assets/policies/locomotion.pt) does not change what a resume, a warm start or an
+    # evaluation of it drives.
+    import hashlib
+
+    from decplm.cli import _policy_training_context
+    from decplm.sim.low_level import low_level_bundle
+
+    original = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    first = torch.load(tmp_path / "plm" / "checkpoints" / "last.pt", weights_only=True)
+    assert first["low_level"]["sha256"] == original and first["low_level"]["source"] == str(checkpoint.resolve())
+    trained = torch.load(checkpoint, weights_only=True)
+    replaced = {**trained, "model": {k: v + 1.0 if k.endswith("weight") else v for k, v in trained["model"].items()}}
+    torch.save(replaced, checkpoint)
+    resumed = _cli(["--resume", str(tmp_path / "plm"), "--iterations", "2"], overrides, tmp_path)
+    output, _ = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0 and "has changed since this run began" in output, output[-3000:]
+    last = torch.load(tmp_path / "plm" / "checkpoints" / "last.pt", weights_only=True)
+    assert last["iteration"] == 2 and last["low_level"]["sha256"] == original
+    bundle = low_level_bundle(tmp_path / "plm" / "checkpoints" / "last.pt")
+    for key, value in trained["model"].items():
+        assert torch.equal(bundle["model"][key], value), key
+    assert _policy_training_context(str(tmp_path / "plm" / "checkpoints" / "last.pt"))[0] == str(tmp_path / "plm" / "checkpoints" / "last.pt")
+    warm = _cli(["--init", str(tmp_path / "plm" / "checkpoints" / "last.pt"), "--worlds", "2", "--iterations", "1",
+                 "--device", "cpu", "--phase", "3", "--out", str(tmp_path / "plm_init")], overrides, tmp_path)
+    output, _ = warm.communicate(timeout=300)
+    assert warm.returncode == 0, output[-3000:]
+    warm_last = torch.load(tmp_path / "plm_init" / "checkpoints" / "last.pt", weights_only=True)
+    assert warm_last["low_level"]["sha256"] == original
+    assert json.loads((tmp_path / "plm_init" / "plm_config.json").read_text())["low_level_policy"] == str(
+        (tmp_path / "plm" / "checkpoints" / "last.pt").resolve())
+    with pytest.raises(CheckpointMismatchError, match="not a low-level locomotion checkpoint"):
+        low_level_bundle(_strip_low_level(warm_last, tmp_path))
     bad = _cli(["--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level", str(tmp_path / "none.pt"),
                 "--out", str(tmp_path / "plm2")], overrides, tmp_path)
     output, _ = bad.communicate(timeout=120)
     assert bad.returncode == 2 and "does not exist" in output
+
+
+def _strip_low_level(checkpoint: dict, tmp_path: Path) -> Path:
+    """A high-level checkpoint without its bundle: not a low-level policy."""
+    import torch
+
+    path = tmp_path / "no_low_level.pt"
+    torch.save({key: value for key, value in checkpoint.items() if key != "low_level"}, path)
+    return path
 
 
 def test_distributed_train_plm_keeps_two_processes_in_lockstep(tmp_path):

@@ -10,7 +10,9 @@ the robot's state without observation noise (the noise model belongs to the high
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -69,11 +71,14 @@ class FrozenLocomotionController:
         self.nominal = wp.array(nominal, dtype=float, device=device)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, world_count: int, robot_count: int, device) -> "FrozenLocomotionController":
-        """Load the actor of a ``decplm train locomotion`` checkpoint."""
-        from decplm.train.checkpoint import load_checkpoint
+    def from_checkpoint(
+        cls, source: str | Path | dict, world_count: int, robot_count: int, device
+    ) -> "FrozenLocomotionController":
+        """Load the actor of a ``decplm train locomotion`` checkpoint.
 
-        checkpoint = load_checkpoint(path)
+        ``source`` is a checkpoint file (a locomotion one, or a high-level one that bundles its low level: see
+        :func:`low_level_bundle`) or a bundle already read."""
+        checkpoint = source if isinstance(source, dict) else low_level_bundle(source)
         activation = checkpoint.get("config", {}).get("model", {}).get("activation", "elu")
         return cls(mlp_weights_from_state_dict(checkpoint["model"], activation=activation), world_count, robot_count, device)
 
@@ -88,3 +93,47 @@ class FrozenLocomotionController:
             _legs_from_actions_kernel, dim=self.last_actions.shape,
             inputs=[self.policy.outputs, self.nominal, ACTION_SCALE, ACTION_CLIP], outputs=[env.leg_targets, self.last_actions], device=env.device,
         )
+
+
+BUNDLE_KEYS = ("format_version", "git_commit", "iteration", "observation_layout", "action_size", "agent_count", "model")
+"""What a high-level checkpoint keeps of its low-level one (besides the network config): enough to run and export it."""
+
+
+def low_level_bundle(path: str | Path) -> dict[str, Any]:
+    """The frozen low-level policy a high-level checkpoint carries, read from ``path``.
+
+    A high-level run keeps the low level it trained on inside its own checkpoints (``checkpoint["low_level"]``,
+    ~0.35 MB: the locomotion checkpoint's networks, layout and commit, without its optimizer), so that resuming,
+    evaluating or exporting it later uses that policy even after the file it came from was replaced (as
+    ``assets/policies/locomotion.pt`` is whenever a better one is shipped). ``sha256`` is the source file's hash.
+
+    Args:
+        path: a ``decplm train locomotion`` checkpoint, or a high-level checkpoint that bundles one (its bundle
+            is returned as it is).
+
+    Raises:
+        CheckpointMismatchError: the file is neither, or its actor is not a locomotion policy.
+    """
+    from decplm.train.checkpoint import load_checkpoint
+
+    checkpoint = load_checkpoint(path)
+    if isinstance(checkpoint.get("low_level"), dict):
+        return checkpoint["low_level"]
+    policy = [[str(name), int(size)] for name, size in checkpoint.get("observation_layout", {}).get("policy", [])]
+    if sum(size for _, size in policy) != locomotion.OBSERVATION_SIZE or checkpoint.get("action_size") != 12:
+        raise CheckpointMismatchError(
+            f"{path} is not a low-level locomotion checkpoint (policy observation of {sum(s for _, s in policy)} "
+            f"numbers and {checkpoint.get('action_size')} actions; the locomotion policy maps "
+            f"{locomotion.OBSERVATION_SIZE} -> 12), nor a high-level one that bundles it"
+        )
+    bundle = {key: checkpoint[key] for key in BUNDLE_KEYS if key in checkpoint}
+    bundle["config"] = {"model": checkpoint.get("config", {}).get("model", {})}
+    bundle["sha256"] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    bundle["source"] = str(path)
+    return bundle
+
+
+def file_sha256(path: str | Path) -> str | None:
+    """The SHA-256 of a file, or None where it does not exist."""
+    path = Path(path)
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None

@@ -461,7 +461,12 @@ class PLMRunner(Runner):
         run_dir: where config, TensorBoard events and checkpoints go.
     """
 
-    def __init__(self, env: VecEnv, config: PLMTrainingConfig, run_dir: Path | str):
+    def __init__(
+        self, env: VecEnv, config: PLMTrainingConfig, run_dir: Path | str, low_level: dict[str, Any] | None = None
+    ):
+        """``low_level``: the bundle of the frozen low-level policy the env runs
+        (:func:`decplm.sim.low_level.low_level_bundle`), kept in every checkpoint; None reads
+        ``config.low_level_policy`` when that file exists. A resumed checkpoint's own bundle replaces it."""
         if not isinstance(env, CurriculumEnv):
             raise DecplmError("PLM training needs an environment with the curriculum hooks (decplm.sim.torch_bridge.PLMTrainingEnv)")
         runner_config = config.runner
@@ -472,6 +477,11 @@ class PLMRunner(Runner):
             runner_config = replace(runner_config, model=model)
         super().__init__(env, runner_config, run_dir)
         self.plm_config = config
+        if low_level is None and config.low_level_policy and Path(config.low_level_policy).is_file():
+            from decplm.sim.low_level import low_level_bundle
+
+            low_level = low_level_bundle(config.low_level_policy)
+        self.low_level = low_level
         self.curriculum = CurriculumState(phase=config.curriculum.start_phase)
         self._applied: tuple[int, float, bool] | None = None
 
@@ -520,6 +530,8 @@ class PLMRunner(Runner):
         checkpoint = super().state_dict()
         checkpoint["curriculum"] = self.curriculum.to_dict()
         checkpoint["plm"] = self.plm_config.to_dict()
+        if self.low_level is not None:
+            checkpoint["low_level"] = self.low_level
         return checkpoint
 
     def load(self, path: Path | str) -> None:
@@ -527,6 +539,8 @@ class PLMRunner(Runner):
         checkpoint = load_checkpoint(path, map_location="cpu")
         if "curriculum" in checkpoint:
             self.curriculum = CurriculumState.from_dict(checkpoint["curriculum"])
+        if isinstance(checkpoint.get("low_level"), dict):
+            self.low_level = checkpoint["low_level"]
         # The env's physics state is not in the checkpoint: the resumed run starts fresh episodes in the
         # restored phase and contact-frame mode.
         self._applied = None
@@ -550,6 +564,7 @@ def train_plm(
     run_dir: Path | str,
     resume: bool | Path | str = False,
     init: Path | str | None = None,
+    low_level: dict[str, Any] | None = None,
 ) -> PLMRunner:
     """Train the high-level policy; the library entry point behind ``decplm train plm``.
 
@@ -561,6 +576,8 @@ def train_plm(
         resume: False to start fresh; True to continue from ``run_dir/checkpoints/last.pt`` if it exists; a
             path to continue from that checkpoint (iteration counter, optimizer, curriculum state).
         init: a checkpoint to take the networks from (ignored when resuming from a checkpoint).
+        low_level: the bundle of the low-level policy ``env`` runs, saved in every checkpoint (see
+            :class:`PLMRunner`).
 
     Returns:
         The runner after training.
@@ -573,7 +590,7 @@ def train_plm(
     elif resume:
         checkpoint_path = Path(resume)
     _seed_all(config.seed)  # before the networks are built: the same initialization on every process
-    runner = PLMRunner(env, config, run_dir)
+    runner = PLMRunner(env, config, run_dir, low_level=low_level)
     if runner.distributed.enabled:
         # The networks are alike on every process; the rollouts and minibatches drawn from here differ.
         _seed_all(process_seed(config.seed, runner.distributed.rank))
