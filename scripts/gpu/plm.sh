@@ -11,7 +11,8 @@ low=${LOW_LEVEL:-${RUNS:-/tmp/decplm-runs}/loco/checkpoints/last.pt}
 if [ -n "${FROM_TGZ:-}" ] && [ ! -f "$run/checkpoints/last.pt" ]; then
   mkdir -p "$run" && tar -C "$run" -xzf "$FROM_TGZ" || exit 1
 fi
-resume=(); [ -f "$run/checkpoints/last.pt" ] && resume=(--resume "$run")
+# INIT=CHECKPOINT warm-starts a new run's networks from another run (e.g. a CPU phase-1 run carried in runs_carry/).
+resume=(); if [ -f "$run/checkpoints/last.pt" ]; then resume=(--resume "$run"); elif [ -n "${INIT:-}" ]; then resume=(--init "$INIT"); fi
 timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 --phase auto \
   --low-level "$low" --worlds "${WORLDS:-2048}" --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${resume[@]}" \
   2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | grep -v 'iterations limit\|warn_overflow' | awk 'NR%25==1' | tail -30
