@@ -378,6 +378,7 @@ class Runner:
             dynamic_ncols=True,
         )
         scalars: dict[str, float] = {}
+        shown_return = float("nan")
         at_iteration_boundary = True
         try:
             with _StopRequest() as stop:
@@ -399,10 +400,9 @@ class Runner:
                         for name, value in scalars.items():
                             writer.add_scalar(name, value, self.global_step)
                     progress.update(1)
-                    progress.set_postfix(
-                        sps=f"{scalars['perf/steps_per_second']:.0f}",
-                        ret=f"{scalars.get('charts/episode_return', float('nan')):.3f}",
-                    )
+                    # Long episodes end in few iterations: show the latest finished ones' return, not a NaN between.
+                    shown_return = scalars.get("charts/episode_return", shown_return)
+                    progress.set_postfix(sps=f"{scalars['perf/steps_per_second']:.0f}", ret=f"{shown_return:.3f}")
                     if self.iteration % config.save_interval == 0:
                         self.save()
         finally:
