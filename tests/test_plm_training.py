@@ -19,6 +19,7 @@ import torch
 
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
+from decplm.kernels.rewards import RewardConfig
 from decplm.train.checkpoint import load_checkpoint
 from decplm.train.plm import (
     AnnealingConfig,
@@ -465,3 +466,19 @@ def test_logged_reward_terms_are_contributions_that_sum_to_the_reward(tmp_path, 
     # Weighted: the phase-1 leg-motion penalty carries its 10x phase scale, and the terms add up to the reward.
     assert sum(terms.values()) == pytest.approx(runner.storage.rewards.mean().item(), rel=1e-4, abs=1e-6)
     assert terms["reward/leg_motion"] <= 0.0 and terms["reward/height_tracking"] == 0.0
+
+
+def test_env_overrides_reach_the_training_environment_and_bad_ones_name_the_field(tmp_path, bank_cache):
+    """``PLMTrainingConfig.env`` tunes the environment (reward weights, terminations) without code edits."""
+    overrides = {"rewards": {"termination": {"weight": 55.0}}, "terminations": {"height_check_time": 100.0}}
+    config = small_config(env=overrides)
+    assert PLMTrainingConfig.from_dict(json.loads(json.dumps(config.to_dict()))).env == overrides
+    env = make_env(config, tmp_path, bank_cache)
+    plm_env = env.plm_env if hasattr(env, "plm_env") else env.env.plm_env
+    assert plm_env.config.rewards.termination.weight == 55.0
+    assert plm_env.config.rewards.contact_constellation.weight == RewardConfig().contact_constellation.weight
+    assert plm_env.config.terminations.height_check_time == 100.0
+    with pytest.raises(DecplmError, match=r"env\.rewards\.terminaton: RewardConfig has no such field"):
+        make_env(small_config(env={"rewards": {"terminaton": {"weight": 1.0}}}), tmp_path / "bad", bank_cache)
+    with pytest.raises(DecplmError, match="env.world_count is set by the training config"):
+        make_env(small_config(env={"world_count": 8}), tmp_path / "bad2", bank_cache)

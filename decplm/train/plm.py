@@ -207,6 +207,11 @@ class PLMTrainingConfig:
     """The ``cf_init`` contact-frame schedule (unused for ``cf+``)."""
     runner: RunnerConfig = field(default_factory=default_plm_runner_config)
     """PPO, network and loop settings."""
+    env: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the training environment's :class:`~decplm.sim.plm_env.PLMEnvConfig`, merged over what the
+    trainer sets (reward weights and windows, terminations, randomization, noise, solver), e.g.
+    ``{"rewards": {"termination": {"weight": 50.0}}, "terminations": {"height_check_time": 100.0}}``; saved with
+    the run like the rest. An unknown field is an error naming it."""
 
     def __post_init__(self) -> None:
         if self.baseline not in BASELINES:

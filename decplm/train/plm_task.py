@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from decplm.errors import DecplmError
 from decplm.kernels.observations import ObservationConfig
 from decplm.kernels.rewards import RewardConfig
 from decplm.sim.contact_bank import default_cache_dir, sample_box_bank
 from decplm.sim.plm_env import LowLevelController, PLMEnv, PLMEnvConfig
+from decplm.overrides import apply_overrides
 from decplm.sim.torch_bridge import PLMTrainingEnv
 from decplm.train.env import VecEnv
 from decplm.train.plm import (
@@ -51,7 +53,13 @@ def make_plm_training_env(
 
     Returns:
         A :class:`~decplm.train.env.VecEnv` with the :class:`~decplm.train.plm.CurriculumEnv` hooks.
+
+    Raises:
+        DecplmError: ``config.env`` names a field the training config owns or one that does not exist.
     """
+    owned = sorted(set(config.env) & {"world_count", "device", "seed", "phase", "observation"})
+    if owned:
+        raise DecplmError(f"env.{owned[0]} is set by the training config (world_count, seed, curriculum, variant), not by env overrides")
     scene_config = training_scene_config(config.robot_count)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -69,6 +77,7 @@ def make_plm_training_env(
         rewards=RewardConfig(use_constellation=config.variant.constellation),
         observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate),
     )
+    env_config = apply_overrides(env_config, config.env, "env")
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController
 
