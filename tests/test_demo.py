@@ -24,6 +24,7 @@ def test_demo_writes_metrics_replay_and_plots(tmp_path):
         assert metrics["policy"] != "scripted"
     else:
         assert metrics["policy"] == "scripted"
+        assert metrics["low_level"] is None  # the scripted controller's bases hold their stance
         assert "no shipped high-level policy" in result.stdout and "scripted pinch-lift controller" in result.stdout
     assert metrics["robots"] == 2 and metrics["payload"] == "box" and metrics["episodes"] == 1
     assert "demo" in result.stderr  # the progress bar

@@ -403,6 +403,10 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
     for key, value in trained["model"].items():
         assert torch.equal(bundle["model"][key], value), key
     assert _policy_training_context(str(tmp_path / "plm" / "checkpoints" / "last.pt"))[0] == str(tmp_path / "plm" / "checkpoints" / "last.pt")
+    from decplm.sim.low_level import FrozenLocomotionController
+
+    provenance = FrozenLocomotionController.from_checkpoint(tmp_path / "plm" / "checkpoints" / "last.pt", 1, 2, "cpu").provenance
+    assert provenance["sha256"] == original and provenance["source"] == str(checkpoint.resolve())  # what eval reports
     warm = _cli(["--init", str(tmp_path / "plm" / "checkpoints" / "last.pt"), "--worlds", "2", "--iterations", "1",
                  "--device", "cpu", "--phase", "3", "--out", str(tmp_path / "plm_init")], overrides, tmp_path)
     output, _ = warm.communicate(timeout=300)

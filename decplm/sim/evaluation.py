@@ -285,7 +285,8 @@ class EvaluationResult:
 
     summary: dict
     """:func:`decplm.evaluation_metrics.summarize` plus ``robots``, ``payload``, ``mass``, ``seed``, ``device``,
-    ``episode_length``, ``world_count``, ``policy``."""
+    ``episode_length``, ``world_count``, ``policy`` and ``low_level`` (the frozen low-level policy's provenance:
+    source file, sha256, commit, iteration; None for the stand-in that holds the stance)."""
     traces: metrics.EpisodeTraces
     """Every episode's recorded samples."""
     replay_body_q: np.ndarray | None = None
@@ -423,6 +424,7 @@ def evaluate_plm(
         device=_device_label(env),
         episode_length=steps * dt,
         world_count=W,
+        low_level=getattr(env.low_level, "provenance", None),
     )
     return EvaluationResult(summary, traces, np.array(replay) if record_replay else None, dt, env)
 

@@ -69,6 +69,9 @@ class FrozenLocomotionController:
         self.foot_contact = wp.zeros((*shape, 4), dtype=wp.int32, device=device)
         nominal = np.concatenate([nominal_leg_angles(), np.asarray(ARM_FOLDED)]).astype(np.float32)
         self.nominal = wp.array(nominal, dtype=float, device=device)
+        self.provenance: dict[str, Any] | None = None
+        """Where the weights came from (``source`` file, its ``sha256``, ``git_commit``, ``iteration``), when
+        loaded by :meth:`from_checkpoint`; evaluation reports it."""
 
     @classmethod
     def from_checkpoint(
@@ -80,7 +83,14 @@ class FrozenLocomotionController:
         :func:`low_level_bundle`) or a bundle already read."""
         checkpoint = source if isinstance(source, dict) else low_level_bundle(source)
         activation = checkpoint.get("config", {}).get("model", {}).get("activation", "elu")
-        return cls(mlp_weights_from_state_dict(checkpoint["model"], activation=activation), world_count, robot_count, device)
+        controller = cls(mlp_weights_from_state_dict(checkpoint["model"], activation=activation), world_count, robot_count, device)
+        controller.provenance = {
+            "source": str(checkpoint.get("source", source if not isinstance(source, dict) else "")),
+            "sha256": checkpoint.get("sha256"),
+            "git_commit": checkpoint.get("git_commit"),
+            "iteration": checkpoint.get("iteration"),
+        }
+        return controller
 
     def compute(self, env) -> None:
         wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.reset_mask], outputs=[self.last_actions], device=env.device)
