@@ -486,3 +486,25 @@ def test_env_overrides_reach_the_training_environment_and_bad_ones_name_the_fiel
         make_env(small_config(env={"rewards": {"terminaton": {"weight": 1.0}}}), tmp_path / "bad", bank_cache)
     with pytest.raises(DecplmError, match="env.world_count is set by the training config"):
         make_env(small_config(env={"world_count": 8}), tmp_path / "bad2", bank_cache)
+
+
+def test_success_tallies_count_lifts_at_the_check_time_with_their_heights(tmp_path, bank_cache):
+    env = make_env(small_config(curriculum=CurriculumConfig(start_phase=2, auto_advance=False)), tmp_path, bank_cache)
+    training = env if hasattr(env, "plm_env") else env.env
+    training.success_metrics()  # clear what the first reset tallied
+    check = training.success.lift_check_time
+    training._episode_time[:] = check
+    training._height_command[:] = torch.tensor([0.2, 0.0])  # world 1 is not commanded to lift: not counted
+    training._payload_height[:] = training._rest_height + torch.tensor([0.19, 0.05])
+    training._tally()
+    metrics = training.success_metrics()
+    assert metrics["lift_success_count"] == 1 and metrics["lift_success_share"] == 1.0  # 1 cm off, within 3 cm
+    assert metrics["lift_raised_height"] == pytest.approx(0.19, abs=1e-5)
+    assert metrics["lift_commanded_height"] == pytest.approx(0.2, abs=1e-6)
+    assert math.isnan(metrics["pinch_contact_share"]) and metrics["pinch_contact_count"] == 0  # 6 s is not the 4 s check
+    training._episode_time[:] = check
+    training._payload_height[:] = training._rest_height + torch.tensor([0.12, 0.0])
+    training._tally()
+    metrics = training.success_metrics()
+    assert metrics["lift_success_share"] == 0.0 and metrics["lift_raised_height"] == pytest.approx(0.12, abs=1e-5)
+    assert math.isnan(training.success_metrics()["lift_raised_height"])  # the tallies were reset

@@ -136,7 +136,7 @@ class PLMTrainingEnv(TorchVecEnv):
         self._rest_height = wp.to_torch(env.payload_rest_height)
         self._height_command = wp.to_torch(env.payload_commands)[:, 3]
         zero = lambda: torch.zeros((), device=self.device)  # noqa: E731
-        self._tallies = {"pinch_sum": zero(), "pinch_count": zero(), "lift_sum": zero(), "lift_count": zero()}
+        self._tallies = {name: zero() for name in ("pinch_sum", "pinch_count", "lift_sum", "lift_count", "raised_sum", "commanded_sum")}
 
     def step(self, actions: torch.Tensor):
         result = super().step(actions)
@@ -155,9 +155,12 @@ class PLMTrainingEnv(TorchVecEnv):
         self._tallies["pinch_count"] += at_contact_check.sum()
         at_lift_check = (time >= self.success.lift_check_time - eps) & (time - dt < self.success.lift_check_time - eps)
         lifting = (at_lift_check & (self._height_command > 0.0)).float()
-        reached = ((self._payload_height - self._rest_height - self._height_command).abs() < self.success.lift_tolerance).float()
+        raised = self._payload_height - self._rest_height
+        reached = ((raised - self._height_command).abs() < self.success.lift_tolerance).float()
         self._tallies["lift_sum"] += (reached * lifting).sum()
         self._tallies["lift_count"] += lifting.sum()
+        self._tallies["raised_sum"] += (raised * lifting).sum()
+        self._tallies["commanded_sum"] += (self._height_command * lifting).sum()
 
     # -- decplm.train.plm.CurriculumEnv --------------------------------------------------------------------
 
@@ -182,4 +185,8 @@ class PLMTrainingEnv(TorchVecEnv):
             "pinch_contact_count": host["pinch_count"],
             "lift_success_share": share(host["lift_sum"], host["lift_count"]),
             "lift_success_count": host["lift_count"],
+            # The lift's progress before it succeeds: how high the payload is at the check against how high it
+            # was commanded [m] (this process's worlds).
+            "lift_raised_height": share(host["raised_sum"], host["lift_count"]),
+            "lift_commanded_height": share(host["commanded_sum"], host["lift_count"]),
         }
