@@ -426,6 +426,16 @@ def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: boo
     bundled = None
     if args.resume:
         bundled = load_checkpoint(Path(run_dir) / "checkpoints" / "last.pt").get("low_level")
+        if args.low_level:
+            if not Path(args.low_level).is_file():
+                raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
+            if bundled is None:  # a run from before checkpoints carried their low level: name it again
+                config = dataclasses.replace(config, low_level_policy=str(Path(args.low_level).resolve()))
+            elif file_sha256(args.low_level) != bundled.get("sha256") and low_level_bundle(args.low_level).get("sha256") != bundled.get("sha256"):
+                raise DecplmError(
+                    f"--low-level {args.low_level} is not the low-level policy this run trained on ({bundled.get('source')}, "
+                    "bundled in its checkpoint); a resumed run keeps it: start a new run with --init to change it"
+                )
     elif args.init and not args.low_level:
         bundled = load_checkpoint(args.init).get("low_level")
         if bundled is not None:
@@ -821,7 +831,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=_positive_int, help="total iterations of the run")
     p.add_argument("--distributed", action="store_true",
                    help="one process per GPU under torchrun: torchrun --standalone --nproc_per_node=N -m decplm train plm --distributed ...")
-    p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: hold the stance; no walking)")
+    p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: hold the stance; no walking; "
+                   "--init: the one its checkpoint carries; --resume: the run's own, which cannot change)")
     p.add_argument("--baseline", choices=("mappo", "ippo", "centralized"), default="mappo",
                    help="mappo (per-robot centralized critics, default), ippo (local critics), centralized (one team policy)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env, the contact-set bank and the trainer")

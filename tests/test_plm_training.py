@@ -399,6 +399,9 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
     assert resumed.returncode == 0 and "has changed since this run began" in output, output[-3000:]
     last = torch.load(tmp_path / "plm" / "checkpoints" / "last.pt", weights_only=True)
     assert last["iteration"] == 2 and last["low_level"]["sha256"] == original
+    other = _cli(["--resume", str(tmp_path / "plm"), "--iterations", "3", "--low-level", str(checkpoint)], overrides, tmp_path)
+    output, _ = other.communicate(timeout=300)
+    assert other.returncode == 2 and "is not the low-level policy this run trained on" in output, output[-3000:]
     bundle = low_level_bundle(tmp_path / "plm" / "checkpoints" / "last.pt")
     for key, value in trained["model"].items():
         assert torch.equal(bundle["model"][key], value), key

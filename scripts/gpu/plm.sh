@@ -12,9 +12,12 @@ if [ -n "${FROM_TGZ:-}" ] && [ ! -f "$run/checkpoints/last.pt" ]; then
   mkdir -p "$run" && tar -C "$run" -xzf "$FROM_TGZ" || exit 1
 fi
 # INIT=CHECKPOINT warm-starts a new run's networks from another run (e.g. a CPU phase-1 run carried in runs_carry/).
-resume=(); if [ -f "$run/checkpoints/last.pt" ]; then resume=(--resume "$run"); elif [ -n "${INIT:-}" ]; then resume=(--init "$INIT"); fi
+# A resumed run keeps the low level its checkpoints carry; a new one takes $low.
+start=(--low-level "$low" --worlds "${WORLDS:-2048}")
+[ -n "${INIT:-}" ] && start+=(--init "$INIT")
+[ -f "$run/checkpoints/last.pt" ] && start=(--resume "$run")
 timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 --phase auto \
-  --low-level "$low" --worlds "${WORLDS:-2048}" --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${resume[@]}" \
+  --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${start[@]}" \
   2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | grep -v 'iterations limit\|warn_overflow' | awk 'NR%25==1' | tail -30
 tar -C "$run" -czf "$OUT/plm_run.tgz" --exclude 'iteration_*.pt' .
 ls -la "$OUT"
