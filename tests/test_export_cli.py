@@ -67,3 +67,28 @@ def test_export_refuses_a_checkpoint_of_neither_layout(tmp_path):
     assert result.returncode == 2 and result.stderr.strip().count("\n") == 0
     assert "not a pinch-lift-move policy" in result.stderr and "nor is it a low-level locomotion policy" in result.stderr
     assert not (tmp_path / "odd.onnx").exists()
+
+
+def test_export_takes_the_low_level_a_high_level_checkpoint_carries(tmp_path):
+    """A trained team's checkpoint bundles its low level (``decplm.sim.low_level.low_level_bundle``): exporting the
+    checkpoint alone writes both ONNX files, the low level's matching the bundled networks."""
+    from decplm.kernels.observations import actor_observation_layout, critic_observation_layout
+    from decplm.sim.locomotion_env import LocomotionEnv
+    from decplm.sim.low_level import low_level_bundle
+
+    plm_fields = {"policy": [(f.name, f.size) for f in actor_observation_layout()],
+                  "critic": [(f.name, f.size) for f in critic_observation_layout(1)]}
+    high, _ = checkpoint_for(plm_fields, 9, seed=0)
+    low, low_model = checkpoint_for(dict(LocomotionEnv.observation_fields), LocomotionEnv.action_size, seed=3)
+    save_checkpoint(tmp_path / "loco.pt", low)
+    save_checkpoint(tmp_path / "plm.pt", {**high, "low_level": low_level_bundle(tmp_path / "loco.pt")})
+    (tmp_path / "loco.pt").unlink()  # the bundle alone must do
+    out = tmp_path / "deploy" / "team.onnx"
+    result = run_cli("export", "--policy", str(tmp_path / "plm.pt"), "--onnx", str(out))
+    assert result.returncode == 0, result.stderr
+    low_path = out.with_name("team.low_level.onnx")
+    assert json.loads(low_path.with_suffix(".json").read_text())["kind"] == "low_level"
+    observations = torch.randn(4, 54) * 2.0
+    np.testing.assert_allclose(
+        run_onnx(low_path, observations.numpy()), DeployedActor(low_model)(observations).detach().numpy(), atol=1e-5, rtol=1e-5
+    )
