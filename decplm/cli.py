@@ -431,7 +431,7 @@ def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: boo
                 raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
             if bundled is None:  # a run from before checkpoints carried their low level: name it again
                 config = dataclasses.replace(config, low_level_policy=str(Path(args.low_level).resolve()))
-            elif file_sha256(args.low_level) != bundled.get("sha256") and low_level_bundle(args.low_level).get("sha256") != bundled.get("sha256"):
+            elif low_level_bundle(args.low_level).get("sha256") != bundled.get("sha256"):  # a file, or a run that bundles one
                 raise DecplmError(
                     f"--low-level {args.low_level} is not the low-level policy this run trained on ({bundled.get('source')}, "
                     "bundled in its checkpoint); a resumed run keeps it: start a new run with --init to change it"

@@ -84,12 +84,7 @@ class FrozenLocomotionController:
         checkpoint = source if isinstance(source, dict) else low_level_bundle(source)
         activation = checkpoint.get("config", {}).get("model", {}).get("activation", "elu")
         controller = cls(mlp_weights_from_state_dict(checkpoint["model"], activation=activation), world_count, robot_count, device)
-        controller.provenance = {
-            "source": str(checkpoint.get("source", source if not isinstance(source, dict) else "")),
-            "sha256": checkpoint.get("sha256"),
-            "git_commit": checkpoint.get("git_commit"),
-            "iteration": checkpoint.get("iteration"),
-        }
+        controller.provenance = {key: checkpoint.get(key) for key in ("source", "sha256", "git_commit", "iteration")}
         return controller
 
     def compute(self, env) -> None:
@@ -138,7 +133,7 @@ def low_level_bundle(path: str | Path) -> dict[str, Any]:
         )
     bundle = {key: checkpoint[key] for key in BUNDLE_KEYS if key in checkpoint}
     bundle["config"] = {"model": checkpoint.get("config", {}).get("model", {})}
-    bundle["sha256"] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    bundle["sha256"] = file_sha256(path)
     bundle["source"] = str(path)
     return bundle
 

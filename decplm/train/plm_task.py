@@ -14,9 +14,9 @@ from pathlib import Path
 from decplm.errors import DecplmError
 from decplm.kernels.observations import ObservationConfig
 from decplm.kernels.rewards import RewardConfig
+from decplm.overrides import apply_overrides
 from decplm.sim.contact_bank import default_cache_dir, sample_box_bank
 from decplm.sim.plm_env import LowLevelController, PLMEnv, PLMEnvConfig
-from decplm.overrides import apply_overrides
 from decplm.sim.torch_bridge import PLMTrainingEnv
 from decplm.train.env import VecEnv
 from decplm.train.plm import (
