@@ -80,10 +80,13 @@ def t_tf_point(a: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
     return a[..., :3] + t_rotate(a[..., 3:], p)
 
 
+def t_axis_unit(axis: int, like: torch.Tensor) -> torch.Tensor:
+    """The unit vector along ``axis``, on ``like``'s device, without a host-to-device copy (CUDA-graph safe)."""
+    return torch.eye(3, device=like.device, dtype=like.dtype)[axis]
+
+
 def t_axis(q: torch.Tensor, axis: int) -> torch.Tensor:
-    e = torch.zeros(3, device=q.device, dtype=q.dtype)
-    e[axis] = 1.0
-    return t_rotate(q, e.expand(*q.shape[:-1], 3))
+    return t_rotate(q, t_axis_unit(axis, q).expand(*q.shape[:-1], 3))
 
 
 def t_yaw(q: torch.Tensor) -> torch.Tensor:
@@ -344,7 +347,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         v_err = (lin_h[:, 0] - active[:, 0]) ** 2 + (lin_h[:, 1] - active[:, 1]) ** 2
         yaw_err = ang[:, 2] - active[:, 2]
         accel = (((r["payload_qd"] - t["prev_payload_qd"]) / dt) ** 2).sum(-1)
-        g = t_rotate_inv(q_pl, torch.tensor([0.0, 0.0, -1.0], device=torch_device).expand_as(lin))
+        g = t_rotate_inv(q_pl, -t_axis_unit(2, lin).expand_as(lin))
         local = t_tf_point(t_tf_inv(cf), pad[..., :3])
         tangential = torch.hypot(local[..., 1], local[..., 2])
         touching = t["in_contact"] != 0
@@ -392,7 +395,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         held_t = torch.where(due[:, None, None], fresh, held_t)
         time_ = t["episode_time"]
         shown = (time_ < obs_config.visible_time)[:, None, None]
-        gravity = t_rotate_inv(q_base, torch.tensor([0.0, 0.0, -1.0], device=torch_device).expand(W, R, 3))
+        gravity = t_rotate_inv(q_base, -t_axis_unit(2, q_base).expand(W, R, 3))
         actor = torch.cat([
             t_rotate_inv(q_base, r["base_qd"][..., :3]), t_rotate_inv(q_base, r["base_qd"][..., 3:]), gravity,
             r["q"] - t["nominal_q"], r["qd"], torch.where(shown, t_canonical(held_t), 0.0), r["cf_cmd"],
@@ -556,6 +559,10 @@ def _warp_graph(step: Callable[[], None], wp_device: str) -> Callable[[], None]:
     return lambda: wp.capture_launch(capture.graph)
 
 
+def _ms(seconds: float | None) -> str:
+    return "n/a" if seconds is None else f"{seconds * 1e3:.3f}"
+
+
 def _torch_graph(step: Callable[[], None]) -> Callable[[], None]:
     stream = torch.cuda.Stream()
     stream.wait_stream(torch.cuda.current_stream())
@@ -627,17 +634,20 @@ def run(wp_device: str, world_counts: list[int], on_row=None) -> list[dict]:
                 }
                 if on_cuda:
                     row["warp_graph_s"] = _time(_warp_graph(family.warp_step, wp_device), wp_device)
-                    row["torch_graph_s"] = _time(_torch_graph(family.torch_step), wp_device)
+                    try:
+                        row["torch_graph_s"] = _time(_torch_graph(family.torch_step), wp_device)
+                    except RuntimeError as error_:  # a torch op that cannot be captured: say so, keep the other rows
+                        row["torch_graph_s"], row["torch_graph_error"] = None, str(error_).splitlines()[0]
                 row["warp_over_torch"] = row["warp_s"] / row["torch_s"]
                 row["warp_bandwidth_gbs"] = family.bytes_moved / row["warp_s"] / 1e9
                 row["warp_bandwidth_fraction"] = row["warp_bandwidth_gbs"] * 1e9 / bandwidth
                 row["worlds_per_s"] = world_count / row["warp_s"]
-                if on_cuda:
+                if on_cuda and row["torch_graph_s"]:
                     row["warp_graph_over_torch_graph"] = row["warp_graph_s"] / row["torch_graph_s"]
                 rows.append(row)
                 if on_row is not None:
                     on_row(rows)
-                graphs = (f"  graphs warp {row['warp_graph_s']*1e3:.3f} torch {row['torch_graph_s']*1e3:.3f} ms"
+                graphs = (f"  graphs warp {row['warp_graph_s']*1e3:.3f} torch {_ms(row['torch_graph_s'])} ms"
                           if on_cuda else "")
                 print(f"{family.name:14s} W={world_count:6d} R={robot_count:2d} warp {row['warp_s']*1e3:8.3f} ms  "
                       f"torch {row['torch_s']*1e3:8.3f} ms  ratio {row['warp_over_torch']:.3f}  "
@@ -664,7 +674,8 @@ def markdown(rows: list[dict]) -> str:
         cells = [row["family"], str(row["world_count"]), str(row["robot_count"]), f"{row['warp_s']*1e3:.3f}",
                  f"{row['torch_s']*1e3:.3f}", f"{row['warp_over_torch']:.3f}"]
         if on_cuda:
-            cells += [f"{row['warp_graph_s']*1e3:.3f}", f"{row['torch_graph_s']*1e3:.3f}", f"{row['warp_graph_over_torch_graph']:.3f}"]
+            ratio = row.get("warp_graph_over_torch_graph")
+            cells += [f"{row['warp_graph_s']*1e3:.3f}", _ms(row["torch_graph_s"]), "n/a" if ratio is None else f"{ratio:.3f}"]
         cells += [f"{row['warp_bandwidth_gbs']:.2f}", f"{100*row['warp_bandwidth_fraction']:.1f}", f"{row['max_relative_error']:.1e}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -7,5 +7,5 @@ git rev-parse HEAD 2>/dev/null | tee "$OUT/commit.txt"
 timeout "${KERNELS_S:-150}" python -m decplm bench kernels --device "${DEVICE:-cuda}" --worlds "${KERNEL_WORLDS:-4096,16384,1024,256}" \
   --json "$OUT/kernels_gpu.json" 2>&1 | grep -v '^Module ' | tail -40
 DECPLM_TEST_DEVICES=cuda timeout "${TEST_S:-200}" python -m pytest -q -p no:cacheprovider tests/test_plm_env.py \
-  -k "${TEST_K:-graph_and_eager}" 2>&1 | tail -15 | tee "$OUT/cuda_tests.txt"
+  -k "${TEST_K:-graph_and_eager and cuda}" 2>&1 | tail -15 | tee "$OUT/cuda_tests.txt"
 ls -la "$OUT"
