@@ -25,8 +25,9 @@ from pathlib import Path
 
 from decplm.benchmark_results import markdown_table, results_writer
 
-DEFAULT_GPU_WORLDS = [4096, 2048]  # the two trainers' defaults: locomotion 4096, PLM 2048
-DEFAULT_CPU_WORLDS = [16]
+# Each trainer at its own default world count on a GPU (``--worlds`` sets one list for both tasks).
+DEFAULT_GPU_WORLDS = {"locomotion": [4096], "plm": [2048]}
+DEFAULT_CPU_WORLDS = {"locomotion": [16], "plm": [16]}
 TASKS = ("locomotion", "plm")
 SHIPPED_LOW_LEVEL = Path(__file__).resolve().parent.parent / "assets" / "policies" / "locomotion.pt"
 
@@ -73,15 +74,17 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path) ->
             "variant": config.variant.name, "phase": config.curriculum.start_phase}
 
 
-def run(device: str, world_counts: list[int], tasks: tuple[str, ...] = TASKS, iterations: int = 6, warmup: int = 2,
-        on_row=None) -> list[dict]:
-    """Train each task for ``warmup + iterations`` iterations per world count; one row per (task, world count)."""
+def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tuple[str, ...] = TASKS, iterations: int = 6,
+        warmup: int = 2, on_row=None) -> list[dict]:
+    """Train each task for ``warmup + iterations`` iterations per world count; one row per (task, world count).
+
+    ``world_counts`` is one list for every task, or a list per task name."""
     from decplm.sim.devices import device_name
 
     trainers = {"locomotion": _train_locomotion, "plm": _train_plm}
     rows = []
     for task in tasks:
-        for world_count in world_counts:
+        for world_count in world_counts[task] if isinstance(world_counts, dict) else world_counts:
             with tempfile.TemporaryDirectory() as tmp:
                 run_dir = Path(tmp) / "run"
                 start = time.perf_counter()
@@ -91,7 +94,9 @@ def run(device: str, world_counts: list[int], tasks: tuple[str, ...] = TASKS, it
                 perf = _perf_scalars(run_dir)
             measured = {name: values[warmup:] for name, values in perf.items()}
             if not measured.get("perf/collection_time"):
-                raise RuntimeError(f"{task} at {world_count} worlds logged no perf/ scalars after the warm-up")
+                logged = len(perf.get("perf/collection_time", []))
+                raise RuntimeError(f"{task} at {world_count} worlds logged {logged} iterations, none after the {warmup} "
+                                   "warm-up ones (stopped early, e.g. by a SIGTERM the trainer honours?)")
             row["iterations_timed"] = len(measured["perf/collection_time"])
             row["collection_s"] = statistics.median(measured["perf/collection_time"])
             row["update_s"] = statistics.median(measured["perf/update_time"])
