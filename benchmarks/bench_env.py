@@ -10,6 +10,8 @@ with the device synchronized before each clock stops:
 * ``kernels``: the whole step with the solver switched off (everything that is not physics), graph-captured;
 * ``low_level``: the frozen low-level policy alone (locomotion observations, the 3×128 ELU MLP in Warp, leg
   targets), graph-captured: the policy-inference share of the step;
+* ``low_level_mlp``: its network alone, graph-captured (the rest of ``low_level`` is assembling its observation
+  and writing the leg targets);
 * ``actor``: the high-level actor (2×128 ELU MLP in torch) over every robot's observation, as the trainer calls
   it between steps (outside the env step), in a CUDA graph on the GPU and eagerly on the CPU.
 
@@ -149,6 +151,8 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 kernels_env.randomization_config = env.randomization_config
                 row["kernels_ms"] = 1e3 * _time(_graph(kernels_env._step, device), device, seconds)
                 row["low_level_ms"] = 1e3 * _time(_graph(lambda: env.low_level.compute(env), device), device, seconds)
+                # Its network alone (the rest is the observation assembly and the leg targets).
+                row["low_level_mlp_ms"] = 1e3 * _time(_graph(env.low_level.policy.evaluate, device), device, seconds)
                 row["actor_ms"] = 1e3 * _time_actor(env.observations["policy"], device, seconds)
                 finite = bool(np.all(np.isfinite(env.observations["critic"].numpy())))
                 row["sane"] = finite and env.unstable_world_count < max(1, world_count // 100)
@@ -167,7 +171,7 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
 
 
 MARKDOWN_KEYS = ["device", "robot_count", "world_count", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
-                 "kernels_ms", "low_level_ms", "actor_ms", "robot_steps_per_s_full_graph", "overhead_vs_physics", "graph_speedup",
+                 "kernels_ms", "low_level_ms", "low_level_mlp_ms", "actor_ms", "robot_steps_per_s_full_graph", "overhead_vs_physics", "graph_speedup",
                  "sane"]
 
 

@@ -44,7 +44,7 @@ def test_evaluate_mlp_matches_numpy(device, activation, world_count, robot_count
     hidden = [wp.zeros((world_count, robot_count, h), dtype=float, device=device) for h in sizes[1:-1]]
     out = wp.zeros((world_count, robot_count, sizes[-1]), dtype=float, device=device)
     mlp.evaluate_mlp(
-        f32(x), f32(mean), f32(inv_std), clip, [f32(w) for w in weights], [f32(b) for b in biases],
+        f32(x), f32(mean), f32(inv_std), clip, [f32(w.T) for w in weights], [f32(b) for b in biases],
         mlp.ACTIVATIONS[activation], hidden, out,
     )
     expected = numpy_mlp(x, mean, inv_std, clip, weights, biases, activation)

@@ -6,6 +6,9 @@ raw observation goes in and the action comes out. Hidden layers use one activati
 policy); the output layer is linear.
 
 Each layer is one launch over ``(world, robot, out)``: a thread computes one output unit's dot product.
+The kernels take each weight matrix transposed, ``(in, out)``: the threads of a warp are neighbouring output
+units of one robot, so at every step of the dot product they read neighbouring weights (one coalesced load on
+CUDA instead of 32 loads ``in`` floats apart with torch's ``(out, in)``) and one shared input.
 Weights live in preallocated ``wp.array`` (filled by :mod:`decplm.sim.policy_weights`), hidden activations in
 preallocated scratch arrays, so :func:`evaluate_mlp` allocates nothing and can be captured in a CUDA graph
 (the high-level environment runs the frozen low-level policy inside its own step this way).
@@ -58,31 +61,31 @@ def evaluate_normalized_dense_layer_kernel(
     input_mean: wp.array(dtype=float),
     input_inv_std: wp.array(dtype=float),
     input_clip: float,
-    weight: wp.array2d(dtype=float),
+    weight_t: wp.array2d(dtype=float),
     bias: wp.array(dtype=float),
     activation: int,
     outputs: wp.array3d(dtype=float),
 ):
     world, robot, unit = wp.tid()
     total = bias[unit]
-    for i in range(weight.shape[1]):
+    for i in range(weight_t.shape[0]):
         x = wp.clamp((inputs[world, robot, i] - input_mean[i]) * input_inv_std[i], -input_clip, input_clip)
-        total += weight[unit, i] * x
+        total += weight_t[i, unit] * x
     outputs[world, robot, unit] = activate(total, activation)
 
 
 @wp.kernel
 def evaluate_dense_layer_kernel(
     inputs: wp.array3d(dtype=float),
-    weight: wp.array2d(dtype=float),
+    weight_t: wp.array2d(dtype=float),
     bias: wp.array(dtype=float),
     activation: int,
     outputs: wp.array3d(dtype=float),
 ):
     world, robot, unit = wp.tid()
     total = bias[unit]
-    for i in range(weight.shape[1]):
-        total += weight[unit, i] * inputs[world, robot, i]
+    for i in range(weight_t.shape[0]):
+        total += weight_t[i, unit] * inputs[world, robot, i]
     outputs[world, robot, unit] = activate(total, activation)
 
 
@@ -96,7 +99,7 @@ def evaluate_normalized_dense_layer(
     input_mean: wp.array,
     input_inv_std: wp.array,
     input_clip: float,
-    weight: wp.array,
+    weight_t: wp.array,
     bias: wp.array,
     activation: int,
     outputs: wp.array,
@@ -108,7 +111,7 @@ def evaluate_normalized_dense_layer(
         input_mean: ``(in,)`` float normalizer mean.
         input_inv_std: ``(in,)`` float ``1 / sqrt(var + eps)`` of the normalizer.
         input_clip: normalized inputs are clipped to ``[-input_clip, input_clip]``.
-        weight: ``(out, in)`` float, torch's ``nn.Linear.weight`` layout.
+        weight_t: ``(in, out)`` float, the transpose of torch's ``nn.Linear.weight``.
         bias: ``(out,)`` float.
         activation: a value of :data:`ACTIVATIONS`.
         outputs: ``(world, robot, out)`` float output.
@@ -116,18 +119,18 @@ def evaluate_normalized_dense_layer(
     wp.launch(
         evaluate_normalized_dense_layer_kernel,
         dim=outputs.shape,
-        inputs=[inputs, input_mean, input_inv_std, float(input_clip), weight, bias, int(activation)],
+        inputs=[inputs, input_mean, input_inv_std, float(input_clip), weight_t, bias, int(activation)],
         outputs=[outputs],
         device=outputs.device,
     )
 
 
-def evaluate_dense_layer(inputs: wp.array, weight: wp.array, bias: wp.array, activation: int, outputs: wp.array) -> None:
+def evaluate_dense_layer(inputs: wp.array, weight_t: wp.array, bias: wp.array, activation: int, outputs: wp.array) -> None:
     """``outputs = act(W · x + b)`` per (world, robot).
 
     Args:
         inputs: ``(world, robot, in)`` float.
-        weight: ``(out, in)`` float.
+        weight_t: ``(in, out)`` float, ``W`` transposed.
         bias: ``(out,)`` float.
         activation: a value of :data:`ACTIVATIONS`.
         outputs: ``(world, robot, out)`` float output.
@@ -135,7 +138,7 @@ def evaluate_dense_layer(inputs: wp.array, weight: wp.array, bias: wp.array, act
     wp.launch(
         evaluate_dense_layer_kernel,
         dim=outputs.shape,
-        inputs=[inputs, weight, bias, int(activation)],
+        inputs=[inputs, weight_t, bias, int(activation)],
         outputs=[outputs],
         device=outputs.device,
     )
@@ -146,7 +149,7 @@ def evaluate_mlp(
     input_mean: wp.array,
     input_inv_std: wp.array,
     input_clip: float,
-    weights: Sequence[wp.array],
+    weights_t: Sequence[wp.array],
     biases: Sequence[wp.array],
     hidden_activation: int,
     hidden: Sequence[wp.array],
@@ -159,21 +162,21 @@ def evaluate_mlp(
         input_mean: ``(in,)`` float normalizer mean (zeros for none).
         input_inv_std: ``(in,)`` float normalizer ``1 / std`` (ones for none).
         input_clip: clip of the normalized inputs (a large number for none).
-        weights: per layer ``(out_k, in_k)`` float.
+        weights_t: per layer ``(in_k, out_k)`` float, torch's weights transposed.
         biases: per layer ``(out_k,)`` float.
         hidden_activation: a value of :data:`ACTIVATIONS`, applied after every layer but the last.
-        hidden: per hidden layer a ``(world, robot, out_k)`` float scratch array (``len(weights) - 1`` of them).
+        hidden: per hidden layer a ``(world, robot, out_k)`` float scratch array (``len(weights_t) - 1`` of them).
         outputs: ``(world, robot, out)`` float output.
     """
-    if len(weights) != len(biases) or len(hidden) != len(weights) - 1:
+    if len(weights_t) != len(biases) or len(hidden) != len(weights_t) - 1:
         raise ValueError("evaluate_mlp needs one bias per weight and one scratch array per hidden layer")
     layer_inputs = [inputs, *hidden]
     layer_outputs = [*hidden, outputs]
-    for k, (weight, bias) in enumerate(zip(weights, biases)):
-        activation = hidden_activation if k < len(weights) - 1 else 0
+    for k, (weight_t, bias) in enumerate(zip(weights_t, biases)):
+        activation = hidden_activation if k < len(weights_t) - 1 else 0
         if k == 0:
             evaluate_normalized_dense_layer(
-                layer_inputs[k], input_mean, input_inv_std, input_clip, weight, bias, activation, layer_outputs[k]
+                layer_inputs[k], input_mean, input_inv_std, input_clip, weight_t, bias, activation, layer_outputs[k]
             )
         else:
-            evaluate_dense_layer(layer_inputs[k], weight, bias, activation, layer_outputs[k])
+            evaluate_dense_layer(layer_inputs[k], weight_t, bias, activation, layer_outputs[k])

@@ -153,7 +153,8 @@ class FrozenMLP:
         self.output_size = weights.output_size
         self.hidden_sizes = weights.hidden_sizes
         self.activation_code = ACTIVATIONS[weights.activation]
-        self.weights = [wp.zeros(w.shape, dtype=float, device=self.device) for w in weights.weights]
+        # Transposed, (in, out): the layout the kernels read coalesced (decplm.kernels.mlp).
+        self.weights_t = [wp.zeros(w.shape[::-1], dtype=float, device=self.device) for w in weights.weights]
         self.biases = [wp.zeros(b.shape, dtype=float, device=self.device) for b in weights.biases]
         self.input_mean = wp.zeros(self.input_size, dtype=float, device=self.device)
         self.input_inv_std = wp.zeros(self.input_size, dtype=float, device=self.device)
@@ -170,7 +171,7 @@ class FrozenMLP:
         """
         if weights.hidden_sizes != self.hidden_sizes or weights.input_size != self.input_size or weights.output_size != self.output_size:
             raise CheckpointMismatchError("new MLP weights have other shapes than the loaded ones")
-        for array, value in [*zip(self.weights, weights.weights), *zip(self.biases, weights.biases)]:
+        for array, value in [*zip(self.weights_t, (w.T for w in weights.weights)), *zip(self.biases, weights.biases)]:
             array.assign(np.ascontiguousarray(value, dtype=np.float32))
         self.input_mean.assign(weights.input_mean.astype(np.float32))
         self.input_inv_std.assign(weights.input_inv_std.astype(np.float32))
@@ -189,7 +190,7 @@ class FrozenMLP:
         inputs = self.inputs if inputs is None else inputs
         outputs = self.outputs if outputs is None else outputs
         evaluate_mlp(
-            inputs, self.input_mean, self.input_inv_std, self.input_clip, self.weights, self.biases,
+            inputs, self.input_mean, self.input_inv_std, self.input_clip, self.weights_t, self.biases,
             self.activation_code, self.hidden, outputs,
         )
         return outputs
