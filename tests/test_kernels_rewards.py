@@ -249,7 +249,29 @@ def test_termination_penalty_hits_every_robot_of_an_ended_world(device):
     total = wp.array(np.full((3, 2), 0.5, np.float32), dtype=float, device=device)
     terminated = wp.array([0, 1, 0], dtype=wp.int32, device=device)
     episode_time = wp.array([1.0, 2.0, 3.0], dtype=float, device=device)
-    rewards.apply_termination_penalty(terminated, episode_time, weights, windows, terms, total)
+    # A 14 s episode ended at 2 s, 12 s left: -(1 + 5/s * 12 s) = -61 per robot, times the weight.
+    rewards.apply_termination_penalty(terminated, episode_time, 14.0, 5.0, weights, windows, terms, total)
     k = rewards.TERM_NAMES.index("termination")
-    np.testing.assert_allclose(terms.numpy()[..., k], [[0, 0], [-1, -1], [0, 0]])
-    np.testing.assert_allclose(total.numpy(), [[0.5, 0.5], [0.5 - config.termination.weight] * 2, [0.5, 0.5]])
+    np.testing.assert_allclose(terms.numpy()[..., k], [[0, 0], [-61, -61], [0, 0]])
+    np.testing.assert_allclose(total.numpy(), [[0.5, 0.5], [0.5 - 61 * config.termination.weight] * 2, [0.5, 0.5]], rtol=1e-6)
+
+
+def test_termination_penalty_never_pays_less_than_staying_in_a_steady_penalty(device):
+    """Ending an episode with T s left costs at least what T s of a steady 2-per-step penalty would (default
+    config, 50 Hz): a policy cannot raise its return by ending episodes early, whatever the time left; past the
+    episode's end (a time-out is not a termination, but the clock may pass it) only the fixed part is left."""
+    config = rewards.RewardConfig()
+    weights = wp.zeros(rewards.TERM_COUNT, dtype=float, device=device)
+    windows = wp.zeros(rewards.TERM_COUNT, dtype=wp.vec2, device=device)
+    rewards.write_reward_term_tables(config, 2, weights, windows)
+    times = np.array([0.02, 4.0, 7.0, 13.98, 15.0], np.float32)
+    terms = wp.zeros((len(times), 1, rewards.TERM_COUNT), dtype=float, device=device)
+    total = wp.zeros((len(times), 1), dtype=float, device=device)
+    terminated = wp.array(np.ones(len(times), np.int32), dtype=wp.int32, device=device)
+    rewards.apply_termination_penalty(
+        terminated, wp.array(times, dtype=float, device=device), 14.0, config.termination_remaining_rate,
+        weights, windows, terms, total,
+    )
+    penalty = -total.numpy()[:, 0]
+    steps_left = np.maximum(14.0 - times, 0.0) / config.control_dt
+    assert np.all(penalty >= 2.0 * steps_left - 1e-3) and penalty[-1] == config.termination.weight

@@ -254,7 +254,10 @@ def test_a_fall_ends_the_episode_with_the_termination_penalty(scene_path):
     env.step()
     assert env.terminated.numpy().tolist() == [0, 1]
     k = TERM_NAMES.index("termination")
-    np.testing.assert_allclose(env.reward_terms.numpy()[..., k], [[0, 0], [-1, -1]])
+    # The fall ends the second control step of a 14 s phase-2 episode: the penalty grows with the time left.
+    time_left = env.termination_config.episode_length - 2 * env.config.control_dt
+    expected = -(1.0 + env.config.rewards.termination_remaining_rate * time_left)
+    np.testing.assert_allclose(env.reward_terms.numpy()[..., k], [[0, 0], [expected, expected]], rtol=1e-5)
     weights = env.term_weights.numpy()
     np.testing.assert_allclose((env.reward_terms.numpy() * weights).sum(axis=2), env.reward.numpy(), rtol=1e-5, atol=1e-5)
     assert env.episode_stats["robot_fallen"].numpy().tolist() == [0.0, 1.0]

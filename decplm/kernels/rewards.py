@@ -162,9 +162,18 @@ class RewardConfig:
     lost_contact: RewardTerm = RewardTerm(1.0)
     """``−1`` [-] while a pad that touched the payload earlier in the episode no longer does."""
     termination: RewardTerm = RewardTerm(20.0)
-    """``−1`` [-] on the step a world's episode ends by a drop or a fall (not a time-out), for every robot of
-    it. Most terms are penalties, so without it a policy could raise its return by ending episodes early.
-    Written by :func:`apply_termination_penalty` after the terminations are known."""
+    """``−(1 + termination_remaining_rate · T_left)`` [-] on the step a world's episode ends by a drop or a fall
+    (not a time-out), for every robot of it, ``T_left`` [s] being what remained of the episode. Written by
+    :func:`apply_termination_penalty` after the terminations are known."""
+    termination_remaining_rate: float = 5.0
+    """Growth [1/s] of the termination penalty with the time left in the episode. Most terms are penalties, so
+    ending an episode early spares a team the rest of them: a team whose pads have let go pays about 1.5-2 per
+    robot and control step (``lost_contact`` 1, the contact constellation ~0.5, outside its region), 75-100 per
+    second. A fixed penalty of 20 (the rate at 0) is what 10-13 steps of that cost, so from the lift on, knocking
+    a 0.1-2 kg payload over (a drop ends the episode) paid far better than holding it, and the phase-2 CPU runs
+    lost their pinch that way (``docs/results/plm_phase2_cpu_probe.md``: contact at 4 s 0.38 → 0.08, 60-75 % of
+    episodes ended by a drop). At 5/s the penalty (weight 20) grows by 100 per second left, 2 per step: ending
+    early never pays better than staying in contact's worst steady state."""
 
     use_constellation: bool = True
     """``True`` for ``const+`` (constellation terms), ``False`` for the ``const−`` ablation (separate errors)."""
@@ -357,6 +366,8 @@ def compute_reward_terms_kernel(
 def apply_termination_penalty_kernel(
     terminated: wp.array(dtype=wp.int32),
     episode_time: wp.array(dtype=float),
+    episode_length: float,
+    remaining_rate: float,
     term_weights: wp.array(dtype=float),
     term_windows: wp.array(dtype=wp.vec2),
     terms: wp.array3d(dtype=float),
@@ -364,7 +375,9 @@ def apply_termination_penalty_kernel(
 ):
     world, robot = wp.tid()
     weight = term_weights[TERM_TERMINATION]
-    value = gate(wp.where(terminated[world] != 0, -1.0, 0.0), weight, term_windows[TERM_TERMINATION], episode_time[world])
+    time_left = wp.max(episode_length - episode_time[world], 0.0)
+    raw = wp.where(terminated[world] != 0, -(1.0 + remaining_rate * time_left), 0.0)
+    value = gate(raw, weight, term_windows[TERM_TERMINATION], episode_time[world])
     terms[world, robot, TERM_TERMINATION] = value
     total[world, robot] = total[world, robot] + weight * value
 
@@ -494,14 +507,24 @@ def compute_reward_terms(
 
 
 def apply_termination_penalty(
-    terminated: wp.array, episode_time: wp.array, term_weights: wp.array, term_windows: wp.array, terms: wp.array, total: wp.array
+    terminated: wp.array,
+    episode_time: wp.array,
+    episode_length: float,
+    remaining_rate: float,
+    term_weights: wp.array,
+    term_windows: wp.array,
+    terms: wp.array,
+    total: wp.array,
 ) -> None:
-    """Writes the ``termination`` term (−1 where a world's episode ended by a drop or a fall) and adds its
-    weighted value to ``total``; call after :func:`compute_reward_terms` and the terminations.
+    """Writes the ``termination`` term (``−(1 + remaining_rate · T_left)`` where a world's episode ended by a drop
+    or a fall) and adds its weighted value to ``total``; call after :func:`compute_reward_terms` and the
+    terminations.
 
     Args:
         terminated: ``(world,)`` int32, 1 where the episode ended by a drop or a fall (time-outs excluded).
-        episode_time: ``(world,)`` float [s].
+        episode_time: ``(world,)`` float [s], the time the episode has run, this step included.
+        episode_length: [s] the phase's episode length; ``T_left = max(episode_length − episode_time, 0)``.
+        remaining_rate: [1/s] :attr:`RewardConfig.termination_remaining_rate`.
         term_weights, term_windows: the tables of :func:`write_reward_term_tables`.
         terms: ``(world, robot, term)`` float, updated in place at the ``termination`` index.
         total: ``(world, robot)`` float, updated in place.
@@ -509,7 +532,7 @@ def apply_termination_penalty(
     wp.launch(
         apply_termination_penalty_kernel,
         dim=total.shape,
-        inputs=[terminated, episode_time, term_weights, term_windows],
+        inputs=[terminated, episode_time, float(episode_length), float(remaining_rate), term_weights, term_windows],
         outputs=[terms, total],
         device=total.device,
     )

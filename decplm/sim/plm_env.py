@@ -594,7 +594,10 @@ class PLMEnv:
             self.payload_poses, self.payload_rest_height, self.active_commands, self.base_poses, self.episode_time,
             self.termination_config, self.payload_dropped, self.robot_fallen, self.terminated, self.truncated,
         )
-        rewards.apply_termination_penalty(self.terminated, self.episode_time, self.term_weights, self.term_windows, self.reward_terms, self.reward)
+        rewards.apply_termination_penalty(
+            self.terminated, self.episode_time, self.termination_config.episode_length, cfg.rewards.termination_remaining_rate,
+            self.term_weights, self.term_windows, self.reward_terms, self.reward,
+        )
         terminations.detect_unstable_worlds(self.state_0.body_q, self.state_0.body_qd, self.body_world, self.world_origin, self.termination_config, self.unstable)
         wp.launch(
             _sanitize_unstable_kernel, dim=(self.world_count, self.robot_count),
