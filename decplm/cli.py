@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Callable
 
 from decplm.errors import DecplmError, NotBuiltError
+from decplm.overrides import apply_overrides
 
 PAYLOAD_KINDS = ("box", "log", "barrel", "couch")
 
@@ -95,6 +96,11 @@ def _merge(base: dict, overrides: dict) -> dict:
     return merged
 
 
+LOCOMOTION_OVERRIDE_KEYS = ("env", "runner", "eval_episode_length")
+"""What a ``DECPLM_LOCOMOTION_CONFIG`` file may hold: ``LocomotionEnvConfig`` and ``RunnerConfig`` fields (nested
+dicts), and the episode length [s] of ``decplm eval locomotion``."""
+
+
 def _locomotion_overrides() -> dict:
     import json
 
@@ -102,9 +108,15 @@ def _locomotion_overrides() -> dict:
     if not path:
         return {}
     try:
-        return json.loads(Path(path).read_text())
+        overrides = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
         raise DecplmError(f"cannot read {LOCOMOTION_CONFIG_ENV}={path}: {exc}") from exc
+    unknown = sorted(set(overrides) - set(LOCOMOTION_OVERRIDE_KEYS)) if isinstance(overrides, dict) else None
+    if unknown is None or unknown:
+        raise DecplmError(
+            f"{LOCOMOTION_CONFIG_ENV}={path}: expected a dict of {', '.join(LOCOMOTION_OVERRIDE_KEYS)}, got {unknown or overrides!r}"
+        )
+    return overrides
 
 
 def _cmd_train_locomotion(args: argparse.Namespace) -> None:
@@ -150,17 +162,17 @@ def _train_locomotion(args: argparse.Namespace, context) -> None:
     saved = run_dir / LOCOMOTION_ENV_FILE
     if args.resume and saved.exists():
         env_data = json.loads(saved.read_text())
-    env_data = _merge(env_data, overrides.get("env", {}))
+    # Saved configs are read leniently (a run saved by an older version resumes); the overrides strictly: a
+    # misspelt field is an error naming the valid ones, not a setting silently ignored.
+    env_config = apply_overrides(LocomotionEnvConfig.from_dict(env_data), overrides.get("env", {}), f"{LOCOMOTION_CONFIG_ENV}.env")
     default_worlds = 4096 if device.startswith("cuda") else 64
-    env_data["world_count"] = args.worlds or (env_data["world_count"] if args.resume else default_worlds)
-    env_config = LocomotionEnvConfig.from_dict(env_data)
+    env_config = dataclasses.replace(env_config, world_count=args.worlds or (env_config.world_count if args.resume else default_worlds))
     runner_data = RunnerConfig().to_dict()
     if args.resume and (run_dir / "config.json").exists():
         runner_data = json.loads((run_dir / "config.json").read_text())
-    runner_data = _merge(runner_data, overrides.get("runner", {}))
+    runner_config = apply_overrides(RunnerConfig.from_dict(runner_data), overrides.get("runner", {}), f"{LOCOMOTION_CONFIG_ENV}.runner")
     if args.iterations:
-        runner_data["max_iterations"] = args.iterations
-    runner_config = RunnerConfig.from_dict(runner_data)
+        runner_config = dataclasses.replace(runner_config, max_iterations=args.iterations)
     context.barrier()  # every process has read the saved configs before rank 0 rewrites them
     if context.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -204,14 +216,14 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     saved = policy_path.parent.parent / LOCOMOTION_ENV_FILE
     if saved.exists():
         env_data = json.loads(saved.read_text())
-    env_data = _merge(env_data, _locomotion_overrides().get("env", {}))
-    env_data["world_count"] = min(args.episodes, 500 if device.startswith("cuda") else 32)
-    env_data["seed"] = args.seed
-    env_config = LocomotionEnvConfig.from_dict(env_data)
+    overrides = _locomotion_overrides()
+    env_config = apply_overrides(LocomotionEnvConfig.from_dict(env_data), overrides.get("env", {}), f"{LOCOMOTION_CONFIG_ENV}.env")
     env_config = dataclasses.replace(
         env_config,
+        world_count=min(args.episodes, 500 if device.startswith("cuda") else 32),
+        seed=args.seed,
         noise=dataclasses.replace(env_config.noise, enabled=True),
-        terminations=dataclasses.replace(env_config.terminations, episode_length=_locomotion_overrides().get("eval_episode_length", 14.0)),
+        terminations=dataclasses.replace(env_config.terminations, episode_length=overrides.get("eval_episode_length", 14.0)),
     )
     env = LocomotionEnv(env_config, device=device)
     policy = FrozenMLP(weights, env.world_count, 1, env.device)

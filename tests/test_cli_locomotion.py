@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import torch
 
@@ -53,3 +54,27 @@ def test_eval_rejects_missing_policy(tmp_path):
         env=env, capture_output=True, text=True, timeout=120,
     )
     assert result.returncode != 0 and "does not exist" in result.stderr
+
+
+def test_a_misspelt_override_is_an_error_that_names_it(tmp_path, monkeypatch, capsys):
+    """A field of DECPLM_LOCOMOTION_CONFIG that names nothing fails before any training, saying which and what exists
+    (it used to be dropped without a word, so a staged run trained on the defaults)."""
+    from decplm.cli import main
+
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")
+    overrides = tmp_path / "overrides.json"
+    for bad, named in [
+        ({"env": {"comands": {"lin_vel_x": 0.5}}}, "env.comands"),
+        ({"env": {"commands": {"lin_vel": 0.5}}}, "env.commands.lin_vel"),
+        ({"runner": {"steps_per_environment": 4}}, "runner.steps_per_environment"),
+        ({"envs": {}}, "envs"),
+    ]:
+        overrides.write_text(json.dumps(bad))
+        monkeypatch.setenv("DECPLM_LOCOMOTION_CONFIG", str(overrides))
+        assert main(["train", "locomotion", "--device", "cpu", "--worlds", "2", "--out", str(tmp_path / "run")]) != 0
+        err = capsys.readouterr().err
+        assert named in err, err
+        assert not (tmp_path / "run" / "checkpoints").exists()
+    overrides.write_text(json.dumps({"env": {"comands": {}}}))
+    assert main(["eval", "locomotion", "--policy", str(Path(__file__).resolve().parents[1] / "assets" / "policies" / "locomotion.pt"), "--json", str(tmp_path / "e.json")]) != 0
+    assert "env.comands" in capsys.readouterr().err
