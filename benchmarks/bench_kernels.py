@@ -642,7 +642,7 @@ def run(wp_device: str, world_counts: list[int], on_row=None) -> list[dict]:
                 row["warp_bandwidth_gbs"] = family.bytes_moved / row["warp_s"] / 1e9
                 row["warp_bandwidth_fraction"] = row["warp_bandwidth_gbs"] * 1e9 / bandwidth
                 row["worlds_per_s"] = world_count / row["warp_s"]
-                if on_cuda and row["torch_graph_s"]:
+                if on_cuda and row["torch_graph_s"] is not None:
                     row["warp_graph_over_torch_graph"] = row["warp_graph_s"] / row["torch_graph_s"]
                 rows.append(row)
                 if on_row is not None:

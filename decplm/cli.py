@@ -119,6 +119,15 @@ def _locomotion_overrides() -> dict:
     return overrides
 
 
+def _locomotion_env_config(saved: dict, overrides: dict):
+    """A ``LocomotionEnvConfig`` from a saved (or default) dict, read leniently so that a run saved by an older
+    version resumes, with the ``env`` part of ``DECPLM_LOCOMOTION_CONFIG`` over it, checked strictly: a misspelt
+    field is an error naming the valid ones, not a setting silently ignored."""
+    from decplm.sim.locomotion_env import LocomotionEnvConfig
+
+    return apply_overrides(LocomotionEnvConfig.from_dict(saved), overrides.get("env", {}), f"{LOCOMOTION_CONFIG_ENV}.env")
+
+
 def _cmd_train_locomotion(args: argparse.Namespace) -> None:
     from decplm.train.distributed import distributed_process_group, launched_by_torchrun
 
@@ -162,9 +171,7 @@ def _train_locomotion(args: argparse.Namespace, context) -> None:
     saved = run_dir / LOCOMOTION_ENV_FILE
     if args.resume and saved.exists():
         env_data = json.loads(saved.read_text())
-    # Saved configs are read leniently (a run saved by an older version resumes); the overrides strictly: a
-    # misspelt field is an error naming the valid ones, not a setting silently ignored.
-    env_config = apply_overrides(LocomotionEnvConfig.from_dict(env_data), overrides.get("env", {}), f"{LOCOMOTION_CONFIG_ENV}.env")
+    env_config = _locomotion_env_config(env_data, overrides)
     default_worlds = 4096 if device.startswith("cuda") else 64
     env_config = dataclasses.replace(env_config, world_count=args.worlds or (env_config.world_count if args.resume else default_worlds))
     runner_data = RunnerConfig().to_dict()
@@ -217,7 +224,7 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     if saved.exists():
         env_data = json.loads(saved.read_text())
     overrides = _locomotion_overrides()
-    env_config = apply_overrides(LocomotionEnvConfig.from_dict(env_data), overrides.get("env", {}), f"{LOCOMOTION_CONFIG_ENV}.env")
+    env_config = _locomotion_env_config(env_data, overrides)
     env_config = dataclasses.replace(
         env_config,
         world_count=min(args.episodes, 500 if device.startswith("cuda") else 32),

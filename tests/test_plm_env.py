@@ -328,25 +328,27 @@ def test_solver_iteration_limit_share_is_counted_per_episode(scene_path):
     np.testing.assert_allclose(stat, share.solver_limit_steps.numpy() / share.episode_step.numpy())
 
 
-def _critic_after_steps(scene_path, device: str, capture: bool, steps: int = 12) -> np.ndarray:
+def _after_steps(scene_path, device: str, capture: bool, steps: int = 12) -> np.ndarray:
+    """Critic observations and rewards after ``steps`` random-action steps, concatenated per robot."""
     env = make_env(scene_path, randomize=True, observation_noise=True, seed=11, device=device, capture_graph=capture)
     rng = np.random.default_rng(4)
     for _ in range(steps):
         env.actions.assign(random_actions(rng, env))
         env.step()
-    assert steps < 2 or (env.graph is not None) == capture  # the graph is captured on the second step
-    return env.observations["critic"].numpy()
+    assert (env.graph is not None) == capture  # captured on the second step
+    return np.concatenate([env.observations["critic"].numpy(), env.reward.numpy()[..., None]], axis=-1)
 
 
 def test_graph_matches_eager_within_run_to_run_spread(scene_path, device):
-    """On every device present (cpu; cuda:0 with DECPLM_TEST_DEVICES=cuda): a captured step is no further from an eager one than two eager runs are from each other (plus 1e-5).
+    """On every device present (cpu; cuda:0 with DECPLM_TEST_DEVICES=cuda): a captured step's critic observations
+    and rewards are no further from an eager one's than two eager runs are from each other (plus 1e-5).
 
     On the CPU two eager runs agree bit for bit, so this is the exact comparison. On CUDA the contact solver sums
     with atomics, whose order varies from run to run, and 12 steps of a squeeze amplify that rounding to ~1e-5;
     the spread between two eager runs measures it, and the graph must stay within it."""
-    eager_a = _critic_after_steps(scene_path, device, capture=False)
-    eager_b = _critic_after_steps(scene_path, device, capture=False)
-    graph = _critic_after_steps(scene_path, device, capture=True)
+    eager_a = _after_steps(scene_path, device, capture=False)
+    eager_b = _after_steps(scene_path, device, capture=False)
+    graph = _after_steps(scene_path, device, capture=True)
     spread = float(np.max(np.abs(eager_a - eager_b)))
     gap = float(np.max(np.abs(graph - eager_a)))
     print(f"{device}: eager-eager spread {spread:.3e}, graph-eager gap {gap:.3e}")
