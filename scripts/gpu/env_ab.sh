@@ -8,7 +8,9 @@ set -uo pipefail
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
 worlds=${ENV_WORLDS:-8192}
 variants=("sized:{}" "old:{\"njmax\": 600, \"nconmax\": 150}" "tol1e-5:{\"tolerance\": 1e-5}" "it12:{\"iterations\": 12}")
+# VARIANTS="sized old" runs only those, in that order.
 for v in "${variants[@]}"; do
+  [ -n "${VARIANTS:-}" ] && [[ " $VARIANTS " != *" ${v%%:*} "* ]] && continue
   name=${v%%:*}; solver=${v#*:}
   args=(); [ "$solver" != "{}" ] && args=(--solver "$solver")
   timeout "${ENV_S:-150}" python -m decplm bench env --device "${DEVICE:-cuda}" --worlds "$worlds" --robots "${ROBOTS:-2}" \
