@@ -691,6 +691,12 @@ def _cmd_export(args: argparse.Namespace) -> None:
     for path, sidecar in exported:
         print(f"wrote {path} ({sidecar['kind']}: observation ({sidecar['observation_size']},) -> action "
               f"({sidecar['action_size']},), onnxruntime vs torch max |diff| {sidecar['onnx_vs_torch_max_abs_difference']:.2g})")
+    if args.checkpoint:
+        from decplm.train.checkpoint import save_checkpoint, shipping_copy
+
+        save_checkpoint(args.checkpoint, shipping_copy(checkpoint))
+        print(f"wrote {args.checkpoint} (the checkpoint without its pending episodes, "
+              f"{Path(args.checkpoint).stat().st_size / 1e6:.2f} MB)")
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:
@@ -916,6 +922,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--onnx", required=True, help="output .onnx (a .json with layout and parity check is written beside)")
     p.add_argument("--low-level", help="a low-level locomotion checkpoint to export too, as OUT.low_level.onnx "
                    "(default: the one bundled in the policy checkpoint, if any)")
+    p.add_argument("--checkpoint", help="also write a copy of the policy's checkpoint to ship: all it learned "
+                   "(resumable, warm-startable), without the pending episodes of every world")
     p.set_defaults(func=_cmd_export)
 
     p = verbs.add_parser("plot", help="draw a training run's learning curves")

@@ -1,7 +1,8 @@
 """Phase 1 with the high level's zero action: do the pads reach and keep the payload by 4 s, with the shipped
 low-level policy walking the base against the stance held? (CPU, `docs/results/plm_phase1_cpu_probe.md`.)
 
-``python scripts/probe_zero_action.py [WORLDS] [SEED]``"""
+``python scripts/probe_zero_action.py [WORLDS] [SEED] [LOW_LEVEL_CHECKPOINT] [DEVICE]`` (defaults: 16, 1, the
+shipped ``assets/policies/locomotion.pt``, cpu)"""
 
 from __future__ import annotations
 
@@ -14,7 +15,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def probe(world_count: int = 16, seed: int = 1, seconds: float = 4.0) -> None:
+def probe(
+    world_count: int = 16, seed: int = 1, low_level_path: str | None = None, device: str = "cpu", seconds: float = 4.0
+) -> None:
     from decplm.sim.low_level import FrozenLocomotionController
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.train.plm_task import training_scene_config
@@ -26,9 +29,9 @@ def probe(world_count: int = 16, seed: int = 1, seconds: float = 4.0) -> None:
         low_level = None
         if label == "low level":
             low_level = FrozenLocomotionController.from_checkpoint(
-                str(ROOT / "assets" / "policies" / "locomotion.pt"), world_count, robots, "cpu"
+                low_level_path or str(ROOT / "assets" / "policies" / "locomotion.pt"), world_count, robots, device
             )
-        env = PLMEnv(path, PLMEnvConfig(world_count=world_count, device="cpu", phase=1, seed=seed), low_level=low_level)
+        env = PLMEnv(path, PLMEnvConfig(world_count=world_count, device=device, phase=1, seed=seed), low_level=low_level)
         env.reset()
         env.actions.zero_()
         start = env.base_poses.numpy().copy()
@@ -48,4 +51,5 @@ def probe(world_count: int = 16, seed: int = 1, seconds: float = 4.0) -> None:
 
 
 if __name__ == "__main__":
-    probe(*(int(a) for a in sys.argv[1:3]))
+    args = sys.argv[1:]
+    probe(*(int(a) for a in args[:2]), *args[2:4])

@@ -60,6 +60,22 @@ def test_export_writes_checked_onnx_for_both_levels(tmp_path):
     assert json.loads(out.with_suffix(".json").read_text())["observation_size"] == 66
 
 
+def test_export_writes_a_shipping_copy_of_the_checkpoint(tmp_path):
+    from decplm.sim.locomotion_env import LocomotionEnv
+    from decplm.train.checkpoint import load_checkpoint
+
+    low, _ = checkpoint_for(dict(LocomotionEnv.observation_fields), LocomotionEnv.action_size, seed=1)
+    low["runner"] = {"episode_return": torch.zeros(4096, 1)}
+    save_checkpoint(tmp_path / "loco.pt", low)
+    result = run_cli("export", "--policy", str(tmp_path / "loco.pt"), "--onnx", str(tmp_path / "loco.onnx"),
+                     "--checkpoint", str(tmp_path / "ship" / "loco.pt"))
+    assert result.returncode == 0, result.stderr
+    shipped = load_checkpoint(tmp_path / "ship" / "loco.pt")
+    assert shipped["runner"] is None
+    for name, value in low["model"].items():
+        assert torch.equal(shipped["model"][name], value)
+
+
 def test_export_refuses_a_checkpoint_of_neither_layout(tmp_path):
     odd, _ = checkpoint_for({"policy": [("something", 7)], "critic": [("else", 3)]}, 2, seed=2)
     save_checkpoint(tmp_path / "odd.pt", odd)

@@ -1,4 +1,7 @@
-"""The shipped low-level policy, loaded from ``assets/policies/`` and run on the CPU, walks when told to."""
+"""The shipped low-level policies, loaded from ``assets/policies/`` and run on the CPU, walk when told to.
+
+``locomotion.pt`` (CPU-trained, the default low level of the high-level task) and ``locomotion_gpu.pt`` (trained on
+GPUs, issue 5's policy)."""
 
 from __future__ import annotations
 
@@ -6,9 +9,10 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-LOCOMOTION_POLICY = ROOT / "assets" / "policies" / "locomotion.pt"
+POLICIES = [ROOT / "assets" / "policies" / name for name in ("locomotion.pt", "locomotion_gpu.pt")]
 
 
 def _check_walk():
@@ -18,8 +22,9 @@ def _check_walk():
     return module
 
 
-def test_shipped_locomotion_policy_walks_forward_without_falling():
-    distance, fell, height = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.3, seconds=3.0, world_count=4, seed=3)
+@pytest.mark.parametrize("policy", POLICIES, ids=lambda p: p.name)
+def test_shipped_locomotion_policy_walks_forward_without_falling(policy):
+    distance, fell, height = _check_walk().forward_distance(policy, speed=0.3, seconds=3.0, world_count=4, seed=3)
     assert not fell.any(), f"fell: {fell}"
     assert np.all(distance >= 0.5), f"covered {distance} m in 3 s at 0.3 m/s"
     # Upright, not crouched: the high level's arm geometry assumes the base near its 0.29 m stance (a policy
@@ -27,6 +32,7 @@ def test_shipped_locomotion_policy_walks_forward_without_falling():
     assert np.all(height >= 0.25), f"walked with its base at {height} m"
 
 
-def test_shipped_locomotion_policy_stands_when_told_to():
-    distance, fell, _ = _check_walk().forward_distance(LOCOMOTION_POLICY, speed=0.0, seconds=3.0, world_count=4, seed=3)
+@pytest.mark.parametrize("policy", POLICIES, ids=lambda p: p.name)
+def test_shipped_locomotion_policy_stands_when_told_to(policy):
+    distance, fell, _ = _check_walk().forward_distance(policy, speed=0.0, seconds=3.0, world_count=4, seed=3)
     assert not fell.any() and np.all(np.abs(distance) < 0.25), distance

@@ -208,6 +208,25 @@ def test_resume_with_another_world_count_keeps_the_learned_state(tmp_path, capsy
     assert resumed.iteration == 5 and resumed.episode_return.shape == (2 * WORLDS, AGENTS)
 
 
+def test_a_shipping_copy_resumes_with_the_learned_state_and_fresh_episodes(tmp_path, capsys):
+    from decplm.train.checkpoint import save_checkpoint, shipping_copy
+
+    first = train(_env(), _config(max_iterations=3), tmp_path / "run")
+    original = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+    save_checkpoint(tmp_path / "ship.pt", shipping_copy(original))
+    shipped = load_checkpoint(tmp_path / "ship.pt")
+    assert shipped["runner"] is None and shipped["env"] is None and original["runner"] is not None
+    resumed = Runner(_env(), _config(max_iterations=5), tmp_path / "resumed")
+    resumed.load(tmp_path / "ship.pt")
+    assert "worlds" not in capsys.readouterr().out  # no world-count message: there were no episodes to match
+    assert resumed.iteration == 3 and resumed.observations is None
+    for name, value in resumed.actor_critic.state_dict().items():
+        assert torch.equal(value, first.actor_critic.state_dict()[name]), f"{name} was not restored"
+    assert resumed.algorithm.learning_rate == first.algorithm.learning_rate
+    resumed.learn()
+    assert resumed.iteration == 5
+
+
 def test_checkpoints_record_the_commit_the_run_started_from(tmp_path, monkeypatch):
     """A commit made while a run trains does not relabel its checkpoints: the code they came from is the start's."""
     import decplm.train.runner as runner_module

@@ -8,6 +8,8 @@ A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) ho
 * ``model`` (the :class:`decplm.train.models.ActorCritic` state, normalizer statistics included),
   ``algorithm`` (optimizer state and adapted learning rate), ``rng`` (torch, CUDA, NumPy and Python states),
   ``runner`` (pending observations, running episode counters) and ``env`` (the env's own state, or None).
+  :func:`shipping_copy` sets both to None: a policy to ship keeps everything learned but not the pending
+  episodes (at 4,096 worlds they were 1.9 of a locomotion checkpoint's 2.9 MB).
 """
 
 from __future__ import annotations
@@ -65,6 +67,15 @@ def save_checkpoint(path: Path | str, checkpoint: dict[str, Any]) -> None:
         file.flush()
         os.fsync(file.fileno())
     os.replace(temporary, path)
+
+
+def shipping_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """``checkpoint`` without its pending episodes (``runner`` and ``env`` None): what a policy to ship needs.
+
+    Weights, normalizers, optimizer, learning rate, iteration and RNG stay, so a run resumed or warm-started from
+    the copy learns on as from the original; it starts fresh episodes, as a resume with another world count does.
+    """
+    return {**checkpoint, "runner": None, "env": None}
 
 
 def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") -> dict[str, Any]:

@@ -242,9 +242,12 @@ class Runner:
             _seed_all(process_seed(self.config.seed, self.distributed.rank, self.iteration))
         runner_state = checkpoint["runner"]
         # A run resumed with another world count (e.g. a CPU-trained stage continued on the GPU) keeps the learned
-        # state (weights, optimizer, normalizers, iteration) but cannot continue the pending episodes.
-        same_worlds = tuple(runner_state["episode_return"].shape) == tuple(self.episode_return.shape)
-        if not same_worlds:
+        # state (weights, optimizer, normalizers, iteration) but cannot continue the pending episodes; nor can one
+        # resumed from a shipped copy, which has none (checkpoint.shipping_copy).
+        same_worlds = runner_state is not None and tuple(runner_state["episode_return"].shape) == tuple(
+            self.episode_return.shape
+        )
+        if runner_state is not None and not same_worlds:
             print(
                 f"decplm: {path} was saved with {runner_state['episode_return'].shape[0]} worlds, this run has "
                 f"{self.env.world_count}: starting fresh episodes"

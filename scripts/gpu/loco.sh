@@ -20,9 +20,7 @@ timeout -s TERM "${TRAIN_S:-420}" python -m decplm train locomotion --device "${
   --iterations "${ITERATIONS:-20000}" --out "$run" "${resume[@]}" 2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | awk 'NR%20==1' | tail -30
 timeout "${EVAL_S:-120}" python -m decplm eval locomotion --policy "$run/checkpoints/last.pt" --device "${DEVICE:-cuda}" \
   --episodes "${EPISODES:-500}" --json "$OUT/loco_eval.json" 2>&1 | tail -20
-# The tarball keeps every KEEP_EVERY-th periodic checkpoint (default 250; ~1 MB each), for evaluating the curve later.
-keep=${KEEP_EVERY:-250}
-(cd "$run" && find . -type f ! -name 'iteration_*.pt' && for f in checkpoints/iteration_*.pt; do
-  [ -f "$f" ] || continue; n=${f##*_}; n=$((10#${n%.pt})); [ $((n % keep)) -eq 0 ] && echo "./$f"; done) > /tmp/loco_files.txt
-tar -C "$run" -czf "$OUT/loco_run.tgz" -T /tmp/loco_files.txt
+# loco_run.tgz: the run without its periodic checkpoints; loco_run_ckpts.tgz: every KEEP_EVERY-th of them (default
+# 250, ~2.9 MB each), for evaluating the learning curve later. Either is split where over 15 MiB (pack.sh).
+bash "$(dirname "$0")/pack.sh" "$run" loco_run "${KEEP_EVERY:-250}"
 ls -la "$OUT"

@@ -19,5 +19,5 @@ start=(--low-level "$low" --worlds "${WORLDS:-2048}")
 timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 --phase auto \
   --iterations "${ITERATIONS:-6000}" --device "${DEVICE:-cuda}" --out "$run" "${start[@]}" \
   2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | grep -v 'iterations limit\|warn_overflow' | awk 'NR%25==1' | tail -30
-tar -C "$run" -czf "$OUT/plm_run.tgz" --exclude 'iteration_*.pt' .
+bash "$(dirname "$0")/pack.sh" "$run" plm_run "${KEEP_EVERY:-0}"
 ls -la "$OUT"

@@ -5,4 +5,4 @@ policy=${POLICY:-${RUNS:-/tmp/decplm-runs}/plm/checkpoints/last.pt}
 mkdir -p ${RUNS:-/tmp/decplm-runs}/sweep
 timeout -s TERM "${SWEEP_S:-540}" python -m decplm sweep --policy "const+,cf+=$policy" --episodes "${EPISODES:-500}" \
   --worlds "${SWEEP_WORLDS:-500}" ${SWEEP_ARGS:-} --device "${DEVICE:-cuda}" --out ${RUNS:-/tmp/decplm-runs}/sweep 2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | tail -30
-tar -C ${RUNS:-/tmp/decplm-runs}/sweep -czf "$OUT/sweep.tgz" .
+bash "$(dirname "$0")/pack.sh" "${RUNS:-/tmp/decplm-runs}/sweep" sweep
