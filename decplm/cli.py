@@ -330,15 +330,21 @@ def _train_plm(args: argparse.Namespace, context) -> None:
         data["world_count"] = 2048 if device.startswith("cuda") else 64
         if args.phase != "auto":
             data["curriculum"].update(start_phase=int(args.phase), auto_advance=False)
-    data = _merge(data, overrides)
-    if args.worlds and args.resume and args.worlds != data["world_count"]:
+    if not isinstance(overrides, dict):
+        raise DecplmError(f"{PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: expected a dict of PLMTrainingConfig fields, got {overrides!r}")
+    # `env` is a dict of PLMEnvConfig overrides itself (checked field by field when the env is built): merged. The
+    # rest is checked here, field by field: a misspelt key is an error naming it and the valid ones.
+    if "env" in overrides:
+        data["env"] = _merge(data.get("env") or {}, overrides["env"])
+    rest = {key: value for key, value in overrides.items() if key != "env"}
+    config = apply_overrides(PLMTrainingConfig.from_dict(data), rest, PLM_CONFIG_ENV)
+    if args.worlds and args.resume and args.worlds != config.world_count:
         # The checkpoint's pending episodes and counters are per world.
-        raise DecplmError(f"a resumed run keeps its {data['world_count']} worlds; drop --worlds or start a new run with --init")
+        raise DecplmError(f"a resumed run keeps its {config.world_count} worlds; drop --worlds or start a new run with --init")
     if args.worlds:
-        data["world_count"] = args.worlds
+        config = dataclasses.replace(config, world_count=args.worlds)
     if args.iterations:
-        data["runner"]["max_iterations"] = args.iterations
-    config = PLMTrainingConfig.from_dict(data)
+        config = dataclasses.replace(config, runner=dataclasses.replace(config.runner, max_iterations=args.iterations))
     context.barrier()  # every process has read the saved configs before rank 0 rewrites them
     if context.is_main:
         processes = f" x {context.process_count} processes" if context.enabled else ""

@@ -11,7 +11,7 @@ from decplm.errors import DecplmError
 def apply_overrides(config: Any, overrides: dict[str, Any], where: str = "config") -> Any:
     """``config`` with the fields named in ``overrides`` replaced, recursing into nested dataclasses.
 
-    Lists become tuples where the field holds a tuple. ``where`` names the dict in error messages.
+    Lists become tuples unless the field holds a list. ``where`` names the dict in error messages.
 
     Raises:
         DecplmError: a key names no field (the message lists the valid ones), or a dataclass field is given a
@@ -29,7 +29,7 @@ def apply_overrides(config: Any, overrides: dict[str, Any], where: str = "config
             if not isinstance(value, dict):
                 raise DecplmError(f"{where}.{key}: expected a dict of {type(current).__name__} fields, got {value!r}")
             value = apply_overrides(current, value, f"{where}.{key}")
-        elif isinstance(current, tuple) and isinstance(value, list):
-            value = tuple(value)
+        elif isinstance(value, list) and not isinstance(current, list):
+            value = tuple(value)  # JSON has no tuples; frozen configs hold tuples (also where a float may be one)
         changes[key] = value
     return replace(config, **changes)

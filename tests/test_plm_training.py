@@ -491,6 +491,26 @@ def test_env_overrides_reach_the_training_environment_and_bad_ones_name_the_fiel
         make_env(small_config(env={"world_count": 8}), tmp_path / "bad2", bank_cache)
 
 
+def test_a_misspelt_plm_override_is_an_error_that_names_it(tmp_path, monkeypatch, capsys):
+    """Every part of DECPLM_PLM_CONFIG is checked before any environment is built (the non-env parts used to fail
+    with a bare TypeError, or a nested one not at all)."""
+    from decplm.cli import main
+
+    overrides = tmp_path / "overrides.json"
+    for bad, named in [
+        ({"runner": {"ppo": {"epochs": 1}}}, "DECPLM_PLM_CONFIG.runner.ppo.epochs: PPOConfig has no such field"),
+        ({"curriculum": {"start": 2}}, "DECPLM_PLM_CONFIG.curriculum.start: CurriculumConfig has no such field"),
+        ({"contact_sets": 2}, "DECPLM_PLM_CONFIG.contact_sets: PLMTrainingConfig has no such field"),
+        ([1, 2], "expected a dict of PLMTrainingConfig fields"),
+    ]:
+        overrides.write_text(json.dumps(bad))
+        monkeypatch.setenv("DECPLM_PLM_CONFIG", str(overrides))
+        assert main(["train", "plm", "--device", "cpu", "--worlds", "2", "--out", str(tmp_path / "run")]) != 0
+        err = capsys.readouterr().err
+        assert named in err, err
+        assert not (tmp_path / "run").exists()
+
+
 def test_success_tallies_count_lifts_at_the_check_time_with_their_heights(tmp_path, bank_cache):
     env = make_env(small_config(curriculum=CurriculumConfig(start_phase=2, auto_advance=False)), tmp_path, bank_cache)
     training = env if hasattr(env, "plm_env") else env.env
