@@ -210,9 +210,12 @@ def test_solver_settings_reach_mujoco_warp(tmp_path):
     def value(field):  # a scalar, or a per-world Warp array of them
         return float(np.ravel(field.numpy() if hasattr(field, "numpy") else field)[0])
 
-    default = load_scene(path, 1, "cpu").solver.mjw_model.opt
+    default_model = load_scene(path, 1, "cpu").solver.mjw_model
+    default = default_model.opt
     assert (int(default.iterations), int(default.ls_iterations)) == (SolverConfig.iterations, SolverConfig.ls_iterations)
     assert value(default.tolerance) == pytest.approx(1e-6) and value(default.ls_tolerance) == pytest.approx(0.01)  # Newton's
-    opt = load_scene(path, 1, "cpu", SolverConfig(iterations=7, tolerance=1e-5, ls_tolerance=0.05)).solver.mjw_model.opt
-    assert int(opt.iterations) == 7
+    assert default_model.is_sparse  # "auto" at 54 degrees of freedom
+    model = load_scene(path, 1, "cpu", SolverConfig(iterations=7, tolerance=1e-5, ls_tolerance=0.05, jacobian="dense")).solver.mjw_model
+    opt = model.opt
+    assert int(opt.iterations) == 7 and not model.is_sparse
     assert value(opt.tolerance) == pytest.approx(1e-5) and value(opt.ls_tolerance) == pytest.approx(0.05)

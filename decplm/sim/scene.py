@@ -46,6 +46,10 @@ class SolverConfig:
     the worst (which is what a GPU step pays; see ``iterations``)."""
     ls_tolerance: float | None = None
     """Line-search tolerance (None: Newton's default, 0.01)."""
+    jacobian: str | None = None
+    """Constraint Jacobian layout, "dense" or "sparse" (None: Newton's default, "auto", which gives sparse for the
+    2-robot scene's 54 degrees of freedom). A GPU speed knob to measure (``scripts/gpu/env_ab.sh``), not a change
+    of the physics."""
     integrator: str = "implicitfast"
     """Integrator; implicitfast treats joint damping implicitly, stable with stiff PD."""
     enable_multiccd: bool = True
@@ -155,7 +159,7 @@ def replicate_worlds(template, world_count: int, device: str | None, solver_conf
     solver = newton.solvers.SolverMuJoCo(
         model, cone=s.cone, impratio=s.impratio, iterations=s.iterations, ls_iterations=s.ls_iterations,
         integrator=s.integrator, enable_multiccd=s.enable_multiccd, njmax=s.njmax, nconmax=s.nconmax,
-        tolerance=s.tolerance, ls_tolerance=s.ls_tolerance,
+        tolerance=s.tolerance, ls_tolerance=s.ls_tolerance, jacobian=s.jacobian,
     )
     if solver.mjw_model is not None and not s.print_iteration_limits:
         import mujoco_warp
