@@ -53,3 +53,20 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
         assert abs(row["env_steps_per_s"] * row["iteration_s"] - 4 * row["steps_per_env"]) < 1e-6 * row["env_steps_per_s"] + 1e-6
     assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
     assert (tmp_path / "train.md").read_text().count("\n") == 4
+
+
+def test_update_benchmark_times_every_variant_the_device_has(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "update.json"
+    result = subprocess.run([sys.executable, str(root / "benchmarks" / "bench_update.py"), "--device", "cpu", "--worlds", "8",
+                             "--repeats", "1", "--json", str(out)], capture_output=True, text=True, timeout=300, cwd=root)
+    assert result.returncode == 0, result.stderr
+    data = json.loads(out.read_text())
+    assert data["device"] == "cpu" and data["samples_per_minibatch"] == 8 * 24 // 4
+    assert [row["variant"] for row in data["rows"]] == ["adaptive", "fixed_lr"]  # fused Adam is CUDA-only here
+    assert all(row["update_ms"] > 0 and row["per_minibatch_ms"] * 20 == pytest.approx(row["update_ms"], rel=1e-3, abs=0.05) for row in data["rows"])
