@@ -21,9 +21,9 @@ run, keep, budget = Path(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]) * 1e
 kept = sorted(p for p in (run / "checkpoints").glob("iteration_*.pt") if int(p.stem.split("_")[1]) % keep == 0)
 if kept:
     count = max(1, min(len(kept), int(budget // max(p.stat().st_size for p in kept))))
-    # Evenly spaced over the run, the newest always among them.
-    picks = sorted({kept[round(i * (len(kept) - 1) / max(count - 1, 1))] for i in range(count)} | {kept[-1]})
-    print(" ".join(str(p.relative_to(run)) for p in picks[-count:]))
+    # Evenly spaced over the run, ending with the newest.
+    picks = [kept[-1]] if count == 1 else [kept[round(i * (len(kept) - 1) / (count - 1))] for i in range(count)]
+    print(" ".join(str(p.relative_to(run)) for p in picks))
 EOF
 )
   if [ -n "$files" ]; then
