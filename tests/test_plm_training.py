@@ -106,6 +106,28 @@ def test_phase_advances_on_success_only_after_the_minimum_and_on_time_out():
     assert not any(advance_curriculum(state, {"lift_success_share": 1.0}, fixed, i) for i in range(5))
 
 
+def test_the_success_window_weighs_each_iteration_by_what_it_measured():
+    # The GPU run's phase 1 (2,048 worlds): most iterations measure no robot at 4 s, one in ~15 measures all 4,096,
+    # and a world whose episode ended early measures its 2 robots alone, a share of 0.5 or 1.0.
+    config = small_config(curriculum=CurriculumConfig(min_phase_iterations=1, max_phase_iterations=(100, 100), success_window=3))
+    state = CurriculumState(phase=1)
+    assert not advance_curriculum(state, {"pinch_contact_share": 0.5, "pinch_contact_count": 2.0}, config, 1)
+    assert not advance_curriculum(state, {"pinch_contact_share": 0.0, "pinch_contact_count": 0.0}, config, 2)  # none
+    assert state.recent_counts == [2.0]
+    # An unweighted mean of the window would be 0.7, under 0.9; weighted it is (0.5 * 2 + 0.95 * 4096) / 4098.
+    assert advance_curriculum(state, {"pinch_contact_share": 0.95, "pinch_contact_count": 4096.0}, config, 3)
+    # Two small measures of 1.0 after a wide one of 0.8: an unweighted mean (0.93) would switch, the weighted does not.
+    state = CurriculumState(phase=1)
+    for iteration, share in enumerate((0.8, 1.0, 1.0), start=1):
+        count = 4096.0 if iteration == 1 else 2.0
+        assert not advance_curriculum(state, {"pinch_contact_share": share, "pinch_contact_count": count}, config, iteration)
+    assert state.windowed_success() == pytest.approx((0.8 * 4096 + 4.0) / 4100)
+    # A checkpoint from before the counts were kept: its values weigh 1 each.
+    old = CurriculumState.from_dict({"phase": 1, "phase_iterations": 5, "anneal_stage": 0, "stage_iterations": 5,
+                                     "recent_success": [0.8, 1.0], "switches": []})
+    assert old.recent_counts == [1.0, 1.0] and old.windowed_success() == pytest.approx(0.9)
+
+
 def test_cf_init_anneals_the_update_rate_then_masks_and_cf_plus_never_does():
     annealing = AnnealingConfig(stage_iterations=2)
     cf_init = small_config(variant=Variant.parse("const+,cf_init"), annealing=annealing)
@@ -299,6 +321,10 @@ def test_phase_switch_by_measured_success_is_logged_and_switches_the_env(tmp_pat
     assert [e.value for e in events.Scalars("curriculum/phase")] == [1.0, 2.0]
     share = events.Scalars("curriculum/phase1/pinch_contact_share")
     assert len(share) == 1 and 0.0 <= share[0].value <= 1.0
+    # The policy phase 1 ended with is kept beside the periodic checkpoints, already in phase 2.
+    kept = torch.load(tmp_path / "checkpoints" / "phase1_end.pt", weights_only=False)
+    assert kept["iteration"] == 1 and kept["curriculum"]["phase"] == 2
+    assert kept["model"].keys() == runner.actor_critic.state_dict().keys() and runner.iteration > 1
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -360,15 +386,13 @@ def test_cli_rejects_a_bad_variant_in_one_line(capsys):
 
 def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
     """``--low-level`` plugs a ``decplm train locomotion`` checkpoint into the PLM step as Warp kernels."""
-    loco_overrides = tmp_path / "loco.json"
-    loco_overrides.write_text(json.dumps({"runner": {"steps_per_env": 4, "progress_bar": False}}))
-    env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "OMP_NUM_THREADS": "1", "DECPLM_LOCOMOTION_CONFIG": str(loco_overrides)}
-    loco = subprocess.run(
-        [sys.executable, "-m", "decplm", "train", "locomotion", "--device", "cpu", "--worlds", "2", "--iterations", "1",
-         "--out", str(tmp_path / "loco")], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
-    )
-    assert loco.returncode == 0, loco.stderr[-3000:]
+    import shutil
+
+    # The shipped locomotion policy (a `decplm train locomotion` checkpoint without its pending episodes), copied:
+    # this test replaces the file.
     checkpoint = tmp_path / "loco" / "checkpoints" / "last.pt"
+    checkpoint.parent.mkdir(parents=True)
+    shutil.copy(ROOT / "assets" / "policies" / "locomotion.pt", checkpoint)
     overrides = tmp_path / "plm.json"
     overrides.write_text(json.dumps({
         "contact_set_count": 2,
@@ -531,3 +555,33 @@ def test_success_tallies_count_lifts_at_the_check_time_with_their_heights(tmp_pa
     metrics = training.success_metrics()
     assert metrics["lift_success_share"] == 0.0 and metrics["lift_raised_height"] == pytest.approx(0.12, abs=1e-5)
     assert math.isnan(training.success_metrics()["lift_raised_height"])  # the tallies were reset
+
+
+def test_the_noise_ceiling_holds_through_updates_and_is_checked():
+    from decplm.train.models import ActorCritic, GaussianActor, ModelConfig
+    from decplm.train.ppo import PPO
+    from decplm.train.storage import RolloutStorage
+
+    ceiling = (0.1, 0.1, 0.05)
+    config = ModelConfig(actor_hidden_sizes=(8,), critic_hidden_sizes=(8,), init_noise_std=(0.1, 0.05, 0.05), max_noise_std=ceiling)
+    model = ActorCritic(4, 6, 3, 2, config)
+    # Zero advantages: the surrogate says nothing about the spread and the entropy bonus alone widens it.
+    storage = RolloutStorage(4, 8, 2, 4, 6, 3, torch.device("cpu"))
+    generator = torch.Generator().manual_seed(0)
+    for name in ("policy_observations", "critic_observations", "actions", "action_means", "values", "returns"):
+        buffer = getattr(storage, name)
+        buffer.copy_(torch.randn(buffer.shape, generator=generator))
+    storage.action_stds.fill_(0.1)
+    storage.advantages.zero_()
+    storage.step = 4
+    ppo = PPO(model, PPOConfig(entropy_coef=0.01, learning_rate=0.05, schedule="fixed", normalize_advantages=False))
+    for _ in range(5):
+        ppo.update(storage)
+    assert torch.allclose(model.actor.log_std.exp(), torch.tensor(ceiling))
+    unbounded = ActorCritic(4, 6, 3, 2, replace(config, max_noise_std=None))
+    PPO(unbounded, PPOConfig(entropy_coef=0.01, learning_rate=0.05, schedule="fixed", normalize_advantages=False)).update(storage)
+    assert bool(torch.all(unbounded.actor.log_std.exp() > torch.tensor(ceiling)))  # what the ceiling stops
+    with pytest.raises(DecplmError, match="below init_noise_std"):
+        GaussianActor(4, 3, (8,), "elu", 0.2, max_noise_std=0.1)
+    with pytest.raises(DecplmError, match="max_noise_std has 2 values for 3 actions"):
+        GaussianActor(4, 3, (8,), "elu", 0.1, max_noise_std=(0.1, 0.2))

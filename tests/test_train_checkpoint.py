@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -117,6 +118,9 @@ def test_mismatched_observation_layout_or_action_size_raises(uninterrupted, tmp_
     wider = RunnerConfig(**{**_config().__dict__, "model": ModelConfig(actor_hidden_sizes=(32,))})
     with pytest.raises(CheckpointMismatchError, match="model.actor_hidden_sizes"):
         Runner(_env(), wider, tmp_path).load(path)
+    # How a network starts and the ceiling on its noise shape no weight: those may differ.
+    bounded = RunnerConfig(**{**_config().__dict__, "model": replace(_config().model, init_noise_std=0.3, max_noise_std=5.0)})
+    Runner(_env(), bounded, tmp_path / "bounded").load(path)
 
 
 def test_stopped_then_resumed_run_equals_uninterrupted(uninterrupted, tmp_path):

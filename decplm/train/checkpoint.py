@@ -88,6 +88,11 @@ def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") 
     return checkpoint
 
 
+WEIGHTLESS_MODEL_FIELDS = ("init_noise_std", "actor_output_gain", "max_noise_std")
+"""Model settings that shape no saved weight (how a new network starts, the ceiling on its noise): a checkpoint
+loads into a run whatever they are, e.g. a phase-1 policy from before the ceiling into a run that has one."""
+
+
 def check_compatible(
     checkpoint: dict[str, Any],
     observation_layout: ObservationLayout,
@@ -102,7 +107,8 @@ def check_compatible(
         observation_layout: the environment's.
         action_size: the environment's.
         agent_count: the environment's, when the critics matter (training); None to skip (deployment).
-        model_config: the run's network config, when it must match (resuming); None to skip.
+        model_config: the run's network config, when it must match (resuming; fields in
+            :data:`WEIGHTLESS_MODEL_FIELDS` may differ); None to skip.
     """
     problems = ObservationLayout.from_dict(checkpoint["observation_layout"]).differences(observation_layout)
     if checkpoint["action_size"] != action_size:
@@ -112,7 +118,7 @@ def check_compatible(
     if model_config is not None:
         saved = model_config_from_dict(checkpoint["config"]["model"])
         for name in model_config.__dataclass_fields__:
-            if getattr(saved, name) != getattr(model_config, name):
+            if name not in WEIGHTLESS_MODEL_FIELDS and getattr(saved, name) != getattr(model_config, name):
                 problems.append(
                     f"model.{name}: checkpoint has {getattr(saved, name)!r}, run has {getattr(model_config, name)!r}"
                 )

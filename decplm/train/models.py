@@ -33,6 +33,13 @@ class ModelConfig:
     """Initial standard deviation of the Gaussian policy, in action units (learned, state-independent): one for
     every action, or one per action (e.g. less exploration on a high-level policy's base-velocity commands than on
     its arm targets)."""
+    max_noise_std: float | tuple[float, ...] | None = None
+    """Ceiling on that standard deviation (one value, or one per action; None: none). After every optimizer step
+    the log std is projected back under it, so neither the entropy bonus nor a policy gradient without signal can
+    widen the noise past it. Adam moves a parameter by about the learning rate per step whatever the size of its
+    gradient, so where the surrogate loss says nothing about the spread, the entropy bonus alone widens it steadily:
+    in an H200 run's phase 2 the high level's mean std went 0.05 → 0.48 in 300 iterations while its pinch was lost
+    (``docs/results/plm_gpu_run1.md``)."""
     actor_output_gain: float = 1.0
     """Scale of the actor's output layer at initialization (its bias starts at 0). Below 1 the untrained policy's
     mean action starts near the zero action (0.01 is CleanRL's policy-head gain): where the zero action is a
@@ -139,6 +146,7 @@ class GaussianActor(nn.Module):
         activation: a key of :data:`ACTIVATIONS`.
         init_noise_std: initial standard deviation, in action units: one value, or one per action.
         output_gain: scale of the output layer's initial weights (its bias starts at 0 when not 1).
+        max_noise_std: ceiling on the standard deviation that :meth:`clamp_noise_` enforces (None: none).
     """
 
     def __init__(
@@ -149,6 +157,7 @@ class GaussianActor(nn.Module):
         activation: str,
         init_noise_std: float | tuple[float, ...],
         output_gain: float = 1.0,
+        max_noise_std: float | tuple[float, ...] | None = None,
     ):
         super().__init__()
         self.mean_net = make_mlp(observation_size, hidden_sizes, action_size, activation)
@@ -163,6 +172,22 @@ class GaussianActor(nn.Module):
         if not bool(torch.all(std > 0)):
             raise DecplmError(f"init_noise_std must be positive, got {init_noise_std}")
         self.log_std = nn.Parameter(torch.log(std).expand(action_size).clone())
+        self.max_log_std: torch.Tensor | None = None
+        """``log(max_noise_std)`` per action (not in ``state_dict``: a training setting, from the config)."""
+        if max_noise_std is not None:
+            ceiling = torch.as_tensor(max_noise_std, dtype=torch.float32)
+            if ceiling.ndim > 1 or (ceiling.ndim == 1 and ceiling.numel() != action_size):
+                raise DecplmError(f"max_noise_std has {ceiling.numel()} values for {action_size} actions: give one, or one per action")
+            if not bool(torch.all(ceiling >= std)):
+                raise DecplmError(f"max_noise_std {max_noise_std} is below init_noise_std {init_noise_std}")
+            self.max_log_std = torch.log(ceiling).expand(action_size).clone()
+
+    @torch.no_grad()
+    def clamp_noise_(self) -> None:
+        """Project the log std under its ceiling (no-op without one); the optimizer calls it after each step."""
+        if self.max_log_std is not None:
+            self.max_log_std = self.max_log_std.to(self.log_std.device)
+            torch.minimum(self.log_std, self.max_log_std, out=self.log_std)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """Deterministic action (the mean), ``(..., action_size)``; what runs on the robot."""
@@ -292,7 +317,7 @@ class ActorCritic(nn.Module):
         self.config = config
         self.actor = GaussianActor(
             policy_observation_size, action_size, config.actor_hidden_sizes, config.activation, config.init_noise_std,
-            config.actor_output_gain,
+            config.actor_output_gain, config.max_noise_std,
         )
         self.critic = Critic(
             critic_observation_size, agent_count, config.critic_hidden_sizes, config.activation, config.critic_per_agent

@@ -21,7 +21,7 @@ the deployment mode: the first step's pose, shown for the first 2 s and masked a
 
 **Curriculum** (:class:`CurriculumConfig`): phase 1 (pinch) → 2 (+ lift) → 3 (+ move). With ``auto``
 advance, a phase ends when its success measure, averaged over the last ``success_window`` iterations that
-measured it, reaches its threshold after at least ``min_phase_iterations`` iterations, or at the latest after
+measured it (each weighted by how many robots or lift commands it measured), reaches its threshold after at least ``min_phase_iterations`` iterations, or at the latest after
 ``max_phase_iterations`` (so that a run never stalls):
 
 * phase 1 → 2: the share of robots whose pad touches the payload at 4 s (``pinch_contact_share``) ≥ 0.9;
@@ -44,13 +44,12 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-import numpy as np
 import torch
 from torch import nn
 from tqdm import tqdm
 
 from decplm.errors import CheckpointMismatchError, DecplmError
-from decplm.train.checkpoint import check_compatible, load_checkpoint
+from decplm.train.checkpoint import check_compatible, load_checkpoint, save_checkpoint
 from decplm.train.distributed import all_reduce_sum_, process_seed
 from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, Observations, VecEnv
 from decplm.train.models import ModelConfig, RunningMeanStd
@@ -170,6 +169,11 @@ def default_plm_runner_config() -> RunnerConfig:
             # 0.1 on the arm and 0.05 on the base command, from the zero action (output gain below), 7-15 % in
             # the first 200 iterations and 32-53 % after 200-404 (docs/results/plm_phase1_cpu_probe.md).
             init_noise_std=(0.1,) * 6 + (0.05,) * 3,
+            # Never wider than that start: on an H200 (2,048 worlds) phase 1 narrowed it to a mean of 0.052 while
+            # the pinch took (contact at 4 s 0.13 -> 0.95 in 300 iterations); after the switch the entropy bonus
+            # widened it to 0.48 in 300 iterations of phase 2 and the pinch went with it (0.67 -> 0.001), as the
+            # noise figures above predict (docs/results/plm_gpu_run1.md).
+            max_noise_std=(0.1,) * 6 + (0.05,) * 3,
             # Start at the zero action (the 4 cm press with the base still): PyTorch's initialization gives each
             # action a random bias of about 0.1, i.e. a base command that walks the robot 40 cm away by 4 s.
             actor_output_gain=0.01,
@@ -389,6 +393,21 @@ class CurriculumState:
     """Iterations completed at the current annealing stage."""
     recent_success: list[float] = field(default_factory=list)
     """The current phase's success measure of its last iterations that measured one (newest last)."""
+    recent_counts: list[float] = field(default_factory=list)
+    """How many samples (robots, lift commands) each of :attr:`recent_success` had: the window's mean weighs
+    each iteration by them, so an iteration in which one world's episode ended early (a share of 0.5 or 1.0 from
+    two robots) counts for what it measured and not as much as one that measured every world."""
+
+    def __post_init__(self) -> None:
+        if len(self.recent_counts) != len(self.recent_success):  # a checkpoint from before the counts were kept
+            self.recent_counts = [1.0] * len(self.recent_success)
+
+    def windowed_success(self) -> float:
+        """The count-weighted mean of :attr:`recent_success` (NaN when empty), what the switch rule compares."""
+        total = sum(self.recent_counts)
+        if total <= 0:
+            return math.nan
+        return sum(value * count for value, count in zip(self.recent_success, self.recent_counts)) / total
     switches: list[list[int]] = field(default_factory=list)
     """``[iteration, from_phase, to_phase]`` of every phase switch so far."""
 
@@ -428,16 +447,16 @@ def advance_curriculum(
     measure = SUCCESS_MEASURE.get(state.phase)
     if measure is not None:
         value = metrics.get(measure, math.nan)
-        if math.isfinite(value):
-            state.recent_success = (state.recent_success + [float(value)])[-curriculum.success_window :]
+        count = float(metrics.get(measure.replace("_share", "_count"), 1.0))
+        if math.isfinite(value) and count > 0:
+            window = curriculum.success_window
+            state.recent_success = (state.recent_success + [float(value)])[-window:]
+            state.recent_counts = (state.recent_counts + [count])[-window:]
     if not curriculum.auto_advance or state.phase == PHASES[-1]:
         return False
     threshold = curriculum.pinch_success_threshold if state.phase == 1 else curriculum.lift_success_threshold
-    succeeded = (
-        state.phase_iterations >= curriculum.min_phase_iterations
-        and len(state.recent_success) > 0
-        and float(np.mean(state.recent_success)) >= threshold
-    )
+    windowed = state.windowed_success()
+    succeeded = state.phase_iterations >= curriculum.min_phase_iterations and math.isfinite(windowed) and windowed >= threshold
     timed_out = state.phase_iterations >= curriculum.max_phase_iterations[state.phase - 1]
     if not (succeeded or timed_out):
         return False
@@ -445,6 +464,7 @@ def advance_curriculum(
     state.phase += 1
     state.phase_iterations = 0
     state.recent_success = []
+    state.recent_counts = []
     return True
 
 
@@ -475,11 +495,15 @@ class PLMRunner(Runner):
         if not isinstance(env, CurriculumEnv):
             raise DecplmError("PLM training needs an environment with the curriculum hooks (decplm.sim.torch_bridge.PLMTrainingEnv)")
         runner_config = config.runner
-        std = runner_config.model.init_noise_std
-        if isinstance(std, tuple) and len(std) != env.action_size and env.action_size % len(std) == 0:
-            # The centralized baseline acts for the whole team: each robot's share of the action gets the same noise.
-            model = replace(runner_config.model, init_noise_std=std * (env.action_size // len(std)))
-            runner_config = replace(runner_config, model=model)
+        # The centralized baseline acts for the whole team: each robot's share of the action gets the same noise
+        # and the same ceiling.
+        per_robot = {}
+        for name in ("init_noise_std", "max_noise_std"):
+            std = getattr(runner_config.model, name)
+            if isinstance(std, tuple) and len(std) != env.action_size and env.action_size % len(std) == 0:
+                per_robot[name] = std * (env.action_size // len(std))
+        if per_robot:
+            runner_config = replace(runner_config, model=replace(runner_config.model, **per_robot))
         super().__init__(env, runner_config, run_dir)
         self.plm_config = config
         if low_level is None and config.low_level_policy and Path(config.low_level_policy).is_file():
@@ -522,8 +546,16 @@ class PLMRunner(Runner):
                 scalars[f"curriculum/{name}"] = value
                 scalars[f"curriculum/phase{state.phase}/{name}"] = value
         previous_phase = state.phase
-        if advance_curriculum(state, metrics, self.plm_config, self.iteration):
+        switched = advance_curriculum(state, metrics, self.plm_config, self.iteration)
+        if not switched and math.isfinite(state.windowed_success()):
+            scalars[f"curriculum/phase{state.phase}/success_window"] = state.windowed_success()
+        if switched:
             tqdm.write(f"curriculum: phase {previous_phase} -> {state.phase} after iteration {self.iteration}")
+            if self.distributed.is_main:
+                # The policy as its phase left it, whatever the next phase does to it (on an H200, 300 iterations
+                # of phase 2 lost the pinch that phase 1 had learned: docs/results/plm_gpu_run1.md). Resuming
+                # from it starts the next phase at its beginning; --init or eval take its networks.
+                save_checkpoint(self.checkpoint_dir / f"phase{previous_phase}_end.pt", self.state_dict())
         scalars["curriculum/phase_switches"] = float(len(state.switches))
         before = self._applied
         self.apply_curriculum()

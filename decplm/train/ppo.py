@@ -205,6 +205,7 @@ class PPO:
                 all_reduce_gradients_(self.actor_critic.parameters())
             nn.utils.clip_grad_norm_(self.actor_critic.parameters(), config.max_grad_norm)
             self.optimizer.step()
+            self.actor_critic.actor.clamp_noise_()
             for name, value in (
                 ("policy_loss", losses.policy),
                 ("value_loss", losses.value),
