@@ -21,8 +21,8 @@ the deployment mode: the first step's pose, shown for the first 2 s and masked a
 
 **Curriculum** (:class:`CurriculumConfig`): phase 1 (pinch) → 2 (+ lift) → 3 (+ move). With ``auto``
 advance, a phase ends when its success measure, averaged over the last ``success_window`` iterations that
-measured it (each weighted by how many robots or lift commands it measured), reaches its threshold after at least ``min_phase_iterations`` iterations, or at the latest after
-``max_phase_iterations`` (so that a run never stalls):
+measured it (each weighted by how many robots or lift commands it measured), reaches its threshold after at least
+``min_phase_iterations`` iterations, or at the latest after ``max_phase_iterations`` (so that a run never stalls):
 
 * phase 1 → 2: the share of robots whose pad touches the payload at 4 s (``pinch_contact_share``) ≥ 0.9;
 * phase 2 → 3: the share of lift commands whose payload is within 3 cm of its commanded height at 6 s
@@ -397,6 +397,8 @@ class CurriculumState:
     """How many samples (robots, lift commands) each of :attr:`recent_success` had: the window's mean weighs
     each iteration by them, so an iteration in which one world's episode ended early (a share of 0.5 or 1.0 from
     two robots) counts for what it measured and not as much as one that measured every world."""
+    switches: list[list[int]] = field(default_factory=list)
+    """``[iteration, from_phase, to_phase]`` of every phase switch so far."""
 
     def __post_init__(self) -> None:
         if len(self.recent_counts) != len(self.recent_success):  # a checkpoint from before the counts were kept
@@ -408,8 +410,6 @@ class CurriculumState:
         if total <= 0:
             return math.nan
         return sum(value * count for value, count in zip(self.recent_success, self.recent_counts)) / total
-    switches: list[list[int]] = field(default_factory=list)
-    """``[iteration, from_phase, to_phase]`` of every phase switch so far."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
