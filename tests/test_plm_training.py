@@ -1,15 +1,10 @@
 """PLM training: every variant and baseline trains and checkpoints, critic inputs per team size, a 2-robot actor
-on 6 robots, the curriculum rule and annealing, a killed CLI run resumed where it stopped."""
+on 6 robots, the curriculum rule and annealing, the noise ceiling (the command line: ``test_plm_training_cli.py``)."""
 
 from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,8 +31,6 @@ from decplm.train.plm import (
     train_plm,
 )
 from decplm.train.ppo import PPOConfig
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -325,163 +318,6 @@ def test_phase_switch_by_measured_success_is_logged_and_switches_the_env(tmp_pat
     kept = torch.load(tmp_path / "checkpoints" / "phase1_end.pt", weights_only=False)
     assert kept["iteration"] == 1 and kept["curriculum"]["phase"] == 2
     assert kept["model"].keys() == runner.actor_critic.state_dict().keys() and runner.iteration > 1
-
-
-# ------------------------------------------------------------------------------------------------------
-# the command line: a run killed mid-way resumes where it stopped
-# ------------------------------------------------------------------------------------------------------
-
-
-def _cli(args, overrides: Path, cache: Path):
-    env = {**os.environ, "DECPLM_PLM_CONFIG": str(overrides), "DECPLM_CONTACT_BANK_CACHE": str(cache), "OMP_NUM_THREADS": "1",
-           "CUDA_VISIBLE_DEVICES": ""}
-    return subprocess.Popen([sys.executable, "-m", "decplm", "train", "plm", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path):
-    overrides = tmp_path / "overrides.json"
-    overrides.write_text(json.dumps({
-        "contact_set_count": 2,
-        "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
-        "curriculum": {"min_phase_iterations": 1, "max_phase_iterations": [2, 100]},
-    }))
-    run_dir = tmp_path / "run"
-    process = _cli(["--worlds", "2", "--iterations", "200", "--device", "cpu", "--out", str(run_dir)], overrides, tmp_path)
-    deadline = time.monotonic() + 150
-    # iteration_<n>.pt is written before last.pt: once iteration 4's file exists, last.pt holds iteration >= 3.
-    while not (run_dir / "checkpoints" / "iteration_000004.pt").exists():
-        assert process.poll() is None, process.stdout.read()[-3000:]
-        assert time.monotonic() < deadline, "the run wrote no fourth checkpoint in time"
-        time.sleep(0.2)
-    process.send_signal(signal.SIGKILL)  # no clean exit, no final save
-    process.wait()
-    killed_at = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-    stopped = killed_at["iteration"]
-    assert stopped >= 3 and killed_at["curriculum"]["phase"] == 2 and killed_at["curriculum"]["switches"] == [[2, 1, 2]]
-
-    resumed = _cli(["--resume", str(run_dir), "--iterations", str(stopped + 2)], overrides, tmp_path)
-    output, _ = resumed.communicate(timeout=150)
-    assert resumed.returncode == 0, output[-3000:]
-    final = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-    assert final["iteration"] == stopped + 2
-    assert final["curriculum"]["phase"] == 2 and final["curriculum"]["switches"] == [[2, 1, 2]]
-    assert final["curriculum"]["phase_iterations"] == killed_at["curriculum"]["phase_iterations"] + 2
-    assert final["global_step"] == killed_at["global_step"] + 2 * 2 * 4
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    events = EventAccumulator(str(run_dir))
-    events.Reload()
-    phases = [e.value for e in events.Scalars("curriculum/phase")]
-    assert phases[:2] == [1.0, 1.0] and set(phases[2:]) == {2.0}
-
-
-def test_cli_rejects_a_bad_variant_in_one_line(capsys):
-    from decplm.cli import main
-
-    assert main(["train", "plm", "--variant", "const+,cf_maybe", "--device", "cpu"]) != 0
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "variant" in err[0]
-
-
-def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
-    """``--low-level`` plugs a ``decplm train locomotion`` checkpoint into the PLM step as Warp kernels."""
-    import shutil
-
-    # The shipped locomotion policy (a `decplm train locomotion` checkpoint without its pending episodes), copied:
-    # this test replaces the file.
-    checkpoint = tmp_path / "loco" / "checkpoints" / "last.pt"
-    checkpoint.parent.mkdir(parents=True)
-    shutil.copy(ROOT / "assets" / "policies" / "locomotion.pt", checkpoint)
-    overrides = tmp_path / "plm.json"
-    overrides.write_text(json.dumps({
-        "contact_set_count": 2,
-        "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
-    }))
-    process = _cli(["--worlds", "2", "--iterations", "1", "--device", "cpu", "--phase", "3", "--low-level", str(checkpoint),
-                    "--out", str(tmp_path / "plm")], overrides, tmp_path)
-    output, _ = process.communicate(timeout=300)
-    assert process.returncode == 0, output[-3000:]
-    config = json.loads((tmp_path / "plm" / "plm_config.json").read_text())
-    assert config["low_level_policy"] == str(checkpoint.resolve())
-    # The high-level checkpoint carries the low level it trained on: replacing the file (as shipping a better
-    # locomotion policy replaces assets/policies/locomotion.pt) does not change what a resume, a warm start or an
-    # evaluation of it drives.
-    import hashlib
-
-    from decplm.cli import _policy_training_context
-    from decplm.sim.low_level import low_level_bundle
-
-    original = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
-    first = torch.load(tmp_path / "plm" / "checkpoints" / "last.pt", weights_only=True)
-    assert first["low_level"]["sha256"] == original and first["low_level"]["source"] == str(checkpoint.resolve())
-    trained = torch.load(checkpoint, weights_only=True)
-    replaced = {**trained, "model": {k: v + 1.0 if k.endswith("weight") else v for k, v in trained["model"].items()}}
-    torch.save(replaced, checkpoint)
-    resumed = _cli(["--resume", str(tmp_path / "plm"), "--iterations", "2"], overrides, tmp_path)
-    output, _ = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0 and "has changed since this run began" in output, output[-3000:]
-    last = torch.load(tmp_path / "plm" / "checkpoints" / "last.pt", weights_only=True)
-    assert last["iteration"] == 2 and last["low_level"]["sha256"] == original
-    other = _cli(["--resume", str(tmp_path / "plm"), "--iterations", "3", "--low-level", str(checkpoint)], overrides, tmp_path)
-    output, _ = other.communicate(timeout=300)
-    assert other.returncode == 2 and "is not the low-level policy this run trained on" in output, output[-3000:]
-    bundle = low_level_bundle(tmp_path / "plm" / "checkpoints" / "last.pt")
-    for key, value in trained["model"].items():
-        assert torch.equal(bundle["model"][key], value), key
-    assert _policy_training_context(str(tmp_path / "plm" / "checkpoints" / "last.pt"))[0] == str(tmp_path / "plm" / "checkpoints" / "last.pt")
-    from decplm.sim.low_level import FrozenLocomotionController
-
-    provenance = FrozenLocomotionController.from_checkpoint(tmp_path / "plm" / "checkpoints" / "last.pt", 1, 2, "cpu").provenance
-    assert provenance["sha256"] == original and provenance["source"] == str(checkpoint.resolve())  # what eval reports
-    warm = _cli(["--init", str(tmp_path / "plm" / "checkpoints" / "last.pt"), "--worlds", "2", "--iterations", "1",
-                 "--device", "cpu", "--phase", "3", "--out", str(tmp_path / "plm_init")], overrides, tmp_path)
-    output, _ = warm.communicate(timeout=300)
-    assert warm.returncode == 0, output[-3000:]
-    warm_last = torch.load(tmp_path / "plm_init" / "checkpoints" / "last.pt", weights_only=True)
-    assert warm_last["low_level"]["sha256"] == original
-    assert json.loads((tmp_path / "plm_init" / "plm_config.json").read_text())["low_level_policy"] == str(
-        (tmp_path / "plm" / "checkpoints" / "last.pt").resolve())
-    with pytest.raises(CheckpointMismatchError, match="not a low-level locomotion checkpoint"):
-        low_level_bundle(_strip_low_level(warm_last, tmp_path))
-    bad = _cli(["--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level", str(tmp_path / "none.pt"),
-                "--out", str(tmp_path / "plm2")], overrides, tmp_path)
-    output, _ = bad.communicate(timeout=120)
-    assert bad.returncode == 2 and "does not exist" in output
-
-
-def _strip_low_level(checkpoint: dict, tmp_path: Path) -> Path:
-    """A high-level checkpoint without its bundle: not a low-level policy."""
-    import torch
-
-    path = tmp_path / "no_low_level.pt"
-    torch.save({key: value for key, value in checkpoint.items() if key != "low_level"}, path)
-    return path
-
-
-def test_distributed_train_plm_keeps_two_processes_in_lockstep(tmp_path):
-    """``torchrun -m decplm train plm --distributed`` with 2 gloo processes on the CPU: one run directory, one
-    checkpoint, each process with its own worlds (its own training scene folder) and the same networks."""
-    overrides = tmp_path / "overrides.json"
-    overrides.write_text(json.dumps({
-        "contact_set_count": 2,
-        "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
-    }))
-    env = {**os.environ, "DECPLM_PLM_CONFIG": str(overrides), "DECPLM_CONTACT_BANK_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
-           "CUDA_VISIBLE_DEVICES": ""}
-    run_dir = tmp_path / "run"
-    result = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "decplm", "train", "plm",
-         "--distributed", "--device", "cpu", "--worlds", "2", "--iterations", "2", "--phase", "1", "--out", str(run_dir)],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=400,
-    )
-    assert result.returncode == 0, (result.stdout + result.stderr)[-4000:]
-    assert (run_dir / "rank_0").is_dir() and (run_dir / "rank_1").is_dir()
-    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-    assert checkpoint["iteration"] == 2 and checkpoint["process_count"] == 2
-    # Both processes' worlds count: 2 processes x 2 worlds x 4 steps x 2 iterations.
-    assert checkpoint["global_step"] == 2 * 2 * 4 * 2
-    assert len(list(run_dir.rglob("events.out.tfevents*"))) == 1
 
 
 def test_logged_reward_terms_are_contributions_that_sum_to_the_reward(tmp_path, bank_cache):
