@@ -172,21 +172,22 @@ class GaussianActor(nn.Module):
         if not bool(torch.all(std > 0)):
             raise DecplmError(f"init_noise_std must be positive, got {init_noise_std}")
         self.log_std = nn.Parameter(torch.log(std).expand(action_size).clone())
-        self.max_log_std: torch.Tensor | None = None
-        """``log(max_noise_std)`` per action (not in ``state_dict``: a training setting, from the config)."""
+        max_log_std = None
         if max_noise_std is not None:
             ceiling = torch.as_tensor(max_noise_std, dtype=torch.float32)
             if ceiling.ndim > 1 or (ceiling.ndim == 1 and ceiling.numel() != action_size):
                 raise DecplmError(f"max_noise_std has {ceiling.numel()} values for {action_size} actions: give one, or one per action")
             if not bool(torch.all(ceiling >= std)):
                 raise DecplmError(f"max_noise_std {max_noise_std} is below init_noise_std {init_noise_std}")
-            self.max_log_std = torch.log(ceiling).expand(action_size).clone()
+            max_log_std = torch.log(ceiling).expand(action_size).clone()
+        # ``log(max_noise_std)`` per action: moves with the module, but is not in ``state_dict`` (a training setting,
+        # from the config).
+        self.register_buffer("max_log_std", max_log_std, persistent=False)
 
     @torch.no_grad()
     def clamp_noise_(self) -> None:
         """Project the log std under its ceiling (no-op without one); the optimizer calls it after each step."""
         if self.max_log_std is not None:
-            self.max_log_std = self.max_log_std.to(self.log_std.device)
             torch.minimum(self.log_std, self.max_log_std, out=self.log_std)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:

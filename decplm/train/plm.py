@@ -547,8 +547,9 @@ class PLMRunner(Runner):
                 scalars[f"curriculum/phase{state.phase}/{name}"] = value
         previous_phase = state.phase
         switched = advance_curriculum(state, metrics, self.plm_config, self.iteration)
-        if not switched and math.isfinite(state.windowed_success()):
-            scalars[f"curriculum/phase{state.phase}/success_window"] = state.windowed_success()
+        windowed = state.windowed_success()  # NaN right after a switch: the new phase's window is empty
+        if math.isfinite(windowed):
+            scalars[f"curriculum/phase{state.phase}/success_window"] = windowed
         if switched:
             tqdm.write(f"curriculum: phase {previous_phase} -> {state.phase} after iteration {self.iteration}")
             if self.distributed.is_main:
