@@ -274,7 +274,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
     def warp_commands():
         commands.compute_active_commands(a["held_commands"], a["episode_time"], timeline, o["active"])
         commands.compute_contact_frame_commands(o["active"], a["pl_T_cf"], o["cf_cmd"])
-        commands.integrate_target_payload_poses(o["active"], a["rest_height"], dt, a["target"])
+        commands.integrate_target_payload_poses(o["active"], a["rest_height"], dt, a["target"], timeline.lift_rate)
 
     def torch_commands():
         nonlocal target_t
@@ -294,7 +294,9 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         dq = torch.stack([torch.zeros_like(half), torch.zeros_like(half), torch.sin(half), torch.cos(half)], -1)
         q = t_quat_mul(dq, target_t[:, 3:])
         q = q / torch.linalg.norm(q, dim=-1, keepdim=True)
-        position = torch.stack([target_t[:, 0] + v[:, 0] * dt, target_t[:, 1] + v[:, 1] * dt, t["rest_height"] + active[:, 3]], -1)
+        step = timeline.lift_rate * dt
+        height = torch.clamp(t["rest_height"] + active[:, 3], target_t[:, 2] - step, target_t[:, 2] + step)
+        position = torch.stack([target_t[:, 0] + v[:, 0] * dt, target_t[:, 1] + v[:, 1] * dt, height], -1)
         target_t = torch.cat([position, q], -1)
         r["target"] = target_t
 
@@ -327,7 +329,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         rewards.compute_reward_terms(
             o["pad"], o["base"], o["payload"], a["target"], a["pl_T_cf"], a["cf_T_base"], a["in_contact"], a["established"],
             o["tau"], o["qd"], a["prev_qd"], a["actions"], a["prev_actions"], o["payload_qd"], a["prev_payload_qd"],
-            a["rest_height"], o["active"], a["episode_time"], term_weights, term_windows, reward_config, o["terms"], o["total"],
+            o["active"], a["episode_time"], term_weights, term_windows, reward_config, o["terms"], o["total"],
         )
 
     def torch_rewards():
@@ -343,7 +345,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         q_pl = payload[:, 3:]
         lin, ang = r["payload_qd"][:, :3], r["payload_qd"][:, 3:]
         lin_h = t_rotate_planar(-t_yaw(q_pl), lin)
-        height_error = payload[:, 2] - t["rest_height"] - active[:, 3]
+        height_error = payload[:, 2] - target_t[:, 2]
         v_err = (lin_h[:, 0] - active[:, 0]) ** 2 + (lin_h[:, 1] - active[:, 1]) ** 2
         yaw_err = ang[:, 2] - active[:, 2]
         accel = (((r["payload_qd"] - t["prev_payload_qd"]) / dt) ** 2).sum(-1)
@@ -481,7 +483,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
                + 2 * _nbytes(o["pad_points"], o["cf_points"], o["base_points"], o["base_targets"])),
         Family("rewards", warp_rewards, torch_rewards, [(k, o[k], lambda k=k: r[k]) for k in ("terms", "total")],
                _nbytes(o["pad"], o["base"], o["payload"], a["target"], a["pl_T_cf"], a["cf_T_base"], a["in_contact"], a["established"], o["tau"],
-                       o["qd"], a["prev_qd"], a["actions"], a["prev_actions"], o["payload_qd"], a["prev_payload_qd"], a["rest_height"], o["active"],
+                       o["qd"], a["prev_qd"], a["actions"], a["prev_actions"], o["payload_qd"], a["prev_payload_qd"], o["active"],
                        a["episode_time"], o["terms"], o["total"])),
         Family("observations", warp_observations, torch_observations,
                [(k, o[k] if k != "held_cf" else a["held_cf"], lambda k=k: r[k]) for k in ("held_cf", "actor", "actor_noisy", "critic")],

@@ -131,29 +131,34 @@ def test_evaluation_sampling_ranges(device):
     np.testing.assert_allclose(result[:, 0].std(), 0.8 / np.sqrt(12.0), rtol=0.05)
 
 
-def integrate_reference(active, rest_height, dt, target):
+def integrate_reference(active, rest_height, dt, target, lift_rate=0.0):
     yaw = yaw_of_quat(target[:, 3:])
     velocity = rotate_planar(yaw, np.stack([active[:, 0], active[:, 1], np.zeros(len(active))], axis=-1))
     out = target.copy()
     out[:, :2] += velocity[:, :2] * dt
-    out[:, 2] = rest_height + active[:, 3]
+    goal = rest_height + active[:, 3]
+    out[:, 2] = goal if lift_rate == 0.0 else target[:, 2] + np.clip(goal - target[:, 2], -lift_rate * dt, lift_rate * dt)
     out[:, 3:] = quat_multiply(quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), active[:, 2] * dt), target[:, 3:])
     return out
 
 
-@pytest.mark.parametrize("world_count", [1, 4096])
-def test_integrated_target_payload_pose_matches_reference(device, world_count):
+@pytest.mark.parametrize("world_count, lift_rate", [(1, 0.0), (4096, 0.0), (4096, 0.15)])
+def test_integrated_target_payload_pose_matches_reference(device, world_count, lift_rate):
     rng = np.random.default_rng(world_count + 5)
     active = rng.uniform(-0.4, 0.4, size=(world_count, 4))
     rest_height = rng.uniform(0.2, 0.5, size=world_count)
-    # Level payloads with a random yaw, as at the start of an episode.
+    # Level payloads with a random yaw, as at the start of an episode; heights around the commanded one, so a
+    # rate-limited target meets both cases (within one step of its goal, and farther).
     target = np.zeros((world_count, 7))
     target[:, :2] = rng.uniform(-2.0, 2.0, size=(world_count, 2))
+    target[:, 2] = rest_height + active[:, 3] + rng.uniform(-0.01, 0.01, size=world_count)
     target[:, 3:] = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), rng.uniform(-np.pi, np.pi, size=world_count))
     out = to_warp(target, wp.transform, device)
-    commands.integrate_target_payload_poses(to_warp(active, wp.vec4, device), to_warp(rest_height, float, device), 0.02, out)
+    commands.integrate_target_payload_poses(
+        to_warp(active, wp.vec4, device), to_warp(rest_height, float, device), 0.02, out, lift_rate=lift_rate
+    )
     result = from_warp(out)
-    expected = integrate_reference(active, rest_height, 0.02, target)
+    expected = integrate_reference(active, rest_height, 0.02, target, lift_rate)
     np.testing.assert_allclose(result[:, :3], expected[:, :3], atol=ATOL)
     # q and −q are the same rotation.
     sign = np.sign(np.sum(result[:, 3:] * expected[:, 3:], axis=-1, keepdims=True))
@@ -173,6 +178,24 @@ def test_constant_command_circles_back(device):
     # Euler integration of a circle of radius v/w = 0.75 m drifts by O(dt · v) per revolution.
     np.testing.assert_allclose(pose[:2], [1.0, 2.0], atol=5e-3)
     np.testing.assert_allclose(pose[2], 0.4, atol=1e-6)
+
+
+def test_target_height_ramps_at_the_lift_rate(device):
+    """From rest, a 0.3 m command: the target height rises 0.15 m/s · t, reaches rest + 0.3 at 2 s and stays."""
+    dt, rate = 0.02, 0.15
+    target = wp.array([wp.transform(wp.vec3(0.0, 0.0, 0.35), wp.quat_identity())], dtype=wp.transform, device=device)
+    active = to_warp(np.array([[0.0, 0.0, 0.0, 0.3]]), wp.vec4, device)
+    rest = to_warp(np.array([0.35]), float, device)
+    heights = []
+    for _ in range(150):
+        commands.integrate_target_payload_poses(active, rest, dt, target, lift_rate=rate)
+        heights.append(from_warp(target)[0, 2] - 0.35)
+    t = dt * np.arange(1, 151)
+    np.testing.assert_allclose(heights, np.minimum(rate * t, 0.3), atol=1e-5)
+    with pytest.raises(ValueError, match="lift_rate"):
+        commands.integrate_target_payload_poses(active, rest, dt, target, lift_rate=-1.0)
+    with pytest.raises(ValueError, match="lift_rate"):
+        commands.CommandTimeline(lift_rate=-0.1)
 
 
 def test_reset_target_payload_poses(device):

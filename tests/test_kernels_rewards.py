@@ -39,11 +39,13 @@ def make_inputs(rng: np.random.Generator, world_count: int, robot_count: int) ->
     pad[..., :3] += rng.normal(scale=0.05, size=(*shape, 3))
     pad[..., 3:] += rng.normal(scale=0.1, size=(*shape, 4))
     pad[..., 3:] /= np.linalg.norm(pad[..., 3:], axis=-1, keepdims=True)
+    target = random_transforms(rng, (world_count,), scale=0.5)
+    target[:, 2] = payload[:, 2] + rng.uniform(-0.1, 0.1, size=world_count)  # heights near: height_tracking ~0..1
     return {
         "pad_poses": pad,
         "base_poses": random_transforms(rng, shape),
         "payload_poses": payload,
-        "target_payload_poses": random_transforms(rng, (world_count,), scale=0.5),
+        "target_payload_poses": target,
         "payload_T_contact_frame": pl_T_cf,
         "contact_frame_T_base": random_transforms(rng, shape, scale=0.5),
         "in_contact": (rng.uniform(size=shape) < 0.6).astype(np.int32),
@@ -55,7 +57,6 @@ def make_inputs(rng: np.random.Generator, world_count: int, robot_count: int) ->
         "previous_actions": rng.normal(size=(*shape, ACTIONS)),
         "payload_velocities": rng.normal(scale=0.3, size=(world_count, 6)),
         "previous_payload_velocities": rng.normal(scale=0.3, size=(world_count, 6)),
-        "payload_rest_height": rng.uniform(0.2, 0.4, size=world_count),
         "active_commands": rng.uniform(-0.4, 0.4, size=(world_count, 4)),
         "episode_time": rng.uniform(0.0, 14.0, size=world_count),
     }
@@ -112,7 +113,7 @@ def reference(inputs, config: rewards.RewardConfig, phase: int):
     payload_q = x["payload_poses"][:, 3:]
     linear, angular = x["payload_velocities"][:, :3], x["payload_velocities"][:, 3:]
     linear_heading = rotate_planar(-yaw_of_quat(payload_q), linear)
-    height_error = x["payload_poses"][:, 2] - x["payload_rest_height"] - command[:, 3]
+    height_error = x["payload_poses"][:, 2] - x["target_payload_poses"][:, 2]
     velocity_error_sq = (linear_heading[:, 0] - command[:, 0]) ** 2 + (linear_heading[:, 1] - command[:, 1]) ** 2
     yaw_error = angular[:, 2] - command[:, 2]
     dt = config.control_dt

@@ -49,10 +49,23 @@ class CommandTimeline:
     """Episode time [s] from which v_x, v_y, w_z are active; 5 s is where ``t_sync`` stops counting."""
     t_sync_clip: float = 5.0
     """Value [s] at which the synchronized clock ``t_sync`` stops counting."""
+    lift_rate: float = 0.15
+    """Speed [m/s] at which the target payload height (what ``height_tracking`` and the base constellation
+    follow) rises from the payload's rest height toward the commanded ``h`` once the lift is active; ``0`` puts
+    it at ``h`` at once. The command itself (what the robots observe and the evaluation scores against) steps
+    to ``h`` at ``lift_start_time``. Why a ramp: against a step, ``exp(−err²/σ_h²)`` with σ_h = 5 cm pays
+    almost nothing until the payload is within ~10 cm of a 5-30 cm command, so a team that has not lifted yet
+    sees no gradient toward lifting (the ninth session's GPU run and the CPU probes found no lift); a target
+    rising at 15 cm/s pays a first centimetre of lift at once and keeps paying a team that follows it. 0.3 m,
+    the highest command, is reached 2 s into the lift (5 s), where the evaluation's hold window starts and
+    ``t_sync`` (which the policy sees) stops counting, so the target is a function of what the policy
+    observes."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.lift_start_time <= self.move_start_time:
             raise ValueError("CommandTimeline needs 0 <= lift_start_time <= move_start_time")
+        if self.lift_rate < 0.0:
+            raise ValueError("CommandTimeline.lift_rate must be >= 0 (0: the target height steps to h)")
 
 
 @dataclass(frozen=True)
@@ -199,6 +212,7 @@ def integrate_target_payload_poses_kernel(
     active_commands: wp.array(dtype=wp.vec4),
     payload_rest_height: wp.array(dtype=float),
     dt: float,
+    lift_rate: float,
     target_payload_poses: wp.array(dtype=wp.transform),
 ):
     world = wp.tid()
@@ -209,9 +223,11 @@ def integrate_target_payload_poses_kernel(
     # Explicit Euler in the heading at the start of the step: planar velocity in the heading frame.
     yaw = yaw_of_quat(rotation)
     velocity = rotate_planar(yaw, wp.vec3(command[0], command[1], 0.0))
-    new_position = wp.vec3(
-        position[0] + velocity[0] * dt, position[1] + velocity[1] * dt, payload_rest_height[world] + command[3]
-    )
+    height = payload_rest_height[world] + command[3]
+    if lift_rate > 0.0:
+        step = lift_rate * dt
+        height = wp.clamp(height, position[2] - step, position[2] + step)
+    new_position = wp.vec3(position[0] + velocity[0] * dt, position[1] + velocity[1] * dt, height)
     new_rotation = wp.normalize(yaw_quat(command[2] * dt) * rotation)
     target_payload_poses[world] = wp.transform(new_position, new_rotation)
 
@@ -323,23 +339,31 @@ def reset_target_payload_poses(reset_mask: wp.array, payload_poses: wp.array, ta
 
 
 def integrate_target_payload_poses(
-    active_commands: wp.array, payload_rest_height: wp.array, dt: float, target_payload_poses: wp.array
+    active_commands: wp.array,
+    payload_rest_height: wp.array,
+    dt: float,
+    target_payload_poses: wp.array,
+    lift_rate: float = 0.0,
 ) -> None:
     """Advances each world's target payload pose by one control step of its active command.
 
     The planar position moves with (v_x, v_y) rotated by the target's current heading, the yaw turns by
-    ``w_z * dt``, and the height is set (not integrated) to ``payload_rest_height + h``.
+    ``w_z * dt``, and the height moves toward ``payload_rest_height + h`` by at most ``lift_rate * dt`` (set to
+    it at once when ``lift_rate`` is 0; see :attr:`CommandTimeline.lift_rate`).
 
     Args:
         active_commands: ``(world,)`` vec4 (v_x [m/s], v_y [m/s], w_z [rad/s], h [m]).
         payload_rest_height: ``(world,)`` float payload root height at rest [m].
         dt: control step [s].
         target_payload_poses: ``(world,)`` transform, updated in place [m, unit quaternion].
+        lift_rate: largest speed [m/s] of the target height; 0 for a step.
     """
+    if lift_rate < 0.0:
+        raise ValueError(f"lift_rate must be >= 0, got {lift_rate}")
     wp.launch(
         integrate_target_payload_poses_kernel,
         dim=target_payload_poses.shape[0],
-        inputs=[active_commands, payload_rest_height, float(dt)],
+        inputs=[active_commands, payload_rest_height, float(dt), float(lift_rate)],
         outputs=[target_payload_poses],
         device=target_payload_poses.device,
     )

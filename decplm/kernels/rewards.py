@@ -138,7 +138,8 @@ class RewardConfig:
     contact: RewardTerm = RewardTerm(1.0, end_time=_TIMELINE.move_start_time)
     """``1`` while the pad touches the payload, else ``0`` [-] (contact formation)."""
     height_tracking: RewardTerm = RewardTerm(2.0, start_time=_TIMELINE.lift_start_time, phases=(2, 3))
-    """``exp(−(h − h_cmd)² / σ_h²)`` [-], payload lift height against the active command."""
+    """``exp(−(z − z_target)² / σ_h²)`` [-], payload height against the target payload pose's, which rises from
+    rest toward the active command ``h`` at :attr:`~decplm.kernels.commands.CommandTimeline.lift_rate`."""
     linear_velocity_tracking: RewardTerm = RewardTerm(2.0, start_time=_TIMELINE.move_start_time, phases=(3,))
     """``exp(−‖v_xy − v_cmd‖² / σ_v²)`` [-], payload planar velocity in its heading frame."""
     yaw_rate_tracking: RewardTerm = RewardTerm(1.0, start_time=_TIMELINE.move_start_time, phases=(3,))
@@ -256,7 +257,6 @@ def compute_reward_terms_kernel(
     previous_actions: wp.array3d(dtype=float),
     payload_velocities: wp.array(dtype=wp.spatial_vector),
     previous_payload_velocities: wp.array(dtype=wp.spatial_vector),
-    payload_rest_height: wp.array(dtype=float),
     active_commands: wp.array(dtype=wp.vec4),
     episode_time: wp.array(dtype=float),
     term_weights: wp.array(dtype=float),
@@ -302,7 +302,8 @@ def compute_reward_terms_kernel(
     linear = wp.spatial_top(velocity)
     angular = wp.spatial_bottom(velocity)
     linear_heading = rotate_planar(-yaw_of_quat(payload_rotation), linear)
-    height_error = wp.transform_get_translation(payload)[2] - payload_rest_height[world] - command[3]
+    # Height against the target payload height, which rises toward the commanded h at the timeline's lift rate.
+    height_error = wp.transform_get_translation(payload)[2] - wp.transform_get_translation(target_payload_poses[world])[2]
     velocity_error_x = linear_heading[0] - command[0]
     velocity_error_y = linear_heading[1] - command[1]
     yaw_rate_error = angular[2] - command[2]
@@ -429,7 +430,6 @@ def compute_reward_terms(
     previous_actions: wp.array,
     payload_velocities: wp.array,
     previous_payload_velocities: wp.array,
-    payload_rest_height: wp.array,
     active_commands: wp.array,
     episode_time: wp.array,
     term_weights: wp.array,
@@ -444,7 +444,8 @@ def compute_reward_terms(
         pad_poses: ``(world, robot)`` transform, pad frame in the world [m, unit quaternion].
         base_poses: ``(world, robot)`` transform, robot base in the world.
         payload_poses: ``(world,)`` transform, payload root in the world.
-        target_payload_poses: ``(world,)`` transform, integrated target payload pose.
+        target_payload_poses: ``(world,)`` transform, integrated target payload pose (its height is what
+            ``height_tracking`` follows: :func:`~decplm.kernels.commands.integrate_target_payload_poses`).
         payload_T_contact_frame: ``(world, robot)`` transform, ``plT_cf``.
         contact_frame_T_base: ``(world, robot)`` transform, nominal ``cfT_base``.
         in_contact: ``(world, robot)`` int32, 1 while the pad touches the payload.
@@ -456,7 +457,6 @@ def compute_reward_terms(
         previous_actions: ``(world, robot, action)`` float, one control step earlier [-].
         payload_velocities: ``(world,)`` spatial_vector (COM linear [m/s], angular [rad/s]), world frame.
         previous_payload_velocities: ``(world,)`` spatial_vector, one control step earlier.
-        payload_rest_height: ``(world,)`` float payload root height at rest [m]; ``h = z − rest``.
         active_commands: ``(world,)`` vec4 active payload command (v_x, v_y [m/s], w_z [rad/s], h [m]).
         episode_time: ``(world,)`` float time since the episode started [s].
         term_weights: ``(term,)`` float from :func:`write_reward_term_tables`.
@@ -487,7 +487,6 @@ def compute_reward_terms(
             previous_actions,
             payload_velocities,
             previous_payload_velocities,
-            payload_rest_height,
             active_commands,
             episode_time,
             term_weights,

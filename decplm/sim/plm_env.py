@@ -579,7 +579,9 @@ class PLMEnv:
         self.reset_mask.zero_()
         rewards.update_contact_established(self.reset_mask, self.in_contact, self.contact_established)
         commands.compute_active_commands(self.payload_commands, self.episode_time, cfg.timeline, self.active_commands)
-        commands.integrate_target_payload_poses(self.active_commands, self.payload_rest_height, cfg.control_dt, self.target_payload_poses)
+        commands.integrate_target_payload_poses(
+            self.active_commands, self.payload_rest_height, cfg.control_dt, self.target_payload_poses, cfg.timeline.lift_rate
+        )
         actuation.estimate_pd_torques(
             self.joint_targets, self.joint_positions, self.joint_velocities, self.joint_stiffness, self.joint_damping, self.joint_effort, self.joint_torques
         )
@@ -587,7 +589,7 @@ class PLMEnv:
             self.pad_poses, self.base_poses, self.payload_poses, self.target_payload_poses, self.payload_T_contact_frame,
             self.contact_frame_T_base, self.in_contact, self.contact_established, self.joint_torques, self.joint_velocities,
             self.previous_joint_velocities, self.noisy_actions, self.previous_actions, self.payload_velocities,
-            self.previous_payload_velocities, self.payload_rest_height, self.active_commands, self.episode_time,
+            self.previous_payload_velocities, self.active_commands, self.episode_time,
             self.term_weights, self.term_windows, cfg.rewards, self.reward_terms, self.reward,
         )
         terminations.compute_terminations(
