@@ -5,10 +5,11 @@ The normalizer (``(x - mean) / std``, clipped to ``±clip``) is folded into the 
 raw observation goes in and the action comes out. Hidden layers use one activation (ELU for the low-level
 policy); the output layer is linear.
 
-Each layer is one launch over ``(world, robot, out)``: a thread computes one output unit's dot product.
-The kernels take each weight matrix transposed, ``(in, out)``: the threads of a warp are neighbouring output
-units of one robot, so at every step of the dot product they read neighbouring weights (one coalesced load on
-CUDA instead of 32 loads ``in`` floats apart with torch's ``(out, in)``) and one shared input.
+Each layer is one launch over ``(row group, out)``: a thread computes one output unit's dot products for
+:data:`ROBOTS_PER_THREAD` robots at once, so each weight it loads serves that many rows. The kernels take each
+weight matrix transposed, ``(in, out)``: the threads of a warp are neighbouring output units of one row group,
+so at every step of the dot product they read neighbouring weights (one coalesced load on CUDA instead of 32
+loads ``in`` floats apart with torch's ``(out, in)``) and shared inputs.
 Weights live in preallocated ``wp.array`` (filled by :mod:`decplm.sim.policy_weights`), hidden activations in
 preallocated scratch arrays, so :func:`evaluate_mlp` allocates nothing and can be captured in a CUDA graph
 (the high-level environment runs the frozen low-level policy inside its own step this way).
@@ -54,10 +55,16 @@ def activate(x: float, activation: int) -> float:
 # kernels
 # ----------------------------------------------------------------------------------------------------
 
+ROBOTS_PER_THREAD = 8
+"""Rows (robots) one thread computes an output unit for: each weight it loads serves that many dot products.
+One robot a thread loaded every weight once per robot (16,384 robots × 128 × 128 loads a hidden layer at 8,192
+worlds × 2 robots); the low-level network was then bound by those loads, not by its arithmetic."""
+
 
 @wp.kernel
-def evaluate_normalized_dense_layer_kernel(
+def evaluate_dense_layer_kernel(
     inputs: wp.array3d(dtype=float),
+    normalize: int,
     input_mean: wp.array(dtype=float),
     input_inv_std: wp.array(dtype=float),
     input_clip: float,
@@ -66,27 +73,33 @@ def evaluate_normalized_dense_layer_kernel(
     activation: int,
     outputs: wp.array3d(dtype=float),
 ):
-    world, robot, unit = wp.tid()
-    total = bias[unit]
+    group, unit = wp.tid()
+    robot_count = inputs.shape[1]
+    row_count = inputs.shape[0] * robot_count
+    # The (world, robot) of each of this thread's rows; rows past the end repeat the last one and are not written.
+    worlds = wp.vector(dtype=int, length=ROBOTS_PER_THREAD)
+    robots = wp.vector(dtype=int, length=ROBOTS_PER_THREAD)
+    totals = wp.vector(dtype=float, length=ROBOTS_PER_THREAD)
+    b = bias[unit]
+    for j in range(ROBOTS_PER_THREAD):
+        row = wp.min(group * ROBOTS_PER_THREAD + j, row_count - 1)
+        worlds[j] = row // robot_count
+        robots[j] = row - worlds[j] * robot_count
+        totals[j] = b
     for i in range(weight_t.shape[0]):
-        x = wp.clamp((inputs[world, robot, i] - input_mean[i]) * input_inv_std[i], -input_clip, input_clip)
-        total += weight_t[i, unit] * x
-    outputs[world, robot, unit] = activate(total, activation)
-
-
-@wp.kernel
-def evaluate_dense_layer_kernel(
-    inputs: wp.array3d(dtype=float),
-    weight_t: wp.array2d(dtype=float),
-    bias: wp.array(dtype=float),
-    activation: int,
-    outputs: wp.array3d(dtype=float),
-):
-    world, robot, unit = wp.tid()
-    total = bias[unit]
-    for i in range(weight_t.shape[0]):
-        total += weight_t[i, unit] * inputs[world, robot, i]
-    outputs[world, robot, unit] = activate(total, activation)
+        w = weight_t[i, unit]
+        if normalize != 0:
+            mean = input_mean[i]
+            inv_std = input_inv_std[i]
+            for j in range(ROBOTS_PER_THREAD):
+                x = wp.clamp((inputs[worlds[j], robots[j], i] - mean) * inv_std, -input_clip, input_clip)
+                totals[j] += w * x
+        else:
+            for j in range(ROBOTS_PER_THREAD):
+                totals[j] += w * inputs[worlds[j], robots[j], i]
+    for j in range(ROBOTS_PER_THREAD):
+        if group * ROBOTS_PER_THREAD + j < row_count:
+            outputs[worlds[j], robots[j], unit] = activate(totals[j], activation)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -94,51 +107,32 @@ def evaluate_dense_layer_kernel(
 # ----------------------------------------------------------------------------------------------------
 
 
-def evaluate_normalized_dense_layer(
+def evaluate_dense_layer(
     inputs: wp.array,
-    input_mean: wp.array,
-    input_inv_std: wp.array,
-    input_clip: float,
     weight_t: wp.array,
     bias: wp.array,
     activation: int,
     outputs: wp.array,
+    normalizer: tuple[wp.array, wp.array, float] | None = None,
 ) -> None:
-    """``outputs = act(W · clip((x − mean) · inv_std, ±clip) + b)`` per (world, robot).
+    """``outputs = act(W · x + b)`` per (world, robot), with ``x = clip((in − mean) · inv_std, ±clip)`` when
+    ``normalizer`` is given, else ``x = in``.
 
     Args:
-        inputs: ``(world, robot, in)`` float raw inputs.
-        input_mean: ``(in,)`` float normalizer mean.
-        input_inv_std: ``(in,)`` float ``1 / sqrt(var + eps)`` of the normalizer.
-        input_clip: normalized inputs are clipped to ``[-input_clip, input_clip]``.
+        inputs: ``(world, robot, in)`` float.
         weight_t: ``(in, out)`` float, the transpose of torch's ``nn.Linear.weight``.
         bias: ``(out,)`` float.
         activation: a value of :data:`ACTIVATIONS`.
         outputs: ``(world, robot, out)`` float output.
+        normalizer: ``(mean (in,), inv_std (in,), clip)``: ``1 / sqrt(var + eps)`` of the observation normalizer
+            and the clip of its output.
     """
-    wp.launch(
-        evaluate_normalized_dense_layer_kernel,
-        dim=outputs.shape,
-        inputs=[inputs, input_mean, input_inv_std, float(input_clip), weight_t, bias, int(activation)],
-        outputs=[outputs],
-        device=outputs.device,
-    )
-
-
-def evaluate_dense_layer(inputs: wp.array, weight_t: wp.array, bias: wp.array, activation: int, outputs: wp.array) -> None:
-    """``outputs = act(W · x + b)`` per (world, robot).
-
-    Args:
-        inputs: ``(world, robot, in)`` float.
-        weight_t: ``(in, out)`` float, ``W`` transposed.
-        bias: ``(out,)`` float.
-        activation: a value of :data:`ACTIVATIONS`.
-        outputs: ``(world, robot, out)`` float output.
-    """
+    rows = outputs.shape[0] * outputs.shape[1]
+    mean, inv_std, clip = normalizer if normalizer is not None else (bias, bias, 0.0)
     wp.launch(
         evaluate_dense_layer_kernel,
-        dim=outputs.shape,
-        inputs=[inputs, weight_t, bias, int(activation)],
+        dim=((rows + ROBOTS_PER_THREAD - 1) // ROBOTS_PER_THREAD, outputs.shape[2]),
+        inputs=[inputs, int(normalizer is not None), mean, inv_std, float(clip), weight_t, bias, int(activation)],
         outputs=[outputs],
         device=outputs.device,
     )
@@ -174,9 +168,5 @@ def evaluate_mlp(
     layer_outputs = [*hidden, outputs]
     for k, (weight_t, bias) in enumerate(zip(weights_t, biases)):
         activation = hidden_activation if k < len(weights_t) - 1 else 0
-        if k == 0:
-            evaluate_normalized_dense_layer(
-                layer_inputs[k], input_mean, input_inv_std, input_clip, weight_t, bias, activation, layer_outputs[k]
-            )
-        else:
-            evaluate_dense_layer(layer_inputs[k], weight_t, bias, activation, layer_outputs[k])
+        normalizer = (input_mean, input_inv_std, input_clip) if k == 0 else None
+        evaluate_dense_layer(layer_inputs[k], weight_t, bias, activation, layer_outputs[k], normalizer)
