@@ -119,6 +119,32 @@ def test_phases_switch_terms_and_episode_length(scene_path):
     assert np.all(env.payload_masses < 100.0)
 
 
+def test_target_height_ramps_from_the_lift_start_and_height_tracking_follows_it(scene_path):
+    """Phase 2: the target payload height leaves the rest height at the lift start and rises at the timeline's
+    lift rate to the commanded h; ``height_tracking`` scores the payload against that target, not against h."""
+    env = make_env(scene_path, phase=2, randomize=False, observation_noise=False, seed=11)
+    timeline, sigma = env.config.timeline, env.config.rewards.height_sigma
+    index = TERM_NAMES.index("height_tracking")
+    env.reset()
+    env.actions.zero_()
+    ramping = 0
+    for _ in range(round(5.5 / env.config.control_dt)):
+        env.step()
+        t = env.episode_time.numpy()
+        lift = env.target_payload_poses.numpy()[:, 2] - env.payload_rest_height.numpy()
+        h = env.payload_commands.numpy()[:, 3]
+        expected = np.minimum(h, timeline.lift_rate * np.maximum(t - timeline.lift_start_time, 0.0))
+        np.testing.assert_allclose(lift, expected, atol=timeline.lift_rate * env.config.control_dt + 1e-5)
+        ramping += int(np.any((lift > 0.01) & (lift < h - 0.01)))
+        payload_z = env.payload_poses.numpy()[:, 2]
+        target_z = env.target_payload_poses.numpy()[:, 2]
+        on = t >= timeline.lift_start_time
+        np.testing.assert_allclose(
+            env.reward_terms.numpy()[on, :, index], np.exp(-((payload_z - target_z)[on, None] ** 2) / sigma**2).repeat(2, 1), atol=1e-5
+        )
+    assert ramping > 10, "no world was seen between its rest height and its command"
+
+
 def test_nan_in_one_world_resets_it_and_spares_the_other(scene_path):
     config = dict(randomize=False, observation_noise=False, seed=3)
     env, reference = make_env(scene_path, **config), make_env(scene_path, **config)
