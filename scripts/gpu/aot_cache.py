@@ -25,7 +25,7 @@ def main(out: str, low_level: str = "assets/policies/locomotion.pt", arch: int =
     import warp as wp
 
     wp.config.quiet = True
-    from warp._src import context
+    from warp._src import context  # its registry of loaded modules, which Warp does not expose publicly
 
     from decplm.cli import main as decplm_main
 
@@ -45,7 +45,7 @@ def main(out: str, low_level: str = "assets/policies/locomotion.pt", arch: int =
         for module in used:
             identifier = module.get_module_identifier(block_dim=module.options["block_dim"])
             try:
-                context.compile_aot_module(module, arch=arch, use_ptx=False, module_dir=cache / identifier)
+                wp.compile_aot_module(module, arch=arch, use_ptx=False, module_dir=cache / identifier)
                 built += 1
             except Exception as exc:  # a module that cannot be built ahead of time is compiled on the GPU as before
                 failed.append(f"{module.name}: {type(exc).__name__}: {exc}"[:200])
