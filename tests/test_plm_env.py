@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from decplm.errors import DecplmError
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
 from decplm.kernels.rewards import TERM_COUNT, TERM_NAMES
 from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
@@ -307,6 +308,26 @@ def test_model_randomization_changes_only_robot_links_and_payload_within_ranges(
     # Without randomization the authored values come back.
     plain = make_env(scene_path, phase=2, randomize=False)
     np.testing.assert_allclose(plain.model.body_mass.numpy()[plain.robot_bodies], plain._robot_mass0, rtol=1e-6)
+
+
+def test_payload_mass_range_override_maps_each_world_s_draw(scene_path):
+    env = make_env(scene_path, phase=2, seed=13, world_count=4)
+    drawn = env.rand_payload_mass.numpy().astype(np.float64)
+    low, high = env.config.randomization.payload_mass_range
+    env.set_payload_mass_range((2.0, 8.0))
+    env.randomize_model()
+    expected = 2.0 + (drawn - low) / (high - low) * 6.0
+    np.testing.assert_allclose(env.payload_masses, expected, rtol=1e-5)
+    assert np.all((env.payload_masses >= 2.0) & (env.payload_masses <= 8.0)) and np.ptp(env.payload_masses) > 0.1
+    env.set_payload_mass_range(None)
+    env.randomize_model()
+    np.testing.assert_allclose(env.payload_masses, drawn, rtol=1e-5)
+    with pytest.raises(DecplmError, match="payload mass range"):
+        env.set_payload_mass_range((0.0, 1.0))
+    env.set_phase(1)  # phase 1 keeps its 100 kg whatever the range
+    env.set_payload_mass_range((2.0, 8.0))
+    env.randomize_model()
+    assert np.all(env.payload_masses == 100.0)
 
 
 def test_joint_gains_are_randomized_per_robot_and_reach_the_solver(scene_path):

@@ -121,6 +121,23 @@ def test_the_success_window_weighs_each_iteration_by_what_it_measured():
     assert old.recent_counts == [1.0, 1.0] and old.windowed_success() == pytest.approx(0.9)
 
 
+def test_phase_two_warms_its_payload_masses_up_from_heavier_ones():
+    from decplm.train.plm import lift_mass_warmup
+
+    config = small_config(curriculum=CurriculumConfig(lift_mass_warmup=(2.0, 8.0), lift_mass_warmup_iterations=100))
+    assert lift_mass_warmup(config, CurriculumState(phase=1, phase_iterations=50)) == (None, 1.0)
+    assert lift_mass_warmup(config, CurriculumState(phase=2, phase_iterations=0)) == ((2.0, 8.0), 0.0)
+    assert lift_mass_warmup(config, CurriculumState(phase=2, phase_iterations=25)) == ((2.0, 8.0), 0.25)
+    assert lift_mass_warmup(config, CurriculumState(phase=2, phase_iterations=400))[1] == 1.0
+    assert lift_mass_warmup(config, CurriculumState(phase=3))[0] is None
+    off = small_config(curriculum=CurriculumConfig(lift_mass_warmup=None))
+    assert lift_mass_warmup(off, CurriculumState(phase=2)) == (None, 1.0)
+    with pytest.raises(DecplmError, match="lift_mass_warmup"):
+        CurriculumConfig(lift_mass_warmup=(3.0, 1.0))
+    with pytest.raises(DecplmError, match="lift_mass_warmup_iterations"):
+        CurriculumConfig(lift_mass_warmup_iterations=-1)
+
+
 def test_cf_init_anneals_the_update_rate_then_masks_and_cf_plus_never_does():
     annealing = AnnealingConfig(stage_iterations=2)
     cf_init = small_config(variant=Variant.parse("const+,cf_init"), annealing=annealing)
@@ -306,12 +323,16 @@ def test_phase_switch_by_measured_success_is_logged_and_switches_the_env(tmp_pat
     assert runner.curriculum.switches == [[1, 1, 2]]
     plm_env = runner.env.plm_env
     assert plm_env.phase == 2 and plm_env.termination_config.episode_length == 14.0
-    assert np.all(plm_env.payload_masses < 100.0)  # phase 2 randomizes the mass in (0.1, 2) kg
+    # Phase 2 starts its payloads in the warm-up's U(2, 8) kg (one iteration in: 1/200 of the way to U(0.1, 2)).
+    masses = plm_env.payload_masses
+    assert np.all((masses >= 2.0 - 0.01 * 1.9) & (masses <= 8.0)), masses
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     events = EventAccumulator(str(tmp_path))
     events.Reload()
     assert [e.value for e in events.Scalars("curriculum/phase")] == [1.0, 2.0]
+    # Logged for the iteration it describes: phase 2's first rollout ran at the warm-up's start.
+    assert [e.value for e in events.Scalars("curriculum/lift_mass_warmup_fraction")] == [0.0]
     share = events.Scalars("curriculum/phase1/pinch_contact_share")
     assert len(share) == 1 and 0.0 <= share[0].value <= 1.0
     # The policy phase 1 ended with is kept beside the periodic checkpoints, already in phase 2.

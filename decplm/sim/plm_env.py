@@ -315,6 +315,9 @@ class PLMEnv:
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
         self.randomization_config = config.randomization.for_phase(config.phase)
         self._payload_mass0 = float(self.model.body_mass.numpy()[scene.payload_body[0]])
+        self.payload_mass_range_override: tuple[float, float] | None = None
+        """Where :meth:`randomize_model` maps each world's sampled payload mass in phases 2 and 3 (``None``: the
+        sampled mass as it is); set by :meth:`set_payload_mass_range`."""
         self._payload_inertia0 = self.model.body_inertia.numpy()[scene.payload_body[0]].copy()
         self._pad_mu0 = float(self.model.shape_material_mu.numpy()[scene.pad_shape[0, 0]])
         self.set_phase(config.phase)
@@ -334,6 +337,18 @@ class PLMEnv:
         self.termination_config = replace(self.config.terminations, episode_length=PHASE_EPISODE_LENGTH[phase])
         self.randomization_config = self.config.randomization.for_phase(phase)
         self.graph = None  # scalar kernel arguments changed: recapture
+
+    def set_payload_mass_range(self, mass_range: tuple[float, float] | None) -> None:
+        """Map the payload masses :meth:`randomize_model` writes in phases 2 and 3 into ``mass_range`` [kg]
+        (``None``: back to the configured range). Each world keeps its own draw: its place within the configured
+        range becomes its place within this one, so the mass of a running episode moves only as the range does.
+        Host call; takes effect at the next :meth:`randomize_model`."""
+        if mass_range is not None:
+            low, high = (float(v) for v in mass_range)
+            if not 0.0 < low <= high:
+                raise DecplmError(f"a payload mass range needs 0 < low <= high [kg], got {mass_range}")
+            mass_range = (low, high)
+        self.payload_mass_range_override = mass_range
 
     def set_observation(self, observation: ObservationConfig) -> None:
         """Switch how the contact frame is shown (cf+ / cf_init, update rate). Host call, between steps; the step
@@ -387,6 +402,11 @@ class PLMEnv:
             masses = np.full(self.world_count, self.randomization_config.pinch_payload_mass)
         elif self.config.randomize:
             masses = self.rand_payload_mass.numpy().astype(np.float64)
+            if self.payload_mass_range_override is not None:
+                low, high = self.randomization_config.payload_mass_range
+                fraction = (masses - low) / (high - low) if high > low else np.full_like(masses, 0.5)
+                new_low, new_high = self.payload_mass_range_override
+                masses = new_low + np.clip(fraction, 0.0, 1.0) * (new_high - new_low)
         else:
             masses = np.full(self.world_count, self._payload_mass0)
         self._write_robot_inertia(randomized=self.config.randomize)

@@ -175,6 +175,14 @@ class PLMTrainingEnv(TorchVecEnv):
     def prepare_rollout(self) -> None:
         self.plm_env.randomize_model()
 
+    def set_lift_mass_warmup(self, start_range: tuple[float, float] | None, fraction: float) -> None:
+        final = self.plm_env.config.randomization.payload_mass_range
+        if start_range is None or fraction >= 1.0:
+            self.plm_env.set_payload_mass_range(None)
+            return
+        f = max(float(fraction), 0.0)
+        self.plm_env.set_payload_mass_range(tuple(a + f * (b - a) for a, b in zip(start_range, final)))
+
     def success_metrics(self) -> dict[str, float]:
         host = {name: value.item() for name, value in self._tallies.items()}
         for value in self._tallies.values():

@@ -29,7 +29,10 @@ measured it (each weighted by how many robots or lift commands it measured), rea
   (``lift_success_share``) ≥ 0.8.
 
 At a switch the environment changes phase (episode length, payload mass, command pool, reward tables),
-re-randomizes its model and every world starts a fresh episode. Phase, annealing stage and the recent success
+re-randomizes its model and every world starts a fresh episode. Phase 2 starts its payloads heavier than the
+paper's U(0.1, 2) kg and reaches it gradually (``lift_mass_warmup``: U(2, 8) kg, moving to the environment's
+range over 200 iterations; logged as ``curriculum/lift_mass_warmup_fraction``), so the pinch phase 1 learned on an
+immovable box is not first tried on boxes it can knock over. Phase, annealing stage and the recent success
 measures are in every checkpoint, so a resumed run continues in the same phase and stage.
 
 This module sees torch only. The environment side (phase switches, the success measures, the contact-frame
@@ -118,12 +121,26 @@ class CurriculumConfig:
     """Share [-] of lift commands within ``SuccessConfig.lift_tolerance`` at the check time that ends phase 2."""
     success_window: int = 20
     """Iterations (those that measured something) the success measure is averaged over."""
+    lift_mass_warmup: tuple[float, float] | None = (2.0, 8.0)
+    """Payload mass range [kg] phase 2 starts with, moving linearly to the environment's own (U(0.1, 2) kg, the
+    paper's) over :attr:`lift_mass_warmup_iterations`; ``None`` starts at the environment's. Why: a pinch learned
+    on phase 1's immovable 100 kg box presses as hard as it likes, and on 1-2 kg boxes it shoves and tips them
+    (``docs/results/plm_phase2_cpu_probe.md``: the CPU runs on U(0.1, 2) kg lost the pinch, contact at 4 s 0.38 →
+    0.08, while on U(2, 8) kg they kept 0.44-0.67; the ninth session's GPU run lost it on U(0.1, 2) kg too). Each
+    world keeps its own draw, mapped into the moving range (:meth:`~decplm.sim.plm_env.PLMEnv.set_payload_mass_range`)."""
+    lift_mass_warmup_iterations: int = 200
+    """Phase-2 iterations over which the payload mass range moves from :attr:`lift_mass_warmup` to the
+    environment's (0: no warm-up)."""
 
     def __post_init__(self) -> None:
         if self.start_phase not in PHASES:
             raise DecplmError(f"start phase must be 1, 2 or 3, got {self.start_phase}")
         if self.min_phase_iterations < 0 or min(self.max_phase_iterations) < 1 or self.success_window < 1:
             raise DecplmError("curriculum iteration counts must be positive")
+        if self.lift_mass_warmup_iterations < 0:
+            raise DecplmError("curriculum.lift_mass_warmup_iterations must be >= 0")
+        if self.lift_mass_warmup is not None and not 0.0 < self.lift_mass_warmup[0] <= self.lift_mass_warmup[1]:
+            raise DecplmError(f"curriculum.lift_mass_warmup needs 0 < low <= high [kg], got {self.lift_mass_warmup}")
 
 
 @dataclass(frozen=True)
@@ -261,6 +278,11 @@ class CurriculumEnv(Protocol):
 
     def prepare_rollout(self) -> None:
         """Between rollouts: write the per-world randomized model properties (payload mass, friction)."""
+        ...
+
+    def set_lift_mass_warmup(self, start_range: tuple[float, float] | None, fraction: float) -> None:
+        """Payload masses from the next :meth:`prepare_rollout` on: ``fraction`` (0..1) of the way from
+        ``start_range`` [kg] to the configured range (``None`` or a fraction of 1: the configured range)."""
         ...
 
     def success_metrics(self) -> dict[str, float]:
@@ -468,6 +490,15 @@ def advance_curriculum(
     return True
 
 
+def lift_mass_warmup(config: PLMTrainingConfig, state: CurriculumState) -> tuple[tuple[float, float] | None, float]:
+    """``(start range [kg], fraction done)`` of phase 2's payload-mass warm-up at ``state`` (``(None, 1.0)``
+    outside phase 2 or with the warm-up off)."""
+    c = config.curriculum
+    if state.phase != 2 or c.lift_mass_warmup is None or c.lift_mass_warmup_iterations == 0:
+        return None, 1.0
+    return tuple(c.lift_mass_warmup), min(state.phase_iterations / c.lift_mass_warmup_iterations, 1.0)
+
+
 def contact_frame_observation(config: PLMTrainingConfig, state: CurriculumState) -> tuple[float, bool]:
     """``(update_rate [Hz], masked)`` of the contact-frame observation at ``state``."""
     if not config.variant.cf_init:
@@ -515,7 +546,9 @@ class PLMRunner(Runner):
         self._applied: tuple[int, float, bool] | None = None
 
     def apply_curriculum(self) -> None:
-        """Put the environment in the state's phase and contact-frame mode (resetting it if either changed)."""
+        """Put the environment in the state's phase and contact-frame mode (resetting it if either changed), and
+        its payload masses where phase 2's warm-up has them."""
+        self.env.set_lift_mass_warmup(*lift_mass_warmup(self.plm_config, self.curriculum))
         rate, masked = contact_frame_observation(self.plm_config, self.curriculum)
         wanted = (self.curriculum.phase, rate, masked)
         if wanted == self._applied:
@@ -541,6 +574,9 @@ class PLMRunner(Runner):
         scalars["curriculum/phase"] = float(state.phase)
         scalars["curriculum/contact_frame_update_rate"] = rate
         scalars["curriculum/contact_frame_masked"] = float(masked)
+        start, fraction = lift_mass_warmup(self.plm_config, state)
+        if start is not None:
+            scalars["curriculum/lift_mass_warmup_fraction"] = fraction
         for name, value in metrics.items():
             if not name.endswith("_count") and math.isfinite(value):
                 scalars[f"curriculum/{name}"] = value
