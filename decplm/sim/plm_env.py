@@ -390,14 +390,13 @@ class PLMEnv:
 
     def randomize_model(self) -> None:
         """Write the per-world payload mass (the phase's: 100 kg in phase 1, U(0.1, 2) kg after when randomizing,
-        else the scene's), pad friction, robot link masses, base centres of mass and joint PD gains into the model
+        or where :meth:`set_payload_mass_range` maps it, else the scene's), pad friction, robot link masses, base centres of mass and joint PD gains into the model
         and let MuJoCo-Warp re-derive its constants.
 
         A host call between rollouts (it synchronizes): these properties cannot change inside a captured step.
         """
         import newton
 
-        payload = self.scene.payload_body
         if self.phase == 1:
             masses = np.full(self.world_count, self.randomization_config.pinch_payload_mass)
         elif self.config.randomize:
