@@ -205,7 +205,8 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig, LocomotionEvalConfig, evaluate_locomotion
     from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
     from decplm.sim.scene import default_device
-    from decplm.train.checkpoint import git_commit, load_checkpoint
+    from decplm.provenance import git_commit
+    from decplm.train.checkpoint import load_checkpoint
     from decplm.train.env import ObservationLayout, ObservationTerm
 
     policy_path = Path(args.policy)
@@ -569,7 +570,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
     import json
 
     from decplm.sim.evaluation import EvaluationConfig, report
-    from decplm.train.checkpoint import git_commit
+    from decplm.provenance import git_commit
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
@@ -615,7 +616,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from decplm.sim.sweep import SweepConfig, pending_jobs, run_sweep, write_sweep_outputs
-    from decplm.train.checkpoint import git_commit
+    from decplm.provenance import git_commit
 
     _quiet_warp()
     out = Path(args.out)
@@ -711,7 +712,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
 
     from decplm.sim.evaluation import EvaluationConfig, MLPPolicy, ScriptedPolicy, report
     from decplm.sim.replay import plot_episode
-    from decplm.train.checkpoint import git_commit
+    from decplm.provenance import git_commit
 
     _quiet_warp()
     start = time.perf_counter()

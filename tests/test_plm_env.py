@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import warp as wp
 
 from decplm.errors import DecplmError
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size

@@ -169,7 +169,7 @@ def test_sigterm_finishes_the_iteration_saves_and_resumes(uninterrupted, tmp_pat
     _assert_same_training_state(uninterrupted[0], resumed)
 
 
-_CHILD = f"""
+_CHILD = """
 import sys
 from tests.test_train_checkpoint import _config, _env
 from decplm.train.runner import train

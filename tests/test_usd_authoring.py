@@ -11,7 +11,6 @@ from pxr import Usd, UsdGeom, UsdPhysics
 from decplm.errors import DecplmError, ForceClosureError, UsdFormatError
 from decplm.usd.payload import make_payload, read_payload_usd, write_payload_usd
 from decplm.usd.robot import (
-    ARM_JOINT_NAMES,
     D1_JOINT_LIMITS,
     GO2_CALF_LIMIT,
     JOINT_NAMES,

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from decplm.kernels.frames import rotate_planar, yaw_of_axis, yaw_of_quat, yaw_quat
+from decplm.kernels.frames import rotate_planar, yaw_of_quat, yaw_quat
 from decplm.kernels.rng import stream_for
 
 PHASE_PINCH = wp.constant(1)

@@ -27,15 +27,14 @@ from __future__ import annotations
 
 import math
 import tempfile
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
-import warp as wp
 
 from decplm import evaluation_metrics as metrics
-from decplm.errors import CheckpointMismatchError, DecplmError, UsdFormatError
+from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels.commands import CommandSampling
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout
 from decplm.sim.plm_env import ACTION_SIZE, LowLevelController, PLMEnv, PLMEnvConfig

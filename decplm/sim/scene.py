@@ -7,7 +7,6 @@ Index arrays shaped ``(world, robot, ...)`` locate each robot's bodies, joints a
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 

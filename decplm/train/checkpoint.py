@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from decplm.errors import CheckpointMismatchError
-from decplm.provenance import git_commit
+from decplm.provenance import git_commit  # noqa: F401 (re-exported: the runner and the CLI import it from here)
 from decplm.train.env import ObservationLayout
 from decplm.train.models import ActorCritic, ModelConfig
 

@@ -305,7 +305,7 @@ def read_payload_usd(path: str | Path, mass: float | None = None) -> Payload:
 
 
 def _shape_from_prim(prim, local: np.ndarray, meters: float, path: Path) -> PayloadShape:
-    from pxr import Sdf, UsdGeom
+    from pxr import UsdGeom
     from scipy.spatial.transform import Rotation
 
     scale = np.linalg.norm(local[:3, :3], axis=0)

@@ -274,7 +274,7 @@ def read_scene(stage_or_path) -> SceneDescription:
     Raises:
         UsdFormatError: not a decplm scene (no /World with robots, payload and contact frames).
     """
-    from pxr import Usd, UsdGeom, UsdPhysics
+    from pxr import UsdGeom, UsdPhysics
 
     if isinstance(stage_or_path, (str, Path)):
         from decplm.usd.stage import open_stage

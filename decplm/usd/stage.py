@@ -16,7 +16,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
 from scipy.spatial.transform import Rotation
 
 if TYPE_CHECKING:  # pragma: no cover
-    from decplm.usd.robot import ContactMaterial, LinkSpec, RobotConfig, ShapeSpec
+    from decplm.usd.robot import ContactMaterial, LinkSpec, RobotConfig
 
 MATERIALS_PATH = "/World/Looks"
 
