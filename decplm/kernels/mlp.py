@@ -128,6 +128,7 @@ def evaluate_dense_layer(
             and the clip of its output.
     """
     rows = outputs.shape[0] * outputs.shape[1]
+    # Without a normalizer the kernel never reads mean and inv_std (normalize = 0); any float array fills the slots.
     mean, inv_std, clip = normalizer if normalizer is not None else (bias, bias, 0.0)
     wp.launch(
         evaluate_dense_layer_kernel,
