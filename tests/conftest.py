@@ -9,6 +9,13 @@ import os
 if os.environ.get("DECPLM_TEST_DEVICES") != "cuda":
     os.environ.setdefault("CUDA_VISIBLE_DEVICES", "")
 
+# Under pytest-xdist every worker is one process per core: torch's own thread pool on top of it (one thread per core
+# in each worker, and in every subprocess a CLI test starts) oversubscribes the cores; a toy-training test took 74 s
+# that way against 17 s alone on the 2-core CI machine. One thread a worker, unless the caller chose.
+if "PYTEST_XDIST_WORKER" in os.environ:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MKL_NUM_THREADS", "1")
+
 import pytest  # noqa: E402
 
 
