@@ -625,7 +625,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             policies=tuple(args.policies or [("scripted", "scripted")]), parts=tuple(p.strip() for p in args.parts.split(",") if p.strip()),
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
-            episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, 14.0)),
+            episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")),
         )
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy before hours of sweeping

@@ -74,9 +74,9 @@ class DistributedContext:
 def launch_environment() -> tuple[int, int, int]:
     """``(rank, local_rank, process_count)`` from torchrun's environment variables (``(0, 0, 1)`` without them)."""
     return (
-        int(os.environ.get("RANK", 0)),
-        int(os.environ.get("LOCAL_RANK", 0)),
-        int(os.environ.get("WORLD_SIZE", 1)),
+        int(os.environ.get("RANK", "0")),
+        int(os.environ.get("LOCAL_RANK", "0")),
+        int(os.environ.get("WORLD_SIZE", "1")),
     )
 
 
