@@ -28,6 +28,7 @@ Robot control steps per second = world_count x robot_count / step time. The over
 
 from __future__ import annotations
 
+import functools
 import tempfile
 import time
 from dataclasses import replace
@@ -150,7 +151,7 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 kernels_env.actions.assign(actions)
                 kernels_env.randomization_config = env.randomization_config
                 row["kernels_ms"] = 1e3 * _time(_graph(kernels_env._step, device), device, seconds)
-                row["low_level_ms"] = 1e3 * _time(_graph(lambda: env.low_level.compute(env), device), device, seconds)
+                row["low_level_ms"] = 1e3 * _time(_graph(functools.partial(env.low_level.compute, env), device), device, seconds)
                 # Its network alone (the rest is the observation assembly and the leg targets).
                 row["low_level_mlp_ms"] = 1e3 * _time(_graph(env.low_level.policy.evaluate, device), device, seconds)
                 row["actor_ms"] = 1e3 * _time_actor(env.observations["policy"], device, seconds)
