@@ -942,6 +942,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "speed and every episode/* and curriculum/* tag)")
     p.add_argument("--title", default=None)
     p.set_defaults(func=_cmd_plot_curves)
+    p = plot_kinds.add_parser("table", help="a run's TensorBoard scalars as a Markdown table of means over windows of iterations")
+    p.add_argument("run", help="run directory (the --out of decplm train)")
+    p.add_argument("--every", type=_positive_int, default=25, help="iterations per row (default: 25)")
+    p.add_argument("--tags", default=None, help="comma-separated scalar tags (default: as for curves)")
+    p.add_argument("--md", default=None, help="also write the table to this file")
+    p.set_defaults(func=_cmd_plot_table)
 
     p = verbs.add_parser("demo", help="the main job: shipped policies, 2 robots, box")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
@@ -962,6 +968,20 @@ def _cmd_plot_curves(args: argparse.Namespace) -> None:
     except (FileNotFoundError, KeyError) as exc:
         raise DecplmError(str(exc).strip("'\"")) from exc
     print(f"wrote {png} and {table}")
+
+
+def _cmd_plot_table(args: argparse.Namespace) -> None:
+    from decplm.train.curves import chosen_tags, read_scalars, window_table
+
+    tags = [tag for tag in args.tags.split(",") if tag] if args.tags else None
+    try:
+        scalars = read_scalars(args.run)
+        table = window_table(scalars, chosen_tags(scalars, tags), args.every)
+    except (FileNotFoundError, KeyError) as exc:
+        raise DecplmError(str(exc).strip("'\"")) from exc
+    print(table, end="")
+    if args.md:
+        Path(args.md).write_text(table)
 
 
 def main(argv: list[str] | None = None) -> int:

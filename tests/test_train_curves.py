@@ -7,7 +7,7 @@ import csv
 import pytest
 
 from decplm.cli import main
-from decplm.train.curves import plot_curves, read_scalars
+from decplm.train.curves import plot_curves, read_scalars, window_table
 from decplm.train.models import ModelConfig
 from decplm.train.ppo import PPOConfig
 from decplm.train.runner import RunnerConfig, train
@@ -48,3 +48,24 @@ def test_cli_names_what_is_missing(run_dir, tmp_path, capsys):
     assert "no TensorBoard event files" in capsys.readouterr().err
     assert main(["plot", "curves", str(run_dir), "--png", str(tmp_path / "c.png"), "--tags", "losses/value_loss"]) == 0
     assert (tmp_path / "c.csv").exists()
+
+
+def test_window_table_holds_the_means_of_each_window(run_dir, tmp_path, capsys):
+    scalars = read_scalars(run_dir)
+    speeds = [value for _, value in scalars["perf/steps_per_second"]]
+    # A tag logged at only some iterations is averaged over those.
+    sparse = {**scalars, "curriculum/x": [(WORLDS * STEPS * 1, 1.0), (WORLDS * STEPS * 2, 0.5)]}
+    table = window_table(sparse, ["perf/steps_per_second", "curriculum/x"], every=3).splitlines()
+    assert table[0] == "| iterations | perf/steps_per_second | curriculum/x |"
+    assert table[2] == f"| 1-3 | {sum(speeds[:3]) / 3:.4g} | 0.75 |"
+    assert table[3] == f"| 4-4 | {speeds[3]:.4g} | – |"
+    assert len(table) == 4
+    with pytest.raises(ValueError, match="every"):
+        window_table(scalars, ["perf/steps_per_second"], every=0)
+
+    md = tmp_path / "t.md"
+    assert main(["plot", "table", str(run_dir), "--every", "2", "--tags", "perf/steps_per_second", "--md", str(md)]) == 0
+    printed = capsys.readouterr().out
+    assert printed == md.read_text() and printed.splitlines()[2] == f"| 1-2 | {sum(speeds[:2]) / 2:.4g} |"
+    assert main(["plot", "table", str(run_dir), "--tags", "charts/nope"]) == 2
+    assert "charts/nope" in capsys.readouterr().err

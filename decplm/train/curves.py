@@ -3,7 +3,8 @@
 ``decplm plot curves RUN_DIR --png curve.png`` reads every event file of the run (a resumed run writes several;
 TensorBoard's reader merges them and, with ``purge_step``, drops the steps a resume rewound), then draws one
 panel per chosen tag against environment steps. The CSV beside the PNG holds the same numbers, one row per
-logged step.
+logged step. ``decplm plot table RUN_DIR --every 25`` prints the same tags as a Markdown table of means over windows
+of iterations (what a report quotes).
 """
 
 from __future__ import annotations
@@ -39,14 +40,19 @@ def read_scalars(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
     }
 
 
-def _chosen(scalars: dict[str, list[tuple[int, float]]], tags: list[str] | None) -> list[str]:
+def chosen_tags(scalars: dict[str, list[tuple[int, float]]], tags: list[str] | None) -> list[str]:
+    """``tags`` if the run logged them all (else a KeyError naming the missing ones and what there is), or by default
+    the :data:`DEFAULT_TAGS` it logged and every ``episode/*`` and ``curriculum/*`` tag (a KeyError if none)."""
     if tags:
         missing = [tag for tag in tags if tag not in scalars]
         if missing:
             raise KeyError(f"the run logged no {', '.join(missing)}; it has: {', '.join(sorted(scalars))}")
         return list(tags)
     chosen = [tag for tag in DEFAULT_TAGS if tag in scalars]
-    return chosen + sorted(tag for tag in scalars if tag.startswith(("episode/", "curriculum/")))
+    chosen += sorted(tag for tag in scalars if tag.startswith(("episode/", "curriculum/")))
+    if not chosen:
+        raise KeyError(f"none of {', '.join(DEFAULT_TAGS)} was logged; pass tags explicitly")
+    return chosen
 
 
 def write_csv(scalars: dict[str, list[tuple[int, float]]], tags: list[str], path: str | Path) -> Path:
@@ -73,9 +79,7 @@ def plot_curves(run_dir: str | Path, png_path: str | Path, tags: list[str] | Non
     import matplotlib.pyplot as plt
 
     scalars = read_scalars(run_dir)
-    chosen = _chosen(scalars, tags)
-    if not chosen:
-        raise KeyError(f"{run_dir}: none of {', '.join(DEFAULT_TAGS)} was logged; pass tags explicitly")
+    chosen = chosen_tags(scalars, tags)
     columns = min(3, len(chosen))
     rows = -(-len(chosen) // columns)
     figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 2.8 * rows), squeeze=False)
@@ -95,3 +99,31 @@ def plot_curves(run_dir: str | Path, png_path: str | Path, tags: list[str] | Non
     figure.savefig(png_path, dpi=110)
     plt.close(figure)
     return png_path, write_csv(scalars, chosen, png_path.with_suffix(".csv"))
+
+
+def window_table(scalars: dict[str, list[tuple[int, float]]], tags: list[str], every: int) -> str:
+    """A Markdown table with one row per window of ``every`` iterations and one column per tag: the mean of the values
+    the tag logged in that window, ``–`` where it logged none (tags measured only at some iterations, such as the
+    curriculum's success shares, are averaged over the iterations that measured them).
+
+    Iteration ``k`` is the ``k``-th distinct step any tag logged (each iteration logs at one step, its environment
+    step count). The last window may be shorter than ``every``; the first column says which iterations it holds.
+    """
+    if every < 1:
+        raise ValueError(f"every must be at least 1, got {every}")
+    steps = sorted({step for tag in scalars for step, _ in scalars[tag]})
+    iteration = {step: k + 1 for k, step in enumerate(steps)}
+    windows = -(-len(steps) // every)
+    sums = [[0.0] * len(tags) for _ in range(windows)]
+    counts = [[0] * len(tags) for _ in range(windows)]
+    for column, tag in enumerate(tags):
+        for step, value in scalars[tag]:
+            window = (iteration[step] - 1) // every
+            sums[window][column] += value
+            counts[window][column] += 1
+    lines = ["| iterations | " + " | ".join(tags) + " |", "|---" * (len(tags) + 1) + "|"]
+    for window in range(windows):
+        first, last = window * every + 1, min((window + 1) * every, len(steps))
+        cells = [f"{sums[window][c] / counts[window][c]:.4g}" if counts[window][c] else "–" for c in range(len(tags))]
+        lines.append(f"| {first}-{last} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
