@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # A session's first GPU command, in the last staging piece after `bash .gpu4/receive.sh && source /tmp/decplm-gpu/env.sh`:
-# restore the kernel cache built ahead of time (scripts/gpu/aot_cache.py), on an H200 issue 4's environment row at
-# 8,192 x 2 (on an H100 physics alone is under the 500,000 target, so an H100 skips it), the MLP kernel A/B, then
+# restore the kernel cache built ahead of time (scripts/gpu/aot_cache.py), issue 4's environment row at 8,192 x 2 with
+# the contact capacities sized to the scene (on either card: the H100 was measured only with the old fixed
+# capacities, its physics alone then 460,000 robot steps/s, under the 500,000 target), the MLP kernel A/B, then
 # issue 6's training for what is left of BUDGET_S seconds (default 540: the call's 600 s less the staging and the
 # packing), and last the kernel cache as it stands. Every part writes to $OUT as it ends, so a cut-short call keeps
 # what finished. Variables: CACHE (runs_carry/warp_cache_sm90.tgz), LOW_LEVEL, DECPLM_PLM_CONFIG, INIT, ENV_S.
@@ -12,10 +13,7 @@ cache=${CACHE:-runs_carry/warp_cache_sm90.tgz}
 gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -n 1)
 echo "$gpu" > "$OUT/gpu.txt"
 echo "GPU: $gpu"
-case "$gpu" in
-  *H200*) VARIANTS=sized ENV_S=${ENV_S:-280} bash "$(dirname "$0")/env_ab.sh" ;;
-  *) echo "not an H200: the environment row is left for one" ;;
-esac
+VARIANTS=sized ENV_S=${ENV_S:-280} bash "$(dirname "$0")/env_ab.sh"
 timeout 120 python "$(dirname "$0")/mlp_ab.py" 09549c3 cuda 2>&1 | grep -v '^Module ' | tee "$OUT/mlp_ab.txt"
 left=$(( ${BUDGET_S:-540} - SECONDS + start ))
 if [ "$left" -ge 60 ]; then  # (timeout 0 would mean no limit at all)
