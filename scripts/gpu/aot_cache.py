@@ -19,6 +19,7 @@ modules and variants it built.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import tarfile
 import tempfile
@@ -34,13 +35,13 @@ def main(out: str, low_level: str = "assets/policies/locomotion.pt", arch: int =
 
     from decplm.cli import main as decplm_main
 
-    requested = record_block_dims()
     with tempfile.TemporaryDirectory() as work:
         start = time.perf_counter()
-        code = decplm_main([
-            "train", "plm", "--variant", "const+,cf+", "--robots", "2", "--phase", "1", "--worlds", "2", "--iterations", "1",
-            "--device", "cpu", "--low-level", low_level, "--out", str(Path(work) / "run"),
-        ])
+        with recording_block_dims() as requested:
+            code = decplm_main([
+                "train", "plm", "--variant", "const+,cf+", "--robots", "2", "--phase", "1", "--worlds", "2", "--iterations", "1",
+                "--device", "cpu", "--low-level", low_level, "--out", str(Path(work) / "run"),
+            ])
         if code:
             raise SystemExit(f"the one-iteration CPU run failed ({code})")
         used = [m for m in context.user_modules.values() if m.execs]
@@ -74,9 +75,11 @@ CUDA_DEFAULT_BLOCK_DIM = 256
 """What a CUDA launch uses when it names no block size (Warp's ``_resolve_launch_block_dim``)."""
 
 
-def record_block_dims() -> dict:
-    """From now on, note for every ``wp.launch`` (and ``wp.launch_tiled``, which calls it) the block size it asks
-    for, as the CUDA runtime would resolve it, under the kernel's module: ``{module: {block_dim, ...}}``."""
+@contextlib.contextmanager
+def recording_block_dims():
+    """Inside the block, note for every ``wp.launch`` (and ``wp.launch_tiled``, which calls it) the block size it
+    asks for, as the CUDA runtime would resolve it, under the kernel's module; yields ``{module: {block_dim, ...}}``
+    and puts Warp's own functions back on leaving."""
     import warp as wp
     from warp._src import context
 
@@ -104,9 +107,14 @@ def record_block_dims() -> dict:
         finally:
             inside_tiled.pop()
 
+    saved = wp.launch, wp.launch_tiled
     context.launch, context.launch_tiled = recording_launch, recording_launch_tiled  # what launch_tiled calls
     wp.launch, wp.launch_tiled = recording_launch, recording_launch_tiled  # what ``wp.launch(...)`` finds
-    return requested
+    try:
+        yield requested
+    finally:
+        context.launch, context.launch_tiled = launch, launch_tiled
+        wp.launch, wp.launch_tiled = saved
 
 
 def compile_for_block_dim(module, block_dim: int, arch: int, cache: Path) -> None:

@@ -1,0 +1,51 @@
+"""The GPU runbook's CPU-side helpers: the ahead-of-time kernel cache notes the block size each launch asks for."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load(relative: str):
+    spec = importlib.util.spec_from_file_location(Path(relative).stem, ROOT / relative)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@wp.kernel(module="unique")
+def _plain(values: wp.array(dtype=float)):
+    values[wp.tid()] += 1.0
+
+
+@wp.kernel(module="unique")
+def _tiled(values: wp.array(dtype=float)):
+    i, lane = wp.tid()
+    if lane == 0:
+        values[i] += 1.0
+
+
+def test_aot_cache_builds_each_module_for_the_block_sizes_its_launches_ask_for(tmp_path):
+    aot = _load("scripts/gpu/aot_cache.py")
+    values = wp.zeros(4, dtype=float, device="cpu")
+    launch, launch_tiled = wp.launch, wp.launch_tiled
+    with aot.recording_block_dims() as requested:
+        wp.launch(_plain, dim=4, inputs=[values], device="cpu")
+        wp.launch(_plain, dim=4, inputs=[values], device="cpu", block_dim=128)
+        # The CPU runs it with a block of 1; a GPU would launch it with 64, and its cache entry is named by that.
+        wp.launch_tiled(_tiled, dim=[4], inputs=[values], block_dim=64, device="cpu")
+    assert requested[_plain.module] == {aot.CUDA_DEFAULT_BLOCK_DIM, 128}
+    assert requested[_tiled.module] == {64}
+    assert np.allclose(values.numpy(), 3.0)  # the launches ran
+    assert wp.launch is launch and wp.launch_tiled is launch_tiled  # Warp's own functions are back
+
+    aot.compile_for_block_dim(_tiled.module, 64, 90, tmp_path)
+    identifier = _tiled.module.get_module_identifier(block_dim=64)
+    assert identifier != _tiled.module.get_module_identifier(block_dim=aot.CUDA_DEFAULT_BLOCK_DIM)
+    built = sorted(p.name for p in (tmp_path / identifier).iterdir())
+    assert any(name.endswith(".sm90.cubin") for name in built) and any(name.endswith(".meta") for name in built), built
