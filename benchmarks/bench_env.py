@@ -20,7 +20,8 @@ The low-level policy has random weights of the trained policy's shape: its cost 
 The solver's cost depends on what it solves: joint targets that jump every step (the action noise of domain
 randomization, 0.02 per action) take it about twice the iterations of steady targets. The physics baseline holds
 the targets fixed, so ``full_graph`` is timed with the action noise off (the same solver work, so the difference
-is the step's own overhead); ``full_graph_noisy`` is the training condition, noise on.
+is the step's own overhead), after ``SETTLE_STEPS`` noiseless steps have let the solver settle from the noisy
+ones; ``full_graph_noisy`` is the training condition, noise on.
 
 Robot control steps per second = world_count x robot_count / step time. The overhead is full_graph / physics − 1.
 ``decplm bench env --device cuda --worlds 256,1024,4096,8192,16384 --json OUT.json`` (Markdown beside it).
@@ -41,6 +42,7 @@ from decplm.benchmark_results import markdown_table, results_writer
 
 DEFAULT_GPU_WORLDS = [256, 1024, 4096, 8192, 16384]
 DEFAULT_CPU_WORLDS = [2, 8]
+SETTLE_STEPS = 60  # noiseless control steps before the full step is timed (see run)
 ROBOT_COUNTS = [2, 4]
 
 
@@ -141,7 +143,14 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 env.randomization_config = replace(env.randomization_config, action_noise_std=0.0)
                 # The full step first: it writes the targets and brings the robots into contact, so the
                 # physics-only baseline that follows solves the same kind of states (solver cost depends on them).
-                row["full_graph_ms"] = 1e3 * _time(_graph(env._step, device), device, seconds)
+                # It is timed only once the jolt of the noise's end has settled: on the CPU (8 worlds) the solver's
+                # iterations per substep fall from 4.1 to 1.2 over the first 40 noiseless steps, about what the
+                # physics-only loop then needs (1.6), and timing it from the noisy state overstated the overhead.
+                full_graph = _graph(env._step, device)
+                for _ in range(SETTLE_STEPS):
+                    full_graph()
+                row["settle_steps"] = SETTLE_STEPS
+                row["full_graph_ms"] = 1e3 * _time(full_graph, device, seconds)
                 row["physics_ms"] = 1e3 * _time(_graph(env.step_physics_only, device), device, seconds)
                 row["full_eager_ms"] = 1e3 * _time(env._step, device, seconds, min_iterations=3)
                 kernels_env = PLMEnv(

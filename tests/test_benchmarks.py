@@ -34,6 +34,7 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     assert main(["bench", "env", "--device", "cpu", "--worlds", "2", "--robots", "2", "--solver", solver, "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert row["robot_count"] == 2 and row["solver"] == json.loads(solver) and row["sane"] and row["physics_ms"] > 0
+    assert row["settle_steps"] > 0 and row["full_graph_ms"] > 0
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
 
