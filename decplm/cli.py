@@ -684,6 +684,8 @@ def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
 
 
 def _cmd_export(args: argparse.Namespace) -> None:
+    if args.weights_only and not args.checkpoint:
+        raise DecplmError("--weights-only says what --checkpoint writes: give --checkpoint OUT.pt too")
     out = Path(args.onnx)
     checkpoint = _load_training_checkpoint(Path(args.policy))
     exported = [(out, _export_one(checkpoint, args.policy, out))]
@@ -699,11 +701,13 @@ def _cmd_export(args: argparse.Namespace) -> None:
         print(f"wrote {path} ({sidecar['kind']}: observation ({sidecar['observation_size']},) -> action "
               f"({sidecar['action_size']},), onnxruntime vs torch max |diff| {sidecar['onnx_vs_torch_max_abs_difference']:.2g})")
     if args.checkpoint:
-        from decplm.train.checkpoint import save_checkpoint, shipping_copy
+        from decplm.train.checkpoint import save_checkpoint, shipping_copy, weights_copy
 
-        save_checkpoint(args.checkpoint, shipping_copy(checkpoint))
-        print(f"wrote {args.checkpoint} (the checkpoint without its pending episodes, "
+        copy, what = (weights_copy, "its weights only, no optimizer state") if args.weights_only else (shipping_copy, "resumable")
+        save_checkpoint(args.checkpoint, copy(checkpoint))
+        print(f"wrote {args.checkpoint} (the checkpoint without its pending episodes, {what}, "
               f"{Path(args.checkpoint).stat().st_size / 1e6:.2f} MB)")
+
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:
@@ -931,6 +935,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the one bundled in the policy checkpoint, if any)")
     p.add_argument("--checkpoint", help="also write a copy of the policy's checkpoint to ship: all it learned "
                    "(resumable, warm-startable), without the pending episodes of every world")
+    p.add_argument("--weights-only", action="store_true", help="with --checkpoint: leave out the optimizer and RNG "
+                   "states too (about a third of a high-level checkpoint; it starts runs with --init and evaluates, "
+                   "but does not resume)")
     p.set_defaults(func=_cmd_export)
 
     p = verbs.add_parser("plot", help="draw a training run's learning curves")

@@ -76,6 +76,26 @@ def test_export_writes_a_shipping_copy_of_the_checkpoint(tmp_path):
         assert torch.equal(shipped["model"][name], value)
 
 
+def test_export_writes_a_weights_only_copy_and_refuses_the_flag_alone(tmp_path):
+    from decplm.sim.locomotion_env import LocomotionEnv
+    from decplm.train.checkpoint import load_checkpoint
+
+    low, _ = checkpoint_for(dict(LocomotionEnv.observation_fields), LocomotionEnv.action_size, seed=1)
+    low.update(algorithm={"optimizer": {"state": torch.zeros(1000)}}, rng={"torch": torch.zeros(8)}, runner=None)
+    save_checkpoint(tmp_path / "loco.pt", low)
+    result = run_cli("export", "--policy", str(tmp_path / "loco.pt"), "--onnx", str(tmp_path / "loco.onnx"),
+                     "--checkpoint", str(tmp_path / "weights.pt"), "--weights-only")
+    assert result.returncode == 0, result.stderr
+    assert "weights only" in result.stdout
+    shipped = load_checkpoint(tmp_path / "weights.pt")
+    assert shipped["algorithm"] is None and shipped["rng"] is None and shipped["runner"] is None
+    for name, value in low["model"].items():
+        assert torch.equal(shipped["model"][name], value)
+    result = run_cli("export", "--policy", str(tmp_path / "loco.pt"), "--onnx", str(tmp_path / "again.onnx"), "--weights-only")
+    assert result.returncode == 2 and "--checkpoint" in result.stderr and result.stderr.strip().count("\n") == 0
+    assert not (tmp_path / "again.onnx").exists()
+
+
 def test_export_refuses_a_checkpoint_of_neither_layout(tmp_path):
     odd, _ = checkpoint_for({"policy": [("something", 7)], "critic": [("else", 3)]}, 2, seed=2)
     save_checkpoint(tmp_path / "odd.pt", odd)

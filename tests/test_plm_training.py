@@ -290,12 +290,17 @@ def test_two_robot_actor_runs_on_six_robots(trained_runs, tmp_path):
 
 
 def test_init_takes_the_networks_and_annealing_stage_but_not_the_counters(trained_runs, tmp_path):
+    from decplm.train.checkpoint import weights_copy
+
     runner, run_dir, _ = trained_runs["mappo-const+,cf_init"]
     checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")
     checkpoint["curriculum"]["anneal_stage"] = 2  # as if the first run had annealed to 5 Hz
-    torch.save(checkpoint, tmp_path / "init.pt")
+    # A weights-only copy (decplm export --weights-only) is enough to start from, not to resume.
+    torch.save(weights_copy(checkpoint), tmp_path / "init.pt")
     config = small_config(variant=Variant.parse("const+,cf_init"), curriculum=CurriculumConfig(start_phase=2, auto_advance=False))
     warm = PLMRunner(runner.env, config, tmp_path / "warm")
+    with pytest.raises(CheckpointMismatchError, match="weights only.*--init"):
+        warm.load(tmp_path / "init.pt")
     warm.initialize_from(tmp_path / "init.pt")
     assert warm.iteration == 0 and warm.curriculum.phase == 2 and warm.curriculum.anneal_stage == 2
     for name, value in warm.actor_critic.state_dict().items():

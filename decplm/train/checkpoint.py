@@ -9,7 +9,8 @@ A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) ho
   ``algorithm`` (optimizer state and adapted learning rate), ``rng`` (torch, CUDA, NumPy and Python states),
   ``runner`` (pending observations, running episode counters) and ``env`` (the env's own state, or None).
   :func:`shipping_copy` sets both to None: a policy to ship keeps everything learned but not the pending
-  episodes (at 4,096 worlds they were 1.9 of a locomotion checkpoint's 2.9 MB).
+  episodes (at 4,096 worlds they were 1.9 of a locomotion checkpoint's 2.9 MB); :func:`weights_copy` drops the
+  optimizer and RNG states too (a policy to start runs from or evaluate, not to resume).
 """
 
 from __future__ import annotations
@@ -76,6 +77,14 @@ def shipping_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:
     the copy learns on as from the original; it starts fresh episodes, as a resume with another world count does.
     """
     return {**checkpoint, "runner": None, "env": None}
+
+
+def weights_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """:func:`shipping_copy` without the optimizer state and the random generators' states as well (``algorithm``
+    and ``rng`` None): about a third of a high-level checkpoint (the critics' Adam moments are most of it). It
+    warm-starts a new run (``--init``) and can be evaluated or exported, but cannot be resumed
+    (:meth:`decplm.train.runner.Runner.load` says so)."""
+    return {**shipping_copy(checkpoint), "algorithm": None, "rng": None}
 
 
 def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") -> dict[str, Any]:

@@ -47,6 +47,7 @@ from decplm.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from decplm.errors import CheckpointMismatchError
 from decplm.train.distributed import (
     all_reduce_sum_,
     broadcast_module_,
@@ -230,6 +231,11 @@ class Runner:
         check_compatible(
             checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model
         )
+        if checkpoint.get("algorithm") is None:
+            raise CheckpointMismatchError(
+                f"{path} holds a policy's weights only (decplm export --weights-only), not the optimizer state a "
+                "resumed run continues with: start a new run from it with --init"
+            )
         self.actor_critic.load_state_dict(checkpoint["model"])
         self.algorithm.load_state_dict(checkpoint["algorithm"])
         self.iteration = checkpoint["iteration"]
