@@ -709,7 +709,6 @@ def _cmd_export(args: argparse.Namespace) -> None:
               f"{Path(args.checkpoint).stat().st_size / 1e6:.2f} MB)")
 
 
-
 def _cmd_demo(args: argparse.Namespace) -> None:
     import json
     import time

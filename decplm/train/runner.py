@@ -37,6 +37,7 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from decplm.errors import CheckpointMismatchError
 from decplm.train.checkpoint import (
     FORMAT_VERSION,
     check_compatible,
@@ -47,7 +48,6 @@ from decplm.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from decplm.errors import CheckpointMismatchError
 from decplm.train.distributed import (
     all_reduce_sum_,
     broadcast_module_,
