@@ -145,6 +145,42 @@ def test_target_height_ramps_from_the_lift_start_and_height_tracking_follows_it(
     assert ramping > 10, "no world was seen between its rest height and its command"
 
 
+def test_lift_reference_moves_the_zero_action_s_arm_pose_with_the_target_height(scene_path):
+    """``arm_lift_reference``: the arm pose the actions offset follows the target payload height from the contact
+    pose toward one that raises the pad by the reference straight up; off (0), it stays at the contact pose."""
+    from decplm.sim.plm_env import LIFT_REFERENCE_MAX_FRACTION
+    from decplm.usd.robot import RobotConfig, build_link_specs, nominal_leg_angles, pad_pose_in_base
+
+    reference = 0.2
+    env = make_env(scene_path, phase=2, randomize=False, observation_noise=False, seed=11, arm_lift_reference=reference)
+    links = build_link_specs(RobotConfig(arm_preset=env.scene.description.arm_preset))
+    legs = nominal_leg_angles()
+    for contact, lifted in zip(env.bank.arm_contact_pose.reshape(-1, 6), env.bank_arm_lift.numpy().reshape(-1, 6)):
+        start, end = (pad_pose_in_base(links, np.concatenate([legs, arm])) for arm in (contact, lifted))
+        np.testing.assert_allclose(end[:3, 3] - start[:3, 3], [0.0, 0.0, reference], atol=0.01)
+        assert end[0, 0] > 0.99  # the pad still faces the payload
+    env.reset()
+    env.actions.zero_()
+    lower, upper = env.joint_lower.numpy()[..., 12:], env.joint_upper.numpy()[..., 12:]
+    contact, lifted = env.arm_contact_pose.numpy(), env.arm_lift_pose.numpy()
+    fractions = []
+    for _ in range(round(4.5 / env.config.control_dt)):
+        raised = env.target_payload_poses.numpy()[:, 2] - env.payload_rest_height.numpy()
+        env.step()
+        if np.any(env.episode_step.numpy() == 0):
+            break  # an episode ended: its world has a new contact set
+        fraction = np.clip(raised / reference, 0.0, LIFT_REFERENCE_MAX_FRACTION)
+        np.testing.assert_allclose(env.lift_fraction.numpy(), fraction, atol=1e-5)
+        expected = np.clip(contact + fraction[:, None, None] * (lifted - contact), lower, upper)
+        np.testing.assert_allclose(env.joint_targets.numpy()[..., 12:], expected, atol=1e-5)
+        fractions.append(fraction)
+    assert max(f.max() for f in fractions) > 0.3, "the target height never rose far enough to move the reference"
+    off = make_env(scene_path, phase=2, randomize=False, observation_noise=False, seed=11)
+    assert off.bank_arm_lift is off.bank_arm_contact
+    with pytest.raises(DecplmError, match="arm_lift_reference"):
+        PLMEnvConfig(arm_lift_reference=-0.1)
+
+
 def test_nan_in_one_world_resets_it_and_spares_the_other(scene_path):
     config = dict(randomize=False, observation_noise=False, seed=3)
     env, reference = make_env(scene_path, **config), make_env(scene_path, **config)

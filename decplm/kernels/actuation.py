@@ -27,6 +27,8 @@ def pd_torque(stiffness: float, damping: float, effort_limit: float, target: flo
 def compose_joint_targets_kernel(
     actions: wp.array3d(dtype=float),
     arm_reference: wp.array3d(dtype=float),
+    arm_lift_reference: wp.array3d(dtype=float),
+    lift_fraction: wp.array(dtype=float),
     leg_targets: wp.array3d(dtype=float),
     arm_action_scale: float,
     lower: wp.array3d(dtype=float),
@@ -38,14 +40,29 @@ def compose_joint_targets_kernel(
     world, robot = wp.tid()
     for j in range(12):
         joint_targets[world, robot, j] = wp.clamp(leg_targets[world, robot, j], lower[world, robot, j], upper[world, robot, j])
+    f = lift_fraction[world]
     for j in range(6):
-        target = arm_reference[world, robot, j] + arm_action_scale * actions[world, robot, j]
+        reference = arm_reference[world, robot, j] + f * (arm_lift_reference[world, robot, j] - arm_reference[world, robot, j])
+        target = reference + arm_action_scale * actions[world, robot, j]
         joint_targets[world, robot, ARM_START + j] = wp.clamp(target, lower[world, robot, ARM_START + j], upper[world, robot, ARM_START + j])
     base_commands[world, robot] = wp.vec3(
         clamp_symmetric(actions[world, robot, 6], base_command_limits[0]),
         clamp_symmetric(actions[world, robot, 7], base_command_limits[1]),
         clamp_symmetric(actions[world, robot, 8], base_command_limits[2]),
     )
+
+
+@wp.kernel
+def lift_fraction_kernel(
+    target_payload_poses: wp.array(dtype=wp.transform),
+    payload_rest_height: wp.array(dtype=float),
+    reference_height: float,
+    max_fraction: float,
+    fraction: wp.array(dtype=float),
+):
+    world = wp.tid()
+    raised = wp.transform_get_translation(target_payload_poses[world])[2] - payload_rest_height[world]
+    fraction[world] = wp.clamp(raised / reference_height, 0.0, max_fraction)
 
 
 @wp.kernel
@@ -111,6 +128,8 @@ def sum_counterpart_forces_kernel(
 def compose_joint_targets(
     actions: wp.array,
     arm_reference: wp.array,
+    arm_lift_reference: wp.array,
+    lift_fraction: wp.array,
     leg_targets: wp.array,
     arm_action_scale: float,
     lower: wp.array,
@@ -123,7 +142,11 @@ def compose_joint_targets(
 
     Args:
         actions: ``(world, robot, 9)`` float high-level actions [-]: 6 arm offsets, then (v_x, v_y, w_z).
-        arm_reference: ``(world, robot, 6)`` float arm pose the offsets are added to [rad].
+        arm_reference: ``(world, robot, 6)`` float arm pose the offsets are added to [rad] (the contact pose).
+        arm_lift_reference: ``(world, robot, 6)`` float arm pose with the pad raised [rad]; the offsets are added to
+            ``arm_reference + lift_fraction · (arm_lift_reference − arm_reference)`` (the lift reference,
+            :attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`; a fraction of 0 leaves the contact pose).
+        lift_fraction: ``(world,)`` float [-].
         leg_targets: ``(world, robot, 12)`` float leg joint targets from the low-level policy [rad].
         arm_action_scale: radians per unit of arm action [rad].
         lower, upper: ``(world, robot, 18)`` float joint limits [rad]; targets are clamped inside them.
@@ -134,9 +157,21 @@ def compose_joint_targets(
     wp.launch(
         compose_joint_targets_kernel,
         dim=joint_targets.shape[:2],
-        inputs=[actions, arm_reference, leg_targets, arm_action_scale, lower, upper, wp.vec3(*base_command_limits)],
+        inputs=[actions, arm_reference, arm_lift_reference, lift_fraction, leg_targets, arm_action_scale, lower, upper,
+                wp.vec3(*base_command_limits)],
         outputs=[joint_targets, base_commands],
         device=joint_targets.device,
+    )
+
+
+def compute_lift_fraction(
+    target_payload_poses: wp.array, payload_rest_height: wp.array, reference_height: float, max_fraction: float, fraction: wp.array
+) -> None:
+    """``(world,)`` how far each world's target payload height [m above rest] has gone toward ``reference_height``
+    [m] (> 0), clipped to [0, ``max_fraction``]: the ``lift_fraction`` of :func:`compose_joint_targets`."""
+    wp.launch(
+        lift_fraction_kernel, dim=fraction.shape[0],
+        inputs=[target_payload_poses, payload_rest_height, reference_height, max_fraction], outputs=[fraction], device=fraction.device,
     )
 
 

@@ -70,6 +70,16 @@ class PLMEnvConfig:
     """Apply domain randomization (disturbance wrenches, start offsets, action noise, model properties)."""
     arm_action_scale: float = 0.5
     """Arm joint offset per unit action [rad]."""
+    arm_lift_reference: float = 0.0
+    """Lift reference [m]; 0 (the default, the paper's setting) turns it off. When positive, the arm pose the
+    actions are offsets from follows the command: from the contact pose at the target payload height's rest to an
+    arm pose that puts the pad this many metres straight higher (inverse kinematics per contact set, on the host
+    when the environment is built: :func:`decplm.usd.scene.plan_arm_lift`), in proportion to the target height
+    (the ramp of :attr:`CommandTimeline.lift_rate`), up to ``LIFT_REFERENCE_MAX_FRACTION`` times it. The zero action
+    then raises both pads with the command. Why: a straight 10-20 cm lift needs the arm's joints to move 0.3-0.9 rad
+    from the contact pose (``scripts/probe_lift_kinematics.py``), one to two action units against a policy noise
+    of 0.1, which phase-2 runs so far have not found; the reference uses only what each robot observes (its
+    command and ``t_sync``), so execution stays decentralized. Untested in training as of 2026-12-16."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -93,6 +103,8 @@ class PLMEnvConfig:
             raise DecplmError(f"phase must be 1, 2 or 3, got {self.phase}")
         if self.world_count < 1:
             raise DecplmError(f"world_count must be at least 1, got {self.world_count}")
+        if not 0.0 <= self.arm_lift_reference <= 0.5:
+            raise DecplmError(f"arm_lift_reference must be 0 (off) or a lift up to 0.5 m, got {self.arm_lift_reference}")
 
     @property
     def control_dt(self) -> float:
@@ -101,6 +113,10 @@ class PLMEnvConfig:
     @property
     def episode_length(self) -> float:
         return PHASE_EPISODE_LENGTH[self.phase]
+
+
+LIFT_REFERENCE_MAX_FRACTION = 1.5
+"""How far past its planned pose the lift reference may extrapolate (a 0.3 m command on a 0.2 m reference)."""
 
 
 @dataclass(frozen=True)
@@ -233,6 +249,7 @@ class PLMEnv:
         self.bank_cf_T_base = wp.array(_transforms(self.bank.cf_T_base), dtype=wp.transform, device=dev)
         self.bank_arm_contact = as_f32(self.bank.arm_contact_pose)
         self.bank_arm_ready = as_f32(self.bank.arm_ready_pose)
+        self.bank_arm_lift = as_f32(self._lift_poses()) if config.arm_lift_reference > 0 else self.bank_arm_contact
         rest = scene.description.payload_rest_height
         self.payload_rest_pose = wp.transform(wp.vec3(0.0, 0.0, rest), wp.quat_identity())
         self.payload_rest_height = as_f32(np.full(W, rest))
@@ -263,6 +280,8 @@ class PLMEnv:
         self.contact_frame_T_base = z((W, R), wp.transform)
         self.arm_contact_pose = z((W, R, 6))
         self.arm_ready_pose = z((W, R, 6))
+        self.arm_lift_pose = z((W, R, 6))
+        self.lift_fraction = z(W)
         self.held_contact_frames = z((W, R), wp.transform)
         self.pad_forces = z((W, R), wp.vec3)
         self.pad_normal_force = z((W, R))
@@ -531,6 +550,16 @@ class PLMEnv:
         self._robot_pair_mask = wp.array(other, dtype=wp.int32, device=self.device)
         self._robot_row_world = wp.array(row_world, dtype=wp.int32, device=self.device)
 
+    def _lift_poses(self) -> np.ndarray:
+        """``(set, robot, 6)`` the bank's arm poses with the pad raised by ``arm_lift_reference`` (host IK)."""
+        from decplm.usd.robot import RobotConfig, build_link_specs
+        from decplm.usd.scene import plan_arm_lift
+
+        links = build_link_specs(RobotConfig(arm_preset=self.scene.description.arm_preset))
+        contact = self.bank.arm_contact_pose
+        lifted = [plan_arm_lift(links, pose, self.config.arm_lift_reference) for pose in contact.reshape(-1, 6)]
+        return np.asarray(lifted).reshape(contact.shape)
+
     def step_physics_only(self) -> None:
         """The solver's substeps alone, with the targets as they are: the benchmarks' baseline."""
         for _ in range(self.config.substeps):
@@ -560,8 +589,12 @@ class PLMEnv:
         else:
             wp.copy(self.noisy_actions, self.actions)
         self.low_level.compute(self)
+        if cfg.arm_lift_reference > 0:
+            actuation.compute_lift_fraction(
+                self.target_payload_poses, self.payload_rest_height, cfg.arm_lift_reference, LIFT_REFERENCE_MAX_FRACTION, self.lift_fraction
+            )
         actuation.compose_joint_targets(
-            self.noisy_actions, self.arm_contact_pose, self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper,
+            self.noisy_actions, self.arm_contact_pose, self.arm_lift_pose, self.lift_fraction, self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper,
             cfg.base_command_limits, self.joint_targets, self.base_commands,
         )
         actuation.scatter_joint_targets(self.joint_targets, self.joint_q_start, self.control.joint_target_q)
@@ -683,8 +716,9 @@ class PLMEnv:
             )
         wp.launch(
             resets.select_contact_sets_kernel, dim=self.world_count,
-            inputs=[self.reset_mask, cfg.seed + 4, self.step_counter, self.bank_pl_T_cf, self.bank_cf_T_base, self.bank_arm_contact, self.bank_arm_ready],
-            outputs=[self.payload_T_contact_frame, self.contact_frame_T_base, self.arm_contact_pose, self.arm_ready_pose], device=dev,
+            inputs=[self.reset_mask, cfg.seed + 4, self.step_counter, self.bank_pl_T_cf, self.bank_cf_T_base, self.bank_arm_contact, self.bank_arm_ready,
+                    self.bank_arm_lift],
+            outputs=[self.payload_T_contact_frame, self.contact_frame_T_base, self.arm_contact_pose, self.arm_ready_pose, self.arm_lift_pose], device=dev,
         )
         self.solver.reset(self.state_0, world_mask=self.solver_reset_mask)
         wp.launch(
