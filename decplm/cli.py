@@ -496,6 +496,25 @@ def _policy_training_context(spec: str) -> tuple[str | None, str]:
     return _find_low_level(plm.get("low_level_policy"), path), mode
 
 
+def _policy_arm_lift_reference(spec: str) -> float:
+    """The lift reference (``PLMEnvConfig.arm_lift_reference``) a PLM training checkpoint's run set in its env
+    overrides; 0 otherwise (scripted, ONNX, or a run without one)."""
+    path = Path(spec)
+    if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
+        return 0.0
+    from decplm.train.checkpoint import load_checkpoint
+
+    env = (load_checkpoint(path).get("plm") or {}).get("env") or {}
+    return float(env.get("arm_lift_reference", 0.0))
+
+
+def _evaluation_context(spec: str) -> dict:
+    """The :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy's training decides (low level, contact
+    frame mode, lift reference), for ``decplm eval plm``, ``decplm demo`` and sweeps."""
+    low_level, mode = _policy_training_context(spec)
+    return {"low_level_policy": low_level, "contact_frame_mode": mode, "arm_lift_reference": _policy_arm_lift_reference(spec)}
+
+
 def _find_low_level(recorded: str | None, checkpoint: Path) -> str | None:
     """The low-level checkpoint a PLM run recorded, found on this machine.
 
@@ -574,14 +593,14 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
-    low_level, mode = _policy_training_context(args.policy)
+    context = _evaluation_context(args.policy)
     if args.low_level:
         if not Path(args.low_level).exists():
             raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
-        low_level = args.low_level
+        context["low_level_policy"] = args.low_level
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
-        seed=args.seed, device=args.device, low_level_policy=low_level, contact_frame_mode=mode,
+        seed=args.seed, device=args.device, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay))
     out = Path(args.json)
@@ -637,7 +656,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
                     bar.update(1)
                 bar.set_postfix_str(f"{job['part']} {job['policy']} {job['payload']} N={job['robots']} m={job['mass'] or 'own'}")
 
-            run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job)
+            run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job,
+                      training_context=_evaluation_context)
             bar.update(bar.total - bar.n)
     if not (out / "sweep.csv").exists():
         raise DecplmError(f"no sweep results in {out / 'sweep.csv'}")
@@ -722,10 +742,10 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
-    low_level, mode = None, "cf+"
+    context = {}
     if checkpoint_path.exists():
         policy = MLPPolicy.from_checkpoint(_load_training_checkpoint(checkpoint_path), name=str(checkpoint_path))
-        low_level, mode = _policy_training_context(str(checkpoint_path))
+        context = _evaluation_context(str(checkpoint_path))
     elif onnx_path.exists():
         from decplm.sim.decentralized import DecentralizedOnnxPolicy
 
@@ -735,7 +755,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         policy = ScriptedPolicy()
     config = EvaluationConfig(
         payload="box", robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
-        low_level_policy=low_level, contact_frame_mode=mode,
+        **context,
     )
     result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
     (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")

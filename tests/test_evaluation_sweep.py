@@ -52,6 +52,33 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert len(read_rows(csv_path)) == 2 and made == ["still"]  # nothing ran the second time
 
 
+def test_sweep_evaluates_each_policy_as_it_was_trained(tmp_path, monkeypatch):
+    """``training_context`` (the CLI passes the checkpoint's low level, contact-frame mode and lift reference)
+    reaches every job's evaluation config."""
+    import decplm.sim.sweep as sweep
+
+    seen = []
+    real = sweep.evaluate_plm
+
+    def recording(evaluation, policy, **kwargs):
+        seen.append(evaluation)
+        return real(evaluation, policy, **kwargs)
+
+    monkeypatch.setattr(sweep, "evaluate_plm", recording)
+    config = SweepConfig(policies=(("still", "still.pt"),), parts=("team",), team_sizes=(2,), episodes=1, world_count=1,
+                         device="cpu", episode_length=0.1)
+    specs = []
+
+    def context(spec):
+        specs.append(spec)
+        return {"contact_frame_mode": "cf_init", "arm_lift_reference": 0.2}
+
+    run_sweep(config, tmp_path, lambda name, spec: StillPolicy(), training_context=context)
+    (evaluation,) = seen
+    assert specs == ["still.pt"]
+    assert evaluation.contact_frame_mode == "cf_init" and evaluation.arm_lift_reference == 0.2
+
+
 def synthetic_rows() -> list[dict]:
     rows = []
     for policy, scale in (("const+,cf+", 1.0), ("const+,cf_init", 2.0)):

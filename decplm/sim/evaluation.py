@@ -79,6 +79,9 @@ class EvaluationConfig:
     contact_frame_mode: str = "cf+"
     """``cf+`` (``bT_cf`` shown all episode at 50 Hz) or ``cf_init`` (shown for 2 s from the first step, masked
     after: the deployment mode of cf_init policies)."""
+    arm_lift_reference: float = 0.0
+    """The lift reference the policy was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`;
+    0: none): part of what its actions mean, so an evaluation must use the training run's value."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:
@@ -316,6 +319,7 @@ def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_leve
         observation_noise=config.observation_noise,
         observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
         detect_robot_collisions=config.detect_robot_contacts,
+        arm_lift_reference=config.arm_lift_reference,
     )
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController

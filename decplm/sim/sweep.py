@@ -130,6 +130,7 @@ def run_sweep(
     commit: str = "unknown",
     on_job: Callable[[dict, int, int], None] | None = None,
     progress: Callable[[int], None] | None = None,
+    training_context: Callable[[str], dict] | None = None,
 ) -> Path:
     """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
 
@@ -140,6 +141,8 @@ def run_sweep(
         commit: recorded in each row.
         on_job: called ``(job, index, total)`` before each job (for a progress line).
         progress: passed to :func:`evaluate_plm` (control steps done).
+        training_context: ``policy spec -> {EvaluationConfig field: value}``, what the policy was trained with
+            (its low-level policy, contact-frame mode, lift reference); None: the defaults.
 
     Returns:
         The CSV path.
@@ -155,6 +158,7 @@ def run_sweep(
         evaluation = EvaluationConfig(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"], episodes=config.episodes,
             world_count=config.world_count, seed=config.seed, device=config.device, episode_length=config.episode_length,
+            **(training_context(job["spec"]) if training_context is not None else {}),
         )
         if on_job is not None:
             on_job(job, index, len(jobs))
