@@ -2,8 +2,9 @@
 where does a pinch learned on phase 1's immovable 100 kg box start to push, tip or flip the payload?
 (CPU, `docs/results/plm_phase2_cpu_probe.md`.)
 
-``python scripts/probe_phase2_masses.py CHECKPOINT LOW_LEVEL [WORLDS] [SECONDS] [MASSES]``, e.g.
-``... runs/plm/checkpoints/last.pt runs_carry/loco_stage2.pt 16 4 100,20,5,1``"""
+``python scripts/probe_phase2_masses.py CHECKPOINT LOW_LEVEL [WORLDS] [SECONDS] [MASSES] [LIFT_REFERENCE]``, e.g.
+``... runs/plm/checkpoints/last.pt runs_carry/loco_stage2.pt 16 4 100,20,5,1`` (``LIFT_REFERENCE`` [m]:
+``PLMEnvConfig.arm_lift_reference``, 0 by default; the lines then show the target height too)."""
 
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ def tilt_degrees(quaternions: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
 
 
-def probe(checkpoint: str, low_level: str, world_count: int = 16, seconds: float = 4.0, masses=(100.0, 20.0, 5.0, 1.0)) -> None:
+def probe(checkpoint: str, low_level: str, world_count: int = 16, seconds: float = 4.0, masses=(100.0, 20.0, 5.0, 1.0),
+          lift_reference: float = 0.0) -> None:
     from decplm.kernels.randomization import RandomizationConfig
     from decplm.sim.evaluation import MLPPolicy
     from decplm.sim.low_level import FrozenLocomotionController
@@ -33,7 +35,8 @@ def probe(checkpoint: str, low_level: str, world_count: int = 16, seconds: float
     path = write_scene_usd(Path(tempfile.mkdtemp()) / "scene.usda", training_scene_config(robots))
     for mass in masses:
         config = PLMEnvConfig(
-            world_count=world_count, device="cpu", phase=2, seed=3, randomization=RandomizationConfig(payload_mass_range=(mass, mass))
+            world_count=world_count, device="cpu", phase=2, seed=3, randomization=RandomizationConfig(payload_mass_range=(mass, mass)),
+            arm_lift_reference=lift_reference,
         )
         env = PLMEnv(path, config, low_level=FrozenLocomotionController.from_checkpoint(low_level, world_count, robots, "cpu"))
         policy = MLPPolicy.from_checkpoint(load_checkpoint(checkpoint), checkpoint)
@@ -53,6 +56,7 @@ def probe(checkpoint: str, low_level: str, world_count: int = 16, seconds: float
                     f"  {step * config.control_dt:.0f} s: first episode still running in {running.mean():.2f} of worlds; there, "
                     f"pads touching {env.in_contact.numpy()[running].mean():.2f}, payload moved {moved.mean():.3f} m, "
                     f"tilted {tilt_degrees(pose[:, 3:7]).mean():.1f} deg, raised {(pose[:, 2] - rest[running]).mean():+.3f} m"
+                    + (f" (target {(env.target_payload_poses.numpy()[running, 2] - rest[running]).mean():+.3f} m)" if lift_reference else "")
                 )
 
 
@@ -63,4 +67,5 @@ if __name__ == "__main__":
     probe(
         args[0], args[1], int(args[2]) if len(args) > 2 else 16, float(args[3]) if len(args) > 3 else 4.0,
         tuple(float(m) for m in args[4].split(",")) if len(args) > 4 else (100.0, 20.0, 5.0, 1.0),
+        float(args[5]) if len(args) > 5 else 0.0,
     )
