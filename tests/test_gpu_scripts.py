@@ -49,3 +49,21 @@ def test_aot_cache_builds_each_module_for_the_block_sizes_its_launches_ask_for(t
     assert identifier != _tiled.module.get_module_identifier(block_dim=aot.CUDA_DEFAULT_BLOCK_DIM)
     built = sorted(p.name for p in (tmp_path / identifier).iterdir())
     assert any(name.endswith(".sm90.cubin") for name in built) and any(name.endswith(".meta") for name in built), built
+
+
+def test_the_gpu_training_configs_name_only_fields_that_exist():
+    """Every ``scripts/gpu/configs/plm_*.json`` (``DECPLM_PLM_CONFIG`` of the GPU runs) overrides fields of the
+    PLM training config and, under ``env``, of the environment's: a misspelt key would only fail on the GPU."""
+    import json
+
+    from decplm.overrides import apply_overrides
+    from decplm.sim.plm_env import PLMEnvConfig
+    from decplm.train.plm import PLMTrainingConfig
+
+    paths = sorted((ROOT / "scripts" / "gpu" / "configs").glob("plm_*.json"))
+    assert len(paths) >= 4
+    for path in paths:
+        overrides = json.loads(path.read_text())
+        rest = {key: value for key, value in overrides.items() if key != "env"}
+        apply_overrides(PLMTrainingConfig(), rest, path.name)
+        apply_overrides(PLMEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
