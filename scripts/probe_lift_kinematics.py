@@ -9,25 +9,21 @@ joint-space midpoint of the move (whether a straight line in joint space would s
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from decplm.usd.robot import D1_JOINT_LIMITS, RobotConfig, build_link_specs, nominal_leg_angles, pad_pose_in_base
-from decplm.usd.scene import _arm_residual, plan_arm
+from decplm.usd.robot import RobotConfig, build_link_specs, nominal_leg_angles, pad_pose_in_base
+from decplm.usd.scene import plan_arm, plan_arm_lift
 
 
 def main() -> None:
     links = build_link_specs(RobotConfig(arm_preset="sim"))
     legs = nominal_leg_angles()
-    lower = np.array([lo for lo, _ in D1_JOINT_LIMITS])
-    upper = np.array([hi for _, hi in D1_JOINT_LIMITS])
     for height in (0.0, 0.1, 0.2, 0.3):
         plan = plan_arm(links, height)
         start = pad_pose_in_base(links, np.concatenate([legs, plan.contact_pose]))[:3, 3]
         cells = [f"contact {height:+.2f} m above the base"]
         for lift in (0.1, 0.2, 0.3):
             target = start + np.array([0.0, 0.0, lift])
-            arm = least_squares(lambda a, t=target: _arm_residual(a, links, t, legs, 0.02), plan.contact_pose,
-                                bounds=(lower, upper)).x
+            arm = plan_arm_lift(links, plan.contact_pose, lift)
             pad = pad_pose_in_base(links, np.concatenate([legs, arm]))
             midpoint = pad_pose_in_base(links, np.concatenate([legs, 0.5 * (plan.contact_pose + arm)]))[:3, 3]
             cells.append(

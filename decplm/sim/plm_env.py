@@ -79,7 +79,8 @@ class PLMEnvConfig:
     then raises both pads with the command. Why: a straight 10-20 cm lift needs the arm's joints to move 0.3-0.9 rad
     from the contact pose (``scripts/probe_lift_kinematics.py``), one to two action units against a policy noise
     of 0.1, which phase-2 runs so far have not found; the reference uses only what each robot observes (its
-    command and ``t_sync``), so execution stays decentralized. Untested in training as of 2026-12-16."""
+    command and ``t_sync``), so execution stays decentralized. On the CPU (2026-12-16, 415 phase-2 iterations of 32
+    worlds) it did not make the lift learnable: the pads rose but slid off (``docs/results/plm_phase2_cpu_probe.md``)."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
