@@ -498,8 +498,13 @@ def _policy_training_context(spec: str) -> tuple[str | None, str]:
 
 def _policy_arm_lift_reference(spec: str) -> float:
     """The lift reference (``PLMEnvConfig.arm_lift_reference``) a PLM training checkpoint's run set in its env
-    overrides; 0 otherwise (scripted, ONNX, or a run without one)."""
+    overrides, or an exported ONNX actor's sidecar (``decplm export``) records; 0 otherwise (scripted, a run
+    without one, an ONNX file without its sidecar)."""
+    import json
+
     path = Path(spec)
+    if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
+        return float(json.loads(path.with_suffix(".json").read_text()).get("arm_lift_reference", 0.0))
     if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
         return 0.0
     from decplm.train.checkpoint import load_checkpoint
@@ -699,6 +704,9 @@ def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
         "source": source, "source_commit": checkpoint.get("git_commit", "unknown"), "export_commit": git_commit(),
         "onnx_vs_torch_max_abs_difference": difference,
     }
+    if kind == "high_level":
+        # Part of what the actions mean (PLMEnvConfig.arm_lift_reference): evaluation reads it back from here.
+        sidecar["arm_lift_reference"] = float(((checkpoint.get("plm") or {}).get("env") or {}).get("arm_lift_reference", 0.0))
     onnx_path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
     return sidecar
 
@@ -750,6 +758,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         from decplm.sim.decentralized import DecentralizedOnnxPolicy
 
         policy = DecentralizedOnnxPolicy(onnx_path)
+        context = _evaluation_context(str(onnx_path))
     else:
         print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the scripted pinch-lift controller instead")
         policy = ScriptedPolicy()
