@@ -482,42 +482,36 @@ def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: boo
 
 def _policy_training_context(spec: str) -> tuple[str | None, str]:
     """(low-level checkpoint, contact-frame mode) a PLM training checkpoint was trained with; defaults otherwise."""
+    context = _evaluation_context(spec)
+    return context["low_level_policy"], context["contact_frame_mode"]
+
+
+def _evaluation_context(spec: str) -> dict:
+    """The :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy's training decides, for ``decplm eval
+    plm``, ``decplm demo`` and sweeps: the low-level checkpoint and the contact-frame mode a PLM training checkpoint
+    was trained with, and its lift reference (``PLMEnvConfig.arm_lift_reference``, from the run's env overrides,
+    or from the JSON sidecar ``decplm export`` writes beside an ONNX actor); the defaults otherwise (scripted, a run
+    without them, an ONNX file without its sidecar)."""
+    import json
+
+    context = {"low_level_policy": None, "contact_frame_mode": "cf+", "arm_lift_reference": 0.0}
     path = Path(spec)
+    if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
+        context["arm_lift_reference"] = float(json.loads(path.with_suffix(".json").read_text()).get("arm_lift_reference", 0.0))
     if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
-        return None, "cf+"
+        return context
     from decplm.train.checkpoint import load_checkpoint
 
     checkpoint = load_checkpoint(path)
     plm = checkpoint.get("plm") or {}
-    variant = plm.get("variant") or {}
-    mode = "cf_init" if variant.get("cf_init") else "cf+"
+    if (plm.get("variant") or {}).get("cf_init"):
+        context["contact_frame_mode"] = "cf_init"
+    context["arm_lift_reference"] = float((plm.get("env") or {}).get("arm_lift_reference", 0.0))
     if isinstance(checkpoint.get("low_level"), dict):
-        return str(path), mode  # the low level it trained on travels inside it (decplm.sim.low_level.low_level_bundle)
-    return _find_low_level(plm.get("low_level_policy"), path), mode
-
-
-def _policy_arm_lift_reference(spec: str) -> float:
-    """The lift reference (``PLMEnvConfig.arm_lift_reference``) a PLM training checkpoint's run set in its env
-    overrides, or an exported ONNX actor's sidecar (``decplm export``) records; 0 otherwise (scripted, a run
-    without one, an ONNX file without its sidecar)."""
-    import json
-
-    path = Path(spec)
-    if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
-        return float(json.loads(path.with_suffix(".json").read_text()).get("arm_lift_reference", 0.0))
-    if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
-        return 0.0
-    from decplm.train.checkpoint import load_checkpoint
-
-    env = (load_checkpoint(path).get("plm") or {}).get("env") or {}
-    return float(env.get("arm_lift_reference", 0.0))
-
-
-def _evaluation_context(spec: str) -> dict:
-    """The :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy's training decides (low level, contact
-    frame mode, lift reference), for ``decplm eval plm``, ``decplm demo`` and sweeps."""
-    low_level, mode = _policy_training_context(spec)
-    return {"low_level_policy": low_level, "contact_frame_mode": mode, "arm_lift_reference": _policy_arm_lift_reference(spec)}
+        context["low_level_policy"] = str(path)  # the low level it trained on travels inside it (low_level_bundle)
+    else:
+        context["low_level_policy"] = _find_low_level(plm.get("low_level_policy"), path)
+    return context
 
 
 def _find_low_level(recorded: str | None, checkpoint: Path) -> str | None:
