@@ -489,15 +489,17 @@ def _policy_training_context(spec: str) -> tuple[str | None, str]:
 def _evaluation_context(spec: str) -> dict:
     """The :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy's training decides, for ``decplm eval
     plm``, ``decplm demo`` and sweeps: the low-level checkpoint and the contact-frame mode a PLM training checkpoint
-    was trained with, and its lift reference (``PLMEnvConfig.arm_lift_reference``, from the run's env overrides,
-    or from the JSON sidecar ``decplm export`` writes beside an ONNX actor); the defaults otherwise (scripted, a run
-    without them, an ONNX file without its sidecar)."""
+    was trained with, and its arm references (``PLMEnvConfig.ARM_REFERENCE_FIELDS``: the lift and squeeze
+    references, from the run's env overrides, or from the JSON sidecar ``decplm export`` writes beside an ONNX actor);
+    the defaults otherwise (scripted, a run without them, an ONNX file without its sidecar)."""
     import json
 
-    context = {"low_level_policy": None, "contact_frame_mode": "cf+", "arm_lift_reference": 0.0}
+    from decplm.sim.plm_env import arm_reference_settings
+
+    context = {"low_level_policy": None, "contact_frame_mode": "cf+", **arm_reference_settings({})}
     path = Path(spec)
     if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
-        context["arm_lift_reference"] = float(json.loads(path.with_suffix(".json").read_text()).get("arm_lift_reference", 0.0))
+        context.update(arm_reference_settings(json.loads(path.with_suffix(".json").read_text())))
     if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
         return context
     from decplm.train.checkpoint import load_checkpoint
@@ -506,7 +508,7 @@ def _evaluation_context(spec: str) -> dict:
     plm = checkpoint.get("plm") or {}
     if (plm.get("variant") or {}).get("cf_init"):
         context["contact_frame_mode"] = "cf_init"
-    context["arm_lift_reference"] = float((plm.get("env") or {}).get("arm_lift_reference", 0.0))
+    context.update(arm_reference_settings(plm.get("env") or {}))
     if isinstance(checkpoint.get("low_level"), dict):
         context["low_level_policy"] = str(path)  # the low level it trained on travels inside it (low_level_bundle)
     else:
@@ -699,8 +701,10 @@ def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
         "onnx_vs_torch_max_abs_difference": difference,
     }
     if kind == "high_level":
-        # Part of what the actions mean (PLMEnvConfig.arm_lift_reference): evaluation reads it back from here.
-        sidecar["arm_lift_reference"] = float(((checkpoint.get("plm") or {}).get("env") or {}).get("arm_lift_reference", 0.0))
+        # Part of what the actions mean (PLMEnvConfig.ARM_REFERENCE_FIELDS): evaluation reads them back from here.
+        from decplm.sim.plm_env import arm_reference_settings
+
+        sidecar.update(arm_reference_settings((checkpoint.get("plm") or {}).get("env") or {}))
     onnx_path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
     return sidecar
 

@@ -68,18 +68,20 @@ def test_evaluation_takes_the_contact_frame_mode_and_low_level_policy_from_the_c
     assert _policy_training_context("scripted") == (None, "cf+")
 
 
-def test_evaluation_takes_the_lift_reference_a_run_trained_with(tmp_path):
+def test_evaluation_takes_the_arm_references_a_run_trained_with(tmp_path):
     import torch
 
     from decplm.cli import _evaluation_context
     from decplm.train.checkpoint import FORMAT_VERSION
 
     path = tmp_path / "plm.pt"
-    torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"cf_init": True}, "env": {"arm_lift_reference": 0.2}}}, path)
-    assert _evaluation_context(str(path)) == {"low_level_policy": None, "contact_frame_mode": "cf_init", "arm_lift_reference": 0.2}
+    env = {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03, "arm_squeeze_ramp": 0.5}
+    torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"cf_init": True}, "env": env}}, path)
+    assert _evaluation_context(str(path)) == {"low_level_policy": None, "contact_frame_mode": "cf_init", **env}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {}, "env": {}}}, path)
-    assert _evaluation_context(str(path))["arm_lift_reference"] == 0.0
-    assert _evaluation_context("scripted") == {"low_level_policy": None, "contact_frame_mode": "cf+", "arm_lift_reference": 0.0}
+    defaults = {"arm_lift_reference": 0.0, "arm_squeeze_reference": 0.0, "arm_squeeze_ramp": 1.0}
+    assert {k: _evaluation_context(str(path))[k] for k in env} == defaults
+    assert _evaluation_context("scripted") == {"low_level_policy": None, "contact_frame_mode": "cf+", **defaults}
 
 
 def test_a_low_level_path_from_another_machine_resolves_to_this_checkout(tmp_path):

@@ -61,8 +61,8 @@ def test_export_writes_checked_onnx_for_both_levels(tmp_path):
     assert json.loads(out.with_suffix(".json").read_text())["arm_lift_reference"] == 0.0
 
 
-def test_an_exported_actor_keeps_the_lift_reference_it_was_trained_with(tmp_path):
-    """The sidecar records ``arm_lift_reference`` from the run's env overrides, and evaluating the ONNX file
+def test_an_exported_actor_keeps_the_arm_references_it_was_trained_with(tmp_path):
+    """The sidecar records the arm references (lift, squeeze) from the run's env overrides, and evaluating the ONNX file
     (``decplm eval plm --policy actor.onnx``) reads it back."""
     from decplm.cli import _evaluation_context
     from decplm.kernels.observations import actor_observation_layout, critic_observation_layout
@@ -70,15 +70,18 @@ def test_an_exported_actor_keeps_the_lift_reference_it_was_trained_with(tmp_path
     plm_fields = {"policy": [(f.name, f.size) for f in actor_observation_layout()],
                   "critic": [(f.name, f.size) for f in critic_observation_layout(1)]}
     high, _ = checkpoint_for(plm_fields, 9, seed=0)
-    high["plm"] = {"variant": {"cf_init": False}, "env": {"arm_lift_reference": 0.2}}
+    high["plm"] = {"variant": {"cf_init": False}, "env": {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03}}
     save_checkpoint(tmp_path / "plm.pt", high)
     out = tmp_path / "actor.onnx"
     result = run_cli("export", "--policy", str(tmp_path / "plm.pt"), "--onnx", str(out))
     assert result.returncode == 0, result.stderr
-    assert json.loads(out.with_suffix(".json").read_text())["arm_lift_reference"] == 0.2
-    assert _evaluation_context(str(out))["arm_lift_reference"] == 0.2
+    sidecar = json.loads(out.with_suffix(".json").read_text())
+    assert (sidecar["arm_lift_reference"], sidecar["arm_squeeze_reference"], sidecar["arm_squeeze_ramp"]) == (0.2, 0.03, 1.0)
+    context = _evaluation_context(str(out))
+    assert (context["arm_lift_reference"], context["arm_squeeze_reference"], context["arm_squeeze_ramp"]) == (0.2, 0.03, 1.0)
     out.with_suffix(".json").unlink()
     assert _evaluation_context(str(out))["arm_lift_reference"] == 0.0
+    assert _evaluation_context(str(out))["arm_squeeze_reference"] == 0.0
 
 
 def test_export_writes_a_shipping_copy_of_the_checkpoint(tmp_path):

@@ -181,6 +181,45 @@ def test_lift_reference_moves_the_zero_action_s_arm_pose_with_the_target_height(
         PLMEnvConfig(arm_lift_reference=-0.1)
 
 
+def test_squeeze_reference_pushes_the_pad_in_before_the_lift_and_keeps_it_through_the_lift(scene_path):
+    """``arm_squeeze_reference``: the zero action's arm pose moves from the contact pose to one that pushes the pad
+    the squeeze into the payload over the ramp before the lift start, and the lift reference's pose keeps it."""
+    from decplm.usd.robot import RobotConfig, build_link_specs, nominal_leg_angles, pad_pose_in_base
+
+    squeeze, lift, ramp = 0.03, 0.2, 1.0
+    env = make_env(scene_path, phase=2, randomize=False, observation_noise=False, seed=11, arm_lift_reference=lift,
+                   arm_squeeze_reference=squeeze, arm_squeeze_ramp=ramp)
+    links = build_link_specs(RobotConfig(arm_preset=env.scene.description.arm_preset))
+    legs = nominal_leg_angles()
+    banks = zip(env.bank.arm_contact_pose.reshape(-1, 6), env.bank_arm_squeeze.numpy().reshape(-1, 6), env.bank_arm_lift.numpy().reshape(-1, 6))
+    for contact, squeezed, lifted in banks:
+        start, pushed, raised = (pad_pose_in_base(links, np.concatenate([legs, arm])) for arm in (contact, squeezed, lifted))
+        np.testing.assert_allclose(pushed[:3, 3] - start[:3, 3], [squeeze, 0.0, 0.0], atol=0.005)
+        np.testing.assert_allclose(raised[:3, 3] - start[:3, 3], [squeeze, 0.0, lift], atol=0.01)
+        assert pushed[0, 0] > 0.99 and raised[0, 0] > 0.99
+    env.reset()
+    env.actions.zero_()
+    lower, upper = env.joint_lower.numpy()[..., 12:], env.joint_upper.numpy()[..., 12:]
+    contact, squeezed, lifted = env.arm_contact_pose.numpy(), env.arm_squeeze_pose.numpy(), env.arm_lift_pose.numpy()
+    start_time = env.config.timeline.lift_start_time - ramp
+    seen = set()
+    for _ in range(round(4.0 / env.config.control_dt)):
+        t = env.episode_time.numpy().copy()
+        env.step()
+        if np.any(env.episode_step.numpy() == 0):
+            break  # an episode ended: its world has a new contact set
+        s = np.clip((t - start_time) / ramp, 0.0, 1.0)
+        f = env.lift_fraction.numpy()
+        np.testing.assert_allclose(env.squeeze_fraction.numpy(), s, atol=1e-5)
+        expected = np.clip(contact + s[:, None, None] * (squeezed - contact) + f[:, None, None] * (lifted - squeezed), lower, upper)
+        np.testing.assert_allclose(env.joint_targets.numpy()[..., 12:], expected, atol=1e-5)
+        seen.update({"before" if v == 0 else "ramp" if v < 1 else "full" for v in s})
+    assert seen == {"before", "ramp", "full"}
+    for bad in ({"arm_squeeze_reference": -0.01}, {"arm_squeeze_reference": 0.2}, {"arm_squeeze_ramp": 0.0}, {"arm_squeeze_ramp": 3.5}):
+        with pytest.raises(DecplmError, match=next(iter(bad))):
+            PLMEnvConfig(**bad)
+
+
 def test_nan_in_one_world_resets_it_and_spares_the_other(scene_path):
     config = dict(randomize=False, observation_noise=False, seed=3)
     env, reference = make_env(scene_path, **config), make_env(scene_path, **config)

@@ -27,7 +27,9 @@ def pd_torque(stiffness: float, damping: float, effort_limit: float, target: flo
 def compose_joint_targets_kernel(
     actions: wp.array3d(dtype=float),
     arm_reference: wp.array3d(dtype=float),
+    arm_squeeze_reference: wp.array3d(dtype=float),
     arm_lift_reference: wp.array3d(dtype=float),
+    squeeze_fraction: wp.array(dtype=float),
     lift_fraction: wp.array(dtype=float),
     leg_targets: wp.array3d(dtype=float),
     arm_action_scale: float,
@@ -40,9 +42,13 @@ def compose_joint_targets_kernel(
     world, robot = wp.tid()
     for j in range(12):
         joint_targets[world, robot, j] = wp.clamp(leg_targets[world, robot, j], lower[world, robot, j], upper[world, robot, j])
+    s = squeeze_fraction[world]
     f = lift_fraction[world]
     for j in range(6):
-        reference = arm_reference[world, robot, j] + f * (arm_lift_reference[world, robot, j] - arm_reference[world, robot, j])
+        squeezed = arm_squeeze_reference[world, robot, j]
+        reference = (
+            arm_reference[world, robot, j] + s * (squeezed - arm_reference[world, robot, j]) + f * (arm_lift_reference[world, robot, j] - squeezed)
+        )
         target = reference + arm_action_scale * actions[world, robot, j]
         joint_targets[world, robot, ARM_START + j] = wp.clamp(target, lower[world, robot, ARM_START + j], upper[world, robot, ARM_START + j])
     base_commands[world, robot] = wp.vec3(
@@ -63,6 +69,12 @@ def lift_fraction_kernel(
     world = wp.tid()
     raised = wp.transform_get_translation(target_payload_poses[world])[2] - payload_rest_height[world]
     fraction[world] = wp.clamp(raised / reference_height, 0.0, max_fraction)
+
+
+@wp.kernel
+def squeeze_fraction_kernel(episode_time: wp.array(dtype=float), start_time: float, ramp: float, fraction: wp.array(dtype=float)):
+    world = wp.tid()
+    fraction[world] = wp.clamp((episode_time[world] - start_time) / ramp, 0.0, 1.0)
 
 
 @wp.kernel
@@ -128,7 +140,9 @@ def sum_counterpart_forces_kernel(
 def compose_joint_targets(
     actions: wp.array,
     arm_reference: wp.array,
+    arm_squeeze_reference: wp.array,
     arm_lift_reference: wp.array,
+    squeeze_fraction: wp.array,
     lift_fraction: wp.array,
     leg_targets: wp.array,
     arm_action_scale: float,
@@ -143,10 +157,14 @@ def compose_joint_targets(
     Args:
         actions: ``(world, robot, 9)`` float high-level actions [-]: 6 arm offsets, then (v_x, v_y, w_z).
         arm_reference: ``(world, robot, 6)`` float arm pose the offsets are added to [rad] (the contact pose).
-        arm_lift_reference: ``(world, robot, 6)`` float arm pose with the pad raised [rad]; the offsets are added to
-            ``arm_reference + lift_fraction · (arm_lift_reference − arm_reference)`` (the lift reference,
-            :attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`; a fraction of 0 leaves the contact pose).
-        lift_fraction: ``(world,)`` float [-].
+        arm_squeeze_reference: ``(world, robot, 6)`` float arm pose with the pad pushed into the payload [rad]
+            (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_squeeze_reference`; the contact pose when it is off).
+        arm_lift_reference: ``(world, robot, 6)`` float arm pose with the pad pushed in and raised [rad]
+            (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`). The offsets are added to
+            ``arm_reference + s · (arm_squeeze_reference − arm_reference) + f · (arm_lift_reference −
+            arm_squeeze_reference)``, ``s`` and ``f`` the two fractions; both 0 leave the contact pose.
+        squeeze_fraction: ``(world,)`` float ``s`` [-] (:func:`compute_squeeze_fraction`).
+        lift_fraction: ``(world,)`` float ``f`` [-] (:func:`compute_lift_fraction`).
         leg_targets: ``(world, robot, 12)`` float leg joint targets from the low-level policy [rad].
         arm_action_scale: radians per unit of arm action [rad].
         lower, upper: ``(world, robot, 18)`` float joint limits [rad]; targets are clamped inside them.
@@ -157,7 +175,7 @@ def compose_joint_targets(
     wp.launch(
         compose_joint_targets_kernel,
         dim=joint_targets.shape[:2],
-        inputs=[actions, arm_reference, arm_lift_reference, lift_fraction, leg_targets, arm_action_scale, lower, upper,
+        inputs=[actions, arm_reference, arm_squeeze_reference, arm_lift_reference, squeeze_fraction, lift_fraction, leg_targets, arm_action_scale, lower, upper,
                 wp.vec3(*base_command_limits)],
         outputs=[joint_targets, base_commands],
         device=joint_targets.device,
@@ -173,6 +191,13 @@ def compute_lift_fraction(
         lift_fraction_kernel, dim=fraction.shape[0],
         inputs=[target_payload_poses, payload_rest_height, reference_height, max_fraction], outputs=[fraction], device=fraction.device,
     )
+
+
+def compute_squeeze_fraction(episode_time: wp.array, start_time: float, ramp: float, fraction: wp.array) -> None:
+    """``(world,)`` how far each world's squeeze reference has ramped in at its episode time [s]: 0 before
+    ``start_time`` [s], 1 from ``start_time + ramp`` on (linear between): the ``squeeze_fraction`` of
+    :func:`compose_joint_targets`."""
+    wp.launch(squeeze_fraction_kernel, dim=fraction.shape[0], inputs=[episode_time, start_time, ramp], outputs=[fraction], device=fraction.device)
 
 
 def scatter_joint_targets(joint_targets: wp.array, q_start: wp.array, flat_targets: wp.array) -> None:

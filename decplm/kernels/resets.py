@@ -34,11 +34,13 @@ def select_contact_sets_kernel(
     bank_contact_frame_T_base: wp.array2d(dtype=wp.transform),
     bank_arm_contact_pose: wp.array3d(dtype=float),
     bank_arm_ready_pose: wp.array3d(dtype=float),
+    bank_arm_squeeze_pose: wp.array3d(dtype=float),
     bank_arm_lift_pose: wp.array3d(dtype=float),
     payload_T_contact_frame: wp.array2d(dtype=wp.transform),
     contact_frame_T_base: wp.array2d(dtype=wp.transform),
     arm_contact_pose: wp.array3d(dtype=float),
     arm_ready_pose: wp.array3d(dtype=float),
+    arm_squeeze_pose: wp.array3d(dtype=float),
     arm_lift_pose: wp.array3d(dtype=float),
 ):
     world = wp.tid()
@@ -53,6 +55,7 @@ def select_contact_sets_kernel(
         for j in range(6):
             arm_contact_pose[world, robot, j] = bank_arm_contact_pose[choice, robot, j]
             arm_ready_pose[world, robot, j] = bank_arm_ready_pose[choice, robot, j]
+            arm_squeeze_pose[world, robot, j] = bank_arm_squeeze_pose[choice, robot, j]
             arm_lift_pose[world, robot, j] = bank_arm_lift_pose[choice, robot, j]
 
 

@@ -37,7 +37,7 @@ from decplm import evaluation_metrics as metrics
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels.commands import CommandSampling
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout
-from decplm.sim.plm_env import ACTION_SIZE, LowLevelController, PLMEnv, PLMEnvConfig
+from decplm.sim.plm_env import ACTION_SIZE, ARM_REFERENCE_FIELDS, LowLevelController, PLMEnv, PLMEnvConfig
 from decplm.usd.scene import MAX_ROBOTS, read_scene
 
 MIN_ROBOTS = 2
@@ -82,6 +82,10 @@ class EvaluationConfig:
     arm_lift_reference: float = 0.0
     """The lift reference the policy was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`;
     0: none): part of what its actions mean, so an evaluation must use the training run's value."""
+    arm_squeeze_reference: float = 0.0
+    """The squeeze reference it was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_squeeze_reference`)."""
+    arm_squeeze_ramp: float = 1.0
+    """The squeeze reference's ramp it was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_squeeze_ramp`)."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:
@@ -319,7 +323,7 @@ def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_leve
         observation_noise=config.observation_noise,
         observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
         detect_robot_collisions=config.detect_robot_contacts,
-        arm_lift_reference=config.arm_lift_reference,
+        **{name: getattr(config, name) for name in ARM_REFERENCE_FIELDS},
     )
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController

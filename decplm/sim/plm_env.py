@@ -81,6 +81,17 @@ class PLMEnvConfig:
     of 0.1, which phase-2 runs so far have not found; the reference uses only what each robot observes (its
     command and ``t_sync``), so execution stays decentralized. On the CPU (2026-12-16, 415 phase-2 iterations of 32
     worlds) it did not make the lift learnable: the pads rose but slid off (``docs/results/plm_phase2_cpu_probe.md``)."""
+    arm_squeeze_reference: float = 0.0
+    """Squeeze reference [m]; 0 (the default, the paper's setting) turns it off. When positive, the arm pose the
+    actions are offsets from pushes the pad this many metres past its contact pose along the pad's normal (into the
+    payload), ramped in linearly over the :attr:`arm_squeeze_ramp` seconds that end at the lift start
+    (:attr:`CommandTimeline.lift_start_time`) and held after; with :attr:`arm_lift_reference` the lifted pose keeps
+    the squeeze. The zero action then squeezes as the scripted controller does (:mod:`decplm.sim.scripted`, 3 cm)
+    before it raises the pads. Why: a lift needs the pads to press the payload hard enough that friction carries its
+    weight while the arm pose changes, and with the lift reference alone the phase-1 policy's pads rose but slid off
+    (``docs/results/plm_phase2_cpu_probe.md``). Like the lift reference it uses only each robot's own ``t_sync``."""
+    arm_squeeze_ramp: float = 1.0
+    """Seconds [s] over which the squeeze reference ramps in, ending at the lift start."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -106,6 +117,14 @@ class PLMEnvConfig:
             raise DecplmError(f"world_count must be at least 1, got {self.world_count}")
         if not 0.0 <= self.arm_lift_reference <= 0.5:
             raise DecplmError(f"arm_lift_reference must be 0 (off) or a lift up to 0.5 m, got {self.arm_lift_reference}")
+        if not 0.0 <= self.arm_squeeze_reference <= SQUEEZE_REFERENCE_MAX:
+            raise DecplmError(
+                f"arm_squeeze_reference must be 0 (off) or a squeeze up to {SQUEEZE_REFERENCE_MAX} m, got {self.arm_squeeze_reference}"
+            )
+        if not 0.0 < self.arm_squeeze_ramp <= self.timeline.lift_start_time:
+            raise DecplmError(
+                f"arm_squeeze_ramp must be positive and at most the lift start ({self.timeline.lift_start_time} s), got {self.arm_squeeze_ramp}"
+            )
 
     @property
     def control_dt(self) -> float:
@@ -118,6 +137,18 @@ class PLMEnvConfig:
 
 LIFT_REFERENCE_MAX_FRACTION = 1.5
 """How far past its planned pose the lift reference may extrapolate (a 0.3 m command on a 0.2 m reference)."""
+SQUEEZE_REFERENCE_MAX = 0.1
+"""Largest squeeze reference [m] accepted: past a few centimetres the pads only push the payload away."""
+ARM_REFERENCE_FIELDS = ("arm_lift_reference", "arm_squeeze_reference", "arm_squeeze_ramp")
+"""The :class:`PLMEnvConfig` fields that change what a high-level action means: a policy must be evaluated, exported
+and deployed with the values it was trained with (``decplm.cli._evaluation_context`` reads them back)."""
+
+
+def arm_reference_settings(overrides: dict) -> dict:
+    """``{field: float}`` for every :data:`ARM_REFERENCE_FIELDS` entry: its value in ``overrides`` (a run's env
+    overrides, an ONNX sidecar), else :class:`PLMEnvConfig`'s default."""
+    defaults = PLMEnvConfig.__dataclass_fields__
+    return {name: float(overrides.get(name, defaults[name].default)) for name in ARM_REFERENCE_FIELDS}
 
 
 @dataclass(frozen=True)
@@ -250,7 +281,9 @@ class PLMEnv:
         self.bank_cf_T_base = wp.array(_transforms(self.bank.cf_T_base), dtype=wp.transform, device=dev)
         self.bank_arm_contact = as_f32(self.bank.arm_contact_pose)
         self.bank_arm_ready = as_f32(self.bank.arm_ready_pose)
-        self.bank_arm_lift = as_f32(self._lift_poses()) if config.arm_lift_reference > 0 else self.bank_arm_contact
+        squeezed = config.arm_squeeze_reference > 0
+        self.bank_arm_squeeze = as_f32(self._reference_poses(0.0)) if squeezed else self.bank_arm_contact
+        self.bank_arm_lift = as_f32(self._reference_poses(config.arm_lift_reference)) if config.arm_lift_reference > 0 else self.bank_arm_squeeze
         rest = scene.description.payload_rest_height
         self.payload_rest_pose = wp.transform(wp.vec3(0.0, 0.0, rest), wp.quat_identity())
         self.payload_rest_height = as_f32(np.full(W, rest))
@@ -282,7 +315,9 @@ class PLMEnv:
         self.arm_contact_pose = z((W, R, 6))
         self.arm_ready_pose = z((W, R, 6))
         self.arm_lift_pose = z((W, R, 6))
+        self.arm_squeeze_pose = z((W, R, 6))
         self.lift_fraction = z(W)
+        self.squeeze_fraction = z(W)
         self.held_contact_frames = z((W, R), wp.transform)
         self.pad_forces = z((W, R), wp.vec3)
         self.pad_normal_force = z((W, R))
@@ -551,15 +586,17 @@ class PLMEnv:
         self._robot_pair_mask = wp.array(other, dtype=wp.int32, device=self.device)
         self._robot_row_world = wp.array(row_world, dtype=wp.int32, device=self.device)
 
-    def _lift_poses(self) -> np.ndarray:
-        """``(set, robot, 6)`` the bank's arm poses with the pad raised by ``arm_lift_reference`` (host IK)."""
+    def _reference_poses(self, lift: float) -> np.ndarray:
+        """``(set, robot, 6)`` the bank's arm poses with the pad raised by ``lift`` [m] and pushed
+        ``arm_squeeze_reference`` past its contact pose (host IK)."""
         from decplm.usd.robot import RobotConfig, build_link_specs
         from decplm.usd.scene import plan_arm_lift
 
         links = build_link_specs(RobotConfig(arm_preset=self.scene.description.arm_preset))
         contact = self.bank.arm_contact_pose
-        lifted = [plan_arm_lift(links, pose, self.config.arm_lift_reference) for pose in contact.reshape(-1, 6)]
-        return np.asarray(lifted).reshape(contact.shape)
+        squeeze = self.config.arm_squeeze_reference
+        moved = [plan_arm_lift(links, pose, lift, squeeze) for pose in contact.reshape(-1, 6)]
+        return np.asarray(moved).reshape(contact.shape)
 
     def step_physics_only(self) -> None:
         """The solver's substeps alone, with the targets as they are: the benchmarks' baseline."""
@@ -594,9 +631,14 @@ class PLMEnv:
             actuation.compute_lift_fraction(
                 self.target_payload_poses, self.payload_rest_height, cfg.arm_lift_reference, LIFT_REFERENCE_MAX_FRACTION, self.lift_fraction
             )
+        if cfg.arm_squeeze_reference > 0:
+            actuation.compute_squeeze_fraction(
+                self.episode_time, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, self.squeeze_fraction
+            )
         actuation.compose_joint_targets(
-            self.noisy_actions, self.arm_contact_pose, self.arm_lift_pose, self.lift_fraction, self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper,
-            cfg.base_command_limits, self.joint_targets, self.base_commands,
+            self.noisy_actions, self.arm_contact_pose, self.arm_squeeze_pose, self.arm_lift_pose, self.squeeze_fraction, self.lift_fraction,
+            self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper, cfg.base_command_limits, self.joint_targets,
+            self.base_commands,
         )
         actuation.scatter_joint_targets(self.joint_targets, self.joint_q_start, self.control.joint_target_q)
         wp.copy(self.previous_payload_velocities, self.payload_velocities)
@@ -718,8 +760,9 @@ class PLMEnv:
         wp.launch(
             resets.select_contact_sets_kernel, dim=self.world_count,
             inputs=[self.reset_mask, cfg.seed + 4, self.step_counter, self.bank_pl_T_cf, self.bank_cf_T_base, self.bank_arm_contact, self.bank_arm_ready,
-                    self.bank_arm_lift],
-            outputs=[self.payload_T_contact_frame, self.contact_frame_T_base, self.arm_contact_pose, self.arm_ready_pose, self.arm_lift_pose], device=dev,
+                    self.bank_arm_squeeze, self.bank_arm_lift],
+            outputs=[self.payload_T_contact_frame, self.contact_frame_T_base, self.arm_contact_pose, self.arm_ready_pose, self.arm_squeeze_pose,
+                     self.arm_lift_pose], device=dev,
         )
         self.solver.reset(self.state_0, world_mask=self.solver_reset_mask)
         wp.launch(

@@ -151,16 +151,17 @@ def plan_arm(links, contact_height_in_base: float) -> ArmPlan:
     return ArmPlan(standoff, contact_height_in_base, press, ready)
 
 
-def plan_arm_lift(links, contact_pose: np.ndarray, lift: float) -> np.ndarray:
-    """(6,) arm angles that put the pad ``lift`` metres straight above where ``contact_pose`` puts it, its normal
-    kept along the base's forward axis (least squares from the contact pose, legs at the nominal stance; a lift out
-    of reach gives the closest pose within the joint limits). The lift reference of
-    :attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`."""
+def plan_arm_lift(links, contact_pose: np.ndarray, lift: float, squeeze: float = 0.0) -> np.ndarray:
+    """(6,) arm angles that put the pad ``lift`` metres straight above where ``contact_pose`` puts it and ``squeeze``
+    metres forward (along its normal, into the payload), its normal kept along the base's forward axis (least
+    squares from the contact pose, legs at the nominal stance; a pose out of reach gives the closest one within the
+    joint limits). The references of :attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference` and
+    :attr:`~decplm.sim.plm_env.PLMEnvConfig.arm_squeeze_reference`."""
     legs = nominal_leg_angles()
     lower = np.array([lo for lo, _ in D1_JOINT_LIMITS])
     upper = np.array([hi for _, hi in D1_JOINT_LIMITS])
     start = np.asarray(contact_pose, dtype=np.float64)
-    target = pad_pose_in_base(links, np.concatenate([legs, start]))[:3, 3] + np.array([0.0, 0.0, lift])
+    target = pad_pose_in_base(links, np.concatenate([legs, start]))[:3, 3] + np.array([squeeze, 0.0, lift])
     return least_squares(lambda a: _arm_residual(a, links, target, legs, 0.02), start, bounds=(lower, upper)).x
 
 

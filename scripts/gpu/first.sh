@@ -5,7 +5,8 @@
 # capacities, its physics alone then 460,000 robot steps/s, under the 500,000 target), the MLP kernel A/B, then
 # issue 6's training for what is left of BUDGET_S seconds (default 540: the call's 600 s less the staging and the
 # packing), and last the kernel cache as it stands. Every part writes to $OUT as it ends, so a cut-short call keeps
-# what finished. Variables: CACHE (runs_carry/warp_cache_sm90.tgz), LOW_LEVEL, DECPLM_PLM_CONFIG, INIT, ENV_S.
+# what finished. Variables: CACHE (runs_carry/warp_cache_sm90.tgz), LOW_LEVEL, DECPLM_PLM_CONFIG, INIT, ENV_S, MLP_S (the
+# MLP A/B's limit, 120 s; 0 skips it), TRAIN=ab (phase2_ab.sh's variants instead of plm.sh).
 set -uo pipefail
 start=$SECONDS
 cache=${CACHE:-runs_carry/warp_cache_sm90.tgz}
@@ -14,9 +15,11 @@ gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -n 1)
 echo "$gpu" > "$OUT/gpu.txt"
 echo "GPU: $gpu"
 VARIANTS=sized ENV_S=${ENV_S:-280} bash "$(dirname "$0")/env_ab.sh"
-timeout 120 python "$(dirname "$0")/mlp_ab.py" 09549c3 cuda 2>&1 | grep -v '^Module ' | tee "$OUT/mlp_ab.txt"
+[ "${MLP_S:-120}" -gt 0 ] && timeout "${MLP_S:-120}" python "$(dirname "$0")/mlp_ab.py" 09549c3 cuda 2>&1 | grep -v '^Module ' | tee "$OUT/mlp_ab.txt"
 left=$(( ${BUDGET_S:-540} - SECONDS + start ))
-if [ "$left" -ge 60 ]; then  # (timeout 0 would mean no limit at all)
+if [ "$left" -ge 60 ] && [ "${TRAIN:-plm}" = ab ]; then  # phase-2 variants side by side, from the shipped phase-1 policy
+  TRAIN_S=$left bash "$(dirname "$0")/phase2_ab.sh"
+elif [ "$left" -ge 60 ]; then  # (timeout 0 would mean no limit at all)
   LOW_LEVEL=${LOW_LEVEL:-runs_carry/loco_stage2.pt} DECPLM_PLM_CONFIG=${DECPLM_PLM_CONFIG:-scripts/gpu/configs/plm_gpu_short.json} \
     TRAIN_S=$left bash "$(dirname "$0")/plm.sh"
 else

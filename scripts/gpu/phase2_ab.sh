@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Issue 6: phase-2 variants side by side on one GPU, each a new run from the same phase-1 policy (INIT, default the
+# shipped assets/policies/plm_phase1_cpu.pt), for TRAIN_S seconds, WORLDS worlds each (default 1024: three runs of
+# 1,024 worlds keep an H100/H200 busier than one of 2,048, whose step leaves it partly idle). Each run lives in
+# ${RUNS:-/tmp/decplm-ab}/NAME (kept on a warm machine: a later call with the same names resumes them) and comes
+# back as $OUT/NAME.tgz (pack.sh, without periodic checkpoints). A summary table per run goes to $OUT/phase2_ab.md.
+# CONFIGS="name=path ..." picks the variants (default: the three below). LOW_LEVEL as in plm.sh.
+set -uo pipefail
+here=$(dirname "$0")
+runs=${RUNS:-/tmp/decplm-ab}
+low=${LOW_LEVEL:-runs_carry/loco_stage2.pt}
+[ -f "$low" ] || low=assets/policies/locomotion.pt
+init=${INIT:-assets/policies/plm_phase1_cpu.pt}
+configs=${CONFIGS:-"default=$here/configs/plm_gpu_phase2.json slow=$here/configs/plm_gpu_phase2_slow.json ref=$here/configs/plm_gpu_phase2_ref.json"}
+mkdir -p "$runs"
+for pair in $configs; do
+  name=${pair%%=*}; config=${pair#*=}; run=$runs/$name
+  start=(--low-level "$low" --worlds "${WORLDS:-1024}" --init "$init")
+  [ -f "$run/checkpoints/last.pt" ] && start=(--resume "$run")
+  DECPLM_PLM_CONFIG=$config timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "const+,cf+" --robots 2 \
+    --phase auto --iterations 6000 --device "${DEVICE:-cuda}" --out "$run" "${start[@]}" > "$runs/$name.log" 2>&1 &
+done
+wait
+for pair in $configs; do
+  name=${pair%%=*}; run=$runs/$name
+  tr '\r' '\n' < "$runs/$name.log" | grep -v '^\s*$\|^Module \|iterations limit\|warn_overflow' | tail -3
+  { echo "## $name"; echo; python -m decplm plot table "$run" --every 50 \
+      --tags curriculum/phase2/pinch_contact_share,curriculum/phase2/lift_success_share,curriculum/phase2/lift_raised_height,episode/payload_dropped,charts/action_std 2>&1 | tail -20; echo; } >> "$OUT/phase2_ab.md"
+  bash "$here/pack.sh" "$run" "$name"
+done
+ls -la "$OUT"
