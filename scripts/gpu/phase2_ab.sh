@@ -1,17 +1,18 @@
 #!/usr/bin/env bash
 # Issue 6: phase-2 variants side by side on one GPU, each a new run from the same phase-1 policy (INIT, default the
-# shipped assets/policies/plm_phase1_cpu.pt), for TRAIN_S seconds, WORLDS worlds each (default 1024: three runs of
+# shipped assets/policies/plm_phase1_cpu.pt), for TRAIN_S seconds, WORLDS worlds each (default 1024: several runs of
 # 1,024 worlds keep an H100/H200 busier than one of 2,048, whose step leaves it partly idle). Each run lives in
 # ${RUNS:-/tmp/decplm-ab}/NAME (kept on a warm machine: a later call with the same names resumes them) and comes
 # back as $OUT/NAME.tgz (pack.sh, without periodic checkpoints). A summary table per run goes to $OUT/phase2_ab.md.
-# CONFIGS="name=path ..." picks the variants (default: the three below). LOW_LEVEL as in plm.sh.
+# CONFIGS="name=path ..." picks the variants (default: the four below). LOW_LEVEL as in plm.sh.
 set -uo pipefail
 here=$(dirname "$0")
 runs=${RUNS:-/tmp/decplm-ab}
 low=${LOW_LEVEL:-runs_carry/loco_stage2.pt}
 [ -f "$low" ] || low=assets/policies/locomotion.pt
 init=${INIT:-assets/policies/plm_phase1_cpu.pt}
-configs=${CONFIGS:-"default=$here/configs/plm_gpu_phase2.json slow=$here/configs/plm_gpu_phase2_slow.json ref=$here/configs/plm_gpu_phase2_ref.json"}
+c=$here/configs
+configs=${CONFIGS:-"default=$c/plm_gpu_phase2.json slow=$c/plm_gpu_phase2_slow.json ref=$c/plm_gpu_phase2_ref.json nolag=$c/plm_gpu_phase2_nolag.json"}
 mkdir -p "$runs"
 for pair in $configs; do
   name=${pair%%=*}; config=${pair#*=}; run=$runs/$name
