@@ -89,7 +89,11 @@ class PLMEnvConfig:
     the squeeze. The zero action then squeezes as the scripted controller does (:mod:`decplm.sim.scripted`, 3 cm)
     before it raises the pads. Why: a lift needs the pads to press the payload hard enough that friction carries its
     weight while the arm pose changes, and with the lift reference alone the phase-1 policy's pads rose but slid off
-    (``docs/results/plm_phase2_cpu_probe.md``). Like the lift reference it uses only each robot's own ``t_sync``."""
+    (``docs/results/plm_phase2_cpu_probe.md``). Like the lift reference it uses only each robot's own ``t_sync``.
+    It is a static pose in the base frame, so it squeezes less where the base stands off its nominal pose: with zero
+    actions on a 2 kg box, randomization on, 8 worlds (``scripts/probe_phase2_masses.py zero ...``), 3 cm pressed
+    13 N per pad at the lift start and 6 cm 26 N; the scripted controller, which re-solves its IK from the base it
+    sees, presses 43-88 N at 3 cm. The policy's offsets are left to close that gap."""
     arm_squeeze_ramp: float = 1.0
     """Seconds [s] over which the squeeze reference ramps in, ending at the lift start."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
