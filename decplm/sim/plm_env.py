@@ -86,8 +86,8 @@ class PLMEnvConfig:
     actions are offsets from pushes the pad this many metres past its contact pose along the pad's normal (into the
     payload), ramped in linearly over the :attr:`arm_squeeze_ramp` seconds that end at the lift start
     (:attr:`CommandTimeline.lift_start_time`) and held after; with :attr:`arm_lift_reference` the lifted pose keeps
-    the squeeze. The zero action then squeezes as the scripted controller does (:mod:`decplm.sim.scripted`, 3 cm)
-    before it raises the pads. Why: a lift needs the pads to press the payload hard enough that friction carries its
+    the squeeze. The zero action's pad goal then moves as the scripted controller's does (:mod:`decplm.sim.scripted`,
+    3 cm past the surface) before it rises. Why: a lift needs the pads to press the payload hard enough that friction carries its
     weight while the arm pose changes, and with the lift reference alone the phase-1 policy's pads rose but slid off
     (``docs/results/plm_phase2_cpu_probe.md``). Like the lift reference it uses only each robot's own ``t_sync``.
     It is a static pose in the base frame, so it squeezes less where the base stands off its nominal pose: with zero
