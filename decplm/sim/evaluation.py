@@ -86,6 +86,8 @@ class EvaluationConfig:
     """The squeeze reference it was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_squeeze_reference`)."""
     arm_squeeze_ramp: float = 1.0
     """The squeeze reference's ramp it was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_squeeze_ramp`)."""
+    arm_reference_ik: bool = False
+    """Whether it was trained on the IK arm reference (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_ik`)."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:

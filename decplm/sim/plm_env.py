@@ -96,6 +96,18 @@ class PLMEnvConfig:
     sees, presses 43-88 N at 3 cm. The policy's offsets are left to close that gap."""
     arm_squeeze_ramp: float = 1.0
     """Seconds [s] over which the squeeze reference ramps in, ending at the lift start."""
+    arm_reference_ik: bool = False
+    """Replace the arm pose the actions offset by an inverse-kinematics solution toward the contact frame the robot
+    is shown (``bT_cf``, as the cf+/cf_init schedule holds it, before its observation noise), pushed in by the
+    ramped :attr:`arm_squeeze_reference` and raised with the target payload height (from the height the frame was
+    shown at the episode's start): the scripted controller's goal (:mod:`decplm.sim.scripted`), solved on the device
+    inside the step by :mod:`decplm.kernels.arm_ik` (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step,
+    warm-started). The zero action then reaches, squeezes and lifts as the scripted controller does, from what each
+    robot is shown and its command, so execution stays decentralized. Off by default (the paper's setting); it
+    replaces the static squeeze and lift references (:attr:`arm_lift_reference` is then unused). Measured on the CPU
+    (2026-12-16, zero actions, 2 kg, no randomization, 8 worlds, 3 cm squeeze): 39 N per pad at the lift start, the
+    box at 12-15 cm by 4.5 s in 6 of 8 worlds, then sliding off by 6 s as the wrist's two roll joints drift; the
+    static references pressed 13-26 N and did not lift. ``tests/test_arm_ik.py`` holds the lift to at least 8 cm."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -141,9 +153,11 @@ class PLMEnvConfig:
 
 LIFT_REFERENCE_MAX_FRACTION = 1.5
 """How far past its planned pose the lift reference may extrapolate (a 0.3 m command on a 0.2 m reference)."""
+ARM_IK_ITERATIONS = 8
+"""Gauss-Newton steps of the IK reference per control step (warm-started from the last step's solution)."""
 SQUEEZE_REFERENCE_MAX = 0.1
 """Largest squeeze reference [m] accepted: past a few centimetres the pads only push the payload away."""
-ARM_REFERENCE_FIELDS = ("arm_lift_reference", "arm_squeeze_reference", "arm_squeeze_ramp")
+ARM_REFERENCE_FIELDS = ("arm_lift_reference", "arm_squeeze_reference", "arm_squeeze_ramp", "arm_reference_ik")
 """The :class:`PLMEnvConfig` fields that change what a high-level action means: a policy must be evaluated, exported
 and deployed with the values it was trained with (``decplm.cli._evaluation_context`` reads them back)."""
 
@@ -152,7 +166,7 @@ def arm_reference_settings(overrides: dict) -> dict:
     """``{field: float}`` for every :data:`ARM_REFERENCE_FIELDS` entry: its value in ``overrides`` (a run's env
     overrides, an ONNX sidecar), else :class:`PLMEnvConfig`'s default."""
     defaults = PLMEnvConfig.__dataclass_fields__
-    return {name: float(overrides.get(name, defaults[name].default)) for name in ARM_REFERENCE_FIELDS}
+    return {name: type(defaults[name].default)(overrides.get(name, defaults[name].default)) for name in ARM_REFERENCE_FIELDS}
 
 
 @dataclass(frozen=True)
@@ -285,9 +299,18 @@ class PLMEnv:
         self.bank_cf_T_base = wp.array(_transforms(self.bank.cf_T_base), dtype=wp.transform, device=dev)
         self.bank_arm_contact = as_f32(self.bank.arm_contact_pose)
         self.bank_arm_ready = as_f32(self.bank.arm_ready_pose)
-        squeezed = config.arm_squeeze_reference > 0
+        static = not config.arm_reference_ik  # the IK reference replaces the static squeeze and lift poses
+        squeezed = static and config.arm_squeeze_reference > 0
         self.bank_arm_squeeze = as_f32(self._reference_poses(0.0)) if squeezed else self.bank_arm_contact
-        self.bank_arm_lift = as_f32(self._reference_poses(config.arm_lift_reference)) if config.arm_lift_reference > 0 else self.bank_arm_squeeze
+        lifted = static and config.arm_lift_reference > 0
+        self.bank_arm_lift = as_f32(self._reference_poses(config.arm_lift_reference)) if lifted else self.bank_arm_squeeze
+        if config.arm_reference_ik:
+            from decplm.kernels.arm_ik import arm_chain
+            from decplm.usd.robot import PAD_OFFSET as pad_offset
+
+            mount, origins, axes = arm_chain(self._links())
+            self.arm_ik_chain = (wp.vec3(*mount), wp.array(origins, dtype=wp.vec3, device=dev), wp.array(axes, dtype=int, device=dev))
+            self.arm_ik_pad_offset = float(pad_offset)
         rest = scene.description.payload_rest_height
         self.payload_rest_pose = wp.transform(wp.vec3(0.0, 0.0, rest), wp.quat_identity())
         self.payload_rest_height = as_f32(np.full(W, rest))
@@ -322,6 +345,8 @@ class PLMEnv:
         self.arm_squeeze_pose = z((W, R, 6))
         self.lift_fraction = z(W)
         self.squeeze_fraction = z(W)
+        self.arm_ik_solution = z((W, R, 6))
+        self.arm_ik_start_height = z((W, R))
         self.held_contact_frames = z((W, R), wp.transform)
         self.pad_forces = z((W, R), wp.vec3)
         self.pad_normal_force = z((W, R))
@@ -590,13 +615,17 @@ class PLMEnv:
         self._robot_pair_mask = wp.array(other, dtype=wp.int32, device=self.device)
         self._robot_row_world = wp.array(row_world, dtype=wp.int32, device=self.device)
 
+    def _links(self):
+        from decplm.usd.robot import RobotConfig, build_link_specs
+
+        return build_link_specs(RobotConfig(arm_preset=self.scene.description.arm_preset))
+
     def _reference_poses(self, lift: float) -> np.ndarray:
         """``(set, robot, 6)`` the bank's arm poses with the pad raised by ``lift`` [m] and pushed
         ``arm_squeeze_reference`` past its contact pose (host IK)."""
-        from decplm.usd.robot import RobotConfig, build_link_specs
         from decplm.usd.scene import plan_arm_lift
 
-        links = build_link_specs(RobotConfig(arm_preset=self.scene.description.arm_preset))
+        links = self._links()
         contact = self.bank.arm_contact_pose
         squeeze = self.config.arm_squeeze_reference
         moved = [plan_arm_lift(links, pose, lift, squeeze) for pose in contact.reshape(-1, 6)]
@@ -631,16 +660,27 @@ class PLMEnv:
         else:
             wp.copy(self.noisy_actions, self.actions)
         self.low_level.compute(self)
-        if cfg.arm_lift_reference > 0:
+        if cfg.arm_lift_reference > 0 and not cfg.arm_reference_ik:
             actuation.compute_lift_fraction(
                 self.target_payload_poses, self.payload_rest_height, cfg.arm_lift_reference, LIFT_REFERENCE_MAX_FRACTION, self.lift_fraction
             )
-        if cfg.arm_squeeze_reference > 0:
+        if cfg.arm_squeeze_reference > 0 and not cfg.arm_reference_ik:
             actuation.compute_squeeze_fraction(
                 self.episode_time, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, self.squeeze_fraction
             )
+        reference, squeeze_reference, lift_reference = self.arm_contact_pose, self.arm_squeeze_pose, self.arm_lift_pose
+        if cfg.arm_reference_ik:
+            from decplm.kernels.arm_ik import solve_arm_ik
+
+            solve_arm_ik(
+                self.held_contact_frames, self.episode_step, self.episode_time, self.target_payload_poses, self.payload_rest_height,
+                self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
+                cfg.arm_squeeze_reference, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
+                self.arm_ik_start_height, self.arm_ik_solution,
+            )
+            reference = squeeze_reference = lift_reference = self.arm_ik_solution
         actuation.compose_joint_targets(
-            self.noisy_actions, self.arm_contact_pose, self.arm_squeeze_pose, self.arm_lift_pose, self.squeeze_fraction, self.lift_fraction,
+            self.noisy_actions, reference, squeeze_reference, lift_reference, self.squeeze_fraction, self.lift_fraction,
             self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper, cfg.base_command_limits, self.joint_targets,
             self.base_commands,
         )

@@ -4,7 +4,8 @@
 # 1,024 worlds keep an H100/H200 busier than one of 2,048, whose step leaves it partly idle). Each run lives in
 # ${RUNS:-/tmp/decplm-ab}/NAME (kept on a warm machine: a later call with the same names resumes them) and comes
 # back as $OUT/NAME.tgz (pack.sh, without periodic checkpoints). A summary table per run goes to $OUT/phase2_ab.md.
-# CONFIGS="name=path ..." picks the variants (default: the four below). LOW_LEVEL as in plm.sh.
+# CONFIGS="name=path[=INIT] ..." picks the variants (default: the four below; INIT none starts a fresh policy).
+# LOW_LEVEL as in plm.sh.
 set -uo pipefail
 here=$(dirname "$0")
 runs=${RUNS:-/tmp/decplm-ab}
@@ -12,11 +13,13 @@ low=${LOW_LEVEL:-runs_carry/loco_stage2.pt}
 [ -f "$low" ] || low=assets/policies/locomotion.pt
 init=${INIT:-assets/policies/plm_phase1_cpu.pt}
 c=$here/configs
-configs=${CONFIGS:-"default=$c/plm_gpu_phase2.json slow=$c/plm_gpu_phase2_slow.json ref=$c/plm_gpu_phase2_ref.json nolag=$c/plm_gpu_phase2_nolag.json"}
+configs=${CONFIGS:-"default=$c/plm_gpu_phase2.json ref=$c/plm_gpu_phase2_ref.json ik=$c/plm_gpu_phase2_ik.json ik_scratch=$c/plm_gpu_phase2_ik.json=none"}
 mkdir -p "$runs"
 for pair in $configs; do
-  name=${pair%%=*}; config=${pair#*=}; run=$runs/$name
-  start=(--low-level "$low" --worlds "${WORLDS:-1024}" --init "$init")
+  name=${pair%%=*}; rest=${pair#*=}; config=${rest%%=*}; run=$runs/$name
+  from=$init; [ "$rest" != "$config" ] && from=${rest#*=}  # name=config=INIT (none: a fresh policy)
+  start=(--low-level "$low" --worlds "${WORLDS:-1024}")
+  [ "$from" != none ] && start+=(--init "$from")
   [ -f "$run/checkpoints/last.pt" ] && start=(--resume "$run")
   DECPLM_PLM_CONFIG=$config timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "const+,cf+" --robots 2 \
     --phase auto --iterations 6000 --device "${DEVICE:-cuda}" --out "$run" "${start[@]}" > "$runs/$name.log" 2>&1 &

@@ -1,0 +1,218 @@
+"""The arm's inverse kinematics on the device: the reference of ``PLMEnvConfig.arm_reference_ik``.
+
+Each control step, for every robot, a few damped Gauss-Newton iterations move a warm-started arm pose toward one
+that puts the pad on its goal (the contact frame the robot is shown, ``bT_cf``, pushed in by the ramped squeeze and
+raised with the target payload height) with its normal along the frame's and its up axis near the frame's: the
+residual :class:`decplm.sim.scripted.ScriptedPinchLift` minimizes on the host with scipy, here as a Warp kernel so
+that it runs inside the captured step. The chain is the D1 arm's (:func:`decplm.usd.robot.build_link_specs`): a
+fixed mount, six revolute joints about X, Y or Z, each after a translation, then the pad's offset along link 6's +x.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+vec6 = wp.types.vector(length=6, dtype=wp.float32)
+mat66 = wp.types.matrix(shape=(6, 6), dtype=wp.float32)
+vec9 = wp.types.vector(length=9, dtype=wp.float32)
+mat96 = wp.types.matrix(shape=(9, 6), dtype=wp.float32)
+
+POSITION_WEIGHT = wp.constant(10.0)
+"""Residual weight of the pad position [1/m], as the scripted controller's."""
+UP_WEIGHT = wp.constant(0.3)
+"""Residual weight of the pad's up axis (the normal's is 1), as the scripted controller's."""
+STEP_REGULARIZATION = wp.constant(0.01)
+"""Weight of the pull toward the previous step's solution (damps the iteration, picks one of the redundant poses)."""
+POSE_REGULARIZATION = wp.constant(0.05)
+"""Weight of the pull toward the contact pose: keeps the redundant wrist roll pair (joints 4 and 6) from drifting."""
+DAMPING = wp.constant(0.05)
+"""Levenberg-Marquardt damping added to the Gauss-Newton matrix's diagonal (keeps a step near a joint limit or a
+singular pose small)."""
+MAX_STEP = wp.constant(0.1)
+"""Largest change [rad] of one joint in one iteration (a trust region: a full step can flip the wrist)."""
+FINITE_DIFFERENCE = wp.constant(1.0e-3)
+"""Joint step [rad] of the forward-difference Jacobian (float32)."""
+
+
+@wp.func
+def _axis(code: int) -> wp.vec3:
+    if code == 0:
+        return wp.vec3(1.0, 0.0, 0.0)
+    if code == 1:
+        return wp.vec3(0.0, 1.0, 0.0)
+    return wp.vec3(0.0, 0.0, 1.0)
+
+
+@wp.func
+def pad_frame(q: vec6, mount: wp.vec3, origins: wp.array(dtype=wp.vec3), axes: wp.array(dtype=int), pad_offset: float) -> wp.transform:
+    """The pad frame in the base frame for arm angles ``q``."""
+    frame = wp.transform(mount, wp.quat_identity())
+    for j in range(6):
+        frame = wp.transform_multiply(frame, wp.transform(origins[j], wp.quat_from_axis_angle(_axis(axes[j]), q[j])))
+    return wp.transform_multiply(frame, wp.transform(wp.vec3(pad_offset, 0.0, 0.0), wp.quat_identity()))
+
+
+@wp.func
+def _residual(frame: wp.transform, goal: wp.vec3, normal: wp.vec3, up: wp.vec3, row: int) -> float:
+    rotation = wp.transform_get_rotation(frame)
+    if row < 3:
+        return POSITION_WEIGHT * (wp.transform_get_translation(frame) - goal)[row]
+    if row < 6:
+        return (wp.quat_rotate(rotation, wp.vec3(1.0, 0.0, 0.0)) - normal)[row - 3]
+    return UP_WEIGHT * (wp.quat_rotate(rotation, wp.vec3(0.0, 0.0, 1.0)) - up)[row - 6]
+
+
+@wp.func
+def _solve(h: mat66, g: vec6) -> vec6:
+    """``h⁻¹ g`` for a symmetric positive definite ``h`` (Cholesky)."""
+    lower = mat66()
+    for i in range(6):
+        for j in range(i + 1):
+            total = h[i, j]
+            for k in range(j):
+                total -= lower[i, k] * lower[j, k]
+            if i == j:
+                lower[i, j] = wp.sqrt(wp.max(total, 1.0e-12))
+            else:
+                lower[i, j] = total / lower[j, j]
+    y = vec6()
+    for i in range(6):
+        total = g[i]
+        for k in range(i):
+            total -= lower[i, k] * y[k]
+        y[i] = total / lower[i, i]
+    x = vec6()
+    for ii in range(6):
+        i = 5 - ii
+        total = y[i]
+        for k in range(i + 1, 6):
+            total -= lower[k, i] * x[k]
+        x[i] = total / lower[i, i]
+    return x
+
+
+@wp.kernel
+def arm_ik_reference_kernel(
+    shown_contact_frames: wp.array2d(dtype=wp.transform),
+    episode_step: wp.array(dtype=wp.int32),
+    episode_time: wp.array(dtype=float),
+    target_payload_poses: wp.array(dtype=wp.transform),
+    payload_rest_height: wp.array(dtype=float),
+    arm_contact_pose: wp.array3d(dtype=float),
+    lower: wp.array3d(dtype=float),
+    upper: wp.array3d(dtype=float),
+    mount: wp.vec3,
+    origins: wp.array(dtype=wp.vec3),
+    axes: wp.array(dtype=int),
+    pad_offset: float,
+    squeeze: float,
+    squeeze_start: float,
+    squeeze_ramp: float,
+    iterations: int,
+    start_height: wp.array2d(dtype=float),
+    solution: wp.array3d(dtype=float),
+):
+    world, robot = wp.tid()
+    cf = shown_contact_frames[world, robot]
+    origin = wp.transform_get_translation(cf)
+    fresh = episode_step[world] == 0
+    if fresh:
+        start_height[world, robot] = origin[2]
+    q = vec6()
+    for j in range(6):
+        q[j] = wp.where(fresh, arm_contact_pose[world, robot, j], solution[world, robot, j])
+    previous = q
+    rotation = wp.transform_get_rotation(cf)
+    normal = wp.quat_rotate(rotation, wp.vec3(1.0, 0.0, 0.0))
+    up = wp.quat_rotate(rotation, wp.vec3(0.0, 0.0, 1.0))
+    s = wp.clamp((episode_time[world] - squeeze_start) / squeeze_ramp, 0.0, 1.0)
+    raised = wp.transform_get_translation(target_payload_poses[world])[2] - payload_rest_height[world]
+    # x, y from the frame as shown now; the height from where it was shown at the start plus the target's rise
+    # (the current height would count the payload's own rise twice).
+    goal = wp.vec3(origin[0], origin[1], start_height[world, robot] + raised) + (s * squeeze) * normal
+    for _ in range(iterations):
+        frame = pad_frame(q, mount, origins, axes, pad_offset)
+        r0 = vec9()
+        for row in range(9):
+            r0[row] = _residual(frame, goal, normal, up, row)
+        jacobian = mat96()
+        for j in range(6):
+            stepped = q
+            stepped[j] = q[j] + FINITE_DIFFERENCE
+            moved = pad_frame(stepped, mount, origins, axes, pad_offset)
+            for row in range(9):
+                jacobian[row, j] = (_residual(moved, goal, normal, up, row) - r0[row]) / FINITE_DIFFERENCE
+        h = mat66()
+        g = vec6()
+        for j in range(6):
+            for jj in range(6):
+                total = float(0.0)
+                for row in range(9):
+                    total += jacobian[row, j] * jacobian[row, jj]
+                h[j, jj] = total
+            gradient = float(0.0)
+            for row in range(9):
+                gradient += jacobian[row, j] * r0[row]
+            h[j, j] = h[j, j] + STEP_REGULARIZATION * STEP_REGULARIZATION + POSE_REGULARIZATION * POSE_REGULARIZATION + DAMPING
+            g[j] = (
+                gradient + STEP_REGULARIZATION * STEP_REGULARIZATION * (q[j] - previous[j])
+                + POSE_REGULARIZATION * POSE_REGULARIZATION * (q[j] - arm_contact_pose[world, robot, j])
+            )
+        # A joint at a limit that the descent direction (−g) pushes past is held there: its row and column leave the
+        # system, so the other joints do not count on it moving (a projected Gauss-Newton step).
+        for j in range(6):
+            low = lower[world, robot, 12 + j]
+            high = upper[world, robot, 12 + j]
+            if (q[j] >= high - 1.0e-4 and g[j] < 0.0) or (q[j] <= low + 1.0e-4 and g[j] > 0.0):
+                for jj in range(6):
+                    h[j, jj] = 0.0
+                    h[jj, j] = 0.0
+                h[j, j] = 1.0
+                g[j] = 0.0
+        step = _solve(h, g)
+        finite = True
+        for j in range(6):
+            finite = finite and wp.isfinite(step[j])
+        if finite:  # a singular step (a non-finite shown frame) keeps the last pose
+            for j in range(6):
+                q[j] = wp.clamp(q[j] - wp.clamp(step[j], -MAX_STEP, MAX_STEP), lower[world, robot, 12 + j], upper[world, robot, 12 + j])
+    for j in range(6):
+        solution[world, robot, j] = q[j]
+
+
+def arm_chain(links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(mount (3,), origins (6, 3), axis codes (6,))`` of the arm chain from the base to ``arm_link6``
+    (axis codes 0, 1, 2 for X, Y, Z), from :func:`decplm.usd.robot.build_link_specs`'s links."""
+    by_name = {link.name: link for link in links}
+    chain, name = [], "arm_link6"
+    while by_name[name].parent is not None:
+        chain.append(by_name[name])
+        name = by_name[name].parent
+    chain.reverse()
+    fixed = [link for link in chain if link.joint_type == "fixed"]
+    joints = [link for link in chain if link.joint_type == "revolute"]
+    if len(joints) != 6 or len(fixed) != 1 or chain[0] is not fixed[0]:
+        raise ValueError("the arm chain must be one fixed mount and six revolute joints")
+    mount = np.asarray(fixed[0].joint_origin, dtype=np.float32)
+    origins = np.array([link.joint_origin for link in joints], dtype=np.float32)
+    axes = np.array(["XYZ".index(link.axis) for link in joints], dtype=np.int32)
+    return mount, origins, axes
+
+
+def solve_arm_ik(
+    shown_contact_frames: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
+    payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array, chain: tuple,
+    pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
+    start_height: wp.array, solution: wp.array,
+) -> None:
+    """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
+    (module docstring); a world at its first step starts from ``arm_contact_pose`` and keeps the shown frame's
+    height in ``start_height``. ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
+    mount, origins, axes = chain
+    wp.launch(
+        arm_ik_reference_kernel, dim=solution.shape[:2],
+        inputs=[shown_contact_frames, episode_step, episode_time, target_payload_poses, payload_rest_height, arm_contact_pose, lower,
+                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations],
+        outputs=[start_height, solution], device=solution.device,
+    )

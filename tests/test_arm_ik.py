@@ -1,0 +1,115 @@
+"""The IK arm reference (``PLMEnvConfig.arm_reference_ik``): the device chain matches the host's kinematics, the
+solver reaches a reachable pad goal, and with the zero action a team lifts the 2 kg box."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from decplm.kernels import arm_ik
+from decplm.usd.robot import PAD_OFFSET, RobotConfig, build_link_specs, nominal_leg_angles, pad_pose_in_base
+
+
+@wp.kernel
+def _pad_frames(q: wp.array2d(dtype=float), mount: wp.vec3, origins: wp.array(dtype=wp.vec3), axes: wp.array(dtype=int),
+                pad_offset: float, frames: wp.array(dtype=wp.transform)):
+    i = wp.tid()
+    angles = arm_ik.vec6()
+    for j in range(6):
+        angles[j] = q[i, j]
+    frames[i] = arm_ik.pad_frame(angles, mount, origins, axes, pad_offset)
+
+
+@pytest.fixture(scope="module")
+def chain():
+    links = build_link_specs(RobotConfig())
+    mount, origins, axes = arm_ik.arm_chain(links)
+    return links, (wp.vec3(*mount), wp.array(origins, dtype=wp.vec3, device="cpu"), wp.array(axes, dtype=int, device="cpu"))
+
+
+def _host_pad(links, arm):
+    return pad_pose_in_base(links, np.concatenate([nominal_leg_angles(), arm]))
+
+
+def test_the_device_chain_matches_the_host_kinematics(chain):
+    links, device_chain = chain
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-1.2, 1.2, size=(16, 6)).astype(np.float32)
+    frames = wp.zeros(16, dtype=wp.transform, device="cpu")
+    wp.launch(_pad_frames, dim=16, inputs=[wp.array(q, dtype=float, device="cpu"), *device_chain, PAD_OFFSET], outputs=[frames], device="cpu")
+    for pose, arm in zip(frames.numpy(), q):
+        host = _host_pad(links, arm.astype(np.float64))
+        np.testing.assert_allclose(pose[:3], host[:3, 3], atol=1e-5)
+        x, y, z, w = pose[3:]
+        rotation = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])
+        np.testing.assert_allclose(rotation, host[:3, :3], atol=1e-5)
+
+
+def test_the_solver_reaches_a_reachable_pad_goal(chain):
+    """Goals are pad frames of random arm poses; the solver starts 0.3 rad away on every joint."""
+    links, device_chain = chain
+    rng = np.random.default_rng(1)
+    count = 12
+    goal_arms = rng.uniform(-0.8, 0.8, size=(count, 6))
+    goal_arms[:, 1] = rng.uniform(0.6, 1.3, size=count)  # a reaching shoulder, as at the contact poses
+    start = goal_arms + rng.choice([-0.3, 0.3], size=goal_arms.shape)
+    goals = [_host_pad(links, arm) for arm in goal_arms]
+    cf = np.zeros((count, 1, 7), dtype=np.float32)
+    for i, g in enumerate(goals):
+        from scipy.spatial.transform import Rotation
+
+        cf[i, 0, :3], cf[i, 0, 3:] = g[:3, 3], Rotation.from_matrix(g[:3, :3]).as_quat()
+    dev = "cpu"
+    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
+    limits = np.array([(-2.36, 2.36)] * 12 + [(-2.36, 2.36), (-1.57, 1.57), (-1.57, 1.57), (-2.36, 2.36), (-1.57, 1.57), (-2.36, 2.36)])
+    lower, upper = (f32(np.broadcast_to(limits[:, k], (count, 1, 18))) for k in (0, 1))
+    solution = f32(start[:, None, :])
+    start_height = f32(cf[:, :, 2])
+    rest_pose = np.zeros((count, 7), dtype=np.float32)
+    rest_pose[:, 6] = 1.0
+    for _ in range(10):  # control steps, not a fresh episode: episode_step 1
+        arm_ik.solve_arm_ik(
+            wp.array(cf, dtype=wp.transform, device=dev), wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 1.0)),
+            wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
+            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, start_height, solution,
+        )
+    for arm, goal in zip(solution.numpy()[:, 0], goals):
+        reached = _host_pad(links, arm.astype(np.float64))
+        assert np.linalg.norm(reached[:3, 3] - goal[:3, 3]) < 0.003
+        assert reached[:3, 0] @ goal[:3, 0] > 0.999
+
+
+def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
+    """No randomization, 2 kg, 2 robots, the frozen low level holding still: the zero action's arm targets are the
+    solver's and the box rises with the target (it reached 12-15 cm at 4.5 s in 6 of 8 worlds when this was written)."""
+    from pathlib import Path
+
+    from decplm.kernels.randomization import RandomizationConfig
+    from decplm.sim.low_level import FrozenLocomotionController
+    from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
+    from decplm.train.plm_task import training_scene_config
+    from decplm.usd.scene import write_scene_usd
+
+    path = write_scene_usd(tmp_path / "scene.usda", training_scene_config(2))
+    config = PLMEnvConfig(world_count=2, device="cpu", phase=2, seed=3, randomize=False, observation_noise=False,
+                          randomization=RandomizationConfig(payload_mass_range=(2.0, 2.0)), arm_reference_ik=True, arm_squeeze_reference=0.03)
+    low_level = FrozenLocomotionController.from_checkpoint(str(Path(__file__).parents[1] / "assets/policies/locomotion.pt"), 2, 2, "cpu")
+    env = PLMEnv(path, config, low_level=low_level)
+    env.reset()
+    rest = env.payload_rest_height.numpy()
+    raised = []
+    for _ in range(round(4.5 / config.control_dt)):
+        env.actions.zero_()
+        env.step()
+        assert not env.terminated.numpy().any() and not env.unstable.numpy().any()
+        limits = env.joint_lower.numpy()[..., 12:], env.joint_upper.numpy()[..., 12:]
+        np.testing.assert_allclose(env.joint_targets.numpy()[..., 12:], np.clip(env.arm_ik_solution.numpy(), *limits), atol=1e-6)
+        raised.append(env.payload_poses.numpy()[:, 2] - rest)
+    raised = np.array(raised)
+    assert raised[: round(2.9 / config.control_dt)].max() < 0.01, "the box rose before the lift"
+    assert raised[-1].max() > 0.08, f"the zero action did not lift the box: {raised[-1]}"
