@@ -163,8 +163,9 @@ and deployed with the values it was trained with (``decplm.cli._evaluation_conte
 
 
 def arm_reference_settings(overrides: dict) -> dict:
-    """``{field: float}`` for every :data:`ARM_REFERENCE_FIELDS` entry: its value in ``overrides`` (a run's env
-    overrides, an ONNX sidecar), else :class:`PLMEnvConfig`'s default."""
+    """``{field: value}`` for every :data:`ARM_REFERENCE_FIELDS` entry, of the field's type (float, or bool for
+    ``arm_reference_ik``): its value in ``overrides`` (a run's env overrides, an ONNX sidecar), else
+    :class:`PLMEnvConfig`'s default."""
     defaults = PLMEnvConfig.__dataclass_fields__
     return {name: type(defaults[name].default)(overrides.get(name, defaults[name].default)) for name in ARM_REFERENCE_FIELDS}
 
