@@ -23,7 +23,7 @@ import numpy as np
 import warp as wp
 
 from decplm.errors import DecplmError
-from decplm.kernels import actuation, commands, observations, randomization, resets, rewards, state, terminations
+from decplm.kernels import actuation, arm_ik, commands, observations, randomization, resets, rewards, state, terminations
 from decplm.kernels.commands import CommandSampling, CommandTimeline
 from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfig
 from decplm.kernels.randomization import RandomizationConfig
@@ -306,10 +306,9 @@ class PLMEnv:
         lifted = static and config.arm_lift_reference > 0
         self.bank_arm_lift = as_f32(self._reference_poses(config.arm_lift_reference)) if lifted else self.bank_arm_squeeze
         if config.arm_reference_ik:
-            from decplm.kernels.arm_ik import arm_chain
             from decplm.usd.robot import PAD_OFFSET as pad_offset
 
-            mount, origins, axes = arm_chain(self._links())
+            mount, origins, axes = arm_ik.arm_chain(self._links())
             self.arm_ik_chain = (wp.vec3(*mount), wp.array(origins, dtype=wp.vec3, device=dev), wp.array(axes, dtype=int, device=dev))
             self.arm_ik_pad_offset = float(pad_offset)
         rest = scene.description.payload_rest_height
@@ -671,9 +670,7 @@ class PLMEnv:
             )
         reference, squeeze_reference, lift_reference = self.arm_contact_pose, self.arm_squeeze_pose, self.arm_lift_pose
         if cfg.arm_reference_ik:
-            from decplm.kernels.arm_ik import solve_arm_ik
-
-            solve_arm_ik(
+            arm_ik.solve_arm_ik(
                 self.held_contact_frames, self.episode_step, self.episode_time, self.target_payload_poses, self.payload_rest_height,
                 self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
                 cfg.arm_squeeze_reference, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
