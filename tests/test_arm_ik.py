@@ -69,14 +69,14 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
     limits = np.array([(-2.36, 2.36)] * 12 + [(-2.36, 2.36), (-1.57, 1.57), (-1.57, 1.57), (-2.36, 2.36), (-1.57, 1.57), (-2.36, 2.36)])
     lower, upper = (f32(np.broadcast_to(limits[:, k], (count, 1, 18))) for k in (0, 1))
     solution = f32(start[:, None, :])
-    start_height = f32(cf[:, :, 2])
+    hold = wp.array(cf, dtype=wp.transform, device=dev)  # the goal's height: the shown frame's at the first step
     rest_pose = np.zeros((count, 7), dtype=np.float32)
     rest_pose[:, 6] = 1.0
     for _ in range(10):  # control steps, not a fresh episode: episode_step 1
         arm_ik.solve_arm_ik(
             wp.array(cf, dtype=wp.transform, device=dev), wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, start_height, solution,
+            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, hold, solution, wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
     for arm, goal in zip(solution.numpy()[:, 0], goals):
         reached = _host_pad(links, arm.astype(np.float64))

@@ -36,6 +36,7 @@ def compose_joint_targets_kernel(
     lower: wp.array3d(dtype=float),
     upper: wp.array3d(dtype=float),
     base_command_limits: wp.vec3,
+    base_reference: wp.array2d(dtype=wp.vec3),
     joint_targets: wp.array3d(dtype=float),
     base_commands: wp.array2d(dtype=wp.vec3),
 ):
@@ -51,10 +52,11 @@ def compose_joint_targets_kernel(
         )
         target = reference + arm_action_scale * actions[world, robot, j]
         joint_targets[world, robot, ARM_START + j] = wp.clamp(target, lower[world, robot, ARM_START + j], upper[world, robot, ARM_START + j])
+    command = wp.vec3(actions[world, robot, 6], actions[world, robot, 7], actions[world, robot, 8]) + base_reference[world, robot]
     base_commands[world, robot] = wp.vec3(
-        clamp_symmetric(actions[world, robot, 6], base_command_limits[0]),
-        clamp_symmetric(actions[world, robot, 7], base_command_limits[1]),
-        clamp_symmetric(actions[world, robot, 8], base_command_limits[2]),
+        clamp_symmetric(command[0], base_command_limits[0]),
+        clamp_symmetric(command[1], base_command_limits[1]),
+        clamp_symmetric(command[2], base_command_limits[2]),
     )
 
 
@@ -149,6 +151,7 @@ def compose_joint_targets(
     lower: wp.array,
     upper: wp.array,
     base_command_limits: tuple[float, float, float],
+    base_reference: wp.array,
     joint_targets: wp.array,
     base_commands: wp.array,
 ) -> None:
@@ -169,6 +172,8 @@ def compose_joint_targets(
         arm_action_scale: radians per unit of arm action [rad].
         lower, upper: ``(world, robot, 18)`` float joint limits [rad]; targets are clamped inside them.
         base_command_limits: limits on |v_x| [m/s], |v_y| [m/s], |w_z| [rad/s].
+        base_reference: ``(world, robot)`` vec3 base command the actions (v_x, v_y, w_z) are added to, before the
+            limits (zeros but for :attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_ik`'s base hold).
         joint_targets: ``(world, robot, 18)`` float output [rad].
         base_commands: ``(world, robot)`` vec3 output, base velocity command for the low-level policy.
     """
@@ -176,7 +181,7 @@ def compose_joint_targets(
         compose_joint_targets_kernel,
         dim=joint_targets.shape[:2],
         inputs=[actions, arm_reference, arm_squeeze_reference, arm_lift_reference, squeeze_fraction, lift_fraction, leg_targets, arm_action_scale, lower, upper,
-                wp.vec3(*base_command_limits)],
+                wp.vec3(*base_command_limits), base_reference],
         outputs=[joint_targets, base_commands],
         device=joint_targets.device,
     )

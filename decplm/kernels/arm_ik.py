@@ -32,6 +32,7 @@ singular pose small)."""
 MAX_STEP = wp.constant(0.1)
 """Largest change [rad] of one joint in one iteration (a trust region: a full step can flip the wrist)."""
 FINITE_DIFFERENCE = wp.constant(1.0e-3)
+BASE_HOLD_GAIN = wp.constant(3.0)
 """Joint step [rad] of the forward-difference Jacobian (float32)."""
 
 
@@ -110,15 +111,29 @@ def arm_ik_reference_kernel(
     squeeze_start: float,
     squeeze_ramp: float,
     iterations: int,
-    start_height: wp.array2d(dtype=float),
+    hold: wp.array2d(dtype=wp.transform),
     solution: wp.array3d(dtype=float),
+    base_reference: wp.array2d(dtype=wp.vec3),
 ):
     world, robot = wp.tid()
-    cf = shown_contact_frames[world, robot]
-    origin = wp.transform_get_translation(cf)
     fresh = episode_step[world] == 0
+    # The goal's frame: until the squeeze starts, the frame as shown (the approach), at the height it was shown at the
+    # episode's first step (the base settles after a reset, and the frame's own height then would put the pad lower
+    # on the payload, at the shoulder's limit); from then on, that frame fixed in the base frame (a rigid hold).
+    # Following the shown frame through the squeeze closes a positive loop: the pad's push moves the base back, the
+    # frame moves away in the base frame, the goal with it, and the arm reaches on until a joint limit (the shoulder
+    # at 1.57 rad within 0.5 s of the lift, then the wrist's rolls take over and the pinch slides).
+    shown = shown_contact_frames[world, robot]
     if fresh:
-        start_height[world, robot] = origin[2]
+        hold[world, robot] = shown
+    elif episode_time[world] < squeeze_start:
+        origin = wp.transform_get_translation(shown)
+        height = wp.transform_get_translation(hold[world, robot])[2]
+        hold[world, robot] = wp.transform(wp.vec3(origin[0], origin[1], height), wp.transform_get_rotation(shown))
+    cf = hold[world, robot]
+    # The base's share of the hold: walk back toward where the frame was held, as far as the base has been pushed off.
+    drift = wp.transform_get_translation(shown) - wp.transform_get_translation(cf)
+    base_reference[world, robot] = wp.where(episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(BASE_HOLD_GAIN * drift[0], BASE_HOLD_GAIN * drift[1], 0.0))
     q = vec6()
     for j in range(6):
         q[j] = wp.where(fresh, arm_contact_pose[world, robot, j], solution[world, robot, j])
@@ -128,9 +143,7 @@ def arm_ik_reference_kernel(
     up = wp.quat_rotate(rotation, wp.vec3(0.0, 0.0, 1.0))
     s = wp.clamp((episode_time[world] - squeeze_start) / squeeze_ramp, 0.0, 1.0)
     raised = wp.transform_get_translation(target_payload_poses[world])[2] - payload_rest_height[world]
-    # x, y from the frame as shown now; the height from where it was shown at the start plus the target's rise
-    # (the current height would count the payload's own rise twice).
-    goal = wp.vec3(origin[0], origin[1], start_height[world, robot] + raised) + (s * squeeze) * normal
+    goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised) + (s * squeeze) * normal
     for _ in range(iterations):
         frame = pad_frame(q, mount, origins, axes, pad_offset)
         r0 = vec9()
@@ -204,15 +217,15 @@ def solve_arm_ik(
     shown_contact_frames: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
     payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array, chain: tuple,
     pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
-    start_height: wp.array, solution: wp.array,
+    hold: wp.array, solution: wp.array, base_reference: wp.array,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
-    (module docstring); a world at its first step starts from ``arm_contact_pose`` and keeps the shown frame's
-    height in ``start_height``. ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
+    (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
+    keeps the shown frame until ``squeeze_start`` [s], the goal's frame from then on. ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
     mount, origins, axes = chain
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, episode_step, episode_time, target_payload_poses, payload_rest_height, arm_contact_pose, lower,
                 upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations],
-        outputs=[start_height, solution], device=solution.device,
+        outputs=[hold, solution, base_reference], device=solution.device,
     )

@@ -99,15 +99,20 @@ class PLMEnvConfig:
     arm_reference_ik: bool = False
     """Replace the arm pose the actions offset by an inverse-kinematics solution toward the contact frame the robot
     is shown (``bT_cf``, as the cf+/cf_init schedule holds it, before its observation noise), pushed in by the
-    ramped :attr:`arm_squeeze_reference` and raised with the target payload height (from the height the frame was
-    shown at the episode's start): the scripted controller's goal (:mod:`decplm.sim.scripted`), solved on the device
-    inside the step by :mod:`decplm.kernels.arm_ik` (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step,
-    warm-started). The zero action then reaches, squeezes and lifts as the scripted controller does, from what each
-    robot is shown and its command, so execution stays decentralized. Off by default (the paper's setting); it
-    replaces the static squeeze and lift references (:attr:`arm_lift_reference` is then unused). Measured on the CPU
-    (2026-12-16, zero actions, 2 kg, no randomization, 8 worlds, 3 cm squeeze): 39 N per pad at the lift start, the
-    box at 12-15 cm by 4.5 s in 6 of 8 worlds, then sliding off by 6 s as the wrist's two roll joints drift; the
-    static references pressed 13-26 N and did not lift. ``tests/test_arm_ik.py`` holds the lift to at least 8 cm."""
+    ramped :attr:`arm_squeeze_reference` and raised with the target payload height: the scripted controller's goal
+    (:mod:`decplm.sim.scripted`), solved on the device inside the step by :mod:`decplm.kernels.arm_ik`
+    (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step, warm-started). Until the squeeze starts the goal
+    follows the shown frame, at the height it was shown at the first step; from then on it holds that frame fixed
+    in the base frame, and the base command gets a hold of its own (``BASE_HOLD_GAIN`` times how far the shown
+    frame has moved off the held one, added to the actions' v_x, v_y): the pad's push drives the base back, and the
+    base walks back in. The zero action then reaches, squeezes and lifts from what each robot is shown and its
+    command, so execution stays decentralized. Off by default (the paper's setting); it replaces the static squeeze
+    and lift references (:attr:`arm_lift_reference` is then unused). Measured on the CPU (2026-12-17, zero
+    actions, 2 kg, 6 cm squeeze, 8 worlds with randomization, ``scripts/probe_ik_reference.py``): 36-58 N per pad
+    at the lift start; at 7 s four teams held the box 10-21 cm up, two had dropped it and two never lifted it.
+    Without the base hold (the goal following the shown frame) the arm chased the retreating base to the
+    shoulder's limit and the wrist's rolls let the pinch slide; with the hold but no base hold the pad pressed
+    25 N and slid up the box. ``tests/test_arm_ik.py`` holds the lift to at least 8 cm."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -346,7 +351,8 @@ class PLMEnv:
         self.lift_fraction = z(W)
         self.squeeze_fraction = z(W)
         self.arm_ik_solution = z((W, R, 6))
-        self.arm_ik_start_height = z((W, R))
+        self.arm_ik_hold = z((W, R), wp.transform)
+        self.base_reference = z((W, R), wp.vec3)
         self.held_contact_frames = z((W, R), wp.transform)
         self.pad_forces = z((W, R), wp.vec3)
         self.pad_normal_force = z((W, R))
@@ -674,13 +680,13 @@ class PLMEnv:
                 self.held_contact_frames, self.episode_step, self.episode_time, self.target_payload_poses, self.payload_rest_height,
                 self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
                 cfg.arm_squeeze_reference, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
-                self.arm_ik_start_height, self.arm_ik_solution,
+                self.arm_ik_hold, self.arm_ik_solution, self.base_reference,
             )
             reference = squeeze_reference = lift_reference = self.arm_ik_solution
         actuation.compose_joint_targets(
             self.noisy_actions, reference, squeeze_reference, lift_reference, self.squeeze_fraction, self.lift_fraction,
-            self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper, cfg.base_command_limits, self.joint_targets,
-            self.base_commands,
+            self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper, cfg.base_command_limits, self.base_reference,
+            self.joint_targets, self.base_commands,
         )
         actuation.scatter_joint_targets(self.joint_targets, self.joint_q_start, self.control.joint_target_q)
         wp.copy(self.previous_payload_velocities, self.payload_velocities)
