@@ -85,8 +85,10 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
 
 
 def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
-    """No randomization, 2 kg, 2 robots, the frozen low level holding still: the zero action's arm targets are the
-    solver's and the box rises with the target (it reached 12-15 cm at 4.5 s in 6 of 8 worlds when this was written)."""
+    """No randomization, 2 kg, 2 robots, the frozen low level: the zero action's arm targets are the solver's, its
+    base command is the base hold (none before the squeeze, then walking toward the held frame), and the box rises
+    with the target in every world (14-15 cm at 4.5 s with the 6 cm squeeze when this was written; without the base
+    hold, the pad slid up the box)."""
     from pathlib import Path
 
     from decplm.kernels.randomization import RandomizationConfig
@@ -97,19 +99,35 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
 
     path = write_scene_usd(tmp_path / "scene.usda", training_scene_config(2))
     config = PLMEnvConfig(world_count=2, device="cpu", phase=2, seed=3, randomize=False, observation_noise=False,
-                          randomization=RandomizationConfig(payload_mass_range=(2.0, 2.0)), arm_reference_ik=True, arm_squeeze_reference=0.03)
+                          randomization=RandomizationConfig(payload_mass_range=(2.0, 2.0)), arm_reference_ik=True, arm_squeeze_reference=0.06)
     low_level = FrozenLocomotionController.from_checkpoint(str(Path(__file__).parents[1] / "assets/policies/locomotion.pt"), 2, 2, "cpu")
     env = PLMEnv(path, config, low_level=low_level)
     env.reset()
     rest = env.payload_rest_height.numpy()
-    raised = []
+    raised, held = [], []
+    squeeze_start = config.timeline.lift_start_time - config.arm_squeeze_ramp
     for _ in range(round(4.5 / config.control_dt)):
+        time = env.episode_time.numpy()[0]
         env.actions.zero_()
         env.step()
         assert not env.terminated.numpy().any() and not env.unstable.numpy().any()
         limits = env.joint_lower.numpy()[..., 12:], env.joint_upper.numpy()[..., 12:]
         np.testing.assert_allclose(env.joint_targets.numpy()[..., 12:], np.clip(env.arm_ik_solution.numpy(), *limits), atol=1e-6)
+        command, reference = env.base_commands.numpy(), env.base_reference.numpy()
+        np.testing.assert_allclose(command, np.clip(reference, -1.0, 1.0), atol=1e-6)
+        drift = (env.held_contact_frames.numpy()[..., :2] - env.arm_ik_hold.numpy()[..., :2]).reshape(-1, 2)
+        if time < squeeze_start - 1e-6:
+            assert not reference.any(), "a base hold before the squeeze"
+        else:  # the step's solver saw the frame one physics step earlier than this: direction and size, not digits
+            walk = reference[..., :2].reshape(-1, 2)
+            assert not reference[..., 2].any(), "the base hold turned the base"
+            for w, d in zip(walk, drift):
+                if np.linalg.norm(d) > 0.005:
+                    assert w @ d / (np.linalg.norm(w) * np.linalg.norm(d)) > 0.9, f"the base walks {w}, the frame went {d}"
+                    assert abs(np.linalg.norm(w) / (arm_ik.BASE_HOLD_GAIN * np.linalg.norm(d)) - 1.0) < 0.2
+            held.append(np.linalg.norm(drift, axis=1).max())
         raised.append(env.payload_poses.numpy()[:, 2] - rest)
     raised = np.array(raised)
     assert raised[: round(2.9 / config.control_dt)].max() < 0.01, "the box rose before the lift"
-    assert raised[-1].max() > 0.08, f"the zero action did not lift the box: {raised[-1]}"
+    assert raised[-1].min() > 0.08, f"the zero action did not lift the box: {raised[-1]}"
+    assert max(held) > 0.005, "the pad's push never moved the base: the hold went untested"

@@ -4,7 +4,8 @@ Each control step, for every robot, a few damped Gauss-Newton iterations move a 
 that puts the pad on its goal (the contact frame the robot is shown, ``bT_cf``, pushed in by the ramped squeeze and
 raised with the target payload height) with its normal along the frame's and its up axis near the frame's: the
 residual :class:`decplm.sim.scripted.ScriptedPinchLift` minimizes on the host with scipy, here as a Warp kernel so
-that it runs inside the captured step. The chain is the D1 arm's (:func:`decplm.usd.robot.build_link_specs`): a
+that it runs inside the captured step. From the squeeze on, the goal's frame is held fixed in the base frame and the
+kernel also writes a base velocity reference that walks the base back as the pad's push drives it off. The chain is the D1 arm's (:func:`decplm.usd.robot.build_link_specs`): a
 fixed mount, six revolute joints about X, Y or Z, each after a translation, then the pad's offset along link 6's +x.
 """
 
@@ -33,6 +34,8 @@ MAX_STEP = wp.constant(0.1)
 """Largest change [rad] of one joint in one iteration (a trust region: a full step can flip the wrist)."""
 FINITE_DIFFERENCE = wp.constant(1.0e-3)
 BASE_HOLD_GAIN = wp.constant(3.0)
+"""Base hold [1/s]: the base velocity command per metre the shown contact frame has moved off the held one (in the
+base frame's x, y) since the squeeze started; 1 cm asks for 0.03 m/s toward the payload."""
 """Joint step [rad] of the forward-difference Jacobian (float32)."""
 
 
