@@ -76,7 +76,7 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
         arm_ik.solve_arm_ik(
             wp.array(cf, dtype=wp.transform, device=dev), wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, hold, solution, wp.zeros((count, 1), dtype=wp.vec3, device=dev),
+            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, hold, solution, wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
     for arm, goal in zip(solution.numpy()[:, 0], goals):
         reached = _host_pad(links, arm.astype(np.float64))
@@ -131,3 +131,23 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     assert raised[: round(2.9 / config.control_dt)].max() < 0.01, "the box rose before the lift"
     assert raised[-1].min() > 0.08, f"the zero action did not lift the box: {raised[-1]}"
     assert max(held) > 0.005, "the pad's push never moved the base: the hold went untested"
+
+
+def test_the_base_hold_waits_for_a_frame_shown_every_step(tmp_path):
+    """With ``bT_cf`` refreshed at 5 Hz (cf_init's annealing) a drift would hold between refreshes and keep the base
+    walking: the base hold is off, and the zero action's base command stays zero through the squeeze."""
+    from decplm.kernels.observations import ObservationConfig
+    from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
+    from decplm.train.plm_task import training_scene_config
+    from decplm.usd.scene import write_scene_usd
+
+    path = write_scene_usd(tmp_path / "scene.usda", training_scene_config(2))
+    config = PLMEnvConfig(world_count=1, device="cpu", phase=2, seed=3, randomize=False, observation_noise=False, arm_reference_ik=True,
+                          arm_squeeze_reference=0.06, observation=ObservationConfig(contact_frame_update_rate=5.0))
+    env = PLMEnv(path, config)
+    env.reset()
+    for _ in range(round(2.8 / config.control_dt)):
+        env.actions.zero_()
+        env.step()
+        assert not env.base_reference.numpy().any() and not env.base_commands.numpy().any()
+    assert env.pad_normal_force.numpy().max() > 5.0, "the squeeze never pressed: the test saw no push to hold against"

@@ -33,9 +33,11 @@ singular pose small)."""
 MAX_STEP = wp.constant(0.1)
 """Largest change [rad] of one joint in one iteration (a trust region: a full step can flip the wrist)."""
 FINITE_DIFFERENCE = wp.constant(1.0e-3)
-BASE_HOLD_GAIN = wp.constant(3.0)
+BASE_HOLD_GAIN = 3.0
 """Base hold [1/s]: the base velocity command per metre the shown contact frame has moved off the held one (in the
-base frame's x, y) since the squeeze started; 1 cm asks for 0.03 m/s toward the payload."""
+base frame's x, y) since the squeeze started; 1 cm asks for 0.03 m/s toward the payload. Only where the frame is
+refreshed every control step (``cf+``): a frame held between refreshes (``cf_init``'s annealing) would keep asking
+for the same walk until the next one."""
 """Joint step [rad] of the forward-difference Jacobian (float32)."""
 
 
@@ -114,6 +116,7 @@ def arm_ik_reference_kernel(
     squeeze_start: float,
     squeeze_ramp: float,
     iterations: int,
+    base_hold_gain: float,
     hold: wp.array2d(dtype=wp.transform),
     solution: wp.array3d(dtype=float),
     base_reference: wp.array2d(dtype=wp.vec3),
@@ -136,7 +139,7 @@ def arm_ik_reference_kernel(
     cf = hold[world, robot]
     # The base's share of the hold: walk back toward where the frame was held, as far as the base has been pushed off.
     drift = wp.transform_get_translation(shown) - wp.transform_get_translation(cf)
-    base_reference[world, robot] = wp.where(episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(BASE_HOLD_GAIN * drift[0], BASE_HOLD_GAIN * drift[1], 0.0))
+    base_reference[world, robot] = wp.where(episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(base_hold_gain * drift[0], base_hold_gain * drift[1], 0.0))
     q = vec6()
     for j in range(6):
         q[j] = wp.where(fresh, arm_contact_pose[world, robot, j], solution[world, robot, j])
@@ -219,16 +222,18 @@ def arm_chain(links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def solve_arm_ik(
     shown_contact_frames: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
     payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array, chain: tuple,
-    pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
+    pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int, base_hold_gain: float,
     hold: wp.array, solution: wp.array, base_reference: wp.array,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
     (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
-    keeps the shown frame until ``squeeze_start`` [s], the goal's frame from then on. ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
+    keeps the shown frame until ``squeeze_start`` [s], the goal's frame from then on; ``base_reference``
+    ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it (x, y [m/s]; 0 before
+    the squeeze). ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
     mount, origins, axes = chain
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, episode_step, episode_time, target_payload_poses, payload_rest_height, arm_contact_pose, lower,
-                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations],
+                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain],
         outputs=[hold, solution, base_reference], device=solution.device,
     )

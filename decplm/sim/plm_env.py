@@ -103,9 +103,9 @@ class PLMEnvConfig:
     (:mod:`decplm.sim.scripted`), solved on the device inside the step by :mod:`decplm.kernels.arm_ik`
     (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step, warm-started). Until the squeeze starts the goal
     follows the shown frame, at the height it was shown at the first step; from then on it holds that frame fixed
-    in the base frame, and the base command gets a hold of its own (``BASE_HOLD_GAIN`` times how far the shown
-    frame has moved off the held one, added to the actions' v_x, v_y): the pad's push drives the base back, and the
-    base walks back in. The zero action then reaches, squeezes and lifts from what each robot is shown and its
+    in the base frame, and the base command gets a hold of its own (``arm_ik.BASE_HOLD_GAIN`` times how far the
+    shown frame has moved off the held one, added to the actions' v_x, v_y; only where the frame is refreshed every
+    step, as in ``cf+``): the pad's push drives the base back, and the base walks back in. The zero action then reaches, squeezes and lifts from what each robot is shown and its
     command, so execution stays decentralized. Off by default (the paper's setting); it replaces the static squeeze
     and lift references (:attr:`arm_lift_reference` is then unused). Measured on the CPU (2026-12-17, zero
     actions, 2 kg, 6 cm squeeze, 8 worlds with randomization, ``scripts/probe_ik_reference.py``): 36-58 N per pad
@@ -680,6 +680,7 @@ class PLMEnv:
                 self.held_contact_frames, self.episode_step, self.episode_time, self.target_payload_poses, self.payload_rest_height,
                 self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
                 cfg.arm_squeeze_reference, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
+                arm_ik.BASE_HOLD_GAIN if cfg.observation.contact_frame_update_period == 1 else 0.0,
                 self.arm_ik_hold, self.arm_ik_solution, self.base_reference,
             )
             reference = squeeze_reference = lift_reference = self.arm_ik_solution
