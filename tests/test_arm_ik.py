@@ -76,7 +76,8 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
         arm_ik.solve_arm_ik(
             wp.array(cf, dtype=wp.transform, device=dev), wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, hold, solution, wp.zeros((count, 1), dtype=wp.vec3, device=dev),
+            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
+            wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
     for arm, goal in zip(solution.numpy()[:, 0], goals):
         reached = _host_pad(links, arm.astype(np.float64))

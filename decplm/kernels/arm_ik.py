@@ -33,6 +33,13 @@ singular pose small)."""
 MAX_STEP = wp.constant(0.1)
 """Largest change [rad] of one joint in one iteration (a trust region: a full step can flip the wrist)."""
 FINITE_DIFFERENCE = wp.constant(1.0e-3)
+HEIGHT_GAIN = 2.0
+"""Lift hold [-]: the goal is raised this many times how far the payload's rise in the base frame (the shown
+frame's height against where it was shown when the squeeze started) falls short of the target's; 1 cm short raises
+the goal 2 cm. The arm's PD sags under the payload (0.05-0.09 rad on the shoulder and elbow with 1 kg a pad):
+without it, the payload stopped 4-8 cm under the target. Only with frames refreshed every step, as the base hold."""
+MAX_HEIGHT_OFFSET = wp.constant(0.1)
+"""Largest height offset [m] of the lift hold (it only adds: a payload above the target is left to the policy)."""
 BASE_HOLD_GAIN = 3.0
 """Base hold [1/s]: the base velocity command per metre the shown contact frame has moved off the held one (in the
 base frame's x, y) since the squeeze started; 1 cm asks for 0.03 m/s toward the payload. Only where the frame is
@@ -117,7 +124,9 @@ def arm_ik_reference_kernel(
     squeeze_ramp: float,
     iterations: int,
     base_hold_gain: float,
+    height_gain: float,
     hold: wp.array2d(dtype=wp.transform),
+    lift: wp.array2d(dtype=wp.vec2),
     solution: wp.array3d(dtype=float),
     base_reference: wp.array2d(dtype=wp.vec3),
 ):
@@ -136,6 +145,15 @@ def arm_ik_reference_kernel(
         origin = wp.transform_get_translation(shown)
         height = wp.transform_get_translation(hold[world, robot])[2]
         hold[world, robot] = wp.transform(wp.vec3(origin[0], origin[1], height), wp.transform_get_rotation(shown))
+    raised = wp.transform_get_translation(target_payload_poses[world])[2] - payload_rest_height[world]
+    # lift = (the shown frame's height when the squeeze started, the goal's height offset [m]): the offset is the
+    # height gain times how far the payload's rise in the base frame falls short of the target's (the arm's sag).
+    if fresh or episode_time[world] < squeeze_start:
+        lift[world, robot] = wp.vec2(wp.transform_get_translation(shown)[2], 0.0)
+    else:
+        rise = wp.transform_get_translation(shown)[2] - lift[world, robot][0]
+        offset = wp.clamp(height_gain * (raised - rise), 0.0, MAX_HEIGHT_OFFSET)
+        lift[world, robot] = wp.vec2(lift[world, robot][0], offset)
     cf = hold[world, robot]
     # The base's share of the hold: walk back toward where the frame was held, as far as the base has been pushed off.
     drift = wp.transform_get_translation(shown) - wp.transform_get_translation(cf)
@@ -148,8 +166,7 @@ def arm_ik_reference_kernel(
     normal = wp.quat_rotate(rotation, wp.vec3(1.0, 0.0, 0.0))
     up = wp.quat_rotate(rotation, wp.vec3(0.0, 0.0, 1.0))
     s = wp.clamp((episode_time[world] - squeeze_start) / squeeze_ramp, 0.0, 1.0)
-    raised = wp.transform_get_translation(target_payload_poses[world])[2] - payload_rest_height[world]
-    goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised) + (s * squeeze) * normal
+    goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised + lift[world, robot][1]) + (s * squeeze) * normal
     for _ in range(iterations):
         frame = pad_frame(q, mount, origins, axes, pad_offset)
         r0 = vec9()
@@ -222,18 +239,20 @@ def arm_chain(links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def solve_arm_ik(
     shown_contact_frames: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
     payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array, chain: tuple,
-    pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int, base_hold_gain: float,
-    hold: wp.array, solution: wp.array, base_reference: wp.array,
+    pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
+    base_hold_gain: float, height_gain: float, hold: wp.array, lift: wp.array, solution: wp.array, base_reference: wp.array,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
     (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
     keeps the shown frame until ``squeeze_start`` [s], the goal's frame from then on; ``base_reference``
     ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it (x, y [m/s]; 0 before
-    the squeeze). ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
+    the squeeze); ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown frame's height at the
+    squeeze start [m], the goal's height offset [m]: ``height_gain`` [-] times the rise's shortfall).
+    ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
     mount, origins, axes = chain
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, episode_step, episode_time, target_payload_poses, payload_rest_height, arm_contact_pose, lower,
-                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain],
-        outputs=[hold, solution, base_reference], device=solution.device,
+                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain, height_gain],
+        outputs=[hold, lift, solution, base_reference], device=solution.device,
     )

@@ -352,6 +352,7 @@ class PLMEnv:
         self.squeeze_fraction = z(W)
         self.arm_ik_solution = z((W, R, 6))
         self.arm_ik_hold = z((W, R), wp.transform)
+        self.arm_ik_lift = z((W, R), wp.vec2)
         self.base_reference = z((W, R), wp.vec3)
         self.held_contact_frames = z((W, R), wp.transform)
         self.pad_forces = z((W, R), wp.vec3)
@@ -676,12 +677,13 @@ class PLMEnv:
             )
         reference, squeeze_reference, lift_reference = self.arm_contact_pose, self.arm_squeeze_pose, self.arm_lift_pose
         if cfg.arm_reference_ik:
+            fresh_frames = cfg.observation.contact_frame_update_period == 1  # the holds read the shown frame's drift
             arm_ik.solve_arm_ik(
                 self.held_contact_frames, self.episode_step, self.episode_time, self.target_payload_poses, self.payload_rest_height,
                 self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
                 cfg.arm_squeeze_reference, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
-                arm_ik.BASE_HOLD_GAIN if cfg.observation.contact_frame_update_period == 1 else 0.0,
-                self.arm_ik_hold, self.arm_ik_solution, self.base_reference,
+                *((arm_ik.BASE_HOLD_GAIN, arm_ik.HEIGHT_GAIN) if fresh_frames else (0.0, 0.0)),
+                self.arm_ik_hold, self.arm_ik_lift, self.arm_ik_solution, self.base_reference,
             )
             reference = squeeze_reference = lift_reference = self.arm_ik_solution
         actuation.compose_joint_targets(
