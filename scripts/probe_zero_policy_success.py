@@ -23,10 +23,10 @@ def probe(
     import torch
 
     from decplm.cli import _merge
+    from decplm.overrides import apply_overrides
     from decplm.sim.low_level import FrozenLocomotionController
     from decplm.train.plm import PLMTrainingConfig
     from decplm.train.plm_task import make_plm_training_env
-    from decplm.overrides import apply_overrides
 
     overrides = json.loads(Path(config_path).read_text())
     data = PLMTrainingConfig().to_dict()
