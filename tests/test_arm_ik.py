@@ -105,7 +105,7 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     env = PLMEnv(path, config, low_level=low_level)
     env.reset()
     rest = env.payload_rest_height.numpy()
-    raised, held = [], []
+    raised, held, offsets = [], [], []
     squeeze_start = config.timeline.lift_start_time - config.arm_squeeze_ramp
     for _ in range(round(4.5 / config.control_dt)):
         time = env.episode_time.numpy()[0]
@@ -127,16 +127,21 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
                     assert w @ d / (np.linalg.norm(w) * np.linalg.norm(d)) > 0.9, f"the base walks {w}, the frame went {d}"
                     assert abs(np.linalg.norm(w) / (arm_ik.BASE_HOLD_GAIN * np.linalg.norm(d)) - 1.0) < 0.2
             held.append(np.linalg.norm(drift, axis=1).max())
+            offsets.append(env.arm_ik_lift.numpy()[..., 1])
         raised.append(env.payload_poses.numpy()[:, 2] - rest)
     raised = np.array(raised)
     assert raised[: round(2.9 / config.control_dt)].max() < 0.01, "the box rose before the lift"
     assert raised[-1].min() > 0.08, f"the zero action did not lift the box: {raised[-1]}"
     assert max(held) > 0.005, "the pad's push never moved the base: the hold went untested"
+    offsets = np.array(offsets)
+    assert offsets.min() >= 0.0 and offsets.max() <= 0.1 + 1e-6, "the lift hold left its range"
+    assert offsets.max() > 0.005, "the lift hold never raised the goal (the box lags the ramping target)"
 
 
 def test_the_base_hold_waits_for_a_frame_shown_every_step(tmp_path):
     """With ``bT_cf`` refreshed at 5 Hz (cf_init's annealing) a drift would hold between refreshes and keep the base
-    walking: the base hold is off, and the zero action's base command stays zero through the squeeze."""
+    walking: the base and lift holds are off, and the zero action's base command stays zero through the squeeze and
+    into the lift."""
     from decplm.kernels.observations import ObservationConfig
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.train.plm_task import training_scene_config
@@ -147,8 +152,9 @@ def test_the_base_hold_waits_for_a_frame_shown_every_step(tmp_path):
                           arm_squeeze_reference=0.06, observation=ObservationConfig(contact_frame_update_rate=5.0))
     env = PLMEnv(path, config)
     env.reset()
-    for _ in range(round(2.8 / config.control_dt)):
+    for _ in range(round(3.5 / config.control_dt)):  # into the lift
         env.actions.zero_()
         env.step()
         assert not env.base_reference.numpy().any() and not env.base_commands.numpy().any()
+        assert not env.arm_ik_lift.numpy()[..., 1].any(), "a lift hold on a frame shown at 5 Hz"
     assert env.pad_normal_force.numpy().max() > 5.0, "the squeeze never pressed: the test saw no push to hold against"

@@ -4,9 +4,11 @@ Each control step, for every robot, a few damped Gauss-Newton iterations move a 
 that puts the pad on its goal (the contact frame the robot is shown, ``bT_cf``, pushed in by the ramped squeeze and
 raised with the target payload height) with its normal along the frame's and its up axis near the frame's: the
 residual :class:`decplm.sim.scripted.ScriptedPinchLift` minimizes on the host with scipy, here as a Warp kernel so
-that it runs inside the captured step. From the squeeze on, the goal's frame is held fixed in the base frame and the
-kernel also writes a base velocity reference that walks the base back as the pad's push drives it off. The chain is the D1 arm's (:func:`decplm.usd.robot.build_link_specs`): a
-fixed mount, six revolute joints about X, Y or Z, each after a translation, then the pad's offset along link 6's +x.
+that it runs inside the captured step. From the squeeze on, the goal's frame is held fixed in the base frame; the
+kernel also writes a base velocity reference that walks the base back as the pad's push drives it off (the base
+hold), and raises the goal by the payload's shortfall (the lift hold). The chain is the D1 arm's
+(:func:`decplm.usd.robot.build_link_specs`): a fixed mount, six revolute joints about X, Y or Z, each after a
+translation, then the pad's offset along link 6's +x.
 """
 
 from __future__ import annotations
@@ -33,11 +35,13 @@ singular pose small)."""
 MAX_STEP = wp.constant(0.1)
 """Largest change [rad] of one joint in one iteration (a trust region: a full step can flip the wrist)."""
 FINITE_DIFFERENCE = wp.constant(1.0e-3)
+"""Joint step [rad] of the forward-difference Jacobian (float32)."""
 HEIGHT_GAIN = 2.0
 """Lift hold [-]: the goal is raised this many times how far the payload's rise in the base frame (the shown
 frame's height against where it was shown when the squeeze started) falls short of the target's; 1 cm short raises
 the goal 2 cm. The arm's PD sags under the payload (0.05-0.09 rad on the shoulder and elbow with 1 kg a pad):
-without it, the payload stopped 4-8 cm under the target. Only with frames refreshed every step, as the base hold."""
+without it the payload stopped ~7 cm under a 0.18 m target, with it 2.5-4 cm (zero action, randomized, 2 kg; gain
+4 oscillated). Only with frames refreshed every step, as the base hold."""
 MAX_HEIGHT_OFFSET = wp.constant(0.1)
 """Largest height offset [m] of the lift hold (it only adds: a payload above the target is left to the policy)."""
 BASE_HOLD_GAIN = 3.0
@@ -45,7 +49,6 @@ BASE_HOLD_GAIN = 3.0
 base frame's x, y) since the squeeze started; 1 cm asks for 0.03 m/s toward the payload. Only where the frame is
 refreshed every control step (``cf+``): a frame held between refreshes (``cf_init``'s annealing) would keep asking
 for the same walk until the next one."""
-"""Joint step [rad] of the forward-difference Jacobian (float32)."""
 
 
 @wp.func

@@ -103,16 +103,17 @@ class PLMEnvConfig:
     (:mod:`decplm.sim.scripted`), solved on the device inside the step by :mod:`decplm.kernels.arm_ik`
     (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step, warm-started). Until the squeeze starts the goal
     follows the shown frame, at the height it was shown at the first step; from then on it holds that frame fixed
-    in the base frame, and the base command gets a hold of its own (``arm_ik.BASE_HOLD_GAIN`` times how far the
-    shown frame has moved off the held one, added to the actions' v_x, v_y; only where the frame is refreshed every
-    step, as in ``cf+``): the pad's push drives the base back, and the base walks back in. The zero action then reaches, squeezes and lifts from what each robot is shown and its
-    command, so execution stays decentralized. Off by default (the paper's setting); it replaces the static squeeze
-    and lift references (:attr:`arm_lift_reference` is then unused). Measured on the CPU (2026-12-17, zero
-    actions, 2 kg, 6 cm squeeze, 8 worlds with randomization, ``scripts/probe_ik_reference.py``): 36-58 N per pad
-    at the lift start; at 7 s four teams held the box 10-21 cm up, two had dropped it and two never lifted it.
-    Without the base hold (the goal following the shown frame) the arm chased the retreating base to the
-    shoulder's limit and the wrist's rolls let the pinch slide; with the hold but no base hold the pad pressed
-    25 N and slid up the box. ``tests/test_arm_ik.py`` holds the lift to at least 8 cm."""
+    in the base frame. Where the frame is refreshed every step (``cf+``) two holds act on top: the base command gets
+    ``arm_ik.BASE_HOLD_GAIN`` times how far the shown frame has moved off the held one (added to the actions' v_x,
+    v_y: the pad's push drives the base back, and the base walks back in), and the goal rises by
+    ``arm_ik.HEIGHT_GAIN`` times the payload's shortfall against the target (the arm's sag under the load). The
+    zero action then reaches, squeezes and lifts from what each robot is shown and its command, so execution stays
+    decentralized. Off by default (the paper's setting); it replaces the static squeeze and lift references
+    (:attr:`arm_lift_reference` is then unused). Measured on the CPU (2026-12-17, zero actions, 6 cm squeeze, 32
+    worlds with randomization and phase 2's U(0.1, 2) kg payloads, ``scripts/probe_zero_policy_success.py``):
+    contact at 4 s 0.86, lift within 3 cm at 6 s 0.32 (0.05 for the goal that followed the shown frame, which
+    chased the retreating base to the shoulder's limit until the wrist's rolls let the pinch slide).
+    ``tests/test_arm_ik.py`` holds the lift to at least 8 cm in every world."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
