@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Issue 6: phase-2 variants side by side on one GPU, each a new run from the same phase-1 policy (INIT, default the
+# Issue 6: phase-2 variants side by side on one GPU, each a new run, from a phase-1 policy (INIT, default the
 # shipped assets/policies/plm_phase1_cpu.pt), for TRAIN_S seconds, WORLDS worlds each (default 1024: several runs of
 # 1,024 worlds keep an H100/H200 busier than one of 2,048, whose step leaves it partly idle). Each run lives in
 # ${RUNS:-/tmp/decplm-ab}/NAME (kept on a warm machine: a later call with the same names resumes them) and comes
 # back as $OUT/NAME.tgz (pack.sh, without periodic checkpoints). A summary table per run goes to $OUT/phase2_ab.md.
-# CONFIGS="name=path[=INIT] ..." picks the variants (default: the four below; INIT none starts a fresh policy).
+# CONFIGS="name=path[=INIT] ..." picks the variants (default: the four below, two from INIT and two from a fresh policy:
+# INIT none).
 # LOW_LEVEL as in plm.sh.
 set -uo pipefail
 here=$(dirname "$0")
@@ -13,7 +14,7 @@ low=${LOW_LEVEL:-runs_carry/loco_stage2.pt}
 [ -f "$low" ] || low=assets/policies/locomotion.pt
 init=${INIT:-assets/policies/plm_phase1_cpu.pt}
 c=$here/configs
-configs=${CONFIGS:-"default=$c/plm_gpu_phase2.json ref=$c/plm_gpu_phase2_ref.json ik=$c/plm_gpu_phase2_ik.json ik_scratch=$c/plm_gpu_phase2_ik.json=none"}
+configs=${CONFIGS:-"default=$c/plm_gpu_phase2.json ref=$c/plm_gpu_phase2_ref.json ik_scratch=$c/plm_gpu_phase2_ik.json=none ik_nolag=$c/plm_gpu_phase2_ik_nolag.json=none"}
 mkdir -p "$runs"
 for pair in $configs; do
   name=${pair%%=*}; rest=${pair#*=}; config=${rest%%=*}; run=$runs/$name
