@@ -300,6 +300,8 @@ def _train_plm(args: argparse.Namespace, context) -> None:
         raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
     if args.init and not Path(args.init).exists():
         raise DecplmError(f"--init checkpoint {args.init} does not exist")
+    if args.init_noise != "checkpoint" and not args.init:
+        raise DecplmError("--init-noise applies to a warm start: give --init too")
     device = str(context.device) if context.enabled else args.device or default_device()
     overrides = {}
     if os.environ.get(PLM_CONFIG_ENV):
@@ -366,7 +368,7 @@ def _train_plm(args: argparse.Namespace, context) -> None:
 
         low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, device)
     env = make_plm_training_env(env_config, device, work_dir, low_level=low_level)
-    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle)
+    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle, init_noise=args.init_noise)
     if context.is_main:
         print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
@@ -886,6 +888,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--phase", default="auto", choices=("1", "2", "3", "auto"),
                    help="train one curriculum phase only, or auto: 1 -> 2 -> 3 by the success rule (default)")
     p.add_argument("--init", help="checkpoint to take the networks from (e.g. phase 2 from a phase-1 run)")
+    p.add_argument("--init-noise", choices=("checkpoint", "config"), default="checkpoint",
+                   help="with --init: keep the checkpoint's exploration noise (default) or restart it at the config's "
+                   "init_noise_std")
     p.add_argument("--resume", help="run directory to resume from")
     p.add_argument("--out", help="run directory to write")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")

@@ -310,6 +310,29 @@ def test_init_takes_the_networks_and_annealing_stage_but_not_the_counters(traine
     assert runner.env.plm_env.phase == 2 and observation.contact_frame_update_rate == 5.0 and not observation.cf_init
 
 
+def test_init_noise_config_restarts_the_exploration_noise_and_keeps_the_weights(trained_runs, tmp_path):
+    runner, run_dir, _ = trained_runs["mappo-const+,cf+"]
+    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    checkpoint["model"]["actor.log_std"] = torch.full_like(checkpoint["model"]["actor.log_std"], math.log(0.3))
+    torch.save(checkpoint, tmp_path / "noisy.pt")
+    noise = (0.03,) * 6 + (0.02,) * 3
+    config = small_config()
+    model = replace(config.runner.model, init_noise_std=noise, max_noise_std=(0.05,) * 9)
+    config = replace(config, runner=replace(config.runner, model=model))
+    kept = PLMRunner(runner.env, config, tmp_path / "kept")
+    kept.initialize_from(tmp_path / "noisy.pt")
+    # The checkpoint's 0.3 is kept, under this config's ceiling.
+    assert torch.allclose(kept.actor_critic.actor.log_std.exp(), torch.full((9,), 0.05))
+    fresh = PLMRunner(runner.env, config, tmp_path / "fresh")
+    fresh.initialize_from(tmp_path / "noisy.pt", noise="config")
+    assert torch.allclose(fresh.actor_critic.actor.log_std.exp(), torch.tensor(noise))
+    for name, value in fresh.actor_critic.state_dict().items():
+        if name != "actor.log_std":
+            assert torch.equal(value, checkpoint["model"][name]), name
+    with pytest.raises(DecplmError, match="init noise"):
+        fresh.initialize_from(tmp_path / "noisy.pt", noise="fresh")
+
+
 def tuple_terms(env):
     from decplm.train.env import ObservationTerm
 

@@ -61,6 +61,8 @@ from decplm.train.runner import Runner, RunnerConfig, _seed_all
 BASELINES = ("mappo", "ippo", "centralized")
 """Training schemes: MAPPO (CTDE, the default), IPPO (local critics), one centralized team policy."""
 PHASES = (1, 2, 3)
+INIT_NOISE_CHOICES = ("checkpoint", "config")
+"""What a warm start (``--init``) does with the exploration noise: keep the checkpoint's, or restart at the config's."""
 """Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
 DEFAULT_CONTACT_FRAME_RATE = 50.0
 """Contact-frame refresh rate [Hz] of ``cf+`` (every control step)."""
@@ -620,12 +622,27 @@ class PLMRunner(Runner):
         self._applied = None
         self.observations = None
 
-    def initialize_from(self, path: Path | str) -> None:
+    def initialize_from(self, path: Path | str, noise: str = "checkpoint") -> None:
         """Warm-start the networks and normalizers (not the optimizer or counters) from another run's checkpoint,
-        e.g. phase 2 from a phase-1 policy; the ``cf_init`` annealing stage carries over."""
+        e.g. phase 2 from a phase-1 policy; the ``cf_init`` annealing stage carries over.
+
+        Args:
+            path: the checkpoint (a full one or a weights-only copy).
+            noise: ``"checkpoint"`` keeps the exploration noise (the actor's log std) the checkpoint learned;
+                ``"config"`` restarts it at this run's ``init_noise_std``, for a phase whose config asks for
+                less (or more) exploration than the last phase ended with.
+        """
+        if noise not in INIT_NOISE_CHOICES:
+            raise DecplmError(f"init noise must be one of {', '.join(INIT_NOISE_CHOICES)}; got {noise!r}")
         checkpoint = load_checkpoint(path, map_location=self.device)
         check_compatible(checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model)
+        actor = self.actor_critic.actor
+        fresh_log_std = actor.log_std.detach().clone()
         self.actor_critic.load_state_dict(checkpoint["model"])
+        if noise == "config":
+            with torch.no_grad():
+                actor.log_std.copy_(fresh_log_std)
+        actor.clamp_noise_()
         saved = checkpoint.get("curriculum")
         if saved is not None:
             self.curriculum.anneal_stage = int(saved["anneal_stage"])
@@ -639,6 +656,7 @@ def train_plm(
     resume: bool | Path | str = False,
     init: Path | str | None = None,
     low_level: dict[str, Any] | None = None,
+    init_noise: str = "checkpoint",
 ) -> PLMRunner:
     """Train the high-level policy; the library entry point behind ``decplm train plm``.
 
@@ -650,6 +668,8 @@ def train_plm(
         resume: False to start fresh; True to continue from ``run_dir/checkpoints/last.pt`` if it exists; a
             path to continue from that checkpoint (iteration counter, optimizer, curriculum state).
         init: a checkpoint to take the networks from (ignored when resuming from a checkpoint).
+        init_noise: with ``init``, keep the checkpoint's exploration noise (``"checkpoint"``) or restart it at
+            ``config``'s ``init_noise_std`` (``"config"``); see :meth:`PLMRunner.initialize_from`.
         low_level: the bundle of the low-level policy ``env`` runs, saved in every checkpoint (see
             :class:`PLMRunner`).
 
@@ -671,7 +691,7 @@ def train_plm(
     if checkpoint_path is not None:
         runner.load(checkpoint_path)
     elif init is not None:
-        runner.initialize_from(init)
+        runner.initialize_from(init, noise=init_noise)
     run_dir.mkdir(parents=True, exist_ok=True)
     if runner.distributed.is_main:
         (run_dir / "config.json").write_text(json.dumps(config.runner.to_dict(), indent=2) + "\n")
