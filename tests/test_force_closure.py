@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from decplm.errors import ForceClosureError
+from decplm.errors import DecplmError, ForceClosureError
 from decplm.usd.contacts import (
     ForceClosureConfig,
     check_force_closure,
@@ -61,6 +61,18 @@ def test_random_box_sets_are_force_closure_and_on_faces():
             axis = int(np.argmax(np.abs(n)))
             assert p[axis] == pytest.approx(-np.sign(n[axis]) * size[axis] / 2)
             assert np.all(np.abs(p) <= size / 2 + 1e-9)
+
+
+def test_a_holding_force_limit_keeps_only_sets_that_hold_the_weight_with_it():
+    size, config = np.array([0.5, 0.4, 0.7]), ForceClosureConfig(friction=0.6)
+    held = sample_box_contact_sets(size, 2, 12, np.random.default_rng(4), mass=2.0, config=config, max_tries=2000, max_holding_force=20.0)
+    free = sample_box_contact_sets(size, 2, 12, np.random.default_rng(4), mass=2.0, config=config)
+    need = lambda frames: check_force_closure(frames.positions, frames.normals, 2.0, config=config).normal_forces.max()  # noqa: E731
+    assert max(need(frames) for frames in held) <= 20.0
+    assert max(need(frames) for frames in free) > 20.0  # without the limit the sampler keeps sets that need more
+    # 2 kg on friction 0.6 needs 16.35 N a pad even when the pinch axis passes through the centre of mass.
+    with pytest.raises(DecplmError, match="holding 2 kg with at most 15 N a pad"):
+        sample_box_contact_sets(size, 2, 1, np.random.default_rng(4), mass=2.0, config=config, max_holding_force=15.0)
 
 
 @pytest.mark.parametrize("kind,count", [("barrel", 4), ("log", 2), ("couch", 5)])

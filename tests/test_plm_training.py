@@ -173,6 +173,13 @@ def test_bank_sets_lie_on_the_box_sides_are_cached_and_start_robots_at_reach(tmp
     assert on_side.all() and np.allclose(inward[..., 2], 0.0)
     assert np.all(np.einsum("srk,srk->sr", inward[..., :2], positions[..., :2]) < 0)  # +x points into the box
     assert not np.allclose(bank.pl_T_cf[0], bank.pl_T_cf[1])
+    # Every set holds the box's weight with at most TRAINING_MAX_PAD_FORCE a pad on the lowest friction drawn.
+    from decplm.sim.contact_bank import TRAINING_MAX_PAD_FORCE, training_force_closure
+    from decplm.usd.contacts import check_force_closure
+
+    for frames in bank.pl_T_cf:
+        result = check_force_closure(frames[:, :3, 3], frames[:, :3, 0], box.mass, config=training_force_closure())
+        assert result.feasible and result.normal_forces.max() <= TRAINING_MAX_PAD_FORCE
     # Every world starts with its robots' pads READY_RETRACT short of their (bank) contact frames.
     scene = write_scene_usd(tmp_path / "box2.usda", SceneConfig(payload="box", robot_count=2))
     env = PLMEnv(scene, PLMEnvConfig(world_count=3, device="cpu", phase=1, randomize=False, observation_noise=False), bank)

@@ -14,6 +14,7 @@ geometry).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -22,16 +23,29 @@ from pathlib import Path
 import numpy as np
 
 from decplm.errors import DecplmError
+from decplm.kernels.randomization import RandomizationConfig
 from decplm.sim.plm_env import ContactSetBank
-from decplm.usd.contacts import sample_box_contact_sets
+from decplm.usd.contacts import ForceClosureConfig, sample_box_contact_sets
 from decplm.usd.payload import Payload
 from decplm.usd.robot import RobotConfig, build_link_specs
 from decplm.usd.scene import PRESS_DEPTH, lay_out_team
 
 DEFAULT_SET_COUNT = 128
 """Contact sets in a training bank: enough variety per world, ~5 s of inverse kinematics for 2 robots."""
-BANK_FORMAT_VERSION = 1
-"""Part of the cache key: bumped when the bank's contents change meaning."""
+BANK_FORMAT_VERSION = 2
+"""Part of the cache key: bumped when the bank's contents change meaning (2: the force-closure check is the
+training one, :data:`TRAINING_MAX_PAD_FORCE`)."""
+TRAINING_MAX_PAD_FORCE = 20.0
+"""Largest normal force per pad [N] a training contact set may need to hold the box's weight (the force-closure LP
+at the box's mass and the lowest friction of the randomization, no disturbance). The LP's own bound (300 N, with
+its disturbances) passes almost any set on the box, but the arm presses 40-50 N with the IK reference's 6 cm
+squeeze (10-15 N on the real D1), and the LP's pad (four corner points 6 cm apart) resists more twist than the
+simulated pad does: where the pinch axis passes far from the box's centre of mass, the box swings about it, one
+bottom edge stays on the ground, and the pads slide off. Measured on the CPU (2026-12-17, zero action with the IK
+reference, randomization, 64 worlds of phase 2, targets under 0.2 m): of the worlds whose set needs at most 10 N
+at that world's own mass and friction, 60 % lifted to within 3 cm at 6 s; at most 15 N, 50 %; of those needing
+more, none of 9. At 2 kg and friction 0.6, 21 % of the sampler's sets need at most 20 N; at the mean phase-2
+payload (1 kg on friction 0.8) those need about 8 N. The evaluation scenes' evenly spread teams need less."""
 
 
 CACHE_DIR_ENV = "DECPLM_CONTACT_BANK_CACHE"
@@ -53,8 +67,12 @@ def _box_size(payload: Payload) -> np.ndarray:
     return hi - lo
 
 
-def _cache_key(payload: Payload, robot_count: int, set_count: int, seed: int, arm_preset: str, links) -> str:
+def _cache_key(
+    payload: Payload, robot_count: int, set_count: int, seed: int, arm_preset: str, links, force_closure: ForceClosureConfig
+) -> str:
     description = {
+        "force_closure": dataclasses.asdict(force_closure),
+        "max_holding_force": TRAINING_MAX_PAD_FORCE,
         "version": BANK_FORMAT_VERSION,
         "size": [round(float(v), 6) for v in _box_size(payload)],
         "mass": round(float(payload.mass), 6),
@@ -69,6 +87,15 @@ def _cache_key(payload: Payload, robot_count: int, set_count: int, seed: int, ar
     return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()[:20]
 
 
+def training_force_closure(friction_range: tuple[float, float] | None = None) -> ForceClosureConfig:
+    """The force-closure check of training banks: the LP at the lowest friction of ``friction_range`` (the
+    pad-payload friction the randomization draws; None for its default). Sets must also hold the weight with at most
+    :data:`TRAINING_MAX_PAD_FORCE` a pad."""
+    if friction_range is None:
+        friction_range = RandomizationConfig().friction_range
+    return ForceClosureConfig(friction=float(min(friction_range)))
+
+
 def sample_box_bank(
     payload: Payload,
     robot_count: int,
@@ -76,6 +103,7 @@ def sample_box_bank(
     seed: int = 0,
     arm_preset: str = "sim",
     cache_dir: Path | str | None = None,
+    force_closure: ForceClosureConfig | None = None,
 ) -> ContactSetBank:
     """Random force-closure contact sets on a box, with every robot's standoff and arm poses planned.
 
@@ -86,6 +114,9 @@ def sample_box_bank(
         seed: seed of the sampling (the same seed gives the same bank).
         arm_preset: arm actuator preset of the robots (part of the robot description the planner reads).
         cache_dir: folder of cached banks; None plans from scratch and writes nothing.
+        force_closure: the check every set passes at ``payload``'s mass, with the weight held by at most
+            :data:`TRAINING_MAX_PAD_FORCE` a pad; None for :func:`training_force_closure` at the randomization's
+            default friction range.
 
     Returns:
         A bank of ``set_count`` sets: ``pl_T_cf`` and ``cf_T_base`` ``(set, robot, 4, 4)``, arm poses
@@ -97,10 +128,11 @@ def sample_box_bank(
     if set_count < 1:
         raise DecplmError(f"a contact-set bank needs at least one set, got {set_count}")
     size = _box_size(payload)
+    force_closure = training_force_closure() if force_closure is None else force_closure
     links = build_link_specs(RobotConfig(arm_preset=arm_preset))
     cache_path = None
     if cache_dir is not None:
-        cache_path = Path(cache_dir) / f"box_{robot_count}r_{_cache_key(payload, robot_count, set_count, seed, arm_preset, links)}.npz"
+        cache_path = Path(cache_dir) / f"box_{robot_count}r_{_cache_key(payload, robot_count, set_count, seed, arm_preset, links, force_closure)}.npz"
         if cache_path.exists():
             with np.load(cache_path) as data:
                 return ContactSetBank(data["pl_T_cf"], data["cf_T_base"], data["arm_contact_pose"], data["arm_ready_pose"])
@@ -109,7 +141,10 @@ def sample_box_bank(
     pl_T_cf, cf_T_base, contact_pose, ready_pose = [], [], [], []
     rejected = 0
     while len(pl_T_cf) < set_count:
-        frames = sample_box_contact_sets(size, robot_count, 1, rng, mass=payload.mass, rest_height=payload.rest_height)[0]
+        frames = sample_box_contact_sets(
+            size, robot_count, 1, rng, mass=payload.mass, rest_height=payload.rest_height, config=force_closure,
+            max_tries=2000, max_holding_force=TRAINING_MAX_PAD_FORCE,
+        )[0]
         try:
             placements = lay_out_team(payload, frames, links)
         except DecplmError:

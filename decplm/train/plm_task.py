@@ -15,7 +15,7 @@ from decplm.errors import DecplmError
 from decplm.kernels.observations import ObservationConfig
 from decplm.kernels.rewards import RewardConfig
 from decplm.overrides import apply_overrides
-from decplm.sim.contact_bank import default_cache_dir, sample_box_bank
+from decplm.sim.contact_bank import default_cache_dir, sample_box_bank, training_force_closure
 from decplm.sim.plm_env import LowLevelController, PLMEnv, PLMEnvConfig
 from decplm.sim.torch_bridge import PLMTrainingEnv
 from decplm.train.env import VecEnv
@@ -64,10 +64,6 @@ def make_plm_training_env(
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     scene_path = write_scene_usd(work_dir / f"training_scene_{config.robot_count}r.usda", scene_config)
-    cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir
-    bank = sample_box_bank(
-        resolve_payload(scene_config), config.robot_count, config.contact_set_count, seed=config.seed, cache_dir=cache
-    )
     rate, masked = contact_frame_observation(config, CurriculumState(phase=config.curriculum.start_phase))
     env_config = PLMEnvConfig(
         world_count=config.world_count,
@@ -78,6 +74,12 @@ def make_plm_training_env(
         observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate),
     )
     env_config = apply_overrides(env_config, config.env, "env")
+    cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir
+    # Sets the team can hold at the payload's mass on the lowest friction this run draws (TRAINING_MAX_PAD_FORCE).
+    bank = sample_box_bank(
+        resolve_payload(scene_config), config.robot_count, config.contact_set_count, seed=config.seed, cache_dir=cache,
+        force_closure=training_force_closure(env_config.randomization.friction_range),
+    )
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController
 

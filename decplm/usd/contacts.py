@@ -332,12 +332,15 @@ def sample_box_contact_sets(
     placement: PlacementConfig = PlacementConfig(),
     min_robot_spacing: float = 0.45,
     max_tries: int = 200,
+    max_holding_force: float | None = None,
 ) -> list[ContactFrames]:
     """Random contact sets on a box's four side faces, each passing the force-closure LP.
 
     Pads keep 1.5 pad widths from every face edge, contact heights stay inside the arm's reach, and robots'
     standoff points (their contact points pushed out along the normal) stay ``min_robot_spacing`` apart.
-    Training keeps a bank of these and picks one per world at reset.
+    With ``max_holding_force`` [N], a set is kept only if the LP holds the weight alone (no disturbance) with no
+    pad pressing harder than that (:attr:`ForceClosureResult.normal_forces`). Training keeps a bank of these and
+    picks one per world at reset.
     """
     size = np.asarray(size, dtype=float)
     half = size / 2
@@ -368,9 +371,14 @@ def sample_box_contact_sets(
                 d = np.linalg.norm(standoff[:, None] - standoff[None], axis=-1) + np.eye(robot_count) * 1e9
                 if d.min() < min_robot_spacing:
                     continue
-            if check_force_closure(positions, normals, mass, config=config).feasible:
+            result = check_force_closure(positions, normals, mass, config=config)
+            if result.feasible and (max_holding_force is None or result.normal_forces.max() <= max_holding_force):
                 sets.append(ContactFrames(positions, np.stack([contact_frame_rotation(n) for n in normals])))
                 break
         else:
-            raise DecplmError(f"no force-closure set of {robot_count} pads found on a {size.tolist()} m box in {max_tries} tries")
+            holding = "" if max_holding_force is None else f" holding {mass:g} kg with at most {max_holding_force:g} N a pad"
+            raise DecplmError(
+                f"no force-closure set of {robot_count} pads{holding} found on a {size.tolist()} m box in {max_tries} tries "
+                f"(friction {config.friction:g})"
+            )
     return sets
