@@ -435,7 +435,9 @@ def test_success_tallies_count_lifts_at_the_check_time_with_their_heights(tmp_pa
     training._episode_time[:] = check
     training._height_command[:] = torch.tensor([0.2, 0.0])  # world 1 is not commanded to lift: not counted
     training._payload_height[:] = training._rest_height + torch.tensor([0.19, 0.05])
-    training._tally()
+    training._terminated.zero_()
+    training._truncated.zero_()
+    training._tally(*not_ended_before(training))
     metrics = training.success_metrics()
     assert metrics["lift_success_count"] == 1 and metrics["lift_success_share"] == 1.0  # 1 cm off, within 3 cm
     assert metrics["lift_raised_height"] == pytest.approx(0.19, abs=1e-5)
@@ -443,10 +445,37 @@ def test_success_tallies_count_lifts_at_the_check_time_with_their_heights(tmp_pa
     assert math.isnan(metrics["pinch_contact_share"]) and metrics["pinch_contact_count"] == 0  # 6 s is not the 4 s check
     training._episode_time[:] = check
     training._payload_height[:] = training._rest_height + torch.tensor([0.12, 0.0])
-    training._tally()
+    training._tally(*not_ended_before(training))
     metrics = training.success_metrics()
     assert metrics["lift_success_share"] == 0.0 and metrics["lift_raised_height"] == pytest.approx(0.12, abs=1e-5)
     assert math.isnan(training.success_metrics()["lift_raised_height"])  # the tallies were reset
+
+
+def not_ended_before(training):
+    """The ``before`` arguments of ``PLMTrainingEnv._tally`` for worlds that did not end in the step."""
+    return training._episode_time - training.plm_env.config.control_dt, training._height_command.clone(), training._payload_height - training._rest_height
+
+
+def test_an_episode_that_ends_before_a_check_counts_as_failing_it(tmp_path, bank_cache):
+    env = make_env(small_config(curriculum=CurriculumConfig(start_phase=2, auto_advance=False)), tmp_path, bank_cache)
+    training = env if hasattr(env, "plm_env") else env.env
+    training.success_metrics()
+    # Both worlds ended in this step and were reset (clock 0, no command): world 0 at 3 s, commanded 0.2 m and
+    # raised 0.05 m; world 1 at 5 s with no lift command.
+    training._episode_time[:] = 0.0
+    training._height_command[:] = 0.0
+    training._terminated[:] = 1
+    dt = training.plm_env.config.control_dt
+    training._tally(torch.tensor([3.0, 5.0]) - dt, torch.tensor([0.2, 0.0]), torch.tensor([0.05, 0.0]))
+    metrics = training.success_metrics()
+    assert metrics["pinch_contact_count"] == 1 and metrics["pinch_contact_share"] == 0.0  # world 0 missed the 4 s check
+    assert metrics["lift_success_count"] == 1 and metrics["lift_success_share"] == 0.0  # world 1 was not lifting
+    assert metrics["lift_raised_height"] == pytest.approx(0.05) and metrics["lift_commanded_height"] == pytest.approx(0.2)
+    # An episode that ends on the step its clock crosses the check was checked (or not) there, not counted twice.
+    training._terminated[:] = 0
+    training._terminated[0] = 1
+    training._tally(torch.tensor([6.0, 6.0]) - dt, torch.tensor([0.2, 0.2]), torch.tensor([0.05, 0.05]))
+    assert training.success_metrics()["lift_success_count"] == 0
 
 
 def test_the_noise_ceiling_holds_through_updates_and_is_checked():

@@ -139,28 +139,40 @@ class PLMTrainingEnv(TorchVecEnv):
         self._tallies = {name: zero() for name in ("pinch_sum", "pinch_count", "lift_sum", "lift_count", "raised_sum", "commanded_sum")}
 
     def step(self, actions: torch.Tensor):
+        # What each episode looked like before this step: one that ends inside it is reset before the tally.
+        before = (self._episode_time.clone(), self._height_command.clone(), self._payload_height - self._rest_height)
         result = super().step(actions)
-        self._tally()
+        self._tally(*before)
         return result
 
     @torch.no_grad()
-    def _tally(self) -> None:
-        # Worlds that ended this step were reset inside it (time 0), so they never count as crossing.
+    def _tally(self, time_before: torch.Tensor, command_before: torch.Tensor, raised_before: torch.Tensor) -> None:
+        """Add this step's checks to the success tallies. An episode counts once per check: when its clock crosses
+        the check time, or, if it ends before that (a drop, a fall), as a failure at its end, so a policy cannot
+        raise its success by ending the episodes it would fail. Worlds that ended this step were reset inside it
+        (time 0), so they never count as crossing."""
         dt = self.plm_env.config.control_dt
         time = self._episode_time
         eps = 0.25 * dt
+        ended = (self._terminated != 0) | (self._truncated != 0)
+        last_time = time_before + dt  # the clock of an episode that ended this step, at its end
+
+        def before_check(check: float) -> torch.Tensor:
+            return (ended & (last_time < check - eps)).float()
+
         at_contact_check = ((time >= self.success.contact_check_time - eps) & (time - dt < self.success.contact_check_time - eps)).float()
         touching = self._in_contact.float().mean(dim=1)
         self._tallies["pinch_sum"] += (touching * at_contact_check).sum()
-        self._tallies["pinch_count"] += at_contact_check.sum()
+        self._tallies["pinch_count"] += at_contact_check.sum() + before_check(self.success.contact_check_time).sum()
         at_lift_check = (time >= self.success.lift_check_time - eps) & (time - dt < self.success.lift_check_time - eps)
         lifting = (at_lift_check & (self._height_command > 0.0)).float()
         raised = self._payload_height - self._rest_height
         reached = ((raised - self._height_command).abs() < self.success.lift_tolerance).float()
+        failed_early = before_check(self.success.lift_check_time) * (command_before > 0.0).float()
         self._tallies["lift_sum"] += (reached * lifting).sum()
-        self._tallies["lift_count"] += lifting.sum()
-        self._tallies["raised_sum"] += (raised * lifting).sum()
-        self._tallies["commanded_sum"] += (self._height_command * lifting).sum()
+        self._tallies["lift_count"] += lifting.sum() + failed_early.sum()
+        self._tallies["raised_sum"] += (raised * lifting).sum() + (raised_before * failed_early).sum()
+        self._tallies["commanded_sum"] += (self._height_command * lifting).sum() + (command_before * failed_early).sum()
 
     # -- decplm.train.plm.CurriculumEnv --------------------------------------------------------------------
 
