@@ -471,11 +471,12 @@ def test_an_episode_that_ends_before_a_check_counts_as_failing_it(tmp_path, bank
     assert metrics["pinch_contact_count"] == 1 and metrics["pinch_contact_share"] == 0.0  # world 0 missed the 4 s check
     assert metrics["lift_success_count"] == 1 and metrics["lift_success_share"] == 0.0  # world 1 was not lifting
     assert metrics["lift_raised_height"] == pytest.approx(0.05) and metrics["lift_commanded_height"] == pytest.approx(0.2)
-    # An episode that ends on the step its clock crosses the check was checked (or not) there, not counted twice.
-    training._terminated[:] = 0
-    training._terminated[0] = 1
-    training._tally(torch.tensor([6.0, 6.0]) - dt, torch.tensor([0.2, 0.2]), torch.tensor([0.05, 0.05]))
-    assert training.success_metrics()["lift_success_count"] == 0
+    # An episode that ends on the step its clock reaches the check (the lift-lag end) fails it; one that ends after
+    # the check was counted there.
+    training._terminated[:] = 1
+    training._tally(torch.tensor([6.0 - dt, 6.0]), torch.tensor([0.2, 0.2]), torch.tensor([0.05, 0.05]))
+    metrics = training.success_metrics()
+    assert metrics["lift_success_count"] == 1 and metrics["lift_success_share"] == 0.0
 
 
 def test_the_noise_ceiling_holds_through_updates_and_is_checked():

@@ -148,17 +148,16 @@ class PLMTrainingEnv(TorchVecEnv):
     @torch.no_grad()
     def _tally(self, time_before: torch.Tensor, command_before: torch.Tensor, raised_before: torch.Tensor) -> None:
         """Add this step's checks to the success tallies. An episode counts once per check: when its clock crosses
-        the check time, or, if it ends before that (a drop, a fall), as a failure at its end, so a policy cannot
-        raise its success by ending the episodes it would fail. Worlds that ended this step were reset inside it
-        (time 0), so they never count as crossing."""
+        the check time, or, if it ends before that or on that step (a drop, a fall, the lift-lag end at 6 s), as a
+        failure at its end, so a policy cannot raise its success by ending the episodes it would fail. Worlds that
+        ended this step were reset inside it (time 0), so they never count as crossing."""
         dt = self.plm_env.config.control_dt
         time = self._episode_time
         eps = 0.25 * dt
         ended = (self._terminated != 0) | (self._truncated != 0)
-        last_time = time_before + dt  # the clock of an episode that ended this step, at its end
 
-        def before_check(check: float) -> torch.Tensor:
-            return (ended & (last_time < check - eps)).float()
+        def before_check(check: float) -> torch.Tensor:  # ended this step, its clock not past the check before it
+            return (ended & (time_before < check - eps)).float()
 
         at_contact_check = ((time >= self.success.contact_check_time - eps) & (time - dt < self.success.contact_check_time - eps)).float()
         touching = self._in_contact.float().mean(dim=1)
