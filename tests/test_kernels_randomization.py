@@ -93,3 +93,32 @@ def test_action_noise_matches_reference_and_statistics(device):
     np.testing.assert_allclose(sample.mean() / CONFIG.action_noise_std, 0.0, atol=0.01)
     np.testing.assert_array_equal(sample, _action_noise(device, 21, 4))
     assert not np.allclose(sample, _action_noise(device, 22, 4))
+
+
+def test_a_light_payloads_disturbance_is_capped_by_its_weight():
+    from decplm.kernels import actuation
+
+    dev = "cpu"
+    masses = np.array([0.2, 2.0, 100.0], dtype=np.float32)
+    drawn_force, drawn_torque = np.array([2.0, -2.0, 1.0], dtype=np.float32), np.array([0.5, -0.25, 0.5], dtype=np.float32)
+    body_f = wp.zeros(4 + 3, dtype=wp.spatial_vector, device=dev)  # 3 payloads, then 3 one-robot bases, one spare
+    base_body = wp.array(np.array([[3], [4], [5]], dtype=np.int32), dtype=wp.int32, device=dev)
+    base_force = wp.array(np.tile([1.0, 2.0, 3.0], (3, 1, 1)).astype(np.float32), dtype=wp.vec3, device=dev)
+    actuation.apply_external_wrenches(
+        wp.array(np.array([0, 1, 2], dtype=np.int32), dtype=wp.int32, device=dev),
+        wp.array(np.tile(drawn_force, (3, 1)), dtype=wp.vec3, device=dev), wp.array(np.tile(drawn_torque, (3, 1)), dtype=wp.vec3, device=dev),
+        base_body, base_force, wp.zeros((3, 1), dtype=wp.vec3, device=dev),
+        wp.array(np.concatenate([masses, np.full(4, 15.0, np.float32)]), dtype=float, device=dev),
+        (CONFIG.payload_force, CONFIG.payload_torque), CONFIG.payload_wrench_weight_limits, body_f,
+    )
+    f = body_f.numpy()
+    weight = masses * 9.81
+    limits = np.array(CONFIG.payload_wrench_weight_limits)
+    for k, w in enumerate(weight):
+        scale = np.minimum(1.0, limits * w / np.array([CONFIG.payload_force, CONFIG.payload_torque]))
+        np.testing.assert_allclose(f[k, :3], scale[0] * drawn_force, rtol=1e-5)
+        np.testing.assert_allclose(f[k, 3:], scale[1] * drawn_torque, rtol=1e-5)
+    # The 0.2 kg box: at most 0.1 of its weight up (it cannot be lifted) and a torque far below its tipping torque.
+    assert abs(f[0, 2]) <= 0.1 * weight[0] + 1e-6 and np.abs(f[0, 3:]).max() <= 0.025 * weight[0] + 1e-6
+    np.testing.assert_allclose(f[2, :3], drawn_force)  # 100 kg: the drawn wrench as it is
+    np.testing.assert_allclose(f[3:6, :3], np.tile([1.0, 2.0, 3.0], (3, 1)))  # bases untouched by the cap

@@ -261,10 +261,18 @@ def apply_external_wrenches_kernel(
     base_body: wp.array2d(dtype=wp.int32),
     base_force: wp.array2d(dtype=wp.vec3),
     base_torque: wp.array2d(dtype=wp.vec3),
+    body_mass: wp.array(dtype=float),
+    payload_wrench_ranges: wp.vec2,
+    payload_weight_limits: wp.vec2,
+    gravity: float,
     body_f: wp.array(dtype=wp.spatial_vector),
 ):
     world = wp.tid()
-    body_f[payload_body[world]] = wp.spatial_vector(payload_force[world], payload_torque[world])
+    body = payload_body[world]
+    weight = body_mass[body] * gravity
+    force_scale = wp.min(1.0, payload_weight_limits[0] * weight / wp.max(payload_wrench_ranges[0], 1.0e-9))
+    torque_scale = wp.min(1.0, payload_weight_limits[1] * weight / wp.max(payload_wrench_ranges[1], 1.0e-9))
+    body_f[body] = wp.spatial_vector(force_scale * payload_force[world], torque_scale * payload_torque[world])
     for robot in range(base_body.shape[1]):
         body_f[base_body[world, robot]] = wp.spatial_vector(base_force[world, robot], base_torque[world, robot])
 
@@ -276,14 +284,22 @@ def apply_external_wrenches(
     base_body: wp.array,
     base_force: wp.array,
     base_torque: wp.array,
+    body_mass: wp.array,
+    payload_wrench_ranges: tuple[float, float],
+    payload_weight_limits: tuple[float, float],
     body_f: wp.array,
+    gravity: float = 9.81,
 ) -> None:
     """Constant disturbance wrenches (world frame, at the COM) on payloads ``(world,)`` and bases ``(world, robot)``,
-    written into Newton's ``State.body_f`` (force [N] then torque [N·m])."""
+    written into Newton's ``State.body_f`` (force [N] then torque [N·m]). A payload's drawn wrench (half-ranges
+    ``payload_wrench_ranges`` = (force [N], torque [N·m])) is scaled down where those ranges exceed
+    ``payload_weight_limits`` (force [-], torque [m]) times its weight, ``body_mass`` [kg] × ``gravity`` [m/s²]
+    (``RandomizationConfig.payload_wrench_weight_limits``)."""
     wp.launch(
         apply_external_wrenches_kernel,
         dim=payload_body.shape,
-        inputs=[payload_body, payload_force, payload_torque, base_body, base_force, base_torque],
+        inputs=[payload_body, payload_force, payload_torque, base_body, base_force, base_torque, body_mass,
+                wp.vec2(*payload_wrench_ranges), wp.vec2(*payload_weight_limits), float(gravity)],
         outputs=[body_f],
         device=body_f.device,
     )

@@ -698,8 +698,10 @@ class PLMEnv:
         for _ in range(cfg.substeps):
             self.state_0.clear_forces()
             if cfg.randomize:
+                rc = self.randomization_config
                 actuation.apply_external_wrenches(
-                    self.payload_body, self.payload_force, self.payload_torque, self.base_body, self.base_force, self.base_torque, self.state_0.body_f
+                    self.payload_body, self.payload_force, self.payload_torque, self.base_body, self.base_force, self.base_torque,
+                    self.model.body_mass, (rc.payload_force, rc.payload_torque), rc.payload_wrench_weight_limits, self.state_0.body_f,
                 )
             if cfg.simulate_physics:
                 self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
