@@ -61,9 +61,9 @@ from decplm.train.runner import Runner, RunnerConfig, _seed_all
 BASELINES = ("mappo", "ippo", "centralized")
 """Training schemes: MAPPO (CTDE, the default), IPPO (local critics), one centralized team policy."""
 PHASES = (1, 2, 3)
+"""Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
 INIT_NOISE_CHOICES = ("checkpoint", "config")
 """What a warm start (``--init``) does with the exploration noise: keep the checkpoint's, or restart at the config's."""
-"""Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
 DEFAULT_CONTACT_FRAME_RATE = 50.0
 """Contact-frame refresh rate [Hz] of ``cf+`` (every control step)."""
 
@@ -630,7 +630,8 @@ class PLMRunner(Runner):
             path: the checkpoint (a full one or a weights-only copy).
             noise: ``"checkpoint"`` keeps the exploration noise (the actor's log std) the checkpoint learned;
                 ``"config"`` restarts it at this run's ``init_noise_std``, for a phase whose config asks for
-                less (or more) exploration than the last phase ended with.
+                less (or more) exploration than the last phase ended with. Either way it starts under this run's
+                ``max_noise_std``.
         """
         if noise not in INIT_NOISE_CHOICES:
             raise DecplmError(f"init noise must be one of {', '.join(INIT_NOISE_CHOICES)}; got {noise!r}")
