@@ -76,7 +76,7 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
         arm_ik.solve_arm_ik(
             wp.array(cf, dtype=wp.transform, device=dev), wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
+            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
             wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
     for arm, goal in zip(solution.numpy()[:, 0], goals):
@@ -85,11 +85,19 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
         assert reached[:3, 0] @ goal[:3, 0] > 0.999
 
 
+def _heading(frames: np.ndarray) -> np.ndarray:
+    """Angle [rad] of each contact frame's normal (its x axis) in the base's x-y plane, from ``(..., 7)`` transforms."""
+    from scipy.spatial.transform import Rotation
+
+    normals = Rotation.from_quat(frames.reshape(-1, 7)[:, 3:]).apply([1.0, 0.0, 0.0])
+    return np.arctan2(normals[:, 1], normals[:, 0]).reshape(frames.shape[:-1])
+
+
 def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     """No randomization, 2 kg, 2 robots, the frozen low level: the zero action's arm targets are the solver's, its
-    base command is the base hold (none before the squeeze, then walking toward the held frame), and the box rises
-    with the target in every world (14-15 cm at 4.5 s with the 6 cm squeeze when this was written; without the base
-    hold, the pad slid up the box)."""
+    base command is the base hold (none before the squeeze, then walking toward the held frame along its normal and
+    turning back to its heading), and the box rises with the target in every world (14-15 cm at 4.5 s with the 6 cm
+    squeeze when this was written; without the base hold, the pad slid up the box)."""
     from pathlib import Path
 
     from decplm.kernels.randomization import RandomizationConfig
@@ -105,7 +113,7 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     env = PLMEnv(path, config, low_level=low_level)
     env.reset()
     rest = env.payload_rest_height.numpy()
-    raised, held, offsets = [], [], []
+    raised, held, offsets, turns = [], [], [], []
     squeeze_start = config.timeline.lift_start_time - config.arm_squeeze_ramp
     for _ in range(round(4.5 / config.control_dt)):
         time = env.episode_time.numpy()[0]
@@ -116,12 +124,20 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
         np.testing.assert_allclose(env.joint_targets.numpy()[..., 12:], np.clip(env.arm_ik_solution.numpy(), *limits), atol=1e-6)
         command, reference = env.base_commands.numpy(), env.base_reference.numpy()
         np.testing.assert_allclose(command, np.clip(reference, -1.0, 1.0), atol=1e-6)
-        drift = (env.held_contact_frames.numpy()[..., :2] - env.arm_ik_hold.numpy()[..., :2]).reshape(-1, 2)
+        shown, hold = env.held_contact_frames.numpy(), env.arm_ik_hold.numpy()
+        drift = (shown[..., :2] - hold[..., :2]).reshape(-1, 2)
+        across = np.stack([np.cos(_heading(hold)), np.sin(_heading(hold))], axis=-1).reshape(-1, 2)
+        along = np.sum(drift * across, axis=1, keepdims=True) * across  # the hold's share: along the frame's normal
+        drift = along + arm_ik.BASE_HOLD_TANGENTIAL * (drift - along)
+        turn = (_heading(shown) - _heading(hold) + np.pi) % (2 * np.pi) - np.pi
         if time < squeeze_start - 1e-6:
             assert not reference.any(), "a base hold before the squeeze"
         else:  # the step's solver saw the frame one physics step earlier than this: direction and size, not digits
             walk = reference[..., :2].reshape(-1, 2)
-            assert not reference[..., 2].any(), "the base hold turned the base"
+            for w_z, angle in zip(reference[..., 2].ravel(), turn.ravel()):  # the heading hold turns the base back
+                if abs(angle) > 0.01:
+                    assert w_z * angle > 0 and abs(w_z / (arm_ik.BASE_YAW_GAIN * angle) - 1.0) < 0.3, f"w_z {w_z} for a turn of {angle} rad"
+            turns.append(np.abs(turn).max())
             for w, d in zip(walk, drift):
                 if np.linalg.norm(d) > 0.005:
                     assert w @ d / (np.linalg.norm(w) * np.linalg.norm(d)) > 0.9, f"the base walks {w}, the frame went {d}"
@@ -133,6 +149,7 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     assert raised[: round(2.9 / config.control_dt)].max() < 0.01, "the box rose before the lift"
     assert raised[-1].min() > 0.08, f"the zero action did not lift the box: {raised[-1]}"
     assert max(held) > 0.005, "the pad's push never moved the base: the hold went untested"
+    assert max(turns) > 0.01, "the shown frame never turned: the heading hold went untested"
     offsets = np.array(offsets)
     assert offsets.min() >= 0.0 and offsets.max() <= 0.1 + 1e-6, "the lift hold left its range"
     assert offsets.max() > 0.005, "the lift hold never raised the goal (the box lags the ramping target)"

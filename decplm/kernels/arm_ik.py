@@ -45,10 +45,26 @@ without it the payload stopped ~7 cm under a 0.18 m target, with it 2.5-4 cm (ze
 MAX_HEIGHT_OFFSET = wp.constant(0.1)
 """Largest height offset [m] of the lift hold (it only adds: a payload above the target is left to the policy)."""
 BASE_HOLD_GAIN = 3.0
-"""Base hold [1/s]: the base velocity command per metre the shown contact frame has moved off the held one (in the
-base frame's x, y) since the squeeze started; 1 cm asks for 0.03 m/s toward the payload. Only where the frame is
+"""Base hold [1/s]: the base velocity command per metre the shown contact frame has moved off the held one since the
+squeeze started (in the base's x-y plane, along the held frame's normal, :data:`BASE_HOLD_TANGENTIAL` of the rest);
+1 cm asks for 0.03 m/s toward the payload. Only where the frame is
 refreshed every control step (``cf+``): a frame held between refreshes (``cf_init``'s annealing) would keep asking
 for the same walk until the next one."""
+BASE_HOLD_TANGENTIAL = 0.0
+"""Share [-] of the drift across the frame's normal (along the payload's face) that the base hold follows: none. The
+pad's push drives the base back along the normal, and that is what the hold walks back; a drift along the face is
+mostly the payload turning in the pinch (the two pads' pushes are a couple wherever they are not opposite each other),
+and following it took away the arms' resistance to the turn. Measured with the heading hold below (zero action, 32
+randomized worlds, phase 2's payloads, 30 s): following all of it, lift within 3 cm at 6 s 0.61 and 42 of 70
+episodes run their full 14 s; following none, 0.76 and 49 of 65."""
+BASE_YAW_GAIN = 2.0
+"""Base heading hold [1/s]: the yaw-rate command per radian the shown contact frame's normal has turned off the held
+one's about the base's z since the squeeze started (the base has turned the other way). The pad's push, off the
+base's axis, turns every robot the same way round the payload: with the translation hold alone the bases had turned
+14 deg on average by 6 s (0.3 deg with this hold; zero action, 16 randomized worlds), the pads slid round the
+payload's faces, and the payload dropped while held after the lift. Same measure as above, following none of the
+drift along the face: without this hold lift 0.47 and 36 of 73 full episodes, 23 drops between 6 and 14 s; with it
+0.76, 49 of 65, 10 drops. Only with frames refreshed every step, as the base hold."""
 
 
 @wp.func
@@ -127,6 +143,8 @@ def arm_ik_reference_kernel(
     squeeze_ramp: float,
     iterations: int,
     base_hold_gain: float,
+    base_yaw_gain: float,
+    tangential_share: float,
     height_gain: float,
     hold: wp.array2d(dtype=wp.transform),
     lift: wp.array2d(dtype=wp.vec2),
@@ -160,7 +178,15 @@ def arm_ik_reference_kernel(
     cf = hold[world, robot]
     # The base's share of the hold: walk back toward where the frame was held, as far as the base has been pushed off.
     drift = wp.transform_get_translation(shown) - wp.transform_get_translation(cf)
-    base_reference[world, robot] = wp.where(episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(base_hold_gain * drift[0], base_hold_gain * drift[1], 0.0))
+    shown_normal = wp.quat_rotate(wp.transform_get_rotation(shown), wp.vec3(1.0, 0.0, 0.0))
+    held_normal = wp.quat_rotate(wp.transform_get_rotation(cf), wp.vec3(1.0, 0.0, 0.0))
+    across = wp.normalize(wp.vec3(held_normal[0], held_normal[1], 0.0))
+    along_normal = wp.dot(drift, across) * across
+    drift = along_normal + tangential_share * (drift - along_normal)
+    turn = wp.atan2(held_normal[0] * shown_normal[1] - held_normal[1] * shown_normal[0], held_normal[0] * shown_normal[0] + held_normal[1] * shown_normal[1])
+    base_reference[world, robot] = wp.where(
+        episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(base_hold_gain * drift[0], base_hold_gain * drift[1], base_yaw_gain * turn)
+    )
     q = vec6()
     for j in range(6):
         q[j] = wp.where(fresh, arm_contact_pose[world, robot, j], solution[world, robot, j])
@@ -243,19 +269,21 @@ def solve_arm_ik(
     shown_contact_frames: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
     payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array, chain: tuple,
     pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
-    base_hold_gain: float, height_gain: float, hold: wp.array, lift: wp.array, solution: wp.array, base_reference: wp.array,
+    base_hold_gain: float, base_yaw_gain: float, tangential_share: float, height_gain: float, hold: wp.array, lift: wp.array, solution: wp.array,
+    base_reference: wp.array,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
     (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
     keeps the shown frame until ``squeeze_start`` [s], the goal's frame from then on; ``base_reference``
-    ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it (x, y [m/s]; 0 before
-    the squeeze); ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown frame's height at the
+    ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it (x, y [m/s]) and
+    ``base_yaw_gain`` [1/s] times the turn of its normal about the base's z (w_z [rad/s]); 0 before the squeeze. ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown frame's height at the
     squeeze start [m], the goal's height offset [m]: ``height_gain`` [-] times the rise's shortfall).
     ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
     mount, origins, axes = chain
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, episode_step, episode_time, target_payload_poses, payload_rest_height, arm_contact_pose, lower,
-                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain, height_gain],
+                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain,
+                base_yaw_gain, tangential_share, height_gain],
         outputs=[hold, lift, solution, base_reference], device=solution.device,
     )
