@@ -74,15 +74,49 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
     rest_pose[:, 6] = 1.0
     for _ in range(10):  # control steps, not a fresh episode: episode_step 1
         arm_ik.solve_arm_ik(
-            wp.array(cf, dtype=wp.transform, device=dev), wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 1.0)),
+            wp.array(cf, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec4, device=dev), wp.ones(count, dtype=wp.int32, device=dev),
+            f32(np.full(count, 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
+            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
             wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
     for arm, goal in zip(solution.numpy()[:, 0], goals):
         reached = _host_pad(links, arm.astype(np.float64))
         assert np.linalg.norm(reached[:3, 3] - goal[:3, 3]) < 0.003
         assert reached[:3, 0] @ goal[:3, 0] > 0.999
+
+
+def test_the_feed_forward_is_the_velocity_of_a_base_held_to_the_frame(chain):
+    """Before the squeeze the holds are zero and the base reference is the feed-forward alone: the planar velocity
+    of the base's origin, rigidly attached to the shown frame as the frame moves by its command (v_cf in the frame's
+    heading, w_z), in the base's axes, and the yaw rate."""
+    from scipy.spatial.transform import Rotation
+
+    _, device_chain = chain
+    rng = np.random.default_rng(5)
+    count = 8
+    yaw = rng.uniform(-np.pi, np.pi, count)
+    frames = np.zeros((count, 1, 7), dtype=np.float32)
+    frames[:, 0, :3] = rng.uniform(-0.6, 0.6, (count, 3))
+    frames[:, 0, 3:] = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    commands = rng.uniform(-0.4, 0.4, (count, 1, 4)).astype(np.float32)
+    dev = "cpu"
+    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
+    limits = np.broadcast_to(np.array([-2.0, 2.0]), (count, 1, 18, 2))
+    reference = wp.zeros((count, 1), dtype=wp.vec3, device=dev)
+    rest_pose = np.zeros((count, 7), dtype=np.float32)
+    rest_pose[:, 6] = 1.0
+    arm_ik.solve_arm_ik(
+        wp.array(frames, dtype=wp.transform, device=dev), wp.array(commands, dtype=wp.vec4, device=dev),
+        wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 0.5)), wp.array(rest_pose, dtype=wp.transform, device=dev),
+        f32(np.zeros(count)), f32(np.zeros((count, 1, 6))), f32(limits[..., 0]), f32(limits[..., 1]), device_chain, PAD_OFFSET,
+        0.06, 2.0, 1.0, 1, arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, 0.0, 1.0, 0.0,
+        wp.array(frames, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec2, device=dev), f32(np.zeros((count, 1, 6))), reference,
+    )
+    for got, frame, command, angle in zip(reference.numpy()[:, 0], frames[:, 0], commands[:, 0], yaw):
+        frame_velocity = Rotation.from_euler("z", angle).apply([command[0], command[1], 0.0])  # frame heading -> base axes
+        base_velocity = frame_velocity + np.cross([0.0, 0.0, command[2]], -frame[:3])  # the base's origin is at 0
+        np.testing.assert_allclose(got, [base_velocity[0], base_velocity[1], command[2]], atol=1e-5)
 
 
 def _heading(frames: np.ndarray) -> np.ndarray:

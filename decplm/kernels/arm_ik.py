@@ -1,12 +1,13 @@
 """The arm's inverse kinematics on the device: the reference of ``PLMEnvConfig.arm_reference_ik``.
 
-Each control step, for every robot, a few damped Gauss-Newton iterations move a warm-started arm pose toward one
-that puts the pad on its goal (the contact frame the robot is shown, ``bT_cf``, pushed in by the ramped squeeze and
-raised with the target payload height) with its normal along the frame's and its up axis near the frame's: the
-residual :class:`decplm.sim.scripted.ScriptedPinchLift` minimizes on the host with scipy, here as a Warp kernel so
-that it runs inside the captured step. From the squeeze on, the goal's frame is held fixed in the base frame; the
-kernel also writes a base velocity reference that walks the base back as the pad's push drives it off (the base
-hold), and raises the goal by the payload's shortfall (the lift hold). The chain is the D1 arm's
+Each control step, for every robot, a few damped Gauss-Newton iterations move a warm-started arm pose toward one that
+puts the pad on its goal (the contact frame the robot is shown, ``bT_cf``, pushed in by the ramped squeeze and raised
+with the target payload height) with its normal along the frame's and its up axis near the frame's: the residual
+:class:`decplm.sim.scripted.ScriptedPinchLift` minimizes on the host with scipy, here as a Warp kernel so that it runs
+inside the captured step. From the squeeze on, the goal's frame is held fixed in the base frame; the kernel also
+writes a base velocity reference that walks the base back as the pad's push drives it off (the base hold), turns it
+back to the frame's heading, can carry it with the payload's commanded motion (the feed-forward, off), and raises the
+goal by the payload's shortfall (the lift hold). The chain is the D1 arm's
 (:func:`decplm.usd.robot.build_link_specs`): a fixed mount, six revolute joints about X, Y or Z, each after a
 translation, then the pad's offset along link 6's +x.
 """
@@ -15,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
+
+from decplm.kernels.frames import rotate_planar, yaw_of_quat
 
 vec6 = wp.types.vector(length=6, dtype=wp.float32)
 mat66 = wp.types.matrix(shape=(6, 6), dtype=wp.float32)
@@ -50,6 +53,14 @@ squeeze started (in the base's x-y plane, along the held frame's normal, :data:`
 1 cm asks for 0.03 m/s toward the payload. Only where the frame is
 refreshed every control step (``cf+``): a frame held between refreshes (``cf_init``'s annealing) would keep asking
 for the same walk until the next one."""
+BASE_FEEDFORWARD = 0.0
+"""Share [-] of the base velocity a base rigidly held to its contact frame would have under the payload's command
+(the contact-frame command, ``v_cf`` and ``w_z``, carried to the base: ``v_cf + w_z x (base - frame)`` in the base's
+axes, and ``w_z``) that the base command gets on top of the holds; zero until the move starts. Off: under the
+evaluation protocol (box, 2 robots, 2 kg, 16 episodes, zero action, the stage-2 low level) a share of 0, 0.25, 0.5
+and 1 gave linear-velocity errors of 0.235, 0.224, 0.194 and 0.147 m/s but drops in 6, 19, 69 and 94 % of the
+episodes: the low level walks the two robots too unevenly to keep the pinch, so the policy learns the carry on a
+reference that stands and holds (height error 0.016 m). Only with frames refreshed every step, as the base hold."""
 BASE_HOLD_TANGENTIAL = 0.0
 """Share [-] of the drift across the frame's normal (along the payload's face) that the base hold follows: none. The
 pad's push drives the base back along the normal, and that is what the hold walks back; a drift along the face is
@@ -127,6 +138,7 @@ def _solve(h: mat66, g: vec6) -> vec6:
 @wp.kernel
 def arm_ik_reference_kernel(
     shown_contact_frames: wp.array2d(dtype=wp.transform),
+    contact_frame_commands: wp.array2d(dtype=wp.vec4),
     episode_step: wp.array(dtype=wp.int32),
     episode_time: wp.array(dtype=float),
     target_payload_poses: wp.array(dtype=wp.transform),
@@ -145,6 +157,7 @@ def arm_ik_reference_kernel(
     base_hold_gain: float,
     base_yaw_gain: float,
     tangential_share: float,
+    feedforward: float,
     height_gain: float,
     hold: wp.array2d(dtype=wp.transform),
     lift: wp.array2d(dtype=wp.vec2),
@@ -184,9 +197,15 @@ def arm_ik_reference_kernel(
     along_normal = wp.dot(drift, across) * across
     drift = along_normal + tangential_share * (drift - along_normal)
     turn = wp.atan2(held_normal[0] * shown_normal[1] - held_normal[1] * shown_normal[0], held_normal[0] * shown_normal[0] + held_normal[1] * shown_normal[1])
-    base_reference[world, robot] = wp.where(
+    hold_command = wp.where(
         episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(base_hold_gain * drift[0], base_hold_gain * drift[1], base_yaw_gain * turn)
     )
+    # The feed-forward: the velocity of a base rigidly held to the shown frame as the frame moves by its command.
+    command = contact_frame_commands[world, robot]
+    frame_origin = wp.transform_get_translation(shown)
+    carried = rotate_planar(yaw_of_quat(wp.transform_get_rotation(shown)), wp.vec3(command[0], command[1], 0.0))
+    carried = carried + wp.vec3(command[2] * frame_origin[1], -command[2] * frame_origin[0], command[2])
+    base_reference[world, robot] = hold_command + feedforward * carried
     q = vec6()
     for j in range(6):
         q[j] = wp.where(fresh, arm_contact_pose[world, robot, j], solution[world, robot, j])
@@ -266,24 +285,28 @@ def arm_chain(links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def solve_arm_ik(
-    shown_contact_frames: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
+    shown_contact_frames: wp.array, contact_frame_commands: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
     payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array, chain: tuple,
     pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
-    base_hold_gain: float, base_yaw_gain: float, tangential_share: float, height_gain: float, hold: wp.array, lift: wp.array, solution: wp.array,
+    base_hold_gain: float, base_yaw_gain: float, tangential_share: float, feedforward: float, height_gain: float, hold: wp.array, lift: wp.array, solution: wp.array,
     base_reference: wp.array,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
     (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
     keeps the shown frame until ``squeeze_start`` [s], the goal's frame from then on; ``base_reference``
-    ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it (x, y [m/s]) and
-    ``base_yaw_gain`` [1/s] times the turn of its normal about the base's z (w_z [rad/s]); 0 before the squeeze. ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown frame's height at the
-    squeeze start [m], the goal's height offset [m]: ``height_gain`` [-] times the rise's shortfall).
+    ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it (x, y [m/s]; along
+    the normal, ``tangential_share`` of the rest) and ``base_yaw_gain`` [1/s] times the turn of its normal about the
+    base's z (w_z [rad/s]), both 0 before the squeeze, plus ``feedforward`` [-] times the base velocity that
+    ``contact_frame_commands`` ``(world, robot)`` vec4 (:func:`decplm.kernels.commands.compute_contact_frame_commands`)
+    asks of a base held to the shown frame. ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown
+    frame's height at the squeeze start [m], the goal's height offset [m]: ``height_gain`` [-] times the rise's
+    shortfall).
     ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
     mount, origins, axes = chain
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
-        inputs=[shown_contact_frames, episode_step, episode_time, target_payload_poses, payload_rest_height, arm_contact_pose, lower,
-                upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain,
-                base_yaw_gain, tangential_share, height_gain],
+        inputs=[shown_contact_frames, contact_frame_commands, episode_step, episode_time, target_payload_poses, payload_rest_height,
+                arm_contact_pose, lower, upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain,
+                base_yaw_gain, tangential_share, feedforward, height_gain],
         outputs=[hold, lift, solution, base_reference], device=solution.device,
     )

@@ -97,25 +97,26 @@ class PLMEnvConfig:
     arm_squeeze_ramp: float = 1.0
     """Seconds [s] over which the squeeze reference ramps in, ending at the lift start."""
     arm_reference_ik: bool = False
-    """Replace the arm pose the actions offset by an inverse-kinematics solution toward the contact frame the robot
-    is shown (``bT_cf``, as the cf+/cf_init schedule holds it, before its observation noise), pushed in by the
-    ramped :attr:`arm_squeeze_reference` and raised with the target payload height: the scripted controller's goal
+    """Replace the arm pose the actions offset by an inverse-kinematics solution toward the contact frame the robot is
+    shown (``bT_cf``, as the cf+/cf_init schedule holds it, before its observation noise), pushed in by the ramped
+    :attr:`arm_squeeze_reference` and raised with the target payload height: the scripted controller's goal
     (:mod:`decplm.sim.scripted`), solved on the device inside the step by :mod:`decplm.kernels.arm_ik`
-    (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step, warm-started). Until the squeeze starts the goal
-    follows the shown frame, at the height it was shown at the first step; from then on it holds that frame fixed
-    in the base frame. Where the frame is refreshed every step (``cf+``) three holds act on top: the base command gets
-    ``arm_ik.BASE_HOLD_GAIN`` times how far the shown frame has moved off the held one along its normal (added to the
-    actions' v_x, v_y: the pad's push drives the base back, and the base walks back in) and ``arm_ik.BASE_YAW_GAIN``
-    times how far its normal has turned (added to w_z: the push off the base's axis turns the base), and the goal
+    (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step, warm-started). Until the squeeze starts the goal follows
+    the shown frame, at the height it was shown at the first step; from then on it holds that frame fixed in the base
+    frame. Where the frame is refreshed every step (``cf+``) more acts on top. The base command gets
+    ``arm_ik.BASE_HOLD_GAIN`` times how far the shown frame has moved off the held one along its normal (v_x, v_y: the
+    pad's push drives the base back, and the base walks back in), ``arm_ik.BASE_YAW_GAIN`` times how far the frame's
+    normal has turned (w_z: the push off the base's axis turns the base), and the velocity that the payload's command
+    asks of a base held to the shown frame (``arm_ik.BASE_FEEDFORWARD``, off), all added to the actions'. The goal
     rises by ``arm_ik.HEIGHT_GAIN`` times the payload's shortfall against the target (the arm's sag under the load).
-    The zero action then reaches, squeezes and lifts from what each robot is shown and its command, so execution
-    stays decentralized. Off by default (the paper's setting); it replaces the static squeeze and lift references
-    (:attr:`arm_lift_reference` is then unused). Measured on the CPU (2026-12-17, zero actions, 6 cm squeeze, 32
-    worlds with randomization and phase 2's U(0.1, 2) kg payloads, 30 s, the training bank; an episode that ends
-    before a check fails it): contact at 4 s 1.00, lift within 3 cm at 6 s 0.76 (0.57 without the heading hold and
-    with the base hold following the frame along the payload's face too; 0.05 for a goal that followed the shown
-    frame, which chased the retreating base to the shoulder's limit until the wrist's rolls let the pinch slide).
-    ``tests/test_arm_ik.py`` holds the lift to at least 8 cm in every world."""
+    The zero action then reaches, squeezes, lifts and holds from what each robot is shown and its command, so
+    execution stays decentralized. Off by default (the paper's setting); it replaces the static squeeze and lift
+    references (:attr:`arm_lift_reference` is then unused). Measured on the CPU (2026-12-17, zero actions, 6 cm
+    squeeze, 32 worlds with randomization and phase 2's U(0.1, 2) kg payloads, 30 s, the training bank; an episode
+    that ends before a check fails it): contact at 4 s 1.00, lift within 3 cm at 6 s 0.76 (0.57 without the heading
+    hold and with the base hold following the frame along the payload's face too; 0.05 for a goal that followed the
+    shown frame, which chased the retreating base to the shoulder's limit until the wrist's rolls let the pinch
+    slide). ``tests/test_arm_ik.py`` holds the lift to at least 8 cm in every world."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -682,10 +683,11 @@ class PLMEnv:
         if cfg.arm_reference_ik:
             fresh_frames = cfg.observation.contact_frame_update_period == 1  # the holds read the shown frame's drift
             arm_ik.solve_arm_ik(
-                self.held_contact_frames, self.episode_step, self.episode_time, self.target_payload_poses, self.payload_rest_height,
-                self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
+                self.held_contact_frames, self.contact_frame_commands, self.episode_step, self.episode_time, self.target_payload_poses,
+                self.payload_rest_height, self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
                 cfg.arm_squeeze_reference, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
-                *((arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, arm_ik.BASE_HOLD_TANGENTIAL, arm_ik.HEIGHT_GAIN) if fresh_frames else (0.0, 0.0, 1.0, 0.0)),
+                *((arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, arm_ik.BASE_HOLD_TANGENTIAL, arm_ik.BASE_FEEDFORWARD, arm_ik.HEIGHT_GAIN)
+                  if fresh_frames else (0.0, 0.0, 1.0, 0.0, 0.0)),
                 self.arm_ik_hold, self.arm_ik_lift, self.arm_ik_solution, self.base_reference,
             )
             reference = squeeze_reference = lift_reference = self.arm_ik_solution
