@@ -50,9 +50,8 @@ MAX_HEIGHT_OFFSET = wp.constant(0.1)
 BASE_HOLD_GAIN = 3.0
 """Base hold [1/s]: the base velocity command per metre the shown contact frame has moved off the held one since the
 squeeze started (in the base's x-y plane, along the held frame's normal, :data:`BASE_HOLD_TANGENTIAL` of the rest);
-1 cm asks for 0.03 m/s toward the payload. Only where the frame is
-refreshed every control step (``cf+``): a frame held between refreshes (``cf_init``'s annealing) would keep asking
-for the same walk until the next one."""
+1 cm asks for 0.03 m/s toward the payload. Only where the frame is refreshed every control step (``cf+``): a frame
+held between refreshes (``cf_init``'s annealing) would keep asking for the same walk until the next one."""
 BASE_FEEDFORWARD = 0.0
 """Share [-] of the base velocity a base rigidly held to its contact frame would have under the payload's command
 (the contact-frame command, ``v_cf`` and ``w_z``, carried to the base: ``v_cf + w_z x (base - frame)`` in the base's
@@ -189,14 +188,18 @@ def arm_ik_reference_kernel(
         offset = wp.clamp(height_gain * (raised - rise), 0.0, MAX_HEIGHT_OFFSET)
         lift[world, robot] = wp.vec2(lift[world, robot][0], offset)
     cf = hold[world, robot]
-    # The base's share of the hold: walk back toward where the frame was held, as far as the base has been pushed off.
+    # The base's share of the hold: walk back toward where the frame was held, as far as the base has been pushed off
+    # along the frame's normal (a drift along the payload's face is the payload turning; BASE_HOLD_TANGENTIAL).
     drift = wp.transform_get_translation(shown) - wp.transform_get_translation(cf)
     shown_normal = wp.quat_rotate(wp.transform_get_rotation(shown), wp.vec3(1.0, 0.0, 0.0))
     held_normal = wp.quat_rotate(wp.transform_get_rotation(cf), wp.vec3(1.0, 0.0, 0.0))
     across = wp.normalize(wp.vec3(held_normal[0], held_normal[1], 0.0))
     along_normal = wp.dot(drift, across) * across
     drift = along_normal + tangential_share * (drift - along_normal)
-    turn = wp.atan2(held_normal[0] * shown_normal[1] - held_normal[1] * shown_normal[0], held_normal[0] * shown_normal[0] + held_normal[1] * shown_normal[1])
+    # The heading hold: the signed angle from the held normal to the shown one about the base's z.
+    turn = wp.atan2(
+        held_normal[0] * shown_normal[1] - held_normal[1] * shown_normal[0], held_normal[0] * shown_normal[0] + held_normal[1] * shown_normal[1]
+    )
     hold_command = wp.where(
         episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(base_hold_gain * drift[0], base_hold_gain * drift[1], base_yaw_gain * turn)
     )
@@ -285,11 +288,11 @@ def arm_chain(links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def solve_arm_ik(
-    shown_contact_frames: wp.array, contact_frame_commands: wp.array, episode_step: wp.array, episode_time: wp.array, target_payload_poses: wp.array,
-    payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array, chain: tuple,
-    pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
-    base_hold_gain: float, base_yaw_gain: float, tangential_share: float, feedforward: float, height_gain: float, hold: wp.array, lift: wp.array, solution: wp.array,
-    base_reference: wp.array,
+    shown_contact_frames: wp.array, contact_frame_commands: wp.array, episode_step: wp.array, episode_time: wp.array,
+    target_payload_poses: wp.array, payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array,
+    chain: tuple, pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
+    base_hold_gain: float, base_yaw_gain: float, tangential_share: float, feedforward: float, height_gain: float,
+    hold: wp.array, lift: wp.array, solution: wp.array, base_reference: wp.array,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
     (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
