@@ -426,11 +426,14 @@ def _load_training_checkpoint(path: Path) -> dict:
 
 
 def _make_plm_policy(spec: str):
-    """``scripted``, an exported ``.onnx`` actor (one session per robot) or a training checkpoint (Warp MLP)."""
-    from decplm.sim.evaluation import MLPPolicy, ScriptedPolicy
+    """``scripted``, ``reference`` (the zero action on the IK arm reference), an exported ``.onnx`` actor (one session
+    per robot) or a training checkpoint (Warp MLP)."""
+    from decplm.sim.evaluation import MLPPolicy, ReferencePolicy, ScriptedPolicy
 
     if spec == "scripted":
         return ScriptedPolicy()
+    if spec == "reference":
+        return ReferencePolicy()
     path = Path(spec)
     if path.suffix.lower() == ".onnx":
         from decplm.sim.decentralized import DecentralizedOnnxPolicy
@@ -493,12 +496,18 @@ def _evaluation_context(spec: str) -> dict:
     plm``, ``decplm demo`` and sweeps: the low-level checkpoint and the contact-frame mode a PLM training checkpoint
     was trained with, and its arm references (``PLMEnvConfig.ARM_REFERENCE_FIELDS``: the lift and squeeze
     references, from the run's env overrides, or from the JSON sidecar ``decplm export`` writes beside an ONNX actor);
-    the defaults otherwise (scripted, a run without them, an ONNX file without its sidecar)."""
+    the IK reference for ``reference``; the defaults otherwise (scripted, a run without them, an ONNX file without its
+    sidecar)."""
     import json
 
     from decplm.sim.plm_env import arm_reference_settings
 
     context = {"low_level_policy": None, "contact_frame_mode": "cf+", **arm_reference_settings({})}
+    if spec == "reference":
+        from decplm.sim.evaluation import REFERENCE_SQUEEZE
+
+        context.update(arm_reference_ik=True, arm_squeeze_reference=REFERENCE_SQUEEZE)
+        return context
     path = Path(spec)
     if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
         context.update(arm_reference_settings(json.loads(path.with_suffix(".json").read_text())))
@@ -917,7 +926,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")
     p.add_argument("--policy", required=True, help="a PLM training checkpoint (.pt), an exported actor (.onnx, one "
-                   "session per robot) or 'scripted' (the scripted pinch-lift controller)")
+                   "session per robot), 'scripted' (the scripted pinch-lift controller) or 'reference' (the zero action on the "
+                   "IK arm reference; give --low-level)")
     p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) or a scene .usd(a)")
     p.add_argument("--robots", type=_positive_int, help="team size 2..10 (a scene file brings its own)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")

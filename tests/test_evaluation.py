@@ -16,8 +16,10 @@ import torch
 from decplm.errors import CheckpointMismatchError, DecplmError, UsdFormatError
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout, critic_observation_layout
 from decplm.sim.evaluation import (
+    REFERENCE_SQUEEZE,
     EvaluationConfig,
     MLPPolicy,
+    ReferencePolicy,
     check_actor_layout,
     evaluate_plm,
     make_evaluation_env,
@@ -103,6 +105,31 @@ def test_payload_usd_written_with_plain_pxr_is_evaluated(tmp_path):
     assert result.summary["episodes"] == 1 and result.summary["robots"] == 2
     # The crate rests where the authored scene put it: its root at half its height (0.3 m) above the ground.
     np.testing.assert_allclose(result.traces.payload_position[0, 0, 2], 0.3, atol=0.01)
+
+
+def test_the_reference_policy_runs_the_ik_reference_with_zero_actions(box_scene):
+    """``--policy reference``: the command line's context turns the IK reference on with phase 2's squeeze, the
+    policy writes zero actions, so the arm targets are the IK solution's; without the reference it refuses."""
+    from types import SimpleNamespace
+
+    from decplm.cli import _evaluation_context, _make_plm_policy
+
+    context = _evaluation_context("reference")
+    assert context["arm_reference_ik"] is True and context["arm_squeeze_reference"] == REFERENCE_SQUEEZE
+    assert isinstance(_make_plm_policy("reference"), ReferencePolicy)
+    config = short(box_scene, episodes=1, world_count=1, episode_length=0.4, randomize=False,  # (no action noise)
+                   arm_reference_ik=True, arm_squeeze_reference=REFERENCE_SQUEEZE)
+    result = evaluate_plm(config, ReferencePolicy())
+    env = result.env
+    assert result.summary["policy"] == "reference" and env.config.arm_reference_ik
+    env.actions.fill_(1.0)
+    ReferencePolicy().act(env)
+    assert not env.actions.numpy().any()
+    env.step()  # (the evaluation's last step reset the world: its targets are the new episode's)
+    limits = env.joint_lower.numpy()[..., 12:], env.joint_upper.numpy()[..., 12:]
+    np.testing.assert_allclose(env.joint_targets.numpy()[..., 12:], np.clip(env.arm_ik_solution.numpy(), *limits), atol=1e-6)
+    with pytest.raises(DecplmError, match="arm_reference_ik"):
+        ReferencePolicy().bind(SimpleNamespace(config=SimpleNamespace(arm_reference_ik=False)))
 
 
 def test_evaluation_counts_robot_robot_collisions_as_failures(box_scene):

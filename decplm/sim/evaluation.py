@@ -147,6 +147,31 @@ class ScriptedPolicy:
         env.actions.assign(self.controller.actions())
 
 
+REFERENCE_SQUEEZE = 0.06
+"""Squeeze [m] of :class:`ReferencePolicy`'s IK reference: the one phase 2 trains on
+(``scripts/gpu/configs/plm_gpu_phase2_ik.json``)."""
+
+
+class ReferencePolicy:
+    """The zero action on the IK arm reference (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_ik` with a
+    :data:`REFERENCE_SQUEEZE` squeeze): no network, every robot reaching, squeezing, lifting and holding from its
+    own shown frame and command alone. What a policy trained on that reference starts from; it stands while the
+    payload is commanded to move (``arm_ik.BASE_FEEDFORWARD`` is off), so its velocity errors are standing still's.
+    Its evaluation needs the reference on (``decplm eval plm --policy reference`` sets it)."""
+
+    name = "reference"
+
+    def bind(self, env: PLMEnv) -> None:
+        if not env.config.arm_reference_ik:
+            raise DecplmError("the reference policy needs an environment with arm_reference_ik on")
+
+    def reset(self, env: PLMEnv) -> None:
+        pass
+
+    def act(self, env: PLMEnv) -> None:
+        env.actions.zero_()
+
+
 def check_actor_layout(checkpoint: Mapping[str, Any], label: str = "policy") -> None:
     """Raise :class:`CheckpointMismatchError` unless a checkpoint's actor reads this env's 66 policy observations
     and writes 9 actions (the critic, which depends on the team size, is not checked: any N may run it)."""
