@@ -491,13 +491,18 @@ def _policy_training_context(spec: str) -> tuple[str | None, str]:
     return context["low_level_policy"], context["contact_frame_mode"]
 
 
-def _evaluation_context(spec: str) -> dict:
+def _evaluation_context(spec: str, low_level: str | None = None) -> dict:
     """The :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy's training decides, for ``decplm eval
     plm``, ``decplm demo`` and sweeps: the low-level checkpoint and the contact-frame mode a PLM training checkpoint
     was trained with, and its arm references (``PLMEnvConfig.ARM_REFERENCE_FIELDS``: the lift and squeeze
     references, from the run's env overrides, or from the JSON sidecar ``decplm export`` writes beside an ONNX actor);
     the IK reference for ``reference``; the defaults otherwise (scripted, a run without them, an ONNX file without its
-    sidecar)."""
+    sidecar). ``low_level`` (a ``--low-level`` file), if given, replaces the low-level checkpoint whatever the policy
+    was trained with."""
+    if low_level:
+        if not Path(low_level).exists():
+            raise DecplmError(f"--low-level checkpoint {low_level} does not exist")
+        return {**_evaluation_context(spec), "low_level_policy": low_level}
     import json
 
     from decplm.sim.plm_env import arm_reference_settings
@@ -605,11 +610,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
-    context = _evaluation_context(args.policy)
-    if args.low_level:
-        if not Path(args.low_level).exists():
-            raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
-        context["low_level_policy"] = args.low_level
+    context = _evaluation_context(args.policy, args.low_level)
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, **context,
@@ -659,7 +660,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")),
         )
         for _, spec in config.policies:
-            _make_plm_policy(spec)  # fail on a bad policy before hours of sweeping
+            _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
+            _evaluation_context(spec, args.low_level)
         jobs = pending_jobs(config, out / "sweep.csv")
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
@@ -669,7 +671,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
                 bar.set_postfix_str(f"{job['part']} {job['policy']} {job['payload']} N={job['robots']} m={job['mass'] or 'own'}")
 
             run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job,
-                      training_context=_evaluation_context)
+                      training_context=lambda spec: _evaluation_context(spec, args.low_level))
             bar.update(bar.total - bar.n)
     if not (out / "sweep.csv").exists():
         raise DecplmError(f"no sweep results in {out / 'sweep.csv'}")
@@ -954,6 +956,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), figures, ood_table.md")
+    p.add_argument("--low-level", help="frozen low-level locomotion checkpoint for every policy (default: the one each "
+                   "was trained with, else hold the stance; 'reference' and 'scripted' need it to walk); sweep.csv does not "
+                   "record it, so give each low level its own --out")
     p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
 

@@ -98,3 +98,33 @@ def test_a_low_level_path_from_another_machine_resolves_to_this_checkout(tmp_pat
     assert _policy_training_context(str(path)) == (None, "cf+")
     (tmp_path / "low.pt").write_bytes(b"x")
     assert _policy_training_context(str(path)) == (str(tmp_path / "low.pt"), "cf+")
+
+
+def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_path, monkeypatch, capsys):
+    """``sweep --low-level`` gives every swept policy that low level (the IK reference needs one to walk); a missing
+    file fails before any job runs, with a message naming it."""
+    import decplm.sim.sweep as sweep
+
+    low = tmp_path / "low.pt"
+    low.write_bytes(b"x")
+    seen = []
+
+    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
+        seen.extend(training_context(spec) for _, spec in config.policies)
+        (out_dir / "sweep.csv").write_text("")
+        return out_dir / "sweep.csv"
+
+    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
+    monkeypatch.setattr(sweep, "write_sweep_outputs", lambda csv_path, out_dir: [])
+    out = tmp_path / "sweep"
+    out.mkdir()
+    argv = ["sweep", "--policy", "ref=reference", "--policy", "s=scripted", "--parts", "team", "--robots", "2", "--out", str(out)]
+    assert main([*argv, "--low-level", str(low)]) == 0
+    assert [context["low_level_policy"] for context in seen] == [str(low), str(low)]
+    assert seen[0]["arm_reference_ik"] and not seen[1]["arm_reference_ik"]  # the rest of the context is the policy's own
+    seen.clear()
+    assert main(argv) == 0
+    assert [context["low_level_policy"] for context in seen] == [None, None]
+    seen.clear()
+    assert main([*argv, "--low-level", str(tmp_path / "missing.pt")]) != 0
+    assert not seen and "missing.pt does not exist" in capsys.readouterr().err
