@@ -752,7 +752,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     import json
     import time
 
-    from decplm.sim.evaluation import EvaluationConfig, MLPPolicy, ScriptedPolicy, report
+    from decplm.sim.evaluation import EvaluationConfig, MLPPolicy, ReferencePolicy, ScriptedPolicy, report
     from decplm.sim.replay import plot_episode
     from decplm.provenance import git_commit
 
@@ -770,8 +770,14 @@ def _cmd_demo(args: argparse.Namespace) -> None:
 
         policy = DecentralizedOnnxPolicy(onnx_path)
         context = _evaluation_context(str(onnx_path))
+    elif (SHIPPED_POLICIES / "locomotion.pt").exists():
+        low_level = SHIPPED_POLICIES / "locomotion.pt"
+        print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the IK reference's zero action "
+              f"(no network: each robot reaches, squeezes, lifts and holds from its own contact frame) on {low_level}")
+        policy = ReferencePolicy()
+        context = _evaluation_context("reference", str(low_level))
     else:
-        print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the scripted pinch-lift controller instead")
+        print(f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead")
         policy = ScriptedPolicy()
     config = EvaluationConfig(
         payload="box", robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,

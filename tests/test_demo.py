@@ -22,10 +22,10 @@ def test_demo_writes_metrics_replay_and_plots(tmp_path):
     shipped = (SHIPPED_POLICIES / "high_level.pt").exists() or (SHIPPED_POLICIES / "high_level.onnx").exists()
     if shipped:
         assert metrics["policy"] != "scripted"
-    else:
-        assert metrics["policy"] == "scripted"
-        assert metrics["low_level"] is None  # the scripted controller's bases hold their stance
-        assert "no shipped high-level policy" in result.stdout and "scripted pinch-lift controller" in result.stdout
+    else:  # the IK reference's zero action, walking on the shipped low level, and saying so
+        assert metrics["policy"] == "reference"
+        assert metrics["low_level"]["source"] == str(SHIPPED_POLICIES / "locomotion.pt")
+        assert "no shipped high-level policy" in result.stdout and "IK reference's zero action" in result.stdout
     assert metrics["robots"] == 2 and metrics["payload"] == "box" and metrics["episodes"] == 1
     assert "demo" in result.stderr  # the progress bar
     for name in ("replay.usda", "replay.png", "episode.png"):
