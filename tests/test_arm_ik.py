@@ -50,8 +50,13 @@ def test_the_device_chain_matches_the_host_kinematics(chain):
         np.testing.assert_allclose(rotation, host[:3, :3], atol=1e-5)
 
 
-def test_the_solver_reaches_a_reachable_pad_goal(chain):
-    """Goals are pad frames of random arm poses; the solver starts 0.3 rad away on every joint."""
+@pytest.mark.parametrize("squeeze", [0.0, 0.03])
+def test_the_solver_reaches_a_reachable_pad_goal(chain, squeeze):
+    """Goals are pad frames of random arm poses; the solver starts 0.3 rad away on every joint. With a squeeze (past
+    its ramp), each robot's frame sits its share of the squeeze behind the goal (random shares), so reaching the
+    goal means pushing exactly ``squeeze × share`` along the normal."""
+    from scipy.spatial.transform import Rotation
+
     links, device_chain = chain
     rng = np.random.default_rng(1)
     count = 12
@@ -59,11 +64,10 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
     goal_arms[:, 1] = rng.uniform(0.6, 1.3, size=count)  # a reaching shoulder, as at the contact poses
     start = goal_arms + rng.choice([-0.3, 0.3], size=goal_arms.shape)
     goals = [_host_pad(links, arm) for arm in goal_arms]
+    shares = rng.uniform(0.0, 1.0, (count, 1))
     cf = np.zeros((count, 1, 7), dtype=np.float32)
     for i, g in enumerate(goals):
-        from scipy.spatial.transform import Rotation
-
-        cf[i, 0, :3], cf[i, 0, 3:] = g[:3, 3], Rotation.from_matrix(g[:3, :3]).as_quat()
+        cf[i, 0, :3], cf[i, 0, 3:] = g[:3, 3] - squeeze * shares[i, 0] * g[:3, 0], Rotation.from_matrix(g[:3, :3]).as_quat()
     dev = "cpu"
     f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
     limits = np.array([(-2.36, 2.36)] * 12 + [(-2.36, 2.36), (-1.57, 1.57), (-1.57, 1.57), (-2.36, 2.36), (-1.57, 1.57), (-2.36, 2.36)])
@@ -75,9 +79,9 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain):
     for _ in range(10):  # control steps, not a fresh episode: episode_step 1
         arm_ik.solve_arm_ik(
             wp.array(cf, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec4, device=dev), wp.ones(count, dtype=wp.int32, device=dev),
-            f32(np.full(count, 1.0)),
+            f32(np.full(count, 3.5 if squeeze else 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, 0.0, 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
+            device_chain, PAD_OFFSET, squeeze, f32(shares), 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
             wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
     for arm, goal in zip(solution.numpy()[:, 0], goals):
@@ -110,7 +114,7 @@ def test_the_feed_forward_is_the_velocity_of_a_base_held_to_the_frame(chain):
         wp.array(frames, dtype=wp.transform, device=dev), wp.array(commands, dtype=wp.vec4, device=dev),
         wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 0.5)), wp.array(rest_pose, dtype=wp.transform, device=dev),
         f32(np.zeros(count)), f32(np.zeros((count, 1, 6))), f32(limits[..., 0]), f32(limits[..., 1]), device_chain, PAD_OFFSET,
-        0.06, 2.0, 1.0, 1, arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, 0.0, 1.0, 0.0,
+        0.06, f32(np.ones((count, 1))), 2.0, 1.0, 1, arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, 0.0, 1.0, 0.0,
         wp.array(frames, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec2, device=dev), f32(np.zeros((count, 1, 6))), reference,
     )
     for got, frame, command, angle in zip(reference.numpy()[:, 0], frames[:, 0], commands[:, 0], yaw):

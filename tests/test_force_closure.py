@@ -7,7 +7,9 @@ import pytest
 
 from decplm.errors import DecplmError, ForceClosureError
 from decplm.usd.contacts import (
+    SQUEEZE_SHARE_FLOOR,
     ForceClosureConfig,
+    balanced_squeeze_shares,
     check_force_closure,
     contact_frame_rotation,
     place_contact_frames,
@@ -24,6 +26,29 @@ def test_antipodal_pair_is_accepted_with_the_expected_squeeze():
     assert result.feasible, result.reason
     # Weight alone: friction 0.8 on two pads holds 2 kg with N = m g / (2 μ) = 19.62 / 1.6 = 12.26 N per pad.
     np.testing.assert_allclose(result.normal_forces, [2 * 9.81 / (2 * 0.8)] * 2, rtol=1e-6)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7])
+def test_squeeze_shares_balance_the_squeezes_in_the_plane(yaw):
+    """Antipodal pads squeeze in full; a pad with no opposite only at the floor; two pads opposite one split the
+    squeeze; a pair a few degrees off antipodal still squeezes almost in full (friction as slack). The same whatever
+    the team's heading."""
+    turn = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
+
+    def shares(normals, **kwargs):
+        return balanced_squeeze_shares(np.asarray(normals, dtype=float) @ turn.T, **kwargs)
+
+    minus_x, plus_x, minus_y, plus_y = [-1.0, 0, 0], [1.0, 0, 0], [0, -1.0, 0], [0, 1.0, 0]
+    np.testing.assert_allclose(shares([minus_y, plus_y]), [1.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(shares([minus_y, minus_x, plus_x]), [SQUEEZE_SHARE_FLOOR, 1.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(shares([minus_y, minus_x, plus_x], floor=0.0), [0.0, 1.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(shares([minus_y, minus_x, plus_y, plus_x, plus_x]), [1.0, 1.0, 1.0, 0.5, 0.5], atol=1e-4)
+    np.testing.assert_allclose(shares([minus_y, minus_x, plus_y, plus_x]), [1.0] * 4, atol=1e-6)
+    angles = np.deg2rad(np.arange(5) * 72.0)  # five pads evenly round a cylinder balance by themselves
+    np.testing.assert_allclose(shares(np.stack([-np.cos(angles), -np.sin(angles), 0 * angles], axis=1)), [1.0] * 5, atol=1e-4)
+    off = np.deg2rad(3.0)
+    assert np.all(shares([minus_y, [np.sin(off), np.cos(off), 0.0]]) > 0.95)
+    np.testing.assert_allclose(shares([minus_y, minus_x], floor=0.0), [0.0, 0.0], atol=1e-6)  # nothing answers either
 
 
 def test_two_pads_on_the_same_face_are_refused():

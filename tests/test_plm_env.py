@@ -220,6 +220,33 @@ def test_squeeze_reference_pushes_the_pad_in_before_the_lift_and_keeps_it_throug
             PLMEnvConfig(**bad)
 
 
+def test_a_pad_with_nothing_opposite_squeezes_only_its_share(tmp_path):
+    """In the 3-robot box scene one pad faces the +y side alone and two face each other on the x sides: the lone
+    pad's squeeze is cut to the share floor (``balanced_squeeze_shares``), for the static squeeze pose and for every
+    world's IK reference (``squeeze_share``, chosen with the contact set at reset)."""
+    from decplm.usd.contacts import SQUEEZE_SHARE_FLOOR
+    from decplm.usd.robot import RobotConfig, build_link_specs, nominal_leg_angles, pad_pose_in_base
+
+    path = write_scene_usd(tmp_path / "box3.usda", SceneConfig(payload="box", robot_count=3))
+    squeeze = 0.03
+    env = make_env(path, phase=2, randomize=False, observation_noise=False, arm_squeeze_reference=squeeze)
+    normals = env.bank.pl_T_cf[0, :, :3, 0]
+    lone = int(np.argmax((normals @ normals.T).min(axis=1)))  # the pad no other faces: none of its dot products is -1
+    expected = np.ones(3)
+    expected[lone] = SQUEEZE_SHARE_FLOOR
+    np.testing.assert_allclose(env.bank_squeeze_share.numpy()[0], expected, atol=1e-4)
+    links = build_link_specs(RobotConfig(arm_preset=env.scene.description.arm_preset))
+    legs = nominal_leg_angles()
+    for robot, (contact, squeezed) in enumerate(zip(env.bank.arm_contact_pose[0], env.bank_arm_squeeze.numpy()[0])):
+        start, pushed = (pad_pose_in_base(links, np.concatenate([legs, arm])) for arm in (contact, squeezed))
+        np.testing.assert_allclose(pushed[:3, 3] - start[:3, 3], [squeeze * expected[robot], 0.0, 0.0], atol=0.003)
+    env.reset()
+    np.testing.assert_allclose(env.squeeze_share.numpy(), np.broadcast_to(expected, (env.world_count, 3)), atol=1e-4)
+    two = make_env(write_scene_usd(tmp_path / "box2.usda", SceneConfig(payload="box", robot_count=2)), arm_squeeze_reference=squeeze)
+    two.reset()
+    np.testing.assert_allclose(two.squeeze_share.numpy(), 1.0)
+
+
 def test_nan_in_one_world_resets_it_and_spares_the_other(scene_path):
     config = dict(randomize=False, observation_noise=False, seed=3)
     env, reference = make_env(scene_path, **config), make_env(scene_path, **config)

@@ -150,6 +150,7 @@ def arm_ik_reference_kernel(
     axes: wp.array(dtype=int),
     pad_offset: float,
     squeeze: float,
+    squeeze_share: wp.array2d(dtype=float),
     squeeze_start: float,
     squeeze_ramp: float,
     iterations: int,
@@ -217,7 +218,7 @@ def arm_ik_reference_kernel(
     normal = wp.quat_rotate(rotation, wp.vec3(1.0, 0.0, 0.0))
     up = wp.quat_rotate(rotation, wp.vec3(0.0, 0.0, 1.0))
     s = wp.clamp((episode_time[world] - squeeze_start) / squeeze_ramp, 0.0, 1.0)
-    goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised + lift[world, robot][1]) + (s * squeeze) * normal
+    goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised + lift[world, robot][1]) + (s * squeeze * squeeze_share[world, robot]) * normal
     for _ in range(iterations):
         frame = pad_frame(q, mount, origins, axes, pad_offset)
         r0 = vec9()
@@ -290,7 +291,7 @@ def arm_chain(links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def solve_arm_ik(
     shown_contact_frames: wp.array, contact_frame_commands: wp.array, episode_step: wp.array, episode_time: wp.array,
     target_payload_poses: wp.array, payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array,
-    chain: tuple, pad_offset: float, squeeze: float, squeeze_start: float, squeeze_ramp: float, iterations: int,
+    chain: tuple, pad_offset: float, squeeze: float, squeeze_share: wp.array, squeeze_start: float, squeeze_ramp: float, iterations: int,
     base_hold_gain: float, base_yaw_gain: float, tangential_share: float, feedforward: float, height_gain: float,
     hold: wp.array, lift: wp.array, solution: wp.array, base_reference: wp.array,
 ) -> None:
@@ -303,13 +304,14 @@ def solve_arm_ik(
     ``contact_frame_commands`` ``(world, robot)`` vec4 (:func:`decplm.kernels.commands.compute_contact_frame_commands`)
     asks of a base held to the shown frame. ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown
     frame's height at the squeeze start [m], the goal's height offset [m]: ``height_gain`` [-] times the rise's
-    shortfall).
+    shortfall). The pad goal is pushed ``squeeze`` [m] times ``squeeze_share`` ``(world, robot)`` [-]
+    (:func:`decplm.usd.contacts.balanced_squeeze_shares`) past the frame.
     ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
     mount, origins, axes = chain
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, contact_frame_commands, episode_step, episode_time, target_payload_poses, payload_rest_height,
-                arm_contact_pose, lower, upper, mount, origins, axes, pad_offset, squeeze, squeeze_start, squeeze_ramp, iterations, base_hold_gain,
+                arm_contact_pose, lower, upper, mount, origins, axes, pad_offset, squeeze, squeeze_share, squeeze_start, squeeze_ramp, iterations, base_hold_gain,
                 base_yaw_gain, tangential_share, feedforward, height_gain],
         outputs=[hold, lift, solution, base_reference], device=solution.device,
     )

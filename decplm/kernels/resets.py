@@ -36,12 +36,14 @@ def select_contact_sets_kernel(
     bank_arm_ready_pose: wp.array3d(dtype=float),
     bank_arm_squeeze_pose: wp.array3d(dtype=float),
     bank_arm_lift_pose: wp.array3d(dtype=float),
+    bank_squeeze_share: wp.array2d(dtype=float),
     payload_T_contact_frame: wp.array2d(dtype=wp.transform),
     contact_frame_T_base: wp.array2d(dtype=wp.transform),
     arm_contact_pose: wp.array3d(dtype=float),
     arm_ready_pose: wp.array3d(dtype=float),
     arm_squeeze_pose: wp.array3d(dtype=float),
     arm_lift_pose: wp.array3d(dtype=float),
+    squeeze_share: wp.array2d(dtype=float),
 ):
     world = wp.tid()
     if reset_mask[world] == 0:
@@ -52,6 +54,7 @@ def select_contact_sets_kernel(
     for robot in range(payload_T_contact_frame.shape[1]):
         payload_T_contact_frame[world, robot] = bank_payload_T_contact_frame[choice, robot]
         contact_frame_T_base[world, robot] = bank_contact_frame_T_base[choice, robot]
+        squeeze_share[world, robot] = bank_squeeze_share[choice, robot]
         for j in range(6):
             arm_contact_pose[world, robot, j] = bank_arm_contact_pose[choice, robot, j]
             arm_ready_pose[world, robot, j] = bank_arm_ready_pose[choice, robot, j]

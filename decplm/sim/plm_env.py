@@ -30,6 +30,7 @@ from decplm.kernels.randomization import RandomizationConfig
 from decplm.kernels.rewards import TERM_COUNT, TERM_NAMES, RewardConfig
 from decplm.kernels.terminations import TerminationConfig
 from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
+from decplm.usd.contacts import balanced_squeeze_shares
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
 ACTION_SIZE = 9
@@ -309,6 +310,11 @@ class PLMEnv:
         self.bank_cf_T_base = wp.array(_transforms(self.bank.cf_T_base), dtype=wp.transform, device=dev)
         self.bank_arm_contact = as_f32(self.bank.arm_contact_pose)
         self.bank_arm_ready = as_f32(self.bank.arm_ready_pose)
+        # Each robot's share of the squeeze, so the squeezes balance (an unopposed pad's push is not made).
+        sets = self.bank.pl_T_cf.shape[0]
+        shares = (np.stack([balanced_squeeze_shares(self.bank.pl_T_cf[k, :, :3, 0]) for k in range(sets)])
+                  if config.arm_squeeze_reference > 0 else np.ones(self.bank.pl_T_cf.shape[:2]))
+        self.bank_squeeze_share = as_f32(shares)
         static = not config.arm_reference_ik  # the IK reference replaces the static squeeze and lift poses
         squeezed = static and config.arm_squeeze_reference > 0
         self.bank_arm_squeeze = as_f32(self._reference_poses(0.0)) if squeezed else self.bank_arm_contact
@@ -352,6 +358,7 @@ class PLMEnv:
         self.arm_ready_pose = z((W, R, 6))
         self.arm_lift_pose = z((W, R, 6))
         self.arm_squeeze_pose = z((W, R, 6))
+        self.squeeze_share = z((W, R))
         self.lift_fraction = z(W)
         self.squeeze_fraction = z(W)
         self.arm_ik_solution = z((W, R, 6))
@@ -638,8 +645,8 @@ class PLMEnv:
 
         links = self._links()
         contact = self.bank.arm_contact_pose
-        squeeze = self.config.arm_squeeze_reference
-        moved = [plan_arm_lift(links, pose, lift, squeeze) for pose in contact.reshape(-1, 6)]
+        squeezes = self.config.arm_squeeze_reference * self.bank_squeeze_share.numpy().reshape(-1)
+        moved = [plan_arm_lift(links, pose, lift, float(squeeze)) for pose, squeeze in zip(contact.reshape(-1, 6), squeezes)]
         return np.asarray(moved).reshape(contact.shape)
 
     def step_physics_only(self) -> None:
@@ -685,7 +692,7 @@ class PLMEnv:
             arm_ik.solve_arm_ik(
                 self.held_contact_frames, self.contact_frame_commands, self.episode_step, self.episode_time, self.target_payload_poses,
                 self.payload_rest_height, self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
-                cfg.arm_squeeze_reference, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
+                cfg.arm_squeeze_reference, self.squeeze_share, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
                 *((arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, arm_ik.BASE_HOLD_TANGENTIAL, arm_ik.BASE_FEEDFORWARD, arm_ik.HEIGHT_GAIN)
                   if fresh_frames else (0.0, 0.0, 1.0, 0.0, 0.0)),
                 self.arm_ik_hold, self.arm_ik_lift, self.arm_ik_solution, self.base_reference,
@@ -818,9 +825,9 @@ class PLMEnv:
         wp.launch(
             resets.select_contact_sets_kernel, dim=self.world_count,
             inputs=[self.reset_mask, cfg.seed + 4, self.step_counter, self.bank_pl_T_cf, self.bank_cf_T_base, self.bank_arm_contact, self.bank_arm_ready,
-                    self.bank_arm_squeeze, self.bank_arm_lift],
+                    self.bank_arm_squeeze, self.bank_arm_lift, self.bank_squeeze_share],
             outputs=[self.payload_T_contact_frame, self.contact_frame_T_base, self.arm_contact_pose, self.arm_ready_pose, self.arm_squeeze_pose,
-                     self.arm_lift_pose], device=dev,
+                     self.arm_lift_pose, self.squeeze_share], device=dev,
         )
         self.solver.reset(self.state_0, world_mask=self.solver_reset_mask)
         wp.launch(

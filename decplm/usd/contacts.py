@@ -136,6 +136,77 @@ def require_force_closure(positions, normals, mass: float, com=(0.0, 0.0, 0.0), 
     return result.normal_forces
 
 
+SQUEEZE_BALANCE_FRICTION = 0.1
+"""Friction [-] the squeeze balance (:func:`balanced_squeeze_shares`) may call on to cancel what the squeezes leave
+unbalanced: a small share of the pads' 0.8-0.9, so a pair a few degrees off antipodal squeezes in full while a push
+that only friction could answer is not made. MuJoCo's soft friction gives way slowly under a steady tangential load:
+in the 3-robot box scene (one pad on the +y face, two facing each other on the x faces near the -y edge) the lone
+pad's full squeeze pushed the payload through the other two's pinch at 2-3 cm/s until it fell off their edge
+(IK reference, zero action; :data:`SQUEEZE_SHARE_FLOOR`)."""
+
+
+SQUEEZE_SHARE_FLOOR = 0.5
+"""Least squeeze share [-] (:func:`balanced_squeeze_shares`): a pad whose push nothing answers still squeezes this
+much, because its friction carries its end of the payload. In the 3-robot box scene (the facing pair's pinch sits
+0.42 m off the centre of mass), the IK reference's zero action under the evaluation protocol (2 kg) dropped, with
+the lone pad's share at 0 / 0.3 / 0.5 / 0.7 / 1 (the full squeeze), 7 / 4 / 3 / 4 / 6 of 8 episodes on seed 0, and
+at 0.5 / 1 6 / 8 of 16 on seed 1. At 0 the box rolled 15 deg about the pinch's axis and never reached its height;
+at 1 the push slid it through the pair's pinch at 2-3 cm/s until it left their edge."""
+
+
+def balanced_squeeze_shares(
+    normals, friction: float = SQUEEZE_BALANCE_FRICTION, friction_cost: float = 2.0, floor: float = SQUEEZE_SHARE_FLOOR
+) -> np.ndarray:
+    """Each pad's share [0, 1] of the squeeze such that the squeezes balance in the horizontal plane.
+
+    A squeeze is a push along the pad's inward normal that the other pads must answer. Pads facing each other
+    answer each other's; a pad with no opposite (the lone robot of a T) can only be answered by the others'
+    friction, which MuJoCo's soft contacts let creep (:data:`SQUEEZE_BALANCE_FRICTION`). The shares ``w`` and the
+    tangential forces ``t`` along each frame's horizontal tangent solve the convex QP (scipy SLSQP)
+    ``min Σ (1 − w)² + friction_cost · Σ |t|`` with ``Σ w n + t y = 0`` in x and y and ``|t| ≤ friction · w``: as much
+    squeeze as balances by itself, split evenly where several pads answer one (two robots on a face opposite one),
+    friction only as slack; then no share below ``floor`` (:data:`SQUEEZE_SHARE_FLOOR`). Yaw torque is left to the
+    pads' torsional friction (an offset pair squeezes in full). The shares are part of the contact-set plan, like the
+    frames: nothing is shared between robots at execution.
+
+    Args:
+        normals: ``(N, 3)`` inward normals, payload frame.
+
+    Returns:
+        ``(N,)`` shares: 1 for both pads of an antipodal pair, ``floor`` for a pad whose push nothing can answer.
+    """
+    from scipy.optimize import minimize
+
+    normals = np.atleast_2d(np.asarray(normals, dtype=float))
+    count = len(normals)
+    if count == 0:
+        return np.zeros(0)
+    rotations = np.stack([contact_frame_rotation(n) for n in normals])
+    n_h, y_h = rotations[:, :2, 0], rotations[:, :2, 1]  # horizontal parts of the normal and of the tangent y
+    # x = (w, t, s), N each, with |t| <= s <= friction w.
+    zeros, eye = np.zeros((count, count)), np.eye(count)
+    balance = np.concatenate([n_h.T, y_h.T, np.zeros((2, count))], axis=1)
+    cone = np.block([[zeros, -eye, eye], [zeros, eye, eye], [friction * eye, zeros, -eye]])  # each row >= 0
+    weights = np.concatenate([np.zeros(2 * count), friction_cost * np.ones(count)])
+
+    def objective(x):
+        return float(np.sum((1.0 - x[:count]) ** 2) + weights @ x)
+
+    def gradient(x):
+        return np.concatenate([-2.0 * (1.0 - x[:count]), np.zeros(count), np.zeros(count)]) + weights
+
+    result = minimize(
+        objective, np.zeros(3 * count), jac=gradient, method="SLSQP",
+        bounds=[(0.0, 1.0)] * count + [(None, None)] * count + [(0.0, None)] * count,
+        constraints=[{"type": "eq", "fun": lambda x: balance @ x, "jac": lambda x: balance},
+                     {"type": "ineq", "fun": lambda x: cone @ x, "jac": lambda x: cone}],
+        options={"ftol": 1e-10, "maxiter": 200},
+    )
+    if not result.success:  # x = 0 is always feasible: only a solver failure lands here
+        raise DecplmError(f"the squeeze balance QP failed: {result.message}")
+    return np.clip(result.x[:count], floor, 1.0)
+
+
 # -------------------------------------------------------------------------------------------------------------
 # Placement around a payload (ray casting over its mesh, so it works for any shape, incl. USD files)
 # -------------------------------------------------------------------------------------------------------------
