@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # GPU run for issue 7: the paper's sweeps for a trained policy (resumable: run again until no job is left).
+# NAME labels the variant (default const+,cf+); POLICY=reference NAME=reference SWEEP_ARGS="--low-level
+# assets/policies/plm_phase1_cpu.pt" sweeps the IK reference's zero action, the baseline a trained team must beat.
 set -uo pipefail
 policy=${POLICY:-${RUNS:-/tmp/decplm-runs}/plm/checkpoints/last.pt}
 mkdir -p ${RUNS:-/tmp/decplm-runs}/sweep
-timeout -s TERM "${SWEEP_S:-540}" python -m decplm sweep --policy "const+,cf+=$policy" --episodes "${EPISODES:-500}" \
+timeout -s TERM "${SWEEP_S:-540}" python -m decplm sweep --policy "${NAME:-const+,cf+}=$policy" --episodes "${EPISODES:-500}" \
   --worlds "${SWEEP_WORLDS:-500}" ${SWEEP_ARGS:-} --device "${DEVICE:-cuda}" --out ${RUNS:-/tmp/decplm-runs}/sweep 2>&1 | tr '\r' '\n' | grep -v '^\s*$\|^Module ' | tail -30
 bash "$(dirname "$0")/pack.sh" "${RUNS:-/tmp/decplm-runs}/sweep" sweep
