@@ -508,10 +508,12 @@ def _evaluation_context(spec: str, low_level: str | None = None) -> dict:
     from decplm.sim.plm_env import arm_reference_settings
 
     context = {"low_level_policy": None, "contact_frame_mode": "cf+", **arm_reference_settings({})}
-    if spec == "reference":
+    if spec == "reference":  # it walks on the shipped low level (its base holds need one)
         from decplm.sim.evaluation import REFERENCE_SQUEEZE
 
-        context.update(arm_reference_ik=True, arm_squeeze_reference=REFERENCE_SQUEEZE)
+        shipped = SHIPPED_POLICIES / "locomotion.pt"
+        context.update(arm_reference_ik=True, arm_squeeze_reference=REFERENCE_SQUEEZE,
+                       low_level_policy=str(shipped) if shipped.exists() else None)
         return context
     path = Path(spec)
     if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
@@ -771,11 +773,10 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         policy = DecentralizedOnnxPolicy(onnx_path)
         context = _evaluation_context(str(onnx_path))
     elif (SHIPPED_POLICIES / "locomotion.pt").exists():
-        low_level = SHIPPED_POLICIES / "locomotion.pt"
+        context = _evaluation_context("reference")
         print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the IK reference's zero action "
-              f"(no network: each robot reaches, squeezes, lifts and holds from its own contact frame) on {low_level}")
+              f"(no network: each robot reaches, squeezes, lifts and holds from its own contact frame) on {context['low_level_policy']}")
         policy = ReferencePolicy()
-        context = _evaluation_context("reference", str(low_level))
     else:
         print(f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead")
         policy = ScriptedPolicy()
@@ -935,7 +936,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")
     p.add_argument("--policy", required=True, help="a PLM training checkpoint (.pt), an exported actor (.onnx, one "
                    "session per robot), 'scripted' (the scripted pinch-lift controller) or 'reference' (the zero action on the "
-                   "IK arm reference; give --low-level)")
+                   "IK arm reference, walking on the shipped low level unless --low-level)")
     p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) or a scene .usd(a)")
     p.add_argument("--robots", type=_positive_int, help="team size 2..10 (a scene file brings its own)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
@@ -963,7 +964,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), figures, ood_table.md")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint for every policy (default: the one each "
-                   "was trained with, else hold the stance; 'reference' and 'scripted' need it to walk); sweep.csv does not "
+                   "was trained with; 'reference': the shipped one; 'scripted' and a policy without one: hold the stance); sweep.csv does not "
                    "record it, so give each low level its own --out")
     p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)

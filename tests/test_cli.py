@@ -104,6 +104,7 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     """``sweep --low-level`` gives every swept policy that low level (the IK reference needs one to walk); a missing
     file fails before any job runs, with a message naming it."""
     import decplm.sim.sweep as sweep
+    from decplm.cli import SHIPPED_POLICIES
 
     low = tmp_path / "low.pt"
     low.write_bytes(b"x")
@@ -123,8 +124,8 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     assert [context["low_level_policy"] for context in seen] == [str(low), str(low)]
     assert seen[0]["arm_reference_ik"] and not seen[1]["arm_reference_ik"]  # the rest of the context is the policy's own
     seen.clear()
-    assert main(argv) == 0
-    assert [context["low_level_policy"] for context in seen] == [None, None]
+    assert main(argv) == 0  # without it: the reference walks on the shipped low level, the scripted bases stand
+    assert [context["low_level_policy"] for context in seen] == [str(SHIPPED_POLICIES / "locomotion.pt"), None]
     seen.clear()
     assert main([*argv, "--low-level", str(tmp_path / "missing.pt")]) != 0
     assert not seen and "missing.pt does not exist" in capsys.readouterr().err

@@ -112,10 +112,11 @@ def test_the_reference_policy_runs_the_ik_reference_with_zero_actions(box_scene)
     policy writes zero actions, so the arm targets are the IK solution's; without the reference it refuses."""
     from types import SimpleNamespace
 
-    from decplm.cli import _evaluation_context, _make_plm_policy
+    from decplm.cli import SHIPPED_POLICIES, _evaluation_context, _make_plm_policy
 
     context = _evaluation_context("reference")
     assert context["arm_reference_ik"] is True and context["arm_squeeze_reference"] == REFERENCE_SQUEEZE
+    assert context["low_level_policy"] == str(SHIPPED_POLICIES / "locomotion.pt")  # its base holds walk
     assert isinstance(_make_plm_policy("reference"), ReferencePolicy)
     config = short(box_scene, episodes=1, world_count=1, episode_length=0.4, randomize=False,  # (no action noise)
                    arm_reference_ik=True, arm_squeeze_reference=REFERENCE_SQUEEZE)
