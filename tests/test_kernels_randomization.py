@@ -95,7 +95,9 @@ def test_action_noise_matches_reference_and_statistics(device):
     assert not np.allclose(sample, _action_noise(device, 22, 4))
 
 
-def test_a_light_payloads_disturbance_is_capped_by_its_weight():
+@pytest.mark.parametrize("before_the_lift", [False, True])
+def test_a_light_payloads_disturbance_is_capped_by_its_weight(before_the_lift):
+    """... and it acts from the lift start on (before, only the bases' act)."""
     from decplm.kernels import actuation
 
     dev = "cpu"
@@ -109,9 +111,14 @@ def test_a_light_payloads_disturbance_is_capped_by_its_weight():
         wp.array(np.tile(drawn_force, (3, 1)), dtype=wp.vec3, device=dev), wp.array(np.tile(drawn_torque, (3, 1)), dtype=wp.vec3, device=dev),
         base_body, base_force, wp.zeros((3, 1), dtype=wp.vec3, device=dev),
         wp.array(np.concatenate([masses, np.full(4, 15.0, np.float32)]), dtype=float, device=dev),
-        (CONFIG.payload_force, CONFIG.payload_torque), CONFIG.payload_wrench_weight_limits, body_f,
+        (CONFIG.payload_force, CONFIG.payload_torque), CONFIG.payload_wrench_weight_limits,
+        wp.array(np.full(3, 2.99 if before_the_lift else 3.0, dtype=np.float32), dtype=float, device=dev), 3.0, body_f,
     )
     f = body_f.numpy()
+    np.testing.assert_allclose(f[3:6, :3], np.tile([1.0, 2.0, 3.0], (3, 1)))  # bases: the drawn wrench, always
+    if before_the_lift:
+        np.testing.assert_array_equal(f[:3], 0.0)
+        return
     weight = masses * 9.81
     limits = np.array(CONFIG.payload_wrench_weight_limits)
     for k, w in enumerate(weight):

@@ -265,6 +265,8 @@ def apply_external_wrenches_kernel(
     payload_wrench_ranges: wp.vec2,
     payload_weight_limits: wp.vec2,
     gravity: float,
+    episode_time: wp.array(dtype=float),
+    payload_wrench_start: float,
     body_f: wp.array(dtype=wp.spatial_vector),
 ):
     world = wp.tid()
@@ -272,7 +274,8 @@ def apply_external_wrenches_kernel(
     weight = body_mass[body] * gravity
     force_scale = wp.min(1.0, payload_weight_limits[0] * weight / wp.max(payload_wrench_ranges[0], 1.0e-9))
     torque_scale = wp.min(1.0, payload_weight_limits[1] * weight / wp.max(payload_wrench_ranges[1], 1.0e-9))
-    body_f[body] = wp.spatial_vector(force_scale * payload_force[world], torque_scale * payload_torque[world])
+    on = wp.where(episode_time[world] >= payload_wrench_start, 1.0, 0.0)
+    body_f[body] = wp.spatial_vector(on * force_scale * payload_force[world], on * torque_scale * payload_torque[world])
     for robot in range(base_body.shape[1]):
         body_f[base_body[world, robot]] = wp.spatial_vector(base_force[world, robot], base_torque[world, robot])
 
@@ -287,6 +290,8 @@ def apply_external_wrenches(
     body_mass: wp.array,
     payload_wrench_ranges: tuple[float, float],
     payload_weight_limits: tuple[float, float],
+    episode_time: wp.array,
+    payload_wrench_start: float,
     body_f: wp.array,
     gravity: float = 9.81,
 ) -> None:
@@ -294,12 +299,16 @@ def apply_external_wrenches(
     written into Newton's ``State.body_f`` (force [N] then torque [N·m]). A payload's drawn wrench (half-ranges
     ``payload_wrench_ranges`` = (force [N], torque [N·m])) is scaled down where those ranges exceed
     ``payload_weight_limits`` (force [-], torque [m]) times its weight, ``body_mass`` [kg] × ``gravity`` [m/s²]
-    (``RandomizationConfig.payload_wrench_weight_limits``)."""
+    (``RandomizationConfig.payload_wrench_weight_limits``). The payload's acts only from ``payload_wrench_start`` [s]
+    of ``episode_time`` ``(world,)`` on (the env passes the lift start): on the ground a payload needs no
+    disturbance, and a log rolls away under its torque (every log episode of the protocol ended by a drop within
+    1 s, the 2 kg log's up axis past 0.8 rad, before a robot held it)."""
     wp.launch(
         apply_external_wrenches_kernel,
         dim=payload_body.shape,
         inputs=[payload_body, payload_force, payload_torque, base_body, base_force, base_torque, body_mass,
-                wp.vec2(*payload_wrench_ranges), wp.vec2(*payload_weight_limits), float(gravity)],
+                wp.vec2(*payload_wrench_ranges), wp.vec2(*payload_weight_limits), float(gravity), episode_time,
+                float(payload_wrench_start)],
         outputs=[body_f],
         device=body_f.device,
     )

@@ -32,9 +32,10 @@ class RandomizationConfig:
     payload_mass_range: tuple[float, float] = (0.1, 2.0)
     """Payload mass [kg], per world (phase 1 pins it at 100 kg: see :meth:`for_phase`)."""
     payload_force: float = 2.0
-    """Half-range [N] per axis of the constant external force on the payload (world frame)."""
+    """Half-range [N] per axis of the constant external force on the payload (world frame), from the lift start on
+    (:func:`decplm.kernels.actuation.apply_external_wrenches`)."""
     payload_torque: float = 0.5
-    """Half-range [N·m] per axis of the constant external torque on the payload (world frame)."""
+    """Half-range [N·m] per axis of the constant external torque on the payload (world frame), from the lift start on."""
     payload_wrench_weight_limits: tuple[float, float] = (0.1, 0.025)
     """Caps on the payload's disturbance relative to its weight ``m g``: the force's half-range is at most
     ``0.1 m g`` [N] and the torque's ``0.025 m g`` [N·m] (the drawn wrench is scaled down to fit,

@@ -712,7 +712,8 @@ class PLMEnv:
                 rc = self.randomization_config
                 actuation.apply_external_wrenches(
                     self.payload_body, self.payload_force, self.payload_torque, self.base_body, self.base_force, self.base_torque,
-                    self.model.body_mass, (rc.payload_force, rc.payload_torque), rc.payload_wrench_weight_limits, self.state_0.body_f,
+                    self.model.body_mass, (rc.payload_force, rc.payload_torque), rc.payload_wrench_weight_limits, self.episode_time,
+                    cfg.timeline.lift_start_time, self.state_0.body_f,
                 )
             if cfg.simulate_physics:
                 self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
