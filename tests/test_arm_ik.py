@@ -81,7 +81,8 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain, squeeze):
             wp.array(cf, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec4, device=dev), wp.ones(count, dtype=wp.int32, device=dev),
             f32(np.full(count, 3.5 if squeeze else 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, squeeze, f32(shares), 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, 0.0, hold, wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
+            device_chain, PAD_OFFSET, squeeze, f32(shares), 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, 0.0, hold,
+            wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
             wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
     for arm, goal in zip(solution.numpy()[:, 0], goals):

@@ -218,7 +218,8 @@ def arm_ik_reference_kernel(
     normal = wp.quat_rotate(rotation, wp.vec3(1.0, 0.0, 0.0))
     up = wp.quat_rotate(rotation, wp.vec3(0.0, 0.0, 1.0))
     s = wp.clamp((episode_time[world] - squeeze_start) / squeeze_ramp, 0.0, 1.0)
-    goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised + lift[world, robot][1]) + (s * squeeze * squeeze_share[world, robot]) * normal
+    pushed = s * squeeze * squeeze_share[world, robot]
+    goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised + lift[world, robot][1]) + pushed * normal
     for _ in range(iterations):
         frame = pad_frame(q, mount, origins, axes, pad_offset)
         r0 = vec9()
@@ -311,7 +312,7 @@ def solve_arm_ik(
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, contact_frame_commands, episode_step, episode_time, target_payload_poses, payload_rest_height,
-                arm_contact_pose, lower, upper, mount, origins, axes, pad_offset, squeeze, squeeze_share, squeeze_start, squeeze_ramp, iterations, base_hold_gain,
-                base_yaw_gain, tangential_share, feedforward, height_gain],
+                arm_contact_pose, lower, upper, mount, origins, axes, pad_offset, squeeze, squeeze_share, squeeze_start, squeeze_ramp,
+                iterations, base_hold_gain, base_yaw_gain, tangential_share, feedforward, height_gain],
         outputs=[hold, lift, solution, base_reference], device=solution.device,
     )

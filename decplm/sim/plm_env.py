@@ -310,7 +310,7 @@ class PLMEnv:
         self.bank_cf_T_base = wp.array(_transforms(self.bank.cf_T_base), dtype=wp.transform, device=dev)
         self.bank_arm_contact = as_f32(self.bank.arm_contact_pose)
         self.bank_arm_ready = as_f32(self.bank.arm_ready_pose)
-        # Each robot's share of the squeeze, so the squeezes balance (an unopposed pad's push is not made).
+        # Each robot's share of the squeeze, so the squeezes balance in the plane (an unopposed pad pushes at the floor).
         sets = self.bank.pl_T_cf.shape[0]
         shares = (np.stack([balanced_squeeze_shares(self.bank.pl_T_cf[k, :, :3, 0]) for k in range(sets)])
                   if config.arm_squeeze_reference > 0 else np.ones(self.bank.pl_T_cf.shape[:2]))
@@ -692,7 +692,8 @@ class PLMEnv:
             arm_ik.solve_arm_ik(
                 self.held_contact_frames, self.contact_frame_commands, self.episode_step, self.episode_time, self.target_payload_poses,
                 self.payload_rest_height, self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
-                cfg.arm_squeeze_reference, self.squeeze_share, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, ARM_IK_ITERATIONS,
+                cfg.arm_squeeze_reference, self.squeeze_share, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp,
+                ARM_IK_ITERATIONS,
                 *((arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, arm_ik.BASE_HOLD_TANGENTIAL, arm_ik.BASE_FEEDFORWARD, arm_ik.HEIGHT_GAIN)
                   if fresh_frames else (0.0, 0.0, 1.0, 0.0, 0.0)),
                 self.arm_ik_hold, self.arm_ik_lift, self.arm_ik_solution, self.base_reference,
