@@ -115,7 +115,7 @@ def test_a_light_payloads_disturbance_is_capped_by_its_weight(before_the_lift):
         wp.array(np.full(3, 2.99 if before_the_lift else 3.0, dtype=np.float32), dtype=float, device=dev), 3.0, body_f,
     )
     f = body_f.numpy()
-    np.testing.assert_allclose(f[3:6, :3], np.tile([1.0, 2.0, 3.0], (3, 1)))  # bases: the drawn wrench, always
+    np.testing.assert_allclose(f[3:6, :3], np.tile([1.0, 2.0, 3.0], (3, 1)))  # bases: the drawn wrench, always, uncapped
     if before_the_lift:
         np.testing.assert_array_equal(f[:3], 0.0)
         return
@@ -127,5 +127,4 @@ def test_a_light_payloads_disturbance_is_capped_by_its_weight(before_the_lift):
         np.testing.assert_allclose(f[k, 3:], scale[1] * drawn_torque, rtol=1e-5)
     # The 0.2 kg box: at most 0.1 of its weight up (it cannot be lifted) and a torque far below its tipping torque.
     assert abs(f[0, 2]) <= 0.1 * weight[0] + 1e-6 and np.abs(f[0, 3:]).max() <= 0.025 * weight[0] + 1e-6
-    np.testing.assert_allclose(f[2, :3], drawn_force)  # 100 kg: the drawn wrench as it is
-    np.testing.assert_allclose(f[3:6, :3], np.tile([1.0, 2.0, 3.0], (3, 1)))  # bases untouched by the cap
+    np.testing.assert_allclose(f[2, :3], drawn_force)  # 100 kg: the drawn wrench as it is (the bases: checked above)

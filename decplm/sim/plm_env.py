@@ -312,9 +312,9 @@ class PLMEnv:
         self.bank_arm_ready = as_f32(self.bank.arm_ready_pose)
         # Each robot's share of the squeeze, so the squeezes balance in the plane (an unopposed pad pushes at the floor).
         sets = self.bank.pl_T_cf.shape[0]
-        shares = (np.stack([balanced_squeeze_shares(self.bank.pl_T_cf[k, :, :3, 0]) for k in range(sets)])
-                  if config.arm_squeeze_reference > 0 else np.ones(self.bank.pl_T_cf.shape[:2]))
-        self.bank_squeeze_share = as_f32(shares)
+        self._squeeze_shares = (np.stack([balanced_squeeze_shares(self.bank.pl_T_cf[k, :, :3, 0]) for k in range(sets)])
+                                if config.arm_squeeze_reference > 0 else np.ones(self.bank.pl_T_cf.shape[:2]))
+        self.bank_squeeze_share = as_f32(self._squeeze_shares)
         static = not config.arm_reference_ik  # the IK reference replaces the static squeeze and lift poses
         squeezed = static and config.arm_squeeze_reference > 0
         self.bank_arm_squeeze = as_f32(self._reference_poses(0.0)) if squeezed else self.bank_arm_contact
@@ -645,7 +645,7 @@ class PLMEnv:
 
         links = self._links()
         contact = self.bank.arm_contact_pose
-        squeezes = self.config.arm_squeeze_reference * self.bank_squeeze_share.numpy().reshape(-1)
+        squeezes = self.config.arm_squeeze_reference * self._squeeze_shares.reshape(-1)
         moved = [plan_arm_lift(links, pose, lift, float(squeeze)) for pose, squeeze in zip(contact.reshape(-1, 6), squeezes)]
         return np.asarray(moved).reshape(contact.shape)
 
