@@ -649,7 +649,7 @@ def _policy_pair(text: str) -> tuple[str, str]:
 def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from decplm.sim.sweep import SweepConfig, pending_jobs, run_sweep, write_sweep_outputs
+    from decplm.sim.sweep import SweepConfig, expected_low_levels, pending_jobs, run_sweep, write_sweep_outputs
     from decplm.provenance import git_commit
 
     _quiet_warp()
@@ -664,7 +664,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
             _evaluation_context(spec, args.low_level)
-        jobs = pending_jobs(config, out / "sweep.csv")
+        context = lambda spec: _evaluation_context(spec, args.low_level)  # noqa: E731
+        jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context))
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
             def on_job(job, index, total):
@@ -673,7 +674,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
                 bar.set_postfix_str(f"{job['part']} {job['policy']} {job['payload']} N={job['robots']} m={job['mass'] or 'own'}")
 
             run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job,
-                      training_context=lambda spec: _evaluation_context(spec, args.low_level))
+                      training_context=context)
             bar.update(bar.total - bar.n)
     if not (out / "sweep.csv").exists():
         raise DecplmError(f"no sweep results in {out / 'sweep.csv'}")

@@ -107,7 +107,7 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     from decplm.cli import SHIPPED_POLICIES
 
     low = tmp_path / "low.pt"
-    low.write_bytes(b"x")
+    low.write_bytes((SHIPPED_POLICIES / "locomotion.pt").read_bytes())
     seen = []
 
     def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
@@ -129,3 +129,6 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     seen.clear()
     assert main([*argv, "--low-level", str(tmp_path / "missing.pt")]) != 0
     assert not seen and "missing.pt does not exist" in capsys.readouterr().err
+    (tmp_path / "junk.pt").write_bytes(b"x")
+    assert main([*argv, "--low-level", str(tmp_path / "junk.pt")]) != 0  # read before any job runs, too
+    assert not seen and "junk.pt" in capsys.readouterr().err

@@ -47,9 +47,40 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     rows = read_rows(csv_path)
     assert [(r["part"], r["robots"], r["mass"]) for r in rows] == [("team", 2, 2.0), ("mass", 2, 5.0)]
     assert all(r["commit"] == "abc" and r["episodes"] == 1 and len(r["normal_force_per_robot"]) == 2 for r in rows)
+    assert {r["low_level"] for r in rows} == {"held stance"}  # no low-level policy: the stand-in's legs hold
     assert pending_jobs(config, csv_path) == []
     run_sweep(config, tmp_path, make_policy)
     assert len(read_rows(csv_path)) == 2 and made == ["still"]  # nothing ran the second time
+
+
+def test_sweep_upgrades_an_old_csv_and_refuses_to_mix_low_levels(tmp_path):
+    import csv
+
+    from decplm.errors import DecplmError
+    from decplm.sim.sweep import COLUMNS
+
+    config = SweepConfig(policies=(("still", "still"),), parts=("team", "mass"), team_sizes=(2,), masses=(5.0,),
+                         episodes=1, world_count=1, device="cpu", episode_length=0.1)
+    old = dict(part="team", policy="still", payload="box", robots=2, mass=2.0, episodes=1, seed=0, lin_vel_error=0.1,
+               ang_vel_error=0.2, height_error=0.01, drop_rate=0.0, fall_rate=0.0, normal_force_mean=1.0,
+               normal_force_per_robot="1;1", unstable_episodes=0, device="cpu", wall_s=1.0, commit="old")
+    csv_path = tmp_path / "sweep.csv"
+    with open(csv_path, "w", newline="") as file:  # a CSV from before the low_level column
+        writer = csv.DictWriter(file, fieldnames=[c for c in COLUMNS if c != "low_level"])
+        writer.writeheader()
+        writer.writerow(old)
+    run_sweep(config, tmp_path, lambda name, spec: StillPolicy())
+    with open(csv_path, newline="") as file:
+        assert csv.DictReader(file).fieldnames == list(COLUMNS)
+    rows = read_rows(csv_path)
+    assert [(r["part"], r["commit"], r["low_level"]) for r in rows] == [("team", "old", ""), ("mass", "unknown", "held stance")]
+
+    with open(csv_path, "a", newline="") as file:  # a row of the same policy from another low level
+        csv.DictWriter(file, fieldnames=COLUMNS).writerow({**old, "robots": 3, "low_level": "locomotion.pt@0123456789ab"})
+    with pytest.raises(DecplmError, match="'still' rows evaluated on the low level locomotion.pt@0123456789ab"):
+        run_sweep(SweepConfig(policies=(("still", "still"),), parts=("team",), team_sizes=(4,), episodes=1, world_count=1,
+                              device="cpu", episode_length=0.1), tmp_path, lambda name, spec: StillPolicy())
+    assert len(read_rows(csv_path)) == 3  # nothing ran
 
 
 def test_sweep_evaluates_each_policy_as_it_was_trained(tmp_path, monkeypatch):
@@ -75,7 +106,7 @@ def test_sweep_evaluates_each_policy_as_it_was_trained(tmp_path, monkeypatch):
 
     run_sweep(config, tmp_path, lambda name, spec: StillPolicy(), training_context=context)
     (evaluation,) = seen
-    assert specs == ["still.pt"]
+    assert specs == ["still.pt", "still.pt"]  # once for the low level it runs on, once for its one job
     assert evaluation.contact_frame_mode == "cf_init" and evaluation.arm_lift_reference == 0.2
 
 

@@ -261,3 +261,18 @@ def test_the_commit_is_read_once_per_process(tmp_path):
     first = git_commit(tmp_path)
     commit("second")
     assert git_commit(tmp_path) == first and len(first) == 40
+
+
+def test_an_unreadable_checkpoint_fails_with_a_message_naming_it(tmp_path):
+    with pytest.raises(CheckpointMismatchError, match="missing.pt does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointMismatchError, match="junk.pt is not a readable decplm checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"format_version": 1}, tmp_path / "whole.pt")
+    (tmp_path / "cut.pt").write_bytes((tmp_path / "whole.pt").read_bytes()[:40])  # a copy cut short
+    with pytest.raises(CheckpointMismatchError, match="cut.pt is not a readable decplm checkpoint"):
+        load_checkpoint(tmp_path / "cut.pt")
+    torch.save(torch.zeros(3), tmp_path / "tensor.pt")
+    with pytest.raises(CheckpointMismatchError, match="tensor.pt holds a Tensor, not a decplm checkpoint"):
+        load_checkpoint(tmp_path / "tensor.pt")

@@ -39,8 +39,9 @@ METRICS = (
 COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
-    "device", "wall_s", "commit",
+    "device", "wall_s", "commit", "low_level",
 )
+"""The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`)."""
 
 PAPER_OOD = {
     ("log", "const+,cf+"): {"lin_vel_error": 0.103, "ang_vel_error": 0.290, "height_error": 0.017, "drop_rate": 0.3, "fall_rate": 0.0},
@@ -106,8 +107,28 @@ def sweep_jobs(config: SweepConfig) -> list[dict]:
     return jobs
 
 
+def low_level_label(provenance: dict | None) -> str:
+    """How a row names its low-level policy: the source file's name and the first 12 hex digits of its SHA-256
+    (``locomotion.pt@1a2b3c4d5e6f``), or ``held stance`` for the stand-in whose legs hold (no low level)."""
+    if not provenance:
+        return "held stance"
+    return f"{Path(str(provenance.get('source'))).name}@{str(provenance.get('sha256') or 'unknown')[:12]}"
+
+
+def expected_low_levels(config: SweepConfig, training_context: Callable[[str], dict] | None) -> dict[str, str]:
+    """Each policy's :func:`low_level_label` as this sweep will run it (read from the checkpoints, nothing run)."""
+    from decplm.sim.low_level import low_level_bundle
+
+    labels = {}
+    for name, spec in config.policies:
+        path = (training_context(spec) if training_context is not None else {}).get("low_level_policy")
+        labels[name] = low_level_label(low_level_bundle(path) if path else None)
+    return labels
+
+
 def read_rows(csv_path: str | Path) -> list[dict]:
-    """Rows of a sweep CSV with numbers parsed (``normal_force_per_robot`` as a list)."""
+    """Rows of a sweep CSV with numbers parsed (``normal_force_per_robot`` as a list); a CSV written before the
+    ``low_level`` column existed reads it as empty (unknown)."""
     csv_path = Path(csv_path)
     if not csv_path.exists():
         return []
@@ -119,6 +140,7 @@ def read_rows(csv_path: str | Path) -> list[dict]:
             for key in ("mass", "lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate", "normal_force_mean", "wall_s"):
                 row[key] = float(row[key]) if row[key] not in ("", "nan") else math.nan
             row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
+            row["low_level"] = row.get("low_level") or ""
             rows.append(row)
     return rows
 
@@ -134,6 +156,8 @@ def run_sweep(
 ) -> Path:
     """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
 
+    A CSV written before the ``low_level`` column existed gets it (empty in its old rows) before the first new row.
+
     Args:
         config: what to run.
         out_dir: where ``sweep.csv`` and the authored scenes go.
@@ -146,11 +170,15 @@ def run_sweep(
 
     Returns:
         The CSV path.
+
+    Raises:
+        DecplmError: the CSV holds rows of one of these policies evaluated on another low level.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "sweep.csv"
-    jobs = pending_jobs(config, csv_path)
+    jobs = pending_jobs(config, csv_path, expected_low_levels(config, training_context))
+    _upgrade_header(csv_path)
     scenes = out_dir / "scenes"
     scenes.mkdir(exist_ok=True)
     policies: dict[str, Policy] = {}
@@ -175,7 +203,7 @@ def run_sweep(
             "normal_force_mean": float(np.mean(finite)) if (finite := [f for f in forces if math.isfinite(f)]) else math.nan,
             "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
             "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
-            "wall_s": round(time.perf_counter() - start, 2), "commit": commit,
+            "wall_s": round(time.perf_counter() - start, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
         }
         new_file = not csv_path.exists()
         with open(csv_path, "a", newline="") as file:
@@ -186,9 +214,41 @@ def run_sweep(
     return csv_path
 
 
-def pending_jobs(config: SweepConfig, csv_path: str | Path) -> list[dict]:
-    """Jobs of ``config`` whose row is not in the CSV yet (mass None matches the payload's own mass row)."""
+def _upgrade_header(csv_path: Path) -> None:
+    """Rewrite a CSV whose header is not :data:`COLUMNS` (an older sweep's) with it; missing fields stay empty."""
+    if not csv_path.exists():
+        return
+    with open(csv_path, newline="") as file:
+        reader = csv.DictReader(file)
+        if reader.fieldnames == list(COLUMNS):
+            return
+        rows = list(reader)
+    with open(csv_path, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=COLUMNS, restval="", extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def pending_jobs(config: SweepConfig, csv_path: str | Path, low_levels: dict[str, str] | None = None) -> list[dict]:
+    """Jobs of ``config`` whose row is not in the CSV yet (mass None matches the payload's own mass row).
+
+    ``low_levels`` (policy name -> :func:`low_level_label`, as :func:`expected_low_levels` gives), if given, is
+    checked against the rows already there: a sweep never mixes one policy's rows from two low levels (rows that
+    do not record theirs pass).
+
+    Raises:
+        DecplmError: a row of one of the policies names another low level.
+    """
+    from decplm.errors import DecplmError
+
     rows = read_rows(csv_path)
+    for row in rows:
+        expected = (low_levels or {}).get(row["policy"])
+        if expected is not None and row["low_level"] and row["low_level"] != expected:
+            raise DecplmError(
+                f"{csv_path} holds {row['policy']!r} rows evaluated on the low level {row['low_level']}, and this sweep "
+                f"runs it on {expected}: give the sweep another --out, or the --low-level those rows used"
+            )
     have = {(r["part"], r["policy"], r["payload"], r["robots"], r["episodes"], r["seed"], r["mass"]) for r in rows}
     have_any_mass = {k[:-1] for k in have}
     out = []

@@ -88,8 +88,22 @@ def weights_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint` (tensors moved to ``map_location``)."""
-    checkpoint = torch.load(Path(path), map_location=map_location, weights_only=True)
+    """Read a checkpoint written by :func:`save_checkpoint` (tensors moved to ``map_location``).
+
+    Raises:
+        CheckpointMismatchError: the file is missing, is not a torch file (truncated, or something else), or is
+            a torch file of another kind or format version.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointMismatchError(f"checkpoint {path} does not exist")
+    try:
+        checkpoint = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # torch raises UnpicklingError, RuntimeError or EOFError, depending on the damage
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CheckpointMismatchError(f"{path} is not a readable decplm checkpoint ({reason[:200]})") from error
+    if not isinstance(checkpoint, dict):
+        raise CheckpointMismatchError(f"{path} holds a {type(checkpoint).__name__}, not a decplm checkpoint")
     if checkpoint.get("format_version") != FORMAT_VERSION:
         raise CheckpointMismatchError(
             f"{path}: checkpoint format {checkpoint.get('format_version')}, this decplm reads {FORMAT_VERSION}"
