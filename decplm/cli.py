@@ -664,7 +664,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
             _evaluation_context(spec, args.low_level)
-        context = lambda spec: _evaluation_context(spec, args.low_level)  # noqa: E731
+        context = lambda spec: _evaluation_context(spec, args.low_level)
         jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context))
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
