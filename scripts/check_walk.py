@@ -13,10 +13,11 @@ import numpy as np
 
 
 def forward_distance(policy_path: str | Path, speed: float = 0.3, seconds: float = 3.0, world_count: int = 4,
-                     seed: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     seed: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Distance [m] each world's base covers along its starting heading while commanded ``speed`` forward,
-    whether it fell, and its mean base height [m] over the second half (a crouching gait shows there), over
-    ``seconds``: ``((world,), (world,) bool, (world,))``. Arm folded, no pushes."""
+    whether it fell, its mean base height [m] over the second half (a crouching gait shows there), and its four
+    hips' mean |angle − nominal| [rad] over the second half (a splayed stance shows there), over ``seconds``:
+    ``((world,), (world,) bool, (world,), (world,))``. Arm folded, no pushes."""
     from decplm.kernels.locomotion import ArmDisturbanceConfig, PushConfig, VelocityCommandConfig
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
     from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
@@ -41,15 +42,17 @@ def forward_distance(policy_path: str | Path, speed: float = 0.3, seconds: float
     heading /= np.linalg.norm(heading, axis=1, keepdims=True)
     fell = np.zeros(world_count, dtype=bool)
     steps = round(seconds / env.config.control_dt)
-    heights = []
+    heights, hips = [], []
+    nominal_hips = env.nominal_joint_positions.numpy()[0:12:3]
     for step in range(steps):
         policy.evaluate(env.observations["policy"], env.actions)
         env.step()
         fell |= env.terminated.numpy().astype(bool)
         if 2 * step >= steps:
             heights.append(env.base_poses.numpy()[:, 0, 2].copy())
+            hips.append(np.abs(env.joint_positions.numpy()[:, 0, 0:12:3] - nominal_hips).mean(axis=1))
     end = env.base_poses.numpy()[:, 0]
-    return ((end[:, :2] - start[:, :2]) * heading).sum(axis=1), fell, np.mean(heights, axis=0)
+    return ((end[:, :2] - start[:, :2]) * heading).sum(axis=1), fell, np.mean(heights, axis=0), np.mean(hips, axis=0)
 
 
 if __name__ == "__main__":
@@ -57,6 +60,7 @@ if __name__ == "__main__":
 
     speed = float(sys.argv[2]) if len(sys.argv) > 2 else 0.3
     seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 3.0
-    distance, fell, height = forward_distance(sys.argv[1], speed, seconds)
+    distance, fell, height, hips = forward_distance(sys.argv[1], speed, seconds)
     print(f"commanded {speed} m/s for {seconds} s: distance {[round(float(x), 3) for x in distance]} m, "
-          f"fell {fell.tolist()}, base height {[round(float(x), 3) for x in height]} m")
+          f"fell {fell.tolist()}, base height {[round(float(x), 3) for x in height]} m, "
+          f"hips off nominal {[round(float(x), 3) for x in hips]} rad")

@@ -148,6 +148,8 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
     actions, last = rng.normal(size=(W, R, 12)), rng.normal(size=(W, R, 12))
     last_air = rng.uniform(0, 1, size=(W, R, 4))
     first = rng.integers(0, 2, size=(W, R, 4)).astype(np.int32)
+    q = rng.normal(scale=0.1, size=(W, R, 18))
+    nominal = rng.normal(scale=0.1, size=18)
     lin_sum0, ang_sum0 = rng.uniform(size=(W, R)), rng.uniform(size=(W, R))
     terms = wp.zeros((W, R, L.TERM_COUNT), dtype=float, device=device)
     total = wp.zeros((W, R), dtype=float, device=device)
@@ -156,7 +158,7 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
     L.compute_locomotion_reward_terms(
         to_warp(poses, wp.transform, device), to_warp(velocities, wp.spatial_vector, device), to_warp(commands, wp.vec3, device),
         f(qd), f(qd_prev), f(torques), f(actions), f(last), f(last_air), wp.array(first, dtype=wp.int32, device=device),
-        wp.array(config.weights(), dtype=float, device=device), config, dt, terms, total, lin_sum, ang_sum,
+        f(q), f(nominal), wp.array(config.weights(), dtype=float, device=device), config, dt, terms, total, lin_sum, ang_sum,
     )
     rot = poses[..., 3:]
     v = quat_rotate_inv(rot, velocities[..., :3])
@@ -175,6 +177,7 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
         "feet_air_time": np.where(moving, ((last_air - 0.5) * first).sum(-1), 0.0),
         "flat_orientation": -(g[..., 0] ** 2 + g[..., 1] ** 2),
         "base_height": -((poses[..., 2] - config.base_height_target) ** 2),
+        "hip_deviation": -((q[..., [0, 3, 6, 9]] - nominal[[0, 3, 6, 9]]) ** 2).sum(-1),  # abduction joints only
     }
     expected = np.stack([getattr(config, n) * values[n] * dt for n in L.TERM_NAMES], -1)
     np.testing.assert_allclose(from_warp(terms), expected, rtol=2e-4, atol=1e-6)
@@ -194,7 +197,7 @@ def test_reward_of_non_finite_state_is_zero(device):
     L.compute_locomotion_reward_terms(
         to_warp(poses, wp.transform, device), to_warp(velocities, wp.spatial_vector, device), z((1, 1), wp.vec3),
         z((1, 1, 18)), z((1, 1, 18)), z((1, 1, 12)), z((1, 1, 12)), z((1, 1, 12)), z((1, 1, 4)), z((1, 1, 4), wp.int32),
-        wp.array(config.weights(), dtype=float, device=device), config, 0.02, terms, total, z((1, 1)), z((1, 1)),
+        z((1, 1, 18)), z(18), wp.array(config.weights(), dtype=float, device=device), config, 0.02, terms, total, z((1, 1)), z((1, 1)),
     )
     assert np.isfinite(terms.numpy()).all() and np.isfinite(total.numpy()).all()
 

@@ -100,6 +100,7 @@ TERM_NAMES: tuple[str, ...] = (
     "feet_air_time",
     "flat_orientation",
     "base_height",
+    "hip_deviation",
 )
 """Reward term names in buffer order; logged as ``reward/<name>``."""
 TERM_COUNT = len(TERM_NAMES)
@@ -113,6 +114,7 @@ TERM_ACTION_RATE = wp.constant(6)
 TERM_FEET_AIR_TIME = wp.constant(7)
 TERM_FLAT_ORIENTATION = wp.constant(8)
 TERM_BASE_HEIGHT = wp.constant(9)
+TERM_HIP_DEVIATION = wp.constant(10)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -148,6 +150,13 @@ class LocomotionRewardConfig:
     at 0.13-0.19 m instead of ~0.29 m within a second of the start, which lowers the arm by as much and breaks the
     high level's contact geometry (``docs/results/loco_cpu_probe.md``). At 50, a 15 cm crouch costs half the
     tracking reward."""
+    hip_deviation: float = 1.0
+    """``−Σ_legs (q_hip − q_hip,nominal)²`` [rad²] over the four abduction joints. Not in Isaac Lab's Go2 flat recipe
+    (unitree_rl_gym's humanoids have it as ``hip_pos``): without it the four-stage CPU policy stood with its front
+    feet splayed out and its rear feet tucked in, every hip 0.33 rad from nominal on average, so the front feet
+    reached 0.25 m to the side of the base and touched the neighbours' feet at the 0.5 m spacing of the 10-robot
+    team (robot-robot contacts in every episode of the reference sweep). At 1, that stance costs 0.44 a second,
+    a fifth of what the two tracking terms pay at best."""
     base_height_target: float = 0.29
     """[m] the height the robot stands at with zero actions (measured: 0.28-0.30 m, nominal stance 0.32 m less
     the legs' PD sag under the arm's 3 kg)."""
@@ -433,6 +442,8 @@ def compute_locomotion_reward_terms_kernel(
     last_actions: wp.array3d(dtype=float),
     last_air_time: wp.array3d(dtype=float),
     first_contact: wp.array3d(dtype=wp.int32),
+    joint_positions: wp.array3d(dtype=float),
+    nominal_joint_positions: wp.array(dtype=float),
     weights: wp.array(dtype=float),
     tracking_sigma_squared: float,
     air_time_threshold: float,
@@ -465,8 +476,11 @@ def compute_locomotion_reward_terms_kernel(
         da = actions[world, robot, j] - last_actions[world, robot, j]
         action_rate += da * da
     air = float(0.0)
+    hip_sq = float(0.0)
     for f in range(FEET):
         air += (last_air_time[world, robot, f] - air_time_threshold) * float(first_contact[world, robot, f])
+        dh = joint_positions[world, robot, 3 * f] - nominal_joint_positions[3 * f]  # hip, thigh, calf per leg
+        hip_sq += dh * dh
     moving = wp.sqrt(command[0] * command[0] + command[1] * command[1]) > air_time_min_command
     reward = float(0.0)
     reward += store_term(terms, world, robot, TERM_TRACK_LIN_VEL, weights, wp.exp(-(ex * ex + ey * ey) / tracking_sigma_squared), dt)
@@ -480,6 +494,7 @@ def compute_locomotion_reward_terms_kernel(
     reward += store_term(terms, world, robot, TERM_FLAT_ORIENTATION, weights, -(gravity[0] * gravity[0] + gravity[1] * gravity[1]), dt)
     dz = wp.transform_get_translation(base_poses[world, robot])[2] - base_height_target
     reward += store_term(terms, world, robot, TERM_BASE_HEIGHT, weights, -(dz * dz), dt)
+    reward += store_term(terms, world, robot, TERM_HIP_DEVIATION, weights, -hip_sq, dt)
     if clip_total_at_zero != 0:
         reward = wp.max(reward, 0.0)
     total[world, robot] = reward
@@ -885,6 +900,8 @@ def compute_locomotion_reward_terms(
     last_actions: wp.array,
     last_air_time: wp.array,
     first_contact: wp.array,
+    joint_positions: wp.array,
+    nominal_joint_positions: wp.array,
     weights: wp.array,
     config: LocomotionRewardConfig,
     dt: float,
@@ -906,6 +923,8 @@ def compute_locomotion_reward_terms(
         last_actions: ``(world, robot, 12)`` float the previous step's actions.
         last_air_time: ``(world, robot, 4)`` float [s].
         first_contact: ``(world, robot, 4)`` int32.
+        joint_positions: ``(world, robot, 18)`` float [rad] now (legs first, hip-thigh-calf per leg).
+        nominal_joint_positions: ``(18,)`` float [rad] the stance the hip term measures from.
         weights: ``(term,)`` float (:meth:`LocomotionRewardConfig.weights`).
         config: the terms' parameters.
         dt: control step [s].
@@ -919,7 +938,8 @@ def compute_locomotion_reward_terms(
         dim=total.shape,
         inputs=[
             base_poses, base_velocities, commands, joint_velocities, previous_joint_velocities, leg_torques, actions,
-            last_actions, last_air_time, first_contact, weights, float(config.tracking_sigma_squared),
+            last_actions, last_air_time, first_contact, joint_positions, nominal_joint_positions, weights,
+            float(config.tracking_sigma_squared),
             float(config.feet_air_time_threshold), float(config.feet_air_time_min_command),
             float(config.base_height_target), float(dt), int(config.clip_total_at_zero),
         ],
