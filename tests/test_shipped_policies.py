@@ -24,7 +24,7 @@ def _check_walk():
 
 @pytest.mark.parametrize("policy", POLICIES, ids=lambda p: p.name)
 def test_shipped_locomotion_policy_walks_forward_without_falling(policy):
-    distance, fell, height = _check_walk().forward_distance(policy, speed=0.3, seconds=3.0, world_count=4, seed=3)
+    distance, fell, height, _ = _check_walk().forward_distance(policy, speed=0.3, seconds=3.0, world_count=4, seed=3)
     assert not fell.any(), f"fell: {fell}"
     assert np.all(distance >= 0.5), f"covered {distance} m in 3 s at 0.3 m/s"
     # Upright, not crouched: the high level's arm geometry assumes the base near its 0.29 m stance (a policy
@@ -34,7 +34,7 @@ def test_shipped_locomotion_policy_walks_forward_without_falling(policy):
 
 @pytest.mark.parametrize("policy", POLICIES, ids=lambda p: p.name)
 def test_shipped_locomotion_policy_stands_when_told_to(policy):
-    distance, fell, _ = _check_walk().forward_distance(policy, speed=0.0, seconds=3.0, world_count=4, seed=3)
+    distance, fell, _, hips = _check_walk().forward_distance(policy, speed=0.0, seconds=3.0, world_count=4, seed=3)
     assert not fell.any() and np.all(np.abs(distance) < 0.25), distance
 
 
