@@ -36,6 +36,9 @@ def test_shipped_locomotion_policy_walks_forward_without_falling(policy):
 def test_shipped_locomotion_policy_stands_when_told_to(policy):
     distance, fell, _, hips = _check_walk().forward_distance(policy, speed=0.0, seconds=3.0, world_count=4, seed=3)
     assert not fell.any() and np.all(np.abs(distance) < 0.25), distance
+    # Feet under the hips, not splayed: ten robots stand 0.5 m apart around the box, and a stance with the hips
+    # 0.35 rad off nominal (the four-stage CPU policy before the hip term) put neighbours' feet on each other.
+    assert np.all(hips < 0.15), f"hips {hips} rad off nominal on average"
 
 
 def test_shipped_phase1_policy_pinches_the_100kg_box():
