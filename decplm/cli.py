@@ -586,7 +586,8 @@ def _print_plm_summary(summary: dict) -> None:
     print(
         f"lin_vel_error {summary['lin_vel_error']:.3f} m/s, ang_vel_error {summary['ang_vel_error']:.3f} rad/s, "
         f"height_error {summary['height_error']:.3f} m, drop_rate {summary['drop_rate']:.1f} %, "
-        f"fall_rate {summary['fall_rate']:.1f} %, normal force per robot [{forces}] N"
+        f"fall_rate {summary['fall_rate']:.1f} % ({summary['fallen_episodes']} with a fall, "
+        f"{summary['robot_contact_episodes']} with robots touching), normal force per robot [{forces}] N"
     )
 
 

@@ -219,7 +219,8 @@ def summarize(traces: EpisodeTraces, windows: MetricWindows = MetricWindows()) -
     Returns:
         ``lin_vel_error``, ``ang_vel_error``, ``height_error``, ``drop_rate``, ``fall_rate``,
         ``normal_force_per_robot`` (list), and the counts behind them: ``episodes``, ``dropped_episodes``,
-        ``failed_episodes``, ``never_lifted_episodes``, ``robot_contact_episodes``, ``unstable_episodes``.
+        ``failed_episodes`` (split into ``fallen_episodes``, a robot fell, and ``robot_contact_episodes``, two
+        robots touched; an episode can count in both), ``never_lifted_episodes``, ``unstable_episodes``.
     """
     dropped = dropped_episodes(traces, windows)
     failed = failed_episodes(traces)
@@ -234,6 +235,7 @@ def summarize(traces: EpisodeTraces, windows: MetricWindows = MetricWindows()) -
         "dropped_episodes": int(dropped.sum()),
         "failed_episodes": int(failed.sum()),
         "never_lifted_episodes": int(never_lifted(traces, windows).sum()),
+        "fallen_episodes": int(np.asarray(traces.robot_fallen, dtype=bool).any(axis=1).sum()),
         "robot_contact_episodes": int(np.asarray(traces.robot_contact, dtype=bool).any(axis=1).sum()),
         "unstable_episodes": int(np.asarray(traces.unstable, dtype=bool).sum()),
     }

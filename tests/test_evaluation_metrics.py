@@ -100,6 +100,7 @@ def test_robot_failure_is_a_fall_or_a_robot_robot_contact():
     np.testing.assert_array_equal(m.failed_episodes(traces), [False, True, False, True, False])
     summary = m.summarize(traces)
     assert summary["fall_rate"] == pytest.approx(40.0) and summary["robot_contact_episodes"] == 1
+    assert summary["fallen_episodes"] == 1
 
 
 def test_normal_force_is_the_hold_window_mean_per_robot():

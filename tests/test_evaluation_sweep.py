@@ -48,6 +48,7 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert [(r["part"], r["robots"], r["mass"]) for r in rows] == [("team", 2, 2.0), ("mass", 2, 5.0)]
     assert all(r["commit"] == "abc" and r["episodes"] == 1 and len(r["normal_force_per_robot"]) == 2 for r in rows)
     assert {r["low_level"] for r in rows} == {"held stance"}  # no low-level policy: the stand-in's legs hold
+    assert all(r["fallen_episodes"] == 0 and r["robot_contact_episodes"] == 0 for r in rows)  # the box rests
     assert pending_jobs(config, csv_path) == []
     run_sweep(config, tmp_path, make_policy)
     assert len(read_rows(csv_path)) == 2 and made == ["still"]  # nothing ran the second time
@@ -57,7 +58,7 @@ def test_sweep_upgrades_an_old_csv_and_refuses_to_mix_low_levels(tmp_path):
     import csv
 
     from decplm.errors import DecplmError
-    from decplm.sim.sweep import COLUMNS
+    from decplm.sim.sweep import COLUMNS, COUNTS
 
     config = SweepConfig(policies=(("still", "still"),), parts=("team", "mass"), team_sizes=(2,), masses=(5.0,),
                          episodes=1, world_count=1, device="cpu", episode_length=0.1)
@@ -66,7 +67,7 @@ def test_sweep_upgrades_an_old_csv_and_refuses_to_mix_low_levels(tmp_path):
                normal_force_per_robot="1;1", unstable_episodes=0, device="cpu", wall_s=1.0, commit="old")
     csv_path = tmp_path / "sweep.csv"
     with open(csv_path, "w", newline="") as file:  # a CSV from before the low_level column
-        writer = csv.DictWriter(file, fieldnames=[c for c in COLUMNS if c != "low_level"])
+        writer = csv.DictWriter(file, fieldnames=[c for c in COLUMNS if c not in ("low_level", *COUNTS)])
         writer.writeheader()
         writer.writerow(old)
     run_sweep(config, tmp_path, lambda name, spec: StillPolicy())
@@ -74,6 +75,7 @@ def test_sweep_upgrades_an_old_csv_and_refuses_to_mix_low_levels(tmp_path):
         assert csv.DictReader(file).fieldnames == list(COLUMNS)
     rows = read_rows(csv_path)
     assert [(r["part"], r["commit"], r["low_level"]) for r in rows] == [("team", "old", ""), ("mass", "unknown", "held stance")]
+    assert rows[0]["fallen_episodes"] is None and rows[1]["fallen_episodes"] == 0  # unknown in the old row
 
     with open(csv_path, "a", newline="") as file:  # a row of the same policy from another low level
         csv.DictWriter(file, fieldnames=COLUMNS).writerow({**old, "robots": 3, "low_level": "locomotion.pt@0123456789ab"})

@@ -36,10 +36,13 @@ METRICS = (
     ("drop_rate", "drop rate [%]"),
     ("fall_rate", "robot failure rate [%]"),
 )
+COUNTS = ("never_lifted_episodes", "fallen_episodes", "robot_contact_episodes")
+"""Episode counts behind the drop and robot-failure rates (:func:`decplm.evaluation_metrics.summarize`): a drop
+that never lifted, a robot that fell, two robots that touched (the failure rate counts an episode with either)."""
 COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
-    "device", "wall_s", "commit", "low_level",
+    "device", "wall_s", "commit", "low_level", *COUNTS,
 )
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`)."""
 
@@ -128,7 +131,8 @@ def expected_low_levels(config: SweepConfig, training_context: Callable[[str], d
 
 def read_rows(csv_path: str | Path) -> list[dict]:
     """Rows of a sweep CSV with numbers parsed (``normal_force_per_robot`` as a list); a CSV written before the
-    ``low_level`` column existed reads it as empty (unknown)."""
+    ``low_level`` column existed reads it as empty (unknown), one written before the :data:`COUNTS` columns reads
+    them as None."""
     csv_path = Path(csv_path)
     if not csv_path.exists():
         return []
@@ -141,6 +145,8 @@ def read_rows(csv_path: str | Path) -> list[dict]:
                 row[key] = float(row[key]) if row[key] not in ("", "nan") else math.nan
             row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
             row["low_level"] = row.get("low_level") or ""
+            for key in COUNTS:
+                row[key] = int(row[key]) if row.get(key) else None
             rows.append(row)
     return rows
 
@@ -156,7 +162,8 @@ def run_sweep(
 ) -> Path:
     """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
 
-    A CSV written before the ``low_level`` column existed gets it (empty in its old rows) before the first new row.
+    A CSV written before the ``low_level`` or :data:`COUNTS` columns existed gets them (empty in its old rows) before
+    the first new row.
 
     Args:
         config: what to run.
@@ -204,6 +211,7 @@ def run_sweep(
             "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
             "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
             "wall_s": round(time.perf_counter() - start, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
+            **{key: summary[key] for key in COUNTS},
         }
         new_file = not csv_path.exists()
         with open(csv_path, "a", newline="") as file:
