@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # GPU run for issue 7: the paper's sweeps for a trained policy (resumable: run again until no job is left).
 # NAME labels the variant (default const+,cf+); POLICY=reference NAME=reference SWEEP_ARGS="--low-level
-# assets/policies/plm_phase1_cpu.pt" sweeps the IK reference's zero action, the baseline a trained team must beat.
+# assets/policies/plm_phase1_cpu.pt" sweeps the IK reference's zero action, the baseline a trained team must beat, on the
+# low level the trained high level walks on (no SWEEP_ARGS: the default stage-5 locomotion.pt; give it another RUNS,
+# a sweep CSV never mixes low levels).
 set -uo pipefail
 policy=${POLICY:-${RUNS:-/tmp/decplm-runs}/plm/checkpoints/last.pt}
 mkdir -p ${RUNS:-/tmp/decplm-runs}/sweep
