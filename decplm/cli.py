@@ -416,13 +416,7 @@ def _load_training_checkpoint(path: Path) -> dict:
 
     if not path.exists():
         raise DecplmError(f"policy {path} does not exist")
-    try:
-        return load_checkpoint(path)
-    except DecplmError:
-        raise
-    except Exception as exc:  # torch.load's errors on a file that is not a checkpoint
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DecplmError(f"cannot read {path} as a decplm checkpoint: {first[:200]}") from exc
+    return load_checkpoint(path)  # a file that is not a checkpoint raises CheckpointMismatchError, naming it
 
 
 def _make_plm_policy(spec: str):

@@ -132,6 +132,11 @@ def _heading(frames: np.ndarray) -> np.ndarray:
     return np.arctan2(normals[:, 1], normals[:, 0]).reshape(frames.shape[:-1])
 
 
+TURN_CHECKED = 0.004
+"""Smallest turn [rad] of a shown frame off its held heading at which the heading hold's command is checked (the
+stage-5 low level stands firm enough that the frames of this test turn at most 0.009 rad; stage 4's turned more)."""
+
+
 def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     """No randomization, 2 kg, 2 robots, the frozen low level: the zero action's arm targets are the solver's, its
     base command is the base hold (none before the squeeze, then walking toward the held frame along its normal and
@@ -174,8 +179,9 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
         else:  # the step's solver saw the frame one physics step earlier than this: direction and size, not digits
             walk = reference[..., :2].reshape(-1, 2)
             for w_z, angle in zip(reference[..., 2].ravel(), turn.ravel()):  # the heading hold turns the base back
-                if abs(angle) > 0.01:
-                    assert w_z * angle > 0 and abs(w_z / (arm_ik.BASE_YAW_GAIN * angle) - 1.0) < 0.3, f"w_z {w_z} for a turn of {angle} rad"
+                if abs(angle) > TURN_CHECKED:
+                    expected = arm_ik.BASE_YAW_GAIN * angle  # within 30 %, and 0.005 rad/s for the step's lag
+                    assert w_z * angle > 0 and abs(w_z - expected) < 0.3 * abs(expected) + 0.005, f"w_z {w_z} for a turn of {angle} rad"
             turns.append(np.abs(turn).max())
             for w, d in zip(walk, drift):
                 if np.linalg.norm(d) > 0.005:
@@ -188,7 +194,7 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     assert raised[: round(2.9 / config.control_dt)].max() < 0.01, "the box rose before the lift"
     assert raised[-1].min() > 0.08, f"the zero action did not lift the box: {raised[-1]}"
     assert max(held) > 0.005, "the pad's push never moved the base: the hold went untested"
-    assert max(turns) > 0.01, "the shown frame never turned: the heading hold went untested"
+    assert max(turns) > TURN_CHECKED, "the shown frame never turned: the heading hold went untested"
     offsets = np.array(offsets)
     assert offsets.min() >= 0.0 and offsets.max() <= 0.1 + 1e-6, "the lift hold left its range"
     assert offsets.max() > 0.005, "the lift hold never raised the goal (the box lags the ramping target)"

@@ -238,7 +238,8 @@ def test_cli_bad_input_is_one_line_and_non_zero(tmp_path, box_scene):
     assert "is not a pinch-lift-move policy" in result.stderr and "previous_action" in result.stderr
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     result = run_cli("eval", "plm", "--policy", str(tmp_path / "junk.pt"), "--payload", "box", "--robots", "2", "--json", str(tmp_path / "x.json"))
-    assert result.returncode == 2 and "cannot read" in result.stderr and result.stderr.strip().count("\n") == 0
+    assert result.returncode == 2 and "junk.pt is not a readable decplm checkpoint" in result.stderr
+    assert result.stderr.strip().count("\n") == 0
     result = run_cli("eval", "plm", "--policy", "scripted", "--payload", str(box_scene), "--robots", "4", "--json", str(tmp_path / "x.json"))
     assert result.returncode == 2 and "has 2 robots, 4 were asked for" in result.stderr
     result = run_cli("eval", "plm", "--policy", "scripted", "--payload", "box", "--robots", "0", "--json", str(tmp_path / "x.json"))
