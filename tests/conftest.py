@@ -40,3 +40,22 @@ def pytest_generate_tests(metafunc):
     # Any test that takes a ``device`` argument runs once per available Warp device.
     if "device" in metafunc.fixturenames:
         metafunc.parametrize("device", _devices())
+
+
+@pytest.fixture
+def decplm_cli(capfd, monkeypatch):
+    """``decplm_cli(*args, **env)``: ``decplm ARGS`` run in the test's process (:func:`tests.helpers.run_main`), as
+    a ``subprocess.CompletedProcess`` (returncode, stdout, stderr); keyword arguments are environment variables it
+    runs with (they stay set for the rest of the test), CUDA_VISIBLE_DEVICES is empty."""
+    import subprocess
+
+    from tests.helpers import run_main
+
+    def run(*args, **env) -> subprocess.CompletedProcess:
+        monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")
+        for name, value in env.items():
+            monkeypatch.setenv(name, str(value))
+        code, out, err = run_main(args, capfd)
+        return subprocess.CompletedProcess(["decplm", *map(str, args)], code, out, err)
+
+    return run

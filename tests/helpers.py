@@ -1,4 +1,5 @@
-"""Small shared pieces for tests that simulate: stepping a loaded scene eagerly or through a captured graph."""
+"""Small shared pieces for tests: stepping a loaded scene eagerly or through a captured graph; a ``decplm`` command
+run in the test's own process."""
 
 from __future__ import annotations
 
@@ -47,3 +48,22 @@ class Stepper:
 
     def joint_qd(self) -> np.ndarray:
         return self.state_0.joint_qd.numpy()
+
+
+def run_main(args, capfd) -> tuple[int, str, str]:
+    """``decplm ARGS`` in this process: the exit status, standard output and standard error (file-descriptor level,
+    so whatever Warp or Newton print counts too).
+
+    The same code as ``python -m decplm ARGS`` (``decplm/__main__.py`` only calls ``main``) without a fresh
+    interpreter's imports and Warp's hashing of every kernel module, about 25 s a call on the 2-core CI machine. The
+    tests that need a process of its own (one killed with SIGKILL, torchrun's two ranks, the README's demo) still
+    start one; environment variables come from ``monkeypatch.setenv``."""
+    from decplm.cli import main
+
+    capfd.readouterr()  # what came before is not this command's
+    try:
+        code = main([str(arg) for arg in args])
+    except SystemExit as exc:  # argparse's errors and --help: what the interpreter would exit with
+        code = exc.code if isinstance(exc.code, int) else 1
+    out, err = capfd.readouterr()
+    return code, out, err

@@ -2,16 +2,9 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 
 from decplm.cli import build_parser, main
-
-
-def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "decplm", *args], capture_output=True, text=True, timeout=300)
 
 
 @pytest.mark.parametrize(
@@ -35,7 +28,8 @@ def test_author_all_kinds(tmp_path):
         assert (tmp_path / name).stat().st_size > 1000
 
 
-def test_bad_input_is_one_line_and_non_zero(tmp_path):
+def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):
+    run = decplm_cli
     result = run("author", "scene", "--payload", "box", "--robots", "0", "-o", str(tmp_path / "x.usda"))
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and "robot count must be between 1 and 10" in result.stderr
@@ -47,7 +41,8 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path):
     assert not (tmp_path / "x.usda").exists()
 
 
-def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path):
+def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path, decplm_cli):
+    run = decplm_cli
     # 'train plm' is built (issue 6); run without arguments it would start a full training run.
     result = run("train", "plm", "--variant", "const+,cf_sometimes", "--device", "cpu", "--out", str(tmp_path / "run"))
     assert result.returncode != 0 and result.stderr.strip().count("\n") == 0 and "variant" in result.stderr

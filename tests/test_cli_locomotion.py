@@ -1,5 +1,5 @@
 """CLI smoke test: ``decplm train locomotion`` (2 short iterations, then a resume) and ``decplm eval locomotion``
-on the checkpoint it wrote, as subprocesses."""
+on the checkpoint it wrote (in the test's process), a missing policy refused by ``python -m decplm``."""
 
 from __future__ import annotations
 
@@ -12,18 +12,17 @@ from pathlib import Path
 import torch
 
 
-def run_cli(args, env, cwd):
-    result = subprocess.run([sys.executable, "-m", "decplm", *args], env=env, cwd=cwd, capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stderr[-3000:]
-    return result
-
-
-def test_train_resume_and_eval_locomotion(tmp_path):
+def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
     overrides = tmp_path / "overrides.json"
     overrides.write_text(json.dumps({"runner": {"steps_per_env": 4, "progress_bar": False}, "eval_episode_length": 0.3}))
-    env = dict(os.environ, CUDA_VISIBLE_DEVICES="", DECPLM_LOCOMOTION_CONFIG=str(overrides))
+
+    def run_cli(args):  # on the CPU even where the test process sees a GPU (DECPLM_TEST_DEVICES=cuda)
+        result = decplm_cli(*args, "--device", "cpu", DECPLM_LOCOMOTION_CONFIG=overrides)
+        assert result.returncode == 0, result.stderr[-3000:]
+        return result
+
     run_dir = tmp_path / "run"
-    run_cli(["train", "locomotion", "--worlds", "4", "--iterations", "2", "--out", str(run_dir)], env, tmp_path)
+    run_cli(["train", "locomotion", "--worlds", "4", "--iterations", "2", "--out", str(run_dir)])
     assert (run_dir / "config.json").exists() and (run_dir / "locomotion_env.json").exists()
     assert list(run_dir.glob("events.out.tfevents.*"))
     checkpoint = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
@@ -31,11 +30,11 @@ def test_train_resume_and_eval_locomotion(tmp_path):
     assert checkpoint["observation_layout"]["policy"][-1] == ["arm_joint_pos", 6]
     assert json.loads((run_dir / "locomotion_env.json").read_text())["world_count"] == 4
 
-    run_cli(["train", "locomotion", "--resume", str(run_dir), "--iterations", "3"], env, tmp_path)
+    run_cli(["train", "locomotion", "--resume", str(run_dir), "--iterations", "3"])
     assert torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)["iteration"] == 3
 
     out = tmp_path / "eval.json"
-    run_cli(["eval", "locomotion", "--policy", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "3", "--json", str(out)], env, tmp_path)
+    run_cli(["eval", "locomotion", "--policy", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "3", "--json", str(out)])
     report = json.loads(out.read_text())
     for key in ("lin_vel_error", "ang_vel_error", "fall_rate", "episodes", "policy", "seed", "device", "commit"):
         assert key in report

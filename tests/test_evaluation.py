@@ -5,8 +5,6 @@ policy, and bad input fails with a clear message."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import asdict
 
 import numpy as np
@@ -220,14 +218,8 @@ def test_scene_with_another_team_size_is_refused(box_scene):
         resolve_scene(EvaluationConfig(payload=str(box_scene), robot_count=3))
 
 
-def run_cli(*args: str, **env) -> subprocess.CompletedProcess:
-    import os
-
-    return subprocess.run([sys.executable, "-m", "decplm", *args], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "CUDA_VISIBLE_DEVICES": "", **env})
-
-
-def test_cli_bad_input_is_one_line_and_non_zero(tmp_path, box_scene):
+def test_cli_bad_input_is_one_line_and_non_zero(tmp_path, box_scene, decplm_cli):
+    run_cli = decplm_cli
     from decplm.train.checkpoint import save_checkpoint
 
     wrong = untrained_checkpoint()

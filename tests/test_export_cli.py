@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from dataclasses import asdict
 
 import numpy as np
+import pytest
 import torch
 
 from decplm.train.checkpoint import save_checkpoint
@@ -31,12 +29,12 @@ def checkpoint_for(fields: dict, action_size: int, seed: int) -> tuple[dict, Act
     return checkpoint, model
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "decplm", *args], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
+@pytest.fixture
+def run_cli(decplm_cli):
+    return decplm_cli
 
 
-def test_export_writes_checked_onnx_for_both_levels(tmp_path):
+def test_export_writes_checked_onnx_for_both_levels(tmp_path, run_cli):
     from decplm.kernels.observations import actor_observation_layout, critic_observation_layout
     from decplm.sim.locomotion_env import LocomotionEnv
 
@@ -61,7 +59,7 @@ def test_export_writes_checked_onnx_for_both_levels(tmp_path):
     assert json.loads(out.with_suffix(".json").read_text())["arm_lift_reference"] == 0.0
 
 
-def test_an_exported_actor_keeps_the_arm_references_it_was_trained_with(tmp_path):
+def test_an_exported_actor_keeps_the_arm_references_it_was_trained_with(tmp_path, run_cli):
     """The sidecar records the arm references (lift, squeeze) from the run's env overrides, and evaluating the ONNX file
     (``decplm eval plm --policy actor.onnx``) reads it back."""
     from decplm.cli import _evaluation_context
@@ -85,7 +83,7 @@ def test_an_exported_actor_keeps_the_arm_references_it_was_trained_with(tmp_path
     assert _evaluation_context(str(out))["arm_squeeze_reference"] == 0.0
 
 
-def test_export_writes_a_shipping_copy_of_the_checkpoint(tmp_path):
+def test_export_writes_a_shipping_copy_of_the_checkpoint(tmp_path, run_cli):
     from decplm.sim.locomotion_env import LocomotionEnv
     from decplm.train.checkpoint import load_checkpoint
 
@@ -101,7 +99,7 @@ def test_export_writes_a_shipping_copy_of_the_checkpoint(tmp_path):
         assert torch.equal(shipped["model"][name], value)
 
 
-def test_export_writes_a_weights_only_copy_and_refuses_the_flag_alone(tmp_path):
+def test_export_writes_a_weights_only_copy_and_refuses_the_flag_alone(tmp_path, run_cli):
     from decplm.sim.locomotion_env import LocomotionEnv
     from decplm.train.checkpoint import load_checkpoint
 
@@ -121,7 +119,7 @@ def test_export_writes_a_weights_only_copy_and_refuses_the_flag_alone(tmp_path):
     assert not (tmp_path / "again.onnx").exists()
 
 
-def test_export_refuses_a_checkpoint_of_neither_layout(tmp_path):
+def test_export_refuses_a_checkpoint_of_neither_layout(tmp_path, run_cli):
     odd, _ = checkpoint_for({"policy": [("something", 7)], "critic": [("else", 3)]}, 2, seed=2)
     save_checkpoint(tmp_path / "odd.pt", odd)
     result = run_cli("export", "--policy", str(tmp_path / "odd.pt"), "--onnx", str(tmp_path / "odd.onnx"))
@@ -130,7 +128,7 @@ def test_export_refuses_a_checkpoint_of_neither_layout(tmp_path):
     assert not (tmp_path / "odd.onnx").exists()
 
 
-def test_export_takes_the_low_level_a_high_level_checkpoint_carries(tmp_path):
+def test_export_takes_the_low_level_a_high_level_checkpoint_carries(tmp_path, run_cli):
     """A trained team's checkpoint bundles its low level (``decplm.sim.low_level.low_level_bundle``): exporting the
     checkpoint alone writes both ONNX files, the low level's matching the bundled networks."""
     from decplm.kernels.observations import actor_observation_layout, critic_observation_layout

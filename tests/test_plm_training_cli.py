@@ -19,6 +19,7 @@ import torch
 
 from decplm.errors import CheckpointMismatchError
 from decplm.train.checkpoint import load_checkpoint
+from tests.helpers import run_main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -30,7 +31,14 @@ def _cli(args, overrides: Path, cache: Path):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path):
+def _in_process_env(monkeypatch, overrides: Path, cache: Path) -> None:
+    """What :func:`_cli` gives its subprocess, for a command run in this process."""
+    monkeypatch.setenv("DECPLM_PLM_CONFIG", str(overrides))
+    monkeypatch.setenv("DECPLM_CONTACT_BANK_CACHE", str(cache))
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")
+
+
+def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path, monkeypatch, capfd):
     overrides = tmp_path / "overrides.json"
     overrides.write_text(json.dumps({
         "contact_set_count": 2,
@@ -51,9 +59,9 @@ def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path):
     stopped = killed_at["iteration"]
     assert stopped >= 3 and killed_at["curriculum"]["phase"] == 2 and killed_at["curriculum"]["switches"] == [[2, 1, 2]]
 
-    resumed = _cli(["--resume", str(run_dir), "--iterations", str(stopped + 2)], overrides, tmp_path)
-    output, _ = resumed.communicate(timeout=150)
-    assert resumed.returncode == 0, output[-3000:]
+    _in_process_env(monkeypatch, overrides, tmp_path)  # the resume needs no process of its own
+    code, out, err = run_main(["train", "plm", "--resume", run_dir, "--iterations", stopped + 2], capfd)
+    assert code == 0, (out + err)[-3000:]
     final = load_checkpoint(run_dir / "checkpoints" / "last.pt")
     assert final["iteration"] == stopped + 2
     assert final["curriculum"]["phase"] == 2 and final["curriculum"]["switches"] == [[2, 1, 2]]
@@ -75,7 +83,7 @@ def test_cli_rejects_a_bad_variant_in_one_line(capsys):
     assert len(err) == 1 and "variant" in err[0]
 
 
-def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
+def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, monkeypatch, capfd):
     """``--low-level`` plugs a ``decplm train locomotion`` checkpoint into the PLM step as Warp kernels."""
     import shutil
 
@@ -89,10 +97,10 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
         "contact_set_count": 2,
         "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
     }))
-    process = _cli(["--worlds", "2", "--iterations", "1", "--device", "cpu", "--phase", "3", "--low-level", str(checkpoint),
-                    "--out", str(tmp_path / "plm")], overrides, tmp_path)
-    output, _ = process.communicate(timeout=300)
-    assert process.returncode == 0, output[-3000:]
+    _in_process_env(monkeypatch, overrides, tmp_path)
+    code, out, err = run_main(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--phase", "3",
+                               "--low-level", checkpoint, "--out", tmp_path / "plm"], capfd)
+    assert code == 0, (out + err)[-3000:]
     config = json.loads((tmp_path / "plm" / "plm_config.json").read_text())
     assert config["low_level_policy"] == str(checkpoint.resolve())
     # The high-level checkpoint carries the low level it trained on: replacing the file (as shipping a better
@@ -109,14 +117,12 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
     trained = torch.load(checkpoint, weights_only=True)
     replaced = {**trained, "model": {k: v + 1.0 if k.endswith("weight") else v for k, v in trained["model"].items()}}
     torch.save(replaced, checkpoint)
-    resumed = _cli(["--resume", str(tmp_path / "plm"), "--iterations", "2"], overrides, tmp_path)
-    output, _ = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0 and "has changed since this run began" in output, output[-3000:]
+    code, out, err = run_main(["train", "plm", "--resume", tmp_path / "plm", "--iterations", "2"], capfd)
+    assert code == 0 and "has changed since this run began" in out + err, (out + err)[-3000:]
     last = torch.load(tmp_path / "plm" / "checkpoints" / "last.pt", weights_only=True)
     assert last["iteration"] == 2 and last["low_level"]["sha256"] == original
-    other = _cli(["--resume", str(tmp_path / "plm"), "--iterations", "3", "--low-level", str(checkpoint)], overrides, tmp_path)
-    output, _ = other.communicate(timeout=300)
-    assert other.returncode == 2 and "is not the low-level policy this run trained on" in output, output[-3000:]
+    code, out, err = run_main(["train", "plm", "--resume", tmp_path / "plm", "--iterations", "3", "--low-level", checkpoint], capfd)
+    assert code == 2 and "is not the low-level policy this run trained on" in err, (out + err)[-3000:]
     bundle = low_level_bundle(tmp_path / "plm" / "checkpoints" / "last.pt")
     for key, value in trained["model"].items():
         assert torch.equal(bundle["model"][key], value), key
@@ -125,20 +131,18 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path):
 
     provenance = FrozenLocomotionController.from_checkpoint(tmp_path / "plm" / "checkpoints" / "last.pt", 1, 2, "cpu").provenance
     assert provenance["sha256"] == original and provenance["source"] == str(checkpoint.resolve())  # what eval reports
-    warm = _cli(["--init", str(tmp_path / "plm" / "checkpoints" / "last.pt"), "--worlds", "2", "--iterations", "1",
-                 "--device", "cpu", "--phase", "3", "--out", str(tmp_path / "plm_init")], overrides, tmp_path)
-    output, _ = warm.communicate(timeout=300)
-    assert warm.returncode == 0, output[-3000:]
+    code, out, err = run_main(["train", "plm", "--init", tmp_path / "plm" / "checkpoints" / "last.pt", "--worlds", "2",
+                               "--iterations", "1", "--device", "cpu", "--phase", "3", "--out", tmp_path / "plm_init"], capfd)
+    assert code == 0, (out + err)[-3000:]
     warm_last = torch.load(tmp_path / "plm_init" / "checkpoints" / "last.pt", weights_only=True)
     assert warm_last["low_level"]["sha256"] == original
     assert json.loads((tmp_path / "plm_init" / "plm_config.json").read_text())["low_level_policy"] == str(
         (tmp_path / "plm" / "checkpoints" / "last.pt").resolve())
     with pytest.raises(CheckpointMismatchError, match="not a low-level locomotion checkpoint"):
         low_level_bundle(_strip_low_level(warm_last, tmp_path))
-    bad = _cli(["--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level", str(tmp_path / "none.pt"),
-                "--out", str(tmp_path / "plm2")], overrides, tmp_path)
-    output, _ = bad.communicate(timeout=120)
-    assert bad.returncode == 2 and "does not exist" in output
+    code, out, err = run_main(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level",
+                               tmp_path / "none.pt", "--out", tmp_path / "plm2"], capfd)
+    assert code == 2 and "does not exist" in err, (out + err)[-3000:]
 
 
 def _strip_low_level(checkpoint: dict, tmp_path: Path) -> Path:
