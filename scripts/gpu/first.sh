@@ -20,7 +20,7 @@ left=$(( ${BUDGET_S:-540} - SECONDS + start ))
 if [ "$left" -ge 60 ] && [ "${TRAIN:-plm}" = ab ]; then  # phase-2 variants side by side, from the shipped phase-1 policy
   TRAIN_S=$left bash "$(dirname "$0")/phase2_ab.sh"
 elif [ "$left" -ge 60 ]; then  # (timeout 0 would mean no limit at all)
-  LOW_LEVEL=${LOW_LEVEL:-runs_carry/loco_stage2.pt} DECPLM_PLM_CONFIG=${DECPLM_PLM_CONFIG:-scripts/gpu/configs/plm_gpu_short.json} \
+  LOW_LEVEL=${LOW_LEVEL:-assets/policies/locomotion.pt} DECPLM_PLM_CONFIG=${DECPLM_PLM_CONFIG:-scripts/gpu/configs/plm_gpu_short.json} \
     TRAIN_S=$left bash "$(dirname "$0")/plm.sh"
 else
   echo "only ${left} s left: no training in this call"

@@ -6,12 +6,12 @@
 # back as $OUT/NAME.tgz (pack.sh, without periodic checkpoints). A summary table per run goes to $OUT/phase2_ab.md.
 # CONFIGS="name=path[=INIT] ..." picks the variants (default: the four below, two from INIT and two from a fresh policy:
 # INIT none).
-# LOW_LEVEL as in plm.sh.
+# The low level: a run from a fresh policy walks on the shipped one (assets/policies/locomotion.pt, stage 5: its
+# zero action lifts as stage 2's did, 0.78 of 59 lift checks against 0.79 of 61, and ten robots of it do not tread
+# on each other's feet), a warm start on the one its INIT checkpoint bundles; LOW_LEVEL=FILE gives every run FILE.
 set -uo pipefail
 here=$(dirname "$0")
 runs=${RUNS:-/tmp/decplm-ab}
-low=${LOW_LEVEL:-runs_carry/loco_stage2.pt}
-[ -f "$low" ] || low=assets/policies/locomotion.pt
 init=${INIT:-assets/policies/plm_phase1_cpu.pt}
 c=$here/configs
 configs=${CONFIGS:-"default=$c/plm_gpu_phase2.json ref=$c/plm_gpu_phase2_ref.json ik_scratch=$c/plm_gpu_phase2_ik.json=none ik_nolag=$c/plm_gpu_phase2_ik_nolag.json=none"}
@@ -19,7 +19,9 @@ mkdir -p "$runs"
 for pair in $configs; do
   name=${pair%%=*}; rest=${pair#*=}; config=${rest%%=*}; run=$runs/$name
   from=$init; [ "$rest" != "$config" ] && from=${rest#*=}  # name=config=INIT (none: a fresh policy)
-  start=(--low-level "$low" --worlds "${WORLDS:-1024}")
+  start=(--worlds "${WORLDS:-1024}")
+  if [ -n "${LOW_LEVEL:-}" ]; then start+=(--low-level "$LOW_LEVEL")
+  elif [ "$from" = none ]; then start+=(--low-level assets/policies/locomotion.pt); fi
   [ "$from" != none ] && start+=(--init "$from")
   [ -f "$run/checkpoints/last.pt" ] && start=(--resume "$run")
   DECPLM_PLM_CONFIG=$config timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "const+,cf+" --robots 2 \
