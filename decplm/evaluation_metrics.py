@@ -23,7 +23,8 @@ Definitions (per episode first, then over episodes):
   root's height above its resting height (for a level payload: the clearance of its lowest point, as the
   command means). Averaged like the velocity errors.
 * ``drop_rate`` [%]: episodes where the payload dropped (the environment's drop termination fired: tilt beyond
-  ``TerminationConfig.max_payload_tilt`` or height lagging the command by more than ``max_height_deficit`` after
+  ``TerminationConfig.max_payload_tilt``, a log's roll about its own length not counting as tilt
+  (``decplm.kernels.terminations.payload_tilt``), or height lagging the command by more than ``max_height_deficit`` after
   ``height_check_time``) or never lifted: it reached the hold window but was never within ``lift_tolerance``
   of the commanded height there.
 * ``fall_rate`` [%]: robot-failure rate, episodes where a robot fell (base below ``min_base_height`` or tilted

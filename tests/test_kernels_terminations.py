@@ -24,8 +24,16 @@ def tilt(q):
     return np.arccos(np.clip(quat_rotate(q, np.broadcast_to([0.0, 0.0, 1.0], q[..., :3].shape))[..., 2], -1, 1))
 
 
+def payload_tilt(q, roll_axis):
+    if not np.any(roll_axis):
+        return tilt(q)
+    axis = quat_rotate(q, np.broadcast_to(roll_axis, q[..., :3].shape))
+    return np.arcsin(np.clip(np.abs(axis[..., 2]) / np.linalg.norm(axis, axis=-1), 0, 1))
+
+
+@pytest.mark.parametrize("roll_axis", [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.6, 0.8, 0.0)])
 @pytest.mark.parametrize("world_count,robot_count", SIZES)
-def test_terminations_match_reference(device, world_count, robot_count):
+def test_terminations_match_reference(device, world_count, robot_count, roll_axis):
     rng = np.random.default_rng(world_count * 2 + robot_count)
     payload = random_tilted_poses(rng, (world_count,), 1.2, (0.1, 0.8))
     rest = rng.uniform(0.3, 0.4, size=world_count)
@@ -37,11 +45,11 @@ def test_terminations_match_reference(device, world_count, robot_count):
                wp.empty(world_count, dtype=wp.int32, device=device), wp.empty(world_count, dtype=wp.int32, device=device)]
     terminations.compute_terminations(
         to_warp(payload, wp.transform, device), to_warp(rest, float, device), to_warp(commands, wp.vec4, device),
-        to_warp(base, wp.transform, device), to_warp(time, float, device), CONFIG, *outputs,
+        to_warp(base, wp.transform, device), to_warp(time, float, device), CONFIG, *outputs, payload_roll_axis=roll_axis,
     )
     dropped, fallen, terminated, truncated = (o.numpy() for o in outputs)
     height = payload[:, 2] - rest
-    expected_dropped = (tilt(payload[:, 3:]) > CONFIG.max_payload_tilt) | (
+    expected_dropped = (payload_tilt(payload[:, 3:], np.array(roll_axis)) > CONFIG.max_payload_tilt) | (
         (time >= CONFIG.height_check_time) & (commands[:, 3] - height > CONFIG.max_height_deficit)
     )
     expected_fallen = (base[..., 2] < CONFIG.min_base_height) | (tilt(base[..., 3:]) > CONFIG.max_base_tilt)
@@ -51,6 +59,38 @@ def test_terminations_match_reference(device, world_count, robot_count):
     np.testing.assert_array_equal(terminated, expected_terminated)
     np.testing.assert_array_equal(truncated, ~expected_terminated & (time >= CONFIG.episode_length))
     assert not np.any(terminated & truncated)
+
+
+def test_a_log_rolled_about_its_length_has_not_tilted_and_one_dipping_an_end_has(device):
+    """Rolled 1.2 rad about its length (in the pinch, or on the ground) the log is the same log: no drop. Pitched
+    1.0 rad (one end down) it is. Without a roll axis (a box) the roll is a tilt."""
+    def ends(q, roll_axis):
+        payload = wp.array([wp.transform(wp.vec3(0.0, 0.0, 0.35), wp.quat(*q))], dtype=wp.transform, device=device)
+        base = wp.array([[wp.transform(wp.vec3(1.0, 0.0, 0.3), wp.quat_identity())] * 2], dtype=wp.transform, device=device)
+        outs = [wp.empty(1, dtype=wp.int32, device=device), wp.empty((1, 2), dtype=wp.int32, device=device),
+                wp.empty(1, dtype=wp.int32, device=device), wp.empty(1, dtype=wp.int32, device=device)]
+        terminations.compute_terminations(
+            payload, wp.array([0.35], dtype=float, device=device), wp.zeros(1, dtype=wp.vec4, device=device), base,
+            wp.array([1.0], dtype=float, device=device), CONFIG, *outs, payload_roll_axis=roll_axis,
+        )
+        return outs[0].numpy()[0]
+
+    rolled = quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), 1.2)
+    pitched = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), 1.0)
+    assert ends(rolled, (1.0, 0.0, 0.0)) == 0 and ends(pitched, (1.0, 0.0, 0.0)) == 1
+    assert ends(rolled, (0.0, 0.0, 0.0)) == 1 and ends(pitched, (0.0, 0.0, 0.0)) == 1
+
+
+def test_payload_roll_axis_is_a_lying_cylinder_or_capsule_alone():
+    import newton
+
+    lying = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.pi / 2)  # Newton's cylinder z onto the payload's x
+    cylinder, capsule, box = (int(newton.GeoType.CYLINDER), int(newton.GeoType.CAPSULE), int(newton.GeoType.BOX))
+    np.testing.assert_allclose(terminations.payload_roll_axis([cylinder], [lying]), (1.0, 0.0, 0.0), atol=1e-6)
+    np.testing.assert_allclose(terminations.payload_roll_axis([capsule], [lying]), (1.0, 0.0, 0.0), atol=1e-6)
+    assert terminations.payload_roll_axis([cylinder], [(0.0, 0.0, 0.0, 1.0)]) == (0.0, 0.0, 0.0)  # a barrel standing
+    assert terminations.payload_roll_axis([box], [lying]) == (0.0, 0.0, 0.0)
+    assert terminations.payload_roll_axis([cylinder, box], [lying, lying]) == (0.0, 0.0, 0.0)
 
 
 def test_upright_team_at_time_out_is_truncated_only(device):

@@ -17,7 +17,9 @@ class TerminationConfig:
     episode_length: float = 14.0
     """Episode duration [s] (7 s in phase 1, 14 s after); reaching it truncates."""
     max_payload_tilt: float = 0.8
-    """Payload tilt [rad] (angle between its up axis and world up) beyond which it counts as dropped."""
+    """Payload tilt [rad] beyond which it counts as dropped: the angle between its up axis and world up, or for a
+    payload that looks the same turned about a horizontal axis of its own (a log lying on its side), the angle of
+    that axis from the horizontal (:func:`payload_tilt`)."""
     max_height_deficit: float = 0.1
     """Height [m] the payload may lag its commanded lift height before it counts as dropped."""
     height_check_time: float = 6.0
@@ -40,6 +42,17 @@ def tilt(rotation: wp.quat) -> float:
 
 
 @wp.func
+def payload_tilt(rotation: wp.quat, roll_axis: wp.vec3) -> float:
+    """Angle [rad] a payload has tilted: :func:`tilt`, or where ``roll_axis`` (in the payload's frame) is not zero,
+    the angle between that axis and the horizontal plane. A log rolled about its length is the same log: rolling in
+    the pinch or on the ground is not tipping it over, one end dipping is."""
+    if wp.length_sq(roll_axis) > 0.0:
+        axis = wp.normalize(wp.quat_rotate(rotation, roll_axis))
+        return wp.asin(wp.clamp(wp.abs(axis[2]), 0.0, 1.0))
+    return tilt(rotation)
+
+
+@wp.func
 def is_finite_vec3(v: wp.vec3) -> bool:
     return wp.isfinite(v[0]) and wp.isfinite(v[1]) and wp.isfinite(v[2])
 
@@ -57,6 +70,7 @@ def compute_terminations_kernel(
     height_check_time: float,
     min_base_height: float,
     max_base_tilt: float,
+    payload_roll_axis: wp.vec3,
     payload_dropped: wp.array(dtype=wp.int32),
     robot_fallen: wp.array2d(dtype=wp.int32),
     terminated: wp.array(dtype=wp.int32),
@@ -67,7 +81,7 @@ def compute_terminations_kernel(
     payload = payload_poses[world]
     height = wp.transform_get_translation(payload)[2] - payload_rest_height[world]
     lagging = t >= height_check_time and active_commands[world][3] - height > max_height_deficit
-    dropped = tilt(wp.transform_get_rotation(payload)) > max_payload_tilt or lagging
+    dropped = payload_tilt(wp.transform_get_rotation(payload), payload_roll_axis) > max_payload_tilt or lagging
     any_fallen = bool(False)
     for robot in range(base_poses.shape[1]):
         base = base_poses[world, robot]
@@ -129,10 +143,11 @@ def compute_terminations(
     robot_fallen: wp.array,
     terminated: wp.array,
     truncated: wp.array,
+    payload_roll_axis: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> None:
     """Per-world episode ends.
 
-    Dropped: the payload tilts beyond ``max_payload_tilt``, or from ``height_check_time`` on lags its
+    Dropped: the payload tilts beyond ``max_payload_tilt`` (:func:`payload_tilt`), or from ``height_check_time`` on lags its
     commanded height by more than ``max_height_deficit``. Fallen: a base below ``min_base_height`` or tilted
     beyond ``max_base_tilt``. ``terminated = dropped or any robot fallen``; ``truncated`` = time out of a
     world not terminated.
@@ -148,6 +163,8 @@ def compute_terminations(
         robot_fallen: ``(world, robot)`` int32 output.
         terminated: ``(world,)`` int32 output.
         truncated: ``(world,)`` int32 output.
+        payload_roll_axis: the payload's own axis it may turn about without tilting (in its frame; zero for none,
+            :func:`payload_roll_axis` finds it for a scene).
     """
     wp.launch(
         compute_terminations_kernel,
@@ -164,10 +181,36 @@ def compute_terminations(
             config.height_check_time,
             config.min_base_height,
             config.max_base_tilt,
+            wp.vec3(*payload_roll_axis),
         ],
         outputs=[payload_dropped, robot_fallen, terminated, truncated],
         device=terminated.device,
     )
+
+
+def payload_roll_axis(shape_types, shape_rotations) -> tuple[float, float, float]:
+    """The axis, in the payload's frame, about which it may turn without tilting: a payload of one cylinder or
+    capsule whose axis lies horizontal at rest (the log) looks the same rolled about it. Zero for anything else (a
+    box, the couch, a barrel standing up: turning about a vertical axis changes no tilt anyway).
+
+    Args:
+        shape_types: the payload's shapes' ``newton.GeoType`` values.
+        shape_rotations: ``(shape, 4)`` their rotations in the payload's frame (x, y, z, w; Newton's cylinders
+            and capsules run along their own z).
+    """
+    import newton
+    import numpy as np
+
+    types = [int(t) for t in shape_types]
+    if len(types) != 1 or types[0] not in (int(newton.GeoType.CYLINDER), int(newton.GeoType.CAPSULE)):
+        return (0.0, 0.0, 0.0)
+    x, y, z, w = (float(v) for v in np.asarray(shape_rotations, dtype=float).reshape(-1, 4)[0])
+    # The rotated z axis: third column of the rotation matrix.
+    axis = np.array([2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)])
+    axis /= np.linalg.norm(axis)
+    if abs(axis[2]) > 0.5:  # standing up
+        return (0.0, 0.0, 0.0)
+    return tuple(float(v) for v in axis)
 
 
 def detect_unstable_worlds(

@@ -261,6 +261,12 @@ class PLMEnv:
         self.solver = scene.solver
         pad_shapes = [int(i) for i in scene.pad_shape.ravel()]
         payload_shapes = [int(i) for i in scene.payload_shapes.ravel()]
+        # The payload's own axis it may roll about without tilting (a log's length; zero for none): every world's
+        # payload is the same shape.
+        world_0_payload = scene.payload_shapes[0]
+        self.payload_roll_axis = terminations.payload_roll_axis(
+            self.model.shape_type.numpy()[world_0_payload], self.model.shape_transform.numpy()[world_0_payload][:, 3:7]
+        )
         self.contact_sensor = SensorContact(
             self.model, sensing_shapes=pad_shapes, counterpart_shapes=payload_shapes, request_contact_attributes=False
         )
@@ -757,6 +763,7 @@ class PLMEnv:
         terminations.compute_terminations(
             self.payload_poses, self.payload_rest_height, self.active_commands, self.base_poses, self.episode_time,
             self.termination_config, self.payload_dropped, self.robot_fallen, self.terminated, self.truncated,
+            self.payload_roll_axis,
         )
         rewards.apply_termination_penalty(
             self.terminated, self.episode_time, self.termination_config.episode_length, cfg.rewards.termination_remaining_rate,
