@@ -1,0 +1,209 @@
+"""Take an evaluation's failures apart: how the payload drops (``drops``), when and where robots touch (``contacts``).
+
+``python scripts/diag_evaluation.py drops|contacts [--policy reference] [--payload P] [--robots N] [--mass M]
+[--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--json OUT.json]`` runs the evaluation
+protocol exactly as ``decplm eval plm`` does (the same policy, context, seed and scene) and prints a JSON report.
+
+``drops`` (defaults: the log, 2 robots) reads the traces. For each episode: its outcome (dropped, never lifted, a
+robot fell, robots touched, held), when it ended and, for a drop, why (tilted past the limit, or lagging its
+commanded height), the payload's raise and commanded height then, when its tilt (as the drop check measures it: a
+log's roll about its length is no tilt) first passed 0.2 and 0.4 rad, the axis it turned about (in its own frame at
+the start), its turn about the vertical, and each pad's mean normal force over the last second.
+
+``contacts`` (defaults: the box, 10 robots; one round of worlds, ``--episodes`` at most ``--worlds``) reads the
+robot-robot contact sensor the collision check uses after every control step. For each episode it reports the
+first step two robots touched (the time, the two robots and bodies, the force, the two bases' distance at the start
+and then) and every pair of bodies that touched, with its first time, largest force and number of steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def _evaluation(args):
+    """The policy and :class:`decplm.sim.evaluation.EvaluationConfig` ``decplm eval plm`` would run for ``args``."""
+    from decplm.cli import _evaluation_context, _make_plm_policy, _quiet_warp
+    from decplm.sim.evaluation import EvaluationConfig
+
+    _quiet_warp()
+    policy = _make_plm_policy(args.policy)
+    config = EvaluationConfig(
+        payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
+        seed=args.seed, device=args.device, episode_length=args.seconds, **_evaluation_context(args.policy, args.low_level),
+    )
+    return policy, config
+
+
+def drops(args) -> dict:
+    from scipy.spatial.transform import Rotation
+
+    from decplm.evaluation_metrics import never_lifted
+    from decplm.sim.evaluation import evaluate_plm
+
+    policy, config = _evaluation(args)
+    result = evaluate_plm(config, policy)
+    traces, summary, dt = result.traces, result.summary, result.control_dt
+    limits = result.env.config.terminations
+    roll_axis = np.asarray(result.env.payload_roll_axis)
+    lifted_never = never_lifted(traces, config.windows)
+    episodes = []
+    for e in range(traces.alive.shape[0]):
+        alive = np.flatnonzero(traces.alive[e])
+        # The step an episode ends on gives its flags, but its state is already the next episode's start: the
+        # state read here is the last step's before it.
+        last = int(alive[-1]) if len(alive) else 0
+        rotations = Rotation.from_quat(traces.payload_rotation[e, : last + 1])
+        if np.any(roll_axis):  # as the drop check measures it (decplm.kernels.terminations.payload_tilt)
+            tilt = np.arcsin(np.clip(np.abs(rotations.apply(roll_axis)[:, 2]), 0.0, 1.0))
+        else:
+            tilt = np.arccos(np.clip(rotations.apply([0.0, 0.0, 1.0])[:, 2], -1.0, 1.0))
+        turned = rotations[0].inv() * rotations[-1]  # in the start frame of the payload
+        rotvec = turned.as_rotvec()
+        angle = float(np.linalg.norm(rotvec))
+        yaw = rotations.as_euler("ZYX")[:, 0]
+        second = max(0, last + 1 - round(1.0 / dt))
+        raised = float(traces.payload_position[e, last, 2] - traces.rest_height[e])
+        commanded = float(traces.command[e, last, 3])
+        crossed = {f"tilt_{x}_time": (round(float(traces.time[np.argmax(tilt > x)]), 2) if (tilt > x).any() else None)
+                   for x in (0.2, 0.4)}
+        cause = None
+        if traces.payload_dropped[e]:  # the last state before the end shows the tilt that ended it, or nearly
+            cause = "tilt" if tilt[-1] > 0.9 * limits.max_payload_tilt else "lagging its height"
+        episodes.append({
+            "episode": e, "outcome": _outcome(traces, lifted_never, e),
+            "cause": cause, "end_time": round(float(traces.time[min(last + 1, len(traces.time) - 1)]), 2), "raised": round(raised, 3),
+            "commanded_height": round(commanded, 3), "tilt_at_end": round(float(tilt[-1]), 3), **crossed,
+            "turn_axis_payload_frame": [round(float(v), 2) for v in (rotvec / angle if angle > 1e-6 else rotvec)],
+            "turn_angle": round(angle, 3), "yaw_turn": round(float(np.unwrap(yaw)[-1] - yaw[0]), 3),
+            "pad_force_last_second": [round(float(v), 1) for v in traces.normal_force[e, second : last + 1].mean(axis=0)],
+        })
+    out = {
+        "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
+        "episodes": summary["episodes"], "seed": args.seed, "low_level": summary.get("low_level"),
+        "drop_rate": summary["drop_rate"], "never_lifted_episodes": summary["never_lifted_episodes"],
+        "payload_tilt_limit": limits.max_payload_tilt, "payload_roll_axis": roll_axis.tolist(), "per_episode": episodes,
+    }
+    return out
+
+
+def _outcome(traces, lifted_never: np.ndarray, e: int) -> str:
+    if traces.payload_dropped[e]:
+        return "dropped"
+    if lifted_never[e]:
+        return "never lifted"
+    if traces.robot_fallen[e].any():
+        return "robot fell"
+    return "robots touched" if traces.robot_contact[e].any() else "held"
+
+
+def contacts(args) -> dict:
+    if args.episodes > args.worlds:
+        sys.exit("--episodes must be at most --worlds (one round)")
+    from decplm.sim.evaluation import evaluate_plm, make_evaluation_env, resolve_scene
+
+    policy, config = _evaluation(args)
+    scene = resolve_scene(config)
+    env = make_evaluation_env(scene, config)
+    if not hasattr(env, "robot_sensor"):
+        sys.exit("this scene has no robot-robot contact sensor (one robot?)")
+    sensor = env.robot_sensor
+    labels = list(env.model.body_label)
+    rows = np.asarray(sensor.sensing_indices)
+    columns = [list(c) for c in sensor.counterpart_indices]
+    mask = env._robot_pair_mask.numpy().astype(bool)
+    row_world = env._robot_row_world.numpy()
+    owner = {int(b): r for w in range(env.world_count) for r in range(env.robot_count) for b in env.robot_bodies[w, r]}
+    threshold = env.config.robot_collision_threshold
+    dt = env.config.control_dt
+    W = env.world_count
+    ended = np.zeros(W, dtype=bool)
+    first: dict[int, dict] = {}
+    pairs: dict[int, dict] = defaultdict(dict)
+    start_bases = np.zeros((W, env.robot_count, 3))
+    step = [0]
+
+    def short(body: int) -> str:
+        return labels[body].rsplit("/", 1)[-1]
+
+    def after_step(_: int) -> None:
+        step[0] += 1
+        t = step[0] * dt
+        forces = np.linalg.norm(sensor.force_matrix.numpy(), axis=-1)
+        hits = np.argwhere(mask & (forces > threshold))
+        bases = env.base_poses.numpy()[:, :, :3]
+        if step[0] == 1:  # evaluate_plm resets the env before its first step: the start is read after it
+            start_bases[:] = bases
+        for i, j in hits:
+            w = int(row_world[i])
+            if ended[w]:
+                continue
+            a, b = int(rows[i]), int(columns[i][j])
+            ra, rb = owner[a], owner[b]
+            if ra > rb:
+                continue  # each touch is sensed from both sides
+            key = f"robot {ra} {short(a)} - robot {rb} {short(b)}"
+            f = float(forces[i, j])
+            entry = pairs[w].setdefault(key, {"first_time": round(t, 2), "max_force": 0.0, "steps": 0})
+            entry["max_force"] = round(max(entry["max_force"], f), 1)
+            entry["steps"] += 1
+            if w not in first:
+                first[w] = {
+                    "time": round(t, 2), "robots": [ra, rb], "bodies": [short(a), short(b)], "force": round(f, 1),
+                    "base_distance_start": round(float(np.linalg.norm(start_bases[w, ra, :2] - start_bases[w, rb, :2])), 3),
+                    "base_distance_now": round(float(np.linalg.norm(bases[w, ra, :2] - bases[w, rb, :2])), 3),
+                }
+        ended[:] |= (env.terminated.numpy() | env.truncated.numpy() | env.unstable.numpy()).astype(bool)
+
+    result = evaluate_plm(config, policy, progress=after_step, env=env, scene=scene)
+    summary = result.summary
+    timeline = env.config.timeline
+    out = {
+        "policy": args.policy, "payload": scene.payload, "robots": args.robots, "mass": scene.mass, "episodes": args.episodes,
+        "seed": args.seed, "low_level": summary.get("low_level"), "timeline": {k: v for k, v in vars(timeline).items()
+                                                                               if isinstance(v, (int, float))},
+        "robot_contact_episodes": summary["robot_contact_episodes"], "fallen_episodes": summary["fallen_episodes"],
+        "drop_rate": summary["drop_rate"],
+        "episodes_touching": {str(w): {"first": first[w], "pairs": pairs[w]} for w in sorted(first) if w < args.episodes},
+    }
+    touched = len(out["episodes_touching"])
+    if touched != summary["robot_contact_episodes"]:  # the same sensor, threshold and episode ends as the evaluation's
+        print(f"warning: {touched} episodes touching here, the evaluation counted {summary['robot_contact_episodes']}", file=sys.stderr)
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--policy", default="reference")
+    common.add_argument("--mass", type=float)
+    common.add_argument("--episodes", type=int, default=8)
+    common.add_argument("--worlds", type=int, default=8)
+    common.add_argument("--seed", type=int, default=0)
+    common.add_argument("--low-level")
+    common.add_argument("--device", default="cpu")
+    common.add_argument("--seconds", type=float, default=14.0, help="episode length (the protocol's 14 s)")
+    common.add_argument("--json")
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    verbs = parser.add_subparsers(dest="verb", required=True)
+    for name, run, payload, robots in (("drops", drops, "log", 2), ("contacts", contacts, "box", 10)):
+        verb = verbs.add_parser(name, parents=[common])
+        verb.add_argument("--payload", default=payload)
+        verb.add_argument("--robots", type=int, default=robots)
+        verb.set_defaults(run=run)
+    args = parser.parse_args(argv)
+    out = args.run(args)
+    text = json.dumps(out, indent=1)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    main()
