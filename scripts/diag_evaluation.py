@@ -8,7 +8,8 @@ protocol exactly as ``decplm eval plm`` does (the same policy, context, seed and
 robot fell, robots touched, held), when it ended and, for a drop, why (tilted past the limit, or lagging its
 commanded height), the payload's raise and commanded height then, when its tilt (as the drop check measures it: a
 log's roll about its length is no tilt) first passed 0.2 and 0.4 rad, the axis it turned about (in its own frame at
-the start), its turn about the vertical, and each pad's mean normal force over the last second.
+the start), its turn about the vertical, when each pad first pressed more than 1 N, and each pad's mean normal force over the
+last second.
 
 ``contacts`` (defaults: the box, 10 robots; one round of worlds, ``--episodes`` at most ``--worlds``) reads the
 robot-robot contact sensor the collision check uses after every control step. For each episode it reports the
@@ -83,6 +84,10 @@ def drops(args) -> dict:
             "turn_axis_payload_frame": [round(float(v), 2) for v in (rotvec / angle if angle > 1e-6 else rotvec)],
             "turn_angle": round(angle, 3), "yaw_turn": round(float(np.unwrap(yaw)[-1] - yaw[0]), 3),
             "pad_force_last_second": [round(float(v), 1) for v in traces.normal_force[e, second : last + 1].mean(axis=0)],
+            "pad_first_press_time": [  # when each pad first pressed more than 1 N
+                round(float(traces.time[np.argmax(f > 1.0)]), 2) if (f > 1.0).any() else None
+                for f in traces.normal_force[e, : last + 1].T
+            ],
         })
     out = {
         "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
