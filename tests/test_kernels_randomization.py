@@ -46,7 +46,7 @@ def reference(world_count, robot_count, seed, step, config):
         per_robot["base_force"].append(np.stack([sym(config.base_force) for _ in range(3)], -1))
         per_robot["base_torque"].append(np.stack([sym(config.base_torque) for _ in range(3)], -1))
         p, yaw = config.initial_position_offset, config.initial_yaw_offset
-        per_robot["initial_pose_offset"].append(np.stack([sym(p), sym(p), sym(yaw)], -1))
+        per_robot["initial_pose_offset"].append(np.stack([s.randf(-p, 0.0), sym(p), sym(yaw)], -1))
     out.update({k: np.stack(v, axis=1) for k, v in per_robot.items()})
     return out
 
@@ -67,6 +67,10 @@ def test_world_randomization_matches_reference(device, world_count, robot_count)
     assert np.all(out["payload_mass"].numpy()[~reset] == -1.0)
     mass = out["payload_mass"].numpy()[reset]
     assert np.all((mass >= config.payload_mass_range[0]) & (mass <= config.payload_mass_range[1]))
+    # No robot starts nearer its contact frame than its standoff; sideways and in yaw either way.
+    offsets = out["initial_pose_offset"].numpy()[reset]
+    assert np.all(offsets[..., 0] <= 0.0) and np.all(offsets[..., 0] >= -config.initial_position_offset)
+    assert np.abs(offsets[..., 1]).max() <= config.initial_position_offset
 
 
 def test_phase_one_payload_is_heavy(device):
