@@ -461,7 +461,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
             per_robot["gains"].append(torch.stack([s.randf(*c.kp_scale_range), s.randf(*c.kd_scale_range)], -1))
             per_robot["b_force"].append(torch.stack([sym(c.base_force) for _ in range(3)], -1))
             per_robot["b_torque"].append(torch.stack([sym(c.base_torque) for _ in range(3)], -1))
-            per_robot["pose_offset"].append(torch.stack([sym(c.initial_position_offset), sym(c.initial_position_offset), sym(c.initial_yaw_offset)], -1))
+            per_robot["pose_offset"].append(torch.stack([s.randf(-c.initial_position_offset, 0.0), sym(c.initial_position_offset), sym(c.initial_yaw_offset)], -1))
         drawn.update({k: torch.stack(v, 1) for k, v in per_robot.items()})
         for k, v in drawn.items():  # worlds that do not reset keep their values (zeros here)
             m = mask.view(W, *([1] * (v.dim() - 1)))
