@@ -174,10 +174,7 @@ def test_no_overlap_at_spawn(payload, count, tmp_path):
     scene = load_scene(write_scene_usd(tmp_path / "s.usda", SceneConfig(payload=payload, robot_count=count)), 1, "cpu")
     assert not (bad := _overlapping_pairs(scene)), f"overlapping at spawn: {bad}"
     # The axis the payload may roll about without tilting (the drop check's): the log's length, nothing else's.
-    from decplm.kernels.terminations import payload_roll_axis
-
-    shapes = scene.payload_shapes[0]
-    axis = payload_roll_axis(scene.model.shape_type.numpy()[shapes], scene.model.shape_transform.numpy()[shapes][:, 3:7])
+    axis = scene.payload_roll_axis()
     expected = (1.0, 0.0, 0.0) if payload == "log" else (0.0, 0.0, 0.0)
     np.testing.assert_allclose(np.abs(axis), expected, atol=1e-6)
 

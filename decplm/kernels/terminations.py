@@ -200,14 +200,12 @@ def payload_roll_axis(shape_types, shape_rotations) -> tuple[float, float, float
     """
     import newton
     import numpy as np
+    from scipy.spatial.transform import Rotation
 
     types = [int(t) for t in shape_types]
     if len(types) != 1 or types[0] not in (int(newton.GeoType.CYLINDER), int(newton.GeoType.CAPSULE)):
         return (0.0, 0.0, 0.0)
-    x, y, z, w = (float(v) for v in np.asarray(shape_rotations, dtype=float).reshape(-1, 4)[0])
-    # The rotated z axis: third column of the rotation matrix.
-    axis = np.array([2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)])
-    axis /= np.linalg.norm(axis)
+    axis = Rotation.from_quat(np.asarray(shape_rotations, dtype=float).reshape(-1, 4)[0]).apply([0.0, 0.0, 1.0])
     if abs(axis[2]) > 0.5:  # standing up
         return (0.0, 0.0, 0.0)
     return tuple(float(v) for v in axis)

@@ -261,12 +261,7 @@ class PLMEnv:
         self.solver = scene.solver
         pad_shapes = [int(i) for i in scene.pad_shape.ravel()]
         payload_shapes = [int(i) for i in scene.payload_shapes.ravel()]
-        # The payload's own axis it may roll about without tilting (a log's length; zero for none): every world's
-        # payload is the same shape.
-        world_0_payload = scene.payload_shapes[0]
-        self.payload_roll_axis = terminations.payload_roll_axis(
-            self.model.shape_type.numpy()[world_0_payload], self.model.shape_transform.numpy()[world_0_payload][:, 3:7]
-        )
+        self.payload_roll_axis = scene.payload_roll_axis()  # what the drop check lets it roll about (a log's length)
         self.contact_sensor = SensorContact(
             self.model, sensing_shapes=pad_shapes, counterpart_shapes=payload_shapes, request_contact_attributes=False
         )

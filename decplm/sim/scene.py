@@ -98,6 +98,14 @@ class LoadedScene:
     """(world, shapes_per_payload) shape indices of the payload."""
     timings: dict = field(default_factory=dict)
 
+    def payload_roll_axis(self) -> tuple[float, float, float]:
+        """The payload's own axis it may roll about without tilting, in its frame (a log's length; zero for none):
+        :func:`decplm.kernels.terminations.payload_roll_axis` of its shapes (every world's payload is the same)."""
+        from decplm.kernels.terminations import payload_roll_axis
+
+        shapes = self.payload_shapes[0]
+        return payload_roll_axis(self.model.shape_type.numpy()[shapes], self.model.shape_transform.numpy()[shapes][:, 3:7])
+
 
 def _index_by_label(labels: list[str], per_world: int, world_count: int, wanted: list[str], what: str) -> np.ndarray:
     local = {label: i for i, label in enumerate(labels[:per_world])}
