@@ -19,26 +19,21 @@ import torch
 
 from decplm.errors import CheckpointMismatchError
 from decplm.train.checkpoint import load_checkpoint
-from tests.helpers import run_main
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _env(overrides: Path, cache: Path) -> dict:
+    return {"DECPLM_PLM_CONFIG": str(overrides), "DECPLM_CONTACT_BANK_CACHE": str(cache)}
+
+
 def _cli(args, overrides: Path, cache: Path):
-    env = {**os.environ, "DECPLM_PLM_CONFIG": str(overrides), "DECPLM_CONTACT_BANK_CACHE": str(cache), "OMP_NUM_THREADS": "1",
-           "CUDA_VISIBLE_DEVICES": ""}
+    env = {**os.environ, **_env(overrides, cache), "OMP_NUM_THREADS": "1", "CUDA_VISIBLE_DEVICES": ""}
     return subprocess.Popen([sys.executable, "-m", "decplm", "train", "plm", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _in_process_env(monkeypatch, overrides: Path, cache: Path) -> None:
-    """What :func:`_cli` gives its subprocess, for a command run in this process."""
-    monkeypatch.setenv("DECPLM_PLM_CONFIG", str(overrides))
-    monkeypatch.setenv("DECPLM_CONTACT_BANK_CACHE", str(cache))
-    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")
-
-
-def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path, monkeypatch, capfd):
+def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path, decplm_cli):
     overrides = tmp_path / "overrides.json"
     overrides.write_text(json.dumps({
         "contact_set_count": 2,
@@ -59,9 +54,9 @@ def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path, monkeypat
     stopped = killed_at["iteration"]
     assert stopped >= 3 and killed_at["curriculum"]["phase"] == 2 and killed_at["curriculum"]["switches"] == [[2, 1, 2]]
 
-    _in_process_env(monkeypatch, overrides, tmp_path)  # the resume needs no process of its own
-    code, out, err = run_main(["train", "plm", "--resume", run_dir, "--iterations", stopped + 2], capfd)
-    assert code == 0, (out + err)[-3000:]
+    # The resume needs no process of its own.
+    resumed = decplm_cli("train", "plm", "--resume", run_dir, "--iterations", stopped + 2, **_env(overrides, tmp_path))
+    assert resumed.returncode == 0, (resumed.stdout + resumed.stderr)[-3000:]
     final = load_checkpoint(run_dir / "checkpoints" / "last.pt")
     assert final["iteration"] == stopped + 2
     assert final["curriculum"]["phase"] == 2 and final["curriculum"]["switches"] == [[2, 1, 2]]
@@ -83,7 +78,7 @@ def test_cli_rejects_a_bad_variant_in_one_line(capsys):
     assert len(err) == 1 and "variant" in err[0]
 
 
-def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, monkeypatch, capfd):
+def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, decplm_cli):
     """``--low-level`` plugs a ``decplm train locomotion`` checkpoint into the PLM step as Warp kernels."""
     import shutil
 
@@ -97,9 +92,14 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, monkeypatch, cap
         "contact_set_count": 2,
         "runner": {"steps_per_env": 4, "save_interval": 1, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
     }))
-    _in_process_env(monkeypatch, overrides, tmp_path)
-    code, out, err = run_main(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--phase", "3",
-                               "--low-level", checkpoint, "--out", tmp_path / "plm"], capfd)
+    env = _env(overrides, tmp_path)
+
+    def run(args):  # this test's commands, in its process: (exit status, stdout, stderr)
+        result = decplm_cli(*args, **env)
+        return result.returncode, result.stdout, result.stderr
+
+    code, out, err = run(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--phase", "3",
+                          "--low-level", checkpoint, "--out", tmp_path / "plm"])
     assert code == 0, (out + err)[-3000:]
     config = json.loads((tmp_path / "plm" / "plm_config.json").read_text())
     assert config["low_level_policy"] == str(checkpoint.resolve())
@@ -117,11 +117,11 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, monkeypatch, cap
     trained = torch.load(checkpoint, weights_only=True)
     replaced = {**trained, "model": {k: v + 1.0 if k.endswith("weight") else v for k, v in trained["model"].items()}}
     torch.save(replaced, checkpoint)
-    code, out, err = run_main(["train", "plm", "--resume", tmp_path / "plm", "--iterations", "2"], capfd)
+    code, out, err = run(["train", "plm", "--resume", tmp_path / "plm", "--iterations", "2"])
     assert code == 0 and "has changed since this run began" in out + err, (out + err)[-3000:]
     last = torch.load(tmp_path / "plm" / "checkpoints" / "last.pt", weights_only=True)
     assert last["iteration"] == 2 and last["low_level"]["sha256"] == original
-    code, out, err = run_main(["train", "plm", "--resume", tmp_path / "plm", "--iterations", "3", "--low-level", checkpoint], capfd)
+    code, out, err = run(["train", "plm", "--resume", tmp_path / "plm", "--iterations", "3", "--low-level", checkpoint])
     assert code == 2 and "is not the low-level policy this run trained on" in err, (out + err)[-3000:]
     bundle = low_level_bundle(tmp_path / "plm" / "checkpoints" / "last.pt")
     for key, value in trained["model"].items():
@@ -131,8 +131,8 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, monkeypatch, cap
 
     provenance = FrozenLocomotionController.from_checkpoint(tmp_path / "plm" / "checkpoints" / "last.pt", 1, 2, "cpu").provenance
     assert provenance["sha256"] == original and provenance["source"] == str(checkpoint.resolve())  # what eval reports
-    code, out, err = run_main(["train", "plm", "--init", tmp_path / "plm" / "checkpoints" / "last.pt", "--worlds", "2",
-                               "--iterations", "1", "--device", "cpu", "--phase", "3", "--out", tmp_path / "plm_init"], capfd)
+    code, out, err = run(["train", "plm", "--init", tmp_path / "plm" / "checkpoints" / "last.pt", "--worlds", "2",
+                          "--iterations", "1", "--device", "cpu", "--phase", "3", "--out", tmp_path / "plm_init"])
     assert code == 0, (out + err)[-3000:]
     warm_last = torch.load(tmp_path / "plm_init" / "checkpoints" / "last.pt", weights_only=True)
     assert warm_last["low_level"]["sha256"] == original
@@ -140,8 +140,8 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, monkeypatch, cap
         (tmp_path / "plm" / "checkpoints" / "last.pt").resolve())
     with pytest.raises(CheckpointMismatchError, match="not a low-level locomotion checkpoint"):
         low_level_bundle(_strip_low_level(warm_last, tmp_path))
-    code, out, err = run_main(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level",
-                               tmp_path / "none.pt", "--out", tmp_path / "plm2"], capfd)
+    code, out, err = run(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level",
+                          tmp_path / "none.pt", "--out", tmp_path / "plm2"])
     assert code == 2 and "does not exist" in err, (out + err)[-3000:]
 
 
