@@ -353,7 +353,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         local = t_tf_point(t_tf_inv(cf), pad[..., :3])
         tangential = torch.hypot(local[..., 1], local[..., 2])
         touching = t["in_contact"] != 0
-        per_world = lambda v: v[:, None].expand(W, R)  # noqa: E731
+        per_world = lambda v: v[:, None].expand(W, R)
         raw = [
             -contact_d, -base_d, -((pad[..., :3] - cf[..., :3]) ** 2).sum(-1),
             -(1.0 - (t_axis(pad[..., 3:], 0) * t_axis(cf[..., 3:], 0)).sum(-1)),
@@ -449,7 +449,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
     def torch_randomization():
         c = rand_config
         s = TorchStream(t_stream(4, step_counter_t, world_items))
-        sym = lambda half: s.randf(-half, half)  # noqa: E731
+        sym = lambda half: s.randf(-half, half)
         mask = t["reset_mask"] != 0
         drawn = {"mass": s.randf(*c.payload_mass_range), "friction": s.randf(*c.friction_range),
                  "pl_force": torch.stack([sym(c.payload_force) for _ in range(3)], -1),
@@ -666,8 +666,10 @@ def markdown(rows: list[dict]) -> str:
     lines = [
         f"# Kernel benchmark: {rows[0]['device']} ({rows[0]['warp_device']})",
         "",
-        f"Copy bandwidth (device-to-device, read + write): {rows[0]['copy_bandwidth_gbs']:.2f} GB/s. "
-        "Ratios below 1 mean Warp is faster. `pipeline` is every family in step order.",
+        (
+            f"Copy bandwidth (device-to-device, read + write): {rows[0]['copy_bandwidth_gbs']:.2f} GB/s. "
+            "Ratios below 1 mean Warp is faster. `pipeline` is every family in step order."
+        ),
         "",
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),

@@ -11,8 +11,8 @@ import argparse
 import importlib.util
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from decplm.errors import DecplmError, NotBuiltError
 from decplm.overrides import apply_overrides
@@ -202,10 +202,10 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     import warp as wp
 
     from decplm.errors import CheckpointMismatchError
+    from decplm.provenance import git_commit
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig, LocomotionEvalConfig, evaluate_locomotion
     from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
     from decplm.sim.scene import default_device
-    from decplm.provenance import git_commit
     from decplm.train.checkpoint import load_checkpoint
     from decplm.train.env import ObservationLayout, ObservationTerm
 
@@ -290,10 +290,10 @@ def _train_plm(args: argparse.Namespace, context) -> None:
     import json
     import time
 
-    from decplm.train.plm_task import make_plm_training_env
     from decplm.sim.scene import default_device
     from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
     from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
+    from decplm.train.plm_task import make_plm_training_env
 
     context = context or DistributedContext()
     if args.init and args.resume:
@@ -602,8 +602,8 @@ def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
 def _cmd_eval_plm(args: argparse.Namespace) -> None:
     import json
 
-    from decplm.sim.evaluation import EvaluationConfig, report
     from decplm.provenance import git_commit
+    from decplm.sim.evaluation import EvaluationConfig, report
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
@@ -644,8 +644,8 @@ def _policy_pair(text: str) -> tuple[str, str]:
 def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from decplm.sim.sweep import SweepConfig, expected_low_levels, pending_jobs, run_sweep, write_sweep_outputs
     from decplm.provenance import git_commit
+    from decplm.sim.sweep import SweepConfig, expected_low_levels, pending_jobs, run_sweep, write_sweep_outputs
 
     _quiet_warp()
     out = Path(args.out)
@@ -750,9 +750,9 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     import json
     import time
 
+    from decplm.provenance import git_commit
     from decplm.sim.evaluation import EvaluationConfig, MLPPolicy, ReferencePolicy, ScriptedPolicy, report
     from decplm.sim.replay import plot_episode
-    from decplm.provenance import git_commit
 
     _quiet_warp()
     start = time.perf_counter()

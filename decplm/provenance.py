@@ -7,7 +7,7 @@ import subprocess
 from pathlib import Path
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def git_commit(directory: Path | str | None = None) -> str:
     """``git rev-parse HEAD`` of the repository holding ``directory`` (this package by default), or ``"unknown"``.
 

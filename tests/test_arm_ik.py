@@ -69,7 +69,7 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain, squeeze):
     for i, g in enumerate(goals):
         cf[i, 0, :3], cf[i, 0, 3:] = g[:3, 3] - squeeze * shares[i, 0] * g[:3, 0], Rotation.from_matrix(g[:3, :3]).as_quat()
     dev = "cpu"
-    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
+    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)
     limits = np.array([(-2.36, 2.36)] * 12 + [(-2.36, 2.36), (-1.57, 1.57), (-1.57, 1.57), (-2.36, 2.36), (-1.57, 1.57), (-2.36, 2.36)])
     lower, upper = (f32(np.broadcast_to(limits[:, k], (count, 1, 18))) for k in (0, 1))
     solution = f32(start[:, None, :])
@@ -106,7 +106,7 @@ def test_the_feed_forward_is_the_velocity_of_a_base_held_to_the_frame(chain):
     frames[:, 0, 3:] = Rotation.from_euler("z", yaw[:, None]).as_quat()
     commands = rng.uniform(-0.4, 0.4, (count, 1, 4)).astype(np.float32)
     dev = "cpu"
-    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
+    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)
     limits = np.broadcast_to(np.array([-2.0, 2.0]), (count, 1, 18, 2))
     reference = wp.zeros((count, 1), dtype=wp.vec3, device=dev)
     rest_pose = np.zeros((count, 7), dtype=np.float32)

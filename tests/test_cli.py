@@ -98,8 +98,8 @@ def test_a_low_level_path_from_another_machine_resolves_to_this_checkout(tmp_pat
 def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_path, monkeypatch, capsys):
     """``sweep --low-level`` gives every swept policy that low level (the IK reference needs one to walk); a missing
     file fails before any job runs, with a message naming it."""
-    import decplm.sim.sweep as sweep
     from decplm.cli import SHIPPED_POLICIES
+    from decplm.sim import sweep
 
     low = tmp_path / "low.pt"
     low.write_bytes((SHIPPED_POLICIES / "locomotion.pt").read_bytes())

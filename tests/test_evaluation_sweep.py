@@ -88,7 +88,7 @@ def test_sweep_upgrades_an_old_csv_and_refuses_to_mix_low_levels(tmp_path):
 def test_sweep_evaluates_each_policy_as_it_was_trained(tmp_path, monkeypatch):
     """``training_context`` (the CLI passes the checkpoint's low level, contact-frame mode and lift reference)
     reaches every job's evaluation config."""
-    import decplm.sim.sweep as sweep
+    from decplm.sim import sweep
 
     seen = []
     real = sweep.evaluate_plm

@@ -92,7 +92,7 @@ def test_a_holding_force_limit_keeps_only_sets_that_hold_the_weight_with_it():
     size, config = np.array([0.5, 0.4, 0.7]), ForceClosureConfig(friction=0.6)
     held = sample_box_contact_sets(size, 2, 12, np.random.default_rng(4), mass=2.0, config=config, max_tries=2000, max_holding_force=20.0)
     free = sample_box_contact_sets(size, 2, 12, np.random.default_rng(4), mass=2.0, config=config)
-    need = lambda frames: check_force_closure(frames.positions, frames.normals, 2.0, config=config).normal_forces.max()  # noqa: E731
+    need = lambda frames: check_force_closure(frames.positions, frames.normals, 2.0, config=config).normal_forces.max()
     assert max(need(frames) for frames in held) <= 20.0
     assert max(need(frames) for frames in free) > 20.0  # without the limit the sampler keeps sets that need more
     # 2 kg on friction 0.6 needs 16.35 N a pad even when the pinch axis passes through the centre of mass.

@@ -126,7 +126,7 @@ def test_leg_torques_are_clipped_pd(device):
     targets, q, qd = rng.normal(size=(4, 2, 12)), rng.normal(size=(4, 2, 18)), rng.normal(size=(4, 2, 18))
     kp, kd, limit = rng.uniform(20, 60, 12), rng.uniform(0.5, 2, 12), rng.uniform(5, 30, 12)
     out = wp.zeros((4, 2, 12), dtype=float, device=device)
-    f = lambda a: to_warp(a, float, device)  # noqa: E731
+    f = lambda a: to_warp(a, float, device)
     L.estimate_leg_torques(f(targets), f(q), f(qd), f(kp), f(kd), f(limit), out)
     expected = np.clip(kp * (targets - q[..., :12]) - kd * qd[..., :12], -limit, limit)
     np.testing.assert_allclose(from_warp(out), expected, rtol=1e-5, atol=1e-4)
@@ -154,7 +154,7 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
     terms = wp.zeros((W, R, L.TERM_COUNT), dtype=float, device=device)
     total = wp.zeros((W, R), dtype=float, device=device)
     lin_sum, ang_sum = to_warp(lin_sum0, float, device), to_warp(ang_sum0, float, device)
-    f = lambda a: to_warp(a, float, device)  # noqa: E731
+    f = lambda a: to_warp(a, float, device)
     L.compute_locomotion_reward_terms(
         to_warp(poses, wp.transform, device), to_warp(velocities, wp.spatial_vector, device), to_warp(commands, wp.vec3, device),
         f(qd), f(qd_prev), f(torques), f(actions), f(last), f(last_air), wp.array(first, dtype=wp.int32, device=device),
@@ -190,7 +190,7 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
 
 def test_reward_of_non_finite_state_is_zero(device):
     config = L.LocomotionRewardConfig()
-    z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=device)  # noqa: E731
+    z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=device)
     poses = np.array([[[np.nan, 0, 0, 0, 0, 0, 1]]])
     velocities = np.full((1, 1, 6), np.nan)
     terms, total = z((1, 1, L.TERM_COUNT)), z((1, 1))
@@ -215,7 +215,7 @@ def test_terminations(device):
     unstable = np.array([0, 0, 0, 0, 1, 0], dtype=np.int32)
     W = len(positions)
     lin, ang = np.full((W, 1), 4.0), np.full((W, 1), 1.0)
-    z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=device)  # noqa: E731
+    z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=device)
     out = dict(terminated=z(W, wp.bool), truncated=z(W, wp.bool), reset_mask=z(W, wp.int32), solver=z(W + 1, wp.bool))
     stats = dict(fell=z(W), lin=z(W), ang=z(W), steps=z(W))
     steps_w = wp.array(episode_step, dtype=wp.int32, device=device)
@@ -247,7 +247,7 @@ def test_arm_disturbance_matches_reference(device, world_count, robot_count):
     reset = (rng.uniform(size=W) < 0.3).astype(np.int32)
     goals0, targets0 = rng.uniform(-1, 1, (W, R, 6)), rng.uniform(-1, 1, (W, R, 6))
     goals, targets = to_warp(goals0, float, device), to_warp(targets0, float, device)
-    f = lambda a: to_warp(a, float, device)  # noqa: E731
+    f = lambda a: to_warp(a, float, device)
     L.update_arm_disturbance(
         wp.array(reset, dtype=wp.int32, device=device), f(nominal), f(lower), f(upper), config, dt, 9, counter(device), goals, targets
     )

@@ -40,7 +40,7 @@ def test_evaluate_mlp_matches_numpy(device, activation, world_count, robot_count
     inv_std = rng.uniform(0.2, 3.0, size=sizes[0])
     clip = 2.5  # small enough that some inputs are clipped
     x = rng.normal(scale=2.0, size=(world_count, robot_count, sizes[0]))
-    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=device)  # noqa: E731
+    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=device)
     hidden = [wp.zeros((world_count, robot_count, h), dtype=float, device=device) for h in sizes[1:-1]]
     out = wp.zeros((world_count, robot_count, sizes[-1]), dtype=float, device=device)
     mlp.evaluate_mlp(

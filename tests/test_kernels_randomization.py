@@ -31,7 +31,7 @@ def allocate(world_count, robot_count, device):
 
 def reference(world_count, robot_count, seed, step, config):
     s = PcgStream(stream_for(seed, step, np.arange(world_count)))
-    sym = lambda half: s.randf(-half, half)  # noqa: E731
+    sym = lambda half: s.randf(-half, half)
     out = {
         "payload_mass": s.randf(*config.payload_mass_range),
         "friction": s.randf(*config.friction_range),

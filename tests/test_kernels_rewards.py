@@ -122,7 +122,7 @@ def reference(inputs, config: rewards.RewardConfig, phase: int):
     pad_local = transform_point(transform_inverse(cf), x["pad_poses"][..., :3])
     tangential = np.hypot(pad_local[..., 1], pad_local[..., 2])
     touching = x["in_contact"] != 0
-    per_world = lambda v: np.broadcast_to(v[:, None], touching.shape)  # noqa: E731
+    per_world = lambda v: np.broadcast_to(v[:, None], touching.shape)
 
     raw = {
         "contact_constellation": -contact_d,

@@ -81,18 +81,6 @@ def test_a_log_rolled_about_its_length_has_not_tilted_and_one_dipping_an_end_has
     assert ends(rolled, (0.0, 0.0, 0.0)) == 1 and ends(pitched, (0.0, 0.0, 0.0)) == 1
 
 
-def test_payload_roll_axis_is_a_lying_cylinder_or_capsule_alone():
-    import newton
-
-    lying = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.pi / 2)  # Newton's cylinder z onto the payload's x
-    cylinder, capsule, box = (int(newton.GeoType.CYLINDER), int(newton.GeoType.CAPSULE), int(newton.GeoType.BOX))
-    np.testing.assert_allclose(terminations.payload_roll_axis([cylinder], [lying]), (1.0, 0.0, 0.0), atol=1e-6)
-    np.testing.assert_allclose(terminations.payload_roll_axis([capsule], [lying]), (1.0, 0.0, 0.0), atol=1e-6)
-    assert terminations.payload_roll_axis([cylinder], [(0.0, 0.0, 0.0, 1.0)]) == (0.0, 0.0, 0.0)  # a barrel standing
-    assert terminations.payload_roll_axis([box], [lying]) == (0.0, 0.0, 0.0)
-    assert terminations.payload_roll_axis([cylinder, box], [lying, lying]) == (0.0, 0.0, 0.0)
-
-
 def test_upright_team_at_time_out_is_truncated_only(device):
     payload = wp.array([wp.transform(wp.vec3(0.0, 0.0, 0.35), wp.quat_identity())], dtype=wp.transform, device=device)
     base = wp.array([[wp.transform(wp.vec3(1.0, 0.0, 0.3), wp.quat_identity())] * 2], dtype=wp.transform, device=device)

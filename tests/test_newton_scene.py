@@ -179,6 +179,21 @@ def test_no_overlap_at_spawn(payload, count, tmp_path):
     np.testing.assert_allclose(np.abs(axis), expected, atol=1e-6)
 
 
+def test_payload_roll_axis_is_a_lying_cylinder_or_capsule_alone():
+    import newton
+    from scipy.spatial.transform import Rotation
+
+    from decplm.sim.scene import payload_roll_axis
+
+    lying = Rotation.from_rotvec([0.0, np.pi / 2, 0.0]).as_quat()  # x, y, z, w: Newton's cylinder z onto the payload's x
+    cylinder, capsule, box = (int(newton.GeoType.CYLINDER), int(newton.GeoType.CAPSULE), int(newton.GeoType.BOX))
+    np.testing.assert_allclose(payload_roll_axis([cylinder], [lying]), (1.0, 0.0, 0.0), atol=1e-6)
+    np.testing.assert_allclose(payload_roll_axis([capsule], [lying]), (1.0, 0.0, 0.0), atol=1e-6)
+    assert payload_roll_axis([cylinder], [(0.0, 0.0, 0.0, 1.0)]) == (0.0, 0.0, 0.0)  # a barrel standing
+    assert payload_roll_axis([box], [lying]) == (0.0, 0.0, 0.0)
+    assert payload_roll_axis([cylinder, box], [lying, lying]) == (0.0, 0.0, 0.0)
+
+
 def test_overlap_check_sees_a_robot_pushed_into_the_payload(two_robot_scene):
     scene = two_robot_scene
     q = scene.model.joint_q.numpy().copy()

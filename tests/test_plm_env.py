@@ -277,7 +277,7 @@ def test_torch_bridge_is_zero_copy(env):
     obs = vec.reset()
     assert obs["policy"].data_ptr() == env.observations["policy"].ptr
     actions = torch.full((2, 2, 9), 0.1)
-    obs, reward, terminated, truncated, extras = vec.step(actions)
+    obs, reward, terminated, _truncated, extras = vec.step(actions)
     np.testing.assert_allclose(env.actions.numpy(), 0.1)
     assert reward.data_ptr() == env.reward.ptr and terminated.dtype == torch.bool
     assert extras["reward_terms"].shape == (2, 2, TERM_COUNT)
@@ -309,7 +309,7 @@ def test_scripted_pinch_lifts_the_2kg_box_and_holds_it(scene_path):
 
 
 def test_100kg_payload_does_not_move_in_phase_1(scene_path):
-    env, heights, _ = _scripted_lift(scene_path, phase=1, seconds=5.0)
+    _env, heights, _ = _scripted_lift(scene_path, phase=1, seconds=5.0)
     assert np.abs(heights).max() < 0.005, f"the 100 kg payload moved {np.abs(heights).max() * 100:.1f} cm"
 
 

@@ -43,7 +43,7 @@ def test_replay_is_time_sampled_usd_with_every_body_and_shape(replay):
 
 def test_snapshot_draws_the_shapes_where_the_file_puts_them(replay, tmp_path):
     result, path = replay
-    triangles, colors = replay_triangles(path, 0)
+    triangles, _colors = replay_triangles(path, 0)
     corners = triangles.reshape(-1, 3)
     body_corners = corners[np.abs(corners[:, 2] + 0.005) > 0.006]  # leave the ground slab out
     # Everything stands on the ground and within the team's footprint at t = 0.

@@ -112,7 +112,7 @@ def test_time_outs_bootstrap_from_the_final_observation_or_else_the_last_value(t
     without_final.reset_env()
     sums = without_final.collect()
     assert torch.equal(without_final.storage.bootstrap_values, without_final.storage.values)
-    assert set(name for name in sums if name.startswith("reward/")) == {
+    assert {name for name in sums if name.startswith("reward/")} == {
         "reward/distance", "reward/effort", "reward/out_of_bounds"}
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import warp as wp
 
 
-
 @wp.func
 def write_transform(q: wp.array(dtype=float), start: int, pose: wp.transform):
     p = wp.transform_get_translation(pose)

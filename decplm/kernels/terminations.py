@@ -164,7 +164,7 @@ def compute_terminations(
         terminated: ``(world,)`` int32 output.
         truncated: ``(world,)`` int32 output.
         payload_roll_axis: the payload's own axis it may turn about without tilting (in its frame; zero for none,
-            :func:`payload_roll_axis` finds it for a scene).
+            :func:`decplm.sim.scene.payload_roll_axis` finds it for a scene).
     """
     wp.launch(
         compute_terminations_kernel,
@@ -186,29 +186,6 @@ def compute_terminations(
         outputs=[payload_dropped, robot_fallen, terminated, truncated],
         device=terminated.device,
     )
-
-
-def payload_roll_axis(shape_types, shape_rotations) -> tuple[float, float, float]:
-    """The axis, in the payload's frame, about which it may turn without tilting: a payload of one cylinder or
-    capsule whose axis lies horizontal at rest (the log) looks the same rolled about it. Zero for anything else (a
-    box, the couch, a barrel standing up: turning about a vertical axis changes no tilt anyway).
-
-    Args:
-        shape_types: the payload's shapes' ``newton.GeoType`` values.
-        shape_rotations: ``(shape, 4)`` their rotations in the payload's frame (x, y, z, w; Newton's cylinders
-            and capsules run along their own z).
-    """
-    import newton
-    import numpy as np
-    from scipy.spatial.transform import Rotation
-
-    types = [int(t) for t in shape_types]
-    if len(types) != 1 or types[0] not in (int(newton.GeoType.CYLINDER), int(newton.GeoType.CAPSULE)):
-        return (0.0, 0.0, 0.0)
-    axis = Rotation.from_quat(np.asarray(shape_rotations, dtype=float).reshape(-1, 4)[0]).apply([0.0, 0.0, 1.0])
-    if abs(axis[2]) > 0.5:  # standing up
-        return (0.0, 0.0, 0.0)
-    return tuple(float(v) for v in axis)
 
 
 def detect_unstable_worlds(

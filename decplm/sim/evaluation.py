@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import math
 import tempfile
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -183,7 +184,7 @@ def check_actor_layout(checkpoint: Mapping[str, Any], label: str = "policy") -> 
         a = saved[index] if index < len(saved) else None
         b = expected[index] if index < len(expected) else None
         if a != b:
-            describe = lambda t: "nothing" if t is None else f"'{t[0]}' ({t[1]})"  # noqa: E731
+            describe = lambda t: "nothing" if t is None else f"'{t[0]}' ({t[1]})"
             problems.append(f"policy term {index}: checkpoint has {describe(a)}, the PLM environment has {describe(b)}")
     if checkpoint.get("action_size") != ACTION_SIZE:
         problems.append(f"action size: checkpoint has {checkpoint.get('action_size')}, the PLM environment has {ACTION_SIZE}")
@@ -328,9 +329,8 @@ class EvaluationResult:
 
 def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_level: LowLevelController | None = None) -> PLMEnv:
     """The phase-3 environment of the protocol for ``scene`` (commands, randomization and noise as SPEC 6)."""
-    from decplm.sim.scene import default_device
-
     from decplm.kernels.observations import ObservationConfig
+    from decplm.sim.scene import default_device
 
     device = config.device or default_device()
     world_count = _default_world_count(config, device)

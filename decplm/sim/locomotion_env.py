@@ -19,7 +19,7 @@ import math
 import tempfile
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import warp as wp
@@ -196,7 +196,7 @@ class LocomotionEnv:
     agent_count = 1
     action_size = L.ACTION_SIZE
     reward_term_names = L.TERM_NAMES
-    observation_fields = {"policy": L.OBSERVATION_FIELDS, "critic": L.CRITIC_FIELDS}
+    observation_fields: ClassVar[dict[str, tuple[tuple[str, int], ...]]] = {"policy": L.OBSERVATION_FIELDS, "critic": L.CRITIC_FIELDS}
 
     def __init__(self, config: LocomotionEnvConfig = LocomotionEnvConfig(), device: str | None = None):
         import newton
@@ -250,7 +250,7 @@ class LocomotionEnv:
 
         # -- buffers (made once) ---------------------------------------------------------------------------
         W, R = world_count, 1
-        z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)
         self.actions = z((W, R, L.ACTION_SIZE))
         self.last_actions = z((W, R, L.ACTION_SIZE))
         self.leg_targets = z((W, R, 12))
@@ -298,7 +298,7 @@ class LocomotionEnv:
         bodies = template.body_count
         local = {label: i for i, label in enumerate(labels)}
         world = np.arange(W)[:, None]
-        as_wp = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=self.device)  # noqa: E731
+        as_wp = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=self.device)
         base = local["/Robot/base"]
         self.base_body = as_wp(world * bodies + base)
         self.pad_body = as_wp(world * bodies + local["/Robot/arm_link6"])

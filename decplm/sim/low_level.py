@@ -76,7 +76,7 @@ class FrozenLocomotionController:
     @classmethod
     def from_checkpoint(
         cls, source: str | Path | dict, world_count: int, robot_count: int, device
-    ) -> "FrozenLocomotionController":
+    ) -> FrozenLocomotionController:
         """Load the actor of a ``decplm train locomotion`` checkpoint.
 
         ``source`` is a checkpoint file (a locomotion one, or a high-level one that bundles its low level: see

@@ -23,7 +23,17 @@ import numpy as np
 import warp as wp
 
 from decplm.errors import DecplmError
-from decplm.kernels import actuation, arm_ik, commands, observations, randomization, resets, rewards, state, terminations
+from decplm.kernels import (
+    actuation,
+    arm_ik,
+    commands,
+    observations,
+    randomization,
+    resets,
+    rewards,
+    state,
+    terminations,
+)
 from decplm.kernels.commands import CommandSampling, CommandTimeline
 from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfig
 from decplm.kernels.randomization import RandomizationConfig
@@ -193,7 +203,7 @@ class ContactSetBank:
     arm_ready_pose: np.ndarray
 
     @classmethod
-    def from_scene(cls, scene: LoadedScene) -> "ContactSetBank":
+    def from_scene(cls, scene: LoadedScene) -> ContactSetBank:
         d = scene.description
         return cls(d.pl_T_cf[None], d.cf_T_base[None], d.arm_contact_pose[None], d.arm_ready_pose[None])
 
@@ -201,7 +211,7 @@ class ContactSetBank:
 class LowLevelController(Protocol):
     """Turns base velocity commands into leg joint targets, on the device, inside the step."""
 
-    def compute(self, env: "PLMEnv") -> None:
+    def compute(self, env: PLMEnv) -> None:
         """Write ``env.leg_targets`` ``(world, robot, 12)`` from ``env.base_commands`` and the robot state."""
         ...
 
@@ -209,7 +219,7 @@ class LowLevelController(Protocol):
 class StandInLocomotion:
     """Holds the nominal stance whatever the base command: the interface of the low-level policy without it."""
 
-    def compute(self, env: "PLMEnv") -> None:
+    def compute(self, env: PLMEnv) -> None:
         return None  # env.leg_targets was filled with the nominal stance once
 
 
@@ -278,7 +288,7 @@ class PLMEnv:
         q_index, qd_index = scene.joint_q_index, scene.joint_qd_index
         if not (np.all(np.diff(q_index, axis=2) == 1) and np.all(np.diff(qd_index, axis=2) == 1)):
             raise DecplmError("each robot's 18 joint coordinates must be contiguous in Newton's arrays")
-        as_i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=dev)  # noqa: E731
+        as_i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32), dtype=wp.int32, device=dev)
         self.base_body = as_i32(scene.base_body)
         self.pad_body = as_i32(scene.pad_body)
         self.payload_body = as_i32(scene.payload_body)
@@ -294,8 +304,8 @@ class PLMEnv:
         self.payload_qd_start = as_i32(np.vectorize(coord_to_dof.get)(scene.payload_q_index))
 
         self._robot_dof_index = np.asarray(qd_index, dtype=np.int64)
-        gather = lambda flat: np.stack([flat[qd_index[w]] for w in range(W)]).astype(np.float32)  # noqa: E731
-        as_f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device=dev)  # noqa: E731
+        gather = lambda flat: np.stack([flat[qd_index[w]] for w in range(W)]).astype(np.float32)
+        as_f32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device=dev)
         lower, upper = self.model.joint_limit_lower.numpy(), self.model.joint_limit_upper.numpy()
         self.joint_lower = as_f32(gather(lower))
         self.joint_upper = as_f32(gather(upper))
@@ -332,7 +342,7 @@ class PLMEnv:
         self.payload_rest_height = as_f32(np.full(W, rest))
 
         # --- buffers (made once) ---------------------------------------------------------------------------
-        z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)  # noqa: E731
+        z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)
         self.actions = z((W, R, ACTION_SIZE))
         self.noisy_actions = z((W, R, ACTION_SIZE))
         self.previous_actions = z((W, R, ACTION_SIZE))

@@ -12,8 +12,9 @@ so a state dict of NumPy arrays works as well.
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import warp as wp

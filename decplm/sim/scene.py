@@ -100,11 +100,31 @@ class LoadedScene:
 
     def payload_roll_axis(self) -> tuple[float, float, float]:
         """The payload's own axis it may roll about without tilting, in its frame (a log's length; zero for none):
-        :func:`decplm.kernels.terminations.payload_roll_axis` of its shapes (every world's payload is the same)."""
-        from decplm.kernels.terminations import payload_roll_axis
-
+        :func:`payload_roll_axis` of its shapes (every world's payload is the same)."""
         shapes = self.payload_shapes[0]
         return payload_roll_axis(self.model.shape_type.numpy()[shapes], self.model.shape_transform.numpy()[shapes][:, 3:7])
+
+
+def payload_roll_axis(shape_types, shape_rotations) -> tuple[float, float, float]:
+    """The axis, in the payload's frame, about which it may turn without tilting: a payload of one cylinder or
+    capsule whose axis lies horizontal at rest (the log) looks the same rolled about it. Zero for anything else (a
+    box, the couch, a barrel standing up: turning about a vertical axis changes no tilt anyway).
+
+    Args:
+        shape_types: the payload's shapes' ``newton.GeoType`` values.
+        shape_rotations: ``(shape, 4)`` their rotations in the payload's frame (x, y, z, w; Newton's cylinders
+            and capsules run along their own z).
+    """
+    import newton
+    from scipy.spatial.transform import Rotation
+
+    types = [int(t) for t in shape_types]
+    if len(types) != 1 or types[0] not in (int(newton.GeoType.CYLINDER), int(newton.GeoType.CAPSULE)):
+        return (0.0, 0.0, 0.0)
+    axis = Rotation.from_quat(np.asarray(shape_rotations, dtype=float).reshape(-1, 4)[0]).apply([0.0, 0.0, 1.0])
+    if abs(axis[2]) > 0.5:  # standing up
+        return (0.0, 0.0, 0.0)
+    return tuple(float(v) for v in axis)
 
 
 def _index_by_label(labels: list[str], per_world: int, world_count: int, wanted: list[str], what: str) -> np.ndarray:

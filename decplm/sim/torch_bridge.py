@@ -135,7 +135,7 @@ class PLMTrainingEnv(TorchVecEnv):
         self._payload_height = wp.to_torch(env.payload_poses)[:, 2]
         self._rest_height = wp.to_torch(env.payload_rest_height)
         self._height_command = wp.to_torch(env.payload_commands)[:, 3]
-        zero = lambda: torch.zeros((), device=self.device)  # noqa: E731
+        zero = lambda: torch.zeros((), device=self.device)
         self._tallies = {name: zero() for name in ("pinch_sum", "pinch_count", "lift_sum", "lift_count", "raised_sum", "commanded_sum")}
 
     def step(self, actions: torch.Tensor):
@@ -198,7 +198,7 @@ class PLMTrainingEnv(TorchVecEnv):
         host = {name: value.item() for name, value in self._tallies.items()}
         for value in self._tallies.values():
             value.zero_()
-        share = lambda total, count: total / count if count > 0 else math.nan  # noqa: E731
+        share = lambda total, count: total / count if count > 0 else math.nan
         return {
             "pinch_contact_share": share(host["pinch_sum"], host["pinch_count"]),
             "pinch_contact_count": host["pinch_count"],

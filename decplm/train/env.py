@@ -107,7 +107,7 @@ class ObservationLayout:
                 b = theirs[index] if index < len(theirs) else None
                 if a == b:
                     continue
-                describe = lambda t: "nothing" if t is None else f"'{t.name}' ({t.size})"  # noqa: E731
+                describe = lambda t: "nothing" if t is None else f"'{t.name}' ({t.size})"
                 lines.append(
                     f"group '{group}' term {index}: checkpoint has {describe(a)}, environment has {describe(b)}"
                 )

@@ -54,7 +54,7 @@ from tqdm import tqdm
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.train.checkpoint import check_compatible, load_checkpoint, save_checkpoint
 from decplm.train.distributed import all_reduce_sum_, process_seed
-from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, Observations, VecEnv
+from decplm.train.env import CRITIC, POLICY, ObservationLayout, Observations, ObservationTerm, VecEnv
 from decplm.train.models import ModelConfig, RunningMeanStd
 from decplm.train.runner import Runner, RunnerConfig, _seed_all
 
@@ -250,7 +250,7 @@ class PLMTrainingConfig:
     def from_dict(cls, data: dict[str, Any]) -> PLMTrainingConfig:
         """Inverse of :meth:`to_dict` (lists become tuples)."""
         data = dict(data)
-        tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
+        tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         return cls(
             variant=Variant(**data.pop("variant")),
             curriculum=CurriculumConfig(**tuples(data.pop("curriculum"))),
@@ -464,10 +464,12 @@ def advance_curriculum(
     curriculum = config.curriculum
     state.phase_iterations += 1
     state.stage_iterations += 1
-    if config.variant.cf_init and state.anneal_stage < len(config.annealing.rates) - 1:
-        if state.stage_iterations >= config.annealing.stage_iterations:
-            state.anneal_stage += 1
-            state.stage_iterations = 0
+    annealing = config.annealing
+    if config.variant.cf_init and state.anneal_stage < len(annealing.rates) - 1 and (
+        state.stage_iterations >= annealing.stage_iterations
+    ):
+        state.anneal_stage += 1
+        state.stage_iterations = 0
     measure = SUCCESS_MEASURE.get(state.phase)
     if measure is not None:
         value = metrics.get(measure, math.nan)

@@ -30,7 +30,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import torch
@@ -107,14 +107,14 @@ class _StopRequest:
             raise KeyboardInterrupt
         self.requested = True
 
-    def __enter__(self) -> _StopRequest:
+    def __enter__(self) -> Self:
         # Signal handlers can only be installed from the main thread (not e.g. under a notebook worker).
         if threading.current_thread() is threading.main_thread():
             for signum in (signal.SIGINT, signal.SIGTERM):
                 self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
 
@@ -300,7 +300,7 @@ class Runner:
             Device-side sums for logging (read once per iteration, so collection never waits on the host).
         """
         env, actor_critic, storage = self.env, self.actor_critic, self.storage
-        zero = lambda: torch.zeros((), device=self.device)  # noqa: E731
+        zero = lambda: torch.zeros((), device=self.device)
         sums: dict[str, torch.Tensor] = {"return": zero(), "length": zero(), "ended": zero()}
         reward_sums: dict[str, torch.Tensor] = {}
         term_sum: torch.Tensor | None = None

@@ -9,11 +9,12 @@ Vectorized over worlds and agents; randomness comes from the env's own generator
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import torch
 
-from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, Observations
+from decplm.train.env import CRITIC, POLICY, ObservationLayout, Observations, ObservationTerm
 
 
 class TargetReachingEnv:

@@ -109,7 +109,7 @@ class Payload:
             self._cache["inertia"] = (com, inertia)
         return self._cache["inertia"]
 
-    def with_mass(self, mass: float) -> "Payload":
+    def with_mass(self, mass: float) -> Payload:
         return replace(self, mass=float(mass), _cache={})
 
     def describe(self) -> str:

@@ -8,8 +8,9 @@ gains are written in degrees as the UsdPhysics schema wants.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
@@ -111,7 +112,7 @@ def apply_mass(prim: Usd.Prim, mass: float, com, inertia) -> None:
     api.CreatePrincipalAxesAttr(quat_from_matrix(axes))
 
 
-def define_material(stage: Usd.Stage, material: "ContactMaterial") -> UsdShade.Material:
+def define_material(stage: Usd.Stage, material: ContactMaterial) -> UsdShade.Material:
     """A physics material (UsdPhysics.MaterialAPI) under /World/Looks, created once per name."""
     path = f"{MATERIALS_PATH}/{material.name}"
     existing = stage.GetPrimAtPath(path)
@@ -141,7 +142,7 @@ def add_collision_shape(
     position=(0.0, 0.0, 0.0),
     rotation: np.ndarray | None = None,
     axis: str = "Z",
-    material: "ContactMaterial | None" = None,
+    material: ContactMaterial | None = None,
 ) -> Usd.Prim:
     """A collision primitive under a body. ``size``: box full extents; sphere (r,); capsule/cylinder (r, length)."""
     path = f"{body_path}/{name}"
@@ -233,8 +234,8 @@ def add_fixed_joint(stage: Usd.Stage, path: str, parent_path: str, child_path: s
 def add_robot(
     stage: Usd.Stage,
     root_path: str,
-    config: "RobotConfig",
-    links: "list[LinkSpec]",
+    config: RobotConfig,
+    links: list[LinkSpec],
     base_position=(0.0, 0.0, 0.0),
     base_rotation: np.ndarray | None = None,
     joint_angles: Iterable[float] | None = None,

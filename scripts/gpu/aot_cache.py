@@ -59,7 +59,7 @@ def main(out: str, low_level: str = "assets/policies/locomotion.pt", arch: int =
                 try:
                     compile_for_block_dim(module, block_dim, arch, cache)
                     built += 1
-                except Exception as exc:  # a module that cannot be built ahead of time is compiled on the GPU as before
+                except Exception as exc:  # noqa: BLE001 (a module that cannot be built ahead of time is compiled on the GPU as before)
                     failed.append(f"{module.name} (block {block_dim}): {type(exc).__name__}: {exc}"[:200])
         print(f"built {built} variants for sm_{arch} in {time.perf_counter() - start:.0f} s; {len(failed)} not built", flush=True)
         for line in failed:

@@ -33,7 +33,7 @@ def load_old(commit: str):
 def main(commit: str = "09549c3", device: str = "cuda", rows: int = 16384) -> None:
     sizes = (48, 128, 128, 128, 12)
     rng = np.random.default_rng(0)
-    f32 = lambda a: wp.array(np.asarray(a, np.float32), dtype=float, device=device)  # noqa: E731
+    f32 = lambda a: wp.array(np.asarray(a, np.float32), dtype=float, device=device)
     weights = [f32(rng.normal(size=(i, o)) / np.sqrt(i)) for i, o in zip(sizes[:-1], sizes[1:])]
     biases = [f32(rng.normal(size=o)) for o in sizes[1:]]
     x = f32(rng.normal(size=(rows // 2, 2, sizes[0])))
