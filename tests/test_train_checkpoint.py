@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import os
 import signal
 import subprocess
@@ -267,12 +268,16 @@ def test_an_unreadable_checkpoint_fails_with_a_message_naming_it(tmp_path):
     with pytest.raises(CheckpointMismatchError, match="missing.pt does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointMismatchError, match="junk.pt is not a readable decplm checkpoint"):
+    with pytest.raises(CheckpointMismatchError, match="junk.pt is not a readable decplm checkpoint: not the zip archive"):
         load_checkpoint(tmp_path / "junk.pt")
     torch.save({"format_version": 1}, tmp_path / "whole.pt")
     (tmp_path / "cut.pt").write_bytes((tmp_path / "whole.pt").read_bytes()[:40])  # a copy cut short
-    with pytest.raises(CheckpointMismatchError, match="cut.pt is not a readable decplm checkpoint"):
+    with pytest.raises(CheckpointMismatchError, match="cut.pt is not a readable decplm checkpoint: not the zip archive"):
         load_checkpoint(tmp_path / "cut.pt")
+    torch.save({"format_version": 1, "when": datetime.date(2026, 1, 1)}, tmp_path / "objects.pt")  # not weights only
+    with pytest.raises(CheckpointMismatchError, match="objects.pt is not a readable decplm checkpoint: it holds Python objects") as caught:
+        load_checkpoint(tmp_path / "objects.pt")
+    assert "weights_only set to False" not in str(caught.value)  # not torch's advice to load it unsafely
     torch.save(torch.zeros(3), tmp_path / "tensor.pt")
     with pytest.raises(CheckpointMismatchError, match="tensor.pt holds a Tensor, not a decplm checkpoint"):
         load_checkpoint(tmp_path / "tensor.pt")

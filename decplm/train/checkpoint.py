@@ -16,7 +16,9 @@ A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) ho
 from __future__ import annotations
 
 import os
+import pickle
 import random
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -97,9 +99,19 @@ def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") 
     path = Path(path)
     if not path.is_file():
         raise CheckpointMismatchError(f"checkpoint {path} does not exist")
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive; its directory is at the end of the file
+        raise CheckpointMismatchError(
+            f"{path} is not a readable decplm checkpoint: not the zip archive torch.save writes "
+            f"({path.stat().st_size} bytes: another kind of file, or a copy cut short)"
+        )
     try:
         checkpoint = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as error:  # torch raises UnpicklingError, RuntimeError or EOFError, depending on the damage
+    except pickle.UnpicklingError as error:  # weights_only refuses anything but tensors and plain containers
+        raise CheckpointMismatchError(
+            f"{path} is not a readable decplm checkpoint: it holds Python objects other than tensors, numbers, "
+            f"strings, lists and dicts, and decplm loads only those (torch.load with weights_only=True)"
+        ) from error
+    except Exception as error:  # a damaged archive: RuntimeError, EOFError, ... depending on the damage
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise CheckpointMismatchError(f"{path} is not a readable decplm checkpoint ({reason[:200]})") from error
     if not isinstance(checkpoint, dict):
