@@ -119,6 +119,19 @@ def _locomotion_overrides() -> dict:
     return overrides
 
 
+def _resume_run_dir(path: str) -> Path:
+    """The run directory ``--resume`` names, checked: it holds ``checkpoints/last.pt``."""
+    run_dir = Path(path)
+    if run_dir.is_file():
+        raise DecplmError(
+            f"--resume takes a run directory (a run's --out; it continues from RUN/checkpoints/last.pt), and {run_dir} "
+            "is a file: to start a new run from a checkpoint's networks, give it to --init"
+        )
+    if not (run_dir / "checkpoints" / "last.pt").exists():
+        raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
+    return run_dir
+
+
 def _locomotion_env_config(saved: dict, overrides: dict):
     """A ``LocomotionEnvConfig`` from a saved (or default) dict, read leniently so that a run saved by an older
     version resumes, with the ``env`` part of ``DECPLM_LOCOMOTION_CONFIG`` over it, checked strictly: a misspelt
@@ -160,9 +173,7 @@ def _train_locomotion(args: argparse.Namespace, context) -> None:
     device = str(context.device) if context.enabled else args.device or default_device()
     overrides = _locomotion_overrides()
     if args.resume:
-        run_dir = Path(args.resume)
-        if not (run_dir / "checkpoints" / "last.pt").exists():
-            raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
+        run_dir = _resume_run_dir(args.resume)
     else:
         run_dir = Path(args.out or f"runs/locomotion-{time.strftime('%Y%m%d-%H%M%S')}")
         if context.enabled:
@@ -290,7 +301,10 @@ def _train_plm(args: argparse.Namespace, context) -> None:
     import json
     import time
 
+    from decplm.errors import CheckpointMismatchError
+    from decplm.sim.low_level import is_locomotion_checkpoint
     from decplm.sim.scene import default_device
+    from decplm.train.checkpoint import load_checkpoint
     from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
     from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
     from decplm.train.plm_task import make_plm_training_env
@@ -300,6 +314,11 @@ def _train_plm(args: argparse.Namespace, context) -> None:
         raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
     if args.init and not Path(args.init).exists():
         raise DecplmError(f"--init checkpoint {args.init} does not exist")
+    if args.init and is_locomotion_checkpoint(load_checkpoint(args.init)):
+        raise CheckpointMismatchError(
+            f"--init {args.init} is a low-level locomotion checkpoint (leg targets from a velocity command), not a "
+            "pinch-lift-move one: --init takes a `decplm train plm` checkpoint; give a low level with --low-level"
+        )
     if args.init_noise != "checkpoint" and not args.init:
         raise DecplmError("--init-noise applies to a warm start: give --init too")
     device = str(context.device) if context.enabled else args.device or default_device()
@@ -310,9 +329,7 @@ def _train_plm(args: argparse.Namespace, context) -> None:
         except (OSError, ValueError) as exc:
             raise DecplmError(f"cannot read {PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: {exc}") from exc
     if args.resume:
-        run_dir = Path(args.resume)
-        if not (run_dir / "checkpoints" / "last.pt").exists():
-            raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
+        run_dir = _resume_run_dir(args.resume)
         saved = run_dir / PLM_CONFIG_FILE
         if not saved.exists():
             raise DecplmError(f"{run_dir} is not a PLM run directory (no {PLM_CONFIG_FILE})")

@@ -143,6 +143,13 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, decplm_cli):
     code, out, err = run(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level",
                           tmp_path / "none.pt", "--out", tmp_path / "plm2"])
     assert code == 2 and "does not exist" in err, (out + err)[-3000:]
+    code, out, err = run(["train", "plm", "--init", checkpoint, "--iterations", "1", "--out", tmp_path / "plm3"])
+    assert code == 2 and "is a low-level locomotion checkpoint" in err and "--low-level" in err, (out + err)[-3000:]
+    assert err.count("term") == 0  # named for what it is, not as a list of every differing observation term
+    for resume in (checkpoint, tmp_path / "plm" / "checkpoints" / "last.pt"):
+        code, out, err = run(["train", "plm", "--resume", resume, "--iterations", "1"])
+        assert code == 2 and "--resume takes a run directory" in err and "--init" in err, (out + err)[-3000:]
+    assert not (tmp_path / "plm3").exists()
 
 
 def _strip_low_level(checkpoint: dict, tmp_path: Path) -> Path:

@@ -58,6 +58,15 @@ def test_observation_layout_names_its_differences():
         "group 'policy' term 1: checkpoint has 'dq' (12), environment has 'dq' (6)",
     ]
     assert ObservationLayout.from_dict(b.to_dict()) == b
+    other_task = ObservationLayout({POLICY: tuple(ObservationTerm(f"x{i}", 2) for i in range(6))})
+    assert a.differences(other_task) == [
+        "group 'policy': checkpoint has 2 terms (24 numbers), environment has 6 (12), 6 differ (the first 3 follow)",
+        "group 'policy' term 0: checkpoint has 'q' (12), environment has 'x0' (2)",
+        "group 'policy' term 1: checkpoint has 'dq' (12), environment has 'x1' (2)",
+        "group 'policy' term 2: checkpoint has nothing, environment has 'x2' (2)",
+        "... 3 more in group 'policy'",
+    ]
+    assert len(a.differences(other_task, listed=6)) == 6
 
 
 def test_trainer_imports_neither_warp_nor_newton():

@@ -104,6 +104,13 @@ BUNDLE_KEYS = ("format_version", "git_commit", "iteration", "observation_layout"
 """What a high-level checkpoint keeps of its low-level one (besides the network config): enough to run and export it."""
 
 
+def is_locomotion_checkpoint(checkpoint: dict[str, Any]) -> bool:
+    """Whether a loaded checkpoint is a ``decplm train locomotion`` one: its actor maps the locomotion
+    observation (:data:`decplm.kernels.locomotion.OBSERVATION_SIZE` numbers) to 12 leg actions."""
+    policy = checkpoint.get("observation_layout", {}).get("policy", [])
+    return sum(int(size) for _, size in policy) == locomotion.OBSERVATION_SIZE and checkpoint.get("action_size") == 12
+
+
 def low_level_bundle(path: str | Path) -> dict[str, Any]:
     """The frozen low-level policy a high-level checkpoint carries, read from ``path``.
 
@@ -124,10 +131,10 @@ def low_level_bundle(path: str | Path) -> dict[str, Any]:
     checkpoint = load_checkpoint(path)
     if isinstance(checkpoint.get("low_level"), dict):
         return checkpoint["low_level"]
-    policy = [[str(name), int(size)] for name, size in checkpoint.get("observation_layout", {}).get("policy", [])]
-    if sum(size for _, size in policy) != locomotion.OBSERVATION_SIZE or checkpoint.get("action_size") != 12:
+    if not is_locomotion_checkpoint(checkpoint):
+        policy = checkpoint.get("observation_layout", {}).get("policy", [])
         raise CheckpointMismatchError(
-            f"{path} is not a low-level locomotion checkpoint (policy observation of {sum(s for _, s in policy)} "
+            f"{path} is not a low-level locomotion checkpoint (policy observation of {sum(int(s) for _, s in policy)} "
             f"numbers and {checkpoint.get('action_size')} actions; the locomotion policy maps "
             f"{locomotion.OBSERVATION_SIZE} -> 12), nor a high-level one that bundles it"
         )

@@ -87,12 +87,18 @@ class ObservationLayout:
         """Inverse of :meth:`to_dict`."""
         return cls({group: tuple(ObservationTerm(str(n), int(s)) for n, s in terms) for group, terms in data.items()})
 
-    def differences(self, other: ObservationLayout) -> list[str]:
+    def differences(self, other: ObservationLayout, listed: int = 3) -> list[str]:
         """Human-readable differences between ``self`` (e.g. a checkpoint's) and ``other`` (e.g. the env's).
+
+        Args:
+            other: the layout to compare with.
+            listed: how many differing terms of a group to name one by one; a group with more (a checkpoint of
+                another task altogether) is summed up by its term count and size, then its first ``listed``.
 
         Returns:
             One line per difference; empty when the layouts are equal.
         """
+        describe = lambda t: "nothing" if t is None else f"'{t.name}' ({t.size})"
         lines = []
         for group in sorted(set(self.groups) | set(other.groups)):
             if group not in other.groups:
@@ -102,15 +108,20 @@ class ObservationLayout:
                 lines.append(f"group '{group}' is in the environment but not in the checkpoint")
                 continue
             mine, theirs = self.groups[group], other.groups[group]
+            terms = []
             for index in range(max(len(mine), len(theirs))):
                 a = mine[index] if index < len(mine) else None
                 b = theirs[index] if index < len(theirs) else None
-                if a == b:
-                    continue
-                describe = lambda t: "nothing" if t is None else f"'{t.name}' ({t.size})"
+                if a != b:
+                    terms.append(f"group '{group}' term {index}: checkpoint has {describe(a)}, environment has {describe(b)}")
+            if len(terms) > listed:
+                size = lambda layout: sum(term.size for term in layout)
                 lines.append(
-                    f"group '{group}' term {index}: checkpoint has {describe(a)}, environment has {describe(b)}"
+                    f"group '{group}': checkpoint has {len(mine)} terms ({size(mine)} numbers), environment has "
+                    f"{len(theirs)} ({size(theirs)}), {len(terms)} differ (the first {listed} follow)"
                 )
+                terms = [*terms[:listed], f"... {len(terms) - listed} more in group '{group}'"]
+            lines += terms
         return lines
 
 
