@@ -868,12 +868,42 @@ def _solver_overrides(text: str | None) -> dict:
 # ----------------------------------------------------------------------------------------------------
 
 
+def version_text() -> str:
+    """decplm's version and commit, and the installed versions of the stack it runs on (read from the packages'
+    metadata, without importing them)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from decplm import __version__
+    from decplm.provenance import git_commit
+
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    stack = ", ".join(f"{name} {installed(name)}" for name in ("warp-lang", "newton", "mujoco-warp", "torch", "usd-core"))
+    return f"decplm {__version__} (commit {git_commit()})\n{stack}"
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: like argparse's own, but the text is made only when asked for."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_text())
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="decplm",
         description="Decentralized pinch-lift-move: train and evaluate teams of quadrupeds with arms "
         "carrying an ungraspable payload (Warp + Newton + MuJoCo-Warp).",
     )
+    parser.add_argument("--version", action=_VersionAction, help="print decplm's version, commit and physics stack")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     # author ------------------------------------------------------------------------------------------

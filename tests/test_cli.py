@@ -19,6 +19,20 @@ def test_every_verb_has_help(verb, capsys):
     assert "usage: decplm" in capsys.readouterr().out
 
 
+def test_version_names_the_commit_and_the_stack(capsys):
+    from importlib.metadata import version
+
+    from decplm import __version__
+    from decplm.provenance import git_commit
+
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args(["--version"])
+    out = capsys.readouterr().out
+    assert exit_info.value.code == 0
+    assert out.startswith(f"decplm {__version__} (commit {git_commit()})\n")
+    assert f"warp-lang {version('warp-lang')}" in out and f"newton {version('newton')}" in out and "torch " in out
+
+
 def test_author_all_kinds(tmp_path):
     assert main(["author", "robot", "-o", str(tmp_path / "r.usda"), "--arm", "d1"]) == 0
     assert main(["author", "payload", "--kind", "couch", "-o", str(tmp_path / "c.usda")]) == 0
