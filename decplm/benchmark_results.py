@@ -24,9 +24,13 @@ def markdown_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
 
 
 def results_writer(json_path: str | Path, markdown: Callable[[list[dict]], str], **meta) -> Callable[[list[dict]], None]:
-    """A function that writes ``{"rows": rows, **meta}`` to ``json_path`` and ``markdown(rows)`` beside it."""
+    """A function that writes ``{"rows": rows, **meta}`` to ``json_path`` and ``markdown(rows)`` beside it; ``meta``
+    gains the commit and the installed software (:func:`decplm.provenance.software_versions`)."""
+    from decplm.provenance import git_commit, software_versions
+
     out = Path(json_path)
     out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"commit": git_commit(), "software": software_versions(), **meta}
 
     def write(rows: list[dict]) -> None:
         out.write_text(json.dumps({"rows": rows, **meta}, indent=2) + "\n")

@@ -871,19 +871,11 @@ def _solver_overrides(text: str | None) -> dict:
 def version_text() -> str:
     """decplm's version and commit, and the installed versions of the stack it runs on (read from the packages'
     metadata, without importing them)."""
-    from importlib.metadata import PackageNotFoundError, version
+    from decplm.provenance import git_commit, software_versions
 
-    from decplm import __version__
-    from decplm.provenance import git_commit
-
-    def installed(name: str) -> str:
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return "not installed"
-
-    stack = ", ".join(f"{name} {installed(name)}" for name in ("warp-lang", "newton", "mujoco-warp", "torch", "usd-core"))
-    return f"decplm {__version__} (commit {git_commit()})\n{stack}"
+    versions = software_versions()
+    stack = ", ".join(f"{name} {value}" for name, value in versions.items() if name != "decplm")
+    return f"decplm {versions['decplm']} (commit {git_commit()})\n{stack}"
 
 
 class _VersionAction(argparse.Action):

@@ -21,3 +21,23 @@ def git_commit(directory: Path | str | None = None) -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return result.stdout.strip() or "unknown"
+
+
+STACK = ("warp-lang", "newton", "mujoco-warp", "mujoco", "torch", "usd-core")
+"""The installed distributions a result depends on, besides decplm itself."""
+
+
+def software_versions() -> dict[str, str]:
+    """decplm's version and those of :data:`STACK` as installed (from the packages' metadata, nothing imported;
+    "not installed" where one is missing): what a result file records beside its commit."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from decplm import __version__
+
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    return {"decplm": __version__, **{name: installed(name) for name in STACK}}

@@ -26,14 +26,18 @@ def test_kernel_benchmark_agrees_with_torch_for_every_family(bench_kernels):
 
 def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     import json
+    from importlib.metadata import version
 
     from decplm.cli import main
+    from decplm.provenance import git_commit
 
     out = tmp_path / "env.json"
     solver = '{"iterations": 5, "njmax": 600, "nconmax": 150}'  # the old fixed capacities, for an A/B run
     assert main(["bench", "env", "--device", "cpu", "--worlds", "2", "--robots", "2", "--solver", solver, "--json", str(out)]) == 0
-    (row,) = json.loads(out.read_text())["rows"]
+    data = json.loads(out.read_text())
+    (row,) = data["rows"]
     assert row["robot_count"] == 2 and row["solver"] == json.loads(solver) and row["sane"] and row["physics_ms"] > 0
+    assert data["commit"] == git_commit() and data["software"]["warp-lang"] == version("warp-lang")
     assert row["settle_steps"] > 0 and row["full_graph_ms"] > 0
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0

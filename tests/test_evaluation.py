@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict
+from importlib.metadata import version
 
 import numpy as np
 import pytest
 import torch
 
+from decplm import __version__ as decplm_version
 from decplm.errors import CheckpointMismatchError, DecplmError, UsdFormatError
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout, critic_observation_layout
 from decplm.sim.evaluation import (
@@ -72,6 +74,8 @@ def test_tiny_evaluation_gives_well_formed_json(box_scene):
         assert isinstance(data[key], kind), (key, data[key])
     assert data["episodes"] == 3 and data["robots"] == 2 and data["payload"] == "box2.usda" and data["policy"] == "untrained"
     assert data["mass"] == pytest.approx(2.0) and len(data["normal_force_per_robot"]) == 2
+    assert data["commit"] == "abc123" and data["software"]["decplm"] == decplm_version
+    assert data["software"]["newton"] == version("newton") and data["software"]["torch"] == version("torch")
     assert 0.0 <= data["drop_rate"] <= 100.0 and 0.0 <= data["fall_rate"] <= 100.0
     # 3 episodes in 2 worlds: two rounds of 50 steps, the second with one episode kept.
     assert sum(steps) == 100 and result.traces.episode_count == 3

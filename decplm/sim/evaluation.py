@@ -486,7 +486,10 @@ def report(result: EvaluationResult, commit: str) -> dict:
     s = result.summary
     keys = ("lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate", "normal_force_per_robot",
             "episodes", "robots", "payload", "mass", "policy", "seed", "device")
+    from decplm.provenance import software_versions
+
     out = {key: s[key] for key in keys}
     out["commit"] = commit
+    out["software"] = software_versions()
     out.update({key: value for key, value in s.items() if key not in out})
     return out
