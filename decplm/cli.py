@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -25,6 +26,13 @@ def _positive_int(text: str) -> int:
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
     return value
+
+
+def _device(text: str) -> str:
+    """``--device``: ``cpu``, ``cuda`` or ``cuda:N`` (whether it exists is checked before the command runs)."""
+    if text in ("cpu", "cuda") or re.fullmatch(r"cuda:\d+", text):
+        return text
+    raise argparse.ArgumentTypeError(f"expected cpu, cuda or cuda:N, got {text!r}")
 
 
 def _int_list(text: str) -> list[int]:
@@ -927,7 +935,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = verbs.add_parser("train", help="train the low-level locomotion or the high-level PLM policy")
     train_kinds = train.add_subparsers(dest="what", required=True, metavar="WHAT")
     p = train_kinds.add_parser("locomotion", help="PPO for the low-level velocity-tracking policy")
-    p.add_argument("--device", default=None)
+    p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_positive_int, help="parallel worlds (per process with --distributed)")
     p.add_argument("--iterations", type=_positive_int)
     p.add_argument("--resume", help="run directory to resume from")
@@ -946,7 +954,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "init_noise_std")
     p.add_argument("--resume", help="run directory to resume from")
     p.add_argument("--out", help="run directory to write")
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_positive_int, help="parallel worlds (default: 2048 on a GPU, 64 on a CPU)")
     p.add_argument("--iterations", type=_positive_int, help="total iterations of the run")
     p.add_argument("--distributed", action="store_true",
@@ -964,7 +972,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = eval_kinds.add_parser("locomotion", help="evaluate the low-level policy")
     p.add_argument("--policy", required=True)
     p.add_argument("--episodes", type=_positive_int, default=500)
-    p.add_argument("--device", default=None)
+    p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
@@ -978,7 +986,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes of 14 s (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds run together (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--json", required=True, help="output JSON (SPEC 7 keys)")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: the one the policy was trained with, else hold the stance)")
     p.add_argument("--replay", help="write the first episode as time-sampled USD (and a PNG snapshot beside it)")
@@ -996,7 +1004,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), figures, ood_table.md")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint for every policy (default: the one each "
                    "was trained with; 'reference': the shipped one; 'scripted' and a policy without one: hold the stance); sweep.csv does not "
@@ -1007,7 +1015,7 @@ def build_parser() -> argparse.ArgumentParser:
     # bench -------------------------------------------------------------------------------------------
     p = verbs.add_parser("bench", help="benchmark kernels, the environment or training")
     p.add_argument("target", choices=("kernels", "env", "train"))
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_int_list, default=None, help="comma-separated world counts")
     p.add_argument("--json", required=True, help="output JSON path (a Markdown table is written beside it)")
     p.add_argument("--robots", type=_int_list, default=None, help="env: comma-separated team sizes (default 2,4)")
@@ -1045,7 +1053,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_plot_table)
 
     p = verbs.add_parser("demo", help="the main job: shipped policies, 2 robots, box")
-    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda if present)")
+    p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", default="demo_out", help="output folder (default: ./demo_out)")
     p.add_argument("--episodes", type=_positive_int, default=2, help="episodes of 14 s (default: 2)")
     p.add_argument("--worlds", type=_positive_int, default=2, help="worlds run together (default: 2)")
@@ -1086,6 +1094,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     git_commit()  # the code this process runs, before anything can commit to the checkout
     try:
+        if str(getattr(args, "device", None)).startswith("cuda"):  # one that is not there fails before any work
+            from decplm.sim.devices import resolve_device
+
+            resolve_device(args.device)
         args.func(args)
     except DecplmError as exc:
         print(f"decplm: error: {exc}", file=sys.stderr)

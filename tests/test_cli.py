@@ -53,6 +53,14 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):
     result = run("author", "scene", "--payload", str(tmp_path / "empty.usda"), "--robots", "2", "-o", str(tmp_path / "x.usda"))
     assert result.returncode == 2 and "no default prim" in result.stderr
     assert not (tmp_path / "x.usda").exists()
+    for verb in (["train", "plm"], ["train", "locomotion"], ["demo"], ["bench", "env"]):
+        result = run(*verb, "--device", "gpu", "--out" if verb != ["bench", "env"] else "--json", str(tmp_path / "run"))
+        assert result.returncode == 2 and "argument --device: expected cpu, cuda or cuda:N, got 'gpu'" in result.stderr
+        result = run(*verb, "--device", "cuda:99", "--out" if verb != ["bench", "env"] else "--json", str(tmp_path / "run"))
+        # (Warp itself may print a line first, on a machine without a CUDA driver)
+        assert result.returncode == 2 and "Traceback" not in result.stderr
+        assert result.stderr.strip().splitlines()[-1].startswith("decplm: error: device 'cuda:99' asked for, but Warp sees")
+    assert not (tmp_path / "run").exists()  # refused before anything was written
 
 
 def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path, decplm_cli):

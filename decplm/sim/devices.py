@@ -11,7 +11,8 @@ from decplm.errors import DecplmError
 
 def resolve_device(device: str | None) -> str:
     """``cuda:0`` when Warp sees a GPU (unless ``CUDA_VISIBLE_DEVICES`` is empty) for ``None``; ``cuda`` means
-    ``cuda:0``; a CUDA device asked for on a machine without one is refused with a clear message."""
+    ``cuda:0``; a CUDA device asked for on a machine without one (or past its GPU count) is refused with a clear
+    message."""
     import warp as wp
 
     wp.init()
@@ -19,10 +20,12 @@ def resolve_device(device: str | None) -> str:
         if os.environ.get("CUDA_VISIBLE_DEVICES", None) == "":
             return "cpu"
         return "cuda:0" if wp.is_cuda_available() else "cpu"
-    if device == "cuda":
-        device = "cuda:0"
     if device.startswith("cuda") and not wp.is_cuda_available():
         raise DecplmError(f"device '{device}' asked for, but Warp sees no CUDA device")
+    if device == "cuda":
+        device = "cuda:0"
+    if device.startswith("cuda:") and int(device.split(":", 1)[1]) >= wp.get_cuda_device_count():
+        raise DecplmError(f"device '{device}' asked for, but Warp sees {wp.get_cuda_device_count()} CUDA device(s)")
     return device
 
 
