@@ -35,6 +35,13 @@ def _device(text: str) -> str:
     raise argparse.ArgumentTypeError(f"expected cpu, cuda or cuda:N, got {text!r}")
 
 
+def _usd_output(text: str) -> str:
+    """A USD file to write: its suffix picks USD's file format, so it must be one USD knows."""
+    if Path(text).suffix.lower() not in (".usda", ".usdc", ".usd"):
+        raise argparse.ArgumentTypeError(f"expected a .usda, .usdc or .usd path, got {text!r}")
+    return text
+
+
 def _int_list(text: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -232,6 +239,11 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     if not policy_path.exists():
         raise DecplmError(f"policy {policy_path} does not exist")
     checkpoint = load_checkpoint(policy_path)
+    if isinstance(checkpoint.get("plm"), dict):
+        raise CheckpointMismatchError(
+            f"{policy_path} is a pinch-lift-move (high-level) checkpoint, not a locomotion policy: evaluate it with "
+            "`decplm eval plm --policy` (the low level it bundles walks under it there)"
+        )
     layout = ObservationLayout({g: tuple(ObservationTerm(n, s) for n, s in f) for g, f in LocomotionEnv.observation_fields.items()})
     differences = ObservationLayout.from_dict(checkpoint["observation_layout"]).differences(layout)
     if differences or checkpoint["action_size"] != LocomotionEnv.action_size:
@@ -911,7 +923,7 @@ def build_parser() -> argparse.ArgumentParser:
     author_kinds = author.add_subparsers(dest="what", required=True, metavar="WHAT")
 
     p = author_kinds.add_parser("robot", help="write the Go2 + D1-550-style arm robot as USD")
-    p.add_argument("-o", "--output", required=True, help="output .usda path")
+    p.add_argument("-o", "--output", required=True, type=_usd_output, help="output .usda path")
     p.add_argument("--arm", choices=("sim", "d1"), default="sim", help="arm actuator preset (default: sim)")
     p.set_defaults(func=_cmd_author_robot)
 
@@ -919,7 +931,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kind", choices=PAYLOAD_KINDS, required=True)
     p.add_argument("--size", type=float, nargs=3, metavar=("X", "Y", "Z"), help="box size [m] (box only)")
     p.add_argument("--mass", type=float, help="payload mass [kg]")
-    p.add_argument("-o", "--output", required=True, help="output .usda path")
+    p.add_argument("-o", "--output", required=True, type=_usd_output, help="output .usda path")
     p.set_defaults(func=_cmd_author_payload)
 
     p = author_kinds.add_parser("scene", help="write a team scene: payload, N robots and their contact frames")
@@ -928,7 +940,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
     p.add_argument("--seed", type=int, default=0, help="seed for anything random in the layout")
     p.add_argument("--arm", choices=("sim", "d1"), default="sim", help="arm actuator preset (default: sim)")
-    p.add_argument("-o", "--output", required=True, help="output .usda path")
+    p.add_argument("-o", "--output", required=True, type=_usd_output, help="output .usda path")
     p.set_defaults(func=_cmd_author_scene)
 
     # train -------------------------------------------------------------------------------------------
@@ -989,7 +1001,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--json", required=True, help="output JSON (SPEC 7 keys)")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: the one the policy was trained with, else hold the stance)")
-    p.add_argument("--replay", help="write the first episode as time-sampled USD (and a PNG snapshot beside it)")
+    p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
+                   ".usd file (and a PNG snapshot beside it)")
     p.set_defaults(func=_cmd_eval_plm)
 
     # sweep -------------------------------------------------------------------------------------------

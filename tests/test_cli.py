@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from decplm.cli import build_parser, main
+from decplm.cli import SHIPPED_POLICIES, build_parser, main
 
 
 @pytest.mark.parametrize(
@@ -61,6 +61,15 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):
         assert result.returncode == 2 and "Traceback" not in result.stderr
         assert result.stderr.strip().splitlines()[-1].startswith("decplm: error: device 'cuda:99' asked for, but Warp sees")
     assert not (tmp_path / "run").exists()  # refused before anything was written
+    result = run("author", "scene", "--payload", "box", "--robots", "2", "-o", str(tmp_path / "scene.txt"))
+    assert result.returncode == 2 and "argument -o/--output: expected a .usda, .usdc or .usd path" in result.stderr
+    result = run("eval", "plm", "--policy", "reference", "--payload", "box", "--robots", "2", "--json",
+                 str(tmp_path / "e.json"), "--replay", str(tmp_path / "replay.txt"))
+    assert result.returncode == 2 and "argument --replay: expected a .usda, .usdc or .usd path" in result.stderr
+    high_level = str(SHIPPED_POLICIES / "plm_phase1_cpu.pt")
+    result = run("eval", "locomotion", "--policy", high_level, "--json", str(tmp_path / "e.json"))
+    assert result.returncode == 2 and "is a pinch-lift-move (high-level) checkpoint" in result.stderr
+    assert "decplm eval plm" in result.stderr and not (tmp_path / "e.json").exists()
 
 
 def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path, decplm_cli):
