@@ -106,3 +106,11 @@ def test_automatic_placement_is_force_closure(kind, count):
     frames = place_contact_frames(payload, count)
     com, _ = payload.mass_properties()
     assert check_force_closure(frames.positions, frames.normals, payload.mass, com).feasible
+
+
+def test_placement_says_why_a_payload_is_out_of_the_pads_reach():
+    with pytest.raises(DecplmError, match="this payload is 0.08 m tall: a pad needs a side taller than 10 cm"):
+        place_contact_frames(make_payload("box", size=(0.5, 0.5, 0.08)), 2)
+    # 0.2 m tall, resting on the ground: its sides, 5 cm clear of the edges, span 0.05-0.15 m, below the reach
+    with pytest.raises(DecplmError, match=r"its sides .* span 0.05 to 0.15 m above the ground, the pads reach 0.29 to 0.45 m"):
+        place_contact_frames(make_payload("box", size=(0.6, 0.6, 0.2)), 2)

@@ -302,6 +302,17 @@ def place_contact_frames(payload, robot_count: int, config: PlacementConfig = Pl
     rest = payload.rest_height
     band_lo = max(lo[2] + 0.05, config.contact_height_min - rest)
     band_hi = min(hi[2] - 0.05, config.contact_height_max - rest)
+    if hi[2] - lo[2] <= 0.1:
+        raise DecplmError(
+            f"this payload is {hi[2] - lo[2]:.2f} m tall: a pad needs a side taller than 10 cm (5 cm clear of its "
+            "top and bottom edges)"
+        )
+    if band_hi < band_lo:
+        raise DecplmError(
+            f"no part of this payload is within the pads' reach: its sides (5 cm clear of its top and bottom) span "
+            f"{lo[2] + 0.05 + rest:.2f} to {hi[2] - 0.05 + rest:.2f} m above the ground, the pads reach "
+            f"{config.contact_height_min:.2f} to {config.contact_height_max:.2f} m"
+        )
     preferred = float(np.clip(0.5 * (lo[2] + hi[2]), band_lo, band_hi))
     heights = np.linspace(band_lo, band_hi, 9) if band_hi > band_lo else np.array([preferred])
     # Try the preferred height (mid-height, within reach) first, then the others nearest to it.
