@@ -71,6 +71,14 @@ def make_env(config: PLMTrainingConfig, work_dir: Path, bank_cache: Path):
 # ------------------------------------------------------------------------------------------------------
 
 
+def test_a_training_team_has_2_to_10_robots():
+    for count in (2, 10):
+        assert small_config(robot_count=count).robot_count == count
+    for count in (0, 1, 11):
+        with pytest.raises(DecplmError, match=f"a pinch-lift-move team has 2 to 10 robots, got {count}"):
+            small_config(robot_count=count)
+
+
 def test_variant_names_parse_both_ways():
     assert Variant.parse("const+,cf+") == Variant(True, False)
     assert Variant.parse("cf_init, const−") == Variant(False, True)

@@ -239,8 +239,12 @@ class PLMTrainingConfig:
     def __post_init__(self) -> None:
         if self.baseline not in BASELINES:
             raise DecplmError(f"baseline must be one of {', '.join(BASELINES)}, got {self.baseline!r}")
-        if self.robot_count < 1 or self.world_count < 1 or self.contact_set_count < 1:
-            raise DecplmError("robot, world and contact-set counts must be positive")
+        from decplm.usd.scene import MAX_ROBOTS
+
+        if not 2 <= self.robot_count <= MAX_ROBOTS:  # one robot's pad cannot pinch: the task needs a team
+            raise DecplmError(f"a pinch-lift-move team has 2 to {MAX_ROBOTS} robots, got {self.robot_count}")
+        if self.world_count < 1 or self.contact_set_count < 1:
+            raise DecplmError("world and contact-set counts must be positive")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly nested dict."""
