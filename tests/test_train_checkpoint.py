@@ -16,6 +16,7 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from decplm.errors import CheckpointMismatchError
+from decplm.provenance import software_versions
 from decplm.train.checkpoint import actor_critic_from_checkpoint, load_checkpoint
 from decplm.train.env import POLICY, ObservationLayout, ObservationTerm
 from decplm.train.models import ModelConfig
@@ -85,6 +86,7 @@ def test_checkpoint_round_trip(uninterrupted, tmp_path):
     checkpoint = load_checkpoint(reference.run_dir / "checkpoints" / "last.pt")
     assert checkpoint["iteration"] == ITERATIONS and checkpoint["global_step"] == ITERATIONS * WORLDS * STEPS
     assert checkpoint["git_commit"] == "unknown" or len(checkpoint["git_commit"]) == 40
+    assert checkpoint["software"] == software_versions() and checkpoint["software"]["torch"] == torch.__version__
     assert checkpoint["config"] == _config().to_dict()
     assert RunnerConfig.from_dict(checkpoint["config"]) == _config()
     assert checkpoint["observation_layout"] == _env().observation_layout.to_dict()

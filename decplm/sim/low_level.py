@@ -100,7 +100,7 @@ class FrozenLocomotionController:
         )
 
 
-BUNDLE_KEYS = ("format_version", "git_commit", "iteration", "observation_layout", "action_size", "agent_count", "model")
+BUNDLE_KEYS = ("format_version", "git_commit", "software", "iteration", "observation_layout", "action_size", "agent_count", "model")
 """What a high-level checkpoint keeps of its low-level one (besides the network config): enough to run and export it."""
 
 

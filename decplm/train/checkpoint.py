@@ -2,7 +2,9 @@
 
 A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) holding:
 
-* ``format_version``, ``git_commit``, ``iteration`` (completed updates), ``global_step`` (world steps);
+* ``format_version``, ``git_commit``, ``software`` (the installed versions,
+  :func:`decplm.provenance.software_versions`; absent in checkpoints from before it), ``iteration`` (completed
+  updates), ``global_step`` (world steps);
 * ``config`` (the :class:`decplm.train.runner.RunnerConfig` as a dict), ``observation_layout``
   (:meth:`decplm.train.env.ObservationLayout.to_dict`), ``action_size``, ``agent_count``;
 * ``model`` (the :class:`decplm.train.models.ActorCritic` state, normalizer statistics included),

@@ -38,6 +38,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from decplm.errors import CheckpointMismatchError
+from decplm.provenance import software_versions
 from decplm.train.checkpoint import (
     FORMAT_VERSION,
     check_compatible,
@@ -178,6 +179,7 @@ class Runner:
         self._last_saved_iteration = -1
         # The code this process runs is the checkout's at start: later commits to the working tree do not change it.
         self._commit = git_commit()
+        self._software = software_versions()
         self._writer: SummaryWriter | None = None
 
     # -- checkpoints ------------------------------------------------------------------------------------
@@ -193,6 +195,7 @@ class Runner:
         return {
             "format_version": FORMAT_VERSION,
             "git_commit": self._commit,
+            "software": self._software,
             "iteration": self.iteration,
             "global_step": self.global_step,
             "process_count": self.distributed.process_count,
