@@ -722,6 +722,7 @@ def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
     import torch
 
     from decplm.errors import CheckpointMismatchError
+    from decplm.provenance import software_versions
     from decplm.sim.evaluation import check_actor_layout
     from decplm.sim.locomotion_env import LocomotionEnv
     from decplm.train.checkpoint import actor_critic_from_checkpoint, git_commit
@@ -746,7 +747,7 @@ def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
         "kind": kind, "input": "observation", "output": "action", "observation_size": size,
         "action_size": checkpoint["action_size"], "observation_layout": checkpoint["observation_layout"]["policy"],
         "source": source, "source_commit": checkpoint.get("git_commit", "unknown"), "export_commit": git_commit(),
-        "onnx_vs_torch_max_abs_difference": difference,
+        "export_software": software_versions(), "onnx_vs_torch_max_abs_difference": difference,
     }
     if kind == "high_level":
         # Part of what the actions mean (PLMEnvConfig.ARM_REFERENCE_FIELDS): evaluation reads them back from here.

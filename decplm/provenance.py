@@ -23,7 +23,7 @@ def git_commit(directory: Path | str | None = None) -> str:
     return result.stdout.strip() or "unknown"
 
 
-STACK = ("warp-lang", "newton", "mujoco-warp", "mujoco", "torch", "usd-core")
+STACK = ("warp-lang", "newton", "mujoco-warp", "mujoco", "torch", "usd-core", "onnx", "onnxruntime")
 """The installed distributions a result depends on, besides decplm itself."""
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict
+from importlib.metadata import version
 
 import numpy as np
 import pytest
@@ -51,6 +52,7 @@ def test_export_writes_checked_onnx_for_both_levels(tmp_path, run_cli):
     for path, model, kind in ((out, high_model, "high_level"), (low_path, low_model, "low_level")):
         sidecar = json.loads(path.with_suffix(".json").read_text())
         assert sidecar["kind"] == kind and sidecar["onnx_vs_torch_max_abs_difference"] < 1e-5
+        assert sidecar["export_software"]["onnx"] == version("onnx") and sidecar["export_software"]["torch"] == torch.__version__
         size = sidecar["observation_size"]
         observations = torch.randn(5, size) * 2.0 + 1.0  # one row per robot, own observation only
         expected = DeployedActor(model)(observations).detach().numpy()
