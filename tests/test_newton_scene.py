@@ -171,7 +171,9 @@ def _overlapping_pairs(scene, joint_q=None) -> list[tuple[str, str]]:
 def test_no_overlap_at_spawn(payload, count, tmp_path):
     from decplm.sim.scene import load_scene
 
-    scene = load_scene(write_scene_usd(tmp_path / "s.usda", SceneConfig(payload=payload, robot_count=count)), 1, "cpu")
+    path = write_scene_usd(tmp_path / "s.usda", SceneConfig(payload=payload, robot_count=count))
+    scene = load_scene(path, 1, "cpu", with_solver=False)  # collision detection alone: no MuJoCo-Warp model
+    assert scene.solver is None and "solver_s" not in scene.timings
     assert not (bad := _overlapping_pairs(scene)), f"overlapping at spawn: {bad}"
     # The axis the payload may roll about without tilting (the drop check's): the log's length, nothing else's.
     axis = scene.payload_roll_axis()

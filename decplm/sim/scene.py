@@ -71,7 +71,8 @@ class LoadedScene:
     """A finalized Newton model of ``world_count`` copies of a scene, with its solver and index arrays."""
 
     model: object
-    solver: object
+    solver: object | None
+    """The MuJoCo-Warp solver; None for a scene loaded ``with_solver=False`` (not for stepping)."""
     description: SceneDescription
     world_count: int
     robot_count: int
@@ -166,9 +167,9 @@ def contact_capacities(robot_count: int, payload_shape_count: int) -> tuple[int,
     return 32 + 48 * robot_count + 12 * payload_shape_count, 16 + 32 * robot_count + 8 * payload_shape_count
 
 
-def replicate_worlds(template, world_count: int, device: str | None, solver_config: SolverConfig):
+def replicate_worlds(template, world_count: int, device: str | None, solver_config: SolverConfig, with_solver: bool = True):
     """``world_count`` copies of ``template`` (worlds that never touch), a global ground plane, the finalized
-    model and its MuJoCo-Warp solver. Returns ``(model, solver, timings)``."""
+    model and its MuJoCo-Warp solver (None without ``with_solver``). Returns ``(model, solver, timings)``."""
     import time
 
     import newton
@@ -181,6 +182,8 @@ def replicate_worlds(template, world_count: int, device: str | None, solver_conf
     builder.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=solver_config.ground_friction))
     model = builder.finalize(device=device)
     timings["finalize_s"] = time.perf_counter() - start
+    if not with_solver:
+        return model, None, timings
     start = time.perf_counter()
     s = solver_config
     solver = newton.solvers.SolverMuJoCo(
@@ -202,6 +205,7 @@ def load_scene(
     world_count: int = 1,
     device: str | None = None,
     solver_config: SolverConfig = SolverConfig(),
+    with_solver: bool = True,
 ) -> LoadedScene:
     """Import a scene USD into Newton with ``world_count`` worlds, ground plane and MuJoCo-Warp solver.
 
@@ -210,6 +214,8 @@ def load_scene(
         world_count: number of independent copies.
         device: Warp device (``cpu``, ``cuda``, ``cuda:N``); default: Warp's preferred device.
         solver_config: MuJoCo-Warp settings.
+        with_solver: False leaves the solver out (``solver`` None): a scene to inspect, collide or draw, not to
+            step; building MuJoCo-Warp's model is about half of loading a 10-robot scene on a CPU.
 
     Raises:
         UsdFormatError: the file is not a decplm scene.
@@ -228,7 +234,7 @@ def load_scene(
         payload_shape_count = sum(1 for label in template.shape_label if label.startswith(description.payload_path + "/"))
         njmax, nconmax = contact_capacities(len(description.robot_paths), payload_shape_count)
         solver_config = replace(solver_config, njmax=solver_config.njmax or njmax, nconmax=solver_config.nconmax or nconmax)
-    model, solver, model_timings = replicate_worlds(template, world_count, device, solver_config)
+    model, solver, model_timings = replicate_worlds(template, world_count, device, solver_config, with_solver)
     timings.update(model_timings)
 
     robots = description.robot_paths
