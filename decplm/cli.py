@@ -724,7 +724,7 @@ def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
     from decplm.errors import CheckpointMismatchError
     from decplm.provenance import software_versions
     from decplm.sim.evaluation import check_actor_layout
-    from decplm.sim.locomotion_env import LocomotionEnv
+    from decplm.sim.low_level import is_locomotion_checkpoint
     from decplm.train.checkpoint import actor_critic_from_checkpoint, git_commit
     from decplm.train.export import DeployedActor, export_actor_onnx, run_onnx
 
@@ -732,9 +732,7 @@ def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
     try:
         check_actor_layout(checkpoint, source)
     except CheckpointMismatchError as plm_error:
-        expected = [[n, s] for n, s in LocomotionEnv.observation_fields["policy"]]
-        saved = [[str(n), int(s)] for n, s in checkpoint.get("observation_layout", {}).get("policy", [])]
-        if saved != expected or checkpoint.get("action_size") != LocomotionEnv.action_size:
+        if not is_locomotion_checkpoint(checkpoint):
             raise CheckpointMismatchError(f"{plm_error}; nor is it a low-level locomotion policy") from None
         kind = "low_level"
     actor_critic = actor_critic_from_checkpoint(checkpoint)

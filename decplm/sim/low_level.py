@@ -106,9 +106,9 @@ BUNDLE_KEYS = ("format_version", "git_commit", "software", "iteration", "observa
 
 def is_locomotion_checkpoint(checkpoint: dict[str, Any]) -> bool:
     """Whether a loaded checkpoint is a ``decplm train locomotion`` one: its actor maps the locomotion
-    observation (:data:`decplm.kernels.locomotion.OBSERVATION_SIZE` numbers) to 12 leg actions."""
-    policy = checkpoint.get("observation_layout", {}).get("policy", [])
-    return sum(int(size) for _, size in policy) == locomotion.OBSERVATION_SIZE and checkpoint.get("action_size") == 12
+    observation (:data:`decplm.kernels.locomotion.OBSERVATION_FIELDS`, names and sizes) to 12 leg actions."""
+    policy = [(str(name), int(size)) for name, size in checkpoint.get("observation_layout", {}).get("policy", [])]
+    return policy == list(locomotion.OBSERVATION_FIELDS) and checkpoint.get("action_size") == locomotion.ACTION_SIZE
 
 
 def low_level_bundle(path: str | Path) -> dict[str, Any]:
