@@ -97,6 +97,34 @@ def test_masked_reset_touches_only_masked_worlds(env):
     np.testing.assert_allclose(after[payload : payload + 3], start[payload : payload + 3], atol=1e-6)
 
 
+def test_staggered_first_episodes_time_out_at_their_own_limits_and_are_not_counted(scene_path, env):
+    """stagger_episodes: a reset of every world gives each first episode its own end, a time-out left out of the
+    episode statistics; the world's next episode runs its full length."""
+    assert not env.stagger_limit.numpy().any()  # off by default (evaluation)
+    env = make_env(scene_path, world_count=3, phase=1, randomize=False, observation_noise=False, stagger_episodes=True)
+    dt, length = env.config.control_dt, env.termination_config.episode_length
+    limits = env.stagger_limit.numpy().copy()
+    assert np.all((limits > dt) & (limits <= length)) and len(set(limits.tolist())) == 3
+    env.reset()  # a second reset (a resume, a phase switch) draws new limits, the same for the same seed
+    again = make_env(scene_path, world_count=3, phase=1, randomize=False, observation_noise=False, stagger_episodes=True)
+    np.testing.assert_array_equal(again.stagger_limit.numpy(), limits)
+    assert not np.array_equal(env.stagger_limit.numpy(), limits)
+    # Worlds 0 and 2 cut short after 2 and 4 control steps, world 1 not at all.
+    env.stagger_limit.assign(np.array([2 * dt, 0.0, 4 * dt], np.float32))
+    env.actions.zero_()
+    ended, counted = [], []
+    for _ in range(5):
+        env.step()
+        ended.append(env.truncated.numpy().tolist())
+        counted.append(env.episode_counted.numpy().tolist())
+    assert ended == [[0, 0, 0], [1, 0, 0], [0, 0, 0], [0, 0, 1], [0, 0, 0]]
+    assert counted[1][0] == 0 and counted[3][2] == 0 and counted[0] == [1, 1, 1]
+    assert not env.terminated.numpy().any()
+    # The reset cleared the limits: the worlds' next episodes run to the phase's length.
+    assert not env.stagger_limit.numpy().any()
+    np.testing.assert_allclose(env.episode_time.numpy(), [3 * dt, 5 * dt, dt], atol=1e-6)
+
+
 def test_phases_switch_terms_and_episode_length(scene_path):
     env = make_env(scene_path, phase=1, randomize=False, observation_noise=False)
     weights = dict(zip(TERM_NAMES, env.term_weights.numpy()))

@@ -485,6 +485,12 @@ def test_an_episode_that_ends_before_a_check_counts_as_failing_it(tmp_path, bank
     training._tally(torch.tensor([6.0 - dt, 6.0]), torch.tensor([0.2, 0.2]), torch.tensor([0.05, 0.05]))
     metrics = training.success_metrics()
     assert metrics["lift_success_count"] == 1 and metrics["lift_success_share"] == 0.0
+    # A time-out before the checks (a first episode cut short by stagger_episodes) is not counted at all.
+    training._terminated[:] = 0
+    training._truncated[:] = 1
+    training._tally(torch.tensor([3.0, 5.0]) - dt, torch.tensor([0.2, 0.2]), torch.tensor([0.05, 0.05]))
+    metrics = training.success_metrics()
+    assert metrics["pinch_contact_count"] == 0 and metrics["lift_success_count"] == 0
 
 
 def test_the_noise_ceiling_holds_through_updates_and_is_checked():

@@ -125,6 +125,38 @@ def test_time_outs_bootstrap_from_the_final_observation_or_else_the_last_value(t
         "reward/distance", "reward/effort", "reward/out_of_bounds"}
 
 
+class _OddWorldsUncounted(_WithoutFinalObservation):
+    """The toy env saying that episodes ending in odd-numbered worlds were cut short on purpose (not counted)."""
+
+    def step(self, actions):
+        observations, reward, terminated, truncated, extras = self.env.step(actions)
+        counted = torch.arange(self.world_count) % 2 == 0
+        return observations, reward, terminated, truncated, {**extras, "episode_counted": counted}
+
+
+def test_episodes_the_env_does_not_count_stay_out_of_the_statistics(tmp_path):
+    from decplm.train.models import ModelConfig
+    from decplm.train.runner import Runner, RunnerConfig
+
+    config = RunnerConfig(steps_per_env=12, progress_bar=False, model=ModelConfig((8,), (8,)))
+    runs = {}
+    for name, env in [("all", TargetReachingEnv(8, agent_count=2, episode_length=5, seed=1)),
+                      ("even", _OddWorldsUncounted(TargetReachingEnv(8, agent_count=2, episode_length=5, seed=1)))]:
+        torch.manual_seed(0)
+        runner = Runner(env, config, tmp_path / name)
+        runner.reset_env()
+        runs[name] = (runner, runner.collect())
+    (all_runner, every), (even_runner, even) = runs["all"], runs["even"]
+    ended = all_runner.storage.truncated | all_runner.storage.terminated  # (step, world)
+    assert ended[:, 1::2].any()
+    # The same rollout (the flag changes no step), but only the even worlds' ended episodes are counted.
+    torch.testing.assert_close(all_runner.storage.rewards, even_runner.storage.rewards)
+    assert every["ended"] == ended.sum() and even["ended"] == ended[:, 0::2].sum() < every["ended"]
+    assert even["episode/success"] <= even["ended"]
+    # Uncounted episodes still end: their returns restart (world 1's running return is that of its new episode).
+    torch.testing.assert_close(even_runner.episode_return, all_runner.episode_return)
+
+
 class _ZeroCopy:
     """The toy env returning the same buffers every step, overwritten in place (as the Warp bridge does)."""
 

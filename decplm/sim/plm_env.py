@@ -138,6 +138,13 @@ class PLMEnvConfig:
     """MuJoCo-Warp settings (see its docstrings for the pinch choices)."""
     capture_graph: bool = True
     """Capture the step as a graph after one warm-up step (CUDA, and the CPU in Warp >= 1.19)."""
+    stagger_episodes: bool = False
+    """At :meth:`PLMEnv.reset` (every world at once: the start of a run, a resume, a phase switch) cut each world's
+    first episode short at its own time, uniform in (one control step, the episode length], so the worlds do not stay
+    in lockstep: without it every world reaches, squeezes and lifts in the same iterations for many episodes
+    (rsl_rl's ``init_at_random_ep_len`` does the same by starting the clock at random, which this task's timeline
+    does not allow). The cut ends as a time-out (``truncated``, bootstrapped), and its episode is left out of the
+    episode statistics (``episode_counted``). Training turns it on; evaluation leaves it off."""
     detect_robot_collisions: bool = False
     """Sense contacts between different robots of a world (``robot_collision``); costs a second contact sensor
     of (robots × 19 bodies)² entries per world, so evaluation turns it on and training leaves it off."""
@@ -425,6 +432,13 @@ class PLMEnv:
         self.initial_pose_offset = z((W, R), wp.vec3)
         self.body_world = self.model.body_world
         self.articulation_mask = z(self.model.articulation_count, wp.bool)
+        self.stagger_limit = z(W)
+        """``(world,)`` float: when the world's current episode is cut short [s] (0: it runs its full length);
+        set by :meth:`reset` under ``stagger_episodes``, cleared when the world resets."""
+        self.episode_counted = z(W, wp.int32)
+        """``(world,)`` int32, meaningful where an episode ended in the last step: 1 if it counts in the episode
+        statistics, 0 for a first episode cut short by ``stagger_episodes``."""
+        self._stagger_draws = 0
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
         self.randomization_config = config.randomization.for_phase(config.phase)
         self._payload_mass0 = float(self.model.body_mass.numpy()[scene.payload_body[0]])
@@ -474,6 +488,11 @@ class PLMEnv:
         self.reset_mask.fill_(1)
         self.solver_reset_mask.fill_(True)
         self._reset_masked_worlds()
+        if self.config.stagger_episodes:
+            rng = np.random.default_rng((self.config.seed, 9, self._stagger_draws))
+            self._stagger_draws += 1
+            dt, length = self.config.control_dt, self.termination_config.episode_length
+            self.stagger_limit.assign(rng.uniform(dt, length, self.world_count).astype(np.float32))
         self._observe()
 
     def reset_worlds(self, mask: np.ndarray) -> None:
@@ -770,6 +789,10 @@ class PLMEnv:
             self.termination_config, self.payload_dropped, self.robot_fallen, self.terminated, self.truncated,
             self.payload_roll_axis,
         )
+        wp.launch(
+            _stagger_truncation_kernel, dim=self.world_count, inputs=[self.episode_time, self.stagger_limit, self.terminated, 0.25 * cfg.control_dt],
+            outputs=[self.truncated], device=dev,
+        )
         rewards.apply_termination_penalty(
             self.terminated, self.episode_time, self.termination_config.episode_length, cfg.rewards.termination_remaining_rate,
             self.term_weights, self.term_windows, self.reward_terms, self.reward,
@@ -786,9 +809,10 @@ class PLMEnv:
         wp.copy(self.final_observations["critic"], self.observations["critic"])
         wp.launch(
             _episode_stats_kernel, dim=self.world_count,
-            inputs=[self.payload_dropped, self.robot_fallen, self.unstable, self.solver_limit_steps, self.episode_step],
+            inputs=[self.payload_dropped, self.robot_fallen, self.unstable, self.solver_limit_steps, self.episode_step, self.truncated,
+                    self.stagger_limit],
             outputs=[self.episode_stats["payload_dropped"], self.episode_stats["robot_fallen"], self.episode_stats["unstable"],
-                     self.episode_stats["solver_iteration_limit"]], device=dev,
+                     self.episode_stats["solver_iteration_limit"], self.episode_counted], device=dev,
         )
         wp.launch(
             resets.mask_from_flags_kernel, dim=self.world_count,
@@ -830,6 +854,7 @@ class PLMEnv:
         cfg = self.config
         dev = self.device
         wp.launch(_clear_masked_kernel, dim=self.world_count, inputs=[self.reset_mask], outputs=[self.solver_limit_steps], device=dev)
+        wp.launch(_clear_masked_kernel, dim=self.world_count, inputs=[self.reset_mask], outputs=[self.stagger_limit], device=dev)
         if cfg.randomize:
             randomization.sample_world_randomization(
                 self.reset_mask, cfg.seed + 3, self.step_counter, self.randomization_config, self.rand_payload_mass, self.rand_friction,
@@ -887,6 +912,18 @@ def _sanitize_unstable_kernel(
 
 
 @wp.kernel
+def _stagger_truncation_kernel(
+    episode_time: wp.array(dtype=float), stagger_limit: wp.array(dtype=float), terminated: wp.array(dtype=wp.int32), eps: float,
+    truncated: wp.array(dtype=wp.int32),
+):
+    # A world whose first episode is cut short (stagger_episodes) times out at its own limit, unless it ended anyway.
+    world = wp.tid()
+    limit = stagger_limit[world]
+    if limit > 0.0 and terminated[world] == 0 and episode_time[world] >= limit - eps:
+        truncated[world] = 1
+
+
+@wp.kernel
 def _count_solver_limit_kernel(solver_niter: wp.array(dtype=int), iterations: int, limit_steps: wp.array(dtype=float)):
     world = wp.tid()
     if solver_niter[world] >= iterations:
@@ -907,12 +944,17 @@ def _episode_stats_kernel(
     unstable: wp.array(dtype=wp.int32),
     solver_limit_steps: wp.array(dtype=float),
     episode_step: wp.array(dtype=wp.int32),
+    truncated: wp.array(dtype=wp.int32),
+    stagger_limit: wp.array(dtype=float),
     dropped_out: wp.array(dtype=float),
     fallen_out: wp.array(dtype=float),
     unstable_out: wp.array(dtype=float),
     solver_limit_out: wp.array(dtype=float),
+    counted_out: wp.array(dtype=wp.int32),
 ):
     world = wp.tid()
+    # A first episode cut short on purpose (stagger_episodes) says nothing about the policy: not counted.
+    counted_out[world] = wp.where(truncated[world] != 0 and stagger_limit[world] > 0.0, 0, 1)
     dropped_out[world] = wp.where(payload_dropped[world] != 0, 1.0, 0.0)
     any_fallen = float(0.0)
     for robot in range(robot_fallen.shape[1]):

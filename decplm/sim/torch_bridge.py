@@ -38,6 +38,8 @@ class WarpEnv(Protocol):
         reward_term_names: names of the terms, in order.
         terminated, truncated: ``(world,)`` int32 (1 = ended); the bridge hands the trainer bools.
         episode_stats: name -> ``(world,)`` float32, meaningful where an episode ended.
+        episode_counted: optional ``(world,)`` int32, meaningful where an episode ended: 0 where the env cut it short
+            on purpose and it should stay out of the episode statistics (``PLMEnvConfig.stagger_episodes``).
         observation_fields: group -> ((name, size), ...) in concatenation order.
     """
 
@@ -80,6 +82,8 @@ class TorchVecEnv:
         self._terminated = wp.to_torch(env.terminated)
         self._truncated = wp.to_torch(env.truncated)
         self._stats = {name: wp.to_torch(array) for name, array in env.episode_stats.items()}
+        counted = getattr(env, "episode_counted", None)
+        self._counted = None if counted is None else wp.to_torch(counted)
         weights = getattr(env, "reward_term_weights", None)
         self._term_weights = None if weights is None else wp.to_torch(weights)
         self.device = self._reward.device
@@ -101,6 +105,8 @@ class TorchVecEnv:
         }
         if self._term_weights is not None:
             extras["reward_term_weights"] = self._term_weights
+        if self._counted is not None:
+            extras["episode_counted"] = self._counted.bool()
         return self._observations, self._reward, self._terminated.bool(), self._truncated.bool(), extras
 
     def state_dict(self) -> dict[str, Any]:
@@ -149,15 +155,16 @@ class PLMTrainingEnv(TorchVecEnv):
     def _tally(self, time_before: torch.Tensor, command_before: torch.Tensor, raised_before: torch.Tensor) -> None:
         """Add this step's checks to the success tallies. An episode counts once per check: when its clock crosses
         the check time, or, if it ends before that or on that step (a drop, a fall, the lift-lag end at 6 s), as a
-        failure at its end, so a policy cannot raise its success by ending the episodes it would fail. Worlds that
-        ended this step were reset inside it (time 0), so they never count as crossing."""
+        failure at its end, so a policy cannot raise its success by ending the episodes it would fail. A time-out
+        before a check (only a first episode cut short by ``stagger_episodes`` has one) is not counted at all. Worlds
+        that ended this step were reset inside it (time 0), so they never count as crossing."""
         dt = self.plm_env.config.control_dt
         time = self._episode_time
         eps = 0.25 * dt
-        ended = (self._terminated != 0) | (self._truncated != 0)
+        failed = self._terminated != 0
 
-        def before_check(check: float) -> torch.Tensor:  # ended this step, its clock not past the check before it
-            return (ended & (time_before < check - eps)).float()
+        def before_check(check: float) -> torch.Tensor:  # ended for a reason this step, its clock not past the check
+            return (failed & (time_before < check - eps)).float()
 
         at_contact_check = ((time >= self.success.contact_check_time - eps) & (time - dt < self.success.contact_check_time - eps)).float()
         touching = self._in_contact.float().mean(dim=1)

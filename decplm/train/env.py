@@ -23,7 +23,10 @@ pure-torch toy task of :mod:`decplm.train.toy`) implements :class:`VecEnv`:
   with the critic's value of the state actually reached; without it, with the value of the state the step
   started from (rsl_rl's approximation);
 * ``"episode_stats"``: a dict ``name -> (world,)`` tensor, meaningful where the world's episode ended this
-  step (e.g. a success flag); logged as ``episode/<name>``, averaged over ended episodes.
+  step (e.g. a success flag); logged as ``episode/<name>``, averaged over ended episodes;
+* ``"episode_counted"``: a ``(world,)`` bool tensor, meaningful where an episode ended: False for one the env cut
+  short on purpose (e.g. to stagger the episodes after a reset), which then stays out of the episode return,
+  length and ``episode/*`` means (it is still bootstrapped as a time-out).
 
 Episode return and length are counted by the trainer from ``reward`` and the done flags.
 

@@ -72,6 +72,7 @@ def make_plm_training_env(
         phase=config.curriculum.start_phase,
         rewards=RewardConfig(use_constellation=config.variant.constellation),
         observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate),
+        stagger_episodes=True,  # every reset of all worlds (start, resume, phase or cf-rate switch) would sync them
     )
     env_config = apply_overrides(env_config, config.env, "env")
     cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir

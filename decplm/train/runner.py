@@ -332,11 +332,13 @@ class Runner:
             storage.add_outcome(reward, terminated, truncated, bootstrap_values)
 
             ended = (terminated | truncated).float()  # (world,)
+            # Episodes the env cut short on purpose (staggered starts) end, but stay out of the statistics.
+            counted = ended * extras["episode_counted"].float() if "episode_counted" in extras else ended
             self.episode_return += reward
             self.episode_length += 1.0
-            sums["return"] += (self.episode_return.mean(-1) * ended).sum()
-            sums["length"] += (self.episode_length * ended).sum()
-            sums["ended"] += ended.sum()
+            sums["return"] += (self.episode_return.mean(-1) * counted).sum()
+            sums["length"] += (self.episode_length * counted).sum()
+            sums["ended"] += counted.sum()
             self.episode_return *= (1.0 - ended)[:, None]
             self.episode_length *= 1.0 - ended
             terms = extras.get("reward_terms")
@@ -347,7 +349,7 @@ class Runner:
                 for name, term in (terms or {}).items():
                     reward_sums[name] = reward_sums.get(name, 0.0) + term.mean()
             for name, stat in extras.get("episode_stats", {}).items():
-                episode_stat_sums[name] = episode_stat_sums.get(name, 0.0) + (stat.float() * ended).sum()
+                episode_stat_sums[name] = episode_stat_sums.get(name, 0.0) + (stat.float() * counted).sum()
 
         self.observations = observations
         critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
