@@ -6,6 +6,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 import warp as wp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,3 +68,32 @@ def test_the_gpu_training_configs_name_only_fields_that_exist():
         rest = {key: value for key, value in overrides.items() if key != "env"}
         apply_overrides(PLMTrainingConfig(), rest, path.name)
         apply_overrides(PLMEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
+
+
+def test_seed_run_makes_a_run_directory_that_resume_reads_and_never_overwrites_one(tmp_path):
+    import json
+
+    from decplm.errors import CheckpointMismatchError
+    from decplm.train.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
+    from decplm.train.plm import PLMTrainingConfig
+
+    seed = _load("scripts/gpu/seed_run.py")
+    plm = PLMTrainingConfig(world_count=7).to_dict()
+    resumable = {"format_version": FORMAT_VERSION, "iteration": 807, "plm": plm, "algorithm": {"optimizer": {}}}
+    save_checkpoint(tmp_path / "resumable.pt", resumable)
+    run = tmp_path / "run"
+    assert seed.seed_run(tmp_path / "resumable.pt", run)
+    assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 807
+    assert PLMTrainingConfig.from_dict(json.loads((run / "plm_config.json").read_text())).world_count == 7
+    # A run already there (going on on a warm machine) is left as it is.
+    save_checkpoint(tmp_path / "other.pt", {**resumable, "iteration": 1})
+    assert not seed.seed_run(tmp_path / "other.pt", run)
+    assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 807
+    # Weights alone cannot be resumed; a checkpoint of another trainer has no PLM config.
+    save_checkpoint(tmp_path / "weights.pt", {**resumable, "algorithm": None})
+    with pytest.raises(CheckpointMismatchError, match="weights only"):
+        seed.seed_run(tmp_path / "weights.pt", tmp_path / "run2")
+    save_checkpoint(tmp_path / "loco.pt", {k: v for k, v in resumable.items() if k != "plm"})
+    with pytest.raises(CheckpointMismatchError, match="not a PLM training checkpoint"):
+        seed.seed_run(tmp_path / "loco.pt", tmp_path / "run3")
+    assert not (tmp_path / "run2").exists() and not (tmp_path / "run3").exists()

@@ -9,6 +9,8 @@
 # The low level: a run from a fresh policy walks on the shipped one (assets/policies/locomotion.pt, stage 5: its
 # zero action lifts as stage 2's did, 0.78 of 59 lift checks against 0.79 of 61, and ten robots of it do not tread
 # on each other's feet), a warm start on the one its INIT checkpoint bundles; LOW_LEVEL=FILE gives every run FILE.
+# CONTINUE=CHECKPOINT (with one config) seeds a run that is not on this machine from a resumable checkpoint, e.g.
+# the shipped assets/policies/high_level.pt (seed_run.py), and resumes it: a later session goes on from the repository.
 set -uo pipefail
 here=$(dirname "$0")
 runs=${RUNS:-/tmp/decplm-ab}
@@ -23,6 +25,7 @@ for pair in $configs; do
   if [ -n "${LOW_LEVEL:-}" ]; then start+=(--low-level "$LOW_LEVEL")
   elif [ "$from" = none ]; then start+=(--low-level assets/policies/locomotion.pt); fi
   [ "$from" != none ] && start+=(--init "$from")
+  [ -n "${CONTINUE:-}" ] && { python "$here/seed_run.py" "$CONTINUE" "$run" || exit 1; }
   [ -f "$run/checkpoints/last.pt" ] && start=(--resume "$run")
   DECPLM_PLM_CONFIG=$config timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "const+,cf+" --robots 2 \
     --phase auto --iterations 6000 --device "${DEVICE:-cuda}" --out "$run" "${start[@]}" > "$runs/$name.log" 2>&1 &
