@@ -1,10 +1,10 @@
 """Make a run directory that ``decplm train plm --resume`` continues, from one resumable PLM checkpoint (a run's
-``last.pt`` or the copy ``decplm export --checkpoint`` writes, e.g. ``assets/policies/high_level.pt``): the
-checkpoint as ``RUN/checkpoints/last.pt`` and the training config it holds as ``RUN/plm_config.json``.
+``last.pt``, or the copy ``decplm export --checkpoint`` writes without ``--weights-only``): the checkpoint as
+``RUN/checkpoints/last.pt`` and the training config it holds as ``RUN/plm_config.json``.
 
 ``python scripts/gpu/seed_run.py CHECKPOINT RUN`` does nothing when ``RUN`` already has a ``last.pt`` (a run going
 on on a warm machine is never overwritten). Used by ``scripts/gpu/phase2_ab.sh`` (``CONTINUE=CHECKPOINT``), so a
-later session carries on a run from the repository alone, without the run's tarball."""
+later session carries on a run from that one file, without the run's tarball."""
 
 from __future__ import annotations
 
