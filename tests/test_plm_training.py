@@ -378,6 +378,9 @@ def test_phase_switch_by_measured_success_is_logged_and_switches_the_env(tmp_pat
     assert [e.value for e in events.Scalars("curriculum/lift_mass_warmup_fraction")] == [0.0]
     share = events.Scalars("curriculum/phase1/pinch_contact_share")
     assert len(share) == 1 and 0.0 <= share[0].value <= 1.0
+    # With how many checks it was measured (the switch rule weighs each iteration by that count).
+    count = events.Scalars("curriculum/phase1/pinch_contact_count")
+    assert len(count) == 1 and count[0].value >= 1.0
     # The policy phase 1 ended with is kept beside the periodic checkpoints, already in phase 2.
     kept = torch.load(tmp_path / "checkpoints" / "phase1_end.pt", weights_only=False)
     assert kept["iteration"] == 1 and kept["curriculum"]["phase"] == 2

@@ -586,7 +586,9 @@ class PLMRunner(Runner):
         if start is not None:
             scalars["curriculum/lift_mass_warmup_fraction"] = fraction
         for name, value in metrics.items():
-            if not name.endswith("_count") and math.isfinite(value):
+            if name.endswith("_count"):  # how many checks the share stands on (the switch rule weighs by it)
+                scalars[f"curriculum/phase{state.phase}/{name}"] = value
+            elif math.isfinite(value):
                 scalars[f"curriculum/{name}"] = value
                 scalars[f"curriculum/phase{state.phase}/{name}"] = value
         previous_phase = state.phase
