@@ -126,7 +126,8 @@ def test_time_outs_bootstrap_from_the_final_observation_or_else_the_last_value(t
 
 
 class _OddWorldsUncounted(_WithoutFinalObservation):
-    """The toy env saying that episodes ending in odd-numbered worlds were cut short on purpose (not counted)."""
+    """The toy env saying that episodes ending in odd-numbered worlds were cut short on purpose (not counted). It
+    borrows only the wrapper's attribute passing: its final observation and reward terms stay as the toy gives them."""
 
     def step(self, actions):
         observations, reward, terminated, truncated, extras = self.env.step(actions)
