@@ -206,3 +206,44 @@ def test_reset_target_payload_poses(device):
     out = to_warp(target, wp.transform, device)
     commands.reset_target_payload_poses(wp.array(mask, device=device), to_warp(payload, wp.transform, device), out)
     np.testing.assert_allclose(from_warp(out), np.where(mask[:, None] == 1, payload, target), atol=1e-7)
+
+
+def test_target_stays_on_its_leash(device):
+    """A payload that stands still under a 0.4 m/s, 0.4 rad/s command for 9 s: without the leash the target runs
+    3.6 m and 3.6 rad away; with it, it stops 0.25 m and 0.25 rad ahead and keeps pointing along the command."""
+    dt, steps = 0.02, 450
+    start = np.array([[1.0, -0.5, 0.3, *quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.7)]])
+    payload = to_warp(start, wp.transform, device)
+    active = to_warp(np.array([[0.4, 0.0, 0.4, 0.0]]), wp.vec4, device)
+    rest = to_warp(np.array([0.3]), float, device)
+    free = to_warp(start, wp.transform, device)
+    leashed = to_warp(start, wp.transform, device)
+    gaps, yaw_gaps = [], []
+    for _ in range(steps):
+        commands.integrate_target_payload_poses(active, rest, dt, free)
+        commands.integrate_target_payload_poses(active, rest, dt, leashed, 0.0, payload, 0.25, 0.25)
+        pose = from_warp(leashed)[0]
+        gaps.append(np.linalg.norm(pose[:2] - start[0, :2]))
+        yaw_gaps.append(np.angle(np.exp(1j * (yaw_of_quat(pose[None, 3:])[0] - 0.7))))
+    free_pose = from_warp(free)[0]
+    free_yaw = yaw_of_quat(free_pose[None, 3:])[0]
+    assert np.linalg.norm(free_pose[:2] - start[0, :2]) > 1.0 and abs(np.angle(np.exp(1j * (free_yaw - 0.7)))) > 0.5
+    assert max(gaps) == pytest.approx(0.25, abs=1e-5) and gaps[-1] == pytest.approx(0.25, abs=1e-5)
+    assert max(yaw_gaps) == pytest.approx(0.25, abs=1e-5) and yaw_gaps[-1] == pytest.approx(0.25, abs=1e-5)
+    # Below the leash the target moves as the free one does: the first step is the same.
+    np.testing.assert_allclose(gaps[0], 0.4 * dt, atol=1e-6)
+    # The height is not leashed: z stays where the command puts it, and a level payload's target stays level.
+    np.testing.assert_allclose(from_warp(leashed)[0, 2], 0.3, atol=1e-6)
+    np.testing.assert_allclose(from_warp(leashed)[0, 3:5], 0.0, atol=1e-6)
+
+
+def test_leash_is_checked(device):
+    target = wp.array([wp.transform_identity()], dtype=wp.transform, device=device)
+    active = to_warp(np.zeros((1, 4)), wp.vec4, device)
+    rest = to_warp(np.array([0.0]), float, device)
+    with pytest.raises(ValueError, match="needs payload_poses"):
+        commands.integrate_target_payload_poses(active, rest, 0.02, target, 0.0, None, 0.25)
+    with pytest.raises(ValueError, match="lead_distance and lead_yaw"):
+        commands.integrate_target_payload_poses(active, rest, 0.02, target, 0.0, target, 0.0)
+    with pytest.raises(ValueError, match="target_lead_distance"):
+        commands.CommandTimeline(target_lead_yaw=-1.0)

@@ -19,6 +19,7 @@ component from ``lift_start_time``, the planar and yaw components from ``move_st
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import warp as wp
@@ -61,11 +62,30 @@ class CommandTimeline:
     ``t_sync`` (which the policy sees) stops counting, so the target is a function of what the policy
     observes."""
 
+    target_lead_distance: float = 0.25
+    """Farthest [m] the target payload pose may run ahead of the payload in the plane; ``math.inf`` lets it run
+    free. The target is integrated open loop from the command, so a team that lags falls further behind every
+    step: at 0.4 m/s the gap grows to 3.6 m over a 9-s move, and ``base_constellation`` (``−d``, quadratic in the
+    gap) reached −2.4 per robot and control step averaged over phase 3 of the twenty-second session's GPU run
+    (``docs/results/plm_gpu_run2.md``), more than the height, velocity and yaw-rate rewards together pay. A
+    team that had fallen behind could only stop that cost by ending the episode: dropping the payload, which
+    is what that run's policy learned to do more often than its zero action. On a leash the gap, and the
+    term, stay bounded (−2 · 0.25² per robot and step at most for the offset), and the pull still points
+    along the command."""
+    target_lead_yaw: float = 0.25
+    """Farthest [rad] the target payload heading may turn ahead of the payload's; ``math.inf`` lets it run
+    free (the same reason as :attr:`target_lead_distance`: 0.4 rad/s over 9 s is 3.6 rad)."""
+
     def __post_init__(self) -> None:
         if not 0.0 <= self.lift_start_time <= self.move_start_time:
             raise ValueError("CommandTimeline needs 0 <= lift_start_time <= move_start_time")
         if self.lift_rate < 0.0:
             raise ValueError("CommandTimeline.lift_rate must be >= 0 (0: the target height steps to h)")
+        if not (self.target_lead_distance > 0.0 and self.target_lead_yaw > 0.0):
+            raise ValueError(
+                "CommandTimeline.target_lead_distance and target_lead_yaw must be > 0 (math.inf for no leash), got "
+                f"{self.target_lead_distance} and {self.target_lead_yaw}"
+            )
 
 
 @dataclass(frozen=True)
@@ -211,8 +231,11 @@ def reset_target_payload_poses_kernel(
 def integrate_target_payload_poses_kernel(
     active_commands: wp.array(dtype=wp.vec4),
     payload_rest_height: wp.array(dtype=float),
+    payload_poses: wp.array(dtype=wp.transform),
     dt: float,
     lift_rate: float,
+    lead_distance: float,
+    lead_yaw: float,
     target_payload_poses: wp.array(dtype=wp.transform),
 ):
     world = wp.tid()
@@ -227,9 +250,24 @@ def integrate_target_payload_poses_kernel(
     if lift_rate > 0.0:
         step = lift_rate * dt
         height = wp.clamp(height, position[2] - step, position[2] + step)
-    new_position = wp.vec3(position[0] + velocity[0] * dt, position[1] + velocity[1] * dt, height)
+    new_x = position[0] + velocity[0] * dt
+    new_y = position[1] + velocity[1] * dt
     new_rotation = wp.normalize(yaw_quat(command[2] * dt) * rotation)
-    target_payload_poses[world] = wp.transform(new_position, new_rotation)
+    # The leash: pull the planar position and the heading back to at most their leads ahead of the payload.
+    payload = payload_poses[world]
+    payload_position = wp.transform_get_translation(payload)
+    gap_x = new_x - payload_position[0]
+    gap_y = new_y - payload_position[1]
+    gap = wp.sqrt(gap_x * gap_x + gap_y * gap_y)
+    if gap > lead_distance:
+        shrink = lead_distance / gap
+        new_x = payload_position[0] + gap_x * shrink
+        new_y = payload_position[1] + gap_y * shrink
+    yaw_gap = yaw_of_quat(new_rotation) - yaw_of_quat(wp.transform_get_rotation(payload))
+    yaw_gap = wp.atan2(wp.sin(yaw_gap), wp.cos(yaw_gap))
+    if wp.abs(yaw_gap) > lead_yaw:
+        new_rotation = wp.normalize(yaw_quat(wp.sign(yaw_gap) * lead_yaw - yaw_gap) * new_rotation)
+    target_payload_poses[world] = wp.transform(wp.vec3(new_x, new_y, height), new_rotation)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -344,12 +382,17 @@ def integrate_target_payload_poses(
     dt: float,
     target_payload_poses: wp.array,
     lift_rate: float = 0.0,
+    payload_poses: wp.array | None = None,
+    lead_distance: float = math.inf,
+    lead_yaw: float = math.inf,
 ) -> None:
     """Advances each world's target payload pose by one control step of its active command.
 
     The planar position moves with (v_x, v_y) rotated by the target's current heading, the yaw turns by
     ``w_z * dt``, and the height moves toward ``payload_rest_height + h`` by at most ``lift_rate * dt`` (set to
-    it at once when ``lift_rate`` is 0; see :attr:`CommandTimeline.lift_rate`).
+    it at once when ``lift_rate`` is 0; see :attr:`CommandTimeline.lift_rate`). Then the planar position is
+    pulled back to within ``lead_distance`` of the payload's and the heading to within ``lead_yaw`` of its
+    (:attr:`CommandTimeline.target_lead_distance`); the height is not leashed.
 
     Args:
         active_commands: ``(world,)`` vec4 (v_x [m/s], v_y [m/s], w_z [rad/s], h [m]).
@@ -357,13 +400,25 @@ def integrate_target_payload_poses(
         dt: control step [s].
         target_payload_poses: ``(world,)`` transform, updated in place [m, unit quaternion].
         lift_rate: largest speed [m/s] of the target height; 0 for a step.
+        payload_poses: ``(world,)`` transform, the payloads' poses now; needed when a lead is finite.
+        lead_distance: farthest planar gap [m] from the payload; ``math.inf`` for none.
+        lead_yaw: farthest heading gap [rad] from the payload; ``math.inf`` for none.
     """
     if lift_rate < 0.0:
         raise ValueError(f"lift_rate must be >= 0, got {lift_rate}")
+    if not (lead_distance > 0.0 and lead_yaw > 0.0):
+        raise ValueError(f"lead_distance and lead_yaw must be > 0 (math.inf for none), got {lead_distance} and {lead_yaw}")
+    if payload_poses is None:
+        if math.isfinite(lead_distance) or math.isfinite(lead_yaw):
+            raise ValueError("a finite lead_distance or lead_yaw needs payload_poses")
+        payload_poses = target_payload_poses  # read only where a gap exceeds a lead, which an infinite one never is
+    # Warp takes inf as a float argument; a large finite value keeps the kernel's comparisons plain.
+    lead_distance = min(float(lead_distance), 1.0e30)
+    lead_yaw = min(float(lead_yaw), 1.0e30)
     wp.launch(
         integrate_target_payload_poses_kernel,
         dim=target_payload_poses.shape[0],
-        inputs=[active_commands, payload_rest_height, float(dt), float(lift_rate)],
+        inputs=[active_commands, payload_rest_height, payload_poses, float(dt), float(lift_rate), lead_distance, lead_yaw],
         outputs=[target_payload_poses],
         device=target_payload_poses.device,
     )

@@ -772,7 +772,8 @@ class PLMEnv:
         rewards.update_contact_established(self.reset_mask, self.in_contact, self.contact_established)
         commands.compute_active_commands(self.payload_commands, self.episode_time, cfg.timeline, self.active_commands)
         commands.integrate_target_payload_poses(
-            self.active_commands, self.payload_rest_height, cfg.control_dt, self.target_payload_poses, cfg.timeline.lift_rate
+            self.active_commands, self.payload_rest_height, cfg.control_dt, self.target_payload_poses, cfg.timeline.lift_rate,
+            self.payload_poses, cfg.timeline.target_lead_distance, cfg.timeline.target_lead_yaw,
         )
         actuation.estimate_pd_torques(
             self.joint_targets, self.joint_positions, self.joint_velocities, self.joint_stiffness, self.joint_damping, self.joint_effort, self.joint_torques
