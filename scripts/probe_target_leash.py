@@ -57,7 +57,8 @@ def run(world_count: int, leash: bool) -> dict[str, float]:
             sums[alive] += weighted[alive][:, index]
         if t > CHECK_TIME:
             after_check[alive] += weighted[alive, index[0]]
-        alive &= ~(env.terminated.numpy().astype(bool) | env.truncated.numpy().astype(bool))
+        if step + 1 < steps:  # every world's episode ends at the last step
+            alive &= ~(env.terminated.numpy().astype(bool) | env.truncated.numpy().astype(bool))
     move_steps = round((env.config.episode_length - env.config.timeline.move_start_time) / dt)
     result = {name: float(sums[:, k].mean() / move_steps) for k, name in enumerate(TERMS)}
     rate = env.config.rewards.termination_remaining_rate
