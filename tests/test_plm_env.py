@@ -173,6 +173,35 @@ def test_target_height_ramps_from_the_lift_start_and_height_tracking_follows_it(
     assert ramping > 10, "no world was seen between its rest height and its command"
 
 
+def test_target_payload_pose_stays_on_its_leash_in_the_move(scene_path):
+    """Phase 3, a standing team under a 0.4 m/s, 0.4 rad/s command: from the move start the target payload pose runs
+    ahead of the payload until the leash holds it (here 5 cm and 0.05 rad, so it binds within a second)."""
+    from scipy.spatial.transform import Rotation
+
+    from decplm.kernels.commands import CommandSampling, CommandTimeline
+
+    lead = 0.05
+    env = make_env(
+        scene_path, randomize=False, observation_noise=False, seed=13,
+        sampling=CommandSampling((0.4, 0.4), (0.0, 0.0), (0.4, 0.4), (0.1, 0.1), 0.0),
+        timeline=CommandTimeline(target_lead_distance=lead, target_lead_yaw=lead),
+    )
+    env.reset()
+    env.actions.zero_()
+    gaps, yaw_gaps = [], []
+    for _ in range(round(6.0 / env.config.control_dt)):
+        env.step()
+        target, payload = env.target_payload_poses.numpy(), env.payload_poses.numpy()
+        gaps.append(np.linalg.norm(target[:, :2] - payload[:, :2], axis=1))
+        turn = Rotation.from_quat(payload[:, 3:]).inv() * Rotation.from_quat(target[:, 3:])
+        yaw_gaps.append(np.abs(turn.as_euler("ZYX")[:, 0]))
+    gaps, yaw_gaps = np.array(gaps), np.array(yaw_gaps)
+    assert gaps.max() <= lead + 1e-4 and yaw_gaps.max() <= lead + 1e-3
+    # It binds: by 6 s both gaps sit at the leash (a free target would be 0.4 m and 0.4 rad ahead).
+    np.testing.assert_allclose(gaps[-1], lead, atol=1e-4)
+    np.testing.assert_allclose(yaw_gaps[-1], lead, atol=1e-3)
+
+
 def test_lift_reference_moves_the_zero_action_s_arm_pose_with_the_target_height(scene_path):
     """``arm_lift_reference``: the arm pose the actions offset follows the target payload height from the contact
     pose toward one that raises the pad by the reference straight up; off (0), it stays at the contact pose."""
