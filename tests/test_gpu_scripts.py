@@ -97,3 +97,8 @@ def test_seed_run_makes_a_run_directory_that_resume_reads_and_never_overwrites_o
     with pytest.raises(CheckpointMismatchError, match="not a PLM training checkpoint"):
         seed.seed_run(tmp_path / "loco.pt", tmp_path / "run3")
     assert not (tmp_path / "run2").exists() and not (tmp_path / "run3").exists()
+    # Another world count (a GPU run going on on a CPU).
+    assert seed.seed_run(tmp_path / "resumable.pt", tmp_path / "run4", world_count=64)
+    assert PLMTrainingConfig.from_dict(json.loads((tmp_path / "run4" / "plm_config.json").read_text())).world_count == 64
+    with pytest.raises(ValueError, match="world_count"):
+        seed.seed_run(tmp_path / "resumable.pt", tmp_path / "run5", world_count=0)
