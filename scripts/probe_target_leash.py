@@ -4,14 +4,13 @@
 ``python scripts/probe_target_leash.py [WORLDS]``: the training environment of ``scripts/gpu/configs/plm_gpu_phase2_ik.json``
 (2 robots, the IK arm reference, the shipped low level, randomization and noise on) in phase 3, WORLDS worlds (default
 16), one 14-s episode each with the zero action (the reference's team, which barely walks), once with the leash and
-once with it off. Prints, per robot and control step over the move window (5-14 s), the weighted
+once with it off (``plm_gpu_phase2_ik_noleash.json``). Prints, per robot and control step over the move window (5-14 s), the weighted
 ``base_constellation`` term beside the tracking rewards, and, for a team still holding at 8 s, what the rest of its
 episode's base-constellation cost comes to against the termination penalty a drop at 8 s pays."""
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 import tempfile
 from pathlib import Path
@@ -28,18 +27,14 @@ def run(world_count: int, leash: bool) -> dict[str, float]:
     from decplm.train.plm import PLMTrainingConfig
     from decplm.train.plm_task import make_plm_training_env
 
-    overrides = json.loads((ROOT / "scripts/gpu/configs/plm_gpu_phase2_ik.json").read_text())
+    name = "plm_gpu_phase2_ik.json" if leash else "plm_gpu_phase2_ik_noleash.json"
+    overrides = json.loads((ROOT / "scripts" / "gpu" / "configs" / name).read_text())
     env_overrides = dict(overrides["env"], stagger_episodes=False)
-    if not leash:
-        env_overrides["timeline"] = {"target_lead_distance": math.inf, "target_lead_yaw": math.inf}
     data = PLMTrainingConfig().to_dict()
     data.update(world_count=world_count, robot_count=2, low_level_policy=str(ROOT / "assets/policies/locomotion.pt"), env=env_overrides)
     data["curriculum"].update(start_phase=3, auto_advance=False)
     config = PLMTrainingConfig.from_dict(data)
-    vec_env = make_plm_training_env(config, "cpu", tempfile.mkdtemp())
-    env = vec_env.unwrapped if hasattr(vec_env, "unwrapped") else vec_env
-    while not hasattr(env, "reward_terms"):
-        env = env.env
+    env = make_plm_training_env(config, "cpu", tempfile.mkdtemp()).env  # MAPPO's wrapper is the bridge: its PLMEnv
     env.reset()
     weights = env.term_weights.numpy()
     index = [TERM_NAMES.index(name) for name in TERMS]
