@@ -19,6 +19,7 @@ from decplm.errors import DecplmError, NotBuiltError
 from decplm.overrides import apply_overrides
 
 PAYLOAD_KINDS = ("box", "log", "barrel", "couch")
+CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the payload's mid-height within the pads' reach)"
 
 
 def _positive_int(text: str) -> int:
@@ -75,7 +76,9 @@ def _cmd_author_payload(args: argparse.Namespace) -> None:
 def _cmd_author_scene(args: argparse.Namespace) -> None:
     from decplm.usd.scene import SceneConfig, write_scene_usd
 
-    config = SceneConfig(payload=args.payload, robot_count=args.robots, mass=args.mass, seed=args.seed, arm_preset=args.arm)
+    config = SceneConfig(
+        payload=args.payload, robot_count=args.robots, mass=args.mass, seed=args.seed, arm_preset=args.arm, contact_height=args.contact_height
+    )
     path = write_scene_usd(args.output, config)
     print(f"wrote {path}")
 
@@ -647,7 +650,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
     context = _evaluation_context(args.policy, args.low_level)
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
-        seed=args.seed, device=args.device, **context,
+        seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay))
     out = Path(args.json)
@@ -939,6 +942,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
     p.add_argument("--seed", type=int, default=0, help="seed for anything random in the layout")
     p.add_argument("--arm", choices=("sim", "d1"), default="sim", help="arm actuator preset (default: sim)")
+    p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP)
     p.add_argument("-o", "--output", required=True, type=_usd_output, help="output .usda path")
     p.set_defaults(func=_cmd_author_scene)
 
@@ -994,6 +998,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) or a scene .usd(a)")
     p.add_argument("--robots", type=_positive_int, help="team size 2..10 (a scene file brings its own)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
+    p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " (a payload only: a scene file brings its own)")
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes of 14 s (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds run together (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--seed", type=int, default=0)

@@ -1,8 +1,11 @@
 """Take an evaluation's failures apart: how the payload drops (``drops``), when and where robots touch (``contacts``).
 
 ``python scripts/diag_evaluation.py drops|contacts [--policy reference] [--payload P] [--robots N] [--mass M]
-[--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--json OUT.json]`` runs the evaluation
-protocol exactly as ``decplm eval plm`` does (the same policy, context, seed and scene) and prints a JSON report.
+[--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--contact-height M] [--feedforward SHARE]
+[--json OUT.json]`` runs the evaluation protocol exactly as ``decplm eval plm`` does (the same policy, context, seed
+and scene) and prints a JSON report. ``--feedforward`` sets the IK reference's carry feed-forward
+(``decplm.kernels.arm_ik.BASE_FEEDFORWARD``, off as shipped) for the run: what ``docs/results/plm_reference_carry.md``
+measured.
 
 ``drops`` (defaults: the log, 2 robots) reads the traces. For each episode: its outcome (dropped, never lifted, a
 robot fell, robots touched, held), when it ended and, for a drop, why (tilted past the limit, or lagging its
@@ -34,10 +37,15 @@ def _evaluation(args):
     from decplm.sim.evaluation import EvaluationConfig
 
     _quiet_warp()
+    if args.feedforward is not None:  # read by the env's step (decplm.sim.plm_env), for this process only
+        from decplm.kernels import arm_ik
+
+        arm_ik.BASE_FEEDFORWARD = args.feedforward
     policy = _make_plm_policy(args.policy)
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
-        seed=args.seed, device=args.device, episode_length=args.seconds, **_evaluation_context(args.policy, args.low_level),
+        seed=args.seed, device=args.device, episode_length=args.seconds, contact_height=args.contact_height,
+        **_evaluation_context(args.policy, args.low_level),
     )
     return policy, config
 
@@ -92,6 +100,8 @@ def drops(args) -> dict:
     out = {
         "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
         "episodes": summary["episodes"], "seed": args.seed, "low_level": summary.get("low_level"),
+        "contact_height": args.contact_height, "feedforward": args.feedforward,
+        **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "fall_rate")},
         "drop_rate": summary["drop_rate"], "never_lifted_episodes": summary["never_lifted_episodes"],
         "payload_tilt_limit": limits.max_payload_tilt, "payload_roll_axis": roll_axis.tolist(), "per_episode": episodes,
     }
@@ -194,6 +204,8 @@ def main(argv: list[str] | None = None) -> dict:
     common.add_argument("--device", default="cpu")
     common.add_argument("--seconds", type=float, default=14.0, help="episode length (the protocol's 14 s)")
     common.add_argument("--json")
+    common.add_argument("--contact-height", type=float, help="pad height above the ground [m] (default: mid-height)")
+    common.add_argument("--feedforward", type=float, help="arm_ik.BASE_FEEDFORWARD for this run (default: as shipped, 0)")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     verbs = parser.add_subparsers(dest="verb", required=True)
     for name, run, payload, robots in (("drops", drops, "log", 2), ("contacts", contacts, "box", 10)):

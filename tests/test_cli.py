@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from decplm.cli import SHIPPED_POLICIES, build_parser, main
+from decplm.usd.scene import read_scene
 
 
 @pytest.mark.parametrize(
@@ -38,8 +40,11 @@ def test_author_all_kinds(tmp_path):
     assert main(["author", "payload", "--kind", "couch", "-o", str(tmp_path / "c.usda")]) == 0
     assert main(["author", "scene", "--payload", "barrel", "--robots", "3", "-o", str(tmp_path / "s.usda")]) == 0
     assert main(["author", "scene", "--payload", str(tmp_path / "c.usda"), "--robots", "4", "-o", str(tmp_path / "s2.usda")]) == 0
-    for name in ("r.usda", "c.usda", "s.usda", "s2.usda"):
+    assert main(["author", "scene", "--payload", "box", "--robots", "2", "--contact-height", "0.44", "-o", str(tmp_path / "s3.usda")]) == 0
+    for name in ("r.usda", "c.usda", "s.usda", "s2.usda", "s3.usda"):
         assert (tmp_path / name).stat().st_size > 1000
+    high = read_scene(tmp_path / "s3.usda")
+    np.testing.assert_allclose(high.pl_T_cf[:, 2, 3] + high.payload_rest_height, 0.44, atol=1e-6)
 
 
 def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):

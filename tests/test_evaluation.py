@@ -26,7 +26,7 @@ from decplm.sim.evaluation import (
     report,
     resolve_scene,
 )
-from decplm.usd.scene import SceneConfig, write_scene_usd
+from decplm.usd.scene import SceneConfig, read_scene, write_scene_usd
 
 SPEC_KEYS = {
     "lin_vel_error": float, "ang_vel_error": float, "height_error": float, "drop_rate": float, "fall_rate": float,
@@ -220,6 +220,14 @@ def test_unreadable_usd_is_refused(tmp_path):
 def test_scene_with_another_team_size_is_refused(box_scene):
     with pytest.raises(DecplmError, match="has 2 robots, 3 were asked for"):
         resolve_scene(EvaluationConfig(payload=str(box_scene), robot_count=3))
+    with pytest.raises(DecplmError, match="brings its own contact frames; a contact height applies to a payload only"):
+        resolve_scene(EvaluationConfig(payload=str(box_scene), robot_count=2, contact_height=0.44))
+
+
+def test_the_contact_height_reaches_the_evaluated_scene(tmp_path):
+    scene = resolve_scene(EvaluationConfig(payload="box", robot_count=2, contact_height=0.42), tmp_path)
+    description = read_scene(scene.path)
+    np.testing.assert_allclose(description.pl_T_cf[:, 2, 3] + description.payload_rest_height, 0.42, atol=1e-6)
 
 
 def test_cli_bad_input_is_one_line_and_non_zero(tmp_path, box_scene, decplm_cli):

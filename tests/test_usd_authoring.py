@@ -194,3 +194,17 @@ def test_a_rewritten_scene_is_read_anew(tmp_path):
     write_scene_usd(path, SceneConfig(payload="box", robot_count=2, mass=5.0))
     assert first.payload_mass == 2.0 and read_scene(path).payload_mass == 5.0
     assert stage is not None
+
+
+def test_contact_height_puts_every_pad_there(tmp_path):
+    """The default puts the pads at the payload's mid-height (the 0.7 m box's 0.35 m); a contact height puts them
+    there and keeps each base at its standoff behind its frame; one out of reach names the reachable band."""
+    default = read_scene(write_scene_usd(tmp_path / "mid.usda", SceneConfig(payload="box", robot_count=2)))
+    np.testing.assert_allclose(default.pl_T_cf[:, 2, 3] + default.payload_rest_height, 0.35, atol=1e-6)
+    high = read_scene(write_scene_usd(tmp_path / "high.usda", SceneConfig(payload="box", robot_count=2, contact_height=0.44)))
+    np.testing.assert_allclose(high.pl_T_cf[:, 2, 3] + high.payload_rest_height, 0.44, atol=1e-6)
+    np.testing.assert_allclose(high.pl_T_cf[:, :2, 3], default.pl_T_cf[:, :2, 3], atol=1e-6)  # the same spread round the box
+    assert np.all(high.cf_T_base[:, 0, 3] < -0.4) and np.allclose(high.cf_T_base[:, 1, 3], 0.0, atol=1e-6)
+    for height in (0.6, 0.1, math.nan):
+        with pytest.raises(DecplmError, match=r"out of reach on this payload: pads go from 0\.29 to 0\.45 m"):
+            build_scene_stage(SceneConfig(payload="box", robot_count=2, contact_height=height))

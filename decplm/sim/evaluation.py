@@ -75,6 +75,9 @@ class EvaluationConfig:
     detect_robot_contacts: bool = True
     """Count robot-robot collisions as failures: the env's robot contact sensor (a contact force above
     ``PLMEnvConfig.robot_collision_threshold``, 1 N, between bodies of two different robots of a world)."""
+    contact_height: float | None = None
+    """Pad height above the ground [m] for a built-in or payload-file scene (:attr:`decplm.usd.scene.SceneConfig.contact_height`;
+    None: the payload's mid-height); a scene file brings its own contact frames."""
     low_level_policy: str | None = None
     """Checkpoint of the frozen low-level locomotion policy run inside the step; None holds the stance."""
     contact_frame_mode: str = "cf+"
@@ -284,6 +287,8 @@ def resolve_scene(config: EvaluationConfig, work_dir: str | Path | None = None) 
                 raise DecplmError(f"scene {path} has {description.robot_count} robots, {config.robot_count} were asked for")
             if not MIN_ROBOTS <= description.robot_count <= MAX_ROBOTS:
                 raise DecplmError(f"team size must be between {MIN_ROBOTS} and {MAX_ROBOTS} robots, scene {path} has {description.robot_count}")
+            if config.contact_height is not None:
+                raise DecplmError(f"scene {path} brings its own contact frames; a contact height applies to a payload only")
             mass = config.mass if config.mass is not None else description.payload_mass
             return ResolvedScene(path, path.name, description.robot_count, float(mass))
     if config.robot_count is None:
@@ -291,7 +296,7 @@ def resolve_scene(config: EvaluationConfig, work_dir: str | Path | None = None) 
     work_dir = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="decplm-eval-"))
     stem = Path(payload).stem if payload not in BUILT_IN_PAYLOADS else payload
     scene_path = work_dir / f"scene_{stem}_{config.robot_count}r.usda"
-    write_scene_usd(scene_path, SceneConfig(payload=payload, robot_count=config.robot_count, mass=config.mass))
+    write_scene_usd(scene_path, SceneConfig(payload=payload, robot_count=config.robot_count, mass=config.mass, contact_height=config.contact_height))
     description = read_scene(scene_path)
     label = payload if payload in BUILT_IN_PAYLOADS else Path(payload).name
     return ResolvedScene(scene_path, label, config.robot_count, float(description.payload_mass))

@@ -286,14 +286,23 @@ def _pad_fits(mesh, point: np.ndarray, outward: np.ndarray, config: PlacementCon
     return bool(np.ptp(depth) <= config.flatness_tolerance and np.all(normals @ outward > math.cos(math.radians(config.normal_tolerance))))
 
 
-def place_contact_frames(payload, robot_count: int, config: PlacementConfig = PlacementConfig()) -> ContactFrames:
+def place_contact_frames(
+    payload, robot_count: int, config: PlacementConfig = PlacementConfig(), height: float | None = None
+) -> ContactFrames:
     """Spread ``robot_count`` contact frames evenly (by outline length) around a payload at one height.
 
     Robot 0 is the one nearest the top-right corner of the payload's footprint (+x, +y, seen from above) and
     the others follow clockwise. Among even spreadings, the one keeping pads furthest from edges is chosen.
 
+    ``height`` [m above the ground, the payload at rest] puts every pad there, and only there. None (the default)
+    tries the payload's mid-height first (clipped to the pads' reach), then the other reachable heights nearest to
+    it. Mid-height is a uniform box's centre of mass, where a two-pad pinch has no gravity torque to right a payload
+    that swings about the pads' axis; pads above it hang the payload like a pendulum
+    (``docs/results/plm_reference_carry.md``).
+
     Raises:
-        DecplmError: no even spreading puts every pad on a flat patch of a touchable surface.
+        DecplmError: ``height`` is outside the pads' reach or this payload's sides, or no even spreading puts every
+            pad on a flat patch of a touchable surface.
     """
     if robot_count < 1:
         raise DecplmError(f"a team needs at least one robot, got {robot_count}")
@@ -313,17 +322,24 @@ def place_contact_frames(payload, robot_count: int, config: PlacementConfig = Pl
             f"{lo[2] + 0.05 + rest:.2f} to {hi[2] - 0.05 + rest:.2f} m above the ground, the pads reach "
             f"{config.contact_height_min:.2f} to {config.contact_height_max:.2f} m"
         )
-    preferred = float(np.clip(0.5 * (lo[2] + hi[2]), band_lo, band_hi))
-    heights = np.linspace(band_lo, band_hi, 9) if band_hi > band_lo else np.array([preferred])
-    # Try the preferred height (mid-height, within reach) first, then the others nearest to it.
-    for height in [preferred, *sorted(heights, key=lambda h: abs(h - preferred))]:
-        frames = _place_at_height(payload, mesh, robot_count, float(height), config)
+    if height is not None:
+        if not (math.isfinite(height) and band_lo - 1e-9 <= height - rest <= band_hi + 1e-9):
+            raise DecplmError(
+                f"contact height {height:.3f} m is out of reach on this payload: pads go from {band_lo + rest:.2f} to "
+                f"{band_hi + rest:.2f} m above the ground (its sides 5 cm clear of their edges, within the pads' reach)"
+            )
+        tried = [height - rest]
+    else:
+        preferred = float(np.clip(0.5 * (lo[2] + hi[2]), band_lo, band_hi))
+        heights = np.linspace(band_lo, band_hi, 9) if band_hi > band_lo else np.array([preferred])
+        # Try the preferred height (mid-height, within reach) first, then the others nearest to it.
+        tried = [preferred, *sorted(heights, key=lambda h: abs(h - preferred))]
+    for z in tried:
+        frames = _place_at_height(payload, mesh, robot_count, float(z), config)
         if frames is not None:
             return frames
-    raise DecplmError(
-        f"cannot place {robot_count} pads evenly on flat patches of this payload between "
-        f"{band_lo + rest:.2f} and {band_hi + rest:.2f} m above the ground"
-    )
+    where = f"at {height:.2f} m" if height is not None else f"between {band_lo + rest:.2f} and {band_hi + rest:.2f} m"
+    raise DecplmError(f"cannot place {robot_count} pads evenly on flat patches of this payload {where} above the ground")
 
 
 def _place_at_height(payload, mesh, robot_count: int, height: float, config: PlacementConfig) -> ContactFrames | None:

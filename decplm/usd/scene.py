@@ -66,6 +66,9 @@ class SceneConfig:
     """Arm actuator preset of every robot."""
     box_size: tuple[float, float, float] | None = None
     """Box size [m]; None uses the paper's: 0.5 x 0.4 x 0.7 for two robots, 1.0 x 1.5 x 0.7 otherwise."""
+    contact_height: float | None = None
+    """Height of every pad above the ground [m], the payload at rest; None: the payload's mid-height within the
+    pads' reach (:func:`decplm.usd.contacts.place_contact_frames`)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot_count, (int, np.integer)) or not 1 <= self.robot_count <= MAX_ROBOTS:
@@ -213,7 +216,7 @@ def build_scene_stage(config: SceneConfig):
     from decplm.usd import stage as usd_stage
 
     payload = resolve_payload(config)
-    frames = place_contact_frames(payload, config.robot_count)
+    frames = place_contact_frames(payload, config.robot_count, height=config.contact_height)
     com, _ = payload.mass_properties()
     normal_forces = require_force_closure(frames.positions, frames.normals, payload.mass, com)
     robot_config = RobotConfig(arm_preset=config.arm_preset)
