@@ -11,7 +11,8 @@
 # on each other's feet), a warm start on the one its INIT checkpoint bundles; LOW_LEVEL=FILE gives every run FILE.
 # CONTINUE=CHECKPOINT (with one config) seeds a run that is not on this machine from a resumable checkpoint carried
 # to it (a run's last.pt, or the copy decplm export --checkpoint writes without --weights-only; seed_run.py) and
-# resumes it: a later session goes on without the run's tarball.
+# resumes it: a later session goes on without the run's tarball. INIT_NOISE=config starts a warm start's exploration
+# noise at its config's init_noise_std instead of the noise the INIT checkpoint ended with (decplm train plm --init-noise).
 set -uo pipefail
 here=$(dirname "$0")
 runs=${RUNS:-/tmp/decplm-ab}
@@ -25,7 +26,7 @@ for pair in $configs; do
   start=(--worlds "${WORLDS:-1024}")
   if [ -n "${LOW_LEVEL:-}" ]; then start+=(--low-level "$LOW_LEVEL")
   elif [ "$from" = none ]; then start+=(--low-level assets/policies/locomotion.pt); fi
-  [ "$from" != none ] && start+=(--init "$from")
+  [ "$from" != none ] && start+=(--init "$from" --init-noise "${INIT_NOISE:-checkpoint}")
   [ -n "${CONTINUE:-}" ] && { python "$here/seed_run.py" "$CONTINUE" "$run" || exit 1; }
   [ -f "$run/checkpoints/last.pt" ] && start=(--resume "$run")
   DECPLM_PLM_CONFIG=$config timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "const+,cf+" --robots 2 \
