@@ -9,7 +9,7 @@
 # The low level: a run from a fresh policy walks on the shipped one (assets/policies/locomotion.pt, stage 5: its
 # zero action lifts as stage 2's did, 0.78 of 59 lift checks against 0.79 of 61, and ten robots of it do not tread
 # on each other's feet), a warm start on the one its INIT checkpoint bundles; LOW_LEVEL=FILE gives every run FILE.
-# CONTINUE=CHECKPOINT (with one config) seeds a run that is not on this machine from a resumable checkpoint carried
+# CONTINUE=CHECKPOINT seeds each config's run that is not on this machine from a resumable checkpoint carried
 # to it (a run's last.pt, or the copy decplm export --checkpoint writes without --weights-only; seed_run.py) and
 # resumes it: a later session goes on without the run's tarball. INIT_NOISE=config starts a warm start's exploration
 # noise at its config's init_noise_std instead of the noise the INIT checkpoint ended with (decplm train plm --init-noise).
