@@ -74,6 +74,7 @@ def test_tiny_evaluation_gives_well_formed_json(box_scene):
         assert isinstance(data[key], kind), (key, data[key])
     assert data["episodes"] == 3 and data["robots"] == 2 and data["payload"] == "box2.usda" and data["policy"] == "untrained"
     assert data["mass"] == pytest.approx(2.0) and len(data["normal_force_per_robot"]) == 2
+    assert data["contact_heights"] == pytest.approx([0.35, 0.35], abs=1e-3)  # each pad above the ground: the box's mid-height
     assert data["commit"] == "abc123" and data["software"]["decplm"] == decplm_version
     assert data["software"]["newton"] == version("newton") and data["software"]["torch"] == version("torch")
     assert 0.0 <= data["drop_rate"] <= 100.0 and 0.0 <= data["fall_rate"] <= 100.0

@@ -458,6 +458,7 @@ def evaluate_plm(
         device=_device_label(env),
         episode_length=steps * dt,
         world_count=W,
+        contact_heights=[round(float(z), 4) for z in env.payload_T_contact_frame.numpy()[0, :, 2] + float(env.payload_rest_height.numpy()[0])],
         low_level=getattr(env.low_level, "provenance", None),
     )
     return EvaluationResult(summary, traces, np.array(replay) if record_replay else None, dt, env)
@@ -487,7 +488,8 @@ def _take(trace: metrics.EpisodeTraces, count: int, time: np.ndarray) -> metrics
 
 
 def report(result: EvaluationResult, commit: str) -> dict:
-    """The ``eval plm`` JSON (SPEC 7 keys first, then counts and settings)."""
+    """The ``eval plm`` JSON (SPEC 7 keys first, then counts and settings; ``contact_heights`` is each pad's height
+    above the ground [m] as the scene placed it)."""
     s = result.summary
     keys = ("lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate", "normal_force_per_robot",
             "episodes", "robots", "payload", "mass", "policy", "seed", "device")
