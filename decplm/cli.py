@@ -685,7 +685,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from decplm.provenance import git_commit
-    from decplm.sim.sweep import SweepConfig, expected_low_levels, pending_jobs, run_sweep, write_sweep_outputs
+    from decplm.sim.sweep import SweepConfig, check_contact_height, expected_low_levels, pending_jobs, run_sweep, write_sweep_outputs
 
     _quiet_warp()
     out = Path(args.out)
@@ -694,8 +694,9 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             policies=tuple(args.policies or [("scripted", "scripted")]), parts=tuple(p.strip() for p in args.parts.split(",") if p.strip()),
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
-            episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")),
+            episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
         )
+        check_contact_height(config)
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
             _evaluation_context(spec, args.low_level)
@@ -1026,6 +1027,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint for every policy (default: the one each "
                    "was trained with; 'reference': the shipped one; 'scripted' and a policy without one: hold the stance); sweep.csv does not "
                    "record it, so give each low level its own --out")
+    p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " in every job (sweep.csv keeps one height: "
+                   "rows of another need another --out)")
     p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
 

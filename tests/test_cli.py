@@ -163,3 +163,23 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     (tmp_path / "junk.pt").write_bytes(b"x")
     assert main([*argv, "--low-level", str(tmp_path / "junk.pt")]) != 0  # read before any job runs, too
     assert not seen and "junk.pt" in capsys.readouterr().err
+
+
+def test_sweep_contact_height_reaches_the_config_and_one_out_of_reach_fails_first(tmp_path, monkeypatch, capsys):
+    from decplm.sim import sweep
+
+    heights = []
+
+    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
+        heights.append(config.contact_height)
+        out_dir.mkdir(exist_ok=True)
+        (out_dir / "sweep.csv").write_text("")
+        return out_dir / "sweep.csv"
+
+    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
+    monkeypatch.setattr(sweep, "write_sweep_outputs", lambda csv_path, out_dir: [])
+    argv = ["sweep", "--policy", "s=scripted", "--robots", "2", "--contact-height", "0.44", "--out", str(tmp_path / "sweep")]
+    assert main([*argv, "--parts", "team,mass"]) == 0
+    assert heights == [0.44]
+    assert main([*argv, "--parts", "team,ood"]) != 0  # the log's sides reach 0.35 m
+    assert heights == [0.44] and "the log with 2 robots cannot be set up" in capsys.readouterr().err

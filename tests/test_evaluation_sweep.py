@@ -112,6 +112,42 @@ def test_sweep_evaluates_each_policy_as_it_was_trained(tmp_path, monkeypatch):
     assert evaluation.contact_frame_mode == "cf_init" and evaluation.arm_lift_reference == 0.2
 
 
+def test_sweep_at_a_contact_height_records_it_and_keeps_one_height_a_csv(tmp_path, monkeypatch):
+    """``--contact-height`` puts every job's pads there, the CSV records it, and rows at another height (or the
+    default) are refused; a height one payload cannot take fails before anything runs, naming that payload."""
+    from decplm.errors import DecplmError
+    from decplm.sim import sweep
+    from decplm.sim.sweep import check_contact_height
+
+    placed = []
+    real = sweep.evaluate_plm
+
+    def recording(evaluation, policy, **kwargs):
+        result = real(evaluation, policy, **kwargs)
+        placed.append(result.summary["contact_heights"])
+        return result
+
+    monkeypatch.setattr(sweep, "evaluate_plm", recording)
+    config = SweepConfig(policies=(("still", "still"),), parts=("team",), team_sizes=(2,), episodes=1, world_count=1,
+                         device="cpu", episode_length=0.1, contact_height=0.44)
+    check_contact_height(config)
+    csv_path = run_sweep(config, tmp_path, lambda name, spec: StillPolicy())
+    assert placed == [[0.44, 0.44]]
+    (row,) = read_rows(csv_path)
+    assert row["contact_height"] == 0.44
+    assert pending_jobs(config, csv_path) == []
+    with pytest.raises(DecplmError, match="rows at contact height 0.44 m, and this sweep runs at the default contact heights"):
+        pending_jobs(SweepConfig(policies=config.policies, parts=("team",), team_sizes=(3,)), csv_path)
+    with pytest.raises(DecplmError, match="contact height 0.4 m: give the sweep another --out"):
+        run_sweep(SweepConfig(policies=config.policies, parts=("team",), team_sizes=(2,), episodes=1, world_count=1,
+                              device="cpu", episode_length=0.1, contact_height=0.4), tmp_path, lambda name, spec: StillPolicy())
+    assert len(read_rows(csv_path)) == 1 and len(placed) == 1  # nothing ran
+    with pytest.raises(DecplmError, match=r"contact height 0.6 m: the box with 2 robots cannot be set up: contact height 0.600 m is out of reach"):
+        check_contact_height(SweepConfig(parts=("team",), team_sizes=(2,), contact_height=0.6))
+    with pytest.raises(DecplmError, match="contact height must be a finite height"):
+        SweepConfig(contact_height=float("nan"))
+
+
 def synthetic_rows() -> list[dict]:
     rows = []
     for policy, scale in (("const+,cf+", 1.0), ("const+,cf_init", 2.0)):

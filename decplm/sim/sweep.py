@@ -40,11 +40,12 @@ COUNTS = ("never_lifted_episodes", "fallen_episodes", "robot_contact_episodes")
 """Episode counts behind the drop and robot-failure rates (:func:`decplm.evaluation_metrics.summarize`): a drop
 that never lifted, a robot that fell, two robots that touched (the failure rate counts an episode with either)."""
 COLUMNS = (
-    "part", "policy", "payload", "robots", "mass", "episodes", "seed", "lin_vel_error", "ang_vel_error",
+    "part", "policy", "payload", "robots", "mass", "contact_height", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
     "device", "wall_s", "commit", "low_level", *COUNTS,
 )
-"""The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`)."""
+"""The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
+``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default)."""
 
 PAPER_OOD = {
     ("log", "const+,cf+"): {"lin_vel_error": 0.103, "ang_vel_error": 0.290, "height_error": 0.017, "drop_rate": 0.3, "fall_rate": 0.0},
@@ -83,6 +84,9 @@ class SweepConfig:
     """Warp device."""
     episode_length: float = 14.0
     """Episode length [s] (the protocol's 14 s; shorter only for quick checks)."""
+    contact_height: float | None = None
+    """Every pad's height above the ground [m] in every job (:attr:`EvaluationConfig.contact_height`); None: each
+    payload's default (mid-height within the pads' reach). A CSV holds rows of one contact height only."""
 
     def __post_init__(self) -> None:
         from decplm.errors import DecplmError
@@ -95,6 +99,30 @@ class SweepConfig:
             raise DecplmError(f"unknown out-of-distribution payload {unknown[0]!r}; choose from {', '.join(OOD_TEAMS)}")
         if not self.policies:
             raise DecplmError("a sweep needs at least one policy")
+        if self.contact_height is not None and not math.isfinite(self.contact_height):
+            raise DecplmError(f"contact height must be a finite height above the ground [m], got {self.contact_height}")
+
+
+def check_contact_height(config: SweepConfig) -> None:
+    """Build every job's scene in memory at the sweep's contact height (no simulation), so that a height out of
+    reach on one payload fails before hours of sweeping, naming the payload; nothing to check without one.
+
+    Raises:
+        DecplmError: a job's payload cannot take pads at that height (out of reach, or no force closure there).
+    """
+    from decplm.errors import DecplmError
+    from decplm.usd.scene import SceneConfig, build_scene_stage
+
+    if config.contact_height is None:
+        return
+    for payload, robots, mass in dict.fromkeys((j["payload"], j["robots"], j["mass"]) for j in sweep_jobs(config)):
+        try:
+            build_scene_stage(SceneConfig(payload=payload, robot_count=robots, mass=mass, contact_height=config.contact_height))
+        except DecplmError as error:
+            raise DecplmError(
+                f"sweep at contact height {config.contact_height:g} m: the {payload} with {robots} robots"
+                f"{'' if mass is None else f' at {mass:g} kg'} cannot be set up: {error}"
+            ) from error
 
 
 def sweep_jobs(config: SweepConfig) -> list[dict]:
@@ -145,6 +173,7 @@ def read_rows(csv_path: str | Path) -> list[dict]:
                 row[key] = float(row[key]) if row[key] not in ("", "nan") else math.nan
             row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
             row["low_level"] = row.get("low_level") or ""
+            row["contact_height"] = float(row["contact_height"]) if row.get("contact_height") else None
             for key in COUNTS:
                 row[key] = int(row[key]) if row.get(key) else None
             rows.append(row)
@@ -179,7 +208,8 @@ def run_sweep(
         The CSV path.
 
     Raises:
-        DecplmError: the CSV holds rows of one of these policies evaluated on another low level.
+        DecplmError: the CSV holds rows of one of these policies evaluated on another low level, or rows at
+            another contact height.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -193,6 +223,7 @@ def run_sweep(
         evaluation = EvaluationConfig(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"], episodes=config.episodes,
             world_count=config.world_count, seed=config.seed, device=config.device, episode_length=config.episode_length,
+            contact_height=config.contact_height,
             **(training_context(job["spec"]) if training_context is not None else {}),
         )
         if on_job is not None:
@@ -205,7 +236,8 @@ def run_sweep(
         forces = summary["normal_force_per_robot"]
         row = {
             "part": job["part"], "policy": job["policy"], "payload": job["payload"], "robots": job["robots"],
-            "mass": summary["mass"], "episodes": summary["episodes"], "seed": config.seed,
+            "mass": summary["mass"], "contact_height": "" if config.contact_height is None else config.contact_height,
+            "episodes": summary["episodes"], "seed": config.seed,
             **{name: summary[name] for name, _ in METRICS},
             "normal_force_mean": float(np.mean(finite)) if (finite := [f for f in forces if math.isfinite(f)]) else math.nan,
             "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
@@ -245,11 +277,20 @@ def pending_jobs(config: SweepConfig, csv_path: str | Path, low_levels: dict[str
     do not record theirs pass).
 
     Raises:
-        DecplmError: a row of one of the policies names another low level.
+        DecplmError: a row of one of the policies names another low level, or the CSV's rows are at another
+            contact height.
     """
     from decplm.errors import DecplmError
 
     rows = read_rows(csv_path)
+    heights = {row["contact_height"] for row in rows}
+    if rows and heights != {config.contact_height}:
+        def name(h):
+            return "the default contact heights" if h is None else f"contact height {h:g} m"
+        raise DecplmError(
+            f"{csv_path} holds rows at {' and '.join(sorted(map(name, heights)))}, and this sweep runs at "
+            f"{name(config.contact_height)}: give the sweep another --out, or the --contact-height those rows used"
+        )
     for row in rows:
         expected = (low_levels or {}).get(row["policy"])
         if expected is not None and row["low_level"] and row["low_level"] != expected:
