@@ -3,7 +3,8 @@
 # shipped assets/policies/plm_phase1_cpu.pt), for TRAIN_S seconds, WORLDS worlds each (default 1024: several runs of
 # 1,024 worlds keep an H100/H200 busier than one of 2,048, whose step leaves it partly idle). Each run lives in
 # ${RUNS:-/tmp/decplm-ab}/NAME (kept on a warm machine: a later call with the same names resumes them) and comes
-# back as $OUT/NAME.tgz (pack.sh, without periodic checkpoints). A summary table per run goes to $OUT/phase2_ab.md.
+# back as $OUT/NAME.tgz (pack.sh, without periodic checkpoints). A summary table per run goes to $OUT/phase2_ab.md
+# (TAGS: which scalars, comma-separated; the default's are logged in every phase).
 # CONFIGS="name=path[=INIT] ..." picks the variants (default: the four below, two from INIT and two from a fresh policy:
 # INIT none).
 # The low level: a run from a fresh policy walks on the shipped one (assets/policies/locomotion.pt, stage 5: its
@@ -37,7 +38,7 @@ for pair in $configs; do
   name=${pair%%=*}; run=$runs/$name
   tr '\r' '\n' < "$runs/$name.log" | grep -v '^\s*$\|^Module \|iterations limit\|warn_overflow' | tail -3
   { echo "## $name"; echo; python -m decplm plot table "$run" --every 50 \
-      --tags curriculum/phase2/pinch_contact_share,curriculum/phase2/lift_success_share,curriculum/phase2/lift_raised_height,episode/payload_dropped,charts/action_std 2>&1 | tail -20; echo; } >> "$OUT/phase2_ab.md"
+      --tags "${TAGS:-curriculum/phase,curriculum/pinch_contact_share,curriculum/lift_success_share,episode/payload_dropped,charts/action_std,reward/linear_velocity_tracking}" 2>&1 | tail -20; echo; } >> "$OUT/phase2_ab.md"
   bash "$here/pack.sh" "$run" "$name"
 done
 ls -la "$OUT"
