@@ -685,7 +685,14 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from decplm.provenance import git_commit
-    from decplm.sim.sweep import SweepConfig, check_contact_height, expected_low_levels, pending_jobs, run_sweep, write_sweep_outputs
+    from decplm.sim.sweep import (
+        SweepConfig,
+        check_contact_height,
+        expected_low_levels,
+        pending_jobs,
+        run_sweep,
+        write_sweep_outputs,
+    )
 
     _quiet_warp()
     out = Path(args.out)
