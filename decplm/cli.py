@@ -1032,8 +1032,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), figures, ood_table.md")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint for every policy (default: the one each "
-                   "was trained with; 'reference': the shipped one; 'scripted' and a policy without one: hold the stance); sweep.csv does not "
-                   "record it, so give each low level its own --out")
+                   "was trained with; 'reference': the shipped one; 'scripted' and a policy without one: hold the stance); sweep.csv records "
+                   "it per row and refuses a policy's rows from another, so give each low level its own --out")
     p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " in every job (sweep.csv keeps one height: "
                    "rows of another need another --out)")
     p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
