@@ -1,6 +1,6 @@
 """Take an evaluation's failures apart: how the payload drops (``drops``), when and where robots touch (``contacts``).
 
-``python scripts/diag_evaluation.py drops|contacts [--policy reference] [--payload P] [--robots N] [--mass M]
+``python scripts/diag_evaluation.py drops|contacts|pinch [--policy reference] [--payload P] [--robots N] [--mass M]
 [--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--contact-height M] [--feedforward SHARE]
 [--json OUT.json]`` runs the evaluation protocol exactly as ``decplm eval plm`` does (the same policy, context, seed
 and scene) and prints a JSON report. ``--feedforward`` sets the IK reference's carry feed-forward
@@ -13,6 +13,14 @@ commanded height), the payload's raise and commanded height then, when its tilt 
 log's roll about its length is no tilt) first passed 0.2 and 0.4 rad, the axis it turned about (in its own frame at
 the start), its turn about the vertical, when each pad first pressed more than 1 N, and each pad's mean normal force over the
 last second.
+
+``pinch`` (defaults: the box, 2 robots; one round of worlds) records every control step and takes the pinch's
+releases apart, as ``docs/results/plm_reference_carry.md`` did: "held" steps run from the payload's first 5 cm of
+rise to the episode's end, and a release is a held step with a pad pressing under 5 N. It reports the share of held
+steps that are releases, how much of the pads' net slide (their height in the payload's frame, up as the payload
+slides down) happens in them, the arm's largest torque in them against the other held steps, and which feet are off
+the ground (a foot sphere's centre over 3.2 cm up) at each release's first step against the other held steps.
+``--npz FILE`` keeps the per-step arrays.
 
 ``contacts`` (defaults: the box, 10 robots; one round of worlds, ``--episodes`` at most ``--worlds``) reads the
 robot-robot contact sensor the collision check uses after every control step. For each episode it reports the
@@ -193,6 +201,110 @@ def contacts(args) -> dict:
     return out
 
 
+RELEASE_FORCE = 5.0
+"""A pad pressing under this [N] on a held step counts as a release (``pinch``)."""
+HELD_RISE = 0.05
+"""A step is held once the payload has risen this far [m] above its rest height (``pinch``)."""
+FOOT_UP = 0.032
+"""A foot sphere's centre this high [m] counts as off the ground (its radius plus 1 cm, ``pinch``)."""
+LEGS = ("FL", "FR", "RL", "RR")
+
+
+def pinch(args) -> dict:
+    if args.episodes > args.worlds:
+        sys.exit("--episodes must be at most --worlds (one round)")
+    from scipy.spatial.transform import Rotation
+
+    from decplm.sim.evaluation import evaluate_plm, make_evaluation_env, resolve_scene
+    from decplm.usd.robot import GO2_FOOT_OFFSET
+
+    policy, config = _evaluation(args)
+    scene = resolve_scene(config)
+    env = make_evaluation_env(scene, config)
+    labels = list(env.model.body_label)
+    W, R = env.world_count, env.robot_count
+    per_world = len(labels) // W
+    roots = [labels[b].rsplit("/", 1)[0] for b in env.base_body.numpy()[0]]
+    calf = np.array([[labels.index(f"{root}/{leg}_calf") for leg in LEGS] for root in roots])
+    calf = np.arange(W)[:, None, None] * per_world + calf[None]
+    record = defaultdict(list)
+
+    def after_step(_: int) -> None:
+        record["normal_force"].append(env.pad_normal_force.numpy().copy())
+        record["pad_pose"].append(env.pad_poses.numpy().copy())
+        record["payload_pose"].append(env.payload_poses.numpy().copy())
+        record["base_pose"].append(env.base_poses.numpy().copy())
+        record["arm_torque"].append(env.joint_torques.numpy()[:, :, 12:].copy())
+        calves = env.state_0.body_q.numpy()[calf]
+        offset = Rotation.from_quat(calves[..., 3:7].reshape(-1, 4)).apply(GO2_FOOT_OFFSET)
+        feet = calves[..., :3] + offset.reshape(calves.shape[:-1] + (3,))
+        record["foot_height"].append(feet[..., 2])
+
+    result = evaluate_plm(config, policy, progress=after_step, env=env, scene=scene)
+    arrays = {k: np.array(v) for k, v in record.items()}  # (steps, world, ...)
+    traces, summary = result.traces, result.summary
+    if args.npz:
+        np.savez_compressed(args.npz, **arrays, alive=traces.alive, dropped=traces.payload_dropped, rest_height=traces.rest_height,
+                            time=traces.time, command=traces.command)
+    force, pad, payload, torque, feet_up = (arrays["normal_force"], arrays["pad_pose"], arrays["payload_pose"],
+                                            np.abs(arrays["arm_torque"]).max(axis=-1), arrays["foot_height"] > FOOT_UP)
+    steps = force.shape[0]
+    held_count = release_count = 0
+    slide_total = slide_released = 0.0
+    torque_release, torque_other = [], []
+    up_onset, up_other = np.zeros((R, 4)), np.zeros((R, 4))
+    any_up_onset = any_up_other = onsets = others = 0
+    episodes = []
+    for e in range(min(args.episodes, W)):
+        alive = np.flatnonzero(traces.alive[e, :steps])
+        last = int(alive[-1]) if len(alive) else 0
+        held = np.flatnonzero(payload[: last + 1, e, 2] - traces.rest_height[e] > HELD_RISE)
+        if len(held) < 2:
+            episodes.append({"episode": e, "dropped": bool(traces.payload_dropped[e]), "held_steps": 0})
+            continue
+        idx = np.arange(held[0], last + 1)
+        released = (force[idx, e] < RELEASE_FORCE).any(axis=1)
+        onset = released & ~np.r_[False, released[:-1]]
+        rotations = Rotation.from_quat(payload[idx, e, 3:7])
+        height = np.stack([rotations.inv().apply(pad[idx, e, r, :3] - payload[idx, e, :3])[:, 2] for r in range(R)], axis=1)
+        rise = np.diff(height, axis=0).mean(axis=1)  # per step, the pads' mean rise in the payload's frame: it sliding down
+        held_count += len(idx)
+        release_count += int(released.sum())
+        slide_total += float(rise.sum())
+        slide_released += float(rise[released[1:]].sum())
+        torque_release += torque[idx[released], e].max(axis=1).tolist()
+        torque_other += torque[idx[~released], e].max(axis=1).tolist()
+        up = feet_up[idx, e]
+        up_onset += up[onset].sum(axis=0)
+        up_other += up[~released].sum(axis=0)
+        any_up_onset += int(up[onset].any(axis=(1, 2)).sum())
+        any_up_other += int(up[~released].any(axis=(1, 2)).sum())
+        onsets += int(onset.sum())
+        others += int((~released).sum())
+        episodes.append({
+            "episode": e, "dropped": bool(traces.payload_dropped[e]), "held_steps": len(idx), "release_steps": int(released.sum()),
+            "slide_cm": round(100 * float(rise.sum()), 1), "slide_in_releases_cm": round(100 * float(rise[released[1:]].sum()), 1),
+        })
+    share = lambda count, total: round(count / total, 4) if total else None
+    median = lambda values: round(float(np.median(values)), 2) if values else None
+    return {
+        "policy": args.policy, "payload": scene.payload, "robots": R, "mass": scene.mass, "episodes": min(args.episodes, W),
+        "seed": args.seed, "contact_height": args.contact_height, "feedforward": args.feedforward,
+        **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "drop_rate")},
+        "held_steps": held_count, "release_share": share(release_count, held_count),
+        "slide_in_releases_share": share(slide_released, slide_total),
+        "slide_cm_per_episode": round(100 * slide_total / max(len(episodes), 1), 1),
+        "arm_torque_max_median": {"releases": median(torque_release), "other_held_steps": median(torque_other)},
+        "release_onsets": onsets,
+        "any_foot_up_share": {"release_onsets": share(any_up_onset, onsets), "other_held_steps": share(any_up_other, others)},
+        "foot_up_share_per_robot": {
+            "release_onsets": {f"robot {r}": dict(zip(LEGS, (up_onset[r] / max(onsets, 1)).round(3).tolist())) for r in range(R)},
+            "other_held_steps": {f"robot {r}": dict(zip(LEGS, (up_other[r] / max(others, 1)).round(3).tolist())) for r in range(R)},
+        },
+        "per_episode": episodes,
+    }
+
+
 def main(argv: list[str] | None = None) -> dict:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--policy", default="reference")
@@ -206,9 +318,10 @@ def main(argv: list[str] | None = None) -> dict:
     common.add_argument("--json")
     common.add_argument("--contact-height", type=float, help="pad height above the ground [m] (default: mid-height)")
     common.add_argument("--feedforward", type=float, help="arm_ik.BASE_FEEDFORWARD for this run (default: as shipped, 0)")
+    common.add_argument("--npz", help="pinch: keep the per-step arrays in this file")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     verbs = parser.add_subparsers(dest="verb", required=True)
-    for name, run, payload, robots in (("drops", drops, "log", 2), ("contacts", contacts, "box", 10)):
+    for name, run, payload, robots in (("drops", drops, "log", 2), ("contacts", contacts, "box", 10), ("pinch", pinch, "box", 2)):
         verb = verbs.add_parser(name, parents=[common])
         verb.add_argument("--payload", default=payload)
         verb.add_argument("--robots", type=int, default=robots)
