@@ -126,14 +126,21 @@ def _outcome(traces, lifted_never: np.ndarray, e: int) -> str:
     return "robots touched" if traces.robot_contact[e].any() else "held"
 
 
-def contacts(args) -> dict:
+def _one_round(args):
+    """``(policy, config, scene, env)`` for a verb that reads the env after every step: one round of worlds."""
     if args.episodes > args.worlds:
         sys.exit("--episodes must be at most --worlds (one round)")
-    from decplm.sim.evaluation import evaluate_plm, make_evaluation_env, resolve_scene
+    from decplm.sim.evaluation import make_evaluation_env, resolve_scene
 
     policy, config = _evaluation(args)
     scene = resolve_scene(config)
-    env = make_evaluation_env(scene, config)
+    return policy, config, scene, make_evaluation_env(scene, config)
+
+
+def contacts(args) -> dict:
+    from decplm.sim.evaluation import evaluate_plm
+
+    policy, config, scene, env = _one_round(args)
     if not hasattr(env, "robot_sensor"):
         sys.exit("this scene has no robot-robot contact sensor (one robot?)")
     sensor = env.robot_sensor
@@ -211,16 +218,12 @@ LEGS = ("FL", "FR", "RL", "RR")
 
 
 def pinch(args) -> dict:
-    if args.episodes > args.worlds:
-        sys.exit("--episodes must be at most --worlds (one round)")
     from scipy.spatial.transform import Rotation
 
-    from decplm.sim.evaluation import evaluate_plm, make_evaluation_env, resolve_scene
+    from decplm.sim.evaluation import evaluate_plm
     from decplm.usd.robot import GO2_FOOT_OFFSET
 
-    policy, config = _evaluation(args)
-    scene = resolve_scene(config)
-    env = make_evaluation_env(scene, config)
+    policy, config, scene, env = _one_round(args)
     labels = list(env.model.body_label)
     W, R = env.world_count, env.robot_count
     per_world = len(labels) // W

@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load(relative: str):
-    spec = importlib.util.spec_from_file_location(Path(relative).stem, ROOT / relative)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.helpers import load_script
 
 
 def test_pinch_report_counts_held_steps_releases_and_feet_consistently(tmp_path):
-    diag = _load("scripts/diag_evaluation.py")
+    diag = load_script("scripts/diag_evaluation.py")
     npz = tmp_path / "pinch.npz"
     out = diag.main(["pinch", "--episodes", "2", "--worlds", "2", "--seconds", "6", "--npz", str(npz), "--json", str(tmp_path / "p.json")])
     episodes = out["per_episode"]

@@ -2,21 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 import warp as wp
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load(relative: str):
-    spec = importlib.util.spec_from_file_location(Path(relative).stem, ROOT / relative)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.helpers import ROOT, load_script
 
 
 @wp.kernel(module="unique")
@@ -32,7 +22,7 @@ def _tiled(values: wp.array(dtype=float)):
 
 
 def test_aot_cache_builds_each_module_for_the_block_sizes_its_launches_ask_for(tmp_path):
-    aot = _load("scripts/gpu/aot_cache.py")
+    aot = load_script("scripts/gpu/aot_cache.py")
     values = wp.zeros(4, dtype=float, device="cpu")
     launch, launch_tiled = wp.launch, wp.launch_tiled
     with aot.recording_block_dims() as requested:
@@ -77,7 +67,7 @@ def test_seed_run_makes_a_run_directory_that_resume_reads_and_never_overwrites_o
     from decplm.train.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
     from decplm.train.plm import PLMTrainingConfig
 
-    seed = _load("scripts/gpu/seed_run.py")
+    seed = load_script("scripts/gpu/seed_run.py")
     plm = PLMTrainingConfig(world_count=7).to_dict()
     resumable = {"format_version": FORMAT_VERSION, "iteration": 807, "plm": plm, "algorithm": {"optimizer": {}}}
     save_checkpoint(tmp_path / "resumable.pt", resumable)
