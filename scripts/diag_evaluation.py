@@ -214,21 +214,20 @@ HELD_RISE = 0.05
 """A step is held once the payload has risen this far [m] above its rest height (``pinch``)."""
 FOOT_UP = 0.032
 """A foot sphere's centre this high [m] counts as off the ground (its radius plus 1 cm, ``pinch``)."""
-LEGS = ("FL", "FR", "RL", "RR")
 
 
 def pinch(args) -> dict:
     from scipy.spatial.transform import Rotation
 
     from decplm.sim.evaluation import evaluate_plm
-    from decplm.usd.robot import GO2_FOOT_OFFSET
+    from decplm.usd.robot import GO2_FOOT_OFFSET, LEG_NAMES
 
     policy, config, scene, env = _one_round(args)
     labels = list(env.model.body_label)
     W, R = env.world_count, env.robot_count
     per_world = len(labels) // W
     roots = [labels[b].rsplit("/", 1)[0] for b in env.base_body.numpy()[0]]
-    calf = np.array([[labels.index(f"{root}/{leg}_calf") for leg in LEGS] for root in roots])
+    calf = np.array([[labels.index(f"{root}/{leg}_calf") for leg in LEG_NAMES] for root in roots])
     calf = np.arange(W)[:, None, None] * per_world + calf[None]
     record = defaultdict(list)
 
@@ -271,10 +270,11 @@ def pinch(args) -> dict:
         rotations = Rotation.from_quat(payload[idx, e, 3:7])
         height = np.stack([rotations.inv().apply(pad[idx, e, r, :3] - payload[idx, e, :3])[:, 2] for r in range(R)], axis=1)
         rise = np.diff(height, axis=0).mean(axis=1)  # per step, the pads' mean rise in the payload's frame: it sliding down
+        slide, slide_in_releases = float(rise.sum()), float(rise[released[1:]].sum())
         held_count += len(idx)
         release_count += int(released.sum())
-        slide_total += float(rise.sum())
-        slide_released += float(rise[released[1:]].sum())
+        slide_total += slide
+        slide_released += slide_in_releases
         torque_release += torque[idx[released], e].max(axis=1).tolist()
         torque_other += torque[idx[~released], e].max(axis=1).tolist()
         up = feet_up[idx, e]
@@ -286,7 +286,7 @@ def pinch(args) -> dict:
         others += int((~released).sum())
         episodes.append({
             "episode": e, "dropped": bool(traces.payload_dropped[e]), "held_steps": len(idx), "release_steps": int(released.sum()),
-            "slide_cm": round(100 * float(rise.sum()), 1), "slide_in_releases_cm": round(100 * float(rise[released[1:]].sum()), 1),
+            "slide_cm": round(100 * slide, 1), "slide_in_releases_cm": round(100 * slide_in_releases, 1),
         })
     share = lambda count, total: round(count / total, 4) if total else None
     median = lambda values: round(float(np.median(values)), 2) if values else None
@@ -301,8 +301,8 @@ def pinch(args) -> dict:
         "release_onsets": onsets,
         "any_foot_up_share": {"release_onsets": share(any_up_onset, onsets), "other_held_steps": share(any_up_other, others)},
         "foot_up_share_per_robot": {
-            "release_onsets": {f"robot {r}": dict(zip(LEGS, (up_onset[r] / max(onsets, 1)).round(3).tolist())) for r in range(R)},
-            "other_held_steps": {f"robot {r}": dict(zip(LEGS, (up_other[r] / max(others, 1)).round(3).tolist())) for r in range(R)},
+            "release_onsets": {f"robot {r}": dict(zip(LEG_NAMES, (up_onset[r] / max(onsets, 1)).round(3).tolist())) for r in range(R)},
+            "other_held_steps": {f"robot {r}": dict(zip(LEG_NAMES, (up_other[r] / max(others, 1)).round(3).tolist())) for r in range(R)},
         },
         "per_episode": episodes,
     }
