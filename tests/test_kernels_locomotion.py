@@ -382,3 +382,80 @@ def test_reward_config_weights_follow_isaac_lab_go2_flat():
 
 # Unused helpers from the reference module are imported for the quaternion maths above.
 _ = (quat_rotate, random_quats, transform_multiply, transform_point)
+
+
+@pytest.mark.parametrize("world_count,robot_count", SIZES)
+def test_pinch_load_draws_at_reset_swings_loaded_arms_then_ramps_the_load(device, world_count, robot_count):
+    rng = np.random.default_rng(6)
+    W, R = world_count, robot_count
+    dt = 0.02
+    config = L.PinchLoadConfig(probability=0.5, ramp_time=0.08, arrival_tolerance=0.05)  # ramp 0.25 a step
+    arm = L.ArmDisturbanceConfig(max_speed=5.0)  # 0.1 rad a step
+    nominal, lower, upper = rng.uniform(-0.3, 0.3, 6), np.full(6, -1.0), np.full(6, 0.8)
+    pose = np.asarray(config.arm_pose)
+    f = lambda a: to_warp(a, float, device)
+    loaded = wp.zeros((W, R), dtype=wp.int32, device=device)
+    goals, targets = wp.zeros((W, R, 6), dtype=float, device=device), wp.zeros((W, R, 6), dtype=float, device=device)
+    load, scale = wp.zeros((W, R), dtype=wp.vec3, device=device), wp.zeros((W, R), dtype=float, device=device)
+    arm_targets0 = rng.uniform(-1, 1, (W, R, 6))
+    arm_targets = f(arm_targets0)
+
+    def update(reset, step):
+        L.update_pinch_load(
+            wp.array(reset, dtype=wp.int32, device=device), f(nominal), f(lower), f(upper), f(pose), config, arm, dt, 13,
+            counter(device, step), loaded, goals, load, scale, targets, arm_targets,
+        )
+
+    update(np.ones(W, dtype=np.int32), STEP)
+    s = PcgStream(stream_for(13, STEP, np.arange(W * R)))
+    on = s.randf() < 0.5
+    offsets = np.stack([s.randf(-config.arm_pose_spread, config.arm_pose_spread) for _ in range(6)], -1)
+    back, side, down = s.randf(*config.back), s.randf(-config.side, config.side), s.randf(*config.down)
+    goal = np.clip(pose + offsets, lower, upper)
+    np.testing.assert_array_equal(from_warp(loaded).ravel(), on.astype(np.int32))
+    np.testing.assert_allclose(from_warp(goals).reshape(-1, 6), goal, atol=1e-6)
+    np.testing.assert_allclose(from_warp(load).reshape(-1, 3), np.stack([-back, side, -down], -1), atol=1e-4)
+    assert (from_warp(scale) == 0).all()
+    assert (goal[:, 1] > 0.5).all() and (goal[:, 1] <= 0.8).all()  # J2 clamped to the upper limit
+    # Loaded arms restart folded; the others' targets are the random arm motion's, untouched.
+    expected = np.where(on[:, None], nominal, arm_targets0.reshape(-1, 6))
+    np.testing.assert_allclose(from_warp(arm_targets).reshape(-1, 6), expected, atol=1e-6)
+    if W * R > 1:
+        assert 0 < on.sum() < W * R
+
+    # Between resets a loaded arm moves 0.1 rad a step towards its goal, whatever the random motion wrote; the load
+    # rises a quarter a step once the target is within 0.05 rad, up to all of it.
+    own, rising = np.where(on[:, None], nominal, 0.0), np.zeros(W * R)
+    for k in range(1, 25):
+        scrambled = rng.uniform(-1, 1, (W, R, 6))
+        arm_targets.assign(scrambled.astype(np.float32))
+        update(np.zeros(W, dtype=np.int32), STEP + k)
+        own = own + np.clip(goal - own, -0.1, 0.1)
+        arrived = on & (np.abs(goal - own).max(-1) <= 0.05)
+        rising = np.where(arrived, np.minimum(rising + 0.25, 1.0), rising)
+        np.testing.assert_allclose(from_warp(arm_targets).reshape(-1, 6), np.where(on[:, None], own, scrambled.reshape(-1, 6)), atol=1e-5)
+        np.testing.assert_allclose(from_warp(scale).ravel(), rising, atol=1e-6)
+    assert (rising[on] == 1.0).all() and (rising[~on] == 0.0).all()
+
+    # The load turns with the base's heading and adds to the random pad force.
+    yaw = rng.uniform(-np.pi, np.pi, (W, R))
+    poses = np.zeros((W, R, 7))
+    poses[..., 3:] = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), yaw)
+    random_force = rng.normal(size=(W, R, 3))
+    applied = wp.zeros((W, R), dtype=wp.vec3, device=device)
+    L.compose_pad_forces(to_warp(random_force, wp.vec3, device), load, scale, to_warp(poses, wp.transform, device), applied)
+    full = from_warp(load) * from_warp(scale)[..., None]
+    c, sn = np.cos(yaw), np.sin(yaw)
+    turned = np.stack([c * full[..., 0] - sn * full[..., 1], sn * full[..., 0] + c * full[..., 1], full[..., 2]], -1)
+    np.testing.assert_allclose(from_warp(applied), random_force + turned, atol=1e-4)
+
+
+def test_pinch_load_config_refuses_impossible_values():
+    with pytest.raises(ValueError, match="probability"):
+        L.PinchLoadConfig(probability=1.5)
+    with pytest.raises(ValueError, match="6 joint angles"):
+        L.PinchLoadConfig(arm_pose=(0.0, 0.5))
+    with pytest.raises(ValueError, match="back must be a range"):
+        L.PinchLoadConfig(back=(50.0, 20.0))
+    with pytest.raises(ValueError, match="ramp_time"):
+        L.PinchLoadConfig(ramp_time=0.0)

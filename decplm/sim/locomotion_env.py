@@ -113,6 +113,8 @@ class LocomotionEnvConfig:
     """Random arm motion."""
     pushes: L.PushConfig = field(default_factory=L.PushConfig)
     """Random pad forces and base kicks."""
+    pinch_load: L.PinchLoadConfig = field(default_factory=L.PinchLoadConfig)
+    """A pinch's steady load on the pad in a share of episodes (off by default)."""
     terminations: L.LocomotionTerminationConfig = field(default_factory=L.LocomotionTerminationConfig)
     """Episode ends."""
     feet: L.FootGeometry = field(default_factory=L.FootGeometry)
@@ -172,7 +174,7 @@ def _from_dict(cls, data: dict[str, Any]):
 
 def _seeds(seed: int) -> dict[str, int]:
     # One seed per random stream family, so no two kernels ever draw the same numbers.
-    names = ("commands", "reset", "arm", "pushes", "noise")
+    names = ("commands", "reset", "arm", "pushes", "noise", "pinch")  # new families go last: the others keep their seeds
     return {name: (seed * 7919 + 104729 * (k + 1)) % (2**31 - 1) for k, name in enumerate(names)}
 
 
@@ -242,6 +244,7 @@ class LocomotionEnv:
         self.arm_nominal = wp.array(nominal[12:], dtype=float, device=dev)
         self.arm_lower = wp.array(lower, dtype=float, device=dev)
         self.arm_upper = wp.array(upper, dtype=float, device=dev)
+        self.pinch_arm_pose = wp.array(np.asarray(config.pinch_load.arm_pose, dtype=np.float32), dtype=float, device=dev)
         self.reward_weights = wp.array(config.rewards.weights(), dtype=float, device=dev)
         self.command_parameters = wp.array(config.commands.parameters(config.control_dt), dtype=float, device=dev)
         self.noise_std = wp.array(config.noise.channel_std(), dtype=float, device=dev)
@@ -268,6 +271,12 @@ class LocomotionEnv:
         self.arm_goals = z((W, R, 6))
         self.arm_targets = z((W, R, 6))
         self.pad_forces = z((W, R), wp.vec3)
+        self.applied_pad_forces = z((W, R), wp.vec3)
+        self.pinch_loaded = z((W, R), wp.int32)
+        self.pinch_goals = z((W, R, 6))
+        self.pinch_targets = z((W, R, 6))
+        self.pinch_load = z((W, R), wp.vec3)
+        self.pinch_load_scale = z((W, R))
         self.push_velocities = z((W, R), wp.vec3)
         self.no_push = z((W, R), wp.vec3)
         self.lin_vel_error_sum = z((W, R))
@@ -400,6 +409,11 @@ class LocomotionEnv:
             self.reset_mask, self.arm_nominal, self.arm_lower, self.arm_upper, c.arm, c.control_dt, seeds["arm"],
             self.step_counter, self.arm_goals, self.arm_targets, advance_others,
         )
+        L.update_pinch_load(
+            self.reset_mask, self.arm_nominal, self.arm_lower, self.arm_upper, self.pinch_arm_pose, c.pinch_load, c.arm,
+            c.control_dt, seeds["pinch"], self.step_counter, self.pinch_loaded, self.pinch_goals, self.pinch_load,
+            self.pinch_load_scale, self.pinch_targets, self.arm_targets, advance_others,
+        )
         L.update_pushes(
             self.reset_mask, c.pushes, c.control_dt, seeds["pushes"], self.step_counter, self.pad_forces,
             self.push_velocities, advance_others,
@@ -417,8 +431,10 @@ class LocomotionEnv:
             self.actions, self.arm_targets, self.nominal_joint_positions, c.action_scale, c.action_clip,
             self.joint_q_start, self.leg_targets, self.control.joint_target_q,
         )
-        L.apply_pushes(self.pad_forces, self.push_velocities, self.pad_body, self.root_qd_start, self.state_0.body_f, self.state_0.joint_qd)
-        L.apply_pushes(self.pad_forces, self.no_push, self.pad_body, self.root_qd_start, self.state_1.body_f, self.state_1.joint_qd)
+        L.compose_pad_forces(self.pad_forces, self.pinch_load, self.pinch_load_scale, self.base_poses, self.applied_pad_forces)
+        pad = self.applied_pad_forces
+        L.apply_pushes(pad, self.push_velocities, self.pad_body, self.root_qd_start, self.state_0.body_f, self.state_0.joint_qd)
+        L.apply_pushes(pad, self.no_push, self.pad_body, self.root_qd_start, self.state_1.body_f, self.state_1.joint_qd)
         for _ in range(c.substeps):
             self.solver.step(self.state_0, self.state_1, self.control, None, c.physics_dt)
             self.state_0, self.state_1 = self.state_1, self.state_0
