@@ -103,3 +103,29 @@ def test_nan_world_is_reset_alone(pair):
         np.testing.assert_array_equal(a[key][0], b[key][0], err_msg=key)
     step_both(pair, 2, rng)
     assert np.isfinite(snapshot(env)["joint_q"]).all()
+
+
+def test_pinch_load_holds_the_arm_in_the_pinch_pose_and_pushes_the_pad_back_along_the_heading():
+    load = L.PinchLoadConfig(probability=1.0, arm_pose_spread=0.0, back=(40.0, 40.0), down=(10.0, 10.0), side=0.0, ramp_time=0.04)
+    config = LocomotionEnvConfig(
+        world_count=WORLDS, seed=5, pinch_load=load, arm=L.ArmDisturbanceConfig(max_speed=40.0),
+        pushes=L.PushConfig(pad_force=0.0, push_velocity=0.0),
+    )
+    env = LocomotionEnv(config, device="cpu")
+    env.reset()
+    for _ in range(40):  # 0.8 rad a step: the arm's target arrives within 3 steps, the load is whole 2 steps later
+        env.actions.zero_()
+        env.step()
+    wp.synchronize()
+    assert (env.pinch_loaded.numpy() == 1).all() and (env.pinch_load_scale.numpy() == 1.0).all()
+    np.testing.assert_allclose(env.arm_targets.numpy()[:, 0], np.tile(load.arm_pose, (WORLDS, 1)), atol=1e-6)
+    # The arm follows its targets (PD), so it stands reaching forward like a pinching arm.
+    arm = env.joint_positions.numpy()[:, 0, 12:]
+    np.testing.assert_allclose(arm[:, 1], load.arm_pose[1], atol=0.25)
+    # The force on the pad is 40 N back along the base's heading and 10 N down, in the world frame.
+    quat = env.base_poses.numpy()[:, 0, 3:]
+    x, y, z, w = quat.T
+    heading = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    expected = np.stack([-40 * np.cos(heading), -40 * np.sin(heading), np.full(WORLDS, -10.0)], -1)
+    np.testing.assert_allclose(env.applied_pad_forces.numpy()[:, 0], expected, atol=0.5)
+    assert np.isfinite(env.observations["policy"].numpy()).all()
