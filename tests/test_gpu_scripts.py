@@ -60,6 +60,27 @@ def test_the_gpu_training_configs_name_only_fields_that_exist():
         apply_overrides(PLMEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
 
 
+def test_the_gpu_locomotion_configs_name_only_fields_that_exist():
+    """Every ``scripts/gpu/configs/loco_*.json`` (``DECPLM_LOCOMOTION_CONFIG`` of ``loco.sh``) overrides fields of the
+    locomotion environment's config (``env``) and the runner's (``runner``), and nothing else."""
+    import json
+
+    from decplm.cli import LOCOMOTION_OVERRIDE_KEYS
+    from decplm.overrides import apply_overrides
+    from decplm.sim.locomotion_env import LocomotionEnvConfig
+    from decplm.train import RunnerConfig
+
+    paths = sorted((ROOT / "scripts" / "gpu" / "configs").glob("loco_*.json"))
+    assert {"loco_easy.json", "loco_mid2.json", "loco_pinch.json"} <= {p.name for p in paths}
+    for path in paths:
+        overrides = json.loads(path.read_text())
+        assert set(overrides) <= set(LOCOMOTION_OVERRIDE_KEYS), path.name
+        env = apply_overrides(LocomotionEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
+        apply_overrides(RunnerConfig(), overrides.get("runner", {}), f"{path.name}: runner")
+        if path.name == "loco_pinch.json":
+            assert env.pinch_load.probability == 0.5
+
+
 def test_seed_run_makes_a_run_directory_that_resume_reads_and_never_overwrites_one(tmp_path):
     import json
 
