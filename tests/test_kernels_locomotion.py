@@ -137,17 +137,20 @@ def test_leg_torques_are_clipped_pd(device):
 def test_reward_terms_match_reference(device, world_count, robot_count):
     rng = np.random.default_rng(3 + world_count)
     W, R = world_count, robot_count
-    config = L.LocomotionRewardConfig()
+    config = L.LocomotionRewardConfig(standing_feet_up=0.5)  # off by default; on here so that it is checked
     dt = 0.02
     poses = random_transforms(rng, (W, R))
     velocities = spatial(rng, (W, R), 0.5)
     commands = rng.uniform(-1, 1, size=(W, R, 3))
     commands[0, 0, :2] = 0.01  # below the air-time command threshold
+    commands[-1, -1] = [0.05, -0.05, 0.08]  # a command to stand
     qd, qd_prev = rng.normal(size=(W, R, 18)), rng.normal(size=(W, R, 18))
     torques = rng.normal(scale=5, size=(W, R, 12))
     actions, last = rng.normal(size=(W, R, 12)), rng.normal(size=(W, R, 12))
     last_air = rng.uniform(0, 1, size=(W, R, 4))
     first = rng.integers(0, 2, size=(W, R, 4)).astype(np.int32)
+    contact = rng.integers(0, 2, size=(W, R, 4)).astype(np.int32)
+    contact[-1, -1] = [1, 0, 0, 1]
     q = rng.normal(scale=0.1, size=(W, R, 18))
     nominal = rng.normal(scale=0.1, size=18)
     lin_sum0, ang_sum0 = rng.uniform(size=(W, R)), rng.uniform(size=(W, R))
@@ -158,7 +161,8 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
     L.compute_locomotion_reward_terms(
         to_warp(poses, wp.transform, device), to_warp(velocities, wp.spatial_vector, device), to_warp(commands, wp.vec3, device),
         f(qd), f(qd_prev), f(torques), f(actions), f(last), f(last_air), wp.array(first, dtype=wp.int32, device=device),
-        f(q), f(nominal), wp.array(config.weights(), dtype=float, device=device), config, dt, terms, total, lin_sum, ang_sum,
+        wp.array(contact, dtype=wp.int32, device=device), f(q), f(nominal), wp.array(config.weights(), dtype=float, device=device),
+        config, dt, terms, total, lin_sum, ang_sum,
     )
     rot = poses[..., 3:]
     v = quat_rotate_inv(rot, velocities[..., :3])
@@ -166,6 +170,8 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
     g = quat_rotate_inv(rot, np.broadcast_to([0.0, 0.0, -1.0], v.shape))
     e = commands - np.concatenate([v[..., :2], w[..., 2:3]], -1)
     moving = np.linalg.norm(commands[..., :2], axis=-1) > config.feet_air_time_min_command
+    standing = (np.linalg.norm(commands[..., :2], axis=-1) <= 0.1) & (np.abs(commands[..., 2]) <= 0.1)
+    assert standing[-1, -1]
     values = {
         "track_lin_vel_xy": np.exp(-(e[..., 0] ** 2 + e[..., 1] ** 2) / 0.25),
         "track_ang_vel_z": np.exp(-(e[..., 2] ** 2) / 0.25),
@@ -178,9 +184,11 @@ def test_reward_terms_match_reference(device, world_count, robot_count):
         "flat_orientation": -(g[..., 0] ** 2 + g[..., 1] ** 2),
         "base_height": -((poses[..., 2] - config.base_height_target) ** 2),
         "hip_deviation": -((q[..., [0, 3, 6, 9]] - nominal[[0, 3, 6, 9]]) ** 2).sum(-1),  # abduction joints only
+        "standing_feet_up": np.where(standing, -(1 - contact).sum(-1), 0.0),
     }
     expected = np.stack([getattr(config, n) * values[n] * dt for n in L.TERM_NAMES], -1)
     np.testing.assert_allclose(from_warp(terms), expected, rtol=2e-4, atol=1e-6)
+    assert from_warp(terms)[-1, -1, L.TERM_NAMES.index("standing_feet_up")] == pytest.approx(-0.5 * 2 * dt)
     np.testing.assert_allclose(from_warp(total), np.maximum(expected.sum(-1), 0.0), rtol=2e-4, atol=1e-5)
     if W * R > 16:
         assert (expected.sum(-1) < 0).any() and (expected.sum(-1) > 0).any()  # both sides of the clip are exercised
@@ -197,7 +205,7 @@ def test_reward_of_non_finite_state_is_zero(device):
     L.compute_locomotion_reward_terms(
         to_warp(poses, wp.transform, device), to_warp(velocities, wp.spatial_vector, device), z((1, 1), wp.vec3),
         z((1, 1, 18)), z((1, 1, 18)), z((1, 1, 12)), z((1, 1, 12)), z((1, 1, 12)), z((1, 1, 4)), z((1, 1, 4), wp.int32),
-        z((1, 1, 18)), z(18), wp.array(config.weights(), dtype=float, device=device), config, 0.02, terms, total, z((1, 1)), z((1, 1)),
+        z((1, 1, 4), wp.int32), z((1, 1, 18)), z(18), wp.array(config.weights(), dtype=float, device=device), config, 0.02, terms, total, z((1, 1)), z((1, 1)),
     )
     assert np.isfinite(terms.numpy()).all() and np.isfinite(total.numpy()).all()
 

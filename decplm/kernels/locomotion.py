@@ -101,6 +101,7 @@ TERM_NAMES: tuple[str, ...] = (
     "flat_orientation",
     "base_height",
     "hip_deviation",
+    "standing_feet_up",
 )
 """Reward term names in buffer order; logged as ``reward/<name>``."""
 TERM_COUNT = len(TERM_NAMES)
@@ -115,6 +116,7 @@ TERM_FEET_AIR_TIME = wp.constant(7)
 TERM_FLAT_ORIENTATION = wp.constant(8)
 TERM_BASE_HEIGHT = wp.constant(9)
 TERM_HIP_DEVIATION = wp.constant(10)
+TERM_STANDING_FEET_UP = wp.constant(11)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -157,6 +159,14 @@ class LocomotionRewardConfig:
     reached 0.25 m to the side of the base and touched the neighbours' feet at the 0.5 m spacing of the 10-robot
     team (robot-robot contacts in every episode of the reference sweep). At 1, that stance costs 0.44 a second,
     a fifth of what the two tracking terms pay at best."""
+    standing_feet_up: float = 0.0
+    """``−Σ_feet (1 − contact)`` [-], only while the command is to stand (``‖v_cmd,xy‖`` and ``|w_cmd|`` at most
+    ``standing_max_command``). Not in Isaac Lab's Go2 recipe (legged_gym's ``stand_still`` penalizes the joints'
+    offsets instead, which a robot leaning against a load must have). Off by default: the shipped low levels were
+    trained without it. A low level fine-tuned under a pinch's steady load without it learned to step in place
+    while told to stand, and the pads let go at each step (``docs/results/loco_pinch_load.md``)."""
+    standing_max_command: float = 0.1
+    """Planar command speed [m/s] and yaw rate [rad/s] up to which a command counts as standing."""
     base_height_target: float = 0.29
     """[m] the height the robot stands at with zero actions (measured: 0.28-0.30 m, nominal stance 0.32 m less
     the legs' PD sag under the arm's 3 kg)."""
@@ -484,12 +494,14 @@ def compute_locomotion_reward_terms_kernel(
     last_actions: wp.array3d(dtype=float),
     last_air_time: wp.array3d(dtype=float),
     first_contact: wp.array3d(dtype=wp.int32),
+    foot_contact: wp.array3d(dtype=wp.int32),
     joint_positions: wp.array3d(dtype=float),
     nominal_joint_positions: wp.array(dtype=float),
     weights: wp.array(dtype=float),
     tracking_sigma_squared: float,
     air_time_threshold: float,
     air_time_min_command: float,
+    standing_max_command: float,
     base_height_target: float,
     dt: float,
     clip_total_at_zero: int,
@@ -519,11 +531,15 @@ def compute_locomotion_reward_terms_kernel(
         action_rate += da * da
     air = float(0.0)
     hip_sq = float(0.0)
+    feet_up = float(0.0)
     for f in range(FEET):
         air += (last_air_time[world, robot, f] - air_time_threshold) * float(first_contact[world, robot, f])
+        feet_up += float(1 - foot_contact[world, robot, f])
         dh = joint_positions[world, robot, 3 * f] - nominal_joint_positions[3 * f]  # hip, thigh, calf per leg
         hip_sq += dh * dh
-    moving = wp.sqrt(command[0] * command[0] + command[1] * command[1]) > air_time_min_command
+    planar_command = wp.sqrt(command[0] * command[0] + command[1] * command[1])
+    moving = planar_command > air_time_min_command
+    standing = planar_command <= standing_max_command and wp.abs(command[2]) <= standing_max_command
     reward = float(0.0)
     reward += store_term(terms, world, robot, TERM_TRACK_LIN_VEL, weights, wp.exp(-(ex * ex + ey * ey) / tracking_sigma_squared), dt)
     reward += store_term(terms, world, robot, TERM_TRACK_ANG_VEL, weights, wp.exp(-(ez * ez) / tracking_sigma_squared), dt)
@@ -537,6 +553,7 @@ def compute_locomotion_reward_terms_kernel(
     dz = wp.transform_get_translation(base_poses[world, robot])[2] - base_height_target
     reward += store_term(terms, world, robot, TERM_BASE_HEIGHT, weights, -(dz * dz), dt)
     reward += store_term(terms, world, robot, TERM_HIP_DEVIATION, weights, -hip_sq, dt)
+    reward += store_term(terms, world, robot, TERM_STANDING_FEET_UP, weights, wp.where(standing, -feet_up, 0.0), dt)
     if clip_total_at_zero != 0:
         reward = wp.max(reward, 0.0)
     total[world, robot] = reward
@@ -1016,6 +1033,7 @@ def compute_locomotion_reward_terms(
     last_actions: wp.array,
     last_air_time: wp.array,
     first_contact: wp.array,
+    foot_contact: wp.array,
     joint_positions: wp.array,
     nominal_joint_positions: wp.array,
     weights: wp.array,
@@ -1039,6 +1057,7 @@ def compute_locomotion_reward_terms(
         last_actions: ``(world, robot, 12)`` float the previous step's actions.
         last_air_time: ``(world, robot, 4)`` float [s].
         first_contact: ``(world, robot, 4)`` int32.
+        foot_contact: ``(world, robot, 4)`` int32, 1 where the foot touches the ground now.
         joint_positions: ``(world, robot, 18)`` float [rad] now (legs first, hip-thigh-calf per leg).
         nominal_joint_positions: ``(18,)`` float [rad] the stance the hip term measures from.
         weights: ``(term,)`` float (:meth:`LocomotionRewardConfig.weights`).
@@ -1054,9 +1073,9 @@ def compute_locomotion_reward_terms(
         dim=total.shape,
         inputs=[
             base_poses, base_velocities, commands, joint_velocities, previous_joint_velocities, leg_torques, actions,
-            last_actions, last_air_time, first_contact, joint_positions, nominal_joint_positions, weights,
+            last_actions, last_air_time, first_contact, foot_contact, joint_positions, nominal_joint_positions, weights,
             float(config.tracking_sigma_squared),
-            float(config.feet_air_time_threshold), float(config.feet_air_time_min_command),
+            float(config.feet_air_time_threshold), float(config.feet_air_time_min_command), float(config.standing_max_command),
             float(config.base_height_target), float(dt), int(config.clip_total_at_zero),
         ],
         outputs=[terms, total, lin_vel_error_sum, ang_vel_error_sum],

@@ -450,7 +450,7 @@ class LocomotionEnv:
         )
         L.compute_locomotion_reward_terms(
             self.base_poses, self.base_velocities, self.commands, self.joint_velocities, self.previous_joint_velocities,
-            self.leg_torques, self.actions, self.last_actions, self.last_air_time, self.first_contact,
+            self.leg_torques, self.actions, self.last_actions, self.last_air_time, self.first_contact, self.foot_contact,
             self.joint_positions, self.nominal_joint_positions, self.reward_weights, c.rewards, c.control_dt, self.reward_terms, self.reward, self.lin_vel_error_sum,
             self.ang_vel_error_sum,
         )
