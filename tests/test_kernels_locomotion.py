@@ -19,6 +19,7 @@ from test_kernels_reference import (
     transform_point,
 )
 
+from decplm.errors import DecplmError
 from decplm.kernels import locomotion as L
 
 SIZES = [(1, 1), (5, 3), (300, 2)]
@@ -459,11 +460,11 @@ def test_pinch_load_draws_at_reset_swings_loaded_arms_then_ramps_the_load(device
 
 
 def test_pinch_load_config_refuses_impossible_values():
-    with pytest.raises(ValueError, match="probability"):
+    with pytest.raises(DecplmError, match="probability"):
         L.PinchLoadConfig(probability=1.5)
-    with pytest.raises(ValueError, match="6 joint angles"):
+    with pytest.raises(DecplmError, match="6 joint angles"):
         L.PinchLoadConfig(arm_pose=(0.0, 0.5))
-    with pytest.raises(ValueError, match="back must be a range"):
+    with pytest.raises(DecplmError, match="back must be a range"):
         L.PinchLoadConfig(back=(50.0, 20.0))
-    with pytest.raises(ValueError, match="ramp_time"):
+    with pytest.raises(DecplmError, match="ramp_time"):
         L.PinchLoadConfig(ramp_time=0.0)

@@ -38,6 +38,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import warp as wp
 
+from decplm.errors import DecplmError
 from decplm.kernels.actuation import pd_torque
 from decplm.kernels.frames import projected_gravity, rotate_planar, yaw_of_quat
 from decplm.kernels.rng import stream_for
@@ -163,8 +164,8 @@ class LocomotionRewardConfig:
     """``−Σ_feet (1 − contact)`` [-], only while the command is to stand (``‖v_cmd,xy‖`` and ``|w_cmd|`` at most
     ``standing_max_command``). Not in Isaac Lab's Go2 recipe (legged_gym's ``stand_still`` penalizes the joints'
     offsets instead, which a robot leaning against a load must have). Off by default: the shipped low levels were
-    trained without it. A low level fine-tuned under a pinch's steady load without it learned to step in place
-    while told to stand, and the pads let go at each step (``docs/results/loco_pinch_load.md``)."""
+    trained without it. It was tried on a low level fine-tuned under a pinch's steady load, which stepped where
+    the IK reference held still (``docs/results/loco_pinch_load.md``)."""
     standing_max_command: float = 0.1
     """Planar command speed [m/s] and yaw rate [rad/s] up to which a command counts as standing."""
     base_height_target: float = 0.29
@@ -273,15 +274,15 @@ class PinchLoadConfig:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.probability <= 1.0:
-            raise ValueError(f"pinch load probability must be in [0, 1], got {self.probability}")
+            raise DecplmError(f"pinch load probability must be in [0, 1], got {self.probability}")
         if len(self.arm_pose) != 6:
-            raise ValueError(f"pinch load arm_pose needs 6 joint angles, got {len(self.arm_pose)}")
+            raise DecplmError(f"pinch load arm_pose needs 6 joint angles, got {len(self.arm_pose)}")
         for name in ("back", "down"):
             low, high = getattr(self, name)
             if not 0.0 <= low <= high:
-                raise ValueError(f"pinch load {name} must be a range 0 <= low <= high [N], got {(low, high)}")
+                raise DecplmError(f"pinch load {name} must be a range 0 <= low <= high [N], got {(low, high)}")
         if self.side < 0.0 or self.arm_pose_spread < 0.0 or self.ramp_time <= 0.0 or self.arrival_tolerance <= 0.0:
-            raise ValueError("pinch load side and arm_pose_spread must be >= 0, ramp_time and arrival_tolerance > 0")
+            raise DecplmError("pinch load side and arm_pose_spread must be >= 0, ramp_time and arrival_tolerance > 0")
 
 
 @dataclass(frozen=True)
