@@ -2,10 +2,11 @@
 
 ``python scripts/diag_evaluation.py drops|contacts|pinch [--policy reference] [--payload P] [--robots N] [--mass M]
 [--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--contact-height M] [--feedforward SHARE]
-[--json OUT.json]`` runs the evaluation protocol exactly as ``decplm eval plm`` does (the same policy, context, seed
-and scene) and prints a JSON report. ``--feedforward`` sets the IK reference's carry feed-forward
-(``decplm.kernels.arm_ik.BASE_FEEDFORWARD``, off as shipped) for the run: what ``docs/results/plm_reference_carry.md``
-measured.
+[--base-hold-gain G] [--json OUT.json]`` runs the evaluation protocol exactly as ``decplm eval plm`` does (the same
+policy, context, seed and scene) and prints a JSON report. ``--feedforward`` sets the IK reference's carry
+feed-forward (``decplm.kernels.arm_ik.BASE_FEEDFORWARD``, off as shipped) for the run: what
+``docs/results/plm_reference_carry.md`` measured; ``--base-hold-gain`` its base hold (``BASE_HOLD_GAIN``, 3 as
+shipped): what ``docs/results/loco_pinch_load.md`` measured.
 
 ``drops`` (defaults: the log, 2 robots) reads the traces. For each episode: its outcome (dropped, never lifted, a
 robot fell, robots touched, held), when it ended and, for a drop, why (tilted past the limit, or lagging its
@@ -45,10 +46,13 @@ def _evaluation(args):
     from decplm.sim.evaluation import EvaluationConfig
 
     _quiet_warp()
-    if args.feedforward is not None:  # read by the env's step (decplm.sim.plm_env), for this process only
-        from decplm.kernels import arm_ik
+    from decplm.kernels import arm_ik
 
+    # Read by the env's step (decplm.sim.plm_env), for this process only.
+    if args.feedforward is not None:
         arm_ik.BASE_FEEDFORWARD = args.feedforward
+    if args.base_hold_gain is not None:
+        arm_ik.BASE_HOLD_GAIN = args.base_hold_gain
     policy = _make_plm_policy(args.policy)
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
@@ -108,7 +112,7 @@ def drops(args) -> dict:
     out = {
         "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
         "episodes": summary["episodes"], "seed": args.seed, "low_level": summary.get("low_level"),
-        "contact_height": args.contact_height, "feedforward": args.feedforward,
+        "contact_height": args.contact_height, "feedforward": args.feedforward, "base_hold_gain": args.base_hold_gain,
         **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "fall_rate")},
         "drop_rate": summary["drop_rate"], "never_lifted_episodes": summary["never_lifted_episodes"],
         "payload_tilt_limit": limits.max_payload_tilt, "payload_roll_axis": roll_axis.tolist(), "per_episode": episodes,
@@ -292,7 +296,7 @@ def pinch(args) -> dict:
     median = lambda values: round(float(np.median(values)), 2) if values else None
     return {
         "policy": args.policy, "payload": scene.payload, "robots": R, "mass": scene.mass, "episodes": min(args.episodes, W),
-        "seed": args.seed, "contact_height": args.contact_height, "feedforward": args.feedforward,
+        "seed": args.seed, "contact_height": args.contact_height, "feedforward": args.feedforward, "base_hold_gain": args.base_hold_gain,
         **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "drop_rate")},
         "held_steps": held_count, "release_share": share(release_count, held_count),
         "slide_in_releases_share": share(slide_released, slide_total),
@@ -321,6 +325,9 @@ def main(argv: list[str] | None = None) -> dict:
     common.add_argument("--json")
     common.add_argument("--contact-height", type=float, help="pad height above the ground [m] (default: mid-height)")
     common.add_argument("--feedforward", type=float, help="arm_ik.BASE_FEEDFORWARD for this run (default: as shipped, 0)")
+    common.add_argument(
+        "--base-hold-gain", type=float, help="arm_ik.BASE_HOLD_GAIN for this run [1/s] (default: as shipped, 3; 0 turns the hold off)"
+    )
     common.add_argument("--npz", help="pinch: keep the per-step arrays in this file")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     verbs = parser.add_subparsers(dest="verb", required=True)
@@ -330,7 +337,13 @@ def main(argv: list[str] | None = None) -> dict:
         verb.add_argument("--robots", type=int, default=robots)
         verb.set_defaults(run=run)
     args = parser.parse_args(argv)
-    out = args.run(args)
+    from decplm.kernels import arm_ik
+
+    shipped = arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN
+    try:
+        out = args.run(args)
+    finally:  # a caller in the same process (a test) gets the shipped reference back
+        arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN = shipped
     text = json.dumps(out, indent=1)
     print(text)
     if args.json:

@@ -25,3 +25,19 @@ def test_pinch_report_counts_held_steps_releases_and_feet_consistently(tmp_path)
     # Standing, every foot is down at the start: the foot spheres' centres sit at about their radius.
     assert np.all(arrays["foot_height"][0] < diag.FOOT_UP)
     assert np.all(arrays["foot_height"][0] > 0.0)
+
+
+def test_reference_gains_hold_for_the_run_only(monkeypatch):
+    from decplm.kernels import arm_ik
+
+    diag = load_script("scripts/diag_evaluation.py")
+    shipped = arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN
+
+    def seen(args):
+        diag._evaluation(args)
+        return {"feedforward": arm_ik.BASE_FEEDFORWARD, "base_hold_gain": arm_ik.BASE_HOLD_GAIN}
+
+    monkeypatch.setattr(diag, "pinch", seen)
+    assert diag.main(["pinch", "--feedforward", "0.25", "--base-hold-gain", "0.5"]) == {"feedforward": 0.25, "base_hold_gain": 0.5}
+    assert (arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN) == shipped == (0.0, 3.0)
+    assert diag.main(["pinch"]) == {"feedforward": 0.0, "base_hold_gain": 3.0}
