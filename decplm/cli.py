@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import os
 import re
 import sys
@@ -639,6 +640,24 @@ def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
     return usd, png
 
 
+def _reference_gains(args: argparse.Namespace) -> dict:
+    """The IK reference's base hold and carry feed-forward ``--reference-hold-gain`` / ``--reference-feedforward`` ask
+    for, as :class:`~decplm.sim.evaluation.EvaluationConfig` fields; only for ``--policy reference``: a trained policy
+    keeps the values it was trained with (they are part of what its actions mean)."""
+    flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", args.reference_hold_gain),
+             "arm_reference_feedforward": ("--reference-feedforward", args.reference_feedforward)}
+    gains = {name: value for name, (_, value) in flags.items() if value is not None}
+    if gains and args.policy != "reference":
+        raise DecplmError(
+            "--reference-hold-gain and --reference-feedforward set the reference's gains (--policy reference); a trained "
+            "policy is evaluated with the gains it was trained with"
+        )
+    for name, value in gains.items():
+        if not (math.isfinite(value) and value >= 0):
+            raise DecplmError(f"{flags[name][0]} must be a finite number >= 0, got {value}")
+    return gains
+
+
 def _cmd_eval_plm(args: argparse.Namespace) -> None:
     import json
 
@@ -647,7 +666,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
-    context = _evaluation_context(args.policy, args.low_level)
+    context = {**_evaluation_context(args.policy, args.low_level), **_reference_gains(args)}
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
@@ -1013,6 +1032,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--json", required=True, help="output JSON (SPEC 7 keys)")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: the one the policy was trained with, else hold the stance)")
+    p.add_argument("--reference-hold-gain", type=float, help="--policy reference: its base hold [1/s] (default 3; 0 for a "
+                   "low level that leans into the pinch by itself, assets/policies/locomotion_pinch.pt)")
+    p.add_argument("--reference-feedforward", type=float, help="--policy reference: the share of the carry's base "
+                   "velocity it commands (default 0: it stands and holds)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
     p.set_defaults(func=_cmd_eval_plm)

@@ -4,9 +4,10 @@
 [--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--contact-height M] [--feedforward SHARE]
 [--base-hold-gain G] [--json OUT.json]`` runs the evaluation protocol exactly as ``decplm eval plm`` does (the same
 policy, context, seed and scene) and prints a JSON report. ``--feedforward`` sets the IK reference's carry
-feed-forward (``decplm.kernels.arm_ik.BASE_FEEDFORWARD``, off as shipped) for the run: what
-``docs/results/plm_reference_carry.md`` measured; ``--base-hold-gain`` its base hold (``BASE_HOLD_GAIN``, 3 as
-shipped): what ``docs/results/loco_pinch_load.md`` measured.
+feed-forward (``PLMEnvConfig.arm_reference_feedforward``, off as shipped; ``decplm eval plm
+--reference-feedforward``): what ``docs/results/plm_reference_carry.md`` measured; ``--base-hold-gain`` its base hold
+(``arm_reference_base_hold_gain``, 3 as shipped; ``--reference-hold-gain``): what ``docs/results/loco_pinch_load.md``
+measured. Both are for ``--policy reference`` only.
 
 ``drops`` (defaults: the log, 2 robots) reads the traces. For each episode: its outcome (dropped, never lifted, a
 robot fell, robots touched, held), when it ended and, for a drop, why (tilted past the limit, or lagging its
@@ -42,22 +43,15 @@ import numpy as np
 
 def _evaluation(args):
     """The policy and :class:`decplm.sim.evaluation.EvaluationConfig` ``decplm eval plm`` would run for ``args``."""
-    from decplm.cli import _evaluation_context, _make_plm_policy, _quiet_warp
+    from decplm.cli import _evaluation_context, _make_plm_policy, _quiet_warp, _reference_gains
     from decplm.sim.evaluation import EvaluationConfig
 
     _quiet_warp()
-    from decplm.kernels import arm_ik
-
-    # Read by the env's step (decplm.sim.plm_env), for this process only.
-    if args.feedforward is not None:
-        arm_ik.BASE_FEEDFORWARD = args.feedforward
-    if args.base_hold_gain is not None:
-        arm_ik.BASE_HOLD_GAIN = args.base_hold_gain
     policy = _make_plm_policy(args.policy)
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, episode_length=args.seconds, contact_height=args.contact_height,
-        **_evaluation_context(args.policy, args.low_level),
+        **{**_evaluation_context(args.policy, args.low_level), **_reference_gains(args)},
     )
     return policy, config
 
@@ -324,9 +318,9 @@ def main(argv: list[str] | None = None) -> dict:
     common.add_argument("--seconds", type=float, default=14.0, help="episode length (the protocol's 14 s)")
     common.add_argument("--json")
     common.add_argument("--contact-height", type=float, help="pad height above the ground [m] (default: mid-height)")
-    common.add_argument("--feedforward", type=float, help="arm_ik.BASE_FEEDFORWARD for this run (default: as shipped, 0)")
+    common.add_argument("--feedforward", type=float, help="the reference's carry feed-forward (default: as shipped, 0)")
     common.add_argument(
-        "--base-hold-gain", type=float, help="arm_ik.BASE_HOLD_GAIN for this run [1/s] (default: as shipped, 3; 0 turns the hold off)"
+        "--base-hold-gain", type=float, help="the reference's base hold [1/s] (default: as shipped, 3; 0 turns it off)"
     )
     common.add_argument("--npz", help="pinch: keep the per-step arrays in this file")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -337,13 +331,8 @@ def main(argv: list[str] | None = None) -> dict:
         verb.add_argument("--robots", type=int, default=robots)
         verb.set_defaults(run=run)
     args = parser.parse_args(argv)
-    from decplm.kernels import arm_ik
-
-    shipped = arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN
-    try:
-        out = args.run(args)
-    finally:  # a caller in the same process (a test) gets the shipped reference back
-        arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN = shipped
+    args.reference_hold_gain, args.reference_feedforward = args.base_hold_gain, args.feedforward
+    out = args.run(args)
     text = json.dumps(out, indent=1)
     print(text)
     if args.json:

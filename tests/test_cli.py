@@ -75,6 +75,13 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):
     result = run("eval", "locomotion", "--policy", high_level, "--json", str(tmp_path / "e.json"))
     assert result.returncode == 2 and "is a pinch-lift-move (high-level) checkpoint" in result.stderr
     assert "decplm eval plm" in result.stderr and not (tmp_path / "e.json").exists()
+    result = run("eval", "plm", "--policy", "scripted", "--payload", "box", "--robots", "2", "--reference-hold-gain", "0",
+                 "--json", str(tmp_path / "e.json"))
+    assert result.returncode == 2 and "a trained policy is evaluated with the gains it was trained with" in result.stderr
+    result = run("eval", "plm", "--policy", "reference", "--payload", "box", "--robots", "2", "--reference-feedforward", "-1",
+                 "--json", str(tmp_path / "e.json"))
+    assert result.returncode == 2 and "--reference-feedforward must be a finite number >= 0, got -1.0" in result.stderr
+    assert not (tmp_path / "e.json").exists()
 
 
 def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path, decplm_cli):
@@ -106,11 +113,13 @@ def test_evaluation_takes_the_arm_references_a_run_trained_with(tmp_path):
     from decplm.train.checkpoint import FORMAT_VERSION
 
     path = tmp_path / "plm.pt"
-    env = {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03, "arm_squeeze_ramp": 0.5, "arm_reference_ik": True}
+    env = {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03, "arm_squeeze_ramp": 0.5, "arm_reference_ik": True,
+           "arm_reference_base_hold_gain": 0.0, "arm_reference_feedforward": 1.0}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"cf_init": True}, "env": env}}, path)
     assert _evaluation_context(str(path)) == {"low_level_policy": None, "contact_frame_mode": "cf_init", **env}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {}, "env": {}}}, path)
-    defaults = {"arm_lift_reference": 0.0, "arm_squeeze_reference": 0.0, "arm_squeeze_ramp": 1.0, "arm_reference_ik": False}
+    defaults = {"arm_lift_reference": 0.0, "arm_squeeze_reference": 0.0, "arm_squeeze_ramp": 1.0, "arm_reference_ik": False,
+                "arm_reference_base_hold_gain": 3.0, "arm_reference_feedforward": 0.0}
     assert {k: _evaluation_context(str(path))[k] for k in env} == defaults
     assert _evaluation_context("scripted") == {"low_level_policy": None, "contact_frame_mode": "cf+", **defaults}
 

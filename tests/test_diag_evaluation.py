@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tests.helpers import load_script
 
@@ -27,17 +28,23 @@ def test_pinch_report_counts_held_steps_releases_and_feet_consistently(tmp_path)
     assert np.all(arrays["foot_height"][0] > 0.0)
 
 
-def test_reference_gains_hold_for_the_run_only(monkeypatch):
-    from decplm.kernels import arm_ik
+def test_reference_gains_reach_the_evaluation_config_for_the_reference_only():
+    from decplm.errors import DecplmError
 
     diag = load_script("scripts/diag_evaluation.py")
-    shipped = arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN
+    seen = {}
 
-    def seen(args):
-        diag._evaluation(args)
-        return {"feedforward": arm_ik.BASE_FEEDFORWARD, "base_hold_gain": arm_ik.BASE_HOLD_GAIN}
+    def record(args):
+        _, config = diag._evaluation(args)
+        seen.update(gain=config.arm_reference_base_hold_gain, feedforward=config.arm_reference_feedforward)
+        return {}
 
-    monkeypatch.setattr(diag, "pinch", seen)
-    assert diag.main(["pinch", "--feedforward", "0.25", "--base-hold-gain", "0.5"]) == {"feedforward": 0.25, "base_hold_gain": 0.5}
-    assert (arm_ik.BASE_FEEDFORWARD, arm_ik.BASE_HOLD_GAIN) == shipped == (0.0, 3.0)
-    assert diag.main(["pinch"]) == {"feedforward": 0.0, "base_hold_gain": 3.0}
+    diag.pinch = record
+    diag.main(["pinch", "--feedforward", "0.25", "--base-hold-gain", "0.5"])
+    assert seen == {"gain": 0.5, "feedforward": 0.25}
+    diag.main(["pinch"])
+    assert seen == {"gain": 3.0, "feedforward": 0.0}  # the shipped reference
+    with pytest.raises(DecplmError, match="trained with"):
+        diag.main(["pinch", "--policy", "scripted", "--base-hold-gain", "0"])
+    with pytest.raises(DecplmError, match="--reference-feedforward must be a finite number"):
+        diag.main(["pinch", "--feedforward", "nan"])

@@ -92,6 +92,10 @@ class EvaluationConfig:
     """The squeeze reference's ramp it was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_squeeze_ramp`)."""
     arm_reference_ik: bool = False
     """Whether it was trained on the IK arm reference (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_ik`)."""
+    arm_reference_base_hold_gain: float = PLMEnvConfig.arm_reference_base_hold_gain
+    """The IK reference's base hold it was trained with [1/s] (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_base_hold_gain`)."""
+    arm_reference_feedforward: float = PLMEnvConfig.arm_reference_feedforward
+    """The IK reference's carry feed-forward it was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_feedforward`)."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:
@@ -460,6 +464,7 @@ def evaluate_plm(
         world_count=W,
         contact_heights=[round(float(z), 4) for z in env.payload_T_contact_frame.numpy()[0, :, 2] + float(env.payload_rest_height.numpy()[0])],
         low_level=getattr(env.low_level, "provenance", None),
+        arm_reference={name: getattr(env.config, name) for name in ARM_REFERENCE_FIELDS},
     )
     return EvaluationResult(summary, traces, np.array(replay) if record_replay else None, dt, env)
 

@@ -115,10 +115,10 @@ class PLMEnvConfig:
     (``ARM_IK_ITERATIONS`` Gauss-Newton steps a control step, warm-started). Until the squeeze starts the goal follows
     the shown frame, at the height it was shown at the first step; from then on it holds that frame fixed in the base
     frame. Where the frame is refreshed every step (``cf+``) more acts on top. The base command gets
-    ``arm_ik.BASE_HOLD_GAIN`` times how far the shown frame has moved off the held one along its normal (v_x, v_y: the
+    :attr:`arm_reference_base_hold_gain` times how far the shown frame has moved off the held one along its normal (v_x, v_y: the
     pad's push drives the base back, and the base walks back in), ``arm_ik.BASE_YAW_GAIN`` times how far the frame's
     normal has turned (w_z: the push off the base's axis turns the base), and the velocity that the payload's command
-    asks of a base held to the shown frame (``arm_ik.BASE_FEEDFORWARD``, off), all added to the actions'. The goal
+    asks of a base held to the shown frame (:attr:`arm_reference_feedforward`, off), all added to the actions'. The goal
     rises by ``arm_ik.HEIGHT_GAIN`` times the payload's shortfall against the target (the arm's sag under the load).
     The zero action then reaches, squeezes, lifts and holds from what each robot is shown and its command, so
     execution stays decentralized. Off by default (the paper's setting); it replaces the static squeeze and lift
@@ -128,6 +128,14 @@ class PLMEnvConfig:
     hold and with the base hold following the frame along the payload's face too; 0.05 for a goal that followed the
     shown frame, which chased the retreating base to the shoulder's limit until the wrist's rolls let the pinch
     slide). ``tests/test_arm_ik.py`` holds the lift to at least 8 cm in every world."""
+    arm_reference_base_hold_gain: float = arm_ik.BASE_HOLD_GAIN
+    """The IK reference's base hold [1/s] (:data:`decplm.kernels.arm_ik.BASE_HOLD_GAIN`, whose value is the default):
+    the base command per metre the shown frame has drifted along its normal. 0 turns it off, for a low level that
+    leans into the pinch's load by itself (``assets/policies/locomotion_pinch.pt``): the hold's steady command makes
+    such a low level step, and each step opens the pinch (``docs/results/loco_pinch_load.md``)."""
+    arm_reference_feedforward: float = arm_ik.BASE_FEEDFORWARD
+    """Share [-] of the carry's base velocity the IK reference adds to the base command
+    (:data:`decplm.kernels.arm_ik.BASE_FEEDFORWARD`, whose value, off, is the default)."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -184,7 +192,10 @@ ARM_IK_ITERATIONS = 8
 """Gauss-Newton steps of the IK reference per control step (warm-started from the last step's solution)."""
 SQUEEZE_REFERENCE_MAX = 0.1
 """Largest squeeze reference [m] accepted: past a few centimetres the pads only push the payload away."""
-ARM_REFERENCE_FIELDS = ("arm_lift_reference", "arm_squeeze_reference", "arm_squeeze_ramp", "arm_reference_ik")
+ARM_REFERENCE_FIELDS = (
+    "arm_lift_reference", "arm_squeeze_reference", "arm_squeeze_ramp", "arm_reference_ik", "arm_reference_base_hold_gain",
+    "arm_reference_feedforward",
+)
 """The :class:`PLMEnvConfig` fields that change what a high-level action means: a policy must be evaluated, exported
 and deployed with the values it was trained with (``decplm.cli._evaluation_context`` reads them back)."""
 
@@ -724,7 +735,8 @@ class PLMEnv:
                 self.payload_rest_height, self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
                 cfg.arm_squeeze_reference, self.squeeze_share, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp,
                 ARM_IK_ITERATIONS,
-                *((arm_ik.BASE_HOLD_GAIN, arm_ik.BASE_YAW_GAIN, arm_ik.BASE_HOLD_TANGENTIAL, arm_ik.BASE_FEEDFORWARD, arm_ik.HEIGHT_GAIN)
+                *((cfg.arm_reference_base_hold_gain, arm_ik.BASE_YAW_GAIN, arm_ik.BASE_HOLD_TANGENTIAL, cfg.arm_reference_feedforward,
+                   arm_ik.HEIGHT_GAIN)
                   if fresh_frames else (0.0, 0.0, 1.0, 0.0, 0.0)),
                 self.arm_ik_hold, self.arm_ik_lift, self.arm_ik_solution, self.base_reference,
             )
