@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -48,3 +50,17 @@ def test_reference_gains_reach_the_evaluation_config_for_the_reference_only():
         diag.main(["pinch", "--policy", "scripted", "--base-hold-gain", "0"])
     with pytest.raises(DecplmError, match="--reference-feedforward must be a finite number"):
         diag.main(["pinch", "--feedforward", "nan"])
+
+
+def test_the_pinch_load_low_level_holds_the_box_without_the_base_hold_and_the_shipped_one_cannot():
+    """``locomotion_pinch.pt`` leans into the pinch's load by itself, so the reference lifts and holds with its base hold
+    off; on the shipped low level, which needs the hold to walk back against the pads' push, the box drops
+    (``docs/results/loco_pinch_load.md``)."""
+    diag = load_script("scripts/diag_evaluation.py")
+    policies = Path(__file__).resolve().parent.parent / "assets" / "policies"
+    run = ["pinch", "--episodes", "2", "--worlds", "2", "--seconds", "6", "--contact-height", "0.44", "--base-hold-gain", "0"]
+    pinch = diag.main([*run, "--low-level", str(policies / "locomotion_pinch.pt")])
+    assert pinch["drop_rate"] == 0.0 and pinch["height_error"] < 0.05 and pinch["release_share"] < 0.02
+    assert all(e["held_steps"] > 100 for e in pinch["per_episode"])
+    shipped = diag.main([*run, "--low-level", str(policies / "locomotion.pt")])
+    assert shipped["drop_rate"] == 100.0 and shipped["height_error"] > 0.1

@@ -1,7 +1,7 @@
 """The shipped low-level policies, loaded from ``assets/policies/`` and run on the CPU, walk when told to.
 
-``locomotion.pt`` (CPU-trained, the default low level of the high-level task) and ``locomotion_gpu.pt`` (trained on
-GPUs, issue 5's policy)."""
+``locomotion.pt`` (CPU-trained, the default low level of the high-level task), ``locomotion_gpu.pt`` (trained on
+GPUs, issue 5's policy) and ``locomotion_pinch.pt`` (``locomotion.pt`` fine-tuned under a pinch's steady load)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-POLICIES = [ROOT / "assets" / "policies" / name for name in ("locomotion.pt", "locomotion_gpu.pt")]
+POLICIES = [ROOT / "assets" / "policies" / name for name in ("locomotion.pt", "locomotion_gpu.pt", "locomotion_pinch.pt")]
 
 
 def _check_walk():
