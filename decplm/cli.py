@@ -640,14 +640,14 @@ def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
     return usd, png
 
 
-def _reference_gains(args: argparse.Namespace) -> dict:
+def _reference_gains(policy: str, hold_gain: float | None, feedforward: float | None) -> dict:
     """The IK reference's base hold and carry feed-forward ``--reference-hold-gain`` / ``--reference-feedforward`` ask
-    for, as :class:`~decplm.sim.evaluation.EvaluationConfig` fields; only for ``--policy reference``: a trained policy
-    keeps the values it was trained with (they are part of what its actions mean)."""
-    flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", args.reference_hold_gain),
-             "arm_reference_feedforward": ("--reference-feedforward", args.reference_feedforward)}
+    for (None: as shipped), as :class:`~decplm.sim.evaluation.EvaluationConfig` fields; only for ``--policy
+    reference``: a trained policy keeps the values it was trained with (they are part of what its actions mean)."""
+    flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", hold_gain),
+             "arm_reference_feedforward": ("--reference-feedforward", feedforward)}
     gains = {name: value for name, (_, value) in flags.items() if value is not None}
-    if gains and args.policy != "reference":
+    if gains and policy != "reference":
         raise DecplmError(
             "--reference-hold-gain and --reference-feedforward set the reference's gains (--policy reference); a trained "
             "policy is evaluated with the gains it was trained with"
@@ -666,7 +666,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
-    context = {**_evaluation_context(args.policy, args.low_level), **_reference_gains(args)}
+    context = {**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward)}
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,

@@ -51,7 +51,7 @@ def _evaluation(args):
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, episode_length=args.seconds, contact_height=args.contact_height,
-        **{**_evaluation_context(args.policy, args.low_level), **_reference_gains(args)},
+        **{**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.base_hold_gain, args.feedforward)},
     )
     return policy, config
 
@@ -331,7 +331,6 @@ def main(argv: list[str] | None = None) -> dict:
         verb.add_argument("--robots", type=int, default=robots)
         verb.set_defaults(run=run)
     args = parser.parse_args(argv)
-    args.reference_hold_gain, args.reference_feedforward = args.base_hold_gain, args.feedforward
     out = args.run(args)
     text = json.dumps(out, indent=1)
     print(text)
