@@ -707,6 +707,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from decplm.sim.sweep import (
         SweepConfig,
         check_contact_height,
+        expected_arm_references,
         expected_low_levels,
         pending_jobs,
         run_sweep,
@@ -722,12 +723,16 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
         )
+        gains = _reference_gains("reference", args.reference_hold_gain, args.reference_feedforward)
+        if gains and all(spec != "reference" for _, spec in config.policies):
+            raise DecplmError("--reference-hold-gain and --reference-feedforward set the IK reference's gains, and no swept "
+                              "policy is the reference: add --policy NAME=reference")
         check_contact_height(config)
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
             _evaluation_context(spec, args.low_level)
-        context = lambda spec: _evaluation_context(spec, args.low_level)
-        jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context))
+        context = lambda spec: {**_evaluation_context(spec, args.low_level), **(gains if spec == "reference" else {})}
+        jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
             def on_job(job, index, total):
@@ -1059,6 +1064,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "it per row and refuses a policy's rows from another, so give each low level its own --out")
     p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " in every job (sweep.csv keeps one height: "
                    "rows of another need another --out)")
+    p.add_argument("--reference-hold-gain", type=float, help="the swept reference's (--policy NAME=reference) base hold [1/s] "
+                   "(default 3; 0 with --low-level assets/policies/locomotion_pinch.pt); sweep.csv records the gains per row "
+                   "and refuses a policy's rows with others")
+    p.add_argument("--reference-feedforward", type=float, help="the swept reference's carry feed-forward (default 0: it stands "
+                   "and holds)")
     p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
 

@@ -174,6 +174,34 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     assert not seen and "junk.pt" in capsys.readouterr().err
 
 
+def test_sweep_reference_gains_reach_the_reference_alone_and_need_one(tmp_path, monkeypatch, capsys):
+    """``sweep --reference-hold-gain/--reference-feedforward`` set the swept reference's gains and no other policy's;
+    a sweep without the reference, or a negative gain, fails before any job runs."""
+    from decplm.sim import sweep
+
+    seen = []
+
+    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
+        seen.extend(training_context(spec) for _, spec in config.policies)
+        (out_dir / "sweep.csv").write_text("")
+        return out_dir / "sweep.csv"
+
+    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
+    monkeypatch.setattr(sweep, "write_sweep_outputs", lambda csv_path, out_dir: [])
+    out = tmp_path / "sweep"
+    out.mkdir()
+    argv = ["sweep", "--parts", "team", "--robots", "2", "--out", str(out)]
+    assert main([*argv, "--policy", "ref=reference", "--policy", "s=scripted", "--reference-hold-gain", "0",
+                 "--reference-feedforward", "1"]) == 0
+    assert (seen[0]["arm_reference_base_hold_gain"], seen[0]["arm_reference_feedforward"]) == (0.0, 1.0)
+    assert (seen[1]["arm_reference_base_hold_gain"], seen[1]["arm_reference_feedforward"]) == (3.0, 0.0)  # as shipped
+    seen.clear()
+    assert main([*argv, "--policy", "s=scripted", "--reference-feedforward", "1"]) != 0
+    assert not seen and "no swept policy is the reference" in capsys.readouterr().err
+    assert main([*argv, "--policy", "ref=reference", "--reference-hold-gain", "-1"]) != 0
+    assert not seen and "--reference-hold-gain must be a finite number >= 0, got -1.0" in capsys.readouterr().err
+
+
 def test_sweep_contact_height_reaches_the_config_and_one_out_of_reach_fails_first(tmp_path, monkeypatch, capsys):
     from decplm.sim import sweep
 

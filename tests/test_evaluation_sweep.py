@@ -48,6 +48,7 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert [(r["part"], r["robots"], r["mass"]) for r in rows] == [("team", 2, 2.0), ("mass", 2, 5.0)]
     assert all(r["commit"] == "abc" and r["episodes"] == 1 and len(r["normal_force_per_robot"]) == 2 for r in rows)
     assert {r["low_level"] for r in rows} == {"held stance"}  # no low-level policy: the stand-in's legs hold
+    assert {r["arm_reference"] for r in rows} == {"none"}  # neither the IK reference nor static poses
     assert all(r["fallen_episodes"] == 0 and r["robot_contact_episodes"] == 0 for r in rows)  # the box rests
     assert pending_jobs(config, csv_path) == []
     run_sweep(config, tmp_path, make_policy)
@@ -108,8 +109,40 @@ def test_sweep_evaluates_each_policy_as_it_was_trained(tmp_path, monkeypatch):
 
     run_sweep(config, tmp_path, lambda name, spec: StillPolicy(), training_context=context)
     (evaluation,) = seen
-    assert specs == ["still.pt", "still.pt"]  # once for the low level it runs on, once for its one job
+    assert specs == ["still.pt"] * 3  # once each for the low level and the arm reference it runs on, once for its one job
     assert evaluation.contact_frame_mode == "cf_init" and evaluation.arm_lift_reference == 0.2
+
+
+def test_sweep_records_the_arm_reference_and_refuses_a_policys_rows_with_other_gains(tmp_path):
+    """Each row names the arm reference and gains it ran with, from the evaluated env's config; a sweep of the same
+    policy with other gains into that CSV is refused before anything runs, naming both."""
+    from decplm.errors import DecplmError
+    from decplm.sim.sweep import arm_reference_label, expected_arm_references
+
+    carry = {"arm_reference_ik": True, "arm_squeeze_reference": 0.06, "arm_reference_base_hold_gain": 0.0, "arm_reference_feedforward": 1.0}
+    config = SweepConfig(policies=(("ref", "reference"),), parts=("team",), team_sizes=(2,), episodes=1, world_count=1,
+                         device="cpu", episode_length=0.1)
+    made = []
+
+    def make_policy(name, spec):
+        made.append(name)
+        return StillPolicy()
+
+    csv_path = run_sweep(config, tmp_path, make_policy, training_context=lambda spec: carry)
+    (row,) = read_rows(csv_path)
+    assert row["arm_reference"] == "ik: squeeze 0.06 m, hold 0/s, feed-forward 1"
+    assert expected_arm_references(config, lambda spec: carry) == {"ref": row["arm_reference"]}
+    shipped = {**carry, "arm_reference_base_hold_gain": 3.0, "arm_reference_feedforward": 0.0}
+    more = SweepConfig(policies=config.policies, parts=("team",), team_sizes=(3,), episodes=1, world_count=1, device="cpu",
+                       episode_length=0.1)
+    with pytest.raises(DecplmError, match=r"'ref' rows evaluated with the arm reference 'ik: squeeze 0.06 m, hold 0/s, "
+                                          r"feed-forward 1', and this sweep runs it with 'ik: squeeze 0.06 m, hold 3/s, feed-forward 0'"):
+        run_sweep(more, tmp_path, make_policy, training_context=lambda spec: shipped)
+    assert made == ["ref"] and len(read_rows(csv_path)) == 1  # nothing ran
+    assert pending_jobs(more, csv_path, arm_references={"ref": row["arm_reference"]}) != []  # the same gains pass
+    assert arm_reference_label({"arm_reference_ik": False, "arm_squeeze_reference": 0.02, "arm_lift_reference": 0.1}) == \
+        "static: squeeze 0.02 m, lift 0.1 m"
+    assert arm_reference_label(None) == ""
 
 
 def test_sweep_at_a_contact_height_records_it_and_keeps_one_height_a_csv(tmp_path, monkeypatch):

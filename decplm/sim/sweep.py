@@ -42,9 +42,10 @@ that never lifted, a robot that fell, two robots that touched (the failure rate 
 COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "contact_height", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
-    "device", "wall_s", "commit", "low_level", *COUNTS,
+    "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference",
 )
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
+``arm_reference`` the arm reference and its gains (:func:`arm_reference_label`),
 ``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default)."""
 
 PAPER_OOD = {
@@ -146,6 +147,33 @@ def low_level_label(provenance: dict | None) -> str:
     return f"{Path(str(provenance.get('source'))).name}@{str(provenance.get('sha256') or 'unknown')[:12]}"
 
 
+def arm_reference_label(fields: dict | None) -> str:
+    """How a row names the arm reference its policy ran on, from the
+    :data:`decplm.sim.plm_env.ARM_REFERENCE_FIELDS` values: ``ik: squeeze 0.06 m, hold 3/s, feed-forward 1`` for
+    the IK reference (``PLMEnvConfig.arm_reference_ik``), ``static: squeeze S m, lift L m`` for the static poses,
+    ``none`` for neither; empty for unknown (None)."""
+    if not fields:
+        return ""
+    if fields.get("arm_reference_ik"):
+        return (f"ik: squeeze {fields['arm_squeeze_reference']:g} m, hold {fields['arm_reference_base_hold_gain']:g}/s, "
+                f"feed-forward {fields['arm_reference_feedforward']:g}")
+    if fields.get("arm_squeeze_reference") or fields.get("arm_lift_reference"):
+        return f"static: squeeze {fields['arm_squeeze_reference']:g} m, lift {fields['arm_lift_reference']:g} m"
+    return "none"
+
+
+def expected_arm_references(config: SweepConfig, training_context: Callable[[str], dict] | None) -> dict[str, str]:
+    """Each policy's :func:`arm_reference_label` as this sweep will run it (its training context over
+    :class:`EvaluationConfig`'s defaults; nothing run)."""
+    from decplm.sim.plm_env import ARM_REFERENCE_FIELDS
+
+    labels = {}
+    for name, spec in config.policies:
+        context = training_context(spec) if training_context is not None else {}
+        labels[name] = arm_reference_label({field: context.get(field, getattr(EvaluationConfig, field)) for field in ARM_REFERENCE_FIELDS})
+    return labels
+
+
 def expected_low_levels(config: SweepConfig, training_context: Callable[[str], dict] | None) -> dict[str, str]:
     """Each policy's :func:`low_level_label` as this sweep will run it (read from the checkpoints, nothing run)."""
     from decplm.sim.low_level import low_level_bundle
@@ -173,6 +201,7 @@ def read_rows(csv_path: str | Path) -> list[dict]:
                 row[key] = float(row[key]) if row[key] not in ("", "nan") else math.nan
             row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
             row["low_level"] = row.get("low_level") or ""
+            row["arm_reference"] = row.get("arm_reference") or ""
             row["contact_height"] = float(row["contact_height"]) if row.get("contact_height") else None
             for key in COUNTS:
                 row[key] = int(row[key]) if row.get(key) else None
@@ -214,7 +243,7 @@ def run_sweep(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "sweep.csv"
-    jobs = pending_jobs(config, csv_path, expected_low_levels(config, training_context))
+    jobs = pending_jobs(config, csv_path, expected_low_levels(config, training_context), expected_arm_references(config, training_context))
     _upgrade_header(csv_path)
     scenes = out_dir / "scenes"
     scenes.mkdir(exist_ok=True)
@@ -243,7 +272,7 @@ def run_sweep(
             "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
             "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
             "wall_s": round(time.perf_counter() - start, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
-            **{key: summary[key] for key in COUNTS},
+            **{key: summary[key] for key in COUNTS}, "arm_reference": arm_reference_label(summary.get("arm_reference")),
         }
         new_file = not csv_path.exists()
         with open(csv_path, "a", newline="") as file:
@@ -269,16 +298,19 @@ def _upgrade_header(csv_path: Path) -> None:
         writer.writerows(rows)
 
 
-def pending_jobs(config: SweepConfig, csv_path: str | Path, low_levels: dict[str, str] | None = None) -> list[dict]:
+def pending_jobs(
+    config: SweepConfig, csv_path: str | Path, low_levels: dict[str, str] | None = None, arm_references: dict[str, str] | None = None,
+) -> list[dict]:
     """Jobs of ``config`` whose row is not in the CSV yet (mass None matches the payload's own mass row).
 
-    ``low_levels`` (policy name -> :func:`low_level_label`, as :func:`expected_low_levels` gives), if given, is
-    checked against the rows already there: a sweep never mixes one policy's rows from two low levels (rows that
-    do not record theirs pass).
+    ``low_levels`` (policy name -> :func:`low_level_label`, as :func:`expected_low_levels` gives) and
+    ``arm_references`` (policy name -> :func:`arm_reference_label`, :func:`expected_arm_references`), if given, are
+    checked against the rows already there: a sweep never mixes one policy's rows from two low levels or two arm
+    references (rows that do not record theirs pass).
 
     Raises:
-        DecplmError: a row of one of the policies names another low level, or the CSV's rows are at another
-            contact height.
+        DecplmError: a row of one of the policies names another low level or arm reference, or the CSV's rows are
+            at another contact height.
     """
     from decplm.errors import DecplmError
 
@@ -297,6 +329,12 @@ def pending_jobs(config: SweepConfig, csv_path: str | Path, low_levels: dict[str
             raise DecplmError(
                 f"{csv_path} holds {row['policy']!r} rows evaluated on the low level {row['low_level']}, and this sweep "
                 f"runs it on {expected}: give the sweep another --out, or the --low-level those rows used"
+            )
+        expected = (arm_references or {}).get(row["policy"])
+        if expected is not None and row["arm_reference"] and row["arm_reference"] != expected:
+            raise DecplmError(
+                f"{csv_path} holds {row['policy']!r} rows evaluated with the arm reference {row['arm_reference']!r}, and this "
+                f"sweep runs it with {expected!r}: give the sweep another --out, or the reference gains those rows used"
             )
     have = {(r["part"], r["policy"], r["payload"], r["robots"], r["episodes"], r["seed"], r["mass"]) for r in rows}
     have_any_mass = {k[:-1] for k in have}
