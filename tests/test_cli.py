@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -140,14 +142,10 @@ def test_a_low_level_path_from_another_machine_resolves_to_this_checkout(tmp_pat
     assert _policy_training_context(str(path)) == (str(tmp_path / "low.pt"), "cf+")
 
 
-def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_path, monkeypatch, capsys):
-    """``sweep --low-level`` gives every swept policy that low level (the IK reference needs one to walk); a missing
-    file fails before any job runs, with a message naming it."""
-    from decplm.cli import SHIPPED_POLICIES
+def _record_sweep_contexts(monkeypatch, tmp_path) -> tuple[list[dict], Path]:
+    """Stand in for ``run_sweep``: record each swept policy's training context, run nothing; ``(contexts, out dir)``."""
     from decplm.sim import sweep
 
-    low = tmp_path / "low.pt"
-    low.write_bytes((SHIPPED_POLICIES / "locomotion.pt").read_bytes())
     seen = []
 
     def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
@@ -159,6 +157,17 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     monkeypatch.setattr(sweep, "write_sweep_outputs", lambda csv_path, out_dir: [])
     out = tmp_path / "sweep"
     out.mkdir()
+    return seen, out
+
+
+def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_path, monkeypatch, capsys):
+    """``sweep --low-level`` gives every swept policy that low level (the IK reference needs one to walk); a missing
+    file fails before any job runs, with a message naming it."""
+    from decplm.cli import SHIPPED_POLICIES
+
+    low = tmp_path / "low.pt"
+    low.write_bytes((SHIPPED_POLICIES / "locomotion.pt").read_bytes())
+    seen, out = _record_sweep_contexts(monkeypatch, tmp_path)
     argv = ["sweep", "--policy", "ref=reference", "--policy", "s=scripted", "--parts", "team", "--robots", "2", "--out", str(out)]
     assert main([*argv, "--low-level", str(low)]) == 0
     assert [context["low_level_policy"] for context in seen] == [str(low), str(low)]
@@ -177,19 +186,7 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
 def test_sweep_reference_gains_reach_the_reference_alone_and_need_one(tmp_path, monkeypatch, capsys):
     """``sweep --reference-hold-gain/--reference-feedforward`` set the swept reference's gains and no other policy's;
     a sweep without the reference, or a negative gain, fails before any job runs."""
-    from decplm.sim import sweep
-
-    seen = []
-
-    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
-        seen.extend(training_context(spec) for _, spec in config.policies)
-        (out_dir / "sweep.csv").write_text("")
-        return out_dir / "sweep.csv"
-
-    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
-    monkeypatch.setattr(sweep, "write_sweep_outputs", lambda csv_path, out_dir: [])
-    out = tmp_path / "sweep"
-    out.mkdir()
+    seen, out = _record_sweep_contexts(monkeypatch, tmp_path)
     argv = ["sweep", "--parts", "team", "--robots", "2", "--out", str(out)]
     assert main([*argv, "--policy", "ref=reference", "--policy", "s=scripted", "--reference-hold-gain", "0",
                  "--reference-feedforward", "1"]) == 0
