@@ -220,7 +220,7 @@ def run_sweep(
 ) -> Path:
     """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
 
-    A CSV written before the ``low_level`` or :data:`COUNTS` columns existed gets them (empty in its old rows) before
+    A CSV written before the ``low_level``, :data:`COUNTS` or ``arm_reference`` columns existed gets them (empty in its old rows) before
     the first new row.
 
     Args:
@@ -237,8 +237,8 @@ def run_sweep(
         The CSV path.
 
     Raises:
-        DecplmError: the CSV holds rows of one of these policies evaluated on another low level, or rows at
-            another contact height.
+        DecplmError: the CSV holds rows of one of these policies evaluated on another low level or with another
+            arm reference (:func:`arm_reference_label`), or rows at another contact height.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
