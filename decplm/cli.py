@@ -640,17 +640,19 @@ def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
     return usd, png
 
 
-def _reference_gains(policy: str, hold_gain: float | None, feedforward: float | None) -> dict:
-    """The IK reference's base hold and carry feed-forward ``--reference-hold-gain`` / ``--reference-feedforward`` ask
-    for (None: as shipped), as :class:`~decplm.sim.evaluation.EvaluationConfig` fields; only for ``--policy
-    reference``: a trained policy keeps the values it was trained with (they are part of what its actions mean)."""
+def _reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
+    """The IK reference's base hold, carry feed-forward and hold along the face ``--reference-hold-gain`` /
+    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` ask for (None: as shipped), as
+    :class:`~decplm.sim.evaluation.EvaluationConfig` fields; only for ``--policy reference``: a trained policy keeps
+    the values it was trained with (they are part of what its actions mean)."""
     flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", hold_gain),
-             "arm_reference_feedforward": ("--reference-feedforward", feedforward)}
+             "arm_reference_feedforward": ("--reference-feedforward", feedforward),
+             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential)}
     gains = {name: value for name, (_, value) in flags.items() if value is not None}
     if gains and policy != "reference":
         raise DecplmError(
-            "--reference-hold-gain and --reference-feedforward set the reference's gains (--policy reference); a trained "
-            "policy is evaluated with the gains it was trained with"
+            "--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the reference's gains "
+            "(--policy reference); a trained policy is evaluated with the gains it was trained with"
         )
     for name, value in gains.items():
         if not (math.isfinite(value) and value >= 0):
@@ -666,7 +668,8 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
-    context = {**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward)}
+    context = {**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward,
+                                                                               args.reference_tangential_hold_gain)}
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
@@ -723,10 +726,10 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
         )
-        gains = _reference_gains("reference", args.reference_hold_gain, args.reference_feedforward)
+        gains = _reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         if gains and all(spec != "reference" for _, spec in config.policies):
-            raise DecplmError("--reference-hold-gain and --reference-feedforward set the IK reference's gains, and no swept "
-                              "policy is the reference: add --policy NAME=reference")
+            raise DecplmError("--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the IK "
+                              "reference's gains, and no swept policy is the reference: add --policy NAME=reference")
         check_contact_height(config)
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
@@ -1041,6 +1044,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "low level that leans into the pinch by itself, assets/policies/locomotion_pinch.pt)")
     p.add_argument("--reference-feedforward", type=float, help="--policy reference: the share of the carry's base "
                    "velocity it commands (default 0: it stands and holds)")
+    p.add_argument("--reference-tangential-hold-gain", type=float, help="--policy reference: its base hold along the "
+                   "payload's face [1/s] (default 0: a drift along the face is left alone)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
     p.set_defaults(func=_cmd_eval_plm)
@@ -1069,6 +1074,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "and refuses a policy's rows with others")
     p.add_argument("--reference-feedforward", type=float, help="the swept reference's carry feed-forward (default 0: it stands "
                    "and holds)")
+    p.add_argument("--reference-tangential-hold-gain", type=float, help="the swept reference's base hold along the payload's "
+                   "face [1/s] (default 0)")
     p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
 

@@ -51,7 +51,7 @@ def _evaluation(args):
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, episode_length=args.seconds, contact_height=args.contact_height,
-        **{**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.base_hold_gain, args.feedforward)},
+        **{**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.base_hold_gain, args.feedforward, args.tangential_hold_gain)},
     )
     return policy, config
 
@@ -107,6 +107,7 @@ def drops(args) -> dict:
         "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
         "episodes": summary["episodes"], "seed": args.seed, "low_level": summary.get("low_level"),
         "contact_height": args.contact_height, "feedforward": args.feedforward, "base_hold_gain": args.base_hold_gain,
+        "tangential_hold_gain": args.tangential_hold_gain,
         **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "fall_rate")},
         "drop_rate": summary["drop_rate"], "never_lifted_episodes": summary["never_lifted_episodes"],
         "payload_tilt_limit": limits.max_payload_tilt, "payload_roll_axis": roll_axis.tolist(), "per_episode": episodes,
@@ -291,6 +292,7 @@ def pinch(args) -> dict:
     return {
         "policy": args.policy, "payload": scene.payload, "robots": R, "mass": scene.mass, "episodes": min(args.episodes, W),
         "seed": args.seed, "contact_height": args.contact_height, "feedforward": args.feedforward, "base_hold_gain": args.base_hold_gain,
+        "tangential_hold_gain": args.tangential_hold_gain,
         **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "drop_rate")},
         "held_steps": held_count, "release_share": share(release_count, held_count),
         "slide_in_releases_share": share(slide_released, slide_total),
@@ -321,6 +323,9 @@ def main(argv: list[str] | None = None) -> dict:
     common.add_argument("--feedforward", type=float, help="the reference's carry feed-forward (default: as shipped, 0)")
     common.add_argument(
         "--base-hold-gain", type=float, help="the reference's base hold [1/s] (default: as shipped, 3; 0 turns it off)"
+    )
+    common.add_argument(
+        "--tangential-hold-gain", type=float, help="the reference's base hold along the payload's face [1/s] (default: as shipped, 0)"
     )
     common.add_argument("--npz", help="pinch: keep the per-step arrays in this file")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

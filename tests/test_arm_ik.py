@@ -81,7 +81,7 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain, squeeze):
             wp.array(cf, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec4, device=dev), wp.ones(count, dtype=wp.int32, device=dev),
             f32(np.full(count, 3.5 if squeeze else 1.0)),
             wp.array(rest_pose, dtype=wp.transform, device=dev), f32(np.zeros(count)), f32(goal_arms[:, None, :]), lower, upper,
-            device_chain, PAD_OFFSET, squeeze, f32(shares), 2.0, 1.0, 8, 0.0, 0.0, 1.0, 0.0, 0.0, hold,
+            device_chain, PAD_OFFSET, squeeze, f32(shares), 2.0, 1.0, 8, 0.0, 0.0, 0.0, 0.0, 0.0, hold,
             wp.zeros((count, 1), dtype=wp.vec2, device=dev), solution,
             wp.zeros((count, 1), dtype=wp.vec3, device=dev),
         )
@@ -122,6 +122,42 @@ def test_the_feed_forward_is_the_velocity_of_a_base_held_to_the_frame(chain):
         frame_velocity = Rotation.from_euler("z", angle).apply([command[0], command[1], 0.0])  # frame heading -> base axes
         base_velocity = frame_velocity + np.cross([0.0, 0.0, command[2]], -frame[:3])  # the base's origin is at 0
         np.testing.assert_allclose(got, [base_velocity[0], base_velocity[1], command[2]], atol=1e-5)
+
+
+def test_the_base_hold_walks_back_along_the_normal_and_the_face_at_their_own_gains(chain):
+    """After the squeeze starts, the base reference's x-y is the base hold's gain times the shown frame's drift off
+    the held one along the held normal, plus the tangential gain times the drift across it (the feed-forward off)."""
+    from scipy.spatial.transform import Rotation
+
+    _, device_chain = chain
+    rng = np.random.default_rng(7)
+    count = 8
+    yaw = rng.uniform(-np.pi, np.pi, count)
+    held = np.zeros((count, 1, 7), dtype=np.float32)
+    held[:, 0, :3] = rng.uniform(-0.6, 0.6, (count, 3))
+    held[:, 0, 3:] = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    shown = held.copy()
+    drift = rng.uniform(-0.05, 0.05, (count, 2))
+    shown[:, 0, :2] += drift
+    dev = "cpu"
+    f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)
+    limits = np.broadcast_to(np.array([-2.0, 2.0]), (count, 1, 18, 2))
+    rest_pose = np.zeros((count, 7), dtype=np.float32)
+    rest_pose[:, 6] = 1.0
+    for gain, tangential in ((3.0, 0.0), (0.0, 2.0), (1.5, 0.5)):
+        reference = wp.zeros((count, 1), dtype=wp.vec3, device=dev)
+        arm_ik.solve_arm_ik(
+            wp.array(shown, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec4, device=dev),
+            wp.ones(count, dtype=wp.int32, device=dev), f32(np.full(count, 3.5)), wp.array(rest_pose, dtype=wp.transform, device=dev),
+            f32(np.zeros(count)), f32(np.zeros((count, 1, 6))), f32(limits[..., 0]), f32(limits[..., 1]), device_chain, PAD_OFFSET,
+            0.06, f32(np.ones((count, 1))), 2.0, 1.0, 1, gain, arm_ik.BASE_YAW_GAIN, tangential, 0.0, 0.0,
+            wp.array(held, dtype=wp.transform, device=dev), wp.zeros((count, 1), dtype=wp.vec2, device=dev), f32(np.zeros((count, 1, 6))), reference,
+        )
+        normal = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+        along = np.sum(drift * normal, axis=1, keepdims=True) * normal
+        expected = gain * along + tangential * (drift - along)
+        np.testing.assert_allclose(reference.numpy()[:, 0, :2], expected, atol=1e-5)
+        np.testing.assert_allclose(reference.numpy()[:, 0, 2], 0.0, atol=1e-5)  # the frame did not turn
 
 
 def _heading(frames: np.ndarray) -> np.ndarray:
@@ -172,7 +208,8 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
         drift = (shown[..., :2] - hold[..., :2]).reshape(-1, 2)
         across = np.stack([np.cos(_heading(hold)), np.sin(_heading(hold))], axis=-1).reshape(-1, 2)
         along = np.sum(drift * across, axis=1, keepdims=True) * across  # the hold's share: along the frame's normal
-        drift = along + arm_ik.BASE_HOLD_TANGENTIAL * (drift - along)
+        assert config.arm_reference_tangential_hold_gain == arm_ik.BASE_HOLD_TANGENTIAL_GAIN == 0.0
+        drift = along  # a drift along the face is left alone as shipped
         turn = (_heading(shown) - _heading(hold) + np.pi) % (2 * np.pi) - np.pi
         if time < squeeze_start - 1e-6:
             assert not reference.any(), "a base hold before the squeeze"
@@ -220,3 +257,14 @@ def test_the_base_hold_waits_for_a_frame_shown_every_step(tmp_path):
         assert not env.base_reference.numpy().any() and not env.base_commands.numpy().any()
         assert not env.arm_ik_lift.numpy()[..., 1].any(), "a lift hold on a frame shown at 5 Hz"
     assert env.pad_normal_force.numpy().max() > 5.0, "the squeeze never pressed: the test saw no push to hold against"
+
+
+@pytest.mark.parametrize("name", ["arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain"])
+def test_the_reference_gains_must_be_finite_and_not_negative(name):
+    from decplm.errors import DecplmError
+    from decplm.sim.plm_env import PLMEnvConfig
+
+    for bad in (-0.5, float("nan"), float("inf")):
+        with pytest.raises(DecplmError, match=f"{name} must be a finite number >= 0"):
+            PLMEnvConfig(**{name: bad})
+    assert getattr(PLMEnvConfig(**{name: 0.0}), name) == 0.0

@@ -116,13 +116,13 @@ def test_evaluation_takes_the_arm_references_a_run_trained_with(tmp_path):
 
     path = tmp_path / "plm.pt"
     env = {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03, "arm_squeeze_ramp": 0.5, "arm_reference_ik": True,
-           "arm_reference_base_hold_gain": 0.0, "arm_reference_feedforward": 1.0}
+           "arm_reference_base_hold_gain": 0.0, "arm_reference_feedforward": 1.0, "arm_reference_tangential_hold_gain": 0.5}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"cf_init": True}, "env": env}}, path)
     assert _evaluation_context(str(path)) == {"low_level_policy": None, "contact_frame_mode": "cf_init", **env}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {}, "env": {}}}, path)
     defaults = {"arm_lift_reference": 0.0, "arm_squeeze_reference": 0.0, "arm_squeeze_ramp": 1.0, "arm_reference_ik": False,
-                "arm_reference_base_hold_gain": 3.0, "arm_reference_feedforward": 0.0}
-    assert {k: _evaluation_context(str(path))[k] for k in env} == defaults
+                "arm_reference_base_hold_gain": 3.0, "arm_reference_feedforward": 0.0, "arm_reference_tangential_hold_gain": 0.0}
+    assert {k: _evaluation_context(str(path))[k] for k in env} == defaults  # a run from before a field: its default
     assert _evaluation_context("scripted") == {"low_level_policy": None, "contact_frame_mode": "cf+", **defaults}
 
 
@@ -189,9 +189,10 @@ def test_sweep_reference_gains_reach_the_reference_alone_and_need_one(tmp_path, 
     seen, out = _record_sweep_contexts(monkeypatch, tmp_path)
     argv = ["sweep", "--parts", "team", "--robots", "2", "--out", str(out)]
     assert main([*argv, "--policy", "ref=reference", "--policy", "s=scripted", "--reference-hold-gain", "0",
-                 "--reference-feedforward", "1"]) == 0
-    assert (seen[0]["arm_reference_base_hold_gain"], seen[0]["arm_reference_feedforward"]) == (0.0, 1.0)
-    assert (seen[1]["arm_reference_base_hold_gain"], seen[1]["arm_reference_feedforward"]) == (3.0, 0.0)  # as shipped
+                 "--reference-feedforward", "1", "--reference-tangential-hold-gain", "2"]) == 0
+    gains = ("arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain")
+    assert tuple(seen[0][name] for name in gains) == (0.0, 1.0, 2.0)
+    assert tuple(seen[1][name] for name in gains) == (3.0, 0.0, 0.0)  # as shipped
     seen.clear()
     assert main([*argv, "--policy", "s=scripted", "--reference-feedforward", "1"]) != 0
     assert not seen and "no swept policy is the reference" in capsys.readouterr().err

@@ -38,18 +38,21 @@ def test_reference_gains_reach_the_evaluation_config_for_the_reference_only():
 
     def record(args):
         _, config = diag._evaluation(args)
-        seen.update(gain=config.arm_reference_base_hold_gain, feedforward=config.arm_reference_feedforward)
+        seen.update(gain=config.arm_reference_base_hold_gain, feedforward=config.arm_reference_feedforward,
+                    tangential=config.arm_reference_tangential_hold_gain)
         return {}
 
     diag.pinch = record
-    diag.main(["pinch", "--feedforward", "0.25", "--base-hold-gain", "0.5"])
-    assert seen == {"gain": 0.5, "feedforward": 0.25}
+    diag.main(["pinch", "--feedforward", "0.25", "--base-hold-gain", "0.5", "--tangential-hold-gain", "2"])
+    assert seen == {"gain": 0.5, "feedforward": 0.25, "tangential": 2.0}
     diag.main(["pinch"])
-    assert seen == {"gain": 3.0, "feedforward": 0.0}  # the shipped reference
+    assert seen == {"gain": 3.0, "feedforward": 0.0, "tangential": 0.0}  # the shipped reference
     with pytest.raises(DecplmError, match="trained with"):
         diag.main(["pinch", "--policy", "scripted", "--base-hold-gain", "0"])
     with pytest.raises(DecplmError, match="--reference-feedforward must be a finite number"):
         diag.main(["pinch", "--feedforward", "nan"])
+    with pytest.raises(DecplmError, match="--reference-tangential-hold-gain must be a finite number"):
+        diag.main(["pinch", "--tangential-hold-gain", "-0.5"])
 
 
 def test_the_pinch_load_low_level_holds_the_box_without_the_base_hold_and_the_shipped_one_cannot():

@@ -142,6 +142,8 @@ def test_sweep_records_the_arm_reference_and_refuses_a_policys_rows_with_other_g
     assert pending_jobs(more, csv_path, arm_references={"ref": row["arm_reference"]}) != []  # the same gains pass
     assert arm_reference_label({"arm_reference_ik": False, "arm_squeeze_reference": 0.02, "arm_lift_reference": 0.1}) == \
         "static: squeeze 0.02 m, lift 0.1 m"
+    assert arm_reference_label({**carry, "arm_reference_tangential_hold_gain": 2.0}) == \
+        "ik: squeeze 0.06 m, hold 0/s, feed-forward 1, along the face 2/s"
     assert arm_reference_label(None) == ""
 
 

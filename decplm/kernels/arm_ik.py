@@ -49,7 +49,7 @@ MAX_HEIGHT_OFFSET = wp.constant(0.1)
 """Largest height offset [m] of the lift hold (it only adds: a payload above the target is left to the policy)."""
 BASE_HOLD_GAIN = 3.0
 """Base hold [1/s]: the base velocity command per metre the shown contact frame has moved off the held one since the
-squeeze started (in the base's x-y plane, along the held frame's normal, :data:`BASE_HOLD_TANGENTIAL` of the rest);
+squeeze started (in the base's x-y plane, along the held frame's normal, the drift across it at :data:`BASE_HOLD_TANGENTIAL_GAIN`);
 1 cm asks for 0.03 m/s toward the payload. Only where the frame is refreshed every control step (``cf+``): a frame
 held between refreshes (``cf_init``'s annealing) would keep asking for the same walk until the next one."""
 BASE_FEEDFORWARD = 0.0
@@ -60,13 +60,14 @@ evaluation protocol (box, 2 robots, 2 kg, 16 episodes, zero action, the stage-2 
 and 1 gave linear-velocity errors of 0.235, 0.224, 0.194 and 0.147 m/s but drops in 6, 19, 69 and 94 % of the
 episodes: the low level walks the two robots too unevenly to keep the pinch, so the policy learns the carry on a
 reference that stands and holds (height error 0.016 m). Only with frames refreshed every step, as the base hold."""
-BASE_HOLD_TANGENTIAL = 0.0
-"""Share [-] of the drift across the frame's normal (along the payload's face) that the base hold follows: none. The
-pad's push drives the base back along the normal, and that is what the hold walks back; a drift along the face is
-mostly the payload turning in the pinch (the two pads' pushes are a couple wherever they are not opposite each other),
-and following it took away the arms' resistance to the turn. Measured with the heading hold below (zero action, 32
-randomized worlds, phase 2's payloads, 30 s): following all of it, lift within 3 cm at 6 s 0.61 and 42 of 70
-episodes run their full 14 s; following none, 0.76 and 49 of 65."""
+BASE_HOLD_TANGENTIAL_GAIN = 0.0
+"""Base hold along the payload's face [1/s]: the base command per metre the shown frame has drifted across its normal
+(``PLMEnvConfig.arm_reference_tangential_hold_gain``, whose default this is): none. The pad's push drives the base back
+along the normal, and that is what the base hold walks back; a drift along the face is mostly the payload turning in
+the pinch (the two pads' pushes are a couple wherever they are not opposite each other), and following it took away
+the arms' resistance to the turn. Measured with the heading hold below (zero action, 32 randomized worlds, phase 2's
+payloads, 30 s, 2 robots): following all of it (this gain equal to the base hold's), lift within 3 cm at 6 s 0.61 and
+42 of 70 episodes run their full 14 s; following none, 0.76 and 49 of 65."""
 BASE_YAW_GAIN = 2.0
 """Base heading hold [1/s]: the yaw-rate command per radian the shown contact frame's normal has turned off the held
 one's about the base's z since the squeeze started (the base has turned the other way). The pad's push, off the
@@ -156,7 +157,7 @@ def arm_ik_reference_kernel(
     iterations: int,
     base_hold_gain: float,
     base_yaw_gain: float,
-    tangential_share: float,
+    tangential_gain: float,
     feedforward: float,
     height_gain: float,
     hold: wp.array2d(dtype=wp.transform),
@@ -190,19 +191,19 @@ def arm_ik_reference_kernel(
         lift[world, robot] = wp.vec2(lift[world, robot][0], offset)
     cf = hold[world, robot]
     # The base's share of the hold: walk back toward where the frame was held, as far as the base has been pushed off
-    # along the frame's normal (a drift along the payload's face is the payload turning; BASE_HOLD_TANGENTIAL).
+    # along the frame's normal (a drift along the payload's face is the payload turning; BASE_HOLD_TANGENTIAL_GAIN).
     drift = wp.transform_get_translation(shown) - wp.transform_get_translation(cf)
     shown_normal = wp.quat_rotate(wp.transform_get_rotation(shown), wp.vec3(1.0, 0.0, 0.0))
     held_normal = wp.quat_rotate(wp.transform_get_rotation(cf), wp.vec3(1.0, 0.0, 0.0))
     across = wp.normalize(wp.vec3(held_normal[0], held_normal[1], 0.0))
     along_normal = wp.dot(drift, across) * across
-    drift = along_normal + tangential_share * (drift - along_normal)
+    walk = base_hold_gain * along_normal + tangential_gain * (drift - along_normal)
     # The heading hold: the signed angle from the held normal to the shown one about the base's z.
     turn = wp.atan2(
         held_normal[0] * shown_normal[1] - held_normal[1] * shown_normal[0], held_normal[0] * shown_normal[0] + held_normal[1] * shown_normal[1]
     )
     hold_command = wp.where(
-        episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(base_hold_gain * drift[0], base_hold_gain * drift[1], base_yaw_gain * turn)
+        episode_time[world] < squeeze_start, wp.vec3(0.0), wp.vec3(walk[0], walk[1], base_yaw_gain * turn)
     )
     # The feed-forward: the velocity of a base rigidly held to the shown frame as the frame moves by its command.
     command = contact_frame_commands[world, robot]
@@ -293,14 +294,14 @@ def solve_arm_ik(
     shown_contact_frames: wp.array, contact_frame_commands: wp.array, episode_step: wp.array, episode_time: wp.array,
     target_payload_poses: wp.array, payload_rest_height: wp.array, arm_contact_pose: wp.array, lower: wp.array, upper: wp.array,
     chain: tuple, pad_offset: float, squeeze: float, squeeze_share: wp.array, squeeze_start: float, squeeze_ramp: float, iterations: int,
-    base_hold_gain: float, base_yaw_gain: float, tangential_share: float, feedforward: float, height_gain: float,
+    base_hold_gain: float, base_yaw_gain: float, tangential_gain: float, feedforward: float, height_gain: float,
     hold: wp.array, lift: wp.array, solution: wp.array, base_reference: wp.array,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
     (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
     keeps the shown frame until ``squeeze_start`` [s], the goal's frame from then on; ``base_reference``
-    ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it (x, y [m/s]; along
-    the normal, ``tangential_share`` of the rest) and ``base_yaw_gain`` [1/s] times the turn of its normal about the
+    ``(world, robot)`` vec3 gets ``base_hold_gain`` [1/s] times the shown frame's drift off it along its normal
+    plus ``tangential_gain`` [1/s] times the rest (x, y [m/s]) and ``base_yaw_gain`` [1/s] times the turn of its normal about the
     base's z (w_z [rad/s]), both 0 before the squeeze, plus ``feedforward`` [-] times the base velocity that
     ``contact_frame_commands`` ``(world, robot)`` vec4 (:func:`decplm.kernels.commands.compute_contact_frame_commands`)
     asks of a base held to the shown frame. ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown
@@ -313,6 +314,6 @@ def solve_arm_ik(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, contact_frame_commands, episode_step, episode_time, target_payload_poses, payload_rest_height,
                 arm_contact_pose, lower, upper, mount, origins, axes, pad_offset, squeeze, squeeze_share, squeeze_start, squeeze_ramp,
-                iterations, base_hold_gain, base_yaw_gain, tangential_share, feedforward, height_gain],
+                iterations, base_hold_gain, base_yaw_gain, tangential_gain, feedforward, height_gain],
         outputs=[hold, lift, solution, base_reference], device=solution.device,
     )

@@ -96,6 +96,9 @@ class EvaluationConfig:
     """The IK reference's base hold it was trained with [1/s] (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_base_hold_gain`)."""
     arm_reference_feedforward: float = PLMEnvConfig.arm_reference_feedforward
     """The IK reference's carry feed-forward it was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_feedforward`)."""
+    arm_reference_tangential_hold_gain: float = PLMEnvConfig.arm_reference_tangential_hold_gain
+    """The IK reference's base hold along the payload's face it was trained with [1/s]
+    (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_tangential_hold_gain`)."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:

@@ -15,6 +15,7 @@ world by :meth:`PLMEnv.randomize_model`, outside the step (between rollouts), no
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
@@ -136,6 +137,12 @@ class PLMEnvConfig:
     arm_reference_feedforward: float = arm_ik.BASE_FEEDFORWARD
     """Share [-] of the carry's base velocity the IK reference adds to the base command
     (:data:`decplm.kernels.arm_ik.BASE_FEEDFORWARD`, whose value, off, is the default)."""
+    arm_reference_tangential_hold_gain: float = arm_ik.BASE_HOLD_TANGENTIAL_GAIN
+    """The IK reference's base hold along the payload's face [1/s]: the base command per metre the shown frame has
+    drifted across its normal (:data:`decplm.kernels.arm_ik.BASE_HOLD_TANGENTIAL_GAIN`, whose value, off, is the
+    default). With the base hold off, nothing else keeps a base where it stood on its frame: on the pinch-load low
+    level, 10 robots' bases slid 10-49 cm along the box's faces and ran into their neighbours
+    (``docs/results/sweep_reference_carry_cpu/``)."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -172,6 +179,9 @@ class PLMEnvConfig:
             raise DecplmError(
                 f"arm_squeeze_reference must be 0 (off) or a squeeze up to {SQUEEZE_REFERENCE_MAX} m, got {self.arm_squeeze_reference}"
             )
+        for name in ("arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
+                raise DecplmError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
         if not 0.0 < self.arm_squeeze_ramp <= self.timeline.lift_start_time:
             raise DecplmError(
                 f"arm_squeeze_ramp must be positive and at most the lift start ({self.timeline.lift_start_time} s), got {self.arm_squeeze_ramp}"
@@ -194,7 +204,7 @@ SQUEEZE_REFERENCE_MAX = 0.1
 """Largest squeeze reference [m] accepted: past a few centimetres the pads only push the payload away."""
 ARM_REFERENCE_FIELDS = (
     "arm_lift_reference", "arm_squeeze_reference", "arm_squeeze_ramp", "arm_reference_ik", "arm_reference_base_hold_gain",
-    "arm_reference_feedforward",
+    "arm_reference_feedforward", "arm_reference_tangential_hold_gain",
 )
 """The :class:`PLMEnvConfig` fields that change what a high-level action means: a policy must be evaluated, exported
 and deployed with the values it was trained with (``decplm.cli._evaluation_context`` reads them back)."""
@@ -735,9 +745,9 @@ class PLMEnv:
                 self.payload_rest_height, self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
                 cfg.arm_squeeze_reference, self.squeeze_share, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp,
                 ARM_IK_ITERATIONS,
-                *((cfg.arm_reference_base_hold_gain, arm_ik.BASE_YAW_GAIN, arm_ik.BASE_HOLD_TANGENTIAL, cfg.arm_reference_feedforward,
-                   arm_ik.HEIGHT_GAIN)
-                  if fresh_frames else (0.0, 0.0, 1.0, 0.0, 0.0)),
+                *((cfg.arm_reference_base_hold_gain, arm_ik.BASE_YAW_GAIN, cfg.arm_reference_tangential_hold_gain,
+                   cfg.arm_reference_feedforward, arm_ik.HEIGHT_GAIN)
+                  if fresh_frames else (0.0, 0.0, 0.0, 0.0, 0.0)),
                 self.arm_ik_hold, self.arm_ik_lift, self.arm_ik_solution, self.base_reference,
             )
             reference = squeeze_reference = lift_reference = self.arm_ik_solution
