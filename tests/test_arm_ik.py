@@ -91,6 +91,19 @@ def test_the_solver_reaches_a_reachable_pad_goal(chain, squeeze):
         assert reached[:3, 0] @ goal[:3, 0] > 0.999
 
 
+def _random_frames(seed: int, count: int) -> tuple[np.random.Generator, np.ndarray, np.ndarray]:
+    """``(rng, yaw (count,), frames (count, 1, 7))``: contact frames at random points within 0.6 m of the base,
+    turned by ``yaw`` about z."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    yaw = rng.uniform(-np.pi, np.pi, count)
+    frames = np.zeros((count, 1, 7), dtype=np.float32)
+    frames[:, 0, :3] = rng.uniform(-0.6, 0.6, (count, 3))
+    frames[:, 0, 3:] = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    return rng, yaw, frames
+
+
 def test_the_feed_forward_is_the_velocity_of_a_base_held_to_the_frame(chain):
     """Before the squeeze the holds are zero and the base reference is the feed-forward alone: the planar velocity
     of the base's origin, rigidly attached to the shown frame as the frame moves by its command (v_cf in the frame's
@@ -98,12 +111,8 @@ def test_the_feed_forward_is_the_velocity_of_a_base_held_to_the_frame(chain):
     from scipy.spatial.transform import Rotation
 
     _, device_chain = chain
-    rng = np.random.default_rng(5)
     count = 8
-    yaw = rng.uniform(-np.pi, np.pi, count)
-    frames = np.zeros((count, 1, 7), dtype=np.float32)
-    frames[:, 0, :3] = rng.uniform(-0.6, 0.6, (count, 3))
-    frames[:, 0, 3:] = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    rng, yaw, frames = _random_frames(5, count)
     commands = rng.uniform(-0.4, 0.4, (count, 1, 4)).astype(np.float32)
     dev = "cpu"
     f32 = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=dev)
@@ -127,15 +136,9 @@ def test_the_feed_forward_is_the_velocity_of_a_base_held_to_the_frame(chain):
 def test_the_base_hold_walks_back_along_the_normal_and_the_face_at_their_own_gains(chain):
     """After the squeeze starts, the base reference's x-y is the base hold's gain times the shown frame's drift off
     the held one along the held normal, plus the tangential gain times the drift across it (the feed-forward off)."""
-    from scipy.spatial.transform import Rotation
-
     _, device_chain = chain
-    rng = np.random.default_rng(7)
     count = 8
-    yaw = rng.uniform(-np.pi, np.pi, count)
-    held = np.zeros((count, 1, 7), dtype=np.float32)
-    held[:, 0, :3] = rng.uniform(-0.6, 0.6, (count, 3))
-    held[:, 0, 3:] = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    rng, yaw, held = _random_frames(7, count)
     shown = held.copy()
     drift = rng.uniform(-0.05, 0.05, (count, 2))
     shown[:, 0, :2] += drift
