@@ -150,8 +150,8 @@ def low_level_label(provenance: dict | None) -> str:
 def arm_reference_label(fields: dict | None) -> str:
     """How a row names the arm reference its policy ran on, from the
     :data:`decplm.sim.plm_env.ARM_REFERENCE_FIELDS` values: ``ik: squeeze 0.06 m, hold 3/s, feed-forward 1`` for
-    the IK reference (``, along the face 1/s`` added where its tangential hold is on) (``PLMEnvConfig.arm_reference_ik``), ``static: squeeze S m, lift L m`` for the static poses,
-    ``none`` for neither; empty for unknown (None)."""
+    the IK reference (``PLMEnvConfig.arm_reference_ik``; ``, along the face 2/s`` appended where its tangential hold
+    is on), ``static: squeeze S m, lift L m`` for the static poses, ``none`` for neither; empty for unknown (None)."""
     if not fields:
         return ""
     if fields.get("arm_reference_ik"):
@@ -324,19 +324,16 @@ def pending_jobs(
             f"{csv_path} holds rows at {' and '.join(sorted(map(name, heights)))}, and this sweep runs at "
             f"{name(config.contact_height)}: give the sweep another --out, or the --contact-height those rows used"
         )
+    # (column, expected label per policy, the message's middle, the remedy): a CSV never mixes one policy's rows of two
+    kept = (("low_level", low_levels, "on the low level {got}, and this sweep runs it on {want}", "the --low-level those rows used"),
+            ("arm_reference", arm_references, "with the arm reference {got!r}, and this sweep runs it with {want!r}",
+             "the reference gains those rows used"))
     for row in rows:
-        expected = (low_levels or {}).get(row["policy"])
-        if expected is not None and row["low_level"] and row["low_level"] != expected:
-            raise DecplmError(
-                f"{csv_path} holds {row['policy']!r} rows evaluated on the low level {row['low_level']}, and this sweep "
-                f"runs it on {expected}: give the sweep another --out, or the --low-level those rows used"
-            )
-        expected = (arm_references or {}).get(row["policy"])
-        if expected is not None and row["arm_reference"] and row["arm_reference"] != expected:
-            raise DecplmError(
-                f"{csv_path} holds {row['policy']!r} rows evaluated with the arm reference {row['arm_reference']!r}, and this "
-                f"sweep runs it with {expected!r}: give the sweep another --out, or the reference gains those rows used"
-            )
+        for column, labels, middle, remedy in kept:
+            expected = (labels or {}).get(row["policy"])
+            if expected is not None and row[column] and row[column] != expected:
+                raise DecplmError(f"{csv_path} holds {row['policy']!r} rows evaluated {middle.format(got=row[column], want=expected)}: "
+                                  f"give the sweep another --out, or {remedy}")
     have = {(r["part"], r["policy"], r["payload"], r["robots"], r["episodes"], r["seed"], r["mass"]) for r in rows}
     have_any_mass = {k[:-1] for k in have}
     out = []
