@@ -113,3 +113,20 @@ def test_seed_run_makes_a_run_directory_that_resume_reads_and_never_overwrites_o
     assert PLMTrainingConfig.from_dict(json.loads((tmp_path / "run4" / "plm_config.json").read_text())).world_count == 64
     with pytest.raises(ValueError, match="world_count"):
         seed.seed_run(tmp_path / "resumable.pt", tmp_path / "run5", world_count=0)
+
+
+def test_check_deps_names_a_missing_or_out_of_range_package_and_lets_the_optional_ones_pass(tmp_path, capsys):
+    check = load_script("scripts/gpu/check_deps.py")
+    assert check.problems() == {}  # this environment was installed from pyproject.toml
+    assert check.main([]) == 0
+    pyproject = tmp_path / "pyproject.toml"
+    pyproject.write_text('[project]\ndependencies = ["numpy>=1.0", "no-such-package-decplm>=1", "numpy-x>=0", '
+                         '"pytest<1"]\n')
+    found = check.problems(pyproject)
+    assert set(found) == {"no-such-package-decplm", "numpy-x", "pytest"}
+    assert found["no-such-package-decplm"].startswith("missing") and "installed" in found["pytest"]
+    assert check.main(["--pyproject", str(pyproject)]) == 1
+    assert "no-such-package-decplm: missing" in capsys.readouterr().err
+    args = ["--pyproject", str(pyproject), "--optional", "no-such-package-decplm", "numpy-x", "pytest"]
+    assert check.main(args) == 0
+    assert "(optional here)" in capsys.readouterr().err

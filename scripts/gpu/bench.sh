@@ -4,6 +4,7 @@
 # H200 on 2026-12-16, benchmarks/results/kernels_gpu.*). Writes under $OUT. Run on the GPU machine after
 # `source /tmp/decplm-gpu/env.sh`, from the repository root. Part 2 is env_ab.sh.
 set -uo pipefail
+python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
 git rev-parse HEAD 2>/dev/null | tee "$OUT/commit.txt"
 # -k cuda: the cuda:0 parametrizations only (the CPU ones would first build every CPU kernel on this machine).

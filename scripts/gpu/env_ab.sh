@@ -6,6 +6,7 @@
 # dense constraint Jacobian (the same physics; Newton's "auto" picks sparse at 54 degrees of freedom). Each
 # variant writes its own JSON (a cut-short call keeps the finished ones).
 set -uo pipefail
+python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
 worlds=${ENV_WORLDS:-8192}
 variants=("sized:{}" "old:{\"njmax\": 600, \"nconmax\": 150}" "tol1e-5:{\"tolerance\": 1e-5}" "it12:{\"iterations\": 12}" "dense:{\"jacobian\": \"dense\"}")

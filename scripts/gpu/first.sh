@@ -8,6 +8,7 @@
 # what finished. Variables: CACHE (runs_carry/warp_cache_sm90.tgz), LOW_LEVEL, DECPLM_PLM_CONFIG, INIT, ENV_S, MLP_S (the
 # MLP A/B's limit, 120 s; 0 skips it), TRAIN=ab (phase2_ab.sh's variants instead of plm.sh).
 set -uo pipefail
+python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 start=$SECONDS
 cache=${CACHE:-runs_carry/warp_cache_sm90.tgz}
 [ -f "$cache" ] && bash "$(dirname "$0")/warp_cache.sh" restore "$cache"

@@ -2,6 +2,7 @@
 # GPU run for issue 5: train (or resume) the locomotion policy for TRAIN_S seconds, then evaluate it.
 # The run directory lives in /tmp (it survives between calls on a warm machine); a tarball goes to $OUT.
 set -uo pipefail
+python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 run=${RUNS:-/tmp/decplm-runs}/loco
 # WARM_START=CHECKPOINT starts a new run from a checkpoint of the same task (its weights, optimizer, normalizer and
 # iteration count), e.g. the CPU-trained stage of assets/policies/locomotion.pt; the env config is then the defaults

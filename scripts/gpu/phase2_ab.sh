@@ -15,6 +15,7 @@
 # resumes it: a later session goes on without the run's tarball. INIT_NOISE=config starts a warm start's exploration
 # noise at its config's init_noise_std instead of the noise the INIT checkpoint ended with (decplm train plm --init-noise).
 set -uo pipefail
+python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 here=$(dirname "$0")
 runs=${RUNS:-/tmp/decplm-ab}
 init=${INIT:-assets/policies/plm_phase1_cpu.pt}

@@ -3,6 +3,7 @@
 # The run directory lives in /tmp (kept on a warm machine); a tarball of it
 # (without the periodic checkpoints) goes to $OUT. LOW_LEVEL defaults to the policy loco.sh just trained, else the shipped one.
 set -uo pipefail
+python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 run=${RUNS:-/tmp/decplm-runs}/plm
 low=${LOW_LEVEL:-${RUNS:-/tmp/decplm-runs}/loco/checkpoints/last.pt}
 [ -f "$low" ] || low=assets/policies/locomotion.pt

@@ -5,6 +5,7 @@
 # low level the trained high level walks on (no SWEEP_ARGS: the default stage-5 locomotion.pt; give it another RUNS,
 # a sweep CSV never mixes low levels).
 set -uo pipefail
+python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 policy=${POLICY:-${RUNS:-/tmp/decplm-runs}/plm/checkpoints/last.pt}
 mkdir -p ${RUNS:-/tmp/decplm-runs}/sweep
 timeout -s TERM "${SWEEP_S:-540}" python -m decplm sweep --policy "${NAME:-const+,cf+}=$policy" --episodes "${EPISODES:-500}" \
