@@ -82,7 +82,8 @@ def plot_curves(run_dir: str | Path, png_path: str | Path, tags: list[str] | Non
     chosen = chosen_tags(scalars, tags)
     columns = min(3, len(chosen))
     rows = -(-len(chosen) // columns)
-    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 2.8 * rows), squeeze=False)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 2.8 * rows), squeeze=False,
+                               layout="constrained")  # constrained: the suptitle gets its own room
     for axis, tag in zip(axes.flat, chosen):
         steps, values = zip(*scalars[tag])
         axis.plot(steps, values, linewidth=1.2)
@@ -93,7 +94,6 @@ def plot_curves(run_dir: str | Path, png_path: str | Path, tags: list[str] | Non
     for axis in list(axes.flat)[len(chosen):]:
         axis.set_visible(False)
     figure.suptitle(title or Path(run_dir).name, fontsize=10)
-    figure.tight_layout()
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(png_path, dpi=110)
