@@ -88,6 +88,10 @@ def drops(args) -> dict:
         commanded = float(traces.command[e, last, 3])
         crossed = {f"tilt_{x}_time": (round(float(traces.time[np.argmax(tilt > x)]), 2) if (tilt > x).any() else None)
                    for x in (0.2, 0.4)}
+        # Turned from the start about any axis: a log that rolls between the pads shows here, not in the tilt.
+        turn = (rotations[0].inv() * rotations).magnitude()
+        crossed.update({f"turn_{x}_time": (round(float(traces.time[np.argmax(turn > x)]), 2) if (turn > x).any() else None)
+                        for x in (0.2, 0.5)})
         cause = None
         if traces.payload_dropped[e]:  # the last state before the end shows the tilt that ended it, or nearly
             cause = "tilt" if tilt[-1] > 0.9 * limits.max_payload_tilt else "lagging its height"
@@ -102,6 +106,7 @@ def drops(args) -> dict:
                 round(float(traces.time[np.argmax(f > 1.0)]), 2) if (f > 1.0).any() else None
                 for f in traces.normal_force[e, : last + 1].T
             ],
+            "pad_release_time": [_release_time(traces.time, f) for f in traces.normal_force[e, : last + 1].T],
         })
     out = {
         "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
@@ -113,6 +118,22 @@ def drops(args) -> dict:
         "payload_tilt_limit": limits.max_payload_tilt, "payload_roll_axis": roll_axis.tolist(), "per_episode": episodes,
     }
     return out
+
+
+def _release_time(time: np.ndarray, force: np.ndarray, threshold: float = 1.0, held: float = 0.5) -> float | None:
+    """When a pad that had pressed more than ``threshold`` newtons for ``held`` seconds on end first stopped doing so
+    (None: it never let go; the bounce of a pad's first touch does not count)."""
+    pressed = force > threshold
+    need = max(1, int(round(held / (time[1] - time[0])))) if len(time) > 1 else 1
+    run = 0
+    for i, on in enumerate(pressed):
+        if on:
+            run += 1
+        elif run >= need:
+            return round(float(time[i]), 2)
+        else:
+            run = 0
+    return None
 
 
 def _outcome(traces, lifted_never: np.ndarray, e: int) -> str:

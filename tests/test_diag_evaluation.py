@@ -67,3 +67,15 @@ def test_the_pinch_load_low_level_holds_the_box_without_the_base_hold_and_the_sh
     assert all(e["held_steps"] > 100 for e in pinch["per_episode"])
     shipped = diag.main([*run, "--low-level", str(policies / "locomotion.pt")])
     assert shipped["drop_rate"] == 100.0 and shipped["height_error"] > 0.1
+
+
+def test_release_time_is_when_a_pad_that_held_first_lets_go():
+    diag = load_script("scripts/diag_evaluation.py")
+    time = np.arange(8) * 0.5
+    assert diag._release_time(time, np.array([0.0, 5.0, 6.0, 0.5, 7.0, 0.0, 0.0, 0.0])) == 1.5  # the first let-go
+    assert diag._release_time(time, np.array([0.0, 5.0, 6.0, 7.0, 7.0, 8.0, 8.0, 8.0])) is None  # pressed to the end
+    assert diag._release_time(time, np.zeros(8)) is None  # never pressed
+    # A first touch that bounces off is not a release: held 1 s on end before it lets go at 3 s.
+    bounce = np.array([5.0, 0.0, 5.0, 5.0, 5.0, 5.0, 0.0, 5.0])
+    assert diag._release_time(time, bounce, held=1.0) == 3.0
+    assert diag._release_time(time, bounce, held=0.5) == 0.5
