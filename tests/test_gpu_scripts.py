@@ -115,7 +115,7 @@ def test_seed_run_makes_a_run_directory_that_resume_reads_and_never_overwrites_o
         seed.seed_run(tmp_path / "resumable.pt", tmp_path / "run5", world_count=0)
 
 
-def test_check_deps_names_a_missing_or_out_of_range_package_and_lets_the_optional_ones_pass(tmp_path, capsys):
+def test_check_deps_fails_on_a_missing_package_and_warns_on_an_optional_one_or_a_version_out_of_range(tmp_path, capsys):
     check = load_script("scripts/gpu/check_deps.py")
     assert check.problems() == {}  # this environment was installed from pyproject.toml
     assert check.main([]) == 0
@@ -126,7 +126,9 @@ def test_check_deps_names_a_missing_or_out_of_range_package_and_lets_the_optiona
     assert set(found) == {"no-such-package-decplm", "numpy-x", "pytest"}
     assert found["no-such-package-decplm"].startswith("missing") and "installed" in found["pytest"]
     assert check.main(["--pyproject", str(pyproject)]) == 1
-    assert "no-such-package-decplm: missing" in capsys.readouterr().err
-    args = ["--pyproject", str(pyproject), "--optional", "no-such-package-decplm", "numpy-x", "pytest"]
-    assert check.main(args) == 0
-    assert "(optional here)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no-such-package-decplm: missing" in err and "pytest: " in err and "needs pytest<1 (passes here)" in err
+    args = ["--pyproject", str(pyproject), "--optional", "no-such-package-decplm", "numpy-x"]
+    assert check.main(args) == 0  # what is missing is optional; pytest's version only warns
+    assert check.main([*args, "--strict"]) == 1  # unless strict
+    assert "(passes here)" in capsys.readouterr().err
