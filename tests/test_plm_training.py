@@ -524,3 +524,24 @@ def test_the_noise_ceiling_holds_through_updates_and_is_checked():
         GaussianActor(4, 3, (8,), "elu", 0.2, max_noise_std=0.1)
     with pytest.raises(DecplmError, match="max_noise_std has 2 values for 3 actions"):
         GaussianActor(4, 3, (8,), "elu", 0.1, max_noise_std=(0.1, 0.2))
+
+
+def test_a_run_trains_on_another_payload_with_its_planned_contact_set_and_resumes_on_the_box(tmp_path, bank_cache):
+    """``training_payload``: the log's scene and its one planned set; a resume may go back to the box's bank."""
+    with pytest.raises(DecplmError, match="training_payload must be one of box, log"):
+        small_config(training_payload="lgo")
+    config = small_config(training_payload="log", runner=replace(small_config().runner, max_iterations=1))
+    assert PLMTrainingConfig.from_dict(json.loads(json.dumps(config.to_dict()))).training_payload == "log"
+    assert PLMTrainingConfig.from_dict({k: v for k, v in small_config().to_dict().items() if k != "training_payload"}).training_payload == "box"  # older runs
+    env = make_env(config, tmp_path, bank_cache)
+    plm_env = env.plm_env
+    assert plm_env.bank.pl_T_cf.shape[:2] == (1, 2)  # one planned set, two robots
+    assert np.any(plm_env.payload_roll_axis)  # a log: the drop check lets it roll about its length
+    assert "log" in (tmp_path / "training_scene_2r.usda").read_text().lower()
+    runner = train_plm(env, config, tmp_path)
+    assert runner.iteration == 1
+    box = replace(config, training_payload="box", runner=replace(config.runner, max_iterations=2))
+    box_env = make_env(box, tmp_path, bank_cache)
+    assert box_env.plm_env.bank.pl_T_cf.shape[:2] == (box.contact_set_count, 2) and not np.any(box_env.plm_env.payload_roll_axis)
+    resumed = train_plm(box_env, box, tmp_path, resume=True)
+    assert resumed.iteration == 2

@@ -218,7 +218,13 @@ class PLMTrainingConfig:
     seed: int = 0
     """Seed of the environment's random streams, the contact-set bank and the trainer."""
     contact_set_count: int = 128
-    """Random force-closure contact sets a world may start an episode with."""
+    """Random force-closure contact sets a world may start an episode with (on the box; see ``training_payload``)."""
+    training_payload: str = "box"
+    """What the team trains on: ``box`` (the paper's: the box for the team size, with ``contact_set_count`` random
+    force-closure contact sets), or another payload (``log``, ``barrel``, ``couch`` or a payload ``.usd`` file) with
+    the one contact set the scene plans on it, the robots' random start offsets varying the rest. A box's flat bottom
+    resists a couple between the pads that rolls a log, so a box-only policy may learn one (``docs/results/plm_gpu_run3.md``);
+    a resume may change it (``DECPLM_PLM_CONFIG``), so a run can alternate payloads between pieces."""
     low_level_policy: str | None = None
     """Checkpoint of the frozen low-level locomotion policy (``decplm train locomotion``); None holds the
     nominal stance and ignores base commands, so phase 3's moves cannot be learned without one."""
@@ -245,6 +251,11 @@ class PLMTrainingConfig:
             raise DecplmError(f"a pinch-lift-move team has 2 to {MAX_ROBOTS} robots, got {self.robot_count}")
         if self.world_count < 1 or self.contact_set_count < 1:
             raise DecplmError("world and contact-set counts must be positive")
+        from decplm.usd.payload import PAYLOAD_KINDS
+
+        if self.training_payload not in PAYLOAD_KINDS and not str(self.training_payload).endswith((".usd", ".usda", ".usdc")):
+            raise DecplmError(f"training_payload must be one of {', '.join(PAYLOAD_KINDS)} or a payload .usd file, "
+                              f"got {self.training_payload!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly nested dict."""

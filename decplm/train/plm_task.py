@@ -1,7 +1,8 @@
 """The PLM training task: the training scene, its contact-set bank and the environment a baseline trains on.
 
 :func:`make_plm_training_env` authors the training scene (a box and N robots), samples a cached bank of
-random force-closure contact sets on the box (:mod:`decplm.sim.contact_bank`), builds the
+random force-closure contact sets on the box (:mod:`decplm.sim.contact_bank`; another ``training_payload`` trains
+on the one contact set its scene plans), builds the
 :class:`~decplm.sim.plm_env.PLMEnv` for the chosen variant, sees it through the zero-copy bridge
 (:class:`decplm.sim.torch_bridge.PLMTrainingEnv`, which also carries the curriculum hooks) and wraps it as the
 chosen baseline sees it.
@@ -28,9 +29,9 @@ from decplm.train.plm import (
 from decplm.usd.scene import SceneConfig, resolve_payload, write_scene_usd
 
 
-def training_scene_config(robot_count: int) -> SceneConfig:
-    """The training scene: the paper's box for the team size (0.5 × 0.4 × 0.7 m for 2 robots)."""
-    return SceneConfig(payload="box", robot_count=robot_count)
+def training_scene_config(robot_count: int, payload: str = "box") -> SceneConfig:
+    """The training scene: by default the paper's box for the team size (0.5 × 0.4 × 0.7 m for 2 robots)."""
+    return SceneConfig(payload=payload, robot_count=robot_count)
 
 
 def make_plm_training_env(
@@ -60,7 +61,7 @@ def make_plm_training_env(
     owned = sorted(set(config.env) & {"world_count", "device", "seed", "phase", "observation"})
     if owned:
         raise DecplmError(f"env.{owned[0]} is set by the training config (world_count, seed, curriculum, variant), not by env overrides")
-    scene_config = training_scene_config(config.robot_count)
+    scene_config = training_scene_config(config.robot_count, config.training_payload)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     scene_path = write_scene_usd(work_dir / f"training_scene_{config.robot_count}r.usda", scene_config)
@@ -76,11 +77,13 @@ def make_plm_training_env(
     )
     env_config = apply_overrides(env_config, config.env, "env")
     cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir
-    # Sets the team can hold at the payload's mass on the lowest friction this run draws (TRAINING_MAX_PAD_FORCE).
-    bank = sample_box_bank(
-        resolve_payload(scene_config), config.robot_count, config.contact_set_count, seed=config.seed, cache_dir=cache,
-        force_closure=training_force_closure(env_config.randomization.friction_range),
-    )
+    bank = None  # another payload: the one contact set its scene plans (PLMEnv's default)
+    if config.training_payload == "box":
+        # Sets the team can hold at the payload's mass on the lowest friction this run draws (TRAINING_MAX_PAD_FORCE).
+        bank = sample_box_bank(
+            resolve_payload(scene_config), config.robot_count, config.contact_set_count, seed=config.seed, cache_dir=cache,
+            force_closure=training_force_closure(env_config.randomization.friction_range),
+        )
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController
 
