@@ -477,6 +477,19 @@ def _make_plm_policy(spec: str):
     return MLPPolicy.from_checkpoint(_load_training_checkpoint(path), name=str(path))
 
 
+def _bundled_sha256(path: str) -> str | None:
+    """The hash of the low level ``path`` holds now: a locomotion file's own, or the one a high-level checkpoint
+    bundles (what ``--init`` records); an unreadable file counts as changed, a missing one as unknown (None)."""
+    from decplm.sim.low_level import low_level_bundle
+
+    if not Path(path).is_file():
+        return None
+    try:
+        return low_level_bundle(path).get("sha256")
+    except DecplmError:
+        return "unreadable"
+
+
 def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: bool):
     """``(config, bundle)``: the low-level policy a ``train plm`` run drives, as a bundle
     (:func:`decplm.sim.low_level.low_level_bundle`; None for the held stance), and the config naming its source.
@@ -486,7 +499,7 @@ def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: boo
     so phase 2 runs on the legs phase 1 learned with; otherwise ``config.low_level_policy``'s file, if any."""
     import dataclasses
 
-    from decplm.sim.low_level import file_sha256, low_level_bundle
+    from decplm.sim.low_level import low_level_bundle
     from decplm.train.checkpoint import load_checkpoint
 
     bundled = None
@@ -510,7 +523,7 @@ def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: boo
                 print(f"decplm: low-level policy from {args.init} (trained on {bundled.get('source')})")
     if isinstance(bundled, dict):
         recorded = config.low_level_policy
-        if args.resume and verbose and recorded and file_sha256(recorded) not in (None, bundled.get("sha256")):
+        if args.resume and verbose and recorded and _bundled_sha256(recorded) not in (None, bundled.get("sha256")):
             print(f"decplm: {recorded} has changed since this run began; using the low-level policy its checkpoint bundles")
         return config, bundled
     if not config.low_level_policy:

@@ -138,6 +138,9 @@ def test_train_plm_with_a_frozen_low_level_checkpoint(tmp_path, decplm_cli):
     assert warm_last["low_level"]["sha256"] == original
     assert json.loads((tmp_path / "plm_init" / "plm_config.json").read_text())["low_level_policy"] == str(
         (tmp_path / "plm" / "checkpoints" / "last.pt").resolve())
+    # The warm start records the --init checkpoint, whose bundle is unchanged: its resume says nothing has changed.
+    code, out, err = run(["train", "plm", "--resume", tmp_path / "plm_init", "--iterations", "2"])
+    assert code == 0 and "has changed since" not in out + err, (out + err)[-3000:]
     with pytest.raises(CheckpointMismatchError, match="not a low-level locomotion checkpoint"):
         low_level_bundle(_strip_low_level(warm_last, tmp_path))
     code, out, err = run(["train", "plm", "--worlds", "2", "--iterations", "1", "--device", "cpu", "--low-level",
