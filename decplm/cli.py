@@ -847,7 +847,10 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
     context = {}
-    if checkpoint_path.exists():
+    if args.policy:  # any team `eval plm --policy` takes, e.g. assets/policies/plm_gpu_run4.pt (it carries)
+        policy = _make_plm_policy(args.policy)
+        context = _evaluation_context(args.policy)
+    elif checkpoint_path.exists():
         policy = MLPPolicy.from_checkpoint(_load_training_checkpoint(checkpoint_path), name=str(checkpoint_path))
         context = _evaluation_context(str(checkpoint_path))
     elif onnx_path.exists():
@@ -864,13 +867,13 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         print(f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead")
         policy = ScriptedPolicy()
     config = EvaluationConfig(
-        payload="box", robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
+        payload=args.payload, robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
         **context,
     )
     result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
     (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
     _print_plm_summary(result.summary)
-    title = f"{policy.name}, box, 2 robots"
+    title = f"{policy.name}, {result.summary['payload']}, 2 robots"
     usd, png = _write_replay(result, out / "replay.usda", title)
     plot = plot_episode(result.traces, 0, out / "episode.png", title=f"{title}: episode 0")
     for path in (out / "metrics.json", usd, png, plot):
@@ -1138,6 +1141,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=2, help="episodes of 14 s (default: 2)")
     p.add_argument("--worlds", type=_positive_int, default=2, help="worlds run together (default: 2)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", default=None,
+                   help="a team to run instead of the shipped choice: a PLM checkpoint, its .onnx, reference or scripted "
+                        "(e.g. assets/policies/plm_gpu_run4.pt, which carries)")
+    p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)} or a payload .usd(a) file (default: box)")
     p.set_defaults(func=_cmd_demo)
     return parser
 

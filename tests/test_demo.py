@@ -30,3 +30,26 @@ def test_demo_writes_metrics_replay_and_plots(tmp_path):
     assert "demo" in result.stderr  # the progress bar
     for name in ("replay.usda", "replay.png", "episode.png"):
         assert (out / name).stat().st_size > 10_000, name
+
+
+def test_demo_runs_a_given_team_on_a_given_payload(tmp_path):
+    """``--policy``/``--payload``: the fourth GPU run's carrying team on the log, its training's low level with it."""
+    out = tmp_path / "demo"
+    policy = SHIPPED_POLICIES / "plm_gpu_run4.pt"
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "DECPLM_EVAL_EPISODE_LENGTH": "1.0"}
+    result = subprocess.run(
+        [sys.executable, "-m", "decplm", "demo", "--out", str(out), "--episodes", "1", "--worlds", "1",
+         "--policy", str(policy), "--payload", "log"],
+        capture_output=True, text=True, timeout=600, env=env,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["policy"] == str(policy) and metrics["payload"] == "log" and metrics["robots"] == 2
+    from decplm.train.checkpoint import load_checkpoint
+
+    assert metrics["low_level"]["sha256"] == load_checkpoint(policy)["low_level"]["sha256"]  # the one it trained on
+    assert "no shipped high-level policy" not in result.stdout
+    assert (out / "replay.usda").stat().st_size > 10_000
+    bad = subprocess.run([sys.executable, "-m", "decplm", "demo", "--out", str(out), "--payload", "lgo"],
+                         capture_output=True, text=True, timeout=300, env=env)
+    assert bad.returncode != 0 and "lgo" in bad.stderr

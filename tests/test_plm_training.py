@@ -545,3 +545,46 @@ def test_a_run_trains_on_another_payload_with_its_planned_contact_set_and_resume
     assert box_env.plm_env.bank.pl_T_cf.shape[:2] == (box.contact_set_count, 2) and not np.any(box_env.plm_env.payload_roll_axis)
     resumed = train_plm(box_env, box, tmp_path, resume=True)
     assert resumed.iteration == 2
+
+
+def test_phase_three_starts_its_own_exploration_noise_at_the_switch_and_keeps_its_ceiling_on_resume(trained_runs, tmp_path):
+    """``phase3_init_noise_std`` / ``phase3_max_noise_std``: the pinch's narrow noise in phases 1-2, phase 3's wider
+    base-command noise from the switch on, and a resume in phase 3 keeps its noise under phase 3's ceiling."""
+    from decplm.train.plm import PHASE3_INIT_NOISE_STD, PHASE3_MAX_NOISE_STD
+
+    with pytest.raises(DecplmError, match="given together"):
+        CurriculumConfig(phase3_max_noise_std=None)
+    with pytest.raises(DecplmError, match="below phase3_init_noise_std"):
+        CurriculumConfig(phase3_init_noise_std=(0.2,), phase3_max_noise_std=(0.1,))
+    saved = small_config().to_dict()  # a run saved before the fields: phase 3 under the runner's noise
+    for name in ("phase3_init_noise_std", "phase3_max_noise_std"):
+        del saved["curriculum"][name]
+    assert PLMTrainingConfig.from_dict(saved).curriculum.phase3_max_noise_std is None
+
+    runner_init, runner_max = default_plm_runner_config().model.init_noise_std, default_plm_runner_config().model.max_noise_std
+    assert max(runner_max[6:]) < min(PHASE3_INIT_NOISE_STD[6:])  # the switch must widen the base noise to pass below
+    env = trained_runs["mappo-const+,cf+"][0].env
+    # Phase 2 ends on time after one iteration; the second runs in phase 3.
+    config = small_config(curriculum=CurriculumConfig(start_phase=2, min_phase_iterations=1, max_phase_iterations=(100, 1)))
+    runner = PLMRunner(env, config, tmp_path)
+    actor = runner.actor_critic.actor
+    assert torch.allclose(actor.log_std.exp(), torch.tensor(runner_init)) and torch.allclose(actor.max_log_std.exp(), torch.tensor(runner_max))
+    runner.learn()
+    assert runner.curriculum.switches == [[1, 2, 3]] and runner.iteration == 2
+    assert torch.allclose(actor.max_log_std.exp(), torch.tensor(PHASE3_MAX_NOISE_STD))
+    std = actor.log_std.exp().detach()
+    assert bool(torch.all(std[6:] > 0.1)) and bool(torch.all(std <= torch.tensor(PHASE3_MAX_NOISE_STD) + 1e-6)), std
+    ended = load_checkpoint(tmp_path / "checkpoints" / "phase2_end.pt")["model"]["actor.log_std"].exp()
+    assert bool(torch.all(ended <= torch.tensor(runner_max) + 1e-6))  # phase 2's policy keeps phase 2's noise
+
+    resumed = PLMRunner(env, config, tmp_path / "resumed")  # built in phase 2, then restored into phase 3
+    resumed.load(tmp_path / "checkpoints" / "last.pt")
+    assert resumed.curriculum.phase == 3
+    assert torch.allclose(resumed.actor_critic.actor.log_std.exp(), std)  # the run's noise, not a restart
+    assert torch.allclose(resumed.actor_critic.actor.max_log_std.exp(), torch.tensor(PHASE3_MAX_NOISE_STD))
+    # A new run that starts in phase 3 starts at its noise; without the fields phase 3 keeps the runner's.
+    started = PLMRunner(env, small_config(curriculum=CurriculumConfig(start_phase=3)), tmp_path / "p3")
+    assert torch.allclose(started.actor_critic.actor.log_std.exp(), torch.tensor(PHASE3_INIT_NOISE_STD))
+    plain = CurriculumConfig(start_phase=3, phase3_init_noise_std=None, phase3_max_noise_std=None)
+    unchanged = PLMRunner(env, small_config(curriculum=plain), tmp_path / "plain")
+    assert torch.allclose(unchanged.actor_critic.actor.max_log_std.exp(), torch.tensor(runner_max))

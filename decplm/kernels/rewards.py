@@ -180,10 +180,16 @@ class RewardConfig:
     """``True`` for ``const+`` (constellation terms), ``False`` for the ``const−`` ablation (separate errors)."""
     height_sigma: float = 0.05
     """Scale σ_h [m] of the height-tracking exponential."""
-    linear_velocity_sigma: float = 0.1
-    """Scale σ_v [m/s] of the velocity-tracking exponential."""
-    yaw_rate_sigma: float = 0.2
-    """Scale σ_ω [rad/s] of the yaw-rate-tracking exponential."""
+    linear_velocity_sigma: float = 0.3
+    """Scale σ_v [m/s] of the velocity-tracking exponential. Why this wide: a team that stands still misses a
+    command of the protocol's U(−0.4, 0.4) m/s per axis by 0.33 m/s RMS, where ``exp(−e²/σ_v²)`` at the earlier
+    0.1 m/s is 2e-5 and flat, so nothing in it points a standing team toward moving: the third GPU run's velocity
+    term stayed flat for 752 iterations (``docs/results/plm_gpu_run3.md``). At 0.3 m/s it is 0.30 there and steepest
+    near it; the fourth run, trained with it (and with more base-command noise, so the two are not separated),
+    carried (``docs/results/plm_gpu_run4.md``). Isaac Lab's and legged_gym's locomotion tasks use 0.5 m/s."""
+    yaw_rate_sigma: float = 0.4
+    """Scale σ_ω [rad/s] of the yaw-rate-tracking exponential (0.2 before the fourth GPU run, for the same reason as
+    :attr:`linear_velocity_sigma`)."""
     contact_region_radius: float = 0.05
     """Radius [m], in the contact frame's tangent plane, of the assigned contact region."""
     control_dt: float = 0.02

@@ -63,6 +63,11 @@ BASELINES = ("mappo", "ippo", "centralized")
 PHASES = (1, 2, 3)
 """Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
 INIT_NOISE_CHOICES = ("checkpoint", "config")
+
+PHASE3_INIT_NOISE_STD = (0.03,) * 6 + (0.15,) * 3
+"""Phase 3's starting exploration noise per action: the arm offsets as the pinch needs, the base command 5x phase 2's."""
+PHASE3_MAX_NOISE_STD = (0.05,) * 6 + (0.3,) * 3
+"""Phase 3's ceiling on the exploration noise per action."""
 """What a warm start (``--init``) does with the exploration noise: keep the checkpoint's, or restart at the config's."""
 DEFAULT_CONTACT_FRAME_RATE = 50.0
 """Contact-frame refresh rate [Hz] of ``cf+`` (every control step)."""
@@ -133,6 +138,17 @@ class CurriculumConfig:
     lift_mass_warmup_iterations: int = 200
     """Phase-2 iterations over which the payload mass range moves from :attr:`lift_mass_warmup` to the
     environment's (0: no warm-up)."""
+    phase3_init_noise_std: tuple[float, ...] | None = PHASE3_INIT_NOISE_STD
+    """Exploration noise (one value, or one per action of a robot: 6 arm offsets, then v_x, v_y, w_z) phase 3 starts
+    with: at the switch into it, in a new run that starts in it, and in a warm start into it with ``--init-noise
+    config``. ``None`` (with :attr:`phase3_max_noise_std`) leaves phase 3 under the runner's ``init_noise_std`` and
+    ``max_noise_std`` as phases 1 and 2 are. Why: those are sized for the pinch (0.05 on the base command, see
+    :func:`default_plm_runner_config`), and a team never moved by more than that cannot find the carry. Under a
+    0.03 cap on the base command the third GPU run's velocity error stayed at standing still's (0.218 m/s) for 752
+    iterations; the fourth, with this start and ceiling (and wider velocity kernels, so the two are not separated),
+    carried the log at 0.093 m/s after 696 (``docs/results/plm_gpu_run4.md``)."""
+    phase3_max_noise_std: tuple[float, ...] | None = PHASE3_MAX_NOISE_STD
+    """Ceiling on the exploration noise in phase 3 (see :attr:`phase3_init_noise_std`; both are given or neither)."""
 
     def __post_init__(self) -> None:
         if self.start_phase not in PHASES:
@@ -143,6 +159,18 @@ class CurriculumConfig:
             raise DecplmError("curriculum.lift_mass_warmup_iterations must be >= 0")
         if self.lift_mass_warmup is not None and not 0.0 < self.lift_mass_warmup[0] <= self.lift_mass_warmup[1]:
             raise DecplmError(f"curriculum.lift_mass_warmup needs 0 < low <= high [kg], got {self.lift_mass_warmup}")
+        init, ceiling = self.phase3_init_noise_std, self.phase3_max_noise_std
+        if (init is None) != (ceiling is None):
+            raise DecplmError("curriculum.phase3_init_noise_std and phase3_max_noise_std are given together or not at all")
+        if init is not None:
+            init, ceiling = tuple(init) if isinstance(init, (list, tuple)) else (init,), tuple(ceiling) if isinstance(ceiling, (list, tuple)) else (ceiling,)
+            if len(init) != len(ceiling) and 1 not in (len(init), len(ceiling)):
+                raise DecplmError(f"curriculum.phase3_init_noise_std has {len(init)} values and phase3_max_noise_std {len(ceiling)}")
+            if min(init) <= 0.0:
+                raise DecplmError(f"curriculum.phase3_init_noise_std must be positive, got {init}")
+            pairs = zip(init * len(ceiling), ceiling * len(init)) if 1 in (len(init), len(ceiling)) else zip(init, ceiling)
+            if any(c < i for i, c in pairs):
+                raise DecplmError(f"curriculum.phase3_max_noise_std {ceiling} is below phase3_init_noise_std {init}")
 
 
 @dataclass(frozen=True)
@@ -266,6 +294,10 @@ class PLMTrainingConfig:
         """Inverse of :meth:`to_dict` (lists become tuples)."""
         data = dict(data)
         tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        curriculum = dict(data["curriculum"])
+        for name in ("phase3_init_noise_std", "phase3_max_noise_std"):
+            curriculum.setdefault(name, None)  # a run saved before these existed trained phase 3 under the runner's noise
+        data["curriculum"] = curriculum
         return cls(
             variant=Variant(**data.pop("variant")),
             curriculum=CurriculumConfig(**tuples(data.pop("curriculum"))),
@@ -563,6 +595,39 @@ class PLMRunner(Runner):
         self.low_level = low_level
         self.curriculum = CurriculumState(phase=config.curriculum.start_phase)
         self._applied: tuple[int, float, bool] | None = None
+        actor = self.actor_critic.actor
+        # Phases without their own noise stay under the runner's ceiling; phase 3 may have its own
+        # (CurriculumConfig.phase3_init_noise_std / phase3_max_noise_std), as log std per action.
+        self._runner_max_log_std = None if actor.max_log_std is None else actor.max_log_std.clone()
+        self._phase3_log_std = None
+        if config.curriculum.phase3_init_noise_std is not None:
+            self._phase3_log_std = tuple(
+                torch.log(self._per_action(getattr(config.curriculum, name), name)).to(actor.log_std.device)
+                for name in ("phase3_init_noise_std", "phase3_max_noise_std")
+            )
+        self._set_phase_noise(restart=True)  # a new run that starts in phase 3 starts at phase 3's noise
+
+    def _per_action(self, values: float | tuple[float, ...], name: str) -> torch.Tensor:
+        """``values`` (one, one per action of a robot, or one per action) as one value per action of the actor."""
+        std = torch.as_tensor(values, dtype=torch.float32).reshape(-1)
+        size = self.env.action_size
+        if std.numel() == 1 or std.numel() == size:
+            return std.expand(size).clone()
+        if size % std.numel() == 0:  # the centralized baseline: each robot's share of the joint action alike
+            return std.repeat(size // std.numel())
+        raise DecplmError(f"curriculum.{name} has {std.numel()} values for {size} actions: give one, or one per action")
+
+    def _set_phase_noise(self, restart: bool) -> None:
+        """Put the actor's noise ceiling where the current phase has it; ``restart``: also start its log std at the
+        phase's own initial noise, where the phase has one (phase 3 with ``phase3_init_noise_std``)."""
+        actor = self.actor_critic.actor
+        own = self._phase3_log_std if self.curriculum.phase == 3 else None
+        ceiling = self._runner_max_log_std if own is None else own[1]
+        actor.max_log_std = None if ceiling is None else ceiling.clone()
+        if restart and own is not None:
+            with torch.no_grad():
+                actor.log_std.copy_(own[0])
+        actor.clamp_noise_()
 
     def apply_curriculum(self) -> None:
         """Put the environment in the state's phase and contact-frame mode (resetting it if either changed), and
@@ -614,6 +679,7 @@ class PLMRunner(Runner):
                 # of phase 2 lost the pinch that phase 1 had learned: docs/results/plm_gpu_run1.md). Resuming
                 # from it starts the next phase at its beginning; --init or eval take its networks.
                 save_checkpoint(self.checkpoint_dir / f"phase{previous_phase}_end.pt", self.state_dict())
+            self._set_phase_noise(restart=True)  # after the save: phase{N}_end.pt keeps the noise its phase ended with
         scalars["curriculum/phase_switches"] = float(len(state.switches))
         before = self._applied
         self.apply_curriculum()
@@ -636,6 +702,7 @@ class PLMRunner(Runner):
             self.curriculum = CurriculumState.from_dict(checkpoint["curriculum"])
         if isinstance(checkpoint.get("low_level"), dict):
             self.low_level = checkpoint["low_level"]
+        self._set_phase_noise(restart=False)  # the restored phase's ceiling over the restored noise
         # The env's physics state is not in the checkpoint: the resumed run starts fresh episodes in the
         # restored phase and contact-frame mode.
         self._applied = None
