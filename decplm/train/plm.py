@@ -32,7 +32,9 @@ At a switch the environment changes phase (episode length, payload mass, command
 re-randomizes its model and every world starts a fresh episode. Phase 2 starts its payloads heavier than the
 paper's U(0.1, 2) kg and reaches it gradually (``lift_mass_warmup``: U(2, 8) kg, moving to the environment's
 range over 200 iterations; logged as ``curriculum/lift_mass_warmup_fraction``), so the pinch phase 1 learned on an
-immovable box is not first tried on boxes it can knock over. Phase, annealing stage and the recent success
+immovable box is not first tried on boxes it can knock over. At the switch into phase 3 the exploration noise
+restarts at phase 3's own, under its own ceiling (``phase3_init_noise_std``, ``phase3_max_noise_std``: wider on the
+base command, which the carry needs and the pinch does not). Phase, annealing stage and the recent success
 measures are in every checkpoint, so a resumed run continues in the same phase and stage.
 
 This module sees torch only. The environment side (phase switches, the success measures, the contact-frame
@@ -63,12 +65,12 @@ BASELINES = ("mappo", "ippo", "centralized")
 PHASES = (1, 2, 3)
 """Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
 INIT_NOISE_CHOICES = ("checkpoint", "config")
-
+"""What a warm start (``--init``) does with the exploration noise: keep the checkpoint's, or restart at the config's."""
 PHASE3_INIT_NOISE_STD = (0.03,) * 6 + (0.15,) * 3
-"""Phase 3's starting exploration noise per action: the arm offsets as the pinch needs, the base command 5x phase 2's."""
+"""Phase 3's starting exploration noise per action: the arm offsets as narrow as the pinch needs, the base command
+three times the runner's 0.05 (:func:`default_plm_runner_config`), so that a standing team tries to move."""
 PHASE3_MAX_NOISE_STD = (0.05,) * 6 + (0.3,) * 3
 """Phase 3's ceiling on the exploration noise per action."""
-"""What a warm start (``--init``) does with the exploration noise: keep the checkpoint's, or restart at the config's."""
 DEFAULT_CONTACT_FRAME_RATE = 50.0
 """Contact-frame refresh rate [Hz] of ``cf+`` (every control step)."""
 
@@ -163,13 +165,12 @@ class CurriculumConfig:
         if (init is None) != (ceiling is None):
             raise DecplmError("curriculum.phase3_init_noise_std and phase3_max_noise_std are given together or not at all")
         if init is not None:
-            init, ceiling = tuple(init) if isinstance(init, (list, tuple)) else (init,), tuple(ceiling) if isinstance(ceiling, (list, tuple)) else (ceiling,)
-            if len(init) != len(ceiling) and 1 not in (len(init), len(ceiling)):
-                raise DecplmError(f"curriculum.phase3_init_noise_std has {len(init)} values and phase3_max_noise_std {len(ceiling)}")
-            if min(init) <= 0.0:
+            low, high = (torch.as_tensor(v, dtype=torch.float64).reshape(-1) for v in (init, ceiling))
+            if low.numel() != high.numel() and 1 not in (low.numel(), high.numel()):
+                raise DecplmError(f"curriculum.phase3_init_noise_std has {low.numel()} values and phase3_max_noise_std {high.numel()}")
+            if not bool(torch.all(low > 0)):
                 raise DecplmError(f"curriculum.phase3_init_noise_std must be positive, got {init}")
-            pairs = zip(init * len(ceiling), ceiling * len(init)) if 1 in (len(init), len(ceiling)) else zip(init, ceiling)
-            if any(c < i for i, c in pairs):
+            if not bool(torch.all(high >= low)):
                 raise DecplmError(f"curriculum.phase3_max_noise_std {ceiling} is below phase3_init_noise_std {init}")
 
 
