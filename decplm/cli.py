@@ -1017,7 +1017,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", help="checkpoint to take the networks from (e.g. phase 2 from a phase-1 run)")
     p.add_argument("--init-noise", choices=("checkpoint", "config"), default="checkpoint",
                    help="with --init: keep the checkpoint's exploration noise (default) or restart it at the config's "
-                   "init_noise_std")
+                   "init_noise_std (in phase 3: curriculum.phase3_init_noise_std)")
     p.add_argument("--resume", help="run directory to resume from")
     p.add_argument("--out", help="run directory to write")
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")

@@ -716,9 +716,10 @@ class PLMRunner(Runner):
         Args:
             path: the checkpoint (a full one or a weights-only copy).
             noise: ``"checkpoint"`` keeps the exploration noise (the actor's log std) the checkpoint learned;
-                ``"config"`` restarts it at this run's ``init_noise_std``, for a phase whose config asks for
+                ``"config"`` restarts it at this run's ``init_noise_std`` (in phase 3 at
+                ``curriculum.phase3_init_noise_std`` where given), for a phase whose config asks for
                 less (or more) exploration than the last phase ended with. Either way it starts under this run's
-                ``max_noise_std``.
+                ceiling for its phase.
         """
         if noise not in INIT_NOISE_CHOICES:
             raise DecplmError(f"init noise must be one of {', '.join(INIT_NOISE_CHOICES)}; got {noise!r}")
