@@ -1,6 +1,7 @@
-"""Take an evaluation's failures apart: how the payload drops (``drops``), when and where robots touch (``contacts``).
+"""Take an evaluation's failures apart: how the payload drops (``drops``), when and where robots touch (``contacts``),
+how the pinch lets go (``pinch``), how closely the team turns and walks as commanded (``tracking``).
 
-``python scripts/diag_evaluation.py drops|contacts|pinch [--policy reference] [--payload P] [--robots N] [--mass M]
+``python scripts/diag_evaluation.py drops|contacts|pinch|tracking [--policy reference] [--payload P] [--robots N] [--mass M]
 [--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--contact-height M] [--feedforward SHARE]
 [--base-hold-gain G] [--json OUT.json]`` runs the evaluation protocol exactly as ``decplm eval plm`` does (the same
 policy, context, seed and scene) and prints a JSON report. ``--feedforward`` sets the IK reference's carry
@@ -23,6 +24,12 @@ steps that are releases, how much of the pads' net slide (their height in the pa
 slides down) happens in them, the arm's largest torque in them against the other held steps, and which feet are off
 the ground (a foot sphere's centre over 3.2 cm up) at each release's first step against the other held steps.
 ``--npz FILE`` keeps the per-step arrays.
+
+``tracking`` (defaults: the box, 2 robots) asks whether a team turns and walks as commanded. Over each episode's
+move window (``MetricWindows.move_window``, while it runs) it takes the commanded yaw rate's mean against the
+payload's, and the commanded planar speed's against the payload's, and fits achieved = gain · commanded + offset
+across the episodes (a gain under 1 is a team that under-turns). ``yaw_rate_rms_within`` is the per-step RMS of the
+yaw rate about the episode's own mean: a payload that wobbles in yaw while it follows its command on average.
 
 ``contacts`` (defaults: the box, 10 robots; one round of worlds, ``--episodes`` at most ``--worlds``) reads the
 robot-robot contact sensor the collision check uses after every control step. For each episode it reports the
@@ -144,6 +151,44 @@ def _outcome(traces, lifted_never: np.ndarray, e: int) -> str:
     if traces.robot_fallen[e].any():
         return "robot fell"
     return "robots touched" if traces.robot_contact[e].any() else "held"
+
+
+def tracking(args) -> dict:
+    from decplm.sim.evaluation import evaluate_plm
+
+    policy, config = _evaluation(args)
+    result = evaluate_plm(config, policy)
+    traces, summary = result.traces, result.summary
+    start, end = config.windows.move_window
+    in_window = (traces.time >= start) & (traces.time < end)
+    rows = []
+    for e in range(traces.alive.shape[0]):
+        steps = in_window & traces.alive[e]
+        if steps.sum() < 2:
+            continue  # ended before the move
+        command = traces.command[e, steps]
+        yaw_rate = traces.payload_angular_velocity[e, steps, 2]
+        speed = np.linalg.norm(traces.payload_linear_velocity[e, steps, :2], axis=1)
+        rows.append((command[:, 2].mean(), yaw_rate.mean(), float(np.sqrt(((yaw_rate - yaw_rate.mean()) ** 2).mean())),
+                     np.linalg.norm(command[:, :2], axis=1).mean(), speed.mean()))
+    rows = np.array(rows).reshape(-1, 5)
+
+    def fit(x, y):
+        if len(x) < 2 or np.ptp(x) == 0.0:
+            return {"gain": None, "offset": None, "correlation": None}
+        gain, offset = np.polyfit(x, y, 1)
+        return {"gain": round(float(gain), 3), "offset": round(float(offset), 3),
+                "correlation": round(float(np.corrcoef(x, y)[0, 1]), 3)}
+
+    return {
+        "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
+        "episodes": summary["episodes"], "episodes_in_the_move": len(rows), "seed": args.seed, "move_window": [start, end],
+        **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "drop_rate")},
+        "yaw_rate": fit(rows[:, 0], rows[:, 1]), "speed": fit(rows[:, 3], rows[:, 4]),
+        "yaw_rate_rms_within": round(float(np.sqrt((rows[:, 2] ** 2).mean())), 3) if len(rows) else None,
+        "per_episode": [{"yaw_rate_commanded": round(float(a), 3), "yaw_rate": round(float(b), 3), "speed_commanded": round(float(c), 3),
+                         "speed": round(float(d), 3)} for a, b, _, c, d in rows],
+    }
 
 
 def _one_round(args):
@@ -351,7 +396,8 @@ def main(argv: list[str] | None = None) -> dict:
     common.add_argument("--npz", help="pinch: keep the per-step arrays in this file")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     verbs = parser.add_subparsers(dest="verb", required=True)
-    for name, run, payload, robots in (("drops", drops, "log", 2), ("contacts", contacts, "box", 10), ("pinch", pinch, "box", 2)):
+    for name, run, payload, robots in (("drops", drops, "log", 2), ("contacts", contacts, "box", 10), ("pinch", pinch, "box", 2),
+                                       ("tracking", tracking, "box", 2)):
         verb = verbs.add_parser(name, parents=[common])
         verb.add_argument("--payload", default=payload)
         verb.add_argument("--robots", type=int, default=robots)

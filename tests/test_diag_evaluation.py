@@ -79,3 +79,15 @@ def test_release_time_is_when_a_pad_that_held_first_lets_go():
     bounce = np.array([5.0, 0.0, 5.0, 5.0, 5.0, 5.0, 0.0, 5.0])
     assert diag._release_time(time, bounce, held=1.0) == 3.0
     assert diag._release_time(time, bounce, held=0.5) == 0.5
+
+
+def test_tracking_fits_what_the_payload_does_against_its_commands():
+    """``tracking``: the reference's zero action stands still, so whatever it is commanded its payload neither turns
+    nor walks: gains near 0, and one row per episode that reached the move."""
+    diag = load_script("scripts/diag_evaluation.py")
+    out = diag.main(["tracking", "--episodes", "3", "--worlds", "3", "--seconds", "7"])
+    assert out["episodes_in_the_move"] == len(out["per_episode"]) == 3 and out["move_window"] == [5.0, 14.0]
+    commanded = [e["yaw_rate_commanded"] for e in out["per_episode"]]
+    assert max(commanded) - min(commanded) > 0.1 and all(abs(c) <= 0.4 for c in commanded)  # U(-0.4, 0.4)
+    assert all(abs(e["yaw_rate"]) < 0.1 and e["speed"] < 0.1 for e in out["per_episode"])
+    assert abs(out["yaw_rate"]["gain"]) < 0.3 and abs(out["speed"]["gain"]) < 0.3
