@@ -580,11 +580,11 @@ class PLMRunner(Runner):
         runner_config = config.runner
         # The centralized baseline acts for the whole team: each robot's share of the action gets the same noise
         # and the same ceiling.
-        per_robot = {}
-        for name in ("init_noise_std", "max_noise_std"):
-            std = getattr(runner_config.model, name)
-            if isinstance(std, tuple) and len(std) != env.action_size and env.action_size % len(std) == 0:
-                per_robot[name] = std * (env.action_size // len(std))
+        per_robot = {
+            name: _noise_per_action(std, env.action_size, f"runner.model.{name}")
+            for name in ("init_noise_std", "max_noise_std")
+            if isinstance(std := getattr(runner_config.model, name), tuple)
+        }
         if per_robot:
             runner_config = replace(runner_config, model=replace(runner_config.model, **per_robot))
         super().__init__(env, runner_config, run_dir)
@@ -603,20 +603,11 @@ class PLMRunner(Runner):
         self._phase3_log_std = None
         if config.curriculum.phase3_init_noise_std is not None:
             self._phase3_log_std = tuple(
-                torch.log(self._per_action(getattr(config.curriculum, name), name)).to(actor.log_std.device)
+                torch.log(torch.tensor(_noise_per_action(getattr(config.curriculum, name), env.action_size, f"curriculum.{name}")))
+                .to(actor.log_std.device)
                 for name in ("phase3_init_noise_std", "phase3_max_noise_std")
             )
         self._set_phase_noise(restart=True)  # a new run that starts in phase 3 starts at phase 3's noise
-
-    def _per_action(self, values: float | tuple[float, ...], name: str) -> torch.Tensor:
-        """``values`` (one, one per action of a robot, or one per action) as one value per action of the actor."""
-        std = torch.as_tensor(values, dtype=torch.float32).reshape(-1)
-        size = self.env.action_size
-        if std.numel() == 1 or std.numel() == size:
-            return std.expand(size).clone()
-        if size % std.numel() == 0:  # the centralized baseline: each robot's share of the joint action alike
-            return std.repeat(size // std.numel())
-        raise DecplmError(f"curriculum.{name} has {std.numel()} values for {size} actions: give one, or one per action")
 
     def _set_phase_noise(self, restart: bool) -> None:
         """Put the actor's noise ceiling where the current phase has it; ``restart``: also start its log std at the
@@ -736,6 +727,15 @@ class PLMRunner(Runner):
         if saved is not None:
             self.curriculum.anneal_stage = int(saved["anneal_stage"])
             self.curriculum.stage_iterations = int(saved["stage_iterations"])
+
+
+def _noise_per_action(values: float | tuple[float, ...], action_size: int, name: str) -> tuple[float, ...]:
+    """A noise setting (one value, one per action of a robot, or one per action) as one value per action of the
+    actor: the centralized baseline's joint action gets each robot's share alike."""
+    values = tuple(values) if isinstance(values, (tuple, list)) else (float(values),)
+    if action_size % len(values) == 0:  # one value, one per action, or one per action of a robot
+        return values * (action_size // len(values))
+    raise DecplmError(f"{name} has {len(values)} values for {action_size} actions: give one, or one per action")
 
 
 def train_plm(
