@@ -1,4 +1,4 @@
-"""The GPU runbook's CPU-side helpers: the ahead-of-time kernel cache notes the block size each launch asks for."""
+"""The GPU runbook's CPU-side helpers: the ahead-of-time kernel cache notes the block size each launch asks for and runs the sweep it is asked for."""
 
 from __future__ import annotations
 
@@ -41,6 +41,41 @@ def test_aot_cache_builds_each_module_for_the_block_sizes_its_launches_ask_for(t
     built = sorted(p.name for p in (tmp_path / identifier).iterdir())
     assert any(name.endswith(".sm90.cubin") for name in built) and any(name.endswith(".meta") for name in built), built
 
+
+
+def test_aot_cache_runs_the_sweep_it_is_asked_for_inside_the_recording_and_stops_on_its_failure(tmp_path, monkeypatch):
+    """``AOT_SWEEP_POLICY`` adds a one-episode sweep of team sizes and other payloads after the training iteration, so
+    the modules MuJoCo-Warp specializes to each team size are loaded (and built) too; a failing sweep stops the build."""
+    import decplm.cli
+
+    aot = load_script("scripts/gpu/aot_cache.py")
+    monkeypatch.setattr(aot, "compile_for_block_dim", lambda *args: None)  # no cubins: only the calls are checked
+    calls, recording = [], []
+    codes = {"train": 0, "sweep": 0}
+
+    def fake_main(argv):
+        calls.append(argv)
+        recording.append(wp.launch.__name__ == "recording_launch")  # the recorder has replaced Warp's launch
+        return codes[argv[0]]
+
+    monkeypatch.setattr(decplm.cli, "main", fake_main)
+    aot.main(str(tmp_path / "train_only.tgz"))
+    assert [argv[0] for argv in calls] == ["train"]
+
+    calls.clear()
+    recording.clear()
+    aot.main(str(tmp_path / "with_sweep.tgz"), sweep_policy="assets/policies/plm_gpu_run4.pt")
+    assert [argv[0] for argv in calls] == ["train", "sweep"]
+    sweep = calls[1]
+    assert sweep[sweep.index("--policy") + 1] == "aot=assets/policies/plm_gpu_run4.pt"
+    assert sweep[sweep.index("--parts") + 1] == "team,ood"
+    assert sweep[sweep.index("--episodes") + 1] == "1" and sweep[sweep.index("--device") + 1] == "cpu"
+    assert all(recording)  # both ran while the block sizes were being recorded
+    assert (tmp_path / "with_sweep.tgz").is_file()
+
+    codes["sweep"] = 3
+    with pytest.raises(SystemExit, match="one-episode CPU sweep failed"):
+        aot.main(str(tmp_path / "failed.tgz"), sweep_policy="x.pt")
 
 def test_the_gpu_training_configs_name_only_fields_that_exist():
     """Every ``scripts/gpu/configs/plm_*.json`` (``DECPLM_PLM_CONFIG`` of the GPU runs) overrides fields of the

@@ -7,6 +7,13 @@ H200) as the CUDA runtime would (a cubin: the GPU machines' driver, CUDA 13.0, i
 Warp loads cubins there rather than PTX), and packs the binaries and their metadata, laid out as Warp's kernel cache,
 into OUT.tgz. ``bash scripts/gpu/warp_cache.sh restore OUT.tgz`` on the GPU machine puts them in its cache.
 
+With ``AOT_SWEEP_POLICY=POLICY`` (a policy as ``decplm sweep --policy`` takes it, e.g. the committed
+``assets/policies/plm_gpu_run4.pt``) it also runs issue 7's sweep of that policy, one episode in one world a job, over
+the team sizes 2..10 and the other payloads (``--parts team,ood``; about 5 more minutes). MuJoCo-Warp specializes three
+of its solver kernels to a model's size (``solve_init_jaref``, ``update_gradient_cholesky_blocked``,
+``linesearch_jv_fused``: checked on the CPU, a 7-robot evaluation compiled those three and nothing else), so a
+training-only cache leaves each new team size of a GPU sweep to compile them; the evaluation's own kernels come in too.
+
 Warp names each cache entry by a hash of the module's code and options, the CUDA block size among them, and the
 binary by its architecture, so an entry only serves the very module it was built from: a module whose code differs
 on the GPU (another commit, or a kernel MuJoCo-Warp generates differently there) is compiled as usual. The block
@@ -27,7 +34,7 @@ import time
 from pathlib import Path
 
 
-def main(out: str, low_level: str = "assets/policies/locomotion.pt", arch: int = 90) -> None:
+def main(out: str, low_level: str = "assets/policies/locomotion.pt", arch: int = 90, sweep_policy: str | None = None) -> None:
     import warp as wp
 
     wp.config.quiet = True
@@ -42,8 +49,15 @@ def main(out: str, low_level: str = "assets/policies/locomotion.pt", arch: int =
                 "train", "plm", "--variant", "const+,cf+", "--robots", "2", "--phase", "1", "--worlds", "2", "--iterations", "1",
                 "--device", "cpu", "--low-level", low_level, "--out", str(Path(work) / "run"),
             ])
-        if code:
-            raise SystemExit(f"the one-iteration CPU run failed ({code})")
+            if code:
+                raise SystemExit(f"the one-iteration CPU run failed ({code})")
+            if sweep_policy:
+                code = decplm_main([
+                    "sweep", "--policy", f"aot={sweep_policy}", "--parts", "team,ood", "--episodes", "1", "--worlds", "1",
+                    "--device", "cpu", "--out", str(Path(work) / "sweep"),
+                ])
+                if code:
+                    raise SystemExit(f"the one-episode CPU sweep failed ({code})")
         used = [m for m in context.user_modules.values() if m.execs]
         variants = {m: sorted(requested.get(m) or {int(m.options["block_dim"])}) for m in used}
         print(f"{len(used)} modules loaded by the trainer's step ({time.perf_counter() - start:.0f} s), "
@@ -127,4 +141,7 @@ def compile_for_block_dim(module, block_dim: int, arch: int, cache: Path) -> Non
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], *sys.argv[2:3], *[int(a) for a in sys.argv[3:4]])
+    import os
+
+    main(sys.argv[1], *(sys.argv[2:3] or ["assets/policies/locomotion.pt"]), *([int(a) for a in sys.argv[3:4]] or [90]),
+         sweep_policy=os.environ.get("AOT_SWEEP_POLICY") or None)
