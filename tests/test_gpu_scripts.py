@@ -42,7 +42,6 @@ def test_aot_cache_builds_each_module_for_the_block_sizes_its_launches_ask_for(t
     assert any(name.endswith(".sm90.cubin") for name in built) and any(name.endswith(".meta") for name in built), built
 
 
-
 def test_aot_cache_runs_the_sweep_it_is_asked_for_inside_the_recording_and_stops_on_its_failure(tmp_path, monkeypatch):
     """``AOT_SWEEP_POLICY`` adds a one-episode sweep of team sizes and other payloads after the training iteration, so
     the modules MuJoCo-Warp specializes to each team size are loaded (and built) too; a failing sweep stops the build."""
@@ -76,6 +75,7 @@ def test_aot_cache_runs_the_sweep_it_is_asked_for_inside_the_recording_and_stops
     codes["sweep"] = 3
     with pytest.raises(SystemExit, match="one-episode CPU sweep failed"):
         aot.main(str(tmp_path / "failed.tgz"), sweep_policy="x.pt")
+
 
 def test_the_gpu_training_configs_name_only_fields_that_exist():
     """Every ``scripts/gpu/configs/plm_*.json`` (``DECPLM_PLM_CONFIG`` of the GPU runs) overrides fields of the
