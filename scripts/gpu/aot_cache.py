@@ -27,6 +27,7 @@ modules and variants it built.
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 import tarfile
 import tempfile
@@ -141,7 +142,4 @@ def compile_for_block_dim(module, block_dim: int, arch: int, cache: Path) -> Non
 
 
 if __name__ == "__main__":
-    import os
-
-    main(sys.argv[1], *(sys.argv[2:3] or ["assets/policies/locomotion.pt"]), *([int(a) for a in sys.argv[3:4]] or [90]),
-         sweep_policy=os.environ.get("AOT_SWEEP_POLICY") or None)
+    main(sys.argv[1], *sys.argv[2:3], *[int(a) for a in sys.argv[3:4]], sweep_policy=os.environ.get("AOT_SWEEP_POLICY") or None)
