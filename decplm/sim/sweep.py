@@ -390,7 +390,13 @@ def plot_sweep(rows: list[dict], out_dir: str | Path) -> list[Path]:
             ax.set_xlabel(x_label)
             ax.set_title(label, fontsize=10)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
+        # One legend for the figure, on the first panel: the paper's markers are on some panels only (the mass figure's
+        # on the drop and failure panels).
+        entries: dict = {}
+        for ax in axes:
+            for handle, label in zip(*ax.get_legend_handles_labels()):
+                entries.setdefault(label, handle)
+        axes[0].legend(list(entries.values()), list(entries), fontsize=8)
         figure.suptitle(f"box, {'2 kg, ' if part == 'team' else ''}{rows[0]['episodes']} episodes per point")
         figure.tight_layout()
         path = out_dir / f"sweep_{part}.png"
