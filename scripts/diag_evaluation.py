@@ -31,6 +31,13 @@ payload's, and the commanded planar speed's against the payload's, and fits achi
 across the episodes (a gain under 1 is a team that under-turns). ``yaw_rate_rms_within`` is the per-step RMS of the
 yaw rate about the episode's own mean: a payload that wobbles in yaw while it follows its command on average.
 
+``armhold`` (defaults: the log, 2 robots) asks whether a trained policy's arm actions let the pinch go while the team
+walks. It runs the protocol with the policy's base actions as they come and its arm actions (the residual on the IK arm
+reference, action entries 3-8) held from ``--hold-from`` seconds of each episode (default: the move's start, 5 s):
+frozen at their value then (``--hold freeze``), zero (``--hold zero``: the reference's arm alone) or left alone
+(``--hold off``: the plain evaluation). It reports the protocol's figures, and the mean pad force over the hold window
+of the held and the dropped episodes.
+
 ``contacts`` (defaults: the box, 10 robots; one round of worlds, ``--episodes`` at most ``--worlds``) reads the
 robot-robot contact sensor the collision check uses after every control step. For each episode it reports the
 first step two robots touched (the time, the two robots and bodies, the force, the two bases' distance at the start
@@ -374,6 +381,74 @@ def pinch(args) -> dict:
     }
 
 
+ARM_ACTIONS = slice(3, 9)
+"""The arm's entries of a robot's action (after the base command's v_x, v_y, w_z): the residual on its arm reference."""
+
+
+class HeldArmPolicy:
+    """``policy`` with its arm actions held from ``start`` [s] of each episode on: ``freeze`` keeps each world's value
+    at its first step from ``start``, ``zero`` writes zeros, ``off`` changes nothing. The base actions are the policy's.
+    A world that starts a new episode (its clock back under ``start``) lets go of its frozen value."""
+
+    def __init__(self, policy, start: float, mode: str):
+        if mode not in ("freeze", "zero", "off"):
+            raise ValueError(f"hold mode must be freeze, zero or off, got {mode!r}")
+        self.policy, self.start, self.mode = policy, start, mode
+        self.name = f"{policy.name} (arm actions: {mode} from {start:g} s)"
+        self.frozen = None
+
+    def bind(self, env) -> None:
+        self.policy.bind(env)
+        self.frozen = None
+
+    def reset(self, env) -> None:
+        self.policy.reset(env)
+        self.frozen = None
+
+    def act(self, env) -> None:
+        self.policy.act(env)
+        if self.mode == "off":
+            return
+        actions = env.actions.numpy().copy()
+        held = env.episode_time.numpy() >= self.start - 1e-6
+        if self.frozen is None:
+            self.frozen = np.full(actions.shape[:2] + (ARM_ACTIONS.stop - ARM_ACTIONS.start,), np.nan, dtype=actions.dtype)
+        self.frozen[~held] = np.nan  # before the hold (or a new episode's start): nothing frozen yet
+        if self.mode == "zero":
+            actions[held, :, ARM_ACTIONS] = 0.0
+        else:
+            first = held & np.isnan(self.frozen[:, 0, 0])
+            self.frozen[first] = actions[first, :, ARM_ACTIONS]
+            actions[held, :, ARM_ACTIONS] = self.frozen[held]
+        env.actions.assign(actions)
+
+
+def armhold(args) -> dict:
+    from decplm.evaluation_metrics import never_lifted
+    from decplm.sim.evaluation import evaluate_plm
+
+    policy, config = _evaluation(args)
+    start = config.windows.move_window[0] if args.hold_from is None else args.hold_from
+    result = evaluate_plm(config, HeldArmPolicy(policy, start, args.hold))
+    traces, summary = result.traces, result.summary
+    begin, end = config.windows.hold_window
+    window = (traces.time >= begin) & (traces.time < end)
+    lifted_never = never_lifted(traces, config.windows)
+
+    def pad_force(episodes) -> float | None:
+        mask = traces.alive[episodes] & window[None]
+        return round(float(traces.normal_force[episodes][mask].mean()), 1) if mask.any() else None
+
+    dropped = traces.payload_dropped & ~lifted_never
+    return {
+        "policy": args.policy, "hold": args.hold, "hold_from": start, "payload": summary["payload"], "robots": args.robots,
+        "episodes": summary["episodes"], "seed": args.seed, "low_level": summary.get("low_level"),
+        **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate")},
+        "never_lifted_episodes": summary["never_lifted_episodes"],
+        "pad_force_hold_window_held": pad_force(~traces.payload_dropped), "pad_force_hold_window_dropped": pad_force(dropped),
+    }
+
+
 def main(argv: list[str] | None = None) -> dict:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--policy", default="reference")
@@ -394,10 +469,12 @@ def main(argv: list[str] | None = None) -> dict:
         "--tangential-hold-gain", type=float, help="the reference's base hold along the payload's face [1/s] (default: as shipped, 0)"
     )
     common.add_argument("--npz", help="pinch: keep the per-step arrays in this file")
+    common.add_argument("--hold", default="freeze", choices=("freeze", "zero", "off"), help="armhold: how the arm actions are held")
+    common.add_argument("--hold-from", type=float, help="armhold: from this episode time [s] (default: the move's start)")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     verbs = parser.add_subparsers(dest="verb", required=True)
     for name, run, payload, robots in (("drops", drops, "log", 2), ("contacts", contacts, "box", 10), ("pinch", pinch, "box", 2),
-                                       ("tracking", tracking, "box", 2)):
+                                       ("tracking", tracking, "box", 2), ("armhold", armhold, "log", 2)):
         verb = verbs.add_parser(name, parents=[common])
         verb.add_argument("--payload", default=payload)
         verb.add_argument("--robots", type=int, default=robots)

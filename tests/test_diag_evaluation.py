@@ -91,3 +91,73 @@ def test_tracking_fits_what_the_payload_does_against_its_commands():
     assert max(commanded) - min(commanded) > 0.1 and all(abs(c) <= 0.4 for c in commanded)  # U(-0.4, 0.4)
     assert all(abs(e["yaw_rate"]) < 0.1 and e["speed"] < 0.1 for e in out["per_episode"])
     assert abs(out["yaw_rate"]["gain"]) < 0.3 and abs(out["speed"]["gain"]) < 0.3
+
+
+def test_held_arm_policy_freezes_or_zeroes_the_arm_actions_only_from_its_start():
+    """``armhold``'s wrapper: before ``start`` the policy's actions pass; from it ``freeze`` repeats each world's
+    first held arm action and ``zero`` writes zeros, the base entries (0-2) stay the policy's, and a world whose
+    episode starts again lets its frozen value go."""
+    import warp as wp
+
+    diag = load_script("scripts/diag_evaluation.py")
+    W, R = 2, 2
+
+    class Env:
+        def __init__(self):
+            self.actions = wp.zeros((W, R, 9), dtype=float, device="cpu")
+            self.episode_time = wp.zeros(W, dtype=float, device="cpu")
+
+    class Counting:
+        """Writes the step count into every entry: a fresh value each call."""
+
+        name = "counting"
+
+        def __init__(self):
+            self.calls = 0
+
+        def bind(self, env):
+            pass
+
+        def reset(self, env):
+            pass
+
+        def act(self, env):
+            self.calls += 1
+            env.actions.fill_(float(self.calls))
+
+    with pytest.raises(ValueError, match="freeze, zero or off"):
+        diag.HeldArmPolicy(Counting(), 5.0, "hold")
+    env = Env()
+    held = diag.HeldArmPolicy(Counting(), 5.0, "freeze")
+    held.bind(env)
+    assert "freeze from 5 s" in held.name
+    times = [4.98, 5.0, 5.02, 5.04]
+    seen = []
+    for k, t in enumerate(times):
+        clock = np.array([t, t if k < 3 else 0.02], dtype=np.float32)  # world 1 starts a new episode at the last step
+        env.episode_time.assign(clock)
+        held.act(env)
+        seen.append(env.actions.numpy().copy())
+    seen = np.stack(seen)  # (step, world, robot, action)
+    assert np.all(seen[0] == 1.0)  # before the hold: the policy's own
+    assert np.all(seen[1:, 0, :, 3:] == 2.0)  # world 0 keeps its value at 5 s
+    assert np.all(seen[1:3, 1, :, 3:] == 2.0)
+    assert np.all(seen[3, 1] == 4.0)  # world 1's new episode: the policy's own again
+    assert np.all(seen[:, :, :, :3] == np.arange(1, 5, dtype=np.float32)[:, None, None, None])  # base actions pass
+    # A world that holds again freezes its new value, not the old one.
+    env.episode_time.assign(np.array([5.06, 5.0], dtype=np.float32))
+    held.act(env)
+    now = env.actions.numpy()
+    assert np.all(now[0, :, 3:] == 2.0) and np.all(now[1, :, 3:] == 5.0)
+
+    zero = diag.HeldArmPolicy(Counting(), 5.0, "zero")
+    zero.bind(env)
+    env.episode_time.assign(np.array([4.0, 6.0], dtype=np.float32))
+    zero.act(env)
+    now = env.actions.numpy()
+    assert np.all(now[0] == 1.0) and np.all(now[1, :, :3] == 1.0) and np.all(now[1, :, 3:] == 0.0)
+
+    off = diag.HeldArmPolicy(Counting(), 5.0, "off")
+    off.bind(env)
+    off.act(env)
+    assert np.all(env.actions.numpy() == 1.0)
