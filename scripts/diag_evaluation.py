@@ -15,7 +15,10 @@ robot fell, robots touched, held), when it ended and, for a drop, why (tilted pa
 commanded height), the payload's raise and commanded height then, when its tilt (as the drop check measures it: a
 log's roll about its length is no tilt) first passed 0.2 and 0.4 rad, the axis it turned about (in its own frame at
 the start), its turn about the vertical, when each pad first pressed more than 1 N, and each pad's mean normal force over the
-last second.
+last second; and its move command (v_x, v_y in the payload's heading frame, w_z; None for an episode that ended
+before the move). ``drop_rate_by_command`` splits the episodes that reached the move at each command magnitude's
+median (|v_x|, |v_y|, |w_z|, the planar speed) and gives the drop rate [%] of the two halves: which motion loses
+the payload.
 
 ``pinch`` (defaults: the box, 2 robots; one round of worlds) records every control step and takes the pinch's
 releases apart, as ``docs/results/plm_reference_carry.md`` did: "held" steps run from the payload's first 5 cm of
@@ -121,6 +124,8 @@ def drops(args) -> dict:
                 for f in traces.normal_force[e, : last + 1].T
             ],
             "pad_release_time": [_release_time(traces.time, f) for f in traces.normal_force[e, : last + 1].T],
+            "move_command": ([round(float(v), 3) for v in traces.command[e, last, :3]]
+                             if traces.time[last] >= config.windows.move_window[0] else None),
         })
     out = {
         "policy": args.policy, "payload": summary["payload"], "robots": args.robots, "mass": summary["mass"],
@@ -129,8 +134,29 @@ def drops(args) -> dict:
         "tangential_hold_gain": args.tangential_hold_gain,
         **{k: summary[k] for k in ("lin_vel_error", "ang_vel_error", "height_error", "fall_rate")},
         "drop_rate": summary["drop_rate"], "never_lifted_episodes": summary["never_lifted_episodes"],
-        "payload_tilt_limit": limits.max_payload_tilt, "payload_roll_axis": roll_axis.tolist(), "per_episode": episodes,
+        "payload_tilt_limit": limits.max_payload_tilt, "payload_roll_axis": roll_axis.tolist(),
+        "drop_rate_by_command": drop_rate_by_command(episodes), "per_episode": episodes,
     }
+    return out
+
+
+def drop_rate_by_command(episodes: list[dict]) -> dict:
+    """For each move-command magnitude (|v_x|, |v_y|, |w_z|, planar speed), the drop rate [%] of the episodes that
+    reached the move with it at most its median and of those above, with the median and the two counts."""
+    moved = [e for e in episodes if e["move_command"] is not None]
+    if len(moved) < 2:
+        return {}
+    command = np.array([e["move_command"] for e in moved])
+    dropped = np.array([e["outcome"] == "dropped" for e in moved])
+    magnitudes = {"v_x": np.abs(command[:, 0]), "v_y": np.abs(command[:, 1]), "w_z": np.abs(command[:, 2]),
+                  "speed": np.hypot(command[:, 0], command[:, 1])}
+    out = {}
+    for name, value in magnitudes.items():
+        median = float(np.median(value))
+        low, high = value <= median, value > median
+        rate = lambda m: round(100.0 * float(dropped[m].mean()), 1) if m.any() else None
+        out[name] = {"median": round(median, 3), "drop_rate_low": rate(low), "drop_rate_high": rate(high),
+                     "episodes_low": int(low.sum()), "episodes_high": int(high.sum())}
     return out
 
 

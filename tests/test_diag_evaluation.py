@@ -161,3 +161,20 @@ def test_held_arm_policy_freezes_or_zeroes_the_arm_actions_only_from_its_start()
     off.bind(env)
     off.act(env)
     assert np.all(env.actions.numpy() == 1.0)
+
+
+def test_drop_rate_by_command_splits_the_moved_episodes_at_each_median():
+    diag = load_script("scripts/diag_evaluation.py")
+    episodes = [  # the fast sideways ones drop; one ends before the move and counts in no half
+        {"outcome": "held", "move_command": [0.1, 0.0, 0.3]},
+        {"outcome": "held", "move_command": [-0.2, 0.1, -0.3]},
+        {"outcome": "dropped", "move_command": [0.1, 0.4, 0.3]},
+        {"outcome": "dropped", "move_command": [0.2, -0.3, -0.3]},
+        {"outcome": "never lifted", "move_command": None},
+    ]
+    out = diag.drop_rate_by_command(episodes)
+    assert out["v_y"] == {"median": 0.2, "drop_rate_low": 0.0, "drop_rate_high": 100.0, "episodes_low": 2, "episodes_high": 2}
+    assert out["w_z"]["median"] == 0.3 and out["w_z"]["drop_rate_low"] == 50.0 and out["w_z"]["episodes_high"] == 0
+    assert out["w_z"]["drop_rate_high"] is None
+    assert out["v_x"]["episodes_low"] + out["v_x"]["episodes_high"] == 4
+    assert diag.drop_rate_by_command(episodes[-1:]) == {}

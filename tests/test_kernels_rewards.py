@@ -50,6 +50,7 @@ def make_inputs(rng: np.random.Generator, world_count: int, robot_count: int) ->
         "contact_frame_T_base": random_transforms(rng, shape, scale=0.5),
         "in_contact": (rng.uniform(size=shape) < 0.6).astype(np.int32),
         "contact_established": (rng.uniform(size=shape) < 0.6).astype(np.int32),
+        "pad_normal_force": rng.uniform(0.0, 90.0, size=shape),  # both sides of the 50 N target
         "joint_torques": rng.normal(scale=10.0, size=(*shape, JOINTS)),
         "joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),
         "previous_joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),
@@ -144,6 +145,7 @@ def reference(inputs, config: rewards.RewardConfig, phase: int):
         "payload_acceleration": per_world(-acceleration_sq),
         "outside_contact_region": np.where(touching & (tangential > config.contact_region_radius), -1.0, 0.0),
         "lost_contact": np.where((x["contact_established"] != 0) & ~touching, -1.0, 0.0),
+        "pad_force": np.where(touching, np.minimum(x["pad_normal_force"] / config.pad_force_target, 1.0), 0.0),
         "termination": np.zeros_like(touching, dtype=float),  # written later, by apply_termination_penalty
     }
     t = x["episode_time"][:, None]
@@ -168,7 +170,8 @@ def _tolerance(expected):
 def test_reward_terms_match_reference(device, world_count, robot_count, phase):
     rng = np.random.default_rng(world_count * 100 + robot_count * 10 + phase)
     inputs = make_inputs(rng, world_count, robot_count)
-    config = rewards.RewardConfig()
+    # The default leaves pad_force off (weight 0, the paper's terms); on here, so the reference checks it too.
+    config = rewards.RewardConfig(pad_force=rewards.RewardTerm(0.5, start_time=3.0, phases=(2, 3)), pad_force_target=40.0)
     terms, total = run_kernel(inputs, config, phase, device)
     expected_terms, expected_total = reference(inputs, config, phase)
     np.testing.assert_allclose(terms, expected_terms, **_tolerance(expected_terms))
@@ -276,3 +279,8 @@ def test_termination_penalty_never_pays_less_than_staying_in_a_steady_penalty(de
     penalty = -total.numpy()[:, 0]
     steps_left = np.maximum(14.0 - times, 0.0) / config.control_dt
     assert np.all(penalty >= 2.0 * steps_left - 1e-3) and penalty[-1] == config.termination.weight
+
+
+def test_pad_force_target_must_be_a_positive_force():
+    with pytest.raises(ValueError, match="pad_force_target"):
+        rewards.RewardConfig(pad_force_target=0.0)

@@ -48,6 +48,7 @@ TERM_NAMES: tuple[str, ...] = (
     "payload_acceleration",
     "outside_contact_region",
     "lost_contact",
+    "pad_force",
     "termination",
 )
 """Stable term names, in buffer order; logged as ``reward/<name>``."""
@@ -81,6 +82,7 @@ TERM_PAYLOAD_LEVELNESS = wp.constant(TERM_NAMES.index("payload_levelness"))
 TERM_PAYLOAD_ACCELERATION = wp.constant(TERM_NAMES.index("payload_acceleration"))
 TERM_OUTSIDE_CONTACT_REGION = wp.constant(TERM_NAMES.index("outside_contact_region"))
 TERM_LOST_CONTACT = wp.constant(TERM_NAMES.index("lost_contact"))
+TERM_PAD_FORCE = wp.constant(TERM_NAMES.index("pad_force"))
 TERM_TERMINATION = wp.constant(TERM_NAMES.index("termination"))
 
 _TIMELINE = CommandTimeline()
@@ -162,6 +164,15 @@ class RewardConfig:
     """``−1`` [-] while the pad touches the payload farther than ``contact_region_radius`` from its frame."""
     lost_contact: RewardTerm = RewardTerm(1.0)
     """``−1`` [-] while a pad that touched the payload earlier in the episode no longer does."""
+    pad_force: RewardTerm = RewardTerm(0.0, start_time=_TIMELINE.lift_start_time, phases=(2, 3))
+    """``min(F / F*, 1)`` [-] while the pad touches the payload, ``F`` its normal force [N] and ``F*``
+    :attr:`pad_force_target`: the squeeze itself, which no other term sees (a pad that presses less stays where it
+    was until it slips, so the contact terms notice only once it has let go). Off by default (weight 0, the paper has
+    no such term). Why it exists: run 4's drops come in the move, when the pads' squeeze falls from about 47 N to
+    16-33 N and the payload sinks (``docs/results/plm_gpu_run4.md``), and its arm actions are what keeps the squeeze
+    up then (frozen from 5 s, its drops rise from 11 to 29 % of logs: ``scripts/diag_evaluation.py armhold``)."""
+    pad_force_target: float = 50.0
+    """Normal force [N] at which :attr:`pad_force` saturates: about what run 4's pads press on the held logs."""
     termination: RewardTerm = RewardTerm(20.0)
     """``−(1 + termination_remaining_rate · T_left)`` [-] on the step a world's episode ends by a drop or a fall
     (not a time-out), for every robot of it, ``T_left`` [s] being what remained of the episode. Written by
@@ -196,6 +207,10 @@ class RewardConfig:
     """Control step [s] (50 Hz) used for the finite-difference accelerations."""
     constellation: ConstellationConfig = field(default_factory=ConstellationConfig)
     """Constellation geometry."""
+
+    def __post_init__(self) -> None:
+        if not self.pad_force_target > 0.0:
+            raise ValueError(f"RewardConfig.pad_force_target must be a positive force [N], got {self.pad_force_target}")
 
     def term(self, name: str) -> RewardTerm:
         """The :class:`RewardTerm` called ``name`` (one of :data:`TERM_NAMES`)."""
@@ -256,6 +271,7 @@ def compute_reward_terms_kernel(
     contact_frame_T_base: wp.array2d(dtype=wp.transform),
     in_contact: wp.array2d(dtype=wp.int32),
     contact_established: wp.array2d(dtype=wp.int32),
+    pad_normal_force: wp.array2d(dtype=float),
     joint_torques: wp.array3d(dtype=float),
     joint_velocities: wp.array3d(dtype=float),
     previous_joint_velocities: wp.array3d(dtype=float),
@@ -274,6 +290,7 @@ def compute_reward_terms_kernel(
     linear_velocity_sigma: float,
     yaw_rate_sigma: float,
     contact_region_radius: float,
+    pad_force_target: float,
     control_dt: float,
     terms: wp.array3d(dtype=float),
     total: wp.array2d(dtype=float),
@@ -358,6 +375,7 @@ def compute_reward_terms_kernel(
     )
     raw[TERM_OUTSIDE_CONTACT_REGION] = wp.where(touching and tangential > contact_region_radius, -1.0, 0.0)
     raw[TERM_LOST_CONTACT] = wp.where(contact_established[world, robot] != 0 and not touching, -1.0, 0.0)
+    raw[TERM_PAD_FORCE] = wp.where(touching, wp.min(pad_normal_force[world, robot] / pad_force_target, 1.0), 0.0)
     raw[TERM_TERMINATION] = 0.0  # known only after the terminations: apply_termination_penalty writes it
 
     weighted_sum = float(0.0)
@@ -429,6 +447,7 @@ def compute_reward_terms(
     contact_frame_T_base: wp.array,
     in_contact: wp.array,
     contact_established: wp.array,
+    pad_normal_force: wp.array,
     joint_torques: wp.array,
     joint_velocities: wp.array,
     previous_joint_velocities: wp.array,
@@ -456,6 +475,7 @@ def compute_reward_terms(
         contact_frame_T_base: ``(world, robot)`` transform, nominal ``cfT_base``.
         in_contact: ``(world, robot)`` int32, 1 while the pad touches the payload.
         contact_established: ``(world, robot)`` int32, 1 once the pad has touched it this episode.
+        pad_normal_force: ``(world, robot)`` float, the pad's normal force on the payload [N].
         joint_torques: ``(world, robot, joint)`` float applied joint torques [N·m].
         joint_velocities: ``(world, robot, joint)`` float [rad/s], legs first (12) then arm (6).
         previous_joint_velocities: ``(world, robot, joint)`` float, one control step earlier [rad/s].
@@ -486,6 +506,7 @@ def compute_reward_terms(
             contact_frame_T_base,
             in_contact,
             contact_established,
+            pad_normal_force,
             joint_torques,
             joint_velocities,
             previous_joint_velocities,
@@ -504,6 +525,7 @@ def compute_reward_terms(
             config.linear_velocity_sigma,
             config.yaw_rate_sigma,
             config.contact_region_radius,
+            config.pad_force_target,
             config.control_dt,
         ],
         outputs=[terms, total],

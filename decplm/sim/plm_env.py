@@ -802,8 +802,8 @@ class PLMEnv:
         )
         rewards.compute_reward_terms(
             self.pad_poses, self.base_poses, self.payload_poses, self.target_payload_poses, self.payload_T_contact_frame,
-            self.contact_frame_T_base, self.in_contact, self.contact_established, self.joint_torques, self.joint_velocities,
-            self.previous_joint_velocities, self.noisy_actions, self.previous_actions, self.payload_velocities,
+            self.contact_frame_T_base, self.in_contact, self.contact_established, self.pad_normal_force, self.joint_torques,
+            self.joint_velocities, self.previous_joint_velocities, self.noisy_actions, self.previous_actions, self.payload_velocities,
             self.previous_payload_velocities, self.active_commands, self.episode_time,
             self.term_weights, self.term_windows, cfg.rewards, self.reward_terms, self.reward,
         )
