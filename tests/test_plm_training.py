@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from decplm.errors import CheckpointMismatchError, DecplmError
-from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
 from decplm.kernels import rewards
+from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
 from decplm.kernels.rewards import RewardConfig
 from decplm.train.checkpoint import load_checkpoint
 from decplm.train.plm import (
