@@ -1,7 +1,8 @@
 """Take an evaluation's failures apart: how the payload drops (``drops``), when and where robots touch (``contacts``),
-how the pinch lets go (``pinch``), how closely the team turns and walks as commanded (``tracking``).
+how the pinch lets go (``pinch``), how closely the team turns and walks as commanded (``tracking``), what the
+policy's arm does for the pinch in the move (``armhold``).
 
-``python scripts/diag_evaluation.py drops|contacts|pinch|tracking [--policy reference] [--payload P] [--robots N] [--mass M]
+``python scripts/diag_evaluation.py drops|contacts|pinch|tracking|armhold [--policy reference] [--payload P] [--robots N] [--mass M]
 [--episodes 8] [--worlds 8] [--seed 0] [--low-level FILE] [--seconds 14] [--contact-height M] [--feedforward SHARE]
 [--base-hold-gain G] [--json OUT.json]`` runs the evaluation protocol exactly as ``decplm eval plm`` does (the same
 policy, context, seed and scene) and prints a JSON report. ``--feedforward`` sets the IK reference's carry
