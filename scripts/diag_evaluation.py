@@ -37,7 +37,7 @@ yaw rate about the episode's own mean: a payload that wobbles in yaw while it fo
 
 ``armhold`` (defaults: the log, 2 robots) asks whether a trained policy's arm actions let the pinch go while the team
 walks. It runs the protocol with the policy's base actions as they come and its arm actions (the residual on the IK arm
-reference, action entries 3-8) held from ``--hold-from`` seconds of each episode (default: the move's start, 5 s):
+reference, action entries 0-5: ``decplm.sim.plm_env.ARM_ACTIONS``) held from ``--hold-from`` seconds of each episode (default: the move's start, 5 s):
 frozen at their value then (``--hold freeze``), zero (``--hold zero``: the reference's arm alone) or left alone
 (``--hold off``: the plain evaluation). It reports the protocol's figures, and the mean pad force over the hold window
 of the held and the dropped episodes.
@@ -408,10 +408,6 @@ def pinch(args) -> dict:
     }
 
 
-ARM_ACTIONS = slice(3, 9)
-"""The arm's entries of a robot's action (after the base command's v_x, v_y, w_z): the residual on its arm reference."""
-
-
 class HeldArmPolicy:
     """``policy`` with its arm actions held from ``start`` [s] of each episode on: ``freeze`` keeps each world's value
     at its first step from ``start``, ``zero`` writes zeros, ``off`` changes nothing. The base actions are the policy's.
@@ -433,6 +429,8 @@ class HeldArmPolicy:
         self.frozen = None
 
     def act(self, env) -> None:
+        from decplm.sim.plm_env import ARM_ACTIONS
+
         self.policy.act(env)
         if self.mode == "off":
             return

@@ -95,7 +95,7 @@ def test_tracking_fits_what_the_payload_does_against_its_commands():
 
 def test_held_arm_policy_freezes_or_zeroes_the_arm_actions_only_from_its_start():
     """``armhold``'s wrapper: before ``start`` the policy's actions pass; from it ``freeze`` repeats each world's
-    first held arm action and ``zero`` writes zeros, the base entries (0-2) stay the policy's, and a world whose
+    first held arm action (entries 0-5) and ``zero`` writes zeros, the base command (6-8) stays the policy's, and a world whose
     episode starts again lets its frozen value go."""
     import warp as wp
 
@@ -140,22 +140,22 @@ def test_held_arm_policy_freezes_or_zeroes_the_arm_actions_only_from_its_start()
         seen.append(env.actions.numpy().copy())
     seen = np.stack(seen)  # (step, world, robot, action)
     assert np.all(seen[0] == 1.0)  # before the hold: the policy's own
-    assert np.all(seen[1:, 0, :, 3:] == 2.0)  # world 0 keeps its value at 5 s
-    assert np.all(seen[1:3, 1, :, 3:] == 2.0)
+    assert np.all(seen[1:, 0, :, :6] == 2.0)  # world 0 keeps its value at 5 s
+    assert np.all(seen[1:3, 1, :, :6] == 2.0)
     assert np.all(seen[3, 1] == 4.0)  # world 1's new episode: the policy's own again
-    assert np.all(seen[:, :, :, :3] == np.arange(1, 5, dtype=np.float32)[:, None, None, None])  # base actions pass
+    assert np.all(seen[:, :, :, 6:] == np.arange(1, 5, dtype=np.float32)[:, None, None, None])  # base commands pass
     # A world that holds again freezes its new value, not the old one.
     env.episode_time.assign(np.array([5.06, 5.0], dtype=np.float32))
     held.act(env)
     now = env.actions.numpy()
-    assert np.all(now[0, :, 3:] == 2.0) and np.all(now[1, :, 3:] == 5.0)
+    assert np.all(now[0, :, :6] == 2.0) and np.all(now[1, :, :6] == 5.0)
 
     zero = diag.HeldArmPolicy(Counting(), 5.0, "zero")
     zero.bind(env)
     env.episode_time.assign(np.array([4.0, 6.0], dtype=np.float32))
     zero.act(env)
     now = env.actions.numpy()
-    assert np.all(now[0] == 1.0) and np.all(now[1, :, :3] == 1.0) and np.all(now[1, :, 3:] == 0.0)
+    assert np.all(now[0] == 1.0) and np.all(now[1, :, 6:] == 1.0) and np.all(now[1, :, :6] == 0.0)
 
     off = diag.HeldArmPolicy(Counting(), 5.0, "off")
     off.bind(env)

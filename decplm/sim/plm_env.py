@@ -45,6 +45,10 @@ from decplm.usd.contacts import balanced_squeeze_shares
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
 ACTION_SIZE = 9
+ARM_ACTIONS = slice(0, 6)
+"""A robot's action entries that offset its 6 arm joint targets (from the arm reference)."""
+BASE_ACTIONS = slice(6, 9)
+"""A robot's action entries that are its base command (v_x, v_y, w_z) for the low level."""
 MOVING_LINKS = 19
 """Links of a robot that move (base, 12 leg links, 6 arm links; the arm base is welded to the trunk)."""
 PHASE_EPISODE_LENGTH = {1: 7.0, 2: 14.0, 3: 14.0}
