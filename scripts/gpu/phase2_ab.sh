@@ -14,6 +14,7 @@
 # to it (a run's last.pt, or the copy decplm export --checkpoint writes without --weights-only; seed_run.py) and
 # resumes it: a later session goes on without the run's tarball. INIT_NOISE=config starts a warm start's exploration
 # noise at its config's init_noise_std instead of the noise the INIT checkpoint ended with (decplm train plm --init-noise).
+# VARIANT picks the variant of every run (default const+,cf+; e.g. VARIANT=const+,cf_init).
 set -uo pipefail
 python3 "$(dirname "$0")/check_deps.py" || exit 1  # a package left out of the staging stops the job here
 here=$(dirname "$0")
@@ -31,7 +32,7 @@ for pair in $configs; do
   [ "$from" != none ] && start+=(--init "$from" --init-noise "${INIT_NOISE:-checkpoint}")
   [ -n "${CONTINUE:-}" ] && { python "$here/seed_run.py" "$CONTINUE" "$run" || exit 1; }
   [ -f "$run/checkpoints/last.pt" ] && start=(--resume "$run")
-  DECPLM_PLM_CONFIG=$config timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "const+,cf+" --robots 2 \
+  DECPLM_PLM_CONFIG=$config timeout -s TERM "${TRAIN_S:-480}" python -m decplm train plm --variant "${VARIANT:-const+,cf+}" --robots 2 \
     --phase auto --iterations 6000 --device "${DEVICE:-cuda}" --out "$run" "${start[@]}" > "$runs/$name.log" 2>&1 &
 done
 wait
