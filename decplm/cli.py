@@ -23,6 +23,18 @@ PAYLOAD_KINDS = ("box", "log", "barrel", "couch")
 CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the payload's mid-height within the pads' reach)"
 
 
+_LOCOMOTION_CONDITIONS = ("undisturbed", "disturbed", "pinch_load")  # decplm.sim.locomotion_env.LOCOMOTION_EVAL_CONDITIONS
+
+
+def _locomotion_conditions(text: str) -> str:
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in _LOCOMOTION_CONDITIONS]
+    if not names or unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(
+            f"expected distinct names among {', '.join(_LOCOMOTION_CONDITIONS)}, got {text!r}")
+    return ",".join(names)
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value <= 0:
@@ -233,8 +245,13 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 
     from decplm.errors import CheckpointMismatchError
     from decplm.provenance import git_commit
-    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig, LocomotionEvalConfig, evaluate_locomotion
-    from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
+    from decplm.sim.locomotion_env import (
+        LocomotionEnv,
+        LocomotionEnvConfig,
+        LocomotionEvalConfig,
+        evaluate_locomotion_conditions,
+    )
+    from decplm.sim.policy_weights import mlp_weights_from_state_dict
     from decplm.sim.scene import default_device
     from decplm.train.checkpoint import load_checkpoint
     from decplm.train.env import ObservationLayout, ObservationTerm
@@ -268,15 +285,17 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
         noise=dataclasses.replace(env_config.noise, enabled=True),
         terminations=dataclasses.replace(env_config.terminations, episode_length=overrides.get("eval_episode_length", 14.0)),
     )
-    env = LocomotionEnv(env_config, device=device)
-    policy = FrozenMLP(weights, env.world_count, 1, env.device)
-    results = evaluate_locomotion(env, policy, LocomotionEvalConfig(episodes=args.episodes))
-    first = next(iter(results.values()))
+    conditions = tuple(args.conditions.split(","))
+    by_condition = evaluate_locomotion_conditions(env_config, weights, conditions, LocomotionEvalConfig(episodes=args.episodes), device)
+    first = next(iter(by_condition.values()))
     report = {
+        # The first condition's figures (by default ``undisturbed``), kept at the top level for older readers.
         "lin_vel_error": first["lin_vel_error"],
         "ang_vel_error": first["ang_vel_error"],
         "fall_rate": first["fall_rate"],
-        "command_sets": results,
+        "command_sets": first["command_sets"],
+        **by_condition,
+        "conditions": list(conditions),
         "episodes": args.episodes,
         "episode_length": env_config.terminations.episode_length,
         "policy": str(policy_path),
@@ -287,8 +306,8 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
-    for name, row in results.items():
-        print(f"{name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
+    for condition, name, row in ((c, n, r) for c in conditions for n, r in by_condition[c]["command_sets"].items()):
+        print(f"{condition} {name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
               f"fall_rate {row['fall_rate']:.1f} %")
     print(f"wrote {out}")
 
@@ -1040,6 +1059,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=500)
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--conditions", type=_locomotion_conditions, default=",".join(_LOCOMOTION_CONDITIONS),
+                   help="comma-separated conditions, each reported by name in the JSON: undisturbed (arm still, no "
+                        "pushes), disturbed (training's arm motions, pad forces, kicks), pinch_load (those and a "
+                        "pinch's steady load on every robot); default: all three")
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")

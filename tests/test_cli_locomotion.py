@@ -9,7 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
+
+from decplm.errors import DecplmError
 
 
 def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
@@ -44,6 +47,32 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
         assert 0.0 < row["lin_vel_error"] < 5.0 and 0.0 < row["ang_vel_error"] < 5.0
     assert report["lin_vel_error"] == report["command_sets"]["uniform_0.4"]["lin_vel_error"]
     assert report["episodes"] == 3 and report["device"] == "cpu"
+    # Each condition by name: undisturbed first (the top level's figures), then the disturbed ones on the ±0.4 set.
+    assert report["conditions"] == ["undisturbed", "disturbed", "pinch_load"]
+    assert report["undisturbed"]["command_sets"] == report["command_sets"]
+    for condition in ("disturbed", "pinch_load"):
+        assert set(report[condition]["command_sets"]) == {"uniform_0.4"} and report[condition]["episodes"] == 3
+
+
+def test_locomotion_conditions_set_the_disturbances():
+    """The named conditions switch the arm motions, pad forces, kicks and pinch load, and nothing else; the CLI's
+    list of names is the library's."""
+    from decplm import cli
+    from decplm.kernels.locomotion import ArmDisturbanceConfig, PushConfig
+    from decplm.sim.locomotion_env import LOCOMOTION_EVAL_CONDITIONS, LocomotionEnvConfig, evaluation_condition_config
+
+    assert cli._LOCOMOTION_CONDITIONS == LOCOMOTION_EVAL_CONDITIONS
+    base = LocomotionEnvConfig(world_count=3, seed=7)
+    still = evaluation_condition_config(base, "undisturbed")
+    assert still.arm.range_fraction == 0.0 and still.arm.folded_probability == 1.0
+    assert still.pushes.pad_force == 0.0 and still.pushes.push_velocity == 0.0 and still.pinch_load.probability == 0.0
+    shaken = evaluation_condition_config(base, "disturbed")
+    assert shaken.arm == ArmDisturbanceConfig() and shaken.pushes == PushConfig() and shaken.pinch_load.probability == 0.0
+    loaded = evaluation_condition_config(base, "pinch_load")
+    assert loaded.pushes == PushConfig() and loaded.pinch_load.probability == 1.0
+    assert (loaded.world_count, loaded.seed, loaded.rewards) == (3, 7, base.rewards)
+    with pytest.raises(DecplmError, match="unknown locomotion evaluation condition"):
+        evaluation_condition_config(base, "windy")
 
 
 def test_eval_rejects_missing_policy(tmp_path):

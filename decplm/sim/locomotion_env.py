@@ -508,6 +508,32 @@ class LocomotionEnv:
 # ----------------------------------------------------------------------------------------------------
 
 
+LOCOMOTION_EVAL_CONDITIONS = ("undisturbed", "disturbed", "pinch_load")
+"""The conditions ``decplm eval locomotion`` reports, each by name in its JSON:
+
+* ``undisturbed``: the arm folded and still, no pad forces, no kicks, no pinch load (issue 5's tracking targets);
+* ``disturbed``: the full disturbances training uses by default (:class:`ArmDisturbanceConfig`,
+  :class:`PushConfig`: random arm motions, pad forces and base kicks), no pinch load;
+* ``pinch_load``: those disturbances, and every robot-episode under a pinch's steady load (:class:`PinchLoadConfig`
+  with probability 1), the load a low level meets under a carrying team.
+"""
+
+
+def evaluation_condition_config(config: LocomotionEnvConfig, condition: str) -> LocomotionEnvConfig:
+    """``config`` with the disturbances of one of :data:`LOCOMOTION_EVAL_CONDITIONS` (everything else kept)."""
+    if condition == "undisturbed":
+        arm = replace(L.ArmDisturbanceConfig(), range_fraction=0.0, folded_probability=1.0)
+        pushes = replace(L.PushConfig(), pad_force=0.0, push_velocity=0.0)
+        pinch = replace(config.pinch_load, probability=0.0)
+    elif condition == "disturbed":
+        arm, pushes, pinch = L.ArmDisturbanceConfig(), L.PushConfig(), replace(config.pinch_load, probability=0.0)
+    elif condition == "pinch_load":
+        arm, pushes, pinch = L.ArmDisturbanceConfig(), L.PushConfig(), replace(config.pinch_load, probability=1.0)
+    else:
+        raise DecplmError(f"unknown locomotion evaluation condition {condition!r}: expected one of {', '.join(LOCOMOTION_EVAL_CONDITIONS)}")
+    return replace(config, arm=arm, pushes=pushes, pinch_load=pinch)
+
+
 @dataclass(frozen=True)
 class LocomotionEvalConfig:
     """The locomotion evaluation protocol: fixed commands per episode, randomization and noise on."""
@@ -568,3 +594,39 @@ def evaluate_locomotion(env: LocomotionEnv, policy: Any, config: LocomotionEvalC
             "episodes": total,
         }
     return results
+
+
+def evaluate_locomotion_conditions(
+    env_config: LocomotionEnvConfig,
+    weights: Any,
+    conditions: tuple[str, ...] = LOCOMOTION_EVAL_CONDITIONS,
+    config: LocomotionEvalConfig = LocomotionEvalConfig(),
+    device: Any = None,
+) -> dict[str, dict[str, Any]]:
+    """Evaluate a frozen locomotion policy under each named condition (:data:`LOCOMOTION_EVAL_CONDITIONS`).
+
+    ``undisturbed`` runs every command set of ``config``; the disturbed conditions run its first set (the paper's
+    ±0.4) only. Each condition builds its own env from ``env_config`` (:func:`evaluation_condition_config`).
+
+    Args:
+        env_config: the env (world count, seed, noise, episode length) the conditions start from.
+        weights: the policy's :class:`decplm.sim.policy_weights.MLPWeights`.
+        conditions: which conditions to run, in order.
+        config: episodes and command sets.
+        device: Warp device.
+
+    Returns:
+        condition -> ``lin_vel_error`` [m/s], ``ang_vel_error`` [rad/s], ``fall_rate`` [%], ``episodes`` of its first
+        command set, and ``command_sets`` (set name -> the same figures).
+    """
+    from decplm.sim.policy_weights import FrozenMLP
+
+    report = {}
+    for condition in conditions:
+        env = LocomotionEnv(evaluation_condition_config(env_config, condition), device=device)
+        policy = FrozenMLP(weights, env.world_count, 1, env.device)
+        sets = config.command_sets if condition == "undisturbed" else config.command_sets[:1]
+        results = evaluate_locomotion(env, policy, replace(config, command_sets=sets))
+        first = results[sets[0][0]]
+        report[condition] = {**first, "command_sets": results}
+    return report
