@@ -847,7 +847,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
     context = {}
-    if args.policy:  # any team `eval plm --policy` takes, e.g. assets/policies/plm_gpu_run4.pt (it carries)
+    if args.policy:  # any team `eval plm --policy` takes, e.g. a run's checkpoints/last.pt
         policy = _make_plm_policy(args.policy)
         context = _evaluation_context(args.policy)
     elif checkpoint_path.exists():
@@ -873,7 +873,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
     (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
     _print_plm_summary(result.summary)
-    title = f"{policy.name}, {result.summary['payload']}, 2 robots"
+    title = f"{Path(policy.name).name}, {result.summary['payload']}, 2 robots"  # the file, not where it sits
     usd, png = _write_replay(result, out / "replay.usda", title)
     plot = plot_episode(result.traces, 0, out / "episode.png", title=f"{title}: episode 0")
     for path in (out / "metrics.json", usd, png, plot):
@@ -1057,7 +1057,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True, help="output JSON (SPEC 7 keys)")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: the one the policy was trained with, else hold the stance)")
     p.add_argument("--reference-hold-gain", type=float, help="--policy reference: its base hold [1/s] (default 3; 0 for a "
-                   "low level that leans into the pinch by itself, assets/policies/locomotion_pinch.pt)")
+                   "low level that leans into the pinch by itself)")
     p.add_argument("--reference-feedforward", type=float, help="--policy reference: the share of the carry's base "
                    "velocity it commands (default 0: it stands and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="--policy reference: its base hold along the "
@@ -1086,7 +1086,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " in every job (sweep.csv keeps one height: "
                    "rows of another need another --out)")
     p.add_argument("--reference-hold-gain", type=float, help="the swept reference's (--policy NAME=reference) base hold [1/s] "
-                   "(default 3; 0 with --low-level assets/policies/locomotion_pinch.pt); sweep.csv records the gains per row "
+                   "(default 3; 0 for a low level that leans into the pinch by itself); sweep.csv records the gains per row "
                    "and refuses a policy's rows with others")
     p.add_argument("--reference-feedforward", type=float, help="the swept reference's carry feed-forward (default 0: it stands "
                    "and holds)")
@@ -1143,7 +1143,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--policy", default=None,
                    help="a team to run instead of the shipped choice: a PLM checkpoint, its .onnx, reference or scripted "
-                        "(e.g. assets/policies/plm_gpu_run4.pt, which carries)")
+                        "(default: assets/policies/high_level.pt)")
     p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)} or a payload .usd(a) file (default: box)")
     p.set_defaults(func=_cmd_demo)
     return parser

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 from decplm.cli import SHIPPED_POLICIES
+from decplm.train.checkpoint import load_checkpoint
 
 
 def test_demo_writes_metrics_replay_and_plots(tmp_path):
@@ -19,13 +20,10 @@ def test_demo_writes_metrics_replay_and_plots(tmp_path):
     )
     assert result.returncode == 0, result.stderr[-2000:]
     metrics = json.loads((out / "metrics.json").read_text())
-    shipped = (SHIPPED_POLICIES / "high_level.pt").exists() or (SHIPPED_POLICIES / "high_level.onnx").exists()
-    if shipped:
-        assert metrics["policy"] != "scripted"
-    else:  # the IK reference's zero action, walking on the shipped low level, and saying so
-        assert metrics["policy"] == "reference"
-        assert metrics["low_level"]["source"] == str(SHIPPED_POLICIES / "locomotion.pt")
-        assert "no shipped high-level policy" in result.stdout and "IK reference's zero action" in result.stdout
+    # The shipped team, on the low level it bundles (byte for byte assets/policies/locomotion.pt).
+    assert metrics["policy"] == str(SHIPPED_POLICIES / "high_level.pt")
+    assert metrics["low_level"]["sha256"] == load_checkpoint(SHIPPED_POLICIES / "high_level.pt")["low_level"]["sha256"]
+    assert "no shipped high-level policy" not in result.stdout
     assert metrics["robots"] == 2 and metrics["payload"] == "box" and metrics["episodes"] == 1
     assert "demo" in result.stderr  # the progress bar
     for name in ("replay.usda", "replay.png", "episode.png"):
@@ -33,9 +31,10 @@ def test_demo_writes_metrics_replay_and_plots(tmp_path):
 
 
 def test_demo_runs_a_given_team_on_a_given_payload(tmp_path):
-    """``--policy``/``--payload``: the fourth GPU run's carrying team on the log, its training's low level with it."""
+    """``--policy``/``--payload``: a team given by its checkpoint (here the shipped one) on the log, with the low level
+    it trained on."""
     out = tmp_path / "demo"
-    policy = SHIPPED_POLICIES / "plm_gpu_run4.pt"
+    policy = SHIPPED_POLICIES / "high_level.pt"
     env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "DECPLM_EVAL_EPISODE_LENGTH": "1.0"}
     result = subprocess.run(
         [sys.executable, "-m", "decplm", "demo", "--out", str(out), "--episodes", "1", "--worlds", "1",
@@ -45,8 +44,6 @@ def test_demo_runs_a_given_team_on_a_given_payload(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["policy"] == str(policy) and metrics["payload"] == "log" and metrics["robots"] == 2
-    from decplm.train.checkpoint import load_checkpoint
-
     assert metrics["low_level"]["sha256"] == load_checkpoint(policy)["low_level"]["sha256"]  # the one it trained on
     assert "no shipped high-level policy" not in result.stdout
     assert (out / "replay.usda").stat().st_size > 10_000

@@ -1,7 +1,7 @@
-"""The shipped low-level policies, loaded from ``assets/policies/`` and run on the CPU, walk when told to.
+"""The shipped policies in ``assets/policies/``, loaded and run on the CPU.
 
-``locomotion.pt`` (CPU-trained, the default low level of the high-level task), ``locomotion_gpu.pt`` (trained on
-GPUs, issue 5's policy) and ``locomotion_pinch.pt`` (``locomotion.pt`` fine-tuned under a pinch's steady load)."""
+``locomotion.pt`` (the low level) walks and stands when told to; ``high_level.pt`` (the shipped team, weights only,
+its low level bundled) pinches the phase-1 box; each ``.onnx`` is the export of its checkpoint."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-POLICIES = [ROOT / "assets" / "policies" / name for name in ("locomotion.pt", "locomotion_gpu.pt", "locomotion_pinch.pt")]
+SHIPPED = ROOT / "assets" / "policies"
+POLICIES = [SHIPPED / "locomotion.pt"]
 
 
 def _check_walk():
@@ -41,9 +42,9 @@ def test_shipped_locomotion_policy_stands_when_told_to(policy):
     assert np.all(hips < 0.15), f"hips {hips} rad off nominal on average"
 
 
-def test_shipped_phase1_policy_pinches_the_100kg_box():
-    """``plm_phase1_cpu.pt`` (the high level after curriculum phase 1, weights only, its low level bundled) still
-    pinches in this environment: deterministic, 4 phase-1 worlds, pads on the immovable box at 3 s."""
+def test_shipped_team_went_through_the_curriculum_and_pinches_the_100kg_box():
+    """``high_level.pt`` (weights only, its low level bundled) switched phases 1 -> 2 -> 3 by the success rule and
+    still pinches in this environment: deterministic, 4 phase-1 worlds, pads on the immovable box at 3 s."""
     import tempfile
 
     from decplm.sim.evaluation import MLPPolicy
@@ -53,9 +54,10 @@ def test_shipped_phase1_policy_pinches_the_100kg_box():
     from decplm.train.plm_task import training_scene_config
     from decplm.usd.scene import write_scene_usd
 
-    path = ROOT / "assets" / "policies" / "plm_phase1_cpu.pt"
+    path = SHIPPED / "high_level.pt"
     checkpoint = load_checkpoint(path)
-    assert checkpoint["algorithm"] is None and checkpoint["curriculum"]["switches"][0][1:] == [1, 2]
+    assert checkpoint["algorithm"] is None
+    assert [switch[1:] for switch in checkpoint["curriculum"]["switches"]] == [[1, 2], [2, 3]]
     with tempfile.TemporaryDirectory() as tmp:
         scene = write_scene_usd(Path(tmp) / "scene.usda", training_scene_config(2))
         env = PLMEnv(scene, PLMEnvConfig(world_count=4, device="cpu", phase=1, seed=3),
@@ -71,3 +73,38 @@ def test_shipped_phase1_policy_pinches_the_100kg_box():
         moved = np.linalg.norm(env.payload_poses.numpy()[:, :3] - start[:, :3], axis=1)
     assert touching >= 0.75, f"pads touching at 3 s: {touching}"
     assert np.all(moved < 0.01), moved
+
+
+def test_shipped_team_bundles_the_shipped_low_level_and_its_metrics_name_both():
+    """The README's claim that ``locomotion.onnx`` is the team's low level, and that the metrics JSON measured this
+    team on it: the bundled low level is byte for byte ``locomotion.pt``."""
+    import hashlib
+    import json
+
+    from decplm.train.checkpoint import load_checkpoint
+
+    shipped_low_level = hashlib.sha256((SHIPPED / "locomotion.pt").read_bytes()).hexdigest()
+    assert load_checkpoint(SHIPPED / "high_level.pt")["low_level"]["sha256"] == shipped_low_level
+    for payload in ("log", "box"):
+        metrics = json.loads((SHIPPED / f"high_level_eval_{payload}2.json").read_text())
+        assert metrics["payload"] == payload and metrics["robots"] == 2 and metrics["episodes"] == 500
+        assert metrics["low_level"]["sha256"] == shipped_low_level
+
+
+@pytest.mark.parametrize("name", ["high_level", "locomotion"])
+def test_shipped_onnx_is_the_export_of_the_shipped_checkpoint(name):
+    import json
+
+    import torch
+
+    from decplm.train.checkpoint import actor_critic_from_checkpoint, load_checkpoint
+    from decplm.train.export import DeployedActor, run_onnx
+
+    checkpoint = load_checkpoint(SHIPPED / f"{name}.pt")
+    deployed = DeployedActor(actor_critic_from_checkpoint(checkpoint)).eval()
+    sidecar = json.loads((SHIPPED / f"{name}.json").read_text())
+    assert sidecar["observation_size"] == deployed.actor.mean_net[0].in_features
+    assert sidecar["action_size"] == checkpoint["action_size"]
+    observations = torch.randn(64, sidecar["observation_size"], generator=torch.Generator().manual_seed(0)) * 2.0
+    expected = deployed(observations).detach().numpy()
+    assert np.abs(run_onnx(SHIPPED / f"{name}.onnx", observations.numpy()) - expected).max() < 1e-4
