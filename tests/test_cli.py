@@ -73,7 +73,7 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):
     result = run("eval", "plm", "--policy", "reference", "--payload", "box", "--robots", "2", "--json",
                  str(tmp_path / "e.json"), "--replay", str(tmp_path / "replay.txt"))
     assert result.returncode == 2 and "argument --replay: expected a .usda, .usdc or .usd path" in result.stderr
-    high_level = str(SHIPPED_POLICIES / "plm_phase1_cpu.pt")
+    high_level = str(SHIPPED_POLICIES / "high_level.pt")
     result = run("eval", "locomotion", "--policy", high_level, "--json", str(tmp_path / "e.json"))
     assert result.returncode == 2 and "is a pinch-lift-move (high-level) checkpoint" in result.stderr
     assert "decplm eval plm" in result.stderr and not (tmp_path / "e.json").exists()
