@@ -1,15 +1,23 @@
 """Actuation: high-level actions to joint targets, PD torque estimates, pad contact from sensed forces, resets.
 
-Per-robot joint order is 12 legs then 6 arm joints (docs/conventions.md); high-level actions are 6 arm-joint
-offsets then a base velocity command (v_x, v_y, w_z) for the low-level policy.
+Per-robot joint order is 12 legs then 6 arm joints (docs/conventions.md); high-level actions are laid out as
+:mod:`decplm.kernels.action_layout` names them: 6 arm-joint offsets then a base velocity command (v_x, v_y, w_z) for
+the low-level policy.
 """
 
 from __future__ import annotations
 
 import warp as wp
 
+from decplm.kernels.action_layout import ARM_ACTION_COUNT, BASE_ACTIONS
+
 ARM_START = wp.constant(12)
 JOINTS = wp.constant(18)
+ARM_ACTION_END = wp.constant(ARM_ACTION_COUNT)
+"""Arm offsets are action entries ``0 .. ARM_ACTION_END − 1`` (:data:`decplm.kernels.action_layout.ARM_ACTIONS`)."""
+BASE_ACTION_START = wp.constant(BASE_ACTIONS.start)
+"""The base command (v_x, v_y, w_z) is action entries ``BASE_ACTION_START .. + 2``
+(:data:`decplm.kernels.action_layout.BASE_ACTIONS`)."""
 
 
 @wp.func
@@ -45,14 +53,16 @@ def compose_joint_targets_kernel(
         joint_targets[world, robot, j] = wp.clamp(leg_targets[world, robot, j], lower[world, robot, j], upper[world, robot, j])
     s = squeeze_fraction[world]
     f = lift_fraction[world]
-    for j in range(6):
+    for j in range(ARM_ACTION_END):
         squeezed = arm_squeeze_reference[world, robot, j]
         reference = (
             arm_reference[world, robot, j] + s * (squeezed - arm_reference[world, robot, j]) + f * (arm_lift_reference[world, robot, j] - squeezed)
         )
         target = reference + arm_action_scale * actions[world, robot, j]
         joint_targets[world, robot, ARM_START + j] = wp.clamp(target, lower[world, robot, ARM_START + j], upper[world, robot, ARM_START + j])
-    command = wp.vec3(actions[world, robot, 6], actions[world, robot, 7], actions[world, robot, 8]) + base_reference[world, robot]
+    command = wp.vec3(
+        actions[world, robot, BASE_ACTION_START], actions[world, robot, BASE_ACTION_START + 1], actions[world, robot, BASE_ACTION_START + 2]
+    ) + base_reference[world, robot]
     base_commands[world, robot] = wp.vec3(
         clamp_symmetric(command[0], base_command_limits[0]),
         clamp_symmetric(command[1], base_command_limits[1]),

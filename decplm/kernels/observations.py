@@ -32,13 +32,14 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from decplm.kernels.action_layout import ACTION_SIZE
 from decplm.kernels.frames import projected_gravity
 from decplm.kernels.rng import stream_for
 
 JOINT_COUNT = 18
 """Joints per robot: 12 legs then 6 arm joints."""
-ACTION_COUNT = 9
-"""High-level actions per robot: 6 arm joint targets then (v_x, v_y, w_z) for the low-level policy."""
+ACTION_COUNT = ACTION_SIZE
+"""High-level actions per robot (:mod:`decplm.kernels.action_layout`): 6 arm joint offsets then (v_x, v_y, w_z)."""
 
 
 @dataclass(frozen=True)

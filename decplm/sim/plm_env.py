@@ -35,6 +35,7 @@ from decplm.kernels import (
     state,
     terminations,
 )
+from decplm.kernels.action_layout import ACTION_SIZE, ARM_ACTIONS, BASE_ACTIONS  # noqa: F401 (the env's action layout)
 from decplm.kernels.commands import CommandSampling, CommandTimeline
 from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfig
 from decplm.kernels.randomization import RandomizationConfig
@@ -44,11 +45,6 @@ from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
 from decplm.usd.contacts import balanced_squeeze_shares
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
-ACTION_SIZE = 9
-ARM_ACTIONS = slice(0, 6)
-"""A robot's action entries that offset its 6 arm joint targets (from the arm reference)."""
-BASE_ACTIONS = slice(6, 9)
-"""A robot's action entries that are its base command (v_x, v_y, w_z) for the low level."""
 MOVING_LINKS = 19
 """Links of a robot that move (base, 12 leg links, 6 arm links; the arm base is welded to the trunk)."""
 PHASE_EPISODE_LENGTH = {1: 7.0, 2: 14.0, 3: 14.0}

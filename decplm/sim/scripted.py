@@ -14,6 +14,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from decplm.kernels.action_layout import ACTION_SIZE, ARM_ACTIONS
 from decplm.usd.robot import D1_JOINT_LIMITS, RobotConfig, build_link_specs, nominal_leg_angles, pad_pose_in_base
 
 
@@ -71,7 +72,7 @@ class ScriptedPinchLift:
         pl_T_cf = env.payload_T_contact_frame.numpy()
         contact_pose = env.arm_contact_pose.numpy()
         times = env.episode_time.numpy()
-        out = np.zeros((env.world_count, env.robot_count, 9), dtype=np.float32)
+        out = np.zeros((env.world_count, env.robot_count, ACTION_SIZE), dtype=np.float32)
         for w in range(env.world_count):
             lift, squeeze = self.schedule(float(times[w]))
             target = _matrix(self.start_payload[w])
@@ -89,7 +90,7 @@ class ScriptedPinchLift:
                     return np.concatenate([(pose[:3, 3] - goal[:3]) * 10, pose[:3, 0] - normal, 0.3 * (pose[:3, 2] - up), 0.01 * (a - guess)])
 
                 self.arm[w, r] = least_squares(residual, guess, bounds=(self.lower, self.upper)).x
-                out[w, r, :6] = (self.arm[w, r] - contact_pose[w, r]) / env.config.arm_action_scale
+                out[w, r, ARM_ACTIONS] = (self.arm[w, r] - contact_pose[w, r]) / env.config.arm_action_scale
         return out
 
     def run(self, seconds: float, on_step=None) -> None:

@@ -54,6 +54,7 @@ from torch import nn
 from tqdm import tqdm
 
 from decplm.errors import CheckpointMismatchError, DecplmError
+from decplm.kernels.action_layout import per_action
 from decplm.train.checkpoint import check_compatible, load_checkpoint, save_checkpoint
 from decplm.train.distributed import all_reduce_sum_, process_seed
 from decplm.train.env import CRITIC, POLICY, ObservationLayout, Observations, ObservationTerm, VecEnv
@@ -66,10 +67,10 @@ PHASES = (1, 2, 3)
 """Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
 INIT_NOISE_CHOICES = ("checkpoint", "config")
 """What a warm start (``--init``) does with the exploration noise: keep the checkpoint's, or restart at the config's."""
-PHASE3_INIT_NOISE_STD = (0.03,) * 6 + (0.15,) * 3
+PHASE3_INIT_NOISE_STD = per_action(arm=0.03, base=0.15)
 """Phase 3's starting exploration noise per action: the arm offsets as narrow as the pinch needs, the base command
 three times the runner's 0.05 (:func:`default_plm_runner_config`), so that a standing team tries to move."""
-PHASE3_MAX_NOISE_STD = (0.05,) * 6 + (0.3,) * 3
+PHASE3_MAX_NOISE_STD = per_action(arm=0.05, base=0.3)
 """Phase 3's ceiling on the exploration noise per action."""
 DEFAULT_CONTACT_FRAME_RATE = 50.0
 """Contact-frame refresh rate [Hz] of ``cf+`` (every control step)."""
@@ -216,12 +217,12 @@ def default_plm_runner_config() -> RunnerConfig:
             # moves the robots away and 0.25 everywhere held contact in 0-1 % of robots through 180 iterations;
             # 0.1 on the arm and 0.05 on the base command, from the zero action (output gain below), 7-15 % in
             # the first 200 iterations and 32-53 % after 200-404 (docs/results/plm_phase1_cpu_probe.md).
-            init_noise_std=(0.1,) * 6 + (0.05,) * 3,
+            init_noise_std=per_action(arm=0.1, base=0.05),
             # Never wider than that start: on an H200 (2,048 worlds) phase 1 narrowed it to a mean of 0.052 while
             # the pinch took (contact at 4 s 0.13 -> 0.95 in 300 iterations); after the switch the entropy bonus
             # widened it to 0.48 in 300 iterations of phase 2 and the pinch went with it (0.67 -> 0.001), as the
             # noise figures above predict (docs/results/plm_gpu_run1.md).
-            max_noise_std=(0.1,) * 6 + (0.05,) * 3,
+            max_noise_std=per_action(arm=0.1, base=0.05),
             # Start at the zero action (the 4 cm press with the base still): PyTorch's initialization gives each
             # action a random bias of about 0.1, i.e. a base command that walks the robot 40 cm away by 4 s.
             actor_output_gain=0.01,
