@@ -22,10 +22,15 @@ FORBIDDEN = {
 }
 """Per layer, the modules (and their submodules) its files may not import, at the top or inside a function."""
 
+BASE_FORBIDDEN = ("torch", "warp", "newton", "pxr", "decplm.kernels", "decplm.usd", "decplm.sim", "decplm.train")
+"""What the package-level modules (``decplm/*.py`` but the command line, ``cli.py`` and ``__main__.py``) may not
+import: they sit below every layer (errors, provenance, config overrides, checkpoint reading), so any layer may use
+them."""
+
 ALLOWED = {
     ("sim/torch_bridge.py", "torch"): "the zero-copy bridge: the one file that knows both Newton's arrays and torch",
     ("sim/torch_bridge.py", "decplm.train"): "it implements the trainer's VecEnv contract (decplm.train.env)",
-    ("sim/low_level.py", "decplm.train"): "reads the frozen low level's torch checkpoint (decplm.train.checkpoint)",
+    ("checkpoints.py", "torch"): "reads torch checkpoint files for both sim and train (torch.load inside the function)",
 }
 """The exceptions, each with its reason."""
 
@@ -52,6 +57,13 @@ def layer_violations() -> list[str]:
                 for banned in forbidden:
                     if (module == banned or module.startswith(banned + ".")) and (name, banned) not in ALLOWED:
                         found.append(f"decplm/{name} imports {module} (the {layer} layer may not import {banned})")
+    for path in sorted(PACKAGE.glob("*.py")):
+        if path.name in ("cli.py", "__main__.py"):
+            continue
+        for module in sorted(imported_modules(path)):
+            for banned in BASE_FORBIDDEN:
+                if (module == banned or module.startswith(banned + ".")) and (path.name, banned) not in ALLOWED:
+                    found.append(f"decplm/{path.name} imports {module} (a package-level module may not import {banned})")
     return found
 
 
@@ -69,6 +81,20 @@ def test_the_layer_check_sees_a_forbidden_import(tmp_path, monkeypatch):
     assert layer_violations() == [
         "decplm/kernels/bad.py imports decplm.sim (the kernels layer may not import decplm.sim)",
         "decplm/kernels/bad.py imports torch (the kernels layer may not import torch)",
+    ]
+
+
+def test_the_layer_check_keeps_checkpoint_reading_below_sim_and_train(tmp_path, monkeypatch):
+    """Reading a checkpoint is below both layers: a sim file may not reach into the trainer for it, and the
+    package-level reader may import neither layer."""
+    (tmp_path / "decplm" / "sim").mkdir(parents=True)
+    (tmp_path / "decplm" / "sim" / "low_level.py").write_text("from decplm.train.checkpoint import load_checkpoint\n")
+    (tmp_path / "decplm" / "checkpoints.py").write_text("import torch\nfrom decplm.sim import low_level\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    monkeypatch.setattr(sys.modules[__name__], "PACKAGE", tmp_path / "decplm")
+    assert layer_violations() == [
+        "decplm/sim/low_level.py imports decplm.train.checkpoint (the sim layer may not import decplm.train)",
+        "decplm/checkpoints.py imports decplm.sim (a package-level module may not import decplm.sim)",
     ]
 
 

@@ -10,13 +10,13 @@ the robot's state without observation noise (the noise model belongs to the high
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import warp as wp
 
+from decplm.checkpoints import file_sha256, load_checkpoint
 from decplm.errors import CheckpointMismatchError
 from decplm.kernels import locomotion
 from decplm.sim.policy_weights import FrozenMLP, MLPWeights, mlp_weights_from_state_dict
@@ -126,8 +126,6 @@ def low_level_bundle(path: str | Path) -> dict[str, Any]:
     Raises:
         CheckpointMismatchError: the file is neither, or its actor is not a locomotion policy.
     """
-    from decplm.train.checkpoint import load_checkpoint
-
     checkpoint = load_checkpoint(path)
     if isinstance(checkpoint.get("low_level"), dict):
         return checkpoint["low_level"]
@@ -144,8 +142,3 @@ def low_level_bundle(path: str | Path) -> dict[str, Any]:
     bundle["source"] = str(path)
     return bundle
 
-
-def file_sha256(path: str | Path) -> str | None:
-    """The SHA-256 of a file, or None where it does not exist."""
-    path = Path(path)
-    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None

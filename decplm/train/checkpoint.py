@@ -1,5 +1,8 @@
 """Training checkpoints: written atomically, checked against the environment before they are used.
 
+Reading a file (:func:`decplm.checkpoints.load_checkpoint`, re-exported here) lives below both the simulator and
+the trainer, in :mod:`decplm.checkpoints`; this module holds what only the trainer does with one.
+
 A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) holding:
 
 * ``format_version``, ``git_commit``, ``software`` (the installed versions,
@@ -18,22 +21,18 @@ A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) ho
 from __future__ import annotations
 
 import os
-import pickle
 import random
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from decplm.checkpoints import FORMAT_VERSION, load_checkpoint  # noqa: F401 (re-exported: the trainer's readers import them here)
 from decplm.errors import CheckpointMismatchError
 from decplm.provenance import git_commit  # noqa: F401 (re-exported: the runner and the CLI import it from here)
 from decplm.train.env import ObservationLayout
 from decplm.train.models import ActorCritic, ModelConfig
-
-FORMAT_VERSION = 1
-"""Bumped when the checkpoint dict changes incompatibly."""
 
 
 def rng_state() -> dict[str, Any]:
@@ -89,40 +88,6 @@ def weights_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:
     warm-starts a new run (``--init``) and can be evaluated or exported, but cannot be resumed
     (:meth:`decplm.train.runner.Runner.load` says so)."""
     return {**shipping_copy(checkpoint), "algorithm": None, "rng": None}
-
-
-def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint` (tensors moved to ``map_location``).
-
-    Raises:
-        CheckpointMismatchError: the file is missing, is not a torch file (truncated, or something else), or is
-            a torch file of another kind or format version.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointMismatchError(f"checkpoint {path} does not exist")
-    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive; its directory is at the end of the file
-        raise CheckpointMismatchError(
-            f"{path} is not a readable decplm checkpoint: not the zip archive torch.save writes "
-            f"({path.stat().st_size} bytes: another kind of file, or a copy cut short)"
-        )
-    try:
-        checkpoint = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as error:  # weights_only refuses anything but tensors and plain containers
-        raise CheckpointMismatchError(
-            f"{path} is not a readable decplm checkpoint: it holds Python objects other than tensors, numbers, "
-            f"strings, lists and dicts, and decplm loads only those (torch.load with weights_only=True)"
-        ) from error
-    except Exception as error:  # a damaged archive: RuntimeError, EOFError, ... depending on the damage
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise CheckpointMismatchError(f"{path} is not a readable decplm checkpoint ({reason[:200]})") from error
-    if not isinstance(checkpoint, dict):
-        raise CheckpointMismatchError(f"{path} holds a {type(checkpoint).__name__}, not a decplm checkpoint")
-    if checkpoint.get("format_version") != FORMAT_VERSION:
-        raise CheckpointMismatchError(
-            f"{path}: checkpoint format {checkpoint.get('format_version')}, this decplm reads {FORMAT_VERSION}"
-        )
-    return checkpoint
 
 
 WEIGHTLESS_MODEL_FIELDS = ("init_noise_std", "actor_output_gain", "max_noise_std")
