@@ -395,9 +395,11 @@ class LocomotionEnv:
 
         c, seeds, s = self.config, self._seeds, self.state_0
         L.reset_robot_states(
-            self.reset_mask, self.nominal_joint_positions, self.standing_height + c.initial_base_clearance,
-            c.initial_position_range, c.initial_yaw_range, c.initial_joint_noise, seeds["reset"], self.step_counter,
-            self.root_q_start, self.root_qd_start, self.joint_q_start, self.joint_qd_start, s.joint_q, s.joint_qd,
+            reset_mask=self.reset_mask, nominal_joint_positions=self.nominal_joint_positions,
+            base_height=self.standing_height + c.initial_base_clearance, position_range=c.initial_position_range,
+            yaw_range=c.initial_yaw_range, joint_position_noise=c.initial_joint_noise, seed=seeds["reset"], step_counter=self.step_counter,
+            root_q_start=self.root_q_start, root_qd_start=self.root_qd_start, joint_q_start=self.joint_q_start,
+            joint_qd_start=self.joint_qd_start, joint_q=s.joint_q, joint_qd=s.joint_qd,
         )
         # Clears MuJoCo's warm start and applied forces of the reset worlds only (joint state is ours).
         self.solver.reset(s, world_mask=self.solver_reset_mask, flags=newton.StateFlags(0))
@@ -406,17 +408,19 @@ class LocomotionEnv:
         L.update_last_actions(self.actions, self.reset_mask, self.last_actions)
         L.sample_velocity_commands(self.reset_mask, self.episode_step, self.command_parameters, seeds["commands"], self.step_counter, self.commands)
         L.update_arm_disturbance(
-            self.reset_mask, self.arm_nominal, self.arm_lower, self.arm_upper, c.arm, c.control_dt, seeds["arm"],
-            self.step_counter, self.arm_goals, self.arm_targets, advance_others,
+            reset_mask=self.reset_mask, arm_nominal=self.arm_nominal, arm_lower=self.arm_lower, arm_upper=self.arm_upper,
+            config=c.arm, dt=c.control_dt, seed=seeds["arm"], step_counter=self.step_counter,
+            arm_goals=self.arm_goals, arm_targets=self.arm_targets, advance_others=advance_others,
         )
         L.update_pinch_load(
-            self.reset_mask, self.arm_nominal, self.arm_lower, self.arm_upper, self.pinch_arm_pose, c.pinch_load, c.arm,
-            c.control_dt, seeds["pinch"], self.step_counter, self.pinch_loaded, self.pinch_goals, self.pinch_load,
-            self.pinch_load_scale, self.pinch_targets, self.arm_targets, advance_others,
+            reset_mask=self.reset_mask, arm_nominal=self.arm_nominal, arm_lower=self.arm_lower, arm_upper=self.arm_upper,
+            pose=self.pinch_arm_pose, config=c.pinch_load, arm_config=c.arm, dt=c.control_dt, seed=seeds["pinch"],
+            step_counter=self.step_counter, loaded=self.pinch_loaded, goals=self.pinch_goals, load=self.pinch_load,
+            scale=self.pinch_load_scale, targets=self.pinch_targets, arm_targets=self.arm_targets, advance_others=advance_others,
         )
         L.update_pushes(
-            self.reset_mask, c.pushes, c.control_dt, seeds["pushes"], self.step_counter, self.pad_forces,
-            self.push_velocities, advance_others,
+            reset_mask=self.reset_mask, config=c.pushes, dt=c.control_dt, seed=seeds["pushes"], step_counter=self.step_counter,
+            pad_forces=self.pad_forces, push_velocities=self.push_velocities, advance_others=advance_others,
         )
         self._gather()
         wp.copy(self.previous_joint_velocities, self.joint_velocities)
@@ -426,46 +430,81 @@ class LocomotionEnv:
         )
 
     def _step_body(self) -> None:
+        """One policy step, as its stages: act, simulate, sense, reward, terminate, then reset and observe."""
+        self._act()
+        self._simulate()
+        self._sense()
+        self._reward()
+        self._terminate()
+        self._assemble(self.final_observations["policy"], self.final_observations["critic"])
+        self._reset_phase()
+
+    def _act(self) -> None:
+        """Actions → leg targets (and the arm's disturbance targets) into the solver's control; the pad's
+        disturbance force and push into both states' ``body_f`` / ``joint_qd``."""
         c = self.config
         L.apply_locomotion_actions(
-            self.actions, self.arm_targets, self.nominal_joint_positions, c.action_scale, c.action_clip,
-            self.joint_q_start, self.leg_targets, self.control.joint_target_q,
+            actions=self.actions, arm_targets=self.arm_targets, nominal_joint_positions=self.nominal_joint_positions,
+            action_scale=c.action_scale, action_clip=c.action_clip, joint_q_start=self.joint_q_start,
+            leg_targets=self.leg_targets, joint_target_q=self.control.joint_target_q,
         )
-        L.compose_pad_forces(self.pad_forces, self.pinch_load, self.pinch_load_scale, self.base_poses, self.applied_pad_forces)
+        L.compose_pad_forces(
+            pad_forces=self.pad_forces, load=self.pinch_load, scale=self.pinch_load_scale, base_poses=self.base_poses,
+            applied=self.applied_pad_forces,
+        )
         pad = self.applied_pad_forces
-        L.apply_pushes(pad, self.push_velocities, self.pad_body, self.root_qd_start, self.state_0.body_f, self.state_0.joint_qd)
-        L.apply_pushes(pad, self.no_push, self.pad_body, self.root_qd_start, self.state_1.body_f, self.state_1.joint_qd)
+        L.apply_pushes(pad, self.push_velocities, self.pad_body, self.root_qd_start, body_f=self.state_0.body_f, joint_qd=self.state_0.joint_qd)
+        L.apply_pushes(pad, self.no_push, self.pad_body, self.root_qd_start, body_f=self.state_1.body_f, joint_qd=self.state_1.joint_qd)
+
+    def _simulate(self) -> None:
+        """``substeps`` physics steps (the joint PD inside the solver)."""
+        c = self.config
         for _ in range(c.substeps):
             self.solver.step(self.state_0, self.state_1, self.control, None, c.physics_dt)
             self.state_0, self.state_1 = self.state_1, self.state_0
         L.advance_step_counter(self.step_counter)
+
+    def _sense(self) -> None:
+        """The robot state gathered from Newton's, foot contacts and air times, and the PD torques the legs applied."""
+        c = self.config
         self._gather()
         L.update_foot_contacts(
-            self.state_0.body_q, self.foot_body, c.feet, c.control_dt, self.foot_contact, self.air_time,
-            self.last_air_time, self.first_contact,
+            body_q=self.state_0.body_q, foot_body=self.foot_body, geometry=c.feet, dt=c.control_dt,
+            foot_contact=self.foot_contact, air_time=self.air_time, last_air_time=self.last_air_time, first_contact=self.first_contact,
         )
         L.estimate_leg_torques(
-            self.leg_targets, self.joint_positions, self.joint_velocities, self.leg_stiffness, self.leg_damping,
-            self.leg_effort_limit, self.leg_torques,
+            leg_targets=self.leg_targets, joint_positions=self.joint_positions, joint_velocities=self.joint_velocities,
+            stiffness=self.leg_stiffness, damping=self.leg_damping, effort_limit=self.leg_effort_limit, torques=self.leg_torques,
         )
+
+    def _reward(self) -> None:
+        """Every reward term, weighted and summed, and the episode's running tracking errors."""
+        c = self.config
         L.compute_locomotion_reward_terms(
-            self.base_poses, self.base_velocities, self.commands, self.joint_velocities, self.previous_joint_velocities,
-            self.leg_torques, self.actions, self.last_actions, self.last_air_time, self.first_contact, self.foot_contact,
-            self.joint_positions, self.nominal_joint_positions, self.reward_weights, c.rewards, c.control_dt, self.reward_terms, self.reward, self.lin_vel_error_sum,
-            self.ang_vel_error_sum,
+            base_poses=self.base_poses, base_velocities=self.base_velocities, commands=self.commands,
+            joint_velocities=self.joint_velocities, previous_joint_velocities=self.previous_joint_velocities,
+            leg_torques=self.leg_torques, actions=self.actions, last_actions=self.last_actions, last_air_time=self.last_air_time,
+            first_contact=self.first_contact, foot_contact=self.foot_contact, joint_positions=self.joint_positions,
+            nominal_joint_positions=self.nominal_joint_positions, weights=self.reward_weights, config=c.rewards, dt=c.control_dt,
+            terms=self.reward_terms, total=self.reward, lin_vel_error_sum=self.lin_vel_error_sum, ang_vel_error_sum=self.ang_vel_error_sum,
         )
         L.update_last_actions(self.actions, self.no_reset, self.last_actions)
+
+    def _terminate(self) -> None:
+        """Falls, time-outs and unstable worlds; the reset masks and the statistics of the episodes that end."""
+        c = self.config
         detect_unstable_worlds(
-            self.state_0.body_q, self.state_0.body_qd, self.model.body_world, self.world_origin, self._unstable_config, self.unstable
+            body_q=self.state_0.body_q, body_qd=self.state_0.body_qd, body_world=self.model.body_world, world_origin=self.world_origin,
+            config=self._unstable_config, unstable=self.unstable,
         )
         L.compute_locomotion_terminations(
-            self.base_poses, self.trunk_offset, self.trunk_half_extents, self.unstable, self.episode_step,
-            c.terminations, c.control_dt, self.lin_vel_error_sum, self.ang_vel_error_sum, self.terminated,
-            self.truncated, self.reset_mask, self.solver_reset_mask, self.episode_stats["fell"],
-            self.episode_stats["lin_vel_error"], self.episode_stats["ang_vel_error"], self.episode_stats["steps"],
+            base_poses=self.base_poses, trunk_offset=self.trunk_offset, trunk_half_extents=self.trunk_half_extents,
+            unstable=self.unstable, episode_step=self.episode_step, config=c.terminations, dt=c.control_dt,
+            lin_vel_error_sum=self.lin_vel_error_sum, ang_vel_error_sum=self.ang_vel_error_sum,
+            terminated=self.terminated, truncated=self.truncated, reset_mask=self.reset_mask, solver_reset_mask=self.solver_reset_mask,
+            fell=self.episode_stats["fell"], episode_lin_vel_error=self.episode_stats["lin_vel_error"],
+            episode_ang_vel_error=self.episode_stats["ang_vel_error"], episode_steps=self.episode_stats["steps"],
         )
-        self._assemble(self.final_observations["policy"], self.final_observations["critic"])
-        self._reset_phase()
 
     def step(self) -> None:
         """Advance every world by one policy step (``actions`` must be written first); resets ended worlds."""

@@ -88,15 +88,16 @@ class FrozenLocomotionController:
         return controller
 
     def compute(self, env) -> None:
-        wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.reset_mask], outputs=[self.last_actions], device=env.device)
+        team, act = env.team, env.actuation
+        wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.episode.reset_mask], outputs=[self.last_actions], device=env.device)
         locomotion.assemble_locomotion_observations(
-            env.base_poses, env.base_velocities, env.joint_positions, env.joint_velocities, self.nominal, env.base_commands,
+            team.base_poses, team.base_velocities, team.joint_positions, team.joint_velocities, self.nominal, act.base_commands,
             self.last_actions, self.foot_contact, self.policy.inputs, self.critic_scratch,
         )
         self.policy.evaluate()
         wp.launch(
             _legs_from_actions_kernel, dim=self.last_actions.shape,
-            inputs=[self.policy.outputs, self.nominal, ACTION_SCALE, ACTION_CLIP], outputs=[env.leg_targets, self.last_actions], device=env.device,
+            inputs=[self.policy.outputs, self.nominal, ACTION_SCALE, ACTION_CLIP], outputs=[act.leg_targets, self.last_actions], device=env.device,
         )
 
 

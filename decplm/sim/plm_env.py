@@ -1,13 +1,15 @@
 """The multi-robot pinch-lift-move environment: ``world_count`` worlds × N robots around one payload each.
 
-One control step (50 Hz) does, all on the device with buffers made once (no host sync, capturable):
+One control step (50 Hz) is a list of stages, each a short method of :class:`PLMEnv` over its grouped state
+(:data:`STATE_GROUPS`), all on the device with buffers made once (no host sync, capturable):
 
-1. high-level actions (+ action noise) → arm joint targets (offsets around each robot's arm contact pose) and a
-   base velocity command; the low-level controller turns the base command into 12 leg targets;
-2. four physics substeps at 200 Hz (joint PD inside MuJoCo-Warp), with constant disturbance wrenches;
-3. contact sensing (pad ↔ payload forces), state gathers, clocks, commands, target payload pose;
-4. reward terms, terminations and the instability detector; the last observation of worlds that end;
-5. per-world resets of ended (or unstable) worlds; observations of the new state (with noise).
+1. ``_act``: high-level actions (+ action noise) → arm joint targets (offsets around each robot's arm reference
+   pose) and a base velocity command; the low-level controller turns the base command into 12 leg targets;
+2. ``_simulate``: four physics substeps at 200 Hz (joint PD inside MuJoCo-Warp), with constant disturbance wrenches;
+3. ``_sense``: contact sensing (pad ↔ payload forces), clocks, state gathers, commands, target payload pose;
+4. ``_reward``: reward terms; ``_terminate``: terminations, the termination penalty and the instability detector;
+5. ``_reset``: the last observation of worlds that end, then per-world resets of ended (or unstable) worlds;
+6. ``_observe``: observations of the new state (with noise).
 
 Model properties that MuJoCo-Warp must re-derive constants for (payload mass, friction) are randomized per
 world by :meth:`PLMEnv.randomize_model`, outside the step (between rollouts), not inside the captured graph.
@@ -16,7 +18,7 @@ world by :meth:`PLMEnv.randomize_model`, outside the step (between rollouts), no
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -236,11 +238,208 @@ class ContactSetBank:
         return cls(d.pl_T_cf[None], d.cf_T_base[None], d.arm_contact_pose[None], d.arm_ready_pose[None])
 
 
+@dataclass(frozen=True)
+class TeamState:
+    """What the step reads of the team's physical state, gathered from Newton's after the substeps and at resets
+    (:func:`decplm.kernels.state.gather_team_state`), and what it derives from it."""
+
+    base_poses: wp.array
+    """``(world, robot)`` transform of each base, world frame [m, unit quaternion]."""
+    base_velocities: wp.array
+    """``(world, robot)`` spatial_vector of each base: COM linear [m/s], angular [rad/s], world frame."""
+    pad_poses: wp.array
+    """``(world, robot)`` transform of each pad frame (+x its outward normal), world frame."""
+    payload_poses: wp.array
+    """``(world,)`` transform of each payload, world frame."""
+    payload_velocities: wp.array
+    """``(world,)`` spatial_vector of each payload [m/s, rad/s]."""
+    previous_payload_velocities: wp.array
+    """``(world,)`` spatial_vector, one control step earlier (the payload-acceleration term)."""
+    joint_positions: wp.array
+    """``(world, robot, 18)`` float joint angles [rad], 12 legs then 6 arm joints."""
+    joint_velocities: wp.array
+    """``(world, robot, 18)`` float joint velocities [rad/s]."""
+    previous_joint_velocities: wp.array
+    """``(world, robot, 18)`` float, one control step earlier (the joint-acceleration term)."""
+    joint_torques: wp.array
+    """``(world, robot, 18)`` float PD torques the solver applied, recomputed from the targets [N·m]."""
+
+
+@dataclass(frozen=True)
+class ActuationState:
+    """The act stage's arrays: high-level actions in, joint targets and base commands out."""
+
+    actions: wp.array
+    """``(world, robot, ACTION_SIZE)`` float high-level actions [-], written by the caller before each step."""
+    noisy_actions: wp.array
+    """``(world, robot, ACTION_SIZE)`` float the actions with the randomized action noise: what the robots execute."""
+    previous_actions: wp.array
+    """``(world, robot, ACTION_SIZE)`` float the executed actions of the last control step [-]."""
+    leg_targets: wp.array
+    """``(world, robot, 12)`` float leg joint targets from the low-level controller [rad]."""
+    joint_targets: wp.array
+    """``(world, robot, 18)`` float joint targets sent to the solver's PD [rad]."""
+    base_commands: wp.array
+    """``(world, robot)`` vec3 base command (v_x, v_y [m/s], w_z [rad/s]) for the low-level controller."""
+
+
+@dataclass(frozen=True)
+class ArmReferenceState:
+    """The arm pose the arm actions are offsets from, per world's contact set, and what moves it in the episode."""
+
+    arm_contact_pose: wp.array
+    """``(world, robot, 6)`` float arm pose at the contact set's contact [rad]."""
+    arm_ready_pose: wp.array
+    """``(world, robot, 6)`` float arm pose an episode starts in [rad]."""
+    arm_squeeze_pose: wp.array
+    """``(world, robot, 6)`` float static squeeze reference pose [rad] (the contact pose when it is off)."""
+    arm_lift_pose: wp.array
+    """``(world, robot, 6)`` float static lift reference pose [rad] (the squeeze pose when it is off)."""
+    squeeze_share: wp.array
+    """``(world, robot)`` float each robot's share of the squeeze [-]."""
+    squeeze_fraction: wp.array
+    """``(world,)`` float how far the squeeze reference has ramped in [-]."""
+    lift_fraction: wp.array
+    """``(world,)`` float how far the lift reference has gone [-]."""
+    arm_ik_solution: wp.array
+    """``(world, robot, 6)`` float the IK reference's arm pose [rad] (``arm_reference_ik``)."""
+    arm_ik_hold: wp.array
+    """``(world, robot)`` transform the contact frame the IK reference holds."""
+    arm_ik_lift: wp.array
+    """``(world, robot)`` vec2 the IK reference's lift hold (frame height at the squeeze start [m], goal offset [m])."""
+    base_reference: wp.array
+    """``(world, robot)`` vec3 base command the IK reference adds to the actions' [m/s, m/s, rad/s]."""
+
+
+@dataclass(frozen=True)
+class TaskState:
+    """The task each world is given: its contact set, the payload command and the target payload pose."""
+
+    payload_T_contact_frame: wp.array
+    """``(world, robot)`` transform of each contact frame in the payload frame."""
+    contact_frame_T_base: wp.array
+    """``(world, robot)`` transform of each base in its contact frame."""
+    held_contact_frames: wp.array
+    """``(world, robot)`` transform the contact frame each robot is shown (cf+ / cf_init schedule), base frame."""
+    payload_commands: wp.array
+    """``(world,)`` vec4 the episode's payload command (v_x, v_y [m/s], w_z [rad/s], height [m])."""
+    active_commands: wp.array
+    """``(world,)`` vec4 the part of it active at the episode time."""
+    contact_frame_commands: wp.array
+    """``(world, robot)`` vec4 the active command in each contact frame."""
+    target_payload_poses: wp.array
+    """``(world,)`` transform the target payload pose the command integrates."""
+
+
+@dataclass(frozen=True)
+class SensedContacts:
+    """What the sense stage measures of the contacts."""
+
+    pad_forces: wp.array
+    """``(world, robot)`` vec3 contact force on each pad from the payload, world frame [N]."""
+    pad_normal_force: wp.array
+    """``(world, robot)`` float pad normal force [N]."""
+    in_contact: wp.array
+    """``(world, robot)`` int32, 1 while the pad presses the payload past ``contact_force_threshold``."""
+    contact_established: wp.array
+    """``(world, robot)`` int32, 1 once the pad has touched in this episode."""
+    robot_collision: wp.array
+    """``(world,)`` int32, 1 where two robots' bodies touched in the step (``detect_robot_collisions``)."""
+
+
+@dataclass(frozen=True)
+class RewardState:
+    """The reward stage's tables and results."""
+
+    term_weights: wp.array
+    """``(term,)`` float each term's weight in the current phase."""
+    term_windows: wp.array
+    """``(term,)`` vec2 each term's window of episode time [s]."""
+    reward_terms: wp.array
+    """``(world, robot, term)`` float the unweighted gated terms."""
+    reward: wp.array
+    """``(world, robot)`` float ``Σ weight · term``."""
+
+
+@dataclass(frozen=True)
+class EpisodeState:
+    """Clocks, the terminate stage's flags and the reset stage's masks."""
+
+    episode_time: wp.array
+    """``(world,)`` float time since the episode started [s]."""
+    episode_step: wp.array
+    """``(world,)`` int32 control steps since the episode started."""
+    step_counter: wp.array
+    """``(1,)`` int32 control steps since the env was made (the random streams' counter)."""
+    payload_dropped: wp.array
+    """``(world,)`` int32, 1 where the payload tipped or fell short of its height."""
+    robot_fallen: wp.array
+    """``(world, robot)`` int32, 1 where the robot fell."""
+    unstable: wp.array
+    """``(world,)`` int32, 1 where the state went non-finite or exploded."""
+    unstable_count: wp.array
+    """``(1,)`` int32 worlds reset because they were unstable."""
+    terminated: wp.array
+    """``(world,)`` int32, 1 where the episode ended for a reason."""
+    truncated: wp.array
+    """``(world,)`` int32, 1 where it timed out (bootstrapped)."""
+    stagger_limit: wp.array
+    """``(world,)`` float: when the world's current episode is cut short [s] (0: it runs its full length); set by
+    :meth:`PLMEnv.reset` under ``stagger_episodes``, cleared when the world resets."""
+    episode_counted: wp.array
+    """``(world,)`` int32, meaningful where an episode ended in the last step: 1 if it counts in the episode
+    statistics, 0 for a first episode cut short by ``stagger_episodes``."""
+    solver_limit_steps: wp.array
+    """``(world,)`` float control steps of the episode whose last substep's solve used all its iterations."""
+    reset_mask: wp.array
+    """``(world,)`` int32, 1 where a world starts a new episode in this step."""
+    forced_reset: wp.array
+    """``(world,)`` int32, 1 where the caller asks for a reset at the next step."""
+    solver_reset_mask: wp.array
+    """``(world + 1,)`` bool the reset mask as the solver takes it."""
+
+
+@dataclass(frozen=True)
+class RandomizedState:
+    """Each world's draws of the domain randomization (:func:`decplm.kernels.randomization.sample_world_randomization`)."""
+
+    rand_payload_mass: wp.array
+    """``(world,)`` float sampled payload mass [kg] (phases 2 and 3)."""
+    rand_friction: wp.array
+    """``(world,)`` float sampled pad friction [-]."""
+    payload_force: wp.array
+    """``(world,)`` vec3 constant disturbance force on the payload [N]."""
+    payload_torque: wp.array
+    """``(world,)`` vec3 constant disturbance torque on the payload [N·m]."""
+    link_mass_scale: wp.array
+    """``(world, robot, 19)`` float scale of each moving link's mass [-]."""
+    base_com: wp.array
+    """``(world, robot)`` vec3 offset of the base's centre of mass, base frame [m]."""
+    pd_gain_scale: wp.array
+    """``(world, robot)`` vec2 scale of the joint stiffness and damping [-]."""
+    base_force: wp.array
+    """``(world, robot)`` vec3 constant disturbance force on each base [N]."""
+    base_torque: wp.array
+    """``(world, robot)`` vec3 constant disturbance torque on each base [N·m]."""
+    initial_pose_offset: wp.array
+    """``(world, robot)`` vec3 start offset of each base (x, y [m], yaw [rad])."""
+
+
+STATE_GROUPS = {
+    "team": TeamState, "actuation": ActuationState, "arm_reference": ArmReferenceState, "task": TaskState,
+    "sensed": SensedContacts, "reward_state": RewardState, "episode": EpisodeState, "randomized": RandomizedState,
+}
+"""The env's grouped state: attribute of :class:`PLMEnv` → its dataclass. Each array is also readable by its own
+name on the env (``env.base_poses`` is ``env.team.base_poses``), as controllers, evaluation and scripts read them."""
+_GROUP_OF_ARRAY = {f.name: group for group, cls in STATE_GROUPS.items() for f in fields(cls)}
+
+
 class LowLevelController(Protocol):
     """Turns base velocity commands into leg joint targets, on the device, inside the step."""
 
     def compute(self, env: PLMEnv) -> None:
-        """Write ``env.leg_targets`` ``(world, robot, 12)`` from ``env.base_commands`` and the robot state."""
+        """Write ``env.actuation.leg_targets`` ``(world, robot, 12)`` from ``env.actuation.base_commands`` and
+        ``env.team`` (the gathered robot state)."""
         ...
 
 
@@ -248,7 +447,7 @@ class StandInLocomotion:
     """Holds the nominal stance whatever the base command: the interface of the low-level policy without it."""
 
     def compute(self, env: PLMEnv) -> None:
-        return None  # env.leg_targets was filled with the nominal stance once
+        return None  # env.actuation.leg_targets was filled with the nominal stance once
 
 
 def _transforms(matrices: np.ndarray) -> np.ndarray:
@@ -261,7 +460,24 @@ def _transforms(matrices: np.ndarray) -> np.ndarray:
 
 
 class PLMEnv:
-    """Pinch-lift-move on Newton + MuJoCo-Warp; implements :class:`decplm.sim.torch_bridge.WarpEnv`."""
+    """Pinch-lift-move on Newton + MuJoCo-Warp; implements :class:`decplm.sim.torch_bridge.WarpEnv`.
+
+    Its buffers are grouped by what they hold (:data:`STATE_GROUPS`: ``team``, ``actuation``, ``arm_reference``,
+    ``task``, ``sensed``, ``reward_state``, ``episode``, ``randomized``), and :meth:`step` runs the stages over them.
+    Every buffer can also be read by its own name (``env.actions`` is ``env.actuation.actions``).
+    """
+
+    def __getattr__(self, name: str):
+        # Called only where ordinary lookup fails: a grouped buffer by its own name.
+        group = _GROUP_OF_ARRAY.get(name)
+        if group is None or group not in self.__dict__:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        return getattr(self.__dict__[group], name)
+
+    def __setattr__(self, name: str, value) -> None:
+        if name in _GROUP_OF_ARRAY:  # a second array of that name would shadow the one the step writes
+            raise AttributeError(f"{name} is a buffer of env.{_GROUP_OF_ARRAY[name]}: assign into it (.assign, wp.copy)")
+        super().__setattr__(name, value)
 
     def __init__(
         self,
@@ -307,7 +523,6 @@ class PLMEnv:
         self.contacts = self.collision.contacts()
         self.observables = self.solver.observables(kinds=self.contact_sensor.solver_observable_kinds, contacts=self.contacts)
         self.robot_bodies = self._robot_body_table()
-        self.robot_collision = wp.zeros(scene.world_count, dtype=wp.int32, device=self.model.device)
         self.robot_sensor = None
         if config.detect_robot_collisions and scene.robot_count > 1:
             self._make_robot_collision_sensor(SensorContact)
@@ -369,63 +584,46 @@ class PLMEnv:
         self.payload_rest_pose = wp.transform(wp.vec3(0.0, 0.0, rest), wp.quat_identity())
         self.payload_rest_height = as_f32(np.full(W, rest))
 
-        # --- buffers (made once) ---------------------------------------------------------------------------
+        # --- buffers (made once), grouped by the stages that write them ---------------------------------------
         z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)
-        self.actions = z((W, R, ACTION_SIZE))
-        self.noisy_actions = z((W, R, ACTION_SIZE))
-        self.previous_actions = z((W, R, ACTION_SIZE))
-        self.leg_targets = as_f32(np.broadcast_to(nominal[:12], (W, R, 12)))
-        self.joint_targets = z((W, R, 18))
-        self.base_commands = z((W, R), wp.vec3)
-        self.joint_positions = z((W, R, 18))
-        self.joint_velocities = z((W, R, 18))
-        self.previous_joint_velocities = z((W, R, 18))
-        self.joint_torques = z((W, R, 18))
-        self.base_poses = z((W, R), wp.transform)
-        self.base_velocities = z((W, R), wp.spatial_vector)
-        self.pad_poses = z((W, R), wp.transform)
-        self.payload_poses = z(W, wp.transform)
-        self.payload_velocities = z(W, wp.spatial_vector)
-        self.previous_payload_velocities = z(W, wp.spatial_vector)
-        self.target_payload_poses = z(W, wp.transform)
-        self.payload_commands = z(W, wp.vec4)
-        self.active_commands = z(W, wp.vec4)
-        self.contact_frame_commands = z((W, R), wp.vec4)
-        self.payload_T_contact_frame = z((W, R), wp.transform)
-        self.contact_frame_T_base = z((W, R), wp.transform)
-        self.arm_contact_pose = z((W, R, 6))
-        self.arm_ready_pose = z((W, R, 6))
-        self.arm_lift_pose = z((W, R, 6))
-        self.arm_squeeze_pose = z((W, R, 6))
-        self.squeeze_share = z((W, R))
-        self.lift_fraction = z(W)
-        self.squeeze_fraction = z(W)
-        self.arm_ik_solution = z((W, R, 6))
-        self.arm_ik_hold = z((W, R), wp.transform)
-        self.arm_ik_lift = z((W, R), wp.vec2)
-        self.base_reference = z((W, R), wp.vec3)
-        self.held_contact_frames = z((W, R), wp.transform)
-        self.pad_forces = z((W, R), wp.vec3)
-        self.pad_normal_force = z((W, R))
-        self.in_contact = z((W, R), wp.int32)
-        self.contact_established = z((W, R), wp.int32)
-        self.episode_time = z(W)
-        self.episode_step = z(W, wp.int32)
-        self.step_counter = z(1, wp.int32)
-        self.reset_mask = z(W, wp.int32)
-        self.forced_reset = z(W, wp.int32)
-        self.solver_reset_mask = z(W + 1, wp.bool)
-        self.unstable = z(W, wp.int32)
-        self.unstable_count = z(1, wp.int32)
-        self.payload_dropped = z(W, wp.int32)
-        self.robot_fallen = z((W, R), wp.int32)
-        self.terminated = z(W, wp.int32)
-        self.truncated = z(W, wp.int32)
-        self.reward = z((W, R))
-        self.reward_terms = z((W, R, TERM_COUNT))
+        self.team = TeamState(
+            base_poses=z((W, R), wp.transform), base_velocities=z((W, R), wp.spatial_vector), pad_poses=z((W, R), wp.transform),
+            payload_poses=z(W, wp.transform), payload_velocities=z(W, wp.spatial_vector), previous_payload_velocities=z(W, wp.spatial_vector),
+            joint_positions=z((W, R, 18)), joint_velocities=z((W, R, 18)), previous_joint_velocities=z((W, R, 18)), joint_torques=z((W, R, 18)),
+        )
+        self.actuation = ActuationState(
+            actions=z((W, R, ACTION_SIZE)), noisy_actions=z((W, R, ACTION_SIZE)), previous_actions=z((W, R, ACTION_SIZE)),
+            leg_targets=as_f32(np.broadcast_to(nominal[:12], (W, R, 12))), joint_targets=z((W, R, 18)), base_commands=z((W, R), wp.vec3),
+        )
+        self.arm_reference = ArmReferenceState(
+            arm_contact_pose=z((W, R, 6)), arm_ready_pose=z((W, R, 6)), arm_squeeze_pose=z((W, R, 6)), arm_lift_pose=z((W, R, 6)),
+            squeeze_share=z((W, R)), squeeze_fraction=z(W), lift_fraction=z(W), arm_ik_solution=z((W, R, 6)),
+            arm_ik_hold=z((W, R), wp.transform), arm_ik_lift=z((W, R), wp.vec2), base_reference=z((W, R), wp.vec3),
+        )
+        self.task = TaskState(
+            payload_T_contact_frame=z((W, R), wp.transform), contact_frame_T_base=z((W, R), wp.transform),
+            held_contact_frames=z((W, R), wp.transform), payload_commands=z(W, wp.vec4), active_commands=z(W, wp.vec4),
+            contact_frame_commands=z((W, R), wp.vec4), target_payload_poses=z(W, wp.transform),
+        )
+        self.sensed = SensedContacts(
+            pad_forces=z((W, R), wp.vec3), pad_normal_force=z((W, R)), in_contact=z((W, R), wp.int32),
+            contact_established=z((W, R), wp.int32), robot_collision=z(W, wp.int32),
+        )
+        self.reward_state = RewardState(
+            term_weights=z(TERM_COUNT), term_windows=z(TERM_COUNT, wp.vec2), reward_terms=z((W, R, TERM_COUNT)), reward=z((W, R)),
+        )
+        self.episode = EpisodeState(
+            episode_time=z(W), episode_step=z(W, wp.int32), step_counter=z(1, wp.int32), payload_dropped=z(W, wp.int32),
+            robot_fallen=z((W, R), wp.int32), unstable=z(W, wp.int32), unstable_count=z(1, wp.int32), terminated=z(W, wp.int32),
+            truncated=z(W, wp.int32), stagger_limit=z(W), episode_counted=z(W, wp.int32), solver_limit_steps=z(W),
+            reset_mask=z(W, wp.int32), forced_reset=z(W, wp.int32), solver_reset_mask=z(W + 1, wp.bool),
+        )
+        self.randomized = RandomizedState(
+            rand_payload_mass=z(W), rand_friction=z(W), payload_force=z(W, wp.vec3), payload_torque=z(W, wp.vec3),
+            link_mass_scale=z((W, R, MOVING_LINKS)), base_com=z((W, R), wp.vec3), pd_gain_scale=z((W, R), wp.vec2),
+            base_force=z((W, R), wp.vec3), base_torque=z((W, R), wp.vec3), initial_pose_offset=z((W, R), wp.vec3),
+        )
         self.reward_term_names = TERM_NAMES
-        self.term_weights = z(TERM_COUNT)
-        self.term_windows = z(TERM_COUNT, wp.vec2)
         self.world_origin = z(W, wp.vec3)
         actor_size = observations.ACTOR_OBSERVATION_SIZE
         critic_size = observations.critic_observation_size(R)
@@ -433,32 +631,13 @@ class PLMEnv:
         self.observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
         self.final_observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
         self.episode_stats = {"payload_dropped": z(W), "robot_fallen": z(W), "unstable": z(W), "solver_iteration_limit": z(W)}
-        self.solver_limit_steps = z(W)
-        """``(world,)`` float control steps of the episode whose last substep's solve used all its iterations."""
         self.observation_fields = {
             "policy": tuple((f.name, f.size) for f in observations.actor_observation_layout()),
             "critic": tuple((f.name, f.size) for f in observations.critic_observation_layout(R)),
         }
         self.channel_std = as_f32(config.noise.channel_std() if config.observation_noise else np.zeros(actor_size))
-        # Randomized quantities (per world / robot).
-        self.rand_payload_mass = z(W)
-        self.rand_friction = z(W)
-        self.payload_force = z(W, wp.vec3)
-        self.payload_torque = z(W, wp.vec3)
-        self.link_mass_scale = z((W, R, MOVING_LINKS))
-        self.base_com = z((W, R), wp.vec3)
-        self.pd_gain_scale = z((W, R), wp.vec2)
-        self.base_force = z((W, R), wp.vec3)
-        self.base_torque = z((W, R), wp.vec3)
-        self.initial_pose_offset = z((W, R), wp.vec3)
         self.body_world = self.model.body_world
         self.articulation_mask = z(self.model.articulation_count, wp.bool)
-        self.stagger_limit = z(W)
-        """``(world,)`` float: when the world's current episode is cut short [s] (0: it runs its full length);
-        set by :meth:`reset` under ``stagger_episodes``, cleared when the world resets."""
-        self.episode_counted = z(W, wp.int32)
-        """``(world,)`` int32, meaningful where an episode ended in the last step: 1 if it counts in the episode
-        statistics, 0 for a first episode cut short by ``stagger_episodes``."""
         self._stagger_draws = 0
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
         self.randomization_config = config.randomization.for_phase(config.phase)
@@ -481,7 +660,7 @@ class PLMEnv:
         if phase not in PHASE_EPISODE_LENGTH:
             raise DecplmError(f"phase must be 1, 2 or 3, got {phase}")
         self.phase = phase
-        rewards.write_reward_term_tables(self.config.rewards, phase, self.term_weights, self.term_windows)
+        rewards.write_reward_term_tables(self.config.rewards, phase, self.reward_state.term_weights, self.reward_state.term_windows)
         self.termination_config = replace(self.config.terminations, episode_length=PHASE_EPISODE_LENGTH[phase])
         self.randomization_config = self.config.randomization.for_phase(phase)
         self.graph = None  # scalar kernel arguments changed: recapture
@@ -506,26 +685,26 @@ class PLMEnv:
 
     def reset(self) -> None:
         """Start a new episode in every world."""
-        self.reset_mask.fill_(1)
-        self.solver_reset_mask.fill_(True)
+        self.episode.reset_mask.fill_(1)
+        self.episode.solver_reset_mask.fill_(True)
         self._reset_masked_worlds()
         if self.config.stagger_episodes:
             rng = np.random.default_rng((self.config.seed, 9, self._stagger_draws))
             self._stagger_draws += 1
             dt, length = self.config.control_dt, self.termination_config.episode_length
-            self.stagger_limit.assign(rng.uniform(dt, length, self.world_count).astype(np.float32))
+            self.episode.stagger_limit.assign(rng.uniform(dt, length, self.world_count).astype(np.float32))
         self._observe()
 
     def reset_worlds(self, mask: np.ndarray) -> None:
         """Start new episodes in the worlds where ``mask`` (``(world,)`` bool) is set, touching no other."""
         mask = np.asarray(mask, dtype=bool)
-        self.reset_mask.assign(mask.astype(np.int32))
-        self.solver_reset_mask.assign(np.append(mask, False))
+        self.episode.reset_mask.assign(mask.astype(np.int32))
+        self.episode.solver_reset_mask.assign(np.append(mask, False))
         self._reset_masked_worlds()
         self._observe()
 
     def step(self) -> None:
-        """One control step for every world (reads ``self.actions``). Captured as a graph after the first call
+        """One control step for every world (reads ``self.actuation.actions``). Captured as a graph after the first call
         on devices that allow it."""
         if self.graph is not None:
             wp.capture_launch(self.graph)
@@ -553,7 +732,7 @@ class PLMEnv:
         if self.phase == 1:
             masses = np.full(self.world_count, self.randomization_config.pinch_payload_mass)
         elif self.config.randomize:
-            masses = self.rand_payload_mass.numpy().astype(np.float64)
+            masses = self.randomized.rand_payload_mass.numpy().astype(np.float64)
             if self.payload_mass_range_override is not None:
                 low, high = self.randomization_config.payload_mass_range
                 fraction = (masses - low) / (high - low) if high > low else np.full_like(masses, 0.5)
@@ -566,7 +745,7 @@ class PLMEnv:
         self.set_payload_mass(masses)
         mu = self.model.shape_material_mu.numpy()
         pads = self.scene.pad_shape
-        mu[pads] = (self.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
+        mu[pads] = (self.randomized.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
         self.model.shape_material_mu.assign(mu)
         self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
 
@@ -580,7 +759,7 @@ class PLMEnv:
         if not hasattr(self, "_joint_ke0"):
             self._joint_ke0 = self.model.joint_target_ke.numpy().astype(np.float64)
             self._joint_kd0 = self.model.joint_target_kd.numpy().astype(np.float64)
-        scale = self.pd_gain_scale.numpy().astype(np.float64) if randomized else np.ones((*dofs.shape[:2], 2))
+        scale = self.randomized.pd_gain_scale.numpy().astype(np.float64) if randomized else np.ones((*dofs.shape[:2], 2))
         ke, kd = self._joint_ke0.copy(), self._joint_kd0.copy()
         ke[dofs] *= scale[..., 0:1]
         kd[dofs] *= scale[..., 1:2]
@@ -599,8 +778,8 @@ class PLMEnv:
             self._robot_mass0 = self.model.body_mass.numpy()[bodies].astype(np.float64)
             self._robot_inertia0 = self.model.body_inertia.numpy()[bodies].astype(np.float64)
             self._base_com0 = self.model.body_com.numpy()[self.scene.base_body].astype(np.float64)
-        scale = self.link_mass_scale.numpy().astype(np.float64) if randomized else np.ones(bodies.shape)
-        offset = self.base_com.numpy().astype(np.float64) if randomized else np.zeros((*self.scene.base_body.shape, 3))
+        scale = self.randomized.link_mass_scale.numpy().astype(np.float64) if randomized else np.ones(bodies.shape)
+        offset = self.randomized.base_com.numpy().astype(np.float64) if randomized else np.zeros((*self.scene.base_body.shape, 3))
         body_mass, inv_mass = self.model.body_mass.numpy(), self.model.body_inv_mass.numpy()
         inertia, inv_inertia = self.model.body_inertia.numpy(), self.model.body_inv_inertia.numpy()
         com = self.model.body_com.numpy()
@@ -711,63 +890,99 @@ class PLMEnv:
     def reward_term_weights(self) -> wp.array:
         """``(term,)`` float effective weight of each term in the current phase (``reward = Σ weight · term``);
         :attr:`reward_terms` holds the unweighted gated terms."""
-        return self.term_weights
+        return self.reward_state.term_weights
 
     @property
     def unstable_world_count(self) -> int:
         """Worlds reset because their state went non-finite or exploded (host read)."""
-        return int(self.unstable_count.numpy()[0])
+        return int(self.episode.unstable_count.numpy()[0])
 
     # -------------------------------------------------------------------------------------------------------
     # the step
     # -------------------------------------------------------------------------------------------------------
     def _step(self) -> None:
-        cfg = self.config
-        dev = self.device
+        """One control step, as its stages (module docstring); each reads and writes the env's grouped state."""
+        self._act()
+        self._simulate()
+        self._sense()
+        self._reward()
+        self._terminate()
+        self._reset()
+        self._observe()
+
+    def _act(self) -> None:
+        """Actions (with the action noise) → the low level's leg targets, arm joint targets around this step's arm
+        reference and the base command, written into the solver's control."""
+        cfg, act = self.config, self.actuation
         if cfg.randomize and self.randomization_config.action_noise_std > 0:
-            randomization.add_action_noise(self.actions, self.randomization_config.action_noise_std, cfg.seed + 2, self.step_counter, self.noisy_actions)
+            randomization.add_action_noise(
+                actions=act.actions, std=self.randomization_config.action_noise_std, seed=cfg.seed + 2,
+                step_counter=self.episode.step_counter, noisy_actions=act.noisy_actions,
+            )
         else:
-            wp.copy(self.noisy_actions, self.actions)
-        self.low_level.compute(self)
-        if cfg.arm_lift_reference > 0 and not cfg.arm_reference_ik:
-            actuation.compute_lift_fraction(
-                self.target_payload_poses, self.payload_rest_height, cfg.arm_lift_reference, LIFT_REFERENCE_MAX_FRACTION, self.lift_fraction
-            )
-        if cfg.arm_squeeze_reference > 0 and not cfg.arm_reference_ik:
-            actuation.compute_squeeze_fraction(
-                self.episode_time, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp, self.squeeze_fraction
-            )
-        reference, squeeze_reference, lift_reference = self.arm_contact_pose, self.arm_squeeze_pose, self.arm_lift_pose
-        if cfg.arm_reference_ik:
-            fresh_frames = cfg.observation.contact_frame_update_period == 1  # the holds read the shown frame's drift
-            arm_ik.solve_arm_ik(
-                self.held_contact_frames, self.contact_frame_commands, self.episode_step, self.episode_time, self.target_payload_poses,
-                self.payload_rest_height, self.arm_contact_pose, self.joint_lower, self.joint_upper, self.arm_ik_chain, self.arm_ik_pad_offset,
-                cfg.arm_squeeze_reference, self.squeeze_share, cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, cfg.arm_squeeze_ramp,
-                ARM_IK_ITERATIONS,
-                *((cfg.arm_reference_base_hold_gain, arm_ik.BASE_YAW_GAIN, cfg.arm_reference_tangential_hold_gain,
-                   cfg.arm_reference_feedforward, arm_ik.HEIGHT_GAIN)
-                  if fresh_frames else (0.0, 0.0, 0.0, 0.0, 0.0)),
-                self.arm_ik_hold, self.arm_ik_lift, self.arm_ik_solution, self.base_reference,
-            )
-            reference = squeeze_reference = lift_reference = self.arm_ik_solution
+            wp.copy(act.noisy_actions, act.actions)
+        self.low_level.compute(self)  # leg targets from the last step's base command and the gathered state
+        reference, squeeze_reference, lift_reference = self._arm_reference_poses()
+        arm = self.arm_reference
         actuation.compose_joint_targets(
-            self.noisy_actions, reference, squeeze_reference, lift_reference, self.squeeze_fraction, self.lift_fraction,
-            self.leg_targets, cfg.arm_action_scale, self.joint_lower, self.joint_upper, cfg.base_command_limits, self.base_reference,
-            self.joint_targets, self.base_commands,
+            actions=act.noisy_actions, arm_reference=reference, arm_squeeze_reference=squeeze_reference,
+            arm_lift_reference=lift_reference, squeeze_fraction=arm.squeeze_fraction, lift_fraction=arm.lift_fraction,
+            leg_targets=act.leg_targets, arm_action_scale=cfg.arm_action_scale, lower=self.joint_lower, upper=self.joint_upper,
+            base_command_limits=cfg.base_command_limits, base_reference=arm.base_reference,
+            joint_targets=act.joint_targets, base_commands=act.base_commands,
         )
-        actuation.scatter_joint_targets(self.joint_targets, self.joint_q_start, self.control.joint_target_q)
-        wp.copy(self.previous_payload_velocities, self.payload_velocities)
-        wp.copy(self.previous_joint_velocities, self.joint_velocities)
+        actuation.scatter_joint_targets(act.joint_targets, q_start=self.joint_q_start, flat_targets=self.control.joint_target_q)
+
+    def _arm_reference_poses(self) -> tuple[wp.array, wp.array, wp.array]:
+        """This step's arm reference: the contact, squeeze and lift poses the actions are offsets from (blended by
+        the squeeze and lift fractions), or the IK reference's solution for all three (it also writes the base
+        reference)."""
+        cfg, arm = self.config, self.arm_reference
+        if cfg.arm_reference_ik:
+            self._solve_arm_reference_ik()
+            return arm.arm_ik_solution, arm.arm_ik_solution, arm.arm_ik_solution
+        if cfg.arm_lift_reference > 0:
+            actuation.compute_lift_fraction(
+                target_payload_poses=self.task.target_payload_poses, payload_rest_height=self.payload_rest_height,
+                reference_height=cfg.arm_lift_reference, max_fraction=LIFT_REFERENCE_MAX_FRACTION, fraction=arm.lift_fraction,
+            )
+        if cfg.arm_squeeze_reference > 0:
+            actuation.compute_squeeze_fraction(
+                episode_time=self.episode.episode_time, start_time=cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp,
+                ramp=cfg.arm_squeeze_ramp, fraction=arm.squeeze_fraction,
+            )
+        return arm.arm_contact_pose, arm.arm_squeeze_pose, arm.arm_lift_pose
+
+    def _solve_arm_reference_ik(self) -> None:
+        """``arm_reference_ik``: advance the IK reference toward the shown contact frame, and its base holds."""
+        cfg, arm, task = self.config, self.arm_reference, self.task
+        holds = cfg.observation.contact_frame_update_period == 1  # the holds read the shown frame's drift: fresh frames only
+        arm_ik.solve_arm_ik(
+            shown_contact_frames=task.held_contact_frames, contact_frame_commands=task.contact_frame_commands,
+            episode_step=self.episode.episode_step, episode_time=self.episode.episode_time,
+            target_payload_poses=task.target_payload_poses, payload_rest_height=self.payload_rest_height,
+            arm_contact_pose=arm.arm_contact_pose, lower=self.joint_lower, upper=self.joint_upper, chain=self.arm_ik_chain,
+            pad_offset=self.arm_ik_pad_offset, squeeze=cfg.arm_squeeze_reference, squeeze_share=arm.squeeze_share,
+            squeeze_start=cfg.timeline.lift_start_time - cfg.arm_squeeze_ramp, squeeze_ramp=cfg.arm_squeeze_ramp,
+            iterations=ARM_IK_ITERATIONS,
+            base_hold_gain=cfg.arm_reference_base_hold_gain if holds else 0.0,
+            base_yaw_gain=arm_ik.BASE_YAW_GAIN if holds else 0.0,
+            tangential_gain=cfg.arm_reference_tangential_hold_gain if holds else 0.0,
+            feedforward=cfg.arm_reference_feedforward if holds else 0.0,
+            height_gain=arm_ik.HEIGHT_GAIN if holds else 0.0,
+            hold=arm.arm_ik_hold, lift=arm.arm_ik_lift, solution=arm.arm_ik_solution, base_reference=arm.base_reference,
+        )
+
+    def _simulate(self) -> None:
+        """``substeps`` physics steps under the disturbance wrenches; counts the control steps whose last solve
+        used all its iterations."""
+        cfg, team = self.config, self.team
+        wp.copy(team.previous_payload_velocities, team.payload_velocities)
+        wp.copy(team.previous_joint_velocities, team.joint_velocities)
         for _ in range(cfg.substeps):
             self.state_0.clear_forces()
             if cfg.randomize:
-                rc = self.randomization_config
-                actuation.apply_external_wrenches(
-                    self.payload_body, self.payload_force, self.payload_torque, self.base_body, self.base_force, self.base_torque,
-                    self.model.body_mass, (rc.payload_force, rc.payload_torque), rc.payload_wrench_weight_limits, self.episode_time,
-                    cfg.timeline.lift_start_time, self.state_0.body_f,
-                )
+                self._apply_disturbances()
             if cfg.simulate_physics:
                 self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
                 self.state_0, self.state_1 = self.state_1, self.state_0
@@ -775,144 +990,214 @@ class PLMEnv:
             wp.launch(
                 _count_solver_limit_kernel, dim=self.world_count,
                 inputs=[self.solver.mjw_data.solver_niter, int(self.solver.mjw_model.opt.iterations)],
-                outputs=[self.solver_limit_steps], device=dev,
+                outputs=[self.episode.solver_limit_steps], device=self.device,
             )
+
+    def _apply_disturbances(self) -> None:
+        """The randomized constant wrenches on payloads and bases, into ``state_0.body_f`` (one substep's)."""
+        rc, drawn = self.randomization_config, self.randomized
+        actuation.apply_external_wrenches(
+            payload_body=self.payload_body, payload_force=drawn.payload_force, payload_torque=drawn.payload_torque,
+            base_body=self.base_body, base_force=drawn.base_force, base_torque=drawn.base_torque, body_mass=self.model.body_mass,
+            payload_wrench_ranges=(rc.payload_force, rc.payload_torque), payload_weight_limits=rc.payload_wrench_weight_limits,
+            episode_time=self.episode.episode_time, payload_wrench_start=self.config.timeline.lift_start_time,
+            body_f=self.state_0.body_f,
+        )
+
+    def _sense(self) -> None:
+        """What the step measures and where the task stands: contact sensors, the clocks, the team's gathered state,
+        pad contact, then the active payload command and the target payload pose it moves."""
+        cfg, ep, sensed, task = self.config, self.episode, self.sensed, self.task
         self.contact_sensor.update(self.state_0, self.contacts, observables=self.observables)
         if self.robot_sensor is not None:
-            self.robot_sensor.update(self.state_0, self.contacts, observables=self.observables)
-            self.robot_collision.zero_()
-            wp.launch(
-                _robot_collision_kernel, dim=self.robot_sensor.force_matrix.shape,
-                inputs=[self.robot_sensor.force_matrix, self._robot_pair_mask, self._robot_row_world, self.config.robot_collision_threshold],
-                outputs=[self.robot_collision], device=dev,
-            )
-        wp.launch(resets.advance_clock_kernel, dim=self.world_count, inputs=[cfg.control_dt, self.episode_time, self.episode_step, self.step_counter], device=dev)
-        self._gather()
-        actuation.sum_counterpart_forces(self.contact_sensor.force_matrix, self.robot_count, self.pad_forces)
-        actuation.compute_pad_contact(self.pad_forces, self.pad_poses, cfg.contact_force_threshold, self.pad_normal_force, self.in_contact)
-        self.reset_mask.zero_()
-        rewards.update_contact_established(self.reset_mask, self.in_contact, self.contact_established)
-        commands.compute_active_commands(self.payload_commands, self.episode_time, cfg.timeline, self.active_commands)
-        commands.integrate_target_payload_poses(
-            self.active_commands, self.payload_rest_height, cfg.control_dt, self.target_payload_poses, cfg.timeline.lift_rate,
-            self.payload_poses, cfg.timeline.target_lead_distance, cfg.timeline.target_lead_yaw,
+            self._sense_robot_collisions()
+        wp.launch(
+            resets.advance_clock_kernel, dim=self.world_count,
+            inputs=[cfg.control_dt, ep.episode_time, ep.episode_step, ep.step_counter], device=self.device,
         )
+        self._gather()
+        actuation.sum_counterpart_forces(self.contact_sensor.force_matrix, robot_count=self.robot_count, pad_forces=sensed.pad_forces)
+        actuation.compute_pad_contact(
+            pad_forces=sensed.pad_forces, pad_poses=self.team.pad_poses, threshold=cfg.contact_force_threshold,
+            normal_force=sensed.pad_normal_force, in_contact=sensed.in_contact,
+        )
+        ep.reset_mask.zero_()  # no world resets between here and the reset stage
+        rewards.update_contact_established(reset_mask=ep.reset_mask, in_contact=sensed.in_contact, contact_established=sensed.contact_established)
+        commands.compute_active_commands(task.payload_commands, episode_time=ep.episode_time, timeline=cfg.timeline, active_commands=task.active_commands)
+        commands.integrate_target_payload_poses(
+            active_commands=task.active_commands, payload_rest_height=self.payload_rest_height, dt=cfg.control_dt,
+            target_payload_poses=task.target_payload_poses, lift_rate=cfg.timeline.lift_rate, payload_poses=self.team.payload_poses,
+            lead_distance=cfg.timeline.target_lead_distance, lead_yaw=cfg.timeline.target_lead_yaw,
+        )
+
+    def _sense_robot_collisions(self) -> None:
+        """``detect_robot_collisions``: flag the worlds where bodies of two different robots pressed each other."""
+        self.robot_sensor.update(self.state_0, self.contacts, observables=self.observables)
+        self.sensed.robot_collision.zero_()
+        wp.launch(
+            _robot_collision_kernel, dim=self.robot_sensor.force_matrix.shape,
+            inputs=[self.robot_sensor.force_matrix, self._robot_pair_mask, self._robot_row_world, self.config.robot_collision_threshold],
+            outputs=[self.sensed.robot_collision], device=self.device,
+        )
+
+    def _reward(self) -> None:
+        """Every reward term of every robot, weighted and summed (the PD torques they penalize estimated first)."""
+        team, task, sensed, act, scores = self.team, self.task, self.sensed, self.actuation, self.reward_state
         actuation.estimate_pd_torques(
-            self.joint_targets, self.joint_positions, self.joint_velocities, self.joint_stiffness, self.joint_damping, self.joint_effort, self.joint_torques
+            joint_targets=act.joint_targets, joint_positions=team.joint_positions, joint_velocities=team.joint_velocities,
+            stiffness=self.joint_stiffness, damping=self.joint_damping, effort_limit=self.joint_effort, torques=team.joint_torques,
         )
         rewards.compute_reward_terms(
-            self.pad_poses, self.base_poses, self.payload_poses, self.target_payload_poses, self.payload_T_contact_frame,
-            self.contact_frame_T_base, self.in_contact, self.contact_established, self.pad_normal_force, self.joint_torques,
-            self.joint_velocities, self.previous_joint_velocities, self.noisy_actions, self.previous_actions, self.payload_velocities,
-            self.previous_payload_velocities, self.active_commands, self.episode_time,
-            self.term_weights, self.term_windows, cfg.rewards, self.reward_terms, self.reward,
+            pad_poses=team.pad_poses, base_poses=team.base_poses, payload_poses=team.payload_poses,
+            target_payload_poses=task.target_payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
+            contact_frame_T_base=task.contact_frame_T_base, in_contact=sensed.in_contact,
+            contact_established=sensed.contact_established, pad_normal_force=sensed.pad_normal_force, joint_torques=team.joint_torques,
+            joint_velocities=team.joint_velocities, previous_joint_velocities=team.previous_joint_velocities,
+            actions=act.noisy_actions, previous_actions=act.previous_actions, payload_velocities=team.payload_velocities,
+            previous_payload_velocities=team.previous_payload_velocities, active_commands=task.active_commands,
+            episode_time=self.episode.episode_time, term_weights=scores.term_weights, term_windows=scores.term_windows,
+            config=self.config.rewards, terms=scores.reward_terms, total=scores.reward,
         )
+
+    def _terminate(self) -> None:
+        """Drops, falls and time-outs (a staggered first episode at its own limit), the termination penalty, and the
+        instability detector, whose worlds end with no reward."""
+        cfg, ep, scores, team = self.config, self.episode, self.reward_state, self.team
         terminations.compute_terminations(
-            self.payload_poses, self.payload_rest_height, self.active_commands, self.base_poses, self.episode_time,
-            self.termination_config, self.payload_dropped, self.robot_fallen, self.terminated, self.truncated,
-            self.payload_roll_axis,
+            payload_poses=team.payload_poses, payload_rest_height=self.payload_rest_height, active_commands=self.task.active_commands,
+            base_poses=team.base_poses, episode_time=ep.episode_time, config=self.termination_config,
+            payload_dropped=ep.payload_dropped, robot_fallen=ep.robot_fallen, terminated=ep.terminated, truncated=ep.truncated,
+            payload_roll_axis=self.payload_roll_axis,
         )
         wp.launch(
-            _stagger_truncation_kernel, dim=self.world_count, inputs=[self.episode_time, self.stagger_limit, self.terminated, 0.25 * cfg.control_dt],
-            outputs=[self.truncated], device=dev,
+            _stagger_truncation_kernel, dim=self.world_count,
+            inputs=[ep.episode_time, ep.stagger_limit, ep.terminated, 0.25 * cfg.control_dt], outputs=[ep.truncated], device=self.device,
         )
         rewards.apply_termination_penalty(
-            self.terminated, self.episode_time, self.termination_config.episode_length, cfg.rewards.termination_remaining_rate,
-            self.term_weights, self.term_windows, self.reward_terms, self.reward,
+            terminated=ep.terminated, episode_time=ep.episode_time, episode_length=self.termination_config.episode_length,
+            remaining_rate=cfg.rewards.termination_remaining_rate, term_weights=scores.term_weights, term_windows=scores.term_windows,
+            terms=scores.reward_terms, total=scores.reward,
         )
-        terminations.detect_unstable_worlds(self.state_0.body_q, self.state_0.body_qd, self.body_world, self.world_origin, self.termination_config, self.unstable)
+        terminations.detect_unstable_worlds(
+            body_q=self.state_0.body_q, body_qd=self.state_0.body_qd, body_world=self.body_world, world_origin=self.world_origin,
+            config=self.termination_config, unstable=ep.unstable,
+        )
         wp.launch(
             _sanitize_unstable_kernel, dim=(self.world_count, self.robot_count),
-            inputs=[self.unstable], outputs=[self.reward, self.reward_terms, self.terminated, self.truncated], device=dev,
+            inputs=[ep.unstable], outputs=[scores.reward, scores.reward_terms, ep.terminated, ep.truncated], device=self.device,
         )
-        wp.copy(self.previous_actions, self.noisy_actions)
-        # The last observation of every world (kept for worlds that end now), then resets, then new observations.
+
+    def _reset(self) -> None:
+        """Keep the last observation and the statistics of every world (read where its episode ends now), then
+        start new episodes in the worlds that ended, went unstable or were asked to reset."""
+        ep, stats = self.episode, self.episode_stats
+        wp.copy(self.actuation.previous_actions, self.actuation.noisy_actions)
         self._observe()
         wp.copy(self.final_observations["policy"], self.observations["policy"])
         wp.copy(self.final_observations["critic"], self.observations["critic"])
         wp.launch(
             _episode_stats_kernel, dim=self.world_count,
-            inputs=[self.payload_dropped, self.robot_fallen, self.unstable, self.solver_limit_steps, self.episode_step, self.truncated,
-                    self.stagger_limit],
-            outputs=[self.episode_stats["payload_dropped"], self.episode_stats["robot_fallen"], self.episode_stats["unstable"],
-                     self.episode_stats["solver_iteration_limit"], self.episode_counted], device=dev,
+            inputs=[ep.payload_dropped, ep.robot_fallen, ep.unstable, ep.solver_limit_steps, ep.episode_step, ep.truncated, ep.stagger_limit],
+            outputs=[stats["payload_dropped"], stats["robot_fallen"], stats["unstable"], stats["solver_iteration_limit"], ep.episode_counted],
+            device=self.device,
         )
         wp.launch(
             resets.mask_from_flags_kernel, dim=self.world_count,
-            inputs=[self.terminated, self.truncated, self.unstable, self.forced_reset],
-            outputs=[self.reset_mask, self.solver_reset_mask, self.unstable_count], device=dev,
+            inputs=[ep.terminated, ep.truncated, ep.unstable, ep.forced_reset],
+            outputs=[ep.reset_mask, ep.solver_reset_mask, ep.unstable_count], device=self.device,
         )
-        self.forced_reset.zero_()
+        ep.forced_reset.zero_()
         self._reset_masked_worlds()
-        self._observe()
 
     def _gather(self) -> None:
-        s = self.state_0
+        s, team = self.state_0, self.team
         state.gather_team_state(
-            s.body_q, s.body_qd, s.joint_q, s.joint_qd, self.base_body, self.pad_body, self.payload_body, self.joint_q_start,
-            self.joint_qd_start, wp.transform(wp.vec3(PAD_OFFSET, 0.0, 0.0), wp.quat_identity()),
-            self.base_poses, self.base_velocities, self.pad_poses, self.payload_poses, self.payload_velocities,
-            self.joint_positions, self.joint_velocities,
+            body_q=s.body_q, body_qd=s.body_qd, joint_q=s.joint_q, joint_qd=s.joint_qd, base_index=self.base_body,
+            pad_index=self.pad_body, payload_index=self.payload_body, joint_q_start=self.joint_q_start,
+            joint_qd_start=self.joint_qd_start, pad_offset=wp.transform(wp.vec3(PAD_OFFSET, 0.0, 0.0), wp.quat_identity()),
+            base_poses=team.base_poses, base_velocities=team.base_velocities, pad_poses=team.pad_poses, payload_poses=team.payload_poses,
+            payload_velocities=team.payload_velocities, joint_positions=team.joint_positions, joint_velocities=team.joint_velocities,
         )
 
     def _observe(self) -> None:
-        cfg = self.config
-        commands.compute_contact_frame_commands(self.active_commands, self.payload_T_contact_frame, self.contact_frame_commands)
+        """The actor observations (each robot's own, with noise) and the critic's, of the current state."""
+        cfg, team, task = self.config, self.team, self.task
+        commands.compute_contact_frame_commands(
+            task.active_commands, payload_T_contact_frame=task.payload_T_contact_frame, contact_frame_commands=task.contact_frame_commands,
+        )
         observations.update_held_contact_frame_poses(
-            self.base_poses, self.payload_poses, self.payload_T_contact_frame, self.episode_step, cfg.observation, self.held_contact_frames
+            base_poses=team.base_poses, payload_poses=team.payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
+            episode_step=self.episode.episode_step, config=cfg.observation, held_poses=task.held_contact_frames,
         )
         observations.assemble_actor_observations(
-            self.base_poses, self.base_velocities, self.joint_positions, self.nominal_joint_positions, self.joint_velocities,
-            self.held_contact_frames, self.contact_frame_commands, self.episode_time, self.previous_actions, cfg.observation,
-            self.clean_actor_observations,
+            base_poses=team.base_poses, base_velocities=team.base_velocities, joint_positions=team.joint_positions,
+            nominal_joint_positions=self.nominal_joint_positions, joint_velocities=team.joint_velocities,
+            held_contact_frame_poses=task.held_contact_frames, contact_frame_commands=task.contact_frame_commands,
+            episode_time=self.episode.episode_time, previous_actions=self.actuation.previous_actions, config=cfg.observation,
+            observations=self.clean_actor_observations,
         )
-        observations.add_observation_noise(self.clean_actor_observations, self.channel_std, cfg.seed + 1, self.step_counter, self.observations["policy"])
+        observations.add_observation_noise(
+            self.clean_actor_observations, channel_std=self.channel_std, seed=cfg.seed + 1, step_counter=self.episode.step_counter,
+            noisy_observations=self.observations["policy"],
+        )
         observations.assemble_critic_observations(
-            self.clean_actor_observations, self.payload_poses, self.target_payload_poses, self.payload_velocities, self.observations["critic"]
+            actor_observations=self.clean_actor_observations, payload_poses=team.payload_poses, target_payload_poses=task.target_payload_poses,
+            payload_velocities=team.payload_velocities, critic_observations=self.observations["critic"],
         )
 
     def _reset_masked_worlds(self) -> None:
+        """New episodes in the worlds of ``episode.reset_mask``: fresh draws, contact set, state, clocks and command."""
         import newton
 
-        cfg = self.config
-        dev = self.device
-        wp.launch(_clear_masked_kernel, dim=self.world_count, inputs=[self.reset_mask], outputs=[self.solver_limit_steps], device=dev)
-        wp.launch(_clear_masked_kernel, dim=self.world_count, inputs=[self.reset_mask], outputs=[self.stagger_limit], device=dev)
+        cfg, dev, ep, task, arm, drawn = self.config, self.device, self.episode, self.task, self.arm_reference, self.randomized
+        wp.launch(_clear_masked_kernel, dim=self.world_count, inputs=[ep.reset_mask], outputs=[ep.solver_limit_steps], device=dev)
+        wp.launch(_clear_masked_kernel, dim=self.world_count, inputs=[ep.reset_mask], outputs=[ep.stagger_limit], device=dev)
         if cfg.randomize:
             randomization.sample_world_randomization(
-                self.reset_mask, cfg.seed + 3, self.step_counter, self.randomization_config, self.rand_payload_mass, self.rand_friction,
-                self.payload_force, self.payload_torque, self.link_mass_scale, self.base_com, self.pd_gain_scale, self.base_force,
-                self.base_torque, self.initial_pose_offset,
+                reset_mask=ep.reset_mask, seed=cfg.seed + 3, step_counter=ep.step_counter, config=self.randomization_config,
+                payload_mass=drawn.rand_payload_mass, friction=drawn.rand_friction, payload_force=drawn.payload_force,
+                payload_torque=drawn.payload_torque, link_mass_scale=drawn.link_mass_scale, base_com=drawn.base_com,
+                pd_gain_scale=drawn.pd_gain_scale, base_force=drawn.base_force, base_torque=drawn.base_torque,
+                initial_pose_offset=drawn.initial_pose_offset,
             )
         wp.launch(
             resets.select_contact_sets_kernel, dim=self.world_count,
-            inputs=[self.reset_mask, cfg.seed + 4, self.step_counter, self.bank_pl_T_cf, self.bank_cf_T_base, self.bank_arm_contact, self.bank_arm_ready,
-                    self.bank_arm_squeeze, self.bank_arm_lift, self.bank_squeeze_share],
-            outputs=[self.payload_T_contact_frame, self.contact_frame_T_base, self.arm_contact_pose, self.arm_ready_pose, self.arm_squeeze_pose,
-                     self.arm_lift_pose, self.squeeze_share], device=dev,
+            inputs=[ep.reset_mask, cfg.seed + 4, ep.step_counter, self.bank_pl_T_cf, self.bank_cf_T_base, self.bank_arm_contact,
+                    self.bank_arm_ready, self.bank_arm_squeeze, self.bank_arm_lift, self.bank_squeeze_share],
+            outputs=[task.payload_T_contact_frame, task.contact_frame_T_base, arm.arm_contact_pose, arm.arm_ready_pose,
+                     arm.arm_squeeze_pose, arm.arm_lift_pose, arm.squeeze_share], device=dev,
         )
-        self.solver.reset(self.state_0, world_mask=self.solver_reset_mask)
+        self.solver.reset(self.state_0, world_mask=ep.solver_reset_mask)
         wp.launch(
             resets.reset_world_states_kernel, dim=self.world_count,
             inputs=[
-                self.reset_mask, self.payload_rest_pose, self.payload_T_contact_frame, self.contact_frame_T_base, self.initial_pose_offset,
-                self.nominal_legs, self.arm_ready_pose, self.root_q_start, self.joint_q_start, self.root_qd_start, self.joint_qd_start,
+                ep.reset_mask, self.payload_rest_pose, task.payload_T_contact_frame, task.contact_frame_T_base, drawn.initial_pose_offset,
+                self.nominal_legs, arm.arm_ready_pose, self.root_q_start, self.joint_q_start, self.root_qd_start, self.joint_qd_start,
                 self.payload_q_start, self.payload_qd_start,
             ],
             outputs=[self.state_0.joint_q, self.state_0.joint_qd], device=dev,
         )
         # Forward kinematics for the reset worlds' articulations only (other worlds keep their exact state).
-        wp.launch(_articulation_mask_kernel, dim=self.model.articulation_count, inputs=[self.reset_mask, self.model.articulation_world], outputs=[self.articulation_mask], device=dev)
+        wp.launch(
+            _articulation_mask_kernel, dim=self.model.articulation_count, inputs=[ep.reset_mask, self.model.articulation_world],
+            outputs=[self.articulation_mask], device=dev,
+        )
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0, mask=self.articulation_mask)
         wp.launch(
-            resets.reset_episode_buffers_kernel, dim=self.world_count,
-            inputs=[self.reset_mask], outputs=[self.episode_time, self.episode_step, self.previous_actions, self.previous_joint_velocities], device=dev,
+            resets.reset_episode_buffers_kernel, dim=self.world_count, inputs=[ep.reset_mask],
+            outputs=[ep.episode_time, ep.episode_step, self.actuation.previous_actions, self.team.previous_joint_velocities], device=dev,
         )
-        commands.sample_payload_commands(self.reset_mask, cfg.seed + 5, self.step_counter, self.phase, cfg.sampling, self.payload_commands)
+        commands.sample_payload_commands(
+            reset_mask=ep.reset_mask, seed=cfg.seed + 5, step_counter=ep.step_counter, phase=self.phase, sampling=cfg.sampling,
+            commands=task.payload_commands,
+        )
         self._gather()
-        commands.reset_target_payload_poses(self.reset_mask, self.payload_poses, self.target_payload_poses)
-        commands.compute_active_commands(self.payload_commands, self.episode_time, cfg.timeline, self.active_commands)
-        wp.launch(_clear_contact_latch_kernel, dim=(self.world_count, self.robot_count), inputs=[self.reset_mask], outputs=[self.contact_established, self.in_contact], device=dev)
+        commands.reset_target_payload_poses(reset_mask=ep.reset_mask, payload_poses=self.team.payload_poses, target_payload_poses=task.target_payload_poses)
+        commands.compute_active_commands(task.payload_commands, episode_time=ep.episode_time, timeline=cfg.timeline, active_commands=task.active_commands)
+        wp.launch(
+            _clear_contact_latch_kernel, dim=(self.world_count, self.robot_count), inputs=[ep.reset_mask],
+            outputs=[self.sensed.contact_established, self.sensed.in_contact], device=dev,
+        )
 
 
 @wp.kernel
