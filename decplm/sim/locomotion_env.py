@@ -380,8 +380,9 @@ class LocomotionEnv:
 
     def _assemble(self, policy: wp.array, critic: wp.array) -> None:
         L.assemble_locomotion_observations(
-            self.base_poses, self.base_velocities, self.joint_positions, self.joint_velocities,
-            self.nominal_joint_positions, self.commands, self.last_actions, self.foot_contact, policy, critic,
+            base_poses=self.base_poses, base_velocities=self.base_velocities, joint_positions=self.joint_positions,
+            joint_velocities=self.joint_velocities, nominal_joint_positions=self.nominal_joint_positions, commands=self.commands,
+            last_actions=self.last_actions, foot_contact=self.foot_contact, observations=policy, critic_observations=critic,
         )
 
     def _reset_phase(self, advance_others: bool = True) -> None:
@@ -426,7 +427,8 @@ class LocomotionEnv:
         wp.copy(self.previous_joint_velocities, self.joint_velocities)
         self._assemble(self.clean_policy_observations, self.observations["critic"])
         add_observation_noise(
-            self.clean_policy_observations, self.noise_std, seeds["noise"], self.step_counter, self.observations["policy"]
+            self.clean_policy_observations, channel_std=self.noise_std, seed=seeds["noise"], step_counter=self.step_counter,
+            noisy_observations=self.observations["policy"],
         )
 
     def _step_body(self) -> None:

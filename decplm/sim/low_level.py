@@ -91,8 +91,10 @@ class FrozenLocomotionController:
         team, act = env.team, env.actuation
         wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.episode.reset_mask], outputs=[self.last_actions], device=env.device)
         locomotion.assemble_locomotion_observations(
-            team.base_poses, team.base_velocities, team.joint_positions, team.joint_velocities, self.nominal, act.base_commands,
-            self.last_actions, self.foot_contact, self.policy.inputs, self.critic_scratch,
+            base_poses=team.base_poses, base_velocities=team.base_velocities, joint_positions=team.joint_positions,
+            joint_velocities=team.joint_velocities, nominal_joint_positions=self.nominal, commands=act.base_commands,
+            last_actions=self.last_actions, foot_contact=self.foot_contact, observations=self.policy.inputs,
+            critic_observations=self.critic_scratch,
         )
         self.policy.evaluate()
         wp.launch(
