@@ -19,6 +19,14 @@ from pathlib import Path
 from decplm.errors import DecplmError, NotBuiltError
 from decplm.overrides import apply_overrides
 
+# What a named policy is and what its training decided live in decplm.sim.policy_sources (light to import); the
+# underscored names are the ones tests and scripts have read here.
+from decplm.sim.policy_sources import SHIPPED_POLICIES
+from decplm.sim.policy_sources import evaluation_context as _evaluation_context
+from decplm.sim.policy_sources import load_policy_checkpoint as _load_training_checkpoint
+from decplm.sim.policy_sources import make_plm_policy as _make_plm_policy
+from decplm.sim.policy_sources import policy_training_context as _policy_training_context  # noqa: F401
+
 PAYLOAD_KINDS = ("box", "log", "barrel", "couch")
 CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the payload's mid-height within the pads' reach)"
 
@@ -325,24 +333,16 @@ def _train_plm(args: argparse.Namespace, context) -> None:
     import json
     import time
 
-    from decplm.errors import CheckpointMismatchError
-    from decplm.sim.low_level import is_locomotion_checkpoint
     from decplm.sim.scene import default_device
-    from decplm.train.checkpoint import load_checkpoint
     from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
     from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
-    from decplm.train.plm_task import make_plm_training_env
+    from decplm.train.plm_task import check_warm_start, make_plm_training_env, run_low_level
 
     context = context or DistributedContext()
     if args.init and args.resume:
         raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
-    if args.init and not Path(args.init).exists():
-        raise DecplmError(f"--init checkpoint {args.init} does not exist")
-    if args.init and is_locomotion_checkpoint(load_checkpoint(args.init)):
-        raise CheckpointMismatchError(
-            f"--init {args.init} is a low-level locomotion checkpoint (leg targets from a velocity command), not a "
-            "pinch-lift-move one: --init takes a `decplm train plm` checkpoint; give a low level with --low-level"
-        )
+    if args.init:
+        check_warm_start(args.init)
     if args.init_noise != "checkpoint" and not args.init:
         raise DecplmError("--init-noise applies to a warm start: give --init too")
     device = str(context.device) if context.enabled else args.device or default_device()
@@ -396,7 +396,9 @@ def _train_plm(args: argparse.Namespace, context) -> None:
             f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {device}, "
             f"{config.world_count} worlds{processes}, phase {args.phase if not args.resume else 'as saved'}, run dir {run_dir}"
         )
-    config, bundle = _plm_low_level(args, config, run_dir, verbose=context.is_main)
+    config, bundle = run_low_level(
+        config, run_dir, resume=bool(args.resume), init=args.init, low_level=args.low_level, verbose=context.is_main
+    )
     env_config, work_dir = config, run_dir
     if context.enabled:
         # Each process simulates its own worlds (its own seed, so its own contact-set bank too) and writes its
@@ -418,9 +420,6 @@ def _train_plm(args: argparse.Namespace, context) -> None:
 # pinch-lift-move evaluation, sweeps, export and the demo (issue 7)
 # ----------------------------------------------------------------------------------------------------
 
-SHIPPED_POLICIES = Path(__file__).resolve().parent.parent / "assets" / "policies"
-"""Where shipped policies live in a source checkout: ``high_level.pt`` (a PLM training checkpoint) or
-``high_level.onnx`` (an exported actor)."""
 
 
 class _NativeStdoutSilenced:
@@ -450,156 +449,6 @@ def _quiet_warp() -> None:
     wp.config.quiet = True
     if hasattr(wp, "LOG_WARNING"):  # Warp >= 1.19 reports module loads at INFO level
         wp.config.log_level = wp.LOG_WARNING
-
-
-def _load_training_checkpoint(path: Path) -> dict:
-    from decplm.train.checkpoint import load_checkpoint
-
-    if not path.exists():
-        raise DecplmError(f"policy {path} does not exist")
-    return load_checkpoint(path)  # a file that is not a checkpoint raises CheckpointMismatchError, naming it
-
-
-def _make_plm_policy(spec: str):
-    """``scripted``, ``reference`` (the zero action on the IK arm reference), an exported ``.onnx`` actor (one session
-    per robot) or a training checkpoint (Warp MLP)."""
-    from decplm.sim.evaluation import MLPPolicy, ReferencePolicy, ScriptedPolicy
-
-    if spec == "scripted":
-        return ScriptedPolicy()
-    if spec == "reference":
-        return ReferencePolicy()
-    path = Path(spec)
-    if path.suffix.lower() == ".onnx":
-        from decplm.sim.decentralized import DecentralizedOnnxPolicy
-
-        return DecentralizedOnnxPolicy(path)
-    return MLPPolicy.from_checkpoint(_load_training_checkpoint(path), name=str(path))
-
-
-def _bundled_sha256(path: str) -> str | None:
-    """The hash of the low level ``path`` holds now: a locomotion file's own, or the one a high-level checkpoint
-    bundles (what ``--init`` records); an unreadable file counts as changed, a missing one as unknown (None)."""
-    from decplm.sim.low_level import low_level_bundle
-
-    if not Path(path).is_file():
-        return None
-    try:
-        return low_level_bundle(path).get("sha256")
-    except DecplmError:
-        return "unreadable"
-
-
-def _plm_low_level(args: argparse.Namespace, config, run_dir: Path, verbose: bool):
-    """``(config, bundle)``: the low-level policy a ``train plm`` run drives, as a bundle
-    (:func:`decplm.sim.low_level.low_level_bundle`; None for the held stance), and the config naming its source.
-
-    A resumed run keeps the one bundled in its last checkpoint, even where the file it was read from has changed
-    since (a note says so); a warm start (``--init``) without ``--low-level`` takes the one its checkpoint bundles,
-    so phase 2 runs on the legs phase 1 learned with; otherwise ``config.low_level_policy``'s file, if any."""
-    import dataclasses
-
-    from decplm.sim.low_level import low_level_bundle
-    from decplm.train.checkpoint import load_checkpoint
-
-    bundled = None
-    if args.resume:
-        bundled = load_checkpoint(Path(run_dir) / "checkpoints" / "last.pt").get("low_level")
-        if args.low_level:
-            if not Path(args.low_level).is_file():
-                raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
-            if bundled is None:  # a run from before checkpoints carried their low level: name it again
-                config = dataclasses.replace(config, low_level_policy=str(Path(args.low_level).resolve()))
-            elif low_level_bundle(args.low_level).get("sha256") != bundled.get("sha256"):  # a file, or a run that bundles one
-                raise DecplmError(
-                    f"--low-level {args.low_level} is not the low-level policy this run trained on ({bundled.get('source')}, "
-                    "bundled in its checkpoint); a resumed run keeps it: start a new run with --init to change it"
-                )
-    elif args.init and not args.low_level:
-        bundled = load_checkpoint(args.init).get("low_level")
-        if bundled is not None:
-            config = dataclasses.replace(config, low_level_policy=str(Path(args.init).resolve()))
-            if verbose:
-                print(f"decplm: low-level policy from {args.init} (trained on {bundled.get('source')})")
-    if isinstance(bundled, dict):
-        recorded = config.low_level_policy
-        if args.resume and verbose and recorded and _bundled_sha256(recorded) not in (None, bundled.get("sha256")):
-            print(f"decplm: {recorded} has changed since this run began; using the low-level policy its checkpoint bundles")
-        return config, bundled
-    if not config.low_level_policy:
-        return config, None
-    if not Path(config.low_level_policy).is_file():
-        raise DecplmError(f"low-level policy {config.low_level_policy} does not exist (and the run bundles none)")
-    return config, low_level_bundle(config.low_level_policy)
-
-
-def _policy_training_context(spec: str) -> tuple[str | None, str]:
-    """(low-level checkpoint, contact-frame mode) a PLM training checkpoint was trained with; defaults otherwise."""
-    context = _evaluation_context(spec)
-    return context["low_level_policy"], context["contact_frame_mode"]
-
-
-def _evaluation_context(spec: str, low_level: str | None = None) -> dict:
-    """The :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy's training decides, for ``decplm eval
-    plm``, ``decplm demo`` and sweeps: the low-level checkpoint and the contact-frame mode a PLM training checkpoint
-    was trained with, and its arm references (``PLMEnvConfig.ARM_REFERENCE_FIELDS``: the lift and squeeze
-    references, from the run's env overrides, or from the JSON sidecar ``decplm export`` writes beside an ONNX actor);
-    the IK reference for ``reference``; the defaults otherwise (scripted, a run without them, an ONNX file without its
-    sidecar). ``low_level`` (a ``--low-level`` file), if given, replaces the low-level checkpoint whatever the policy
-    was trained with."""
-    if low_level:
-        if not Path(low_level).exists():
-            raise DecplmError(f"--low-level checkpoint {low_level} does not exist")
-        return {**_evaluation_context(spec), "low_level_policy": low_level}
-    import json
-
-    from decplm.sim.plm_env import arm_reference_settings
-
-    context = {"low_level_policy": None, "contact_frame_mode": "cf+", **arm_reference_settings({})}
-    if spec == "reference":  # it walks on the shipped low level (its base holds need one)
-        from decplm.sim.evaluation import REFERENCE_SQUEEZE
-
-        shipped = SHIPPED_POLICIES / "locomotion.pt"
-        context.update(arm_reference_ik=True, arm_squeeze_reference=REFERENCE_SQUEEZE,
-                       low_level_policy=str(shipped) if shipped.exists() else None)
-        return context
-    path = Path(spec)
-    if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
-        context.update(arm_reference_settings(json.loads(path.with_suffix(".json").read_text())))
-    if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
-        return context
-    from decplm.train.checkpoint import load_checkpoint
-
-    checkpoint = load_checkpoint(path)
-    plm = checkpoint.get("plm") or {}
-    if (plm.get("variant") or {}).get("cf_init"):
-        context["contact_frame_mode"] = "cf_init"
-    context.update(arm_reference_settings(plm.get("env") or {}))
-    if isinstance(checkpoint.get("low_level"), dict):
-        context["low_level_policy"] = str(path)  # the low level it trained on travels inside it (low_level_bundle)
-    else:
-        context["low_level_policy"] = _find_low_level(plm.get("low_level_policy"), path)
-    return context
-
-
-def _find_low_level(recorded: str | None, checkpoint: Path) -> str | None:
-    """The low-level checkpoint a PLM run recorded, found on this machine.
-
-    Runs record the absolute path they loaded, which names another machine's checkout when a policy trained on
-    the GPU machine is shipped. When it is gone, a file at the same place under ``assets/policies/`` of this
-    checkout (or beside the high-level checkpoint) stands in for it, and a note says so; None if neither exists."""
-    if not recorded:
-        return None
-    if Path(recorded).exists():
-        return recorded
-    parts = Path(recorded).parts
-    tail = Path(*parts[parts.index("assets"):]) if "assets" in parts else Path(Path(recorded).name)
-    for candidate in (SHIPPED_POLICIES.parent.parent / tail, checkpoint.parent / Path(recorded).name):
-        if candidate.exists():
-            print(f"decplm: low-level policy {recorded} (recorded in {checkpoint.name}) is not on this machine; using {candidate}")
-            return str(candidate)
-    print(f"decplm: low-level policy {recorded} (recorded in {checkpoint.name}) is not on this machine; bases hold their stance")
-    return None
 
 
 EVAL_EPISODE_LENGTH_ENV = "DECPLM_EVAL_EPISODE_LENGTH"
@@ -640,17 +489,9 @@ def _print_plm_summary(summary: dict) -> None:
 
 
 def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
-    from decplm.sim.replay import render_replay_png, write_replay_from_result
+    from decplm.sim.replay import write_result_replay
 
-    command = result.traces.command[0, -1] if result.traces.alive[0].any() else None
-    metadata = {"policy": result.summary["policy"], "payload": result.summary["payload"], "robots": result.summary["robots"],
-                "mass": result.summary["mass"], "command": None if command is None else [round(float(c), 3) for c in command]}
-    usd = write_replay_from_result(path, result, metadata)
-    frames = len(result.replay_body_q)
-    # The snapshot at the middle of the move window (or the last frame of a short episode).
-    time_code = min(frames - 1, int(round(9.0 / result.control_dt)))
-    png = render_replay_png(usd, path.with_suffix(".png"), time_code=time_code, title=title)
-    return usd, png
+    return write_result_replay(result, path, title)
 
 
 def _reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
@@ -765,54 +606,14 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         print(f"wrote {path}")
 
 
-def _export_one(checkpoint: dict, source: str, onnx_path: Path) -> dict:
-    """Export a checkpoint's actor (with normalizer) to ONNX, check it against torch, write a JSON sidecar."""
-    import json
-
-    import numpy as np
-    import torch
-
-    from decplm.errors import CheckpointMismatchError
-    from decplm.provenance import software_versions
-    from decplm.sim.evaluation import check_actor_layout
-    from decplm.sim.low_level import is_locomotion_checkpoint
-    from decplm.train.checkpoint import actor_critic_from_checkpoint, git_commit
-    from decplm.train.export import DeployedActor, export_actor_onnx, run_onnx
-
-    kind = "high_level"
-    try:
-        check_actor_layout(checkpoint, source)
-    except CheckpointMismatchError as plm_error:
-        if not is_locomotion_checkpoint(checkpoint):
-            raise CheckpointMismatchError(f"{plm_error}; nor is it a low-level locomotion policy") from None
-        kind = "low_level"
-    actor_critic = actor_critic_from_checkpoint(checkpoint)
-    export_actor_onnx(actor_critic, onnx_path, check=True)
-    deployed = DeployedActor(actor_critic).eval()
-    size = deployed.actor.mean_net[0].in_features
-    observations = torch.randn(256, size, generator=torch.Generator().manual_seed(1)) * 2.0
-    difference = float(np.abs(run_onnx(onnx_path, observations.numpy()) - deployed(observations).detach().numpy()).max())
-    sidecar = {
-        "kind": kind, "input": "observation", "output": "action", "observation_size": size,
-        "action_size": checkpoint["action_size"], "observation_layout": checkpoint["observation_layout"]["policy"],
-        "source": source, "source_commit": checkpoint.get("git_commit", "unknown"), "export_commit": git_commit(),
-        "export_software": software_versions(), "onnx_vs_torch_max_abs_difference": difference,
-    }
-    if kind == "high_level":
-        # Part of what the actions mean (PLMEnvConfig.ARM_REFERENCE_FIELDS): evaluation reads them back from here.
-        from decplm.sim.plm_env import arm_reference_settings
-
-        sidecar.update(arm_reference_settings((checkpoint.get("plm") or {}).get("env") or {}))
-    onnx_path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
-    return sidecar
-
-
 def _cmd_export(args: argparse.Namespace) -> None:
     if args.weights_only and not args.checkpoint:
         raise DecplmError("--weights-only says what --checkpoint writes: give --checkpoint OUT.pt too")
+    from decplm.train.export import export_policy
+
     out = Path(args.onnx)
     checkpoint = _load_training_checkpoint(Path(args.policy))
-    exported = [(out, _export_one(checkpoint, args.policy, out))]
+    exported = [(out, export_policy(checkpoint, args.policy, out))]
     low_level = None
     if args.low_level:
         low_level = (_load_training_checkpoint(Path(args.low_level)), args.low_level)
@@ -820,7 +621,7 @@ def _cmd_export(args: argparse.Namespace) -> None:
         low_level = (checkpoint["low_level"], f"{args.policy} (bundled low-level policy)")
     if low_level is not None:
         path = out.with_name(out.stem + ".low_level.onnx")
-        exported.append((path, _export_one(low_level[0], low_level[1], path)))
+        exported.append((path, export_policy(low_level[0], low_level[1], path)))
     for path, sidecar in exported:
         print(f"wrote {path} ({sidecar['kind']}: observation ({sidecar['observation_size']},) -> action "
               f"({sidecar['action_size']},), onnxruntime vs torch max |diff| {sidecar['onnx_vs_torch_max_abs_difference']:.2g})")

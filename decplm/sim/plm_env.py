@@ -220,7 +220,8 @@ ARM_REFERENCE_FIELDS = (
     "arm_reference_feedforward", "arm_reference_tangential_hold_gain",
 )
 """The :class:`PLMEnvConfig` fields that change what a high-level action means: a policy must be evaluated, exported
-and deployed with the values it was trained with (``decplm.cli._evaluation_context`` reads them back)."""
+and deployed with the values it was trained with (:func:`decplm.sim.policy_sources.evaluation_context` reads them
+back)."""
 
 
 def arm_reference_settings(overrides: dict) -> dict:

@@ -287,6 +287,20 @@ def write_replay_from_result(path: str | Path, result, metadata: dict | None = N
     return write_replay_usd(path, result.env.model, result.env.world_count, result.replay_body_q, result.control_dt, metadata=metadata)
 
 
+def write_result_replay(result, path: str | Path, title: str) -> tuple[Path, Path]:
+    """The first episode of an evaluation recorded with a replay as time-sampled USD at ``path`` (its policy, payload,
+    team, mass and last command as metadata), and a PNG snapshot beside it at the middle of the move window (9 s; the
+    last frame of a shorter episode). Returns ``(usd, png)``."""
+    summary = result.summary
+    command = result.traces.command[0, -1] if result.traces.alive[0].any() else None
+    metadata = {"policy": summary["policy"], "payload": summary["payload"], "robots": summary["robots"], "mass": summary["mass"],
+                "command": None if command is None else [round(float(c), 3) for c in command]}
+    usd = write_replay_from_result(path, result, metadata)
+    time_code = min(len(result.replay_body_q) - 1, int(round(9.0 / result.control_dt)))
+    png = render_replay_png(usd, Path(path).with_suffix(".png"), time_code=time_code, title=title)
+    return usd, png
+
+
 def plot_episode(traces, episode: int, png_path: str | Path, title: str | None = None) -> Path:
     """Commanded vs actual payload height, planar velocity and yaw rate, and pad normal forces, for one
     recorded episode (:class:`decplm.evaluation_metrics.EpisodeTraces`), the samples while it ran."""

@@ -91,3 +91,50 @@ def run_onnx(path: Path | str, observations: np.ndarray) -> np.ndarray:
 
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     return session.run(["action"], {"observation": observations.astype(np.float32)})[0]
+
+
+def export_policy(checkpoint: dict, source: str, onnx_path: Path | str) -> dict:
+    """Export a checkpoint's actor (with normalizer) to ONNX, check it against torch, and write the JSON sidecar
+    beside it (``onnx_path`` with ``.json``); returns the sidecar.
+
+    The checkpoint is a high-level (pinch-lift-move) one or a low-level locomotion one (``kind`` in the sidecar);
+    a high-level sidecar also keeps the arm references the policy was trained with
+    (``PLMEnvConfig.ARM_REFERENCE_FIELDS``: part of what its actions mean), which evaluation reads back.
+
+    Raises:
+        CheckpointMismatchError: the checkpoint's actor is neither.
+    """
+    import json
+
+    from decplm.errors import CheckpointMismatchError
+    from decplm.provenance import git_commit, software_versions
+    from decplm.sim.evaluation import check_actor_layout
+    from decplm.sim.low_level import is_locomotion_checkpoint
+    from decplm.train.checkpoint import actor_critic_from_checkpoint
+
+    onnx_path = Path(onnx_path)
+    kind = "high_level"
+    try:
+        check_actor_layout(checkpoint, source)
+    except CheckpointMismatchError as plm_error:
+        if not is_locomotion_checkpoint(checkpoint):
+            raise CheckpointMismatchError(f"{plm_error}; nor is it a low-level locomotion policy") from None
+        kind = "low_level"
+    actor_critic = actor_critic_from_checkpoint(checkpoint)
+    export_actor_onnx(actor_critic, onnx_path, check=True)
+    deployed = DeployedActor(actor_critic).eval()
+    size = deployed.actor.mean_net[0].in_features
+    observations = torch.randn(256, size, generator=torch.Generator().manual_seed(1)) * 2.0
+    difference = float(np.abs(run_onnx(onnx_path, observations.numpy()) - deployed(observations).detach().numpy()).max())
+    sidecar = {
+        "kind": kind, "input": "observation", "output": "action", "observation_size": size,
+        "action_size": checkpoint["action_size"], "observation_layout": checkpoint["observation_layout"]["policy"],
+        "source": source, "source_commit": checkpoint.get("git_commit", "unknown"), "export_commit": git_commit(),
+        "export_software": software_versions(), "onnx_vs_torch_max_abs_difference": difference,
+    }
+    if kind == "high_level":
+        from decplm.sim.plm_env import arm_reference_settings
+
+        sidecar.update(arm_reference_settings((checkpoint.get("plm") or {}).get("env") or {}))
+    onnx_path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
+    return sidecar
