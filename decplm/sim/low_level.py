@@ -10,13 +10,13 @@ the robot's state without observation noise (the noise model belongs to the high
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import warp as wp
 
+from decplm.checkpoints import file_sha256, load_checkpoint
 from decplm.errors import CheckpointMismatchError
 from decplm.kernels import locomotion
 from decplm.sim.policy_weights import FrozenMLP, MLPWeights, mlp_weights_from_state_dict
@@ -88,15 +88,18 @@ class FrozenLocomotionController:
         return controller
 
     def compute(self, env) -> None:
-        wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.reset_mask], outputs=[self.last_actions], device=env.device)
+        team, act = env.team, env.actuation
+        wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.episode.reset_mask], outputs=[self.last_actions], device=env.device)
         locomotion.assemble_locomotion_observations(
-            env.base_poses, env.base_velocities, env.joint_positions, env.joint_velocities, self.nominal, env.base_commands,
-            self.last_actions, self.foot_contact, self.policy.inputs, self.critic_scratch,
+            base_poses=team.base_poses, base_velocities=team.base_velocities, joint_positions=team.joint_positions,
+            joint_velocities=team.joint_velocities, nominal_joint_positions=self.nominal, commands=act.base_commands,
+            last_actions=self.last_actions, foot_contact=self.foot_contact, observations=self.policy.inputs,
+            critic_observations=self.critic_scratch,
         )
         self.policy.evaluate()
         wp.launch(
             _legs_from_actions_kernel, dim=self.last_actions.shape,
-            inputs=[self.policy.outputs, self.nominal, ACTION_SCALE, ACTION_CLIP], outputs=[env.leg_targets, self.last_actions], device=env.device,
+            inputs=[self.policy.outputs, self.nominal, ACTION_SCALE, ACTION_CLIP], outputs=[act.leg_targets, self.last_actions], device=env.device,
         )
 
 
@@ -126,8 +129,6 @@ def low_level_bundle(path: str | Path) -> dict[str, Any]:
     Raises:
         CheckpointMismatchError: the file is neither, or its actor is not a locomotion policy.
     """
-    from decplm.train.checkpoint import load_checkpoint
-
     checkpoint = load_checkpoint(path)
     if isinstance(checkpoint.get("low_level"), dict):
         return checkpoint["low_level"]
@@ -144,8 +145,3 @@ def low_level_bundle(path: str | Path) -> dict[str, Any]:
     bundle["source"] = str(path)
     return bundle
 
-
-def file_sha256(path: str | Path) -> str | None:
-    """The SHA-256 of a file, or None where it does not exist."""
-    path = Path(path)
-    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
