@@ -35,6 +35,21 @@ def _locomotion_conditions(text: str) -> str:
     return ",".join(names)
 
 
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+TIME_LIMIT_HELP = ("stop before SECONDS from the command's start: when the next iteration and its checkpoint would not end "
+                   "before it, save checkpoints/last.pt and exit 0; --resume RUN continues at the next iteration "
+                   "(for a cluster queue's or a rented GPU's time limit)")
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value <= 0:
@@ -232,7 +247,8 @@ def _train_locomotion(args: argparse.Namespace, context) -> None:
         # Each process simulates its own worlds: its own seed (the run dir keeps the run's seed).
         env_config = dataclasses.replace(env_config, seed=process_seed(env_config.seed, context.rank))
     env = LocomotionEnv(env_config, device=device)
-    train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume))
+    train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume), time_limit_s=args.time_limit,
+          time_limit_start=COMMAND_START)
     if context.is_main:
         print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
@@ -428,7 +444,8 @@ def _train_plm(args: argparse.Namespace, context) -> None:
 
         low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, device)
     env = make_plm_training_env(env_config, device, work_dir, low_level=low_level)
-    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle, init_noise=args.init_noise)
+    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle, init_noise=args.init_noise,
+              time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
     if context.is_main:
         print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
@@ -1025,6 +1042,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=_positive_int)
     p.add_argument("--resume", help="run directory to resume from")
     p.add_argument("--out", help="run directory to write")
+    p.add_argument("--time-limit", type=_positive_seconds, metavar="SECONDS", help=TIME_LIMIT_HELP)
     p.add_argument("--distributed", action="store_true",
                    help="one of several processes started by torchrun (one per GPU; NCCL on GPUs, gloo on CPUs)")
     p.set_defaults(func=_cmd_train_locomotion)
@@ -1042,6 +1060,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_positive_int, help="parallel worlds (default: 2048 on a GPU, 64 on a CPU)")
     p.add_argument("--iterations", type=_positive_int, help="total iterations of the run")
+    p.add_argument("--time-limit", type=_positive_seconds, metavar="SECONDS", help=TIME_LIMIT_HELP)
     p.add_argument("--distributed", action="store_true",
                    help="one process per GPU under torchrun: torchrun --standalone --nproc_per_node=N -m decplm train plm --distributed ...")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: hold the stance; no walking; "
@@ -1197,7 +1216,15 @@ def _cmd_plot_table(args: argparse.Namespace) -> None:
         Path(args.md).write_text(table)
 
 
+COMMAND_START: float | None = None
+"""The :func:`decplm.time_limit.clock` reading at the start of the running command (``--time-limit`` counts from it)."""
+
+
 def main(argv: list[str] | None = None) -> int:
+    global COMMAND_START
+    from decplm import time_limit
+
+    COMMAND_START = time_limit.clock()
     from decplm.provenance import git_commit
 
     parser = build_parser()

@@ -283,3 +283,66 @@ def test_an_unreadable_checkpoint_fails_with_a_message_naming_it(tmp_path):
     torch.save(torch.zeros(3), tmp_path / "tensor.pt")
     with pytest.raises(CheckpointMismatchError, match="tensor.pt holds a Tensor, not a decplm checkpoint"):
         load_checkpoint(tmp_path / "tensor.pt")
+
+
+class _Clock:
+    """A fake :func:`decplm.time_limit.clock`: one second per env step, nothing else takes time."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class _TimedSteps(_TerminatedAt):
+    """The toy env, each step of which takes one second of ``clock``."""
+
+    def __init__(self, env: TargetReachingEnv, clock: _Clock):
+        super().__init__(env, step=-1)
+        self.clock = clock
+
+    def step(self, actions):
+        self.clock.now += 1.0
+        return self.env.step(actions)
+
+
+def test_time_limit_stops_before_it_with_a_checkpoint_that_resumes_at_the_next_iteration(uninterrupted, tmp_path,
+                                                                                            monkeypatch, capsys):
+    """An iteration takes 8 s (8 steps), a save none: after iteration 3 (24 s) the next one and its checkpoint
+    (1.5 x 8 s + the 5 s slack) would end past 40 s, so the run stops there, saved; its resume is the uninterrupted run."""
+    from decplm import time_limit
+
+    clock = _Clock()
+    monkeypatch.setattr(time_limit, "clock", clock)
+    stopped = train(_TimedSteps(_env(), clock), _config(), tmp_path, time_limit_s=40.0)
+    assert stopped.stop_reason == "time_limit" and clock.now <= 40.0
+    expected = next(n for n in range(1, ITERATIONS) if 40.0 - STEPS * n <= time_limit.SAFETY_FACTOR * STEPS + time_limit.SLACK)
+    assert stopped.iteration == expected == 3 < ITERATIONS
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] == expected
+    out = capsys.readouterr().out
+    assert f"stopped for the time limit after iteration {expected} of {ITERATIONS}" in out and "last.pt" in out
+    _next_second()
+    monkeypatch.undo()
+    resumed = train(_env(), _config(max_iterations=expected + 1), tmp_path, resume=True)
+    assert resumed.iteration == expected + 1 and resumed.stop_reason is None
+    resumed = train(_env(), _config(), tmp_path, resume=True)
+    _assert_same_training_state(uninterrupted[0], resumed)
+    assert _logged_steps(tmp_path) == uninterrupted[1]  # the curves go on where the stopped run left them
+
+
+def test_a_time_limit_used_up_before_the_first_iteration_fails_and_saves_nothing(tmp_path, monkeypatch):
+    from decplm import time_limit
+    from decplm.errors import DecplmError
+
+    clock = _Clock()
+    monkeypatch.setattr(time_limit, "clock", clock)
+    with pytest.raises(DecplmError, match="time limit of 4 s was used up before the first iteration"):
+        train(_TimedSteps(_env(), clock), _config(), tmp_path, time_limit_s=time_limit.SLACK - 1.0)
+    assert not (tmp_path / "checkpoints").exists()
+    clock.now = 100.0  # the limit counts from the start given, e.g. the command's
+    with pytest.raises(DecplmError, match="100 s went to starting up"):
+        train(_TimedSteps(_env(), clock), _config(), tmp_path, time_limit_s=60.0, time_limit_start=0.0)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(DecplmError, match="positive number of seconds"):
+            train(_env(), _config(), tmp_path, time_limit_s=bad)

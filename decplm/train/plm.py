@@ -54,11 +54,12 @@ from torch import nn
 from tqdm import tqdm
 
 from decplm.errors import CheckpointMismatchError, DecplmError
+from decplm.time_limit import clock
 from decplm.train.checkpoint import check_compatible, load_checkpoint, save_checkpoint
 from decplm.train.distributed import all_reduce_sum_, process_seed
 from decplm.train.env import CRITIC, POLICY, ObservationLayout, Observations, ObservationTerm, VecEnv
 from decplm.train.models import ModelConfig, RunningMeanStd
-from decplm.train.runner import Runner, RunnerConfig, _seed_all
+from decplm.train.runner import Runner, RunnerConfig, _seed_all, make_time_limit
 
 BASELINES = ("mappo", "ippo", "centralized")
 """Training schemes: MAPPO (CTDE, the default), IPPO (local critics), one centralized team policy."""
@@ -746,6 +747,8 @@ def train_plm(
     init: Path | str | None = None,
     low_level: dict[str, Any] | None = None,
     init_noise: str = "checkpoint",
+    time_limit_s: float | None = None,
+    time_limit_start: float | None = None,
 ) -> PLMRunner:
     """Train the high-level policy; the library entry point behind ``decplm train plm``.
 
@@ -761,10 +764,15 @@ def train_plm(
             ``config``'s ``init_noise_std`` (``"config"``); see :meth:`PLMRunner.initialize_from`.
         low_level: the bundle of the low-level policy ``env`` runs, saved in every checkpoint (see
             :class:`PLMRunner`).
+        time_limit_s: stop before this many seconds [s] have passed since ``time_limit_start``, with ``last.pt``
+            saved (curriculum state included) for ``resume=True`` to continue at the next iteration; see
+            :func:`decplm.train.runner.train`. None: no limit.
+        time_limit_start: the :func:`decplm.time_limit.clock` reading the limit counts from; default: this call.
 
     Returns:
         The runner after training.
     """
+    started = clock()
     run_dir = Path(run_dir)
     checkpoint_path: Path | None = None
     if resume is True:
@@ -774,6 +782,7 @@ def train_plm(
         checkpoint_path = Path(resume)
     _seed_all(config.seed)  # before the networks are built: the same initialization on every process
     runner = PLMRunner(env, config, run_dir, low_level=low_level)
+    runner.time_limit = make_time_limit(time_limit_s, time_limit_start, started)
     if runner.distributed.enabled:
         # The networks are alike on every process; the rollouts and minibatches drawn from here differ.
         _seed_all(process_seed(config.seed, runner.distributed.rank))

@@ -7,7 +7,9 @@ Entry point: :func:`train`. Layout of a run directory::
     run_dir/checkpoints/iteration_000050.pt  every save_interval iterations
     run_dir/checkpoints/last.pt              the newest checkpoint (also written on a clean exit)
 
-A run stopped by Ctrl-C or SIGTERM finishes its current iteration, saves and returns; a run killed
+A run stopped by Ctrl-C or SIGTERM finishes its current iteration, saves and returns; so does a run given a
+time limit (``train(..., time_limit_s=...)``, ``decplm train ... --time-limit``) when the next iteration and its
+checkpoint would not end before it (:mod:`decplm.time_limit`). A run killed
 outright resumes from its newest checkpoint (``train(..., resume=True)``) with the same iteration counter,
 optimizer, normalizers, RNG and (for an env with ``state_dict``) env state, and continues its TensorBoard
 curves from that step.
@@ -37,7 +39,8 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from decplm.errors import CheckpointMismatchError
+from decplm import time_limit as time_limits
+from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.provenance import software_versions
 from decplm.train.checkpoint import (
     FORMAT_VERSION,
@@ -176,6 +179,11 @@ class Runner:
         """``(world, agent)`` reward summed over the running episode."""
         self.episode_length = torch.zeros(env.world_count, device=self.device)
         """``(world,)`` steps of the running episode."""
+        self.time_limit: time_limits.TimeLimit | None = None
+        """The wall-clock limit :meth:`learn` stops before (None: none)."""
+        self.stop_reason: str | None = None
+        """Why the last :meth:`learn` stopped before ``max_iterations``: ``"signal"`` (SIGINT/SIGTERM),
+        ``"time_limit"``, or None (it reached ``max_iterations``)."""
         self._last_saved_iteration = -1
         # The code this process runs is the checkout's at start: later commits to the working tree do not change it.
         self._commit = git_commit()
@@ -223,9 +231,12 @@ class Runner:
         if self._writer is not None:
             # The writer buffers events; a run killed later must still have every curve up to its checkpoint.
             self._writer.flush()
+        started = time_limits.clock()
         checkpoint = self.state_dict()
         save_checkpoint(path, checkpoint)
         save_checkpoint(self.checkpoint_dir / "last.pt", checkpoint)
+        if self.time_limit is not None:
+            self.time_limit.record_save(time_limits.clock() - started)
         return path
 
     def load(self, path: Path | str) -> None:
@@ -364,18 +375,30 @@ class Runner:
         return sums
 
     def learn(self) -> dict[str, float]:
-        """Run iterations until ``max_iterations``, or until asked to stop; save on the way out.
+        """Run iterations until ``max_iterations``, until asked to stop, or until the next iteration would not end
+        before :attr:`time_limit`; save on the way out (:attr:`stop_reason` says why it stopped).
 
         Returns:
             The scalars of the last logged iteration.
+
+        Raises:
+            DecplmError: the time limit was used up before the first iteration (nothing trained or saved).
         """
         config = self.config
         is_main = self.distributed.is_main
+        self.stop_reason = None
         if self.distributed.enabled:
             # Same start everywhere, whatever each process initialized or loaded.
             broadcast_module_(self.actor_critic)
         if self.observations is None:
             self.reset_env()
+        if self.iteration < config.max_iterations and self._out_of_time():
+            limit = self.time_limit
+            raise DecplmError(
+                f"the time limit of {limit.seconds:g} s was used up before the first iteration ({limit.elapsed():.0f} s "
+                f"went to starting up: building the env, compiling kernels; {time_limits.SLACK:g} s are kept for the "
+                "way out): nothing was trained or saved; give a longer limit"
+            )
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # purge_step drops the events a killed run wrote after its last checkpoint (those at steps >= it),
         # so that the curves continue cleanly from the checkpoint's own last point.
@@ -398,6 +421,7 @@ class Runner:
             with _StopRequest() as stop:
                 while self.iteration < config.max_iterations and not self._stop_requested(stop):
                     at_iteration_boundary = False
+                    iteration_start = time_limits.clock()
                     start = time.perf_counter()
                     sums = self.collect()
                     _synchronize(self.device)
@@ -417,6 +441,8 @@ class Runner:
                     # Long episodes end in few iterations: show the latest finished ones' return, not a NaN between.
                     shown_return = scalars.get("charts/episode_return", shown_return)
                     progress.set_postfix(sps=f"{scalars['perf/steps_per_second']:.0f}", ret=f"{shown_return:.3f}")
+                    if self.time_limit is not None:
+                        self.time_limit.record_iteration(time_limits.clock() - iteration_start)
                     if self.iteration % config.save_interval == 0:
                         self.save()
         finally:
@@ -427,13 +453,30 @@ class Runner:
             if writer is not None:
                 writer.close()
             self._writer = None
+        if self.stop_reason == "time_limit" and is_main:
+            limit = self.time_limit
+            print(
+                f"decplm: stopped for the time limit after iteration {self.iteration} of {config.max_iterations}: "
+                f"{limit.remaining():.0f} s of {limit.seconds:g} s left, the next iteration and its checkpoint would "
+                f"need about {limit.reserve():.0f} s; {self.checkpoint_dir / 'last.pt'} holds it, resume the run to go on"
+            )
         return scalars
+
+    def _out_of_time(self) -> bool:
+        """Whether the next iteration would not end before the time limit (on any process, so on all alike)."""
+        if self.time_limit is None:
+            return False
+        late = not self.time_limit.next_iteration_fits()
+        return max_over_processes(late, self.device) if self.distributed.enabled else late
 
     def _stop_requested(self, stop: _StopRequest) -> bool:
         # A signal may reach the processes at different iterations; they must all stop at the same one.
-        if not self.distributed.enabled:
-            return stop.requested
-        return max_over_processes(stop.requested, self.device)
+        signalled = max_over_processes(stop.requested, self.device) if self.distributed.enabled else stop.requested
+        if signalled:
+            self.stop_reason = "signal"
+        elif self.iteration < self.config.max_iterations and self._out_of_time():
+            self.stop_reason = "time_limit"
+        return self.stop_reason is not None
 
     def _sum_over_processes(
         self, sums: dict[str, torch.Tensor], steps_per_second: float
@@ -475,7 +518,14 @@ class Runner:
         return scalars
 
 
-def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool | Path | str = False) -> Runner:
+def train(
+    env: VecEnv,
+    config: RunnerConfig,
+    run_dir: Path | str,
+    resume: bool | Path | str = False,
+    time_limit_s: float | None = None,
+    time_limit_start: float | None = None,
+) -> Runner:
     """Train a policy on ``env``; the library entry point behind ``decplm train``.
 
     Args:
@@ -486,6 +536,11 @@ def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool |
             a path to continue from that checkpoint. The checkpoint must fit the env and ``config.model``
             (else :class:`~decplm.errors.CheckpointMismatchError`); the other config fields may change,
             e.g. a larger ``max_iterations`` to train on.
+        time_limit_s: stop before this many seconds [s] have passed since ``time_limit_start``: when the next
+            iteration and its checkpoint would not end before it, save ``last.pt`` and return (``resume=True``
+            continues at the next iteration). None: no limit.
+        time_limit_start: the :func:`decplm.time_limit.clock` reading the limit counts from (``decplm
+            train`` passes the command's start); default: this call.
 
     Under torchrun, with the process group up (:func:`decplm.train.distributed.init_distributed`), every
     process calls this with its own env (seeded with :func:`~decplm.train.distributed.process_seed`, on its
@@ -494,6 +549,7 @@ def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool |
     Returns:
         The runner after training (its ``actor_critic`` holds the trained networks).
     """
+    started = time_limits.clock()
     run_dir = Path(run_dir)
     checkpoint_path: Path | None = None
     if resume is True:
@@ -504,6 +560,7 @@ def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool |
     # Seed before the networks are built so that their initialization is reproducible too.
     _seed_all(config.seed)
     runner = Runner(env, config, run_dir)
+    runner.time_limit = make_time_limit(time_limit_s, time_limit_start, started)
     if runner.distributed.enabled:
         # The networks above are alike on every process; the rollouts and minibatches drawn from here differ.
         _seed_all(process_seed(config.seed, runner.distributed.rank))
@@ -514,6 +571,19 @@ def train(env: VecEnv, config: RunnerConfig, run_dir: Path | str, resume: bool |
         (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     runner.learn()
     return runner
+
+
+def make_time_limit(seconds: float | None, start: float | None, default_start: float) -> time_limits.TimeLimit | None:
+    """The :class:`~decplm.time_limit.TimeLimit` of ``train(..., time_limit_s=seconds, time_limit_start=start)``.
+
+    Raises:
+        DecplmError: ``seconds`` is not a positive number.
+    """
+    if seconds is None:
+        return None
+    if not (isinstance(seconds, (int, float)) and seconds > 0 and seconds != float("inf")):
+        raise DecplmError(f"a time limit must be a positive number of seconds, got {seconds!r}")
+    return time_limits.TimeLimit(float(seconds), default_start if start is None else start)
 
 
 def _seed_all(seed: int) -> None:
