@@ -54,6 +54,52 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
         assert set(report[condition]["command_sets"]) == {"uniform_0.4"} and report[condition]["episodes"] == 3
 
 
+def test_time_limit_stops_the_cli_run_with_a_checkpoint_its_resume_continues(tmp_path, decplm_cli, monkeypatch):
+    """``--time-limit``: on a clock where each env step takes one second (4 a world's iteration), a 20 s limit leaves
+    room for iterations 1-3 (after the third, 8 s are left, less than 1.5 x 4 s + the 5 s slack): the run saves
+    iteration 3 and exits 0, and ``--resume`` goes on at iteration 4. A limit used up before the first iteration
+    fails in one line and writes nothing."""
+    from decplm import time_limit
+    from decplm.sim.torch_bridge import TorchVecEnv
+
+    now = [0.0]
+    step = TorchVecEnv.step
+
+    def timed_step(self, actions):
+        now[0] += 1.0
+        return step(self, actions)
+
+    monkeypatch.setattr(time_limit, "clock", lambda: now[0])
+    monkeypatch.setattr(TorchVecEnv, "step", timed_step)
+    overrides = tmp_path / "overrides.json"
+    overrides.write_text(json.dumps({"runner": {"steps_per_env": 4, "save_interval": 100, "progress_bar": False}}))
+    run_dir = tmp_path / "run"
+    args = ["train", "locomotion", "--device", "cpu", "--worlds", "2", "--iterations", "50", "--out", run_dir]
+
+    short = decplm_cli(*args, "--time-limit", "4", DECPLM_LOCOMOTION_CONFIG=overrides)
+    assert short.returncode == 2 and "used up before the first iteration" in short.stderr, short.stderr[-2000:]
+    assert not (run_dir / "checkpoints" / "last.pt").exists()
+
+    limited = decplm_cli(*args, "--time-limit", "20")
+    assert limited.returncode == 0, limited.stderr[-3000:]
+    assert "stopped for the time limit after iteration 3 of 50" in limited.stdout and now[0] <= 20.0
+    stopped = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
+    assert stopped["iteration"] == 3 and stopped["global_step"] == 3 * 2 * 4
+
+    resumed = decplm_cli("train", "locomotion", "--device", "cpu", "--resume", run_dir, "--iterations", "4")
+    assert resumed.returncode == 0 and "time limit" not in resumed.stdout, resumed.stderr[-3000:]
+    final = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)
+    assert final["iteration"] == 4 and final["global_step"] == 4 * 2 * 4
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    assert [e.value for e in events.Scalars("charts/iteration")] == [1.0, 2.0, 3.0, 4.0]
+    for bad in ("0", "-5", "nan", "soon"):
+        code = decplm_cli(*args, "--time-limit", bad).returncode
+        assert code == 2
+
+
 def test_locomotion_conditions_set_the_disturbances():
     """The named conditions switch the arm motions, pad forces, kicks and pinch load, and nothing else; the CLI's
     list of names is the library's."""
