@@ -724,9 +724,14 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay))
+    metrics = report(result, git_commit())
+    if args.diagnose:
+        from decplm.sim.evaluation_diagnosis import diagnose
+
+        metrics["diagnosis"] = diagnose(result, config.windows, args.diagnose)
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
+    out.write_text(json.dumps(metrics, indent=2) + "\n")
     _print_plm_summary(result.summary)
     print(f"wrote {out}")
     if args.replay:
@@ -742,6 +747,17 @@ def _float_list(text: str) -> list[float]:
     if not values or any(not v > 0 for v in values):
         raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
     return values
+
+
+_DIAGNOSES = ("drops", "tracking")  # decplm.sim.evaluation_diagnosis.DIAGNOSES
+
+
+def _diagnoses(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    unknown = [name for name in names if name not in _DIAGNOSES]
+    if not names or unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"expected distinct names among {', '.join(_DIAGNOSES)}, got {text!r}")
+    return names
 
 
 def _policy_pair(text: str) -> tuple[str, str]:
@@ -1106,6 +1122,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "payload's face [1/s] (default 0: a drift along the face is left alone)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
+    p.add_argument("--diagnose", type=_diagnoses, metavar="drops,tracking",
+                   help="add to the JSON's 'diagnosis': drops (each episode's outcome; for a drop its cause, tilt and turn "
+                   "times, pad forces and releases, move command; the drop rate split by command), tracking (achieved "
+                   "against commanded yaw rate and speed over the move, fitted across the episodes)")
     p.set_defaults(func=_cmd_eval_plm)
 
     # sweep -------------------------------------------------------------------------------------------
