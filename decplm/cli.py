@@ -319,6 +319,13 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
         "device": wp.get_device(device).name if device.startswith("cuda") else "cpu",
         "commit": git_commit(),
     }
+    if args.walk_check:
+        from decplm.sim.locomotion_env import walk_check
+
+        report["walk_check"] = walk_check(weights, env_config, seed=args.seed, device=device)
+        for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
+            print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "
+                  f"hips off nominal {row['hip_offset']} rad")
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
@@ -1098,6 +1105,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated conditions, each reported by name in the JSON: undisturbed (arm still, no "
                         "pushes), disturbed (training's arm motions, pad forces, kicks), pinch_load (those and a "
                         "pinch's steady load on every robot); default: all three")
+    p.add_argument("--walk-check", action="store_true",
+                   help="also command 0.3 m/s forward for 3 s, then standing, in 4 undisturbed worlds: each one's distance, "
+                   "fall, base height and hip offset from the nominal stance, in the JSON's 'walk_check'")
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")

@@ -37,8 +37,14 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
     assert torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)["iteration"] == 3
 
     out = tmp_path / "eval.json"
-    run_cli(["eval", "locomotion", "--policy", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "3", "--json", str(out)])
+    run_cli(["eval", "locomotion", "--policy", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "3", "--json", str(out),
+             "--walk-check"])
     report = json.loads(out.read_text())
+    walk = report["walk_check"]
+    assert (walk["speed"], walk["seconds"], walk["worlds"]) == (0.3, 3.0, 4)
+    for row in (walk["forward"], walk["stand"]):
+        assert len(row["distance"]) == len(row["fell"]) == len(row["base_height"]) == len(row["hip_offset"]) == 4
+        assert all(isinstance(f, bool) for f in row["fell"]) and all(h >= 0.0 for h in row["hip_offset"])
     for key in ("lin_vel_error", "ang_vel_error", "fall_rate", "episodes", "policy", "seed", "device", "commit"):
         assert key in report
     assert set(report["command_sets"]) == {"uniform_0.4", "uniform_1.0"}

@@ -5,7 +5,6 @@ GPUs, issue 5's policy) and ``locomotion_pinch.pt`` (``locomotion.pt`` fine-tune
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -16,10 +15,9 @@ POLICIES = [ROOT / "assets" / "policies" / name for name in ("locomotion.pt", "l
 
 
 def _check_walk():
-    spec = importlib.util.spec_from_file_location("check_walk", ROOT / "scripts" / "check_walk.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from decplm.sim import locomotion_env
+
+    return locomotion_env  # forward_distance, behind decplm eval locomotion --walk-check
 
 
 @pytest.mark.parametrize("policy", POLICIES, ids=lambda p: p.name)

@@ -630,3 +630,75 @@ def evaluate_locomotion_conditions(
         first = results[sets[0][0]]
         report[condition] = {**first, "command_sets": results}
     return report
+
+
+def forward_distance(
+    weights: Any,
+    speed: float = 0.3,
+    seconds: float = 3.0,
+    world_count: int = 4,
+    seed: int = 3,
+    env_config: LocomotionEnvConfig | None = None,
+    device: Any = "cpu",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Does a locomotion policy walk? Commanded ``speed`` forward for ``seconds``, how each robot does.
+
+    The env is ``env_config`` (default: the defaults) under the ``undisturbed`` condition (arm folded, no pad forces,
+    pushes or pinch load, so the distance measures walking alone), with ``world_count`` worlds and ``seed``:
+    friction, mass and observation noise as the config has them.
+
+    Args:
+        weights: the policy's :class:`decplm.sim.policy_weights.MLPWeights`, or the path of a locomotion checkpoint
+            (or of a high-level one: its bundled low level).
+        speed: forward command [m/s] (0: stand).
+        seconds: how long [s].
+
+    Returns:
+        ``(world,)`` each: the distance [m] its base covered along its starting heading; whether it fell; its mean
+        base height [m] over the second half (a crouching gait shows there); its four hips' mean
+        |angle − nominal| [rad] over the second half (a splayed stance shows there).
+    """
+    from decplm.kernels.locomotion import VelocityCommandConfig
+    from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
+
+    if isinstance(weights, (str, Path)):  # a locomotion checkpoint, or a high-level one's bundled low level
+        from decplm.sim.low_level import low_level_bundle
+
+        bundle = low_level_bundle(weights)
+        weights = mlp_weights_from_state_dict(bundle["model"], activation=bundle["config"]["model"].get("activation", "elu"))
+    config = replace(env_config or LocomotionEnvConfig(), world_count=world_count, seed=seed)
+    env = LocomotionEnv(evaluation_condition_config(config, "undisturbed"), device=device)
+    policy = FrozenMLP(weights, world_count, 1, env.device)
+    env.set_command_config(VelocityCommandConfig(0.0, 0.0, 0.0, 0.0, math.inf))
+    env.reset()
+    env.commands.assign(np.tile(np.array([speed, 0.0, 0.0], dtype=np.float32), (world_count, 1, 1)))
+    start = env.base_poses.numpy()[:, 0].copy()
+    qx, qy, qz, qw = start[:, 3], start[:, 4], start[:, 5], start[:, 6]
+    heading = np.stack([1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qz * qw)], axis=1)
+    heading /= np.linalg.norm(heading, axis=1, keepdims=True)
+    fell = np.zeros(world_count, dtype=bool)
+    steps = round(seconds / env.config.control_dt)
+    heights, hips = [], []
+    nominal_hips = env.nominal_joint_positions.numpy()[0:12:3]
+    for step in range(steps):
+        policy.evaluate(env.observations["policy"], env.actions)
+        env.step()
+        fell |= env.terminated.numpy().astype(bool)
+        if 2 * step >= steps:
+            heights.append(env.base_poses.numpy()[:, 0, 2].copy())
+            hips.append(np.abs(env.joint_positions.numpy()[:, 0, 0:12:3] - nominal_hips).mean(axis=1))
+    end = env.base_poses.numpy()[:, 0]
+    return ((end[:, :2] - start[:, :2]) * heading).sum(axis=1), fell, np.mean(heights, axis=0), np.mean(hips, axis=0)
+
+
+def walk_check(weights: Any, env_config: LocomotionEnvConfig | None = None, world_count: int = 4, seed: int = 3,
+               device: Any = "cpu", speed: float = 0.3, seconds: float = 3.0) -> dict[str, Any]:
+    """``decplm eval locomotion --walk-check``: :func:`forward_distance` commanded ``speed`` forward and commanded to
+    stand, as JSON: ``{"forward": {...}, "stand": {...}}``, each with per-world ``distance`` [m], ``fell``,
+    ``base_height`` [m] and ``hip_offset`` [rad], and ``speed`` [m/s], ``seconds`` [s], ``worlds``, ``seed``."""
+    out: dict[str, Any] = {"speed": speed, "seconds": seconds, "worlds": world_count, "seed": seed}
+    for name, command in (("forward", speed), ("stand", 0.0)):
+        distance, fell, height, hips = forward_distance(weights, command, seconds, world_count, seed, env_config, device)
+        out[name] = {"distance": [round(float(v), 3) for v in distance], "fell": fell.tolist(),
+                     "base_height": [round(float(v), 3) for v in height], "hip_offset": [round(float(v), 3) for v in hips]}
+    return out
