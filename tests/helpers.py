@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def load_script(relative: str):
-    """The repository's script at ``relative`` (e.g. ``scripts/gpu/seed_run.py``) as a module."""
+    """The repository's script at ``relative`` (e.g. ``scripts/gpu/aot_cache.py``) as a module."""
     spec = importlib.util.spec_from_file_location(Path(relative).stem, ROOT / relative)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

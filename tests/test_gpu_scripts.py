@@ -1,4 +1,5 @@
-"""The GPU runbook's CPU-side helpers: the ahead-of-time kernel cache notes the block size each launch asks for and runs the sweep it is asked for."""
+"""``scripts/gpu/``: the ahead-of-time kernel cache notes the block size each launch asks for and runs the sweep it is
+asked for; ``train.sh`` starts or resumes a run under a time limit; the configs that reproduce the shipped policies."""
 
 from __future__ import annotations
 
@@ -77,93 +78,65 @@ def test_aot_cache_runs_the_sweep_it_is_asked_for_inside_the_recording_and_stops
         aot.main(str(tmp_path / "failed.tgz"), sweep_policy="x.pt")
 
 
-def test_the_gpu_training_configs_name_only_fields_that_exist():
-    """Every ``scripts/gpu/configs/plm_*.json`` (``DECPLM_PLM_CONFIG`` of the GPU runs) overrides fields of the
-    PLM training config and, under ``env``, of the environment's: a misspelt key would only fail on the GPU."""
-    import json
-
-    from decplm.overrides import apply_overrides
-    from decplm.sim.plm_env import PLMEnvConfig
-    from decplm.train.plm import PLMTrainingConfig
-
-    paths = sorted((ROOT / "scripts" / "gpu" / "configs").glob("plm_*.json"))
-    assert len(paths) >= 4
-    for path in paths:
-        overrides = json.loads(path.read_text())
-        rest = {key: value for key, value in overrides.items() if key != "env"}
-        apply_overrides(PLMTrainingConfig(), rest, path.name)
-        apply_overrides(PLMEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
-
-
-def test_the_gpu_locomotion_configs_name_only_fields_that_exist():
-    """Every ``scripts/gpu/configs/loco_*.json`` (``DECPLM_LOCOMOTION_CONFIG`` of ``loco.sh``) overrides fields of the
-    locomotion environment's config (``env``) and the runner's (``runner``), and nothing else."""
+def test_the_shipped_configs_name_only_fields_that_exist():
+    """Every file in ``configs/`` (what reproduces the shipped policies) overrides fields that exist: the PLM training
+    config's (``env``: the environment's) or the locomotion env's and runner's; a misspelt key would only fail on the
+    machine that trains."""
     import json
 
     from decplm.cli import LOCOMOTION_OVERRIDE_KEYS
     from decplm.overrides import apply_overrides
     from decplm.sim.locomotion_env import LocomotionEnvConfig
+    from decplm.sim.plm_env import PLMEnvConfig
     from decplm.train import RunnerConfig
+    from decplm.train.plm import PLMTrainingConfig
 
-    paths = sorted((ROOT / "scripts" / "gpu" / "configs").glob("loco_*.json"))
-    assert {"loco_easy.json", "loco_mid2.json", "loco_pinch.json"} <= {p.name for p in paths}
-    for path in paths:
+    plm = sorted((ROOT / "configs" / "high_level").glob("*.json"))
+    locomotion = sorted((ROOT / "configs" / "locomotion").glob("*.json"))
+    assert [p.name for p in plm] == ["train.json"] and len(locomotion) == 6
+    for path in plm:
+        overrides = json.loads(path.read_text())
+        rest = {key: value for key, value in overrides.items() if key != "env"}
+        config = apply_overrides(PLMTrainingConfig(), rest, path.name)
+        apply_overrides(PLMEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
+        assert config.curriculum.start_phase == 1 and config.curriculum.auto_advance  # phases 1 -> 2 -> 3
+    for path in locomotion:
         overrides = json.loads(path.read_text())
         assert set(overrides) <= set(LOCOMOTION_OVERRIDE_KEYS), path.name
         env = apply_overrides(LocomotionEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
         apply_overrides(RunnerConfig(), overrides.get("runner", {}), f"{path.name}: runner")
-        if path.name == "loco_pinch.json":
-            assert env.pinch_load.probability == 0.5
+        if path.name.startswith("stage"):  # the hip term came with stage 5
+            assert (env.rewards.hip_deviation > 0) == (path.name == "stage5_moderate_hips.json"), path.name
 
 
-def test_seed_run_makes_a_run_directory_that_resume_reads_and_never_overwrites_one(tmp_path):
-    import json
+def test_train_sh_starts_a_run_then_resumes_it_under_the_time_limit(tmp_path):
+    """``scripts/gpu/train.sh KIND RUN ARGS``: ``--out RUN ARGS`` while RUN has no checkpoint, then ``--resume RUN
+    RESUME_ARGS`` alone; always ``--time-limit TIME_LIMIT`` (3600 s unless set). ``python`` is a stand-in here that
+    prints what it was given."""
+    import os
+    import subprocess
 
-    from decplm.errors import CheckpointMismatchError
-    from decplm.train.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
-    from decplm.train.plm import PLMTrainingConfig
-
-    seed = load_script("scripts/gpu/seed_run.py")
-    plm = PLMTrainingConfig(world_count=7).to_dict()
-    resumable = {"format_version": FORMAT_VERSION, "iteration": 807, "plm": plm, "algorithm": {"optimizer": {}}}
-    save_checkpoint(tmp_path / "resumable.pt", resumable)
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "python").write_text('#!/bin/sh\necho "$@"\n')
+    (bin_dir / "python").chmod(0o755)
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    env.pop("TIME_LIMIT", None)
+    env.pop("RESUME_ARGS", None)
+    script = ROOT / "scripts" / "gpu" / "train.sh"
     run = tmp_path / "run"
-    assert seed.seed_run(tmp_path / "resumable.pt", run)
-    assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 807
-    assert PLMTrainingConfig.from_dict(json.loads((run / "plm_config.json").read_text())).world_count == 7
-    # A run already there (going on on a warm machine) is left as it is.
-    save_checkpoint(tmp_path / "other.pt", {**resumable, "iteration": 1})
-    assert not seed.seed_run(tmp_path / "other.pt", run)
-    assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 807
-    # Weights alone cannot be resumed; a checkpoint of another trainer has no PLM config.
-    save_checkpoint(tmp_path / "weights.pt", {**resumable, "algorithm": None})
-    with pytest.raises(CheckpointMismatchError, match="weights only"):
-        seed.seed_run(tmp_path / "weights.pt", tmp_path / "run2")
-    save_checkpoint(tmp_path / "loco.pt", {k: v for k, v in resumable.items() if k != "plm"})
-    with pytest.raises(CheckpointMismatchError, match="not a PLM training checkpoint"):
-        seed.seed_run(tmp_path / "loco.pt", tmp_path / "run3")
-    assert not (tmp_path / "run2").exists() and not (tmp_path / "run3").exists()
-    # Another world count (a GPU run going on on a CPU).
-    assert seed.seed_run(tmp_path / "resumable.pt", tmp_path / "run4", world_count=64)
-    assert PLMTrainingConfig.from_dict(json.loads((tmp_path / "run4" / "plm_config.json").read_text())).world_count == 64
-    with pytest.raises(ValueError, match="world_count"):
-        seed.seed_run(tmp_path / "resumable.pt", tmp_path / "run5", world_count=0)
 
+    def call(*args, **extra):
+        return subprocess.run(["bash", str(script), *map(str, args)], env={**env, **extra}, capture_output=True, text=True)
 
-def test_check_deps_fails_on_a_missing_package_and_warns_on_an_optional_one_or_a_version_out_of_range(tmp_path, capsys):
-    check = load_script("scripts/gpu/check_deps.py")
-    assert check.problems() == {}  # this environment was installed from pyproject.toml
-    assert check.main([]) == 0
-    pyproject = tmp_path / "pyproject.toml"
-    pyproject.write_text('[project]\ndependencies = ["numpy>=1.0", "no-such-package-decplm>=1", "numpy-x>=0", '
-                         '"pytest<1"]\n')
-    found = check.problems(pyproject)
-    assert set(found) == {"no-such-package-decplm", "numpy-x", "pytest"}
-    assert found["no-such-package-decplm"].startswith("missing") and "installed" in found["pytest"]
-    assert check.main(["--pyproject", str(pyproject)]) == 1
-    err = capsys.readouterr().err
-    assert "no-such-package-decplm: missing" in err and "pytest: " in err and "needs pytest<1 (passes here)" in err
-    args = ["--pyproject", str(pyproject), "--optional", "no-such-package-decplm", "numpy-x"]
-    assert check.main(args) == 0  # what is missing is optional; pytest's version only warns
-    assert check.main([*args, "--strict"]) == 1  # unless strict
-    assert "(passes here)" in capsys.readouterr().err
+    new = call("plm", run, "--variant", "const+,cf+", "--worlds", "8")
+    assert new.returncode == 0, new.stderr
+    assert new.stdout.split() == ["-m", "decplm", "train", "plm", "--time-limit", "3600", "--out", str(run),
+                                  "--variant", "const+,cf+", "--worlds", "8"]
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.pt").write_bytes(b"")
+    resumed = call("plm", run, "--variant", "const+,cf+", "--worlds", "8", TIME_LIMIT="540", RESUME_ARGS="--iterations 900")
+    assert resumed.stdout.split() == ["-m", "decplm", "train", "plm", "--time-limit", "540", "--resume", str(run),
+                                      "--iterations", "900"]
+    missing = call("locomotion")
+    assert missing.returncode != 0 and "usage: " in missing.stderr and missing.stdout == ""

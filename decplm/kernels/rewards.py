@@ -170,7 +170,7 @@ class RewardConfig:
     was until it slips, so the contact terms notice only once it has let go). Off by default (weight 0, the paper has
     no such term). Why it exists: run 4's drops come in the move, when the pads' squeeze falls from about 47 N to
     16-33 N and the payload sinks (``docs/results/plm_gpu_run4.md``), and its arm actions are what keeps the squeeze
-    up then (frozen from 5 s, its drops rise from 11 to 26 % of logs: ``scripts/diag_evaluation.py armhold``)."""
+    up then (frozen from 5 s, its drops rise from 11 to 26 % of logs: ``scripts/diag_evaluation.py armhold`` at 54c4be5)."""
     pad_force_target: float = 50.0
     """Normal force [N] at which :attr:`pad_force` saturates: about what run 4's pads press on the held logs."""
     termination: RewardTerm = RewardTerm(20.0)

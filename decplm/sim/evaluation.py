@@ -160,7 +160,7 @@ class ScriptedPolicy:
 
 REFERENCE_SQUEEZE = 0.06
 """Squeeze [m] of :class:`ReferencePolicy`'s IK reference: the one phase 2 trains on
-(``scripts/gpu/configs/plm_gpu_phase2_ik.json``)."""
+(``configs/high_level/train.json``, ``arm_squeeze_reference``)."""
 
 
 class ReferencePolicy:

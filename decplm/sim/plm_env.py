@@ -93,7 +93,7 @@ class PLMEnvConfig:
     when the environment is built: :func:`decplm.usd.scene.plan_arm_lift`), in proportion to the target height
     (the ramp of :attr:`CommandTimeline.lift_rate`), up to ``LIFT_REFERENCE_MAX_FRACTION`` times it. The zero action
     then raises both pads with the command. Why: a straight 10-20 cm lift needs the arm's joints to move 0.3-0.9 rad
-    from the contact pose (``scripts/probe_lift_kinematics.py``), one to two action units against a policy noise
+    from the contact pose (``scripts/probe_lift_kinematics.py`` at 54c4be5), one to two action units against a policy noise
     of 0.1, which phase-2 runs so far have not found; the reference uses only what each robot observes (its
     command and ``t_sync``), so execution stays decentralized. On the CPU (2026-12-16, 415 phase-2 iterations of 32
     worlds) it did not make the lift learnable: the pads rose but slid off (``docs/results/plm_phase2_cpu_probe.md``)."""
@@ -107,7 +107,7 @@ class PLMEnvConfig:
     weight while the arm pose changes, and with the lift reference alone the phase-1 policy's pads rose but slid off
     (``docs/results/plm_phase2_cpu_probe.md``). Like the lift reference it uses only each robot's own ``t_sync``.
     It is a static pose in the base frame, so it squeezes less where the base stands off its nominal pose: with zero
-    actions on a 2 kg box, randomization on, 8 worlds (``scripts/probe_phase2_masses.py zero ...``), 3 cm pressed
+    actions on a 2 kg box, randomization on, 8 worlds (``scripts/probe_phase2_masses.py zero ...`` at 54c4be5), 3 cm pressed
     13 N per pad at the lift start and 6 cm 26 N; the scripted controller, which re-solves its IK from the base it
     sees, presses 43-88 N at 3 cm. The policy's offsets are left to close that gap."""
     arm_squeeze_ramp: float = 1.0

@@ -2,7 +2,7 @@
 # warp_cache.sh save | restore FILE: carry Warp's compiled kernels from one GPU machine to the next.
 # A fresh machine compiles every Warp module of the PLM step before the trainer's first iteration (4 min 12 s on an
 # H200, 2026-12-16). `save` writes the kernel cache's binaries and their metadata (not the generated sources, which a
-# cached binary does not need) to $OUT/warp_cache.tgz, split like pack.sh's files when over 15 MiB; keep it in
+# cached binary does not need) to $OUT/warp_cache.tgz, split into 15 MiB parts when larger; keep it in
 # runs_carry/ and `restore runs_carry/warp_cache.tgz` (parts are joined) on the next machine before training.
 # Warp checks each module's hash and architecture itself, so a stale or foreign entry is compiled again, never used.
 set -euo pipefail
