@@ -7,6 +7,12 @@ continues with ``--resume RUN`` at the next iteration. The estimate is :data:`SA
 the last :data:`RECENT_ITERATIONS` iterations plus the longest checkpoint save so far, plus :data:`SLACK`
 for the way out (closing the event writer, the interpreter's exit).
 
+Where the limit counts from: ``decplm train`` counts it from the start of the command (``decplm.cli.COMMAND_START``,
+read first thing in ``main()``, so the config reading, env build, kernel compiles and graph capture all count; the
+Python interpreter's own start-up and imports before ``main()``, about a second, do not). Under torchrun each
+process counts from its own start. :func:`decplm.train.train` and :func:`decplm.train.plm.train_plm` count from
+their call unless given ``time_limit_start``.
+
 Times come from :func:`clock` (``time.monotonic``), read through this module so that a test can replace it.
 """
 

@@ -70,6 +70,45 @@ def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path, decplm_cl
     assert phases[:2] == [1.0, 1.0] and set(phases[2:]) == {2.0}
 
 
+def test_time_limit_stops_a_plm_run_with_its_curriculum_and_the_resume_goes_on_at_the_next_iteration(
+        tmp_path, decplm_cli, monkeypatch):
+    """``train plm --time-limit 20`` on a clock where each env step takes one second (an iteration 4 s): after
+    iteration 3 the next one would not end in time, so the run saves and exits 0 in phase 2 (switched after
+    iteration 2); its resume runs iteration 4 in the same phase, the switch kept."""
+    from decplm import time_limit
+    from decplm.sim.torch_bridge import TorchVecEnv
+
+    now = [0.0]
+    step = TorchVecEnv.step
+
+    def timed_step(self, actions):
+        now[0] += 1.0
+        return step(self, actions)
+
+    monkeypatch.setattr(time_limit, "clock", lambda: now[0])
+    monkeypatch.setattr(TorchVecEnv, "step", timed_step)
+    overrides = tmp_path / "overrides.json"
+    overrides.write_text(json.dumps({
+        "contact_set_count": 2,
+        "runner": {"steps_per_env": 4, "save_interval": 100, "progress_bar": False, "ppo": {"epoch_count": 1, "minibatch_count": 1}},
+        "curriculum": {"min_phase_iterations": 1, "max_phase_iterations": [2, 100]},
+    }))
+    run_dir = tmp_path / "run"
+    limited = decplm_cli("train", "plm", "--worlds", "2", "--iterations", "50", "--device", "cpu", "--out", run_dir,
+                         "--time-limit", "20", **_env(overrides, tmp_path))
+    assert limited.returncode == 0, (limited.stdout + limited.stderr)[-3000:]
+    assert "stopped for the time limit after iteration 3 of 50" in limited.stdout and now[0] <= 20.0
+    stopped = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert stopped["iteration"] == 3 and stopped["curriculum"]["phase"] == 2 and stopped["curriculum"]["switches"] == [[2, 1, 2]]
+
+    resumed = decplm_cli("train", "plm", "--resume", run_dir, "--iterations", "4", **_env(overrides, tmp_path))
+    assert resumed.returncode == 0, (resumed.stdout + resumed.stderr)[-3000:]
+    final = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert final["iteration"] == 4 and final["global_step"] == 4 * 2 * 4
+    assert final["curriculum"]["switches"] == [[2, 1, 2]]
+    assert final["curriculum"]["phase_iterations"] == stopped["curriculum"]["phase_iterations"] + 1
+
+
 def test_cli_rejects_a_bad_variant_in_one_line(capsys):
     from decplm.cli import main
 
