@@ -43,6 +43,21 @@ def _locomotion_conditions(text: str) -> str:
     return ",".join(names)
 
 
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+TIME_LIMIT_HELP = ("stop before SECONDS from the command's start: when the next iteration and its checkpoint would not end "
+                   "before it, save checkpoints/last.pt and exit 0; --resume RUN continues at the next iteration "
+                   "(for a cluster queue's or a rented GPU's time limit)")
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value <= 0:
@@ -240,7 +255,8 @@ def _train_locomotion(args: argparse.Namespace, context) -> None:
         # Each process simulates its own worlds: its own seed (the run dir keeps the run's seed).
         env_config = dataclasses.replace(env_config, seed=process_seed(env_config.seed, context.rank))
     env = LocomotionEnv(env_config, device=device)
-    train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume))
+    train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume), time_limit_s=args.time_limit,
+          time_limit_start=COMMAND_START)
     if context.is_main:
         print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
@@ -311,6 +327,13 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
         "device": wp.get_device(device).name if device.startswith("cuda") else "cpu",
         "commit": git_commit(),
     }
+    if args.walk_check:
+        from decplm.sim.locomotion_env import walk_check
+
+        report["walk_check"] = walk_check(weights, env_config, seed=args.seed, device=device)
+        for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
+            print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "
+                  f"hips off nominal {row['hip_offset']} rad")
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
@@ -430,7 +453,8 @@ def _train_plm(args: argparse.Namespace, context) -> None:
 
         low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, device)
     env = make_plm_training_env(env_config, device, work_dir, low_level=low_level)
-    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle, init_noise=args.init_noise)
+    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle, init_noise=args.init_noise,
+              time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
     if context.is_main:
         print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
 
@@ -548,9 +572,14 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay))
+    metrics = report(result, git_commit())
+    if args.diagnose:
+        from decplm.sim.evaluation_diagnosis import diagnose
+
+        metrics["diagnosis"] = diagnose(result, config.windows, args.diagnose)
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
+    out.write_text(json.dumps(metrics, indent=2) + "\n")
     _print_plm_summary(result.summary)
     print(f"wrote {out}")
     if args.replay:
@@ -566,6 +595,17 @@ def _float_list(text: str) -> list[float]:
     if not values or any(not v > 0 for v in values):
         raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
     return values
+
+
+_DIAGNOSES = ("drops", "tracking")  # decplm.sim.evaluation_diagnosis.DIAGNOSES
+
+
+def _diagnoses(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    unknown = [name for name in names if name not in _DIAGNOSES]
+    if not names or unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"expected distinct names among {', '.join(_DIAGNOSES)}, got {text!r}")
+    return names
 
 
 def _policy_pair(text: str) -> tuple[str, str]:
@@ -826,6 +866,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=_positive_int)
     p.add_argument("--resume", help="run directory to resume from")
     p.add_argument("--out", help="run directory to write")
+    p.add_argument("--time-limit", type=_positive_seconds, metavar="SECONDS", help=TIME_LIMIT_HELP)
     p.add_argument("--distributed", action="store_true",
                    help="one of several processes started by torchrun (one per GPU; NCCL on GPUs, gloo on CPUs)")
     p.set_defaults(func=_cmd_train_locomotion)
@@ -843,6 +884,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_positive_int, help="parallel worlds (default: 2048 on a GPU, 64 on a CPU)")
     p.add_argument("--iterations", type=_positive_int, help="total iterations of the run")
+    p.add_argument("--time-limit", type=_positive_seconds, metavar="SECONDS", help=TIME_LIMIT_HELP)
     p.add_argument("--distributed", action="store_true",
                    help="one process per GPU under torchrun: torchrun --standalone --nproc_per_node=N -m decplm train plm --distributed ...")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: hold the stance; no walking; "
@@ -864,6 +906,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated conditions, each reported by name in the JSON: undisturbed (arm still, no "
                         "pushes), disturbed (training's arm motions, pad forces, kicks), pinch_load (those and a "
                         "pinch's steady load on every robot); default: all three")
+    p.add_argument("--walk-check", action="store_true",
+                   help="also command 0.3 m/s forward for 3 s, then standing, in 4 undisturbed worlds: each one's distance, "
+                   "fall, base height and hip offset from the nominal stance, in the JSON's 'walk_check'")
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")
@@ -888,6 +933,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "payload's face [1/s] (default 0: a drift along the face is left alone)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
+    p.add_argument("--diagnose", type=_diagnoses, metavar="drops,tracking",
+                   help="add to the JSON's 'diagnosis': drops (each episode's outcome; for a drop its cause, tilt and turn "
+                   "times, pad forces and releases, move command; the drop rate split by command), tracking (achieved "
+                   "against commanded yaw rate and speed over the move, fitted across the episodes)")
     p.set_defaults(func=_cmd_eval_plm)
 
     # sweep -------------------------------------------------------------------------------------------
@@ -998,7 +1047,15 @@ def _cmd_plot_table(args: argparse.Namespace) -> None:
         Path(args.md).write_text(table)
 
 
+COMMAND_START: float | None = None
+"""The :func:`decplm.time_limit.clock` reading at the start of the running command (``--time-limit`` counts from it)."""
+
+
 def main(argv: list[str] | None = None) -> int:
+    global COMMAND_START
+    from decplm import time_limit
+
+    COMMAND_START = time_limit.clock()
     from decplm.provenance import git_commit
 
     parser = build_parser()
