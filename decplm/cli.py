@@ -44,6 +44,17 @@ def _usd_output(text: str) -> str:
     return text
 
 
+def _animation_output(text: str) -> str:
+    """An animation to write: a .gif, or an .mp4 where ffmpeg is installed (checked before any episode runs)."""
+    from decplm.sim.animation import check_animation_path
+
+    try:
+        check_animation_path(text)
+    except DecplmError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+    return text
+
+
 def _int_list(text: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -687,7 +698,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
     )
-    result = _run_plm_evaluation(config, policy, replay=bool(args.replay))
+    result = _run_plm_evaluation(config, policy, replay=bool(args.replay or args.animate))
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
@@ -696,6 +707,11 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
     if args.replay:
         usd, png = _write_replay(result, Path(args.replay), f"{policy.name}, {result.summary['payload']}, {result.summary['robots']} robots")
         print(f"wrote {usd} and {png}")
+    if args.animate:
+        from decplm.sim.animation import write_animation_from_result
+
+        title = f"{policy.name}, {result.summary['payload']}, {result.summary['robots']} robots"
+        print(f"wrote {write_animation_from_result(args.animate, result, title=title)}")
 
 
 def _float_list(text: str) -> list[float]:
@@ -876,7 +892,12 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     title = f"{policy.name}, {result.summary['payload']}, 2 robots"
     usd, png = _write_replay(result, out / "replay.usda", title)
     plot = plot_episode(result.traces, 0, out / "episode.png", title=f"{title}: episode 0")
-    for path in (out / "metrics.json", usd, png, plot):
+    written = [out / "metrics.json", usd, png, plot]
+    if args.animate:
+        from decplm.sim.animation import write_animation_from_result
+
+        written.append(write_animation_from_result(out / "episode.gif", result, title=title))
+    for path in written:
         print(f"wrote {path}")
     print(f"decplm: demo done in {time.perf_counter() - start:.0f} s")
 
@@ -1064,6 +1085,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "payload's face [1/s] (default 0: a drift along the face is left alone)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
+    p.add_argument("--animate", type=_animation_output, help="write the first episode as an animation at real time to this "
+                   ".gif (or .mp4 where ffmpeg is installed): a 3/4 view and a top view, with the time and the command")
     p.set_defaults(func=_cmd_eval_plm)
 
     # sweep -------------------------------------------------------------------------------------------
@@ -1145,6 +1168,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a team to run instead of the shipped choice: a PLM checkpoint, its .onnx, reference or scripted "
                         "(e.g. assets/policies/plm_gpu_run4.pt, which carries)")
     p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)} or a payload .usd(a) file (default: box)")
+    p.add_argument("--no-animate", dest="animate", action="store_false", help="skip the animation of the first episode (episode.gif)")
     p.set_defaults(func=_cmd_demo)
     return parser
 

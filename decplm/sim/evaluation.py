@@ -333,6 +333,16 @@ class EvaluationResult:
     replay_body_q: np.ndarray | None = None
     """``(T, bodies_per_world, 7)`` body poses (position, quaternion xyzw) of world 0's first episode from its
     start (t = 0) while it ran, one per control step, when asked for."""
+    replay_time: np.ndarray | None = None
+    """``(T,)`` episode time [s] of each replay sample (0 for the first, then one control step apart)."""
+    replay_command: np.ndarray | None = None
+    """``(T, 4)`` the active command (v_x [m/s], v_y [m/s], w_z [rad/s], h [m]) at each replay sample."""
+    replay_target_pose: np.ndarray | None = None
+    """``(T, 7)`` the target payload pose (position [m], quaternion xyzw) at each replay sample."""
+    replay_pad_position: np.ndarray | None = None
+    """``(T, robot, 3)`` each pad's contact point [m] at each replay sample."""
+    replay_pad_force: np.ndarray | None = None
+    """``(T, robot)`` each pad's normal force on the payload [N] at each replay sample (0 at t = 0)."""
     control_dt: float = 0.02
     """Seconds between samples [s]."""
     env: PLMEnv | None = None
@@ -409,7 +419,7 @@ def evaluate_plm(
     policy.bind(env)
     bodies_per_world = env.model.body_count // W
     parts: list[metrics.EpisodeTraces] = []
-    replay: list[np.ndarray] = []
+    replay: dict[str, list[np.ndarray]] = {name: [] for name in _REPLAY_FIELDS}
     time = np.arange(1, steps + 1) * dt
     for round_index in range(rounds):
         env.reset()
@@ -422,7 +432,7 @@ def evaluate_plm(
         trace.rest_height[:] = env.payload_rest_height.numpy()
         ended = np.zeros(W, dtype=bool)
         if record_replay and round_index == 0:
-            replay.append(env.state_0.body_q.numpy()[:bodies_per_world].copy())  # t = 0
+            _record_replay_sample(env, bodies_per_world, replay, sensed=False)  # t = 0
         for k in range(steps):
             policy.act(env)
             env.step()
@@ -449,7 +459,7 @@ def evaluate_plm(
             trace.command[:, k] = env.active_commands.numpy()
             trace.normal_force[:, k] = env.pad_normal_force.numpy()
             if record_replay and round_index == 0 and alive[0]:
-                replay.append(env.state_0.body_q.numpy()[:bodies_per_world].copy())
+                _record_replay_sample(env, bodies_per_world, replay)
             ended |= finishing
             if progress is not None:
                 progress(1)
@@ -469,7 +479,23 @@ def evaluate_plm(
         low_level=getattr(env.low_level, "provenance", None),
         arm_reference={name: getattr(env.config, name) for name in ARM_REFERENCE_FIELDS},
     )
-    return EvaluationResult(summary, traces, np.array(replay) if record_replay else None, dt, env)
+    recorded = {f"replay_{name}": np.array(samples) for name, samples in replay.items()} if record_replay else {}
+    return EvaluationResult(summary, traces, control_dt=dt, env=env, **recorded)
+
+
+_REPLAY_FIELDS = ("body_q", "time", "command", "target_pose", "pad_position", "pad_force")
+
+
+def _record_replay_sample(env: PLMEnv, bodies_per_world: int, replay: dict[str, list[np.ndarray]], sensed: bool = True) -> None:
+    """Append world 0's state now to each of the replay's lists (a host read: the evaluation loop's, not the step's);
+    before the first step (``sensed`` False) no contact has been sensed and the pad forces are 0."""
+    replay["body_q"].append(env.state_0.body_q.numpy()[:bodies_per_world].copy())
+    replay["time"].append(env.episode_time.numpy()[0].copy())
+    replay["command"].append(env.active_commands.numpy()[0].copy())
+    replay["target_pose"].append(env.target_payload_poses.numpy()[0].copy())
+    replay["pad_position"].append(env.pad_poses.numpy()[0, :, :3].copy())
+    forces = env.pad_normal_force.numpy()[0]
+    replay["pad_force"].append(forces.copy() if sensed else np.zeros_like(forces))
 
 
 def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
