@@ -28,7 +28,7 @@ def test_demo_writes_metrics_replay_and_plots(tmp_path):
         assert "no shipped high-level policy" in result.stdout and "IK reference's zero action" in result.stdout
     assert metrics["robots"] == 2 and metrics["payload"] == "box" and metrics["episodes"] == 1
     assert "demo" in result.stderr  # the progress bar
-    for name in ("replay.usda", "replay.png", "episode.png"):
+    for name in ("replay.usda", "replay.png", "episode.png", "episode.gif"):
         assert (out / name).stat().st_size > 10_000, name
 
 
@@ -39,7 +39,7 @@ def test_demo_runs_a_given_team_on_a_given_payload(tmp_path):
     env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "DECPLM_EVAL_EPISODE_LENGTH": "1.0"}
     result = subprocess.run(
         [sys.executable, "-m", "decplm", "demo", "--out", str(out), "--episodes", "1", "--worlds", "1",
-         "--policy", str(policy), "--payload", "log"],
+         "--policy", str(policy), "--payload", "log", "--no-animate"],
         capture_output=True, text=True, timeout=600, env=env,
     )
     assert result.returncode == 0, result.stderr[-2000:]
@@ -49,7 +49,7 @@ def test_demo_runs_a_given_team_on_a_given_payload(tmp_path):
 
     assert metrics["low_level"]["sha256"] == load_checkpoint(policy)["low_level"]["sha256"]  # the one it trained on
     assert "no shipped high-level policy" not in result.stdout
-    assert (out / "replay.usda").stat().st_size > 10_000
+    assert (out / "replay.usda").stat().st_size > 10_000 and not (out / "episode.gif").exists()
     bad = subprocess.run([sys.executable, "-m", "decplm", "demo", "--out", str(out), "--payload", "lgo"],
                          capture_output=True, text=True, timeout=300, env=env)
     assert bad.returncode != 0 and "lgo" in bad.stderr

@@ -13,8 +13,10 @@ episode's real time: its duration is the episode's, rounded up to a whole frame.
 in a perspective 3/4 view over a 0.5 m ground grid; the right one is a fixed top view of the whole episode with the
 payload's path (solid) and its target's (dashed) so far, each pad's contact point filled while it presses.
 
-Everything runs on the CPU with matplotlib (``FuncAnimation``) and pillow (``PillowWriter``); an ``.mp4`` needs
-``ffmpeg`` on the ``PATH`` (``FFMpegWriter``).
+Everything runs on the CPU with matplotlib and pillow. The still parts (axes, ticks, legend) are drawn once and each
+frame draws only what moves over them (blitting: ``FuncAnimation.save`` draws every frame twice, from scratch, and
+took 2.5 times as long); pillow writes the GIF, each frame in its own 256 colours. An ``.mp4`` pipes the same frames into
+``ffmpeg`` (the binary matplotlib's ``FFMpegWriter`` finds), so it needs ffmpeg on the ``PATH``.
 """
 
 from __future__ import annotations
@@ -303,9 +305,9 @@ def _episode_figure(figure, geometry: BodyTriangles, episode: RecordedEpisode, t
     centre_xy = (every_xy.min(axis=0) + every_xy.max(axis=0)) / 2
     span = (every_xy.max(axis=0) - every_xy.min(axis=0)).max() / 2 + 0.3
 
-    view = figure.add_axes((-0.02, -0.04, 0.58, 0.9), projection="3d")
+    view = figure.add_axes((0.0, 0.04, 0.58, 0.84), projection="3d")
     view.set_proj_type("persp", focal_length=0.5)
-    view.view_init(elev=24, azim=-58)
+    view.view_init(elev=20, azim=-30)
     view.set_axis_off()
     view.computed_zorder = False  # ground first, then the bodies, then the target on top (a ghost one sees through)
     view.set_zlim(0.0, z_top)
