@@ -68,7 +68,7 @@ def test_the_animation_plays_the_episode_at_real_time(recorded, tmp_path):
             durations.append(gif.info["duration"])
             frames.append(np.asarray(gif.convert("RGB"), dtype=np.int16))
     assert durations == [stride * 20] * len(frames)
-    assert sum(durations) == pytest.approx(1000 * steps * result.control_dt)
+    assert sum(durations) == pytest.approx(1000 * RecordedEpisode.from_result(result).duration) == pytest.approx(1000 * 0.4)
     # Every frame differs from the one before (the clock at least), and the drawing below the title moves.
     for before, after in zip(frames, frames[1:]):
         assert np.any(before != after)

@@ -83,6 +83,8 @@ class RecordedEpisode:
     """The payload's root height at rest [m] (the command's h is a lift above it)."""
     control_dt: float
     """Seconds between samples [s]."""
+    ending: str = ""
+    """Why the episode ended before its length (``payload dropped``, ``a robot fell``, ``unstable``), or empty."""
 
     def __post_init__(self) -> None:
         T = len(self.body_q)
@@ -107,11 +109,13 @@ class RecordedEpisode:
         """World 0's first episode of an :class:`decplm.sim.evaluation.EvaluationResult` run with ``record_replay``."""
         if result.replay_body_q is None or result.env is None:
             raise DecplmError("the evaluation was run without record_replay=True: nothing to animate")
+        traces = result.traces
+        endings = (("payload dropped", traces.payload_dropped[0]), ("a robot fell", traces.robot_fallen[0].any()), ("unstable", traces.unstable[0]))
         return cls(
             body_q=result.replay_body_q, time=result.replay_time, command=result.replay_command,
             target_pose=result.replay_target_pose, pad_position=result.replay_pad_position, pad_force=result.replay_pad_force,
             payload_body=int(result.env.scene.payload_body[0]), rest_height=float(result.traces.rest_height[0]),
-            control_dt=float(result.control_dt),
+            control_dt=float(result.control_dt), ending=", ".join(name for name, ended in endings if ended),
         )
 
 
@@ -284,8 +288,9 @@ def write_episode_animation(
 
 
 def _episode_figure(figure, geometry: BodyTriangles, episode: RecordedEpisode, title: str | None):
-    """Lay the two panels out on ``figure``; returns ``draw(sample)``, which sets every moving artist to that sample,
-    and the moving artists (the 3/4 view's axes as a whole: its limits follow the payload)."""
+    """Lay the two panels out on ``figure``; returns ``draw(sample, final)``, which sets every moving artist to that
+    sample (the final frame also says why the episode ended early, if it did), and the moving artists (the 3/4 view's axes as a
+    whole: its limits follow the payload)."""
     from matplotlib.collections import LineCollection, PolyCollection
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
@@ -339,7 +344,7 @@ def _episode_figure(figure, geometry: BodyTriangles, episode: RecordedEpisode, t
     top_title = top.set_title(" ", fontsize=8)
     heading = figure.suptitle(" ", fontsize=9)
 
-    def draw(k: int) -> None:
+    def draw(k: int, final: bool) -> None:
         triangles = world_triangles(k)
         colors = _shaded(triangles, geometry.color)
         centre = payload_path[k]
@@ -366,7 +371,8 @@ def _episode_figure(figure, geometry: BodyTriangles, episode: RecordedEpisode, t
         vx, vy, wz, h = (_plain(c) for c in episode.command[k])
         lift = _plain(payload_path[k, 2] - episode.rest_height)
         heading.set_text((f"{title}\n" if title else "") + f"t = {float(episode.time[k]):5.2f} s   command v_x {vx:+.2f} m/s, "
-                         f"v_y {vy:+.2f} m/s, w_z {wz:+.2f} rad/s, h {h:.2f} m   (payload lift {lift:+.2f} m)")
+                         f"v_y {vy:+.2f} m/s, w_z {wz:+.2f} rad/s, h {h:.2f} m   (payload lift {lift:+.2f} m)"
+                         + (f"   ended: {episode.ending}" if final and episode.ending else ""))
 
     animated = [view, top_solids, top_target, payload_trail, target_trail, pads, top_title, heading]
     return draw, animated
@@ -385,8 +391,8 @@ def _blitted_frames(figure, draw, animated, samples: np.ndarray):
         artist.set_animated(True)
     canvas.draw()
     background = canvas.copy_from_bbox(figure.bbox)
-    for k in samples:
-        draw(int(k))
+    for index, k in enumerate(samples):
+        draw(int(k), index == len(samples) - 1)
         canvas.restore_region(background)
         for artist in animated:
             figure.draw_artist(artist)
