@@ -53,6 +53,18 @@ def test_the_shapes_are_the_bodies_collision_shapes(recorded):
     assert geometry.payload_edges.shape == (12, 2, 3)
 
 
+def test_a_large_mesh_is_drawn_as_a_hull_of_few_faces():
+    import newton
+    import trimesh
+
+    from decplm.sim.animation import MAX_MESH_FACES, _shape_mesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.3)  # 5120 faces, every vertex on its hull
+    mesh = _shape_mesh(newton.GeoType.MESH, np.array([2.0, 1.0, 1.0]), newton.Mesh(sphere.vertices, sphere.faces.ravel()))
+    assert len(mesh.faces) <= MAX_MESH_FACES and mesh.is_watertight
+    np.testing.assert_allclose(mesh.bounds, [[-0.6, -0.3, -0.3], [0.6, 0.3, 0.3]], atol=0.03)  # the scale applies
+
+
 def test_the_animation_plays_the_episode_at_real_time(recorded, tmp_path):
     from PIL import Image
 

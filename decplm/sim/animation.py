@@ -15,8 +15,8 @@ payload's path (solid) and its target's (dashed) so far, each pad's contact poin
 
 Everything runs on the CPU with matplotlib and pillow. The still parts (axes, ticks, legend) are drawn once and each
 frame draws only what moves over them (blitting: ``FuncAnimation.save`` draws every frame twice, from scratch, and
-took 2.5 times as long); pillow writes the GIF, each frame in its own 256 colours. An ``.mp4`` pipes the same frames into
-``ffmpeg`` (the binary matplotlib's ``FFMpegWriter`` finds), so it needs ffmpeg on the ``PATH``.
+took 2.5 times as long); pillow writes the GIF, each frame in its own 256 colours. An ``.mp4`` pipes the same frames
+into ``ffmpeg`` (the binary matplotlib's ``FFMpegWriter`` finds), so it needs ffmpeg on the ``PATH``.
 """
 
 from __future__ import annotations
@@ -34,11 +34,12 @@ from decplm.sim.replay import PAD_COLOR, PAYLOAD_COLOR, ROBOT_COLOR
 ANIMATION_SUFFIXES = (".gif", ".mp4")
 TARGET_COLOR = (0.1, 0.6, 0.25)
 LIGHT_DIRECTION = np.array([0.3, -0.4, 0.87]) / np.linalg.norm([0.3, -0.4, 0.87])
-"""Unit vector toward the light: faces are shaded by how squarely they face it (as :func:`render_replay_png`)."""
+"""Unit vector toward the light: faces are shaded by how squarely they face it (as :func:`decplm.sim.replay.render_replay_png`)."""
 CONTACT_FORCE_THRESHOLD = 1.0
 """Pad normal force [N] above which a pad counts as pressing (the env's ``contact_force_threshold``)."""
 MAX_MESH_FACES = 400
-"""A mesh shape with more triangles than this is drawn as its convex hull (a frame draws every triangle)."""
+"""A mesh shape with more triangles than this is drawn as a convex hull of no more (a frame draws every triangle): its
+own hull, or the hull of an even share of its vertices where that has more."""
 GROUND_GRID = 0.5
 """Spacing [m] of the 3/4 view's ground grid."""
 
@@ -156,7 +157,11 @@ def _shape_mesh(kind: int, scale: np.ndarray, source):
     if kind in (geo.MESH, geo.CONVEX_MESH) and source is not None:
         mesh = trimesh.Trimesh(np.asarray(source.vertices, dtype=float) * scale, np.asarray(source.indices).reshape(-1, 3))
         if len(mesh.faces) > MAX_MESH_FACES:
-            return mesh.convex_hull
+            hull = mesh.convex_hull
+            if len(hull.faces) > MAX_MESH_FACES:  # a hull of V points has at most 2 V - 4 faces
+                share = np.linspace(0, len(hull.vertices) - 1, MAX_MESH_FACES // 2).round().astype(int)
+                hull = trimesh.convex.convex_hull(hull.vertices[share])
+            return hull
         trimesh.repair.fix_normals(mesh)  # outward faces: the top view leaves out those facing down
         return mesh
     return None
@@ -317,7 +322,7 @@ def _episode_figure(figure, geometry: BodyTriangles, episode: RecordedEpisode, t
     view.computed_zorder = False  # ground first, then the bodies, then the target on top (a ghost one sees through)
     view.set_zlim(0.0, z_top)
     view.set_box_aspect((1.0, 1.0, z_top / (2 * half)), zoom=1.5)
-    grid = Line3DCollection([], colors=[(0.78, 0.78, 0.78)], linewidths=0.6, zorder=0, axlim_clip=True)
+    grid = Line3DCollection([], colors=[(0.78, 0.78, 0.78)], linewidths=0.6, zorder=0)
     solids = Poly3DCollection(first, edgecolors="none", antialiased=False, zorder=1)
     target_lines = Line3DCollection([], colors=[TARGET_COLOR], linewidths=1.2, zorder=2)
     for artist in (grid, solids, target_lines):
