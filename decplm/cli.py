@@ -20,6 +20,7 @@ from decplm.errors import DecplmError, NotBuiltError
 from decplm.overrides import apply_overrides
 
 PAYLOAD_KINDS = ("box", "log", "barrel", "couch")
+MESH_HELP = "a mesh file (.obj .stl .ply .off .glb .gltf, in metres, z up; needs --mass)"
 CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the payload's mid-height within the pads' reach)"
 
 
@@ -69,9 +70,16 @@ def _cmd_author_robot(args: argparse.Namespace) -> None:
 def _cmd_author_payload(args: argparse.Namespace) -> None:
     from decplm.usd.payload import make_payload, write_payload_usd
 
-    payload = make_payload(args.kind, size=tuple(args.size) if args.size else None, mass=args.mass)
+    if args.mesh:
+        from decplm.usd.mesh_payload import MeshPayloadConfig, read_mesh_payload
+
+        if args.size:
+            raise DecplmError("--size applies to a built-in box, not to a mesh (its size is the mesh's)")
+        payload = read_mesh_payload(args.mesh, args.mass, MeshPayloadConfig(unit=args.unit, up_axis=args.up_axis))
+    else:
+        payload = make_payload(args.kind, size=tuple(args.size) if args.size else None, mass=args.mass)
     path = write_payload_usd(args.output, payload)
-    print(f"wrote {path}  ({payload.describe()})")
+    print(f"wrote {path}  ({payload.describe()}, {len(payload.shapes)} collision shape{'s' if len(payload.shapes) != 1 else ''})")
 
 
 def _cmd_author_scene(args: argparse.Namespace) -> None:
@@ -867,8 +875,8 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         print(f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead")
         policy = ScriptedPolicy()
     config = EvaluationConfig(
-        payload=args.payload, robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
-        **context,
+        payload=args.payload, robot_count=2, mass=args.mass, episodes=args.episodes, world_count=args.worlds, seed=args.seed,
+        device=args.device, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
     (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
@@ -980,15 +988,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arm", choices=("sim", "d1"), default="sim", help="arm actuator preset (default: sim)")
     p.set_defaults(func=_cmd_author_robot)
 
-    p = author_kinds.add_parser("payload", help="write a payload (rigid body) as USD")
-    p.add_argument("--kind", choices=PAYLOAD_KINDS, required=True)
+    p = author_kinds.add_parser("payload", help="write a payload (rigid body) as USD, built in or from a mesh file")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--kind", choices=PAYLOAD_KINDS)
+    source.add_argument("--mesh", metavar="FILE", help="a mesh file (.obj .stl .ply .off .glb .gltf): convex collision "
+                        "shapes (its hull, or a CoACD decomposition if concave), its own mass properties at --mass")
     p.add_argument("--size", type=float, nargs=3, metavar=("X", "Y", "Z"), help="box size [m] (box only)")
-    p.add_argument("--mass", type=float, help="payload mass [kg]")
+    p.add_argument("--mass", type=float, help="payload mass [kg] (required with --mesh)")
+    p.add_argument("--unit", choices=("m", "dm", "cm", "mm", "in", "ft"), default="m", help="--mesh: the file's length unit (default: m)")
+    p.add_argument("--up-axis", choices=("+z", "-z", "+y", "-y", "+x", "-x"), default="+z",
+                   help="--mesh: the file's up axis, turned onto +z (default: +z; glTF's is +y)")
     p.add_argument("-o", "--output", required=True, type=_usd_output, help="output .usda path")
     p.set_defaults(func=_cmd_author_payload)
 
     p = author_kinds.add_parser("scene", help="write a team scene: payload, N robots and their contact frames")
-    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)} or a payload .usd(a) file")
+    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) file or {MESH_HELP}")
     p.add_argument("--robots", type=int, required=True, help="team size N (1..10)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
     p.add_argument("--seed", type=int, default=0, help="seed for anything random in the layout")
@@ -1046,7 +1060,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", required=True, help="a PLM training checkpoint (.pt), an exported actor (.onnx, one "
                    "session per robot), 'scripted' (the scripted pinch-lift controller) or 'reference' (the zero action on the "
                    "IK arm reference, walking on the shipped low level unless --low-level)")
-    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) or a scene .usd(a)")
+    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a), a scene .usd(a) or {MESH_HELP}")
     p.add_argument("--robots", type=_positive_int, help="team size 2..10 (a scene file brings its own)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
     p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " (a payload only: a scene file brings its own)")
@@ -1144,7 +1158,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=None,
                    help="a team to run instead of the shipped choice: a PLM checkpoint, its .onnx, reference or scripted "
                         "(e.g. assets/policies/plm_gpu_run4.pt, which carries)")
-    p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)} or a payload .usd(a) file (default: box)")
+    p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) file or {MESH_HELP} (default: box)")
+    p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own; required for a mesh)")
     p.set_defaults(func=_cmd_demo)
     return parser
 

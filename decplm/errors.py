@@ -25,3 +25,7 @@ class UsdFormatError(DecplmError):
 
 class CheckpointMismatchError(DecplmError):
     """A checkpoint made for another observation layout, action layout or config."""
+
+
+class MeshFormatError(DecplmError):
+    """A mesh file that is unreadable or cannot be a payload (no usable faces, an open surface, no volume)."""

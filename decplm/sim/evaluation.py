@@ -51,7 +51,8 @@ class EvaluationConfig:
     """One evaluated configuration: payload, team, mass, episodes, device."""
 
     payload: str = "box"
-    """A built-in payload (box, log, barrel, couch), a payload USD file, or a scene USD file."""
+    """A built-in payload (box, log, barrel, couch), a payload USD file, a mesh file (OBJ, STL, PLY, OFF, glTF / GLB,
+    in metres, z up: :mod:`decplm.usd.mesh_payload`; it needs ``mass``), or a scene USD file."""
     robot_count: int | None = 2
     """Team size N (2..10); None takes a scene file's own (required for payloads)."""
     mass: float | None = None
@@ -281,13 +282,17 @@ def resolve_scene(config: EvaluationConfig, work_dir: str | Path | None = None) 
             ``robot_count``.
         UsdFormatError: an unreadable USD file or one that is neither a scene nor a payload rigid body.
     """
-    from decplm.usd.scene import SceneConfig, read_scene, write_scene_usd
+    from decplm.usd.mesh_payload import is_mesh_file
+    from decplm.usd.scene import PAYLOAD_FILE_SUFFIXES, USD_SUFFIXES, SceneConfig, read_scene, write_scene_usd
 
     payload = config.payload
-    if payload not in BUILT_IN_PAYLOADS:
+    if payload not in BUILT_IN_PAYLOADS and not is_mesh_file(payload):  # a mesh is a payload, never a scene
         path = Path(payload)
-        if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
-            raise DecplmError(f"unknown payload {payload!r}; choose one of {', '.join(BUILT_IN_PAYLOADS)} or give a .usd(a) file")
+        if path.suffix.lower() not in USD_SUFFIXES:
+            raise DecplmError(
+                f"unknown payload {payload!r}; choose one of {', '.join(BUILT_IN_PAYLOADS)} or give a payload or scene "
+                f"file ({', '.join(PAYLOAD_FILE_SUFFIXES)})"
+            )
         if is_scene_file(path):
             description = read_scene(path)
             if config.robot_count is not None and config.robot_count != description.robot_count:

@@ -96,7 +96,7 @@ class LoadedScene:
     foot_shape: np.ndarray
     """(world, robot, 4) shape index of each foot sphere, in FL, FR, RL, RR order."""
     payload_shapes: np.ndarray
-    """(world, shapes_per_payload) shape indices of the payload."""
+    """(world, shapes_per_payload) shape indices of the payload's colliding shapes (not its visual mesh)."""
     timings: dict = field(default_factory=dict)
 
     def payload_roll_axis(self) -> tuple[float, float, float]:
@@ -230,8 +230,15 @@ def load_scene(
     description = read_scene(scene)
     template = import_usd_template(scene)
     timings["build_s"] = time.perf_counter() - start
+    # The payload's colliding shapes: a mesh payload's visual mesh (decplm.usd.mesh_payload) is a shape that never collides.
+    import newton
+
+    collides = [bool(flags & int(newton.ShapeFlags.COLLIDE_SHAPES)) for flags in template.shape_flags]
+    payload_shape_local = [
+        label for label, collide in zip(template.shape_label, collides) if collide and label.startswith(description.payload_path + "/")
+    ]
     if solver_config.njmax is None or solver_config.nconmax is None:
-        payload_shape_count = sum(1 for label in template.shape_label if label.startswith(description.payload_path + "/"))
+        payload_shape_count = len(payload_shape_local)
         njmax, nconmax = contact_capacities(len(description.robot_paths), payload_shape_count)
         solver_config = replace(solver_config, njmax=solver_config.njmax or njmax, nconmax=solver_config.nconmax or nconmax)
     model, solver, model_timings = replicate_worlds(template, world_count, device, solver_config, with_solver)
@@ -251,7 +258,6 @@ def load_scene(
     foot_shape = _index_by_label(
         shape_labels, shapes_per_world, world_count, [f"{r}/{leg}_calf/{leg}_foot" for r in robots for leg in LEG_NAMES], "shape"
     ).reshape(world_count, len(robots), 4)
-    payload_shape_local = [label for label in shape_labels if label.startswith(description.payload_path + "/")]
     payload_shapes = _index_by_label(shape_labels, shapes_per_world, world_count, payload_shape_local, "shape")
 
     # Joint coordinates: the template's q/qd starts, offset per world by the template's coordinate counts.

@@ -251,9 +251,13 @@ class PLMTrainingConfig:
     training_payload: str = "box"
     """What the team trains on: ``box`` (the paper's: the box for the team size, with ``contact_set_count`` random
     force-closure contact sets), or another payload (``log``, ``barrel``, ``couch`` or a payload ``.usd`` file) with
-    the one contact set the scene plans on it, the robots' random start offsets varying the rest. A box's flat bottom
+    the one contact set the scene plans on it, the robots' random start offsets varying the rest; a mesh file (OBJ,
+    STL, PLY, OFF, glTF / GLB, in metres, z up: :mod:`decplm.usd.mesh_payload`) needs ``training_payload_mass``. A box's flat bottom
     resists a couple between the pads that rolls a log, so a box-only policy may learn one (``docs/results/plm_gpu_run3.md``);
     a resume may change it (``DECPLM_PLM_CONFIG``), so a run can alternate payloads between pieces."""
+    training_payload_mass: float | None = None
+    """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
+    3 randomize the mass per world anyway (:attr:`decplm.kernels.randomization.RandomizationConfig.payload_mass_range`)."""
     low_level_policy: str | None = None
     """Checkpoint of the frozen low-level locomotion policy (``decplm train locomotion``); None holds the
     nominal stance and ignores base commands, so phase 3's moves cannot be learned without one."""
@@ -281,10 +285,13 @@ class PLMTrainingConfig:
         if self.world_count < 1 or self.contact_set_count < 1:
             raise DecplmError("world and contact-set counts must be positive")
         from decplm.usd.payload import PAYLOAD_KINDS
+        from decplm.usd.scene import PAYLOAD_FILE_SUFFIXES
 
-        if self.training_payload not in PAYLOAD_KINDS and not str(self.training_payload).endswith((".usd", ".usda", ".usdc")):
-            raise DecplmError(f"training_payload must be one of {', '.join(PAYLOAD_KINDS)} or a payload .usd file, "
-                              f"got {self.training_payload!r}")
+        if self.training_payload not in PAYLOAD_KINDS and not str(self.training_payload).lower().endswith(PAYLOAD_FILE_SUFFIXES):
+            raise DecplmError(f"training_payload must be one of {', '.join(PAYLOAD_KINDS)} or a payload file "
+                              f"({', '.join(PAYLOAD_FILE_SUFFIXES)}), got {self.training_payload!r}")
+        if self.training_payload_mass is not None and not self.training_payload_mass > 0:
+            raise DecplmError(f"training_payload_mass must be a positive mass in kg, got {self.training_payload_mass}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly nested dict."""

@@ -29,9 +29,10 @@ from decplm.train.plm import (
 from decplm.usd.scene import SceneConfig, resolve_payload, write_scene_usd
 
 
-def training_scene_config(robot_count: int, payload: str = "box") -> SceneConfig:
-    """The training scene: by default the paper's box for the team size (0.5 × 0.4 × 0.7 m for 2 robots)."""
-    return SceneConfig(payload=payload, robot_count=robot_count)
+def training_scene_config(robot_count: int, payload: str = "box", mass: float | None = None) -> SceneConfig:
+    """The training scene: by default the paper's box for the team size (0.5 × 0.4 × 0.7 m for 2 robots); a mesh
+    ``payload`` needs its ``mass`` [kg] (None keeps the payload's own)."""
+    return SceneConfig(payload=payload, robot_count=robot_count, mass=mass)
 
 
 def make_plm_training_env(
@@ -61,7 +62,7 @@ def make_plm_training_env(
     owned = sorted(set(config.env) & {"world_count", "device", "seed", "phase", "observation"})
     if owned:
         raise DecplmError(f"env.{owned[0]} is set by the training config (world_count, seed, curriculum, variant), not by env overrides")
-    scene_config = training_scene_config(config.robot_count, config.training_payload)
+    scene_config = training_scene_config(config.robot_count, config.training_payload, config.training_payload_mass)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     scene_path = write_scene_usd(work_dir / f"training_scene_{config.robot_count}r.usda", scene_config)

@@ -334,15 +334,30 @@ def place_contact_frames(
         heights = np.linspace(band_lo, band_hi, 9) if band_hi > band_lo else np.array([preferred])
         # Try the preferred height (mid-height, within reach) first, then the others nearest to it.
         tried = [preferred, *sorted(heights, key=lambda h: abs(h - preferred))]
+    any_flat = False
     for z in tried:
-        frames = _place_at_height(payload, mesh, robot_count, float(z), config)
+        frames, flat = _place_at_height(payload, mesh, robot_count, float(z), config)
         if frames is not None:
             return frames
+        any_flat |= flat
     where = f"at {height:.2f} m" if height is not None else f"between {band_lo + rest:.2f} and {band_hi + rest:.2f} m"
-    raise DecplmError(f"cannot place {robot_count} pads evenly on flat patches of this payload {where} above the ground")
+    if not any_flat:
+        pad = PAD_SIZE[1] * config.edge_margin
+        raise DecplmError(
+            f"no flat patch wide enough for a pad on this payload {where} above the ground: a pad needs a "
+            f"{pad * 100:.0f} x {pad * 100:.0f} cm patch of its outer side, flat within {config.flatness_tolerance * 1000:g} mm "
+            f"and {config.normal_tolerance:g} deg, facing sideways"
+        )
+    raise DecplmError(
+        f"cannot place {robot_count} pads evenly on flat patches of this payload {where} above the ground: its flat "
+        "patches do not fall where an even spread of that many robots puts them; try another team size"
+    )
 
 
-def _place_at_height(payload, mesh, robot_count: int, height: float, config: PlacementConfig) -> ContactFrames | None:
+def _place_at_height(
+    payload, mesh, robot_count: int, height: float, config: PlacementConfig
+) -> tuple[ContactFrames | None, bool]:
+    """The even spread at one height, or None; and whether a pad fits anywhere on the outline there."""
     lo, hi = mesh.bounds
     radius = float(np.linalg.norm(hi[:2] - lo[:2])) + 1.0
     angles = np.linspace(0.0, 2 * math.pi, config.outline_samples, endpoint=False)
@@ -350,7 +365,7 @@ def _place_at_height(payload, mesh, robot_count: int, height: float, config: Pla
     centre = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), height])
     hit, points, normals = _cast(mesh, centre + radius * radial, -radial)
     if not hit.all():
-        return None  # the outline is not closed around the centre at this height
+        return None, False  # the outline is not closed around the centre at this height
     # Outline by arc length, clockwise (decreasing angle) starting at angle 0.
     order = np.roll(np.arange(len(angles))[::-1], 1)
     pts = points[order]
@@ -382,7 +397,7 @@ def _place_at_height(payload, mesh, robot_count: int, height: float, config: Pla
         if best is None or score > best[0] + 1e-9:
             best = (score, idx, targets)
     if best is None:
-        return None
+        return None, bool(flat_ok.any())
     idx, targets = best[1], best[2]
     # Interpolate between outline samples so positions do not snap to the ray grid.
     nxt = (idx + 1) % len(pts)
@@ -395,7 +410,7 @@ def _place_at_height(payload, mesh, robot_count: int, height: float, config: Pla
     gap = np.abs((point_angles - corner + math.pi) % (2 * math.pi) - math.pi)
     first = int(np.argmin(gap + 1e-6 * ((corner - point_angles) % (2 * math.pi))))
     order = np.roll(np.arange(robot_count), -first)
-    return ContactFrames(positions[order], rotations[order])
+    return ContactFrames(positions[order], rotations[order]), True
 
 
 def _on_convex_hull(points_2d: np.ndarray, tolerance: float) -> np.ndarray:

@@ -6,7 +6,9 @@ so compound shapes such as the couch get a correct centre of mass and inertia. S
 are where pads may press: contact frames are placed on their near-vertical outward faces.
 
 A payload may also come from a USD file written by someone else: :func:`read_payload_usd` reads any stage whose
-default prim is a UsdPhysics rigid body with collision shapes (cube, sphere, cylinder, capsule, mesh) and a mass.
+default prim is a UsdPhysics rigid body with collision shapes (cube, sphere, cylinder, capsule, mesh) and a mass,
+or from a mesh file (OBJ, STL, PLY, OFF, glTF / GLB): :mod:`decplm.usd.mesh_payload` decomposes it into convex
+collision shapes and keeps the mesh itself as the payload's ``solid`` (its mass properties and visual geometry).
 """
 
 from __future__ import annotations
@@ -55,13 +57,17 @@ class Payload:
     """A rigid payload: primitives, mass and (derived) inertia."""
 
     kind: str
-    """``box``, ``log``, ``barrel``, ``couch`` or ``usd`` (read from a file)."""
+    """``box``, ``log``, ``barrel``, ``couch``, ``usd`` (read from a USD file) or ``mesh`` (from a mesh file)."""
     shapes: tuple[PayloadShape, ...]
     mass: float
     """Mass [kg]."""
     material: ContactMaterial = PAYLOAD_SURFACE
     source: str | None = None
-    """Path of the USD file it was read from, if any."""
+    """Path of the USD or mesh file it was read from, if any."""
+    solid: trimesh.Trimesh | None = field(default=None, compare=False, repr=False)
+    """The closed surface a mesh payload was made from, in the root frame [m]: its mass properties come from it
+    (not from the collision shapes, which only approximate it) and it is written as the visual mesh. None: the
+    payload is its shapes."""
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -92,9 +98,10 @@ class Payload:
         return float(-self.bounds[0, 2])
 
     def mass_properties(self) -> tuple[np.ndarray, np.ndarray]:
-        """Centre of mass (3,) [m] and inertia about it (3, 3) [kg·m²] for uniform density over the union."""
+        """Centre of mass (3,) [m] and inertia about it (3, 3) [kg·m²] for uniform density over the union of the
+        shapes, or over the :attr:`solid` where there is one."""
         if "inertia" not in self._cache:
-            parts = [shape_mesh(s) for s in self.shapes]
+            parts = [self.solid] if self.solid is not None else [shape_mesh(s) for s in self.shapes]
             volumes = np.array([p.volume for p in parts])
             if np.any(volumes <= 0):
                 raise DecplmError(f"payload {self.kind!r} has a shape with no volume (is a mesh open?)")
@@ -238,6 +245,11 @@ def add_payload_prim(stage, path: str, payload: Payload, position=(0.0, 0.0, 0.0
             usd_stage.set_local_pose(mesh.GetPrim(), shape.position, _quat_matrix(shape.rotation))
             UsdPhysics.CollisionAPI.Apply(mesh.GetPrim())
             UsdPhysics.MeshCollisionAPI.Apply(mesh.GetPrim()).CreateApproximationAttr("convexHull")
+            # Newton re-hulls a mesh collider with at most 64 vertices unless told otherwise: keep this hull whole,
+            # so the physics touches the surface the contact frames were placed on.
+            mesh.GetPrim().CreateAttribute("newton:maxHullVertices", Sdf.ValueTypeNames.Int).Set(max(64, len(shape.vertices)))
+            if payload.solid is not None:  # the visual mesh below is what is drawn; the hulls are guides
+                mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
             usd_stage.bind_material(mesh.GetPrim(), material)
             shape_prim = mesh.GetPrim()
         else:
@@ -246,6 +258,15 @@ def add_payload_prim(stage, path: str, payload: Payload, position=(0.0, 0.0, 0.0
                 rotation=_quat_matrix(shape.rotation), axis=shape.axis, material=payload.material,
             )
         shape_prim.CreateAttribute("decplm:touchable", Sdf.ValueTypeNames.Bool).Set(bool(shape.touchable))
+    if payload.solid is not None:
+        # The mesh the payload was made from: visual geometry only (no CollisionAPI), marked as the solid its mass
+        # properties come from so that read_payload_usd gets them back.
+        visual = UsdGeom.Mesh.Define(stage, f"{path}/visual")
+        visual.CreatePointsAttr([tuple(map(float, v)) for v in payload.solid.vertices])
+        visual.CreateFaceVertexCountsAttr([3] * len(payload.solid.faces))
+        visual.CreateFaceVertexIndicesAttr([int(i) for i in np.asarray(payload.solid.faces).ravel()])
+        visual.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        visual.GetPrim().CreateAttribute("decplm:solid", Sdf.ValueTypeNames.Bool).Set(True)
     return prim
 
 
@@ -290,18 +311,37 @@ def read_payload_usd(path: str | Path, mass: float | None = None) -> Payload:
     cache = UsdGeom.XformCache()
     body_inv = np.linalg.inv(np.array(cache.GetLocalToWorldTransform(prim)).T)
     shapes: list[PayloadShape] = []
+    solid = None
     for child in Usd.PrimRange(prim):
-        if child == prim or not child.HasAPI(UsdPhysics.CollisionAPI):
+        if child == prim:
             continue
         local = body_inv @ np.array(cache.GetLocalToWorldTransform(child)).T
-        shapes.append(_shape_from_prim(child, local, meters, path))
+        solid_attr = child.GetAttribute("decplm:solid")
+        if child.IsA(UsdGeom.Mesh) and solid_attr and solid_attr.Get():
+            solid = _solid_from_prim(child, local)
+        if child.HasAPI(UsdPhysics.CollisionAPI):
+            shapes.append(_shape_from_prim(child, local, meters, path))
     if not shapes:
         raise UsdFormatError(f"{path}: rigid body {prim.GetPath()} has no collision shapes (CollisionAPI)")
     # Re-centre on the bounding box so every payload has the same root convention.
     payload = Payload("usd", tuple(shapes), float(mass if mass is not None else authored_mass), source=str(path))
     centre = payload.bounds.mean(axis=0)
     shapes = [replace(s, position=tuple(np.asarray(s.position) - centre)) for s in shapes]
-    return Payload("usd", tuple(shapes), payload.mass, source=str(path))
+    if solid is not None:
+        solid.apply_translation(-centre)
+    return Payload("usd", tuple(shapes), payload.mass, source=str(path), solid=solid)
+
+
+def _solid_from_prim(prim, local: np.ndarray) -> trimesh.Trimesh:
+    """The ``decplm:solid`` mesh of a payload file (:func:`add_payload_prim`), in the body frame."""
+    from pxr import UsdGeom
+
+    mesh = UsdGeom.Mesh(prim)
+    points = np.array(mesh.GetPointsAttr().Get(), dtype=float)
+    faces = np.array(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64).reshape(-1, 3)
+    solid = trimesh.Trimesh(points, faces, process=False)
+    solid.apply_transform(local)
+    return solid
 
 
 def _shape_from_prim(prim, local: np.ndarray, meters: float, path: Path) -> PayloadShape:

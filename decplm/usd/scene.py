@@ -19,14 +19,15 @@ Prim layout::
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from decplm.errors import DecplmError, UsdFormatError
+from decplm.errors import DecplmError, ForceClosureError, UsdFormatError
 from decplm.usd.contacts import ContactFrames, place_contact_frames, require_force_closure
+from decplm.usd.mesh_payload import MESH_SUFFIXES, MeshPayloadConfig, is_mesh_file, read_mesh_payload
 from decplm.usd.payload import PAYLOAD_KINDS, SMALL_BOX_SIZE, Payload, add_payload_prim, make_payload, read_payload_usd
 from decplm.usd.robot import (
     ARM_FOLDED,
@@ -39,6 +40,9 @@ from decplm.usd.robot import (
 )
 
 MAX_ROBOTS = 10
+USD_SUFFIXES = (".usd", ".usda", ".usdc")
+PAYLOAD_FILE_SUFFIXES = (*USD_SUFFIXES, *MESH_SUFFIXES)
+"""Suffixes of the files a payload argument may name: a payload USD, or a mesh (:mod:`decplm.usd.mesh_payload`)."""
 READY_RETRACT = 0.08  # the pad starts this far short of its contact frame [m]
 # The arm's contact pose (the high-level policy's zero arm action) aims the pad this far through its frame, along
 # the inward normal. Aimed exactly at the frame, the pad stops about 2 cm short (the stance sags 1.9 cm under PD
@@ -55,11 +59,12 @@ class SceneConfig:
     """What a scene is made of."""
 
     payload: str = "box"
-    """A built-in payload (box, log, barrel, couch) or the path of a payload USD file."""
+    """A built-in payload (box, log, barrel, couch), the path of a payload USD file or of a mesh file (OBJ, STL,
+    PLY, OFF, glTF / GLB: :mod:`decplm.usd.mesh_payload`; it needs ``mass``)."""
     robot_count: int = 2
     """Team size N (1..10)."""
     mass: float | None = None
-    """Payload mass [kg]; None keeps the payload's own."""
+    """Payload mass [kg]; None keeps the payload's own (a mesh file has none: it must be given)."""
     seed: int = 0
     """Seed for anything random in the layout (recorded; the default layout is deterministic)."""
     arm_preset: str = "sim"
@@ -69,6 +74,8 @@ class SceneConfig:
     contact_height: float | None = None
     """Height of every pad above the ground [m], the payload at rest; None: the payload's mid-height within the
     pads' reach (:func:`decplm.usd.contacts.place_contact_frames`)."""
+    mesh: MeshPayloadConfig = field(default_factory=MeshPayloadConfig)
+    """How a mesh-file payload is read (unit, up axis) and decomposed; unused for other payloads."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.robot_count, (int, np.integer)) or not 1 <= self.robot_count <= MAX_ROBOTS:
@@ -78,14 +85,26 @@ class SceneConfig:
 
 
 def resolve_payload(config: SceneConfig) -> Payload:
+    """The payload a scene config names: a built-in kind, a payload USD file, or a mesh file
+    (:func:`decplm.usd.mesh_payload.read_mesh_payload`, at ``config.mass`` and read as ``config.mesh`` says).
+
+    Raises:
+        DecplmError: an unknown name, or a mesh file without a mass.
+        UsdFormatError, MeshFormatError: a file that cannot be a payload (the message says why).
+    """
     if config.payload in PAYLOAD_KINDS:
         size = config.box_size
         if config.payload == "box" and size is None and config.robot_count == 2:
             size = SMALL_BOX_SIZE
         return make_payload(config.payload, size=size if config.payload == "box" else None, mass=config.mass)
+    if is_mesh_file(config.payload):
+        return read_mesh_payload(config.payload, config.mass, config.mesh)
     path = Path(config.payload)
-    if path.suffix.lower() not in (".usd", ".usda", ".usdc") and not path.exists():
-        raise DecplmError(f"unknown payload {config.payload!r}; choose one of {', '.join(PAYLOAD_KINDS)} or give a .usd file")
+    if path.suffix.lower() not in USD_SUFFIXES and not path.exists():
+        raise DecplmError(
+            f"unknown payload {config.payload!r}; choose one of {', '.join(PAYLOAD_KINDS)} or give a payload file "
+            f"({', '.join(PAYLOAD_FILE_SUFFIXES)})"
+        )
     return read_payload_usd(path, mass=config.mass)
 
 
@@ -218,7 +237,13 @@ def build_scene_stage(config: SceneConfig):
     payload = resolve_payload(config)
     frames = place_contact_frames(payload, config.robot_count, height=config.contact_height)
     com, _ = payload.mass_properties()
-    normal_forces = require_force_closure(frames.positions, frames.normals, payload.mass, com)
+    try:
+        normal_forces = require_force_closure(frames.positions, frames.normals, payload.mass, com)
+    except ForceClosureError as error:
+        raise ForceClosureError(
+            f"{config.robot_count} robot{'s' if config.robot_count != 1 else ''} cannot hold this payload "
+            f"({payload.describe()}) where their pads go: {error}; too few robots for its shape and mass"
+        ) from error
     robot_config = RobotConfig(arm_preset=config.arm_preset)
     links = build_link_specs(robot_config)
     placements = lay_out_team(payload, frames, links)
