@@ -111,7 +111,8 @@ def test_a_team_of_two_lifts_the_concave_crate_with_the_scripted_controller(mesh
     scene = read_scene(scene_path)
     np.testing.assert_allclose(np.abs(scene.pl_T_cf[:, 1, 3]), 0.25, atol=1e-6)  # on the ±y faces
     env = PLMEnv(scene_path, PLMEnvConfig(world_count=1, device="cpu", phase=2, randomize=False, observation_noise=False))
-    colliders = [p for p in Usd.Stage.Open(str(scene_path)).Traverse() if p.HasAPI(UsdPhysics.CollisionAPI) and "/payload/" in str(p.GetPath())]
+    stage = Usd.Stage.Open(str(scene_path))
+    colliders = [p for p in stage.Traverse() if p.HasAPI(UsdPhysics.CollisionAPI) and "/payload/" in str(p.GetPath())]
     assert len(colliders) > 1 and env.scene.payload_shapes.shape == (1, len(colliders))  # the parts, not the visual mesh
     controller = ScriptedPinchLift(env)
     rest = env.payload_poses.numpy()[:, 2].copy()
@@ -184,3 +185,20 @@ def test_cli_authors_a_mesh_payload_and_a_scene_on_a_mesh(decplm_cli, mesh_dir, 
     (tmp_path / "bad.stl").write_text("solid nothing\nendsolid nothing\n")
     result = decplm_cli("author", "payload", "--mesh", tmp_path / "bad.stl", "--mass", "2", "-o", out)
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "has no faces" in result.stderr
+
+
+def test_evaluation_and_training_take_a_mesh_payload(mesh_dir, tmp_path):
+    from decplm.sim.evaluation import EvaluationConfig, resolve_scene
+    from decplm.train.plm import PLMTrainingConfig
+    from decplm.train.plm_task import training_scene_config
+    from decplm.usd.scene import resolve_payload
+
+    scene = resolve_scene(EvaluationConfig(payload=str(mesh_dir / "box.obj"), robot_count=2, mass=2.5), tmp_path)
+    assert scene.payload == "box.obj" and scene.mass == 2.5 and read_scene(scene.path).payload_kind == "mesh"
+    with pytest.raises(DecplmError, match="give its mass in kg"):
+        resolve_scene(EvaluationConfig(payload=str(mesh_dir / "box.obj"), robot_count=2), tmp_path)
+    config = PLMTrainingConfig(training_payload=str(mesh_dir / "crate.ply"), training_payload_mass=2.0)
+    payload = resolve_payload(training_scene_config(2, config.training_payload, config.training_payload_mass))
+    assert payload.kind == "mesh" and payload.mass == 2.0 and len(payload.shapes) > 1
+    with pytest.raises(DecplmError, match=r"training_payload must be one of .*\.obj"):
+        PLMTrainingConfig(training_payload="crate.txt")
