@@ -3,6 +3,8 @@ decomposed and lifted, bad files refused in one line, the CLI's --mesh and --pay
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
@@ -202,3 +204,19 @@ def test_evaluation_and_training_take_a_mesh_payload(mesh_dir, tmp_path):
     assert payload.kind == "mesh" and payload.mass == 2.0 and len(payload.shapes) > 1
     with pytest.raises(DecplmError, match=r"training_payload must be one of .*\.obj"):
         PLMTrainingConfig(training_payload="crate.txt")
+
+
+def test_a_gltf_scene_is_one_payload_with_its_node_transforms_and_y_up(tmp_path):
+    """Two 0.2 x 0.35 x 0.4 m blocks (y up) placed 0.4 m apart by their nodes: one payload of two parts."""
+    scene = trimesh.Scene()
+    block = trimesh.creation.box(extents=(0.2, 0.4, 0.35))  # 0.4 m along y: its height once y is up
+    for name, x in (("left", -0.2), ("right", 0.2)):
+        placed = np.eye(4)
+        placed[0, 3] = x
+        scene.add_geometry(block, node_name=name, transform=placed)
+    scene.export(tmp_path / "blocks.glb")
+    payload = read_mesh_payload(tmp_path / "blocks.glb", 2.0, replace(FAST, up_axis="+y"))
+    assert len(payload.shapes) == 2
+    np.testing.assert_allclose(payload.bounds, [[-0.3, -0.175, -0.2], [0.3, 0.175, 0.2]], atol=1e-3)
+    assert payload.solid.volume == pytest.approx(2 * 0.2 * 0.4 * 0.35, rel=1e-6)
+    np.testing.assert_allclose(payload.mass_properties()[0], 0.0, atol=1e-6)
