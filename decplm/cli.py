@@ -24,6 +24,18 @@ MESH_HELP = "a mesh file (.obj .stl .ply .off .glb .gltf, in metres, z up; needs
 CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the payload's mid-height within the pads' reach)"
 
 
+_LOCOMOTION_CONDITIONS = ("undisturbed", "disturbed", "pinch_load")  # decplm.sim.locomotion_env.LOCOMOTION_EVAL_CONDITIONS
+
+
+def _locomotion_conditions(text: str) -> str:
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in _LOCOMOTION_CONDITIONS]
+    if not names or unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(
+            f"expected distinct names among {', '.join(_LOCOMOTION_CONDITIONS)}, got {text!r}")
+    return ",".join(names)
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value <= 0:
@@ -241,8 +253,13 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 
     from decplm.errors import CheckpointMismatchError
     from decplm.provenance import git_commit
-    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig, LocomotionEvalConfig, evaluate_locomotion
-    from decplm.sim.policy_weights import FrozenMLP, mlp_weights_from_state_dict
+    from decplm.sim.locomotion_env import (
+        LocomotionEnv,
+        LocomotionEnvConfig,
+        LocomotionEvalConfig,
+        evaluate_locomotion_conditions,
+    )
+    from decplm.sim.policy_weights import mlp_weights_from_state_dict
     from decplm.sim.scene import default_device
     from decplm.train.checkpoint import load_checkpoint
     from decplm.train.env import ObservationLayout, ObservationTerm
@@ -276,15 +293,17 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
         noise=dataclasses.replace(env_config.noise, enabled=True),
         terminations=dataclasses.replace(env_config.terminations, episode_length=overrides.get("eval_episode_length", 14.0)),
     )
-    env = LocomotionEnv(env_config, device=device)
-    policy = FrozenMLP(weights, env.world_count, 1, env.device)
-    results = evaluate_locomotion(env, policy, LocomotionEvalConfig(episodes=args.episodes))
-    first = next(iter(results.values()))
+    conditions = tuple(args.conditions.split(","))
+    by_condition = evaluate_locomotion_conditions(env_config, weights, conditions, LocomotionEvalConfig(episodes=args.episodes), device)
+    first = next(iter(by_condition.values()))
     report = {
+        # The first condition's figures (by default ``undisturbed``), kept at the top level for older readers.
         "lin_vel_error": first["lin_vel_error"],
         "ang_vel_error": first["ang_vel_error"],
         "fall_rate": first["fall_rate"],
-        "command_sets": results,
+        "command_sets": first["command_sets"],
+        **by_condition,
+        "conditions": list(conditions),
         "episodes": args.episodes,
         "episode_length": env_config.terminations.episode_length,
         "policy": str(policy_path),
@@ -295,8 +314,8 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
-    for name, row in results.items():
-        print(f"{name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
+    for condition, name, row in ((c, n, r) for c in conditions for n, r in by_condition[c]["command_sets"].items()):
+        print(f"{condition} {name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
               f"fall_rate {row['fall_rate']:.1f} %")
     print(f"wrote {out}")
 
@@ -855,7 +874,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
     context = {}
-    if args.policy:  # any team `eval plm --policy` takes, e.g. assets/policies/plm_gpu_run4.pt (it carries)
+    if args.policy:  # any team `eval plm --policy` takes, e.g. a run's checkpoints/last.pt
         policy = _make_plm_policy(args.policy)
         context = _evaluation_context(args.policy)
     elif checkpoint_path.exists():
@@ -881,7 +900,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
     (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
     _print_plm_summary(result.summary)
-    title = f"{policy.name}, {result.summary['payload']}, 2 robots"
+    title = f"{Path(policy.name).name}, {result.summary['payload']}, 2 robots"  # the file, not where it sits
     usd, png = _write_replay(result, out / "replay.usda", title)
     plot = plot_episode(result.traces, 0, out / "episode.png", title=f"{title}: episode 0")
     for path in (out / "metrics.json", usd, png, plot):
@@ -1054,6 +1073,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=500)
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--conditions", type=_locomotion_conditions, default=",".join(_LOCOMOTION_CONDITIONS),
+                   help="comma-separated conditions, each reported by name in the JSON: undisturbed (arm still, no "
+                        "pushes), disturbed (training's arm motions, pad forces, kicks), pinch_load (those and a "
+                        "pinch's steady load on every robot); default: all three")
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")
@@ -1071,7 +1094,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True, help="output JSON (SPEC 7 keys)")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint (default: the one the policy was trained with, else hold the stance)")
     p.add_argument("--reference-hold-gain", type=float, help="--policy reference: its base hold [1/s] (default 3; 0 for a "
-                   "low level that leans into the pinch by itself, assets/policies/locomotion_pinch.pt)")
+                   "low level that leans into the pinch by itself)")
     p.add_argument("--reference-feedforward", type=float, help="--policy reference: the share of the carry's base "
                    "velocity it commands (default 0: it stands and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="--policy reference: its base hold along the "
@@ -1100,7 +1123,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " in every job (sweep.csv keeps one height: "
                    "rows of another need another --out)")
     p.add_argument("--reference-hold-gain", type=float, help="the swept reference's (--policy NAME=reference) base hold [1/s] "
-                   "(default 3; 0 with --low-level assets/policies/locomotion_pinch.pt); sweep.csv records the gains per row "
+                   "(default 3; 0 for a low level that leans into the pinch by itself); sweep.csv records the gains per row "
                    "and refuses a policy's rows with others")
     p.add_argument("--reference-feedforward", type=float, help="the swept reference's carry feed-forward (default 0: it stands "
                    "and holds)")
@@ -1157,7 +1180,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--policy", default=None,
                    help="a team to run instead of the shipped choice: a PLM checkpoint, its .onnx, reference or scripted "
-                        "(e.g. assets/policies/plm_gpu_run4.pt, which carries)")
+                        "(default: assets/policies/high_level.pt)")
     p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) file or {MESH_HELP} (default: box)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own; required for a mesh)")
     p.set_defaults(func=_cmd_demo)
