@@ -57,6 +57,14 @@ def _usd_output(text: str) -> str:
     return text
 
 
+def _up_axis(text: str) -> str:
+    """``--up``: an axis, ``x``, ``y`` or ``z`` with an optional sign (``+z`` and ``z`` are the same)."""
+    axis = text if text[:1] in "+-" else f"+{text}"
+    if axis not in ("+x", "-x", "+y", "-y", "+z", "-z"):
+        raise argparse.ArgumentTypeError(f"expected x, y or z with an optional sign (e.g. y, -z), got {text!r}")
+    return axis
+
+
 def _int_list(text: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -1014,9 +1022,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "shapes (its hull, or a CoACD decomposition if concave), its own mass properties at --mass")
     p.add_argument("--size", type=float, nargs=3, metavar=("X", "Y", "Z"), help="box size [m] (box only)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (required with --mesh)")
-    p.add_argument("--unit", choices=("m", "dm", "cm", "mm", "in", "ft"), default="m", help="--mesh: the file's length unit (default: m)")
-    p.add_argument("--up-axis", choices=("+z", "-z", "+y", "-y", "+x", "-x"), default="+z",
-                   help="--mesh: the file's up axis, turned onto +z (default: +z; glTF's is +y)")
+    p.add_argument("--units", "--unit", dest="unit", choices=("m", "dm", "cm", "mm", "in", "ft"), default="m",
+                   help="--mesh: the file's length unit (default: m)")
+    p.add_argument("--up", "--up-axis", dest="up_axis", type=_up_axis, default="+z", metavar="{x,y,z,-x,-y,-z}",
+                   help="--mesh: the file's up axis, turned onto +z (default: z; glTF's is y)")
     p.add_argument("-o", "--output", required=True, type=_usd_output, help="output .usda path")
     p.set_defaults(func=_cmd_author_payload)
 

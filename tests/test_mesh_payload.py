@@ -175,8 +175,8 @@ def test_cli_authors_a_mesh_payload_and_a_scene_on_a_mesh(decplm_cli, mesh_dir, 
     assert result.returncode == 0, result.stderr
     assert "mesh, 2 kg, 0.50 x 0.40 x 0.70 m, 1 collision shape" in result.stdout
     assert read_payload_usd(out).mass == 2.0
-    result = decplm_cli("author", "payload", "--mesh", mesh_dir / "barrel.stl", "--mass", "3", "--unit", "mm",
-                        "--up-axis", "+y", "-o", tmp_path / "barrel.usda")
+    result = decplm_cli("author", "payload", "--mesh", mesh_dir / "barrel.stl", "--mass", "3", "--units", "mm",
+                        "--up", "y", "-o", tmp_path / "barrel.usda")
     assert result.returncode == 0 and "0.60 x 0.60 x 0.90 m" in result.stdout, result.stderr
     scene = tmp_path / "scene.usda"
     result = decplm_cli("author", "scene", "--payload", mesh_dir / "box.obj", "--robots", "2", "--mass", "2", "-o", scene)
