@@ -65,6 +65,18 @@ def _up_axis(text: str) -> str:
     return axis
 
 
+def _ood_payload(text: str) -> tuple[str, int, float | None]:
+    """``--ood-payload``: ``FILE:ROBOTS`` or ``FILE:ROBOTS:KG`` (a mesh file needs the mass)."""
+    parts = text.rsplit(":", 2)
+    try:
+        if len(parts) == 3 and parts[1].isdigit():
+            return parts[0], int(parts[1]), float(parts[2])
+        path, robots = text.rsplit(":", 1)
+        return path, int(robots), None
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected FILE:ROBOTS or FILE:ROBOTS:KG, got {text!r}") from exc
+
+
 def _int_list(text: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -758,6 +770,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from decplm.sim.sweep import (
         SweepConfig,
         check_contact_height,
+        check_ood_files,
         expected_arm_references,
         expected_low_levels,
         pending_jobs,
@@ -773,12 +786,14 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
+            ood_files=tuple(args.ood_files),
         )
         gains = _reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         if gains and all(spec != "reference" for _, spec in config.policies):
             raise DecplmError("--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the IK "
                               "reference's gains, and no swept policy is the reference: add --policy NAME=reference")
         check_contact_height(config)
+        check_ood_files(config)
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
             _evaluation_context(spec, args.low_level)
@@ -1121,6 +1136,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robots", type=_int_list, default=list(range(2, 11)), help="team sizes of the team sweep (default: 2..10)")
     p.add_argument("--masses", type=_float_list, default=[2.0, 5.0, 10.0, 15.0, 20.0], help="masses [kg] of the mass sweep")
     p.add_argument("--mass-robots", type=_positive_int, default=2, help="team size of the mass sweep (default: 2)")
+    p.add_argument("--ood-payload", dest="ood_files", action="append", type=_ood_payload, default=[], metavar="FILE:ROBOTS[:KG]",
+                   help="a payload file the ood part runs too, repeatable: a payload .usd(a) (KG: default its own) or "
+                   f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--seed", type=int, default=0)

@@ -1,5 +1,6 @@
 """Payloads from mesh files: the same payload as the built-in one for a cube and a cylinder, a concave crate
-decomposed and lifted, bad files refused in one line, the CLI's --mesh and --payload FILE.obj."""
+decomposed and lifted, bad files refused in one line, the CLI's --mesh and --payload FILE.obj, evaluation, training
+configs and sweeps on a mesh."""
 
 from __future__ import annotations
 
@@ -220,3 +221,38 @@ def test_a_gltf_scene_is_one_payload_with_its_node_transforms_and_y_up(tmp_path)
     np.testing.assert_allclose(payload.bounds, [[-0.3, -0.175, -0.2], [0.3, 0.175, 0.2]], atol=1e-3)
     assert payload.solid.volume == pytest.approx(2 * 0.2 * 0.4 * 0.35, rel=1e-6)
     np.testing.assert_allclose(payload.mass_properties()[0], 0.0, atol=1e-6)
+
+
+def test_a_sweep_runs_mesh_files_in_its_ood_part_and_resumes(mesh_dir, tmp_path):
+    from decplm.cli import build_parser
+    from decplm.sim.sweep import SweepConfig, check_ood_files, pending_jobs, read_rows, run_sweep
+
+    class StillPolicy:
+        name = "still"
+
+        def bind(self, env):
+            pass
+
+        def reset(self, env):
+            pass
+
+        def act(self, env):
+            env.actions.zero_()
+
+    box = str(mesh_dir / "box.obj")
+    args = build_parser().parse_args(["sweep", "--out", "x", "--ood-payload", f"{box}:2:2.5", "--ood-payload", "crate.usda:3"])
+    assert args.ood_files == [(box, 2, 2.5), ("crate.usda", 3, None)]
+    with pytest.raises(DecplmError, match="has no mass of its own: give one"):
+        SweepConfig(ood_files=((box, 2, None),))
+    with pytest.raises(DecplmError, match="neither USD nor a mesh"):
+        SweepConfig(ood_files=(("crate.txt", 2, 1.0),))
+    config = SweepConfig(policies=(("still", "still"),), parts=("ood",), ood_payloads=(), ood_files=((box, 2, 2.5),),
+                         episodes=1, world_count=1, device="cpu", episode_length=0.3)
+    check_ood_files(config)
+    csv_path = run_sweep(config, tmp_path, lambda name, spec: StillPolicy())
+    rows = read_rows(csv_path)
+    assert [(r["part"], r["payload"], r["robots"], r["mass"]) for r in rows] == [("ood", box, 2, 2.5)]
+    assert pending_jobs(config, csv_path) == []
+    heavy = SweepConfig(policies=config.policies, parts=("ood",), ood_payloads=(), ood_files=((box, 2, 60.0),))
+    with pytest.raises(DecplmError, match=r"sweep: .*box.obj with 2 robots cannot be set up: .*too few robots"):
+        check_ood_files(heavy)

@@ -4,7 +4,8 @@ A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each),
 
 * ``team``: the box (2 kg; 0.5 x 0.4 x 0.7 m for N = 2, 1.0 x 1.5 x 0.7 m otherwise), N = 2..10;
 * ``mass``: the box with ``mass_robot_count`` robots, masses 2..20 kg;
-* ``ood``: the log (2 robots), the barrel (3) and the couch (5) at their own masses.
+* ``ood``: the log (2 robots), the barrel (3) and the couch (5) at their own masses, and any payload files given
+  (``ood_files``: a payload USD or a mesh, :mod:`decplm.usd.mesh_payload`, each with its team size and mass).
 
 Every job is run for every policy (variant). Rows are appended to ``sweep.csv`` as jobs finish and a job whose
 row is already there is skipped, so a sweep cut off by a time limit continues where it stopped. The figures
@@ -75,6 +76,9 @@ class SweepConfig:
     """Team size of the ``mass`` part."""
     ood_payloads: tuple[str, ...] = ("log", "barrel", "couch")
     """Payloads of the ``ood`` part (team sizes from :data:`OOD_TEAMS`)."""
+    ood_files: tuple[tuple[str, int, float | None], ...] = ()
+    """Payload files the ``ood`` part runs after ``ood_payloads``, as (path, team size, mass [kg]): a payload USD
+    (mass None keeps its own) or a mesh file (OBJ, STL, PLY, OFF, glTF / GLB in metres, z up; it needs a mass)."""
     episodes: int = 500
     """Episodes per job."""
     world_count: int | None = None
@@ -98,6 +102,18 @@ class SweepConfig:
         unknown = [p for p in self.ood_payloads if p not in OOD_TEAMS]
         if unknown:
             raise DecplmError(f"unknown out-of-distribution payload {unknown[0]!r}; choose from {', '.join(OOD_TEAMS)}")
+        from decplm.usd.mesh_payload import is_mesh_file
+        from decplm.usd.scene import MAX_ROBOTS, PAYLOAD_FILE_SUFFIXES
+
+        for path, robots, mass in self.ood_files:
+            if not str(path).lower().endswith(PAYLOAD_FILE_SUFFIXES):
+                raise DecplmError(f"out-of-distribution payload file {path!r} is neither USD nor a mesh ({', '.join(PAYLOAD_FILE_SUFFIXES)})")
+            if not 2 <= robots <= MAX_ROBOTS:
+                raise DecplmError(f"team size for {path} must be between 2 and {MAX_ROBOTS} robots, got {robots}")
+            if mass is None and is_mesh_file(path):
+                raise DecplmError(f"the mesh payload {path} has no mass of its own: give one (FILE:ROBOTS:KG)")
+            if mass is not None and not (mass > 0 and math.isfinite(mass)):
+                raise DecplmError(f"payload mass for {path} must be a positive number of kilograms, got {mass}")
         if not self.policies:
             raise DecplmError("a sweep needs at least one policy")
         if self.contact_height is not None and not math.isfinite(self.contact_height):
@@ -126,6 +142,25 @@ def check_contact_height(config: SweepConfig) -> None:
             ) from error
 
 
+def check_ood_files(config: SweepConfig) -> None:
+    """Build every ``ood_files`` job's scene in memory (no simulation), so that a payload file that cannot be read,
+    or on which its team finds no force-closure set, fails before hours of sweeping, naming the file.
+
+    Raises:
+        DecplmError: a file's scene cannot be set up (the message says why).
+    """
+    from decplm.errors import DecplmError
+    from decplm.usd.scene import SceneConfig, build_scene_stage
+
+    if "ood" not in config.parts:
+        return
+    for path, robots, mass in config.ood_files:
+        try:
+            build_scene_stage(SceneConfig(payload=str(path), robot_count=robots, mass=mass, contact_height=config.contact_height))
+        except DecplmError as error:
+            raise DecplmError(f"sweep: {path} with {robots} robots cannot be set up: {error}") from error
+
+
 def sweep_jobs(config: SweepConfig) -> list[dict]:
     """Every (part, policy, payload, robots, mass) the sweep runs, in order; mass None = the payload's own."""
     jobs = []
@@ -136,6 +171,8 @@ def sweep_jobs(config: SweepConfig) -> list[dict]:
             jobs += [dict(part="mass", policy=name, spec=spec, payload="box", robots=config.mass_robot_count, mass=float(m)) for m in config.masses]
         if "ood" in config.parts:
             jobs += [dict(part="ood", policy=name, spec=spec, payload=p, robots=OOD_TEAMS[p], mass=None) for p in config.ood_payloads]
+            jobs += [dict(part="ood", policy=name, spec=spec, payload=str(path), robots=int(robots), mass=None if mass is None else float(mass))
+                     for path, robots, mass in config.ood_files]
     return jobs
 
 
