@@ -28,6 +28,7 @@ from decplm.sim.policy_sources import make_plm_policy as _make_plm_policy
 from decplm.sim.policy_sources import policy_training_context as _policy_training_context  # noqa: F401
 
 PAYLOAD_KINDS = ("box", "log", "barrel", "couch")
+MESH_HELP = "a mesh file (.obj .stl .ply .off .glb .gltf, in metres, z up; needs --mass)"
 CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the payload's mid-height within the pads' reach)"
 
 
@@ -90,6 +91,26 @@ def _animation_output(text: str) -> str:
     return text
 
 
+def _up_axis(text: str) -> str:
+    """``--up``: an axis, ``x``, ``y`` or ``z`` with an optional sign (``+z`` and ``z`` are the same)."""
+    axis = text if text[:1] in "+-" else f"+{text}"
+    if axis not in ("+x", "-x", "+y", "-y", "+z", "-z"):
+        raise argparse.ArgumentTypeError(f"expected x, y or z with an optional sign (e.g. y, -z), got {text!r}")
+    return axis
+
+
+def _ood_payload(text: str) -> tuple[str, int, float | None]:
+    """``--ood-payload``: ``FILE:ROBOTS`` or ``FILE:ROBOTS:KG`` (a mesh file needs the mass)."""
+    parts = text.rsplit(":", 2)
+    try:
+        if len(parts) == 3 and parts[1].isdigit():
+            return parts[0], int(parts[1]), float(parts[2])
+        path, robots = text.rsplit(":", 1)
+        return path, int(robots), None
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected FILE:ROBOTS or FILE:ROBOTS:KG, got {text!r}") from exc
+
+
 def _int_list(text: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -115,9 +136,16 @@ def _cmd_author_robot(args: argparse.Namespace) -> None:
 def _cmd_author_payload(args: argparse.Namespace) -> None:
     from decplm.usd.payload import make_payload, write_payload_usd
 
-    payload = make_payload(args.kind, size=tuple(args.size) if args.size else None, mass=args.mass)
+    if args.mesh:
+        from decplm.usd.mesh_payload import MeshPayloadConfig, read_mesh_payload
+
+        if args.size:
+            raise DecplmError("--size applies to a built-in box, not to a mesh (its size is the mesh's)")
+        payload = read_mesh_payload(args.mesh, args.mass, MeshPayloadConfig(unit=args.unit, up_axis=args.up_axis))
+    else:
+        payload = make_payload(args.kind, size=tuple(args.size) if args.size else None, mass=args.mass)
     path = write_payload_usd(args.output, payload)
-    print(f"wrote {path}  ({payload.describe()})")
+    print(f"wrote {path}  ({payload.describe()}, {len(payload.shapes)} collision shape{'s' if len(payload.shapes) != 1 else ''})")
 
 
 def _cmd_author_scene(args: argparse.Namespace) -> None:
@@ -639,6 +667,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from decplm.sim.sweep import (
         SweepConfig,
         check_contact_height,
+        check_ood_files,
         expected_arm_references,
         expected_low_levels,
         pending_jobs,
@@ -654,12 +683,14 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
+            ood_files=tuple(args.ood_files),
         )
         gains = _reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         if gains and all(spec != "reference" for _, spec in config.policies):
             raise DecplmError("--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the IK "
                               "reference's gains, and no swept policy is the reference: add --policy NAME=reference")
         check_contact_height(config)
+        check_ood_files(config)
         for _, spec in config.policies:
             _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
             _evaluation_context(spec, args.low_level)
@@ -743,8 +774,8 @@ def _cmd_demo(args: argparse.Namespace) -> None:
         print(f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead")
         policy = ScriptedPolicy()
     config = EvaluationConfig(
-        payload=args.payload, robot_count=2, episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
-        **context,
+        payload=args.payload, robot_count=2, mass=args.mass, episodes=args.episodes, world_count=args.worlds, seed=args.seed,
+        device=args.device, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=True, work_dir=out, description="demo")
     (out / "metrics.json").write_text(json.dumps(report(result, git_commit()), indent=2) + "\n")
@@ -861,15 +892,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arm", choices=("sim", "d1"), default="sim", help="arm actuator preset (default: sim)")
     p.set_defaults(func=_cmd_author_robot)
 
-    p = author_kinds.add_parser("payload", help="write a payload (rigid body) as USD")
-    p.add_argument("--kind", choices=PAYLOAD_KINDS, required=True)
+    p = author_kinds.add_parser("payload", help="write a payload (rigid body) as USD, built in or from a mesh file")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--kind", choices=PAYLOAD_KINDS)
+    source.add_argument("--mesh", metavar="FILE", help="a mesh file (.obj .stl .ply .off .glb .gltf): convex collision "
+                        "shapes (its hull, or a CoACD decomposition if concave), its own mass properties at --mass")
     p.add_argument("--size", type=float, nargs=3, metavar=("X", "Y", "Z"), help="box size [m] (box only)")
-    p.add_argument("--mass", type=float, help="payload mass [kg]")
+    p.add_argument("--mass", type=float, help="payload mass [kg] (required with --mesh)")
+    p.add_argument("--units", "--unit", dest="unit", choices=("m", "dm", "cm", "mm", "in", "ft"), default="m",
+                   help="--mesh: the file's length unit (default: m)")
+    p.add_argument("--up", "--up-axis", dest="up_axis", type=_up_axis, default="+z", metavar="{x,y,z,-x,-y,-z}",
+                   help="--mesh: the file's up axis, turned onto +z (default: z; glTF's is y)")
     p.add_argument("-o", "--output", required=True, type=_usd_output, help="output .usda path")
     p.set_defaults(func=_cmd_author_payload)
 
     p = author_kinds.add_parser("scene", help="write a team scene: payload, N robots and their contact frames")
-    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)} or a payload .usd(a) file")
+    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) file or {MESH_HELP}")
     p.add_argument("--robots", type=int, required=True, help="team size N (1..10)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
     p.add_argument("--seed", type=int, default=0, help="seed for anything random in the layout")
@@ -936,7 +974,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", required=True, help="a PLM training checkpoint (.pt), an exported actor (.onnx, one "
                    "session per robot), 'scripted' (the scripted pinch-lift controller) or 'reference' (the zero action on the "
                    "IK arm reference, walking on the shipped low level unless --low-level)")
-    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) or a scene .usd(a)")
+    p.add_argument("--payload", required=True, help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a), a scene .usd(a) or {MESH_HELP}")
     p.add_argument("--robots", type=_positive_int, help="team size 2..10 (a scene file brings its own)")
     p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own)")
     p.add_argument("--contact-height", type=float, help=CONTACT_HEIGHT_HELP + " (a payload only: a scene file brings its own)")
@@ -971,6 +1009,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robots", type=_int_list, default=list(range(2, 11)), help="team sizes of the team sweep (default: 2..10)")
     p.add_argument("--masses", type=_float_list, default=[2.0, 5.0, 10.0, 15.0, 20.0], help="masses [kg] of the mass sweep")
     p.add_argument("--mass-robots", type=_positive_int, default=2, help="team size of the mass sweep (default: 2)")
+    p.add_argument("--ood-payload", dest="ood_files", action="append", type=_ood_payload, default=[], metavar="FILE:ROBOTS[:KG]",
+                   help="a payload file the ood part runs too, repeatable: a payload .usd(a) (KG: default its own) or "
+                   f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--seed", type=int, default=0)
@@ -1040,7 +1081,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default=None,
                    help="a team to run instead of the shipped choice: a PLM checkpoint, its .onnx, reference or scripted "
                         "(default: assets/policies/high_level.pt)")
-    p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)} or a payload .usd(a) file (default: box)")
+    p.add_argument("--payload", default="box", help=f"one of {', '.join(PAYLOAD_KINDS)}, a payload .usd(a) file or {MESH_HELP} (default: box)")
+    p.add_argument("--mass", type=float, help="payload mass [kg] (default: the payload's own; required for a mesh)")
     p.add_argument("--no-animate", dest="animate", action="store_false", help="skip the animation of the first episode (episode.gif)")
     p.set_defaults(func=_cmd_demo)
     return parser
