@@ -23,6 +23,9 @@ the targets fixed, so ``full_graph`` is timed with the action noise off (the sam
 is the step's own overhead), after ``SETTLE_STEPS`` noiseless steps have let the solver settle from the noisy
 ones; ``full_graph_noisy`` is the training condition, noise on.
 
+So every row holds the settled step (``full_graph_ms``) and the training-condition step (``full_graph_noisy_ms``)
+of the same env, and their ratio ``training_over_settled`` (issue 41 asks for ≤ 1.3 at 8,192 × 2).
+
 Robot control steps per second = world_count x robot_count / step time. The overhead is full_graph / physics − 1.
 ``decplm bench env --device cuda --worlds 256,1024,4096,8192,16384 --json OUT.json`` (Markdown beside it).
 """
@@ -169,6 +172,8 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 robots = world_count * robot_count
                 row["robot_steps_per_s_full_graph"] = robots / (row["full_graph_ms"] / 1e3)
                 row["robot_steps_per_s_physics"] = robots / (row["physics_ms"] / 1e3)
+                row["robot_steps_per_s_training"] = robots / (row["full_graph_noisy_ms"] / 1e3)
+                row["training_over_settled"] = row["full_graph_noisy_ms"] / row["full_graph_ms"]
                 row["overhead_vs_physics"] = row["full_graph_ms"] / row["physics_ms"] - 1.0
                 row["graph_speedup"] = row["full_eager_ms"] / row["full_graph_ms"]
                 row["unstable_worlds"] = env.unstable_world_count
@@ -181,7 +186,8 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
 
 
 MARKDOWN_KEYS = ["device", "robot_count", "world_count", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
-                 "kernels_ms", "low_level_ms", "low_level_mlp_ms", "actor_ms", "robot_steps_per_s_full_graph", "overhead_vs_physics", "graph_speedup",
+                 "kernels_ms", "low_level_ms", "low_level_mlp_ms", "actor_ms", "robot_steps_per_s_full_graph", "training_over_settled",
+                 "overhead_vs_physics", "graph_speedup",
                  "sane"]
 
 

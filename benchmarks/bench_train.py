@@ -11,9 +11,11 @@ of what the trainer itself measured per iteration (TensorBoard ``perf/``):
 * ``env_steps_per_s``: world control steps per second over both, the figure issue 5 asks for. For the
   pinch-lift-move task ``robot_steps_per_s`` multiplies it by the team size.
 
-The locomotion task is one robot per world; the PLM task is ``const+, cf+`` with two robots in phase 1 with the
-frozen low-level policy shipped in ``assets/policies/locomotion.pt`` when present (else the stance is held,
-which is recorded in the row).
+The locomotion task is one robot per world; the PLM task is ``const+, cf+`` with two robots held in one curriculum
+phase (``phase``, 3 by default: the carry, issue 41's condition; the phases differ in commands and payload mass, so in
+contacts and solver work) with the frozen low-level policy shipped in ``assets/policies/locomotion.pt`` when present
+(else the stance is held, which is recorded in the row). Every row records ``env_steps_per_s``, ``robot_steps_per_s``,
+``update_share`` and ``phase`` (None for locomotion, which has none).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from decplm.benchmark_results import markdown_table, results_writer
 DEFAULT_GPU_WORLDS = {"locomotion": [4096], "plm": [2048]}
 DEFAULT_CPU_WORLDS = {"locomotion": [16], "plm": [16]}
 TASKS = ("locomotion", "plm")
+DEFAULT_PLM_PHASE = 3
 SHIPPED_LOW_LEVEL = Path(__file__).resolve().parent.parent / "assets" / "policies" / "locomotion.pt"
 
 
@@ -46,7 +49,7 @@ def _perf_scalars(run_dir: Path) -> dict[str, list[float]]:
     return values
 
 
-def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: Path) -> dict:
+def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: Path, phase: int) -> dict:
     from dataclasses import replace
 
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
@@ -56,17 +59,18 @@ def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: P
     config = replace(RunnerConfig(), max_iterations=iterations, save_interval=10**9)
     env = LocomotionEnv(LocomotionEnvConfig(world_count=world_count), device=device)
     train(TorchVecEnv(env), config, run_dir)
-    return {"robot_count": 1, "steps_per_env": config.steps_per_env, "low_level": None}
+    return {"robot_count": 1, "steps_per_env": config.steps_per_env, "low_level": None, "phase": None}
 
 
-def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path) -> dict:
+def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, phase: int) -> dict:
     from dataclasses import replace
 
     from decplm.train.plm import PLMTrainingConfig, train_plm
     from decplm.train.plm_task import make_plm_training_env
 
     config = PLMTrainingConfig(world_count=world_count, low_level_policy=str(SHIPPED_LOW_LEVEL) if SHIPPED_LOW_LEVEL.exists() else None)
-    config = replace(config, runner=replace(config.runner, max_iterations=iterations, save_interval=10**9))
+    config = replace(config, runner=replace(config.runner, max_iterations=iterations, save_interval=10**9),
+                     curriculum=replace(config.curriculum, start_phase=phase, auto_advance=False))
     env = make_plm_training_env(config, device, run_dir)
     train_plm(env, config, run_dir)
     low_level = "assets/policies/locomotion.pt" if config.low_level_policy else "stance held"
@@ -75,10 +79,10 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path) ->
 
 
 def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tuple[str, ...] = TASKS, iterations: int = 6,
-        warmup: int = 2, on_row=None) -> list[dict]:
+        warmup: int = 2, on_row=None, phase: int = DEFAULT_PLM_PHASE) -> list[dict]:
     """Train each task for ``warmup + iterations`` iterations per world count; one row per (task, world count).
 
-    ``world_counts`` is one list for every task, or a list per task name."""
+    ``world_counts`` is one list for every task, or a list per task name; ``phase`` is the PLM task's (held)."""
     from decplm.sim.devices import device_name
 
     trainers = {"locomotion": _train_locomotion, "plm": _train_plm}
@@ -89,7 +93,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
                 run_dir = Path(tmp) / "run"
                 start = time.perf_counter()
                 row = {"device": device_name(device), "task": task, "world_count": world_count}
-                row.update(trainers[task](world_count, device, warmup + iterations, run_dir))
+                row.update(trainers[task](world_count, device, warmup + iterations, run_dir, phase))
                 row["wall_s"] = time.perf_counter() - start
                 perf = _perf_scalars(run_dir)
             measured = {name: values[warmup:] for name, values in perf.items()}
@@ -111,19 +115,24 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
     return rows
 
 
-MARKDOWN_KEYS = ["device", "task", "world_count", "robot_count", "low_level", "collection_s", "update_s", "env_steps_per_s",
+MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "low_level", "collection_s", "update_s", "env_steps_per_s",
                  "robot_steps_per_s", "update_share", "iterations_timed"]
 
 
-def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str) -> None:
+def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, phase: int | None = None,
+                 tasks: tuple[str, ...] | None = None) -> None:
     """Entry point of ``decplm bench train``."""
     import warp as wp
 
+    from decplm.errors import DecplmError
     from decplm.sim.devices import resolve_device
+
+    if tasks is not None and (not tasks or set(tasks) - set(TASKS)):
+        raise DecplmError(f"--tasks takes {' and/or '.join(TASKS)}, comma-separated; got {','.join(tasks) or 'nothing'}")
 
     wp.config.quiet = True
     device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
     write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
-    write(run(device, worlds, on_row=write))
+    write(run(device, worlds, tasks=tasks or TASKS, on_row=write, phase=phase or DEFAULT_PLM_PHASE))
     print(f"wrote {json_path} and its .md table")

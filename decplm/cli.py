@@ -895,17 +895,25 @@ def _load_benchmark(name: str):
 
 
 def _cmd_bench(args: argparse.Namespace) -> None:
-    module_name = {"kernels": "bench_kernels", "env": "bench_env", "train": "bench_train"}[args.target]
+    module_name = {"kernels": "bench_kernels", "env": "bench_env", "train": "bench_train", "cold": "bench_cold"}[args.target]
     path = Path(__file__).resolve().parent.parent / "benchmarks" / f"{module_name}.py"
     if not path.exists():
         issue = {"kernels": 3, "env": 4, "train": 5}[args.target]
         raise NotBuiltError(f"'decplm bench {args.target}' is not built yet (tracked in issue {issue})")
     module = _load_benchmark(module_name)
     extra = {}
-    if args.robots is not None or args.solver is not None:
-        if args.target != "env":
-            raise DecplmError("--robots and --solver apply to 'decplm bench env' only")
+    if args.solver is not None and args.target != "env":
+        raise DecplmError("--solver applies to 'decplm bench env' only")
+    if args.robots is not None and args.target not in ("env", "cold"):
+        raise DecplmError("--robots applies to 'decplm bench env' and 'decplm bench cold' only")
+    if (args.phase is not None or args.tasks is not None) and args.target != "train":
+        raise DecplmError("--phase and --tasks apply to 'decplm bench train' only")
+    if args.target == "env":
         extra = {"robot_counts": args.robots, "solver": _solver_overrides(args.solver)}
+    elif args.target == "cold":
+        extra = {"robot_counts": args.robots}
+    elif args.target == "train":
+        extra = {"phase": args.phase, "tasks": args.tasks}
     module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
 
 
@@ -1096,12 +1104,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_sweep)
 
     # bench -------------------------------------------------------------------------------------------
-    p = verbs.add_parser("bench", help="benchmark kernels, the environment or training")
-    p.add_argument("target", choices=("kernels", "env", "train"))
+    p = verbs.add_parser("bench", help="benchmark kernels, the environment, training or a cold start")
+    p.add_argument("target", choices=("kernels", "env", "train", "cold"),
+                   help="cold: seconds to the first eval step and train iteration with empty kernel caches")
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--worlds", type=_int_list, default=None, help="comma-separated world counts")
     p.add_argument("--json", required=True, help="output JSON path (a Markdown table is written beside it)")
-    p.add_argument("--robots", type=_int_list, default=None, help="env: comma-separated team sizes (default 2,4)")
+    p.add_argument("--robots", type=_int_list, default=None, help="env: comma-separated team sizes (default 2,4); cold: "
+                   "(default 2)")
+    p.add_argument("--phase", type=int, choices=(1, 2, 3), default=None, help="train: the PLM task's curriculum phase, "
+                   "held (default 3)")
+    p.add_argument("--tasks", type=lambda text: tuple(t.strip() for t in text.split(",") if t.strip()), default=None,
+                   help="train: locomotion, plm or both (default locomotion,plm)")
     p.add_argument("--solver", default=None, help='env: SolverConfig fields to change, as JSON, e.g. \'{"iterations": 10}\' '
                    "(recorded in each row)")
     p.set_defaults(func=_cmd_bench)
