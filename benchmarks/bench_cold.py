@@ -148,7 +148,8 @@ def _child(job: str, cache: str, report: str, argv: list[str]) -> None:
     def finish() -> None:
         wp.synchronize()
         Path(report).write_text(json.dumps({"first_step_time": time.time(), "module_loads": loads["count"],
-                                            "module_load_s": loads["seconds"], "warp": wp.__version__, "argv": argv}))
+                                            "module_load_s": loads["seconds"], "warp": wp.__version__, "argv": argv,
+                                            "kernel_cache_dir": wp.config.kernel_cache_dir}))
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(0)

@@ -1,15 +1,14 @@
 """Where the PPO update's time goes, on synthetic rollouts of the locomotion task's sizes.
 
 On an H200 the update was half of every locomotion iteration (0.150 of 0.311 s at 4,096 worlds: 20 minibatches of
-~24,600 samples through 3x128 MLPs, ~7.5 ms each, for far less arithmetic than that), so it is launch- and
-sync-bound. This times :meth:`decplm.train.ppo.PPO.update` as the trainer runs it against variants that remove
-one suspect each, so the next change is chosen by measurement:
+~24,600 samples through 3x128 MLPs, ~7.5 ms each, for far less arithmetic than that): launch- and sync-bound. The
+update now keeps its learning rate and statistics on the device, uses Adam's fused kernel, and on CUDA replays each
+minibatch's step from a CUDA graph (:mod:`decplm.train.ppo`). This times :meth:`decplm.train.ppo.PPO.update` as the
+trainer runs it against the same update launched eagerly:
 
-* ``adaptive`` — the trainer's defaults (adaptive learning rate: one ``.item()`` host sync per minibatch; Adam
-  with PyTorch's default implementation, ``foreach`` on CUDA);
-* ``fixed_lr`` — no per-minibatch sync (fixed learning rate);
-* ``fused_adam`` — Adam's fused CUDA kernel (one launch per step instead of a dozen);
-* ``fused_fixed`` — both.
+* ``captured`` — the trainer's default on CUDA (one process): each minibatch's step replayed from a CUDA graph;
+* ``eager`` — the same arithmetic launched op by op (the CPU's and the multi-process path);
+* ``eager_fixed_lr`` — eager, with a fixed learning rate (the adaptive rule's few kernels removed).
 
 ``python benchmarks/bench_update.py --device cuda [--worlds 4096] [--json OUT.json]``; a few seconds. The data are
 random (the timings do not depend on them); every variant updates the same networks from the same start.
@@ -32,10 +31,9 @@ from decplm.train.runner import RunnerConfig
 from decplm.train.storage import RolloutStorage
 
 VARIANTS = {
-    "adaptive": {"schedule": "adaptive", "fused": False},
-    "fixed_lr": {"schedule": "fixed", "fused": False},
-    "fused_adam": {"schedule": "adaptive", "fused": True},
-    "fused_fixed": {"schedule": "fixed", "fused": True},
+    "captured": {"schedule": "adaptive", "capture": True},
+    "eager": {"schedule": "adaptive", "capture": False},
+    "eager_fixed_lr": {"schedule": "fixed", "capture": False},
 }
 
 
@@ -53,9 +51,7 @@ def filled_storage(worlds: int, steps: int, device: torch.device, generator: tor
 
 def time_update(variant: dict, model: ActorCritic, storage: RolloutStorage, config: RunnerConfig, repeats: int) -> dict:
     model = copy.deepcopy(model)
-    ppo = PPO(model, dataclasses.replace(config.ppo, schedule=variant["schedule"]))
-    if variant["fused"]:
-        ppo.optimizer = torch.optim.Adam(model.parameters(), lr=ppo.learning_rate, fused=True)
+    ppo = PPO(model, dataclasses.replace(config.ppo, schedule=variant["schedule"]), capture_update=variant["capture"])
     advantages = storage.advantages.clone()
     device = storage.values.device
     times = []
@@ -90,7 +86,7 @@ def main() -> None:
     model = ActorCritic(L.OBSERVATION_SIZE, L.CRITIC_SIZE, L.ACTION_SIZE, 1, config.model).to(device)
     rows = []
     for name, variant in VARIANTS.items():
-        if variant["fused"] and device.type != "cuda":
+        if variant["capture"] and device.type != "cuda":
             continue
         row = {"variant": name, "worlds": args.worlds, **time_update(variant, model, storage, config, args.repeats)}
         print(row)

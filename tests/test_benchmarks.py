@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 
@@ -39,8 +41,39 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     assert row["robot_count"] == 2 and row["solver"] == json.loads(solver) and row["sane"] and row["physics_ms"] > 0
     assert data["commit"] == git_commit() and data["software"]["warp-lang"] == version("warp-lang")
     assert row["settle_steps"] > 0 and row["full_graph_ms"] > 0
+    assert row["training_over_settled"] == pytest.approx(row["full_graph_noisy_ms"] / row["full_graph_ms"])
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
+
+
+def test_cold_start_benchmark_measures_a_child_in_its_own_kernel_cache(tmp_path, monkeypatch):
+    """`decplm bench cold`'s measurement: a child process with the given Warp cache reports at its first eval step,
+    and leaves the cache it would otherwise use alone. (A truly cold CPU compile takes ~15 min; the cache is seeded
+    here with this process's, which the env benchmark above filled, so the child mostly loads.)"""
+    import shutil
+
+    import warp as wp
+
+    from decplm.cli import _load_benchmark, build_parser
+
+    bench_cold = _load_benchmark("bench_cold")
+    wp.init()
+    default_cache = tmp_path / "default"  # the cache the child would use if it did not set its own
+    default_cache.mkdir()
+    monkeypatch.setenv("WARP_CACHE_PATH", str(default_cache))
+    cache = tmp_path / "cache"
+    parent_cache = Path(wp.config.kernel_cache_dir)  # .../<warp version>, as Warp lays out a cache
+    shutil.copytree(parent_cache, cache / "warp" / parent_cache.name)
+    seeded = sum(1 for _ in (cache / "warp").rglob("*.meta"))
+    report = bench_cold.measure("eval", "cpu", 2, 1, cache, timeout_s=1500)
+    assert not any(default_cache.iterdir())
+    assert Path(report["kernel_cache_dir"]).resolve().parent == (cache / "warp").resolve()
+    assert sum(1 for _ in (cache / "warp").rglob("*.meta")) >= seeded
+    assert report["first_s"] > 0 and report["module_loads"] > 0 and report["module_load_s"] >= 0
+    assert report["warp"] == wp.__version__ and report["argv"][:2] == ["eval", "plm"] and "--worlds" in report["argv"]
+    # Each job's command line is decplm's own: a typo here would only show on the GPU.
+    for job in bench_cold.JOBS:
+        build_parser().parse_args(bench_cold.job_arguments(job, "cpu", 3, 4, tmp_path))
 
 
 def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
@@ -57,6 +90,9 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
         assert row["iterations_timed"] >= 1 and row["collection_s"] > 0 and row["update_s"] > 0
         assert abs(row["env_steps_per_s"] * row["iteration_s"] - 4 * row["steps_per_env"]) < 1e-6 * row["env_steps_per_s"] + 1e-6
     assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
+    assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in issue 41's phase by default
+    assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
+    assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
     assert (tmp_path / "train.md").read_text().count("\n") == 4
 
 
@@ -73,5 +109,5 @@ def test_update_benchmark_times_every_variant_the_device_has(tmp_path):
     assert result.returncode == 0, result.stderr
     data = json.loads(out.read_text())
     assert data["device"] == "cpu" and data["samples_per_minibatch"] == 8 * 24 // 4
-    assert [row["variant"] for row in data["rows"]] == ["adaptive", "fixed_lr"]  # fused Adam is CUDA-only here
+    assert [row["variant"] for row in data["rows"]] == ["eager", "eager_fixed_lr"]  # CUDA graphs are CUDA-only
     assert all(row["update_ms"] > 0 and row["per_minibatch_ms"] * 20 == pytest.approx(row["update_ms"], rel=1e-3, abs=0.05) for row in data["rows"])

@@ -75,3 +75,76 @@ def test_adaptive_learning_rate_rule():
     for _ in range(50):
         algorithm._adapt_learning_rate(1.0)
     assert algorithm.learning_rate == pytest.approx(1e-5)  # floor
+
+
+def _reference_update(ppo: PPO, optimizer: torch.optim.Optimizer, storage, learning_rate: float) -> tuple[dict, float]:
+    """The update as it was before issue 41, kept as the reference: validated distributions, the KL read to the host
+    every minibatch for a Python-float learning rate, PyTorch's default Adam, each statistic read on its own."""
+    config = ppo.config
+    advantages = storage.advantages
+    advantages.copy_((advantages - advantages.mean()) / (advantages.std() + 1e-8))
+    if ppo.actor_critic.value_normalizer is not None:
+        ppo.actor_critic.value_normalizer.update(storage.returns.reshape(-1, 1))
+    sums = {name: 0.0 for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl")}
+    count = 0
+    for batch in storage.minibatches(config.minibatch_count, config.epoch_count):
+        actor = ppo.actor_critic.actor
+        mean = actor.mean_net(batch.policy_observations)
+        torch.distributions.Normal(mean, actor.log_std.exp().expand_as(mean), validate_args=True)  # its host checks
+        losses = ppo.compute_losses(batch)
+        kl = losses.kl.item()
+        if kl > 2.0 * config.desired_kl:
+            learning_rate = max(config.learning_rate_min, learning_rate / 1.5)
+        elif 0.0 < kl < 0.5 * config.desired_kl:
+            learning_rate = min(config.learning_rate_max, learning_rate * 1.5)
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate
+        optimizer.zero_grad(set_to_none=True)
+        losses.total.backward()
+        torch.nn.utils.clip_grad_norm_(ppo.actor_critic.parameters(), config.max_grad_norm)
+        optimizer.step()
+        actor.clamp_noise_()
+        for name, value in zip(sums, (losses.policy, losses.value, losses.entropy, losses.approx_kl, losses.clipfrac, losses.kl)):
+            sums[name] += value.item()
+        count += 1
+    stats = {name: total / count for name, total in sums.items()}
+    stats["explained_var"] = (1.0 - (storage.returns - storage.values).var() / storage.returns.var()).item()
+    return stats, learning_rate
+
+
+@pytest.mark.parametrize("capture", [False, True], ids=["eager", "captured"])
+def test_update_takes_the_steps_of_the_reference_update(tmp_path, device, capture):
+    """The update without per-minibatch host syncs (device learning rate, fused Adam, one read-back; on CUDA a
+    captured step) moves the networks as the update it replaced did, learning rate decisions included."""
+    import copy
+
+    if capture and not device.startswith("cuda"):
+        pytest.skip("CUDA graphs are CUDA-only")
+    model = ModelConfig(actor_hidden_sizes=(32, 32), critic_hidden_sizes=(32, 32), normalize_values=True, max_noise_std=1.05)
+    ppo_config = PPOConfig(learning_rate=3e-3, desired_kl=0.002, epoch_count=3, minibatch_count=4)
+    runner = _collected_runner(tmp_path, ppo_config, model)
+    start_model = runner.actor_critic.to(device)
+    start_storage = copy.deepcopy(runner.storage)
+    for name in start_storage.BATCH_FIELDS:
+        setattr(start_storage, name, getattr(start_storage, name).to(device))
+
+    reference_model, reference_storage = copy.deepcopy(start_model), copy.deepcopy(start_storage)
+    reference = PPO(reference_model, ppo_config, capture_update=False)
+    reference_optimizer = torch.optim.Adam(reference_model.parameters(), lr=ppo_config.learning_rate)
+    tested_model, tested_storage = copy.deepcopy(start_model), copy.deepcopy(start_storage)
+    tested = PPO(tested_model, ppo_config, capture_update=capture)
+
+    learning_rate, rates = ppo_config.learning_rate, set()
+    for update in range(5):  # the captured step is made in the first update and replayed in the others
+        torch.manual_seed(update)
+        expected, learning_rate = _reference_update(reference, reference_optimizer, reference_storage, learning_rate)
+        torch.manual_seed(update)
+        stats = tested.update(tested_storage)
+        rates.add(round(learning_rate, 12))
+        assert stats["learning_rate"] == pytest.approx(learning_rate, rel=1e-5)
+        for name, value in expected.items():
+            assert stats[name] == pytest.approx(value, rel=1e-4, abs=1e-6), name
+        for (name, a), b in zip(reference_model.state_dict().items(), tested_model.state_dict().values()):
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6, msg=f"{name} after update {update}")
+    assert len(rates) > 1, "the adaptive learning rate never moved: the test does not exercise its rule"
+    assert tested.learning_rate == pytest.approx(learning_rate, rel=1e-5)

@@ -195,9 +195,12 @@ class GaussianActor(nn.Module):
         return self.mean_net(observation)
 
     def distribution(self, observation: torch.Tensor) -> torch.distributions.Normal:
-        """The action distribution for ``observation`` ``(..., observation_size)``."""
+        """The action distribution for ``observation`` ``(..., observation_size)``.
+
+        Unvalidated: checking that the std is positive (it is an exponential) and each sample finite costs a host
+        sync per check, several per rollout step and per minibatch."""
         mean = self.mean_net(observation)
-        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean), validate_args=False)
 
 
 class BatchedLinear(nn.Module):

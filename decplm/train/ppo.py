@@ -3,6 +3,13 @@
 The same class trains the single-robot locomotion policy (PPO) and the shared high-level policy (MAPPO):
 the actor is shared by all agents, the critic sees its own observation group and may be one network per
 agent index (see :class:`decplm.train.models.Critic`).
+
+The update does not wait on the device between minibatches: the adaptive learning rate is a tensor that the KL
+rule updates on the device (and Adam reads there: its fused kernel), the loss statistics are summed on the device,
+and everything the update reports is read back once at its end. On CUDA (one process) each minibatch's whole
+step, from gathering its samples to Adam's update, is then captured once in a CUDA graph and replayed: the update
+of a 3x128 MLP on ~25,000 samples is a few hundred small kernels, and launching them one by one from Python cost
+more than running them (``benchmarks/bench_update.py``). The captured and the eager step do the same arithmetic.
 """
 
 from __future__ import annotations
@@ -94,23 +101,47 @@ def gaussian_kl(
     ).sum(-1)
 
 
+CAPTURE_WARMUP_MINIBATCHES = 3
+"""Minibatches run eagerly (on a side stream, as PyTorch asks before a capture) before the step is captured."""
+
+
 class PPO:
     """Clipped-surrogate PPO with a clipped value loss, an entropy bonus and an adaptive learning rate.
 
     Args:
-        actor_critic: the networks to train.
+        actor_critic: the networks to train (on their device already).
         config: hyper-parameters.
         distributed: the training processes; with several, gradients, advantage statistics, the KL that drives
             the learning rate and the returned statistics are reduced over all of them (see
             :mod:`decplm.train.distributed`). None: a single process.
+        capture_update: replay each minibatch's step from a CUDA graph; None: on CUDA with a single process
+            (collectives are not captured).
     """
 
-    def __init__(self, actor_critic: ActorCritic, config: PPOConfig, distributed: DistributedContext | None = None):
+    def __init__(self, actor_critic: ActorCritic, config: PPOConfig, distributed: DistributedContext | None = None,
+                 capture_update: bool | None = None):
         self.actor_critic = actor_critic
         self.config = config
         self.distributed = distributed or DistributedContext()
-        self.learning_rate = config.learning_rate
-        self.optimizer = torch.optim.Adam(actor_critic.parameters(), lr=config.learning_rate)
+        device = next(actor_critic.parameters()).device
+        # The learning rate lives on the device, where the KL rule changes it and the optimizer reads it.
+        self._learning_rate = torch.tensor(config.learning_rate, dtype=torch.float32, device=device)
+        self.optimizer = make_optimizer(actor_critic.parameters(), self._learning_rate)
+        if capture_update is None:
+            capture_update = device.type == "cuda" and not self.distributed.enabled
+        if capture_update and (device.type != "cuda" or self.distributed.enabled):
+            raise ValueError("capture_update needs a CUDA device and a single process")
+        self.capture_update = capture_update
+        self._captured: _CapturedStep | None = None
+
+    @property
+    def learning_rate(self) -> float:
+        """The current (adapted) Adam step size; reading it waits for the device."""
+        return float(self._learning_rate)
+
+    @learning_rate.setter
+    def learning_rate(self, value: float) -> None:
+        self._learning_rate.fill_(value)
 
     @torch.no_grad()
     def act(self, policy_observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -158,15 +189,38 @@ class PPO:
             kl = gaussian_kl(batch.action_means, batch.action_stds, distribution.mean, distribution.stddev).mean()
         return LossTerms(total, policy_loss, value_loss, entropy, approx_kl, clipfrac, kl)
 
-    def _adapt_learning_rate(self, kl: float) -> None:
-        """rsl_rl's rule: shrink the step by 1.5 when the KL overshoots twice the target, grow it when under half."""
+    @torch.no_grad()
+    def _adapt_learning_rate(self, kl: torch.Tensor | float) -> None:
+        """rsl_rl's rule: shrink the step by 1.5 when the KL overshoots twice the target, grow it when under half.
+
+        On the device, in place (the optimizer holds the same tensor), so it needs no host sync and can be captured."""
         config = self.config
-        if kl > 2.0 * config.desired_kl:
-            self.learning_rate = max(config.learning_rate_min, self.learning_rate / 1.5)
-        elif 0.0 < kl < 0.5 * config.desired_kl:
-            self.learning_rate = min(config.learning_rate_max, self.learning_rate * 1.5)
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate
+        learning_rate = self._learning_rate
+        kl = torch.as_tensor(kl, dtype=learning_rate.dtype, device=learning_rate.device)
+        shrunk = (learning_rate / 1.5).clamp_(min=config.learning_rate_min)
+        grown = (learning_rate * 1.5).clamp_(max=config.learning_rate_max)
+        under = (kl > 0.0) & (kl < 0.5 * config.desired_kl)
+        learning_rate.copy_(torch.where(kl > 2.0 * config.desired_kl, shrunk, torch.where(under, grown, learning_rate)))
+
+    def _minibatch_step(self, storage: RolloutStorage, index: torch.Tensor, sums: torch.Tensor) -> None:
+        """One gradient step on the samples at ``index``; adds its loss terms (:data:`STAT_NAMES` order) to ``sums``.
+
+        No host sync and no Python branch on device data: it is what a CUDA graph captures."""
+        config = self.config
+        distributed = self.distributed.enabled
+        losses = self.compute_losses(storage.batch(index))
+        if config.schedule == "adaptive":
+            # Every process adapts to the same (averaged) KL, so their learning rates stay equal.
+            self._adapt_learning_rate(all_reduce_mean_(losses.kl.clone()) if distributed else losses.kl)
+        self.optimizer.zero_grad(set_to_none=True)
+        losses.total.backward()
+        if distributed:
+            # Averaged before clipping, so every process clips the same gradient and takes the same step.
+            all_reduce_gradients_(self.actor_critic.parameters())
+        nn.utils.clip_grad_norm_(self.actor_critic.parameters(), config.max_grad_norm)
+        self.optimizer.step()
+        terms = (losses.policy, losses.value, losses.entropy, losses.approx_kl, losses.clipfrac, losses.kl)
+        sums.add_(torch.stack([term.detach() for term in terms]))
 
     def update(self, storage: RolloutStorage) -> dict[str, float]:
         """``epoch_count`` x ``minibatch_count`` gradient steps on a full rollout (returns already computed).
@@ -174,7 +228,7 @@ class PPO:
         Returns:
             Means over the minibatches of the loss terms (``policy_loss``, ``value_loss``, ``entropy``,
             ``approx_kl``, ``clipfrac``, ``kl``), plus ``explained_var`` of the collecting critic and the final
-            ``learning_rate``; with several processes, each averaged over them.
+            ``learning_rate``; with several processes, each averaged over them. Read from the device once.
         """
         config = self.config
         distributed = self.distributed.enabled
@@ -188,53 +242,106 @@ class PPO:
         if self.actor_critic.value_normalizer is not None:
             self.actor_critic.value_normalizer.update(storage.returns.reshape(-1, 1))
 
-        names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl")
-        sums = {name: torch.zeros((), device=storage.values.device) for name in names}
+        captured = self._captured_step(storage) if self.capture_update else None
+        sums = captured.sums if captured is not None else torch.zeros(len(STAT_NAMES), device=storage.values.device)
+        sums.zero_()
         update_count = 0
-        for batch in storage.minibatches(config.minibatch_count, config.epoch_count):
-            losses = self.compute_losses(batch)
-            if config.schedule == "adaptive":
-                # One host sync per minibatch, as in rsl_rl; the update is not part of the captured step.
-                # Every process adapts to the same (averaged) KL, so their learning rates stay equal.
-                kl = all_reduce_mean_(losses.kl.clone()) if distributed else losses.kl
-                self._adapt_learning_rate(kl.item())
-            self.optimizer.zero_grad(set_to_none=True)
-            losses.total.backward()
-            if distributed:
-                # Averaged before clipping, so every process clips the same gradient and takes the same step.
-                all_reduce_gradients_(self.actor_critic.parameters())
-            nn.utils.clip_grad_norm_(self.actor_critic.parameters(), config.max_grad_norm)
-            self.optimizer.step()
+        for index in storage.minibatch_indices(config.minibatch_count, config.epoch_count):
+            if captured is not None:
+                captured.run(index)
+            else:
+                self._minibatch_step(storage, index, sums)
+            # Outside the graph: the PLM curriculum replaces the ceiling's tensor between phases.
             self.actor_critic.actor.clamp_noise_()
-            for name, value in (
-                ("policy_loss", losses.policy),
-                ("value_loss", losses.value),
-                ("entropy", losses.entropy),
-                ("approx_kl", losses.approx_kl),
-                ("clipfrac", losses.clipfrac),
-                ("kl", losses.kl),
-            ):
-                sums[name] += value.detach()
             update_count += 1
 
-        stats = {name: (total / update_count).item() for name, total in sums.items()}
-        stats["explained_var"] = explained_variance(storage.values, storage.returns)
+        summary = torch.cat([sums / update_count, _explained_variance(storage.values, storage.returns).reshape(1),
+                             self._learning_rate.reshape(1)])
         if distributed:
-            local = torch.tensor([stats[name] for name in (*names, "explained_var")], device=storage.values.device)
-            stats.update(zip((*names, "explained_var"), all_reduce_mean_(local).tolist()))
-        stats["learning_rate"] = self.learning_rate
+            summary[:-1] = all_reduce_mean_(summary[:-1].clone())
+        values = summary.tolist()  # the update's one read-back
+        stats = dict(zip((*STAT_NAMES, "explained_var", "learning_rate"), values))
         return stats
 
+    def _captured_step(self, storage: RolloutStorage) -> _CapturedStep:
+        """The CUDA graph of :meth:`_minibatch_step` for this storage and optimizer (made anew when either changed)."""
+        minibatch_size = storage.step_count * storage.world_count // self.config.minibatch_count
+        key = (id(storage), minibatch_size, id(self.optimizer))
+        if self._captured is None or self._captured.key != key:
+            self._captured = _CapturedStep(self, storage, minibatch_size, key)
+        return self._captured
+
     def state_dict(self) -> dict[str, Any]:
-        """Optimizer state and the current (adapted) learning rate."""
-        return {"optimizer": self.optimizer.state_dict(), "learning_rate": self.learning_rate}
+        """Optimizer state and the current (adapted) learning rate (as numbers, not the device tensor)."""
+        optimizer = self.optimizer.state_dict()
+        for group in optimizer["param_groups"]:
+            group["lr"] = float(group["lr"])
+        return {"optimizer": optimizer, "learning_rate": self.learning_rate}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`."""
+        """Restore :meth:`state_dict` (the optimizer's state tensors are new: any captured step is made anew)."""
         self.optimizer.load_state_dict(state["optimizer"])
         self.learning_rate = float(state["learning_rate"])
         for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate
+            group["lr"] = self._learning_rate
+        self._captured = None
+
+
+STAT_NAMES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl")
+"""The loss terms :meth:`PPO.update` averages over its minibatches, in the order it sums them."""
+
+
+def make_optimizer(parameters, learning_rate: torch.Tensor) -> torch.optim.Adam:
+    """Adam reading its step size from the device tensor ``learning_rate``: the fused implementation (one kernel for
+    every parameter), capturable on CUDA (its step counts on the device too)."""
+    parameters = list(parameters)
+    capturable = parameters[0].device.type == "cuda"
+    return torch.optim.Adam(parameters, lr=learning_rate, fused=True, capturable=capturable)
+
+
+class _CapturedStep:
+    """:meth:`PPO._minibatch_step` in a CUDA graph: the minibatch's indices are copied into a fixed buffer, the graph
+    gathers its samples from the storage's (fixed) buffers, and the gradients, Adam's state, the learning rate and
+    the loss sums all stay at the addresses the capture saw.
+
+    The first :data:`CAPTURE_WARMUP_MINIBATCHES` minibatches run eagerly (real steps, on a side stream: PyTorch's
+    recipe for capturing a backward pass); the next is captured, then replayed for its own samples."""
+
+    def __init__(self, ppo: PPO, storage: RolloutStorage, minibatch_size: int, key: tuple):
+        self.ppo, self.storage, self.key = ppo, storage, key
+        device = storage.values.device
+        self.index = torch.zeros(minibatch_size, dtype=torch.long, device=device)
+        self.sums = torch.zeros(len(STAT_NAMES), device=device)
+        self.warmup_left = CAPTURE_WARMUP_MINIBATCHES
+        self.graph: torch.cuda.CUDAGraph | None = None
+
+    def run(self, index: torch.Tensor) -> None:
+        self.index.copy_(index)
+        if self.graph is not None:
+            self.graph.replay()
+            return
+        if self.warmup_left > 0:
+            self.warmup_left -= 1
+            stream = torch.cuda.Stream(self.index.device)
+            stream.wait_stream(torch.cuda.current_stream(self.index.device))
+            with torch.cuda.stream(stream):
+                self.ppo._minibatch_step(self.storage, self.index, self.sums)
+            torch.cuda.current_stream(self.index.device).wait_stream(stream)
+            return
+        # The capture records the step without running it (the gradients it makes come from the graph's own memory).
+        self.ppo.optimizer.zero_grad(set_to_none=True)
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            self.ppo._minibatch_step(self.storage, self.index, self.sums)
+        self.graph = graph
+        graph.replay()
+
+
+def _explained_variance(values: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    """:func:`explained_variance` as a device scalar (NaN where the returns do not vary)."""
+    variance = returns.var()
+    explained = 1.0 - (returns - values).var() / variance
+    return torch.where(variance == 0.0, torch.full_like(explained, float("nan")), explained)
 
 
 def explained_variance(values: torch.Tensor, returns: torch.Tensor) -> float:

@@ -206,31 +206,31 @@ class RolloutStorage:
         self.advantages.copy_(advantages)
         self.returns.copy_(returns)
 
-    def minibatches(self, minibatch_count: int, epoch_count: int) -> Iterator[Batch]:
-        """Shuffled minibatches over ``(step, world)`` samples, ``epoch_count`` passes over the rollout.
+    BATCH_FIELDS = ("policy_observations", "critic_observations", "actions", "log_probs", "action_means", "action_stds",
+                    "values", "advantages", "returns")
+    """The buffers a :class:`Batch` gathers, in its field order."""
+
+    def minibatch_indices(self, minibatch_count: int, epoch_count: int) -> Iterator[torch.Tensor]:
+        """The sample indices of each minibatch (into the flattened ``(step * world)`` axis), ``epoch_count``
+        shuffled passes of ``minibatch_count`` minibatches; one ``randperm`` on the device per pass, no host sync."""
+        sample_count = self.step_count * self.world_count
+        minibatch_size = sample_count // minibatch_count
+        for _ in range(epoch_count):
+            order = torch.randperm(sample_count, device=self.values.device)
+            for start in range(0, minibatch_size * minibatch_count, minibatch_size):
+                yield order[start : start + minibatch_size]
+
+    def batch(self, index: torch.Tensor) -> Batch:
+        """The samples at ``index`` (from :meth:`minibatch_indices`), gathered into new tensors.
 
         This is the trainer's one reshape of the rollout: ``(step, world, agent, ...)`` becomes
         ``(step * world, agent, ...)``. The agent axis stays whole because a per-agent critic needs to know
         which agent a row belongs to; the actor and the losses act on every ``(sample, agent)`` alike.
         """
-        sample_count = self.step_count * self.world_count
-        minibatch_size = sample_count // minibatch_count
-        flat = {
-            name: getattr(self, name).flatten(0, 1)
-            for name in (
-                "policy_observations",
-                "critic_observations",
-                "actions",
-                "log_probs",
-                "action_means",
-                "action_stds",
-                "values",
-                "advantages",
-                "returns",
-            )
-        }
-        for _ in range(epoch_count):
-            order = torch.randperm(sample_count, device=self.values.device)
-            for start in range(0, minibatch_size * minibatch_count, minibatch_size):
-                index = order[start : start + minibatch_size]
-                yield Batch(**{name: tensor[index] for name, tensor in flat.items()})
+        return Batch(**{name: getattr(self, name).flatten(0, 1)[index] for name in self.BATCH_FIELDS})
+
+    def minibatches(self, minibatch_count: int, epoch_count: int) -> Iterator[Batch]:
+        """Shuffled minibatches over ``(step, world)`` samples, ``epoch_count`` passes over the rollout
+        (:meth:`batch` of each of :meth:`minibatch_indices`)."""
+        for index in self.minibatch_indices(minibatch_count, epoch_count):
+            yield self.batch(index)
