@@ -1,23 +1,29 @@
-"""The solver's iterations per substep in the environment benchmark's loops, in the order it times them.
+"""The solver's work per substep in the environment benchmark's loops, in the order it times them.
 
-``python scripts/probe_solver_iterations.py WORLDS STEPS [DEVICE]`` (e.g. ``8 40 cpu``): the benchmark's scene (2
-robots, the box, phase 3) and its random low level and actions; ``STEPS`` control steps each of the full step with
-the action noise on, the full step with it off, the physics-only loop, and the full step again; prints the mean of
-MuJoCo-Warp's ``solver_niter`` (the last substep of each step, all worlds) over each loop, its first and last 5
-steps. Says whether the benchmark's full step and its physics-only baseline solve comparable states
-(``benchmarks/bench_env.py``, ``SETTLE_STEPS``)."""
+``python scripts/probe_solver_iterations.py WORLDS STEPS [DEVICE] [SOLVER_JSON]`` (e.g. ``8 40 cpu``): the benchmark's
+scene (2 robots, the box, phase 3) and its random low level and actions; ``STEPS`` control steps each of the full
+step with the action noise on, the full step with it off, the physics-only loop, and the full step again. For each
+loop it prints, from MuJoCo-Warp's ``Data`` after the last substep of each step: the mean of ``solver_niter`` over
+all worlds (its first and last 5 steps too), the mean over steps of its largest world (a GPU step loops until its
+last world converges, so that is what it pays), the constraint rows per world (``nefc``) and the contacts per world
+(``nacon``), and the seconds per step, each loop's relative to the settled full step ("noise off"). Says whether
+the benchmark's full step and its physics-only baseline solve comparable states (``benchmarks/bench_env.py``,
+``SETTLE_STEPS``) and what grows in the training condition. ``SOLVER_JSON`` changes SolverConfig fields, as
+``decplm bench env --solver`` does."""
 
 from __future__ import annotations
 
+import json
 import sys
 import tempfile
+import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 
-def main(world_count: int, steps: int, device: str = "cpu") -> None:
+def main(world_count: int, steps: int, device: str = "cpu", solver: str = "{}") -> None:
     import warp as wp
 
     wp.config.quiet = True
@@ -29,27 +35,40 @@ def main(world_count: int, steps: int, device: str = "cpu") -> None:
     bench_env = _load_benchmark("bench_env")
     with tempfile.TemporaryDirectory() as tmp:
         path = write_scene_usd(Path(tmp) / "scene.usda", SceneConfig(payload="box", robot_count=2))
-        loaded = load_scene(path, world_count, device, SolverConfig())
-        env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False),
+        solver_config = replace(SolverConfig(), **json.loads(solver))
+        loaded = load_scene(path, world_count, device, solver_config)
+        env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, solver=solver_config),
                      low_level=bench_env._random_low_level(world_count, 2, device))
         env.actions.assign(np.random.default_rng(0).uniform(-0.2, 0.2, size=(world_count, 2, 9)).astype(np.float32))
 
-        def iterations(step) -> np.ndarray:
-            counts = []
+        data = env.solver.mjw_data
+
+        def iterations(step) -> dict[str, np.ndarray]:
+            counts, rows, contacts, seconds = [], [], [], []
             for _ in range(steps):
+                wp.synchronize_device(device)
+                start = time.perf_counter()
                 step()
-                counts.append(env.solver.mjw_data.solver_niter.numpy().copy())
-            return np.array(counts)
+                wp.synchronize_device(device)
+                seconds.append(time.perf_counter() - start)
+                counts.append(data.solver_niter.numpy().copy())
+                rows.append(data.nefc.numpy().copy())
+                contacts.append(data.nacon.numpy()[0] / world_count)
+            return {"niter": np.array(counts), "nefc": np.array(rows), "nacon": np.array(contacts), "s": np.array(seconds)}
 
         loops = [("full step, noise on", iterations(env._step))]
         env.randomization_config = replace(env.randomization_config, action_noise_std=0.0)
         loops.append(("full step, noise off", iterations(env._step)))
         loops.append(("physics only", iterations(env.step_physics_only)))
         loops.append(("full step again", iterations(env._step)))
-        for name, counts in loops:
+        settled = loops[1][1]["s"][steps // 2:].mean()
+        for name, loop in loops:
+            counts = loop["niter"]
             print(f"{name:21s} iterations per substep: mean {counts.mean():5.2f}, first 5 steps {counts[:5].mean():5.2f}, "
-                  f"last 5 {counts[-5:].mean():5.2f}")
+                  f"last 5 {counts[-5:].mean():5.2f}, worst world {counts.max(axis=1).mean():5.2f}; rows per world "
+                  f"{loop['nefc'].mean():6.1f}, contacts per world {loop['nacon'].mean():5.1f}; time per step (second half) "
+                  f"{loop['s'][steps // 2:].mean() / settled:4.2f} x the settled step")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]), int(sys.argv[2]), *sys.argv[3:4])
+    main(int(sys.argv[1]), int(sys.argv[2]), *sys.argv[3:5])
