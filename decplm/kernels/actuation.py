@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import warp as wp
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 ARM_START = wp.constant(12)
 JOINTS = wp.constant(18)
 

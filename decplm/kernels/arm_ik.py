@@ -19,6 +19,10 @@ import warp as wp
 
 from decplm.kernels.frames import rotate_planar, yaw_of_quat
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 vec6 = wp.types.vector(length=6, dtype=wp.float32)
 mat66 = wp.types.matrix(shape=(6, 6), dtype=wp.float32)
 vec9 = wp.types.vector(length=9, dtype=wp.float32)

@@ -43,6 +43,10 @@ from decplm.kernels.actuation import pd_torque
 from decplm.kernels.frames import projected_gravity, rotate_planar, yaw_of_quat
 from decplm.kernels.rng import stream_for
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 LEG_JOINTS = wp.constant(12)
 """Leg joints per robot (first in the per-robot joint order)."""
 ARM_JOINTS = wp.constant(6)

@@ -21,6 +21,10 @@ from collections.abc import Sequence
 
 import warp as wp
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 ACTIVATION_NONE = wp.constant(0)
 """Identity (the output layer)."""
 ACTIVATION_ELU = wp.constant(1)

@@ -35,6 +35,10 @@ import warp as wp
 from decplm.kernels.frames import projected_gravity
 from decplm.kernels.rng import stream_for
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 JOINT_COUNT = 18
 """Joints per robot: 12 legs then 6 arm joints."""
 ACTION_COUNT = 9

@@ -14,6 +14,10 @@ import warp as wp
 from decplm.kernels.commands import PHASE_PINCH
 from decplm.kernels.rng import stream_for
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 
 @dataclass(frozen=True)
 class RandomizationConfig:

@@ -22,6 +22,10 @@ from decplm.kernels import locomotion
 from decplm.sim.policy_weights import FrozenMLP, MLPWeights, mlp_weights_from_state_dict
 from decplm.usd.robot import ARM_FOLDED, nominal_leg_angles
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 ACTION_SCALE = 0.25
 """Leg target offset per unit action [rad] (Isaac Lab Go2)."""
 ACTION_CLIP = 100.0

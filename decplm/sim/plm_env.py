@@ -44,6 +44,10 @@ from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
 from decplm.usd.contacts import balanced_squeeze_shares
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 ACTION_SIZE = 9
 ARM_ACTIONS = slice(0, 6)
 """A robot's action entries that offset its 6 arm joint targets (from the arm reference)."""
