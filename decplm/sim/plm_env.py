@@ -40,6 +40,7 @@ from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfi
 from decplm.kernels.randomization import RandomizationConfig
 from decplm.kernels.rewards import TERM_COUNT, TERM_NAMES, RewardConfig
 from decplm.kernels.terminations import TerminationConfig
+from decplm.sim.module_preload import preload_step_modules
 from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
 from decplm.usd.contacts import balanced_squeeze_shares
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
@@ -175,6 +176,10 @@ class PLMEnvConfig:
     """Contact force [N] between two robots' bodies above which they count as colliding."""
     simulate_physics: bool = True
     """Run the solver; ``False`` only for benchmarks that time everything else in the step."""
+    preload_modules: bool | None = None
+    """Before the first reset, compile every Warp module the step launches on several threads at once
+    (:func:`decplm.sim.module_preload.preload_step_modules`) instead of one by one at its first launch; None: on
+    CUDA, where a fresh kernel cache otherwise compiles for minutes before the first step (issue 41)."""
 
     def __post_init__(self) -> None:
         if self.phase not in PHASE_EPISODE_LENGTH:
@@ -478,6 +483,9 @@ class PLMEnv:
         self._pad_mu0 = float(self.model.shape_material_mu.numpy()[scene.pad_shape[0, 0]])
         self.set_phase(config.phase)
         self.graph = None
+        if config.preload_modules if config.preload_modules is not None else self.device.is_cuda:
+            # A dry pass of the step launches nothing; the reset below writes every world's state anew.
+            preload_step_modules(self._step, self.device)
         self.reset()
         self.randomize_model()
 
