@@ -147,4 +147,5 @@ def test_update_takes_the_steps_of_the_reference_update(tmp_path, device, captur
         for (name, a), b in zip(reference_model.state_dict().items(), tested_model.state_dict().values()):
             torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-6, msg=f"{name} after update {update}")
     assert len(rates) > 1, "the adaptive learning rate never moved: the test does not exercise its rule"
+    assert (tested._captured is not None and tested._captured.graph is not None) == capture  # replayed, not fallen back
     assert tested.learning_rate == pytest.approx(learning_rate, rel=1e-5)

@@ -14,6 +14,7 @@ more than running them (``benchmarks/bench_update.py``). The captured and the ea
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -255,7 +256,7 @@ class PPO:
             self.actor_critic.actor.clamp_noise_()
             update_count += 1
 
-        summary = torch.cat([sums / update_count, _explained_variance(storage.values, storage.returns).reshape(1),
+        summary = torch.cat([sums / update_count, explained_variance(storage.values, storage.returns).reshape(1),
                              self._learning_rate.reshape(1)])
         if distributed:
             summary[:-1] = all_reduce_mean_(summary[:-1].clone())
@@ -320,6 +321,9 @@ class _CapturedStep:
         if self.graph is not None:
             self.graph.replay()
             return
+        if not self.ppo.capture_update:  # a capture failed earlier in this update
+            self.ppo._minibatch_step(self.storage, self.index, self.sums)
+            return
         if self.warmup_left > 0:
             self.warmup_left -= 1
             stream = torch.cuda.Stream(self.index.device)
@@ -331,22 +335,22 @@ class _CapturedStep:
         # The capture records the step without running it (the gradients it makes come from the graph's own memory).
         self.ppo.optimizer.zero_grad(set_to_none=True)
         graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(graph):
+        try:
+            with torch.cuda.graph(graph):
+                self.ppo._minibatch_step(self.storage, self.index, self.sums)
+        except RuntimeError as error:  # an op that cannot be captured: train on, eagerly
+            warnings.warn(f"the PPO update could not be captured in a CUDA graph ({error}); it runs eagerly", stacklevel=3)
+            self.ppo.capture_update = False
+            self.ppo.optimizer.zero_grad(set_to_none=True)
             self.ppo._minibatch_step(self.storage, self.index, self.sums)
+            return
         self.graph = graph
         graph.replay()
 
 
-def _explained_variance(values: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
-    """:func:`explained_variance` as a device scalar (NaN where the returns do not vary)."""
+def explained_variance(values: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    """``1 - Var(returns - values) / Var(returns)``: 1 is a perfect critic, 0 no better than a constant; a device
+    scalar (NaN where the returns do not vary), read with the update's other statistics."""
     variance = returns.var()
     explained = 1.0 - (returns - values).var() / variance
     return torch.where(variance == 0.0, torch.full_like(explained, float("nan")), explained)
-
-
-def explained_variance(values: torch.Tensor, returns: torch.Tensor) -> float:
-    """``1 - Var(returns - values) / Var(returns)``: 1 is a perfect critic, 0 no better than a constant."""
-    variance = returns.var()
-    if variance.item() == 0.0:
-        return float("nan")
-    return (1.0 - (returns - values).var() / variance).item()
