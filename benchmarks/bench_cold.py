@@ -12,7 +12,8 @@ child is spawned, so interpreter start-up and imports count, as they do for a pe
 
 Each job is then run again with the cache it just filled (``warm_s``): the difference is what compilation costs.
 The child also counts the Warp modules it loaded that were not loaded yet (``module_loads``, each a (module, block
-size) variant) and the seconds spent in those loads (``module_load_s``: code generation, compilation and loading).
+size) variant) and the seconds spent in those loads (``module_load_s``: code generation, compilation and loading,
+summed over the threads that load modules in parallel, so it may exceed the wall time).
 
 ``decplm bench cold --device cuda --json OUT.json [--robots 2,3,...] [--worlds N]`` (Markdown beside it).
 """
@@ -126,9 +127,11 @@ def _child(job: str, cache: str, report: str, argv: list[str]) -> None:
     import warp as wp
 
     wp.config.kernel_cache_dir = cache  # before wp.init: the cache is chosen there
+    import threading
+
     from warp._src import context as warp_context
 
-    loads = {"count": 0, "seconds": 0.0}
+    loads, lock = {"count": 0, "seconds": 0.0}, threading.Lock()  # modules may load on several threads at once
     load = warp_context.Module.load
 
     def timed_load(self, device, block_dim=None, *args, **kwargs):
@@ -140,8 +143,9 @@ def _child(job: str, cache: str, report: str, argv: list[str]) -> None:
         try:
             return load(self, device, block_dim, *args, **kwargs)
         finally:
-            loads["count"] += 1
-            loads["seconds"] += time.perf_counter() - start
+            with lock:
+                loads["count"] += 1
+                loads["seconds"] += time.perf_counter() - start
 
     warp_context.Module.load = timed_load
 
