@@ -8,6 +8,10 @@ import warp as wp
 from decplm.kernels.locomotion_layout import ARM_JOINTS, LEG_JOINTS, finite_or_zero
 from decplm.kernels.rng import stream_for
 
+# Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
+# every module of the step; issue 41).
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.kernel
 def apply_locomotion_actions_kernel(
