@@ -31,7 +31,7 @@ from pathlib import Path
 from decplm.benchmark_results import markdown_table, results_writer
 
 ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_POLICY = ROOT / "assets" / "policies" / "plm_gpu_run5.pt"
+DEFAULT_POLICY = ROOT / "assets" / "policies" / "high_level.pt"
 DEFAULT_LOW_LEVEL = ROOT / "assets" / "policies" / "locomotion.pt"
 JOBS = ("eval", "train")
 TRAIN_PHASE = 3  # issue 41 trains in phase 3

@@ -64,10 +64,10 @@ def test_aot_cache_runs_the_sweep_it_is_asked_for_inside_the_recording_and_stops
 
     calls.clear()
     recording.clear()
-    aot.main(str(tmp_path / "with_sweep.tgz"), sweep_policy="assets/policies/plm_gpu_run4.pt")
+    aot.main(str(tmp_path / "with_sweep.tgz"), sweep_policy="assets/policies/high_level.pt")
     assert [argv[0] for argv in calls] == ["train", "sweep"]
     sweep = calls[1]
-    assert sweep[sweep.index("--policy") + 1] == "aot=assets/policies/plm_gpu_run4.pt"
+    assert sweep[sweep.index("--policy") + 1] == "aot=assets/policies/high_level.pt"
     assert sweep[sweep.index("--parts") + 1] == "team,ood"
     assert sweep[sweep.index("--episodes") + 1] == "1" and sweep[sweep.index("--device") + 1] == "cpu"
     assert all(recording)  # both ran while the block sizes were being recorded

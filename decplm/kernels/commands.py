@@ -71,7 +71,7 @@ class CommandTimeline:
     free. The target is integrated open loop from the command, so a team that lags falls further behind every
     step: at 0.4 m/s the gap grows to 3.6 m over a 9-s move, and ``base_constellation`` (``−d``, quadratic in the
     gap) averaged −2.4 per robot and control step over the last 100 phase-3 iterations of the twenty-second
-    session's GPU run (``docs/results/plm_gpu_run2.md``), more than the height, velocity and yaw-rate rewards
+    session's GPU run (``docs/results/plm_gpu_run2.md`` at 54c4be5), more than the height, velocity and yaw-rate rewards
     together pay. A
     team that had fallen behind could only stop that cost by ending the episode: dropping the payload, which
     is what that run's policy learned to do more often than its zero action. On a leash the gap, and the

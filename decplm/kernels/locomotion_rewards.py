@@ -102,7 +102,7 @@ class LocomotionRewardConfig:
     """``−(z_base − base_height_target)²`` [m²], base origin height over the flat ground. Not in Isaac Lab's Go2
     flat recipe (legged_gym has the term at weight 0): without it the CPU-trained policy walked crouched, its base
     at 0.13-0.19 m instead of ~0.29 m within a second of the start, which lowers the arm by as much and breaks the
-    high level's contact geometry (``docs/results/loco_cpu_probe.md``). At 50, a 15 cm crouch costs half the
+    high level's contact geometry (``docs/results/loco_cpu_probe.md`` at 54c4be5). At 50, a 15 cm crouch costs half the
     tracking reward."""
     hip_deviation: float = 1.0
     """``−Σ_legs (q_hip − q_hip,nominal)²`` [rad²] over the four abduction joints. Not in Isaac Lab's Go2 flat recipe
@@ -116,7 +116,7 @@ class LocomotionRewardConfig:
     ``standing_max_command``). Not in Isaac Lab's Go2 recipe (legged_gym's ``stand_still`` penalizes the joints'
     offsets instead, which a robot leaning against a load must have). Off by default: the shipped low levels were
     trained without it. It was tried on a low level fine-tuned under a pinch's steady load, which stepped where
-    the IK reference held still (``docs/results/loco_pinch_load.md``)."""
+    the IK reference held still (``docs/results/loco_pinch_load.md`` at 54c4be5)."""
     standing_max_command: float = 0.1
     """Planar command speed [m/s] and yaw rate [rad/s] up to which a command counts as standing."""
     base_height_target: float = 0.29

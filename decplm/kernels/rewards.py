@@ -173,7 +173,7 @@ class RewardConfig:
     :attr:`pad_force_target`: the squeeze itself, which no other term sees (a pad that presses less stays where it
     was until it slips, so the contact terms notice only once it has let go). Off by default (weight 0, the paper has
     no such term). Why it exists: run 4's drops come in the move, when the pads' squeeze falls from about 47 N to
-    16-33 N and the payload sinks (``docs/results/plm_gpu_run4.md``), and its arm actions are what keeps the squeeze
+    16-33 N and the payload sinks (``docs/results/plm_gpu_run4.md`` at 54c4be5), and its arm actions are what keeps the squeeze
     up then (frozen from 5 s, its drops rise from 11 to 26 % of logs: ``scripts/diag_evaluation.py armhold`` at 54c4be5)."""
     pad_force_target: float = 50.0
     """Normal force [N] at which :attr:`pad_force` saturates: about what run 4's pads press on the held logs."""
@@ -187,7 +187,7 @@ class RewardConfig:
     robot and control step (``lost_contact`` 1, the contact constellation ~0.5, outside its region), 75-100 per
     second. A fixed penalty of 20 (the rate at 0) is what 10-13 steps of that cost, so from the lift on, knocking
     a 0.1-2 kg payload over (a drop ends the episode) paid far better than holding it, and the phase-2 CPU runs
-    lost their pinch that way (``docs/results/plm_phase2_cpu_probe.md``: contact at 4 s 0.38 → 0.08, 60-75 % of
+    lost their pinch that way (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5: contact at 4 s 0.38 → 0.08, 60-75 % of
     episodes ended by a drop). At 5/s the penalty (weight 20) grows by 100 per second left, 2 per step: ending
     early never pays better than staying in contact's worst steady state."""
 
@@ -199,9 +199,9 @@ class RewardConfig:
     """Scale σ_v [m/s] of the velocity-tracking exponential. Why this wide: a team that stands still misses a
     command of the protocol's U(−0.4, 0.4) m/s per axis by 0.33 m/s RMS, where ``exp(−e²/σ_v²)`` at the earlier
     0.1 m/s is 2e-5 and flat, so nothing in it points a standing team toward moving: the third GPU run's velocity
-    term stayed flat for 752 iterations (``docs/results/plm_gpu_run3.md``). At 0.3 m/s it is 0.30 there and steepest
+    term stayed flat for 752 iterations (``docs/results/plm_gpu_run3.md`` at 54c4be5). At 0.3 m/s it is 0.30 there and steepest
     near it; the fourth run, trained with it (and with more base-command noise, so the two are not separated),
-    carried (``docs/results/plm_gpu_run4.md``). Isaac Lab's and legged_gym's locomotion tasks use 0.5 m/s."""
+    carried (``docs/results/plm_gpu_run4.md`` at 54c4be5). Isaac Lab's and legged_gym's locomotion tasks use 0.5 m/s."""
     yaw_rate_sigma: float = 0.4
     """Scale σ_ω [rad/s] of the yaw-rate-tracking exponential (0.2 before the fourth GPU run, for the same reason as
     :attr:`linear_velocity_sigma`)."""

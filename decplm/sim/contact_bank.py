@@ -47,7 +47,7 @@ reference, randomization, 64 worlds of phase 2, those still in their first episo
 3 cm at 6 s; at most 15 N, 50 %; of those needing more, none of 9. At 2 kg and friction 0.6, 21 % of the
 sampler's sets need at most 20 N; at the mean phase-2 payload (1 kg on friction 0.8) those need about 8 N. With
 them the zero action's lift success rose from 0.32 to 0.50 (counted the old way, without the episodes that ended
-before the check; ``docs/results/plm_phase2_cpu_probe.md``). The evaluation scenes pass: their 2-robot box and
+before the check; ``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5). The evaluation scenes pass: their 2-robot box and
 log sets need 16.4 N a pad (the least a two-pad set can need at 2 kg on friction 0.6), the 4-robot box 11.9 N."""
 
 

@@ -110,7 +110,7 @@ class PLMEnvConfig:
     from the contact pose (``scripts/probe_lift_kinematics.py`` at 54c4be5), one to two action units against a policy noise
     of 0.1, which phase-2 runs so far have not found; the reference uses only what each robot observes (its
     command and ``t_sync``), so execution stays decentralized. On the CPU (2026-12-16, 415 phase-2 iterations of 32
-    worlds) it did not make the lift learnable: the pads rose but slid off (``docs/results/plm_phase2_cpu_probe.md``)."""
+    worlds) it did not make the lift learnable: the pads rose but slid off (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5)."""
     arm_squeeze_reference: float = 0.0
     """Squeeze reference [m]; 0 (the default, the paper's setting) turns it off. When positive, the arm pose the
     actions are offsets from pushes the pad this many metres past its contact pose along the pad's normal (into the
@@ -119,7 +119,7 @@ class PLMEnvConfig:
     the squeeze. The zero action's pad goal then moves as the scripted controller's does (:mod:`decplm.sim.scripted`,
     3 cm past the surface) before it rises. Why: a lift needs the pads to press the payload hard enough that friction carries its
     weight while the arm pose changes, and with the lift reference alone the phase-1 policy's pads rose but slid off
-    (``docs/results/plm_phase2_cpu_probe.md``). Like the lift reference it uses only each robot's own ``t_sync``.
+    (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5). Like the lift reference it uses only each robot's own ``t_sync``.
     It is a static pose in the base frame, so it squeezes less where the base stands off its nominal pose: with zero
     actions on a 2 kg box, randomization on, 8 worlds (``scripts/probe_phase2_masses.py zero ...`` at 54c4be5), 3 cm pressed
     13 N per pad at the lift start and 6 cm 26 N; the scripted controller, which re-solves its IK from the base it
@@ -150,8 +150,8 @@ class PLMEnvConfig:
     arm_reference_base_hold_gain: float = arm_ik.BASE_HOLD_GAIN
     """The IK reference's base hold [1/s] (:data:`decplm.kernels.arm_ik.BASE_HOLD_GAIN`, whose value is the default):
     the base command per metre the shown frame has drifted along its normal. 0 turns it off, for a low level that
-    leans into the pinch's load by itself (``assets/policies/locomotion_pinch.pt``): the hold's steady command makes
-    such a low level step, and each step opens the pinch (``docs/results/loco_pinch_load.md``)."""
+    leans into the pinch's load by itself (``assets/policies/locomotion_pinch.pt`` at 54c4be5): the hold's steady command makes
+    such a low level step, and each step opens the pinch (``docs/results/loco_pinch_load.md`` at 54c4be5)."""
     arm_reference_feedforward: float = arm_ik.BASE_FEEDFORWARD
     """Share [-] of the carry's base velocity the IK reference adds to the base command
     (:data:`decplm.kernels.arm_ik.BASE_FEEDFORWARD`, whose value, off, is the default)."""

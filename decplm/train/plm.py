@@ -136,7 +136,7 @@ class CurriculumConfig:
     """Payload mass range [kg] phase 2 starts with, moving linearly to the environment's own (U(0.1, 2) kg, the
     paper's) over :attr:`lift_mass_warmup_iterations`; ``None`` starts at the environment's. Why: a pinch learned
     on phase 1's immovable 100 kg box presses as hard as it likes, and on 1-2 kg boxes it shoves and tips them
-    (``docs/results/plm_phase2_cpu_probe.md``: the CPU runs on U(0.1, 2) kg lost the pinch, contact at 4 s 0.38 →
+    (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5: the CPU runs on U(0.1, 2) kg lost the pinch, contact at 4 s 0.38 →
     0.08, while on U(2, 8) kg they kept 0.44-0.67; the ninth session's GPU run lost it on U(0.1, 2) kg too). Each
     world keeps its own draw, mapped into the moving range (:meth:`~decplm.sim.plm_env.PLMEnv.set_payload_mass_range`)."""
     lift_mass_warmup_iterations: int = 200
@@ -150,7 +150,7 @@ class CurriculumConfig:
     :func:`default_plm_runner_config`), and a team never moved by more than that cannot find the carry. Under a
     0.03 cap on the base command the third GPU run's velocity error stayed at standing still's (0.218 m/s) for 752
     iterations; the fourth, with this start and ceiling (and wider velocity kernels, so the two are not separated),
-    carried the log at 0.093 m/s after 696 (``docs/results/plm_gpu_run4.md``)."""
+    carried the log at 0.093 m/s after 696 (``docs/results/plm_gpu_run4.md`` at 54c4be5)."""
     phase3_max_noise_std: tuple[float, ...] | None = PHASE3_MAX_NOISE_STD
     """Ceiling on the exploration noise in phase 3 (see :attr:`phase3_init_noise_std`; both are given or neither)."""
 
@@ -217,12 +217,12 @@ def default_plm_runner_config() -> RunnerConfig:
             # against 20-28 % from 0.5. With the low-level policy walking the base, noise on the base command
             # moves the robots away and 0.25 everywhere held contact in 0-1 % of robots through 180 iterations;
             # 0.1 on the arm and 0.05 on the base command, from the zero action (output gain below), 7-15 % in
-            # the first 200 iterations and 32-53 % after 200-404 (docs/results/plm_phase1_cpu_probe.md).
+            # the first 200 iterations and 32-53 % after 200-404 (docs/results/plm_phase1_cpu_probe.md at 54c4be5).
             init_noise_std=per_action(arm=0.1, base=0.05),
             # Never wider than that start: on an H200 (2,048 worlds) phase 1 narrowed it to a mean of 0.052 while
             # the pinch took (contact at 4 s 0.13 -> 0.95 in 300 iterations); after the switch the entropy bonus
             # widened it to 0.48 in 300 iterations of phase 2 and the pinch went with it (0.67 -> 0.001), as the
-            # noise figures above predict (docs/results/plm_gpu_run1.md).
+            # noise figures above predict (docs/results/plm_gpu_run1.md at 54c4be5).
             max_noise_std=per_action(arm=0.1, base=0.05),
             # Start at the zero action (the 4 cm press with the base still): PyTorch's initialization gives each
             # action a random bias of about 0.1, i.e. a base command that walks the robot 40 cm away by 4 s.
@@ -255,7 +255,7 @@ class PLMTrainingConfig:
     force-closure contact sets), or another payload (``log``, ``barrel``, ``couch`` or a payload ``.usd`` file) with
     the one contact set the scene plans on it, the robots' random start offsets varying the rest; a mesh file (OBJ,
     STL, PLY, OFF, glTF / GLB, in metres, z up: :mod:`decplm.usd.mesh_payload`) needs ``training_payload_mass``. A box's flat bottom
-    resists a couple between the pads that rolls a log, so a box-only policy may learn one (``docs/results/plm_gpu_run3.md``);
+    resists a couple between the pads that rolls a log, so a box-only policy may learn one (``docs/results/plm_gpu_run3.md`` at 54c4be5);
     a resume may change it (``DECPLM_PLM_CONFIG``), so a run can alternate payloads between pieces."""
     training_payload_mass: float | None = None
     """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
@@ -677,7 +677,7 @@ class PLMRunner(Runner):
             tqdm.write(f"curriculum: phase {previous_phase} -> {state.phase} after iteration {self.iteration}")
             if self.distributed.is_main:
                 # The policy as its phase left it, whatever the next phase does to it (on an H200, 300 iterations
-                # of phase 2 lost the pinch that phase 1 had learned: docs/results/plm_gpu_run1.md). Resuming
+                # of phase 2 lost the pinch that phase 1 had learned: docs/results/plm_gpu_run1.md at 54c4be5). Resuming
                 # from it starts the next phase at its beginning; --init or eval take its networks.
                 save_checkpoint(self.checkpoint_dir / f"phase{previous_phase}_end.pt", self.state_dict())
             self._set_phase_noise(restart=True)  # after the save: phase{N}_end.pt keeps the noise its phase ended with

@@ -8,7 +8,7 @@ Warp loads cubins there rather than PTX), and packs the binaries and their metad
 into OUT.tgz. ``bash scripts/gpu/warp_cache.sh restore OUT.tgz`` on the GPU machine puts them in its cache.
 
 With ``AOT_SWEEP_POLICY=POLICY`` (a policy as ``decplm sweep --policy`` takes it, e.g. the committed
-``assets/policies/plm_gpu_run4.pt``) it also runs issue 7's sweep of that policy, one episode in one world a job, over
+``assets/policies/high_level.pt``) it also runs issue 7's sweep of that policy, one episode in one world a job, over
 the team sizes 2..10 and the other payloads (``--parts team,ood``; about 5 more minutes). MuJoCo-Warp specializes three
 of its solver kernels to a model's size (``solve_init_jaref``, ``update_gradient_cholesky_blocked``,
 ``linesearch_jv_fused``: checked on the CPU, a 7-robot evaluation compiled those three and nothing else), so a
