@@ -73,20 +73,44 @@ def test_shipped_team_went_through_the_curriculum_and_pinches_the_100kg_box():
     assert np.all(moved < 0.01), moved
 
 
-def test_shipped_team_bundles_the_shipped_low_level_and_its_metrics_name_both():
-    """The README's claim that ``locomotion.onnx`` is the team's low level, and that the metrics JSON measured this
-    team on it: the bundled low level is byte for byte ``locomotion.pt``."""
-    import hashlib
+def test_shipped_team_bundles_the_low_level_it_trained_on_and_its_metrics_name_it():
+    """The team walks on the low level it was trained on, bundled in ``high_level.pt`` (``high_level.low_level.onnx``
+    is its export), and the metrics JSONs measured the team on exactly those legs. ``locomotion.pt`` is a newer, steadier
+    low level that the team was not trained on (``assets/policies/README.md``)."""
     import json
 
     from decplm.train.checkpoint import load_checkpoint
 
-    shipped_low_level = hashlib.sha256((SHIPPED / "locomotion.pt").read_bytes()).hexdigest()
-    assert load_checkpoint(SHIPPED / "high_level.pt")["low_level"]["sha256"] == shipped_low_level
+    bundled = load_checkpoint(SHIPPED / "high_level.pt")["low_level"]["sha256"]
     for payload in ("log", "box"):
         metrics = json.loads((SHIPPED / f"high_level_eval_{payload}2.json").read_text())
         assert metrics["payload"] == payload and metrics["robots"] == 2 and metrics["episodes"] == 500
-        assert metrics["low_level"]["sha256"] == shipped_low_level
+        assert metrics["low_level"]["sha256"] == bundled
+
+
+def test_shipped_low_level_metrics_name_each_condition():
+    """``locomotion_eval.json`` is ``decplm eval locomotion``'s report of ``locomotion.pt``: every condition by name,
+    500 episodes each, on a GPU."""
+    import json
+
+    report = json.loads((SHIPPED / "locomotion_eval.json").read_text())
+    assert report["conditions"] == ["undisturbed", "disturbed", "pinch_load"] and report["episodes"] == 500
+    for condition in report["conditions"]:
+        assert report[condition]["episodes"] == 500 and 0.0 <= report[condition]["fall_rate"] <= 100.0
+    assert report["lin_vel_error"] == report["undisturbed"]["lin_vel_error"]
+
+
+def test_the_team_s_low_level_onnx_is_the_export_of_its_bundled_legs():
+    import torch
+
+    from decplm.train.checkpoint import actor_critic_from_checkpoint, load_checkpoint
+    from decplm.train.export import DeployedActor, run_onnx
+
+    legs = load_checkpoint(SHIPPED / "high_level.pt")["low_level"]  # the low level's checkpoint, bundled
+    deployed = DeployedActor(actor_critic_from_checkpoint(legs)).eval()
+    observations = torch.randn(64, deployed.actor.mean_net[0].in_features, generator=torch.Generator().manual_seed(0))
+    expected = deployed(observations).detach().numpy()
+    assert np.abs(run_onnx(SHIPPED / "high_level.low_level.onnx", observations.numpy()) - expected).max() < 1e-4
 
 
 @pytest.mark.parametrize("name", ["high_level", "locomotion"])
