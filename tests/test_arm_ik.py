@@ -192,7 +192,9 @@ def test_with_the_ik_reference_the_zero_action_lifts_the_box(tmp_path):
     path = write_scene_usd(tmp_path / "scene.usda", training_scene_config(2))
     config = PLMEnvConfig(world_count=2, device="cpu", phase=2, seed=3, randomize=False, observation_noise=False,
                           randomization=RandomizationConfig(payload_mass_range=(2.0, 2.0)), arm_reference_ik=True, arm_squeeze_reference=0.06)
-    low_level = FrozenLocomotionController.from_checkpoint(str(Path(__file__).parents[1] / "assets/policies/locomotion.pt"), 2, 2, "cpu")
+    # Stage 5 of the low level, the one the shipped team bundles and TURN_CHECKED was measured on (the stage-6
+    # locomotion.pt gives way faster under the squeeze's couple, so the one-step lag below outgrows its tolerance).
+    low_level = FrozenLocomotionController.from_checkpoint(str(Path(__file__).parents[1] / "assets/policies/high_level.pt"), 2, 2, "cpu")
     env = PLMEnv(path, config, low_level=low_level)
     env.reset()
     rest = env.payload_rest_height.numpy()

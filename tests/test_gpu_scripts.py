@@ -93,7 +93,7 @@ def test_the_shipped_configs_name_only_fields_that_exist():
 
     plm = sorted((ROOT / "configs" / "high_level").glob("*.json"))
     locomotion = sorted((ROOT / "configs" / "locomotion").glob("*.json"))
-    assert [p.name for p in plm] == ["train.json"] and len(locomotion) == 6
+    assert [p.name for p in plm] == ["train.json"] and len(locomotion) == 7
     for path in plm:
         overrides = json.loads(path.read_text())
         rest = {key: value for key, value in overrides.items() if key != "env"}
@@ -106,7 +106,7 @@ def test_the_shipped_configs_name_only_fields_that_exist():
         env = apply_overrides(LocomotionEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
         apply_overrides(RunnerConfig(), overrides.get("runner", {}), f"{path.name}: runner")
         if path.name.startswith("stage"):  # the hip term came with stage 5
-            assert (env.rewards.hip_deviation > 0) == (path.name == "stage5_moderate_hips.json"), path.name
+            assert (env.rewards.hip_deviation > 0) == (path.name in ("stage5_moderate_hips.json", "stage6_robust.json")), path.name
 
 
 def test_train_sh_starts_a_run_then_resumes_it_under_the_time_limit(tmp_path):
