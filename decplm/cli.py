@@ -17,7 +17,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from decplm.errors import DecplmError, NotBuiltError
-from decplm.overrides import apply_overrides
+from decplm.overrides import (
+    LOCOMOTION_CONFIG_ENV,  # noqa: F401 (read here by scripts and tests)
+    LOCOMOTION_OVERRIDE_KEYS,  # noqa: F401
+    PLM_CONFIG_ENV,
+    apply_overrides,
+    merge_dicts,
+)
 
 # What a named policy is and what its training decided live in decplm.sim.policy_sources (light to import); the
 # underscored names are the ones tests and scripts have read here.
@@ -174,65 +180,6 @@ def _not_built(verb: str, issue: int) -> Callable[[argparse.Namespace], None]:
 # locomotion (issue 5)
 # ----------------------------------------------------------------------------------------------------
 
-LOCOMOTION_CONFIG_ENV = "DECPLM_LOCOMOTION_CONFIG"
-"""Environment variable naming a JSON file of overrides ``{"env": {...}, "runner": {...}}`` for
-``decplm train locomotion`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``) and
-``{"env": {...}}`` for ``decplm eval locomotion``."""
-LOCOMOTION_ENV_FILE = "locomotion_env.json"
-"""The environment config a training run writes into its run directory (read back by resume and eval)."""
-
-
-def _merge(base: dict, overrides: dict) -> dict:
-    merged = dict(base)
-    for key, value in overrides.items():
-        merged[key] = _merge(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) else value
-    return merged
-
-
-LOCOMOTION_OVERRIDE_KEYS = ("env", "runner", "eval_episode_length")
-"""What a ``DECPLM_LOCOMOTION_CONFIG`` file may hold: ``LocomotionEnvConfig`` and ``RunnerConfig`` fields (nested
-dicts), and the episode length [s] of ``decplm eval locomotion``."""
-
-
-def _locomotion_overrides() -> dict:
-    import json
-
-    path = os.environ.get(LOCOMOTION_CONFIG_ENV)
-    if not path:
-        return {}
-    try:
-        overrides = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise DecplmError(f"cannot read {LOCOMOTION_CONFIG_ENV}={path}: {exc}") from exc
-    unknown = sorted(set(overrides) - set(LOCOMOTION_OVERRIDE_KEYS)) if isinstance(overrides, dict) else None
-    if unknown is None or unknown:
-        raise DecplmError(
-            f"{LOCOMOTION_CONFIG_ENV}={path}: expected a dict of {', '.join(LOCOMOTION_OVERRIDE_KEYS)}, got {unknown or overrides!r}"
-        )
-    return overrides
-
-
-def _resume_run_dir(path: str) -> Path:
-    """The run directory ``--resume`` names, checked: it holds ``checkpoints/last.pt``."""
-    run_dir = Path(path)
-    if run_dir.is_file():
-        raise DecplmError(
-            f"--resume takes a run directory (a run's --out; it continues from RUN/checkpoints/last.pt), and {run_dir} "
-            "is a file: to start a new run from a checkpoint's networks, give it to --init"
-        )
-    if not (run_dir / "checkpoints" / "last.pt").exists():
-        raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
-    return run_dir
-
-
-def _locomotion_env_config(saved: dict, overrides: dict):
-    """A ``LocomotionEnvConfig`` from a saved (or default) dict, read leniently so that a run saved by an older
-    version resumes, with the ``env`` part of ``DECPLM_LOCOMOTION_CONFIG`` over it, checked strictly: a misspelt
-    field is an error naming the valid ones, not a setting silently ignored."""
-    from decplm.sim.locomotion_env import LocomotionEnvConfig
-
-    return apply_overrides(LocomotionEnvConfig.from_dict(saved), overrides.get("env", {}), f"{LOCOMOTION_CONFIG_ENV}.env")
-
 
 def _cmd_train_locomotion(args: argparse.Namespace) -> None:
     from decplm.train.distributed import distributed_process_group, launched_by_torchrun
@@ -252,131 +199,36 @@ def _cmd_train_locomotion(args: argparse.Namespace) -> None:
 
 def _train_locomotion(args: argparse.Namespace, context) -> None:
     """``train locomotion`` in this process; ``context`` (a DistributedContext) when several processes train."""
-    import dataclasses
-    import json
-    import time
-
-    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
-    from decplm.sim.scene import default_device
-    from decplm.sim.torch_bridge import TorchVecEnv
-    from decplm.train import RunnerConfig, train
-    from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
+    from decplm.train.distributed import DistributedContext
+    from decplm.train.locomotion_task import start_locomotion_run, train_locomotion_run
 
     context = context or DistributedContext()
-    device = str(context.device) if context.enabled else args.device or default_device()
-    overrides = _locomotion_overrides()
-    if args.resume:
-        run_dir = _resume_run_dir(args.resume)
-    else:
-        run_dir = Path(args.out or f"runs/locomotion-{time.strftime('%Y%m%d-%H%M%S')}")
-        if context.enabled:
-            run_dir = Path(broadcast_object(str(run_dir)))  # rank 0's clock names the one shared folder
-    env_data = LocomotionEnvConfig().to_dict()
-    saved = run_dir / LOCOMOTION_ENV_FILE
-    if args.resume and saved.exists():
-        env_data = json.loads(saved.read_text())
-    env_config = _locomotion_env_config(env_data, overrides)
-    default_worlds = 4096 if device.startswith("cuda") else 64
-    env_config = dataclasses.replace(env_config, world_count=args.worlds or (env_config.world_count if args.resume else default_worlds))
-    runner_data = RunnerConfig().to_dict()
-    if args.resume and (run_dir / "config.json").exists():
-        runner_data = json.loads((run_dir / "config.json").read_text())
-    runner_config = apply_overrides(RunnerConfig.from_dict(runner_data), overrides.get("runner", {}), f"{LOCOMOTION_CONFIG_ENV}.runner")
-    if args.iterations:
-        runner_config = dataclasses.replace(runner_config, max_iterations=args.iterations)
-    context.barrier()  # every process has read the saved configs before rank 0 rewrites them
+    run = start_locomotion_run(device=args.device, worlds=args.worlds, iterations=args.iterations, resume=args.resume,
+                               out=args.out, context=context)
     if context.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        saved.write_text(json.dumps(env_config.to_dict(), indent=2) + "\n")
         processes = f" x {context.process_count} processes" if context.enabled else ""
-        print(f"decplm: training locomotion on {device}, {env_config.world_count} worlds{processes}, run dir {run_dir}")
-    if context.enabled:
-        # Each process simulates its own worlds: its own seed (the run dir keeps the run's seed).
-        env_config = dataclasses.replace(env_config, seed=process_seed(env_config.seed, context.rank))
-    env = LocomotionEnv(env_config, device=device)
-    train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume), time_limit_s=args.time_limit,
-          time_limit_start=COMMAND_START)
+        print(f"decplm: training locomotion on {run.device}, {run.env_config.world_count} worlds{processes}, run dir {run.run_dir}")
+    last = train_locomotion_run(run, context, time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
     if context.is_main:
-        print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
+        print(f"wrote {last}")
 
 
 def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
-    import dataclasses
     import json
 
-    import warp as wp
+    from decplm.train.locomotion_task import evaluate_locomotion_checkpoint
 
-    from decplm.errors import CheckpointMismatchError
-    from decplm.provenance import git_commit
-    from decplm.sim.locomotion_env import (
-        LocomotionEnv,
-        LocomotionEnvConfig,
-        LocomotionEvalConfig,
-        evaluate_locomotion_conditions,
-    )
-    from decplm.sim.policy_weights import mlp_weights_from_state_dict
-    from decplm.sim.scene import default_device
-    from decplm.train.checkpoint import load_checkpoint
-    from decplm.train.env import ObservationLayout, ObservationTerm
-
-    policy_path = Path(args.policy)
-    if not policy_path.exists():
-        raise DecplmError(f"policy {policy_path} does not exist")
-    checkpoint = load_checkpoint(policy_path)
-    if isinstance(checkpoint.get("plm"), dict):
-        raise CheckpointMismatchError(
-            f"{policy_path} is a pinch-lift-move (high-level) checkpoint, not a locomotion policy: evaluate it with "
-            "`decplm eval plm --policy` (the low level it bundles walks under it there)"
-        )
-    layout = ObservationLayout({g: tuple(ObservationTerm(n, s) for n, s in f) for g, f in LocomotionEnv.observation_fields.items()})
-    differences = ObservationLayout.from_dict(checkpoint["observation_layout"]).differences(layout)
-    if differences or checkpoint["action_size"] != LocomotionEnv.action_size:
-        raise CheckpointMismatchError(f"{policy_path} is not a locomotion policy: " + "; ".join(differences or ["action size"]))
-    weights = mlp_weights_from_state_dict(checkpoint["model"], activation=checkpoint["config"]["model"]["activation"])
-    device = args.device or default_device()
-    # The run's own env config where it sits beside the checkpoint (run_dir/checkpoints/x.pt), else defaults.
-    env_data = LocomotionEnvConfig().to_dict()
-    saved = policy_path.parent.parent / LOCOMOTION_ENV_FILE
-    if saved.exists():
-        env_data = json.loads(saved.read_text())
-    overrides = _locomotion_overrides()
-    env_config = _locomotion_env_config(env_data, overrides)
-    env_config = dataclasses.replace(
-        env_config,
-        world_count=min(args.episodes, 500 if device.startswith("cuda") else 32),
-        seed=args.seed,
-        noise=dataclasses.replace(env_config.noise, enabled=True),
-        terminations=dataclasses.replace(env_config.terminations, episode_length=overrides.get("eval_episode_length", 14.0)),
-    )
     conditions = tuple(args.conditions.split(","))
-    by_condition = evaluate_locomotion_conditions(env_config, weights, conditions, LocomotionEvalConfig(episodes=args.episodes), device)
-    first = next(iter(by_condition.values()))
-    report = {
-        # The first condition's figures (by default ``undisturbed``), kept at the top level for older readers.
-        "lin_vel_error": first["lin_vel_error"],
-        "ang_vel_error": first["ang_vel_error"],
-        "fall_rate": first["fall_rate"],
-        "command_sets": first["command_sets"],
-        **by_condition,
-        "conditions": list(conditions),
-        "episodes": args.episodes,
-        "episode_length": env_config.terminations.episode_length,
-        "policy": str(policy_path),
-        "seed": args.seed,
-        "device": wp.get_device(device).name if device.startswith("cuda") else "cpu",
-        "commit": git_commit(),
-    }
+    report = evaluate_locomotion_checkpoint(args.policy, episodes=args.episodes, seed=args.seed, device=args.device,
+                                            conditions=conditions, walk_check=args.walk_check)
     if args.walk_check:
-        from decplm.sim.locomotion_env import walk_check
-
-        report["walk_check"] = walk_check(weights, env_config, seed=args.seed, device=device)
         for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
             print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "
                   f"hips off nominal {row['hip_offset']} rad")
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
-    for condition, name, row in ((c, n, r) for c in conditions for n, r in by_condition[c]["command_sets"].items()):
+    for condition, name, row in ((c, n, r) for c in conditions for n, r in report[c]["command_sets"].items()):
         print(f"{condition} {name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
               f"fall_rate {row['fall_rate']:.1f} %")
     print(f"wrote {out}")
@@ -386,9 +238,6 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 # pinch-lift-move training (issue 6)
 # ----------------------------------------------------------------------------------------------------
 
-PLM_CONFIG_ENV = "DECPLM_PLM_CONFIG"
-"""Environment variable naming a JSON file of overrides of :class:`decplm.train.plm.PLMTrainingConfig` for
-``decplm train plm`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``)."""
 PLM_CONFIG_FILE = "plm_config.json"
 """The PLM training config a run writes into its run directory (read back by resume)."""
 
@@ -418,6 +267,7 @@ def _train_plm(args: argparse.Namespace, context) -> None:
     from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
     from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
     from decplm.train.plm_task import check_warm_start, make_plm_training_env, run_low_level
+    from decplm.train.runner import resume_run_dir
 
     context = context or DistributedContext()
     if args.init and args.resume:
@@ -434,7 +284,7 @@ def _train_plm(args: argparse.Namespace, context) -> None:
         except (OSError, ValueError) as exc:
             raise DecplmError(f"cannot read {PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: {exc}") from exc
     if args.resume:
-        run_dir = _resume_run_dir(args.resume)
+        run_dir = resume_run_dir(args.resume)
         saved = run_dir / PLM_CONFIG_FILE
         if not saved.exists():
             raise DecplmError(f"{run_dir} is not a PLM run directory (no {PLM_CONFIG_FILE})")
@@ -460,7 +310,7 @@ def _train_plm(args: argparse.Namespace, context) -> None:
     # `env` is a dict of PLMEnvConfig overrides itself (checked field by field when the env is built): merged. The
     # rest is checked here, field by field: a misspelt key is an error naming it and the valid ones.
     if "env" in overrides:
-        data["env"] = _merge(data.get("env") or {}, overrides["env"])
+        data["env"] = merge_dicts(data.get("env") or {}, overrides["env"])
     rest = {key: value for key, value in overrides.items() if key != "env"}
     config = apply_overrides(PLMTrainingConfig.from_dict(data), rest, PLM_CONFIG_ENV)
     if args.worlds and args.resume and args.worlds != config.world_count:

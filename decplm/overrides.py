@@ -1,11 +1,26 @@
-"""Nested overrides of frozen config dataclasses from JSON-style dicts (``{"rewards": {"termination": {"weight": 50}}}``)."""
+"""Nested overrides of frozen config dataclasses from JSON-style dicts (``{"rewards": {"termination": {"weight": 50}}}``),
+and the override files ``decplm train`` and ``decplm eval locomotion`` read from environment variables."""
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import fields, is_dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from decplm.errors import DecplmError
+
+LOCOMOTION_CONFIG_ENV = "DECPLM_LOCOMOTION_CONFIG"
+"""Environment variable naming a JSON file of overrides ``{"env": {...}, "runner": {...}}`` for
+``decplm train locomotion`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``) and
+``{"env": {...}}`` for ``decplm eval locomotion``."""
+LOCOMOTION_OVERRIDE_KEYS = ("env", "runner", "eval_episode_length")
+"""What a ``DECPLM_LOCOMOTION_CONFIG`` file may hold: ``LocomotionEnvConfig`` and ``RunnerConfig`` fields (nested
+dicts), and the episode length [s] of ``decplm eval locomotion``."""
+PLM_CONFIG_ENV = "DECPLM_PLM_CONFIG"
+"""Environment variable naming a JSON file of overrides of :class:`decplm.train.plm.PLMTrainingConfig` for
+``decplm train plm`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``)."""
 
 
 def apply_overrides(config: Any, overrides: dict[str, Any], where: str = "config") -> Any:
@@ -33,3 +48,43 @@ def apply_overrides(config: Any, overrides: dict[str, Any], where: str = "config
             value = tuple(value)  # JSON has no tuples; frozen configs hold tuples (also where a float may be one)
         changes[key] = value
     return replace(config, **changes)
+
+
+def merge_dicts(base: dict, overrides: dict) -> dict:
+    """``base`` with ``overrides`` over it, merged key by key where both hold a dict (neither is changed)."""
+    merged = dict(base)
+    for key, value in overrides.items():
+        merged[key] = merge_dicts(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) else value
+    return merged
+
+
+def read_overrides_file(variable: str) -> Any:
+    """The JSON in the file the environment variable ``variable`` names, as read (``{}`` where it is unset or empty).
+
+    Raises:
+        DecplmError: the file cannot be read or is not JSON (the message names the variable and the file).
+    """
+    path = os.environ.get(variable)
+    if not path:
+        return {}
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise DecplmError(f"cannot read {variable}={path}: {exc}") from exc
+
+
+def locomotion_overrides() -> dict[str, Any]:
+    """The ``DECPLM_LOCOMOTION_CONFIG`` file's overrides (``{}`` without one), its keys checked against
+    :data:`LOCOMOTION_OVERRIDE_KEYS`.
+
+    Raises:
+        DecplmError: the file cannot be read, or is not a dict of those keys.
+    """
+    overrides = read_overrides_file(LOCOMOTION_CONFIG_ENV)
+    unknown = sorted(set(overrides) - set(LOCOMOTION_OVERRIDE_KEYS)) if isinstance(overrides, dict) else None
+    if unknown is None or unknown:
+        raise DecplmError(
+            f"{LOCOMOTION_CONFIG_ENV}={os.environ[LOCOMOTION_CONFIG_ENV]}: expected a dict of "
+            f"{', '.join(LOCOMOTION_OVERRIDE_KEYS)}, got {unknown or overrides!r}"
+        )
+    return overrides

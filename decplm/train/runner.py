@@ -573,6 +573,24 @@ def train(
     return runner
 
 
+def resume_run_dir(path: Path | str) -> Path:
+    """The run directory ``--resume`` names, checked: it holds ``checkpoints/last.pt``.
+
+    Raises:
+        DecplmError: ``path`` is a file (a checkpoint: the message points to ``--init``), or has no
+            ``checkpoints/last.pt``.
+    """
+    run_dir = Path(path)
+    if run_dir.is_file():
+        raise DecplmError(
+            f"--resume takes a run directory (a run's --out; it continues from RUN/checkpoints/last.pt), and {run_dir} "
+            "is a file: to start a new run from a checkpoint's networks, give it to --init"
+        )
+    if not (run_dir / "checkpoints" / "last.pt").exists():
+        raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
+    return run_dir
+
+
 def make_time_limit(seconds: float | None, start: float | None, default_start: float) -> time_limits.TimeLimit | None:
     """The :class:`~decplm.time_limit.TimeLimit` of ``train(..., time_limit_s=seconds, time_limit_start=start)``.
 
