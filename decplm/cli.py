@@ -17,13 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from decplm.errors import DecplmError, NotBuiltError
-from decplm.overrides import (
-    LOCOMOTION_CONFIG_ENV,  # noqa: F401 (read here by scripts and tests)
-    LOCOMOTION_OVERRIDE_KEYS,  # noqa: F401
-    PLM_CONFIG_ENV,
-    apply_overrides,
-    merge_dicts,
-)
+from decplm.overrides import LOCOMOTION_OVERRIDE_KEYS  # noqa: F401 (tests read it here)
 
 # What a named policy is and what its training decided live in decplm.sim.policy_sources (light to import); the
 # underscored names are the ones tests and scripts have read here.
@@ -238,9 +232,6 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 # pinch-lift-move training (issue 6)
 # ----------------------------------------------------------------------------------------------------
 
-PLM_CONFIG_FILE = "plm_config.json"
-"""The PLM training config a run writes into its run directory (read back by resume)."""
-
 
 def _cmd_train_plm(args: argparse.Namespace) -> None:
     from decplm.train.distributed import distributed_process_group, launched_by_torchrun
@@ -259,93 +250,25 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
 
 def _train_plm(args: argparse.Namespace, context) -> None:
     """``train plm`` in this process; ``context`` (a DistributedContext) when several processes train."""
-    import dataclasses
-    import json
-    import time
-
-    from decplm.sim.scene import default_device
-    from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
-    from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
-    from decplm.train.plm_task import check_warm_start, make_plm_training_env, run_low_level
-    from decplm.train.runner import resume_run_dir
+    from decplm.train.distributed import DistributedContext
+    from decplm.train.plm_task import start_plm_run, train_plm_run
 
     context = context or DistributedContext()
-    if args.init and args.resume:
-        raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
-    if args.init:
-        check_warm_start(args.init)
-    if args.init_noise != "checkpoint" and not args.init:
-        raise DecplmError("--init-noise applies to a warm start: give --init too")
-    device = str(context.device) if context.enabled else args.device or default_device()
-    overrides = {}
-    if os.environ.get(PLM_CONFIG_ENV):
-        try:
-            overrides = json.loads(Path(os.environ[PLM_CONFIG_ENV]).read_text())
-        except (OSError, ValueError) as exc:
-            raise DecplmError(f"cannot read {PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: {exc}") from exc
-    if args.resume:
-        run_dir = resume_run_dir(args.resume)
-        saved = run_dir / PLM_CONFIG_FILE
-        if not saved.exists():
-            raise DecplmError(f"{run_dir} is not a PLM run directory (no {PLM_CONFIG_FILE})")
-        data = json.loads(saved.read_text())
-    else:
-        run_dir = Path(args.out or f"runs/plm-{time.strftime('%Y%m%d-%H%M%S')}")
-        if context.enabled:
-            run_dir = Path(broadcast_object(str(run_dir)))  # rank 0's clock names the one shared folder
-        data = PLMTrainingConfig().to_dict()
-        data["variant"] = dataclasses.asdict(Variant.parse(args.variant))
-        data["robot_count"] = args.robots
-        data["baseline"] = args.baseline
-        data["seed"] = args.seed
-        if args.low_level:
-            if not Path(args.low_level).exists():
-                raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
-            data["low_level_policy"] = str(Path(args.low_level).resolve())
-        data["world_count"] = 2048 if device.startswith("cuda") else 64
-        if args.phase != "auto":
-            data["curriculum"].update(start_phase=int(args.phase), auto_advance=False)
-    if not isinstance(overrides, dict):
-        raise DecplmError(f"{PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: expected a dict of PLMTrainingConfig fields, got {overrides!r}")
-    # `env` is a dict of PLMEnvConfig overrides itself (checked field by field when the env is built): merged. The
-    # rest is checked here, field by field: a misspelt key is an error naming it and the valid ones.
-    if "env" in overrides:
-        data["env"] = merge_dicts(data.get("env") or {}, overrides["env"])
-    rest = {key: value for key, value in overrides.items() if key != "env"}
-    config = apply_overrides(PLMTrainingConfig.from_dict(data), rest, PLM_CONFIG_ENV)
-    if args.worlds and args.resume and args.worlds != config.world_count:
-        # The checkpoint's pending episodes and counters are per world.
-        raise DecplmError(f"a resumed run keeps its {config.world_count} worlds; drop --worlds or start a new run with --init")
-    if args.worlds:
-        config = dataclasses.replace(config, world_count=args.worlds)
-    if args.iterations:
-        config = dataclasses.replace(config, runner=dataclasses.replace(config.runner, max_iterations=args.iterations))
-    context.barrier()  # every process has read the saved configs before rank 0 rewrites them
-    if context.is_main:
-        processes = f" x {context.process_count} processes" if context.enabled else ""
-        print(
-            f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {device}, "
-            f"{config.world_count} worlds{processes}, phase {args.phase if not args.resume else 'as saved'}, run dir {run_dir}"
-        )
-    config, bundle = run_low_level(
-        config, run_dir, resume=bool(args.resume), init=args.init, low_level=args.low_level, verbose=context.is_main
+    run = start_plm_run(
+        device=args.device, variant=args.variant, robot_count=args.robots, baseline=args.baseline, seed=args.seed,
+        phase=None if args.phase == "auto" else int(args.phase), low_level=args.low_level, worlds=args.worlds,
+        iterations=args.iterations, resume=args.resume, init=args.init, init_noise=args.init_noise, out=args.out,
+        context=context,
     )
-    env_config, work_dir = config, run_dir
-    if context.enabled:
-        # Each process simulates its own worlds (its own seed, so its own contact-set bank too) and writes its
-        # training scene into its own folder; the run's config keeps the run's seed.
-        env_config = dataclasses.replace(config, seed=process_seed(config.seed, context.rank))
-        work_dir = run_dir / f"rank_{context.rank}"
-    low_level = None
-    if bundle is not None:
-        from decplm.sim.low_level import FrozenLocomotionController
-
-        low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, device)
-    env = make_plm_training_env(env_config, device, work_dir, low_level=low_level)
-    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle, init_noise=args.init_noise,
-              time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
     if context.is_main:
-        print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
+        config, processes = run.config, f" x {context.process_count} processes" if context.enabled else ""
+        print(
+            f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {run.device}, "
+            f"{config.world_count} worlds{processes}, phase {args.phase if not args.resume else 'as saved'}, run dir {run.run_dir}"
+        )
+    last = train_plm_run(run, context, init_noise=args.init_noise, time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
+    if context.is_main:
+        print(f"wrote {last}")
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -10,24 +10,31 @@ chosen baseline sees it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from decplm.checkpoints import load_checkpoint
 from decplm.errors import DecplmError
 from decplm.kernels.observations import ObservationConfig
 from decplm.kernels.rewards import RewardConfig
-from decplm.overrides import apply_overrides
+from decplm.overrides import PLM_CONFIG_ENV, apply_overrides, merge_dicts, read_overrides_file
 from decplm.sim.contact_bank import default_cache_dir, sample_box_bank, training_force_closure
 from decplm.sim.plm_env import LowLevelController, PLMEnv, PLMEnvConfig
 from decplm.sim.torch_bridge import PLMTrainingEnv
+from decplm.train.distributed import DistributedContext
 from decplm.train.env import VecEnv
 from decplm.train.plm import (
     CurriculumState,
     PLMTrainingConfig,
+    Variant,
     contact_frame_observation,
+    train_plm,
     wrap_for_baseline,
 )
 from decplm.usd.scene import SceneConfig, resolve_payload, write_scene_usd
+
+PLM_CONFIG_FILE = "plm_config.json"
+"""The PLM training config a run writes into its run directory (read back by resume)."""
 
 
 def training_scene_config(robot_count: int, payload: str = "box", mass: float | None = None) -> SceneConfig:
@@ -172,3 +179,156 @@ def run_low_level(
     if not Path(config.low_level_policy).is_file():
         raise DecplmError(f"low-level policy {config.low_level_policy} does not exist (and the run bundles none)")
     return config, low_level_bundle(config.low_level_policy)
+
+
+@dataclass(frozen=True)
+class PLMRun:
+    """What a ``train plm`` run trains with, as :func:`start_plm_run` settled it."""
+
+    run_dir: Path
+    """The run directory (new, or the one resumed)."""
+    device: str
+    """The Warp device this process trains on."""
+    config: PLMTrainingConfig
+    """The run's config (the run's seed; each process of a distributed run derives its own)."""
+    resume: bool
+    """The run continues from ``run_dir/checkpoints/last.pt``."""
+    init: str | None
+    """The checkpoint a new run warm-starts from, or None."""
+    low_level: str | None
+    """The low-level checkpoint given for this run, or None (see :func:`run_low_level`)."""
+
+
+def start_plm_run(
+    *,
+    device: str | None,
+    variant: str,
+    robot_count: int,
+    baseline: str,
+    seed: int,
+    phase: int | None,
+    low_level: str | None,
+    worlds: int | None,
+    iterations: int | None,
+    resume: str | None,
+    init: str | None,
+    init_noise: str,
+    out: str | None,
+    context: DistributedContext,
+) -> PLMRun:
+    """Settle a ``train plm`` run's config: a new run's from the arguments and the defaults, a resumed one's from its
+    ``plm_config.json``, with the ``DECPLM_PLM_CONFIG`` file's overrides over either (its ``env`` merged into the
+    env overrides, the rest checked field by field).
+
+    Args:
+        device: the device asked for (None: CUDA if present); a distributed run trains on ``context.device``.
+        variant: the variant's spelling (:meth:`decplm.train.plm.Variant.parse`), for a new run.
+        robot_count: robots per world, for a new run.
+        baseline: one of :data:`decplm.train.plm.BASELINES`, for a new run.
+        seed: the run's seed, for a new run.
+        phase: the one curriculum phase to train (held), or None for auto-advance, for a new run.
+        low_level: a low-level checkpoint for this run (``--low-level``), or None.
+        worlds: worlds per process (None: 2048 on a GPU, 64 on a CPU; a resumed run keeps its own).
+        iterations: the run's total iterations (None: as configured or saved).
+        resume: a run directory to continue (``--resume``), or None.
+        init: a checkpoint a new run takes its networks from (``--init``), or None.
+        init_noise: with ``init``, ``"checkpoint"`` or ``"config"`` (see :func:`decplm.train.plm.train_plm`).
+        out: the new run's directory (None: ``runs/plm-<time>``, rank 0's clock in a distributed run).
+        context: where this process sits among the training processes.
+
+    Raises:
+        DecplmError: conflicting or missing inputs (both ``init`` and ``resume``, ``init_noise`` without ``init``,
+            a missing file, a run directory that is not a PLM run's, another world count for a resumed run), or an
+            unreadable or misspelt override file.
+    """
+    import dataclasses
+    import json
+    import os
+    import time
+
+    from decplm.sim.scene import default_device
+    from decplm.train.distributed import broadcast_object
+    from decplm.train.runner import resume_run_dir
+
+    if init and resume:
+        raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
+    if init:
+        check_warm_start(init)
+    if init_noise != "checkpoint" and not init:
+        raise DecplmError("--init-noise applies to a warm start: give --init too")
+    device = str(context.device) if context.enabled else device or default_device()
+    overrides = read_overrides_file(PLM_CONFIG_ENV)
+    if resume:
+        run_dir = resume_run_dir(resume)
+        saved = run_dir / PLM_CONFIG_FILE
+        if not saved.exists():
+            raise DecplmError(f"{run_dir} is not a PLM run directory (no {PLM_CONFIG_FILE})")
+        data = json.loads(saved.read_text())
+    else:
+        run_dir = Path(out or f"runs/plm-{time.strftime('%Y%m%d-%H%M%S')}")
+        if context.enabled:
+            run_dir = Path(broadcast_object(str(run_dir)))  # rank 0's clock names the one shared folder
+        data = PLMTrainingConfig().to_dict()
+        data["variant"] = dataclasses.asdict(Variant.parse(variant))
+        data["robot_count"] = robot_count
+        data["baseline"] = baseline
+        data["seed"] = seed
+        if low_level:
+            if not Path(low_level).exists():
+                raise DecplmError(f"--low-level checkpoint {low_level} does not exist")
+            data["low_level_policy"] = str(Path(low_level).resolve())
+        data["world_count"] = 2048 if device.startswith("cuda") else 64
+        if phase is not None:
+            data["curriculum"].update(start_phase=phase, auto_advance=False)
+    if not isinstance(overrides, dict):
+        raise DecplmError(f"{PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: expected a dict of PLMTrainingConfig fields, got {overrides!r}")
+    # `env` is a dict of PLMEnvConfig overrides itself (checked field by field when the env is built): merged. The
+    # rest is checked here, field by field: a misspelt key is an error naming it and the valid ones.
+    if "env" in overrides:
+        data["env"] = merge_dicts(data.get("env") or {}, overrides["env"])
+    rest = {key: value for key, value in overrides.items() if key != "env"}
+    config = apply_overrides(PLMTrainingConfig.from_dict(data), rest, PLM_CONFIG_ENV)
+    if worlds and resume and worlds != config.world_count:
+        # The checkpoint's pending episodes and counters are per world.
+        raise DecplmError(f"a resumed run keeps its {config.world_count} worlds; drop --worlds or start a new run with --init")
+    if worlds:
+        config = dataclasses.replace(config, world_count=worlds)
+    if iterations:
+        config = dataclasses.replace(config, runner=dataclasses.replace(config.runner, max_iterations=iterations))
+    context.barrier()  # every process has read the saved configs before rank 0 rewrites them
+    return PLMRun(run_dir, device, config, bool(resume), init, low_level)
+
+
+def train_plm_run(
+    run: PLMRun,
+    context: DistributedContext,
+    *,
+    init_noise: str = "checkpoint",
+    time_limit_s: float | None = None,
+    time_limit_start: float | None = None,
+) -> Path:
+    """Train ``run`` in this process on its low level (:func:`run_low_level`; the main process says where it comes
+    from), each process of a distributed run on its own worlds, seed and scene folder; returns the last checkpoint's
+    path. ``init_noise``, ``time_limit_s`` and ``time_limit_start`` as for :func:`decplm.train.plm.train_plm`."""
+    import dataclasses
+
+    from decplm.train.distributed import process_seed
+
+    config, bundle = run_low_level(
+        run.config, run.run_dir, resume=run.resume, init=run.init, low_level=run.low_level, verbose=context.is_main
+    )
+    env_config, work_dir = config, run.run_dir
+    if context.enabled:
+        # Each process simulates its own worlds (its own seed, so its own contact-set bank too) and writes its
+        # training scene into its own folder; the run's config keeps the run's seed.
+        env_config = dataclasses.replace(config, seed=process_seed(config.seed, context.rank))
+        work_dir = run.run_dir / f"rank_{context.rank}"
+    low_level = None
+    if bundle is not None:
+        from decplm.sim.low_level import FrozenLocomotionController
+
+        low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, run.device)
+    env = make_plm_training_env(env_config, run.device, work_dir, low_level=low_level)
+    train_plm(env, config, run.run_dir, resume=run.resume, init=run.init, low_level=bundle, init_noise=init_noise,
+              time_limit_s=time_limit_s, time_limit_start=time_limit_start)
+    return run.run_dir / "checkpoints" / "last.pt"
