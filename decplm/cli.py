@@ -21,7 +21,7 @@ from decplm.overrides import LOCOMOTION_OVERRIDE_KEYS  # noqa: F401 (tests read 
 
 # What a named policy is and what its training decided live in decplm.sim.policy_sources (light to import); the
 # underscored names are the ones tests and scripts have read here.
-from decplm.sim.policy_sources import SHIPPED_POLICIES
+from decplm.sim.policy_sources import SHIPPED_POLICIES  # noqa: F401
 from decplm.sim.policy_sources import evaluation_context as _evaluation_context
 from decplm.sim.policy_sources import load_policy_checkpoint as _load_training_checkpoint
 from decplm.sim.policy_sources import make_plm_policy as _make_plm_policy
@@ -518,34 +518,17 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     import time
 
     from decplm.provenance import git_commit
-    from decplm.sim.evaluation import EvaluationConfig, MLPPolicy, ReferencePolicy, ScriptedPolicy, report
+    from decplm.sim.evaluation import EvaluationConfig, report
+    from decplm.sim.policy_sources import demo_team
     from decplm.sim.replay import plot_episode
 
     _quiet_warp()
     start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
-    context = {}
-    if args.policy:  # any team `eval plm --policy` takes, e.g. a run's checkpoints/last.pt
-        policy = _make_plm_policy(args.policy)
-        context = _evaluation_context(args.policy)
-    elif checkpoint_path.exists():
-        policy = MLPPolicy.from_checkpoint(_load_training_checkpoint(checkpoint_path), name=str(checkpoint_path))
-        context = _evaluation_context(str(checkpoint_path))
-    elif onnx_path.exists():
-        from decplm.sim.decentralized import DecentralizedOnnxPolicy
-
-        policy = DecentralizedOnnxPolicy(onnx_path)
-        context = _evaluation_context(str(onnx_path))
-    elif (SHIPPED_POLICIES / "locomotion.pt").exists():
-        context = _evaluation_context("reference")
-        print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the IK reference's zero action "
-              f"(no network: each robot reaches, squeezes, lifts and holds from its own contact frame) on {context['low_level_policy']}")
-        policy = ReferencePolicy()
-    else:
-        print(f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead")
-        policy = ScriptedPolicy()
+    policy, context, note = demo_team(args.policy)
+    if note:
+        print(note)
     config = EvaluationConfig(
         payload=args.payload, robot_count=2, mass=args.mass, episodes=args.episodes, world_count=args.worlds, seed=args.seed,
         device=args.device, **context,

@@ -47,6 +47,36 @@ def make_plm_policy(spec: str):
     return MLPPolicy.from_checkpoint(load_policy_checkpoint(path), name=str(path))
 
 
+def demo_team(spec: str | None = None) -> tuple[Any, dict[str, Any], str | None]:
+    """``(policy, context, note)``: the team ``decplm demo`` runs, the
+    :class:`~decplm.sim.evaluation.EvaluationConfig` fields its training decided (:func:`evaluation_context`),
+    and a note to show when it is a stand-in (else None).
+
+    ``spec`` is any team :func:`make_plm_policy` takes; None picks the shipped one: ``high_level.pt``, else
+    ``high_level.onnx``, else the IK reference's zero action on the shipped ``locomotion.pt``, else the scripted
+    pinch-lift controller.
+    """
+    from decplm.sim.evaluation import MLPPolicy, ReferencePolicy, ScriptedPolicy
+
+    checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
+    if spec:  # any team `eval plm --policy` takes, e.g. a run's checkpoints/last.pt
+        return make_plm_policy(spec), evaluation_context(spec), None
+    if checkpoint_path.exists():
+        policy = MLPPolicy.from_checkpoint(load_policy_checkpoint(checkpoint_path), name=str(checkpoint_path))
+        return policy, evaluation_context(str(checkpoint_path)), None
+    if onnx_path.exists():
+        from decplm.sim.decentralized import DecentralizedOnnxPolicy
+
+        policy = DecentralizedOnnxPolicy(onnx_path)
+        return policy, evaluation_context(str(onnx_path)), None
+    if (SHIPPED_POLICIES / "locomotion.pt").exists():
+        context = evaluation_context("reference")
+        note = (f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the IK reference's zero action "
+                f"(no network: each robot reaches, squeezes, lifts and holds from its own contact frame) on {context['low_level_policy']}")
+        return ReferencePolicy(), context, note
+    return ScriptedPolicy(), {}, f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead"
+
+
 def policy_training_context(spec: str) -> tuple[str | None, str]:
     """(low-level checkpoint, contact-frame mode) a PLM training checkpoint was trained with; defaults otherwise."""
     context = evaluation_context(spec)
