@@ -276,7 +276,6 @@ def _train_plm(args: argparse.Namespace, context) -> None:
 # ----------------------------------------------------------------------------------------------------
 
 
-
 class _NativeStdoutSilenced:
     """Sends file descriptor 1 to /dev/null while a rollout runs: MuJoCo-Warp's kernels ``printf`` solver
     iteration warnings straight to it, one per substep, which would bury the progress bar (on stderr)."""
@@ -349,36 +348,17 @@ def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
     return write_result_replay(result, path, title)
 
 
-def _reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
-    """The IK reference's base hold, carry feed-forward and hold along the face ``--reference-hold-gain`` /
-    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` ask for (None: as shipped), as
-    :class:`~decplm.sim.evaluation.EvaluationConfig` fields; only for ``--policy reference``: a trained policy keeps
-    the values it was trained with (they are part of what its actions mean)."""
-    flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", hold_gain),
-             "arm_reference_feedforward": ("--reference-feedforward", feedforward),
-             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential)}
-    gains = {name: value for name, (_, value) in flags.items() if value is not None}
-    if gains and policy != "reference":
-        raise DecplmError(
-            "--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the reference's gains "
-            "(--policy reference); a trained policy is evaluated with the gains it was trained with"
-        )
-    for name, value in gains.items():
-        if not (math.isfinite(value) and value >= 0):
-            raise DecplmError(f"{flags[name][0]} must be a finite number >= 0, got {value}")
-    return gains
-
-
 def _cmd_eval_plm(args: argparse.Namespace) -> None:
     import json
 
     from decplm.provenance import git_commit
-    from decplm.sim.evaluation import EvaluationConfig, report
+    from decplm.sim.evaluation import EvaluationConfig, reference_gains, report
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
-    context = {**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward,
-                                                                               args.reference_tangential_hold_gain)}
+    context = _evaluation_context(args.policy, args.low_level)
+    context.update(reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward,
+                                   args.reference_tangential_hold_gain))
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
@@ -437,10 +417,10 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from decplm.provenance import git_commit
+    from decplm.sim.evaluation import reference_gains
     from decplm.sim.sweep import (
         SweepConfig,
-        check_contact_height,
-        check_ood_files,
+        check_sweep,
         expected_arm_references,
         expected_low_levels,
         pending_jobs,
@@ -458,16 +438,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
             ood_files=tuple(args.ood_files),
         )
-        gains = _reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
-        if gains and all(spec != "reference" for _, spec in config.policies):
-            raise DecplmError("--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the IK "
-                              "reference's gains, and no swept policy is the reference: add --policy NAME=reference")
-        check_contact_height(config)
-        check_ood_files(config)
-        for _, spec in config.policies:
-            _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
-            _evaluation_context(spec, args.low_level)
-        context = lambda spec: {**_evaluation_context(spec, args.low_level), **(gains if spec == "reference" else {})}
+        gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
+        context = check_sweep(config, args.low_level, gains)
         jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():

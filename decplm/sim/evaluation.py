@@ -116,6 +116,30 @@ class EvaluationConfig:
             raise DecplmError(f"contact-frame mode must be cf+ or cf_init, got {self.contact_frame_mode!r}")
 
 
+def reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
+    """The IK reference's base hold, carry feed-forward and hold along the face ``--reference-hold-gain`` /
+    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` ask for (None: as shipped), as
+    :class:`EvaluationConfig` fields; only for ``policy`` ``reference``: a trained policy keeps the values it was
+    trained with (they are part of what its actions mean).
+
+    Raises:
+        DecplmError: a gain is given for another policy, or is not a finite number >= 0.
+    """
+    flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", hold_gain),
+             "arm_reference_feedforward": ("--reference-feedforward", feedforward),
+             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential)}
+    gains = {name: value for name, (_, value) in flags.items() if value is not None}
+    if gains and policy != "reference":
+        raise DecplmError(
+            "--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the reference's gains "
+            "(--policy reference); a trained policy is evaluated with the gains it was trained with"
+        )
+    for name, value in gains.items():
+        if not (math.isfinite(value) and value >= 0):
+            raise DecplmError(f"{flags[name][0]} must be a finite number >= 0, got {value}")
+    return gains
+
+
 # ----------------------------------------------------------------------------------------------------
 # policies
 # ----------------------------------------------------------------------------------------------------
