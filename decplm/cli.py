@@ -23,7 +23,6 @@ from decplm.overrides import LOCOMOTION_OVERRIDE_KEYS  # noqa: F401 (tests read 
 # underscored names are the ones tests and scripts have read here.
 from decplm.sim.policy_sources import SHIPPED_POLICIES  # noqa: F401
 from decplm.sim.policy_sources import evaluation_context as _evaluation_context
-from decplm.sim.policy_sources import load_policy_checkpoint as _load_training_checkpoint
 from decplm.sim.policy_sources import make_plm_policy as _make_plm_policy
 from decplm.sim.policy_sources import policy_training_context as _policy_training_context  # noqa: F401
 
@@ -460,27 +459,14 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
 def _cmd_export(args: argparse.Namespace) -> None:
     if args.weights_only and not args.checkpoint:
         raise DecplmError("--weights-only says what --checkpoint writes: give --checkpoint OUT.pt too")
-    from decplm.train.export import export_policy
+    from decplm.train.export import export_policies, write_shipping_checkpoint
 
-    out = Path(args.onnx)
-    checkpoint = _load_training_checkpoint(Path(args.policy))
-    exported = [(out, export_policy(checkpoint, args.policy, out))]
-    low_level = None
-    if args.low_level:
-        low_level = (_load_training_checkpoint(Path(args.low_level)), args.low_level)
-    elif isinstance(checkpoint.get("low_level"), dict) and "model" in checkpoint["low_level"]:
-        low_level = (checkpoint["low_level"], f"{args.policy} (bundled low-level policy)")
-    if low_level is not None:
-        path = out.with_name(out.stem + ".low_level.onnx")
-        exported.append((path, export_policy(low_level[0], low_level[1], path)))
+    checkpoint, exported = export_policies(args.policy, args.onnx, args.low_level)
     for path, sidecar in exported:
         print(f"wrote {path} ({sidecar['kind']}: observation ({sidecar['observation_size']},) -> action "
               f"({sidecar['action_size']},), onnxruntime vs torch max |diff| {sidecar['onnx_vs_torch_max_abs_difference']:.2g})")
     if args.checkpoint:
-        from decplm.train.checkpoint import save_checkpoint, shipping_copy, weights_copy
-
-        copy, what = (weights_copy, "its weights only, no optimizer state") if args.weights_only else (shipping_copy, "resumable")
-        save_checkpoint(args.checkpoint, copy(checkpoint))
+        what = write_shipping_checkpoint(checkpoint, args.checkpoint, weights_only=args.weights_only)
         print(f"wrote {args.checkpoint} (the checkpoint without its pending episodes, {what}, "
               f"{Path(args.checkpoint).stat().st_size / 1e6:.2f} MB)")
 

@@ -138,3 +138,42 @@ def export_policy(checkpoint: dict, source: str, onnx_path: Path | str) -> dict:
         sidecar.update(arm_reference_settings((checkpoint.get("plm") or {}).get("env") or {}))
     onnx_path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
     return sidecar
+
+
+def export_policies(policy: str | Path, onnx_path: Path | str, low_level: str | Path | None = None) -> tuple[dict, list[tuple[Path, dict]]]:
+    """``decplm export``: the checkpoint ``policy`` names as ONNX at ``onnx_path`` (:func:`export_policy`), and a
+    low level beside it as ``<stem>.low_level.onnx``: the checkpoint ``low_level`` names, else the one ``policy``
+    bundles (if any).
+
+    Returns:
+        ``(checkpoint, exported)``: the policy's checkpoint, read, and ``(onnx path, sidecar)`` per exported file.
+
+    Raises:
+        DecplmError: a checkpoint is missing (see :func:`decplm.sim.policy_sources.load_policy_checkpoint`).
+        CheckpointMismatchError: a checkpoint is no policy :func:`export_policy` exports.
+    """
+    from decplm.sim.policy_sources import load_policy_checkpoint
+
+    onnx_path = Path(onnx_path)
+    checkpoint = load_policy_checkpoint(Path(policy))
+    exported = [(onnx_path, export_policy(checkpoint, str(policy), onnx_path))]
+    source = None
+    if low_level:
+        source = (load_policy_checkpoint(Path(low_level)), str(low_level))
+    elif isinstance(checkpoint.get("low_level"), dict) and "model" in checkpoint["low_level"]:
+        source = (checkpoint["low_level"], f"{policy} (bundled low-level policy)")
+    if source is not None:
+        path = onnx_path.with_name(onnx_path.stem + ".low_level.onnx")
+        exported.append((path, export_policy(source[0], source[1], path)))
+    return checkpoint, exported
+
+
+def write_shipping_checkpoint(checkpoint: dict, path: Path | str, *, weights_only: bool = False) -> str:
+    """Write the copy of ``checkpoint`` to ship at ``path``: all it learned, without the pending episodes of every
+    world (:func:`decplm.train.checkpoint.shipping_copy`; with ``weights_only``, without the optimizer and RNG
+    states too: :func:`~decplm.train.checkpoint.weights_copy`). Returns what the copy keeps, in words."""
+    from decplm.train.checkpoint import save_checkpoint, shipping_copy, weights_copy
+
+    copy_of, what = (weights_copy, "its weights only, no optimizer state") if weights_only else (shipping_copy, "resumable")
+    save_checkpoint(path, copy_of(checkpoint))
+    return what
