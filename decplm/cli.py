@@ -535,39 +535,14 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     if (args.phase is not None or args.tasks is not None) and args.target != "train":
         raise DecplmError("--phase and --tasks apply to 'decplm bench train' only")
     if args.target == "env":
-        extra = {"robot_counts": args.robots, "solver": _solver_overrides(args.solver)}
+        from decplm.sim.scene import solver_overrides
+
+        extra = {"robot_counts": args.robots, "solver": solver_overrides(args.solver)}
     elif args.target == "cold":
         extra = {"robot_counts": args.robots}
     elif args.target == "train":
         extra = {"phase": args.phase, "tasks": args.tasks}
     module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
-
-
-def _solver_overrides(text: str | None) -> dict:
-    """``--solver`` JSON: SolverConfig fields to change, checked by name and type."""
-    import dataclasses
-    import json
-
-    from decplm.sim.scene import SolverConfig
-
-    if not text:
-        return {}
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DecplmError(f"--solver is not JSON: {exc}") from exc
-    # Each field's annotation (a string under postponed evaluation, e.g. "int | None") names the JSON types it takes.
-    json_types = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "None": (type(None),)}
-    fields = {f.name: str(f.type) for f in dataclasses.fields(SolverConfig)}
-    if not isinstance(data, dict) or set(data) - set(fields):
-        known = ", ".join(fields)
-        raise DecplmError(f"--solver takes an object of SolverConfig fields ({known}); got {text}")
-    for key, value in data.items():
-        names = [name.strip() for name in fields[key].split("|")]
-        allowed = tuple(t for name in names for t in json_types[name])
-        if not isinstance(value, allowed) or (isinstance(value, bool) and "bool" not in names):
-            raise DecplmError(f"--solver {key} must be {fields[key]}, got {value!r}")
-    return data
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -66,6 +66,38 @@ class SolverConfig:
     """Ground friction [-] (MuJoCo takes the pair's larger value)."""
 
 
+
+def solver_overrides(text: str | None) -> dict:
+    """``decplm bench env --solver``'s JSON: :class:`SolverConfig` fields to change, checked by name and by the JSON
+    types each field's annotation takes (``{}`` for None or empty).
+
+    Raises:
+        DecplmError: ``text`` is not JSON, not an object of SolverConfig fields, or gives a field a value of
+            another type.
+    """
+    import dataclasses
+    import json
+
+    if not text:
+        return {}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DecplmError(f"--solver is not JSON: {exc}") from exc
+    # Each field's annotation (a string under postponed evaluation, e.g. "int | None") names the JSON types it takes.
+    json_types = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "None": (type(None),)}
+    fields = {f.name: str(f.type) for f in dataclasses.fields(SolverConfig)}
+    if not isinstance(data, dict) or set(data) - set(fields):
+        known = ", ".join(fields)
+        raise DecplmError(f"--solver takes an object of SolverConfig fields ({known}); got {text}")
+    for key, value in data.items():
+        names = [name.strip() for name in fields[key].split("|")]
+        allowed = tuple(t for name in names for t in json_types[name])
+        if not isinstance(value, allowed) or (isinstance(value, bool) and "bool" not in names):
+            raise DecplmError(f"--solver {key} must be {fields[key]}, got {value!r}")
+    return data
+
+
 @dataclass
 class LoadedScene:
     """A finalized Newton model of ``world_count`` copies of a scene, with its solver and index arrays."""
