@@ -17,10 +17,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 from decplm.errors import DecplmError, NotBuiltError
-from decplm.overrides import LOCOMOTION_OVERRIDE_KEYS  # noqa: F401 (tests read it here)
+from decplm.overrides import (
+    LOCOMOTION_OVERRIDE_KEYS,  # noqa: F401 (tests read it here)
+    eval_episode_length,
+)
 
 # What a named policy is and what its training decided live in decplm.sim.policy_sources (light to import); the
-# underscored names are the ones tests and scripts have read here.
+# underscored names are the ones tests and scripts have read here. The commands' logic is in the package (a run's
+# configs: decplm.train.locomotion_task and decplm.train.plm_task; override files: decplm.overrides).
 from decplm.sim.policy_sources import SHIPPED_POLICIES  # noqa: F401
 from decplm.sim.policy_sources import evaluation_context as _evaluation_context
 from decplm.sim.policy_sources import make_plm_policy as _make_plm_policy
@@ -304,11 +308,6 @@ def _quiet_warp() -> None:
         wp.config.log_level = wp.LOG_WARNING
 
 
-EVAL_EPISODE_LENGTH_ENV = "DECPLM_EVAL_EPISODE_LENGTH"
-"""Environment variable overriding the 14 s episode length of ``eval plm``, ``sweep`` and ``demo`` [s]: for smoke
-tests only (the protocol's metrics windows are clipped to it)."""
-
-
 def _run_plm_evaluation(config, policy, *, replay: bool, work_dir=None, description: str = "eval"):
     """Build the env, run the protocol behind a progress bar; returns the result."""
     import dataclasses
@@ -318,8 +317,8 @@ def _run_plm_evaluation(config, policy, *, replay: bool, work_dir=None, descript
 
     from decplm.sim.evaluation import evaluate_plm, make_evaluation_env, resolve_scene
 
-    if os.environ.get(EVAL_EPISODE_LENGTH_ENV):
-        config = dataclasses.replace(config, episode_length=float(os.environ[EVAL_EPISODE_LENGTH_ENV]))
+    if (episode_length := eval_episode_length()) is not None:
+        config = dataclasses.replace(config, episode_length=episode_length)
     scene = resolve_scene(config, work_dir)
     env = make_evaluation_env(scene, config)
     steps = int(round(min(config.episode_length, env.config.episode_length) / env.config.control_dt))
@@ -434,7 +433,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             policies=tuple(args.policies or [("scripted", "scripted")]), parts=tuple(p.strip() for p in args.parts.split(",") if p.strip()),
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
-            episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
+            episode_length=eval_episode_length(14.0), contact_height=args.contact_height,
             ood_files=tuple(args.ood_files),
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)

@@ -18,6 +18,9 @@ LOCOMOTION_CONFIG_ENV = "DECPLM_LOCOMOTION_CONFIG"
 LOCOMOTION_OVERRIDE_KEYS = ("env", "runner", "eval_episode_length")
 """What a ``DECPLM_LOCOMOTION_CONFIG`` file may hold: ``LocomotionEnvConfig`` and ``RunnerConfig`` fields (nested
 dicts), and the episode length [s] of ``decplm eval locomotion``."""
+EVAL_EPISODE_LENGTH_ENV = "DECPLM_EVAL_EPISODE_LENGTH"
+"""Environment variable overriding the 14 s episode length of ``eval plm``, ``sweep`` and ``demo`` [s]: for smoke
+tests only (the protocol's metrics windows are clipped to it)."""
 PLM_CONFIG_ENV = "DECPLM_PLM_CONFIG"
 """Environment variable naming a JSON file of overrides of :class:`decplm.train.plm.PLMTrainingConfig` for
 ``decplm train plm`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``)."""
@@ -88,3 +91,9 @@ def locomotion_overrides() -> dict[str, Any]:
             f"{', '.join(LOCOMOTION_OVERRIDE_KEYS)}, got {unknown or overrides!r}"
         )
     return overrides
+
+
+def eval_episode_length(default: float | None = None) -> float | None:
+    """The episode length [s] ``DECPLM_EVAL_EPISODE_LENGTH`` sets, else ``default``."""
+    text = os.environ.get(EVAL_EPISODE_LENGTH_ENV)
+    return float(text) if text else default

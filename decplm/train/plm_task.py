@@ -1,4 +1,9 @@
-"""The PLM training task: the training scene, its contact-set bank and the environment a baseline trains on.
+"""The PLM training task: a run's config, the training scene, its contact-set bank and the environment a baseline
+trains on.
+
+:func:`start_plm_run` settles a ``decplm train plm`` run's config (the arguments, or a resumed run's
+``plm_config.json``, with ``DECPLM_PLM_CONFIG`` over either) and :func:`train_plm_run` trains it on its low level
+(:func:`run_low_level`).
 
 :func:`make_plm_training_env` authors the training scene (a box and N robots), samples a cached bank of
 random force-closure contact sets on the box (:mod:`decplm.sim.contact_bank`; another ``training_payload`` trains
