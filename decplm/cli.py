@@ -17,13 +17,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 from decplm.errors import DecplmError, NotBuiltError
-from decplm.overrides import apply_overrides
+from decplm.overrides import (
+    LOCOMOTION_OVERRIDE_KEYS,  # noqa: F401 (tests read it here)
+    eval_episode_length,
+)
 
 # What a named policy is and what its training decided live in decplm.sim.policy_sources (light to import); the
-# underscored names are the ones tests and scripts have read here.
-from decplm.sim.policy_sources import SHIPPED_POLICIES
+# underscored names are the ones tests and scripts have read here. The commands' logic is in the package (a run's
+# configs: decplm.train.locomotion_task and decplm.train.plm_task; override files: decplm.overrides).
+from decplm.sim.policy_sources import SHIPPED_POLICIES  # noqa: F401
 from decplm.sim.policy_sources import evaluation_context as _evaluation_context
-from decplm.sim.policy_sources import load_policy_checkpoint as _load_training_checkpoint
 from decplm.sim.policy_sources import make_plm_policy as _make_plm_policy
 from decplm.sim.policy_sources import policy_training_context as _policy_training_context  # noqa: F401
 
@@ -174,65 +177,6 @@ def _not_built(verb: str, issue: int) -> Callable[[argparse.Namespace], None]:
 # locomotion (issue 5)
 # ----------------------------------------------------------------------------------------------------
 
-LOCOMOTION_CONFIG_ENV = "DECPLM_LOCOMOTION_CONFIG"
-"""Environment variable naming a JSON file of overrides ``{"env": {...}, "runner": {...}}`` for
-``decplm train locomotion`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``) and
-``{"env": {...}}`` for ``decplm eval locomotion``."""
-LOCOMOTION_ENV_FILE = "locomotion_env.json"
-"""The environment config a training run writes into its run directory (read back by resume and eval)."""
-
-
-def _merge(base: dict, overrides: dict) -> dict:
-    merged = dict(base)
-    for key, value in overrides.items():
-        merged[key] = _merge(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) else value
-    return merged
-
-
-LOCOMOTION_OVERRIDE_KEYS = ("env", "runner", "eval_episode_length")
-"""What a ``DECPLM_LOCOMOTION_CONFIG`` file may hold: ``LocomotionEnvConfig`` and ``RunnerConfig`` fields (nested
-dicts), and the episode length [s] of ``decplm eval locomotion``."""
-
-
-def _locomotion_overrides() -> dict:
-    import json
-
-    path = os.environ.get(LOCOMOTION_CONFIG_ENV)
-    if not path:
-        return {}
-    try:
-        overrides = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise DecplmError(f"cannot read {LOCOMOTION_CONFIG_ENV}={path}: {exc}") from exc
-    unknown = sorted(set(overrides) - set(LOCOMOTION_OVERRIDE_KEYS)) if isinstance(overrides, dict) else None
-    if unknown is None or unknown:
-        raise DecplmError(
-            f"{LOCOMOTION_CONFIG_ENV}={path}: expected a dict of {', '.join(LOCOMOTION_OVERRIDE_KEYS)}, got {unknown or overrides!r}"
-        )
-    return overrides
-
-
-def _resume_run_dir(path: str) -> Path:
-    """The run directory ``--resume`` names, checked: it holds ``checkpoints/last.pt``."""
-    run_dir = Path(path)
-    if run_dir.is_file():
-        raise DecplmError(
-            f"--resume takes a run directory (a run's --out; it continues from RUN/checkpoints/last.pt), and {run_dir} "
-            "is a file: to start a new run from a checkpoint's networks, give it to --init"
-        )
-    if not (run_dir / "checkpoints" / "last.pt").exists():
-        raise DecplmError(f"nothing to resume: {run_dir / 'checkpoints' / 'last.pt'} does not exist")
-    return run_dir
-
-
-def _locomotion_env_config(saved: dict, overrides: dict):
-    """A ``LocomotionEnvConfig`` from a saved (or default) dict, read leniently so that a run saved by an older
-    version resumes, with the ``env`` part of ``DECPLM_LOCOMOTION_CONFIG`` over it, checked strictly: a misspelt
-    field is an error naming the valid ones, not a setting silently ignored."""
-    from decplm.sim.locomotion_env import LocomotionEnvConfig
-
-    return apply_overrides(LocomotionEnvConfig.from_dict(saved), overrides.get("env", {}), f"{LOCOMOTION_CONFIG_ENV}.env")
-
 
 def _cmd_train_locomotion(args: argparse.Namespace) -> None:
     from decplm.train.distributed import distributed_process_group, launched_by_torchrun
@@ -252,131 +196,36 @@ def _cmd_train_locomotion(args: argparse.Namespace) -> None:
 
 def _train_locomotion(args: argparse.Namespace, context) -> None:
     """``train locomotion`` in this process; ``context`` (a DistributedContext) when several processes train."""
-    import dataclasses
-    import json
-    import time
-
-    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
-    from decplm.sim.scene import default_device
-    from decplm.sim.torch_bridge import TorchVecEnv
-    from decplm.train import RunnerConfig, train
-    from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
+    from decplm.train.distributed import DistributedContext
+    from decplm.train.locomotion_task import start_locomotion_run, train_locomotion_run
 
     context = context or DistributedContext()
-    device = str(context.device) if context.enabled else args.device or default_device()
-    overrides = _locomotion_overrides()
-    if args.resume:
-        run_dir = _resume_run_dir(args.resume)
-    else:
-        run_dir = Path(args.out or f"runs/locomotion-{time.strftime('%Y%m%d-%H%M%S')}")
-        if context.enabled:
-            run_dir = Path(broadcast_object(str(run_dir)))  # rank 0's clock names the one shared folder
-    env_data = LocomotionEnvConfig().to_dict()
-    saved = run_dir / LOCOMOTION_ENV_FILE
-    if args.resume and saved.exists():
-        env_data = json.loads(saved.read_text())
-    env_config = _locomotion_env_config(env_data, overrides)
-    default_worlds = 4096 if device.startswith("cuda") else 64
-    env_config = dataclasses.replace(env_config, world_count=args.worlds or (env_config.world_count if args.resume else default_worlds))
-    runner_data = RunnerConfig().to_dict()
-    if args.resume and (run_dir / "config.json").exists():
-        runner_data = json.loads((run_dir / "config.json").read_text())
-    runner_config = apply_overrides(RunnerConfig.from_dict(runner_data), overrides.get("runner", {}), f"{LOCOMOTION_CONFIG_ENV}.runner")
-    if args.iterations:
-        runner_config = dataclasses.replace(runner_config, max_iterations=args.iterations)
-    context.barrier()  # every process has read the saved configs before rank 0 rewrites them
+    run = start_locomotion_run(device=args.device, worlds=args.worlds, iterations=args.iterations, resume=args.resume,
+                               out=args.out, context=context)
     if context.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        saved.write_text(json.dumps(env_config.to_dict(), indent=2) + "\n")
         processes = f" x {context.process_count} processes" if context.enabled else ""
-        print(f"decplm: training locomotion on {device}, {env_config.world_count} worlds{processes}, run dir {run_dir}")
-    if context.enabled:
-        # Each process simulates its own worlds: its own seed (the run dir keeps the run's seed).
-        env_config = dataclasses.replace(env_config, seed=process_seed(env_config.seed, context.rank))
-    env = LocomotionEnv(env_config, device=device)
-    train(TorchVecEnv(env), runner_config, run_dir, resume=bool(args.resume), time_limit_s=args.time_limit,
-          time_limit_start=COMMAND_START)
+        print(f"decplm: training locomotion on {run.device}, {run.env_config.world_count} worlds{processes}, run dir {run.run_dir}")
+    last = train_locomotion_run(run, context, time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
     if context.is_main:
-        print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
+        print(f"wrote {last}")
 
 
 def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
-    import dataclasses
     import json
 
-    import warp as wp
+    from decplm.train.locomotion_task import evaluate_locomotion_checkpoint
 
-    from decplm.errors import CheckpointMismatchError
-    from decplm.provenance import git_commit
-    from decplm.sim.locomotion_env import (
-        LocomotionEnv,
-        LocomotionEnvConfig,
-        LocomotionEvalConfig,
-        evaluate_locomotion_conditions,
-    )
-    from decplm.sim.policy_weights import mlp_weights_from_state_dict
-    from decplm.sim.scene import default_device
-    from decplm.train.checkpoint import load_checkpoint
-    from decplm.train.env import ObservationLayout, ObservationTerm
-
-    policy_path = Path(args.policy)
-    if not policy_path.exists():
-        raise DecplmError(f"policy {policy_path} does not exist")
-    checkpoint = load_checkpoint(policy_path)
-    if isinstance(checkpoint.get("plm"), dict):
-        raise CheckpointMismatchError(
-            f"{policy_path} is a pinch-lift-move (high-level) checkpoint, not a locomotion policy: evaluate it with "
-            "`decplm eval plm --policy` (the low level it bundles walks under it there)"
-        )
-    layout = ObservationLayout({g: tuple(ObservationTerm(n, s) for n, s in f) for g, f in LocomotionEnv.observation_fields.items()})
-    differences = ObservationLayout.from_dict(checkpoint["observation_layout"]).differences(layout)
-    if differences or checkpoint["action_size"] != LocomotionEnv.action_size:
-        raise CheckpointMismatchError(f"{policy_path} is not a locomotion policy: " + "; ".join(differences or ["action size"]))
-    weights = mlp_weights_from_state_dict(checkpoint["model"], activation=checkpoint["config"]["model"]["activation"])
-    device = args.device or default_device()
-    # The run's own env config where it sits beside the checkpoint (run_dir/checkpoints/x.pt), else defaults.
-    env_data = LocomotionEnvConfig().to_dict()
-    saved = policy_path.parent.parent / LOCOMOTION_ENV_FILE
-    if saved.exists():
-        env_data = json.loads(saved.read_text())
-    overrides = _locomotion_overrides()
-    env_config = _locomotion_env_config(env_data, overrides)
-    env_config = dataclasses.replace(
-        env_config,
-        world_count=min(args.episodes, 500 if device.startswith("cuda") else 32),
-        seed=args.seed,
-        noise=dataclasses.replace(env_config.noise, enabled=True),
-        terminations=dataclasses.replace(env_config.terminations, episode_length=overrides.get("eval_episode_length", 14.0)),
-    )
     conditions = tuple(args.conditions.split(","))
-    by_condition = evaluate_locomotion_conditions(env_config, weights, conditions, LocomotionEvalConfig(episodes=args.episodes), device)
-    first = next(iter(by_condition.values()))
-    report = {
-        # The first condition's figures (by default ``undisturbed``), kept at the top level for older readers.
-        "lin_vel_error": first["lin_vel_error"],
-        "ang_vel_error": first["ang_vel_error"],
-        "fall_rate": first["fall_rate"],
-        "command_sets": first["command_sets"],
-        **by_condition,
-        "conditions": list(conditions),
-        "episodes": args.episodes,
-        "episode_length": env_config.terminations.episode_length,
-        "policy": str(policy_path),
-        "seed": args.seed,
-        "device": wp.get_device(device).name if device.startswith("cuda") else "cpu",
-        "commit": git_commit(),
-    }
+    report = evaluate_locomotion_checkpoint(args.policy, episodes=args.episodes, seed=args.seed, device=args.device,
+                                            conditions=conditions, walk_check=args.walk_check)
     if args.walk_check:
-        from decplm.sim.locomotion_env import walk_check
-
-        report["walk_check"] = walk_check(weights, env_config, seed=args.seed, device=device)
         for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
             print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "
                   f"hips off nominal {row['hip_offset']} rad")
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
-    for condition, name, row in ((c, n, r) for c in conditions for n, r in by_condition[c]["command_sets"].items()):
+    for condition, name, row in ((c, n, r) for c in conditions for n, r in report[c]["command_sets"].items()):
         print(f"{condition} {name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
               f"fall_rate {row['fall_rate']:.1f} %")
     print(f"wrote {out}")
@@ -385,12 +234,6 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 # ----------------------------------------------------------------------------------------------------
 # pinch-lift-move training (issue 6)
 # ----------------------------------------------------------------------------------------------------
-
-PLM_CONFIG_ENV = "DECPLM_PLM_CONFIG"
-"""Environment variable naming a JSON file of overrides of :class:`decplm.train.plm.PLMTrainingConfig` for
-``decplm train plm`` (e.g. a short rollout for smoke tests: ``{"runner": {"steps_per_env": 4}}``)."""
-PLM_CONFIG_FILE = "plm_config.json"
-"""The PLM training config a run writes into its run directory (read back by resume)."""
 
 
 def _cmd_train_plm(args: argparse.Namespace) -> None:
@@ -410,98 +253,30 @@ def _cmd_train_plm(args: argparse.Namespace) -> None:
 
 def _train_plm(args: argparse.Namespace, context) -> None:
     """``train plm`` in this process; ``context`` (a DistributedContext) when several processes train."""
-    import dataclasses
-    import json
-    import time
-
-    from decplm.sim.scene import default_device
-    from decplm.train.distributed import DistributedContext, broadcast_object, process_seed
-    from decplm.train.plm import PLMTrainingConfig, Variant, train_plm
-    from decplm.train.plm_task import check_warm_start, make_plm_training_env, run_low_level
+    from decplm.train.distributed import DistributedContext
+    from decplm.train.plm_task import start_plm_run, train_plm_run
 
     context = context or DistributedContext()
-    if args.init and args.resume:
-        raise DecplmError("give --init (warm start a new run) or --resume (continue a run), not both")
-    if args.init:
-        check_warm_start(args.init)
-    if args.init_noise != "checkpoint" and not args.init:
-        raise DecplmError("--init-noise applies to a warm start: give --init too")
-    device = str(context.device) if context.enabled else args.device or default_device()
-    overrides = {}
-    if os.environ.get(PLM_CONFIG_ENV):
-        try:
-            overrides = json.loads(Path(os.environ[PLM_CONFIG_ENV]).read_text())
-        except (OSError, ValueError) as exc:
-            raise DecplmError(f"cannot read {PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: {exc}") from exc
-    if args.resume:
-        run_dir = _resume_run_dir(args.resume)
-        saved = run_dir / PLM_CONFIG_FILE
-        if not saved.exists():
-            raise DecplmError(f"{run_dir} is not a PLM run directory (no {PLM_CONFIG_FILE})")
-        data = json.loads(saved.read_text())
-    else:
-        run_dir = Path(args.out or f"runs/plm-{time.strftime('%Y%m%d-%H%M%S')}")
-        if context.enabled:
-            run_dir = Path(broadcast_object(str(run_dir)))  # rank 0's clock names the one shared folder
-        data = PLMTrainingConfig().to_dict()
-        data["variant"] = dataclasses.asdict(Variant.parse(args.variant))
-        data["robot_count"] = args.robots
-        data["baseline"] = args.baseline
-        data["seed"] = args.seed
-        if args.low_level:
-            if not Path(args.low_level).exists():
-                raise DecplmError(f"--low-level checkpoint {args.low_level} does not exist")
-            data["low_level_policy"] = str(Path(args.low_level).resolve())
-        data["world_count"] = 2048 if device.startswith("cuda") else 64
-        if args.phase != "auto":
-            data["curriculum"].update(start_phase=int(args.phase), auto_advance=False)
-    if not isinstance(overrides, dict):
-        raise DecplmError(f"{PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: expected a dict of PLMTrainingConfig fields, got {overrides!r}")
-    # `env` is a dict of PLMEnvConfig overrides itself (checked field by field when the env is built): merged. The
-    # rest is checked here, field by field: a misspelt key is an error naming it and the valid ones.
-    if "env" in overrides:
-        data["env"] = _merge(data.get("env") or {}, overrides["env"])
-    rest = {key: value for key, value in overrides.items() if key != "env"}
-    config = apply_overrides(PLMTrainingConfig.from_dict(data), rest, PLM_CONFIG_ENV)
-    if args.worlds and args.resume and args.worlds != config.world_count:
-        # The checkpoint's pending episodes and counters are per world.
-        raise DecplmError(f"a resumed run keeps its {config.world_count} worlds; drop --worlds or start a new run with --init")
-    if args.worlds:
-        config = dataclasses.replace(config, world_count=args.worlds)
-    if args.iterations:
-        config = dataclasses.replace(config, runner=dataclasses.replace(config.runner, max_iterations=args.iterations))
-    context.barrier()  # every process has read the saved configs before rank 0 rewrites them
-    if context.is_main:
-        processes = f" x {context.process_count} processes" if context.enabled else ""
-        print(
-            f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {device}, "
-            f"{config.world_count} worlds{processes}, phase {args.phase if not args.resume else 'as saved'}, run dir {run_dir}"
-        )
-    config, bundle = run_low_level(
-        config, run_dir, resume=bool(args.resume), init=args.init, low_level=args.low_level, verbose=context.is_main
+    run = start_plm_run(
+        device=args.device, variant=args.variant, robot_count=args.robots, baseline=args.baseline, seed=args.seed,
+        phase=None if args.phase == "auto" else int(args.phase), low_level=args.low_level, worlds=args.worlds,
+        iterations=args.iterations, resume=args.resume, init=args.init, init_noise=args.init_noise, out=args.out,
+        context=context,
     )
-    env_config, work_dir = config, run_dir
-    if context.enabled:
-        # Each process simulates its own worlds (its own seed, so its own contact-set bank too) and writes its
-        # training scene into its own folder; the run's config keeps the run's seed.
-        env_config = dataclasses.replace(config, seed=process_seed(config.seed, context.rank))
-        work_dir = run_dir / f"rank_{context.rank}"
-    low_level = None
-    if bundle is not None:
-        from decplm.sim.low_level import FrozenLocomotionController
-
-        low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, device)
-    env = make_plm_training_env(env_config, device, work_dir, low_level=low_level)
-    train_plm(env, config, run_dir, resume=bool(args.resume), init=args.init, low_level=bundle, init_noise=args.init_noise,
-              time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
     if context.is_main:
-        print(f"wrote {run_dir / 'checkpoints' / 'last.pt'}")
+        config, processes = run.config, f" x {context.process_count} processes" if context.enabled else ""
+        print(
+            f"decplm: training PLM ({config.baseline}, {config.variant.name}, {config.robot_count} robots) on {run.device}, "
+            f"{config.world_count} worlds{processes}, phase {args.phase if not args.resume else 'as saved'}, run dir {run.run_dir}"
+        )
+    last = train_plm_run(run, context, init_noise=args.init_noise, time_limit_s=args.time_limit, time_limit_start=COMMAND_START)
+    if context.is_main:
+        print(f"wrote {last}")
 
 
 # ----------------------------------------------------------------------------------------------------
 # pinch-lift-move evaluation, sweeps, export and the demo (issue 7)
 # ----------------------------------------------------------------------------------------------------
-
 
 
 class _NativeStdoutSilenced:
@@ -533,11 +308,6 @@ def _quiet_warp() -> None:
         wp.config.log_level = wp.LOG_WARNING
 
 
-EVAL_EPISODE_LENGTH_ENV = "DECPLM_EVAL_EPISODE_LENGTH"
-"""Environment variable overriding the 14 s episode length of ``eval plm``, ``sweep`` and ``demo`` [s]: for smoke
-tests only (the protocol's metrics windows are clipped to it)."""
-
-
 def _run_plm_evaluation(config, policy, *, replay: bool, work_dir=None, description: str = "eval"):
     """Build the env, run the protocol behind a progress bar; returns the result."""
     import dataclasses
@@ -547,8 +317,8 @@ def _run_plm_evaluation(config, policy, *, replay: bool, work_dir=None, descript
 
     from decplm.sim.evaluation import evaluate_plm, make_evaluation_env, resolve_scene
 
-    if os.environ.get(EVAL_EPISODE_LENGTH_ENV):
-        config = dataclasses.replace(config, episode_length=float(os.environ[EVAL_EPISODE_LENGTH_ENV]))
+    if (episode_length := eval_episode_length()) is not None:
+        config = dataclasses.replace(config, episode_length=episode_length)
     scene = resolve_scene(config, work_dir)
     env = make_evaluation_env(scene, config)
     steps = int(round(min(config.episode_length, env.config.episode_length) / env.config.control_dt))
@@ -576,36 +346,17 @@ def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
     return write_result_replay(result, path, title)
 
 
-def _reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
-    """The IK reference's base hold, carry feed-forward and hold along the face ``--reference-hold-gain`` /
-    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` ask for (None: as shipped), as
-    :class:`~decplm.sim.evaluation.EvaluationConfig` fields; only for ``--policy reference``: a trained policy keeps
-    the values it was trained with (they are part of what its actions mean)."""
-    flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", hold_gain),
-             "arm_reference_feedforward": ("--reference-feedforward", feedforward),
-             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential)}
-    gains = {name: value for name, (_, value) in flags.items() if value is not None}
-    if gains and policy != "reference":
-        raise DecplmError(
-            "--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the reference's gains "
-            "(--policy reference); a trained policy is evaluated with the gains it was trained with"
-        )
-    for name, value in gains.items():
-        if not (math.isfinite(value) and value >= 0):
-            raise DecplmError(f"{flags[name][0]} must be a finite number >= 0, got {value}")
-    return gains
-
-
 def _cmd_eval_plm(args: argparse.Namespace) -> None:
     import json
 
     from decplm.provenance import git_commit
-    from decplm.sim.evaluation import EvaluationConfig, report
+    from decplm.sim.evaluation import EvaluationConfig, reference_gains, report
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
-    context = {**_evaluation_context(args.policy, args.low_level), **_reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward,
-                                                                               args.reference_tangential_hold_gain)}
+    context = _evaluation_context(args.policy, args.low_level)
+    context.update(reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward,
+                                   args.reference_tangential_hold_gain))
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
@@ -664,10 +415,10 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from decplm.provenance import git_commit
+    from decplm.sim.evaluation import reference_gains
     from decplm.sim.sweep import (
         SweepConfig,
-        check_contact_height,
-        check_ood_files,
+        check_sweep,
         expected_arm_references,
         expected_low_levels,
         pending_jobs,
@@ -682,19 +433,11 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             policies=tuple(args.policies or [("scripted", "scripted")]), parts=tuple(p.strip() for p in args.parts.split(",") if p.strip()),
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
-            episode_length=float(os.environ.get(EVAL_EPISODE_LENGTH_ENV, "14.0")), contact_height=args.contact_height,
+            episode_length=eval_episode_length(14.0), contact_height=args.contact_height,
             ood_files=tuple(args.ood_files),
         )
-        gains = _reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
-        if gains and all(spec != "reference" for _, spec in config.policies):
-            raise DecplmError("--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the IK "
-                              "reference's gains, and no swept policy is the reference: add --policy NAME=reference")
-        check_contact_height(config)
-        check_ood_files(config)
-        for _, spec in config.policies:
-            _make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
-            _evaluation_context(spec, args.low_level)
-        context = lambda spec: {**_evaluation_context(spec, args.low_level), **(gains if spec == "reference" else {})}
+        gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
+        context = check_sweep(config, args.low_level, gains)
         jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
@@ -715,27 +458,14 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
 def _cmd_export(args: argparse.Namespace) -> None:
     if args.weights_only and not args.checkpoint:
         raise DecplmError("--weights-only says what --checkpoint writes: give --checkpoint OUT.pt too")
-    from decplm.train.export import export_policy
+    from decplm.train.export import export_policies, write_shipping_checkpoint
 
-    out = Path(args.onnx)
-    checkpoint = _load_training_checkpoint(Path(args.policy))
-    exported = [(out, export_policy(checkpoint, args.policy, out))]
-    low_level = None
-    if args.low_level:
-        low_level = (_load_training_checkpoint(Path(args.low_level)), args.low_level)
-    elif isinstance(checkpoint.get("low_level"), dict) and "model" in checkpoint["low_level"]:
-        low_level = (checkpoint["low_level"], f"{args.policy} (bundled low-level policy)")
-    if low_level is not None:
-        path = out.with_name(out.stem + ".low_level.onnx")
-        exported.append((path, export_policy(low_level[0], low_level[1], path)))
+    checkpoint, exported = export_policies(args.policy, args.onnx, args.low_level)
     for path, sidecar in exported:
         print(f"wrote {path} ({sidecar['kind']}: observation ({sidecar['observation_size']},) -> action "
               f"({sidecar['action_size']},), onnxruntime vs torch max |diff| {sidecar['onnx_vs_torch_max_abs_difference']:.2g})")
     if args.checkpoint:
-        from decplm.train.checkpoint import save_checkpoint, shipping_copy, weights_copy
-
-        copy, what = (weights_copy, "its weights only, no optimizer state") if args.weights_only else (shipping_copy, "resumable")
-        save_checkpoint(args.checkpoint, copy(checkpoint))
+        what = write_shipping_checkpoint(checkpoint, args.checkpoint, weights_only=args.weights_only)
         print(f"wrote {args.checkpoint} (the checkpoint without its pending episodes, {what}, "
               f"{Path(args.checkpoint).stat().st_size / 1e6:.2f} MB)")
 
@@ -745,34 +475,17 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     import time
 
     from decplm.provenance import git_commit
-    from decplm.sim.evaluation import EvaluationConfig, MLPPolicy, ReferencePolicy, ScriptedPolicy, report
+    from decplm.sim.evaluation import EvaluationConfig, report
+    from decplm.sim.policy_sources import demo_team
     from decplm.sim.replay import plot_episode
 
     _quiet_warp()
     start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    checkpoint_path, onnx_path = SHIPPED_POLICIES / "high_level.pt", SHIPPED_POLICIES / "high_level.onnx"
-    context = {}
-    if args.policy:  # any team `eval plm --policy` takes, e.g. a run's checkpoints/last.pt
-        policy = _make_plm_policy(args.policy)
-        context = _evaluation_context(args.policy)
-    elif checkpoint_path.exists():
-        policy = MLPPolicy.from_checkpoint(_load_training_checkpoint(checkpoint_path), name=str(checkpoint_path))
-        context = _evaluation_context(str(checkpoint_path))
-    elif onnx_path.exists():
-        from decplm.sim.decentralized import DecentralizedOnnxPolicy
-
-        policy = DecentralizedOnnxPolicy(onnx_path)
-        context = _evaluation_context(str(onnx_path))
-    elif (SHIPPED_POLICIES / "locomotion.pt").exists():
-        context = _evaluation_context("reference")
-        print(f"decplm: no shipped high-level policy in {SHIPPED_POLICIES} yet; running the IK reference's zero action "
-              f"(no network: each robot reaches, squeezes, lifts and holds from its own contact frame) on {context['low_level_policy']}")
-        policy = ReferencePolicy()
-    else:
-        print(f"decplm: no shipped policies in {SHIPPED_POLICIES}; running the scripted pinch-lift controller instead")
-        policy = ScriptedPolicy()
+    policy, context, note = demo_team(args.policy)
+    if note:
+        print(note)
     config = EvaluationConfig(
         payload=args.payload, robot_count=2, mass=args.mass, episodes=args.episodes, world_count=args.worlds, seed=args.seed,
         device=args.device, **context,
@@ -821,39 +534,14 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     if (args.phase is not None or args.tasks is not None) and args.target != "train":
         raise DecplmError("--phase and --tasks apply to 'decplm bench train' only")
     if args.target == "env":
-        extra = {"robot_counts": args.robots, "solver": _solver_overrides(args.solver)}
+        from decplm.sim.scene import solver_overrides
+
+        extra = {"robot_counts": args.robots, "solver": solver_overrides(args.solver)}
     elif args.target == "cold":
         extra = {"robot_counts": args.robots}
     elif args.target == "train":
         extra = {"phase": args.phase, "tasks": args.tasks}
     module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
-
-
-def _solver_overrides(text: str | None) -> dict:
-    """``--solver`` JSON: SolverConfig fields to change, checked by name and type."""
-    import dataclasses
-    import json
-
-    from decplm.sim.scene import SolverConfig
-
-    if not text:
-        return {}
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DecplmError(f"--solver is not JSON: {exc}") from exc
-    # Each field's annotation (a string under postponed evaluation, e.g. "int | None") names the JSON types it takes.
-    json_types = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "None": (type(None),)}
-    fields = {f.name: str(f.type) for f in dataclasses.fields(SolverConfig)}
-    if not isinstance(data, dict) or set(data) - set(fields):
-        known = ", ".join(fields)
-        raise DecplmError(f"--solver takes an object of SolverConfig fields ({known}); got {text}")
-    for key, value in data.items():
-        names = [name.strip() for name in fields[key].split("|")]
-        allowed = tuple(t for name in names for t in json_types[name])
-        if not isinstance(value, allowed) or (isinstance(value, bool) and "bool" not in names):
-            raise DecplmError(f"--solver {key} must be {fields[key]}, got {value!r}")
-    return data
 
 
 # ----------------------------------------------------------------------------------------------------
