@@ -59,3 +59,22 @@ def decplm_cli(capfd, monkeypatch):
         return subprocess.CompletedProcess(["decplm", *map(str, args)], code, out, err)
 
     return run
+
+
+@pytest.fixture
+def env_step_clock(monkeypatch):
+    """A clock for ``--time-limit`` tests on which every step of the torch env takes one second: ``decplm.time_limit``
+    reads it, each ``TorchVecEnv.step`` advances it. Returns the one-element list holding the time [s]."""
+    from decplm import time_limit
+    from decplm.sim.torch_bridge import TorchVecEnv
+
+    now = [0.0]
+    step = TorchVecEnv.step
+
+    def timed_step(self, actions):
+        now[0] += 1.0
+        return step(self, actions)
+
+    monkeypatch.setattr(time_limit, "clock", lambda: now[0])
+    monkeypatch.setattr(TorchVecEnv, "step", timed_step)
+    return now

@@ -60,23 +60,12 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
         assert set(report[condition]["command_sets"]) == {"uniform_0.4"} and report[condition]["episodes"] == 3
 
 
-def test_time_limit_stops_the_cli_run_with_a_checkpoint_its_resume_continues(tmp_path, decplm_cli, monkeypatch):
+def test_time_limit_stops_the_cli_run_with_a_checkpoint_its_resume_continues(tmp_path, decplm_cli, env_step_clock):
     """``--time-limit``: on a clock where each env step takes one second (4 a world's iteration), a 20 s limit leaves
     room for iterations 1-3 (after the third, 8 s are left, less than 1.5 x 4 s + the 5 s slack): the run saves
     iteration 3 and exits 0, and ``--resume`` goes on at iteration 4. A limit used up before the first iteration
     fails in one line and writes nothing."""
-    from decplm import time_limit
-    from decplm.sim.torch_bridge import TorchVecEnv
-
-    now = [0.0]
-    step = TorchVecEnv.step
-
-    def timed_step(self, actions):
-        now[0] += 1.0
-        return step(self, actions)
-
-    monkeypatch.setattr(time_limit, "clock", lambda: now[0])
-    monkeypatch.setattr(TorchVecEnv, "step", timed_step)
+    now = env_step_clock
     overrides = tmp_path / "overrides.json"
     overrides.write_text(json.dumps({"runner": {"steps_per_env": 4, "save_interval": 100, "progress_bar": False}}))
     run_dir = tmp_path / "run"

@@ -71,22 +71,11 @@ def test_killed_cli_run_resumes_with_its_iteration_and_phase(tmp_path, decplm_cl
 
 
 def test_time_limit_stops_a_plm_run_with_its_curriculum_and_the_resume_goes_on_at_the_next_iteration(
-        tmp_path, decplm_cli, monkeypatch):
+        tmp_path, decplm_cli, env_step_clock):
     """``train plm --time-limit 20`` on a clock where each env step takes one second (an iteration 4 s): after
     iteration 3 the next one would not end in time, so the run saves and exits 0 in phase 2 (switched after
     iteration 2); its resume runs iteration 4 in the same phase, the switch kept."""
-    from decplm import time_limit
-    from decplm.sim.torch_bridge import TorchVecEnv
-
-    now = [0.0]
-    step = TorchVecEnv.step
-
-    def timed_step(self, actions):
-        now[0] += 1.0
-        return step(self, actions)
-
-    monkeypatch.setattr(time_limit, "clock", lambda: now[0])
-    monkeypatch.setattr(TorchVecEnv, "step", timed_step)
+    now = env_step_clock
     overrides = tmp_path / "overrides.json"
     overrides.write_text(json.dumps({
         "contact_set_count": 2,
