@@ -38,13 +38,16 @@ CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the pa
 _LOCOMOTION_CONDITIONS = ("undisturbed", "disturbed", "pinch_load")  # decplm.sim.locomotion_env.LOCOMOTION_EVAL_CONDITIONS
 
 
-def _locomotion_conditions(text: str) -> str:
-    names = [name.strip() for name in text.split(",") if name.strip()]
-    unknown = [name for name in names if name not in _LOCOMOTION_CONDITIONS]
-    if not names or unknown or len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(
-            f"expected distinct names among {', '.join(_LOCOMOTION_CONDITIONS)}, got {text!r}")
-    return ",".join(names)
+def _names_among(choices: tuple[str, ...]) -> Callable[[str], tuple[str, ...]]:
+    """An argument type: a comma-separated list of distinct names, each one of ``choices``, as a tuple."""
+
+    def parse(text: str) -> tuple[str, ...]:
+        names = tuple(name.strip() for name in text.split(",") if name.strip())
+        if not names or any(name not in choices for name in names) or len(set(names)) != len(names):
+            raise argparse.ArgumentTypeError(f"expected distinct names among {', '.join(choices)}, got {text!r}")
+        return names
+
+    return parse
 
 
 def _positive_seconds(text: str) -> float:
@@ -215,7 +218,7 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 
     from decplm.train.locomotion_task import evaluate_locomotion_checkpoint
 
-    conditions = tuple(args.conditions.split(","))
+    conditions = args.conditions
     report = evaluate_locomotion_checkpoint(args.policy, episodes=args.episodes, seed=args.seed, device=args.device,
                                             conditions=conditions, walk_check=args.walk_check)
     if args.walk_check:
@@ -393,14 +396,6 @@ def _float_list(text: str) -> list[float]:
 
 
 _DIAGNOSES = ("drops", "tracking")  # decplm.sim.evaluation_diagnosis.DIAGNOSES
-
-
-def _diagnoses(text: str) -> tuple[str, ...]:
-    names = tuple(name.strip() for name in text.split(",") if name.strip())
-    unknown = [name for name in names if name not in _DIAGNOSES]
-    if not names or unknown or len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"expected distinct names among {', '.join(_DIAGNOSES)}, got {text!r}")
-    return names
 
 
 def _policy_pair(text: str) -> tuple[str, str]:
@@ -657,7 +652,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=500)
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--conditions", type=_locomotion_conditions, default=",".join(_LOCOMOTION_CONDITIONS),
+    p.add_argument("--conditions", type=_names_among(_LOCOMOTION_CONDITIONS), default=_LOCOMOTION_CONDITIONS,
                    help="comma-separated conditions, each reported by name in the JSON: undisturbed (arm still, no "
                         "pushes), disturbed (training's arm motions, pad forces, kicks), pinch_load (those and a "
                         "pinch's steady load on every robot); default: all three")
@@ -688,7 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "payload's face [1/s] (default 0: a drift along the face is left alone)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
-    p.add_argument("--diagnose", type=_diagnoses, metavar="drops,tracking",
+    p.add_argument("--diagnose", type=_names_among(_DIAGNOSES), metavar="drops,tracking",
                    help="add to the JSON's 'diagnosis': drops (each episode's outcome; for a drop its cause, tilt and turn "
                    "times, pad forces and releases, move command; the drop rate split by command), tracking (achieved "
                    "against commanded yaw rate and speed over the move, fitted across the episodes)")

@@ -100,9 +100,17 @@ def test_locomotion_conditions_set_the_disturbances():
     list of names is the library's."""
     from decplm import cli
     from decplm.kernels.locomotion import ArmDisturbanceConfig, PushConfig
+    from decplm.sim.evaluation_diagnosis import DIAGNOSES
     from decplm.sim.locomotion_env import LOCOMOTION_EVAL_CONDITIONS, LocomotionEnvConfig, evaluation_condition_config
 
-    assert cli._LOCOMOTION_CONDITIONS == LOCOMOTION_EVAL_CONDITIONS
+    assert cli._LOCOMOTION_CONDITIONS == LOCOMOTION_EVAL_CONDITIONS and cli._DIAGNOSES == DIAGNOSES
+    parser = cli.build_parser()
+    args = parser.parse_args(["eval", "locomotion", "--policy", "p.pt", "--json", "o.json", "--conditions", "pinch_load, undisturbed"])
+    assert args.conditions == ("pinch_load", "undisturbed")
+    assert parser.parse_args(["eval", "locomotion", "--policy", "p.pt", "--json", "o.json"]).conditions == LOCOMOTION_EVAL_CONDITIONS
+    for bad in ("windy", "disturbed,disturbed", ""):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["eval", "locomotion", "--policy", "p.pt", "--json", "o.json", "--conditions", bad])
     base = LocomotionEnvConfig(world_count=3, seed=7)
     still = evaluation_condition_config(base, "undisturbed")
     assert still.arm.range_fraction == 0.0 and still.arm.folded_probability == 1.0
