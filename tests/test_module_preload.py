@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 
 import numpy as np
+import warp as wp
 import pytest
 
 from decplm.sim.module_preload import step_module_variants
@@ -83,3 +84,24 @@ def _loaded_modules():
     from warp._src import context
 
     return [module for module in context.user_modules.values() if module.execs]
+
+
+@wp.kernel
+def _fill_ones(values: wp.array(dtype=float)):
+    values[wp.tid()] = 1.0
+
+
+def test_a_module_loaded_outside_a_launch_is_loaded_for_real_in_the_dry_pass():
+    # On CUDA, MuJoCo-Warp's broadphase calls wp.get_suggested_block_size, which loads the kernel's module outside any
+    # launch (to read its occupancy) and then launches with the answer: the dry pass must let that load happen.
+    values = wp.zeros(4, device="cpu")
+
+    def step():
+        _fill_ones.module.load("cpu")  # what get_suggested_block_size does on a CUDA device
+        wp.launch(_fill_ones, dim=4, inputs=[values], device="cpu")
+
+    unload_every_module()
+    variants = step_module_variants(step, "cpu")  # before, the load raised the dry pass's skip out of the step
+    assert set(variants) <= {_fill_ones.module}
+    assert _fill_ones.module.execs, "the load outside the launch did not happen"
+    assert values.numpy().tolist() == [0.0] * 4  # the launch itself was skipped

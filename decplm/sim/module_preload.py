@@ -35,10 +35,13 @@ def step_module_variants(step: Callable[[], None], device) -> dict[object, set[i
 
     device = context.runtime.get_device(device) if context.runtime else wp.get_device(device)
     needed: dict[object, set[int]] = {}
+    launching = [False]  # inside a launch: a load is recorded and the launch skipped; outside, a load is real
     load, launch, capture_while, capture_if = context.Module.load, context.launch, context.capture_while, context.capture_if
     public = wp.launch, wp.capture_while, wp.capture_if
 
     def recording_load(module, load_device, block_dim=None, *args, **kwargs):
+        if not launching[0]:  # e.g. wp.get_suggested_block_size, which needs the loaded module's occupancy
+            return load(module, load_device, block_dim, *args, **kwargs)
         block = block_dim if block_dim is not None else module.options["block_dim"]
         exec_ = module.execs.get((context.runtime.get_device(load_device).context, block))
         if exec_ is None or not (module.options["strip_hash"] or exec_.module_hash == module.get_module_hash(block)):
@@ -46,10 +49,13 @@ def step_module_variants(step: Callable[[], None], device) -> dict[object, set[i
         raise _LaunchSkipped
 
     def skipping_launch(*args, **kwargs):
+        launching[0] = True
         try:
             launch(*args, **kwargs)
         except _LaunchSkipped:
             pass
+        finally:
+            launching[0] = False
 
     def body_once(condition, while_body, stream=None, **kwargs):
         if callable(while_body):
