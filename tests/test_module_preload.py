@@ -6,8 +6,8 @@ from __future__ import annotations
 import contextlib
 
 import numpy as np
-import warp as wp
 import pytest
+import warp as wp
 
 from decplm.sim.module_preload import step_module_variants
 from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
