@@ -450,6 +450,17 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         print(f"wrote {path}")
 
 
+def _cmd_report(args: argparse.Namespace) -> None:
+    from decplm.sim.report import write_report
+
+    parts = tuple(p.strip() for p in args.parts.split(",") if p.strip()) if args.parts else None
+    report = write_report(args.csvs, args.out, parts)
+    for line in report.skipped:
+        print(f"decplm: report: skipped {line}")
+    for path in report.files:
+        print(f"wrote {path}")
+
+
 def _cmd_export(args: argparse.Namespace) -> None:
     if args.weights_only and not args.checkpoint:
         raise DecplmError("--weights-only says what --checkpoint writes: give --checkpoint OUT.pt too")
@@ -722,6 +733,14 @@ def build_parser() -> argparse.ArgumentParser:
                    "face [1/s] (default 0)")
     p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
+
+    # report ------------------------------------------------------------------------------------------
+    p = verbs.add_parser("report", help="sweep results beside the paper's: its figures, its OOD table, a comparison")
+    p.add_argument("csvs", nargs="+", metavar="SWEEP.csv", help="sweep.csv files of decplm sweep (their rows are joined)")
+    p.add_argument("--out", required=True, help="folder for report.md, team_size.png and mass.png")
+    p.add_argument("--parts", default=None, help="which parts: team,mass,ood (default: those the CSVs have; a part "
+                   "asked for without rows is an error)")
+    p.set_defaults(func=_cmd_report)
 
     # bench -------------------------------------------------------------------------------------------
     p = verbs.add_parser("bench", help="benchmark kernels, the environment, training or a cold start")
