@@ -414,9 +414,11 @@ def _metric_figure(title: str, x_label: str):
     return figure, dict(zip(METRIC_NAMES, axes))
 
 
-def _save(figure, path: Path) -> Path:
+def save_figure(figure, path: str | Path) -> Path:
+    """One legend for the figure on its first panel (the paper's marks are on some panels only), then a PNG."""
     import matplotlib.pyplot as plt
 
+    path = Path(path)
     entries: dict = {}
     for ax in figure.axes:
         for handle, label in zip(*ax.get_legend_handles_labels()):
@@ -431,9 +433,10 @@ def _save(figure, path: Path) -> Path:
 _MARKERS = {"stated": "x", "about": "x", "below": "v"}
 
 
-def plot_team_size(rows: list[dict], path: str | Path) -> Path:
+def team_size_figure(rows: list[dict]):
     """The paper's team-size figure: each metric against team size, a curve per policy (:func:`_curves`), with the
-    points the paper's text states (black; a downward triangle for "less than")."""
+    points the paper's text states (black; a downward triangle for "less than"). Returns the matplotlib figure, one
+    panel a metric in :data:`METRIC_NAMES` order."""
     stated = paper_results()["team_size"]
     title = f"team sizes on the {stated['payload']}: ours (curves) and the paper's text (black; variant not stated)"
     figure, axes = _metric_figure(title, "team size N")
@@ -447,12 +450,13 @@ def plot_team_size(rows: list[dict], path: str | Path) -> Path:
                 label=f"paper text ({'below' if point['relation'] == 'below' else 'stated'})")
         ax.annotate(f"{relation}{point['value']}", (point["robots"], float(point["value"])), textcoords="offset points",
                     xytext=(6, 4), fontsize=8)
-    return _save(figure, Path(path))
+    return figure
 
 
-def plot_mass(rows: list[dict], path: str | Path) -> Path:
+def mass_figure(rows: list[dict]):
     """The paper's mass figure: each metric against payload mass, a curve per policy (and team size where the rows
-    have several), with the 15 kg points the paper's text states per method (team size not stated)."""
+    have several), with the points the paper's text states per method (at 15 kg, team size not stated). Returns the
+    matplotlib figure, one panel a metric in :data:`METRIC_NAMES` order."""
     stated = paper_results()["mass"]
     masses = ", ".join(dict.fromkeys(p["mass"] for p in stated["points"]))
     title = (f"payload mass on the {stated['payload']}: ours (curves) and the paper's text at {masses} kg (black; "
@@ -466,7 +470,7 @@ def plot_mass(rows: list[dict], path: str | Path) -> Path:
         marker = "kx" if methods.index(point["method"]) == 0 else "k+"
         axes[point["metric"]].plot([float(point["mass"])], [float(point["value"])], marker, markersize=10,
                                    label=f"paper {point['method']}")
-    return _save(figure, Path(path))
+    return figure
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -521,7 +525,7 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
         sections.append("Skipped: " + "; ".join(skipped) + ".\n")
 
     if "team" in wanted and _part(rows, "team"):
-        files.append(plot_team_size(rows, out_dir / "team_size.png"))
+        files.append(save_figure(team_size_figure(rows), out_dir / "team_size.png"))
         stated = paper["team_size"]
         sections += [
             "## Team sizes\n",
@@ -533,7 +537,7 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
                f"{stated['mass']} kg.\n",
         ]
     if "mass" in wanted and _part(rows, "mass"):
-        files.append(plot_mass(rows, out_dir / "mass.png"))
+        files.append(save_figure(mass_figure(rows), out_dir / "mass.png"))
         stated = paper["mass"]
         points = sorted({float(p["mass"]) for p in stated["points"]})
         sections += [
