@@ -245,6 +245,9 @@ def _broken(edit) -> dict:
         (lambda d: d["team_size"]["points"][0].update(value="0.15"), "its value or its robots is not in the quote"),
         (lambda d: d["mass"]["points"][0].update(mass="16"), "its value or its mass is not in the quote"),
         (lambda d: d["mass"]["points"][0].update(relation="roughly"), "unknown metric or relation"),
+        (lambda d: d["mass"]["points"][1].update(value="8"), "its value or its mass is not in the quote"),  # in 18 only
+        (lambda d: d["team_size"]["points"][2].update(relation="below"), "the quote does not say 'less than ' before 5"),
+        (lambda d: d["team_size"]["points"][3].update(relation="stated", value="1.0"), "its value or its robots"),
         (lambda d: d["ood_table"]["scenes"][0].update(robots=3), "its mass and team size are not in its quote"),
         (lambda d: d["methods"][1]["aliases"].append("const+,cf+"), "two methods share a name or alias"),
         (lambda d: d["default_method"].update(name="best"), "default method 'best' is not one of the methods"),

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -113,8 +114,18 @@ def check_paper_results(data: dict) -> None:
             if point.get("method") is not None and point["method"] not in methods:
                 fail(f"{where}: unknown method")
             number(point["value"], where)
-            if point["value"] not in data[part]["tex"] or str(point[x_key]) not in data[part]["tex"]:
+            tex = data[part]["tex"]
+            if not (_in_quote(point["value"], tex) and _in_quote(str(point[x_key]), tex)):
                 fail(f"{where}: its value or its {x_key} is not in the quote")
+            said = {"stated": "", "about": "~", "below": "less than "}[point["relation"]]
+            if point["relation"] != "stated" and not _in_quote(point["value"], tex, said):
+                fail(f"{where}: the quote does not say {said!r} before {point['value']}")
+
+
+def _in_quote(number: str, tex: str, before: str = "") -> bool:
+    """Whether ``tex`` holds ``number`` as a whole number (not inside another: ``5`` is not in ``15`` or ``0.5``),
+    right after ``before``."""
+    return re.search(rf"(?<![\d.]){re.escape(before + number)}(?![\d]|\.\d)", tex) is not None
 
 
 def normalized_label(label: str) -> str:
