@@ -208,6 +208,14 @@ def test_bad_input_is_a_one_line_error_naming_the_problem(tmp_path, text, parts,
     assert "\n" not in str(error.value)
 
 
+def test_a_binary_file_is_not_a_csv(tmp_path):
+    path = tmp_path / "policy.pt"
+    path.write_bytes(bytes(range(128, 256)) * 4)
+    with pytest.raises(DecplmError, match=r"report: .*policy.pt is not a CSV \(") as error:
+        read_report_rows([path])
+    assert "\n" not in str(error.value)
+
+
 def test_the_cli_prints_bad_input_as_one_line(tmp_path, capsys):
     assert main(["report", str(tmp_path / "nothing.csv"), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()

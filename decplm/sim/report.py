@@ -166,27 +166,30 @@ def read_report_rows(csv_paths: list[str | Path]) -> list[dict]:
     for csv_path in map(Path, csv_paths):
         if not csv_path.is_file():
             raise DecplmError(f"report: no sweep CSV at {csv_path}")
-        with open(csv_path, newline="") as file:
-            reader = csv.DictReader(file)
-            missing = [c for c in REQUIRED_COLUMNS if c not in (reader.fieldnames or [])]
-            if missing:
-                plural = "s" * (len(missing) > 1)
-                raise DecplmError(f"report: {csv_path} is not a sweep CSV: it lacks the column{plural} "
-                                  f"{', '.join(missing)}")
-            for line, raw in enumerate(reader, start=2):
-                row = _parse_row(raw, f"{csv_path}:{line}")
-                row["source"] = str(csv_path)
-                key = (row["part"], row["policy"], row["payload"], row["robots"], row["mass"])
-                if key in seen:
-                    first = seen[key]
-                    raise DecplmError(
-                        f"report: two {row['part']} rows of policy {row['policy']!r} on the {row['payload']} with "
-                        f"{row['robots']} robots at {row['mass']:g} kg ({first['source']}, {first['episodes']} "
-                        f"episodes; {csv_path}:{line}, {row['episodes']} episodes): keep one, or give them different "
-                        "policy names"
-                    )
-                seen[key] = row
-                rows.append(row)
+        try:
+            with open(csv_path, newline="") as file:
+                reader = csv.DictReader(file)
+                header, table = reader.fieldnames or [], list(reader)
+        except (UnicodeDecodeError, csv.Error) as error:
+            raise DecplmError(f"report: {csv_path} is not a CSV ({error})") from None
+        missing = [c for c in REQUIRED_COLUMNS if c not in header]
+        if missing:
+            plural = "s" * (len(missing) > 1)
+            raise DecplmError(f"report: {csv_path} is not a sweep CSV: it lacks the column{plural} {', '.join(missing)}")
+        for line, raw in enumerate(table, start=2):
+            row = _parse_row(raw, f"{csv_path}:{line}")
+            row["source"] = str(csv_path)
+            key = (row["part"], row["policy"], row["payload"], row["robots"], row["mass"])
+            if key in seen:
+                first = seen[key]
+                raise DecplmError(
+                    f"report: two {row['part']} rows of policy {row['policy']!r} on the {row['payload']} with "
+                    f"{row['robots']} robots at {row['mass']:g} kg ({first['source']}, {first['episodes']} "
+                    f"episodes; {csv_path}:{line}, {row['episodes']} episodes): keep one, or give them different "
+                    "policy names"
+                )
+            seen[key] = row
+            rows.append(row)
     if not rows:
         raise DecplmError(f"report: no rows in {', '.join(map(str, csv_paths))}")
     return rows
