@@ -24,6 +24,7 @@ from decplm.sim.report import (
     read_report_rows,
     team_comparisons,
     team_size_figure,
+    uncompared,
     write_report,
 )
 from decplm.sim.sweep import COLUMNS, OOD_TEAMS
@@ -103,6 +104,17 @@ def test_ood_comparisons_say_where_we_match_beat_or_trail_and_by_how_much(tmp_pa
         "\n"
         "Of 10 numbers, ours beats the paper's in 2, matches it in 4 and trails it in 3; 1 not measured.\n"
     )
+
+
+def test_rows_no_comparison_uses_are_said_why(tmp_path):
+    ood = read_report_rows([write(tmp_path, OOD_CSV, "ood.csv")])
+    mass = read_report_rows([write(tmp_path, HEADER + 'mass,"const-,cf_init",box,2,15.0,8,0.2,0.2,0.1,62.5,37.5\n', "mass.csv")])
+    assert uncompared(ood + mass) == [
+        "team on the couch with 5 robots at 5 kg: the paper's couch is 10 kg with 5 robots",
+        "team on the crate with 3 robots at 4 kg: the paper has no such payload",
+        "const-,cf_init's masses: the paper's text states no mass figure for decPLM(const-, cf_init)",
+    ]
+    assert mass_comparisons(mass) == []
 
 
 def test_team_and_mass_comparisons_use_the_texts_points_and_bounds(tmp_path):
@@ -264,3 +276,9 @@ def _broken(edit) -> dict:
 def test_the_paper_data_check_catches_a_number_off_its_source(edit, message):
     with pytest.raises(DecplmError, match=message):
         check_paper_results(_broken(edit))
+
+
+def test_a_label_with_a_bar_keeps_the_table_cells(tmp_path):
+    rows = read_report_rows([write(tmp_path, HEADER + "ood,a|b,log,2,2.0,8,0.1,0.2,0.01,0.0,0.0\n")])
+    assert "|  |  | ours: a\\|b (8 episodes) | 0.100 | 0.200 | 0.010 | 0.0 | 0.0 |\n" in ood_table_markdown(rows)
+    assert comparison_markdown(ood_comparisons(rows)).splitlines()[2].startswith("| a\\|b | log | 2 |")

@@ -333,6 +333,29 @@ def ood_comparisons(rows: list[dict]) -> list[Comparison]:
     return out
 
 
+def uncompared(rows: list[dict]) -> list[str]:
+    """Why each of our rows that no comparison uses is left out: an out-of-distribution row off the paper's scenes
+    (its payload, team size or mass), or a policy whose method the paper gives no row or mass figure for."""
+    paper = paper_results()
+    scenes = {s["payload"]: s for s in paper["ood_table"]["scenes"]}
+    table_methods = {(r["payload"], r["method"]) for r in paper["ood_table"]["rows"]}
+    mass_methods = {p["method"] for p in paper["mass"]["points"]}
+    notes = []
+    for row in _ood_rows_in_order(rows):
+        scene, method = scenes.get(row["payload"]), compared_method(row["policy"])
+        what = f"{row['policy']} on the {row['payload']} with {row['robots']} robots at {row['mass']:g} kg"
+        if scene is None:
+            notes.append(f"{what}: the paper has no such payload")
+        elif scene["robots"] != row["robots"] or not _same_mass(row["mass"], float(scene["mass"])):
+            notes.append(f"{what}: the paper's {row['payload']} is {scene['mass']} kg with {scene['robots']} robots")
+        elif (row["payload"], method) not in table_methods:
+            notes.append(f"{what}: the paper's table has no {method} row on the {row['payload']}")
+    for policy in sorted({r["policy"] for r in _part(rows, "mass")}):
+        if compared_method(policy) not in mass_methods:
+            notes.append(f"{policy}'s masses: the paper's text states no mass figure for {compared_method(policy)}")
+    return notes
+
+
 def _part(rows: list[dict], part: str) -> list[dict]:
     return [r for r in rows if r["part"] == part]
 
@@ -351,7 +374,7 @@ def comparison_markdown(comparisons: list[Comparison], with_method: bool = True)
     rule = "| --- | --- | ---: | ---: | ---: |" + (" --- |" if with_method else "")
     lines = [head + " metric | ours | paper | Δ (ours − paper) | result |", rule + " --- | ---: | ---: | ---: | --- |"]
     for c in comparisons:
-        lines.append(f"| {c.policy} | {c.payload} | {c.robots} | {c.mass:g} | {c.episodes} |"
+        lines.append(f"| {_md(c.policy)} | {_md(c.payload)} | {c.robots} | {c.mass:g} | {c.episodes} |"
                      + (f" {c.method} |" if with_method else "")
                      + f" {METRIC_LABELS[c.metric]} | {c.ours_text} | {c.paper_text} | {c.delta_text} | {c.result} |")
     counts = {word: sum(c.result.startswith(word) for c in comparisons) for word in ("beats", "matches", "trails")}
@@ -365,6 +388,11 @@ def comparison_markdown(comparisons: list[Comparison], with_method: bool = True)
 # ----------------------------------------------------------------------------------------------------
 # the out-of-distribution table
 # ----------------------------------------------------------------------------------------------------
+
+
+def _md(text: str) -> str:
+    """A label as a Markdown table cell (a ``|`` in it would end the cell)."""
+    return text.replace("|", "\\|")
 
 
 def _cell(value: float, digits: int) -> str:
@@ -390,11 +418,11 @@ def ood_table_markdown(rows: list[dict]) -> str:
         key = (row["payload"], row["robots"])
         mass = "" if key in scene_mass and _same_mass(row["mass"], scene_mass[key]) else f", {row['mass']:g} kg"
         cells = " | ".join(_cell(row[m], TABLE_DECIMALS[m]) for m in METRIC_NAMES)
-        groups.setdefault(key, []).append(f"ours: {row['policy']} ({row['episodes']} episodes{mass}) | {cells}")
+        groups.setdefault(key, []).append(f"ours: {_md(row['policy'])} ({row['episodes']} episodes{mass}) | {cells}")
     lines = []
     for (payload, robots), methods in groups.items():
         for index, method in enumerate(methods):
-            lines.append(f"| {payload if index == 0 else ''} | {robots if index == 0 else ''} | {method} |")
+            lines.append(f"| {_md(payload) if index == 0 else ''} | {robots if index == 0 else ''} | {method} |")
     return OOD_HEADER + "\n".join(lines) + "\n"
 
 
@@ -573,6 +601,8 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
             comparison_markdown(ood_comparisons(rows))
             or "None of our out-of-distribution rows is on a scene of the paper (its payload, team size and mass).\n",
         ]
+    if notes := uncompared([r for r in rows if r["part"] in wanted]):
+        sections += ["## Not compared\n", "\n".join(f"- {note}" for note in notes) + "\n"]
     page = out_dir / "report.md"
     page.write_text("\n".join(sections))
     return Report(files=(page, *files), skipped=skipped)
