@@ -282,3 +282,11 @@ def test_a_label_with_a_bar_keeps_the_table_cells(tmp_path):
     rows = read_report_rows([write(tmp_path, HEADER + "ood,a|b,log,2,2.0,8,0.1,0.2,0.01,0.0,0.0\n")])
     assert "|  |  | ours: a\\|b (8 episodes) | 0.100 | 0.200 | 0.010 | 0.0 | 0.0 |\n" in ood_table_markdown(rows)
     assert comparison_markdown(ood_comparisons(rows)).splitlines()[2].startswith("| a\\|b | log | 2 |")
+
+
+def test_the_verb_has_help(capsys):
+    from decplm.cli import build_parser
+
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args(["report", "--help"])
+    assert exit_info.value.code == 0 and "SWEEP.csv" in capsys.readouterr().out
