@@ -271,6 +271,7 @@ def _broken(edit) -> dict:
         (lambda d: d["ood_table"]["scenes"][0].update(robots=3), "its mass and team size are not in its quote"),
         (lambda d: d["methods"][1]["aliases"].append("const+,cf+"), "two methods share a name or alias"),
         (lambda d: d["default_method"].update(name="best"), "default method 'best' is not one of the methods"),
+        (lambda d: d["episodes"].update(value=50), "episodes 50 is not in its quote"),
     ],
 )
 def test_the_paper_data_check_catches_a_number_off_its_source(edit, message):

@@ -88,6 +88,8 @@ def check_paper_results(data: dict) -> None:
             fail(f"{where}: {text!r} is not a number as printed")
         return value
 
+    if not _in_quote(str(data["episodes"]["value"]), data["episodes"]["tex"]):
+        fail(f"episodes {data['episodes']['value']} is not in its quote")
     table = data["ood_table"]
     scenes = {s["payload"]: s for s in table["scenes"]}
     for scene in table["scenes"]:
