@@ -718,7 +718,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
-    p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), figures, ood_table.md")
+    p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), report.md with "
+                   "its figures (as decplm report draws them) and sweep_summary.json")
     p.add_argument("--low-level", help="frozen low-level locomotion checkpoint for every policy (default: the one each "
                    "was trained with; 'reference': the shipped one; 'scripted' and a policy without one: hold the stance); sweep.csv records "
                    "it per row and refuses a policy's rows from another, so give each low level its own --out")
@@ -731,13 +732,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="the swept reference's base hold along the payload's "
                    "face [1/s] (default 0)")
-    p.add_argument("--plot-only", action="store_true", help="only redraw figures and the table from an existing sweep.csv")
+    p.add_argument("--plot-only", action="store_true", help="only redraw report.md, its figures and sweep_summary.json from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
 
     # report ------------------------------------------------------------------------------------------
     p = verbs.add_parser("report", help="sweep results beside the paper's: its figures, its OOD table, a comparison")
     p.add_argument("csvs", nargs="+", metavar="SWEEP.csv", help="sweep.csv files of decplm sweep (their rows are joined)")
-    p.add_argument("--out", required=True, help="folder for report.md, team_size.png and mass.png")
+    p.add_argument("--out", required=True, help="folder for report.md, team_size.png, mass.png and pad_force.png")
     p.add_argument("--parts", default=None, help="which parts: team,mass,ood (default: those the CSVs have; a part "
                    "asked for without rows is an error)")
     p.set_defaults(func=_cmd_report)

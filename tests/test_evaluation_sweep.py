@@ -1,12 +1,14 @@
-"""Sweeps: jobs run once (a second run skips what the CSV holds), figures and the OOD table come from the CSV."""
+"""Sweeps: jobs run once (a second run skips what the CSV holds); the page, its figures and the summary come from the
+CSV through :mod:`decplm.sim.report`, the same set after a run and after ``--plot-only``."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
-from decplm.sim.sweep import SweepConfig, ood_table_markdown, pending_jobs, plot_sweep, read_rows, run_sweep, sweep_jobs
+from decplm.sim.sweep import COLUMNS, SweepConfig, pending_jobs, read_rows, run_sweep, sweep_jobs, write_sweep_outputs
 
 
 class StillPolicy:
@@ -183,29 +185,65 @@ def test_sweep_at_a_contact_height_records_it_and_keeps_one_height_a_csv(tmp_pat
         SweepConfig(contact_height=float("nan"))
 
 
-def synthetic_rows() -> list[dict]:
+def write_synthetic_csv(path) -> None:
+    """A sweep CSV of every part for two policies, without running anything."""
+    import csv
+
     rows = []
     for policy, scale in (("const+,cf+", 1.0), ("const+,cf_init", 2.0)):
         for n in range(2, 11):
-            rows.append(dict(part="team", policy=policy, payload="box", robots=n, mass=2.0, episodes=500, seed=0,
-                             lin_vel_error=scale * 0.2 / n, ang_vel_error=0.3, height_error=0.02, drop_rate=scale * 10 / n,
-                             fall_rate=1.0, normal_force_mean=40.0 / n, normal_force_per_robot=[40.0 / n] * n))
+            rows.append(dict(part="team", policy=policy, payload="box", robots=n, mass=2.0, lin_vel_error=scale * 0.2 / n,
+                             drop_rate=scale * 10 / n, normal_force_mean=40.0 / n, normal_force_per_robot=";".join([f"{40.0 / n:g}"] * n)))
         for mass in (2.0, 10.0, 20.0):
-            rows.append(dict(part="mass", policy=policy, payload="box", robots=2, mass=mass, episodes=500, seed=0,
-                             lin_vel_error=0.1, ang_vel_error=0.3, height_error=0.02, drop_rate=scale * mass, fall_rate=mass / 4,
-                             normal_force_mean=10 * mass, normal_force_per_robot=[10 * mass, 10 * mass]))
-    rows.append(dict(part="ood", policy="const+,cf+", payload="log", robots=2, mass=2.0, episodes=500, seed=0,
-                     lin_vel_error=0.111, ang_vel_error=0.222, height_error=0.0333, drop_rate=1.25, fall_rate=math.nan,
-                     normal_force_mean=20.0, normal_force_per_robot=[20.0, 20.0]))
-    return rows
+            rows.append(dict(part="mass", policy=policy, payload="box", robots=2, mass=mass, lin_vel_error=0.1,
+                             drop_rate=scale * mass, normal_force_mean=10 * mass, normal_force_per_robot=f"{10 * mass:g};{10 * mass:g}"))
+    rows.append(dict(part="ood", policy="const+,cf+", payload="log", robots=2, mass=2.0, lin_vel_error=0.111, drop_rate=1.25,
+                     fall_rate=math.nan, normal_force_mean=20.0, normal_force_per_robot="20;20"))
+    defaults = dict(episodes=500, seed=0, ang_vel_error=0.3, height_error=0.02, fall_rate=1.0, unstable_episodes=0, device="cpu",
+                    wall_s=1.0, commit="abc", contact_height="")
+    with open(path, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=COLUMNS, restval="")
+        writer.writeheader()
+        writer.writerows({**defaults, **row} for row in rows)
 
 
-def test_figures_and_ood_table_from_rows(tmp_path):
-    written = plot_sweep(synthetic_rows(), tmp_path)
-    assert sorted(p.name for p in written) == ["sweep_mass.png", "sweep_normal_force.png", "sweep_team.png"]
-    assert all(p.stat().st_size > 20_000 for p in written)
-    table = ood_table_markdown(synthetic_rows())
-    lines = table.strip().splitlines()
-    assert lines[0].startswith("| payload | robots |") and len(lines) == 4
-    assert "| log | 2 | 2 | const+,cf+ | 0.111 | 0.222 | 0.033 | 1.2 | — | 500 |" in table  # NaN shows as a dash
-    assert "| log | 2 | — | paper (const+,cf+) | 0.103 | 0.290 | 0.017 | 0.3 | 0.0 | 500 |" in table
+def test_a_sweep_and_its_plot_only_write_the_reports_page_figures_and_the_summary(tmp_path, monkeypatch, capsys):
+    """``decplm sweep`` draws its outputs with :mod:`decplm.sim.report` (the page, the paper's figures, the pad forces)
+    and adds the summary; ``--plot-only`` redraws the same set from the CSV."""
+    import json
+
+    from decplm.cli import main
+    from decplm.sim import sweep
+
+    expected = {"report.md", "team_size.png", "mass.png", "pad_force.png", "sweep_summary.json"}
+
+    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        write_synthetic_csv(out_dir / "sweep.csv")
+        return out_dir / "sweep.csv"
+
+    monkeypatch.setattr(sweep, "run_sweep", fake_run_sweep)
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--policy", "s=scripted", "--parts", "team", "--robots", "2", "--out", str(out)]) == 0
+    written = {line.removeprefix("wrote ") for line in capsys.readouterr().out.splitlines() if line.startswith("wrote ")}
+    assert {Path(p).name for p in written} == expected == {p.name for p in out.iterdir()} - {"sweep.csv", "scenes"}
+    page = (out / "report.md").read_text()
+    assert "ours: const+,cf+ (500 episodes) | 0.111 | 0.300 | 0.020 | 1.2 | — |" in page  # the paper's table, ours in it
+    assert "![pad forces](pad_force.png)" in page and "![masses](mass.png)" in page
+    summary = json.loads((out / "sweep_summary.json").read_text())
+    assert len(summary) == 2 * (9 + 3) + 1 and summary[0]["normal_force_per_robot"] == [20.0, 20.0]
+
+    for path in out.iterdir():
+        if path.name != "sweep.csv":
+            path.unlink()
+    assert main(["sweep", "--plot-only", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} - {"sweep.csv"} == expected
+    assert sorted(p.name for p in write_sweep_outputs(out / "sweep.csv", tmp_path / "again")) == sorted(expected)
+    assert (tmp_path / "again" / "report.md").read_text().replace(str(out / "sweep.csv"), "") == page.replace(str(out / "sweep.csv"), "")
+
+
+def test_the_sweep_no_longer_keeps_its_own_copy_of_the_papers_numbers():
+    from decplm.sim import sweep
+
+    assert not [name for name in dir(sweep) if name.startswith("PAPER_")]
+    assert not hasattr(sweep, "plot_sweep") and not hasattr(sweep, "ood_table_markdown")

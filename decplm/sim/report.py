@@ -29,7 +29,10 @@ from decplm.sim.sweep import METRICS, SWEEP_PARTS
 METRIC_LABELS = dict(METRICS)
 METRIC_NAMES = tuple(name for name, _ in METRICS)
 REQUIRED_COLUMNS = ("part", "policy", "payload", "robots", "mass", "episodes", *METRIC_NAMES)
-"""The columns of a sweep CSV the report reads (:data:`decplm.sim.sweep.COLUMNS` has more)."""
+"""The columns of a sweep CSV the report needs (:data:`decplm.sim.sweep.COLUMNS` has more)."""
+FORCE_COLUMNS = ("normal_force_mean",)
+"""Columns the report reads where a CSV has them (empty or missing: NaN, the row is left out of the pad forces): the
+mean pad normal force after the lift [N]."""
 RELATIONS = ("stated", "about", "below")
 """How the paper states a number: as is, as approximate ("~5 %") or as an upper bound ("less than 1 %")."""
 TABLE_DECIMALS = {"lin_vel_error": 3, "ang_vel_error": 3, "height_error": 3, "drop_rate": 1, "fall_rate": 1}
@@ -207,6 +210,17 @@ def _parse_row(raw: dict, where: str) -> dict:
             row[key] = math.nan if kind is float and text in ("", "nan") else kind(text)
         except ValueError:
             raise DecplmError(f"report: {where}: {key} is {text!r}, not a number") from None
+    for key in FORCE_COLUMNS:
+        text = (raw.get(key) or "").strip()
+        try:
+            row[key] = math.nan if text in ("", "nan") else float(text)
+        except ValueError:
+            raise DecplmError(f"report: {where}: {key} is {text!r}, not a number") from None
+    text = (raw.get("normal_force_per_robot") or "").strip()
+    try:
+        row["normal_force_per_robot"] = [float(v) for v in text.split(";") if v]
+    except ValueError:
+        raise DecplmError(f"report: {where}: normal_force_per_robot is {text!r}, not numbers split by ';'") from None
     if not row["policy"]:
         raise DecplmError(f"report: {where}: the row names no policy")
     return row
@@ -517,6 +531,66 @@ def mass_figure(rows: list[dict]):
     return figure
 
 
+def _force_rows(rows: list[dict], part: str) -> list[dict]:
+    """A part's rows with a measured pad force (a CSV without the force columns has none)."""
+    return [r for r in _part(rows, part) if math.isfinite(r.get("normal_force_mean", math.nan))]
+
+
+def _configuration(row: dict) -> tuple:
+    """A row's configuration, as the pad forces sort and group them: (team size, mass, payload)."""
+    return row["robots"], row["mass"], row["payload"]
+
+
+def _configuration_labels(part_rows: list[dict]) -> dict[tuple, str]:
+    """Each configuration's tick label: what varies among the part's configurations (payload, team size, mass), and
+    the payload always for the out-of-distribution part."""
+    configurations = sorted({_configuration(r) for r in part_rows})
+    ood = any(r["part"] == "ood" for r in part_rows)
+    shown = [(index, text) for index, text in ((2, "{}"), (0, "N = {}"), (1, "{:g} kg"))
+             if len({c[index] for c in configurations}) > 1 or (ood and index == 2)] or [(0, "N = {}")]
+    return {c: "\n".join(text.format(c[index]) for index, text in shown) for c in configurations}
+
+
+_FORCE_PART_TITLES = {"team": "team sizes", "mass": "payload masses", "ood": "out-of-distribution payloads"}
+
+
+def pad_force_figure(rows: list[dict]):
+    """The pad normal force after the lift: a panel per part with measured forces, a bar per policy and configuration
+    (the mean over the team's robots; whisker: half the spread across them). Returns the matplotlib figure, or None
+    where no row has a force."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    parts = [p for p in SWEEP_PARTS if _force_rows(rows, p)]
+    if not parts:
+        return None
+    all_policies = sorted({r["policy"] for p in parts for r in _force_rows(rows, p)})  # a colour each, in every panel
+    widths = [len({_configuration(r) for r in _force_rows(rows, p)}) for p in parts]
+    figure, axes = plt.subplots(1, len(parts), figsize=(sum(max(4.0, 0.7 * w + 1.5) for w in widths), 3.8), squeeze=False,
+                                gridspec_kw={"width_ratios": [max(4.0, 0.7 * w + 1.5) for w in widths]})
+    for ax, part in zip(axes[0], parts):
+        part_rows = _force_rows(rows, part)
+        labels = _configuration_labels(part_rows)
+        positions = {c: i for i, c in enumerate(labels)}
+        policies = sorted({r["policy"] for r in part_rows})
+        width = min(0.8 / len(policies), 0.4)
+        for k, policy in enumerate(policies):
+            mine = sorted((r for r in part_rows if r["policy"] == policy), key=_configuration)
+            ax.bar([positions[_configuration(r)] + (k - (len(policies) - 1) / 2) * width for r in mine],
+                   [r["normal_force_mean"] for r in mine], width=width, capsize=2, label=policy,
+                   color=f"C{all_policies.index(policy) % 10}",
+                   yerr=[(max(f) - min(f)) / 2 if f else 0.0 for f in (r["normal_force_per_robot"] for r in mine)])
+        ax.set_xticks(range(len(labels)))
+        ax.set_xticklabels(list(labels.values()), fontsize=8)
+        ax.set_title(_FORCE_PART_TITLES.get(part, part), fontsize=10)
+        ax.set_ylabel("pad normal force after lift [N]")
+        ax.grid(alpha=0.3, axis="y")
+    figure.suptitle("mean pad force per robot (whisker: half the spread across the robots)", fontsize=11)
+    return figure
+
+
 # ----------------------------------------------------------------------------------------------------
 # the page
 # ----------------------------------------------------------------------------------------------------
@@ -533,8 +607,9 @@ class Report:
 
 
 def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[str, ...] | None = None) -> Report:
-    """Draw ``team_size.png`` and ``mass.png`` and write ``report.md`` (the out-of-distribution table, the figures
-    and every comparison with the paper) from sweep CSVs into ``out_dir``.
+    """Draw ``team_size.png``, ``mass.png`` and ``pad_force.png`` (where the CSVs have pad forces) and write
+    ``report.md`` (the out-of-distribution table, the figures and every comparison with the paper) from sweep CSVs into
+    ``out_dir``.
 
     Args:
         csv_paths: CSVs of ``decplm sweep`` (:func:`read_report_rows`).
@@ -602,6 +677,14 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
             ood_table_markdown(rows),
             comparison_markdown(ood_comparisons(rows))
             or "None of our out-of-distribution rows is on a scene of the paper (its payload, team size and mass).\n",
+        ]
+    if (figure := pad_force_figure([r for r in rows if r["part"] in wanted])) is not None:
+        files.append(save_figure(figure, out_dir / "pad_force.png"))
+        sections += [
+            "## Pad forces\n",
+            ("Each configuration's pad normal force after the lift, the mean over the team's robots (whisker: half the "
+             "spread across them).\n"),
+            "![pad forces](pad_force.png)\n",
         ]
     if notes := uncompared([r for r in rows if r["part"] in wanted]):
         sections += ["## Not compared\n", "\n".join(f"- {note}" for note in notes) + "\n"]

@@ -8,9 +8,9 @@ A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each),
   (``ood_files``: a payload USD or a mesh, :mod:`decplm.usd.mesh_payload`, each with its team size and mass).
 
 Every job is run for every policy (variant). Rows are appended to ``sweep.csv`` as jobs finish and a job whose
-row is already there is skipped, so a sweep cut off by a time limit continues where it stopped. The figures
-(:func:`plot_sweep`) and the Markdown table of the out-of-distribution payloads beside the paper's numbers
-(:func:`ood_table_markdown`) are made from the CSV alone.
+row is already there is skipped, so a sweep cut off by a time limit continues where it stopped. The figures, the
+out-of-distribution table and the comparison with the paper's numbers are :mod:`decplm.sim.report`'s, made from the
+CSV alone (:func:`write_sweep_outputs`).
 """
 
 from __future__ import annotations
@@ -48,17 +48,6 @@ COLUMNS = (
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
 ``arm_reference`` the arm reference and its gains (:func:`arm_reference_label`),
 ``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default)."""
-
-PAPER_OOD = {
-    ("log", "const+,cf+"): {"lin_vel_error": 0.103, "ang_vel_error": 0.290, "height_error": 0.017, "drop_rate": 0.3, "fall_rate": 0.0},
-}
-"""The paper's numbers for the out-of-distribution payloads (SPEC 6): the log, 2 robots, ``const+, cf+``."""
-PAPER_TEAM = {"lin_vel_error": {2: 0.1, 10: 0.02}, "drop_rate": {2: 5.0, 10: 1.0}}
-"""Approximate paper values on the box for N = 2 and N = 10 (SPEC 6: "about 0.1 to 0.02 m/s", "about 5 % to
-under 1 %"), drawn as reference marks."""
-PAPER_MASS = {"drop_rate": {("cf+", 15.0): 18.0, ("cf_init", 15.0): 60.0}, "fall_rate": {("cf+", 15.0): 5.0, ("cf_init", 15.0): 40.0}}
-"""The paper's 15 kg results per contact-frame mode (SPEC 6)."""
-
 
 @dataclass(frozen=True)
 class SweepConfig:
@@ -409,125 +398,18 @@ def pending_jobs(
     return out
 
 
-# ----------------------------------------------------------------------------------------------------
-# figures and tables
-# ----------------------------------------------------------------------------------------------------
-
-
-def _contact_frame_mode(policy: str) -> str | None:
-    return "cf_init" if "cf_init" in policy else ("cf+" if "cf+" in policy else None)
-
-
-def plot_sweep(rows: list[dict], out_dir: str | Path) -> list[Path]:
-    """Figures of a sweep's rows: metrics vs team size, metrics vs mass, normal force per robot after lift.
+def write_sweep_outputs(csv_path: str | Path, out_dir: str | Path) -> list[Path]:
+    """What ``decplm sweep`` (and ``--plot-only``) writes from a sweep CSV: the page beside the paper's numbers with its
+    figures (:func:`decplm.sim.report.write_report`: ``report.md``, ``team_size.png``, ``mass.png``, ``pad_force.png``,
+    for the parts the CSV has) and ``sweep_summary.json`` (every row, numbers parsed: :func:`read_rows`).
 
     Returns:
-        The PNG files written (parts with no rows are skipped).
+        The files written.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from decplm.sim.report import write_report  # the report reads this module's columns
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-    policies = sorted({r["policy"] for r in rows})
-    for part, x_key, x_label, paper in (("team", "robots", "team size N", PAPER_TEAM), ("mass", "mass", "payload mass [kg]", None)):
-        part_rows = [r for r in rows if r["part"] == part]
-        if not part_rows:
-            continue
-        figure, axes = plt.subplots(1, len(METRICS), figsize=(4.0 * len(METRICS), 3.4))
-        for ax, (metric, label) in zip(axes, METRICS):
-            for policy in policies:
-                mine = sorted((r for r in part_rows if r["policy"] == policy), key=lambda r: r[x_key])
-                if mine:
-                    ax.plot([r[x_key] for r in mine], [r[metric] for r in mine], marker="o", label=policy)
-            if part == "team" and metric in PAPER_TEAM:
-                points = PAPER_TEAM[metric]
-                ax.plot(list(points), list(points.values()), "kx", markersize=9, label="paper (approx.)")
-            if part == "mass" and metric in PAPER_MASS:
-                for (mode, mass), value in PAPER_MASS[metric].items():
-                    ax.plot([mass], [value], "kx" if mode == "cf+" else "k+", markersize=9, label=f"paper {mode}")
-            ax.set_xlabel(x_label)
-            ax.set_title(label, fontsize=10)
-            ax.grid(alpha=0.3)
-        # One legend for the figure, on the first panel: the paper's markers are on some panels only (the mass figure's
-        # on the drop and failure panels).
-        entries: dict = {}
-        for ax in axes:
-            for handle, label in zip(*ax.get_legend_handles_labels()):
-                entries.setdefault(label, handle)
-        axes[0].legend(list(entries.values()), list(entries), fontsize=8)
-        figure.suptitle(f"box, {'2 kg, ' if part == 'team' else ''}{rows[0]['episodes']} episodes per point")
-        figure.tight_layout()
-        path = out_dir / f"sweep_{part}.png"
-        figure.savefig(path, dpi=110)
-        plt.close(figure)
-        written.append(path)
-
-    force_parts = [(p, k, lab) for p, k, lab in (("team", "robots", "team size N"), ("mass", "mass", "payload mass [kg]"))
-                   if any(r["part"] == p for r in rows)]
-    if force_parts:
-        figure, axes = plt.subplots(1, len(force_parts), figsize=(6.5 * len(force_parts), 3.6), squeeze=False)
-        for ax, (part, x_key, x_label) in zip(axes[0], force_parts):
-            xs = sorted({r[x_key] for r in rows if r["part"] == part})
-            width = 0.8 / max(len(policies), 1)
-            for k, policy in enumerate(policies):
-                by_x = {r[x_key]: r for r in rows if r["part"] == part and r["policy"] == policy}
-                positions = [i + (k - (len(policies) - 1) / 2) * width for i, x in enumerate(xs) if x in by_x]
-                values = [by_x[x]["normal_force_mean"] for x in xs if x in by_x]
-                spread = [np.ptp(by_x[x]["normal_force_per_robot"]) / 2 if by_x[x]["normal_force_per_robot"] else 0.0 for x in xs if x in by_x]
-                ax.bar(positions, values, width=width, yerr=spread, capsize=2, label=policy)
-            ax.set_xticks(range(len(xs)))
-            ax.set_xticklabels([f"{x:g}" for x in xs])
-            ax.set_xlabel(x_label)
-            ax.set_ylabel("pad normal force after lift [N]")
-            ax.set_title("mean per robot (bar: half the spread across robots)", fontsize=9)
-            ax.grid(alpha=0.3, axis="y")
-        axes[0][0].legend(fontsize=8)
-        figure.tight_layout()
-        path = out_dir / "sweep_normal_force.png"
-        figure.savefig(path, dpi=110)
-        plt.close(figure)
-        written.append(path)
-    return written
-
-
-def _fmt(value: float, digits: int) -> str:
-    return "—" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
-
-
-def ood_table_markdown(rows: list[dict]) -> str:
-    """The out-of-distribution payloads as a Markdown table, ours beside the paper's (SPEC 6) where it has one."""
-    lines = [
-        "| payload | robots | mass [kg] | policy | lin. vel. err. [m/s] | yaw-rate err. [rad/s] | height err. [m] | drop [%] | falls [%] | episodes |",
-        "| --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
-    for r in sorted((r for r in rows if r["part"] == "ood"), key=lambda r: (r["robots"], r["payload"], r["policy"])):
-        lines.append(
-            f"| {r['payload']} | {r['robots']} | {r['mass']:g} | {r['policy']} | {_fmt(r['lin_vel_error'], 3)} | "
-            f"{_fmt(r['ang_vel_error'], 3)} | {_fmt(r['height_error'], 3)} | {_fmt(r['drop_rate'], 1)} | {_fmt(r['fall_rate'], 1)} | {r['episodes']} |"
-        )
-    for (payload, policy), paper in PAPER_OOD.items():
-        robots = OOD_TEAMS[payload]
-        lines.append(
-            f"| {payload} | {robots} | — | paper ({policy}) | {paper['lin_vel_error']:.3f} | {paper['ang_vel_error']:.3f} | "
-            f"{paper['height_error']:.3f} | {paper['drop_rate']:.1f} | {paper['fall_rate']:.1f} | 500 |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def write_sweep_outputs(csv_path: str | Path, out_dir: str | Path) -> list[Path]:
-    """Figures and ``ood_table.md`` from a sweep CSV; returns the files written."""
-    rows = read_rows(csv_path)
-    out_dir = Path(out_dir)
-    written = plot_sweep(rows, out_dir)
-    if any(r["part"] == "ood" for r in rows):
-        table = out_dir / "ood_table.md"
-        table.write_text(ood_table_markdown(rows))
-        written.append(table)
+    report = write_report([csv_path], out_dir)
     summary = out_dir / "sweep_summary.json"
-    summary.write_text(json.dumps(rows, indent=1, default=float) + "\n")
-    written.append(summary)
-    return written
+    summary.write_text(json.dumps(read_rows(csv_path), indent=1, default=float) + "\n")
+    return [*report.files, summary]
