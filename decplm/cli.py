@@ -426,7 +426,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     if not args.plot_only:
         config = SweepConfig(
             policies=tuple(args.policies or [("scripted", "scripted")]), parts=tuple(p.strip() for p in args.parts.split(",") if p.strip()),
-            team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
+            team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_team_sizes=tuple(args.mass_robots),
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=eval_episode_length(14.0), contact_height=args.contact_height,
             ood_files=tuple(args.ood_files),
@@ -710,7 +710,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--parts", default="team,mass,ood", help="which sweeps: team,mass,ood (default: all)")
     p.add_argument("--robots", type=_int_list, default=list(range(2, 11)), help="team sizes of the team sweep (default: 2..10)")
     p.add_argument("--masses", type=_float_list, default=[2.0, 5.0, 10.0, 15.0, 20.0], help="masses [kg] of the mass sweep")
-    p.add_argument("--mass-robots", type=_positive_int, default=2, help="team size of the mass sweep (default: 2)")
+    p.add_argument("--mass-robots", type=_int_list, default=[2], help="team sizes of the mass sweep, each run at every "
+                   "mass (default: 2; the paper's figure: 2,3,4,5,6,7,8,9,10)")
     p.add_argument("--ood-payload", dest="ood_files", action="append", type=_ood_payload, default=[], metavar="FILE:ROBOTS[:KG]",
                    help="a payload file the ood part runs too, repeatable: a payload .usd(a) (KG: default its own) or "
                    f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")

@@ -36,6 +36,33 @@ def test_jobs_cover_team_mass_and_ood_parts_per_policy():
         SweepConfig(parts=("teams",))
 
 
+def test_the_mass_part_runs_every_mass_at_each_of_its_team_sizes():
+    config = SweepConfig(policies=(("a", "x"),), parts=("mass",), masses=(2.0, 15.0, 20.0), mass_team_sizes=(2, 3, 10))
+    assert [(j["part"], j["payload"], j["robots"], j["mass"]) for j in sweep_jobs(config)] == [
+        ("mass", "box", n, m) for n in (2, 3, 10) for m in (2.0, 15.0, 20.0)]
+    assert [(j["robots"], j["mass"]) for j in sweep_jobs(SweepConfig(parts=("mass",), masses=(5.0,)))] == [(2, 5.0)]  # default
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--mass-robots", "1"], "decplm: error: team sizes of the mass part must be between 2 and 10 robots, got 1"),
+    (["--mass-robots", "2,11"], "decplm: error: team sizes of the mass part must be between 2 and 10 robots, got 11"),
+    (["--robots", "1,2"], "decplm: error: team sizes of the team part must be between 2 and 10 robots, got 1"),
+    (["--mass-robots", "2,x"], "argument --mass-robots: expected a comma-separated list of integers, got '2,x'"),
+])
+def test_bad_team_sizes_are_a_one_line_error_before_anything_runs(tmp_path, capsys, argv, message):
+    from decplm.cli import main
+
+    out = tmp_path / "sweep"
+    try:
+        code = main(["sweep", "--parts", "team,mass", *argv, "--out", str(out)])
+    except SystemExit as exit:  # argparse's refusal: its usage line, then the error
+        code = exit.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith(message) and "Traceback" not in "".join(err)
+    assert not out.exists()
+
+
 def test_sweep_appends_rows_and_resumes(tmp_path):
     made = []
 

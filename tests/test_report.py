@@ -158,11 +158,23 @@ def test_figures_draw_our_curves_and_the_papers_points(tmp_path):
     assert [m for m in marks if m[0].startswith("paper")] == [("paper text (stated)", [2], [5.0]),
                                                               ("paper text (below)", [10], [1.0])]
 
-    figure = mass_figure(rows)  # two team sizes: a curve each
+    figure = mass_figure(rows)  # two team sizes: as the paper draws it, against team size, a curve per mass
     drop = figure.axes[METRIC_NAMES.index("drop_rate")]
+    assert drop.get_xlabel() == "team size N"
+    lines = {line.get_label(): line for line in drop.get_lines()}
+    curves = {label: (list(line.get_xdata()), list(line.get_ydata())) for label, line in lines.items()}
+    assert curves["const+,cf_init, 5 kg"] == ([2], [12.5]) and curves["const+,cf_init, 15 kg"] == ([2, 4], [62.5, 50.0])
+    light, heavy = (sum(lines[f"const+,cf_init, {m} kg"].get_color()) for m in (5, 15))
+    assert heavy < light  # darker is heavier
+    # the paper's 15 kg points name no team size: a line across them
+    assert curves["paper decPLM(const+, cf+), 15 kg"][1] == [18.0, 18.0]
+    assert curves["paper decPLM(const+, cf_init), 15 kg"][1] == [60.0, 60.0]
+
+    figure = mass_figure([r for r in rows if r["part"] != "mass" or r["robots"] == 2])  # one team size: against mass
+    drop = figure.axes[METRIC_NAMES.index("drop_rate")]
+    assert drop.get_xlabel() == "payload mass [kg]"
     curves = {line.get_label(): (list(line.get_xdata()), list(line.get_ydata())) for line in drop.get_lines()}
-    assert curves["const+,cf_init, N = 2"] == ([5.0, 15.0], [12.5, 62.5])
-    assert curves["const+,cf_init, N = 4"] == ([15.0], [50.0])
+    assert curves["const+,cf_init"] == ([5.0, 15.0], [12.5, 62.5])
     assert curves["paper decPLM(const+, cf+)"] == ([15.0], [18.0]) and curves["paper decPLM(const+, cf_init)"] == ([15.0], [60.0])
 
     report = write_report([tmp_path / "sweep.csv"], tmp_path / "out")

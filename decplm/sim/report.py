@@ -511,23 +511,55 @@ def team_size_figure(rows: list[dict]):
     return figure
 
 
+def _shade(colour: str, fraction: float) -> tuple[float, float, float]:
+    """``colour`` blended toward white: ``fraction`` 1 is the colour itself, 0 a pale tint of it."""
+    from matplotlib.colors import to_rgb
+
+    return tuple(1.0 - (1.0 - c) * (0.25 + 0.75 * fraction) for c in to_rgb(colour))
+
+
 def mass_figure(rows: list[dict]):
-    """The paper's mass figure: each metric against payload mass, a curve per policy (and team size where the rows
-    have several), with the points the paper's text states per method (at 15 kg, team size not stated). Returns the
-    matplotlib figure, one panel a metric in :data:`METRIC_NAMES` order."""
+    """The paper's mass figure, as its caption describes it ("on different team sizes under varying payload masses from
+    2 to 20 kg, with curve shading indicating mass progression"): each metric against team size, a curve per policy and
+    mass, in the policy's colour shaded from pale (the lightest payload) to full (the heaviest). Where the rows have
+    one team size only, each metric against mass instead, a curve per policy. The points the paper's text states per
+    method (at 15 kg) name no team size: against team size they are horizontal lines, against mass points. Returns
+    the matplotlib figure, one panel a metric in :data:`METRIC_NAMES` order."""
     stated = paper_results()["mass"]
+    part_rows = _part(rows, "mass")
     masses = ", ".join(dict.fromkeys(p["mass"] for p in stated["points"]))
-    title = (f"payload mass on the {stated['payload']}: ours (curves) and the paper's text at {masses} kg (black; "
-             "team size not stated)")
-    figure, axes = _metric_figure(title, "payload mass [kg]")
-    for label, curve in _curves(_part(rows, "mass"), "mass", "robots").items():
-        for metric, ax in axes.items():
-            ax.plot([r["mass"] for r in curve], [r[metric] for r in curve], marker="o", label=label)
+    over_team_sizes = len({r["robots"] for r in part_rows}) > 1
+    if over_team_sizes:
+        title = (f"payload masses on the {stated['payload']}: ours (a curve per mass, darker is heavier) and the paper's "
+                 f"text at {masses} kg (black lines; team size not stated)")
+    else:
+        title = (f"payload mass on the {stated['payload']}: ours (curves) and the paper's text at {masses} kg (black; "
+                 "team size not stated)")
+    figure, axes = _metric_figure(title, "team size N" if over_team_sizes else "payload mass [kg]")
+    policies = sorted({r["policy"] for r in part_rows})
+    if over_team_sizes:
+        order = sorted({r["mass"] for r in part_rows})
+        for k, policy in enumerate(policies):
+            for mass in order:
+                curve = sorted((r for r in part_rows if r["policy"] == policy and r["mass"] == mass), key=lambda r: r["robots"])
+                colour = _shade(f"C{k % 10}", order.index(mass) / max(len(order) - 1, 1))
+                for metric, ax in axes.items():
+                    ax.plot([r["robots"] for r in curve], [r[metric] for r in curve], marker="o", markersize=4,
+                            color=colour, label=f"{policy}, {mass:g} kg")
+    else:
+        for label, curve in _curves(part_rows, "mass", "robots").items():
+            for metric, ax in axes.items():
+                ax.plot([r["mass"] for r in curve], [r[metric] for r in curve], marker="o", label=label)
     methods = list(dict.fromkeys(p["method"] for p in stated["points"]))
     for point in stated["points"]:
-        marker = "kx" if methods.index(point["method"]) == 0 else "k+"
-        axes[point["metric"]].plot([float(point["mass"])], [float(point["value"])], marker, markersize=10,
-                                   label=f"paper {point['method']}")
+        first = methods.index(point["method"]) == 0
+        ax = axes[point["metric"]]
+        if over_team_sizes:
+            ax.axhline(float(point["value"]), color="k", linestyle="--" if first else ":", linewidth=1.2,
+                       label=f"paper {point['method']}, {point['mass']} kg")
+        else:
+            ax.plot([float(point["mass"])], [float(point["value"])], "kx" if first else "k+", markersize=10,
+                    label=f"paper {point['method']}")
     return figure
 
 

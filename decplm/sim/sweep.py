@@ -3,7 +3,7 @@
 A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each), in three parts:
 
 * ``team``: the box (2 kg; 0.5 x 0.4 x 0.7 m for N = 2, 1.0 x 1.5 x 0.7 m otherwise), N = 2..10;
-* ``mass``: the box with ``mass_robot_count`` robots, masses 2..20 kg;
+* ``mass``: the box at masses 2..20 kg with each of ``mass_team_sizes`` (default 2 robots; the paper's figure: 2..10);
 * ``ood``: the log (2 robots), the barrel (3) and the couch (5) at their own masses, and any payload files given
   (``ood_files``: a payload USD or a mesh, :mod:`decplm.usd.mesh_payload`, each with its team size and mass).
 
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from decplm.sim.evaluation import EvaluationConfig, Policy, evaluate_plm
+from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm
 
 SWEEP_PARTS = ("team", "mass", "ood")
 OOD_TEAMS = {"log": 2, "barrel": 3, "couch": 5}
@@ -61,8 +61,8 @@ class SweepConfig:
     """Team sizes of the ``team`` part."""
     masses: tuple[float, ...] = (2.0, 5.0, 10.0, 15.0, 20.0)
     """Payload masses [kg] of the ``mass`` part."""
-    mass_robot_count: int = 2
-    """Team size of the ``mass`` part."""
+    mass_team_sizes: tuple[int, ...] = (2,)
+    """Team sizes of the ``mass`` part: every mass is run with each (the paper's figure: 2..10 robots)."""
     ood_payloads: tuple[str, ...] = ("log", "barrel", "couch")
     """Payloads of the ``ood`` part (team sizes from :data:`OOD_TEAMS`)."""
     ood_files: tuple[tuple[str, int, float | None], ...] = ()
@@ -93,6 +93,12 @@ class SweepConfig:
             raise DecplmError(f"unknown out-of-distribution payload {unknown[0]!r}; choose from {', '.join(OOD_TEAMS)}")
         from decplm.usd.mesh_payload import is_mesh_file
         from decplm.usd.scene import MAX_ROBOTS, PAYLOAD_FILE_SUFFIXES
+
+        for part, sizes in (("team", self.team_sizes), ("mass", self.mass_team_sizes)):
+            if not sizes and part in self.parts:
+                raise DecplmError(f"the {part} part needs at least one team size")
+            if bad := [n for n in sizes if not MIN_ROBOTS <= n <= MAX_ROBOTS]:
+                raise DecplmError(f"team sizes of the {part} part must be between {MIN_ROBOTS} and {MAX_ROBOTS} robots, got {bad[0]}")
 
         for path, robots, mass in self.ood_files:
             if not str(path).lower().endswith(PAYLOAD_FILE_SUFFIXES):
@@ -182,7 +188,8 @@ def sweep_jobs(config: SweepConfig) -> list[dict]:
         if "team" in config.parts:
             jobs += [dict(part="team", policy=name, spec=spec, payload="box", robots=n, mass=None) for n in config.team_sizes]
         if "mass" in config.parts:
-            jobs += [dict(part="mass", policy=name, spec=spec, payload="box", robots=config.mass_robot_count, mass=float(m)) for m in config.masses]
+            jobs += [dict(part="mass", policy=name, spec=spec, payload="box", robots=n, mass=float(m))
+                     for n in config.mass_team_sizes for m in config.masses]
         if "ood" in config.parts:
             jobs += [dict(part="ood", policy=name, spec=spec, payload=p, robots=OOD_TEAMS[p], mass=None) for p in config.ood_payloads]
             jobs += [dict(part="ood", policy=name, spec=spec, payload=str(path), robots=int(robots), mass=None if mass is None else float(mass))
