@@ -36,6 +36,13 @@ def test_jobs_cover_team_mass_and_ood_parts_per_policy():
         SweepConfig(parts=("teams",))
 
 
+def test_the_friction_hold_force_is_the_weight_over_mu_and_the_pads():
+    from decplm.sim.sweep import friction_hold_force
+
+    assert friction_hold_force(5.0, 2, 0.8) == pytest.approx(30.65625)  # 5 kg · 9.81 m/s² / (0.8 · 2 pads)
+    assert friction_hold_force(15.0, 10, 0.6) == pytest.approx(24.525)  # 147.15 N / 6
+
+
 def test_the_mass_part_runs_every_mass_at_each_of_its_team_sizes():
     config = SweepConfig(policies=(("a", "x"),), parts=("mass",), masses=(2.0, 15.0, 20.0), mass_team_sizes=(2, 3, 10))
     assert [(j["part"], j["payload"], j["robots"], j["mass"]) for j in sweep_jobs(config)] == [
@@ -79,6 +86,11 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert {r["low_level"] for r in rows} == {"held stance"}  # no low-level policy: the stand-in's legs hold
     assert {r["arm_reference"] for r in rows} == {"none"}  # neither the IK reference nor static poses
     assert all(r["fallen_episodes"] == 0 and r["robot_contact_episodes"] == 0 for r in rows)  # the box rests
+    # friction alone: m g / (μ · 2 pads) at the evaluation's pad friction U(0.6, 1.0): its middle, highest and lowest μ
+    for row, mass in zip(rows, (2.0, 5.0)):
+        expected = (mass * 9.81 / (0.8 * 2), mass * 9.81 / (1.0 * 2), mass * 9.81 / (0.6 * 2))
+        assert [row[k] for k in ("friction_hold_force", "friction_hold_force_min", "friction_hold_force_max")] == \
+            pytest.approx(expected, abs=1e-4)
     assert pending_jobs(config, csv_path) == []
     run_sweep(config, tmp_path, make_policy)
     assert len(read_rows(csv_path)) == 2 and made == ["still"]  # nothing ran the second time

@@ -187,6 +187,34 @@ def test_figures_draw_our_curves_and_the_papers_points(tmp_path):
     assert "## Out-of-distribution payloads" not in page
 
 
+def test_pad_forces_stand_beside_the_force_friction_alone_would_need(tmp_path):
+    """The page's table and the figure put each configuration's mean pad force beside its friction-hold force (the
+    CSV's columns), with their ratio; a row without them shows dashes and gets no mark."""
+    from decplm.sim.report import pad_force_figure
+
+    header = HEADER.strip() + ",normal_force_mean,normal_force_per_robot,friction_hold_force,friction_hold_force_min,friction_hold_force_max\n"
+    rows = read_report_rows([write(tmp_path, header + (
+        "team,a,box,2,2.0,8,0.1,0.2,0.01,5.0,0.0,24.5,24;25,12.2625,9.81,16.35\n"
+        "mass,a,box,3,15.0,8,0.1,0.2,0.01,5.0,0.0,30.0,30;30;30,61.3125,49.05,81.75\n"
+        "ood,a,log,2,2.0,8,0.1,0.2,0.01,5.0,0.0,20.0,20;20,,,\n"
+    ))])
+    report = write_report([tmp_path / "sweep.csv"], tmp_path / "out")
+    assert "pad_force.png" in {p.name for p in report.files}
+    page = (tmp_path / "out" / "report.md").read_text()
+    assert "| team | box, 2 robots, 2 kg | a | 24.5 | 12.3 (9.8–16.4) | 2.00 |" in page  # 24.5 / 12.2625
+    assert "| mass | box, 3 robots, 15 kg | a | 30.0 | 61.3 (49.0–81.8) | 0.49 |" in page
+    assert "| ood | log, 2 robots, 2 kg | a | 20.0 | — | — |" in page
+
+    figure = pad_force_figure(rows)
+    team = figure.axes[0]
+    (nominal,) = [c for c in team.collections if c.get_label().startswith("friction-hold force m g")]
+    (span,) = [c for c in team.collections if c.get_label() == "friction-hold force over the evaluation's μ range"]
+    assert [list(map(list, seg)) for seg in nominal.get_segments()] == [[[-0.45, 12.2625], [0.45, 12.2625]]]
+    assert list(span.get_paths()[0].get_extents().bounds) == pytest.approx([-0.45, 9.81, 0.9, 16.35 - 9.81])
+    assert [bar.get_height() for bar in team.patches] == [24.5]
+    assert not [c for c in figure.axes[2].collections if "friction-hold" in c.get_label()]  # none in the CSV
+
+
 def test_several_csvs_join_and_a_csv_of_some_parts_reports_what_it_has(tmp_path, capsys):
     team = write(tmp_path, TEAM_MASS_CSV, "a.csv")
     ood = write(tmp_path, OOD_CSV, "b.csv")

@@ -24,15 +24,16 @@ from importlib import resources
 from pathlib import Path
 
 from decplm.errors import DecplmError
-from decplm.sim.sweep import METRICS, SWEEP_PARTS
+from decplm.sim.sweep import FRICTION_HOLD_COLUMNS, METRICS, SWEEP_PARTS
 
 METRIC_LABELS = dict(METRICS)
 METRIC_NAMES = tuple(name for name, _ in METRICS)
 REQUIRED_COLUMNS = ("part", "policy", "payload", "robots", "mass", "episodes", *METRIC_NAMES)
 """The columns of a sweep CSV the report needs (:data:`decplm.sim.sweep.COLUMNS` has more)."""
-FORCE_COLUMNS = ("normal_force_mean",)
-"""Columns the report reads where a CSV has them (empty or missing: NaN, the row is left out of the pad forces): the
-mean pad normal force after the lift [N]."""
+FORCE_COLUMNS = ("normal_force_mean", *FRICTION_HOLD_COLUMNS)
+"""Columns the report reads where a CSV has them (empty or missing: NaN): the mean pad normal force after the lift [N]
+(a row without it is left out of the pad forces) and the force friction alone would need
+(:data:`decplm.sim.sweep.FRICTION_HOLD_COLUMNS`)."""
 RELATIONS = ("stated", "about", "below")
 """How the paper states a number: as is, as approximate ("~5 %") or as an upper bound ("less than 1 %")."""
 TABLE_DECIMALS = {"lin_vel_error": 3, "ang_vel_error": 3, "height_error": 3, "drop_rate": 1, "fall_rate": 1}
@@ -588,8 +589,10 @@ _FORCE_PART_TITLES = {"team": "team sizes", "mass": "payload masses", "ood": "ou
 
 def pad_force_figure(rows: list[dict]):
     """The pad normal force after the lift: a panel per part with measured forces, a bar per policy and configuration
-    (the mean over the team's robots; whisker: half the spread across them). Returns the matplotlib figure, or None
-    where no row has a force."""
+    (the mean over the team's robots; whisker: half the spread across them), beside the force each pad would need for
+    friction alone to hold the payload (:data:`decplm.sim.sweep.FRICTION_HOLD_COLUMNS`; a black line across the
+    configuration's bars at the nominal μ, a grey band behind them from the highest μ's to the lowest's; none where
+    the CSV lacks them). Returns the matplotlib figure, or None where no row has a force."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -599,9 +602,9 @@ def pad_force_figure(rows: list[dict]):
     if not parts:
         return None
     all_policies = sorted({r["policy"] for p in parts for r in _force_rows(rows, p)})  # a colour each, in every panel
-    widths = [len({_configuration(r) for r in _force_rows(rows, p)}) for p in parts]
-    figure, axes = plt.subplots(1, len(parts), figsize=(sum(max(4.0, 0.7 * w + 1.5) for w in widths), 3.8), squeeze=False,
-                                gridspec_kw={"width_ratios": [max(4.0, 0.7 * w + 1.5) for w in widths]})
+    widths = [min(max(4.0, 0.7 * len({_configuration(r) for r in _force_rows(rows, p)}) + 1.5), 16.0) for p in parts]
+    figure, axes = plt.subplots(1, len(parts), figsize=(sum(widths), 4.0), squeeze=False,
+                                gridspec_kw={"width_ratios": widths})
     for ax, part in zip(axes[0], parts):
         part_rows = _force_rows(rows, part)
         labels = _configuration_labels(part_rows)
@@ -614,13 +617,44 @@ def pad_force_figure(rows: list[dict]):
                    [r["normal_force_mean"] for r in mine], width=width, capsize=2, label=policy,
                    color=f"C{all_policies.index(policy) % 10}",
                    yerr=[(max(f) - min(f)) / 2 if f else 0.0 for f in (r["normal_force_per_robot"] for r in mine)])
+        # The force friction alone would need depends on the configuration only: one mark across its bars.
+        holds = {}
+        for row in part_rows:
+            if math.isfinite(row.get("friction_hold_force", math.nan)):
+                holds.setdefault(_configuration(row), row)
+        for index, (configuration, row) in enumerate(sorted(holds.items())):
+            x = positions[configuration]
+            ax.hlines(row["friction_hold_force"], x - 0.45, x + 0.45, colors="k", linewidth=1.5,
+                      label="friction-hold force m g / (μ · pads), nominal μ" if index == 0 else None)
+            low, high = row["friction_hold_force_min"], row["friction_hold_force_max"]
+            if math.isfinite(low) and math.isfinite(high) and high > low:
+                ax.fill_between([x - 0.45, x + 0.45], low, high, color="0.6", alpha=0.35, linewidth=0, zorder=0,
+                                label="friction-hold force over the evaluation's μ range" if index == 0 else None)
         ax.set_xticks(range(len(labels)))
-        ax.set_xticklabels(list(labels.values()), fontsize=8)
+        ax.set_xlim(-0.6, len(labels) - 0.4)
+        crowded = len(labels) > 12  # then one line a label, turned upright
+        ax.set_xticklabels([text.replace("\n", ", ") if crowded else text for text in labels.values()],
+                           fontsize=6 if crowded else 8, rotation=90 if crowded else 0)
         ax.set_title(_FORCE_PART_TITLES.get(part, part), fontsize=10)
         ax.set_ylabel("pad normal force after lift [N]")
         ax.grid(alpha=0.3, axis="y")
     figure.suptitle("mean pad force per robot (whisker: half the spread across the robots)", fontsize=11)
     return figure
+
+
+def pad_force_markdown(rows: list[dict]) -> str:
+    """The rows with a measured pad force as a Markdown table: configuration, policy, mean pad force, the friction-hold
+    force (nominal, and the range over μ) and their ratio; empty where no row has a force."""
+    lines = ["| part | configuration | policy | mean pad force [N] | friction-hold force [N] (range) | ratio |",
+             "| --- | --- | --- | ---: | ---: | ---: |"]
+    for part in SWEEP_PARTS:
+        for row in sorted(_force_rows(rows, part), key=lambda r: (_configuration(r), r["policy"])):
+            hold, low, high = (row.get(key, math.nan) for key in FRICTION_HOLD_COLUMNS)
+            held = "—" if math.isnan(hold) else f"{hold:.1f}" + ("" if math.isnan(low) or math.isnan(high) else f" ({low:.1f}–{high:.1f})")
+            ratio = "—" if math.isnan(hold) else f"{row['normal_force_mean'] / hold:.2f}"
+            configuration = f"{_md(row['payload'])}, {row['robots']} robots, {row['mass']:g} kg"
+            lines.append(f"| {part} | {configuration} | {_md(row['policy'])} | {row['normal_force_mean']:.1f} | {held} | {ratio} |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -715,8 +749,13 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
         sections += [
             "## Pad forces\n",
             ("Each configuration's pad normal force after the lift, the mean over the team's robots (whisker: half the "
-             "spread across them).\n"),
+             "spread across them), beside the force each pad would need for friction alone to hold the payload, "
+             "m g / (μ · pads) with one pad a robot, at the pad-payload friction μ the evaluation draws per world "
+             "(the middle of its range, and in brackets at the range's highest and lowest μ). The ratio is the mean pad "
+             "force over the friction-hold force at the middle μ: above 1 the pads press harder than friction alone "
+             "needs.\n"),
             "![pad forces](pad_force.png)\n",
+            pad_force_markdown([r for r in rows if r["part"] in wanted]),
         ]
     if notes := uncompared([r for r in rows if r["part"] in wanted]):
         sections += ["## Not compared\n", "\n".join(f"- {note}" for note in notes) + "\n"]

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm
+from decplm.usd.contacts import GRAVITY
 
 SWEEP_PARTS = ("team", "mass", "ood")
 OOD_TEAMS = {"log": 2, "barrel": 3, "couch": 5}
@@ -40,14 +41,21 @@ METRICS = (
 COUNTS = ("never_lifted_episodes", "fallen_episodes", "robot_contact_episodes")
 """Episode counts behind the drop and robot-failure rates (:func:`decplm.evaluation_metrics.summarize`): a drop
 that never lifted, a robot that fell, two robots that touched (the failure rate counts an episode with either)."""
+FRICTION_HOLD_COLUMNS = ("friction_hold_force", "friction_hold_force_min", "friction_hold_force_max")
+"""The normal force [N] each pad must press with for friction alone to hold the row's payload
+(:func:`friction_hold_force`: m g / (μ · pads), one pad per robot), at the pad-payload friction μ the evaluation
+simulates (:func:`pad_payload_friction`): the evaluation draws the pads' μ per world from
+:attr:`decplm.kernels.randomization.RandomizationConfig.friction_range`, U(0.6, 1.0), so the first is at the range's
+middle (0.8), ``_min`` at its highest μ (1.0) and ``_max`` at its lowest (0.6)."""
 COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "contact_height", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
-    "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference",
+    "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference", *FRICTION_HOLD_COLUMNS,
 )
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
 ``arm_reference`` the arm reference and its gains (:func:`arm_reference_label`),
-``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default)."""
+``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default),
+:data:`FRICTION_HOLD_COLUMNS` the pad force friction alone would need, beside ``normal_force_mean``."""
 
 @dataclass(frozen=True)
 class SweepConfig:
@@ -113,6 +121,28 @@ class SweepConfig:
             raise DecplmError("a sweep needs at least one policy")
         if self.contact_height is not None and not math.isfinite(self.contact_height):
             raise DecplmError(f"contact height must be a finite height above the ground [m], got {self.contact_height}")
+
+
+def friction_hold_force(mass: float, pad_count: int, friction: float) -> float:
+    """The normal force [N] each of ``pad_count`` pads must press a payload of ``mass`` [kg] with for friction alone
+    to carry its weight, the weight shared evenly: ``m g / (μ · pads)`` (the pads' faces vertical; ``friction`` μ [-])."""
+    return mass * GRAVITY / (friction * pad_count)
+
+
+def pad_payload_friction(env) -> tuple[float, float, float]:
+    """The pad-payload friction coefficient [-] an evaluation env simulates, as (nominal, lowest, highest).
+
+    MuJoCo takes the larger of a contact pair's two coefficients. The pads' is drawn per world from
+    ``env.randomization_config.friction_range`` when the env randomizes (nominal: the range's middle, the draw's
+    mean), else it is the pads' authored one; the payload's is its shapes' lowest (built-in payloads: 0.5, below the
+    pads' range, so the pads' decides)."""
+    mu = env.model.shape_material_mu.numpy()
+    payload = float(mu[env.scene.payload_shapes[0]].min())
+    if env.config.randomize:
+        low, high = (float(v) for v in env.randomization_config.friction_range)
+    else:
+        low = high = float(mu[env.scene.pad_shape[0, 0]])
+    return max(payload, (low + high) / 2), max(payload, low), max(payload, high)
 
 
 def check_contact_height(config: SweepConfig) -> None:
@@ -247,7 +277,7 @@ def expected_low_levels(config: SweepConfig, training_context: Callable[[str], d
 def read_rows(csv_path: str | Path) -> list[dict]:
     """Rows of a sweep CSV with numbers parsed (``normal_force_per_robot`` as a list); a CSV written before the
     ``low_level`` column existed reads it as empty (unknown), one written before the :data:`COUNTS` columns reads
-    them as None."""
+    them as None, one before the :data:`FRICTION_HOLD_COLUMNS` those as NaN."""
     csv_path = Path(csv_path)
     if not csv_path.exists():
         return []
@@ -258,6 +288,8 @@ def read_rows(csv_path: str | Path) -> list[dict]:
                 row[key] = int(row[key])
             for key in ("mass", "lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate", "normal_force_mean", "wall_s"):
                 row[key] = float(row[key]) if row[key] not in ("", "nan") else math.nan
+            for key in FRICTION_HOLD_COLUMNS:
+                row[key] = float(row[key]) if row.get(key) not in (None, "", "nan") else math.nan
             row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
             row["low_level"] = row.get("low_level") or ""
             row["arm_reference"] = row.get("arm_reference") or ""
@@ -279,8 +311,8 @@ def run_sweep(
 ) -> Path:
     """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
 
-    A CSV written before the ``low_level``, :data:`COUNTS` or ``arm_reference`` columns existed gets them (empty in its old rows) before
-    the first new row.
+    A CSV written before the ``low_level``, :data:`COUNTS`, ``arm_reference`` or :data:`FRICTION_HOLD_COLUMNS`
+    columns existed gets them (empty in its old rows) before the first new row.
 
     Args:
         config: what to run.
@@ -322,6 +354,8 @@ def run_sweep(
         result = evaluate_plm(evaluation, policies[job["policy"]], progress=progress, work_dir=scenes)
         summary = result.summary
         forces = summary["normal_force_per_robot"]
+        pads = result.env.scene.pad_shape.shape[1]  # one pad a robot, pressed on the payload
+        hold = [friction_hold_force(summary["mass"], pads, mu) for mu in pad_payload_friction(result.env)]
         row = {
             "part": job["part"], "policy": job["policy"], "payload": job["payload"], "robots": job["robots"],
             "mass": summary["mass"], "contact_height": "" if config.contact_height is None else config.contact_height,
@@ -332,6 +366,8 @@ def run_sweep(
             "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
             "wall_s": round(time.perf_counter() - start, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
             **{key: summary[key] for key in COUNTS}, "arm_reference": arm_reference_label(summary.get("arm_reference")),
+            # nominal at the middle μ, the least force at the highest μ, the most at the lowest
+            **dict(zip(FRICTION_HOLD_COLUMNS, (round(hold[0], 4), round(hold[2], 4), round(hold[1], 4)))),
         }
         new_file = not csv_path.exists()
         with open(csv_path, "a", newline="") as file:
