@@ -733,7 +733,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="the swept reference's base hold along the payload's "
                    "face [1/s] (default 0)")
-    p.add_argument("--plot-only", action="store_true", help="only redraw report.md, its figures and sweep_summary.json from an existing sweep.csv")
+    p.add_argument("--plot-only", action="store_true", help="only redraw report.md, its figures and sweep_summary.json "
+                   "from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
 
     # report ------------------------------------------------------------------------------------------

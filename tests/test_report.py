@@ -27,7 +27,7 @@ from decplm.sim.report import (
     uncompared,
     write_report,
 )
-from decplm.sim.sweep import COLUMNS, OOD_TEAMS
+from decplm.sim.sweep import COLUMNS, FRICTION_HOLD_COLUMNS, OOD_TEAMS
 
 HEADER = "part,policy,payload,robots,mass,episodes,lin_vel_error,ang_vel_error,height_error,drop_rate,fall_rate\n"
 OOD_CSV = HEADER + (
@@ -192,7 +192,7 @@ def test_pad_forces_stand_beside_the_force_friction_alone_would_need(tmp_path):
     CSV's columns), with their ratio; a row without them shows dashes and gets no mark."""
     from decplm.sim.report import pad_force_figure
 
-    header = HEADER.strip() + ",normal_force_mean,normal_force_per_robot,friction_hold_force,friction_hold_force_min,friction_hold_force_max\n"
+    header = HEADER.strip() + ",normal_force_mean,normal_force_per_robot," + ",".join(FRICTION_HOLD_COLUMNS) + "\n"
     rows = read_report_rows([write(tmp_path, header + (
         "team,a,box,2,2.0,8,0.1,0.2,0.01,5.0,0.0,24.5,24;25,12.2625,9.81,16.35\n"
         "mass,a,box,3,15.0,8,0.1,0.2,0.01,5.0,0.0,30.0,30;30;30,61.3125,49.05,81.75\n"

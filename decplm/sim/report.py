@@ -1,5 +1,6 @@
 """Sweep results beside the paper's: its team-size and mass figures with our curves, its out-of-distribution table with
-our rows, and a page that says, number by number, where we match, beat or trail it.
+our rows, and a page that says, number by number, where we match, beat or trail it; and, where the CSVs have them,
+each configuration's mean pad force beside the force friction alone would need to hold the payload.
 
 The input is one or more CSVs of ``decplm sweep`` (:mod:`decplm.sim.sweep`); each row's ``policy`` (the NAME of
 ``--policy NAME=POLICY``) is a variant, drawn as its own curve. The paper's numbers come from
@@ -650,10 +651,12 @@ def pad_force_markdown(rows: list[dict]) -> str:
     for part in SWEEP_PARTS:
         for row in sorted(_force_rows(rows, part), key=lambda r: (_configuration(r), r["policy"])):
             hold, low, high = (row.get(key, math.nan) for key in FRICTION_HOLD_COLUMNS)
-            held = "—" if math.isnan(hold) else f"{hold:.1f}" + ("" if math.isnan(low) or math.isnan(high) else f" ({low:.1f}–{high:.1f})")
+            span = "" if math.isnan(low) or math.isnan(high) else f" ({low:.1f}–{high:.1f})"
+            held = "—" if math.isnan(hold) else f"{hold:.1f}{span}"
             ratio = "—" if math.isnan(hold) else f"{row['normal_force_mean'] / hold:.2f}"
             configuration = f"{_md(row['payload'])}, {row['robots']} robots, {row['mass']:g} kg"
-            lines.append(f"| {part} | {configuration} | {_md(row['policy'])} | {row['normal_force_mean']:.1f} | {held} | {ratio} |")
+            lines.append(f"| {part} | {configuration} | {_md(row['policy'])} | {row['normal_force_mean']:.1f} | {held} "
+                         f"| {ratio} |")
     return "\n".join(lines) + "\n" if len(lines) > 2 else ""
 
 
