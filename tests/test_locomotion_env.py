@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from grouped_state_checks import assert_grouped_buffers
 import warp as wp
 
 from decplm.kernels import locomotion as L
@@ -129,3 +130,26 @@ def test_pinch_load_holds_the_arm_in_the_pinch_pose_and_pushes_the_pad_back_alon
     expected = np.stack([-40 * np.cos(heading), -40 * np.sin(heading), np.full(WORLDS, -10.0)], -1)
     np.testing.assert_allclose(env.applied_pad_forces.numpy()[:, 0], expected, atol=0.5)
     assert np.isfinite(env.observations["policy"].numpy()).all()
+
+
+def test_buffers_are_grouped_and_readable_by_their_own_names(pair):
+    from decplm.sim.locomotion_state import STATE_GROUPS
+
+    assert_grouped_buffers(pair[0], STATE_GROUPS, rebind=("actions", "last_actions"))
+
+
+def test_a_buffer_name_in_two_groups_is_refused_when_the_env_class_is_made():
+    from dataclasses import dataclass
+
+    from decplm.sim.grouped_state import GroupedState
+
+    @dataclass(frozen=True)
+    class One:
+        reward: object
+
+    @dataclass(frozen=True)
+    class Two:
+        reward: object
+
+    with pytest.raises(TypeError, match="buffer 'reward' is in both 'a' and 'b'"):
+        type("TwoRewards", (GroupedState,), {"state_groups": {"a": One, "b": Two}})

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from grouped_state_checks import assert_grouped_buffers
 
 from decplm.errors import DecplmError
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
@@ -51,20 +52,9 @@ def test_shapes_match_declared_sizes(env):
 def test_buffers_are_grouped_and_readable_by_their_own_names(env):
     """Every buffer sits in one group of the env's state; its own name on the env is the same array, and assigning
     that name (which would leave the step writing the old array) is refused."""
-    from dataclasses import fields
-
     from decplm.sim.plm_state import STATE_GROUPS
 
-    names = [f.name for cls in STATE_GROUPS.values() for f in fields(cls)]
-    assert len(names) == len(set(names))
-    for group, cls in STATE_GROUPS.items():
-        assert isinstance(getattr(env, group), cls)
-        for f in fields(cls):
-            assert getattr(env, f.name) is getattr(getattr(env, group), f.name), f.name
-    with pytest.raises(AttributeError, match="buffer of env.actuation"):
-        env.actions = env.actuation.noisy_actions
-    with pytest.raises(AttributeError, match="no attribute 'no_such_buffer'"):
-        env.no_such_buffer  # noqa: B018
+    assert_grouped_buffers(env, STATE_GROUPS, rebind=("actions", "noisy_actions"))
 
 
 def test_per_term_rewards_sum_to_the_reward(env):

@@ -29,6 +29,15 @@ from decplm.kernels import locomotion as L
 from decplm.kernels.observations import add_observation_noise
 from decplm.kernels.state import gather_body_poses, gather_body_velocities, gather_joint_values
 from decplm.kernels.terminations import TerminationConfig, detect_unstable_worlds
+from decplm.sim.grouped_state import GroupedState
+from decplm.sim.locomotion_state import (
+    STATE_GROUPS,
+    ActuationState,
+    DisturbanceState,
+    EpisodeState,
+    RewardState,
+    RobotState,
+)
 from decplm.sim.scene import SolverConfig, default_device, import_usd_template, replicate_worlds
 from decplm.usd.robot import ARM_FOLDED, JOINT_NAMES, LEG_NAMES, RobotConfig, nominal_joint_angles
 
@@ -178,12 +187,16 @@ def _seeds(seed: int) -> dict[str, int]:
     return {name: (seed * 7919 + 104729 * (k + 1)) % (2**31 - 1) for k, name in enumerate(names)}
 
 
-class LocomotionEnv:
+class LocomotionEnv(GroupedState):
     """``world_count`` single-robot worlds for the low-level policy; implements :class:`~decplm.sim.torch_bridge.WarpEnv`.
 
     Args:
         config: environment configuration.
         device: Warp device (default: CUDA if present, else CPU).
+
+    Its buffers are grouped by what they hold (:data:`decplm.sim.locomotion_state.STATE_GROUPS`: ``robot``,
+    ``actuation``, ``disturbances``, ``reward_state``, ``episode``), and :meth:`step` runs the stages over them. Every
+    buffer can also be read by its own name (``env.actions`` is ``env.actuation.actions``).
 
     Attributes:
         actions: ``(world, 1, 12)`` float, written by the caller before :meth:`step`.
@@ -195,6 +208,7 @@ class LocomotionEnv:
         episode_stats: ``fell``, ``lin_vel_error`` [m/s], ``ang_vel_error`` [rad/s], ``steps``, ``(world,)``.
     """
 
+    state_groups = STATE_GROUPS
     agent_count = 1
     action_size = L.ACTION_SIZE
     reward_term_names = L.TERM_NAMES
@@ -254,44 +268,31 @@ class LocomotionEnv:
         # -- buffers (made once) ---------------------------------------------------------------------------
         W, R = world_count, 1
         z = lambda shape, dtype=float: wp.zeros(shape, dtype=dtype, device=dev)
-        self.actions = z((W, R, L.ACTION_SIZE))
-        self.last_actions = z((W, R, L.ACTION_SIZE))
-        self.leg_targets = z((W, R, 12))
-        self.leg_torques = z((W, R, 12))
-        self.base_poses = z((W, R), wp.transform)
-        self.base_velocities = z((W, R), wp.spatial_vector)
-        self.joint_positions = z((W, R, 18))
-        self.joint_velocities = z((W, R, 18))
-        self.previous_joint_velocities = z((W, R, 18))
-        self.commands = z((W, R), wp.vec3)
-        self.foot_contact = z((W, R, 4), wp.int32)
-        self.air_time = z((W, R, 4))
-        self.last_air_time = z((W, R, 4))
-        self.first_contact = z((W, R, 4), wp.int32)
-        self.arm_goals = z((W, R, 6))
-        self.arm_targets = z((W, R, 6))
-        self.pad_forces = z((W, R), wp.vec3)
-        self.applied_pad_forces = z((W, R), wp.vec3)
-        self.pinch_loaded = z((W, R), wp.int32)
-        self.pinch_goals = z((W, R, 6))
-        self.pinch_targets = z((W, R, 6))
-        self.pinch_load = z((W, R), wp.vec3)
-        self.pinch_load_scale = z((W, R))
-        self.push_velocities = z((W, R), wp.vec3)
-        self.no_push = z((W, R), wp.vec3)
-        self.lin_vel_error_sum = z((W, R))
-        self.ang_vel_error_sum = z((W, R))
-        self.reward = z((W, R))
-        self.reward_terms = z((W, R, L.TERM_COUNT))
-        self.terminated = z(W, wp.bool)
-        self.truncated = z(W, wp.bool)
-        self.reset_mask = z(W, wp.int32)
-        self.no_reset = z(W, wp.int32)
-        self.solver_reset_mask = z(W + 1, wp.bool)
-        self.fk_mask = self.solver_reset_mask[:W]
-        self.unstable = z(W, wp.int32)
-        self.episode_step = z(W, wp.int32)
-        self.step_counter = z(1, wp.int32)
+        self.robot = RobotState(
+            base_poses=z((W, R), wp.transform), base_velocities=z((W, R), wp.spatial_vector),
+            joint_positions=z((W, R, 18)), joint_velocities=z((W, R, 18)), previous_joint_velocities=z((W, R, 18)),
+            leg_torques=z((W, R, 12)), foot_contact=z((W, R, 4), wp.int32), air_time=z((W, R, 4)),
+            last_air_time=z((W, R, 4)), first_contact=z((W, R, 4), wp.int32),
+        )
+        self.actuation = ActuationState(
+            actions=z((W, R, L.ACTION_SIZE)), last_actions=z((W, R, L.ACTION_SIZE)), leg_targets=z((W, R, 12)),
+            commands=z((W, R), wp.vec3),
+        )
+        self.disturbances = DisturbanceState(
+            arm_goals=z((W, R, 6)), arm_targets=z((W, R, 6)), pad_forces=z((W, R), wp.vec3),
+            applied_pad_forces=z((W, R), wp.vec3), pinch_loaded=z((W, R), wp.int32), pinch_goals=z((W, R, 6)),
+            pinch_targets=z((W, R, 6)), pinch_load=z((W, R), wp.vec3), pinch_load_scale=z((W, R)),
+            push_velocities=z((W, R), wp.vec3), no_push=z((W, R), wp.vec3),
+        )
+        self.reward_state = RewardState(
+            reward=z((W, R)), reward_terms=z((W, R, L.TERM_COUNT)), lin_vel_error_sum=z((W, R)),
+            ang_vel_error_sum=z((W, R)),
+        )
+        self.episode = EpisodeState(
+            episode_step=z(W, wp.int32), step_counter=z(1, wp.int32), unstable=z(W, wp.int32),
+            terminated=z(W, wp.bool), truncated=z(W, wp.bool), reset_mask=z(W, wp.int32), no_reset=z(W, wp.int32),
+            solver_reset_mask=(solver_reset_mask := z(W + 1, wp.bool)), fk_mask=solver_reset_mask[:W],
+        )
         self.clean_policy_observations = z((W, R, L.OBSERVATION_SIZE))
         self.observations = {"policy": z((W, R, L.OBSERVATION_SIZE)), "critic": z((W, R, L.CRITIC_SIZE))}
         self.final_observations = {"policy": z((W, R, L.OBSERVATION_SIZE)), "critic": z((W, R, L.CRITIC_SIZE))}
@@ -373,16 +374,16 @@ class LocomotionEnv:
 
     def _gather(self) -> None:
         s = self.state_0
-        gather_body_poses(s.body_q, self.base_body, self.base_poses)
-        gather_body_velocities(s.body_qd, self.base_body, self.base_velocities)
-        gather_joint_values(s.joint_q, self.joint_q_start, self.joint_positions)
-        gather_joint_values(s.joint_qd, self.joint_qd_start, self.joint_velocities)
+        gather_body_poses(s.body_q, self.base_body, self.robot.base_poses)
+        gather_body_velocities(s.body_qd, self.base_body, self.robot.base_velocities)
+        gather_joint_values(s.joint_q, self.joint_q_start, self.robot.joint_positions)
+        gather_joint_values(s.joint_qd, self.joint_qd_start, self.robot.joint_velocities)
 
     def _assemble(self, policy: wp.array, critic: wp.array) -> None:
         L.assemble_locomotion_observations(
-            base_poses=self.base_poses, base_velocities=self.base_velocities, joint_positions=self.joint_positions,
-            joint_velocities=self.joint_velocities, nominal_joint_positions=self.nominal_joint_positions, commands=self.commands,
-            last_actions=self.last_actions, foot_contact=self.foot_contact, observations=policy, critic_observations=critic,
+            base_poses=self.robot.base_poses, base_velocities=self.robot.base_velocities, joint_positions=self.robot.joint_positions,
+            joint_velocities=self.robot.joint_velocities, nominal_joint_positions=self.nominal_joint_positions, commands=self.actuation.commands,
+            last_actions=self.actuation.last_actions, foot_contact=self.robot.foot_contact, observations=policy, critic_observations=critic,
         )
 
     def _reset_phase(self, advance_others: bool = True) -> None:
@@ -396,38 +397,38 @@ class LocomotionEnv:
 
         c, seeds, s = self.config, self._seeds, self.state_0
         L.reset_robot_states(
-            reset_mask=self.reset_mask, nominal_joint_positions=self.nominal_joint_positions,
+            reset_mask=self.episode.reset_mask, nominal_joint_positions=self.nominal_joint_positions,
             base_height=self.standing_height + c.initial_base_clearance, position_range=c.initial_position_range,
-            yaw_range=c.initial_yaw_range, joint_position_noise=c.initial_joint_noise, seed=seeds["reset"], step_counter=self.step_counter,
+            yaw_range=c.initial_yaw_range, joint_position_noise=c.initial_joint_noise, seed=seeds["reset"], step_counter=self.episode.step_counter,
             root_q_start=self.root_q_start, root_qd_start=self.root_qd_start, joint_q_start=self.joint_q_start,
             joint_qd_start=self.joint_qd_start, joint_q=s.joint_q, joint_qd=s.joint_qd,
         )
         # Clears MuJoCo's warm start and applied forces of the reset worlds only (joint state is ours).
-        self.solver.reset(s, world_mask=self.solver_reset_mask, flags=newton.StateFlags(0))
-        newton.eval_fk(self.model, s.joint_q, s.joint_qd, s, mask=self.fk_mask)
-        L.reset_foot_state(self.reset_mask, self.air_time, self.last_air_time, self.first_contact)
-        L.update_last_actions(self.actions, self.reset_mask, self.last_actions)
-        L.sample_velocity_commands(self.reset_mask, self.episode_step, self.command_parameters, seeds["commands"], self.step_counter, self.commands)
+        self.solver.reset(s, world_mask=self.episode.solver_reset_mask, flags=newton.StateFlags(0))
+        newton.eval_fk(self.model, s.joint_q, s.joint_qd, s, mask=self.episode.fk_mask)
+        L.reset_foot_state(self.episode.reset_mask, self.robot.air_time, self.robot.last_air_time, self.robot.first_contact)
+        L.update_last_actions(self.actuation.actions, self.episode.reset_mask, self.actuation.last_actions)
+        L.sample_velocity_commands(self.episode.reset_mask, self.episode.episode_step, self.command_parameters, seeds["commands"], self.episode.step_counter, self.actuation.commands)
         L.update_arm_disturbance(
-            reset_mask=self.reset_mask, arm_nominal=self.arm_nominal, arm_lower=self.arm_lower, arm_upper=self.arm_upper,
-            config=c.arm, dt=c.control_dt, seed=seeds["arm"], step_counter=self.step_counter,
-            arm_goals=self.arm_goals, arm_targets=self.arm_targets, advance_others=advance_others,
+            reset_mask=self.episode.reset_mask, arm_nominal=self.arm_nominal, arm_lower=self.arm_lower, arm_upper=self.arm_upper,
+            config=c.arm, dt=c.control_dt, seed=seeds["arm"], step_counter=self.episode.step_counter,
+            arm_goals=self.disturbances.arm_goals, arm_targets=self.disturbances.arm_targets, advance_others=advance_others,
         )
         L.update_pinch_load(
-            reset_mask=self.reset_mask, arm_nominal=self.arm_nominal, arm_lower=self.arm_lower, arm_upper=self.arm_upper,
+            reset_mask=self.episode.reset_mask, arm_nominal=self.arm_nominal, arm_lower=self.arm_lower, arm_upper=self.arm_upper,
             pose=self.pinch_arm_pose, config=c.pinch_load, arm_config=c.arm, dt=c.control_dt, seed=seeds["pinch"],
-            step_counter=self.step_counter, loaded=self.pinch_loaded, goals=self.pinch_goals, load=self.pinch_load,
-            scale=self.pinch_load_scale, targets=self.pinch_targets, arm_targets=self.arm_targets, advance_others=advance_others,
+            step_counter=self.episode.step_counter, loaded=self.disturbances.pinch_loaded, goals=self.disturbances.pinch_goals, load=self.disturbances.pinch_load,
+            scale=self.disturbances.pinch_load_scale, targets=self.disturbances.pinch_targets, arm_targets=self.disturbances.arm_targets, advance_others=advance_others,
         )
         L.update_pushes(
-            reset_mask=self.reset_mask, config=c.pushes, dt=c.control_dt, seed=seeds["pushes"], step_counter=self.step_counter,
-            pad_forces=self.pad_forces, push_velocities=self.push_velocities, advance_others=advance_others,
+            reset_mask=self.episode.reset_mask, config=c.pushes, dt=c.control_dt, seed=seeds["pushes"], step_counter=self.episode.step_counter,
+            pad_forces=self.disturbances.pad_forces, push_velocities=self.disturbances.push_velocities, advance_others=advance_others,
         )
         self._gather()
-        wp.copy(self.previous_joint_velocities, self.joint_velocities)
+        wp.copy(self.robot.previous_joint_velocities, self.robot.joint_velocities)
         self._assemble(self.clean_policy_observations, self.observations["critic"])
         add_observation_noise(
-            self.clean_policy_observations, channel_std=self.noise_std, seed=seeds["noise"], step_counter=self.step_counter,
+            self.clean_policy_observations, channel_std=self.noise_std, seed=seeds["noise"], step_counter=self.episode.step_counter,
             noisy_observations=self.observations["policy"],
         )
 
@@ -446,17 +447,17 @@ class LocomotionEnv:
         disturbance force and push into both states' ``body_f`` / ``joint_qd``."""
         c = self.config
         L.apply_locomotion_actions(
-            actions=self.actions, arm_targets=self.arm_targets, nominal_joint_positions=self.nominal_joint_positions,
+            actions=self.actuation.actions, arm_targets=self.disturbances.arm_targets, nominal_joint_positions=self.nominal_joint_positions,
             action_scale=c.action_scale, action_clip=c.action_clip, joint_q_start=self.joint_q_start,
-            leg_targets=self.leg_targets, joint_target_q=self.control.joint_target_q,
+            leg_targets=self.actuation.leg_targets, joint_target_q=self.control.joint_target_q,
         )
         L.compose_pad_forces(
-            pad_forces=self.pad_forces, load=self.pinch_load, scale=self.pinch_load_scale, base_poses=self.base_poses,
-            applied=self.applied_pad_forces,
+            pad_forces=self.disturbances.pad_forces, load=self.disturbances.pinch_load, scale=self.disturbances.pinch_load_scale, base_poses=self.robot.base_poses,
+            applied=self.disturbances.applied_pad_forces,
         )
-        pad = self.applied_pad_forces
-        L.apply_pushes(pad, self.push_velocities, self.pad_body, self.root_qd_start, body_f=self.state_0.body_f, joint_qd=self.state_0.joint_qd)
-        L.apply_pushes(pad, self.no_push, self.pad_body, self.root_qd_start, body_f=self.state_1.body_f, joint_qd=self.state_1.joint_qd)
+        pad = self.disturbances.applied_pad_forces
+        L.apply_pushes(pad, self.disturbances.push_velocities, self.pad_body, self.root_qd_start, body_f=self.state_0.body_f, joint_qd=self.state_0.joint_qd)
+        L.apply_pushes(pad, self.disturbances.no_push, self.pad_body, self.root_qd_start, body_f=self.state_1.body_f, joint_qd=self.state_1.joint_qd)
 
     def _simulate(self) -> None:
         """``substeps`` physics steps (the joint PD inside the solver)."""
@@ -464,7 +465,7 @@ class LocomotionEnv:
         for _ in range(c.substeps):
             self.solver.step(self.state_0, self.state_1, self.control, None, c.physics_dt)
             self.state_0, self.state_1 = self.state_1, self.state_0
-        L.advance_step_counter(self.step_counter)
+        L.advance_step_counter(self.episode.step_counter)
 
     def _sense(self) -> None:
         """The robot state gathered from Newton's, foot contacts and air times, and the PD torques the legs applied."""
@@ -472,38 +473,38 @@ class LocomotionEnv:
         self._gather()
         L.update_foot_contacts(
             body_q=self.state_0.body_q, foot_body=self.foot_body, geometry=c.feet, dt=c.control_dt,
-            foot_contact=self.foot_contact, air_time=self.air_time, last_air_time=self.last_air_time, first_contact=self.first_contact,
+            foot_contact=self.robot.foot_contact, air_time=self.robot.air_time, last_air_time=self.robot.last_air_time, first_contact=self.robot.first_contact,
         )
         L.estimate_leg_torques(
-            leg_targets=self.leg_targets, joint_positions=self.joint_positions, joint_velocities=self.joint_velocities,
-            stiffness=self.leg_stiffness, damping=self.leg_damping, effort_limit=self.leg_effort_limit, torques=self.leg_torques,
+            leg_targets=self.actuation.leg_targets, joint_positions=self.robot.joint_positions, joint_velocities=self.robot.joint_velocities,
+            stiffness=self.leg_stiffness, damping=self.leg_damping, effort_limit=self.leg_effort_limit, torques=self.robot.leg_torques,
         )
 
     def _reward(self) -> None:
         """Every reward term, weighted and summed, and the episode's running tracking errors."""
         c = self.config
         L.compute_locomotion_reward_terms(
-            base_poses=self.base_poses, base_velocities=self.base_velocities, commands=self.commands,
-            joint_velocities=self.joint_velocities, previous_joint_velocities=self.previous_joint_velocities,
-            leg_torques=self.leg_torques, actions=self.actions, last_actions=self.last_actions, last_air_time=self.last_air_time,
-            first_contact=self.first_contact, foot_contact=self.foot_contact, joint_positions=self.joint_positions,
+            base_poses=self.robot.base_poses, base_velocities=self.robot.base_velocities, commands=self.actuation.commands,
+            joint_velocities=self.robot.joint_velocities, previous_joint_velocities=self.robot.previous_joint_velocities,
+            leg_torques=self.robot.leg_torques, actions=self.actuation.actions, last_actions=self.actuation.last_actions, last_air_time=self.robot.last_air_time,
+            first_contact=self.robot.first_contact, foot_contact=self.robot.foot_contact, joint_positions=self.robot.joint_positions,
             nominal_joint_positions=self.nominal_joint_positions, weights=self.reward_weights, config=c.rewards, dt=c.control_dt,
-            terms=self.reward_terms, total=self.reward, lin_vel_error_sum=self.lin_vel_error_sum, ang_vel_error_sum=self.ang_vel_error_sum,
+            terms=self.reward_state.reward_terms, total=self.reward_state.reward, lin_vel_error_sum=self.reward_state.lin_vel_error_sum, ang_vel_error_sum=self.reward_state.ang_vel_error_sum,
         )
-        L.update_last_actions(self.actions, self.no_reset, self.last_actions)
+        L.update_last_actions(self.actuation.actions, self.episode.no_reset, self.actuation.last_actions)
 
     def _terminate(self) -> None:
         """Falls, time-outs and unstable worlds; the reset masks and the statistics of the episodes that end."""
         c = self.config
         detect_unstable_worlds(
             body_q=self.state_0.body_q, body_qd=self.state_0.body_qd, body_world=self.model.body_world, world_origin=self.world_origin,
-            config=self._unstable_config, unstable=self.unstable,
+            config=self._unstable_config, unstable=self.episode.unstable,
         )
         L.compute_locomotion_terminations(
-            base_poses=self.base_poses, trunk_offset=self.trunk_offset, trunk_half_extents=self.trunk_half_extents,
-            unstable=self.unstable, episode_step=self.episode_step, config=c.terminations, dt=c.control_dt,
-            lin_vel_error_sum=self.lin_vel_error_sum, ang_vel_error_sum=self.ang_vel_error_sum,
-            terminated=self.terminated, truncated=self.truncated, reset_mask=self.reset_mask, solver_reset_mask=self.solver_reset_mask,
+            base_poses=self.robot.base_poses, trunk_offset=self.trunk_offset, trunk_half_extents=self.trunk_half_extents,
+            unstable=self.episode.unstable, episode_step=self.episode.episode_step, config=c.terminations, dt=c.control_dt,
+            lin_vel_error_sum=self.reward_state.lin_vel_error_sum, ang_vel_error_sum=self.reward_state.ang_vel_error_sum,
+            terminated=self.episode.terminated, truncated=self.episode.truncated, reset_mask=self.episode.reset_mask, solver_reset_mask=self.episode.solver_reset_mask,
             fell=self.episode_stats["fell"], episode_lin_vel_error=self.episode_stats["lin_vel_error"],
             episode_ang_vel_error=self.episode_stats["ang_vel_error"], episode_steps=self.episode_stats["steps"],
         )
@@ -531,17 +532,17 @@ class LocomotionEnv:
         mask = np.ones(self.world_count, dtype=bool) if world_mask is None else np.asarray(world_mask, dtype=bool)
         if mask.shape != (self.world_count,):
             raise DecplmError(f"world_mask must have shape ({self.world_count},), got {mask.shape}")
-        self.reset_mask.assign(mask.astype(np.int32))
-        self.solver_reset_mask.assign(np.append(mask, False))
+        self.episode.reset_mask.assign(mask.astype(np.int32))
+        self.episode.solver_reset_mask.assign(np.append(mask, False))
         keep = ~mask
-        for array in (self.episode_step,):
+        for array in (self.episode.episode_step,):
             array.assign(array.numpy() * keep)
-        for array in (self.lin_vel_error_sum, self.ang_vel_error_sum):
+        for array in (self.reward_state.lin_vel_error_sum, self.reward_state.ang_vel_error_sum):
             array.assign(array.numpy() * keep[:, None])
-        self.terminated.assign(np.zeros(self.world_count, dtype=bool))
-        self.truncated.assign(np.zeros(self.world_count, dtype=bool))
+        self.episode.terminated.assign(np.zeros(self.world_count, dtype=bool))
+        self.episode.truncated.assign(np.zeros(self.world_count, dtype=bool))
         self._reset_phase(advance_others=False)
-        self.reset_mask.zero_()
+        self.episode.reset_mask.zero_()
 
 
 # ----------------------------------------------------------------------------------------------------

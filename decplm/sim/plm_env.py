@@ -43,9 +43,10 @@ from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfi
 from decplm.kernels.randomization import RandomizationConfig
 from decplm.kernels.rewards import TERM_COUNT, TERM_NAMES, RewardConfig
 from decplm.kernels.terminations import TerminationConfig
+from decplm.sim.grouped_state import GroupedState
 from decplm.sim.module_preload import preload_step_modules
 from decplm.sim.plm_state import (
-    GROUP_OF_BUFFER,
+    STATE_GROUPS,
     ActuationState,
     ArmReferenceState,
     EpisodeState,
@@ -284,7 +285,7 @@ def _transforms(matrices: np.ndarray) -> np.ndarray:
     return np.concatenate([flat[:, :3, 3], quat], axis=1).reshape(*matrices.shape[:-2], 7).astype(np.float32)
 
 
-class PLMEnv:
+class PLMEnv(GroupedState):
     """Pinch-lift-move on Newton + MuJoCo-Warp; implements :class:`decplm.sim.torch_bridge.WarpEnv`.
 
     Its buffers are grouped by what they hold (:data:`decplm.sim.plm_state.STATE_GROUPS`: ``team``,
@@ -293,17 +294,7 @@ class PLMEnv:
     ``env.actuation.actions``).
     """
 
-    def __getattr__(self, name: str):
-        # Called only where ordinary lookup fails: a grouped buffer by its own name.
-        group = GROUP_OF_BUFFER.get(name)
-        if group is None or group not in self.__dict__:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        return getattr(self.__dict__[group], name)
-
-    def __setattr__(self, name: str, value) -> None:
-        if name in GROUP_OF_BUFFER:  # a second array of that name would shadow the one the step writes
-            raise AttributeError(f"{name} is a buffer of env.{GROUP_OF_BUFFER[name]}: assign into it (.assign, wp.copy)")
-        super().__setattr__(name, value)
+    state_groups = STATE_GROUPS
 
     def __init__(
         self,

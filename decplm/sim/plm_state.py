@@ -7,7 +7,7 @@ Each group is a frozen dataclass of device arrays made once when the environment
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import warp as wp
 
@@ -206,5 +206,3 @@ STATE_GROUPS = {
 """The env's grouped state: attribute of :class:`~decplm.sim.plm_env.PLMEnv` → its dataclass. Each array is also
 readable by its own name on the env (``env.base_poses`` is ``env.team.base_poses``), as controllers, evaluation and
 scripts read them."""
-GROUP_OF_BUFFER = {f.name: group for group, cls in STATE_GROUPS.items() for f in fields(cls)}
-"""Buffer name → the :data:`STATE_GROUPS` attribute that holds it (names are unique across the groups)."""
