@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from grouped_state_checks import assert_grouped_buffers
 import warp as wp
+from grouped_state_checks import assert_grouped_buffers
 
 from decplm.kernels import locomotion as L
 from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
