@@ -30,6 +30,7 @@ from decplm.kernels import (
     actuation,
     arm_ik,
     commands,
+    robot_loss,
     observations,
     randomization,
     resets,
@@ -186,6 +187,10 @@ class PLMEnvConfig:
     """Contact force [N] between two robots' bodies above which they count as colliding."""
     simulate_physics: bool = True
     """Run the solver; ``False`` only for benchmarks that time everything else in the step."""
+    robot_loss_time: float | None = None
+    """Episode time [s] at which one robot of each world, drawn per episode (seeded), is lost (:mod:`decplm.kernels.robot_loss`):
+    from that control step on its arm exerts no effort and its base is commanded to stand, until the episode ends; its
+    fall ends nothing and is no robot failure, and no other robot is told. None (the default): no robot is lost."""
     preload_modules: bool | None = None
     """Before the first reset, compile every Warp module the step launches on several threads at once
     (:func:`decplm.sim.module_preload.preload_step_modules`) instead of one by one at its first launch; None: on
@@ -205,6 +210,10 @@ class PLMEnvConfig:
         for name in ("arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise DecplmError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+        if self.robot_loss_time is not None and not (math.isfinite(self.robot_loss_time) and 0.0 <= self.robot_loss_time < self.episode_length):
+            raise DecplmError(
+                f"robot_loss_time must be a time in the {self.episode_length:g} s episode (0 <= t < {self.episode_length:g} s), got {self.robot_loss_time}"
+            )
         if not 0.0 < self.arm_squeeze_ramp <= self.timeline.lift_start_time:
             raise DecplmError(
                 f"arm_squeeze_ramp must be positive and at most the lift start ({self.timeline.lift_start_time} s), got {self.arm_squeeze_ramp}"
@@ -411,6 +420,7 @@ class PLMEnv(GroupedState):
         self.actuation = ActuationState(
             actions=z((W, R, ACTION_SIZE)), noisy_actions=z((W, R, ACTION_SIZE)), previous_actions=z((W, R, ACTION_SIZE)),
             leg_targets=as_f32(np.broadcast_to(nominal[:12], (W, R, 12))), joint_targets=z((W, R, 18)), base_commands=z((W, R), wp.vec3),
+            robot_lost=z((W, R), wp.int32),
         )
         self.arm_reference = ArmReferenceState(
             arm_contact_pose=z((W, R, 6)), arm_ready_pose=z((W, R, 6)), arm_squeeze_pose=z((W, R, 6)), arm_lift_pose=z((W, R, 6)),
@@ -434,6 +444,8 @@ class PLMEnv(GroupedState):
             robot_fallen=z((W, R), wp.int32), unstable=z(W, wp.int32), unstable_count=z(1, wp.int32), terminated=z(W, wp.int32),
             truncated=z(W, wp.int32), stagger_limit=z(W), episode_counted=z(W, wp.int32), solver_limit_steps=z(W),
             reset_mask=z(W, wp.int32), forced_reset=z(W, wp.int32), solver_reset_mask=z(W + 1, wp.bool),
+            lost_robot=wp.full(W, robot_loss.NO_LOSS, dtype=wp.int32, device=dev),
+            robot_loss_time=wp.full(W, float(robot_loss.NO_LOSS), dtype=float, device=dev),
         )
         self.randomized = RandomizedState(
             rand_payload_mass=z(W), rand_friction=z(W), payload_force=z(W, wp.vec3), payload_torque=z(W, wp.vec3),
@@ -457,6 +469,7 @@ class PLMEnv(GroupedState):
         self.articulation_mask = z(self.model.articulation_count, wp.bool)
         self._stagger_draws = 0
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
+        self.arm_actuators = self._arm_actuator_table() if config.robot_loss_time is not None else None
         self.randomization_config = config.randomization.for_phase(config.phase)
         self._payload_mass0 = float(self.model.body_mass.numpy()[scene.payload_body[0]])
         self.payload_mass_range_override: tuple[float, float] | None = None
@@ -675,13 +688,41 @@ class PLMEnv(GroupedState):
         width = self.robot_sensor.force_matrix.shape[1]
         other = np.zeros((len(rows), width), dtype=np.int32)
         row_world = np.zeros(len(rows), dtype=np.int32)
+        row_robot = np.zeros(len(rows), dtype=np.int32)
+        column_robot = np.zeros((len(rows), width), dtype=np.int32)  # 0 where the column is no robot's (masked out)
         for i, b in enumerate(self.robot_sensor.sensing_indices):
             w, r = owner[b]
-            row_world[i] = w
+            row_world[i], row_robot[i] = w, r
             for j, c in enumerate(columns[i]):
                 other[i, j] = 1 if c in owner and owner[c][1] != r else 0
+                column_robot[i, j] = owner[c][1] if c in owner else 0
         self._robot_pair_mask = wp.array(other, dtype=wp.int32, device=self.device)
         self._robot_row_world = wp.array(row_world, dtype=wp.int32, device=self.device)
+        self._robot_row_robot = wp.array(row_robot, dtype=wp.int32, device=self.device)
+        self._robot_column_robot = wp.array(column_robot, dtype=wp.int32, device=self.device)
+
+    def _arm_actuator_table(self) -> wp.array:
+        """``(robot, 6)`` int32 the MuJoCo actuator that drives each robot's arm joints (the same in every world): what
+        :func:`decplm.kernels.robot_loss.release_lost_robots` zeroes for a lost robot."""
+        from newton import JointTargetMode
+
+        if self.robot_count < 2:
+            raise DecplmError(f"losing a robot needs a team of at least 2 robots; the scene has {self.robot_count}")
+        solver = self.solver
+        source, to_dof = solver.mjc_actuator_ctrl_source.numpy(), solver.mjc_actuator_to_newton_idx.numpy()
+        gains = solver.mjw_model.actuator_gainprm
+        if gains.shape[0] != self.world_count:
+            raise DecplmError(f"the solver's actuator gains are for {gains.shape[0]} worlds, not one row per world ({self.world_count})")
+        arm_dofs = self._robot_dof_index[0, :, 12:]  # world 0's: Newton's actuator map is of one world's dofs
+        modes = self.model.joint_target_mode.numpy()[arm_dofs]
+        if np.any(modes != int(JointTargetMode.POSITION)):
+            raise DecplmError("losing a robot zeroes its arm's position actuators: every arm joint must be position-driven")
+        position = {int(dof): a for a, dof in enumerate(to_dof) if source[a] == 0 and dof >= 0}
+        missing = [int(d) for d in arm_dofs.ravel() if int(d) not in position]
+        if missing:
+            raise DecplmError(f"no MuJoCo actuator drives the arm dofs {missing[:3]}")
+        table = np.vectorize(position.get)(arm_dofs).astype(np.int32)
+        return wp.array(table, dtype=wp.int32, device=self.device)
 
     def _links(self):
         from decplm.usd.robot import RobotConfig, build_link_specs
@@ -751,6 +792,13 @@ class PLMEnv(GroupedState):
             base_command_limits=cfg.base_command_limits, base_reference=arm.base_reference,
             joint_targets=act.joint_targets, base_commands=act.base_commands,
         )
+        if cfg.robot_loss_time is not None:
+            robot_loss.release_lost_robots(
+                lost_robot=self.episode.lost_robot, robot_loss_time=self.episode.robot_loss_time, episode_time=self.episode.episode_time,
+                time_slack=0.25 * cfg.control_dt, arm_actuators=self.arm_actuators, stiffness=self.joint_stiffness,
+                damping=self.joint_damping, robot_lost=act.robot_lost, base_commands=act.base_commands,
+                actuator_gain=self.solver.mjw_model.actuator_gainprm, actuator_bias=self.solver.mjw_model.actuator_biasprm,
+            )
         actuation.scatter_joint_targets(act.joint_targets, q_start=self.joint_q_start, flat_targets=self.control.joint_target_q)
 
     def _arm_reference_poses(self) -> tuple[wp.array, wp.array, wp.array]:
@@ -856,7 +904,8 @@ class PLMEnv(GroupedState):
         self.sensed.robot_collision.zero_()
         wp.launch(
             _robot_collision_kernel, dim=self.robot_sensor.force_matrix.shape,
-            inputs=[self.robot_sensor.force_matrix, self._robot_pair_mask, self._robot_row_world, self.config.robot_collision_threshold],
+            inputs=[self.robot_sensor.force_matrix, self._robot_pair_mask, self._robot_row_world, self._robot_row_robot,
+                    self._robot_column_robot, self.actuation.robot_lost, self.config.robot_collision_threshold],
             outputs=[self.sensed.robot_collision], device=self.device,
         )
 
@@ -867,6 +916,8 @@ class PLMEnv(GroupedState):
             joint_targets=act.joint_targets, joint_positions=team.joint_positions, joint_velocities=team.joint_velocities,
             stiffness=self.joint_stiffness, damping=self.joint_damping, effort_limit=self.joint_effort, torques=team.joint_torques,
         )
+        if self.config.robot_loss_time is not None:
+            robot_loss.zero_lost_arm_torques(robot_lost=act.robot_lost, torques=team.joint_torques)
         rewards.compute_reward_terms(
             pad_poses=team.pad_poses, base_poses=team.base_poses, payload_poses=team.payload_poses,
             target_payload_poses=task.target_payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
@@ -889,6 +940,12 @@ class PLMEnv(GroupedState):
             payload_dropped=ep.payload_dropped, robot_fallen=ep.robot_fallen, terminated=ep.terminated, truncated=ep.truncated,
             payload_roll_axis=self.payload_roll_axis,
         )
+        if cfg.robot_loss_time is not None:  # a lost robot's fall ends nothing
+            robot_loss.excuse_lost_robots(
+                robot_lost=self.actuation.robot_lost, payload_dropped=ep.payload_dropped, episode_time=ep.episode_time,
+                episode_length=self.termination_config.episode_length, robot_fallen=ep.robot_fallen, terminated=ep.terminated,
+                truncated=ep.truncated,
+            )
         wp.launch(
             _stagger_truncation_kernel, dim=self.world_count,
             inputs=[ep.episode_time, ep.stagger_limit, ep.terminated, 0.25 * cfg.control_dt], outputs=[ep.truncated], device=self.device,
@@ -987,6 +1044,11 @@ class PLMEnv(GroupedState):
             outputs=[task.payload_T_contact_frame, task.contact_frame_T_base, arm.arm_contact_pose, arm.arm_ready_pose,
                      arm.arm_squeeze_pose, arm.arm_lift_pose, arm.squeeze_share], device=dev,
         )
+        if cfg.robot_loss_time is not None:
+            robot_loss.choose_lost_robots(
+                reset_mask=ep.reset_mask, seed=cfg.seed + 6, step_counter=ep.step_counter, loss_time=cfg.robot_loss_time,
+                robot_count=self.robot_count, lost_robot=ep.lost_robot, robot_loss_time=ep.robot_loss_time,
+            )
         self.solver.reset(self.state_0, world_mask=ep.solver_reset_mask)
         wp.launch(
             resets.reset_world_states_kernel, dim=self.world_count,
@@ -1114,9 +1176,18 @@ def _robot_collision_kernel(
     force_matrix: wp.array2d(dtype=wp.vec3),
     pair_mask: wp.array2d(dtype=wp.int32),
     row_world: wp.array(dtype=wp.int32),
+    row_robot: wp.array(dtype=wp.int32),
+    column_robot: wp.array2d(dtype=wp.int32),
+    robot_lost: wp.array2d(dtype=wp.int32),
     threshold: float,
     robot_collision: wp.array(dtype=wp.int32),
 ):
     row, column = wp.tid()
-    if pair_mask[row, column] != 0 and wp.length(force_matrix[row, column]) > threshold:
-        robot_collision[row_world[row]] = 1
+    if pair_mask[row, column] == 0:
+        return
+    world = row_world[row]
+    # A lost robot's contacts (robot_loss_time) are no failure of the team: it stands where it let go.
+    if robot_lost[world, row_robot[row]] != 0 or robot_lost[world, column_robot[row, column]] != 0:
+        return
+    if wp.length(force_matrix[row, column]) > threshold:
+        robot_collision[world] = 1

@@ -55,6 +55,9 @@ class ActuationState:
     """``(world, robot, 18)`` float joint targets sent to the solver's PD [rad]."""
     base_commands: wp.array
     """``(world, robot)`` vec3 base command (v_x, v_y [m/s], w_z [rad/s]) for the low-level controller."""
+    robot_lost: wp.array
+    """``(world, robot)`` int32, 1 for the robot lost at this control step (``PLMEnvConfig.robot_loss_time``): its
+    arm pushes nothing and its base command is zero (:mod:`decplm.kernels.robot_loss`)."""
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,10 @@ class EpisodeState:
     """``(world,)`` int32, 1 where the caller asks for a reset at the next step."""
     solver_reset_mask: wp.array
     """``(world + 1,)`` bool the reset mask as the solver takes it."""
+    lost_robot: wp.array
+    """``(world,)`` int32 the robot this episode loses (``PLMEnvConfig.robot_loss_time``), drawn at the reset; −1: none."""
+    robot_loss_time: wp.array
+    """``(world,)`` float the episode time [s] it is lost at; −1: no loss."""
 
 
 @dataclass(frozen=True)
