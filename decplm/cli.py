@@ -362,7 +362,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
                                    args.reference_tangential_hold_gain))
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
-        seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
+        seed=args.seed, device=args.device, contact_height=args.contact_height, robot_loss_time=args.lose_robot, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay or args.animate))
     metrics = report(result, git_commit())
@@ -429,7 +429,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_robot_count=args.mass_robots,
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=eval_episode_length(14.0), contact_height=args.contact_height,
-            ood_files=tuple(args.ood_files),
+            ood_files=tuple(args.ood_files), lose_team_sizes=tuple(args.lose_robots), lose_time=args.lose_robot,
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains)
@@ -700,6 +700,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "against commanded yaw rate and speed over the move, fitted across the episodes)")
     p.add_argument("--animate", type=_animation_output, help="write the first episode as an animation at real time to this "
                    ".gif (or .mp4 where ffmpeg is installed): a 3/4 view and a top view, with the time and the command")
+    p.add_argument("--lose-robot", type=float, metavar="SECONDS", help="at this episode time one robot, drawn per episode from "
+                   "the seed, lets go and stands still; the others, told nothing, carry on (its fall and contacts are no robot "
+                   "failure; the JSON's 'robot_loss' says which robot each episode lost)")
     p.set_defaults(func=_cmd_eval_plm)
 
     # sweep -------------------------------------------------------------------------------------------
@@ -707,10 +710,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", dest="policies", action="append", type=_policy_pair, metavar="NAME=POLICY",
                    help="a variant to sweep, repeatable: e.g. --policy 'const+,cf+=runs/a/last.pt' --policy "
                    "'const+,cf_init=runs/b/last.pt'; POLICY as for eval plm (default: scripted)")
-    p.add_argument("--parts", default="team,mass,ood", help="which sweeps: team,mass,ood (default: all)")
+    p.add_argument("--parts", default="team,mass,ood", help="which sweeps: team,mass,ood (the paper's, the default) and lose "
+                   "(beyond the paper: one robot of a team lost mid-carry)")
     p.add_argument("--robots", type=_int_list, default=list(range(2, 11)), help="team sizes of the team sweep (default: 2..10)")
     p.add_argument("--masses", type=_float_list, default=[2.0, 5.0, 10.0, 15.0, 20.0], help="masses [kg] of the mass sweep")
     p.add_argument("--mass-robots", type=_positive_int, default=2, help="team size of the mass sweep (default: 2)")
+    p.add_argument("--lose-robots", type=_int_list, default=list(range(3, 11)), help="team sizes of the lose sweep (default: 3..10)")
+    p.add_argument("--lose-robot", type=float, default=8.0, metavar="SECONDS", help="episode time at which the lose sweep's "
+                   "robot lets go and stands still (default: 8)")
     p.add_argument("--ood-payload", dest="ood_files", action="append", type=_ood_payload, default=[], metavar="FILE:ROBOTS[:KG]",
                    help="a payload file the ood part runs too, repeatable: a payload .usd(a) (KG: default its own) or "
                    f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")

@@ -100,6 +100,10 @@ class EvaluationConfig:
     arm_reference_tangential_hold_gain: float = PLMEnvConfig.arm_reference_tangential_hold_gain
     """The IK reference's base hold along the payload's face it was trained with [1/s]
     (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_tangential_hold_gain`)."""
+    robot_loss_time: float | None = None
+    """Episode time [s] at which one robot, drawn per episode from the seed, lets go and stands still
+    (:attr:`decplm.sim.plm_env.PLMEnvConfig.robot_loss_time`); the others, told nothing, carry on. Its fall and its
+    contacts are no robot failure; the payload's drops count. None: no robot is lost (the protocol)."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:
@@ -112,8 +116,22 @@ class EvaluationConfig:
             raise DecplmError(f"world count must be at least 1, got {self.world_count}")
         if not self.episode_length > 0:
             raise DecplmError(f"episode length must be positive, got {self.episode_length}")
+        if self.robot_loss_time is not None:
+            check_robot_loss_time(self.robot_loss_time, self.episode_length, self.robot_count)
         if self.contact_frame_mode not in ("cf+", "cf_init"):
             raise DecplmError(f"contact-frame mode must be cf+ or cf_init, got {self.contact_frame_mode!r}")
+
+
+def check_robot_loss_time(seconds: float, episode_length: float, robot_count: int | None) -> None:
+    """Refuse a robot loss time that is not a time inside the episode, or a loss from a team of one.
+
+    Raises:
+        DecplmError: ``seconds`` is NaN, negative or not before ``episode_length`` [s], or ``robot_count`` is below 2.
+    """
+    if not (math.isfinite(seconds) and 0.0 <= seconds < episode_length):
+        raise DecplmError(f"robot loss time must be a time in the {episode_length:g} s episode (0 <= t < {episode_length:g} s), got {seconds}")
+    if robot_count is not None and robot_count < MIN_ROBOTS:
+        raise DecplmError(f"losing a robot needs a team of at least {MIN_ROBOTS} robots, got {robot_count}")
 
 
 def reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
@@ -356,7 +374,10 @@ class EvaluationResult:
     summary: dict
     """:func:`decplm.evaluation_metrics.summarize` plus ``robots``, ``payload``, ``mass``, ``seed``, ``device``,
     ``episode_length``, ``world_count``, ``policy`` and ``low_level`` (the frozen low-level policy's provenance:
-    source file, sha256, commit, iteration; None for the stand-in that holds the stance)."""
+    source file, sha256, commit, iteration; None for the stand-in that holds the stance), and with a robot loss
+    (:attr:`EvaluationConfig.robot_loss_time`) ``robot_loss``: its ``time`` [s], ``lost_episodes`` (episodes still
+    running at that time), ``lost_per_robot`` (of those, how many lost each robot index) and ``lost_robot`` (each
+    episode's lost robot, −1 where it ended before the loss)."""
     traces: metrics.EpisodeTraces
     """Every episode's recorded samples."""
     replay_body_q: np.ndarray | None = None
@@ -396,6 +417,7 @@ def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_leve
         observation_noise=config.observation_noise,
         observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
         detect_robot_collisions=config.detect_robot_contacts,
+        robot_loss_time=config.robot_loss_time,
         **{name: getattr(config, name) for name in ARM_REFERENCE_FIELDS},
     )
     if low_level is None and config.low_level_policy:
@@ -448,6 +470,8 @@ def evaluate_plm(
     policy.bind(env)
     bodies_per_world = env.model.body_count // W
     parts: list[metrics.EpisodeTraces] = []
+    losing = env.config.robot_loss_time is not None
+    lost_parts: list[np.ndarray] = []  # per round, (episode,) the robot lost in it; -1 where the episode ended before
     replay: dict[str, list[np.ndarray]] = {name: [] for name in _REPLAY_FIELDS}
     time = np.arange(1, steps + 1) * dt
     for round_index in range(rounds):
@@ -460,6 +484,8 @@ def evaluate_plm(
         trace = _allocate(W, steps, R)
         trace.rest_height[:] = env.payload_rest_height.numpy()
         ended = np.zeros(W, dtype=bool)
+        chosen = env.lost_robot.numpy().copy()
+        lost = np.zeros(W, dtype=bool)
         if record_replay and round_index == 0:
             _record_replay_sample(env, bodies_per_world, replay, sensed=False)  # t = 0
         for k in range(steps):
@@ -474,6 +500,8 @@ def evaluate_plm(
             trace.robot_fallen |= running[:, None] & env.robot_fallen.numpy().astype(bool)
             trace.unstable |= running & unstable
             finishing = terminated | truncated | unstable
+            if losing:  # the step's flags, also where it ends (a reset draws the next robot, keeps the flags)
+                lost |= running & env.robot_lost.numpy().astype(bool).any(axis=1)
             alive = running & ~finishing
             trace.alive[:, k] = alive
             if config.detect_robot_contacts:
@@ -493,6 +521,7 @@ def evaluate_plm(
             if progress is not None:
                 progress(1)
         parts.append(_take(trace, take, time))
+        lost_parts.append(np.where(lost, chosen, -1)[:take])
     traces = metrics.concatenate(parts)
     summary = metrics.summarize(traces, config.windows)
     summary.update(
@@ -508,6 +537,14 @@ def evaluate_plm(
         low_level=getattr(env.low_level, "provenance", None),
         arm_reference={name: getattr(env.config, name) for name in ARM_REFERENCE_FIELDS},
     )
+    if losing:
+        lost_robot = np.concatenate(lost_parts)
+        summary["robot_loss"] = {
+            "time": float(env.config.robot_loss_time),
+            "lost_episodes": int((lost_robot >= 0).sum()),
+            "lost_per_robot": [int(n) for n in np.bincount(lost_robot[lost_robot >= 0], minlength=R)],
+            "lost_robot": [int(r) for r in lost_robot],
+        }
     recorded = {f"replay_{name}": np.array(samples) for name, samples in replay.items()} if record_replay else {}
     return EvaluationResult(summary, traces, control_dt=dt, env=env, **recorded)
 

@@ -30,11 +30,11 @@ from decplm.kernels import (
     actuation,
     arm_ik,
     commands,
-    robot_loss,
     observations,
     randomization,
     resets,
     rewards,
+    robot_loss,
     state,
     terminations,
 )

@@ -5,7 +5,10 @@ A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each),
 * ``team``: the box (2 kg; 0.5 x 0.4 x 0.7 m for N = 2, 1.0 x 1.5 x 0.7 m otherwise), N = 2..10;
 * ``mass``: the box with ``mass_robot_count`` robots, masses 2..20 kg;
 * ``ood``: the log (2 robots), the barrel (3) and the couch (5) at their own masses, and any payload files given
-  (``ood_files``: a payload USD or a mesh, :mod:`decplm.usd.mesh_payload`, each with its team size and mass).
+  (``ood_files``: a payload USD or a mesh, :mod:`decplm.usd.mesh_payload`, each with its team size and mass);
+* ``lose``: beyond the paper, the box with N = 3..10 robots of which one, drawn per episode, lets go and stands still
+  at ``lose_time`` (8 s: mid-carry) while the others, told nothing, carry on
+  (:attr:`decplm.sim.evaluation.EvaluationConfig.robot_loss_time`).
 
 Every job is run for every policy (variant). Rows are appended to ``sweep.csv`` as jobs finish and a job whose
 row is already there is skipped, so a sweep cut off by a time limit continues where it stopped. The figures
@@ -27,7 +30,9 @@ import numpy as np
 
 from decplm.sim.evaluation import EvaluationConfig, Policy, evaluate_plm
 
-SWEEP_PARTS = ("team", "mass", "ood")
+PAPER_SWEEP_PARTS = ("team", "mass", "ood")
+"""The paper's sweeps (SPEC 6), what a sweep runs unless told."""
+SWEEP_PARTS = (*PAPER_SWEEP_PARTS, "lose")
 OOD_TEAMS = {"log": 2, "barrel": 3, "couch": 5}
 """Team size of each out-of-distribution payload (SPEC 6)."""
 METRICS = (
@@ -43,9 +48,11 @@ that never lifted, a robot that fell, two robots that touched (the failure rate 
 COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "contact_height", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
-    "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference",
+    "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference", "robot_loss_time", "lost_per_robot",
 )
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
+``robot_loss_time`` the time [s] a ``lose`` row's robot was lost at (empty: none lost) and ``lost_per_robot`` how many
+of its episodes lost each robot index (``;``-separated; the episodes that ended before the loss lost none),
 ``arm_reference`` the arm reference and its gains (:func:`arm_reference_label`),
 ``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default)."""
 
@@ -66,8 +73,8 @@ class SweepConfig:
 
     policies: tuple[tuple[str, str], ...] = (("scripted", "scripted"),)
     """(variant name, policy) pairs; the policy is whatever the caller's ``make_policy`` understands."""
-    parts: tuple[str, ...] = SWEEP_PARTS
-    """Which parts to run (``team``, ``mass``, ``ood``)."""
+    parts: tuple[str, ...] = PAPER_SWEEP_PARTS
+    """Which parts to run (``team``, ``mass``, ``ood``, ``lose``)."""
     team_sizes: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8, 9, 10)
     """Team sizes of the ``team`` part."""
     masses: tuple[float, ...] = (2.0, 5.0, 10.0, 15.0, 20.0)
@@ -76,6 +83,10 @@ class SweepConfig:
     """Team size of the ``mass`` part."""
     ood_payloads: tuple[str, ...] = ("log", "barrel", "couch")
     """Payloads of the ``ood`` part (team sizes from :data:`OOD_TEAMS`)."""
+    lose_team_sizes: tuple[int, ...] = (3, 4, 5, 6, 7, 8, 9, 10)
+    """Team sizes of the ``lose`` part (by default from 3: two robots or more are left to carry)."""
+    lose_time: float = 8.0
+    """Episode time [s] at which the ``lose`` part's robot is lost (8 s: 3 s into the move)."""
     ood_files: tuple[tuple[str, int, float | None], ...] = ()
     """Payload files the ``ood`` part runs after ``ood_payloads``, as (path, team size, mass [kg]): a payload USD
     (mass None keeps its own) or a mesh file (OBJ, STL, PLY, OFF, glTF / GLB in metres, z up; it needs a mass)."""
@@ -116,6 +127,13 @@ class SweepConfig:
                 raise DecplmError(f"payload mass for {path} must be a positive number of kilograms, got {mass}")
         if not self.policies:
             raise DecplmError("a sweep needs at least one policy")
+        if "lose" in self.parts:
+            from decplm.sim.evaluation import check_robot_loss_time
+
+            check_robot_loss_time(self.lose_time, self.episode_length, None)
+            small = [n for n in self.lose_team_sizes if not 2 <= n <= MAX_ROBOTS]
+            if small or not self.lose_team_sizes:
+                raise DecplmError(f"team sizes of the lose sweep must be between 2 and {MAX_ROBOTS} robots, got {list(self.lose_team_sizes)}")
         if self.contact_height is not None and not math.isfinite(self.contact_height):
             raise DecplmError(f"contact height must be a finite height above the ground [m], got {self.contact_height}")
 
@@ -198,6 +216,8 @@ def sweep_jobs(config: SweepConfig) -> list[dict]:
             jobs += [dict(part="ood", policy=name, spec=spec, payload=p, robots=OOD_TEAMS[p], mass=None) for p in config.ood_payloads]
             jobs += [dict(part="ood", policy=name, spec=spec, payload=str(path), robots=int(robots), mass=None if mass is None else float(mass))
                      for path, robots, mass in config.ood_files]
+        if "lose" in config.parts:
+            jobs += [dict(part="lose", policy=name, spec=spec, payload="box", robots=n, mass=None) for n in config.lose_team_sizes]
     return jobs
 
 
@@ -266,6 +286,8 @@ def read_rows(csv_path: str | Path) -> list[dict]:
             row["low_level"] = row.get("low_level") or ""
             row["arm_reference"] = row.get("arm_reference") or ""
             row["contact_height"] = float(row["contact_height"]) if row.get("contact_height") else None
+            row["robot_loss_time"] = float(row["robot_loss_time"]) if row.get("robot_loss_time") else None
+            row["lost_per_robot"] = [int(v) for v in (row.get("lost_per_robot") or "").split(";") if v]
             for key in COUNTS:
                 row[key] = int(row[key]) if row.get(key) else None
             rows.append(row)
@@ -315,7 +337,7 @@ def run_sweep(
         evaluation = EvaluationConfig(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"], episodes=config.episodes,
             world_count=config.world_count, seed=config.seed, device=config.device, episode_length=config.episode_length,
-            contact_height=config.contact_height,
+            contact_height=config.contact_height, robot_loss_time=config.lose_time if job["part"] == "lose" else None,
             **(training_context(job["spec"]) if training_context is not None else {}),
         )
         if on_job is not None:
@@ -336,6 +358,8 @@ def run_sweep(
             "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
             "wall_s": round(time.perf_counter() - start, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
             **{key: summary[key] for key in COUNTS}, "arm_reference": arm_reference_label(summary.get("arm_reference")),
+            "robot_loss_time": summary["robot_loss"]["time"] if "robot_loss" in summary else "",
+            "lost_per_robot": ";".join(str(n) for n in summary["robot_loss"]["lost_per_robot"]) if "robot_loss" in summary else "",
         }
         new_file = not csv_path.exists()
         with open(csv_path, "a", newline="") as file:
@@ -386,6 +410,12 @@ def pending_jobs(
             f"{csv_path} holds rows at {' and '.join(sorted(map(name, heights)))}, and this sweep runs at "
             f"{name(config.contact_height)}: give the sweep another --out, or the --contact-height those rows used"
         )
+    times = {row["robot_loss_time"] for row in rows if row["part"] == "lose"}
+    if "lose" in config.parts and times - {config.lose_time}:
+        raise DecplmError(
+            f"{csv_path} holds lose rows with a robot lost at {', '.join(f'{t:g} s' for t in sorted(times - {config.lose_time}))}, and this "
+            f"sweep loses it at {config.lose_time:g} s: give the sweep another --out, or the --lose-robot those rows used"
+        )
     # (column, expected label per policy, the message's middle, the remedy): a CSV never mixes one policy's rows of two
     kept = (("low_level", low_levels, "on the low level {got}, and this sweep runs it on {want}", "the --low-level those rows used"),
             ("arm_reference", arm_references, "with the arm reference {got!r}, and this sweep runs it with {want!r}",
@@ -433,7 +463,10 @@ def plot_sweep(rows: list[dict], out_dir: str | Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     policies = sorted({r["policy"] for r in rows})
-    for part, x_key, x_label, paper in (("team", "robots", "team size N", PAPER_TEAM), ("mass", "mass", "payload mass [kg]", None)):
+    lost_at = sorted({r["robot_loss_time"] for r in rows if r["part"] == "lose" and r["robot_loss_time"] is not None})
+    lose_label = f"team size N, one robot lost at {', '.join(f'{t:g}' for t in lost_at)} s"
+    for part, x_key, x_label, paper in (("team", "robots", "team size N", PAPER_TEAM), ("mass", "mass", "payload mass [kg]", None),
+                                        ("lose", "robots", lose_label, None)):
         part_rows = [r for r in rows if r["part"] == part]
         if not part_rows:
             continue
@@ -459,7 +492,7 @@ def plot_sweep(rows: list[dict], out_dir: str | Path) -> list[Path]:
             for handle, label in zip(*ax.get_legend_handles_labels()):
                 entries.setdefault(label, handle)
         axes[0].legend(list(entries.values()), list(entries), fontsize=8)
-        figure.suptitle(f"box, {'2 kg, ' if part == 'team' else ''}{rows[0]['episodes']} episodes per point")
+        figure.suptitle(f"box, {'2 kg, ' if part in ('team', 'lose') else ''}{rows[0]['episodes']} episodes per point")
         figure.tight_layout()
         path = out_dir / f"sweep_{part}.png"
         figure.savefig(path, dpi=110)
