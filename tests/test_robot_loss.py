@@ -140,10 +140,10 @@ def make_env(scene_path, **overrides) -> PLMEnv:
 LOSS_STEP = 5
 
 
-def _run_side_by_side(scene_path, steps: int, loss_step: int, **overrides):
+def _run_side_by_side(scene_path, steps: int, loss_step: int, capture: bool = True, **overrides):
     """Yield ``(step, lossy, plain)`` after each step of two envs on the same seed and actions, one losing a robot at
-    ``loss_step`` (its start time), one losing none."""
-    lossy = make_env(scene_path, robot_loss_time=loss_step * 0.02, **overrides)
+    ``loss_step`` (its start time), one losing none; ``capture`` False runs the lossy one's steps eagerly."""
+    lossy = make_env(scene_path, robot_loss_time=loss_step * 0.02, capture_graph=capture, **overrides)
     plain = make_env(scene_path, **overrides)
     assert np.all(plain.lost_robot.numpy() == robot_loss.NO_LOSS)
     rng = np.random.default_rng(0)
@@ -155,10 +155,13 @@ def _run_side_by_side(scene_path, steps: int, loss_step: int, **overrides):
         yield step, lossy, plain
 
 
-def test_the_lost_arm_pushes_nothing_and_its_base_stands_from_the_loss_time_on(scene_path):
+@pytest.mark.parametrize("capture", [True, False], ids=["graph", "eager"])
+def test_the_lost_arm_pushes_nothing_and_its_base_stands_from_the_loss_time_on(scene_path, capture):
     """Same seed, same actions, with and without a loss at step 5: identical until then; from the loss step on the
-    lost robot's arm actuators exert no force (MuJoCo's own actuator forces) and its base command is zero."""
-    for step, lossy, plain in _run_side_by_side(scene_path, LOSS_STEP + 3, LOSS_STEP):
+    lost robot's arm actuators exert no force (MuJoCo's own actuator forces) and its base command is zero, in a
+    captured step as in an eager one."""
+    for step, lossy, plain in _run_side_by_side(scene_path, LOSS_STEP + 3, LOSS_STEP, capture):
+        assert (lossy.graph is not None) == (capture and step > 0)
         lost, arm = lossy.lost_robot.numpy(), lossy.arm_actuators.numpy()
         assert set(lost) <= {0, 1} and np.all(lossy.robot_loss_time.numpy() == pytest.approx(0.1))
         force = lossy.solver.mjw_data.actuator_force.numpy()

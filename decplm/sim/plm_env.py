@@ -4,7 +4,8 @@ One control step (50 Hz) is a list of stages, each a short method of :class:`PLM
 (:data:`decplm.sim.plm_state.STATE_GROUPS`), all on the device with buffers made once (no host sync, capturable):
 
 1. ``_act``: high-level actions (+ action noise) → arm joint targets (offsets around each robot's arm reference
-   pose) and a base velocity command; the low-level controller turns the base command into 12 leg targets;
+   pose) and a base velocity command; the low-level controller turns the base command into 12 leg targets; a robot
+   lost mid-carry (``robot_loss_time``) gets no arm effort and a zero base command;
 2. ``_simulate``: four physics substeps at 200 Hz (joint PD inside MuJoCo-Warp), with constant disturbance wrenches;
 3. ``_sense``: contact sensing (pad ↔ payload forces), clocks, state gathers, commands, target payload pose;
 4. ``_reward``: reward terms; ``_terminate``: terminations, the termination penalty and the instability detector;
@@ -931,8 +932,8 @@ class PLMEnv(GroupedState):
         )
 
     def _terminate(self) -> None:
-        """Drops, falls and time-outs (a staggered first episode at its own limit), the termination penalty, and the
-        instability detector, whose worlds end with no reward."""
+        """Drops, falls (a lost robot's excepted) and time-outs (a staggered first episode at its own limit), the
+        termination penalty, and the instability detector, whose worlds end with no reward."""
         cfg, ep, scores, team = self.config, self.episode, self.reward_state, self.team
         terminations.compute_terminations(
             payload_poses=team.payload_poses, payload_rest_height=self.payload_rest_height, active_commands=self.task.active_commands,
