@@ -335,4 +335,5 @@ def test_the_lose_sweep_runs_teams_from_3_with_the_loss_and_records_it(tmp_path,
     assert [(r["robots"], r["robot_loss_time"], r["lost_per_robot"]) for r in rows] == [(3, 8.0, [1, 1, 0]), (4, 8.0, [1, 1, 0, 0])]
     with pytest.raises(DecplmError, match="robot lost at 8 s, and this sweep loses it at 6 s"):
         sweep.pending_jobs(sweep.SweepConfig(parts=("lose",), lose_time=6.0, episodes=2), csv_path)
-    assert (tmp_path / "sweep_lose.png") in sweep.plot_sweep(rows, tmp_path)
+    team_row = {**rows[0], "part": "team", "robot_loss_time": None, "lost_per_robot": []}
+    assert (tmp_path / "sweep_lose.png") in sweep.plot_sweep([*rows, team_row], tmp_path)

@@ -475,7 +475,13 @@ def plot_sweep(rows: list[dict], out_dir: str | Path) -> list[Path]:
             for policy in policies:
                 mine = sorted((r for r in part_rows if r["policy"] == policy), key=lambda r: r[x_key])
                 if mine:
-                    ax.plot([r[x_key] for r in mine], [r[metric] for r in mine], marker="o", label=policy)
+                    (line,) = ax.plot([r[x_key] for r in mine], [r[metric] for r in mine], marker="o", label=policy)
+                    # The lose part beside the same policy's team rows (none lost), where the sweep has them.
+                    whole = sorted((r for r in rows if part == "lose" and r["part"] == "team" and r["policy"] == policy
+                                    and r["robots"] >= min(m["robots"] for m in mine)), key=lambda r: r["robots"])
+                    if whole:
+                        ax.plot([r["robots"] for r in whole], [r[metric] for r in whole], linestyle="--", marker=".",
+                                color=line.get_color(), label=f"{policy}, none lost")
             if part == "team" and metric in PAPER_TEAM:
                 points = PAPER_TEAM[metric]
                 ax.plot(list(points), list(points.values()), "kx", markersize=9, label="paper (approx.)")
