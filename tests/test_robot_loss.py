@@ -337,3 +337,10 @@ def test_the_lose_sweep_runs_teams_from_3_with_the_loss_and_records_it(tmp_path,
         sweep.pending_jobs(sweep.SweepConfig(parts=("lose",), lose_time=6.0, episodes=2), csv_path)
     team_row = {**rows[0], "part": "team", "robot_loss_time": None, "lost_per_robot": []}
     assert (tmp_path / "sweep_lose.png") in sweep.plot_sweep([*rows, team_row], tmp_path)
+
+    from decplm.sim.report import write_report
+
+    report = write_report([csv_path], tmp_path / "report")  # beside the paper: the lose rows have nothing to stand by
+    assert "lose: beyond the paper, nothing to compare with" in report.skipped
+    with pytest.raises(DecplmError, match="unknown part 'lose'; choose from the paper's, team, mass, ood"):
+        write_report([csv_path], tmp_path / "report", ("lose",))

@@ -24,7 +24,7 @@ from importlib import resources
 from pathlib import Path
 
 from decplm.errors import DecplmError
-from decplm.sim.sweep import METRICS, SWEEP_PARTS
+from decplm.sim.sweep import METRICS, PAPER_SWEEP_PARTS, SWEEP_PARTS
 
 METRIC_LABELS = dict(METRICS)
 METRIC_NAMES = tuple(name for name, _ in METRICS)
@@ -546,12 +546,15 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
     """
     rows = read_report_rows(csv_paths)
     for part in parts or ():
-        if part not in SWEEP_PARTS:
-            raise DecplmError(f"report: unknown part {part!r}; choose from {', '.join(SWEEP_PARTS)}")
+        if part not in PAPER_SWEEP_PARTS:
+            raise DecplmError(f"report: unknown part {part!r}; choose from the paper's, {', '.join(PAPER_SWEEP_PARTS)}")
         if not _part(rows, part):
             raise DecplmError(f"report: no {part} rows in {', '.join(map(str, csv_paths))}")
-    wanted = parts or SWEEP_PARTS
+    wanted = parts or PAPER_SWEEP_PARTS
     skipped = tuple(f"{part}: no {part} rows in the CSVs" for part in wanted if not _part(rows, part))
+    # Parts beyond the paper (a robot lost mid-carry) have nothing of the paper's to stand beside.
+    skipped += tuple(f"{part}: beyond the paper, nothing to compare with" for part in SWEEP_PARTS
+                     if part not in PAPER_SWEEP_PARTS and _part(rows, part))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paper = paper_results()
