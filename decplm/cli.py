@@ -341,6 +341,9 @@ def _print_plm_summary(summary: dict) -> None:
         f"fall_rate {summary['fall_rate']:.1f} % ({summary['fallen_episodes']} with a fall, "
         f"{summary['robot_contact_episodes']} with robots touching), normal force per robot [{forces}] N"
     )
+    if (loss := summary.get("robot_loss")) is not None:
+        print(f"robot lost at {loss['time']:g} s in {loss['lost_episodes']} of {summary['episodes']} episodes "
+              f"(per robot index: {', '.join(map(str, loss['lost_per_robot']))}); its falls and contacts are not counted")
 
 
 def _write_replay(result, path: Path, title: str) -> tuple[Path, Path]:
@@ -362,7 +365,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
                                    args.reference_tangential_hold_gain))
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
-        seed=args.seed, device=args.device, contact_height=args.contact_height, **context,
+        seed=args.seed, device=args.device, contact_height=args.contact_height, robot_loss_time=args.lose_robot, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay or args.animate))
     metrics = report(result, git_commit())
@@ -429,7 +432,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_team_sizes=tuple(args.mass_robots),
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=eval_episode_length(14.0), contact_height=args.contact_height,
-            ood_files=tuple(args.ood_files),
+            ood_files=tuple(args.ood_files), lose_team_sizes=tuple(args.lose_robots), lose_time=args.lose_robot,
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains)
@@ -700,6 +703,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "against commanded yaw rate and speed over the move, fitted across the episodes)")
     p.add_argument("--animate", type=_animation_output, help="write the first episode as an animation at real time to this "
                    ".gif (or .mp4 where ffmpeg is installed): a 3/4 view and a top view, with the time and the command")
+    p.add_argument("--lose-robot", type=float, metavar="SECONDS", help="at this episode time one robot, drawn per episode from "
+                   "the seed, lets go and stands still; the others, told nothing, carry on (its fall and contacts are no robot "
+                   "failure; the JSON's 'robot_loss' says which robot each episode lost)")
     p.set_defaults(func=_cmd_eval_plm)
 
     # sweep -------------------------------------------------------------------------------------------
@@ -707,11 +713,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", dest="policies", action="append", type=_policy_pair, metavar="NAME=POLICY",
                    help="a variant to sweep, repeatable: e.g. --policy 'const+,cf+=runs/a/last.pt' --policy "
                    "'const+,cf_init=runs/b/last.pt'; POLICY as for eval plm (default: scripted)")
-    p.add_argument("--parts", default="team,mass,ood", help="which sweeps: team,mass,ood (default: all)")
+    p.add_argument("--parts", default="team,mass,ood", help="which sweeps: team,mass,ood (the paper's, the default) and lose "
+                   "(beyond the paper: one robot of a team lost mid-carry)")
     p.add_argument("--robots", type=_int_list, default=list(range(2, 11)), help="team sizes of the team sweep (default: 2..10)")
     p.add_argument("--masses", type=_float_list, default=[2.0, 5.0, 10.0, 15.0, 20.0], help="masses [kg] of the mass sweep")
     p.add_argument("--mass-robots", type=_int_list, default=[2], help="team sizes of the mass sweep, each run at every "
                    "mass (default: 2; the paper's figure: 2,3,4,5,6,7,8,9,10)")
+    p.add_argument("--lose-robots", type=_int_list, default=list(range(3, 11)), help="team sizes of the lose sweep (default: 3..10)")
+    p.add_argument("--lose-robot", type=float, default=8.0, metavar="SECONDS", help="episode time at which the lose sweep's "
+                   "robot lets go and stands still (default: 8)")
     p.add_argument("--ood-payload", dest="ood_files", action="append", type=_ood_payload, default=[], metavar="FILE:ROBOTS[:KG]",
                    help="a payload file the ood part runs too, repeatable: a payload .usd(a) (KG: default its own) or "
                    f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")
@@ -741,7 +751,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = verbs.add_parser("report", help="sweep results beside the paper's: its figures, its OOD table, a comparison")
     p.add_argument("csvs", nargs="+", metavar="SWEEP.csv", help="sweep.csv files of decplm sweep (their rows are joined)")
     p.add_argument("--out", required=True, help="folder for report.md, team_size.png, mass.png and pad_force.png")
-    p.add_argument("--parts", default=None, help="which parts: team,mass,ood (default: those the CSVs have; a part "
+    p.add_argument("--parts", default=None, help="which parts: team,mass,ood,lose (default: the paper's and the others the CSVs have; a part "
                    "asked for without rows is an error)")
     p.set_defaults(func=_cmd_report)
 

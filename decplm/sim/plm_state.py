@@ -7,7 +7,7 @@ Each group is a frozen dataclass of device arrays made once when the environment
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import warp as wp
 
@@ -55,6 +55,9 @@ class ActuationState:
     """``(world, robot, 18)`` float joint targets sent to the solver's PD [rad]."""
     base_commands: wp.array
     """``(world, robot)`` vec3 base command (v_x, v_y [m/s], w_z [rad/s]) for the low-level controller."""
+    robot_lost: wp.array
+    """``(world, robot)`` int32, 1 for the robot lost at this control step (``PLMEnvConfig.robot_loss_time``): its
+    arm pushes nothing and its base command is zero (:mod:`decplm.kernels.robot_loss`)."""
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,10 @@ class EpisodeState:
     """``(world,)`` int32, 1 where the caller asks for a reset at the next step."""
     solver_reset_mask: wp.array
     """``(world + 1,)`` bool the reset mask as the solver takes it."""
+    lost_robot: wp.array
+    """``(world,)`` int32 the robot this episode loses (``PLMEnvConfig.robot_loss_time``), drawn at the reset; −1: none."""
+    robot_loss_time: wp.array
+    """``(world,)`` float the episode time [s] it is lost at; −1: no loss."""
 
 
 @dataclass(frozen=True)
@@ -206,5 +213,3 @@ STATE_GROUPS = {
 """The env's grouped state: attribute of :class:`~decplm.sim.plm_env.PLMEnv` → its dataclass. Each array is also
 readable by its own name on the env (``env.base_poses`` is ``env.team.base_poses``), as controllers, evaluation and
 scripts read them."""
-GROUP_OF_BUFFER = {f.name: group for group, cls in STATE_GROUPS.items() for f in fields(cls)}
-"""Buffer name → the :data:`STATE_GROUPS` attribute that holds it (names are unique across the groups)."""

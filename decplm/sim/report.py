@@ -25,7 +25,7 @@ from importlib import resources
 from pathlib import Path
 
 from decplm.errors import DecplmError
-from decplm.sim.sweep import FRICTION_HOLD_COLUMNS, METRICS, SWEEP_PARTS
+from decplm.sim.sweep import FRICTION_HOLD_COLUMNS, METRICS, PAPER_SWEEP_PARTS, SWEEP_PARTS
 
 METRIC_LABELS = dict(METRICS)
 METRIC_NAMES = tuple(name for name, _ in METRICS)
@@ -218,6 +218,11 @@ def _parse_row(raw: dict, where: str) -> dict:
             row[key] = math.nan if text in ("", "nan") else float(text)
         except ValueError:
             raise DecplmError(f"report: {where}: {key} is {text!r}, not a number") from None
+    text = (raw.get("robot_loss_time") or "").strip()
+    try:
+        row["robot_loss_time"] = math.nan if text in ("", "nan") else float(text)
+    except ValueError:
+        raise DecplmError(f"report: {where}: robot_loss_time is {text!r}, not a number") from None
     text = (raw.get("normal_force_per_robot") or "").strip()
     try:
         row["normal_force_per_robot"] = [float(v) for v in text.split(";") if v]
@@ -513,6 +518,35 @@ def team_size_figure(rows: list[dict]):
     return figure
 
 
+def lose_figure(rows: list[dict]):
+    """Beyond the paper: each metric against team size with one robot lost mid-carry, a curve per policy, beside
+    the same policy's team rows with none lost (dashed), where the CSVs have them. Returns the matplotlib figure."""
+    lose_rows = _part(rows, "lose")
+    times = sorted({r["robot_loss_time"] for r in lose_rows if not math.isnan(r["robot_loss_time"])})
+    figure, axes = _metric_figure(f"one robot lost at {', '.join(f'{t:g}' for t in times)} s (solid), none lost "
+                                  "(dashed)", "team size N (the lost robot included)")
+    for label, curve in _curves(lose_rows, "robots", "mass").items():
+        policy, smallest = curve[0]["policy"], min(r["robots"] for r in curve)
+        whole = sorted((r for r in _part(rows, "team") if r["policy"] == policy and r["robots"] >= smallest),
+                       key=lambda r: r["robots"])
+        for metric, ax in axes.items():
+            (line,) = ax.plot([r["robots"] for r in curve], [r[metric] for r in curve], marker="o", label=label)
+            if whole:
+                ax.plot([r["robots"] for r in whole], [r[metric] for r in whole], linestyle="--", marker=".",
+                        color=line.get_color(), label=f"{policy}, none lost")
+    return figure
+
+
+def lose_markdown(rows: list[dict]) -> str:
+    """The lose rows as a Markdown table: team size, loss time and the five metrics (the lost robot counted out)."""
+    lines = ["| policy | robots | lost at [s] | episodes | " + " | ".join(METRIC_LABELS[m] for m in METRIC_NAMES) + " |",
+             "| --- | ---: | ---: | ---: |" + " ---: |" * len(METRIC_NAMES)]
+    for r in sorted(_part(rows, "lose"), key=lambda r: (r["policy"], r["robots"])):
+        lines.append(f"| {_md(r['policy'])} | {r['robots']} | {_cell(r['robot_loss_time'], 1)} | {r['episodes']} | "
+                     + " | ".join(_cell(r[m], 3) for m in METRIC_NAMES) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _shade(colour: str, fraction: float) -> tuple[float, float, float]:
     """``colour`` blended toward white: ``fraction`` 1 is the colour itself, 0 a pale tint of it."""
     from matplotlib.colors import to_rgb
@@ -694,7 +728,8 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
             raise DecplmError(f"report: unknown part {part!r}; choose from {', '.join(SWEEP_PARTS)}")
         if not _part(rows, part):
             raise DecplmError(f"report: no {part} rows in {', '.join(map(str, csv_paths))}")
-    wanted = parts or SWEEP_PARTS
+    # By default the paper's parts (each said to be skipped where the CSVs have no rows) and those beyond it they have.
+    wanted = parts or (*PAPER_SWEEP_PARTS, *(p for p in SWEEP_PARTS if p not in PAPER_SWEEP_PARTS and _part(rows, p)))
     skipped = tuple(f"{part}: no {part} rows in the CSVs" for part in wanted if not _part(rows, part))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -747,7 +782,19 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
             comparison_markdown(ood_comparisons(rows))
             or "None of our out-of-distribution rows is on a scene of the paper (its payload, team size and mass).\n",
         ]
-    if (figure := pad_force_figure([r for r in rows if r["part"] in wanted])) is not None:
+    if "lose" in wanted and _part(rows, "lose"):
+        files.append(save_figure(lose_figure(rows), out_dir / "lose.png"))
+        sections += [
+            "## Beyond the paper: a robot lost mid-carry\n",
+            ("One robot of each episode, drawn at random, lets go and stands still at the loss time; the others are "
+             "told nothing. Its fall and contacts are not counted as failures; the payload's drops are. The paper "
+             "has no such experiment, so nothing here is compared.\n"),
+            "![a robot lost](lose.png)\n",
+            lose_markdown(rows),
+        ]
+    # The lose rows' mean pad force counts the lost robot's released pad: not a measure of the squeeze.
+    force_rows = [r for r in rows if r["part"] in wanted and r["part"] in PAPER_SWEEP_PARTS]
+    if (figure := pad_force_figure(force_rows)) is not None:
         files.append(save_figure(figure, out_dir / "pad_force.png"))
         sections += [
             "## Pad forces\n",
@@ -758,7 +805,7 @@ def write_report(csv_paths: list[str | Path], out_dir: str | Path, parts: tuple[
              "force over the friction-hold force at the middle μ: above 1 the pads press harder than friction alone "
              "needs.\n"),
             "![pad forces](pad_force.png)\n",
-            pad_force_markdown([r for r in rows if r["part"] in wanted]),
+            pad_force_markdown(force_rows),
         ]
     if notes := uncompared([r for r in rows if r["part"] in wanted]):
         sections += ["## Not compared\n", "\n".join(f"- {note}" for note in notes) + "\n"]

@@ -5,7 +5,10 @@ A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each),
 * ``team``: the box (2 kg; 0.5 x 0.4 x 0.7 m for N = 2, 1.0 x 1.5 x 0.7 m otherwise), N = 2..10;
 * ``mass``: the box at masses 2..20 kg with each of ``mass_team_sizes`` (default 2 robots; the paper's figure: 2..10);
 * ``ood``: the log (2 robots), the barrel (3) and the couch (5) at their own masses, and any payload files given
-  (``ood_files``: a payload USD or a mesh, :mod:`decplm.usd.mesh_payload`, each with its team size and mass).
+  (``ood_files``: a payload USD or a mesh, :mod:`decplm.usd.mesh_payload`, each with its team size and mass);
+* ``lose``: beyond the paper, the box with N = 3..10 robots of which one, drawn per episode, lets go and stands still
+  at ``lose_time`` (8 s: mid-carry) while the others, told nothing, carry on
+  (:attr:`decplm.sim.evaluation.EvaluationConfig.robot_loss_time`).
 
 Every job is run for every policy (variant). Rows are appended to ``sweep.csv`` as jobs finish and a job whose
 row is already there is skipped, so a sweep cut off by a time limit continues where it stopped. The figures, the
@@ -28,7 +31,9 @@ import numpy as np
 from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm
 from decplm.usd.contacts import GRAVITY
 
-SWEEP_PARTS = ("team", "mass", "ood")
+PAPER_SWEEP_PARTS = ("team", "mass", "ood")
+"""The paper's sweeps (SPEC 6), what a sweep runs unless told."""
+SWEEP_PARTS = (*PAPER_SWEEP_PARTS, "lose")
 OOD_TEAMS = {"log": 2, "barrel": 3, "couch": 5}
 """Team size of each out-of-distribution payload (SPEC 6)."""
 METRICS = (
@@ -50,9 +55,12 @@ middle (0.8), ``_min`` at its highest μ (1.0) and ``_max`` at its lowest (0.6).
 COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "contact_height", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
-    "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference", *FRICTION_HOLD_COLUMNS,
+    "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference", "robot_loss_time", "lost_per_robot",
+    *FRICTION_HOLD_COLUMNS,
 )
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
+``robot_loss_time`` the time [s] a ``lose`` row's robot was lost at (empty: none lost) and ``lost_per_robot`` how many
+of its episodes lost each robot index (``;``-separated; the episodes that ended before the loss lost none),
 ``arm_reference`` the arm reference and its gains (:func:`arm_reference_label`),
 ``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default),
 :data:`FRICTION_HOLD_COLUMNS` the pad force friction alone would need, beside ``normal_force_mean``."""
@@ -63,8 +71,8 @@ class SweepConfig:
 
     policies: tuple[tuple[str, str], ...] = (("scripted", "scripted"),)
     """(variant name, policy) pairs; the policy is whatever the caller's ``make_policy`` understands."""
-    parts: tuple[str, ...] = SWEEP_PARTS
-    """Which parts to run (``team``, ``mass``, ``ood``)."""
+    parts: tuple[str, ...] = PAPER_SWEEP_PARTS
+    """Which parts to run (``team``, ``mass``, ``ood``, ``lose``)."""
     team_sizes: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8, 9, 10)
     """Team sizes of the ``team`` part."""
     masses: tuple[float, ...] = (2.0, 5.0, 10.0, 15.0, 20.0)
@@ -73,6 +81,10 @@ class SweepConfig:
     """Team sizes of the ``mass`` part: every mass is run with each (the paper's figure: 2..10 robots)."""
     ood_payloads: tuple[str, ...] = ("log", "barrel", "couch")
     """Payloads of the ``ood`` part (team sizes from :data:`OOD_TEAMS`)."""
+    lose_team_sizes: tuple[int, ...] = (3, 4, 5, 6, 7, 8, 9, 10)
+    """Team sizes of the ``lose`` part (by default from 3: two robots or more are left to carry)."""
+    lose_time: float = 8.0
+    """Episode time [s] at which the ``lose`` part's robot is lost (8 s: 3 s into the move)."""
     ood_files: tuple[tuple[str, int, float | None], ...] = ()
     """Payload files the ``ood`` part runs after ``ood_payloads``, as (path, team size, mass [kg]): a payload USD
     (mass None keeps its own) or a mesh file (OBJ, STL, PLY, OFF, glTF / GLB in metres, z up; it needs a mass)."""
@@ -119,6 +131,13 @@ class SweepConfig:
                 raise DecplmError(f"payload mass for {path} must be a positive number of kilograms, got {mass}")
         if not self.policies:
             raise DecplmError("a sweep needs at least one policy")
+        if "lose" in self.parts:
+            from decplm.sim.evaluation import check_robot_loss_time
+
+            check_robot_loss_time(self.lose_time, self.episode_length, None)
+            small = [n for n in self.lose_team_sizes if not 2 <= n <= MAX_ROBOTS]
+            if small or not self.lose_team_sizes:
+                raise DecplmError(f"team sizes of the lose sweep must be between 2 and {MAX_ROBOTS} robots, got {list(self.lose_team_sizes)}")
         if self.contact_height is not None and not math.isfinite(self.contact_height):
             raise DecplmError(f"contact height must be a finite height above the ground [m], got {self.contact_height}")
 
@@ -224,6 +243,8 @@ def sweep_jobs(config: SweepConfig) -> list[dict]:
             jobs += [dict(part="ood", policy=name, spec=spec, payload=p, robots=OOD_TEAMS[p], mass=None) for p in config.ood_payloads]
             jobs += [dict(part="ood", policy=name, spec=spec, payload=str(path), robots=int(robots), mass=None if mass is None else float(mass))
                      for path, robots, mass in config.ood_files]
+        if "lose" in config.parts:
+            jobs += [dict(part="lose", policy=name, spec=spec, payload="box", robots=n, mass=None) for n in config.lose_team_sizes]
     return jobs
 
 
@@ -294,6 +315,8 @@ def read_rows(csv_path: str | Path) -> list[dict]:
             row["low_level"] = row.get("low_level") or ""
             row["arm_reference"] = row.get("arm_reference") or ""
             row["contact_height"] = float(row["contact_height"]) if row.get("contact_height") else None
+            row["robot_loss_time"] = float(row["robot_loss_time"]) if row.get("robot_loss_time") else None
+            row["lost_per_robot"] = [int(v) for v in (row.get("lost_per_robot") or "").split(";") if v]
             for key in COUNTS:
                 row[key] = int(row[key]) if row.get(key) else None
             rows.append(row)
@@ -343,7 +366,7 @@ def run_sweep(
         evaluation = EvaluationConfig(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"], episodes=config.episodes,
             world_count=config.world_count, seed=config.seed, device=config.device, episode_length=config.episode_length,
-            contact_height=config.contact_height,
+            contact_height=config.contact_height, robot_loss_time=config.lose_time if job["part"] == "lose" else None,
             **(training_context(job["spec"]) if training_context is not None else {}),
         )
         if on_job is not None:
@@ -366,6 +389,8 @@ def run_sweep(
             "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
             "wall_s": round(time.perf_counter() - start, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
             **{key: summary[key] for key in COUNTS}, "arm_reference": arm_reference_label(summary.get("arm_reference")),
+            "robot_loss_time": summary["robot_loss"]["time"] if "robot_loss" in summary else "",
+            "lost_per_robot": ";".join(str(n) for n in summary["robot_loss"]["lost_per_robot"]) if "robot_loss" in summary else "",
             # nominal at the middle μ, the least force at the highest μ, the most at the lowest
             **dict(zip(FRICTION_HOLD_COLUMNS, (round(hold[0], 4), round(hold[2], 4), round(hold[1], 4)))),
         }
@@ -417,6 +442,12 @@ def pending_jobs(
         raise DecplmError(
             f"{csv_path} holds rows at {' and '.join(sorted(map(name, heights)))}, and this sweep runs at "
             f"{name(config.contact_height)}: give the sweep another --out, or the --contact-height those rows used"
+        )
+    times = {row["robot_loss_time"] for row in rows if row["part"] == "lose"}
+    if "lose" in config.parts and times - {config.lose_time}:
+        raise DecplmError(
+            f"{csv_path} holds lose rows with a robot lost at {', '.join(f'{t:g} s' for t in sorted(times - {config.lose_time}))}, and this "
+            f"sweep loses it at {config.lose_time:g} s: give the sweep another --out, or the --lose-robot those rows used"
         )
     # (column, expected label per policy, the message's middle, the remedy): a CSV never mixes one policy's rows of two
     kept = (("low_level", low_levels, "on the low level {got}, and this sweep runs it on {want}", "the --low-level those rows used"),
