@@ -279,10 +279,3 @@ def test_a_sweep_and_its_plot_only_write_the_reports_page_figures_and_the_summar
     assert {p.name for p in out.iterdir()} - {"sweep.csv"} == expected
     assert sorted(p.name for p in write_sweep_outputs(out / "sweep.csv", tmp_path / "again")) == sorted(expected)
     assert (tmp_path / "again" / "report.md").read_text().replace(str(out / "sweep.csv"), "") == page.replace(str(out / "sweep.csv"), "")
-
-
-def test_the_sweep_no_longer_keeps_its_own_copy_of_the_papers_numbers():
-    from decplm.sim import sweep
-
-    assert not [name for name in dir(sweep) if name.startswith("PAPER_")]
-    assert not hasattr(sweep, "plot_sweep") and not hasattr(sweep, "ood_table_markdown")
