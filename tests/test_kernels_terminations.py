@@ -41,18 +41,20 @@ def test_terminations_match_reference(device, world_count, robot_count, roll_axi
     # Mostly upright robots so that worlds with no fallen robot exist even with 10 robots.
     base = random_tilted_poses(rng, (world_count, robot_count), 1.1, (0.12, 0.4))
     time = rng.uniform(0.0, 16.0, size=world_count)
+    excused = (rng.random((world_count, robot_count)) < 0.2).astype(np.int32)  # robots lost mid-carry
     outputs = [wp.empty(world_count, dtype=wp.int32, device=device), wp.empty((world_count, robot_count), dtype=wp.int32, device=device),
                wp.empty(world_count, dtype=wp.int32, device=device), wp.empty(world_count, dtype=wp.int32, device=device)]
     terminations.compute_terminations(
         to_warp(payload, wp.transform, device), to_warp(rest, float, device), to_warp(commands, wp.vec4, device),
         to_warp(base, wp.transform, device), to_warp(time, float, device), CONFIG, *outputs, payload_roll_axis=roll_axis,
+        excused=wp.array(excused, dtype=wp.int32, device=device),
     )
     dropped, fallen, terminated, truncated = (o.numpy() for o in outputs)
     height = payload[:, 2] - rest
     expected_dropped = (payload_tilt(payload[:, 3:], np.array(roll_axis)) > CONFIG.max_payload_tilt) | (
         (time >= CONFIG.height_check_time) & (commands[:, 3] - height > CONFIG.max_height_deficit)
     )
-    expected_fallen = (base[..., 2] < CONFIG.min_base_height) | (tilt(base[..., 3:]) > CONFIG.max_base_tilt)
+    expected_fallen = ((base[..., 2] < CONFIG.min_base_height) | (tilt(base[..., 3:]) > CONFIG.max_base_tilt)) & (excused == 0)
     expected_terminated = expected_dropped | expected_fallen.any(-1)
     np.testing.assert_array_equal(dropped, expected_dropped)
     np.testing.assert_array_equal(fallen, expected_fallen)

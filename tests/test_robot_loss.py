@@ -63,26 +63,6 @@ def test_release_matches_reference(device, world_count, robot_count):
         np.testing.assert_array_equal(got.numpy(), want)
 
 
-def test_excuse_matches_reference(device):
-    rng = np.random.default_rng(3)
-    W, R, length = 64, 3, 14.0
-    robot_lost = (rng.random((W, R)) < 0.3).astype(np.int32)
-    dropped = (rng.random(W) < 0.2).astype(np.int32)
-    fallen = (rng.random((W, R)) < 0.3).astype(np.int32)
-    episode_time = np.where(rng.random(W) < 0.3, length, rng.uniform(0, length - 0.1, W)).astype(np.float32)
-    kept = fallen * (1 - robot_lost)
-    ended = (dropped != 0) | kept.any(axis=1)
-    a = lambda x, dtype=wp.int32: wp.array(x, dtype=dtype, device=device)
-    fallen_out, terminated, truncated = a(fallen), a(np.zeros(W)), a(np.zeros(W))
-    robot_loss.excuse_lost_robots(
-        robot_lost=a(robot_lost), payload_dropped=a(dropped), episode_time=a(episode_time, float), episode_length=length,
-        robot_fallen=fallen_out, terminated=terminated, truncated=truncated,
-    )
-    np.testing.assert_array_equal(fallen_out.numpy(), kept)
-    np.testing.assert_array_equal(terminated.numpy(), ended.astype(np.int32))
-    np.testing.assert_array_equal(truncated.numpy(), (~ended & (episode_time >= length)).astype(np.int32))
-
-
 def test_zeroing_the_lost_arm_torques_matches_reference(device):
     rng = np.random.default_rng(4)
     robot_lost = (rng.random((4, 3)) < 0.5).astype(np.int32)

@@ -93,27 +93,6 @@ def zero_lost_arm_torques_kernel(robot_lost: wp.array2d(dtype=wp.int32), torques
         torques[world, robot, ARM_START + j] = 0.0
 
 
-@wp.kernel
-def excuse_lost_robots_kernel(
-    robot_lost: wp.array2d(dtype=wp.int32),
-    payload_dropped: wp.array(dtype=wp.int32),
-    episode_time: wp.array(dtype=float),
-    episode_length: float,
-    robot_fallen: wp.array2d(dtype=wp.int32),
-    terminated: wp.array(dtype=wp.int32),
-    truncated: wp.array(dtype=wp.int32),
-):
-    world = wp.tid()
-    any_fallen = bool(False)
-    for robot in range(robot_fallen.shape[1]):
-        if robot_lost[world, robot] != 0:
-            robot_fallen[world, robot] = 0
-        any_fallen = any_fallen or robot_fallen[world, robot] != 0
-    ended = payload_dropped[world] != 0 or any_fallen
-    terminated[world] = wp.where(ended, 1, 0)
-    truncated[world] = wp.where(not ended and episode_time[world] >= episode_length, 1, 0)
-
-
 # ----------------------------------------------------------------------------------------------------
 # launch wrappers
 # ----------------------------------------------------------------------------------------------------
@@ -177,26 +156,4 @@ def zero_lost_arm_torques(robot_lost: wp.array, torques: wp.array) -> None:
     wp.launch(
         zero_lost_arm_torques_kernel, dim=(*robot_lost.shape, ARM_ACTION_COUNT), inputs=[robot_lost], outputs=[torques],
         device=torques.device,
-    )
-
-
-def excuse_lost_robots(
-    robot_lost: wp.array, payload_dropped: wp.array, episode_time: wp.array, episode_length: float, robot_fallen: wp.array,
-    terminated: wp.array, truncated: wp.array,
-) -> None:
-    """Take lost robots out of the episode ends (after :func:`decplm.kernels.terminations.compute_terminations`): a lost
-    robot's ``robot_fallen`` is cleared, ``terminated = payload_dropped or another robot fallen``, ``truncated`` the
-    time out (``episode_time >= episode_length`` [s]) of a world not terminated.
-
-    Args:
-        robot_lost: ``(world, robot)`` int32, 1 for a lost robot.
-        payload_dropped: ``(world,)`` int32.
-        episode_time: ``(world,)`` float [s].
-        episode_length: [s].
-        robot_fallen: ``(world, robot)`` int32, updated in place.
-        terminated, truncated: ``(world,)`` int32 outputs.
-    """
-    wp.launch(
-        excuse_lost_robots_kernel, dim=terminated.shape[0], inputs=[robot_lost, payload_dropped, episode_time, float(episode_length)],
-        outputs=[robot_fallen, terminated, truncated], device=terminated.device,
     )

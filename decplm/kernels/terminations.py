@@ -75,6 +75,7 @@ def compute_terminations_kernel(
     min_base_height: float,
     max_base_tilt: float,
     payload_roll_axis: wp.vec3,
+    excused: wp.array2d(dtype=wp.int32),
     payload_dropped: wp.array(dtype=wp.int32),
     robot_fallen: wp.array2d(dtype=wp.int32),
     terminated: wp.array(dtype=wp.int32),
@@ -90,6 +91,7 @@ def compute_terminations_kernel(
     for robot in range(base_poses.shape[1]):
         base = base_poses[world, robot]
         fallen = wp.transform_get_translation(base)[2] < min_base_height or tilt(wp.transform_get_rotation(base)) > max_base_tilt
+        fallen = fallen and excused[world, robot] == 0
         robot_fallen[world, robot] = wp.where(fallen, 1, 0)
         any_fallen = any_fallen or fallen
     ended = dropped or any_fallen
@@ -148,13 +150,14 @@ def compute_terminations(
     terminated: wp.array,
     truncated: wp.array,
     payload_roll_axis: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    excused: wp.array | None = None,
 ) -> None:
     """Per-world episode ends.
 
     Dropped: the payload tilts beyond ``max_payload_tilt`` (:func:`payload_tilt`), or from ``height_check_time`` on lags its
     commanded height by more than ``max_height_deficit``. Fallen: a base below ``min_base_height`` or tilted
-    beyond ``max_base_tilt``. ``terminated = dropped or any robot fallen``; ``truncated`` = time out of a
-    world not terminated.
+    beyond ``max_base_tilt``, unless the robot is excused. ``terminated = dropped or any robot fallen``;
+    ``truncated`` = time out of a world not terminated.
 
     Args:
         payload_poses: ``(world,)`` transform, payload root in the world [m, unit quaternion].
@@ -169,7 +172,12 @@ def compute_terminations(
         truncated: ``(world,)`` int32 output.
         payload_roll_axis: the payload's own axis it may turn about without tilting (in its frame; zero for none,
             :func:`decplm.sim.scene.payload_roll_axis` finds it for a scene).
+        excused: ``(world, robot)`` int32, nonzero for a robot whose fall ends nothing and is not counted (a robot
+            lost mid-carry, :mod:`decplm.kernels.robot_loss`); None excuses no robot (allocated here: an env passes
+            its own array, made once).
     """
+    if excused is None:
+        excused = wp.zeros(robot_fallen.shape, dtype=wp.int32, device=terminated.device)
     wp.launch(
         compute_terminations_kernel,
         dim=terminated.shape[0],
@@ -186,6 +194,7 @@ def compute_terminations(
             config.min_base_height,
             config.max_base_tilt,
             wp.vec3(*payload_roll_axis),
+            excused,
         ],
         outputs=[payload_dropped, robot_fallen, terminated, truncated],
         device=terminated.device,

@@ -939,14 +939,8 @@ class PLMEnv(GroupedState):
             payload_poses=team.payload_poses, payload_rest_height=self.payload_rest_height, active_commands=self.task.active_commands,
             base_poses=team.base_poses, episode_time=ep.episode_time, config=self.termination_config,
             payload_dropped=ep.payload_dropped, robot_fallen=ep.robot_fallen, terminated=ep.terminated, truncated=ep.truncated,
-            payload_roll_axis=self.payload_roll_axis,
+            payload_roll_axis=self.payload_roll_axis, excused=self.actuation.robot_lost,  # a lost robot's fall ends nothing
         )
-        if cfg.robot_loss_time is not None:  # a lost robot's fall ends nothing
-            robot_loss.excuse_lost_robots(
-                robot_lost=self.actuation.robot_lost, payload_dropped=ep.payload_dropped, episode_time=ep.episode_time,
-                episode_length=self.termination_config.episode_length, robot_fallen=ep.robot_fallen, terminated=ep.terminated,
-                truncated=ep.truncated,
-            )
         wp.launch(
             _stagger_truncation_kernel, dim=self.world_count,
             inputs=[ep.episode_time, ep.stagger_limit, ep.terminated, 0.25 * cfg.control_dt], outputs=[ep.truncated], device=self.device,
