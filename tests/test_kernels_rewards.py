@@ -51,6 +51,7 @@ def make_inputs(rng: np.random.Generator, world_count: int, robot_count: int) ->
         "in_contact": (rng.uniform(size=shape) < 0.6).astype(np.int32),
         "contact_established": (rng.uniform(size=shape) < 0.6).astype(np.int32),
         "pad_normal_force": rng.uniform(0.0, 90.0, size=shape),  # both sides of the 50 N target
+        "pad_hold_force": rng.uniform(5.0, 40.0, size=world_count),  # both sides of the excess margin
         "joint_torques": rng.normal(scale=10.0, size=(*shape, JOINTS)),
         "joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),
         "previous_joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),
@@ -146,6 +147,9 @@ def reference(inputs, config: rewards.RewardConfig, phase: int):
         "outside_contact_region": np.where(touching & (tangential > config.contact_region_radius), -1.0, 0.0),
         "lost_contact": np.where((x["contact_established"] != 0) & ~touching, -1.0, 0.0),
         "pad_force": np.where(touching, np.minimum(x["pad_normal_force"] / config.pad_force_target, 1.0), 0.0),
+        "pad_force_excess": np.where(
+            touching, -np.maximum(x["pad_normal_force"] / (config.pad_force_excess_margin * x["pad_hold_force"][:, None]) - 1.0, 0.0), 0.0
+        ),
         "termination": np.zeros_like(touching, dtype=float),  # written later, by apply_termination_penalty
     }
     t = x["episode_time"][:, None]
@@ -170,8 +174,10 @@ def _tolerance(expected):
 def test_reward_terms_match_reference(device, world_count, robot_count, phase):
     rng = np.random.default_rng(world_count * 100 + robot_count * 10 + phase)
     inputs = make_inputs(rng, world_count, robot_count)
-    # The default leaves pad_force off (weight 0, the paper's terms); on here, so the reference checks it too.
-    config = rewards.RewardConfig(pad_force=rewards.RewardTerm(0.5, start_time=3.0, phases=(2, 3)), pad_force_target=40.0)
+    # The defaults leave pad_force and pad_force_excess off (weight 0, the paper's terms); on here, so the reference
+    # checks them too.
+    config = rewards.RewardConfig(pad_force=rewards.RewardTerm(0.5, start_time=3.0, phases=(2, 3)), pad_force_target=40.0,
+                                  pad_force_excess=rewards.RewardTerm(0.3, start_time=3.0, phases=(2, 3)), pad_force_excess_margin=1.5)
     terms, total = run_kernel(inputs, config, phase, device)
     expected_terms, expected_total = reference(inputs, config, phase)
     np.testing.assert_allclose(terms, expected_terms, **_tolerance(expected_terms))

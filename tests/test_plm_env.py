@@ -569,3 +569,16 @@ def test_graph_matches_eager_within_run_to_run_spread(scene_path, device):
     if device == "cpu":
         assert spread == 0.0
     assert gap <= 4.0 * spread + 1e-5
+
+
+def test_the_friction_hold_force_follows_each_worlds_payload_mass_and_pad_friction(scene_path):
+    """``reward_state.pad_hold_force`` (the ``pad_force_excess`` term's scale) is M g / (μ N) per world, with μ the
+    pad-payload pair's (MuJoCo's larger coefficient), and follows a new payload mass."""
+    env = make_env(scene_path, seed=3, randomize=True)
+    mu = env.model.shape_material_mu.numpy()
+    pair = np.maximum(mu[env.scene.pad_shape[:, 0]], mu[env.scene.payload_shapes].reshape(2, -1).min(axis=1))
+    assert np.all(pair > mu[env.scene.payload_shapes].reshape(2, -1).min(axis=1))  # the pads' randomized μ decides
+    mass = env.model.body_mass.numpy()[env.scene.payload_body]
+    np.testing.assert_allclose(env.reward_state.pad_hold_force.numpy(), mass * 9.81 / (pair * 2), rtol=1e-5)
+    env.set_payload_mass(np.array([4.0, 10.0]))
+    np.testing.assert_allclose(env.reward_state.pad_hold_force.numpy(), np.array([4.0, 10.0]) * 9.81 / (pair * 2), rtol=1e-5)

@@ -53,6 +53,7 @@ TERM_NAMES: tuple[str, ...] = (
     "outside_contact_region",
     "lost_contact",
     "pad_force",
+    "pad_force_excess",
     "termination",
 )
 """Stable term names, in buffer order; logged as ``reward/<name>``."""
@@ -87,6 +88,7 @@ TERM_PAYLOAD_ACCELERATION = wp.constant(TERM_NAMES.index("payload_acceleration")
 TERM_OUTSIDE_CONTACT_REGION = wp.constant(TERM_NAMES.index("outside_contact_region"))
 TERM_LOST_CONTACT = wp.constant(TERM_NAMES.index("lost_contact"))
 TERM_PAD_FORCE = wp.constant(TERM_NAMES.index("pad_force"))
+TERM_PAD_FORCE_EXCESS = wp.constant(TERM_NAMES.index("pad_force_excess"))
 TERM_TERMINATION = wp.constant(TERM_NAMES.index("termination"))
 
 _TIMELINE = CommandTimeline()
@@ -177,6 +179,16 @@ class RewardConfig:
     up then (frozen from 5 s, its drops rise from 11 to 26 % of logs: ``scripts/diag_evaluation.py armhold`` at 54c4be5)."""
     pad_force_target: float = 50.0
     """Normal force [N] at which :attr:`pad_force` saturates: about what run 4's pads press on the held logs."""
+    pad_force_excess: RewardTerm = RewardTerm(0.0, start_time=_TIMELINE.lift_start_time, phases=(2, 3))
+    """``−max(F / (m · F_hold) − 1, 0)`` [-] while the pad touches the payload: how far its normal force ``F`` [N]
+    exceeds :attr:`pad_force_excess_margin` (``m``) times the force each pad needs for friction alone to hold the
+    payload's weight, ``F_hold = M g / (μ N)`` for that world's payload mass ``M``, pad-payload friction ``μ`` and team
+    size ``N``. A squeeze far above ``F_hold`` holds the payload no better, and its reaction pushes the robots back
+    and over, the more so the larger and heavier the team's load; the term scales with the world's own mass, friction
+    and team size, so it means the same on any payload and team. Off by default (weight 0, the paper has no such term)."""
+    pad_force_excess_margin: float = 2.0
+    """Multiple of the friction-hold force ``F_hold`` [-] a pad may press with before :attr:`pad_force_excess`
+    penalizes it (the randomized friction, mass and the move's accelerations need some margin above 1)."""
     termination: RewardTerm = RewardTerm(20.0)
     """``−(1 + termination_remaining_rate · T_left)`` [-] on the step a world's episode ends by a drop or a fall
     (not a time-out), for every robot of it, ``T_left`` [s] being what remained of the episode. Written by
@@ -213,6 +225,8 @@ class RewardConfig:
     """Constellation geometry."""
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.pad_force_excess_margin) and self.pad_force_excess_margin > 0.0):
+            raise ValueError(f"RewardConfig.pad_force_excess_margin must be a positive number, got {self.pad_force_excess_margin}")
         if not self.pad_force_target > 0.0:
             raise ValueError(f"RewardConfig.pad_force_target must be a positive force [N], got {self.pad_force_target}")
 
@@ -276,6 +290,7 @@ def compute_reward_terms_kernel(
     in_contact: wp.array2d(dtype=wp.int32),
     contact_established: wp.array2d(dtype=wp.int32),
     pad_normal_force: wp.array2d(dtype=float),
+    pad_hold_force: wp.array(dtype=float),
     joint_torques: wp.array3d(dtype=float),
     joint_velocities: wp.array3d(dtype=float),
     previous_joint_velocities: wp.array3d(dtype=float),
@@ -295,6 +310,7 @@ def compute_reward_terms_kernel(
     yaw_rate_sigma: float,
     contact_region_radius: float,
     pad_force_target: float,
+    pad_force_excess_margin: float,
     control_dt: float,
     terms: wp.array3d(dtype=float),
     total: wp.array2d(dtype=float),
@@ -380,6 +396,8 @@ def compute_reward_terms_kernel(
     raw[TERM_OUTSIDE_CONTACT_REGION] = wp.where(touching and tangential > contact_region_radius, -1.0, 0.0)
     raw[TERM_LOST_CONTACT] = wp.where(contact_established[world, robot] != 0 and not touching, -1.0, 0.0)
     raw[TERM_PAD_FORCE] = wp.where(touching, wp.min(pad_normal_force[world, robot] / pad_force_target, 1.0), 0.0)
+    excess = pad_normal_force[world, robot] / (pad_force_excess_margin * pad_hold_force[world]) - 1.0
+    raw[TERM_PAD_FORCE_EXCESS] = wp.where(touching, -wp.max(excess, 0.0), 0.0)
     raw[TERM_TERMINATION] = 0.0  # known only after the terminations: apply_termination_penalty writes it
 
     weighted_sum = float(0.0)
@@ -452,6 +470,7 @@ def compute_reward_terms(
     in_contact: wp.array,
     contact_established: wp.array,
     pad_normal_force: wp.array,
+    pad_hold_force: wp.array,
     joint_torques: wp.array,
     joint_velocities: wp.array,
     previous_joint_velocities: wp.array,
@@ -480,6 +499,8 @@ def compute_reward_terms(
         in_contact: ``(world, robot)`` int32, 1 while the pad touches the payload.
         contact_established: ``(world, robot)`` int32, 1 once the pad has touched it this episode.
         pad_normal_force: ``(world, robot)`` float, the pad's normal force on the payload [N].
+        pad_hold_force: ``(world,)`` float, the normal force [N] each pad needs for friction alone to hold the
+            payload's weight (:attr:`RewardConfig.pad_force_excess`).
         joint_torques: ``(world, robot, joint)`` float applied joint torques [N·m].
         joint_velocities: ``(world, robot, joint)`` float [rad/s], legs first (12) then arm (6).
         previous_joint_velocities: ``(world, robot, joint)`` float, one control step earlier [rad/s].
@@ -511,6 +532,7 @@ def compute_reward_terms(
             in_contact,
             contact_established,
             pad_normal_force,
+            pad_hold_force,
             joint_torques,
             joint_velocities,
             previous_joint_velocities,
@@ -530,6 +552,7 @@ def compute_reward_terms(
             config.yaw_rate_sigma,
             config.contact_region_radius,
             config.pad_force_target,
+            config.pad_force_excess_margin,
             config.control_dt,
         ],
         outputs=[terms, total],

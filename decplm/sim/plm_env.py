@@ -59,7 +59,7 @@ from decplm.sim.plm_state import (
     TeamState,
 )
 from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
-from decplm.usd.contacts import balanced_squeeze_shares
+from decplm.usd.contacts import GRAVITY, balanced_squeeze_shares
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
@@ -439,6 +439,7 @@ class PLMEnv(GroupedState):
         )
         self.reward_state = RewardState(
             term_weights=z(TERM_COUNT), term_windows=z(TERM_COUNT, wp.vec2), reward_terms=z((W, R, TERM_COUNT)), reward=z((W, R)),
+            pad_hold_force=z(W),
         )
         self.episode = EpisodeState(
             episode_time=z(W), episode_step=z(W, wp.int32), step_counter=z(1, wp.int32), payload_dropped=z(W, wp.int32),
@@ -582,6 +583,18 @@ class PLMEnv(GroupedState):
         mu[pads] = (self.randomized.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
         self.model.shape_material_mu.assign(mu)
         self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
+        self._write_pad_hold_force()
+
+    def _write_pad_hold_force(self) -> None:
+        """Each world's friction-hold force per pad, ``M g / (μ N)`` [N], from the model's payload mass and pad and
+        payload friction (MuJoCo takes a pair's larger coefficient; a payload of several shapes its lowest), into
+        ``reward_state.pad_hold_force`` (host call, where those change)."""
+        mu = self.model.shape_material_mu.numpy().astype(np.float64)
+        payload_mu = mu[self.scene.payload_shapes].reshape(self.world_count, -1).min(axis=1)
+        pair_mu = np.maximum(mu[self.scene.pad_shape], payload_mu[:, None]).mean(axis=1)
+        mass = self.model.body_mass.numpy().astype(np.float64)[self.scene.payload_body]
+        hold = mass * GRAVITY / (pair_mu * self.robot_count)
+        self.reward_state.pad_hold_force.assign(hold.astype(np.float32))
 
     def _write_joint_gains(self, randomized: bool) -> None:
         """Every robot's 18 joint PD gains (stiffness and damping, × the sampled per-robot factors), or the
@@ -653,6 +666,7 @@ class PLMEnv(GroupedState):
         self.model.body_inv_inertia.assign(inv_inertia)
         self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
         self.payload_masses = masses
+        self._write_pad_hold_force()
 
     def _robot_body_table(self) -> np.ndarray:
         """``(world, robot, 19)`` body indices of each robot's moving links (all but the welded arm base), in the
@@ -923,7 +937,8 @@ class PLMEnv(GroupedState):
             pad_poses=team.pad_poses, base_poses=team.base_poses, payload_poses=team.payload_poses,
             target_payload_poses=task.target_payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
             contact_frame_T_base=task.contact_frame_T_base, in_contact=sensed.in_contact,
-            contact_established=sensed.contact_established, pad_normal_force=sensed.pad_normal_force, joint_torques=team.joint_torques,
+            contact_established=sensed.contact_established, pad_normal_force=sensed.pad_normal_force,
+            pad_hold_force=scores.pad_hold_force, joint_torques=team.joint_torques,
             joint_velocities=team.joint_velocities, previous_joint_velocities=team.previous_joint_velocities,
             actions=act.noisy_actions, previous_actions=act.previous_actions, payload_velocities=team.payload_velocities,
             previous_payload_velocities=team.previous_payload_velocities, active_commands=task.active_commands,

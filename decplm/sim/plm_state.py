@@ -136,6 +136,9 @@ class RewardState:
     """``(world, robot, term)`` float the unweighted gated terms."""
     reward: wp.array
     """``(world, robot)`` float ``Σ weight · term``."""
+    pad_hold_force: wp.array
+    """``(world,)`` float the normal force [N] each pad needs for friction alone to hold the world's payload,
+    ``M g / (μ N)`` (the ``pad_force_excess`` term), rewritten where the payload mass or the pad friction changes."""
 
 
 @dataclass(frozen=True)
