@@ -60,8 +60,9 @@ class CommandTimeline:
     it at ``h`` at once. The command itself (what the robots observe and the evaluation scores against) steps
     to ``h`` at ``lift_start_time``. Why a ramp: against a step, ``exp(−err²/σ_h²)`` with σ_h = 5 cm pays
     almost nothing until the payload is within ~10 cm of a 5-30 cm command, so a team that has not lifted yet
-    sees no gradient toward lifting (the ninth session's GPU run and the CPU probes found no lift); a target
-    rising at 15 cm/s pays a first centimetre of lift at once and keeps paying a team that follows it. 0.3 m,
+    sees no gradient toward lifting: trained against the step, a team lifts at most 0.6 % of its commands to within
+    3 cm at 6 s over 300 phase-2 iterations of 2,048 worlds (evidence: git show 54c4be5:docs/results/plm_gpu_run1.md).
+    A target rising at 15 cm/s pays a first centimetre of lift at once and keeps paying a team that follows it. 0.3 m,
     the highest command, is reached 2 s into the lift (5 s), where the evaluation's hold window starts and
     ``t_sync`` (which the policy sees) stops counting, so the target is a function of what the policy
     observes."""
@@ -70,13 +71,12 @@ class CommandTimeline:
     """Farthest [m] the target payload pose may run ahead of the payload in the plane; ``math.inf`` lets it run
     free. The target is integrated open loop from the command, so a team that lags falls further behind every
     step: at 0.4 m/s the gap grows to 3.6 m over a 9-s move, and ``base_constellation`` (``−d``, quadratic in the
-    gap) averaged −2.4 per robot and control step over the last 100 phase-3 iterations of the twenty-second
-    session's GPU run (``docs/results/plm_gpu_run2.md`` at 54c4be5), more than the height, velocity and yaw-rate rewards
-    together pay. A
-    team that had fallen behind could only stop that cost by ending the episode: dropping the payload, which
-    is what that run's policy learned to do more often than its zero action. On a leash the gap, and the
-    term, stay bounded (−2 · 0.25² per robot and step at most for the offset), and the pull still points
-    along the command."""
+    gap) averages −2.4 per robot and control step over the last 100 of 452 phase-3 iterations of a team trained
+    without the leash, more than the height, velocity and yaw-rate rewards together pay. A team that has fallen
+    behind can only stop that cost by ending the episode: dropping the payload, which that team does on the 2 kg box
+    in 23 % of episodes against its zero action's 3 % (evidence: git show 54c4be5:docs/results/plm_gpu_run2.md).
+    On a leash the gap, and the term, stay bounded (−2 · 0.25² per robot and step at most for the offset), and the
+    pull still points along the command."""
     target_lead_yaw: float = 0.25
     """Farthest [rad] the target payload heading may turn ahead of the payload's; ``math.inf`` lets it run
     free (the same reason as :attr:`target_lead_distance`: 0.4 rad/s over 9 s is 3.6 rad)."""

@@ -54,9 +54,10 @@ class PinchLoadConfig:
     Two robots holding a payload between their pads load each pad with the squeeze (back along the robot's
     heading) and a share of the payload's weight (down), steadily, while they walk. The random pad forces of
     :class:`PushConfig` are short and point anywhere, and the random arm goals never reach forward as far as a
-    pinch does, so a low level trained only with them has not met this load (``docs/results/plm_reference_carry.md`` at 54c4be5).
-    The defaults are what the IK reference's pads felt while the 2-robot team carried the box (median 42 N back,
-    9 N down, 5-95 % spans 25-57 N and 1-18 N; arm pose the median of those steps).
+    pinch does, so a low level trained only with them has not met this load
+    (evidence: git show 54c4be5:docs/results/plm_reference_carry.md). The defaults are what the IK reference's
+    pads felt while the 2-robot team carried the box (median 42 N back, 9 N down, 5-95 % spans 25-57 N and 1-18 N;
+    arm pose the median of those steps).
     """
 
     probability: float = 0.0

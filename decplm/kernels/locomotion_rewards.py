@@ -100,23 +100,25 @@ class LocomotionRewardConfig:
     """``−(g_x² + g_y²)`` [-], horizontal part of projected gravity."""
     base_height: float = 50.0
     """``−(z_base − base_height_target)²`` [m²], base origin height over the flat ground. Not in Isaac Lab's Go2
-    flat recipe (legged_gym has the term at weight 0): without it the CPU-trained policy walked crouched, its base
-    at 0.13-0.19 m instead of ~0.29 m within a second of the start, which lowers the arm by as much and breaks the
-    high level's contact geometry (``docs/results/loco_cpu_probe.md`` at 54c4be5). At 50, a 15 cm crouch costs half the
-    tracking reward."""
+    flat recipe (legged_gym has the term at weight 0): without it a policy trained with the other defaults walks
+    crouched, its base at 0.13-0.19 m instead of ~0.29 m within a second of the start, which lowers the arm by as
+    much and breaks the high level's contact geometry (evidence: git show 54c4be5:docs/results/loco_cpu_probe.md).
+    At 50, a 15 cm crouch costs half the tracking reward."""
     hip_deviation: float = 1.0
     """``−Σ_legs (q_hip − q_hip,nominal)²`` [rad²] over the four abduction joints. Not in Isaac Lab's Go2 flat recipe
-    (unitree_rl_gym's humanoids have it as ``hip_pos``): without it the four-stage CPU policy stood with its front
-    feet splayed out and its rear feet tucked in, every hip 0.33 rad from nominal on average, so the front feet
-    reached 0.25 m to the side of the base and touched the neighbours' feet at the 0.5 m spacing of the 10-robot
-    team (robot-robot contacts in every episode of the reference sweep). At 1, that stance costs 0.44 a second,
-    a fifth of what the two tracking terms pay at best."""
+    (unitree_rl_gym's humanoids have it as ``hip_pos``): without it a policy trained through the four stages
+    stands with its front feet splayed out and its rear feet tucked in, every hip 0.33 rad from nominal on
+    average, so the front feet reach 0.25 m to the side of the base and touch the neighbours' feet at the 0.5 m
+    spacing of the 10-robot team (robot-robot contacts in every episode of the reference sweep). At 1, that stance
+    costs 0.44 a second, a fifth of what the two tracking terms pay at best."""
     standing_feet_up: float = 0.0
     """``−Σ_feet (1 − contact)`` [-], only while the command is to stand (``‖v_cmd,xy‖`` and ``|w_cmd|`` at most
     ``standing_max_command``). Not in Isaac Lab's Go2 recipe (legged_gym's ``stand_still`` penalizes the joints'
     offsets instead, which a robot leaning against a load must have). Off by default: the shipped low levels were
-    trained without it. It was tried on a low level fine-tuned under a pinch's steady load, which stepped where
-    the IK reference held still (``docs/results/loco_pinch_load.md`` at 54c4be5)."""
+    trained without it, and at weight 0.5 on a low level fine-tuned under a pinch's steady load it does not stop
+    the stepping, which goes on in 52 % of the IK reference's held steps while the team stands: the reference's
+    base hold commands 0.15 m/s there, over ``standing_max_command``, so the term never applies
+    (evidence: git show 54c4be5:docs/results/loco_pinch_load.md)."""
     standing_max_command: float = 0.1
     """Planar command speed [m/s] and yaw rate [rad/s] up to which a command counts as standing."""
     base_height_target: float = 0.29

@@ -172,11 +172,13 @@ class RewardConfig:
     """``min(F / F*, 1)`` [-] while the pad touches the payload, ``F`` its normal force [N] and ``F*``
     :attr:`pad_force_target`: the squeeze itself, which no other term sees (a pad that presses less stays where it
     was until it slips, so the contact terms notice only once it has let go). Off by default (weight 0, the paper has
-    no such term). Why it exists: run 4's drops come in the move, when the pads' squeeze falls from about 47 N to
-    16-33 N and the payload sinks (``docs/results/plm_gpu_run4.md`` at 54c4be5), and its arm actions are what keeps the squeeze
-    up then (frozen from 5 s, its drops rise from 11 to 26 % of logs: ``scripts/diag_evaluation.py armhold`` at 54c4be5)."""
+    no such term). Why it exists: a team trained with the defaults (this term off) drops its logs in the move, when
+    the pads' squeeze falls from about 47 N to 16-33 N and the payload sinks, and its arm actions are what keeps the
+    squeeze up then: with them frozen from 5 s, its drops rise from 11 to 26 % of logs
+    (evidence: git show 54c4be5:docs/results/plm_gpu_run4.md)."""
     pad_force_target: float = 50.0
-    """Normal force [N] at which :attr:`pad_force` saturates: about what run 4's pads press on the held logs."""
+    """Normal force [N] at which :attr:`pad_force` saturates: about the 47 N that the pads of a team trained without
+    the term press on the logs it holds through the move (see :attr:`pad_force`)."""
     termination: RewardTerm = RewardTerm(20.0)
     """``−(1 + termination_remaining_rate · T_left)`` [-] on the step a world's episode ends by a drop or a fall
     (not a time-out), for every robot of it, ``T_left`` [s] being what remained of the episode. Written by
@@ -186,10 +188,11 @@ class RewardConfig:
     ending an episode early spares a team the rest of them: a team whose pads have let go pays about 1.5-2 per
     robot and control step (``lost_contact`` 1, the contact constellation ~0.5, outside its region), 75-100 per
     second. A fixed penalty of 20 (the rate at 0) is what 10-13 steps of that cost, so from the lift on, knocking
-    a 0.1-2 kg payload over (a drop ends the episode) paid far better than holding it, and the phase-2 CPU runs
-    lost their pinch that way (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5: contact at 4 s 0.38 → 0.08, 60-75 % of
-    episodes ended by a drop). At 5/s the penalty (weight 20) grows by 100 per second left, 2 per step: ending
-    early never pays better than staying in contact's worst steady state."""
+    a 0.1-2 kg payload over (a drop ends the episode) pays far better than holding it, and a team trained under it
+    loses its pinch that way: over 500 phase-2 iterations of 32 worlds, contact at 4 s falls 0.38 → 0.08 and 60-75 %
+    of episodes end by a drop (evidence: git show 54c4be5:docs/results/plm_phase2_cpu_probe.md). At 5/s the penalty
+    (weight 20) grows by 100 per second left, 2 per step: ending early never pays better than staying in contact's
+    worst steady state."""
 
     use_constellation: bool = True
     """``True`` for ``const+`` (constellation terms), ``False`` for the ``const−`` ablation (separate errors)."""
@@ -197,14 +200,16 @@ class RewardConfig:
     """Scale σ_h [m] of the height-tracking exponential."""
     linear_velocity_sigma: float = 0.3
     """Scale σ_v [m/s] of the velocity-tracking exponential. Why this wide: a team that stands still misses a
-    command of the protocol's U(−0.4, 0.4) m/s per axis by 0.33 m/s RMS, where ``exp(−e²/σ_v²)`` at the earlier
-    0.1 m/s is 2e-5 and flat, so nothing in it points a standing team toward moving: the third GPU run's velocity
-    term stayed flat for 752 iterations (``docs/results/plm_gpu_run3.md`` at 54c4be5). At 0.3 m/s it is 0.30 there and steepest
-    near it; the fourth run, trained with it (and with more base-command noise, so the two are not separated),
-    carried (``docs/results/plm_gpu_run4.md`` at 54c4be5). Isaac Lab's and legged_gym's locomotion tasks use 0.5 m/s."""
+    command of the protocol's U(−0.4, 0.4) m/s per axis by 0.33 m/s RMS, where ``exp(−e²/σ_v²)`` at σ_v = 0.1 m/s
+    is 2e-5 and flat, so nothing in it points a standing team toward moving: at 0.1 m/s a team's velocity term
+    stays flat through 752 phase-3 iterations and it carries nothing (its error on the box, 0.218 m/s, is
+    standing still's). At 0.3 m/s it is 0.30 there and steepest near it, and a team trained with it (and with more
+    base-command noise, so the two are not separated) carries the log at 0.093 m/s after 696 phase-3 iterations
+    (evidence: git show 54c4be5:docs/results/plm_gpu_run4.md). Isaac Lab's and legged_gym's locomotion tasks use
+    0.5 m/s."""
     yaw_rate_sigma: float = 0.4
-    """Scale σ_ω [rad/s] of the yaw-rate-tracking exponential (0.2 before the fourth GPU run, for the same reason as
-    :attr:`linear_velocity_sigma`)."""
+    """Scale σ_ω [rad/s] of the yaw-rate-tracking exponential; wider than 0.2 rad/s for the same reason as
+    :attr:`linear_velocity_sigma`."""
     contact_region_radius: float = 0.05
     """Radius [m], in the contact frame's tangent plane, of the assigned contact region."""
     control_dt: float = 0.02

@@ -298,7 +298,7 @@ def place_contact_frames(
     tries the payload's mid-height first (clipped to the pads' reach), then the other reachable heights nearest to
     it. Mid-height is a uniform box's centre of mass, where a two-pad pinch has no gravity torque to right a payload
     that swings about the pads' axis; pads above it hang the payload like a pendulum
-    (``docs/results/plm_reference_carry.md`` at 54c4be5).
+    (evidence: git show 54c4be5:docs/results/plm_reference_carry.md).
 
     Raises:
         DecplmError: ``height`` is outside the pads' reach or this payload's sides, or no even spreading puts every
