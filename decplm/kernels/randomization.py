@@ -45,9 +45,8 @@ class RandomizationConfig:
     ``0.1 m g`` [N] and the torque's ``0.025 m g`` [N·m] (the drawn wrench is scaled down to fit,
     :func:`decplm.kernels.actuation.apply_external_wrenches`). At 2 kg the caps (1.96 N, 0.49 N·m) are about the
     absolute ranges above; a 0.2 kg box gets 0.2 N and 0.05 N·m. Without the caps, the ±2 N and ±0.5 N·m meant for
-    the 2 kg box lifted and tipped phase 2's lightest payloads with no robot touching them: 16 of 101 zero-action
-    episodes (32 worlds, 30 s) ended with the box tipped within 1 s of their start, none with the caps (2026-12-17,
-    CPU)."""
+    the 2 kg box lift and tip phase 2's lightest payloads with no robot touching them: 16 of 101 zero-action
+    episodes (32 worlds, 30 s) end with the box tipped within 1 s of their start, none with the caps."""
     base_force: float = 5.0
     """Half-range [N] per axis of the constant external force on each robot base (world frame)."""
     base_torque: float = 1.0

@@ -41,14 +41,14 @@ at the box's mass and the lowest friction of the randomization, no disturbance).
 its disturbances) passes almost any set on the box, but the arm presses 40-50 N with the IK reference's 6 cm
 squeeze (10-15 N on the real D1), and the LP's pad (four corner points 6 cm apart) resists more twist than the
 simulated pad does: where the pinch axis passes far from the box's centre of mass, the box swings about it, one
-bottom edge stays on the ground, and the pads slide off. Measured on the CPU (2026-12-17, zero action with the IK
-reference, randomization, 64 worlds of phase 2, those still in their first episode at 6 s with targets under
-0.2 m): of the worlds whose set needs at most 10 N at that world's own mass and friction, 60 % lifted to within
-3 cm at 6 s; at most 15 N, 50 %; of those needing more, none of 9. At 2 kg and friction 0.6, 21 % of the
-sampler's sets need at most 20 N; at the mean phase-2 payload (1 kg on friction 0.8) those need about 8 N. With
-them the zero action's lift success rose from 0.32 to 0.50 (counted the old way, without the episodes that ended
-before the check; ``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5). The evaluation scenes pass: their 2-robot box and
-log sets need 16.4 N a pad (the least a two-pad set can need at 2 kg on friction 0.6), the 4-robot box 11.9 N."""
+bottom edge stays on the ground, and the pads slide off. With the zero action on the IK reference, randomization
+on, in 64 phase-2 worlds on the CPU (those still in their first episode at 6 s with targets under 0.2 m): of the
+worlds whose set needs at most 10 N at that world's own mass and friction, 60 % lift to within 3 cm at 6 s; at
+most 15 N, 50 %; of those needing more, none of 9. At 2 kg and friction 0.6, 21 % of the sampler's sets need at
+most 20 N; at the mean phase-2 payload (1 kg on friction 0.8) those need about 8 N. A bank of only those sets
+raises the zero action's lift success, counted without the episodes that end before the check, from 0.32 to 0.50
+(evidence: git show 54c4be5:docs/results/plm_phase2_cpu_probe.md). The evaluation scenes pass: their 2-robot box
+and log sets need 16.4 N a pad (the least a two-pad set can need at 2 kg on friction 0.6), the 4-robot box 11.9 N."""
 
 
 CACHE_DIR_ENV = "DECPLM_CONTACT_BANK_CACHE"

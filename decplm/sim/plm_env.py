@@ -110,23 +110,24 @@ class PLMEnvConfig:
     when the environment is built: :func:`decplm.usd.scene.plan_arm_lift`), in proportion to the target height
     (the ramp of :attr:`CommandTimeline.lift_rate`), up to ``LIFT_REFERENCE_MAX_FRACTION`` times it. The zero action
     then raises both pads with the command. Why: a straight 10-20 cm lift needs the arm's joints to move 0.3-0.9 rad
-    from the contact pose (``scripts/probe_lift_kinematics.py`` at 54c4be5), one to two action units against a policy noise
-    of 0.1, which phase-2 runs so far have not found; the reference uses only what each robot observes (its
-    command and ``t_sync``), so execution stays decentralized. On the CPU (2026-12-16, 415 phase-2 iterations of 32
-    worlds) it did not make the lift learnable: the pads rose but slid off (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5)."""
+    from the contact pose, one to two action units against a policy noise of 0.1, a move that phase-2 training
+    without a reference does not find; the reference uses only what each robot observes (its command and
+    ``t_sync``), so execution stays decentralized. On its own it does not make the lift learnable: over 415 phase-2
+    iterations of 32 worlds the pads rise but slide off
+    (evidence: git show 54c4be5:docs/results/plm_phase2_cpu_probe.md)."""
     arm_squeeze_reference: float = 0.0
     """Squeeze reference [m]; 0 (the default, the paper's setting) turns it off. When positive, the arm pose the
     actions are offsets from pushes the pad this many metres past its contact pose along the pad's normal (into the
     payload), ramped in linearly over the :attr:`arm_squeeze_ramp` seconds that end at the lift start
     (:attr:`CommandTimeline.lift_start_time`) and held after; with :attr:`arm_lift_reference` the lifted pose keeps
     the squeeze. The zero action's pad goal then moves as the scripted controller's does (:mod:`decplm.sim.scripted`,
-    3 cm past the surface) before it rises. Why: a lift needs the pads to press the payload hard enough that friction carries its
-    weight while the arm pose changes, and with the lift reference alone the phase-1 policy's pads rose but slid off
-    (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5). Like the lift reference it uses only each robot's own ``t_sync``.
-    It is a static pose in the base frame, so it squeezes less where the base stands off its nominal pose: with zero
-    actions on a 2 kg box, randomization on, 8 worlds (``scripts/probe_phase2_masses.py zero ...`` at 54c4be5), 3 cm pressed
-    13 N per pad at the lift start and 6 cm 26 N; the scripted controller, which re-solves its IK from the base it
-    sees, presses 43-88 N at 3 cm. The policy's offsets are left to close that gap."""
+    3 cm past the surface) before it rises. Why: a lift needs the pads to press the payload hard enough that friction
+    carries its weight while the arm pose changes, and with the lift reference alone a phase-1 pinch's pads rise but
+    slide off. Like the lift reference it uses only each robot's own ``t_sync``. It is a static pose in the base
+    frame, so it squeezes less where the base stands off its nominal pose: with zero actions on a 2 kg box,
+    randomization on, 8 worlds, 3 cm presses 13 N per pad at the lift start and 6 cm 26 N; the scripted controller,
+    which re-solves its IK from the base it sees, presses 43-88 N at 3 cm. The policy's offsets are left to close
+    that gap (evidence: git show 54c4be5:docs/results/plm_phase2_cpu_probe.md)."""
     arm_squeeze_ramp: float = 1.0
     """Seconds [s] over which the squeeze reference ramps in, ending at the lift start."""
     arm_reference_ik: bool = False
@@ -144,17 +145,18 @@ class PLMEnvConfig:
     rises by ``arm_ik.HEIGHT_GAIN`` times the payload's shortfall against the target (the arm's sag under the load).
     The zero action then reaches, squeezes, lifts and holds from what each robot is shown and its command, so
     execution stays decentralized. Off by default (the paper's setting); it replaces the static squeeze and lift
-    references (:attr:`arm_lift_reference` is then unused). Measured on the CPU (2026-12-17, zero actions, 6 cm
-    squeeze, 32 worlds with randomization and phase 2's U(0.1, 2) kg payloads, 30 s, the training bank; an episode
-    that ends before a check fails it): contact at 4 s 1.00, lift within 3 cm at 6 s 0.76 (0.57 without the heading
-    hold and with the base hold following the frame along the payload's face too; 0.05 for a goal that followed the
-    shown frame, which chased the retreating base to the shoulder's limit until the wrist's rolls let the pinch
+    references (:attr:`arm_lift_reference` is then unused). With zero actions (6 cm squeeze, 32 worlds with
+    randomization and phase 2's U(0.1, 2) kg payloads, 30 s, the training bank, on the CPU; an episode that ends
+    before a check fails it): contact at 4 s 1.00, lift within 3 cm at 6 s 0.76 (0.57 without the heading hold and
+    with the base hold following the frame along the payload's face too; 0.05 for a goal that follows the shown
+    frame, which chases the retreating base to the shoulder's limit until the wrist's rolls let the pinch
     slide). ``tests/test_arm_ik.py`` holds the lift to at least 8 cm in every world."""
     arm_reference_base_hold_gain: float = arm_ik.BASE_HOLD_GAIN
     """The IK reference's base hold [1/s] (:data:`decplm.kernels.arm_ik.BASE_HOLD_GAIN`, whose value is the default):
     the base command per metre the shown frame has drifted along its normal. 0 turns it off, for a low level that
-    leans into the pinch's load by itself (``assets/policies/locomotion_pinch.pt`` at 54c4be5): the hold's steady command makes
-    such a low level step, and each step opens the pinch (``docs/results/loco_pinch_load.md`` at 54c4be5)."""
+    leans into the pinch's load by itself (one fine-tuned under
+    :class:`~decplm.kernels.locomotion_disturbances.PinchLoadConfig`): the hold's steady command makes such a low
+    level step, and each step opens the pinch (evidence: git show 54c4be5:docs/results/loco_pinch_load.md)."""
     arm_reference_feedforward: float = arm_ik.BASE_FEEDFORWARD
     """Share [-] of the carry's base velocity the IK reference adds to the base command
     (:data:`decplm.kernels.arm_ik.BASE_FEEDFORWARD`, whose value, off, is the default)."""

@@ -47,8 +47,8 @@ class SolverConfig:
     """Line-search tolerance (None: Newton's default, 0.01)."""
     jacobian: str | None = None
     """Constraint Jacobian layout, "dense" or "sparse" (None: Newton's default, "auto", which gives sparse for the
-    2-robot scene's 54 degrees of freedom). A GPU speed knob to measure (``scripts/gpu/env_ab.sh`` at 54c4be5), not a change
-    of the physics."""
+    2-robot scene's 54 degrees of freedom). A GPU speed knob, not a change of the physics; measure it with
+    ``decplm bench env --solver '{"jacobian": "dense"}'`` against the default."""
     integrator: str = "implicitfast"
     """Integrator; implicitfast treats joint damping implicitly, stable with stiff PD."""
     enable_multiccd: bool = True

@@ -38,8 +38,8 @@ class ModelConfig:
     the log std is projected back under it, so neither the entropy bonus nor a policy gradient without signal can
     widen the noise past it. Adam moves a parameter by about the learning rate per step whatever the size of its
     gradient, so where the surrogate loss says nothing about the spread, the entropy bonus alone widens it steadily:
-    in an H200 run's phase 2 the high level's mean std went 0.05 → 0.48 in 300 iterations while its pinch was lost
-    (``docs/results/plm_gpu_run1.md`` at 54c4be5)."""
+    without a ceiling, the high level's mean std goes 0.05 → 0.48 in 300 phase-2 iterations while its pinch is lost
+    (evidence: git show 54c4be5:docs/results/plm_gpu_run1.md)."""
     actor_output_gain: float = 1.0
     """Scale of the actor's output layer at initialization (its bias starts at 0). Below 1 the untrained policy's
     mean action starts near the zero action (0.01 is CleanRL's policy-head gain): where the zero action is a

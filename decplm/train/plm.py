@@ -135,10 +135,11 @@ class CurriculumConfig:
     lift_mass_warmup: tuple[float, float] | None = (2.0, 8.0)
     """Payload mass range [kg] phase 2 starts with, moving linearly to the environment's own (U(0.1, 2) kg, the
     paper's) over :attr:`lift_mass_warmup_iterations`; ``None`` starts at the environment's. Why: a pinch learned
-    on phase 1's immovable 100 kg box presses as hard as it likes, and on 1-2 kg boxes it shoves and tips them
-    (``docs/results/plm_phase2_cpu_probe.md`` at 54c4be5: the CPU runs on U(0.1, 2) kg lost the pinch, contact at 4 s 0.38 →
-    0.08, while on U(2, 8) kg they kept 0.44-0.67; the ninth session's GPU run lost it on U(0.1, 2) kg too). Each
-    world keeps its own draw, mapped into the moving range (:meth:`~decplm.sim.plm_env.PLMEnv.set_payload_mass_range`)."""
+    on phase 1's immovable 100 kg box presses as hard as it likes, and on 1-2 kg boxes it shoves and tips them:
+    trained on U(0.1, 2) kg from the start of phase 2, a team loses the pinch (contact at 4 s 0.38 → 0.08 over 500
+    iterations of 32 worlds, 0.67 → 0.001 over 300 of 2,048), while on U(2, 8) kg it keeps 0.44-0.67
+    (evidence: git show 54c4be5:docs/results/plm_phase2_cpu_probe.md). Each world keeps its own draw, mapped into
+    the moving range (:meth:`~decplm.sim.plm_env.PLMEnv.set_payload_mass_range`)."""
     lift_mass_warmup_iterations: int = 200
     """Phase-2 iterations over which the payload mass range moves from :attr:`lift_mass_warmup` to the
     environment's (0: no warm-up)."""
@@ -148,9 +149,9 @@ class CurriculumConfig:
     config``. ``None`` (with :attr:`phase3_max_noise_std`) leaves phase 3 under the runner's ``init_noise_std`` and
     ``max_noise_std`` as phases 1 and 2 are. Why: those are sized for the pinch (0.05 on the base command, see
     :func:`default_plm_runner_config`), and a team never moved by more than that cannot find the carry. Under a
-    0.03 cap on the base command the third GPU run's velocity error stayed at standing still's (0.218 m/s) for 752
-    iterations; the fourth, with this start and ceiling (and wider velocity kernels, so the two are not separated),
-    carried the log at 0.093 m/s after 696 (``docs/results/plm_gpu_run4.md`` at 54c4be5)."""
+    0.03 cap on the base command a team's velocity error stays at standing still's (0.218 m/s) through 752 phase-3
+    iterations; with this start and ceiling (and wider velocity kernels, so the two are not separated) a team
+    carries the log at 0.093 m/s after 696 (evidence: git show 54c4be5:docs/results/plm_gpu_run4.md)."""
     phase3_max_noise_std: tuple[float, ...] | None = PHASE3_MAX_NOISE_STD
     """Ceiling on the exploration noise in phase 3 (see :attr:`phase3_init_noise_std`; both are given or neither)."""
 
@@ -212,17 +213,18 @@ def default_plm_runner_config() -> RunnerConfig:
             actor_hidden_sizes=(128, 128),
             critic_hidden_sizes=(256, 256, 128),
             # The pinch is fragile to arm noise: with the zero action 61 % of pads touch at 4 s (start offsets on),
-            # 25 % at action noise 0.2 and 8 % at 0.5. With the stance held, phase-1 CPU runs (32 worlds x 2
-            # robots, 2-core Xeon) held contact at 4 s in 42-48 % of robots after 140-214 iterations from 0.25,
+            # 25 % at action noise 0.2 and 8 % at 0.5. With the stance held, phase-1 training (32 worlds x 2
+            # robots) holds contact at 4 s in 42-48 % of robots after 140-214 iterations from 0.25,
             # against 20-28 % from 0.5. With the low-level policy walking the base, noise on the base command
-            # moves the robots away and 0.25 everywhere held contact in 0-1 % of robots through 180 iterations;
+            # moves the robots away and 0.25 everywhere holds contact in 0-1 % of robots through 180 iterations;
             # 0.1 on the arm and 0.05 on the base command, from the zero action (output gain below), 7-15 % in
-            # the first 200 iterations and 32-53 % after 200-404 (docs/results/plm_phase1_cpu_probe.md at 54c4be5).
+            # the first 200 iterations and 32-53 % after 200-404
+            # (evidence: git show 54c4be5:docs/results/plm_phase1_cpu_probe.md).
             init_noise_std=per_action(arm=0.1, base=0.05),
-            # Never wider than that start: on an H200 (2,048 worlds) phase 1 narrowed it to a mean of 0.052 while
-            # the pinch took (contact at 4 s 0.13 -> 0.95 in 300 iterations); after the switch the entropy bonus
-            # widened it to 0.48 in 300 iterations of phase 2 and the pinch went with it (0.67 -> 0.001), as the
-            # noise figures above predict (docs/results/plm_gpu_run1.md at 54c4be5).
+            # Never wider than that start: at 2,048 worlds phase 1 narrows it to a mean of 0.052 while the pinch
+            # takes (contact at 4 s 0.13 -> 0.95 in 300 iterations); without a ceiling the entropy bonus then widens
+            # it to 0.48 in 300 iterations of phase 2 and the pinch goes with it (0.67 -> 0.001), as the noise
+            # figures above predict (evidence: git show 54c4be5:docs/results/plm_gpu_run1.md).
             max_noise_std=per_action(arm=0.1, base=0.05),
             # Start at the zero action (the 4 cm press with the base still): PyTorch's initialization gives each
             # action a random bias of about 0.1, i.e. a base command that walks the robot 40 cm away by 4 s.
@@ -255,8 +257,9 @@ class PLMTrainingConfig:
     force-closure contact sets), or another payload (``log``, ``barrel``, ``couch`` or a payload ``.usd`` file) with
     the one contact set the scene plans on it, the robots' random start offsets varying the rest; a mesh file (OBJ,
     STL, PLY, OFF, glTF / GLB, in metres, z up: :mod:`decplm.usd.mesh_payload`) needs ``training_payload_mass``. A box's flat bottom
-    resists a couple between the pads that rolls a log, so a box-only policy may learn one (``docs/results/plm_gpu_run3.md`` at 54c4be5);
-    a resume may change it (``DECPLM_PLM_CONFIG``), so a run can alternate payloads between pieces."""
+    resists a couple between the pads that rolls a log, so a box-only policy may learn one
+    (evidence: git show 54c4be5:docs/results/plm_gpu_run3.md); a resume may change it (``DECPLM_PLM_CONFIG``), so a
+    training run can alternate payloads between resumes."""
     training_payload_mass: float | None = None
     """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
     3 randomize the mass per world anyway (:attr:`decplm.kernels.randomization.RandomizationConfig.payload_mass_range`)."""
@@ -676,9 +679,9 @@ class PLMRunner(Runner):
         if switched:
             tqdm.write(f"curriculum: phase {previous_phase} -> {state.phase} after iteration {self.iteration}")
             if self.distributed.is_main:
-                # The policy as its phase left it, whatever the next phase does to it (on an H200, 300 iterations
-                # of phase 2 lost the pinch that phase 1 had learned: docs/results/plm_gpu_run1.md at 54c4be5). Resuming
-                # from it starts the next phase at its beginning; --init or eval take its networks.
+                # The policy as its phase left it, whatever the next phase does to it: 300 iterations of phase 2
+                # can lose the pinch that phase 1 learned (evidence: git show 54c4be5:docs/results/plm_gpu_run1.md).
+                # Resuming from it starts the next phase at its beginning; --init or eval take its networks.
                 save_checkpoint(self.checkpoint_dir / f"phase{previous_phase}_end.pt", self.state_dict())
             self._set_phase_noise(restart=True)  # after the save: phase{N}_end.pt keeps the noise its phase ended with
         scalars["curriculum/phase_switches"] = float(len(state.switches))
