@@ -61,8 +61,8 @@ def activate(x: float, activation: int) -> float:
 
 ROBOTS_PER_THREAD = 8
 """Rows (robots) one thread computes an output unit for: each weight it loads serves that many dot products.
-With one robot a thread, every weight was loaded once per robot (16,384 × 128 × 128 loads for a hidden layer at
-8,192 worlds × 2 robots), and the low-level network was bound by those loads rather than by its arithmetic."""
+With one robot a thread, every weight is loaded once per robot (16,384 × 128 × 128 loads for a hidden layer at
+8,192 worlds × 2 robots), and the low-level network is bound by those loads rather than by its arithmetic."""
 
 
 @wp.kernel
