@@ -639,7 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robots", type=_positive_int, default=2, help="robots per world while training (default: 2)")
     p.add_argument("--phase", default="auto", choices=("1", "2", "3", "auto"),
                    help="train one curriculum phase only, or auto: 1 -> 2 -> 3 by the success rule (default)")
-    p.add_argument("--init", help="checkpoint to take the networks from (e.g. phase 2 from a phase-1 run)")
+    p.add_argument("--init", help="checkpoint to take the networks from (e.g. phase 2 from a phase-1 run); from another "
+                   "team size, its actor only (the critics start afresh)")
     p.add_argument("--init-noise", choices=("checkpoint", "config"), default="checkpoint",
                    help="with --init: keep the checkpoint's exploration noise (default) or restart it at the config's "
                    "init_noise_std (in phase 3: curriculum.phase3_init_noise_std)")

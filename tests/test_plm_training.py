@@ -277,6 +277,27 @@ def test_critic_inputs_grow_with_three_robots(tmp_path, bank_cache):
     assert values.shape == (2, 3) and torch.isfinite(values).all()
 
 
+def test_a_warm_start_on_another_team_size_takes_the_actor_and_starts_the_critics_afresh(trained_runs, tmp_path, bank_cache):
+    """``--init`` from a 2-robot run into a 3-robot one: each robot's actor (and its observation normalizer) is the
+    checkpoint's, the critics (whose inputs grow with the team) are this run's fresh ones. A centralized checkpoint
+    (one policy acting for two robots) fits no team's robots."""
+    _, run_dir, _ = trained_runs["mappo-const+,cf+"]
+    saved = load_checkpoint(run_dir / "checkpoints" / "last.pt")["model"]
+    config = small_config(robot_count=3)
+    runner = PLMRunner(make_env(config, tmp_path, bank_cache), config, tmp_path / "run")
+    fresh = {k: v.clone() for k, v in runner.actor_critic.state_dict().items()}
+    runner.initialize_from(run_dir / "checkpoints" / "last.pt")
+    state = runner.actor_critic.state_dict()
+    actor_keys = [k for k in saved if k.startswith(("actor.", "policy_normalizer."))]
+    assert actor_keys and all(torch.equal(state[k], saved[k]) for k in actor_keys)
+    assert any(not torch.equal(fresh[k], saved[k]) for k in actor_keys)  # the load changed something
+    critic_keys = [k for k in fresh if not k.startswith(("actor.", "policy_normalizer."))]
+    assert critic_keys and all(torch.equal(state[k], fresh[k]) for k in critic_keys)
+    _, centralized_dir, _ = trained_runs["centralized"]
+    with pytest.raises(CheckpointMismatchError, match="action size"):
+        runner.initialize_from(centralized_dir / "checkpoints" / "last.pt")
+
+
 def test_two_robot_actor_runs_on_six_robots(trained_runs, tmp_path):
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.usd.scene import SceneConfig, write_scene_usd

@@ -727,10 +727,21 @@ class PLMRunner(Runner):
         if noise not in INIT_NOISE_CHOICES:
             raise DecplmError(f"init noise must be one of {', '.join(INIT_NOISE_CHOICES)}; got {noise!r}")
         checkpoint = load_checkpoint(path, map_location=self.device)
-        check_compatible(checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model)
         actor = self.actor_critic.actor
         fresh_log_std = actor.log_std.detach().clone()
-        self.actor_critic.load_state_dict(checkpoint["model"])
+        if checkpoint["agent_count"] != self.env.agent_count:
+            # Another team size: each robot's actor is the same network on any team, but the critics see the whole
+            # team (their inputs grow with it), so they start afresh and learn this team's values.
+            check_compatible(policy_part(checkpoint), policy_layout(self.env.observation_layout), self.env.action_size,
+                             model_config=self.config.model)
+            self.actor_critic.load_state_dict(
+                {k: v for k, v in checkpoint["model"].items() if k.startswith(ACTOR_STATE_PREFIXES)}, strict=False
+            )
+            print(f"decplm: --init {path}: its actor, trained with {checkpoint['agent_count']} robots, on "
+                  f"{self.env.agent_count}; the critics start afresh")
+        else:
+            check_compatible(checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model)
+            self.actor_critic.load_state_dict(checkpoint["model"])
         if noise == "config":
             with torch.no_grad():
                 actor.log_std.copy_(fresh_log_std)
@@ -739,6 +750,22 @@ class PLMRunner(Runner):
         if saved is not None:
             self.curriculum.anneal_stage = int(saved["anneal_stage"])
             self.curriculum.stage_iterations = int(saved["stage_iterations"])
+
+
+ACTOR_STATE_PREFIXES = ("actor.", "policy_normalizer.")
+"""The parts of a checkpoint's ``model`` state that are each robot's own policy (the rest: the critics and the
+value normalizer, which see the whole team)."""
+
+
+def policy_layout(layout: ObservationLayout) -> ObservationLayout:
+    """``layout`` with its policy group only: what an actor's inputs are, on any team size."""
+    return ObservationLayout({POLICY: layout.groups[POLICY]})
+
+
+def policy_part(checkpoint: dict) -> dict:
+    """A checkpoint as its actor alone: the observation layout's policy group, no agent count."""
+    layout = ObservationLayout.from_dict(checkpoint["observation_layout"])
+    return {**checkpoint, "observation_layout": policy_layout(layout).to_dict()}
 
 
 def _noise_per_action(values: float | tuple[float, ...], action_size: int, name: str) -> tuple[float, ...]:
@@ -860,7 +887,7 @@ def load_plm_actor(path: Path | str, policy_terms: tuple[ObservationTerm, ...], 
 
     checkpoint = load_checkpoint(path)
     saved = ObservationLayout.from_dict(checkpoint["observation_layout"])
-    problems = ObservationLayout({POLICY: saved.groups[POLICY]}).differences(ObservationLayout({POLICY: tuple(policy_terms)}))
+    problems = policy_layout(saved).differences(ObservationLayout({POLICY: tuple(policy_terms)}))
     if checkpoint["action_size"] != action_size:
         problems.append(f"action size: checkpoint has {checkpoint['action_size']}, environment has {action_size}")
     if problems:
