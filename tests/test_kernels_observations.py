@@ -197,3 +197,26 @@ def test_critic_observations_match_reference(device, world_count, robot_count):
     worlds = np.arange(world_count) if world_count <= 64 else np.sort(rng.choice(world_count, 64, replace=False))
     expected = critic_reference(actor[worlds], payload[worlds], target[worlds], velocities[worlds])
     np.testing.assert_allclose(out.numpy()[worlds], expected, atol=5e-5)
+
+
+def test_critic_observations_without_payload_state_are_the_robots_inputs_only(device):
+    # PLMEnvConfig.critic_payload_state=False (the paper's critic): 66·N numbers, the same robots' blocks as with
+    # the payload state, and nothing after them; a buffer sized for the payload state is refused.
+    rng = np.random.default_rng(11)
+    world_count, robot_count = 5, 3
+    actor = rng.normal(size=(world_count, robot_count, obs.ACTOR_OBSERVATION_SIZE))
+    payload, target = random_transforms(rng, (world_count,)), random_transforms(rng, (world_count,))
+    velocities = rng.normal(size=(world_count, 6))
+    inputs = (to_warp(actor, float, device), to_warp(payload, wp.transform, device), to_warp(target, wp.transform, device),
+              to_warp(velocities, wp.spatial_vector, device))
+    size = obs.critic_observation_size(robot_count, payload_state=False)
+    assert size == robot_count * obs.ACTOR_OBSERVATION_SIZE
+    layout = obs.critic_observation_layout(robot_count, payload_state=False)
+    assert layout[-1].stop == size and layout[-1].name == f"other_{robot_count - 1}/previous_action"
+    out = wp.full((world_count, robot_count, size), 7.0, dtype=float, device=device)
+    obs.assemble_critic_observations(*inputs, out, payload_state=False)
+    expected = critic_reference(actor, payload, target, velocities)[..., :size]
+    np.testing.assert_allclose(out.numpy(), expected, atol=5e-5)
+    too_wide = wp.empty((world_count, robot_count, size + obs.PRIVILEGED_SIZE), dtype=float, device=device)
+    with pytest.raises(ValueError, match="critic observations need"):
+        obs.assemble_critic_observations(*inputs, too_wide, payload_state=False)

@@ -49,6 +49,21 @@ def test_shapes_match_declared_sizes(env):
     assert np.all(np.isfinite(env.observations["policy"].numpy()))
 
 
+def test_critic_without_the_payload_state_sees_the_robots_clean_inputs_only(scene_path):
+    # critic_payload_state=False, the paper's critic: robot r's critic group is robots r, r+1, ...'s clean actor
+    # inputs and nothing more; the actor's group is unchanged.
+    env = make_env(scene_path, critic_payload_state=False)
+    env.actions.zero_()
+    env.step()
+    W, R = 2, 2
+    assert env.observations["critic"].shape == (W, R, R * ACTOR_OBSERVATION_SIZE)
+    assert [name for name, _ in env.observation_fields["critic"]][-1] == "other_1/previous_action"
+    assert env.observations["policy"].shape == (W, R, ACTOR_OBSERVATION_SIZE)
+    clean, critic = env.clean_actor_observations.numpy(), env.observations["critic"].numpy()
+    for r in range(R):
+        np.testing.assert_array_equal(critic[:, r], np.concatenate([clean[:, (r + k) % R] for k in range(R)], axis=-1))
+
+
 def test_buffers_are_grouped_and_readable_by_their_own_names(env):
     """Every buffer sits in one group of the env's state; its own name on the env is the same array, and assigning
     that name (which would leave the step writing the old array) is refused."""

@@ -22,7 +22,9 @@ for the first ``cf_init_visible_time`` seconds only (zeros after).
 
 Critic observation of robot r (:func:`critic_observation_layout`): the actor observations of robots
 r, r+1, …, r+N−1 (cyclic), then privileged payload state: the payload pose in its target's frame (7),
-its linear (3) and angular (3) velocity in the payload frame.
+its linear (3) and angular (3) velocity in the payload frame. Without the payload state (``payload_state=False``,
+:attr:`decplm.sim.plm_env.PLMEnvConfig.critic_payload_state`) the critic sees the robots' inputs only, as the
+paper's critics do.
 """
 
 from __future__ import annotations
@@ -119,18 +121,20 @@ def actor_observation_layout() -> tuple[ObservationField, ...]:
     return ACTOR_FIELDS
 
 
-def critic_observation_size(robot_count: int) -> int:
-    """Length of one robot's critic observation: every robot's actor observation plus the payload state."""
-    return robot_count * ACTOR_OBSERVATION_SIZE + PRIVILEGED_SIZE
+def critic_observation_size(robot_count: int, payload_state: bool = True) -> int:
+    """Length of one robot's critic observation: every robot's actor observation, plus the payload state unless
+    ``payload_state`` is False."""
+    return robot_count * ACTOR_OBSERVATION_SIZE + (PRIVILEGED_SIZE if payload_state else 0)
 
 
-def critic_observation_layout(robot_count: int) -> tuple[ObservationField, ...]:
-    """Fields of robot r's critic observation: ``self/<field>``, ``other_1/<field>``, …, then payload state."""
+def critic_observation_layout(robot_count: int, payload_state: bool = True) -> tuple[ObservationField, ...]:
+    """Fields of robot r's critic observation: ``self/<field>``, ``other_1/<field>``, …, then the payload state
+    (unless ``payload_state`` is False)."""
     names_and_sizes = []
     for k in range(robot_count):
         prefix = "self" if k == 0 else f"other_{k}"
         names_and_sizes += [(f"{prefix}/{field.name}", field.size) for field in ACTOR_FIELDS]
-    return _fields(tuple(names_and_sizes) + PRIVILEGED_FIELDS)
+    return _fields(tuple(names_and_sizes) + (PRIVILEGED_FIELDS if payload_state else ()))
 
 
 def observation_layout_record(robot_count: int) -> dict:
@@ -334,7 +338,7 @@ def assemble_critic_observations_kernel(
     critic_observations: wp.array3d(dtype=float),
 ):
     # One thread per (world, robot, block): blocks 0..N-1 copy the actor observations of robots
-    # r, r+1, ... (cyclic); block N writes the privileged payload state.
+    # r, r+1, ... (cyclic); block N, where launched, writes the privileged payload state.
     world, robot, block = wp.tid()
     robot_count = actor_observations.shape[1]
     if block < robot_count:
@@ -467,6 +471,7 @@ def assemble_critic_observations(
     target_payload_poses: wp.array,
     payload_velocities: wp.array,
     critic_observations: wp.array,
+    payload_state: bool = True,
 ) -> None:
     """Critic observations: every robot's actor observation in cyclic order from r, then payload state.
 
@@ -475,16 +480,16 @@ def assemble_critic_observations(
         payload_poses: ``(world,)`` transform, payload root in the world [m, unit quaternion].
         target_payload_poses: ``(world,)`` transform, integrated target payload pose.
         payload_velocities: ``(world,)`` spatial_vector (COM linear [m/s], angular [rad/s]), world frame.
-        critic_observations: ``(world, robot, 66·robot + 13)`` float output.
+        critic_observations: ``(world, robot, 66·robot + 13)`` float output (``66·robot`` without the payload state).
+        payload_state: append the payload state (False: the robots' inputs only; the payload's arrays are unread).
     """
     world_count, robot_count = actor_observations.shape[:2]
-    if critic_observations.shape[2] != critic_observation_size(robot_count):
-        raise ValueError(
-            f"critic observations need {critic_observation_size(robot_count)} entries, have {critic_observations.shape[2]}"
-        )
+    size = critic_observation_size(robot_count, payload_state)
+    if critic_observations.shape[2] != size:
+        raise ValueError(f"critic observations need {size} entries, have {critic_observations.shape[2]}")
     wp.launch(
         assemble_critic_observations_kernel,
-        dim=(world_count, robot_count, robot_count + 1),
+        dim=(world_count, robot_count, robot_count + (1 if payload_state else 0)),
         inputs=[actor_observations, payload_poses, target_payload_poses, payload_velocities],
         outputs=[critic_observations],
         device=critic_observations.device,

@@ -91,6 +91,12 @@ class PLMEnvConfig:
     """Per-channel observation noise."""
     observation_noise: bool = True
     """Add observation noise to the actor's inputs."""
+    critic_payload_state: bool = True
+    """Append the payload's state (its pose in the target payload pose's frame, its linear and angular velocity:
+    13 numbers, :data:`decplm.kernels.observations.PRIVILEGED_FIELDS`) to every critic observation, after the
+    robots' inputs. ``False`` is the paper's critic, which "observes both local inputs available to the actor and the
+    local inputs of all other robots" (its Sec. V, Training Approach) and nothing else. It changes the critic group's size, so a checkpoint
+    resumes or warm-starts only under the value it was trained with; the actor is the same either way."""
     timeline: CommandTimeline = field(default_factory=CommandTimeline)
     """When height and move commands become active."""
     sampling: CommandSampling = field(default_factory=CommandSampling)
@@ -456,14 +462,14 @@ class PLMEnv(GroupedState):
         self.reward_term_names = TERM_NAMES
         self.world_origin = z(W, wp.vec3)
         actor_size = observations.ACTOR_OBSERVATION_SIZE
-        critic_size = observations.critic_observation_size(R)
+        critic_size = observations.critic_observation_size(R, config.critic_payload_state)
         self.clean_actor_observations = z((W, R, actor_size))
         self.observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
         self.final_observations = {"policy": z((W, R, actor_size)), "critic": z((W, R, critic_size))}
         self.episode_stats = {"payload_dropped": z(W), "robot_fallen": z(W), "unstable": z(W), "solver_iteration_limit": z(W)}
         self.observation_fields = {
             "policy": tuple((f.name, f.size) for f in observations.actor_observation_layout()),
-            "critic": tuple((f.name, f.size) for f in observations.critic_observation_layout(R)),
+            "critic": tuple((f.name, f.size) for f in observations.critic_observation_layout(R, config.critic_payload_state)),
         }
         self.channel_std = as_f32(config.noise.channel_std() if config.observation_noise else np.zeros(actor_size))
         self.body_world = self.model.body_world
@@ -1015,6 +1021,7 @@ class PLMEnv(GroupedState):
         observations.assemble_critic_observations(
             actor_observations=self.clean_actor_observations, payload_poses=team.payload_poses, target_payload_poses=task.target_payload_poses,
             payload_velocities=team.payload_velocities, critic_observations=self.observations["critic"],
+            payload_state=cfg.critic_payload_state,
         )
 
     def _reset_masked_worlds(self) -> None:
