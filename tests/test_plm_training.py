@@ -199,6 +199,46 @@ def test_bank_sets_lie_on_the_box_sides_are_cached_and_start_robots_at_reach(tmp
         sample_box_bank(make_payload("barrel"), 2, 1)
 
 
+def test_contact_set_max_pad_force_caps_the_bank_or_keeps_every_force_closure_set(tmp_path, monkeypatch):
+    from decplm.sim import contact_bank
+    from decplm.train import plm_task
+    from decplm.usd.contacts import check_force_closure
+    from decplm.usd.payload import SMALL_BOX_SIZE, make_payload
+
+    box = make_payload("box", size=SMALL_BOX_SIZE)
+
+    def holding_forces(bank):
+        results = [check_force_closure(f[:, :3, 3], f[:, :3, 0], box.mass, config=contact_bank.training_force_closure()) for f in bank.pl_T_cf]
+        assert all(r.feasible for r in results)
+        return np.array([r.normal_forces.max() for r in results])
+
+    capped = contact_bank.sample_box_bank(box, 2, 6, seed=3, cache_dir=tmp_path)
+    free = contact_bank.sample_box_bank(box, 2, 6, seed=3, cache_dir=tmp_path, max_pad_force=None)
+    assert np.all(holding_forces(capped) <= contact_bank.TRAINING_MAX_PAD_FORCE)
+    assert np.any(holding_forces(free) > contact_bank.TRAINING_MAX_PAD_FORCE)  # the paper's rule keeps harder sets
+    assert len(list(tmp_path.glob("*.npz"))) == 2  # the cap is part of the cache key
+    with pytest.raises(DecplmError, match="max_pad_force"):
+        contact_bank.sample_box_bank(box, 2, 1, max_pad_force=0.0)
+    # The training config's field is what the training env's bank is sampled with.
+    assert PLMTrainingConfig().contact_set_max_pad_force == contact_bank.TRAINING_MAX_PAD_FORCE
+    asked = []
+
+    class Sampled(Exception):
+        pass
+
+    def record(*args, **kwargs):
+        asked.append(kwargs["max_pad_force"])
+        raise Sampled
+
+    monkeypatch.setattr(plm_task, "sample_box_bank", record)
+    for cap in (None, 12.5):
+        with pytest.raises(Sampled):
+            plm_task.make_plm_training_env(small_config(contact_set_max_pad_force=cap), "cpu", tmp_path / "run", bank_cache_dir=None)
+    assert asked == [None, 12.5]
+    with pytest.raises(DecplmError, match="contact_set_max_pad_force"):
+        small_config(contact_set_max_pad_force=-1.0)
+
+
 # ------------------------------------------------------------------------------------------------------
 # training runs
 # ------------------------------------------------------------------------------------------------------

@@ -71,11 +71,12 @@ def _box_size(payload: Payload) -> np.ndarray:
 
 
 def _cache_key(
-    payload: Payload, robot_count: int, set_count: int, seed: int, arm_preset: str, links, force_closure: ForceClosureConfig
+    payload: Payload, robot_count: int, set_count: int, seed: int, arm_preset: str, links, force_closure: ForceClosureConfig,
+    max_pad_force: float | None,
 ) -> str:
     description = {
         "force_closure": dataclasses.asdict(force_closure),
-        "max_holding_force": TRAINING_MAX_PAD_FORCE,
+        "max_holding_force": max_pad_force,
         "version": BANK_FORMAT_VERSION,
         "size": [round(float(v), 6) for v in _box_size(payload)],
         "mass": round(float(payload.mass), 6),
@@ -92,7 +93,7 @@ def _cache_key(
 
 def training_force_closure(friction_range: tuple[float, float] | None = None) -> ForceClosureConfig:
     """The force-closure check of training banks: the LP at the lowest friction of ``friction_range`` (the
-    pad-payload friction the randomization draws; None for its default). Sets must also hold the weight with at most
+    pad-payload friction the randomization draws; None for its default). By default sets must also hold the weight with at most
     :data:`TRAINING_MAX_PAD_FORCE` a pad."""
     if friction_range is None:
         friction_range = RandomizationConfig().friction_range
@@ -107,6 +108,7 @@ def sample_box_bank(
     arm_preset: str = "sim",
     cache_dir: Path | str | None = None,
     force_closure: ForceClosureConfig | None = None,
+    max_pad_force: float | None = TRAINING_MAX_PAD_FORCE,
 ) -> ContactSetBank:
     """Random force-closure contact sets on a box, with every robot's standoff and arm poses planned.
 
@@ -118,8 +120,11 @@ def sample_box_bank(
         arm_preset: arm actuator preset of the robots (part of the robot description the planner reads).
         cache_dir: folder of cached banks; None plans from scratch and writes nothing.
         force_closure: the check every set passes at ``payload``'s mass, with the weight held by at most
-            :data:`TRAINING_MAX_PAD_FORCE` a pad; None for :func:`training_force_closure` at the randomization's
-            default friction range.
+            ``max_pad_force`` a pad; None for :func:`training_force_closure` at the randomization's default
+            friction range.
+        max_pad_force: the largest normal force [N] a pad may need to hold the box's weight
+            (:data:`TRAINING_MAX_PAD_FORCE` by default); None keeps every set the force-closure LP passes (the
+            paper's rule).
 
     Returns:
         A bank of ``set_count`` sets: ``pl_T_cf`` and ``cf_T_base`` ``(set, robot, 4, 4)``, arm poses
@@ -130,12 +135,14 @@ def sample_box_bank(
     """
     if set_count < 1:
         raise DecplmError(f"a contact-set bank needs at least one set, got {set_count}")
+    if max_pad_force is not None and not max_pad_force > 0:
+        raise DecplmError(f"a contact-set bank's max_pad_force must be a positive force in N or None, got {max_pad_force}")
     size = _box_size(payload)
     force_closure = training_force_closure() if force_closure is None else force_closure
     links = build_link_specs(RobotConfig(arm_preset=arm_preset))
     cache_path = None
     if cache_dir is not None:
-        cache_path = Path(cache_dir) / f"box_{robot_count}r_{_cache_key(payload, robot_count, set_count, seed, arm_preset, links, force_closure)}.npz"
+        cache_path = Path(cache_dir) / f"box_{robot_count}r_{_cache_key(payload, robot_count, set_count, seed, arm_preset, links, force_closure, max_pad_force)}.npz"
         if cache_path.exists():
             with np.load(cache_path) as data:
                 return ContactSetBank(data["pl_T_cf"], data["cf_T_base"], data["arm_contact_pose"], data["arm_ready_pose"])
@@ -146,7 +153,7 @@ def sample_box_bank(
     while len(pl_T_cf) < set_count:
         frames = sample_box_contact_sets(
             size, robot_count, 1, rng, mass=payload.mass, rest_height=payload.rest_height, config=force_closure,
-            max_tries=2000, max_holding_force=TRAINING_MAX_PAD_FORCE,
+            max_tries=2000, max_holding_force=max_pad_force,
         )[0]
         try:
             placements = lay_out_team(payload, frames, links)

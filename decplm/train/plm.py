@@ -250,6 +250,12 @@ class PLMTrainingConfig:
     """Seed of the environment's random streams, the contact-set bank and the trainer."""
     contact_set_count: int = 128
     """Random force-closure contact sets a world may start an episode with (on the box; see ``training_payload``)."""
+    contact_set_max_pad_force: float | None = 20.0
+    """Largest normal force [N] a pad of a box contact set may need to hold the box's weight (at the box's mass and
+    the lowest friction the randomization draws): sets needing more are left out of the bank
+    (:data:`decplm.sim.contact_bank.TRAINING_MAX_PAD_FORCE`, whose value is the default, says why). None keeps every
+    set the force-closure LP passes: the paper's rule ("randomly sampled on its surface subject to force-closure
+    feasibility"). Unused for another ``training_payload``."""
     training_payload: str = "box"
     """What the team trains on: ``box`` (the paper's: the box for the team size, with ``contact_set_count`` random
     force-closure contact sets), or another payload (``log``, ``barrel``, ``couch`` or a payload ``.usd`` file) with
@@ -286,6 +292,8 @@ class PLMTrainingConfig:
             raise DecplmError(f"a pinch-lift-move team has 2 to {MAX_ROBOTS} robots, got {self.robot_count}")
         if self.world_count < 1 or self.contact_set_count < 1:
             raise DecplmError("world and contact-set counts must be positive")
+        if self.contact_set_max_pad_force is not None and not self.contact_set_max_pad_force > 0:
+            raise DecplmError(f"contact_set_max_pad_force must be a positive force in N or null, got {self.contact_set_max_pad_force}")
         from decplm.usd.payload import PAYLOAD_KINDS
         from decplm.usd.scene import PAYLOAD_FILE_SUFFIXES
 

@@ -93,10 +93,11 @@ def make_plm_training_env(
     cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir
     bank = None  # another payload: the one contact set its scene plans (PLMEnv's default)
     if config.training_payload == "box":
-        # Sets the team can hold at the payload's mass on the lowest friction this run draws (TRAINING_MAX_PAD_FORCE).
+        # Sets the team can hold at the payload's mass on the lowest friction this run draws (contact_set_max_pad_force).
         bank = sample_box_bank(
             resolve_payload(scene_config), config.robot_count, config.contact_set_count, seed=config.seed, cache_dir=cache,
             force_closure=training_force_closure(env_config.randomization.friction_range),
+            max_pad_force=config.contact_set_max_pad_force,
         )
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController
