@@ -93,7 +93,7 @@ def test_the_shipped_configs_name_only_fields_that_exist():
 
     plm = sorted((ROOT / "configs" / "high_level").glob("*.json"))
     locomotion = sorted((ROOT / "configs" / "locomotion").glob("*.json"))
-    assert [p.name for p in plm] == ["train.json"] and len(locomotion) == 7
+    assert [p.name for p in plm] == ["paper.json", "train.json"] and len(locomotion) == 7
     for path in plm:
         overrides = json.loads(path.read_text())
         rest = {key: value for key, value in overrides.items() if key != "env"}
