@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "high_level" / "paper.json"
 
 SHARED_WITH_TRAIN_JSON = {
-    "curriculum.start_phase", "curriculum.min_phase_iterations", "curriculum.max_phase_iterations",
+    "curriculum.min_phase_iterations", "curriculum.max_phase_iterations",
     "runner.save_interval", "runner.model.init_noise_std", "env.rewards.payload_acceleration.weight",
 }
 """Fields the paper gives no value for that train.json sets: the paper's file takes train.json's values."""
@@ -172,3 +172,18 @@ def test_the_paper_s_training_env_builds_and_steps(paper, tmp_path):
     for _ in range(3):
         observations, reward, *_ = env.step(torch.zeros(2, 2, env.action_size))
     assert torch.isfinite(reward).all() and torch.isfinite(observations["critic"]).all()
+
+
+def test_the_command_line_s_team_size_and_phase_stand_under_the_paper_file(tmp_path, monkeypatch):
+    """The file sets no field the command line sets (``--robots``, ``--phase``, ``--seed``, ``--worlds``), so
+    ``decPLM_3r`` (``--robots 3``) or one phase alone trains under the paper's recipe too."""
+    monkeypatch.setenv("DECPLM_PLM_CONFIG", str(PAPER))
+    run = start_plm_run(
+        device="cpu", variant="const+,cf_init", robot_count=3, baseline="mappo", seed=4, phase=2, low_level=None,
+        worlds=8, iterations=None, resume=None, init=None, init_noise="checkpoint", out=str(tmp_path / "run"),
+        context=DistributedContext(),
+    )
+    config = run.config
+    assert (config.robot_count, config.seed, config.world_count) == (3, 4, 8)
+    assert (config.curriculum.start_phase, config.curriculum.auto_advance) == (2, False)
+    assert config.variant.cf_init and config.contact_set_max_pad_force is None
