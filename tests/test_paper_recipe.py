@@ -35,7 +35,7 @@ CHECKED = SHARED_WITH_TRAIN_JSON | {
     "runner.model.actor_hidden_sizes", "runner.model.max_noise_std", "runner.model.critic_per_agent",
     "env.critic_payload_state", "env.arm_reference_ik", "env.arm_squeeze_reference", "env.arm_lift_reference",
     "env.timeline.lift_rate", "env.timeline.target_lead_distance", "env.timeline.target_lead_yaw", "env.timeline.t_sync_clip",
-    "env.rewards.pad_force.weight", "env.rewards.termination_remaining_rate",
+    "env.rewards.pad_force.weight", "env.rewards.pad_force_excess.weight", "env.rewards.termination_remaining_rate",
     "env.rewards.leg_motion.start_time", "env.rewards.leg_motion.end_time", "env.rewards.leg_motion.phases",
     "env.rewards.constellation.contact_point_count", "env.rewards.constellation.contact_span",
     "env.rewards.constellation.base_cube_edge",
@@ -102,6 +102,7 @@ def test_the_paper_file_holds_the_paper_s_training_recipe(paper):
     assert env.timeline.t_sync_clip == 5.0
     # No pad-force reward, no termination penalty growing with the time left (a fixed one, as Isaac Lab's is_terminated).
     assert [env.rewards.pad_force.weight_in_phase(p) for p in (1, 2, 3)] == [0.0, 0.0, 0.0]
+    assert [env.rewards.pad_force_excess.weight_in_phase(p) for p in (1, 2, 3)] == [0.0, 0.0, 0.0]
     assert env.rewards.termination_remaining_rate == 0.0
     # "leg motion penalties during contact formation (seconds 0-4)", phase 1 "leg movement is heavily penalized",
     # phase 3 "leg movement penalties are removed".
