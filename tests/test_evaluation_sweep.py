@@ -37,7 +37,7 @@ def test_jobs_cover_team_mass_and_ood_parts_per_policy():
 
 
 def test_the_friction_hold_force_is_the_weight_over_mu_and_the_pads():
-    from decplm.sim.sweep import friction_hold_force
+    from decplm.usd.contacts import friction_hold_force
 
     assert friction_hold_force(5.0, 2, 0.8) == pytest.approx(30.65625)  # 5 kg · 9.81 m/s² / (0.8 · 2 pads)
     assert friction_hold_force(15.0, 10, 0.6) == pytest.approx(24.525)  # 147.15 N / 6

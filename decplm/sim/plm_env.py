@@ -59,7 +59,7 @@ from decplm.sim.plm_state import (
     TeamState,
 )
 from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
-from decplm.usd.contacts import GRAVITY, balanced_squeeze_shares
+from decplm.usd.contacts import balanced_squeeze_shares, friction_hold_force
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
@@ -601,7 +601,7 @@ class PLMEnv(GroupedState):
         payload_mu = mu[self.scene.payload_shapes].reshape(self.world_count, -1).min(axis=1)
         pair_mu = np.maximum(mu[self.scene.pad_shape], payload_mu[:, None]).mean(axis=1)
         mass = self.model.body_mass.numpy().astype(np.float64)[self.scene.payload_body]
-        hold = mass * GRAVITY / (pair_mu * self.robot_count)
+        hold = friction_hold_force(mass, self.robot_count, pair_mu)
         self.reward_state.pad_hold_force.assign(hold.astype(np.float32))
 
     def _write_joint_gains(self, randomized: bool) -> None:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm
-from decplm.usd.contacts import GRAVITY
+from decplm.usd.contacts import friction_hold_force
 
 PAPER_SWEEP_PARTS = ("team", "mass", "ood")
 """The paper's sweeps (SPEC 6), what a sweep runs unless told."""
@@ -140,12 +140,6 @@ class SweepConfig:
                 raise DecplmError(f"team sizes of the lose sweep must be between 2 and {MAX_ROBOTS} robots, got {list(self.lose_team_sizes)}")
         if self.contact_height is not None and not math.isfinite(self.contact_height):
             raise DecplmError(f"contact height must be a finite height above the ground [m], got {self.contact_height}")
-
-
-def friction_hold_force(mass: float, pad_count: int, friction: float) -> float:
-    """The normal force [N] each of ``pad_count`` pads must press a payload of ``mass`` [kg] with for friction alone
-    to carry its weight, the weight shared evenly: ``m g / (μ · pads)`` (the pads' faces vertical; ``friction`` μ [-])."""
-    return mass * GRAVITY / (friction * pad_count)
 
 
 def pad_payload_friction(env) -> tuple[float, float, float]:

@@ -24,6 +24,13 @@ from decplm.usd.robot import PAD_SIZE
 GRAVITY = 9.81
 
 
+def friction_hold_force(mass, pad_count: int, friction):
+    """The normal force [N] each of ``pad_count`` pads must press a payload of ``mass`` [kg] with for friction alone
+    to carry its weight, the weight shared evenly: ``m g / (μ · pads)`` (the pads' faces vertical; ``friction`` μ [-]).
+    ``mass`` and ``friction`` may be arrays (one value a world)."""
+    return mass * GRAVITY / (friction * pad_count)
+
+
 @dataclass(frozen=True)
 class ForceClosureConfig:
     """Parameters of the force-closure LP."""
