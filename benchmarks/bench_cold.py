@@ -1,5 +1,5 @@
 """Cold-start benchmark: seconds from a process's start to its first evaluation step and first training iteration,
-with an empty Warp kernel cache (issue 41, item 4: ≤ 90 s to the first ``decplm eval plm`` step, ≤ 120 s to the first
+with an empty Warp kernel cache (targets: ≤ 90 s to the first ``decplm eval plm`` step, ≤ 120 s to the first
 ``decplm train plm`` iteration on a bare GPU machine).
 
 Each measurement is a fresh Python process (``python bench_cold.py --child ...``) whose Warp kernel cache
@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_POLICY = ROOT / "assets" / "policies" / "high_level.pt"
 DEFAULT_LOW_LEVEL = ROOT / "assets" / "policies" / "locomotion.pt"
 JOBS = ("eval", "train")
-TRAIN_PHASE = 3  # issue 41 trains in phase 3
+TRAIN_PHASE = 3  # the carry: the training condition
 
 
 def job_arguments(job: str, device: str, robot_count: int, world_count: int | None, work: Path) -> list[str]:

@@ -24,7 +24,7 @@ is the step's own overhead), after ``SETTLE_STEPS`` noiseless steps have let the
 ones; ``full_graph_noisy`` is the training condition, noise on.
 
 So every row holds the settled step (``full_graph_ms``) and the training-condition step (``full_graph_noisy_ms``)
-of the same env, and their ratio ``training_over_settled`` (issue 41 asks for ≤ 1.3 at 8,192 × 2).
+of the same env, and their ratio ``training_over_settled`` (the target: ≤ 1.3 at 8,192 × 2).
 
 Robot control steps per second = world_count x robot_count / step time. The overhead is full_graph / physics − 1.
 ``decplm bench env --device cuda --worlds 256,1024,4096,8192,16384 --json OUT.json`` (Markdown beside it).

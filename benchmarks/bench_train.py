@@ -8,11 +8,11 @@ of what the trainer itself measured per iteration (TensorBoard ``perf/``):
 * ``collection_s``: one rollout of ``steps_per_env`` control steps in every world (environment, policy inference,
   storage);
 * ``update_s``: the PPO / MAPPO update on that rollout;
-* ``env_steps_per_s``: world control steps per second over both, the figure issue 5 asks for. For the
+* ``env_steps_per_s``: world control steps per second over both, the trainer's throughput. For the
   pinch-lift-move task ``robot_steps_per_s`` multiplies it by the team size.
 
 The locomotion task is one robot per world; the PLM task is ``const+, cf+`` with two robots held in one curriculum
-phase (``phase``, 3 by default: the carry, issue 41's condition; the phases differ in commands and payload mass, so in
+phase (``phase``, 3 by default: the carry, the training condition; the phases differ in commands and payload mass, so in
 contacts and solver work) with the frozen low-level policy shipped in ``assets/policies/locomotion.pt`` when present
 (else the stance is held, which is recorded in the row). Every row records ``env_steps_per_s``, ``robot_steps_per_s``,
 ``update_share`` and ``phase`` (None for locomotion, which has none).

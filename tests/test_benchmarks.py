@@ -90,7 +90,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
         assert row["iterations_timed"] >= 1 and row["collection_s"] > 0 and row["update_s"] > 0
         assert abs(row["env_steps_per_s"] * row["iteration_s"] - 4 * row["steps_per_env"]) < 1e-6 * row["env_steps_per_s"] + 1e-6
     assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
-    assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in issue 41's phase by default
+    assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in phase 3 (the carry) by default
     assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
     assert (tmp_path / "train.md").read_text().count("\n") == 4

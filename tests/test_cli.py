@@ -88,7 +88,7 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):
 
 def test_train_plm_bad_variant_is_one_line_and_non_zero(tmp_path, decplm_cli):
     run = decplm_cli
-    # 'train plm' is built (issue 6); run without arguments it would start a full training run.
+    # run without arguments it would start a full training run.
     result = run("train", "plm", "--variant", "const+,cf_sometimes", "--device", "cpu", "--out", str(tmp_path / "run"))
     assert result.returncode != 0 and result.stderr.strip().count("\n") == 0 and "variant" in result.stderr
 

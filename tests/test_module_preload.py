@@ -1,4 +1,4 @@
-"""Compiling the step's Warp modules before it first runs (issue 41's cold start): the dry pass finds every module
+"""Compiling the step's Warp modules before it first runs (a shorter cold start): the dry pass finds every module
 variant the step loads, leaves no trace in the physics, and the step then compiles nothing."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A robot lost mid-carry (issue 43): the kernels against NumPy references, the environment (the lost arm pushes
+"""A robot lost mid-carry: the kernels against NumPy references, the environment (the lost arm pushes
 nothing from the loss time on, its base stands, no other robot's observation changes, its fall and contacts end
 nothing, the draw is seeded and changes between episodes), the evaluation's report and the CLI's refusals."""
 

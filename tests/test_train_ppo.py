@@ -78,8 +78,9 @@ def test_adaptive_learning_rate_rule():
 
 
 def _reference_update(ppo: PPO, optimizer: torch.optim.Optimizer, storage, learning_rate: float) -> tuple[dict, float]:
-    """The update as it was before issue 41, kept as the reference: validated distributions, the KL read to the host
-    every minibatch for a Python-float learning rate, PyTorch's default Adam, each statistic read on its own."""
+    """The update launched op by op with a host sync per minibatch, kept as the reference: validated distributions,
+    the KL read to the host every minibatch for a Python-float learning rate, PyTorch's default Adam, each statistic
+    read on its own."""
     config = ppo.config
     advantages = storage.advantages
     advantages.copy_((advantages - advantages.mean()) / (advantages.std() + 1e-8))

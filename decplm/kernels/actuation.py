@@ -12,7 +12,7 @@ import warp as wp
 from decplm.kernels.action_layout import ARM_ACTION_COUNT, BASE_ACTIONS
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 ARM_START = wp.constant(12)

@@ -20,7 +20,7 @@ import warp as wp
 from decplm.kernels.frames import rotate_planar, yaw_of_quat
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 vec6 = wp.types.vector(length=6, dtype=wp.float32)

@@ -28,7 +28,7 @@ from decplm.kernels.frames import rotate_planar, yaw_of_quat, yaw_quat
 from decplm.kernels.rng import stream_for
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 PHASE_PINCH = wp.constant(1)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import warp as wp
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 BASE_POINT_COUNT = wp.constant(3)

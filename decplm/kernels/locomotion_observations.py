@@ -29,7 +29,7 @@ from decplm.kernels.locomotion_layout import (
 from decplm.kernels.rng import stream_for
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 

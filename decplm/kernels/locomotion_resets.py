@@ -9,7 +9,7 @@ from decplm.kernels.locomotion_layout import ARM_JOINTS, LEG_JOINTS, finite_or_z
 from decplm.kernels.rng import stream_for
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 

@@ -17,7 +17,7 @@ from decplm.kernels.frames import projected_gravity
 from decplm.kernels.locomotion_layout import FEET, LEG_JOINTS, finite_or_zero
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 TERM_NAMES: tuple[str, ...] = (

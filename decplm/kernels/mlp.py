@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import warp as wp
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 ACTIVATION_NONE = wp.constant(0)

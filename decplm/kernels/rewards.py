@@ -29,7 +29,7 @@ from decplm.kernels.constellation import (
 from decplm.kernels.frames import projected_gravity, rotate_planar, rotation_angle, yaw_of_quat
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 TERM_NAMES: tuple[str, ...] = (

@@ -20,7 +20,7 @@ from decplm.kernels.action_layout import ARM_ACTION_COUNT
 from decplm.kernels.rng import stream_for
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 NO_LOSS = -1

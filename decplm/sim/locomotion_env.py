@@ -553,7 +553,7 @@ class LocomotionEnv(GroupedState):
 LOCOMOTION_EVAL_CONDITIONS = ("undisturbed", "disturbed", "pinch_load")
 """The conditions ``decplm eval locomotion`` reports, each by name in its JSON:
 
-* ``undisturbed``: the arm folded and still, no pad forces, no kicks, no pinch load (issue 5's tracking targets);
+* ``undisturbed``: the arm folded and still, no pad forces, no kicks, no pinch load (where the ±0.4 tracking targets are met);
 * ``disturbed``: the full disturbances training uses by default (:class:`ArmDisturbanceConfig`,
   :class:`PushConfig`: random arm motions, pad forces and base kicks), no pinch load;
 * ``pinch_load``: those disturbances, and every robot-episode under a pinch's steady load (:class:`PinchLoadConfig`

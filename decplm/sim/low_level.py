@@ -23,7 +23,7 @@ from decplm.sim.policy_weights import FrozenMLP, MLPWeights, mlp_weights_from_st
 from decplm.usd.robot import ARM_FOLDED, nominal_leg_angles
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 ACTION_SCALE = 0.25

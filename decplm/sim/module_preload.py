@@ -1,4 +1,4 @@
-"""Compile every Warp module a step launches on several threads, before the step first runs (issue 41: cold start).
+"""Compile every Warp module a step launches on several threads, before the step first runs (a shorter cold start).
 
 Warp compiles a module the first time one of its kernels is launched, one module after another. Most of the step's
 modules do not exist before the step runs: MuJoCo-Warp builds its kernels as closures specialized to the model on

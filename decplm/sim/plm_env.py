@@ -63,7 +63,7 @@ from decplm.usd.contacts import balanced_squeeze_shares, friction_hold_force
 from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
-# every module of the step; issue 41).
+# every module of the step).
 wp.set_module_options({"enable_backward": False})
 
 MOVING_LINKS = 19
@@ -203,7 +203,7 @@ class PLMEnvConfig:
     preload_modules: bool | None = None
     """Before the first reset, compile every Warp module the step launches on several threads at once
     (:func:`decplm.sim.module_preload.preload_step_modules`) instead of one by one at its first launch; None: on
-    CUDA, where a fresh kernel cache otherwise compiles for minutes before the first step (issue 41)."""
+    CUDA, where a fresh kernel cache otherwise compiles for minutes before the first step."""
 
     def __post_init__(self) -> None:
         if self.phase not in PHASE_EPISODE_LENGTH:
