@@ -116,11 +116,12 @@ def _time_actor(observations: wp.array, device: str, seconds: float) -> float:
 
 
 def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: float,
-        on_row=None, solver: dict | None = None) -> list[dict]:
+        on_row=None, solver: dict | None = None, action_noise_correlation: float = 0.0) -> list[dict]:
     """Time every configuration; ``on_row(rows)`` is called after each (so a cut-short run keeps its rows).
 
     ``solver`` changes fields of the scene's :class:`~decplm.sim.scene.SolverConfig` (for A/B runs of solver
-    settings); the changes are recorded in each row."""
+    settings); the changes are recorded in each row. ``action_noise_correlation`` is the training condition's
+    :attr:`~decplm.kernels.randomization.RandomizationConfig.action_noise_correlation` (recorded in each row)."""
     from decplm.sim.devices import device_name
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.sim.scene import SolverConfig, load_scene
@@ -133,7 +134,8 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
         for robot_count in robot_counts:
             path = write_scene_usd(Path(tmp) / f"scene{robot_count}.usda", SceneConfig(payload="box", robot_count=robot_count))
             for world_count in world_counts:
-                row = {"device": device_name(device), "world_count": world_count, "robot_count": robot_count}
+                row = {"device": device_name(device), "world_count": world_count, "robot_count": robot_count,
+                       "action_noise_correlation": action_noise_correlation}
                 if solver:
                     row["solver"] = dict(solver)
                 loaded = load_scene(path, world_count, device, solver_config)
@@ -142,6 +144,7 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, solver=solver_config),
                              low_level=_random_low_level(world_count, robot_count, device))
                 env.actions.assign(actions)
+                env.randomization_config = replace(env.randomization_config, action_noise_correlation=action_noise_correlation)
                 row["full_graph_noisy_ms"] = 1e3 * _time(_graph(env._step, device), device, seconds)
                 env.randomization_config = replace(env.randomization_config, action_noise_std=0.0)
                 # The full step first: it writes the targets and brings the robots into contact, so the
@@ -185,14 +188,14 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
     return rows
 
 
-MARKDOWN_KEYS = ["device", "robot_count", "world_count", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
+MARKDOWN_KEYS = ["device", "robot_count", "world_count", "action_noise_correlation", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
                  "kernels_ms", "low_level_ms", "low_level_mlp_ms", "actor_ms", "robot_steps_per_s_full_graph", "training_over_settled",
                  "overhead_vs_physics", "graph_speedup",
                  "sane"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, robot_counts: list[int] | None = None,
-                 solver: dict | None = None) -> None:
+                 solver: dict | None = None, action_noise_correlation: float = 0.0) -> None:
     """Entry point of ``decplm bench env``."""
     from decplm.sim.devices import resolve_device
 
@@ -200,5 +203,6 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
     write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
-    write(run(device, worlds, robot_counts or ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5, on_row=write, solver=solver))
+    write(run(device, worlds, robot_counts or ROBOT_COUNTS, seconds=1.0 if device.startswith("cuda") else 0.5, on_row=write, solver=solver,
+                    action_noise_correlation=action_noise_correlation))
     print(f"wrote {json_path} and its .md table")

@@ -239,7 +239,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         "mass": wempty(W), "friction": wempty(W), "pl_force": wempty(W, wp.vec3), "pl_torque": wempty(W, wp.vec3),
         "link_scale": wempty((W, R, LINKS)), "com": wempty((W, R), wp.vec3), "gains": wempty((W, R), wp.vec2),
         "b_force": wempty((W, R), wp.vec3), "b_torque": wempty((W, R), wp.vec3), "pose_offset": wempty((W, R), wp.vec3),
-        "noisy_actions": wempty((W, R, ACTIONS)),
+        "noisy_actions": wempty((W, R, ACTIONS)), "action_noise": wp.zeros((W, R, ACTIONS), dtype=float, device=wp_device),
     }
     world_origin = wempty(W, wp.vec3)
     noise_std_wp = wp.array(noise_std, dtype=float, device=wp_device)
@@ -448,7 +448,8 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
 
     def warp_randomization():
         randomization.sample_world_randomization(a["reset_mask"], 4, step_counter_wp, rand_config, *(o[k] for k in rand_outputs))
-        randomization.add_action_noise(a["actions"], rand_config.action_noise_std, 4, step_counter_wp, o["noisy_actions"])
+        randomization.add_action_noise(a["actions"], rand_config.action_noise_std, 4, step_counter_wp, o["noisy_actions"],
+                                       episode_step=a["episode_step"], noise=o["action_noise"])
 
     world_items = torch.arange(W, device=torch_device)
 

@@ -16,7 +16,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from decplm.errors import DecplmError, NotBuiltError
+from decplm.errors import DecplmError
 from decplm.overrides import (
     LOCOMOTION_OVERRIDE_KEYS,  # noqa: F401 (tests read it here)
     eval_episode_length,
@@ -162,18 +162,6 @@ def _cmd_author_scene(args: argparse.Namespace) -> None:
     )
     path = write_scene_usd(args.output, config)
     print(f"wrote {path}")
-
-
-# ----------------------------------------------------------------------------------------------------
-# verbs whose implementation lives in other parts of the package
-# ----------------------------------------------------------------------------------------------------
-
-
-def _not_built(verb: str, issue: int) -> Callable[[argparse.Namespace], None]:
-    def run(_args: argparse.Namespace) -> None:
-        raise NotBuiltError(f"'decplm {verb}' is not built yet (tracked in issue {issue})")
-
-    return run
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -530,22 +518,21 @@ def _load_benchmark(name: str):
 
 def _cmd_bench(args: argparse.Namespace) -> None:
     module_name = {"kernels": "bench_kernels", "env": "bench_env", "train": "bench_train", "cold": "bench_cold"}[args.target]
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / f"{module_name}.py"
-    if not path.exists():
-        issue = {"kernels": 3, "env": 4, "train": 5}[args.target]
-        raise NotBuiltError(f"'decplm bench {args.target}' is not built yet (tracked in issue {issue})")
     module = _load_benchmark(module_name)
     extra = {}
-    if args.solver is not None and args.target != "env":
-        raise DecplmError("--solver applies to 'decplm bench env' only")
+    if (args.solver is not None or args.action_noise_correlation is not None) and args.target != "env":
+        raise DecplmError("--solver and --action-noise-correlation apply to 'decplm bench env' only")
     if args.robots is not None and args.target not in ("env", "cold"):
         raise DecplmError("--robots applies to 'decplm bench env' and 'decplm bench cold' only")
     if (args.phase is not None or args.tasks is not None) and args.target != "train":
         raise DecplmError("--phase and --tasks apply to 'decplm bench train' only")
     if args.target == "env":
+        from decplm.kernels.randomization import RandomizationConfig
         from decplm.sim.scene import solver_overrides
 
-        extra = {"robot_counts": args.robots, "solver": solver_overrides(args.solver)}
+        correlation = 0.0 if args.action_noise_correlation is None else args.action_noise_correlation
+        RandomizationConfig(action_noise_correlation=correlation)  # refuses a value outside [0, 1)
+        extra = {"robot_counts": args.robots, "solver": solver_overrides(args.solver), "action_noise_correlation": correlation}
     elif args.target == "cold":
         extra = {"robot_counts": args.robots}
     elif args.target == "train":
@@ -771,6 +758,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train: locomotion, plm or both (default locomotion,plm)")
     p.add_argument("--solver", default=None, help='env: SolverConfig fields to change, as JSON, e.g. \'{"iterations": 10}\' '
                    "(recorded in each row)")
+    p.add_argument("--action-noise-correlation", type=float, default=None, metavar="RHO",
+                   help="env: the training condition's action noise as an AR(1) process of this step-to-step "
+                   "correlation (default 0: independent draws; recorded in each row)")
     p.set_defaults(func=_cmd_bench)
 
     # export / demo -----------------------------------------------------------------------------------

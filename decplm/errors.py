@@ -9,12 +9,6 @@ class DecplmError(Exception):
     exit_code = 2
 
 
-class NotBuiltError(DecplmError):
-    """A verb of the command line whose implementation does not exist yet."""
-
-    exit_code = 3
-
-
 class ForceClosureError(DecplmError):
     """A contact set that cannot hold the payload (the force-closure LP is infeasible)."""
 

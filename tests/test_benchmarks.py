@@ -35,15 +35,19 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
 
     out = tmp_path / "env.json"
     solver = '{"iterations": 5, "njmax": 600, "nconmax": 150}'  # the old fixed capacities, for an A/B run
-    assert main(["bench", "env", "--device", "cpu", "--worlds", "2", "--robots", "2", "--solver", solver, "--json", str(out)]) == 0
+    assert main(["bench", "env", "--device", "cpu", "--worlds", "2", "--robots", "2", "--solver", solver,
+                 "--action-noise-correlation", "0.9", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     (row,) = data["rows"]
     assert row["robot_count"] == 2 and row["solver"] == json.loads(solver) and row["sane"] and row["physics_ms"] > 0
+    assert row["action_noise_correlation"] == 0.9
     assert data["commit"] == git_commit() and data["software"]["warp-lang"] == version("warp-lang")
     assert row["settle_steps"] > 0 and row["full_graph_ms"] > 0
     assert row["training_over_settled"] == pytest.approx(row["full_graph_noisy_ms"] / row["full_graph_ms"])
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
+    assert main(["bench", "env", "--action-noise-correlation", "1.0", "--json", str(out)]) != 0
+    assert main(["bench", "kernels", "--action-noise-correlation", "0.5", "--json", str(out)]) != 0
 
 
 def test_cold_start_benchmark_measures_a_child_in_its_own_kernel_cache(tmp_path, monkeypatch):

@@ -7,6 +7,7 @@ import pytest
 import warp as wp
 from test_kernels_reference import SIZES, PcgStream, from_warp, stream_for
 
+from decplm.errors import DecplmError
 from decplm.kernels import randomization
 from decplm.kernels.commands import PHASE_LIFT, PHASE_PINCH
 
@@ -97,6 +98,37 @@ def test_action_noise_matches_reference_and_statistics(device):
     np.testing.assert_allclose(sample.mean() / CONFIG.action_noise_std, 0.0, atol=0.01)
     np.testing.assert_array_equal(sample, _action_noise(device, 21, 4))
     assert not np.allclose(sample, _action_noise(device, 22, 4))
+
+
+def test_correlated_action_noise_is_an_ar1_process_restarted_at_each_episode(device):
+    """ρ > 0: n ← ρ n + √(1 − ρ²) σ ε from step to step, drawn afresh (σ ε) where the episode's step is 0; the
+    same draws ε as the independent noise. Over many steps its std stays σ and its lag-1 correlation is ρ."""
+    W, R, A, rho, std = 512, 2, 9, 0.9, CONFIG.action_noise_std
+    actions = np.random.default_rng(1).normal(size=(W, R, A)).astype(np.float32)
+    episode_step = np.zeros(W, np.int32)
+    noise = wp.zeros((W, R, A), dtype=float, device=device)
+    out = wp.empty((W, R, A), dtype=float, device=device)
+    expected_noise = np.zeros((W, R, A))
+    samples = []
+    for step in range(40):
+        episode_step[: W // 4] = 0 if step == 20 else episode_step[: W // 4]  # a quarter of the worlds restart at 20
+        randomization.add_action_noise(
+            wp.array(actions, dtype=float, device=device), std, 7, wp.array([step], dtype=wp.int32, device=device), out,
+            correlation=rho, episode_step=wp.array(episode_step, dtype=wp.int32, device=device), noise=noise,
+        )
+        stream = PcgStream(stream_for(7, step, np.arange(W * R)))
+        draws = std * np.stack([stream.randn() for _ in range(A)], -1).reshape(W, R, A)
+        fresh = (episode_step == 0)[:, None, None]
+        expected_noise = np.where(fresh, draws, rho * expected_noise + np.sqrt(1 - rho * rho) * draws)
+        np.testing.assert_allclose(out.numpy(), actions + expected_noise, atol=1e-5)
+        samples.append(noise.numpy().copy())
+        episode_step += 1
+    series = np.stack(samples[1:20])  # one stretch without restarts
+    np.testing.assert_allclose(series.std() / std, 1.0, atol=0.05)
+    lag1 = np.mean(series[1:] * series[:-1]) / np.mean(series * series)
+    assert abs(lag1 - rho) < 0.03
+    with pytest.raises(DecplmError, match="action_noise_correlation"):
+        randomization.RandomizationConfig(action_noise_correlation=1.0)
 
 
 @pytest.mark.parametrize("before_the_lift", [False, True])

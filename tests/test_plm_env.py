@@ -597,3 +597,19 @@ def test_the_friction_hold_force_follows_each_worlds_payload_mass_and_pad_fricti
     np.testing.assert_allclose(env.reward_state.pad_hold_force.numpy(), mass * 9.81 / (pair * 2), rtol=1e-5)
     env.set_payload_mass(np.array([4.0, 10.0]))
     np.testing.assert_allclose(env.reward_state.pad_hold_force.numpy(), np.array([4.0, 10.0]) * 9.81 / (pair * 2), rtol=1e-5)
+
+
+def test_correlated_action_noise_reaches_the_step(scene_path):
+    """With ``action_noise_correlation`` 0.9 the executed actions' noise changes little from one step to the next;
+    drawn independently (the default) it changes by about σ √2."""
+    from decplm.kernels.randomization import RandomizationConfig
+
+    changes = {}
+    for rho in (0.0, 0.9):
+        env = make_env(scene_path, seed=4, randomize=True, randomization=RandomizationConfig(action_noise_correlation=rho))
+        env.actions.zero_()
+        env.step()
+        first = env.actuation.noisy_actions.numpy().copy()
+        env.step()
+        changes[rho] = np.abs(env.actuation.noisy_actions.numpy() - first).mean() / env.randomization_config.action_noise_std
+    assert changes[0.0] > 0.8 and changes[0.9] < 0.5, changes

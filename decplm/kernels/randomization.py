@@ -7,10 +7,12 @@ counter at its reset and its index, so a run is reproducible from its seed.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import warp as wp
 
+from decplm.errors import DecplmError
 from decplm.kernels.commands import PHASE_PINCH
 from decplm.kernels.rng import stream_for
 
@@ -59,9 +61,19 @@ class RandomizationConfig:
     initial_yaw_offset: float = 0.1
     """Half-range [rad] of each robot's initial yaw offset from its nominal start."""
     action_noise_std: float = 0.02
-    """Standard deviation [-] of the Gaussian noise added to every high-level action, per step."""
+    """Standard deviation [-] of the Gaussian noise added to every high-level action."""
+    action_noise_correlation: float = 0.0
+    """Correlation ``ρ`` [-] of the action noise from one control step to the next: an AR(1) process
+    ``n ← ρ n + √(1 − ρ²) σ ε`` with the same stationary standard deviation ``σ`` (:attr:`action_noise_std`), drawn
+    afresh at each episode's first step. 0 (the default) draws it independently every step. Each step's noise then
+    jumps the arm's joint targets, and the solver needs about 3-4× the iterations of steady targets to settle the
+    pads' contacts (the training condition's extra cost); at ρ = 0.9 the step-to-step change is 0.45 σ."""
     pinch_payload_mass: float = 100.0
     """Payload mass [kg] in phase 1, heavy so it does not move while robots learn to pinch."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.action_noise_correlation) and 0.0 <= self.action_noise_correlation < 1.0):
+            raise DecplmError(f"action_noise_correlation must be in [0, 1), got {self.action_noise_correlation}")
 
     def for_phase(self, phase: int) -> RandomizationConfig:
         """This config with the phase's payload mass (phase 1: fixed ``pinch_payload_mass``)."""
@@ -128,14 +140,22 @@ def sample_world_randomization_kernel(
 def add_action_noise_kernel(
     actions: wp.array3d(dtype=float),
     std: float,
+    correlation: float,
     seed: int,
     step_counter: wp.array(dtype=wp.int32),
+    episode_step: wp.array(dtype=wp.int32),
+    noise: wp.array3d(dtype=float),
     noisy_actions: wp.array3d(dtype=float),
 ):
     world, robot = wp.tid()
     state = stream_for(seed, step_counter[0], world * actions.shape[1] + robot)
+    fresh = episode_step[world] == 0 or correlation == 0.0  # independent draws need (and read) no state
+    innovation = wp.sqrt(1.0 - correlation * correlation)
     for k in range(actions.shape[2]):
-        noisy_actions[world, robot, k] = actions[world, robot, k] + std * wp.randn(state)
+        draw = std * wp.randn(state)
+        value = wp.where(fresh, draw, correlation * noise[world, robot, k] + innovation * draw)
+        noise[world, robot, k] = value
+        noisy_actions[world, robot, k] = actions[world, robot, k] + value
 
 
 def sample_world_randomization(
@@ -205,8 +225,13 @@ def sample_world_randomization(
     )
 
 
-def add_action_noise(actions: wp.array, std: float, seed: int, step_counter: wp.array, noisy_actions: wp.array) -> None:
-    """Adds Gaussian noise of standard deviation ``std`` to every action, one stream per (step, world, robot).
+def add_action_noise(
+    actions: wp.array, std: float, seed: int, step_counter: wp.array, noisy_actions: wp.array,
+    correlation: float = 0.0, episode_step: wp.array | None = None, noise: wp.array | None = None,
+) -> None:
+    """Adds Gaussian noise of standard deviation ``std`` to every action, one stream per (step, world, robot); with a
+    ``correlation`` ρ > 0 the noise is an AR(1) process across steps (:attr:`RandomizationConfig.action_noise_correlation`),
+    restarted at each episode's first step.
 
     Args:
         actions: ``(world, robot, action)`` float high-level actions [-].
@@ -214,11 +239,20 @@ def add_action_noise(actions: wp.array, std: float, seed: int, step_counter: wp.
         seed: run seed.
         step_counter: ``(1,)`` int32 global step index on the device.
         noisy_actions: ``(world, robot, action)`` float output.
+        correlation: ρ in [0, 1).
+        episode_step: ``(world,)`` int32 steps since each episode began (0: draw afresh); None: every step is fresh.
+        noise: ``(world, robot, action)`` float the process's state, updated (None: a scratch array, for ρ = 0).
     """
+    if correlation > 0.0 and (episode_step is None or noise is None):
+        raise ValueError("correlated action noise needs the episode steps and the noise state it carries between steps")
+    if episode_step is None:
+        episode_step = wp.zeros(actions.shape[0], dtype=wp.int32, device=actions.device)
+    if noise is None:
+        noise = wp.zeros(actions.shape, dtype=float, device=actions.device)
     wp.launch(
         add_action_noise_kernel,
         dim=actions.shape[:2],
-        inputs=[actions, float(std), seed, step_counter],
-        outputs=[noisy_actions],
+        inputs=[actions, float(std), float(correlation), seed, step_counter, episode_step],
+        outputs=[noise, noisy_actions],
         device=noisy_actions.device,
     )

@@ -427,7 +427,8 @@ class PLMEnv(GroupedState):
             joint_positions=z((W, R, 18)), joint_velocities=z((W, R, 18)), previous_joint_velocities=z((W, R, 18)), joint_torques=z((W, R, 18)),
         )
         self.actuation = ActuationState(
-            actions=z((W, R, ACTION_SIZE)), noisy_actions=z((W, R, ACTION_SIZE)), previous_actions=z((W, R, ACTION_SIZE)),
+            actions=z((W, R, ACTION_SIZE)), noisy_actions=z((W, R, ACTION_SIZE)), action_noise=z((W, R, ACTION_SIZE)),
+            previous_actions=z((W, R, ACTION_SIZE)),
             leg_targets=as_f32(np.broadcast_to(nominal[:12], (W, R, 12))), joint_targets=z((W, R, 18)), base_commands=z((W, R), wp.vec3),
             robot_lost=z((W, R), wp.int32),
         )
@@ -802,6 +803,8 @@ class PLMEnv(GroupedState):
             randomization.add_action_noise(
                 actions=act.actions, std=self.randomization_config.action_noise_std, seed=cfg.seed + 2,
                 step_counter=self.episode.step_counter, noisy_actions=act.noisy_actions,
+                correlation=self.randomization_config.action_noise_correlation, episode_step=self.episode.episode_step,
+                noise=act.action_noise,
             )
         else:
             wp.copy(act.noisy_actions, act.actions)

@@ -47,6 +47,9 @@ class ActuationState:
     """``(world, robot, ACTION_SIZE)`` float high-level actions [-], written by the caller before each step."""
     noisy_actions: wp.array
     """``(world, robot, ACTION_SIZE)`` float the actions with the randomized action noise: what the robots execute."""
+    action_noise: wp.array
+    """``(world, robot, ACTION_SIZE)`` float the action noise of this step, the state of its AR(1) process
+    (:attr:`decplm.kernels.randomization.RandomizationConfig.action_noise_correlation`)."""
     previous_actions: wp.array
     """``(world, robot, ACTION_SIZE)`` float the executed actions of the last control step [-]."""
     leg_targets: wp.array
