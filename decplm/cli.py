@@ -409,6 +409,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         expected_low_levels,
         pending_jobs,
         run_sweep,
+        skipped_jobs,
         write_sweep_outputs,
     )
 
@@ -425,6 +426,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains)
         jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
+        for line in skipped_jobs(config):
+            print(f"decplm: sweep: {line}")
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
             def on_job(job, index, total):

@@ -338,6 +338,51 @@ def test_a_warm_start_on_another_team_size_takes_the_actor_and_starts_the_critic
         runner.initialize_from(centralized_dir / "checkpoints" / "last.pt")
 
 
+def test_a_centralized_checkpoint_is_evaluated_as_one_network_for_its_team(trained_runs, tmp_path):
+    """``make_plm_policy`` gives a centralized run's checkpoint as one network over the team's joint observation
+    (robot 0's first), whose joint action is each robot's, as the trained torch network computes; on another team
+    size it is refused."""
+    import warp as wp
+
+    from decplm.sim.evaluation import CentralizedPolicy
+    from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
+    from decplm.sim.policy_sources import make_plm_policy
+    from decplm.train.checkpoint import actor_critic_from_checkpoint
+    from decplm.usd.scene import SceneConfig, write_scene_usd
+
+    _, run_dir, _ = trained_runs["centralized"]
+    path = run_dir / "checkpoints" / "last.pt"
+    policy = make_plm_policy(str(path))
+    assert isinstance(policy, CentralizedPolicy) and policy.team_size == 2
+    env = PLMEnv(write_scene_usd(tmp_path / "box2.usda", SceneConfig(payload="box", robot_count=2)),
+                 PLMEnvConfig(world_count=3, device="cpu", phase=2))
+    policy.bind(env)
+    policy.act(env)
+    network = actor_critic_from_checkpoint(load_checkpoint(path))
+    with torch.no_grad():
+        joint = network.policy_normalizer(wp.to_torch(env.observations["policy"]).reshape(3, 1, -1))
+        expected = network.actor.mean_net(joint).reshape(3, 2, 9)
+    np.testing.assert_allclose(env.actions.numpy(), expected.numpy(), atol=1e-5)
+    env3 = PLMEnv(write_scene_usd(tmp_path / "box3.usda", SceneConfig(payload="box", robot_count=3)),
+                  PLMEnvConfig(world_count=1, device="cpu", phase=2))
+    with pytest.raises(DecplmError, match="centralized policy for 2 robots; this scene has 3"):
+        policy.bind(env3)
+
+
+def test_a_sweep_runs_a_centralized_policy_on_its_own_team_size_only(trained_runs):
+    """The paper's out-of-distribution table has the centralized baseline on the 2-robot log only: a sweep keeps a
+    centralized policy's jobs of its team size, says which it skipped, and leaves a shared actor's alone."""
+    from decplm.sim.sweep import SweepConfig, skipped_jobs, sweep_jobs
+
+    central = str(trained_runs["centralized"][1] / "checkpoints" / "last.pt")
+    shared = str(trained_runs["mappo-const+,cf+"][1] / "checkpoints" / "last.pt")
+    config = SweepConfig(policies=(("central", central), ("team", shared)), parts=("team", "ood"), team_sizes=(2, 3))
+    jobs = [(j["policy"], j["payload"], j["robots"]) for j in sweep_jobs(config)]
+    assert jobs == [("central", "box", 2), ("central", "log", 2),
+                    ("team", "box", 2), ("team", "box", 3), ("team", "log", 2), ("team", "barrel", 3), ("team", "couch", 5)]
+    assert skipped_jobs(config) == ["central acts for a team of 2 only (centralized): its jobs with 3, 5 robots are skipped"]
+
+
 def test_two_robot_actor_runs_on_six_robots(trained_runs, tmp_path):
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.usd.scene import SceneConfig, write_scene_usd

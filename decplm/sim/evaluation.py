@@ -285,6 +285,59 @@ class MLPPolicy:
         self.network.evaluate(env.observations["policy"], env.actions)
 
 
+def centralized_team_size(checkpoint: Mapping[str, Any]) -> int | None:
+    """The team size a ``--baseline centralized`` checkpoint acts for (its policy group holds that many robots'
+    observations), or None for a checkpoint of a shared per-robot actor, which any team size runs."""
+    if checkpoint.get("plm", {}).get("baseline") != "centralized":
+        return None
+    return len(checkpoint.get("observation_layout", {}).get("policy", [])) // len(actor_observation_layout())
+
+
+class CentralizedPolicy(MLPPolicy):
+    """The centralized baseline's trained policy: one network for a team of exactly ``team_size`` robots, reading
+    their policy observations side by side (robot 0's first) and writing their actions side by side, as
+    :class:`decplm.train.plm.CentralizedTeamEnv` trained it.
+
+    Args:
+        weights: the network's parameters (``team_size × 66`` inputs, ``team_size × 9`` outputs).
+        team_size: robots it acts for.
+        name: what results call it.
+    """
+
+    def __init__(self, weights, team_size: int, name: str = "centralized"):
+        if weights.input_size != team_size * ACTOR_OBSERVATION_SIZE or weights.output_size != team_size * ACTION_SIZE:
+            raise CheckpointMismatchError(
+                f"{name}: the centralized network maps {weights.input_size} -> {weights.output_size}, a team of "
+                f"{team_size} needs {team_size * ACTOR_OBSERVATION_SIZE} -> {team_size * ACTION_SIZE}"
+            )
+        self.weights, self.team_size, self.name = weights, team_size, name
+        self.network = None
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: Mapping[str, Any], name: str = "checkpoint") -> CentralizedPolicy:
+        """The network of a ``--baseline centralized`` training checkpoint."""
+        from decplm.sim.policy_weights import mlp_weights_from_state_dict
+
+        team_size = centralized_team_size(checkpoint)
+        activation = checkpoint.get("config", {}).get("model", {}).get("activation", "elu")
+        return cls(mlp_weights_from_state_dict(checkpoint["model"], activation=activation), team_size, name)
+
+    def bind(self, env: PLMEnv) -> None:
+        from decplm.sim.policy_weights import FrozenMLP
+
+        if env.robot_count != self.team_size:
+            raise DecplmError(f"{self.name} is a centralized policy for {self.team_size} robots; this scene has "
+                              f"{env.robot_count}")
+        W, R = env.world_count, env.robot_count
+        self.network = FrozenMLP(self.weights, W, 1, env.device)
+        # Views of the env's (world, robot, ...) buffers as one joint row a world: no copies.
+        self._joint_observations = env.observations["policy"].reshape((W, 1, R * ACTOR_OBSERVATION_SIZE))
+        self._joint_actions = env.actions.reshape((W, 1, R * ACTION_SIZE))
+
+    def act(self, env: PLMEnv) -> None:
+        self.network.evaluate(self._joint_observations, self._joint_actions)
+
+
 # ----------------------------------------------------------------------------------------------------
 # scenes
 # ----------------------------------------------------------------------------------------------------

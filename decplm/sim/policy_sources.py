@@ -11,6 +11,7 @@ Importing this module imports neither Warp nor torch (the command line does, at 
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,13 @@ def load_policy_checkpoint(path: str | Path) -> dict[str, Any]:
 
 def make_plm_policy(spec: str):
     """The policy ``spec`` names: ``scripted``, ``reference``, an exported ``.onnx`` actor or a training checkpoint."""
-    from decplm.sim.evaluation import MLPPolicy, ReferencePolicy, ScriptedPolicy
+    from decplm.sim.evaluation import (
+        CentralizedPolicy,
+        MLPPolicy,
+        ReferencePolicy,
+        ScriptedPolicy,
+        centralized_team_size,
+    )
 
     if spec == "scripted":
         return ScriptedPolicy()
@@ -44,7 +51,23 @@ def make_plm_policy(spec: str):
         from decplm.sim.decentralized import DecentralizedOnnxPolicy
 
         return DecentralizedOnnxPolicy(path)
-    return MLPPolicy.from_checkpoint(load_policy_checkpoint(path), name=str(path))
+    checkpoint = load_policy_checkpoint(path)
+    if centralized_team_size(checkpoint) is not None:
+        return CentralizedPolicy.from_checkpoint(checkpoint, name=str(path))
+    return MLPPolicy.from_checkpoint(checkpoint, name=str(path))
+
+
+@lru_cache(maxsize=64)
+def fixed_team_size(spec: str) -> int | None:
+    """The one team size the policy ``spec`` names can act for (a centralized checkpoint's), or None: the scripted
+    and reference controllers, exported actors and every per-robot actor run on any team. A spec that is not a
+    readable checkpoint file is None here (``make_plm_policy`` names what is wrong with it)."""
+    from decplm.sim.evaluation import centralized_team_size
+
+    path = Path(spec)
+    if spec in ("scripted", "reference") or path.suffix.lower() == ".onnx" or not path.is_file():
+        return None
+    return centralized_team_size(load_policy_checkpoint(path))
 
 
 def demo_team(spec: str | None = None) -> tuple[Any, dict[str, Any], str | None]:

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm
+from decplm.sim.policy_sources import fixed_team_size
 from decplm.usd.contacts import friction_hold_force
 
 PAPER_SWEEP_PARTS = ("team", "mass", "ood")
@@ -225,7 +226,30 @@ def check_sweep(config: SweepConfig, low_level: str | None = None, reference_gai
 
 
 def sweep_jobs(config: SweepConfig) -> list[dict]:
-    """Every (part, policy, payload, robots, mass) the sweep runs, in order; mass None = the payload's own."""
+    """Every (part, policy, payload, robots, mass) the sweep runs, in order; mass None = the payload's own. A
+    policy that acts for one team size only (the centralized baseline's) runs the jobs of that size
+    (:func:`skipped_jobs` names the rest)."""
+    return [job for job in _all_jobs(config) if _fits(job)]
+
+
+def skipped_jobs(config: SweepConfig) -> list[str]:
+    """What :func:`sweep_jobs` leaves out and why, one line a policy."""
+    lines = []
+    for name, spec in config.policies:
+        team = fixed_team_size(spec)
+        left = sorted({j["robots"] for j in _all_jobs(config) if j["policy"] == name and not _fits(j)})
+        if left:
+            lines.append(f"{name} acts for a team of {team} only (centralized): its jobs with "
+                         f"{', '.join(map(str, left))} robots are skipped")
+    return lines
+
+
+def _fits(job: dict) -> bool:
+    team = fixed_team_size(job["spec"])
+    return team is None or job["robots"] == team
+
+
+def _all_jobs(config: SweepConfig) -> list[dict]:
     jobs = []
     for name, spec in config.policies:
         if "team" in config.parts:
