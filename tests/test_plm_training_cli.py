@@ -215,3 +215,21 @@ def test_distributed_train_plm_keeps_two_processes_in_lockstep(tmp_path):
     # Both processes' worlds count: 2 processes x 2 worlds x 4 steps x 2 iterations.
     assert checkpoint["global_step"] == 2 * 2 * 4 * 2
     assert len(list(run_dir.rglob("events.out.tfevents*"))) == 1
+
+
+@pytest.mark.parametrize("phase", [None, 2])
+def test_phase_on_the_command_line_holds_over_a_config_files_curriculum(tmp_path, monkeypatch, phase):
+    """``DECPLM_PLM_CONFIG`` sets fields of a new run; ``--phase`` (given) holds over a file that starts elsewhere,
+    and without it the file's curriculum stands (configs/high_level/train.json starts in phase 1, auto-advancing)."""
+    from decplm.train.distributed import DistributedContext
+    from decplm.train.plm_task import start_plm_run
+
+    monkeypatch.setenv("DECPLM_PLM_CONFIG", str(Path(__file__).resolve().parent.parent / "configs/high_level/train.json"))
+    run = start_plm_run(
+        device="cpu", variant="const+,cf+", robot_count=2, baseline="mappo", seed=0, phase=phase, low_level=None,
+        worlds=2, iterations=1, resume=None, init=None, init_noise="checkpoint", out=str(tmp_path / "run"),
+        context=DistributedContext(),
+    )
+    curriculum = run.config.curriculum
+    assert (curriculum.start_phase, curriculum.auto_advance) == ((1, True) if phase is None else (2, False))
+    assert curriculum.min_phase_iterations == 100  # the file's own fields still apply

@@ -284,8 +284,6 @@ def start_plm_run(
                 raise DecplmError(f"--low-level checkpoint {low_level} does not exist")
             data["low_level_policy"] = str(Path(low_level).resolve())
         data["world_count"] = 2048 if device.startswith("cuda") else 64
-        if phase is not None:
-            data["curriculum"].update(start_phase=phase, auto_advance=False)
     if not isinstance(overrides, dict):
         raise DecplmError(f"{PLM_CONFIG_ENV}={os.environ[PLM_CONFIG_ENV]}: expected a dict of PLMTrainingConfig fields, got {overrides!r}")
     # `env` is a dict of PLMEnvConfig overrides itself (checked field by field when the env is built): merged. The
@@ -294,6 +292,9 @@ def start_plm_run(
         data["env"] = merge_dicts(data.get("env") or {}, overrides["env"])
     rest = {key: value for key, value in overrides.items() if key != "env"}
     config = apply_overrides(PLMTrainingConfig.from_dict(data), rest, PLM_CONFIG_ENV)
+    if phase is not None and not resume:
+        # After the file: --phase on the command line holds, whatever curriculum the file starts with.
+        config = dataclasses.replace(config, curriculum=dataclasses.replace(config.curriculum, start_phase=phase, auto_advance=False))
     if worlds and resume and worlds != config.world_count:
         # The checkpoint's pending episodes and counters are per world.
         raise DecplmError(f"a resumed run keeps its {config.world_count} worlds; drop --worlds or start a new run with --init")
