@@ -39,41 +39,19 @@ TERM_NAMES: tuple[str, ...] = (
 
 TERM_COUNT = len(TERM_NAMES)
 
-
-TERM_TRACK_LIN_VEL = wp.constant(0)
-
-
-TERM_TRACK_ANG_VEL = wp.constant(1)
-
-
-TERM_LIN_VEL_Z = wp.constant(2)
-
-
-TERM_ANG_VEL_XY = wp.constant(3)
-
-
-TERM_JOINT_TORQUES = wp.constant(4)
-
-
-TERM_JOINT_ACCELERATIONS = wp.constant(5)
-
-
-TERM_ACTION_RATE = wp.constant(6)
-
-
-TERM_FEET_AIR_TIME = wp.constant(7)
-
-
-TERM_FLAT_ORIENTATION = wp.constant(8)
-
-
-TERM_BASE_HEIGHT = wp.constant(9)
-
-
-TERM_HIP_DEVIATION = wp.constant(10)
-
-
-TERM_STANDING_FEET_UP = wp.constant(11)
+# Buffer indices, as Warp constants so the kernels can use them.
+TERM_TRACK_LIN_VEL = wp.constant(TERM_NAMES.index("track_lin_vel_xy"))
+TERM_TRACK_ANG_VEL = wp.constant(TERM_NAMES.index("track_ang_vel_z"))
+TERM_LIN_VEL_Z = wp.constant(TERM_NAMES.index("lin_vel_z"))
+TERM_ANG_VEL_XY = wp.constant(TERM_NAMES.index("ang_vel_xy"))
+TERM_JOINT_TORQUES = wp.constant(TERM_NAMES.index("joint_torques"))
+TERM_JOINT_ACCELERATIONS = wp.constant(TERM_NAMES.index("joint_accelerations"))
+TERM_ACTION_RATE = wp.constant(TERM_NAMES.index("action_rate"))
+TERM_FEET_AIR_TIME = wp.constant(TERM_NAMES.index("feet_air_time"))
+TERM_FLAT_ORIENTATION = wp.constant(TERM_NAMES.index("flat_orientation"))
+TERM_BASE_HEIGHT = wp.constant(TERM_NAMES.index("base_height"))
+TERM_HIP_DEVIATION = wp.constant(TERM_NAMES.index("hip_deviation"))
+TERM_STANDING_FEET_UP = wp.constant(TERM_NAMES.index("standing_feet_up"))
 
 
 @dataclass(frozen=True)
