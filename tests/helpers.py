@@ -1,5 +1,5 @@
 """Small shared pieces for tests: stepping a loaded scene eagerly or through a captured graph; a ``decplm`` command
-run in the test's own process; a script of the repository loaded as a module."""
+run in the test's own process; a script of the repository loaded as a module; a policy that does nothing."""
 
 from __future__ import annotations
 
@@ -80,3 +80,19 @@ def run_main(args, capfd) -> tuple[int, str, str]:
         code = exc.code if isinstance(exc.code, int) else 1
     out, err = capfd.readouterr()
     return code, out, err
+
+
+class StillPolicy:
+    """Zero actions (:class:`decplm.sim.evaluation.Policy`): the arms stay at their contact reference, the base
+    command is zero."""
+
+    name = "still"
+
+    def bind(self, env):
+        pass
+
+    def reset(self, env):
+        pass
+
+    def act(self, env):
+        env.actions.zero_()

@@ -9,21 +9,7 @@ from pathlib import Path
 import pytest
 
 from decplm.sim.sweep import COLUMNS, SweepConfig, pending_jobs, read_rows, run_sweep, sweep_jobs, write_sweep_outputs
-
-
-class StillPolicy:
-    """Zero actions: the arms stay at their contact reference, the base command is zero."""
-
-    name = "still"
-
-    def bind(self, env):
-        pass
-
-    def reset(self, env):
-        pass
-
-    def act(self, env):
-        env.actions.zero_()
+from tests.helpers import StillPolicy
 
 
 def test_jobs_cover_team_mass_and_ood_parts_per_policy():

@@ -226,18 +226,7 @@ def test_a_gltf_scene_is_one_payload_with_its_node_transforms_and_y_up(tmp_path)
 def test_a_sweep_runs_mesh_files_in_its_ood_part_and_resumes(mesh_dir, tmp_path):
     from decplm.cli import build_parser
     from decplm.sim.sweep import SweepConfig, check_ood_files, pending_jobs, read_rows, run_sweep
-
-    class StillPolicy:
-        name = "still"
-
-        def bind(self, env):
-            pass
-
-        def reset(self, env):
-            pass
-
-        def act(self, env):
-            env.actions.zero_()
+    from tests.helpers import StillPolicy
 
     box = str(mesh_dir / "box.obj")
     args = build_parser().parse_args(["sweep", "--out", "x", "--ood-payload", f"{box}:2:2.5", "--ood-payload", "crate.usda:3"])
