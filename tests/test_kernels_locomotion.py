@@ -123,12 +123,16 @@ def test_foot_contacts_and_air_time(device):
 
 
 def test_leg_torques_are_clipped_pd(device):
+    """The legs' torque estimate is the PD estimate over each robot's first 12 joints (the arm's 6 after them unread)."""
+    from decplm.kernels.actuation import estimate_pd_torques
+
     rng = np.random.default_rng(2)
     targets, q, qd = rng.normal(size=(4, 2, 12)), rng.normal(size=(4, 2, 18)), rng.normal(size=(4, 2, 18))
     kp, kd, limit = rng.uniform(20, 60, 12), rng.uniform(0.5, 2, 12), rng.uniform(5, 30, 12)
     out = wp.zeros((4, 2, 12), dtype=float, device=device)
     f = lambda a: to_warp(a, float, device)
-    L.estimate_leg_torques(f(targets), f(q), f(qd), f(kp), f(kd), f(limit), out)
+    per_leg = lambda a: f(np.broadcast_to(a, (4, 2, 12)).copy())
+    estimate_pd_torques(f(targets), f(q), f(qd), per_leg(kp), per_leg(kd), per_leg(limit), out)
     expected = np.clip(kp * (targets - q[..., :12]) - kd * qd[..., :12], -limit, limit)
     np.testing.assert_allclose(from_warp(out), expected, rtol=1e-5, atol=1e-4)
     assert (np.abs(expected) == limit).any()  # the clip is exercised

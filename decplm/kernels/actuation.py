@@ -234,7 +234,9 @@ def estimate_pd_torques(
     effort_limit: wp.array,
     torques: wp.array,
 ) -> None:
-    """The solver's PD torque ``clip(k_p (q* − q) − k_d q̇, ±τ_max)`` per joint [N·m], all ``(world, robot, 18)``.
+    """The solver's PD torque ``clip(k_p (q* − q) − k_d q̇, ±τ_max)`` per joint [N·m], ``(world, robot, J)``: the
+    first ``J`` joints of each robot (18 for the PLM env, its 12 legs for the locomotion env), targets, gains and
+    torques ``(world, robot, J)``, positions and velocities ``(world, robot, ≥ J)``.
 
     MuJoCo applies this force inside its step; recomputing it here from the same gains avoids reading solver
     internals, and matches to the integrator's implicit damping term.

@@ -33,7 +33,7 @@ counter and the item index only.
 
 The families: :mod:`~decplm.kernels.locomotion_layout` (counts, observation fields and offsets, shared helpers),
 :mod:`~decplm.kernels.locomotion_observations` (observations, velocity commands),
-:mod:`~decplm.kernels.locomotion_rewards` (feet, torque estimate, reward terms, terminations),
+:mod:`~decplm.kernels.locomotion_rewards` (feet, reward terms, terminations),
 :mod:`~decplm.kernels.locomotion_disturbances` (arm motions, pad forces and kicks, the pinch load) and
 :mod:`~decplm.kernels.locomotion_resets` (actions, resets, the step counter).
 """
@@ -77,7 +77,6 @@ from decplm.kernels.locomotion_rewards import (
     LocomotionTerminationConfig,
     compute_locomotion_reward_terms,
     compute_locomotion_terminations,
-    estimate_leg_torques,
     update_foot_contacts,
 )
 
@@ -103,7 +102,6 @@ __all__ = [
     "compose_pad_forces",
     "compute_locomotion_reward_terms",
     "compute_locomotion_terminations",
-    "estimate_leg_torques",
     "reset_foot_state",
     "reset_robot_states",
     "sample_velocity_commands",

@@ -1,4 +1,4 @@
-"""Locomotion rewards and episode ends: foot contacts and air times, the legs' PD torque estimate, the reward
+"""Locomotion rewards and episode ends: foot contacts and air times, the reward
 terms (:data:`TERM_NAMES`, Isaac Lab ``Isaac-Velocity-Flat-Unitree-Go2-v0``) and the terminations.
 
 Each term holds the signed, unweighted value; ``terms[world, robot, k] = weight_k · value_k · dt`` (Isaac Lab's reward
@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from decplm.kernels.actuation import pd_torque
 from decplm.kernels.frames import projected_gravity
 from decplm.kernels.locomotion_layout import FEET, LEG_JOINTS, finite_or_zero
 
@@ -203,23 +202,6 @@ def update_foot_contacts_kernel(
 
 
 @wp.kernel
-def estimate_leg_torques_kernel(
-    leg_targets: wp.array3d(dtype=float),
-    joint_positions: wp.array3d(dtype=float),
-    joint_velocities: wp.array3d(dtype=float),
-    stiffness: wp.array(dtype=float),
-    damping: wp.array(dtype=float),
-    effort_limit: wp.array(dtype=float),
-    torques: wp.array3d(dtype=float),
-):
-    world, robot, joint = wp.tid()
-    torques[world, robot, joint] = pd_torque(
-        stiffness[joint], damping[joint], effort_limit[joint],
-        leg_targets[world, robot, joint], joint_positions[world, robot, joint], joint_velocities[world, robot, joint],
-    )
-
-
-@wp.kernel
 def compute_locomotion_reward_terms_kernel(
     base_poses: wp.array2d(dtype=wp.transform),
     base_velocities: wp.array2d(dtype=wp.spatial_vector),
@@ -389,35 +371,6 @@ def update_foot_contacts(
         inputs=[body_q, foot_body, wp.vec3(*geometry.offset), float(geometry.radius), float(geometry.contact_height), float(dt)],
         outputs=[foot_contact, air_time, last_air_time, first_contact],
         device=foot_body.device,
-    )
-
-
-def estimate_leg_torques(
-    leg_targets: wp.array,
-    joint_positions: wp.array,
-    joint_velocities: wp.array,
-    stiffness: wp.array,
-    damping: wp.array,
-    effort_limit: wp.array,
-    torques: wp.array,
-) -> None:
-    """PD torques of the leg joints, ``clip(Kp (q* − q) − Kd q̇, ±limit)`` [N·m].
-
-    Args:
-        leg_targets: ``(world, robot, 12)`` float targets [rad].
-        joint_positions: ``(world, robot, 18)`` float [rad] (the first 12 are read).
-        joint_velocities: ``(world, robot, 18)`` float [rad/s].
-        stiffness: ``(12,)`` float [N·m/rad].
-        damping: ``(12,)`` float [N·m·s/rad].
-        effort_limit: ``(12,)`` float [N·m].
-        torques: ``(world, robot, 12)`` float output.
-    """
-    wp.launch(
-        estimate_leg_torques_kernel,
-        dim=torques.shape,
-        inputs=[leg_targets, joint_positions, joint_velocities, stiffness, damping, effort_limit],
-        outputs=[torques],
-        device=torques.device,
     )
 
 

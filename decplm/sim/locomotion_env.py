@@ -26,6 +26,7 @@ import warp as wp
 
 from decplm.errors import DecplmError
 from decplm.kernels import locomotion as L
+from decplm.kernels.actuation import estimate_pd_torques
 from decplm.kernels.observations import add_observation_noise
 from decplm.kernels.state import gather_body_poses, gather_body_velocities, gather_joint_values
 from decplm.kernels.terminations import TerminationConfig, detect_unstable_worlds
@@ -251,9 +252,9 @@ class LocomotionEnv(GroupedState):
         self.nominal_joint_positions = wp.array(nominal, dtype=float, device=dev)
         dof = self._joint_qd_local
         ke, kd, limit = (a.numpy()[dof[:12]] for a in (model.joint_target_ke, model.joint_target_kd, model.joint_effort_limit))
-        self.leg_stiffness = wp.array(ke, dtype=float, device=dev)
-        self.leg_damping = wp.array(kd, dtype=float, device=dev)
-        self.leg_effort_limit = wp.array(limit, dtype=float, device=dev)
+        # Per (world, robot, leg joint), as the PLM env's gains are, for the one torque estimate both use.
+        per_leg = lambda values: wp.array(np.broadcast_to(values, (world_count, 1, 12)).astype(np.float32), dtype=float, device=dev)
+        self.leg_stiffness, self.leg_damping, self.leg_effort_limit = per_leg(ke), per_leg(kd), per_leg(limit)
         lower, upper = model.joint_limit_lower.numpy()[dof[12:]], model.joint_limit_upper.numpy()[dof[12:]]
         self.arm_nominal = wp.array(nominal[12:], dtype=float, device=dev)
         self.arm_lower = wp.array(lower, dtype=float, device=dev)
@@ -475,8 +476,8 @@ class LocomotionEnv(GroupedState):
             body_q=self.state_0.body_q, foot_body=self.foot_body, geometry=c.feet, dt=c.control_dt,
             foot_contact=self.robot.foot_contact, air_time=self.robot.air_time, last_air_time=self.robot.last_air_time, first_contact=self.robot.first_contact,
         )
-        L.estimate_leg_torques(
-            leg_targets=self.actuation.leg_targets, joint_positions=self.robot.joint_positions, joint_velocities=self.robot.joint_velocities,
+        estimate_pd_torques(
+            joint_targets=self.actuation.leg_targets, joint_positions=self.robot.joint_positions, joint_velocities=self.robot.joint_velocities,
             stiffness=self.leg_stiffness, damping=self.leg_damping, effort_limit=self.leg_effort_limit, torques=self.robot.leg_torques,
         )
 
