@@ -543,6 +543,14 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
 
 
+def _cmd_kernels_build(args: argparse.Namespace) -> None:
+    os.environ["CUDA_VISIBLE_DEVICES"] = ""  # the recorded commands run on the CPU, whatever this machine has
+    from decplm.sim import kernel_archive
+
+    out = Path(args.out) if args.out else kernel_archive.archive_path(args.arch)
+    kernel_archive.build(out, arch=args.arch, low_level=args.low_level, policy=args.policy, sweep=not args.no_sweep)
+
+
 # ----------------------------------------------------------------------------------------------------
 # parser
 # ----------------------------------------------------------------------------------------------------
@@ -765,6 +773,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="env: the training condition's action noise as an AR(1) process of this step-to-step "
                    "correlation (default 0: independent draws; recorded in each row)")
     p.set_defaults(func=_cmd_bench)
+
+    # kernels -----------------------------------------------------------------------------------------
+    p = verbs.add_parser("kernels", help="build the GPU kernels the package ships, ahead of time, on a CPU")
+    kernel_kinds = p.add_subparsers(dest="what", required=True, metavar="WHAT")
+    p = kernel_kinds.add_parser("build", help="compile, for one CUDA architecture, every Warp module the trainers and "
+                                "the sweeps load (runs them once on the CPU; about 20 minutes on 2 cores)")
+    p.add_argument("--arch", type=_positive_int, default=90, help="CUDA compute capability as one number (default 90: "
+                   "H100, H200)")
+    p.add_argument("--out", default=None, help="archive to write (default: the package's decplm/data/kernels/sm_ARCH.tar.xz)")
+    p.add_argument("--low-level", default=None, help="low level the recorded commands train with (default: the shipped one)")
+    p.add_argument("--policy", default=None, help="team the recorded sweep runs (default: the shipped one)")
+    p.add_argument("--no-sweep", action="store_true", help="record the trainers only (a sweep's other team sizes and "
+                   "payloads then compile on the GPU)")
+    p.set_defaults(func=_cmd_kernels_build)
 
     # export / demo -----------------------------------------------------------------------------------
     p = verbs.add_parser("export", help="export policies as ONNX")
