@@ -10,12 +10,16 @@ synchronized): for ``eval``, the end of the first :meth:`decplm.sim.plm_env.PLME
 first iteration (collection and update, when the trainer logs it). The clock starts in the parent just before the
 child is spawned, so interpreter start-up and imports count, as they do for a person typing the command.
 
-Each job is then run again with the cache it just filled (``warm_s``): the difference is what compilation costs.
+By default the package's shipped kernels (:mod:`decplm.sim.kernel_archive`) seed the empty cache, as they would on
+any fresh machine (``kernels: shipped``); ``--kernels shipped,compiled`` also times each job with them turned off
+(``DECPLM_SHIPPED_KERNELS=0``: everything compiles, as before the package shipped them). Each shipped-kernel job is
+then run again with the cache it just filled (``warm_s``): the difference is what compilation still costs.
 The child also counts the Warp modules it loaded that were not loaded yet (``module_loads``, each a (module, block
 size) variant) and the seconds spent in those loads (``module_load_s``: code generation, compilation and loading,
 summed over the threads that load modules in parallel, so it may exceed the wall time).
 
-``decplm bench cold --device cuda --json OUT.json [--robots 2,3,...] [--worlds N]`` (Markdown beside it).
+``decplm bench cold --device cuda --json OUT.json [--robots 2,3,...] [--worlds N] [--kernels shipped,compiled] [--tasks eval,train]``
+(Markdown beside it).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_POLICY = ROOT / "assets" / "policies" / "high_level.pt"
 DEFAULT_LOW_LEVEL = ROOT / "assets" / "policies" / "locomotion.pt"
 JOBS = ("eval", "train")
+KERNELS = ("shipped", "compiled")
 TRAIN_PHASE = 3  # the carry: the training condition
 
 
@@ -51,13 +56,16 @@ def job_arguments(job: str, device: str, robot_count: int, world_count: int | No
     raise ValueError(f"unknown job {job!r}: expected one of {', '.join(JOBS)}")
 
 
-def measure(job: str, device: str, robot_count: int, world_count: int | None, cache: Path, timeout_s: float) -> dict:
-    """Run one job in a child process with ``cache`` as its Warp and CUDA caches; what the child reported, and
-    ``first_s``, the seconds from just before the child was spawned to the end of its first step."""
+def measure(job: str, device: str, robot_count: int, world_count: int | None, cache: Path, timeout_s: float,
+            kernels: str = "shipped") -> dict:
+    """Run one job in a child process with ``cache`` as its Warp and CUDA caches (seeded by the shipped kernels unless
+    ``kernels`` is ``compiled``); what the child reported, and ``first_s``, the seconds from just before the child was
+    spawned to the end of its first step."""
     with tempfile.TemporaryDirectory() as work:
         report = Path(work) / "report.json"
         env = {**os.environ, "CUDA_CACHE_PATH": str(cache / "cuda"), "PYTHONPATH": os.pathsep.join(
-            [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+            [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
+            "DECPLM_SHIPPED_KERNELS": "0" if kernels == "compiled" else "1"}
         command = [sys.executable, str(Path(__file__).resolve()), "--child", job, "--cache", str(cache / "warp"),
                    "--report", str(report), "--", *job_arguments(job, device, robot_count, world_count, Path(work))]
         start = time.time()
@@ -72,35 +80,40 @@ def measure(job: str, device: str, robot_count: int, world_count: int | None, ca
 
 
 def run(device: str, robot_counts: list[int], world_count: int | None = None, jobs: tuple[str, ...] = JOBS,
-        timeout_s: float = 1800.0, on_row=None) -> list[dict]:
-    """For each job and team size, a cold run (empty caches) then a warm one (the caches it filled)."""
+        timeout_s: float = 1800.0, on_row=None, kernels: tuple[str, ...] = ("shipped",)) -> list[dict]:
+    """For each job, team size and kernel source, a cold run (empty caches), then for the shipped kernels a warm one
+    (the caches it filled)."""
     from decplm.sim.devices import device_name
 
     rows = []
     for job in jobs:
         for robot_count in robot_counts:
-            with tempfile.TemporaryDirectory(prefix="decplm-cold-") as cache_dir:
-                cache = Path(cache_dir)
-                cold = measure(job, device, robot_count, world_count, cache, timeout_s)
-                cached = sum(1 for _ in (cache / "warp").rglob("*.meta"))
-                warm = measure(job, device, robot_count, world_count, cache, timeout_s)
-            row = {"device": device_name(device), "job": job, "robot_count": robot_count, "world_count": world_count,
-                   "phase": TRAIN_PHASE if job == "train" else None, "cold_s": cold["first_s"], "warm_s": warm["first_s"],
-                   "compile_s": cold["first_s"] - warm["first_s"], "module_loads": cold["module_loads"],
-                   "module_load_s": cold["module_load_s"], "warm_module_load_s": warm["module_load_s"],
-                   "cached_modules": cached, "warp": cold["warp"], "command": "decplm " + " ".join(cold["argv"])}
-            print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
-            rows.append(row)
-            if on_row is not None:
-                on_row(rows)
+            for source in kernels:
+                with tempfile.TemporaryDirectory(prefix="decplm-cold-") as cache_dir:
+                    cache = Path(cache_dir)
+                    cold = measure(job, device, robot_count, world_count, cache, timeout_s, source)
+                    cached = sum(1 for _ in (cache / "warp").rglob("*.meta"))
+                    warm = measure(job, device, robot_count, world_count, cache, timeout_s) if source == "shipped" else None
+                row = {"device": device_name(device), "job": job, "robot_count": robot_count, "world_count": world_count,
+                       "phase": TRAIN_PHASE if job == "train" else None, "kernels": source, "cold_s": cold["first_s"],
+                       "warm_s": warm["first_s"] if warm else None,
+                       "compile_s": cold["first_s"] - warm["first_s"] if warm else None,
+                       "module_loads": cold["module_loads"], "module_load_s": cold["module_load_s"],
+                       "warm_module_load_s": warm["module_load_s"] if warm else None, "cached_modules": cached,
+                       "warp": cold["warp"], "command": "decplm " + " ".join(cold["argv"])}
+                print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+                rows.append(row)
+                if on_row is not None:
+                    on_row(rows)
     return rows
 
 
-MARKDOWN_KEYS = ["device", "job", "robot_count", "world_count", "cold_s", "warm_s", "compile_s", "module_loads",
+MARKDOWN_KEYS = ["device", "job", "robot_count", "world_count", "kernels", "cold_s", "warm_s", "compile_s", "module_loads",
                  "module_load_s", "cached_modules"]
 
 
-def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, robot_counts: list[int] | None = None) -> None:
+def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, robot_counts: list[int] | None = None,
+                 kernels: tuple[str, ...] | None = None, jobs: tuple[str, ...] | None = None) -> None:
     """Entry point of ``decplm bench cold`` (``--worlds`` takes one count, used by both jobs)."""
     import warp as wp
 
@@ -112,7 +125,12 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     wp.config.quiet = True
     device = resolve_device(device)
     write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
-    write(run(device, robot_counts or [2], world_counts[0] if world_counts else None, on_row=write))
+    if kernels is not None and (not kernels or set(kernels) - set(KERNELS)):
+        raise DecplmError(f"--kernels takes {' and/or '.join(KERNELS)}, got {','.join(kernels) or 'nothing'}")
+    if jobs is not None and (not jobs or set(jobs) - set(JOBS)):
+        raise DecplmError(f"--tasks takes {' and/or '.join(JOBS)}, got {','.join(jobs) or 'nothing'}")
+    write(run(device, robot_counts or [2], world_counts[0] if world_counts else None, jobs=jobs or JOBS, on_row=write,
+              kernels=kernels or ("shipped",)))
     print(f"wrote {json_path} and its .md table")
 
 

@@ -527,8 +527,12 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         raise DecplmError("--solver and --action-noise-correlation apply to 'decplm bench env' only")
     if args.robots is not None and args.target not in ("env", "cold"):
         raise DecplmError("--robots applies to 'decplm bench env' and 'decplm bench cold' only")
-    if (args.phase is not None or args.tasks is not None) and args.target != "train":
-        raise DecplmError("--phase and --tasks apply to 'decplm bench train' only")
+    if args.kernels is not None and args.target != "cold":
+        raise DecplmError("--kernels applies to 'decplm bench cold' only")
+    if args.phase is not None and args.target != "train":
+        raise DecplmError("--phase applies to 'decplm bench train' only")
+    if args.tasks is not None and args.target not in ("train", "cold"):
+        raise DecplmError("--tasks applies to 'decplm bench train' and 'decplm bench cold' only")
     if args.target == "env":
         from decplm.kernels.randomization import RandomizationConfig
         from decplm.sim.scene import solver_overrides
@@ -537,7 +541,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         RandomizationConfig(action_noise_correlation=correlation)  # refuses a value outside [0, 1)
         extra = {"robot_counts": args.robots, "solver": solver_overrides(args.solver), "action_noise_correlation": correlation}
     elif args.target == "cold":
-        extra = {"robot_counts": args.robots}
+        extra = {"robot_counts": args.robots, "kernels": args.kernels, "jobs": args.tasks}
     elif args.target == "train":
         extra = {"phase": args.phase, "tasks": args.tasks}
     module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
@@ -766,12 +770,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--phase", type=int, choices=(1, 2, 3), default=None, help="train: the PLM task's curriculum phase, "
                    "held (default 3)")
     p.add_argument("--tasks", type=lambda text: tuple(t.strip() for t in text.split(",") if t.strip()), default=None,
-                   help="train: locomotion, plm or both (default locomotion,plm)")
+                   help="train: locomotion, plm or both (default locomotion,plm); cold: eval, train or both (default)")
     p.add_argument("--solver", default=None, help='env: SolverConfig fields to change, as JSON, e.g. \'{"iterations": 10}\' '
                    "(recorded in each row)")
     p.add_argument("--action-noise-correlation", type=float, default=None, metavar="RHO",
                    help="env: the training condition's action noise as an AR(1) process of this step-to-step "
                    "correlation (default 0: independent draws; recorded in each row)")
+    p.add_argument("--kernels", type=lambda text: tuple(t.strip() for t in text.split(",") if t.strip()), default=None,
+                   help="cold: shipped (the package's compiled kernels seed the empty cache, default) and/or compiled "
+                   "(turned off: every kernel compiles), e.g. shipped,compiled")
     p.set_defaults(func=_cmd_bench)
 
     # kernels -----------------------------------------------------------------------------------------

@@ -1,22 +1,13 @@
 """Small shared pieces for tests: stepping a loaded scene eagerly or through a captured graph; a ``decplm`` command
-run in the test's own process; a script of the repository loaded as a module; a policy that does nothing."""
+run in the test's own process; a policy that does nothing."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_script(relative: str):
-    """The repository's script at ``relative`` (e.g. ``scripts/gpu/aot_cache.py``) as a module."""
-    spec = importlib.util.spec_from_file_location(Path(relative).stem, ROOT / relative)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 class Stepper:

@@ -48,6 +48,10 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
     assert main(["bench", "env", "--action-noise-correlation", "1.0", "--json", str(out)]) != 0
     assert main(["bench", "kernels", "--action-noise-correlation", "0.5", "--json", str(out)]) != 0
+    assert main(["bench", "env", "--kernels", "shipped", "--json", str(out)]) != 0
+    assert main(["bench", "cold", "--kernels", "shipped,cached", "--device", "cpu", "--json", str(out)]) != 0
+    assert main(["bench", "cold", "--tasks", "plm", "--device", "cpu", "--json", str(out)]) != 0
+    assert main(["bench", "env", "--tasks", "eval", "--json", str(out)]) != 0
 
 
 def test_cold_start_benchmark_measures_a_child_in_its_own_kernel_cache(tmp_path, monkeypatch):
@@ -69,7 +73,7 @@ def test_cold_start_benchmark_measures_a_child_in_its_own_kernel_cache(tmp_path,
     parent_cache = Path(wp.config.kernel_cache_dir)  # .../<warp version>, as Warp lays out a cache
     shutil.copytree(parent_cache, cache / "warp" / parent_cache.name)
     seeded = sum(1 for _ in (cache / "warp").rglob("*.meta"))
-    report = bench_cold.measure("eval", "cpu", 2, 1, cache, timeout_s=1500)
+    report = bench_cold.measure("eval", "cpu", 2, 1, cache, timeout_s=1500, kernels="compiled")
     assert not any(default_cache.iterdir())
     assert Path(report["kernel_cache_dir"]).resolve().parent == (cache / "warp").resolve()
     assert sum(1 for _ in (cache / "warp").rglob("*.meta")) >= seeded

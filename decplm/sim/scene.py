@@ -205,7 +205,11 @@ def replicate_worlds(template, world_count: int, device: str | None, solver_conf
     import time
 
     import newton
+    import warp as wp
 
+    from decplm.sim import kernel_archive
+
+    kernel_archive.install(device if device is not None else wp.get_device())  # before the first kernel compiles
     timings = {}
     start = time.perf_counter()
     builder = newton.ModelBuilder()
