@@ -132,7 +132,7 @@ def test_install_does_nothing_on_the_cpu(monkeypatch):
 
 @pytest.mark.skipif(not kernel_archive.archive_path(90).is_file(), reason="no sm_90 archive in this checkout")
 def test_the_shipped_archive_holds_every_module_this_codes_step_launches(tmp_path):
-    """Each (module, block size) a PLM env's step in the training condition launches is in the shipped ``sm_90``
+    """Each (module, block size) a PLM env's step in the training condition runs is in the shipped ``sm_90``
     archive, under the name a GPU would look it up by: a kernel changed without ``decplm kernels build`` fails here."""
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.usd.scene import SceneConfig, write_scene_usd
@@ -145,10 +145,11 @@ def test_the_shipped_archive_holds_every_module_this_codes_step_launches(tmp_pat
         env.actions.assign(np.full((1, 2, 9), 0.1, dtype=np.float32))
         env.step()
     missing = []
-    for module, block_dims in requested.items():
+    loaded = {module: block_dims for module, block_dims in requested.items() if module.execs}  # not the empty launches
+    for module, block_dims in loaded.items():
         for block_dim in block_dims:
             module.get_module_hash(block_dim)
             if module.get_module_identifier(block_dim=block_dim) not in manifest["modules"]:
                 missing.append(f"{module.name} (block {block_dim})")
-    assert len(requested) > 20
+    assert len(loaded) > 20
     assert not missing, f"not in the shipped archive (rebuild it: decplm kernels build): {missing}"

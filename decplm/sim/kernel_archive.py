@@ -30,6 +30,7 @@ import os
 import tarfile
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ARCHIVE_DIR = Path(__file__).resolve().parent.parent / "data" / "kernels"
@@ -144,10 +145,14 @@ def build(out: Path, arch: int = 90, low_level: str | None = None, policy: str |
         cache = work / "cache"
         built, failed = [], []
         start = time.perf_counter()
-        for module, block_dims in variants.items():
-            for block_dim in block_dims:
+        jobs = [(module, block_dim) for module, block_dims in variants.items() for block_dim in block_dims]
+        for module, block_dim in jobs:
+            module.get_module_hash(block_dim)  # resolved here, one thread, before the compiles run on several
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as executor:  # as wp.force_load compiles
+            futures = {executor.submit(compile_for_block_dim, m, b, arch, cache): (m, b) for m, b in jobs}
+            for future, (module, block_dim) in futures.items():
                 try:
-                    built.append(compile_for_block_dim(module, block_dim, arch, cache))
+                    built.append(future.result())
                 except Exception as exc:  # noqa: BLE001 (a module that cannot be built ahead of time compiles on the GPU)
                     failed.append(f"{module.name} (block {block_dim}): {type(exc).__name__}: {exc}"[:200])
         log(f"built {len(built)} variants for sm_{arch} in {time.perf_counter() - start:.0f} s; {len(failed)} not built")
