@@ -24,7 +24,11 @@ is the step's own overhead), after ``SETTLE_STEPS`` noiseless steps have let the
 ones; ``full_graph_noisy`` is the training condition, noise on.
 
 So every row holds the settled step (``full_graph_ms``) and the training-condition step (``full_graph_noisy_ms``)
-of the same env, and their ratio ``training_over_settled`` (the target: ≤ 1.3 at 8,192 × 2).
+of the same env, and their ratio ``training_over_settled`` (the target: ≤ 1.3 at 8,192 × 2). Beside each, the
+solver's iterations per substep over the steps timed (``solver_iterations_settled`` / ``_training``: every world's
+mean; ``solver_iterations_worst_*``: the worst world's, which a batched GPU solve waits for), counted on the device
+(:attr:`~decplm.sim.plm_env.PLMEnvConfig.solver_statistics`). A trainer's own rollouts, where the policy walks and
+squeezes, cost more than either: ``decplm bench train`` reports their iterations too.
 
 Robot control steps per second = world_count x robot_count / step time. The overhead is full_graph / physics − 1.
 ``decplm bench env --device cuda --worlds 256,1024,4096,8192,16384 --json OUT.json`` (Markdown beside it).
@@ -115,6 +119,13 @@ def _time_actor(observations: wp.array, device: str, seconds: float) -> float:
     return (time.perf_counter() - start) / iterations
 
 
+def _record_solver_iterations(row: dict, condition: str, env) -> None:
+    """The solver's iterations per substep over the steps just timed: each world's mean and the worst world's."""
+    counted = env.solver_iterations()
+    row[f"solver_iterations_{condition}"] = counted["mean"]
+    row[f"solver_iterations_worst_{condition}"] = counted["worst"]
+
+
 def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: float,
         on_row=None, solver: dict | None = None, action_noise_correlation: float = 0.0) -> list[dict]:
     """Time every configuration; ``on_row(rows)`` is called after each (so a cut-short run keeps its rows).
@@ -141,11 +152,14 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 loaded = load_scene(path, world_count, device, solver_config)
                 rng = np.random.default_rng(0)
                 actions = rng.uniform(-0.2, 0.2, size=(world_count, robot_count, 9)).astype(np.float32)
-                env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, solver=solver_config),
+                env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, solver=solver_config,
+                                                  solver_statistics=True),
                              low_level=_random_low_level(world_count, robot_count, device))
                 env.actions.assign(actions)
                 env.randomization_config = replace(env.randomization_config, action_noise_correlation=action_noise_correlation)
+                env.reset_solver_iterations()
                 row["full_graph_noisy_ms"] = 1e3 * _time(_graph(env._step, device), device, seconds)
+                _record_solver_iterations(row, "training", env)
                 env.randomization_config = replace(env.randomization_config, action_noise_std=0.0)
                 # The full step first: it writes the targets and brings the robots into contact, so the
                 # physics-only baseline that follows solves the same kind of states (solver cost depends on them).
@@ -156,7 +170,9 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 for _ in range(SETTLE_STEPS):
                     full_graph()
                 row["settle_steps"] = SETTLE_STEPS
+                env.reset_solver_iterations()
                 row["full_graph_ms"] = 1e3 * _time(full_graph, device, seconds)
+                _record_solver_iterations(row, "settled", env)
                 row["physics_ms"] = 1e3 * _time(_graph(env.step_physics_only, device), device, seconds)
                 row["full_eager_ms"] = 1e3 * _time(env._step, device, seconds, min_iterations=3)
                 kernels_env = PLMEnv(
@@ -190,6 +206,7 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
 
 MARKDOWN_KEYS = ["device", "robot_count", "world_count", "action_noise_correlation", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
                  "kernels_ms", "low_level_ms", "low_level_mlp_ms", "actor_ms", "robot_steps_per_s_full_graph", "training_over_settled",
+                 "solver_iterations_settled", "solver_iterations_worst_settled", "solver_iterations_training", "solver_iterations_worst_training",
                  "overhead_vs_physics", "graph_speedup",
                  "sane"]
 

@@ -15,7 +15,9 @@ The locomotion task is one robot per world; the PLM task is ``const+, cf+`` with
 phase (``phase``, 3 by default: the carry, the training condition; the phases differ in commands and payload mass, so in
 contacts and solver work) with the frozen low-level policy shipped in ``assets/policies/locomotion.pt`` when present
 (else the stance is held, which is recorded in the row). Every row records ``env_steps_per_s``, ``robot_steps_per_s``,
-``update_share`` and ``phase`` (None for locomotion, which has none).
+``update_share`` and ``phase`` (None for locomotion, which has none). PLM rows also hold the solver's iterations per
+substep over the run's rollouts (``solver_iterations``: every world's mean; ``solver_iterations_worst``: the worst
+world's, which a batched GPU solve waits for), the figure that sets the cost of its env steps.
 """
 
 from __future__ import annotations
@@ -70,12 +72,18 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
 
     config = PLMTrainingConfig(world_count=world_count, low_level_policy=str(SHIPPED_LOW_LEVEL) if SHIPPED_LOW_LEVEL.exists() else None)
     config = replace(config, runner=replace(config.runner, max_iterations=iterations, save_interval=10**9),
-                     curriculum=replace(config.curriculum, start_phase=phase, auto_advance=False))
+                     curriculum=replace(config.curriculum, start_phase=phase, auto_advance=False),
+                     env={**config.env, "solver_statistics": True})
     env = make_plm_training_env(config, device, run_dir)
     train_plm(env, config, run_dir)
     low_level = "assets/policies/locomotion.pt" if config.low_level_policy else "stance held"
+    plm_env = env
+    while not hasattr(plm_env, "solver_iterations"):  # under the baseline's and the trainer's wrappers
+        plm_env = plm_env.env
+    counted = plm_env.solver_iterations()
     return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
-            "variant": config.variant.name, "phase": config.curriculum.start_phase}
+            "variant": config.variant.name, "phase": config.curriculum.start_phase,
+            "solver_iterations": counted["mean"], "solver_iterations_worst": counted["worst"]}
 
 
 def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tuple[str, ...] = TASKS, iterations: int = 6,
@@ -116,7 +124,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
 
 
 MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "low_level", "collection_s", "update_s", "env_steps_per_s",
-                 "robot_steps_per_s", "update_share", "iterations_timed"]
+                 "robot_steps_per_s", "update_share", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, phase: int | None = None,

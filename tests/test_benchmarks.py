@@ -44,6 +44,8 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     assert data["commit"] == git_commit() and data["software"]["warp-lang"] == version("warp-lang")
     assert row["settle_steps"] > 0 and row["full_graph_ms"] > 0
     assert row["training_over_settled"] == pytest.approx(row["full_graph_noisy_ms"] / row["full_graph_ms"])
+    for condition in ("settled", "training"):
+        assert row[f"solver_iterations_worst_{condition}"] >= row[f"solver_iterations_{condition}"] >= 1.0
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
     assert main(["bench", "env", "--action-noise-correlation", "1.0", "--json", str(out)]) != 0
@@ -99,6 +101,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
         assert abs(row["env_steps_per_s"] * row["iteration_s"] - 4 * row["steps_per_env"]) < 1e-6 * row["env_steps_per_s"] + 1e-6
     assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
     assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in phase 3 (the carry) by default
+    assert rows[1]["solver_iterations_worst"] >= rows[1]["solver_iterations"] >= 1.0  # counted over its rollouts
     assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
     assert (tmp_path / "train.md").read_text().count("\n") == 4

@@ -613,3 +613,35 @@ def test_correlated_action_noise_reaches_the_step(scene_path):
         env.step()
         changes[rho] = np.abs(env.actuation.noisy_actions.numpy() - first).mean() / env.randomization_config.action_noise_std
     assert changes[0.0] > 0.8 and changes[0.9] < 0.5, changes
+
+
+def test_solver_statistics_count_every_worlds_iterations_and_the_worst_worlds(scene_path, monkeypatch):
+    """With ``solver_statistics`` the env counts, on the device, what each substep's solve took: against the
+    iterations read from the solver after every substep (host reference), graph-captured as in training."""
+    env = make_env(scene_path, world_count=3, seed=2, solver_statistics=True)
+    assert make_env(scene_path, seed=2).solver_iterations() is None  # off by default
+    rng = np.random.default_rng(5)
+    reference = []
+    solver_step = type(env.solver).step
+
+    def reading_step(solver, *args, **kwargs):
+        result = solver_step(solver, *args, **kwargs)
+        reference.append(solver.mjw_data.solver_niter.numpy().copy())
+        return result
+
+    env.reset_solver_iterations()
+    monkeypatch.setattr(type(env.solver), "step", reading_step)
+    for _ in range(4):
+        env.actions.assign(random_actions(rng, env))
+        env._step()  # eager, so the reference sees each substep
+    niter = np.array(reference, dtype=float)
+    counted = env.solver_iterations()
+    assert counted["substeps"] == 4 * env.config.substeps == len(niter)
+    assert counted["mean"] == pytest.approx(niter.mean()) and counted["worst"] == pytest.approx(niter.max(axis=1).mean())
+    assert counted["worst"] > counted["mean"] >= 1.0 or niter.min() == niter.max()
+    env.reset_solver_iterations()
+    assert env.solver_iterations() == {"mean": 0.0, "worst": 0.0, "substeps": 0}
+    monkeypatch.undo()
+    env.actions.assign(random_actions(rng, env))
+    env.step()  # the captured step counts too
+    assert env.solver_iterations()["substeps"] == env.config.substeps and env.solver_iterations()["mean"] >= 1.0

@@ -44,6 +44,7 @@ from decplm.kernels.commands import CommandSampling, CommandTimeline
 from decplm.kernels.observations import ObservationConfig, ObservationNoiseConfig
 from decplm.kernels.randomization import RandomizationConfig
 from decplm.kernels.rewards import TERM_COUNT, TERM_NAMES, RewardConfig
+from decplm.kernels.solver_statistics import count_solver_iterations, solver_iteration_summary
 from decplm.kernels.terminations import TerminationConfig
 from decplm.sim.grouped_state import GroupedState
 from decplm.sim.module_preload import preload_step_modules
@@ -200,6 +201,10 @@ class PLMEnvConfig:
     """Episode time [s] at which one robot of each world, drawn per episode (seeded), is lost (:mod:`decplm.kernels.robot_loss`):
     from that control step on its arm exerts no effort and its base is commanded to stand, until the episode ends; its
     fall ends nothing and is no robot failure, and no other robot is told. None (the default): no robot is lost."""
+    solver_statistics: bool = False
+    """Count the solver's iterations at every substep, on the device (:meth:`PLMEnv.solver_iterations`): each
+    world's, and the worst world's, which is what a batched GPU solve waits for. Off: the step launches nothing for
+    it (the benchmarks turn it on)."""
     preload_modules: bool | None = None
     """Before the first reset, compile every Warp module the step launches on several threads at once
     (:func:`decplm.sim.module_preload.preload_step_modules`) instead of one by one at its first launch; None: on
@@ -490,6 +495,9 @@ class PLMEnv(GroupedState):
         self._pad_mu0 = float(self.model.shape_material_mu.numpy()[scene.pad_shape[0, 0]])
         self.set_phase(config.phase)
         self.graph = None
+        # decplm.kernels.solver_statistics' totals and the running worst of a substep
+        self._solver_iteration_totals = z(3) if config.solver_statistics else None
+        self._solver_iteration_worst = z(1, wp.int32) if config.solver_statistics else None
         if config.preload_modules if config.preload_modules is not None else self.device.is_cuda:
             # A dry pass of the step launches nothing; the reset below writes every world's state anew.
             preload_step_modules(self._step, self.device)
@@ -768,8 +776,29 @@ class PLMEnv(GroupedState):
         """The solver's substeps alone, with the targets as they are: the benchmarks' baseline."""
         for _ in range(self.config.substeps):
             self.state_0.clear_forces()
-            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.config.solver.physics_dt, observables=self.observables)
-            self.state_0, self.state_1 = self.state_1, self.state_0
+            self._solver_substep()
+
+    def _solver_substep(self) -> None:
+        """One physics substep (and, with :attr:`PLMEnvConfig.solver_statistics`, its iterations counted)."""
+        self.solver.step(self.state_0, self.state_1, self.control, self.contacts, self.config.solver.physics_dt, observables=self.observables)
+        self.state_0, self.state_1 = self.state_1, self.state_0
+        if self._solver_iteration_totals is not None:
+            count_solver_iterations(self.solver.mjw_data.solver_niter, self._solver_iteration_totals,
+                                    self._solver_iteration_worst, self.device)
+
+    def solver_iterations(self) -> dict[str, float] | None:
+        """Since the last :meth:`reset_solver_iterations` (host read): ``mean`` iterations per world and substep,
+        ``worst``, the worst world's per substep on average, and ``substeps``; None without
+        :attr:`PLMEnvConfig.solver_statistics`."""
+        if self._solver_iteration_totals is None:
+            return None
+        return solver_iteration_summary(self._solver_iteration_totals, self.world_count)
+
+    def reset_solver_iterations(self) -> None:
+        """Start :meth:`solver_iterations`' counts afresh."""
+        if self._solver_iteration_totals is not None:
+            self._solver_iteration_totals.zero_()
+            self._solver_iteration_worst.zero_()
 
     @property
     def reward_term_weights(self) -> wp.array:
@@ -878,8 +907,7 @@ class PLMEnv(GroupedState):
             if cfg.randomize:
                 self._apply_disturbances()
             if cfg.simulate_physics:
-                self.solver.step(self.state_0, self.state_1, self.control, self.contacts, cfg.solver.physics_dt, observables=self.observables)
-                self.state_0, self.state_1 = self.state_1, self.state_0
+                self._solver_substep()
         if cfg.simulate_physics:
             wp.launch(
                 _count_solver_limit_kernel, dim=self.world_count,
