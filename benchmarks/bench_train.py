@@ -51,7 +51,7 @@ def _perf_scalars(run_dir: Path) -> dict[str, list[float]]:
     return values
 
 
-def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: Path, phase: int) -> dict:
+def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: Path, phase: int, solver: dict | None) -> dict:
     from dataclasses import replace
 
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
@@ -64,7 +64,7 @@ def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: P
     return {"robot_count": 1, "steps_per_env": config.steps_per_env, "low_level": None, "phase": None}
 
 
-def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, phase: int) -> dict:
+def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, phase: int, solver: dict | None) -> dict:
     from dataclasses import replace
 
     from decplm.train.plm import PLMTrainingConfig, train_plm
@@ -73,7 +73,7 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     config = PLMTrainingConfig(world_count=world_count, low_level_policy=str(SHIPPED_LOW_LEVEL) if SHIPPED_LOW_LEVEL.exists() else None)
     config = replace(config, runner=replace(config.runner, max_iterations=iterations, save_interval=10**9),
                      curriculum=replace(config.curriculum, start_phase=phase, auto_advance=False),
-                     env={**config.env, "solver_statistics": True})
+                     env={**config.env, "solver_statistics": True, **({"solver": solver} if solver else {})})
     env = make_plm_training_env(config, device, run_dir)
     train_plm(env, config, run_dir)
     low_level = "assets/policies/locomotion.pt" if config.low_level_policy else "stance held"
@@ -83,14 +83,15 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     counted = plm_env.solver_iterations()
     return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
             "variant": config.variant.name, "phase": config.curriculum.start_phase,
-            "solver_iterations": counted["mean"], "solver_iterations_worst": counted["worst"]}
+            "solver_iterations": counted["mean"], "solver_iterations_worst": counted["worst"], **({"solver": solver} if solver else {})}
 
 
 def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tuple[str, ...] = TASKS, iterations: int = 6,
-        warmup: int = 2, on_row=None, phase: int = DEFAULT_PLM_PHASE) -> list[dict]:
+        warmup: int = 2, on_row=None, phase: int = DEFAULT_PLM_PHASE, solver: dict | None = None) -> list[dict]:
     """Train each task for ``warmup + iterations`` iterations per world count; one row per (task, world count).
 
-    ``world_counts`` is one list for every task, or a list per task name; ``phase`` is the PLM task's (held)."""
+    ``world_counts`` is one list for every task, or a list per task name; ``phase`` is the PLM task's (held), and
+    ``solver`` changes fields of its :class:`~decplm.sim.scene.SolverConfig` (recorded in its rows)."""
     from decplm.sim.devices import device_name
 
     trainers = {"locomotion": _train_locomotion, "plm": _train_plm}
@@ -101,7 +102,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
                 run_dir = Path(tmp) / "run"
                 start = time.perf_counter()
                 row = {"device": device_name(device), "task": task, "world_count": world_count}
-                row.update(trainers[task](world_count, device, warmup + iterations, run_dir, phase))
+                row.update(trainers[task](world_count, device, warmup + iterations, run_dir, phase, solver))
                 row["wall_s"] = time.perf_counter() - start
                 perf = _perf_scalars(run_dir)
             measured = {name: values[warmup:] for name, values in perf.items()}
@@ -128,7 +129,7 @@ MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "low_l
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, phase: int | None = None,
-                 tasks: tuple[str, ...] | None = None) -> None:
+                 tasks: tuple[str, ...] | None = None, solver: dict | None = None) -> None:
     """Entry point of ``decplm bench train``."""
     import warp as wp
 
@@ -142,5 +143,5 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
     write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
-    write(run(device, worlds, tasks=tasks or TASKS, on_row=write, phase=phase or DEFAULT_PLM_PHASE))
+    write(run(device, worlds, tasks=tasks or TASKS, on_row=write, phase=phase or DEFAULT_PLM_PHASE, solver=solver))
     print(f"wrote {json_path} and its .md table")

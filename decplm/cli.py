@@ -523,8 +523,10 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     module_name = {"kernels": "bench_kernels", "env": "bench_env", "train": "bench_train", "cold": "bench_cold"}[args.target]
     module = _load_benchmark(module_name)
     extra = {}
-    if (args.solver is not None or args.action_noise_correlation is not None) and args.target != "env":
-        raise DecplmError("--solver and --action-noise-correlation apply to 'decplm bench env' only")
+    if args.action_noise_correlation is not None and args.target != "env":
+        raise DecplmError("--action-noise-correlation applies to 'decplm bench env' only")
+    if args.solver is not None and args.target not in ("env", "train"):
+        raise DecplmError("--solver applies to 'decplm bench env' and 'decplm bench train' only")
     if args.robots is not None and args.target not in ("env", "cold"):
         raise DecplmError("--robots applies to 'decplm bench env' and 'decplm bench cold' only")
     if args.kernels is not None and args.target != "cold":
@@ -543,7 +545,9 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     elif args.target == "cold":
         extra = {"robot_counts": args.robots, "kernels": args.kernels, "jobs": args.tasks}
     elif args.target == "train":
-        extra = {"phase": args.phase, "tasks": args.tasks}
+        from decplm.sim.scene import solver_overrides
+
+        extra = {"phase": args.phase, "tasks": args.tasks, "solver": solver_overrides(args.solver)}
     module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
 
 
@@ -771,8 +775,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "held (default 3)")
     p.add_argument("--tasks", type=lambda text: tuple(t.strip() for t in text.split(",") if t.strip()), default=None,
                    help="train: locomotion, plm or both (default locomotion,plm); cold: eval, train or both (default)")
-    p.add_argument("--solver", default=None, help='env: SolverConfig fields to change, as JSON, e.g. \'{"iterations": 10}\' '
-                   "(recorded in each row)")
+    p.add_argument("--solver", default=None, help='env, and train\'s PLM task: SolverConfig fields to change, as JSON, e.g. '
+                   '\'{"impratio": 10}\' (recorded in each row)')
     p.add_argument("--action-noise-correlation", type=float, default=None, metavar="RHO",
                    help="env: the training condition's action noise as an AR(1) process of this step-to-step "
                    "correlation (default 0: independent draws; recorded in each row)")

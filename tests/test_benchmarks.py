@@ -93,7 +93,8 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
     from decplm.cli import main
 
     out = tmp_path / "train.json"
-    assert main(["bench", "train", "--device", "cpu", "--worlds", "4", "--json", str(out)]) == 0
+    solver = '{"impratio": 10}'  # the PLM task's solver changed for an A/B run, recorded in its rows
+    assert main(["bench", "train", "--device", "cpu", "--worlds", "4", "--solver", solver, "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [(row["task"], row["world_count"]) for row in rows] == [("locomotion", 4), ("plm", 4)]
     for row in rows:
@@ -102,6 +103,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
     assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
     assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in phase 3 (the carry) by default
     assert rows[1]["solver_iterations_worst"] >= rows[1]["solver_iterations"] >= 1.0  # counted over its rollouts
+    assert rows[1]["solver"] == {"impratio": 10} and "solver" not in rows[0]
     assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
     assert (tmp_path / "train.md").read_text().count("\n") == 4
