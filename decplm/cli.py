@@ -555,8 +555,8 @@ def _cmd_kernels_build(args: argparse.Namespace) -> None:
     os.environ["CUDA_VISIBLE_DEVICES"] = ""  # the recorded commands run on the CPU, whatever this machine has
     from decplm.sim import kernel_archive
 
-    out = Path(args.out) if args.out else kernel_archive.archive_path(args.arch)
-    kernel_archive.build(out, arch=args.arch, low_level=args.low_level, policy=args.policy, sweep=not args.no_sweep)
+    out_dir = Path(args.out) if args.out else kernel_archive.ARCHIVE_DIR
+    kernel_archive.build(out_dir, archs=tuple(args.arch), low_level=args.low_level, policy=args.policy, sweep=not args.no_sweep)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -790,9 +790,10 @@ def build_parser() -> argparse.ArgumentParser:
     kernel_kinds = p.add_subparsers(dest="what", required=True, metavar="WHAT")
     p = kernel_kinds.add_parser("build", help="compile, for one CUDA architecture, every Warp module the trainers and "
                                 "the sweeps load (runs them once on the CPU; about 20 minutes on 2 cores)")
-    p.add_argument("--arch", type=_positive_int, default=90, help="CUDA compute capability as one number (default 90: "
-                   "H100, H200)")
-    p.add_argument("--out", default=None, help="archive to write (default: the package's decplm/data/kernels/sm_ARCH.tar.xz)")
+    p.add_argument("--arch", type=_int_list, default=[90], help="CUDA compute capabilities as numbers, comma-separated "
+                   "(default 90: H100, H200; e.g. 80 A100, 86 A10 and RTX 30, 89 L4, L40 and RTX 40, 120 RTX 50)")
+    p.add_argument("--out", default=None, help="folder for the sm_ARCH.tar.xz archives (default: the package's "
+                   "decplm/data/kernels, where a GPU of that architecture finds them)")
     p.add_argument("--low-level", default=None, help="low level the recorded commands train with (default: the shipped one)")
     p.add_argument("--policy", default=None, help="team the recorded sweep runs (default: the shipped one)")
     p.add_argument("--no-sweep", action="store_true", help="record the trainers only (a sweep's other team sizes and "

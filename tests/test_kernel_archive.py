@@ -64,8 +64,8 @@ def test_the_build_records_its_commands_and_writes_their_modules_with_a_manifest
 
     monkeypatch.setattr(decplm.cli, "main", fake_main)
     monkeypatch.setattr(kernel_archive, "compile_for_block_dim", _fake_compile)
-    out = tmp_path / "sm_90.tar.xz"
-    manifest = kernel_archive.build(out, arch=90, low_level="low.pt", policy="team.pt", log=lambda line: None)
+    manifests = kernel_archive.build(tmp_path, archs=(90, 80), low_level="low.pt", policy="team.pt", log=lambda line: None)
+    out, manifest = tmp_path / "sm_90.tar.xz", manifests[90]
     assert [argv[:2] for argv in calls] == [["train", "plm"], ["train", "locomotion"], ["sweep", "--policy"]]
     assert calls[0][calls[0].index("--low-level") + 1] == "low.pt" and "cpu" in calls[0]
     assert calls[2][calls[2].index("--policy") + 1] == "shipped=team.pt" and "team,ood,lose" in calls[2]
@@ -75,15 +75,18 @@ def test_the_build_records_its_commands_and_writes_their_modules_with_a_manifest
     assert kernel_archive.archive_manifest(out) == manifest
     with tarfile.open(out) as tar:
         assert f"{entry}/{entry}.sm90.cubin" in tar.getnames()
+    with tarfile.open(tmp_path / "sm_80.tar.xz") as tar:  # the same recording, built for another architecture
+        assert f"{entry}/{entry}.sm80.cubin" in tar.getnames() and manifests[80]["modules"] == manifest["modules"]
+    assert len(calls) == 3  # one recording for both
 
     calls.clear()
-    kernel_archive.build(tmp_path / "trainers.tar.xz", sweep=False, log=lambda line: None)
+    kernel_archive.build(tmp_path / "trainers", sweep=False, log=lambda line: None)
     assert [argv[1] for argv in calls] == ["plm", "locomotion"]
 
     monkeypatch.setattr(decplm.cli, "main", lambda argv: 3)
     with pytest.raises(RuntimeError, match="failed on the CPU; no archive"):
-        kernel_archive.build(tmp_path / "failed.tar.xz", log=lambda line: None)
-    assert not (tmp_path / "failed.tar.xz").exists()
+        kernel_archive.build(tmp_path / "failed", log=lambda line: None)
+    assert not (tmp_path / "failed").exists()
 
 
 def _fake_compile(module, block_dim, arch, cache):

@@ -117,19 +117,19 @@ def recorded_commands(work: Path, low_level: str, policy: str, sweep: bool) -> l
     return commands
 
 
-def build(out: Path, arch: int = 90, low_level: str | None = None, policy: str | None = None, sweep: bool = True,
-          log=print) -> dict:
-    """Run :func:`recorded_commands` on the CPU, compile every (module, block size) variant they loaded for
-    ``sm_<arch>``, and write them with a manifest to the ``.tar.xz`` archive ``out``; returns the manifest."""
-    import warp as wp
+def build(out_dir: Path = ARCHIVE_DIR, archs: tuple[int, ...] = (90,), low_level: str | None = None,
+          policy: str | None = None, sweep: bool = True, log=print) -> dict[int, dict]:
+    """Run :func:`recorded_commands` on the CPU once, compile every (module, block size) variant they loaded for each
+    ``sm_<arch>`` of ``archs``, and write each architecture's with a manifest to ``out_dir/sm_<arch>.tar.xz``;
+    returns the manifests by architecture."""
     from warp._src import context  # its registry of loaded modules, which Warp does not expose publicly
 
     from decplm.cli import main as decplm_main
-    from decplm.provenance import git_commit
     from decplm.sim.policy_sources import SHIPPED_POLICIES
 
     low_level = low_level or str(SHIPPED_POLICIES / "locomotion.pt")
     policy = policy or str(SHIPPED_POLICIES / "high_level.pt")
+    manifests = {}
     with tempfile.TemporaryDirectory() as work_dir:
         work = Path(work_dir)
         commands = recorded_commands(work, low_level, policy, sweep)
@@ -139,36 +139,46 @@ def build(out: Path, arch: int = 90, low_level: str | None = None, policy: str |
                 if decplm_main(argv):
                     raise RuntimeError(f"'decplm {' '.join(argv)}' failed on the CPU; no archive was written")
         used = [m for m in context.user_modules.values() if m.execs]
-        variants = {m: sorted(requested.get(m) or {int(m.options["block_dim"])}) for m in used}
-        log(f"{len(used)} modules loaded ({time.perf_counter() - start:.0f} s), "
-            f"{sum(map(len, variants.values()))} (module, block size) variants")
-        cache = work / "cache"
-        built, failed = [], []
-        start = time.perf_counter()
-        jobs = [(module, block_dim) for module, block_dims in variants.items() for block_dim in block_dims]
-        for module, block_dim in jobs:
+        variants = [(m, b) for m in used for b in sorted(requested.get(m) or {int(m.options["block_dim"])})]
+        log(f"{len(used)} modules loaded ({time.perf_counter() - start:.0f} s), {len(variants)} (module, block size) variants")
+        for module, block_dim in variants:
             module.get_module_hash(block_dim)  # resolved here, one thread, before the compiles run on several
-        with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as executor:  # as wp.force_load compiles
-            futures = {executor.submit(compile_for_block_dim, m, b, arch, cache): (m, b) for m, b in jobs}
-            for future, (module, block_dim) in futures.items():
-                try:
-                    built.append(future.result())
-                except Exception as exc:  # noqa: BLE001 (a module that cannot be built ahead of time compiles on the GPU)
-                    failed.append(f"{module.name} (block {block_dim}): {type(exc).__name__}: {exc}"[:200])
-        log(f"built {len(built)} variants for sm_{arch} in {time.perf_counter() - start:.0f} s; {len(failed)} not built")
-        for line in failed:
-            log(f"  not built: {line}")
-        manifest = {"warp": wp.__version__, "arch": arch, "commit": git_commit(), "modules": sorted(built),
-                    "not_built": failed, "commands": ["decplm " + " ".join(argv).replace(work_dir, "WORK") for argv in commands]}
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with tarfile.open(out, "w:xz", preset=9) as tar:
-            text = json.dumps(manifest, indent=1).encode()
-            info = tarfile.TarInfo(MANIFEST)
-            info.size = len(text)
-            tar.addfile(info, io.BytesIO(text))
-            for path in sorted(cache.rglob("*")):
-                if path.is_file() and path.suffix in (".cubin", ".meta"):
-                    tar.add(path, arcname=str(path.relative_to(cache)), filter=_plain_member)
+        recorded = ["decplm " + " ".join(argv).replace(work_dir, "WORK") for argv in commands]
+        for arch in archs:
+            manifests[arch] = _write_archive(variants, arch, work / f"cache_{arch}", out_dir / f"sm_{arch}.tar.xz", recorded, log)
+    return manifests
+
+
+def _write_archive(variants: list, arch: int, cache: Path, out: Path, commands: list[str], log) -> dict:
+    """Compile ``variants`` for ``sm_<arch>`` into the folder ``cache`` on every core (as ``wp.force_load`` compiles)
+    and pack their binaries with a manifest into ``out``; returns the manifest."""
+    import warp as wp
+
+    from decplm.provenance import git_commit
+
+    built, failed = [], []
+    start = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as executor:
+        futures = {executor.submit(compile_for_block_dim, m, b, arch, cache): (m, b) for m, b in variants}
+        for future, (module, block_dim) in futures.items():
+            try:
+                built.append(future.result())
+            except Exception as exc:  # noqa: BLE001 (a module that cannot be built ahead of time compiles on the GPU)
+                failed.append(f"{module.name} (block {block_dim}): {type(exc).__name__}: {exc}"[:200])
+    log(f"built {len(built)} variants for sm_{arch} in {time.perf_counter() - start:.0f} s; {len(failed)} not built")
+    for line in failed:
+        log(f"  not built: {line}")
+    manifest = {"warp": wp.__version__, "arch": arch, "commit": git_commit(), "modules": sorted(built),
+                "not_built": failed, "commands": commands}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(out, "w:xz", preset=9) as tar:
+        text = json.dumps(manifest, indent=1).encode()
+        info = tarfile.TarInfo(MANIFEST)
+        info.size = len(text)
+        tar.addfile(info, io.BytesIO(text))
+        for path in sorted(cache.rglob("*")):
+            if path.is_file() and path.suffix in (".cubin", ".meta"):
+                tar.add(path, arcname=str(path.relative_to(cache)), filter=_plain_member)
     log(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB)")
     return manifest
 
