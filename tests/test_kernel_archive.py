@@ -133,26 +133,40 @@ def test_install_does_nothing_on_the_cpu(monkeypatch):
     assert kernel_archive.install("cpu") == 0
 
 
-@pytest.mark.skipif(not kernel_archive.archive_path(90).is_file(), reason="no sm_90 archive in this checkout")
-def test_the_shipped_archive_holds_every_module_this_codes_step_launches(tmp_path):
-    """Each (module, block size) a PLM env's step in the training condition runs is in the shipped ``sm_90``
-    archive, under the name a GPU would look it up by: a kernel changed without ``decplm kernels build`` fails here."""
+SHIPPED_ARCHIVES = sorted(kernel_archive.ARCHIVE_DIR.glob("sm_*.tar.xz"))
+
+
+@pytest.fixture(scope="module")
+def step_variants(tmp_path_factory) -> dict[str, str]:
+    """``{entry name: "module (block size)"}`` of every (module, block size) a PLM env's step in the training
+    condition runs, named as a GPU would look it up (zero-sized launches load nothing and are left out)."""
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.usd.scene import SceneConfig, write_scene_usd
 
-    manifest = kernel_archive.archive_manifest(kernel_archive.archive_path(90))
-    assert manifest["warp"] == wp.__version__, "the shipped kernels were built with another Warp: decplm kernels build"
-    path = write_scene_usd(tmp_path / "box2.usda", SceneConfig(payload="box", robot_count=2))
+    path = write_scene_usd(tmp_path_factory.mktemp("archive") / "box2.usda", SceneConfig(payload="box", robot_count=2))
     env = PLMEnv(path, PLMEnvConfig(world_count=1, device="cpu", phase=3, seed=1, capture_graph=False))
     with recording_block_dims() as requested:
         env.actions.assign(np.full((1, 2, 9), 0.1, dtype=np.float32))
         env.step()
-    missing = []
-    loaded = {module: block_dims for module, block_dims in requested.items() if module.execs}  # not the empty launches
-    for module, block_dims in loaded.items():
-        for block_dim in block_dims:
+    variants = {}
+    for module, block_dims in requested.items():
+        for block_dim in block_dims if module.execs else ():
             module.get_module_hash(block_dim)
-            if module.get_module_identifier(block_dim=block_dim) not in manifest["modules"]:
-                missing.append(f"{module.name} (block {block_dim})")
-    assert len(loaded) > 20
-    assert not missing, f"not in the shipped archive (rebuild it: decplm kernels build): {missing}"
+            variants[module.get_module_identifier(block_dim=block_dim)] = f"{module.name} (block {block_dim})"
+    assert len(variants) > 20
+    return variants
+
+
+def test_the_package_ships_kernels_for_the_h100_and_h200():
+    assert kernel_archive.archive_path(90) in SHIPPED_ARCHIVES
+
+
+@pytest.mark.parametrize("archive", SHIPPED_ARCHIVES, ids=[path.name for path in SHIPPED_ARCHIVES])
+def test_the_shipped_archive_holds_every_module_this_codes_step_runs(archive, step_variants):
+    """Each module variant the step runs is in each shipped archive: a kernel changed without ``decplm kernels build``
+    fails here."""
+    manifest = kernel_archive.archive_manifest(archive)
+    assert manifest["warp"] == wp.__version__, "the shipped kernels were built with another Warp: decplm kernels build"
+    assert archive.name == f"sm_{manifest['arch']}.tar.xz"
+    missing = sorted(name for entry, name in step_variants.items() if entry not in manifest["modules"])
+    assert not missing, f"not in {archive.name} (rebuild it: decplm kernels build): {missing}"
