@@ -2,13 +2,15 @@
 
 Warp compiles a module the first time one of its kernels runs on a device. The trainers' and the evaluation's steps
 load about a hundred modules, MuJoCo-Warp's solver among them, and a fresh GPU machine spends minutes compiling them
-before its first step. The package therefore ships, for ``sm_90`` (H100, H200), the cubins of every module that
-``decplm train plm``, ``decplm train locomotion`` and the sweeps (team sizes 2-10, the other payloads, a robot lost: MuJoCo-Warp
-specializes three solver kernels to each model's size)
-load, laid out as Warp's kernel cache: ``decplm/data/kernels/sm_90.tar.xz``. Before the first kernel runs on a CUDA
+before its first step. The package therefore ships the cubins of every module that ``decplm train plm``,
+``decplm train locomotion`` and the sweeps load (team sizes 2-10, the other payloads, a robot lost: MuJoCo-Warp
+specializes three solver kernels to each model's size), laid out as Warp's kernel cache, one archive an
+architecture: ``decplm/data/kernels/sm_90.tar.xz`` (H100, H200), ``sm_89`` (L4, L40, RTX 40), ``sm_86`` (A10, RTX 30)
+and ``sm_80`` (A100). Before the first kernel runs on a CUDA
 device, :func:`install` copies the entries its Warp kernel cache lacks (``DECPLM_SHIPPED_KERNELS=0`` turns it off).
 
-An archive is built on a machine without a GPU (``decplm kernels build``, about 20 minutes on 2 cores): the commands
+An archive is built on a machine without a GPU (``decplm kernels build --arch 80,86,89,90``, about 30 minutes on 2
+cores): the commands
 above run once on the CPU at their smallest while every launch's module and CUDA block size is recorded, then each
 (module, block size) variant is compiled for the architecture with Warp's NVRTC. The block size is recorded as the
 CUDA runtime would resolve it, because the CPU replaces the sizes of tiled launches by 1 and an entry is named by it.
