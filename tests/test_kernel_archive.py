@@ -139,15 +139,21 @@ SHIPPED_ARCHIVES = sorted(kernel_archive.ARCHIVE_DIR.glob("sm_*.tar.xz"))
 @pytest.fixture(scope="module")
 def step_variants(tmp_path_factory) -> dict[str, str]:
     """``{entry name: "module (block size)"}`` of every (module, block size) a PLM env's step in the training
-    condition runs, named as a GPU would look it up (zero-sized launches load nothing and are left out)."""
+    condition and a locomotion env's step run, named as a GPU would look them up (zero-sized launches load nothing
+    and are left out)."""
+    from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.usd.scene import SceneConfig, write_scene_usd
 
     path = write_scene_usd(tmp_path_factory.mktemp("archive") / "box2.usda", SceneConfig(payload="box", robot_count=2))
     env = PLMEnv(path, PLMEnvConfig(world_count=1, device="cpu", phase=3, seed=1, capture_graph=False))
+    walker = LocomotionEnv(LocomotionEnvConfig(world_count=1, capture_graph=False), device="cpu")
+    walker.reset()
     with recording_block_dims() as requested:
         env.actions.assign(np.full((1, 2, 9), 0.1, dtype=np.float32))
         env.step()
+        walker.actions.assign(np.full(walker.actions.shape, 0.1, dtype=np.float32))
+        walker.step()
     variants = {}
     for module, block_dims in requested.items():
         for block_dim in block_dims if module.execs else ():
@@ -163,7 +169,7 @@ def test_the_package_ships_kernels_for_the_h100_and_h200():
 
 @pytest.mark.parametrize("archive", SHIPPED_ARCHIVES, ids=[path.name for path in SHIPPED_ARCHIVES])
 def test_the_shipped_archive_holds_every_module_this_codes_step_runs(archive, step_variants):
-    """Each module variant the step runs is in each shipped archive: a kernel changed without ``decplm kernels build``
+    """Each module variant the steps run is in each shipped archive: a kernel changed without ``decplm kernels build``
     fails here."""
     manifest = kernel_archive.archive_manifest(archive)
     assert manifest["warp"] == wp.__version__, "the shipped kernels were built with another Warp: decplm kernels build"
