@@ -345,6 +345,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
 
     from decplm.provenance import git_commit
     from decplm.sim.evaluation import EvaluationConfig, reference_gains, report
+    from decplm.sim.scene import solver_overrides
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
@@ -353,7 +354,8 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
                                    args.reference_tangential_hold_gain))
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
-        seed=args.seed, device=args.device, contact_height=args.contact_height, robot_loss_time=args.lose_robot, **context,
+        seed=args.seed, device=args.device, contact_height=args.contact_height, robot_loss_time=args.lose_robot,
+        solver=solver_overrides(args.solver) or None, **context,
     )
     result = _run_plm_evaluation(config, policy, replay=bool(args.replay or args.animate))
     metrics = report(result, git_commit())
@@ -710,6 +712,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "against commanded yaw rate and speed over the move, fitted across the episodes)")
     p.add_argument("--animate", type=_animation_output, help="write the first episode as an animation at real time to this "
                    ".gif (or .mp4 where ffmpeg is installed): a 3/4 view and a top view, with the time and the command")
+    p.add_argument("--solver", default=None, help='SolverConfig fields to change for this evaluation, as JSON, e.g. '
+                   '\'{"impratio": 10}\' (an A/B of a solver setting on a trained team; recorded in the JSON)')
     p.add_argument("--lose-robot", type=float, metavar="SECONDS", help="at this episode time one robot, drawn per episode from "
                    "the seed, lets go and stands still; the others, told nothing, carry on (its fall and contacts are no robot "
                    "failure; the JSON's 'robot_loss' says which robot each episode lost)")

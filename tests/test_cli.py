@@ -83,6 +83,9 @@ def test_bad_input_is_one_line_and_non_zero(tmp_path, decplm_cli):
     result = run("eval", "plm", "--policy", "reference", "--payload", "box", "--robots", "2", "--reference-feedforward", "-1",
                  "--json", str(tmp_path / "e.json"))
     assert result.returncode == 2 and "--reference-feedforward must be a finite number >= 0, got -1.0" in result.stderr
+    result = run("eval", "plm", "--policy", "scripted", "--payload", "box", "--robots", "2", "--solver", '{"impratio": "x"}',
+                 "--json", str(tmp_path / "e.json"))
+    assert result.returncode == 2 and "--solver impratio must be" in result.stderr
     assert not (tmp_path / "e.json").exists()
 
 

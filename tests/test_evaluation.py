@@ -250,3 +250,17 @@ def test_cli_bad_input_is_one_line_and_non_zero(tmp_path, box_scene, decplm_cli)
     result = run_cli("eval", "plm", "--policy", "scripted", "--payload", "box", "--robots", "0", "--json", str(tmp_path / "x.json"))
     assert result.returncode == 2 and "--robots" in result.stderr
     assert not (tmp_path / "x.json").exists()
+
+
+def test_an_evaluation_runs_on_the_solver_settings_it_is_given_and_reports_them(box_scene):
+    """``EvaluationConfig.solver`` (``eval plm --solver``) changes the env's solver for an A/B on a trained team; the
+    report names the fields that differ from the defaults, and an evaluation on the defaults names none."""
+    from decplm.sim.evaluation import ScriptedPolicy, solver_changes
+
+    config = short(box_scene, episodes=2, solver={"impratio": 10.0})
+    env = make_evaluation_env(resolve_scene(config), config)
+    assert env.config.solver.impratio == 10.0 and solver_changes(env.config.solver) == {"impratio": 10.0}
+    result = evaluate_plm(config, ScriptedPolicy(), env=env, scene=resolve_scene(config))
+    assert result.summary["solver"] == {"impratio": 10.0} and report(result, "abc")["solver"] == {"impratio": 10.0}
+    default = make_evaluation_env(resolve_scene(short(box_scene)), short(box_scene))
+    assert solver_changes(default.config.solver) == {}

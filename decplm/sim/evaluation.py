@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import tempfile
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -104,6 +104,9 @@ class EvaluationConfig:
     """Episode time [s] at which one robot, drawn per episode from the seed, lets go and stands still
     (:attr:`decplm.sim.plm_env.PLMEnvConfig.robot_loss_time`); the others, told nothing, carry on. Its fall and its
     contacts are no robot failure; the payload's drops count. None: no robot is lost (the protocol)."""
+    solver: dict[str, Any] | None = None
+    """:class:`~decplm.sim.scene.SolverConfig` fields to change for this evaluation, e.g. ``{"impratio": 10.0}``
+    (an A/B of a solver setting on a trained team; recorded in the report). None: the defaults, as training uses."""
 
     def __post_init__(self) -> None:
         if self.robot_count is not None and not MIN_ROBOTS <= self.robot_count <= MAX_ROBOTS:
@@ -455,7 +458,7 @@ class EvaluationResult:
 def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_level: LowLevelController | None = None) -> PLMEnv:
     """The phase-3 environment of the protocol for ``scene`` (commands, randomization and noise as SPEC 6)."""
     from decplm.kernels.observations import ObservationConfig
-    from decplm.sim.scene import default_device
+    from decplm.sim.scene import SolverConfig, default_device
 
     device = config.device or default_device()
     world_count = _default_world_count(config, device)
@@ -471,6 +474,7 @@ def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_leve
         observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
         detect_robot_collisions=config.detect_robot_contacts,
         robot_loss_time=config.robot_loss_time,
+        **({"solver": replace(SolverConfig(), **config.solver)} if config.solver else {}),
         **{name: getattr(config, name) for name in ARM_REFERENCE_FIELDS},
     )
     if low_level is None and config.low_level_policy:
@@ -479,6 +483,16 @@ def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_leve
         robots = config.robot_count or read_scene(scene.path).robot_count
         low_level = FrozenLocomotionController.from_checkpoint(config.low_level_policy, world_count, robots, device)
     return PLMEnv(scene.path, env_config, low_level=low_level)
+
+
+def solver_changes(solver) -> dict[str, Any]:
+    """The fields of a :class:`~decplm.sim.scene.SolverConfig` that differ from its defaults."""
+    from dataclasses import fields
+
+    from decplm.sim.scene import SolverConfig
+
+    default = SolverConfig()
+    return {f.name: getattr(solver, f.name) for f in fields(solver) if getattr(solver, f.name) != getattr(default, f.name)}
 
 
 def _device_label(env: PLMEnv) -> str:
@@ -590,6 +604,9 @@ def evaluate_plm(
         low_level=getattr(env.low_level, "provenance", None),
         arm_reference={name: getattr(env.config, name) for name in ARM_REFERENCE_FIELDS},
     )
+    changed = solver_changes(env.config.solver)
+    if changed:
+        summary["solver"] = changed
     if losing:
         lost_robot = np.concatenate(lost_parts)
         summary["robot_loss"] = {

@@ -68,8 +68,8 @@ class SolverConfig:
 
 
 def solver_overrides(text: str | None) -> dict:
-    """``decplm bench env --solver``'s JSON: :class:`SolverConfig` fields to change, checked by name and by the JSON
-    types each field's annotation takes (``{}`` for None or empty).
+    """``--solver``'s JSON (``decplm bench env``, ``bench train``, ``eval plm``): :class:`SolverConfig` fields to
+    change, checked by name and by the JSON types each field's annotation takes (``{}`` for None or empty).
 
     Raises:
         DecplmError: ``text`` is not JSON, not an object of SolverConfig fields, or gives a field a value of
