@@ -35,6 +35,7 @@ MESH_HELP = "a mesh file (.obj .stl .ply .off .glb .gltf, in metres, z up; needs
 CONTACT_HEIGHT_HELP = "height of every pad above the ground [m] (default: the payload's mid-height within the pads' reach)"
 
 
+DEMO_ANIMATION_FPS = 6.25  # the demo's GIF: a frame every 8 control steps keeps it near half a megabyte
 _LOCOMOTION_CONDITIONS = ("undisturbed", "disturbed", "pinch_load")  # decplm.sim.locomotion_env.LOCOMOTION_EVAL_CONDITIONS
 
 
@@ -502,7 +503,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     if args.animate:
         from decplm.sim.animation import write_animation_from_result
 
-        written.append(write_animation_from_result(out / "episode.gif", result, title=title))
+        written.append(write_animation_from_result(out / "episode.gif", result, title=title, fps=DEMO_ANIMATION_FPS))
     for path in written:
         print(f"wrote {path}")
     print(f"decplm: demo done in {time.perf_counter() - start:.0f} s")
@@ -795,7 +796,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = kernel_kinds.add_parser("build", help="compile, for one CUDA architecture, every Warp module the trainers and "
                                 "the sweeps load (runs them once on the CPU; about 20 minutes on 2 cores)")
     p.add_argument("--arch", type=_int_list, default=[90], help="CUDA compute capabilities as numbers, comma-separated "
-                   "(default 90: H100, H200; e.g. 80 A100, 86 A10 and RTX 30, 89 L4, L40 and RTX 40, 120 RTX 50)")
+                   "(default 90: H100, H200, the archive the package ships; e.g. 80 for an A100, 89 for an L4 or L40)")
     p.add_argument("--out", default=None, help="folder for the sm_ARCH.tar.xz archives (default: the package's "
                    "decplm/data/kernels, where a GPU of that architecture finds them)")
     p.add_argument("--low-level", default=None, help="low level the recorded commands train with (default: the shipped one)")

@@ -404,8 +404,16 @@ def _blitted_frames(figure, draw, animated, samples: np.ndarray):
         yield np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
 
 
+GIF_COLOURS = 48
+"""Colours of an animated GIF's one palette (the figures are flat shaded faces, lines and text)."""
+
+
 class _GifFrames:
-    """Frames into an animated GIF (pillow), each shown ``frame_ms`` milliseconds, looping."""
+    """Frames into an animated GIF (pillow), each shown ``frame_ms`` milliseconds, looping.
+
+    Every frame is mapped onto one palette of :data:`GIF_COLOURS` colours, drawn from the first, middle and last
+    frames, without dithering: flat faces stay flat, and frames alike but for what moved are stored as their
+    differences (a palette of each frame's own would change every pixel's index)."""
 
     def __init__(self, path: Path, frame_ms: int):
         self.path, self.frame_ms, self.frames = path, frame_ms, []
@@ -414,14 +422,17 @@ class _GifFrames:
         return self
 
     def add(self, rgb: np.ndarray) -> None:
-        from PIL import Image
-
-        # Each frame's own 256 colours (octree: fast), no dithering: flat shaded faces stay flat and the file small.
-        self.frames.append(Image.fromarray(rgb).quantize(256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE))
+        self.frames.append(rgb)
 
     def __exit__(self, kind, error, trace):
-        if kind is None:
-            self.frames[0].save(self.path, save_all=True, append_images=self.frames[1:], duration=self.frame_ms, loop=0, optimize=True)
+        if kind is not None or not self.frames:
+            return
+        from PIL import Image
+
+        picks = [self.frames[0], self.frames[len(self.frames) // 2], self.frames[-1]]
+        palette = Image.fromarray(np.concatenate(picks, axis=0)).quantize(GIF_COLOURS, method=Image.Quantize.MEDIANCUT)
+        images = [Image.fromarray(rgb).quantize(palette=palette, dither=Image.Dither.NONE) for rgb in self.frames]
+        images[0].save(self.path, save_all=True, append_images=images[1:], duration=self.frame_ms, loop=0, optimize=True)
 
 
 class _Mp4Frames:

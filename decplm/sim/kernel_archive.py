@@ -5,15 +5,15 @@ load about a hundred modules, MuJoCo-Warp's solver among them, and a fresh GPU m
 before its first step. The package therefore ships the cubins of every module that ``decplm train plm``,
 ``decplm train locomotion`` and the sweeps load (team sizes 2-10, the other payloads, a robot lost: MuJoCo-Warp
 specializes three solver kernels to each model's size), laid out as Warp's kernel cache, one archive an
-architecture: ``decplm/data/kernels/sm_90.tar.xz`` (H100, H200), ``sm_89`` (L4, L40, RTX 40), ``sm_86`` (A10,
-RTX 30) and ``sm_80`` (A100). Before the first kernel runs on a CUDA device, :func:`install` copies the entries its
-Warp kernel cache lacks (``DECPLM_SHIPPED_KERNELS=0`` turns it off).
+architecture: ``decplm/data/kernels/sm_90.tar.xz`` for the H100 and H200 (others are built as below and put beside
+it). Before the first kernel runs on a CUDA device, :func:`install` copies the entries its Warp kernel cache lacks
+(``DECPLM_SHIPPED_KERNELS=0`` turns it off).
 
-An archive is built on a machine without a GPU (``decplm kernels build --arch 80,86,89,90``, about 30 minutes on 2
-cores): the commands above run once on the CPU at their smallest while every launch's module and CUDA block size is
-recorded, then each (module, block size) variant is compiled for each architecture with Warp's NVRTC. The block size
-is recorded as the CUDA runtime would resolve it, because the CPU replaces the sizes of tiled launches by 1 and an
-entry is named by it.
+An archive is built on a machine without a GPU (``decplm kernels build --arch 90``, about 20 minutes on 2 cores;
+``--arch 80,89,90`` builds several from one recording): the commands above run once on the CPU at their smallest
+while every launch's module and CUDA block size is recorded, then each (module, block size) variant is compiled for
+each architecture with Warp's NVRTC. The block size is recorded as the CUDA runtime would resolve it, because the
+CPU replaces the sizes of tiled launches by 1 and an entry is named by it.
 
 Warp names each entry by a hash of the module's code and options, so an entry serves only the very module it was
 built from: a module changed since the build (other code, another team size's specialized solver kernels) is
