@@ -12,7 +12,7 @@ child is spawned, so interpreter start-up and imports count, as they do for a pe
 
 By default the package's shipped kernels (:mod:`decplm.sim.kernel_archive`) seed the empty cache, as they would on
 any fresh machine (``kernels: shipped``); ``--kernels shipped,compiled`` also times each job with them turned off
-(``DECPLM_SHIPPED_KERNELS=0``: everything compiles, as before the package shipped them). Each shipped-kernel job is
+(``DECPLM_SHIPPED_KERNELS=0``: everything compiles, the cold start of an unshipped architecture). Each shipped-kernel job is
 then run again with the cache it just filled (``warm_s``): the difference is what compilation still costs.
 The child also counts the Warp modules it loaded that were not loaded yet (``module_loads``, each a (module, block
 size) variant) and the seconds spent in those loads (``module_load_s``: code generation, compilation and loading,
@@ -38,7 +38,6 @@ ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_POLICY = ROOT / "assets" / "policies" / "high_level.pt"
 DEFAULT_LOW_LEVEL = ROOT / "assets" / "policies" / "locomotion.pt"
 JOBS = ("eval", "train")
-KERNELS = ("shipped", "compiled")
 TRAIN_PHASE = 3  # the carry: the training condition
 
 
@@ -125,8 +124,6 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     wp.config.quiet = True
     device = resolve_device(device)
     write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
-    if kernels is not None and (not kernels or set(kernels) - set(KERNELS)):
-        raise DecplmError(f"--kernels takes {' and/or '.join(KERNELS)}, got {','.join(kernels) or 'nothing'}")
     if jobs is not None and (not jobs or set(jobs) - set(JOBS)):
         raise DecplmError(f"--tasks takes {' and/or '.join(JOBS)}, got {','.join(jobs) or 'nothing'}")
     write(run(device, robot_counts or [2], world_counts[0] if world_counts else None, jobs=jobs or JOBS, on_row=write,

@@ -77,10 +77,7 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     env = make_plm_training_env(config, device, run_dir)
     train_plm(env, config, run_dir)
     low_level = "assets/policies/locomotion.pt" if config.low_level_policy else "stance held"
-    plm_env = env
-    while not hasattr(plm_env, "solver_iterations"):  # under the baseline's and the trainer's wrappers
-        plm_env = plm_env.env
-    counted = plm_env.solver_iterations()
+    counted = env.plm_env.solver_iterations()  # MAPPO's env is the training wrapper itself
     return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
             "variant": config.variant.name, "phase": config.curriculum.start_phase,
             "solver_iterations": counted["mean"], "solver_iterations_worst": counted["worst"], **({"solver": solver} if solver else {})}

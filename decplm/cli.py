@@ -785,7 +785,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--action-noise-correlation", type=float, default=None, metavar="RHO",
                    help="env: the training condition's action noise as an AR(1) process of this step-to-step "
                    "correlation (default 0: independent draws; recorded in each row)")
-    p.add_argument("--kernels", type=lambda text: tuple(t.strip() for t in text.split(",") if t.strip()), default=None,
+    p.add_argument("--kernels", type=_names_among(("shipped", "compiled")), default=None,
                    help="cold: shipped (the package's compiled kernels seed the empty cache, default) and/or compiled "
                    "(turned off: every kernel compiles), e.g. shipped,compiled")
     p.set_defaults(func=_cmd_bench)
@@ -793,7 +793,7 @@ def build_parser() -> argparse.ArgumentParser:
     # kernels -----------------------------------------------------------------------------------------
     p = verbs.add_parser("kernels", help="build the GPU kernels the package ships, ahead of time, on a CPU")
     kernel_kinds = p.add_subparsers(dest="what", required=True, metavar="WHAT")
-    p = kernel_kinds.add_parser("build", help="compile, for one CUDA architecture, every Warp module the trainers and "
+    p = kernel_kinds.add_parser("build", help="compile, for each --arch, every Warp module the trainers and "
                                 "the sweeps load (runs them once on the CPU; about 20 minutes on 2 cores)")
     p.add_argument("--arch", type=_int_list, default=[90], help="CUDA compute capabilities as numbers, comma-separated "
                    "(default 90: H100, H200, the archive the package ships; e.g. 80 for an A100, 89 for an L4 or L40)")

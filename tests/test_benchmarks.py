@@ -51,7 +51,8 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     assert main(["bench", "env", "--action-noise-correlation", "1.0", "--json", str(out)]) != 0
     assert main(["bench", "kernels", "--action-noise-correlation", "0.5", "--json", str(out)]) != 0
     assert main(["bench", "env", "--kernels", "shipped", "--json", str(out)]) != 0
-    assert main(["bench", "cold", "--kernels", "shipped,cached", "--device", "cpu", "--json", str(out)]) != 0
+    with pytest.raises(SystemExit):  # argparse names the choices
+        main(["bench", "cold", "--kernels", "shipped,cached", "--device", "cpu", "--json", str(out)])
     assert main(["bench", "cold", "--tasks", "plm", "--device", "cpu", "--json", str(out)]) != 0
     assert main(["bench", "env", "--tasks", "eval", "--json", str(out)]) != 0
 

@@ -72,7 +72,7 @@ def install_archive(path: Path, cache: Path, warp_version: str) -> int:
     """Add to the kernel cache folder ``cache`` each file of the archive ``path`` it lacks; returns how many. An
     archive built with another Warp version is skipped (its entries could not match). Each file is written beside its
     place and renamed into it, so processes installing at once never see half a file."""
-    added = 0
+    added, root = 0, cache.resolve()
     with tarfile.open(path) as tar:
         manifest = json.load(tar.extractfile(MANIFEST))
         if manifest.get("warp") != warp_version:
@@ -81,7 +81,7 @@ def install_archive(path: Path, cache: Path, warp_version: str) -> int:
             if not member.isfile() or member.name == MANIFEST:
                 continue
             target = cache / member.name
-            if cache.resolve() not in target.resolve().parents:
+            if root not in target.resolve().parents:
                 raise ValueError(f"{path}: entry {member.name!r} lies outside the kernel cache")
             if target.exists():
                 continue
@@ -144,7 +144,8 @@ def build(out_dir: Path = ARCHIVE_DIR, archs: tuple[int, ...] = (90,), low_level
         log(f"{len(used)} modules loaded ({time.perf_counter() - start:.0f} s), {len(variants)} (module, block size) variants")
         for module, block_dim in variants:
             module.get_module_hash(block_dim)  # resolved here, one thread, before the compiles run on several
-        recorded = ["decplm " + " ".join(argv).replace(work_dir, "WORK") for argv in commands]
+        checkout = str(SHIPPED_POLICIES.parents[1]) + os.sep  # the manifest names files as the checkout does
+        recorded = ["decplm " + " ".join(argv).replace(work_dir, "WORK").replace(checkout, "") for argv in commands]
         for arch in archs:
             manifests[arch] = _write_archive(variants, arch, work / f"cache_{arch}", out_dir / f"sm_{arch}.tar.xz", recorded, log)
     return manifests
