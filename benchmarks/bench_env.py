@@ -204,7 +204,7 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
     return rows
 
 
-MARKDOWN_KEYS = ["device", "robot_count", "world_count", "action_noise_correlation", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
+MARKDOWN_KEYS = ["device", "robot_count", "world_count", "solver", "action_noise_correlation", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
                  "kernels_ms", "low_level_ms", "low_level_mlp_ms", "actor_ms", "robot_steps_per_s_full_graph", "training_over_settled",
                  "solver_iterations_settled", "solver_iterations_worst_settled", "solver_iterations_training", "solver_iterations_worst_training",
                  "overhead_vs_physics", "graph_speedup",

@@ -121,7 +121,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
     return rows
 
 
-MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "low_level", "collection_s", "update_s", "env_steps_per_s",
+MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "solver", "low_level", "collection_s", "update_s", "env_steps_per_s",
                  "robot_steps_per_s", "update_share", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
 
 

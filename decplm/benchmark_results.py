@@ -9,13 +9,16 @@ from pathlib import Path
 
 
 def markdown_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
-    """``rows`` as a Markdown table of ``keys``: step rates with thousands separators, other floats to 3 decimals."""
+    """``rows`` as a Markdown table of ``keys``: step rates with thousands separators, other floats to 3 decimals,
+    mappings (a row's changed solver settings) as compact JSON."""
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for row in rows:
         cells = []
         for key in keys:
             value = row.get(key, "")
-            if isinstance(value, float) and "steps_per_s" in key:
+            if isinstance(value, dict):
+                cells.append(json.dumps(value, separators=(",", ":")))
+            elif isinstance(value, float) and "steps_per_s" in key:
                 cells.append(f"{value:,.0f}")
             else:
                 cells.append(f"{value:.3f}" if isinstance(value, float) else str(value))

@@ -405,6 +405,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
 
     from decplm.provenance import git_commit
     from decplm.sim.evaluation import reference_gains
+    from decplm.sim.scene import solver_overrides
     from decplm.sim.sweep import (
         SweepConfig,
         check_sweep,
@@ -425,6 +426,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=eval_episode_length(14.0), contact_height=args.contact_height,
             ood_files=tuple(args.ood_files), lose_team_sizes=tuple(args.lose_robots), lose_time=args.lose_robot,
+            solver=solver_overrides(args.solver) or None,
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains)
@@ -714,7 +716,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", type=_animation_output, help="write the first episode as an animation at real time to this "
                    ".gif (or .mp4 where ffmpeg is installed): a 3/4 view and a top view, with the time and the command")
     p.add_argument("--solver", default=None, help='SolverConfig fields to change for this evaluation, as JSON, e.g. '
-                   '\'{"impratio": 10}\' (an A/B of a solver setting on a trained team; recorded in the JSON)')
+                   '\'{"impratio": 100}\' (an A/B of a solver setting on a trained team; recorded in the JSON)')
     p.add_argument("--lose-robot", type=float, metavar="SECONDS", help="at this episode time one robot, drawn per episode from "
                    "the seed, lets go and stands still; the others, told nothing, carry on (its fall and contacts are no robot "
                    "failure; the JSON's 'robot_loss' says which robot each episode lost)")
@@ -755,6 +757,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="the swept reference's base hold along the payload's "
                    "face [1/s] (default 0)")
+    p.add_argument("--solver", default=None, help='SolverConfig fields to change in every job, as JSON, e.g. \'{"impratio": 100}\' '
+                   '(sweep.csv records each row\'s solver settings and refuses a policy\'s rows with others)')
     p.add_argument("--plot-only", action="store_true", help="only redraw report.md, its figures and sweep_summary.json "
                    "from an existing sweep.csv")
     p.set_defaults(func=_cmd_sweep)
@@ -781,7 +785,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", type=lambda text: tuple(t.strip() for t in text.split(",") if t.strip()), default=None,
                    help="train: locomotion, plm or both (default locomotion,plm); cold: eval, train or both (default)")
     p.add_argument("--solver", default=None, help='env, and train\'s PLM task: SolverConfig fields to change, as JSON, e.g. '
-                   '\'{"impratio": 10}\' (recorded in each row)')
+                   '\'{"impratio": 100}\' (recorded in each row)')
     p.add_argument("--action-noise-correlation", type=float, default=None, metavar="RHO",
                    help="env: the training condition's action noise as an AR(1) process of this step-to-step "
                    "correlation (default 0: independent draws; recorded in each row)")

@@ -94,7 +94,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
     from decplm.cli import main
 
     out = tmp_path / "train.json"
-    solver = '{"impratio": 10}'  # the PLM task's solver changed for an A/B run, recorded in its rows
+    solver = '{"impratio": 100}'  # the PLM task's solver changed for an A/B run, recorded in its rows
     assert main(["bench", "train", "--device", "cpu", "--worlds", "4", "--solver", solver, "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [(row["task"], row["world_count"]) for row in rows] == [("locomotion", 4), ("plm", 4)]
@@ -104,10 +104,11 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
     assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
     assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in phase 3 (the carry) by default
     assert rows[1]["solver_iterations_worst"] >= rows[1]["solver_iterations"] >= 1.0  # counted over its rollouts
-    assert rows[1]["solver"] == {"impratio": 10} and "solver" not in rows[0]
+    assert rows[1]["solver"] == {"impratio": 100.0} and "solver" not in rows[0]
     assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
-    assert (tmp_path / "train.md").read_text().count("\n") == 4
+    table = (tmp_path / "train.md").read_text()
+    assert table.count("\n") == 4 and table.count('| {"impratio":100.0} |') == 1  # the changed solver, in the PLM row only
 
 
 def test_update_benchmark_times_every_variant_the_device_has(tmp_path):

@@ -257,10 +257,10 @@ def test_an_evaluation_runs_on_the_solver_settings_it_is_given_and_reports_them(
     report names the fields that differ from the defaults, and an evaluation on the defaults names none."""
     from decplm.sim.evaluation import ScriptedPolicy, solver_changes
 
-    config = short(box_scene, episodes=2, solver={"impratio": 10.0})
+    config = short(box_scene, episodes=2, solver={"impratio": 100.0})
     env = make_evaluation_env(resolve_scene(config), config)
-    assert env.config.solver.impratio == 10.0 and solver_changes(env.config.solver) == {"impratio": 10.0}
+    assert env.config.solver.impratio == 100.0 and solver_changes(env.config.solver) == {"impratio": 100.0}
     result = evaluate_plm(config, ScriptedPolicy(), env=env, scene=resolve_scene(config))
-    assert result.summary["solver"] == {"impratio": 10.0} and report(result, "abc")["solver"] == {"impratio": 10.0}
+    assert result.summary["solver"] == {"impratio": 100.0} and report(result, "abc")["solver"] == {"impratio": 100.0}
     default = make_evaluation_env(resolve_scene(short(box_scene)), short(box_scene))
     assert solver_changes(default.config.solver) == {}

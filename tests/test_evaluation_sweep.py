@@ -3,12 +3,23 @@ CSV through :mod:`decplm.sim.report`, the same set after a run and after ``--plo
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
 import pytest
 
-from decplm.sim.sweep import COLUMNS, SweepConfig, pending_jobs, read_rows, run_sweep, sweep_jobs, write_sweep_outputs
+from decplm.errors import DecplmError
+from decplm.sim.sweep import (
+    COLUMNS,
+    SweepConfig,
+    pending_jobs,
+    read_rows,
+    run_sweep,
+    solver_label,
+    sweep_jobs,
+    write_sweep_outputs,
+)
 from tests.helpers import StillPolicy
 
 
@@ -80,6 +91,13 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert pending_jobs(config, csv_path) == []
     run_sweep(config, tmp_path, make_policy)
     assert len(read_rows(csv_path)) == 2 and made == ["still"]  # nothing ran the second time
+    # each row names its solver settings in absolute values; the same policy on other settings is refused
+    assert {r["solver"] for r in rows} == {solver_label(None)} and '"impratio":10.0' in rows[0]["solver"]
+    stiff = dataclasses.replace(config, team_sizes=(3,), solver={"impratio": 100.0})
+    with pytest.raises(DecplmError, match=r"'still' rows evaluated with the solver settings \{.*\"impratio\":10\.0.*\}, and this "
+                                          r"sweep runs it with \{.*\"impratio\":100\.0.*the --solver those rows used"):
+        pending_jobs(stiff, csv_path)
+    assert [job["robots"] for job in pending_jobs(dataclasses.replace(config, team_sizes=(3,), solver={"impratio": 10.0}), csv_path)] == [3]
 
 
 def test_sweep_upgrades_an_old_csv_and_refuses_to_mix_low_levels(tmp_path):

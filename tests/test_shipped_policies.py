@@ -75,10 +75,11 @@ def test_shipped_team_went_through_the_curriculum_and_pinches_the_100kg_box():
 
 def test_shipped_team_bundles_the_low_level_it_trained_on_and_its_metrics_name_it():
     """The team walks on the low level it was trained on, bundled in ``high_level.pt`` (``high_level.low_level.onnx``
-    is its export), and the metrics JSONs measured the team on exactly those legs. ``locomotion.pt`` is a newer, steadier
+    is its export), and the metrics JSONs measured the team on exactly those legs and today's solver settings. ``locomotion.pt`` is a newer, steadier
     low level that the team was not trained on (``assets/policies/README.md``)."""
     import json
 
+    from decplm.sim.scene import SolverConfig
     from decplm.train.checkpoint import load_checkpoint
 
     bundled = load_checkpoint(SHIPPED / "high_level.pt")["low_level"]["sha256"]
@@ -86,6 +87,8 @@ def test_shipped_team_bundles_the_low_level_it_trained_on_and_its_metrics_name_i
         metrics = json.loads((SHIPPED / f"high_level_eval_{payload}2.json").read_text())
         assert metrics["payload"] == payload and metrics["robots"] == 2 and metrics["episodes"] == 500
         assert metrics["low_level"]["sha256"] == bundled
+        # measured on today's physics: any solver field the run changed is today's default (remeasure on a change)
+        assert all(getattr(SolverConfig(), key) == value for key, value in metrics.get("solver", {}).items())
 
 
 def test_shipped_low_level_metrics_name_each_condition():

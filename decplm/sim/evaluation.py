@@ -105,7 +105,7 @@ class EvaluationConfig:
     (:attr:`decplm.sim.plm_env.PLMEnvConfig.robot_loss_time`); the others, told nothing, carry on. Its fall and its
     contacts are no robot failure; the payload's drops count. None: no robot is lost (the protocol)."""
     solver: dict[str, Any] | None = None
-    """:class:`~decplm.sim.scene.SolverConfig` fields to change for this evaluation, e.g. ``{"impratio": 10.0}``
+    """:class:`~decplm.sim.scene.SolverConfig` fields to change for this evaluation, e.g. ``{"impratio": 100.0}``
     (an A/B of a solver setting on a trained team; recorded in the report). None: the defaults, as training uses."""
 
     def __post_init__(self) -> None:

@@ -25,8 +25,18 @@ class SolverConfig:
     """Physics step [s] (200 Hz)."""
     cone: str = "elliptic"
     """Friction cone; elliptic holds a pinch without the slip the pyramidal cone shows (facts §6)."""
-    impratio: float = 100.0
-    """Frictional-to-normal impedance ratio; high values make static friction stiff (no creep under a pinch)."""
+    impratio: float = 10.0
+    """Frictional-to-normal impedance ratio; high values make static friction stiff (no creep under a pinch). 10
+    holds the pinch as 100 does and converges in fewer iterations where the arms' actions are noisy, as in training
+    (``benchmarks/results/``, NVIDIA H200, 8,192 worlds x 2 robots: the training condition's step 41.7 -> 28.5 ms,
+    1.79x -> 1.35x the settled step, the worst world's iterations per substep 19.0 -> 11.7; the high-level trainer
+    85,300 -> 109,200 env steps/s at 4,096 worlds, with the same success measures over 100 iterations from one seed
+    (``learning_h200``); at 100 about 1 % of training episodes reached the iteration limit, at 10 none). The shipped
+    team under the protocol, 500 episodes each at 100 and 10 (``grasp_h200``): drops 7.4 / 7.4 % (box, 2 robots),
+    8.6 / 9.8 % (log, 2), 83.8 / 78.4 % (barrel, 3), 0 / 0 % (box, 6), where the pads press 72 / 44 N; the scripted
+    lift holds the box at 2, 4 and 6 kg. At 15 kg with 6 robots (12 episodes, CPU) both drop 3, the pads pressing
+    95-104 N at 100 and 56-67 N at 10. Results measured at 100 say so; ``--solver '{"impratio": 100}'`` reproduces
+    them."""
     iterations: int = 20
     """Main solver iterations. 20 is converged for the pinch; fewer change the grasp. In the scripted lift of the
     2 kg box (2 robots, no randomization, CPU) 20 and 40 give the same run (pads 45.8-51.4 N while held, 4.8
@@ -68,7 +78,7 @@ class SolverConfig:
 
 
 def solver_overrides(text: str | None) -> dict:
-    """``--solver``'s JSON (``decplm bench env``, ``bench train``, ``eval plm``): :class:`SolverConfig` fields to
+    """``--solver``'s JSON (``decplm bench env``, ``bench train``, ``eval plm``, ``sweep``): :class:`SolverConfig` fields to
     change, checked by name and by the JSON types each field's annotation takes (``{}`` for None or empty).
 
     Raises:
@@ -95,6 +105,8 @@ def solver_overrides(text: str | None) -> dict:
         allowed = tuple(t for name in names for t in json_types[name])
         if not isinstance(value, allowed) or (isinstance(value, bool) and "bool" not in names):
             raise DecplmError(f"--solver {key} must be {fields[key]}, got {value!r}")
+        if isinstance(value, int) and not isinstance(value, bool) and "int" not in names:
+            data[key] = float(value)  # a float field given a whole number: 10 is 10.0, as the default's type
     return data
 
 

@@ -23,13 +23,14 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm
 from decplm.sim.policy_sources import fixed_team_size
+from decplm.sim.scene import SolverConfig
 from decplm.usd.contacts import friction_hold_force
 
 PAPER_SWEEP_PARTS = ("team", "mass", "ood")
@@ -57,14 +58,15 @@ COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "contact_height", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
     "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference", "robot_loss_time", "lost_per_robot",
-    *FRICTION_HOLD_COLUMNS,
+    *FRICTION_HOLD_COLUMNS, "solver",
 )
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
 ``robot_loss_time`` the time [s] a ``lose`` row's robot was lost at (empty: none lost) and ``lost_per_robot`` how many
 of its episodes lost each robot index (``;``-separated; the episodes that ended before the loss lost none),
 ``arm_reference`` the arm reference and its gains (:func:`arm_reference_label`),
 ``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default),
-:data:`FRICTION_HOLD_COLUMNS` the pad force friction alone would need, beside ``normal_force_mean``."""
+:data:`FRICTION_HOLD_COLUMNS` the pad force friction alone would need, beside ``normal_force_mean``, ``solver`` the
+physics' solver settings (:func:`solver_label`)."""
 
 @dataclass(frozen=True)
 class SweepConfig:
@@ -102,6 +104,9 @@ class SweepConfig:
     contact_height: float | None = None
     """Every pad's height above the ground [m] in every job (:attr:`EvaluationConfig.contact_height`); None: each
     payload's default (mid-height within the pads' reach). A CSV holds rows of one contact height only."""
+    solver: dict | None = None
+    """:class:`~decplm.sim.scene.SolverConfig` fields to change in every job (:attr:`EvaluationConfig.solver`); None:
+    the defaults. A CSV holds one policy's rows of one solver setting only (the ``solver`` column)."""
 
     def __post_init__(self) -> None:
         from decplm.errors import DecplmError
@@ -266,6 +271,17 @@ def _all_jobs(config: SweepConfig) -> list[dict]:
     return jobs
 
 
+SOLVER_LABEL_FIELDS = ("cone", "impratio", "iterations", "ls_iterations", "tolerance", "ls_tolerance", "physics_dt", "integrator")
+"""The :class:`~decplm.sim.scene.SolverConfig` fields that change the physics, which :func:`solver_label` names."""
+
+
+def solver_label(overrides: dict | None) -> str:
+    """The physics settings of the defaults with ``overrides`` (:attr:`SweepConfig.solver`) as compact JSON, in
+    absolute values so that a row keeps its meaning when a default changes: ``{"cone":"elliptic","impratio":10.0,...}``."""
+    solver = replace(SolverConfig(), **(overrides or {}))
+    return json.dumps({name: getattr(solver, name) for name in SOLVER_LABEL_FIELDS}, separators=(",", ":"))
+
+
 def low_level_label(provenance: dict | None) -> str:
     """How a row names its low-level policy: the source file's name and the first 12 hex digits of its SHA-256
     (``locomotion.pt@1a2b3c4d5e6f``), or ``held stance`` for the stand-in whose legs hold (no low level)."""
@@ -332,6 +348,7 @@ def read_rows(csv_path: str | Path) -> list[dict]:
             row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
             row["low_level"] = row.get("low_level") or ""
             row["arm_reference"] = row.get("arm_reference") or ""
+            row["solver"] = row.get("solver") or ""
             row["contact_height"] = float(row["contact_height"]) if row.get("contact_height") else None
             row["robot_loss_time"] = float(row["robot_loss_time"]) if row.get("robot_loss_time") else None
             row["lost_per_robot"] = [int(v) for v in (row.get("lost_per_robot") or "").split(";") if v]
@@ -385,6 +402,7 @@ def run_sweep(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"], episodes=config.episodes,
             world_count=config.world_count, seed=config.seed, device=config.device, episode_length=config.episode_length,
             contact_height=config.contact_height, robot_loss_time=config.lose_time if job["part"] == "lose" else None,
+            solver=config.solver,
             **(training_context(job["spec"]) if training_context is not None else {}),
         )
         if on_job is not None:
@@ -411,6 +429,7 @@ def run_sweep(
             "lost_per_robot": ";".join(str(n) for n in summary["robot_loss"]["lost_per_robot"]) if "robot_loss" in summary else "",
             # nominal at the middle μ, the least force at the highest μ, the most at the lowest
             **dict(zip(FRICTION_HOLD_COLUMNS, (round(hold[0], 4), round(hold[2], 4), round(hold[1], 4)))),
+            "solver": solver_label(evaluation.solver),
         }
         new_file = not csv_path.exists()
         with open(csv_path, "a", newline="") as file:
@@ -468,7 +487,10 @@ def pending_jobs(
             f"sweep loses it at {config.lose_time:g} s: give the sweep another --out, or the --lose-robot those rows used"
         )
     # (column, expected label per policy, the message's middle, the remedy): a CSV never mixes one policy's rows of two
-    kept = (("low_level", low_levels, "on the low level {got}, and this sweep runs it on {want}", "the --low-level those rows used"),
+    solver = solver_label(config.solver)
+    kept = (("solver", {name: solver for name, _ in config.policies},
+             "with the solver settings {got}, and this sweep runs it with {want}", "the --solver those rows used"),
+            ("low_level", low_levels, "on the low level {got}, and this sweep runs it on {want}", "the --low-level those rows used"),
             ("arm_reference", arm_references, "with the arm reference {got!r}, and this sweep runs it with {want!r}",
              "the reference gains those rows used"))
     for row in rows:
