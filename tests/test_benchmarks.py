@@ -48,6 +48,10 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
         assert row[f"solver_iterations_worst_{condition}"] >= row[f"solver_iterations_{condition}"] >= 1.0
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
+    from decplm.sim.scene import solver_overrides
+
+    parsed = solver_overrides('{"impratio": 10, "iterations": 5, "tolerance": 1e-5}')  # a float field's whole number is a float
+    assert parsed == {"impratio": 10.0, "iterations": 5, "tolerance": 1e-5} and [type(v) for v in parsed.values()] == [float, int, float]
     assert main(["bench", "env", "--action-noise-correlation", "1.0", "--json", str(out)]) != 0
     assert main(["bench", "kernels", "--action-noise-correlation", "0.5", "--json", str(out)]) != 0
     assert main(["bench", "env", "--kernels", "shipped", "--json", str(out)]) != 0
