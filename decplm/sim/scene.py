@@ -34,9 +34,9 @@ class SolverConfig:
     (``learning_h200``); at 100 about 1 % of training episodes reached the iteration limit, at 10 none). The shipped
     team under the protocol, 500 episodes each at 100 and 10 (``grasp_h200``): drops 7.4 / 7.4 % (box, 2 robots),
     8.6 / 9.8 % (log, 2), 83.8 / 78.4 % (barrel, 3), 0 / 0 % (box, 6), where the pads press 72 / 44 N; the scripted
-    lift holds the box at 2, 4 and 6 kg. At 15 kg with 6 robots (12 episodes, CPU) both drop 3, the pads pressing
-    95-104 N at 100 and 56-67 N at 10. Results measured at 100 say so; ``--solver '{"impratio": 100}'`` reproduces
-    them."""
+    lift holds the box at 2, 4 and 6 kg. At 15 kg with 6 robots (12 episodes, CPU, seed 0) 100 and 10 both drop 3,
+    the pads pressing 95-104 N at 100 and 56-67 N at 10, while 5 and 2, which cut the iterations further, drop 5 and
+    6: the heavy pinch creeps. Results measured at 100 say so; ``--solver '{"impratio": 100}'`` reproduces them."""
     iterations: int = 20
     """Main solver iterations. 20 is converged for the pinch; fewer change the grasp. In the scripted lift of the
     2 kg box (2 robots, no randomization, CPU) 20 and 40 give the same run (pads 45.8-51.4 N while held, 4.8
