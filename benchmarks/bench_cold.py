@@ -16,7 +16,9 @@ any fresh machine (``kernels: shipped``); ``--kernels shipped,compiled`` also ti
 then run again with the cache it just filled (``warm_s``): the difference is what compilation still costs.
 The child also counts the Warp modules it loaded that were not loaded yet (``module_loads``, each a (module, block
 size) variant) and the seconds spent in those loads (``module_load_s``: code generation, compilation and loading,
-summed over the threads that load modules in parallel, so it may exceed the wall time).
+summed over the threads that load modules in parallel, so it may exceed the wall time), and when its first env step
+ended (``cold_env_step_s``, ``warm_env_step_s``: for the train job, what comes after it is the rest of the first
+collection and the first update, the PPO side).
 
 ``decplm bench cold --device cuda --json OUT.json [--robots 2,3,...] [--worlds N] [--kernels shipped,compiled] [--tasks eval,train]``
 (Markdown beside it).
@@ -75,6 +77,7 @@ def measure(job: str, device: str, robot_count: int, world_count: int | None, ca
                                f"step:\n{tail}")
         data = json.loads(report.read_text())
     data["first_s"] = data.pop("first_step_time") - start
+    data["first_env_step_s"] = data.pop("first_env_step_time") - start
     return data
 
 
@@ -95,6 +98,7 @@ def run(device: str, robot_counts: list[int], world_count: int | None = None, jo
                     warm = measure(job, device, robot_count, world_count, cache, timeout_s) if source == "shipped" else None
                 row = {"device": device_name(device), "job": job, "robot_count": robot_count, "world_count": world_count,
                        "phase": TRAIN_PHASE if job == "train" else None, "kernels": source, "cold_s": cold["first_s"],
+                       "cold_env_step_s": cold["first_env_step_s"], "warm_env_step_s": warm["first_env_step_s"] if warm else None,
                        "warm_s": warm["first_s"] if warm else None,
                        "compile_s": cold["first_s"] - warm["first_s"] if warm else None,
                        "module_loads": cold["module_loads"], "module_load_s": cold["module_load_s"],
@@ -107,7 +111,8 @@ def run(device: str, robot_counts: list[int], world_count: int | None = None, jo
     return rows
 
 
-MARKDOWN_KEYS = ["device", "job", "robot_count", "world_count", "kernels", "cold_s", "warm_s", "compile_s", "module_loads",
+MARKDOWN_KEYS = ["device", "job", "robot_count", "world_count", "kernels", "cold_s", "warm_s", "compile_s", "cold_env_step_s",
+                 "warm_env_step_s", "module_loads",
                  "module_load_s", "cached_modules"]
 
 
@@ -164,26 +169,34 @@ def _child(job: str, cache: str, report: str, argv: list[str]) -> None:
 
     warp_context.Module.load = timed_load
 
+    env_step_times: list[float] = []  # the end of the first env step (the train job's collection goes on after it)
+
     def finish() -> None:
         wp.synchronize()
-        Path(report).write_text(json.dumps({"first_step_time": time.time(), "module_loads": loads["count"],
+        now = time.time()
+        Path(report).write_text(json.dumps({"first_step_time": now, "first_env_step_time": (env_step_times or [now])[0],
+                                            "module_loads": loads["count"],
                                             "module_load_s": loads["seconds"], "warp": wp.__version__, "argv": argv,
                                             "kernel_cache_dir": wp.config.kernel_cache_dir}))
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(0)
 
-    if job == "eval":
-        from decplm.sim.plm_env import PLMEnv
+    from decplm.sim.plm_env import PLMEnv
 
-        step = PLMEnv.step
+    step = PLMEnv.step
 
-        def first_step(self, *args, **kwargs):
-            step(self, *args, **kwargs)
+    def first_step(self, *args, **kwargs):
+        out = step(self, *args, **kwargs)
+        if not env_step_times:
+            wp.synchronize()
+            env_step_times.append(time.time())
+        if job == "eval":
             finish()
+        return out
 
-        PLMEnv.step = first_step
-    else:
+    PLMEnv.step = first_step
+    if job == "train":
         from decplm.train.runner import Runner
 
         scalars = Runner._scalars

@@ -86,6 +86,11 @@ def test_cold_start_benchmark_measures_a_child_in_its_own_kernel_cache(tmp_path,
     assert sum(1 for _ in (cache / "warp").rglob("*.meta")) >= seeded
     assert report["first_s"] > 0 and report["module_loads"] > 0 and report["module_load_s"] >= 0
     assert report["warp"] == wp.__version__ and report["argv"][:2] == ["eval", "plm"] and "--worlds" in report["argv"]
+    assert report["first_env_step_s"] == pytest.approx(report["first_s"], abs=0.05)  # the eval job ends at its first env step
+    # the train job ends at its first iteration's end, after its first env step (the split tells the env's start-up
+    # from the rest of the iteration: the other steps and the update)
+    report = bench_cold.measure("train", "cpu", 2, 2, cache, timeout_s=1500, kernels="compiled")
+    assert 0 < report["first_env_step_s"] < report["first_s"] and report["argv"][:2] == ["train", "plm"]
     # Each job's command line is decplm's own: a typo here would only show on the GPU.
     for job in bench_cold.JOBS:
         build_parser().parse_args(bench_cold.job_arguments(job, "cpu", 3, 4, tmp_path))
