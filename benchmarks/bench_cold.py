@@ -3,8 +3,9 @@ with an empty Warp kernel cache (targets: ≤ 90 s to the first ``decplm eval pl
 ``decplm train plm`` iteration on a bare GPU machine).
 
 Each measurement is a fresh Python process (``python bench_cold.py --child ...``) whose Warp kernel cache
-(``wp.config.kernel_cache_dir``, set before ``wp.init``) and CUDA driver cache (``CUDA_CACHE_PATH``) are new empty
-folders, so nothing this machine compiled before is reused and the parent's own cache is untouched. The child runs
+(``wp.config.kernel_cache_dir``, set before ``wp.init``), CUDA driver cache (``CUDA_CACHE_PATH``) and contact-set bank
+cache (``DECPLM_CONTACT_BANK_CACHE``, which the train job plans its bank into) are new empty folders, so nothing this
+machine compiled or planned before is reused and the parent's own caches are untouched. The child runs
 the command as ``decplm`` would (``decplm.cli.main``) and stops itself at the first step that finished (the device
 synchronized): for ``eval``, the end of the first :meth:`decplm.sim.plm_env.PLMEnv.step`; for ``train``, the end of the
 first iteration (collection and update, when the trainer logs it). The clock starts in the parent just before the
@@ -59,14 +60,14 @@ def job_arguments(job: str, device: str, robot_count: int, world_count: int | No
 
 def measure(job: str, device: str, robot_count: int, world_count: int | None, cache: Path, timeout_s: float,
             kernels: str = "shipped") -> dict:
-    """Run one job in a child process with ``cache`` as its Warp and CUDA caches (seeded by the shipped kernels unless
+    """Run one job in a child process with ``cache`` as its Warp, CUDA and contact-bank caches (seeded by the shipped kernels unless
     ``kernels`` is ``compiled``); what the child reported, and ``first_s``, the seconds from just before the child was
     spawned to the end of its first step."""
     with tempfile.TemporaryDirectory() as work:
         report = Path(work) / "report.json"
-        env = {**os.environ, "CUDA_CACHE_PATH": str(cache / "cuda"), "PYTHONPATH": os.pathsep.join(
-            [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
-            "DECPLM_SHIPPED_KERNELS": "0" if kernels == "compiled" else "1"}
+        env = {**os.environ, "CUDA_CACHE_PATH": str(cache / "cuda"), "DECPLM_CONTACT_BANK_CACHE": str(cache / "contact_banks"),
+               "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]),
+               "DECPLM_SHIPPED_KERNELS": "0" if kernels == "compiled" else "1"}
         command = [sys.executable, str(Path(__file__).resolve()), "--child", job, "--cache", str(cache / "warp"),
                    "--report", str(report), "--", *job_arguments(job, device, robot_count, world_count, Path(work))]
         start = time.time()

@@ -7,9 +7,11 @@ force-closure LP), then each robot's standoff pose and arm contact/ready poses f
 author uses (:func:`decplm.usd.scene.lay_out_team`), so a robot starts near its frame and reaches it without
 walking.
 
-The planner's inverse kinematics costs about 20 ms per robot on a CPU (a 128-set, 2-robot bank: ~5 s), so
-banks are cached as ``.npz`` files keyed by everything that shapes them (box, team size, count, seed, robot
-geometry).
+Planning a bank takes a while (the default training bank, 128 sets of 2 robots, about a minute on one CPU core:
+most sets drawn fail the force-closure check under the training's pad-force cap), so banks are cached as ``.npz``
+files named by a hash of everything that shapes them (box, team size, count, seed, force-closure check, robot
+geometry). The package ships the default training bank (:data:`SHIPPED_BANKS`), so the first training run on a fresh
+machine does not wait for the planner either.
 """
 
 from __future__ import annotations
@@ -51,6 +53,10 @@ raises the zero action's lift success, counted without the episodes that end bef
 and log sets need 16.4 N a pad (the least a two-pad set can need at 2 kg on friction 0.6), the 4-robot box 11.9 N."""
 
 
+SHIPPED_BANKS = Path(__file__).resolve().parent.parent / "data" / "contact_banks"
+"""Banks planned ahead and shipped as package data, named as the cache names them (so a file serves exactly the inputs
+it was planned from): the default training bank (the box, 2 robots, 128 sets, seed 0). A cache miss reads one of
+these before planning."""
 CACHE_DIR_ENV = "DECPLM_CONTACT_BANK_CACHE"
 """Environment variable overriding the folder of cached banks."""
 
@@ -100,6 +106,15 @@ def training_force_closure(friction_range: tuple[float, float] | None = None) ->
     return ForceClosureConfig(friction=float(min(friction_range)))
 
 
+def bank_file_name(
+    payload: Payload, robot_count: int, set_count: int, seed: int, arm_preset: str, force_closure: ForceClosureConfig,
+    max_pad_force: float | None,
+) -> str:
+    """The file a bank of these inputs is cached (and shipped) as: ``box_<N>r_<hash of every input>.npz``."""
+    links = build_link_specs(RobotConfig(arm_preset=arm_preset))
+    return f"box_{robot_count}r_{_cache_key(payload, robot_count, set_count, seed, arm_preset, links, force_closure, max_pad_force)}.npz"
+
+
 def sample_box_bank(
     payload: Payload,
     robot_count: int,
@@ -118,7 +133,8 @@ def sample_box_bank(
         set_count: sets in the bank.
         seed: seed of the sampling (the same seed gives the same bank).
         arm_preset: arm actuator preset of the robots (part of the robot description the planner reads).
-        cache_dir: folder of cached banks; None plans from scratch and writes nothing.
+        cache_dir: folder of cached banks (a miss there reads :data:`SHIPPED_BANKS` before planning); None plans
+            from scratch and writes nothing.
         force_closure: the check every set passes at ``payload``'s mass, with the weight held by at most
             ``max_pad_force`` a pad; None for :func:`training_force_closure` at the randomization's default
             friction range.
@@ -142,10 +158,11 @@ def sample_box_bank(
     links = build_link_specs(RobotConfig(arm_preset=arm_preset))
     cache_path = None
     if cache_dir is not None:
-        cache_path = Path(cache_dir) / f"box_{robot_count}r_{_cache_key(payload, robot_count, set_count, seed, arm_preset, links, force_closure, max_pad_force)}.npz"
-        if cache_path.exists():
-            with np.load(cache_path) as data:
-                return ContactSetBank(data["pl_T_cf"], data["cf_T_base"], data["arm_contact_pose"], data["arm_ready_pose"])
+        cache_path = Path(cache_dir) / bank_file_name(payload, robot_count, set_count, seed, arm_preset, force_closure, max_pad_force)
+        for path in (cache_path, SHIPPED_BANKS / cache_path.name):
+            if path.exists():
+                with np.load(path) as data:
+                    return ContactSetBank(data["pl_T_cf"], data["cf_T_base"], data["arm_contact_pose"], data["arm_ready_pose"])
 
     rng = np.random.default_rng(seed)
     pl_T_cf, cf_T_base, contact_pose, ready_pose = [], [], [], []

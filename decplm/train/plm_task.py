@@ -48,6 +48,15 @@ def training_scene_config(robot_count: int, payload: str = "box", mass: float | 
     return SceneConfig(payload=payload, robot_count=robot_count, mass=mass)
 
 
+def training_bank_arguments(config: PLMTrainingConfig, env_config: PLMEnvConfig) -> dict:
+    """The :func:`~decplm.sim.contact_bank.sample_box_bank` arguments of a run that trains on the box: sets the team
+    can hold at the payload's mass on the lowest friction the run draws (``contact_set_max_pad_force`` a pad)."""
+    scene_config = training_scene_config(config.robot_count, config.training_payload, config.training_payload_mass)
+    return {"payload": resolve_payload(scene_config), "robot_count": config.robot_count, "set_count": config.contact_set_count,
+            "seed": config.seed, "force_closure": training_force_closure(env_config.randomization.friction_range),
+            "max_pad_force": config.contact_set_max_pad_force}
+
+
 def make_plm_training_env(
     config: PLMTrainingConfig,
     device: str,
@@ -93,12 +102,7 @@ def make_plm_training_env(
     cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir
     bank = None  # another payload: the one contact set its scene plans (PLMEnv's default)
     if config.training_payload == "box":
-        # Sets the team can hold at the payload's mass on the lowest friction this run draws (contact_set_max_pad_force).
-        bank = sample_box_bank(
-            resolve_payload(scene_config), config.robot_count, config.contact_set_count, seed=config.seed, cache_dir=cache,
-            force_closure=training_force_closure(env_config.randomization.friction_range),
-            max_pad_force=config.contact_set_max_pad_force,
-        )
+        bank = sample_box_bank(**training_bank_arguments(config, env_config), cache_dir=cache)
     if low_level is None and config.low_level_policy:
         from decplm.sim.low_level import FrozenLocomotionController
 
