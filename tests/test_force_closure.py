@@ -114,3 +114,24 @@ def test_placement_says_why_a_payload_is_out_of_the_pads_reach():
     # 0.2 m tall, resting on the ground: its sides, 5 cm clear of the edges, span 0.05-0.15 m, below the reach
     with pytest.raises(DecplmError, match=r"its sides .* span 0.05 to 0.15 m above the ground, the pads reach 0.29 to 0.45 m"):
         place_contact_frames(make_payload("box", size=(0.6, 0.6, 0.2)), 2)
+
+
+@pytest.mark.parametrize("robots", [8, 10])
+def test_a_large_team_is_spaced_around_the_box_pad_by_pad_where_independent_draws_fail(robots):
+    """With 8 robots and more, independent draws almost never keep every standoff 0.45 m apart; the sampler then
+    places pad after pad. Every set is spaced and holds the weight within the pad-force cap."""
+    from decplm.train.plm_task import training_scene_config
+    from decplm.usd.scene import resolve_payload
+
+    box = resolve_payload(training_scene_config(robots, "box"))
+    size, config = box.bounds[1] - box.bounds[0], ForceClosureConfig(friction=0.6)
+    sets = sample_box_contact_sets(size, robots, 3, np.random.default_rng(0), mass=2.0, rest_height=box.rest_height,
+                                   config=config, max_tries=200, max_holding_force=20.0)
+    for frames in sets:
+        standoff = frames.positions[:, :2] - 0.6 * frames.normals[:, :2]
+        gaps = np.linalg.norm(standoff[:, None] - standoff[None], axis=-1) + np.eye(robots) * 1e9
+        assert gaps.min() >= 0.45
+        assert check_force_closure(frames.positions, frames.normals, 2.0, config=config).normal_forces.max() <= 20.0
+    with pytest.raises(DecplmError, match=f"no force-closure set of {robots} pads holding 2 kg"):  # independent draws only
+        sample_box_contact_sets(size, robots, 3, np.random.default_rng(0), mass=2.0, rest_height=box.rest_height,
+                                config=config, max_tries=200, max_holding_force=20.0, pad_by_pad=False)

@@ -453,11 +453,15 @@ def sample_box_contact_sets(
     min_robot_spacing: float = 0.45,
     max_tries: int = 200,
     max_holding_force: float | None = None,
+    pad_by_pad: bool = True,
 ) -> list[ContactFrames]:
     """Random contact sets on a box's four side faces, each passing the force-closure LP.
 
     Pads keep 1.5 pad widths from every face edge, contact heights stay inside the arm's reach, and robots'
-    standoff points (their contact points pushed out along the normal) stay ``min_robot_spacing`` apart.
+    standoff points (their contact points pushed out along the normal) stay ``min_robot_spacing`` apart. A set is
+    drawn pad by pad independently, up to ``max_tries`` times; a team too large for that to space its robots by chance
+    (8 robots and more on the training box) then gets as many draws that place one pad at a time, each redrawn until
+    its robot is spaced from those already placed (``pad_by_pad``; False gives up after the independent draws).
     With ``max_holding_force`` [N], a set is kept only if the LP holds the weight alone (no disturbance) with no
     pad pressing harder than that (:attr:`ForceClosureResult.normal_forces`). Training keeps a bank of these and
     picks one per world at reset.
@@ -471,26 +475,54 @@ def sample_box_contact_sets(
     if z_lo > z_hi:
         raise DecplmError(f"box of height {size[2]:g} m has no reachable band for the pads")
     faces = [(np.array([-1.0, 0, 0]), 0), (np.array([1.0, 0, 0]), 0), (np.array([0, -1.0, 0]), 1), (np.array([0, 1.0, 0]), 1)]
+
+    def draw_pad(face: int) -> tuple[np.ndarray, np.ndarray]:
+        inward, axis = faces[face]
+        along = 1 - axis  # the horizontal axis lying in this face
+        p = np.zeros(3)
+        p[axis] = -inward[axis] * half[axis]
+        p[along] = rng.uniform(-half[along] + margin, half[along] - margin)
+        p[2] = rng.uniform(z_lo, z_hi)
+        return p, inward
+
+    def spaced(standoff: np.ndarray) -> bool:
+        if len(standoff) < 2:
+            return True
+        d = np.linalg.norm(standoff[:, None] - standoff[None], axis=-1) + np.eye(len(standoff)) * 1e9
+        return d.min() >= min_robot_spacing
+
+    def draw_at_once() -> tuple[np.ndarray, np.ndarray] | None:
+        """Every pad drawn independently; None unless the robots' standoffs are spaced."""
+        drawn = [draw_pad(f) for f in rng.integers(0, 4, size=robot_count)]
+        positions, normals = np.array([p for p, _ in drawn]), np.array([n for _, n in drawn])
+        return (positions, normals) if spaced(positions[:, :2] - 0.6 * normals[:, :2]) else None
+
+    def draw_in_turn() -> tuple[np.ndarray, np.ndarray] | None:
+        """Pad after pad, each redrawn until its robot's standoff is spaced from those placed: large teams, whose
+        independent draws are almost never all spaced."""
+        positions, normals = [], []
+        for _ in range(robot_count):
+            for _redraw in range(50):
+                p, n = draw_pad(int(rng.integers(0, 4)))
+                standoffs = np.array([q[:2] - 0.6 * m[:2] for q, m in zip(positions + [p], normals + [n])])
+                if spaced(standoffs):
+                    positions.append(p)
+                    normals.append(n)
+                    break
+            else:
+                return None
+        return np.array(positions), np.array(normals)
+
     sets: list[ContactFrames] = []
     for _ in range(set_count):
-        for _attempt in range(max_tries):
-            picks = rng.integers(0, 4, size=robot_count)
-            positions, normals = [], []
-            for f in picks:
-                inward, axis = faces[f]
-                along = 1 - axis  # the horizontal axis lying in this face
-                p = np.zeros(3)
-                p[axis] = -inward[axis] * half[axis]
-                p[along] = rng.uniform(-half[along] + margin, half[along] - margin)
-                p[2] = rng.uniform(z_lo, z_hi)
-                positions.append(p)
-                normals.append(inward)
-            positions, normals = np.array(positions), np.array(normals)
-            standoff = positions[:, :2] - 0.6 * normals[:, :2]
-            if robot_count > 1:
-                d = np.linalg.norm(standoff[:, None] - standoff[None], axis=-1) + np.eye(robot_count) * 1e9
-                if d.min() < min_robot_spacing:
-                    continue
+        # Independent draws first; where max_tries of them find nothing, as many pad-by-pad draws (a team too large
+        # to space by chance) before giving up. Sets the first finds come out as they always have.
+        tries = 2 * max_tries if pad_by_pad else max_tries
+        for attempt in range(tries):
+            drawn = draw_at_once() if attempt < max_tries else draw_in_turn()
+            if drawn is None:
+                continue
+            positions, normals = drawn
             result = check_force_closure(positions, normals, mass, config=config)
             if result.feasible and (max_holding_force is None or result.normal_forces.max() <= max_holding_force):
                 sets.append(ContactFrames(positions, np.stack([contact_frame_rotation(n) for n in normals])))
@@ -498,7 +530,7 @@ def sample_box_contact_sets(
         else:
             holding = "" if max_holding_force is None else f" holding {mass:g} kg with at most {max_holding_force:g} N a pad"
             raise DecplmError(
-                f"no force-closure set of {robot_count} pads{holding} found on a {size.tolist()} m box in {max_tries} tries "
-                f"(friction {config.friction:g})"
+                f"no force-closure set of {robot_count} pads{holding} found on a {size.tolist()} m box in {tries} "
+                f"tries (friction {config.friction:g})"
             )
     return sets
