@@ -697,29 +697,30 @@ def test_phase_three_starts_its_own_exploration_noise_at_the_switch_and_keeps_it
     assert torch.allclose(unchanged.actor_critic.actor.max_log_std.exp(), torch.tensor(runner_max))
 
 
-def test_the_shipped_training_bank_is_the_planners_and_spares_a_fresh_cache_the_planning(tmp_path, monkeypatch):
-    """The package ships the default run's contact-set bank under the cache's own name (a hash of every input): its
-    first sets are what the planner plans from those inputs today, and a run with an empty cache reads it instead of
-    planning (about a minute on a CPU core)."""
+@pytest.mark.parametrize("robots", range(2, 11))
+def test_the_shipped_training_banks_are_the_planners_and_spare_a_fresh_cache_the_planning(tmp_path, monkeypatch, robots):
+    """The package ships the default run's contact-set bank for every team size under the cache's own name (a hash of
+    every input): its first sets are what the planner plans from those inputs today, and a run with an empty cache
+    reads it instead of planning (about a minute a bank on a CPU core)."""
     from decplm.sim import contact_bank
     from decplm.sim.plm_env import PLMEnvConfig
     from decplm.train.plm_task import training_bank_arguments
 
-    args = training_bank_arguments(PLMTrainingConfig(), PLMEnvConfig())
+    args = training_bank_arguments(PLMTrainingConfig(robot_count=robots), PLMEnvConfig())
     name = contact_bank.bank_file_name(args["payload"], args["robot_count"], args["set_count"], args["seed"], "sim",
                                        args["force_closure"], args["max_pad_force"])
     shipped = contact_bank.SHIPPED_BANKS / name
     assert shipped.exists(), f"the default training bank {name} is not shipped: the planner's inputs changed, plan it anew"
-    planned = contact_bank.sample_box_bank(**{**args, "set_count": 4})  # the same random draws, the first 4 sets
+    planned = contact_bank.sample_box_bank(**{**args, "set_count": 2})  # the same random draws, the first 2 sets
     with np.load(shipped) as data:
-        assert data["pl_T_cf"].shape == (128, 2, 4, 4)
+        assert data["pl_T_cf"].shape == (128, robots, 4, 4)
         for key, value in (("pl_T_cf", planned.pl_T_cf), ("cf_T_base", planned.cf_T_base),
                            ("arm_contact_pose", planned.arm_contact_pose), ("arm_ready_pose", planned.arm_ready_pose)):
-            np.testing.assert_array_equal(data[key][:4], value)
+            np.testing.assert_array_equal(data[key][:2], value)
 
     def no_planning(*args, **kwargs):
         raise AssertionError("planned a bank that ships")
 
     monkeypatch.setattr(contact_bank, "sample_box_contact_sets", no_planning)
     bank = contact_bank.sample_box_bank(**args, cache_dir=tmp_path)
-    assert bank.pl_T_cf.shape == (128, 2, 4, 4) and not any(tmp_path.iterdir())
+    assert bank.pl_T_cf.shape == (128, robots, 4, 4) and not any(tmp_path.iterdir())

@@ -7,11 +7,12 @@ force-closure LP), then each robot's standoff pose and arm contact/ready poses f
 author uses (:func:`decplm.usd.scene.lay_out_team`), so a robot starts near its frame and reaches it without
 walking.
 
-Planning a bank takes a while (the default training bank, 128 sets of 2 robots, about a minute on one CPU core:
+Planning a bank takes a while (the default training bank, 128 sets of 2 robots, about a minute on one CPU core, and
+longer for larger teams:
 most sets drawn fail the force-closure check under the training's pad-force cap), so banks are cached as ``.npz``
 files named by a hash of everything that shapes them (box, team size, count, seed, force-closure check, robot
-geometry). The package ships the default training bank (:data:`SHIPPED_BANKS`), so the first training run on a fresh
-machine does not wait for the planner either.
+geometry). The package ships the default training banks of every team size (:data:`SHIPPED_BANKS`), so the first
+training run on a fresh machine does not wait for the planner either.
 """
 
 from __future__ import annotations
@@ -55,8 +56,8 @@ and log sets need 16.4 N a pad (the least a two-pad set can need at 2 kg on fric
 
 SHIPPED_BANKS = Path(__file__).resolve().parent.parent / "data" / "contact_banks"
 """Banks planned ahead and shipped as package data, named as the cache names them (so a file serves exactly the inputs
-it was planned from): the default training bank (the box, 2 robots, 128 sets, seed 0). A cache miss reads one of
-these before planning."""
+it was planned from): the default training banks (the box of each team size from 2 to 10 robots, 128 sets, seed 0). A
+cache miss reads one of these before planning."""
 CACHE_DIR_ENV = "DECPLM_CONTACT_BANK_CACHE"
 """Environment variable overriding the folder of cached banks."""
 
