@@ -60,9 +60,10 @@ def job_arguments(job: str, device: str, robot_count: int, world_count: int | No
 
 def measure(job: str, device: str, robot_count: int, world_count: int | None, cache: Path, timeout_s: float,
             kernels: str = "shipped") -> dict:
-    """Run one job in a child process with ``cache`` as its Warp, CUDA and contact-bank caches (seeded by the shipped kernels unless
-    ``kernels`` is ``compiled``); what the child reported, and ``first_s``, the seconds from just before the child was
-    spawned to the end of its first step."""
+    """Run one job in a child process with ``cache`` as its Warp, CUDA and contact-bank caches (the Warp cache seeded by
+    the shipped kernels unless ``kernels`` is ``compiled``); what the child reported, with ``first_s`` and
+    ``first_env_step_s``, the seconds from just before the child was spawned to the end of its first step and of its
+    first env step."""
     with tempfile.TemporaryDirectory() as work:
         report = Path(work) / "report.json"
         env = {**os.environ, "CUDA_CACHE_PATH": str(cache / "cuda"), "DECPLM_CONTACT_BANK_CACHE": str(cache / "contact_banks"),
@@ -113,8 +114,7 @@ def run(device: str, robot_counts: list[int], world_count: int | None = None, jo
 
 
 MARKDOWN_KEYS = ["device", "job", "robot_count", "world_count", "kernels", "cold_s", "warm_s", "compile_s", "cold_env_step_s",
-                 "warm_env_step_s", "module_loads",
-                 "module_load_s", "cached_modules"]
+                 "warm_env_step_s", "module_loads", "module_load_s", "cached_modules"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, robot_counts: list[int] | None = None,
