@@ -31,6 +31,18 @@ mean; ``solver_iterations_worst_*``: the worst world's, which a batched GPU solv
 squeezes, cost more than either: ``decplm bench train`` reports their iterations too.
 
 Robot control steps per second = world_count x robot_count / step time. The overhead is full_graph / physics − 1.
+What the steps above solve is two robots standing at the payload, which rests on the ground: the arms' targets are
+fixed random offsets, so the pads barely touch it (about 3 N on average, CPU), and the solver converges in about one
+iteration a substep once settled. A team that holds the payload costs far more: the ``carry_*`` columns time the
+same step while the team carries. The IK reference's zero action (``decplm eval plm --policy reference``) on the
+shipped low level pinches, lifts (3-5 s) and moves the payload under the protocol's commands (heights
+U(0.1, 0.3) m, velocities U(±0.4)); from ``CARRY_START_S`` into the episode
+``CARRY_STEPS`` steps are timed with the action noise on (``carry_noisy_ms``, the training condition) and, after
+``CARRY_SETTLE_STEPS`` more with it off, ``CARRY_STEPS`` without it (``carry_ms``); ``carry_training_over_settled``
+is their ratio. ``carry_lifted_share`` (worlds whose payload is 5 cm or more above its start at the end),
+``carry_pad_contact_share`` (pads pressing it) and ``carry_pad_force_mean`` [N] show that the team holds it, and ``carry_episode_time_min_s`` (the youngest
+episode at the end) that no world started over inside the windows.
+
 ``decplm bench env --device cuda --worlds 256,1024,4096,8192,16384 --json OUT.json`` (Markdown beside it).
 """
 
@@ -50,6 +62,10 @@ from decplm.benchmark_results import markdown_table, results_writer
 DEFAULT_GPU_WORLDS = [256, 1024, 4096, 8192, 16384]
 DEFAULT_CPU_WORLDS = [2, 8]
 SETTLE_STEPS = 60  # noiseless control steps before the full step is timed (see run)
+CARRY_START_S = 6.0  # episode time [s] the carry's timing starts: lifted (3-5 s) and moving (from 5 s)
+CARRY_STEPS = 50  # control steps per timed carry window (1 s of episode time)
+CARRY_SETTLE_STEPS = 25  # noiseless steps between the carry's noisy and settled windows
+LIFTED_HEIGHT = 0.05  # [m] above its start: the payload counts as lifted
 ROBOT_COUNTS = [2, 4]
 
 
@@ -71,6 +87,61 @@ def _graph(fn, device):
     with wp.ScopedCapture(device=device) as capture:
         fn()
     return lambda: wp.capture_launch(capture.graph)
+
+
+def _time_steps(fn, device, steps: int) -> float:
+    """Seconds per call of ``fn`` over exactly ``steps`` calls (the carry's windows must end inside the episode)."""
+    wp.synchronize_device(device)
+    start = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    wp.synchronize_device(device)
+    return (time.perf_counter() - start) / steps
+
+
+def _carry(loaded, world_count: int, robot_count: int, device, solver_config, action_noise_correlation: float) -> dict:
+    """The ``carry_*`` columns: the step timed while the IK reference's team carries the payload (module docstring)."""
+    from decplm.kernels.commands import CommandSampling
+    from decplm.sim.low_level import FrozenLocomotionController
+    from decplm.sim.plm_env import ARM_REFERENCE_FIELDS, PLMEnv, PLMEnvConfig
+    from decplm.sim.policy_sources import evaluation_context
+
+    context = evaluation_context("reference")
+    if context["low_level_policy"]:
+        low_level = FrozenLocomotionController.from_checkpoint(context["low_level_policy"], world_count, robot_count, device)
+    else:  # a checkout without the shipped policies: the row says so
+        low_level = _random_low_level(world_count, robot_count, device)
+    env = PLMEnv(loaded, PLMEnvConfig(world_count=world_count, device=device, phase=3, capture_graph=False, solver=solver_config,
+                                      sampling=CommandSampling.evaluation(), solver_statistics=True,
+                                      **{name: context[name] for name in ARM_REFERENCE_FIELDS}),
+                 low_level=low_level)
+    env.randomization_config = replace(env.randomization_config, action_noise_correlation=action_noise_correlation)
+    env.actions.zero_()  # the IK reference: the arm on its IK solution, the base holding the contact frame
+    env._step()
+    start_height = env.team.payload_poses.numpy()[:, 2].copy()
+    step = _graph(env._step, device)  # its warm-up is a step; the capture runs none
+    for _ in range(round(CARRY_START_S / env.config.control_dt) - 3):
+        step()
+    row = {"carry_low_level": Path(context["low_level_policy"]).name if context["low_level_policy"] else "random weights"}
+    env.reset_solver_iterations()
+    row["carry_noisy_ms"] = 1e3 * _time_steps(step, device, CARRY_STEPS)
+    counted = env.solver_iterations()
+    row["solver_iterations_carry_training"], row["solver_iterations_worst_carry_training"] = counted["mean"], counted["worst"]
+    env.randomization_config = replace(env.randomization_config, action_noise_std=0.0)
+    step = _graph(env._step, device)
+    for _ in range(CARRY_SETTLE_STEPS - 2):
+        step()
+    env.reset_solver_iterations()
+    row["carry_ms"] = 1e3 * _time_steps(step, device, CARRY_STEPS)
+    counted = env.solver_iterations()
+    row["solver_iterations_carry"], row["solver_iterations_worst_carry"] = counted["mean"], counted["worst"]
+    row["carry_training_over_settled"] = row["carry_noisy_ms"] / row["carry_ms"]
+    row["robot_steps_per_s_carry"] = world_count * robot_count / (row["carry_ms"] / 1e3)
+    row["carry_lifted_share"] = float(np.mean(env.team.payload_poses.numpy()[:, 2] >= start_height + LIFTED_HEIGHT))
+    row["carry_pad_contact_share"] = float(np.mean(env.sensed.in_contact.numpy() > 0))
+    row["carry_pad_force_mean"] = float(np.mean(env.sensed.pad_normal_force.numpy()))
+    row["carry_episode_time_min_s"] = float(env.episode.episode_time.numpy().min())
+    return row
 
 
 def _random_low_level(world_count: int, robot_count: int, device):
@@ -196,6 +267,7 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 row["overhead_vs_physics"] = row["full_graph_ms"] / row["physics_ms"] - 1.0
                 row["graph_speedup"] = row["full_eager_ms"] / row["full_graph_ms"]
                 row["unstable_worlds"] = env.unstable_world_count
+                row.update(_carry(loaded, world_count, robot_count, device, solver_config, action_noise_correlation))
                 print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
                 rows.append(row)
                 if on_row is not None:
@@ -207,8 +279,10 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
 MARKDOWN_KEYS = ["device", "robot_count", "world_count", "solver", "action_noise_correlation", "physics_ms", "full_graph_ms", "full_graph_noisy_ms", "full_eager_ms",
                  "kernels_ms", "low_level_ms", "low_level_mlp_ms", "actor_ms", "robot_steps_per_s_full_graph", "training_over_settled",
                  "solver_iterations_settled", "solver_iterations_worst_settled", "solver_iterations_training", "solver_iterations_worst_training",
-                 "overhead_vs_physics", "graph_speedup",
-                 "sane"]
+                 "overhead_vs_physics", "graph_speedup", "sane", "carry_ms", "carry_noisy_ms", "robot_steps_per_s_carry",
+                 "carry_training_over_settled", "solver_iterations_carry", "solver_iterations_worst_carry",
+                 "solver_iterations_carry_training", "solver_iterations_worst_carry_training", "carry_lifted_share",
+                 "carry_pad_contact_share", "carry_pad_force_mean"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, robot_counts: list[int] | None = None,

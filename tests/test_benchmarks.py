@@ -44,8 +44,14 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     assert data["commit"] == git_commit() and data["software"]["warp-lang"] == version("warp-lang")
     assert row["settle_steps"] > 0 and row["full_graph_ms"] > 0
     assert row["training_over_settled"] == pytest.approx(row["full_graph_noisy_ms"] / row["full_graph_ms"])
-    for condition in ("settled", "training"):
+    for condition in ("settled", "training", "carry", "carry_training"):
         assert row[f"solver_iterations_worst_{condition}"] >= row[f"solver_iterations_{condition}"] >= 1.0
+    # The carry columns time a team holding the payload: its pads press it and the solver works harder than for
+    # robots standing beside it at rest (on the CPU about 6.7 iterations a substep against 1.0).
+    assert row["carry_low_level"] == "locomotion.pt" and row["carry_ms"] > 0 and row["carry_pad_force_mean"] > 10.0
+    assert row["carry_pad_contact_share"] > 0.5 and row["solver_iterations_carry"] > 2.0 * row["solver_iterations_settled"]
+    assert row["carry_training_over_settled"] == pytest.approx(row["carry_noisy_ms"] / row["carry_ms"])
+    assert 0.0 <= row["carry_lifted_share"] <= 1.0 and row["carry_episode_time_min_s"] > 0.0
     for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}'):
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
     from decplm.sim.scene import solver_overrides
