@@ -39,7 +39,7 @@ shipped low level pinches, lifts (3-5 s) and moves the payload under the protoco
 U(0.1, 0.3) m, velocities U(±0.4)); from ``CARRY_START_S`` into the episode
 ``CARRY_STEPS`` steps are timed with the action noise on (``carry_noisy_ms``, the training condition) and, after
 ``CARRY_SETTLE_STEPS`` more with it off, ``CARRY_STEPS`` without it (``carry_ms``); ``carry_training_over_settled``
-is their ratio. ``carry_lifted_share`` (worlds whose payload is 5 cm or more above its start at the end),
+is their ratio. ``carry_lifted_share`` (worlds whose payload is 5 cm or more above its height 1 s into the episode, at the end),
 ``carry_pad_contact_share`` (pads pressing it) and ``carry_pad_force_mean`` [N] show that the team holds it, and ``carry_episode_time_min_s`` (the youngest
 episode at the end) that no world started over inside the windows.
 
@@ -65,7 +65,8 @@ SETTLE_STEPS = 60  # noiseless control steps before the full step is timed (see 
 CARRY_START_S = 6.0  # episode time [s] the carry's timing starts: lifted (3-5 s) and moving (from 5 s)
 CARRY_STEPS = 50  # control steps per timed carry window (1 s of episode time)
 CARRY_SETTLE_STEPS = 25  # noiseless steps between the carry's noisy and settled windows
-LIFTED_HEIGHT = 0.05  # [m] above its start: the payload counts as lifted
+LIFTED_HEIGHT = 0.05  # [m] above its height at rest: the payload counts as lifted
+REST_TIME_S = 1.0  # episode time [s] the payload's height at rest is read (the pinch lasts until 3 s)
 ROBOT_COUNTS = [2, 4]
 
 
@@ -116,11 +117,14 @@ def _carry(loaded, world_count: int, robot_count: int, device, solver_config, ac
                                       **{name: context[name] for name in ARM_REFERENCE_FIELDS}),
                  low_level=low_level)
     env.randomization_config = replace(env.randomization_config, action_noise_correlation=action_noise_correlation)
+    env.randomize_model()  # the pads' friction and the payload's mass of a first draw, as an evaluation round starts
     env.actions.zero_()  # the IK reference: the arm on its IK solution, the base holding the contact frame
-    env._step()
-    start_height = env.team.payload_poses.numpy()[:, 2].copy()
     step = _graph(env._step, device)  # its warm-up is a step; the capture runs none
-    for _ in range(round(CARRY_START_S / env.config.control_dt) - 3):
+    rest_steps = round(REST_TIME_S / env.config.control_dt)
+    for _ in range(rest_steps - 1):
+        step()
+    rest_height = env.team.payload_poses.numpy()[:, 2].copy()  # squeezed, not yet lifted
+    for _ in range(round(CARRY_START_S / env.config.control_dt) - rest_steps):
         step()
     row = {"carry_low_level": Path(context["low_level_policy"]).name if context["low_level_policy"] else "random weights"}
     env.reset_solver_iterations()
@@ -137,7 +141,7 @@ def _carry(loaded, world_count: int, robot_count: int, device, solver_config, ac
     row["solver_iterations_carry"], row["solver_iterations_worst_carry"] = counted["mean"], counted["worst"]
     row["carry_training_over_settled"] = row["carry_noisy_ms"] / row["carry_ms"]
     row["robot_steps_per_s_carry"] = world_count * robot_count / (row["carry_ms"] / 1e3)
-    row["carry_lifted_share"] = float(np.mean(env.team.payload_poses.numpy()[:, 2] >= start_height + LIFTED_HEIGHT))
+    row["carry_lifted_share"] = float(np.mean(env.team.payload_poses.numpy()[:, 2] >= rest_height + LIFTED_HEIGHT))
     row["carry_pad_contact_share"] = float(np.mean(env.sensed.in_contact.numpy() > 0))
     row["carry_pad_force_mean"] = float(np.mean(env.sensed.pad_normal_force.numpy()))
     row["carry_episode_time_min_s"] = float(env.episode.episode_time.numpy().min())
@@ -267,12 +271,14 @@ def run(device: str, world_counts: list[int], robot_counts: list[int], seconds: 
                 row["overhead_vs_physics"] = row["full_graph_ms"] / row["physics_ms"] - 1.0
                 row["graph_speedup"] = row["full_eager_ms"] / row["full_graph_ms"]
                 row["unstable_worlds"] = env.unstable_world_count
-                row.update(_carry(loaded, world_count, robot_count, device, solver_config, action_noise_correlation))
+                del env, kernels_env, loaded
+                # A scene of its own: the envs above have stepped and randomized the model they share.
+                row.update(_carry(load_scene(path, world_count, device, solver_config), world_count, robot_count, device,
+                                  solver_config, action_noise_correlation))
                 print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
                 rows.append(row)
                 if on_row is not None:
                     on_row(rows)
-                del env, kernels_env, loaded
     return rows
 
 
