@@ -35,13 +35,13 @@ What the steps above solve is two robots standing at the payload, which rests on
 fixed random offsets, so the pads barely touch it (about 3 N on average, CPU), and the solver converges in about one
 iteration a substep once settled. A team that holds the payload costs far more: the ``carry_*`` columns time the
 same step while the team carries. The IK reference's zero action (``decplm eval plm --policy reference``) on the
-shipped low level pinches, lifts (3-5 s) and moves the payload under the protocol's commands (heights
-U(0.1, 0.3) m, velocities U(±0.4)); from ``CARRY_START_S`` into the episode
-``CARRY_STEPS`` steps are timed with the action noise on (``carry_noisy_ms``, the training condition) and, after
-``CARRY_SETTLE_STEPS`` more with it off, ``CARRY_STEPS`` without it (``carry_ms``); ``carry_training_over_settled``
-is their ratio. ``carry_lifted_share`` (worlds whose payload is 5 cm or more above its height 1 s into the episode, at the end),
-``carry_pad_contact_share`` (pads pressing it) and ``carry_pad_force_mean`` [N] show that the team holds it, and ``carry_episode_time_min_s`` (the youngest
-episode at the end) that no world started over inside the windows.
+shipped low level pinches, lifts (3-5 s) and moves the payload under the protocol's commands (heights U(0.1, 0.3) m,
+velocities U(±0.4)), on a scene of its own. From ``CARRY_START_S`` into the episode ``CARRY_STEPS`` steps are timed
+with the action noise on (``carry_noisy_ms``, the training condition) and, after ``CARRY_SETTLE_STEPS`` more with it
+off, ``CARRY_STEPS`` without it (``carry_ms``); ``carry_training_over_settled`` is their ratio. What shows that the
+team holds the payload: ``carry_lifted_share`` (worlds whose payload ends 5 cm or more above its height 1 s into the
+episode), ``carry_pad_contact_share`` (pads pressing it) and ``carry_pad_force_mean`` [N]; and that no world started
+over inside the windows: ``carry_episode_time_min_s`` (the youngest episode at the end).
 
 ``decplm bench env --device cuda --worlds 256,1024,4096,8192,16384 --json OUT.json`` (Markdown beside it).
 """
@@ -133,7 +133,7 @@ def _carry(loaded, world_count: int, robot_count: int, device, solver_config, ac
     row["solver_iterations_carry_training"], row["solver_iterations_worst_carry_training"] = counted["mean"], counted["worst"]
     env.randomization_config = replace(env.randomization_config, action_noise_std=0.0)
     step = _graph(env._step, device)
-    for _ in range(CARRY_SETTLE_STEPS - 2):
+    for _ in range(CARRY_SETTLE_STEPS - 1):  # after the capture's warm-up step
         step()
     env.reset_solver_iterations()
     row["carry_ms"] = 1e3 * _time_steps(step, device, CARRY_STEPS)
