@@ -66,8 +66,9 @@ class RandomizationConfig:
     """Correlation ``ρ`` [-] of the action noise from one control step to the next: an AR(1) process
     ``n ← ρ n + √(1 − ρ²) σ ε`` with the same stationary standard deviation ``σ`` (:attr:`action_noise_std`), drawn
     afresh at each episode's first step. 0 (the default) draws it independently every step. Each step's noise then
-    jumps the arm's joint targets, and the solver needs about 3-4× the iterations of steady targets to settle the
-    pads' contacts (the training condition's extra cost); at ρ = 0.9 the step-to-step change is 0.45 σ."""
+    jumps the arm's joint targets: with robots standing at a payload at rest the solver needs about 3-4× the
+    iterations of steady targets, while a team that carries it needs about 5 % more (``decplm bench env``); at
+    ρ = 0.9 the step-to-step change is 0.45 σ."""
     pinch_payload_mass: float = 100.0
     """Payload mass [kg] in phase 1, heavy so it does not move while robots learn to pinch."""
 
