@@ -209,7 +209,7 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 
     conditions = args.conditions
     report = evaluate_locomotion_checkpoint(args.policy, episodes=args.episodes, seed=args.seed, device=args.device,
-                                            conditions=conditions, walk_check=args.walk_check)
+                                            conditions=conditions, walk_check=args.walk_check, diagnose_falls=args.diagnose_falls)
     if args.walk_check:
         for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
             print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "
@@ -220,6 +220,11 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     for condition, name, row in ((c, n, r) for c in conditions for n, r in report[c]["command_sets"].items()):
         print(f"{condition} {name}: lin_vel_error {row['lin_vel_error']:.3f} m/s, ang_vel_error {row['ang_vel_error']:.3f} rad/s, "
               f"fall_rate {row['fall_rate']:.1f} %")
+    for condition in (c for c in conditions if "falls" in report[c]):
+        by_load = report[condition]["falls"].get("by_pinch_load", {}).get("back")
+        if by_load:
+            split = ", ".join(f"{r['range'][0]:g}-{r['range'][1]:g} N: {r['falls']}/{r['episodes']}" for r in by_load)
+            print(f"{condition} falls by the pinch load's push back: {split}")
     print(f"wrote {out}")
 
 
@@ -685,6 +690,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--walk-check", action="store_true",
                    help="also command 0.3 m/s forward for 3 s, then standing, in 4 undisturbed worlds: each one's distance, "
                    "fall, base height and hip offset from the nominal stance, in the JSON's 'walk_check'")
+    p.add_argument("--diagnose-falls", action="store_true",
+                   help="also split each condition's falls by its episodes' commands and pinch loads, and list the "
+                   "fallen episodes, in the JSON's '<condition>.falls'")
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")

@@ -38,7 +38,7 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
 
     out = tmp_path / "eval.json"
     run_cli(["eval", "locomotion", "--policy", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "3", "--json", str(out),
-             "--walk-check"])
+             "--walk-check", "--diagnose-falls"])
     report = json.loads(out.read_text())
     walk = report["walk_check"]
     assert (walk["speed"], walk["seconds"], walk["worlds"]) == (0.3, 3.0, 4)
@@ -58,6 +58,13 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
     assert report["undisturbed"]["command_sets"] == report["command_sets"]
     for condition in ("disturbed", "pinch_load"):
         assert set(report[condition]["command_sets"]) == {"uniform_0.4"} and report[condition]["episodes"] == 3
+    # --diagnose-falls: each condition's falls split by command, and under the pinch load by the load too.
+    for condition in report["conditions"]:
+        falls = report[condition]["falls"]
+        assert falls["episodes"] == 3 and falls["falls"] == round(report[condition]["fall_rate"] * 3 / 100)
+        assert sum(r["episodes"] for r in falls["by_command"]["abs_wz"]) == 3 and len(falls["fallen"]) == falls["falls"]
+        assert ("by_pinch_load" in falls) == (condition == "pinch_load")
+    assert sum(r["episodes"] for r in report["pinch_load"]["falls"]["by_pinch_load"]["back"]) == 3
 
 
 def test_time_limit_stops_the_cli_run_with_a_checkpoint_its_resume_continues(tmp_path, decplm_cli, env_step_clock):

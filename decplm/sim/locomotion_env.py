@@ -588,6 +588,9 @@ class LocomotionEvalConfig:
     first set is the paper's protocol (SPEC §6)."""
     progress_bar: bool = True
     """Show a tqdm bar per command set."""
+    record_episodes: bool = False
+    """Also keep each episode's command, pinch load, length and fall (under ``records`` of each set's result), which
+    :func:`decplm.sim.locomotion_diagnosis.fall_diagnosis` splits the falls by (``--diagnose-falls``)."""
 
 
 def evaluate_locomotion(env: LocomotionEnv, policy: Any, config: LocomotionEvalConfig = LocomotionEvalConfig()) -> dict[str, dict[str, float]]:
@@ -614,6 +617,9 @@ def evaluate_locomotion(env: LocomotionEnv, policy: Any, config: LocomotionEvalC
         env.reset()
         recorded = np.zeros(W, dtype=np.int64)
         lin_sq = ang_sq = steps = falls = 0.0
+        records: dict[str, list] = {"fell": [], "command": [], "pinch_loaded": [], "pinch_load": [], "seconds": []}
+        # What each world's running episode holds fixed, read at its start (only when episodes end: no extra syncs).
+        drawn = _episode_draws(env) if config.record_episodes else None
         progress = tqdm(total=int(quota.sum()), desc=f"eval {name}", unit="ep", disable=not config.progress_bar, dynamic_ncols=True)
         while (recorded < quota).any():
             policy.evaluate(env.observations["policy"], env.actions)
@@ -626,6 +632,12 @@ def evaluate_locomotion(env: LocomotionEnv, policy: Any, config: LocomotionEvalC
                 ang_sq += float((env.episode_stats["ang_vel_error"].numpy()[take].astype(np.float64) ** 2 * n).sum())
                 steps += float(n.sum())
                 falls += float(env.episode_stats["fell"].numpy()[take].sum())
+                if drawn is not None:
+                    records["fell"].extend(env.episode_stats["fell"].numpy()[take] > 0)
+                    records["seconds"].extend(n * env.config.control_dt)
+                    for key in ("command", "pinch_loaded", "pinch_load"):
+                        records[key].extend(drawn[key][take])
+                    drawn = _episode_draws(env, drawn, ended)
                 recorded += take
                 progress.update(int(take.sum()))
         progress.close()
@@ -636,7 +648,20 @@ def evaluate_locomotion(env: LocomotionEnv, policy: Any, config: LocomotionEvalC
             "fall_rate": 100.0 * falls / total,
             "episodes": total,
         }
+        if drawn is not None:
+            results[name]["records"] = {key: np.asarray(values) for key, values in records.items()}
     return results
+
+
+def _episode_draws(env: LocomotionEnv, previous: dict | None = None, started: np.ndarray | None = None) -> dict:
+    """Each world's velocity command and pinch load of its running episode (host copies); with ``previous``, only
+    the worlds in ``started`` (their new episodes) are read anew."""
+    now = {"command": env.actuation.commands.numpy()[:, 0].copy(),
+           "pinch_loaded": env.disturbances.pinch_loaded.numpy()[:, 0] > 0,
+           "pinch_load": env.disturbances.pinch_load.numpy()[:, 0].copy()}
+    if previous is None:
+        return now
+    return {key: np.where(started.reshape((-1,) + (1,) * (now[key].ndim - 1)), now[key], previous[key]) for key in now}
 
 
 def evaluate_locomotion_conditions(
@@ -670,8 +695,14 @@ def evaluate_locomotion_conditions(
         policy = FrozenMLP(weights, env.world_count, 1, env.device)
         sets = config.command_sets if condition == "undisturbed" else config.command_sets[:1]
         results = evaluate_locomotion(env, policy, replace(config, command_sets=sets))
+        records = {name: row.pop("records", None) for name, row in results.items()}
         first = results[sets[0][0]]
         report[condition] = {**first, "command_sets": results}
+        if config.record_episodes:
+            from decplm.sim.locomotion_diagnosis import fall_diagnosis
+
+            pinch = env.config.pinch_load
+            report[condition]["falls"] = fall_diagnosis(records[sets[0][0]], sets[0][1], {"back": pinch.back, "down": pinch.down})
     return report
 
 

@@ -127,6 +127,7 @@ def evaluate_locomotion_checkpoint(
     device: str | None,
     conditions: tuple[str, ...],
     walk_check: bool = False,
+    diagnose_falls: bool = False,
 ) -> dict[str, Any]:
     """``decplm eval locomotion``'s report: a locomotion checkpoint evaluated under each of ``conditions``.
 
@@ -141,6 +142,7 @@ def evaluate_locomotion_checkpoint(
         device: the Warp device (None: CUDA if present).
         conditions: names among :data:`decplm.sim.locomotion_env.LOCOMOTION_EVAL_CONDITIONS`.
         walk_check: add ``walk_check`` (:func:`decplm.sim.locomotion_env.walk_check`).
+        diagnose_falls: add each condition's ``falls`` (:func:`decplm.sim.locomotion_diagnosis.fall_diagnosis`).
 
     Returns:
         The report: the first condition's figures at the top level, each condition's under its name, and how it
@@ -188,7 +190,7 @@ def evaluate_locomotion_checkpoint(
         noise=dataclasses.replace(env_config.noise, enabled=True),
         terminations=dataclasses.replace(env_config.terminations, episode_length=overrides.get("eval_episode_length", 14.0)),
     )
-    by_condition = evaluate_locomotion_conditions(env_config, weights, conditions, LocomotionEvalConfig(episodes=episodes), device)
+    by_condition = evaluate_locomotion_conditions(env_config, weights, conditions, LocomotionEvalConfig(episodes=episodes, record_episodes=diagnose_falls), device)
     first = next(iter(by_condition.values()))
     report = {
         # The first condition's figures (by default ``undisturbed``), kept at the top level for older readers.
