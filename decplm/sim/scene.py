@@ -27,26 +27,16 @@ class SolverConfig:
     """Friction cone; elliptic holds a pinch without the slip the pyramidal cone shows (facts §6)."""
     impratio: float = 10.0
     """Frictional-to-normal impedance ratio; high values make static friction stiff (no creep under a pinch). 10
-    holds the pinch as 100 does and converges in fewer iterations where the arms' actions are noisy, as in training
-    (``benchmarks/results/``, NVIDIA H200, 8,192 worlds x 2 robots: the training condition's step 41.7 -> 28.5 ms,
-    1.79x -> 1.35x the settled step, the worst world's iterations per substep 19.0 -> 11.7; the high-level trainer
-    85,300 -> 109,200 env steps/s at 4,096 worlds, with the same success measures over 100 iterations from one seed
-    (``learning_h200``); at 100 about 1 % of training episodes reached the iteration limit, at 10 none). The shipped
-    team under the protocol, 500 episodes each at 100 and 10 (``grasp_h200``): drops 7.4 / 7.4 % (box, 2 robots),
-    8.6 / 9.8 % (log, 2), 83.8 / 78.4 % (barrel, 3), 0 / 0 % (box, 6), where the pads press 72 / 44 N; the scripted
-    lift holds the box at 2, 4 and 6 kg. At 15 kg with 6 robots (12 episodes, CPU, seed 0) 100 and 10 both drop 3,
-    the pads pressing 95-104 N at 100 and 56-67 N at 10, while 5 and 2, which cut the iterations further, drop 5 and
-    6: the heavy pinch creeps. Results measured at 100 say so; ``--solver '{"impratio": 100}'`` reproduces them."""
+    holds the pinch as 100 does (the scripted lift holds; the shipped team's protocol figures stay within their
+    noise) and needs fewer solver iterations under noisy arm actions: the high-level trainer runs 1.28x faster
+    (NVIDIA H200, ``benchmarks/results/grasp_h200.md``, ``learning_h200.md``). Below 10 a heavy pinch creeps (the
+    15 kg box with 6 robots drops more at 5 and 2). ``--solver '{"impratio": 100}'`` reproduces results measured
+    before 401f9b9."""
     iterations: int = 20
-    """Main solver iterations. 20 is converged for the pinch; fewer change the grasp. In the scripted lift of the
-    2 kg box (2 robots, no randomization, CPU) 20 and 40 give the same run (pads 45.8-51.4 N while held, 4.8
-    iterations per solve on average; up to 20 only while squeezing and lifting, 4 % of steps). With 12 the
-    squeeze's solves are cut short, a pad loses contact for a moment while the box is held and the solver then
-    needs 8.9 iterations per solve on average; with 10 the pads press 105 N on average and nearly every solve runs
-    to the limit. (With randomization, 8 worlds: the box held above 10 cm in 5, 6, 7 and 5 worlds at 20, 12, 10 and
-    8 iterations, the mean pad force rising 36, 39, 52, 79 N.) MuJoCo-Warp loops a batch's solve until its last
-    world converges (``capture_while`` on the count of worlds still solving), so a GPU step pays its worst world's
-    iterations: a lower cap would bound that, at the price above."""
+    """Main solver iterations a substep. 20 is converged for the pinch (a held box's solve takes about 5; only the
+    squeeze and the lift reach 20); with 12 or fewer the squeeze's solves are cut short, a pad loses contact for a
+    moment and the pads press harder (105 N at 10). MuJoCo-Warp loops a batch's solve until its last world
+    converges, so a GPU step pays its worst world's iterations: a lower cap bounds that, at the price above."""
     ls_iterations: int = 50
     """Line-search iterations (20 ran out with two robots standing; Newton's grasp examples use 100)."""
     tolerance: float | None = None
