@@ -93,6 +93,7 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert len(read_rows(csv_path)) == 2 and made == ["still"]  # nothing ran the second time
     # each row names its solver settings in absolute values; the same policy on other settings is refused
     assert {r["solver"] for r in rows} == {solver_label(None)} and '"impratio":10.0' in rows[0]["solver"]
+    assert '"algorithm"' not in solver_label(None) and solver_label({"algorithm": "cg"}).endswith(',"algorithm":"cg"}')
     stiff = dataclasses.replace(config, team_sizes=(3,), solver={"impratio": 100.0})
     with pytest.raises(DecplmError, match=r"'still' rows evaluated with the solver settings \{.*\"impratio\":10\.0.*\}, and this "
                                           r"sweep runs it with \{.*\"impratio\":100\.0.*the --solver those rows used"):

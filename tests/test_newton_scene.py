@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -236,7 +237,21 @@ def test_solver_settings_reach_mujoco_warp(tmp_path):
     assert (int(default.iterations), int(default.ls_iterations)) == (SolverConfig.iterations, SolverConfig.ls_iterations)
     assert value(default.tolerance) == pytest.approx(1e-6) and value(default.ls_tolerance) == pytest.approx(0.01)  # Newton's
     assert default_model.is_sparse  # "auto" at 54 degrees of freedom
-    model = load_scene(path, 1, "cpu", SolverConfig(iterations=7, tolerance=1e-5, ls_tolerance=0.05, jacobian="dense")).solver.mjw_model
+    assert int(default.solver) == int(mujoco.mjtSolver.mjSOL_NEWTON)
+    config = SolverConfig(iterations=7, tolerance=1e-5, ls_tolerance=0.05, jacobian="dense", algorithm="cg")
+    model = load_scene(path, 1, "cpu", config).solver.mjw_model
     opt = model.opt
     assert int(opt.iterations) == 7 and not model.is_sparse
+    assert int(opt.solver) == int(mujoco.mjtSolver.mjSOL_CG)
     assert value(opt.tolerance) == pytest.approx(1e-5) and value(opt.ls_tolerance) == pytest.approx(0.05)
+
+
+def test_solver_config_rejects_unknown_choices():
+    from decplm.errors import DecplmError
+    from decplm.sim.scene import SolverConfig
+
+    for bad, named in (({"algorithm": "gauss"}, "algorithm"), ({"cone": "round"}, "cone"), ({"jacobian": "full"}, "jacobian"),
+                       ({"integrator": "leapfrog"}, "integrator"), ({"iterations": 0}, "iterations")):
+        with pytest.raises(DecplmError, match=named):
+            SolverConfig(**bad)
+    assert SolverConfig(algorithm="cg", jacobian="dense", cone="pyramidal").algorithm == "cg"

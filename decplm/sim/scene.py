@@ -49,6 +49,11 @@ class SolverConfig:
     """Constraint Jacobian layout, "dense" or "sparse" (None: Newton's default, "auto", which gives sparse for the
     2-robot scene's 54 degrees of freedom). A GPU speed knob, not a change of the physics; measure it with
     ``decplm bench env --solver '{"jacobian": "dense"}'`` against the default."""
+    algorithm: str | None = None
+    """Constraint solver, "newton" or "cg" (None: Newton's default, "newton"). Newton's method factorizes each
+    world's Hessian every iteration and converges in few; conjugate gradient's iterations are cheaper but it needs
+    far more: carrying the box (``decplm bench env``, CPU, 16 worlds) it iterates 79 times a substep at a limit of
+    100 (the worst world at the limit) against Newton's 6.3, and the step takes 2.3x as long."""
     integrator: str = "implicitfast"
     """Integrator; implicitfast treats joint damping implicitly, stable with stiff PD."""
     enable_multiccd: bool = True
@@ -64,6 +69,17 @@ class SolverConfig:
     of lines per step at GPU world counts. Contact and constraint-capacity overflows are always printed."""
     ground_friction: float = 0.8
     """Ground friction [-] (MuJoCo takes the pair's larger value)."""
+
+    def __post_init__(self) -> None:
+        choices = {"cone": ("elliptic", "pyramidal"), "algorithm": (None, "newton", "cg"),
+                   "jacobian": (None, "auto", "dense", "sparse"), "integrator": ("euler", "implicit", "implicitfast", "rk4", "discrete")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                named = ", ".join("None" if a is None else repr(a) for a in allowed)
+                raise DecplmError(f"SolverConfig.{name} must be one of {named}, got {getattr(self, name)!r}")
+        if self.iterations < 1 or self.ls_iterations < 1:
+            raise DecplmError(f"SolverConfig iterations and ls_iterations must be at least 1, got {self.iterations} and "
+                              f"{self.ls_iterations}")
 
 
 
@@ -227,7 +243,7 @@ def replicate_worlds(template, world_count: int, device: str | None, solver_conf
     solver = newton.solvers.SolverMuJoCo(
         model, cone=s.cone, impratio=s.impratio, iterations=s.iterations, ls_iterations=s.ls_iterations,
         integrator=s.integrator, enable_multiccd=s.enable_multiccd, njmax=s.njmax, nconmax=s.nconmax,
-        tolerance=s.tolerance, ls_tolerance=s.ls_tolerance, jacobian=s.jacobian,
+        tolerance=s.tolerance, ls_tolerance=s.ls_tolerance, jacobian=s.jacobian, solver=s.algorithm,
     )
     if solver.mjw_model is not None and not s.print_iteration_limits:
         import mujoco_warp

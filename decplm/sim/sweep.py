@@ -279,7 +279,10 @@ def solver_label(overrides: dict | None) -> str:
     """The physics settings of the defaults with ``overrides`` (:attr:`SweepConfig.solver`) as compact JSON, in
     absolute values so that a row keeps its meaning when a default changes: ``{"cone":"elliptic","impratio":10.0,...}``."""
     solver = replace(SolverConfig(), **(overrides or {}))
-    return json.dumps({name: getattr(solver, name) for name in SOLVER_LABEL_FIELDS}, separators=(",", ":"))
+    label = {name: getattr(solver, name) for name in SOLVER_LABEL_FIELDS}
+    if solver.algorithm is not None:  # named only where chosen, so the labels of rows before the field stay as they were
+        label["algorithm"] = solver.algorithm
+    return json.dumps(label, separators=(",", ":"))
 
 
 def low_level_label(provenance: dict | None) -> str:
