@@ -52,7 +52,9 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
     assert row["carry_pad_contact_share"] > 0.5 and row["solver_iterations_carry"] > 2.0 * row["solver_iterations_settled"]
     assert row["carry_training_over_settled"] == pytest.approx(row["carry_noisy_ms"] / row["carry_ms"])
     assert 0.0 <= row["carry_lifted_share"] <= 1.0 and row["carry_episode_time_min_s"] > 0.0
-    for bad in ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}', '{"algorithm": "gauss"}'):
+    bad_solvers = ('{"iters": 5}', '{"iterations": "5"}', '{"iterations": true}', '{"impratio": null}',
+                   '{"algorithm": "gauss"}')
+    for bad in bad_solvers:
         assert main(["bench", "env", "--solver", bad, "--json", str(out)]) != 0
     from decplm.sim.scene import solver_overrides
 

@@ -250,8 +250,10 @@ def test_solver_config_rejects_unknown_choices():
     from decplm.errors import DecplmError
     from decplm.sim.scene import SolverConfig
 
-    for bad, named in (({"algorithm": "gauss"}, "algorithm"), ({"cone": "round"}, "cone"), ({"jacobian": "full"}, "jacobian"),
-                       ({"integrator": "leapfrog"}, "integrator"), ({"iterations": 0}, "iterations")):
+    refused = (({"algorithm": "gauss"}, "algorithm"), ({"cone": "round"}, "cone"), ({"jacobian": "full"}, "jacobian"),
+               ({"integrator": "leapfrog"}, "integrator"), ({"iterations": 0}, "iterations"),
+               ({"ls_iterations": 0}, "ls_iterations"))
+    for bad, named in refused:
         with pytest.raises(DecplmError, match=named):
             SolverConfig(**bad)
     assert SolverConfig(algorithm="cg", jacobian="dense", cone="pyramidal").algorithm == "cg"

@@ -71,15 +71,19 @@ class SolverConfig:
     """Ground friction [-] (MuJoCo takes the pair's larger value)."""
 
     def __post_init__(self) -> None:
-        choices = {"cone": ("elliptic", "pyramidal"), "algorithm": (None, "newton", "cg"),
-                   "jacobian": (None, "auto", "dense", "sparse"), "integrator": ("euler", "implicit", "implicitfast", "rk4", "discrete")}
+        choices = {
+            "cone": ("elliptic", "pyramidal"),
+            "algorithm": (None, "newton", "cg"),
+            "jacobian": (None, "auto", "dense", "sparse"),
+            "integrator": ("euler", "implicit", "implicitfast", "rk4", "discrete"),
+        }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 named = ", ".join("None" if a is None else repr(a) for a in allowed)
                 raise DecplmError(f"SolverConfig.{name} must be one of {named}, got {getattr(self, name)!r}")
-        if self.iterations < 1 or self.ls_iterations < 1:
-            raise DecplmError(f"SolverConfig iterations and ls_iterations must be at least 1, got {self.iterations} and "
-                              f"{self.ls_iterations}")
+        for name in ("iterations", "ls_iterations"):
+            if getattr(self, name) < 1:
+                raise DecplmError(f"SolverConfig.{name} must be at least 1, got {getattr(self, name)}")
 
 
 

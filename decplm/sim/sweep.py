@@ -273,6 +273,9 @@ def _all_jobs(config: SweepConfig) -> list[dict]:
 
 SOLVER_LABEL_FIELDS = ("cone", "impratio", "iterations", "ls_iterations", "tolerance", "ls_tolerance", "physics_dt", "integrator")
 """The :class:`~decplm.sim.scene.SolverConfig` fields that change the physics, which :func:`solver_label` names."""
+SOLVER_LABEL_FIELDS_WHEN_SET = ("algorithm",)
+"""Physics fields added after rows were first written: :func:`solver_label` names them only where they are not None,
+so the labels of earlier rows, and of rows on the defaults, stay as they were."""
 
 
 def solver_label(overrides: dict | None) -> str:
@@ -280,8 +283,8 @@ def solver_label(overrides: dict | None) -> str:
     absolute values so that a row keeps its meaning when a default changes: ``{"cone":"elliptic","impratio":10.0,...}``."""
     solver = replace(SolverConfig(), **(overrides or {}))
     label = {name: getattr(solver, name) for name in SOLVER_LABEL_FIELDS}
-    if solver.algorithm is not None:  # named only where chosen, so the labels of rows before the field stay as they were
-        label["algorithm"] = solver.algorithm
+    chosen = {name: getattr(solver, name) for name in SOLVER_LABEL_FIELDS_WHEN_SET}
+    label.update({name: value for name, value in chosen.items() if value is not None})
     return json.dumps(label, separators=(",", ":"))
 
 
