@@ -150,3 +150,49 @@ def test_update_takes_the_steps_of_the_reference_update(tmp_path, device, captur
     assert len(rates) > 1, "the adaptive learning rate never moved: the test does not exercise its rule"
     assert (tested._captured is not None and tested._captured.graph is not None) == capture  # replayed, not fallen back
     assert tested.learning_rate == pytest.approx(learning_rate, rel=1e-5)
+
+
+def test_an_update_without_the_actor_trains_the_critics_only_and_holds_the_learning_rate(tmp_path):
+    """``update(update_actor=False)``: the actor's parameters (its log std included) stay bit for bit, the critics
+    move, and the adaptive learning rate does not react to the actor's zero KL; the next update moves both."""
+    model = ModelConfig(actor_hidden_sizes=(32,), critic_hidden_sizes=(32,))
+    config = PPOConfig(learning_rate=1e-3, desired_kl=0.01, epoch_count=2, minibatch_count=2)
+    runner = _collected_runner(tmp_path, config, model)
+    algorithm, actor, critic = runner.algorithm, runner.actor_critic.actor, runner.actor_critic.critic
+    actor_before = {k: v.clone() for k, v in actor.state_dict().items()}
+    critic_before = {k: v.clone() for k, v in critic.state_dict().items()}
+
+    stats = algorithm.update(runner.storage, update_actor=False)
+    for name, value in actor.state_dict().items():
+        assert torch.equal(value, actor_before[name]), name
+    assert any(not torch.equal(v, critic_before[k]) for k, v in critic.state_dict().items())
+    assert stats["learning_rate"] == pytest.approx(1e-3) and stats["kl"] == pytest.approx(0.0, abs=1e-12)
+
+    runner.collect()
+    algorithm.update(runner.storage)
+    assert any(not torch.equal(v, actor_before[k]) for k, v in actor.state_dict().items())
+
+
+def test_a_run_s_critic_warmup_keeps_its_actor_for_that_many_iterations(tmp_path):
+    """``RunnerConfig.critic_warmup_iterations``: the run's first N updates leave the actor as it started (the
+    checkpoint of iteration N has the initial actor), the next ones train it; a negative count is refused."""
+    from decplm.errors import DecplmError
+    from decplm.train.checkpoint import load_checkpoint
+
+    torch.manual_seed(0)
+    env = TargetReachingEnv(16, agent_count=2, seed=0)
+    config = RunnerConfig(steps_per_env=8, max_iterations=3, save_interval=2, critic_warmup_iterations=2, progress_bar=False,
+                          model=ModelConfig(actor_hidden_sizes=(32,), critic_hidden_sizes=(32,)))
+    runner = Runner(env, config, tmp_path)
+    start = {k: v.clone() for k, v in runner.actor_critic.state_dict().items() if k.startswith("actor.")}
+    runner.learn()
+    at_two = load_checkpoint(tmp_path / "checkpoints" / "iteration_000002.pt")["model"]
+    assert all(torch.equal(at_two[k], v) for k, v in start.items())
+    assert any(not torch.equal(runner.actor_critic.state_dict()[k], v) for k, v in start.items())
+    # Adam's state: the critics took three iterations of steps, the actor one, counted from Adam's first.
+    steps = config.ppo.epoch_count * config.ppo.minibatch_count
+    state = runner.algorithm.optimizer.state
+    assert {float(state[p]["step"]) for p in runner.actor_critic.actor.parameters()} == {steps}
+    assert {float(state[p]["step"]) for p in runner.actor_critic.critic.parameters()} == {3 * steps}
+    with pytest.raises(DecplmError, match="critic_warmup_iterations"):
+        RunnerConfig(critic_warmup_iterations=-1)

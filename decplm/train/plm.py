@@ -745,8 +745,11 @@ class PLMRunner(Runner):
             self.actor_critic.load_state_dict(
                 {k: v for k, v in checkpoint["model"].items() if k.startswith(ACTOR_STATE_PREFIXES)}, strict=False
             )
+            warmup = self.config.critic_warmup_iterations
+            critics = (f"and learn alone for {warmup} iteration{'s' if warmup != 1 else ''}" if warmup
+                       else "(runner.critic_warmup_iterations lets them learn before the actor does)")
             print(f"decplm: --init {path}: its actor, trained with {checkpoint['agent_count']} robots, on "
-                  f"{self.env.agent_count}; the critics start afresh")
+                  f"{self.env.agent_count}; the critics start afresh {critics}")
         else:
             check_compatible(checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model)
             self.actor_critic.load_state_dict(checkpoint["model"])

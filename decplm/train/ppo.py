@@ -127,6 +127,9 @@ class PPO:
         device = next(actor_critic.parameters()).device
         # The learning rate lives on the device, where the KL rule changes it and the optimizer reads it.
         self._learning_rate = torch.tensor(config.learning_rate, dtype=torch.float32, device=device)
+        # 1 while the actor learns, 0 while only the critics do (update(update_actor=False)); on the device, so a
+        # captured update reads it at each replay.
+        self._actor_weight = torch.ones((), dtype=torch.float32, device=device)
         self.optimizer = make_optimizer(actor_critic.parameters(), self._learning_rate)
         if capture_update is None:
             capture_update = device.type == "cuda" and not self.distributed.enabled
@@ -183,7 +186,7 @@ class PPO:
             value_losses = torch.max(value_losses, (clipped_values - returns).square())
         value_loss = value_losses.mean()
 
-        total = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
+        total = self._actor_weight * (policy_loss - config.entropy_coef * entropy) + config.value_coef * value_loss
         with torch.no_grad():
             approx_kl = ((ratio - 1.0) - log_ratio).mean()
             clipfrac = ((ratio - 1.0).abs() > config.clip_coef).float().mean()
@@ -192,7 +195,8 @@ class PPO:
 
     @torch.no_grad()
     def _adapt_learning_rate(self, kl: torch.Tensor | float) -> None:
-        """rsl_rl's rule: shrink the step by 1.5 when the KL overshoots twice the target, grow it when under half.
+        """rsl_rl's rule: shrink the step by 1.5 when the KL overshoots twice the target, grow it when under half
+        (a zero KL, as while only the critics learn, holds it).
 
         On the device, in place (the optimizer holds the same tensor), so it needs no host sync and can be captured."""
         config = self.config
@@ -223,8 +227,12 @@ class PPO:
         terms = (losses.policy, losses.value, losses.entropy, losses.approx_kl, losses.clipfrac, losses.kl)
         sums.add_(torch.stack([term.detach() for term in terms]))
 
-    def update(self, storage: RolloutStorage) -> dict[str, float]:
+    def update(self, storage: RolloutStorage, update_actor: bool = True) -> dict[str, float]:
         """``epoch_count`` x ``minibatch_count`` gradient steps on a full rollout (returns already computed).
+
+        With ``update_actor`` False only the critics learn: the surrogate and entropy terms leave the loss, so the
+        actor gets zero gradients (from Adam moments that are zero, as at a run's start, it does not move), and the
+        adaptive learning rate, seeing a zero KL, is held.
 
         Returns:
             Means over the minibatches of the loss terms (``policy_loss``, ``value_loss``, ``entropy``,
@@ -233,6 +241,7 @@ class PPO:
         """
         config = self.config
         distributed = self.distributed.enabled
+        self._actor_weight.fill_(1.0 if update_actor else 0.0)
         if config.normalize_advantages:
             advantages = storage.advantages
             if distributed:
@@ -263,6 +272,16 @@ class PPO:
         values = summary.tolist()  # the update's one read-back
         stats = dict(zip((*STAT_NAMES, "explained_var", "learning_rate"), values))
         return stats
+
+    @torch.no_grad()
+    def restart_actor_moments(self) -> None:
+        """Zero the Adam state (moments and step counts) of the actor's parameters, in place, so that its next step
+        is Adam's first: after updates without the actor, its step counts have run on with zero moments, and
+        Adam's bias correction would then make its first steps several times the learning rate."""
+        for parameter in self.actor_critic.actor.parameters():
+            for value in self.optimizer.state.get(parameter, {}).values():
+                if torch.is_tensor(value):
+                    value.zero_()
 
     def _captured_step(self, storage: RolloutStorage) -> _CapturedStep:
         """The CUDA graph of :meth:`_minibatch_step` for this storage and optimizer (made anew when either changed)."""

@@ -81,10 +81,19 @@ class RunnerConfig:
     """Iterations between TensorBoard writes."""
     progress_bar: bool = True
     """Show a tqdm bar with steps per second."""
+    critic_warmup_iterations: int = 0
+    """The run's first iterations in which only the critics learn (:meth:`decplm.train.ppo.PPO.update`); the actor's
+    first update after them is Adam's first (:meth:`~decplm.train.ppo.PPO.restart_actor_moments`). For a run that
+    starts a trained actor beside fresh critics (``decplm train plm --init`` on another team size): without it, the
+    first updates follow the advantages of critics that know nothing yet."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """Algorithm hyper-parameters."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network shapes and normalization."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.critic_warmup_iterations, int) and self.critic_warmup_iterations >= 0):
+            raise DecplmError(f"runner.critic_warmup_iterations must be a whole number >= 0, got {self.critic_warmup_iterations!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly nested dict."""
@@ -426,7 +435,10 @@ class Runner:
                     sums = self.collect()
                     _synchronize(self.device)
                     collected = time.perf_counter()
-                    stats = self.algorithm.update(self.storage)
+                    actor_learns = self.iteration >= config.critic_warmup_iterations
+                    if config.critic_warmup_iterations and self.iteration == config.critic_warmup_iterations:
+                        self.algorithm.restart_actor_moments()  # also where a resume lands on it
+                    stats = self.algorithm.update(self.storage, update_actor=actor_learns)
                     _synchronize(self.device)
                     updated = time.perf_counter()
                     self.iteration += 1
@@ -507,6 +519,8 @@ class Runner:
             scalars["charts/episode_length"] = host["length"] / ended
             scalars.update({name: value / ended for name, value in host.items() if name.startswith("episode/")})
         scalars["charts/learning_rate"] = stats["learning_rate"]
+        if self.config.critic_warmup_iterations:
+            scalars["charts/actor_learning"] = float(self.iteration > self.config.critic_warmup_iterations)
         scalars["charts/action_std"] = self.actor_critic.actor.log_std.exp().mean().item()
         scalars["charts/iteration"] = float(self.iteration)
         for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "kl", "explained_var"):
