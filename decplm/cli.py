@@ -170,20 +170,25 @@ def _cmd_author_scene(args: argparse.Namespace) -> None:
 # ----------------------------------------------------------------------------------------------------
 
 
-def _cmd_train_locomotion(args: argparse.Namespace) -> None:
+def _run_training(args: argparse.Namespace, train) -> None:
+    """``train(args, context)`` in this process (``context`` None), or with ``--distributed`` in the process group
+    torchrun started (a DistributedContext; one GPU per process: "cuda" or "cuda:N" becomes cuda:<local rank>)."""
     from decplm.train.distributed import distributed_process_group, launched_by_torchrun
 
     if launched_by_torchrun() and not args.distributed:
         raise DecplmError("started by torchrun with several processes: add --distributed (else each trains alone)")
     if not args.distributed:
-        _train_locomotion(args, None)
+        train(args, None)
         return
     from decplm.sim.scene import default_device
 
     device = args.device or default_device()
-    # One GPU per process: "cuda" or "cuda:N" becomes cuda:<local rank>.
     with distributed_process_group("cuda" if device.startswith("cuda") else device) as context:
-        _train_locomotion(args, context)
+        train(args, context)
+
+
+def _cmd_train_locomotion(args: argparse.Namespace) -> None:
+    _run_training(args, _train_locomotion)
 
 
 def _train_locomotion(args: argparse.Namespace, context) -> None:
@@ -234,18 +239,7 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 
 
 def _cmd_train_plm(args: argparse.Namespace) -> None:
-    from decplm.train.distributed import distributed_process_group, launched_by_torchrun
-
-    if launched_by_torchrun() and not args.distributed:
-        raise DecplmError("started by torchrun with several processes: add --distributed (else each trains alone)")
-    if not args.distributed:
-        _train_plm(args, None)
-        return
-    from decplm.sim.scene import default_device
-
-    device = args.device or default_device()
-    with distributed_process_group("cuda" if device.startswith("cuda") else device) as context:  # cuda:<local rank> per process
-        _train_plm(args, context)
+    _run_training(args, _train_plm)
 
 
 def _train_plm(args: argparse.Namespace, context) -> None:

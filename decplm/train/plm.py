@@ -60,7 +60,7 @@ from decplm.train.checkpoint import check_compatible, load_checkpoint, save_chec
 from decplm.train.distributed import all_reduce_sum_, process_seed
 from decplm.train.env import CRITIC, POLICY, ObservationLayout, Observations, ObservationTerm, VecEnv
 from decplm.train.models import ModelConfig, RunningMeanStd
-from decplm.train.runner import Runner, RunnerConfig, _seed_all, make_time_limit
+from decplm.train.runner import Runner, RunnerConfig, _seed_all, make_time_limit, resume_checkpoint
 
 BASELINES = ("mappo", "ippo", "centralized")
 """Training schemes: MAPPO (CTDE, the default), IPPO (local critics), one centralized team policy."""
@@ -823,12 +823,7 @@ def train_plm(
     """
     started = clock()
     run_dir = Path(run_dir)
-    checkpoint_path: Path | None = None
-    if resume is True:
-        candidate = run_dir / "checkpoints" / "last.pt"
-        checkpoint_path = candidate if candidate.exists() else None
-    elif resume:
-        checkpoint_path = Path(resume)
+    checkpoint_path = resume_checkpoint(run_dir, resume)
     _seed_all(config.seed)  # before the networks are built: the same initialization on every process
     runner = PLMRunner(env, config, run_dir, low_level=low_level)
     runner.time_limit = make_time_limit(time_limit_s, time_limit_start, started)

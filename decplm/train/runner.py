@@ -565,12 +565,7 @@ def train(
     """
     started = time_limits.clock()
     run_dir = Path(run_dir)
-    checkpoint_path: Path | None = None
-    if resume is True:
-        candidate = run_dir / "checkpoints" / "last.pt"
-        checkpoint_path = candidate if candidate.exists() else None
-    elif resume:
-        checkpoint_path = Path(resume)
+    checkpoint_path = resume_checkpoint(run_dir, resume)
     # Seed before the networks are built so that their initialization is reproducible too.
     _seed_all(config.seed)
     runner = Runner(env, config, run_dir)
@@ -585,6 +580,15 @@ def train(
         (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     runner.learn()
     return runner
+
+
+def resume_checkpoint(run_dir: Path, resume: bool | Path | str) -> Path | None:
+    """The checkpoint ``train(..., resume=resume)`` goes on from: with ``resume`` True ``run_dir/checkpoints/last.pt``
+    if it exists (None: a fresh start), with a path that file, with False None."""
+    if resume is True:
+        candidate = run_dir / "checkpoints" / "last.pt"
+        return candidate if candidate.exists() else None
+    return Path(resume) if resume else None
 
 
 def resume_run_dir(path: Path | str) -> Path:

@@ -195,13 +195,7 @@ def add_revolute_joint(
     velocity_limit: float,
 ) -> Usd.Prim:
     """A revolute joint whose frame sits at the child's origin; gains given per radian, written per degree."""
-    joint = UsdPhysics.RevoluteJoint.Define(stage, path)
-    joint.CreateBody0Rel().SetTargets([Sdf.Path(parent_path)])
-    joint.CreateBody1Rel().SetTargets([Sdf.Path(child_path)])
-    joint.CreateLocalPos0Attr(Gf.Vec3f(*(float(v) for v in origin_in_parent)))
-    joint.CreateLocalRot0Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
-    joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
-    joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
+    joint = _connect(UsdPhysics.RevoluteJoint.Define(stage, path), parent_path, child_path, origin_in_parent)
     joint.CreateAxisAttr(axis)
     joint.CreateLowerLimitAttr(math.degrees(limits[0]))
     joint.CreateUpperLimitAttr(math.degrees(limits[1]))
@@ -221,14 +215,19 @@ def add_revolute_joint(
 
 
 def add_fixed_joint(stage: Usd.Stage, path: str, parent_path: str, child_path: str, origin_in_parent) -> Usd.Prim:
-    joint = UsdPhysics.FixedJoint.Define(stage, path)
+    return _connect(UsdPhysics.FixedJoint.Define(stage, path), parent_path, child_path, origin_in_parent).GetPrim()
+
+
+def _connect(joint, parent_path: str, child_path: str, origin_in_parent):
+    """``joint`` from ``parent_path`` to ``child_path``, its frame at ``origin_in_parent`` in the parent, unrotated,
+    and at the child's origin."""
     joint.CreateBody0Rel().SetTargets([Sdf.Path(parent_path)])
     joint.CreateBody1Rel().SetTargets([Sdf.Path(child_path)])
     joint.CreateLocalPos0Attr(Gf.Vec3f(*(float(v) for v in origin_in_parent)))
     joint.CreateLocalRot0Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
     joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
     joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
-    return joint.GetPrim()
+    return joint
 
 
 def add_robot(
