@@ -48,7 +48,11 @@ def test_env_benchmark_takes_team_sizes_and_solver_settings(tmp_path):
         assert row[f"solver_iterations_worst_{condition}"] >= row[f"solver_iterations_{condition}"] >= 1.0
     # The carry columns time a team holding the payload: its pads press it and the solver works harder than for
     # robots standing beside it at rest (on the CPU about 6.7 iterations a substep against 1.0).
-    assert row["carry_low_level"] == "locomotion.pt" and row["carry_ms"] > 0 and row["carry_pad_force_mean"] > 10.0
+    from decplm.checkpoints import file_sha256
+
+    shipped = Path(__file__).resolve().parent.parent / "assets" / "policies" / "locomotion.pt"
+    assert row["carry_low_level"] == f"locomotion.pt@{file_sha256(shipped)[:12]}"  # the legs, by name and hash
+    assert row["carry_ms"] > 0 and row["carry_pad_force_mean"] > 10.0
     assert row["carry_pad_contact_share"] > 0.5 and row["solver_iterations_carry"] > 2.0 * row["solver_iterations_settled"]
     assert row["carry_training_over_settled"] == pytest.approx(row["carry_noisy_ms"] / row["carry_ms"])
     assert 0.0 <= row["carry_lifted_share"] <= 1.0 and row["carry_episode_time_min_s"] > 0.0
@@ -122,6 +126,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
     assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in phase 3 (the carry) by default
     assert rows[1]["solver_iterations_worst"] >= rows[1]["solver_iterations"] >= 1.0  # counted over its rollouts
     assert rows[1]["solver"] == {"impratio": 100.0} and "solver" not in rows[0]
+    assert rows[0]["low_level"] is None and rows[1]["low_level"].startswith("locomotion.pt@")  # the legs, by hash
     assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
     table = (tmp_path / "train.md").read_text()

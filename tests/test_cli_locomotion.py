@@ -37,9 +37,19 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
     assert torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)["iteration"] == 3
 
     out = tmp_path / "eval.json"
-    run_cli(["eval", "locomotion", "--policy", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "3", "--json", str(out),
-             "--walk-check", "--diagnose-falls"])
+    evaluated = run_cli(["eval", "locomotion", "--policy", str(run_dir / "checkpoints" / "last.pt"), "--episodes", "3",
+                         "--json", str(out), "--walk-check", "--diagnose-falls"])
     report = json.loads(out.read_text())
+    # Inside its run directory the checkpoint is evaluated under the run's env config, and both the JSON and the
+    # output say so.
+    assert report["env_config"] == str(run_dir / "locomotion_env.json")
+    assert "evaluated under the run's env config" in evaluated.stdout
+    copy = tmp_path / "copy.pt"
+    copy.write_bytes((run_dir / "checkpoints" / "last.pt").read_bytes())
+    outside = run_cli(["eval", "locomotion", "--policy", str(copy), "--episodes", "1", "--conditions", "undisturbed",
+                       "--json", str(tmp_path / "copy.json")])
+    assert json.loads((tmp_path / "copy.json").read_text())["env_config"] == "defaults"
+    assert "env config" not in outside.stdout
     walk = report["walk_check"]
     assert (walk["speed"], walk["seconds"], walk["worlds"]) == (0.3, 3.0, 4)
     for row in (walk["forward"], walk["stand"]):

@@ -146,7 +146,8 @@ def evaluate_locomotion_checkpoint(
 
     Returns:
         The report: the first condition's figures at the top level, each condition's under its name, and how it
-        was run (conditions, episodes, episode length, policy, seed, device, commit).
+        was run (conditions, episodes, episode length, policy, ``env_config``: the run's env file it read or
+        ``"defaults"``, seed, device, commit).
 
     Raises:
         DecplmError: the checkpoint is missing.
@@ -203,6 +204,7 @@ def evaluate_locomotion_checkpoint(
         "episodes": episodes,
         "episode_length": env_config.terminations.episode_length,
         "policy": str(policy_path),
+        "env_config": str(saved) if saved.exists() else "defaults",
         "seed": seed,
         "device": device_name(device) if device.startswith("cuda") else "cpu",
         "commit": git_commit(),
