@@ -76,7 +76,7 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
                      env={**config.env, "solver_statistics": True, **({"solver": solver} if solver else {})})
     env = make_plm_training_env(config, device, run_dir)
     train_plm(env, config, run_dir)
-    if config.low_level_policy:  # as the sweeps name it (locomotion.pt@<SHA-256 prefix>): the legs the rollouts walked on
+    if config.low_level_policy:  # the legs the rollouts walked on, as the sweeps name them (locomotion.pt@<SHA-256>)
         from decplm.checkpoints import file_sha256
         from decplm.sim.sweep import low_level_label
 

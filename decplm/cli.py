@@ -216,8 +216,8 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     report = evaluate_locomotion_checkpoint(args.policy, episodes=args.episodes, seed=args.seed, device=args.device,
                                             conditions=conditions, walk_check=args.walk_check, diagnose_falls=args.diagnose_falls)
     if report["env_config"] != "defaults":
-        print(f"decplm: evaluated under the run's env config, {report['env_config']} (its disturbances and pinch load); "
-              "a copy of the checkpoint outside its run directory is evaluated under the defaults")
+        print(f"decplm: evaluated under the run's env config, {report['env_config']} (its disturbances and pinch "
+              "load); a copy of the checkpoint outside its run directory is evaluated under the defaults")
     if args.walk_check:
         for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
             print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "

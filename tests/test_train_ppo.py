@@ -181,8 +181,8 @@ def test_a_run_s_critic_warmup_keeps_its_actor_for_that_many_iterations(tmp_path
 
     torch.manual_seed(0)
     env = TargetReachingEnv(16, agent_count=2, seed=0)
-    config = RunnerConfig(steps_per_env=8, max_iterations=3, save_interval=2, critic_warmup_iterations=2, progress_bar=False,
-                          model=ModelConfig(actor_hidden_sizes=(32,), critic_hidden_sizes=(32,)))
+    config = RunnerConfig(steps_per_env=8, max_iterations=3, save_interval=2, critic_warmup_iterations=2,
+                          progress_bar=False, model=ModelConfig(actor_hidden_sizes=(32,), critic_hidden_sizes=(32,)))
     runner = Runner(env, config, tmp_path)
     start = {k: v.clone() for k, v in runner.actor_critic.state_dict().items() if k.startswith("actor.")}
     runner.learn()

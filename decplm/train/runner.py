@@ -93,7 +93,8 @@ class RunnerConfig:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.critic_warmup_iterations, int) and self.critic_warmup_iterations >= 0):
-            raise DecplmError(f"runner.critic_warmup_iterations must be a whole number >= 0, got {self.critic_warmup_iterations!r}")
+            raise DecplmError("runner.critic_warmup_iterations must be a whole number >= 0, "
+                              f"got {self.critic_warmup_iterations!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly nested dict."""
