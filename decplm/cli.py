@@ -214,7 +214,8 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
 
     conditions = args.conditions
     report = evaluate_locomotion_checkpoint(args.policy, episodes=args.episodes, seed=args.seed, device=args.device,
-                                            conditions=conditions, walk_check=args.walk_check, diagnose_falls=args.diagnose_falls)
+                                            conditions=conditions, walk_check=args.walk_check, diagnose_falls=args.diagnose_falls,
+                                            carry_check=args.carry_check)
     if report["env_config"] != "defaults":
         print(f"decplm: evaluated under the run's env config, {report['env_config']} (its disturbances and pinch "
               "load); a copy of the checkpoint outside its run directory is evaluated under the defaults")
@@ -222,6 +223,12 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
         for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
             print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "
                   f"hips off nominal {row['hip_offset']} rad")
+    if args.carry_check:
+        row = report["carry_check"]
+        forces = ", ".join(f"{f:.1f}" for f in row["normal_force_per_robot"])
+        print(f"carry check (the IK reference on the 2-robot box, {row['episodes']} episodes): drop_rate "
+              f"{row['drop_rate']:.1f} %, fall_rate {row['fall_rate']:.1f} %, never lifted {row['never_lifted_episodes']}, "
+              f"pad force per robot [{forces}] N")
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
@@ -690,6 +697,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--diagnose-falls", action="store_true",
                    help="also split each condition's falls by its episodes' commands and pinch loads, and list the "
                    "fallen episodes, in the JSON's '<condition>.falls'")
+    p.add_argument("--carry-check", action="store_true",
+                   help="also let the IK reference carry the 2-robot box on this low level, --episodes episodes of the "
+                   "protocol: does it hold the squeeze? Drops, falls and pad force in the JSON's 'carry_check'; compare "
+                   "with the shipped low level's")
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")

@@ -47,9 +47,15 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
     copy = tmp_path / "copy.pt"
     copy.write_bytes((run_dir / "checkpoints" / "last.pt").read_bytes())
     outside = run_cli(["eval", "locomotion", "--policy", str(copy), "--episodes", "1", "--conditions", "undisturbed",
-                       "--json", str(tmp_path / "copy.json")])
-    assert json.loads((tmp_path / "copy.json").read_text())["env_config"] == "defaults"
-    assert "env config" not in outside.stdout
+                       "--carry-check", "--json", str(tmp_path / "copy.json")])
+    copied = json.loads((tmp_path / "copy.json").read_text())
+    assert copied["env_config"] == "defaults" and "env config" not in outside.stdout
+    # --carry-check: the IK reference carried the 2-robot box on these legs, one protocol episode (shortened here).
+    carry = copied["carry_check"]
+    assert (carry["payload"], carry["robots"], carry["episodes"]) == ("box", 2, 1)
+    assert carry["low_level"].startswith("copy.pt@")  # on the legs evaluated, not the shipped ones
+    assert 0.0 <= carry["drop_rate"] <= 100.0 and len(carry["normal_force_per_robot"]) == 2
+    assert "carry check (the IK reference on the 2-robot box, 1 episodes)" in outside.stdout
     walk = report["walk_check"]
     assert (walk["speed"], walk["seconds"], walk["worlds"]) == (0.3, 3.0, 4)
     for row in (walk["forward"], walk["stand"]):

@@ -128,6 +128,7 @@ def evaluate_locomotion_checkpoint(
     conditions: tuple[str, ...],
     walk_check: bool = False,
     diagnose_falls: bool = False,
+    carry_check: bool = False,
 ) -> dict[str, Any]:
     """``decplm eval locomotion``'s report: a locomotion checkpoint evaluated under each of ``conditions``.
 
@@ -143,6 +144,7 @@ def evaluate_locomotion_checkpoint(
         conditions: names among :data:`decplm.sim.locomotion_env.LOCOMOTION_EVAL_CONDITIONS`.
         walk_check: add ``walk_check`` (:func:`decplm.sim.locomotion_env.walk_check`).
         diagnose_falls: add each condition's ``falls`` (:func:`decplm.sim.locomotion_diagnosis.fall_diagnosis`).
+        carry_check: add ``carry_check`` (:func:`run_carry_check`, ``episodes`` of it).
 
     Returns:
         The report: the first condition's figures at the top level, each condition's under its name, and how it
@@ -211,4 +213,37 @@ def evaluate_locomotion_checkpoint(
     }
     if walk_check:
         report["walk_check"] = run_walk_check(weights, env_config, seed=seed, device=device)
+    if carry_check:
+        report["carry_check"] = run_carry_check(policy_path, episodes=episodes, seed=seed, device=device,
+                                                episode_length=overrides.get("eval_episode_length"))
     return report
+
+
+CARRY_CHECK_KEYS = ("drop_rate", "fall_rate", "never_lifted_episodes", "dropped_episodes", "fallen_episodes",
+                    "robot_contact_episodes", "normal_force_per_robot", "lin_vel_error", "ang_vel_error", "height_error")
+"""What :func:`run_carry_check` reports of its evaluation (the ``decplm eval plm`` JSON's keys)."""
+
+
+def run_carry_check(policy: str | Path, *, episodes: int, seed: int, device: str | None,
+                    episode_length: float | None = None) -> dict[str, Any]:
+    """Does a low level hold the squeeze? The IK reference (``decplm eval plm --policy reference``, which walks on
+    whatever legs it is given) pinches, lifts and carries the 2-robot box on ``policy`` under the protocol.
+
+    Falling less under the pinch load is not enough to carry: a low level that gives way to the squeeze lets the
+    pads slip and drops the payload (docs/training.md). Compare the figures with the shipped low level's.
+
+    Returns:
+        :data:`CARRY_CHECK_KEYS` of the evaluation, with its ``episodes``, ``payload``, ``robots``, ``mass`` and
+        ``low_level`` (the legs it walked on, ``name@sha256[:12]``, as the sweeps' rows name them).
+    """
+    from decplm.sim.evaluation import EvaluationConfig, ReferencePolicy, evaluate_plm
+    from decplm.sim.policy_sources import evaluation_context
+    from decplm.sim.sweep import low_level_label
+
+    config = EvaluationConfig(payload="box", robot_count=2, episodes=episodes, seed=seed, device=device,
+                              **evaluation_context("reference", str(policy)),
+                              **({"episode_length": episode_length} if episode_length is not None else {}))
+    summary = evaluate_plm(config, ReferencePolicy()).summary
+    return {**{key: summary[key] for key in CARRY_CHECK_KEYS if key in summary},
+            **{key: summary[key] for key in ("episodes", "payload", "robots", "mass")},
+            "low_level": low_level_label(summary.get("low_level"))}
