@@ -196,3 +196,27 @@ def test_a_run_s_critic_warmup_keeps_its_actor_for_that_many_iterations(tmp_path
     assert {float(state[p]["step"]) for p in runner.actor_critic.critic.parameters()} == {3 * steps}
     with pytest.raises(DecplmError, match="critic_warmup_iterations"):
         RunnerConfig(critic_warmup_iterations=-1)
+
+
+def test_a_captured_update_follows_the_actor_switch_without_a_new_capture(tmp_path, device):
+    """On CUDA the update replays one captured minibatch step: the switch between critics-only and full updates is a
+    device value the graph reads, so the same graph serves both and the actor stays put only while it is off."""
+    import copy
+
+    model = ModelConfig(actor_hidden_sizes=(32,), critic_hidden_sizes=(32,))
+    runner = _collected_runner(tmp_path, PPOConfig(epoch_count=2, minibatch_count=2), model)
+    networks = runner.actor_critic.to(device)
+    storage = copy.deepcopy(runner.storage)
+    for name in storage.BATCH_FIELDS:
+        setattr(storage, name, getattr(storage, name).to(device))
+    algorithm = PPO(networks, PPOConfig(epoch_count=2, minibatch_count=2))  # captured on CUDA, eager on the CPU
+    actor = {k: v.clone() for k, v in networks.actor.state_dict().items()}
+    for _ in range(2):
+        algorithm.update(storage, update_actor=False)
+        assert all(torch.equal(v, actor[k]) for k, v in networks.actor.state_dict().items())
+    graph = algorithm._captured.graph if algorithm._captured is not None else None
+    algorithm.restart_actor_moments()
+    algorithm.update(storage)
+    assert any(not torch.equal(v, actor[k]) for k, v in networks.actor.state_dict().items())
+    assert (algorithm._captured.graph if algorithm._captured is not None else None) is graph
+    assert (graph is not None) == device.startswith("cuda")
