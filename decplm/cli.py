@@ -207,6 +207,13 @@ def _train_locomotion(args: argparse.Namespace, context) -> None:
         print(f"wrote {last}")
 
 
+def _carry_check_episodes(args: argparse.Namespace) -> int | None:
+    """``--carry-check``'s episodes: its own number, ``--episodes`` when given bare, None when absent."""
+    if args.carry_check is None:
+        return None
+    return args.carry_check or args.episodes
+
+
 def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     import json
 
@@ -215,7 +222,7 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
     conditions = args.conditions
     report = evaluate_locomotion_checkpoint(args.policy, episodes=args.episodes, seed=args.seed, device=args.device,
                                             conditions=conditions, walk_check=args.walk_check, diagnose_falls=args.diagnose_falls,
-                                            carry_check=args.carry_check)
+                                            carry_check=_carry_check_episodes(args))
     if report["env_config"] != "defaults":
         print(f"decplm: evaluated under the run's env config, {report['env_config']} (its disturbances and pinch "
               "load); a copy of the checkpoint outside its run directory is evaluated under the defaults")
@@ -223,7 +230,7 @@ def _cmd_eval_locomotion(args: argparse.Namespace) -> None:
         for name, row in ((n, report["walk_check"][n]) for n in ("forward", "stand")):
             print(f"walk check, {name}: distance {row['distance']} m, fell {row['fell']}, base height {row['base_height']} m, "
                   f"hips off nominal {row['hip_offset']} rad")
-    if args.carry_check:
+    if "carry_check" in report:
         row = report["carry_check"]
         forces = ", ".join(f"{f:.1f}" for f in row["normal_force_per_robot"])
         print(f"carry check (the IK reference on the 2-robot box, {row['episodes']} episodes): drop_rate "
@@ -697,10 +704,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--diagnose-falls", action="store_true",
                    help="also split each condition's falls by its episodes' commands and pinch loads, and list the "
                    "fallen episodes, in the JSON's '<condition>.falls'")
-    p.add_argument("--carry-check", action="store_true",
-                   help="also let the IK reference carry the 2-robot box on this low level, --episodes episodes of the "
-                   "protocol: does it hold the squeeze? Drops, falls and pad force in the JSON's 'carry_check'; compare "
-                   "with the shipped low level's")
+    p.add_argument("--carry-check", type=_positive_int, nargs="?", const=0, metavar="EPISODES",
+                   help="also let the IK reference carry the 2-robot box on this low level for EPISODES protocol "
+                   "episodes (default: --episodes): does it hold the squeeze? Drops, falls and pad force in the JSON's "
+                   "'carry_check'; compare with the shipped low level's")
     p.add_argument("--json", required=True)
     p.set_defaults(func=_cmd_eval_locomotion)
     p = eval_kinds.add_parser("plm", help="evaluate a team on a payload or scene (the paper's protocol, SPEC 6)")

@@ -178,3 +178,16 @@ def test_a_misspelt_override_is_an_error_that_names_it(tmp_path, monkeypatch, ca
     overrides.write_text(json.dumps({"env": {"comands": {}}}))
     assert main(["eval", "locomotion", "--policy", str(Path(__file__).resolve().parents[1] / "assets" / "policies" / "locomotion.pt"), "--json", str(tmp_path / "e.json")]) != 0
     assert "env.comands" in capsys.readouterr().err
+
+
+def test_carry_check_takes_its_own_episode_count_or_eval_s():
+    """``--carry-check N`` runs N carry episodes; bare, as many as ``--episodes``; absent, none; 0 is refused."""
+    from decplm.cli import _carry_check_episodes, build_parser
+
+    parser = build_parser()
+    base = ["eval", "locomotion", "--policy", "p.pt", "--json", "o.json", "--episodes", "40"]
+    assert _carry_check_episodes(parser.parse_args([*base, "--carry-check", "8"])) == 8
+    assert _carry_check_episodes(parser.parse_args([*base, "--carry-check"])) == 40
+    assert _carry_check_episodes(parser.parse_args(base)) is None
+    with pytest.raises(SystemExit):
+        parser.parse_args([*base, "--carry-check", "0"])

@@ -128,7 +128,7 @@ def evaluate_locomotion_checkpoint(
     conditions: tuple[str, ...],
     walk_check: bool = False,
     diagnose_falls: bool = False,
-    carry_check: bool = False,
+    carry_check: int | None = None,
 ) -> dict[str, Any]:
     """``decplm eval locomotion``'s report: a locomotion checkpoint evaluated under each of ``conditions``.
 
@@ -144,7 +144,7 @@ def evaluate_locomotion_checkpoint(
         conditions: names among :data:`decplm.sim.locomotion_env.LOCOMOTION_EVAL_CONDITIONS`.
         walk_check: add ``walk_check`` (:func:`decplm.sim.locomotion_env.walk_check`).
         diagnose_falls: add each condition's ``falls`` (:func:`decplm.sim.locomotion_diagnosis.fall_diagnosis`).
-        carry_check: add ``carry_check`` (:func:`run_carry_check`, ``episodes`` of it).
+        carry_check: add ``carry_check`` (:func:`run_carry_check`) of that many episodes; None: none.
 
     Returns:
         The report: the first condition's figures at the top level, each condition's under its name, and how it
@@ -214,7 +214,7 @@ def evaluate_locomotion_checkpoint(
     if walk_check:
         report["walk_check"] = run_walk_check(weights, env_config, seed=seed, device=device)
     if carry_check:
-        report["carry_check"] = run_carry_check(policy_path, episodes=episodes, seed=seed, device=device,
+        report["carry_check"] = run_carry_check(policy_path, episodes=carry_check, seed=seed, device=device,
                                                 episode_length=overrides.get("eval_episode_length"))
     return report
 
