@@ -106,6 +106,7 @@ def _carry(loaded, world_count: int, robot_count: int, device, solver_config, ac
     from decplm.sim.low_level import FrozenLocomotionController
     from decplm.sim.plm_env import ARM_REFERENCE_FIELDS, PLMEnv, PLMEnvConfig
     from decplm.sim.policy_sources import evaluation_context
+    from decplm.sim.sweep import low_level_file_label
 
     context = evaluation_context("reference")
     if context["low_level_policy"]:
@@ -126,7 +127,8 @@ def _carry(loaded, world_count: int, robot_count: int, device, solver_config, ac
     rest_height = env.team.payload_poses.numpy()[:, 2].copy()  # squeezed, not yet lifted
     for _ in range(round(CARRY_START_S / env.config.control_dt) - rest_steps):
         step()
-    row = {"carry_low_level": _low_level_label(context["low_level_policy"])}
+    path = context["low_level_policy"]
+    row = {"carry_low_level": low_level_file_label(path) if path else "random weights"}  # another shipped file says so
     env.reset_solver_iterations()
     row["carry_noisy_ms"] = 1e3 * _time_steps(step, device, CARRY_STEPS)
     counted = env.solver_iterations()
@@ -146,15 +148,6 @@ def _carry(loaded, world_count: int, robot_count: int, device, solver_config, ac
     row["carry_pad_force_mean"] = float(np.mean(env.sensed.pad_normal_force.numpy()))
     row["carry_episode_time_min_s"] = float(env.episode.episode_time.numpy().min())
     return row
-
-
-def _low_level_label(path: str | None) -> str:
-    """The carry's legs as the sweeps name them (``locomotion.pt@<12 hex digits of its SHA-256>``): a row measured on
-    another shipped low level says so."""
-    from decplm.checkpoints import file_sha256
-    from decplm.sim.sweep import low_level_label
-
-    return low_level_label({"source": path, "sha256": file_sha256(path)}) if path else "random weights"
 
 
 def _random_low_level(world_count: int, robot_count: int, device):

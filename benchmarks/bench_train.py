@@ -76,13 +76,10 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
                      env={**config.env, "solver_statistics": True, **({"solver": solver} if solver else {})})
     env = make_plm_training_env(config, device, run_dir)
     train_plm(env, config, run_dir)
-    if config.low_level_policy:  # the legs the rollouts walked on, as the sweeps name them (locomotion.pt@<SHA-256>)
-        from decplm.checkpoints import file_sha256
-        from decplm.sim.sweep import low_level_label
+    from decplm.sim.sweep import low_level_file_label
 
-        low_level = low_level_label({"source": config.low_level_policy, "sha256": file_sha256(config.low_level_policy)})
-    else:
-        low_level = "stance held"
+    # The legs the rollouts walked on, as the sweeps name them (locomotion.pt@<SHA-256 prefix>).
+    low_level = low_level_file_label(config.low_level_policy) if config.low_level_policy else "stance held"
     counted = env.plm_env.solver_iterations()  # MAPPO's env is the training wrapper itself
     return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
             "variant": config.variant.name, "phase": config.curriculum.start_phase,

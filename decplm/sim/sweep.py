@@ -296,6 +296,13 @@ def low_level_label(provenance: dict | None) -> str:
     return f"{Path(str(provenance.get('source'))).name}@{str(provenance.get('sha256') or 'unknown')[:12]}"
 
 
+def low_level_file_label(path: str | Path) -> str:
+    """:func:`low_level_label` of a low-level checkpoint file: its name and the first 12 hex digits of its SHA-256."""
+    from decplm.checkpoints import file_sha256
+
+    return low_level_label({"source": str(path), "sha256": file_sha256(path)})
+
+
 def arm_reference_label(fields: dict | None) -> str:
     """How a row names the arm reference its policy ran on, from the
     :data:`decplm.sim.plm_env.ARM_REFERENCE_FIELDS` values: ``ik: squeeze 0.06 m, hold 3/s, feed-forward 1`` for

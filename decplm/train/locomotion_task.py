@@ -229,8 +229,8 @@ def run_carry_check(policy: str | Path, *, episodes: int, seed: int, device: str
     """Does a low level hold the squeeze? The IK reference (``decplm eval plm --policy reference``, which walks on
     whatever legs it is given) pinches, lifts and carries the 2-robot box on ``policy`` under the protocol.
 
-    Falling less under the pinch load is not enough to carry: a low level that gives way to the squeeze lets the
-    pads slip and drops the payload (docs/training.md). Compare the figures with the shipped low level's.
+    Falling less under the pinch load is not enough to carry: a low level that gives way to the squeeze drops the
+    payload far more often (docs/results/locomotion). Compare the figures with the shipped low level's.
 
     Returns:
         :data:`CARRY_CHECK_KEYS` of the evaluation, with its ``episodes``, ``payload``, ``robots``, ``mass`` and
