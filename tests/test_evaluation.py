@@ -22,6 +22,7 @@ from decplm.sim.evaluation import (
     ReferencePolicy,
     check_actor_layout,
     evaluate_plm,
+    evaluate_plm_masses,
     make_evaluation_env,
     report,
     resolve_scene,
@@ -83,6 +84,32 @@ def test_tiny_evaluation_gives_well_formed_json(box_scene):
     assert result.traces.alive[:, :10].all()  # nothing ends in the first 0.2 s
     # The protocol's commands: h in [0.1, 0.3] from 3 s, never zero (here only the pinch phase ran).
     assert np.all(result.traces.command == 0.0)
+
+
+def test_masses_evaluated_together_are_each_their_own_configuration(box_scene):
+    """``evaluate_plm_masses``: one env, a block of worlds a mass; the first block is the evaluation of that mass
+    alone (the worlds do not interact and every draw is keyed by world: the same episodes, to float rounding), the
+    others carry their own masses."""
+    policy = MLPPolicy.from_checkpoint(untrained_checkpoint(), "untrained")
+    config = short(box_scene, episodes=3)  # 2 worlds a block: two rounds, the second keeping one episode a block
+    alone = evaluate_plm(config, policy)
+    steps = []
+    together = evaluate_plm_masses(config, [None, 12.0], policy, progress=steps.append)
+    env = together[0].env
+    assert env.world_count == 4 and together[1].env is env and sum(steps) == 100
+    payload = env.model.body_mass.numpy()[env.scene.payload_body]
+    np.testing.assert_allclose(payload, [2.0, 2.0, 12.0, 12.0], rtol=1e-6)  # the last round's masses, block by block
+    assert [r.summary["mass"] for r in together] == [pytest.approx(2.0), 12.0]
+    assert [r.summary["episodes"] for r in together] == [3, 3] and together[0].summary["world_count"] == 2
+    np.testing.assert_array_equal(together[0].traces.command, alone.traces.command)
+    np.testing.assert_array_equal(together[0].traces.alive, alone.traces.alive)
+    np.testing.assert_allclose(together[0].traces.payload_position, alone.traces.payload_position, atol=1e-5)
+    np.testing.assert_allclose(together[0].traces.payload_linear_velocity, alone.traces.payload_linear_velocity, atol=1e-4)
+    np.testing.assert_allclose(together[0].traces.normal_force, alone.traces.normal_force, atol=0.05)  # N, of ~50
+    with pytest.raises(DecplmError, match="positive number of kilograms"):
+        evaluate_plm_masses(config, [2.0, float("nan")], policy)
+    with pytest.raises(DecplmError, match="at least one payload mass"):
+        evaluate_plm_masses(config, [], policy)
 
 
 def test_payload_usd_written_with_plain_pxr_is_evaluated(tmp_path):

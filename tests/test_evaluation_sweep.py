@@ -13,6 +13,7 @@ from decplm.errors import DecplmError
 from decplm.sim.sweep import (
     COLUMNS,
     SweepConfig,
+    job_batches,
     pending_jobs,
     read_rows,
     run_sweep,
@@ -67,6 +68,28 @@ def test_bad_team_sizes_are_a_one_line_error_before_anything_runs(tmp_path, caps
     assert not out.exists()
 
 
+def test_a_team_sizes_team_and_mass_jobs_run_together_and_nothing_else_does(tmp_path, monkeypatch):
+    config = SweepConfig(policies=(("a", "x"), ("b", "y")), parts=("team", "mass", "ood", "lose"), team_sizes=(2, 3),
+                         masses=(5.0, 20.0), mass_team_sizes=(3, 4), ood_payloads=("log",), lose_team_sizes=(3,))
+    batches = [[(j["part"], j["robots"], j["mass"]) for j in batch] for batch in job_batches(sweep_jobs(config))]
+    per_policy = [[("team", 2, None)], [("team", 3, None), ("mass", 3, 5.0), ("mass", 3, 20.0)],
+                  [("mass", 4, 5.0), ("mass", 4, 20.0)], [("ood", 2, None)], [("lose", 3, None)]]
+    assert batches == per_policy + per_policy
+    assert [j["policy"] for batch in job_batches(sweep_jobs(config)) for j in batch] == ["a"] * 8 + ["b"] * 8
+
+    from decplm.sim import sweep
+
+    calls = []
+    real = sweep.evaluate_plm_masses
+    monkeypatch.setattr(sweep, "evaluate_plm_masses", lambda config, masses, *a, **k: calls.append(masses) or real(config, masses, *a, **k))
+    small = SweepConfig(policies=(("still", "still"),), parts=("team", "mass"), team_sizes=(2,), masses=(5.0, 9.0),
+                        episodes=1, world_count=1, device="cpu", episode_length=0.1)
+    rows = read_rows(run_sweep(small, tmp_path / "together", lambda name, spec: StillPolicy()))
+    assert calls == [[None, 5.0, 9.0]] and [r["mass"] for r in rows] == [2.0, 5.0, 9.0]
+    rows = read_rows(run_sweep(dataclasses.replace(small, batch_masses=False), tmp_path / "apart", lambda name, spec: StillPolicy()))
+    assert len(calls) == 1 and [r["mass"] for r in rows] == [2.0, 5.0, 9.0]
+
+
 def test_sweep_appends_rows_and_resumes(tmp_path):
     made = []
 
@@ -81,6 +104,7 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert [(r["part"], r["robots"], r["mass"]) for r in rows] == [("team", 2, 2.0), ("mass", 2, 5.0)]
     assert all(r["commit"] == "abc" and r["episodes"] == 1 and len(r["normal_force_per_robot"]) == 2 for r in rows)
     assert {r["low_level"] for r in rows} == {"held stance"}  # no low-level policy: the stand-in's legs hold
+    assert rows[0]["wall_s"] == rows[1]["wall_s"]  # one environment ran both: its wall time shared out
     assert {r["arm_reference"] for r in rows} == {"none"}  # neither the IK reference nor static poses
     assert all(r["fallen_episodes"] == 0 and r["robot_contact_episodes"] == 0 for r in rows)  # the box rests
     # friction alone: m g / (μ · 2 pads) at the evaluation's pad friction U(0.6, 1.0): its middle, highest and lowest μ

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -455,13 +455,16 @@ class EvaluationResult:
     """The environment that ran (its model and scene describe the replay's bodies and shapes)."""
 
 
-def make_evaluation_env(scene: ResolvedScene, config: EvaluationConfig, low_level: LowLevelController | None = None) -> PLMEnv:
-    """The phase-3 environment of the protocol for ``scene`` (commands, randomization and noise as SPEC 6)."""
+def make_evaluation_env(
+    scene: ResolvedScene, config: EvaluationConfig, low_level: LowLevelController | None = None, world_count: int | None = None,
+) -> PLMEnv:
+    """The phase-3 environment of the protocol for ``scene`` (commands, randomization and noise as SPEC 6), with
+    ``world_count`` worlds (default: ``config``'s, :attr:`EvaluationConfig.world_count`)."""
     from decplm.kernels.observations import ObservationConfig
     from decplm.sim.scene import SolverConfig, default_device
 
     device = config.device or default_device()
-    world_count = _default_world_count(config, device)
+    world_count = world_count or _default_world_count(config, device)
     cf_init = config.contact_frame_mode == "cf_init"
     env_config = PLMEnvConfig(
         world_count=world_count,
@@ -530,24 +533,80 @@ def evaluate_plm(
         env = make_evaluation_env(scene, config, low_level)
     elif scene is None:
         raise DecplmError("evaluate_plm: an env given without its scene")
+    return _evaluate(env, scene, config, policy, [scene.mass], record_replay, progress)[0]
+
+
+def evaluate_plm_masses(
+    config: EvaluationConfig,
+    masses: Sequence[float | None],
+    policy: Policy,
+    *,
+    low_level: LowLevelController | None = None,
+    progress: Callable[[int], None] | None = None,
+    work_dir: str | Path | None = None,
+) -> list[EvaluationResult]:
+    """Evaluate ``policy`` on one payload and team at each of ``masses`` together, in one environment.
+
+    Each mass is a configuration of its own (``config.episodes`` episodes, its own summary), simulated in a block
+    of worlds of its own: ``config``'s world count (:attr:`EvaluationConfig.world_count`) times ``len(masses)``
+    worlds step together, block ``i`` holding ``masses[i]`` (None: the payload's own). The worlds never interact,
+    and every random draw is keyed by its world index, so the first block's episodes are those of
+    :func:`evaluate_plm` at that mass; the other blocks draw other commands and randomization, as a run with
+    other worlds would. One scene, one build and one captured step then serve a mass sweep, and the device runs
+    its worlds side by side instead of one small batch after another.
+
+    Returns:
+        One :class:`EvaluationResult` per mass, in order (all with the same ``env``).
+
+    Raises:
+        DecplmError: no masses, or one that is not a positive number of kilograms.
+    """
+    if not masses:
+        raise DecplmError("evaluate_plm_masses needs at least one payload mass")
+    for mass in masses:
+        if mass is not None and not (mass > 0 and math.isfinite(mass)):
+            raise DecplmError(f"payload mass must be a positive number of kilograms, got {mass}")
+    from decplm.sim.scene import default_device
+
+    scene = resolve_scene(config, work_dir)
+    block = _default_world_count(config, config.device or default_device())
+    env = make_evaluation_env(scene, config, low_level, world_count=block * len(masses))
+    return _evaluate(env, scene, config, policy, [scene.mass if m is None else float(m) for m in masses], False, progress)
+
+
+def _evaluate(
+    env: PLMEnv,
+    scene: ResolvedScene,
+    config: EvaluationConfig,
+    policy: Policy,
+    masses: list[float],
+    record_replay: bool,
+    progress: Callable[[int], None] | None,
+) -> list[EvaluationResult]:
+    """The protocol's rounds on ``env``, whose worlds are ``len(masses)`` equal blocks, block ``i`` at ``masses[i]``:
+    one result per block, each of ``config.episodes`` episodes; the replay is world 0's."""
     W, R = env.world_count, env.robot_count
+    if W % len(masses):
+        raise DecplmError(f"{W} worlds do not split into {len(masses)} equal blocks of payload masses")
+    block = W // len(masses)
+    world_mass = np.repeat(np.asarray(masses, dtype=np.float64), block)
     dt = env.config.control_dt
     steps = int(round(min(config.episode_length, env.config.episode_length) / dt))
-    rounds = math.ceil(config.episodes / W)
+    rounds = math.ceil(config.episodes / block)
     policy.bind(env)
     bodies_per_world = env.model.body_count // W
-    parts: list[metrics.EpisodeTraces] = []
+    parts: list[list[metrics.EpisodeTraces]] = [[] for _ in masses]  # per block, per round
     losing = env.config.robot_loss_time is not None
-    lost_parts: list[np.ndarray] = []  # per round, (episode,) the robot lost in it; -1 where the episode ended before
+    lost_parts: list[list[np.ndarray]] = [[] for _ in masses]  # per block, per round: the robot lost, -1 where none
     replay: dict[str, list[np.ndarray]] = {name: [] for name in _REPLAY_FIELDS}
     time = np.arange(1, steps + 1) * dt
     for round_index in range(rounds):
         env.reset()
         if config.randomize:
             env.randomize_model()  # pad friction of the new draw
-        env.set_payload_mass(np.full(W, scene.mass))
+        env.set_payload_mass(world_mass)
         policy.reset(env)
-        take = min(W, config.episodes - round_index * W)
+        take = min(block, config.episodes - round_index * block)
         trace = _allocate(W, steps, R)
         trace.rest_height[:] = env.payload_rest_height.numpy()
         ended = np.zeros(W, dtype=bool)
@@ -587,19 +646,40 @@ def evaluate_plm(
             ended |= finishing
             if progress is not None:
                 progress(1)
-        parts.append(_take(trace, take, time))
-        lost_parts.append(np.where(lost, chosen, -1)[:take])
-    traces = metrics.concatenate(parts)
+        for index in range(len(masses)):
+            worlds = slice(index * block, index * block + take)
+            parts[index].append(_take(trace, worlds, time))
+            lost_parts[index].append(np.where(lost, chosen, -1)[worlds])
+    recorded = {f"replay_{name}": np.array(samples) for name, samples in replay.items()} if record_replay else {}
+    results = []
+    for index, mass in enumerate(masses):
+        traces = metrics.concatenate(parts[index])
+        summary = _summary(traces, env, scene, config, policy, mass, block)
+        if losing:
+            lost_robot = np.concatenate(lost_parts[index])
+            summary["robot_loss"] = {
+                "time": float(env.config.robot_loss_time),
+                "lost_episodes": int((lost_robot >= 0).sum()),
+                "lost_per_robot": [int(n) for n in np.bincount(lost_robot[lost_robot >= 0], minlength=R)],
+                "lost_robot": [int(r) for r in lost_robot],
+            }
+        results.append(EvaluationResult(summary, traces, control_dt=dt, env=env, **(recorded if index == 0 else {})))
+    return results
+
+
+def _summary(traces: metrics.EpisodeTraces, env: PLMEnv, scene: ResolvedScene, config: EvaluationConfig, policy: Policy,
+             mass: float, world_count: int) -> dict:
+    """:func:`decplm.evaluation_metrics.summarize` of one configuration's traces and what ran them."""
     summary = metrics.summarize(traces, config.windows)
     summary.update(
-        robots=R,
+        robots=env.robot_count,
         payload=scene.payload,
-        mass=scene.mass,
+        mass=mass,
         policy=policy.name,
         seed=config.seed,
         device=_device_label(env),
-        episode_length=steps * dt,
-        world_count=W,
+        episode_length=traces.time.shape[0] * env.config.control_dt,
+        world_count=world_count,
         contact_heights=[round(float(z), 4) for z in env.payload_T_contact_frame.numpy()[0, :, 2] + float(env.payload_rest_height.numpy()[0])],
         low_level=getattr(env.low_level, "provenance", None),
         arm_reference={name: getattr(env.config, name) for name in ARM_REFERENCE_FIELDS},
@@ -607,16 +687,7 @@ def evaluate_plm(
     changed = solver_changes(env.config.solver)
     if changed:
         summary["solver"] = changed
-    if losing:
-        lost_robot = np.concatenate(lost_parts)
-        summary["robot_loss"] = {
-            "time": float(env.config.robot_loss_time),
-            "lost_episodes": int((lost_robot >= 0).sum()),
-            "lost_per_robot": [int(n) for n in np.bincount(lost_robot[lost_robot >= 0], minlength=R)],
-            "lost_robot": [int(r) for r in lost_robot],
-        }
-    recorded = {f"replay_{name}": np.array(samples) for name, samples in replay.items()} if record_replay else {}
-    return EvaluationResult(summary, traces, control_dt=dt, env=env, **recorded)
+    return summary
 
 
 _REPLAY_FIELDS = ("body_q", "time", "command", "target_pose", "pad_position", "pad_force")
@@ -652,8 +723,8 @@ def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
     )
 
 
-def _take(trace: metrics.EpisodeTraces, count: int, time: np.ndarray) -> metrics.EpisodeTraces:
-    fields = {name: getattr(trace, name)[:count] for name in metrics.EpisodeTraces.__dataclass_fields__ if name != "time"}
+def _take(trace: metrics.EpisodeTraces, worlds: slice, time: np.ndarray) -> metrics.EpisodeTraces:
+    fields = {name: getattr(trace, name)[worlds] for name in metrics.EpisodeTraces.__dataclass_fields__ if name != "time"}
     return metrics.EpisodeTraces(time=time, **fields)
 
 

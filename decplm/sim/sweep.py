@@ -1,6 +1,6 @@
 """The paper's sweeps: team sizes, payload masses and out-of-distribution payloads, into a CSV and figures.
 
-A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each), in three parts:
+A sweep is a list of jobs (one configuration each, :func:`decplm.sim.evaluation.evaluate_plm`), in these parts:
 
 * ``team``: the box (2 kg; 0.5 x 0.4 x 0.7 m for N = 2, 1.0 x 1.5 x 0.7 m otherwise), N = 2..10;
 * ``mass``: the box at masses 2..20 kg with each of ``mass_team_sizes`` (default 2 robots; the paper's figure: 2..10);
@@ -10,10 +10,11 @@ A sweep is a list of jobs (one :func:`decplm.sim.evaluation.evaluate_plm` each),
   at ``lose_time`` (8 s: mid-carry) while the others, told nothing, carry on
   (:attr:`decplm.sim.evaluation.EvaluationConfig.robot_loss_time`).
 
-Every job is run for every policy (variant). Rows are appended to ``sweep.csv`` as jobs finish and a job whose
-row is already there is skipped, so a sweep cut off by a time limit continues where it stopped. The figures, the
-out-of-distribution table and the comparison with the paper's numbers are :mod:`decplm.sim.report`'s, made from the
-CSV alone (:func:`write_sweep_outputs`).
+Every job is run for every policy (variant); a policy's ``team`` and ``mass`` jobs of one team size run together in
+one environment, a block of worlds a mass (:attr:`SweepConfig.batch_masses`). Rows are appended to ``sweep.csv`` as
+jobs finish and a job whose row is already there is skipped, so a sweep cut off by a time limit continues where it
+stopped. The figures, the out-of-distribution table and the comparison with the paper's numbers are
+:mod:`decplm.sim.report`'s, made from the CSV alone (:func:`write_sweep_outputs`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm
+from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm, evaluate_plm_masses
 from decplm.sim.policy_sources import fixed_team_size
 from decplm.sim.scene import SolverConfig
 from decplm.usd.contacts import friction_hold_force
@@ -107,6 +108,12 @@ class SweepConfig:
     solver: dict | None = None
     """:class:`~decplm.sim.scene.SolverConfig` fields to change in every job (:attr:`EvaluationConfig.solver`); None:
     the defaults. A CSV holds one policy's rows of one solver setting only (the ``solver`` column)."""
+    batch_masses: bool = True
+    """Evaluate a policy's ``team`` and ``mass`` jobs of one team size together, one block of worlds a mass in one
+    environment (:func:`job_batches`): one scene build and one captured step for the six, and the device's worlds
+    busy side by side. Each row is still its own ``episodes`` episodes; only its random draws differ from a job run
+    alone (those of its block's worlds), and its ``wall_s`` is the batch's wall time shared out. False: one job at
+    a time."""
 
     def __post_init__(self) -> None:
         from decplm.errors import DecplmError
@@ -410,47 +417,74 @@ def run_sweep(
     scenes = out_dir / "scenes"
     scenes.mkdir(exist_ok=True)
     policies: dict[str, Policy] = {}
-    for index, job in enumerate(jobs):
+    index = 0
+    for batch in job_batches(jobs) if config.batch_masses else [[job] for job in jobs]:
+        job = batch[0]
         evaluation = EvaluationConfig(
-            payload=job["payload"], robot_count=job["robots"], mass=job["mass"], episodes=config.episodes,
-            world_count=config.world_count, seed=config.seed, device=config.device, episode_length=config.episode_length,
-            contact_height=config.contact_height, robot_loss_time=config.lose_time if job["part"] == "lose" else None,
-            solver=config.solver,
+            payload=job["payload"], robot_count=job["robots"], mass=job["mass"] if len(batch) == 1 else None,
+            episodes=config.episodes, world_count=config.world_count, seed=config.seed, device=config.device,
+            episode_length=config.episode_length, contact_height=config.contact_height,
+            robot_loss_time=config.lose_time if job["part"] == "lose" else None, solver=config.solver,
             **(training_context(job["spec"]) if training_context is not None else {}),
         )
-        if on_job is not None:
-            on_job(job, index, len(jobs))
+        for member in batch:
+            if on_job is not None:
+                on_job(member, index, len(jobs))
+            index += 1
         if job["policy"] not in policies:
             policies[job["policy"]] = make_policy(job["policy"], job["spec"])
         start = time.perf_counter()
-        result = evaluate_plm(evaluation, policies[job["policy"]], progress=progress, work_dir=scenes)
-        summary = result.summary
-        forces = summary["normal_force_per_robot"]
-        pads = result.env.scene.pad_shape.shape[1]  # one pad a robot, pressed on the payload
-        hold = [friction_hold_force(summary["mass"], pads, mu) for mu in pad_payload_friction(result.env)]
-        row = {
-            "part": job["part"], "policy": job["policy"], "payload": job["payload"], "robots": job["robots"],
-            "mass": summary["mass"], "contact_height": "" if config.contact_height is None else config.contact_height,
-            "episodes": summary["episodes"], "seed": config.seed,
-            **{name: summary[name] for name, _ in METRICS},
-            "normal_force_mean": float(np.mean(finite)) if (finite := [f for f in forces if math.isfinite(f)]) else math.nan,
-            "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
-            "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
-            "wall_s": round(time.perf_counter() - start, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
-            **{key: summary[key] for key in COUNTS}, "arm_reference": arm_reference_label(summary.get("arm_reference")),
-            "robot_loss_time": summary["robot_loss"]["time"] if "robot_loss" in summary else "",
-            "lost_per_robot": ";".join(str(n) for n in summary["robot_loss"]["lost_per_robot"]) if "robot_loss" in summary else "",
-            # nominal at the middle μ, the least force at the highest μ, the most at the lowest
-            **dict(zip(FRICTION_HOLD_COLUMNS, (round(hold[0], 4), round(hold[2], 4), round(hold[1], 4)))),
-            "solver": solver_label(evaluation.solver),
-        }
-        new_file = not csv_path.exists()
-        with open(csv_path, "a", newline="") as file:
-            writer = csv.DictWriter(file, fieldnames=COLUMNS)
-            if new_file:
-                writer.writeheader()
-            writer.writerow(row)
+        if len(batch) == 1:
+            results = [evaluate_plm(evaluation, policies[job["policy"]], progress=progress, work_dir=scenes)]
+        else:
+            results = evaluate_plm_masses(evaluation, [member["mass"] for member in batch], policies[job["policy"]],
+                                          progress=progress, work_dir=scenes)
+        wall = (time.perf_counter() - start) / len(batch)
+        for member, result in zip(batch, results):
+            _append_row(csv_path, config, member, result, evaluation.solver, wall, commit)
     return csv_path
+
+
+def job_batches(jobs: list[dict]) -> list[list[dict]]:
+    """``jobs`` in groups that one environment evaluates together (:func:`decplm.sim.evaluation.evaluate_plm_masses`):
+    a policy's ``team`` and ``mass`` jobs of one payload and team size differ only in the payload's mass, so they run
+    side by side as blocks of worlds; every other job is a group of its own. Groups in the order of their first job."""
+    groups: dict[tuple, list[dict]] = {}
+    for number, job in enumerate(jobs):
+        together = job["part"] in ("team", "mass")
+        key = (job["policy"], job["payload"], job["robots"]) if together else (number,)
+        groups.setdefault(key, []).append(job)
+    return list(groups.values())
+
+
+def _append_row(csv_path: Path, config: SweepConfig, job: dict, result, solver: dict | None, wall: float, commit: str) -> None:
+    """Append ``job``'s row, from its evaluation ``result``, to the CSV (its header first into a new file)."""
+    summary = result.summary
+    forces = summary["normal_force_per_robot"]
+    pads = result.env.scene.pad_shape.shape[1]  # one pad a robot, pressed on the payload
+    hold = [friction_hold_force(summary["mass"], pads, mu) for mu in pad_payload_friction(result.env)]
+    row = {
+        "part": job["part"], "policy": job["policy"], "payload": job["payload"], "robots": job["robots"],
+        "mass": summary["mass"], "contact_height": "" if config.contact_height is None else config.contact_height,
+        "episodes": summary["episodes"], "seed": config.seed,
+        **{name: summary[name] for name, _ in METRICS},
+        "normal_force_mean": float(np.mean(finite)) if (finite := [f for f in forces if math.isfinite(f)]) else math.nan,
+        "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
+        "unstable_episodes": summary["unstable_episodes"], "device": summary["device"],
+        "wall_s": round(wall, 2), "commit": commit, "low_level": low_level_label(summary.get("low_level")),
+        **{key: summary[key] for key in COUNTS}, "arm_reference": arm_reference_label(summary.get("arm_reference")),
+        "robot_loss_time": summary["robot_loss"]["time"] if "robot_loss" in summary else "",
+        "lost_per_robot": ";".join(str(n) for n in summary["robot_loss"]["lost_per_robot"]) if "robot_loss" in summary else "",
+        # nominal at the middle μ, the least force at the highest μ, the most at the lowest
+        **dict(zip(FRICTION_HOLD_COLUMNS, (round(hold[0], 4), round(hold[2], 4), round(hold[1], 4)))),
+        "solver": solver_label(solver),
+    }
+    new_file = not csv_path.exists()
+    with open(csv_path, "a", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=COLUMNS)
+        if new_file:
+            writer.writeheader()
+        writer.writerow(row)
 
 
 def _upgrade_header(csv_path: Path) -> None:
