@@ -442,7 +442,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             episodes=args.episodes, world_count=args.worlds, seed=args.seed, device=args.device,
             episode_length=eval_episode_length(14.0), contact_height=args.contact_height,
             ood_files=tuple(args.ood_files), lose_team_sizes=tuple(args.lose_robots), lose_time=args.lose_robot,
-            solver=solver_overrides(args.solver) or None, batch_masses=not args.separate_masses,
+            solver=solver_overrides(args.solver) or None, batch_jobs=not args.separate_jobs,
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains)
@@ -764,8 +764,8 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
-    p.add_argument("--separate-masses", action="store_true", help="one configuration at a time (default: a team size's "
-                   "team and mass configurations run together in one environment, a block of --worlds worlds each)")
+    p.add_argument("--separate-jobs", action="store_true", help="one configuration at a time (default: a team size's "
+                   "team, mass and lose configurations run together in one environment, a block of --worlds worlds each)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, type=_device, help="cpu, cuda or cuda:N (default: cuda if present)")
     p.add_argument("--out", required=True, help="folder for sweep.csv (appended; done rows are skipped), report.md with "

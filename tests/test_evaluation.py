@@ -20,9 +20,10 @@ from decplm.sim.evaluation import (
     EvaluationConfig,
     MLPPolicy,
     ReferencePolicy,
+    WorldBlock,
     check_actor_layout,
     evaluate_plm,
-    evaluate_plm_masses,
+    evaluate_plm_together,
     make_evaluation_env,
     report,
     resolve_scene,
@@ -86,30 +87,41 @@ def test_tiny_evaluation_gives_well_formed_json(box_scene):
     assert np.all(result.traces.command == 0.0)
 
 
-def test_masses_evaluated_together_are_each_their_own_configuration(box_scene):
-    """``evaluate_plm_masses``: one env, a block of worlds a mass; the first block is the evaluation of that mass
-    alone (the worlds do not interact and every draw is keyed by world: the same episodes, to float rounding), the
-    others carry their own masses."""
+def test_configurations_evaluated_together_are_each_their_own(box_scene):
+    """``evaluate_plm_together``: one env, a block of worlds a configuration; the first block is the evaluation of
+    that configuration alone (the worlds do not interact and every draw is keyed by world: the same episodes, to
+    float rounding), the others carry their own mass or robot loss."""
     policy = MLPPolicy.from_checkpoint(untrained_checkpoint(), "untrained")
     config = short(box_scene, episodes=3)  # 2 worlds a block: two rounds, the second keeping one episode a block
     alone = evaluate_plm(config, policy)
     steps = []
-    together = evaluate_plm_masses(config, [None, 12.0], policy, progress=steps.append)
+    blocks = [WorldBlock(), WorldBlock(mass=12.0), WorldBlock(robot_loss_time=0.4)]
+    together = evaluate_plm_together(config, blocks, policy, progress=steps.append)
     env = together[0].env
-    assert env.world_count == 4 and together[1].env is env and sum(steps) == 100
+    assert env.world_count == 6 and all(r.env is env for r in together) and sum(steps) == 100
     payload = env.model.body_mass.numpy()[env.scene.payload_body]
-    np.testing.assert_allclose(payload, [2.0, 2.0, 12.0, 12.0], rtol=1e-6)  # the last round's masses, block by block
-    assert [r.summary["mass"] for r in together] == [pytest.approx(2.0), 12.0]
-    assert [r.summary["episodes"] for r in together] == [3, 3] and together[0].summary["world_count"] == 2
+    np.testing.assert_allclose(payload, [2.0, 2.0, 12.0, 12.0, 2.0, 2.0], rtol=1e-6)  # the last round's, block by block
+    np.testing.assert_allclose(env.robot_loss_times.numpy(), [-1.0] * 4 + [0.4] * 2)
+    assert [r.summary["mass"] for r in together] == [pytest.approx(2.0), 12.0, pytest.approx(2.0)]
+    assert [r.summary["episodes"] for r in together] == [3, 3, 3] and together[0].summary["world_count"] == 2
+    assert ["robot_loss" in r.summary for r in together] == [False, False, True]
+    loss = together[2].summary["robot_loss"]
+    assert loss["time"] == 0.4 and loss["lost_episodes"] == 3 and min(loss["lost_robot"]) >= 0  # every episode lost one
     np.testing.assert_array_equal(together[0].traces.command, alone.traces.command)
     np.testing.assert_array_equal(together[0].traces.alive, alone.traces.alive)
     np.testing.assert_allclose(together[0].traces.payload_position, alone.traces.payload_position, atol=1e-5)
     np.testing.assert_allclose(together[0].traces.payload_linear_velocity, alone.traces.payload_linear_velocity, atol=1e-4)
     np.testing.assert_allclose(together[0].traces.normal_force, alone.traces.normal_force, atol=0.05)  # N, of ~50
+    lost = np.array(loss["lost_robot"])  # the lost robot's pad lets go; the other keeps pressing
+    after = together[2].traces.time > 0.5
+    pads = together[2].traces.normal_force[:, after]
+    assert np.all(pads[np.arange(3), :, lost] < 1.0) and np.all(pads[np.arange(3), :, 1 - lost].max(axis=1) > 5.0)
     with pytest.raises(DecplmError, match="positive number of kilograms"):
-        evaluate_plm_masses(config, [2.0, float("nan")], policy)
-    with pytest.raises(DecplmError, match="at least one payload mass"):
-        evaluate_plm_masses(config, [], policy)
+        evaluate_plm_together(config, [WorldBlock(2.0), WorldBlock(float("nan"))], policy)
+    with pytest.raises(DecplmError, match="robot loss time"):
+        evaluate_plm_together(config, [WorldBlock(robot_loss_time=1.5)], policy)
+    with pytest.raises(DecplmError, match="at least one configuration"):
+        evaluate_plm_together(config, [], policy)
 
 
 def test_payload_usd_written_with_plain_pxr_is_evaluated(tmp_path):

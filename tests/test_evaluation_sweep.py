@@ -68,26 +68,29 @@ def test_bad_team_sizes_are_a_one_line_error_before_anything_runs(tmp_path, caps
     assert not out.exists()
 
 
-def test_a_team_sizes_team_and_mass_jobs_run_together_and_nothing_else_does(tmp_path, monkeypatch):
+def test_a_team_sizes_team_mass_and_lose_jobs_run_together_and_ood_jobs_alone(tmp_path, monkeypatch):
     config = SweepConfig(policies=(("a", "x"), ("b", "y")), parts=("team", "mass", "ood", "lose"), team_sizes=(2, 3),
                          masses=(5.0, 20.0), mass_team_sizes=(3, 4), ood_payloads=("log",), lose_team_sizes=(3,))
     batches = [[(j["part"], j["robots"], j["mass"]) for j in batch] for batch in job_batches(sweep_jobs(config))]
-    per_policy = [[("team", 2, None)], [("team", 3, None), ("mass", 3, 5.0), ("mass", 3, 20.0)],
-                  [("mass", 4, 5.0), ("mass", 4, 20.0)], [("ood", 2, None)], [("lose", 3, None)]]
+    per_policy = [[("team", 2, None)], [("team", 3, None), ("mass", 3, 5.0), ("mass", 3, 20.0), ("lose", 3, None)],
+                  [("mass", 4, 5.0), ("mass", 4, 20.0)], [("ood", 2, None)]]
     assert batches == per_policy + per_policy
     assert [j["policy"] for batch in job_batches(sweep_jobs(config)) for j in batch] == ["a"] * 8 + ["b"] * 8
 
     from decplm.sim import sweep
 
     calls = []
-    real = sweep.evaluate_plm_masses
-    monkeypatch.setattr(sweep, "evaluate_plm_masses", lambda config, masses, *a, **k: calls.append(masses) or real(config, masses, *a, **k))
-    small = SweepConfig(policies=(("still", "still"),), parts=("team", "mass"), team_sizes=(2,), masses=(5.0, 9.0),
-                        episodes=1, world_count=1, device="cpu", episode_length=0.1)
+    real = sweep.evaluate_plm_together
+    monkeypatch.setattr(sweep, "evaluate_plm_together", lambda config, blocks, *a, **k: calls.append(blocks) or real(config, blocks, *a, **k))
+    small = SweepConfig(policies=(("still", "still"),), parts=("team", "mass", "lose"), team_sizes=(2,), masses=(5.0, 9.0),
+                        lose_team_sizes=(2,), lose_time=0.05, episodes=1, world_count=1, device="cpu", episode_length=0.1)
     rows = read_rows(run_sweep(small, tmp_path / "together", lambda name, spec: StillPolicy()))
-    assert calls == [[None, 5.0, 9.0]] and [r["mass"] for r in rows] == [2.0, 5.0, 9.0]
-    rows = read_rows(run_sweep(dataclasses.replace(small, batch_masses=False), tmp_path / "apart", lambda name, spec: StillPolicy()))
-    assert len(calls) == 1 and [r["mass"] for r in rows] == [2.0, 5.0, 9.0]
+    assert [[(b.mass, b.robot_loss_time) for b in blocks] for blocks in calls] == [[(None, None), (5.0, None), (9.0, None), (None, 0.05)]]
+    assert [(r["part"], r["mass"], r["robot_loss_time"]) for r in rows] == [
+        ("team", 2.0, None), ("mass", 5.0, None), ("mass", 9.0, None), ("lose", 2.0, 0.05)]
+    rows = read_rows(run_sweep(dataclasses.replace(small, batch_jobs=False), tmp_path / "apart", lambda name, spec: StillPolicy()))
+    assert len(calls) == 1 and [(r["part"], r["mass"], r["robot_loss_time"]) for r in rows] == [
+        ("team", 2.0, None), ("mass", 5.0, None), ("mass", 9.0, None), ("lose", 2.0, 0.05)]
 
 
 def test_sweep_appends_rows_and_resumes(tmp_path):

@@ -74,7 +74,7 @@ def test_zeroing_the_lost_arm_torques_matches_reference(device):
     np.testing.assert_array_equal(out.numpy(), expected)
 
 
-def _draws(device, seed: int, steps: range, W: int = 16, R: int = 4, loss_time: float = 8.0, mask=None):
+def _draws(device, seed: int, steps: range, W: int = 16, R: int = 4, loss_time=8.0, mask=None):
     lost = wp.full(W, 99, dtype=wp.int32, device=device)
     times = wp.full(W, 99.0, dtype=float, device=device)
     mask = np.ones(W, dtype=np.int32) if mask is None else mask
@@ -82,7 +82,8 @@ def _draws(device, seed: int, steps: range, W: int = 16, R: int = 4, loss_time: 
     for step in steps:
         robot_loss.choose_lost_robots(
             reset_mask=wp.array(mask, dtype=wp.int32, device=device), seed=seed, step_counter=wp.array([step], dtype=wp.int32, device=device),
-            loss_time=loss_time, robot_count=R, lost_robot=lost, robot_loss_time=times,
+            loss_times=wp.array(np.broadcast_to(np.float32(loss_time), (W,)).copy(), dtype=float, device=device), robot_count=R,
+            lost_robot=lost, robot_loss_time=times,
         )
         draws.append((lost.numpy().copy(), times.numpy().copy()))
     return draws
@@ -102,6 +103,11 @@ def test_lost_robots_are_drawn_per_seed_and_reset_and_only_in_resetting_worlds(d
     assert np.all(lost[1::2] == 99) and np.all(times[1::2] == 99.0) and np.all(lost[::2] < 4)
     (lost, times), = _draws(device, 5, range(1), loss_time=-1.0)
     assert np.all(lost == robot_loss.NO_LOSS) and np.all(times == robot_loss.NO_LOSS)
+    # each world its own time: a negative one loses no robot there, the others keep their draws
+    (lost, times), = _draws(device, 5, range(1), loss_time=np.array([8.0, -1.0, 3.5, -1.0] * 4))
+    assert np.all(lost[1::2] == robot_loss.NO_LOSS) and np.all(times[1::2] == robot_loss.NO_LOSS)
+    np.testing.assert_array_equal(times[::2], [8.0, 3.5] * 4)
+    np.testing.assert_array_equal(lost[::2], first[0][0][::2])  # a world's draw does not depend on the others' times
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -37,7 +37,7 @@ def choose_lost_robots_kernel(
     reset_mask: wp.array(dtype=wp.int32),
     seed: int,
     step_counter: wp.array(dtype=wp.int32),
-    loss_time: float,
+    loss_times: wp.array(dtype=float),
     robot_count: int,
     lost_robot: wp.array(dtype=wp.int32),
     robot_loss_time: wp.array(dtype=float),
@@ -45,6 +45,7 @@ def choose_lost_robots_kernel(
     world = wp.tid()
     if reset_mask[world] == 0:
         return
+    loss_time = loss_times[world]
     if loss_time < 0.0:
         lost_robot[world] = -1
         robot_loss_time[world] = -1.0
@@ -99,7 +100,7 @@ def zero_lost_arm_torques_kernel(robot_lost: wp.array2d(dtype=wp.int32), torques
 
 
 def choose_lost_robots(
-    reset_mask: wp.array, seed: int, step_counter: wp.array, loss_time: float, robot_count: int, lost_robot: wp.array,
+    reset_mask: wp.array, seed: int, step_counter: wp.array, loss_times: wp.array, robot_count: int, lost_robot: wp.array,
     robot_loss_time: wp.array,
 ) -> None:
     """Draw each resetting world's lost robot for its new episode.
@@ -108,17 +109,18 @@ def choose_lost_robots(
         reset_mask: ``(world,)`` int32, 1 where a world starts a new episode; no other world is touched.
         seed: the stream's seed; with ``step_counter`` (``(1,)`` int32) and the world index it fixes the draw
             (:func:`decplm.kernels.rng.stream_for`), so a seed replays the same robots and each episode draws anew.
-        loss_time: episode time [s] the robot is lost at; negative: no robot is lost.
+        loss_times: ``(world,)`` float, each world's episode time [s] its robot is lost at; negative: that world
+            loses none.
         robot_count: robots per world (the draw is uniform among them).
         lost_robot: ``(world,)`` int32 output, the robot drawn (``NO_LOSS`` without a loss).
-        robot_loss_time: ``(world,)`` float output [s], ``loss_time`` (``NO_LOSS`` without a loss).
+        robot_loss_time: ``(world,)`` float output [s], the world's loss time (``NO_LOSS`` without a loss).
 
     The flags of :func:`release_lost_robots` are left as the ended episode's last step wrote them (a reader of the
     step a world ends on sees who was lost in it); the next step's release rewrites them.
     """
     wp.launch(
         choose_lost_robots_kernel, dim=lost_robot.shape[0],
-        inputs=[reset_mask, int(seed), step_counter, float(loss_time), int(robot_count)], outputs=[lost_robot, robot_loss_time],
+        inputs=[reset_mask, int(seed), step_counter, loss_times, int(robot_count)], outputs=[lost_robot, robot_loss_time],
         device=lost_robot.device,
     )
 

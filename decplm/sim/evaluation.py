@@ -536,42 +536,62 @@ def evaluate_plm(
     return _evaluate(env, scene, config, policy, [scene.mass], record_replay, progress)[0]
 
 
-def evaluate_plm_masses(
+@dataclass(frozen=True)
+class WorldBlock:
+    """One configuration of :func:`evaluate_plm_together`: what a block of worlds changes from the shared config,
+    the things one world can have apart from its neighbours."""
+
+    mass: float | None = None
+    """Payload mass [kg]; None: the config's (:attr:`EvaluationConfig.mass`, else the payload's own)."""
+    robot_loss_time: float | None = None
+    """Episode time [s] at which each episode loses a robot (:attr:`EvaluationConfig.robot_loss_time`); None: none."""
+
+
+def evaluate_plm_together(
     config: EvaluationConfig,
-    masses: Sequence[float | None],
+    blocks: Sequence[WorldBlock],
     policy: Policy,
     *,
     low_level: LowLevelController | None = None,
     progress: Callable[[int], None] | None = None,
     work_dir: str | Path | None = None,
 ) -> list[EvaluationResult]:
-    """Evaluate ``policy`` on one payload and team at each of ``masses`` together, in one environment.
+    """Evaluate ``policy`` on one payload and team in several configurations together, in one environment.
 
-    Each mass is a configuration of its own (``config.episodes`` episodes, its own summary), simulated in a block
-    of worlds of its own: ``config``'s world count (:attr:`EvaluationConfig.world_count`) times ``len(masses)``
-    worlds step together, block ``i`` holding ``masses[i]`` (None: the payload's own). The worlds never interact,
+    Each block is a configuration of its own (``config.episodes`` episodes, its own summary) simulated in worlds of
+    its own: ``config``'s world count (:attr:`EvaluationConfig.world_count`) times ``len(blocks)`` worlds step
+    together, the ``i``-th run of them holding ``blocks[i]``'s payload mass and robot loss. The worlds never interact
     and every random draw is keyed by its world index, so the first block's episodes are those of
-    :func:`evaluate_plm` at that mass; the other blocks draw other commands and randomization, as a run with
-    other worlds would. One scene, one build and one captured step then serve a mass sweep, and the device runs
-    its worlds side by side instead of one small batch after another.
+    :func:`evaluate_plm` in that configuration (to float rounding); the other blocks draw other commands and
+    randomization, as a run with other worlds would. A mass sweep then takes one scene, one build and one captured
+    step, and the device runs its worlds side by side instead of one small batch after another.
+    ``config.robot_loss_time`` is unused: each block says its own.
 
     Returns:
-        One :class:`EvaluationResult` per mass, in order (all with the same ``env``).
+        One :class:`EvaluationResult` per block, in order (all with the same ``env``).
 
     Raises:
-        DecplmError: no masses, or one that is not a positive number of kilograms.
+        DecplmError: no blocks, a mass that is not a positive number of kilograms, or a loss time outside the episode.
     """
-    if not masses:
-        raise DecplmError("evaluate_plm_masses needs at least one payload mass")
-    for mass in masses:
-        if mass is not None and not (mass > 0 and math.isfinite(mass)):
-            raise DecplmError(f"payload mass must be a positive number of kilograms, got {mass}")
+    if not blocks:
+        raise DecplmError("evaluate_plm_together needs at least one configuration (block of worlds)")
+    for block in blocks:
+        if block.mass is not None and not (block.mass > 0 and math.isfinite(block.mass)):
+            raise DecplmError(f"payload mass must be a positive number of kilograms, got {block.mass}")
+        if block.robot_loss_time is not None:
+            check_robot_loss_time(block.robot_loss_time, config.episode_length, config.robot_count)
     from decplm.sim.scene import default_device
 
+    losses = [b.robot_loss_time for b in blocks]
+    first_loss = next((t for t in losses if t is not None), None)
+    config = replace(config, robot_loss_time=first_loss)
     scene = resolve_scene(config, work_dir)
-    block = _default_world_count(config, config.device or default_device())
-    env = make_evaluation_env(scene, config, low_level, world_count=block * len(masses))
-    return _evaluate(env, scene, config, policy, [scene.mass if m is None else float(m) for m in masses], False, progress)
+    size = _default_world_count(config, config.device or default_device())
+    env = make_evaluation_env(scene, config, low_level, world_count=size * len(blocks))
+    if first_loss is not None:
+        env.set_robot_loss_times(np.repeat([math.nan if t is None else t for t in losses], size))
+    masses = [scene.mass if b.mass is None else float(b.mass) for b in blocks]
+    return _evaluate(env, scene, config, policy, masses, False, progress, [t is not None for t in losses])
 
 
 def _evaluate(
@@ -582,9 +602,11 @@ def _evaluate(
     masses: list[float],
     record_replay: bool,
     progress: Callable[[int], None] | None,
+    losing_blocks: list[bool] | None = None,
 ) -> list[EvaluationResult]:
-    """The protocol's rounds on ``env``, whose worlds are ``len(masses)`` equal blocks, block ``i`` at ``masses[i]``:
-    one result per block, each of ``config.episodes`` episodes; the replay is world 0's."""
+    """The protocol's rounds on ``env``, whose worlds are ``len(masses)`` equal blocks, block ``i`` at ``masses[i]``
+    (and losing a robot where ``losing_blocks[i]``, default: wherever the env loses one): one result per block, each
+    of ``config.episodes`` episodes; the replay is world 0's."""
     W, R = env.world_count, env.robot_count
     if W % len(masses):
         raise DecplmError(f"{W} worlds do not split into {len(masses)} equal blocks of payload masses")
@@ -655,7 +677,7 @@ def _evaluate(
     for index, mass in enumerate(masses):
         traces = metrics.concatenate(parts[index])
         summary = _summary(traces, env, scene, config, policy, mass, block)
-        if losing:
+        if losing and (losing_blocks is None or losing_blocks[index]):
             lost_robot = np.concatenate(lost_parts[index])
             summary["robot_loss"] = {
                 "time": float(env.config.robot_loss_time),

@@ -486,6 +486,10 @@ class PLMEnv(GroupedState):
         self._stagger_draws = 0
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
         self.arm_actuators = self._arm_actuator_table() if config.robot_loss_time is not None else None
+        self.robot_loss_times = wp.full(W, float(config.robot_loss_time if config.robot_loss_time is not None else robot_loss.NO_LOSS),
+                                        dtype=float, device=dev)
+        """``(world,)`` float, the episode time [s] at which each world's next episodes lose a robot (negative: none);
+        :attr:`PLMEnvConfig.robot_loss_time` in every world unless :meth:`set_robot_loss_times` says otherwise."""
         self.randomization_config = config.randomization.for_phase(config.phase)
         self._payload_mass0 = float(self.model.body_mass.numpy()[scene.payload_body[0]])
         self.payload_mass_range_override: tuple[float, float] | None = None
@@ -659,6 +663,23 @@ class PLMEnv(GroupedState):
         self.model.body_inertia.assign(inertia)
         self.model.body_inv_inertia.assign(inv_inertia)
         self.model.body_com.assign(com)
+
+    def set_robot_loss_times(self, times: np.ndarray) -> None:
+        """Set the episode time [s] at which each world loses a robot ``(world,)``, NaN for a world that loses none,
+        from each world's next episode on (host call). Only in an env made with a :attr:`PLMEnvConfig.robot_loss_time`
+        (which turns the loss on): a world's draw of its robot does not depend on the others' times.
+
+        Raises:
+            DecplmError: the env loses no robots, or a time that is neither NaN nor a time in the episode.
+        """
+        if self.config.robot_loss_time is None:
+            raise DecplmError("set_robot_loss_times needs an env made with a robot_loss_time (the loss turned on)")
+        times = np.asarray(times, dtype=np.float64)
+        inside = np.isnan(times) | ((times >= 0.0) & (times < self.config.episode_length))
+        if times.shape != (self.world_count,) or not inside.all():
+            raise DecplmError(f"robot loss times must be {self.world_count} times in the {self.config.episode_length:g} s episode "
+                              f"or NaN (none lost), got {times}")
+        self.robot_loss_times.assign(np.where(np.isnan(times), float(robot_loss.NO_LOSS), times).astype(np.float32))
 
     def set_payload_mass(self, masses: np.ndarray) -> None:
         """Set each world's payload mass [kg] ``(world,)``, scaling its inertia with it (host call)."""
@@ -1096,7 +1117,7 @@ class PLMEnv(GroupedState):
         )
         if cfg.robot_loss_time is not None:
             robot_loss.choose_lost_robots(
-                reset_mask=ep.reset_mask, seed=cfg.seed + 6, step_counter=ep.step_counter, loss_time=cfg.robot_loss_time,
+                reset_mask=ep.reset_mask, seed=cfg.seed + 6, step_counter=ep.step_counter, loss_times=self.robot_loss_times,
                 robot_count=self.robot_count, lost_robot=ep.lost_robot, robot_loss_time=ep.robot_loss_time,
             )
         self.solver.reset(self.state_0, world_mask=ep.solver_reset_mask)

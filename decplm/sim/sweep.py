@@ -10,8 +10,8 @@ A sweep is a list of jobs (one configuration each, :func:`decplm.sim.evaluation.
   at ``lose_time`` (8 s: mid-carry) while the others, told nothing, carry on
   (:attr:`decplm.sim.evaluation.EvaluationConfig.robot_loss_time`).
 
-Every job is run for every policy (variant); a policy's ``team`` and ``mass`` jobs of one team size run together in
-one environment, a block of worlds a mass (:attr:`SweepConfig.batch_masses`). Rows are appended to ``sweep.csv`` as
+Every job is run for every policy (variant); a policy's ``team``, ``mass`` and ``lose`` jobs of one team size run
+together in one environment, a block of worlds each (:attr:`SweepConfig.batch_jobs`). Rows are appended to ``sweep.csv`` as
 jobs finish and a job whose row is already there is skipped, so a sweep cut off by a time limit continues where it
 stopped. The figures, the out-of-distribution table and the comparison with the paper's numbers are
 :mod:`decplm.sim.report`'s, made from the CSV alone (:func:`write_sweep_outputs`).
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, evaluate_plm, evaluate_plm_masses
+from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, WorldBlock, evaluate_plm, evaluate_plm_together
 from decplm.sim.policy_sources import fixed_team_size
 from decplm.sim.scene import SolverConfig
 from decplm.usd.contacts import friction_hold_force
@@ -108,10 +108,10 @@ class SweepConfig:
     solver: dict | None = None
     """:class:`~decplm.sim.scene.SolverConfig` fields to change in every job (:attr:`EvaluationConfig.solver`); None:
     the defaults. A CSV holds one policy's rows of one solver setting only (the ``solver`` column)."""
-    batch_masses: bool = True
-    """Evaluate a policy's ``team`` and ``mass`` jobs of one team size together, one block of worlds a mass in one
-    environment (:func:`job_batches`): one scene build and one captured step for the six, and the device's worlds
-    busy side by side. Each row is still its own ``episodes`` episodes; only its random draws differ from a job run
+    batch_jobs: bool = True
+    """Evaluate a policy's ``team``, ``mass`` and ``lose`` jobs of one team size together, a block of worlds each in
+    one environment (:func:`job_batches`): one scene build and one captured step for up to seven, and the device's
+    worlds busy side by side. Each row is still its own ``episodes`` episodes; only its random draws differ from a job run
     alone (those of its block's worlds), and its ``wall_s`` is the batch's wall time shared out. False: one job at
     a time."""
 
@@ -418,13 +418,13 @@ def run_sweep(
     scenes.mkdir(exist_ok=True)
     policies: dict[str, Policy] = {}
     index = 0
-    for batch in job_batches(jobs) if config.batch_masses else [[job] for job in jobs]:
+    for batch in job_batches(jobs) if config.batch_jobs else [[job] for job in jobs]:
         job = batch[0]
         evaluation = EvaluationConfig(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"] if len(batch) == 1 else None,
             episodes=config.episodes, world_count=config.world_count, seed=config.seed, device=config.device,
             episode_length=config.episode_length, contact_height=config.contact_height,
-            robot_loss_time=config.lose_time if job["part"] == "lose" else None, solver=config.solver,
+            robot_loss_time=config.lose_time if job["part"] == "lose" and len(batch) == 1 else None, solver=config.solver,
             **(training_context(job["spec"]) if training_context is not None else {}),
         )
         for member in batch:
@@ -437,8 +437,8 @@ def run_sweep(
         if len(batch) == 1:
             results = [evaluate_plm(evaluation, policies[job["policy"]], progress=progress, work_dir=scenes)]
         else:
-            results = evaluate_plm_masses(evaluation, [member["mass"] for member in batch], policies[job["policy"]],
-                                          progress=progress, work_dir=scenes)
+            blocks = [WorldBlock(member["mass"], config.lose_time if member["part"] == "lose" else None) for member in batch]
+            results = evaluate_plm_together(evaluation, blocks, policies[job["policy"]], progress=progress, work_dir=scenes)
         wall = (time.perf_counter() - start) / len(batch)
         for member, result in zip(batch, results):
             _append_row(csv_path, config, member, result, evaluation.solver, wall, commit)
@@ -446,12 +446,13 @@ def run_sweep(
 
 
 def job_batches(jobs: list[dict]) -> list[list[dict]]:
-    """``jobs`` in groups that one environment evaluates together (:func:`decplm.sim.evaluation.evaluate_plm_masses`):
-    a policy's ``team`` and ``mass`` jobs of one payload and team size differ only in the payload's mass, so they run
-    side by side as blocks of worlds; every other job is a group of its own. Groups in the order of their first job."""
+    """``jobs`` in groups that one environment evaluates together (:func:`decplm.sim.evaluation.evaluate_plm_together`):
+    a policy's ``team``, ``mass`` and ``lose`` jobs of one payload and team size differ only in what one world can
+    have alone (the payload's mass, a robot lost), so they run side by side as blocks of worlds; every ``ood`` job is
+    a group of its own. Groups in the order of their first job."""
     groups: dict[tuple, list[dict]] = {}
     for number, job in enumerate(jobs):
-        together = job["part"] in ("team", "mass")
+        together = job["part"] in ("team", "mass", "lose")
         key = (job["policy"], job["payload"], job["robots"]) if together else (number,)
         groups.setdefault(key, []).append(job)
     return list(groups.values())
