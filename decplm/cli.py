@@ -419,6 +419,7 @@ def _policy_pair(text: str) -> tuple[str, str]:
 def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
+    from decplm import time_limit
     from decplm.provenance import git_commit
     from decplm.sim.evaluation import reference_gains
     from decplm.sim.scene import solver_overrides
@@ -456,8 +457,9 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
                     bar.update(1)
                 bar.set_postfix_str(f"{job['part']} {job['policy']} {job['payload']} N={job['robots']} m={job['mass'] or 'own'}")
 
+            limit = None if args.time_limit is None else time_limit.TimeLimit(args.time_limit, start=COMMAND_START)
             run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job,
-                      training_context=context)
+                      training_context=context, time_limit=limit)
             bar.update(bar.total - bar.n)
     if not (out / "sweep.csv").exists():
         raise DecplmError(f"no sweep results in {out / 'sweep.csv'}")
@@ -764,6 +766,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
+    p.add_argument("--time-limit", type=_positive_seconds, metavar="SECONDS", help="stop before SECONDS from the command's "
+                   "start: a batch of jobs starts only where it is expected to end before it (every finished row is in "
+                   "sweep.csv; the same command goes on)")
     p.add_argument("--separate-jobs", action="store_true", help="one configuration at a time (default: a team size's "
                    "team, mass and lose configurations run together in one environment, a block of --worlds worlds each)")
     p.add_argument("--seed", type=int, default=0)

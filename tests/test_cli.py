@@ -151,8 +151,9 @@ def _record_sweep_contexts(monkeypatch, tmp_path) -> tuple[list[dict], Path]:
 
     seen = []
 
-    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
-        seen.extend(training_context(spec) for _, spec in config.policies)
+    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None,
+                       time_limit=None):
+        seen.extend({**training_context(spec), "time_limit": time_limit, "batch_jobs": config.batch_jobs} for _, spec in config.policies)
         (out_dir / "sweep.csv").write_text("")
         return out_dir / "sweep.csv"
 
@@ -178,6 +179,11 @@ def test_sweep_low_level_reaches_every_policy_and_a_missing_one_fails_first(tmp_
     seen.clear()
     assert main(argv) == 0  # without it: the reference walks on the shipped low level, the scripted bases stand
     assert [context["low_level_policy"] for context in seen] == [str(SHIPPED_POLICIES / "locomotion.pt"), None]
+    assert seen[0]["time_limit"] is None and seen[0]["batch_jobs"]
+    seen.clear()
+    assert main([*argv, "--time-limit", "300", "--separate-jobs"]) == 0  # the limit counts from the command's start
+    assert seen[0]["time_limit"].seconds == 300.0 and 0.0 < seen[0]["time_limit"].remaining() <= 300.0
+    assert not seen[0]["batch_jobs"]
     seen.clear()
     assert main([*argv, "--low-level", str(tmp_path / "missing.pt")]) != 0
     assert not seen and "missing.pt does not exist" in capsys.readouterr().err
@@ -208,7 +214,8 @@ def test_sweep_contact_height_reaches_the_config_and_one_out_of_reach_fails_firs
 
     heights = []
 
-    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
+    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None,
+                       time_limit=None):
         heights.append(config.contact_height)
         out_dir.mkdir(exist_ok=True)
         (out_dir / "sweep.csv").write_text("")

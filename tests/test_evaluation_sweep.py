@@ -93,6 +93,45 @@ def test_a_team_sizes_team_mass_and_lose_jobs_run_together_and_ood_jobs_alone(tm
         ("team", 2.0, None), ("mass", 5.0, None), ("mass", 9.0, None), ("lose", 2.0, 0.05)]
 
 
+def test_a_time_limit_starts_only_the_batches_that_fit_and_the_same_call_goes_on(tmp_path, monkeypatch, capsys):
+    """A fake clock: each evaluation takes 10 s a configuration-robot; a batch starts only where 1.5 times the last
+    batch's cost per configuration-robot, times its own, plus the slack fits in what is left."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from decplm import time_limit
+    from decplm.sim import sweep
+    from decplm.sim.evaluation import EvaluationResult
+
+    now = [0.0]
+    monkeypatch.setattr(time_limit, "clock", lambda: now[0])
+    monkeypatch.setattr(sweep.time, "perf_counter", lambda: now[0])
+
+    def fake(config, *args, blocks=None, **kwargs):
+        count = 1 if blocks is None else len(blocks)
+        now[0] += 10.0 * count * config.robot_count
+        summary = {"mass": 2.0, "episodes": config.episodes, "lin_vel_error": 0.1, "ang_vel_error": 0.1, "height_error": 0.01,
+                   "drop_rate": 0.0, "fall_rate": 0.0, "normal_force_per_robot": [10.0] * config.robot_count, "unstable_episodes": 0, "device": "cpu",
+                   "never_lifted_episodes": 0, "fallen_episodes": 0, "robot_contact_episodes": 0}
+        env = SimpleNamespace(scene=SimpleNamespace(pad_shape=np.zeros((1, config.robot_count), dtype=np.int32)))
+        masses = [config.mass or 2.0] if blocks is None else [b.mass or 2.0 for b in blocks]
+        return [EvaluationResult(summary={**summary, "mass": m}, traces=None, env=env) for m in masses]
+
+    monkeypatch.setattr(sweep, "evaluate_plm", lambda config, policy, **k: fake(config)[0])
+    monkeypatch.setattr(sweep, "evaluate_plm_together", lambda config, blocks, policy, **k: fake(config, blocks=blocks))
+    monkeypatch.setattr(sweep, "pad_payload_friction", lambda env: (0.8, 0.6, 1.0))
+    config = SweepConfig(policies=(("a", "x"),), parts=("team", "mass"), team_sizes=(2, 3, 4), masses=(5.0,), mass_team_sizes=(2,))
+    # 2 robots x 2 configurations: 40 s; then 3 robots: 30 s, expected 1.5 x 10 x 3 + 5 = 50 s; then 4 robots: 40 s
+    run_sweep(config, tmp_path, lambda name, spec: None, time_limit=time_limit.TimeLimit(100.0, start=0.0))
+    assert [(r["robots"], r["mass"]) for r in read_rows(tmp_path / "sweep.csv")] == [(2, 2.0), (2, 5.0), (3, 2.0)]
+    assert "stopped before the time limit with 1 of 4 jobs to run" in capsys.readouterr().out  # 30 s left < 65 s
+    run_sweep(config, tmp_path, lambda name, spec: None, time_limit=time_limit.TimeLimit(100.0, start=now[0]))
+    assert [(r["robots"], r["mass"]) for r in read_rows(tmp_path / "sweep.csv")][3:] == [(4, 2.0)]
+    with pytest.raises(ValueError, match="positive number of seconds"):
+        time_limit.TimeLimit(0.0)
+
+
 def test_sweep_appends_rows_and_resumes(tmp_path):
     made = []
 
@@ -288,7 +327,8 @@ def test_a_sweep_and_its_plot_only_write_the_reports_page_figures_and_the_summar
 
     expected = {"report.md", "team_size.png", "mass.png", "pad_force.png", "sweep_summary.json"}
 
-    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None):
+    def fake_run_sweep(config, out_dir, make_policy, commit="unknown", on_job=None, progress=None, training_context=None,
+                       time_limit=None):
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         write_synthetic_csv(out_dir / "sweep.csv")
         return out_dir / "sweep.csv"

@@ -32,6 +32,7 @@ import numpy as np
 from decplm.sim.evaluation import MIN_ROBOTS, EvaluationConfig, Policy, WorldBlock, evaluate_plm, evaluate_plm_together
 from decplm.sim.policy_sources import fixed_team_size
 from decplm.sim.scene import SolverConfig
+from decplm.time_limit import TimeLimit
 from decplm.usd.contacts import friction_hold_force
 
 PAPER_SWEEP_PARTS = ("team", "mass", "ood")
@@ -386,8 +387,12 @@ def run_sweep(
     on_job: Callable[[dict, int, int], None] | None = None,
     progress: Callable[[int], None] | None = None,
     training_context: Callable[[str], dict] | None = None,
+    time_limit: TimeLimit | None = None,
 ) -> Path:
     """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
+
+    With ``time_limit`` it starts a batch of jobs (:func:`job_batches`) only where it is expected to end before the
+    limit (:func:`batch_fits`) and otherwise stops, every finished row written: the same call again goes on.
 
     A CSV written before the ``low_level``, :data:`COUNTS`, ``arm_reference`` or :data:`FRICTION_HOLD_COLUMNS`
     columns existed gets them (empty in its old rows) before the first new row.
@@ -401,6 +406,7 @@ def run_sweep(
         progress: passed to :func:`evaluate_plm` (control steps done).
         training_context: ``policy spec -> {EvaluationConfig field: value}``, what the policy was trained with
             (its low-level policy, contact-frame mode, lift reference); None: the defaults.
+        time_limit: the wall-clock budget (:class:`decplm.time_limit.TimeLimit`); None: none.
 
     Returns:
         The CSV path.
@@ -418,8 +424,13 @@ def run_sweep(
     scenes.mkdir(exist_ok=True)
     policies: dict[str, Policy] = {}
     index = 0
+    cost: float | None = None  # wall seconds per (configuration x robot) of the last batch
     for batch in job_batches(jobs) if config.batch_jobs else [[job] for job in jobs]:
         job = batch[0]
+        if time_limit is not None and not batch_fits(time_limit, cost, len(batch) * job["robots"]):
+            print(f"decplm: sweep: stopped before the time limit with {len(jobs) - index} of {len(jobs)} jobs to run; "
+                  "the same command goes on where it stopped")
+            break
         evaluation = EvaluationConfig(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"] if len(batch) == 1 else None,
             episodes=config.episodes, world_count=config.world_count, seed=config.seed, device=config.device,
@@ -440,9 +451,21 @@ def run_sweep(
             blocks = [WorldBlock(member["mass"], config.lose_time if member["part"] == "lose" else None) for member in batch]
             results = evaluate_plm_together(evaluation, blocks, policies[job["policy"]], progress=progress, work_dir=scenes)
         wall = (time.perf_counter() - start) / len(batch)
+        cost = wall / job["robots"]
         for member, result in zip(batch, results):
             _append_row(csv_path, config, member, result, evaluation.solver, wall, commit)
     return csv_path
+
+
+def batch_fits(time_limit: TimeLimit, cost: float | None, size: int) -> bool:
+    """Whether a batch of ``size`` configuration-robots (configurations times team size) is expected to end before
+    the limit: :data:`decplm.time_limit.SAFETY_FACTOR` times ``cost`` (the last batch's seconds per
+    configuration-robot) times ``size``, plus :data:`decplm.time_limit.SLACK`. Before the first batch (``cost``
+    None) there is nothing to estimate from: it runs where more than the slack is left."""
+    from decplm.time_limit import SAFETY_FACTOR, SLACK
+
+    need = SLACK + (SAFETY_FACTOR * cost * size if cost is not None else 0.0)
+    return time_limit.remaining() > need
 
 
 def job_batches(jobs: list[dict]) -> list[list[dict]]:
