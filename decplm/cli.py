@@ -452,10 +452,10 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             print(f"decplm: sweep: {line}")
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
         with tqdm(total=len(jobs), unit="job", desc="sweep", file=sys.stderr) as bar, _NativeStdoutSilenced():
-            def on_job(job, index, total):
-                if index:
-                    bar.update(1)
-                bar.set_postfix_str(f"{job['part']} {job['policy']} {job['payload']} N={job['robots']} m={job['mass'] or 'own'}")
+            def on_job(batch, done, total):
+                bar.update(done - bar.n)
+                job, more = batch[0], f" (+{len(batch) - 1} together)" if len(batch) > 1 else ""
+                bar.set_postfix_str(f"{job['part']} {job['policy']} {job['payload']} N={job['robots']} m={job['mass'] or 'own'}{more}")
 
             limit = None if args.time_limit is None else time_limit.TimeLimit(args.time_limit, start=COMMAND_START)
             run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job,

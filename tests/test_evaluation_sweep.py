@@ -84,11 +84,17 @@ def test_a_team_sizes_team_mass_and_lose_jobs_run_together_and_ood_jobs_alone(tm
     monkeypatch.setattr(sweep, "evaluate_plm_together", lambda config, blocks, *a, **k: calls.append(blocks) or real(config, blocks, *a, **k))
     small = SweepConfig(policies=(("still", "still"),), parts=("team", "mass", "lose"), team_sizes=(2,), masses=(5.0, 9.0),
                         lose_team_sizes=(2,), lose_time=0.05, episodes=1, world_count=1, device="cpu", episode_length=0.1)
-    rows = read_rows(run_sweep(small, tmp_path / "together", lambda name, spec: StillPolicy()))
+    progress = []
+    rows = read_rows(run_sweep(small, tmp_path / "together", lambda name, spec: StillPolicy(),
+                               on_job=lambda batch, done, total: progress.append((len(batch), done, total))))
+    assert progress == [(4, 0, 4)]  # one batch of the four, nothing done before it
     assert [[(b.mass, b.robot_loss_time) for b in blocks] for blocks in calls] == [[(None, None), (5.0, None), (9.0, None), (None, 0.05)]]
     assert [(r["part"], r["mass"], r["robot_loss_time"]) for r in rows] == [
         ("team", 2.0, None), ("mass", 5.0, None), ("mass", 9.0, None), ("lose", 2.0, 0.05)]
-    rows = read_rows(run_sweep(dataclasses.replace(small, batch_jobs=False), tmp_path / "apart", lambda name, spec: StillPolicy()))
+    progress.clear()
+    rows = read_rows(run_sweep(dataclasses.replace(small, batch_jobs=False), tmp_path / "apart", lambda name, spec: StillPolicy(),
+                               on_job=lambda batch, done, total: progress.append((len(batch), done, total))))
+    assert progress == [(1, 0, 4), (1, 1, 4), (1, 2, 4), (1, 3, 4)]
     assert len(calls) == 1 and [(r["part"], r["mass"], r["robot_loss_time"]) for r in rows] == [
         ("team", 2.0, None), ("mass", 5.0, None), ("mass", 9.0, None), ("lose", 2.0, 0.05)]
 
@@ -130,6 +136,20 @@ def test_a_time_limit_starts_only_the_batches_that_fit_and_the_same_call_goes_on
     assert [(r["robots"], r["mass"]) for r in read_rows(tmp_path / "sweep.csv")][3:] == [(4, 2.0)]
     with pytest.raises(ValueError, match="positive number of seconds"):
         time_limit.TimeLimit(0.0)
+
+
+def test_the_command_line_runs_a_batch_and_its_progress_bar_counts_its_jobs(tmp_path, monkeypatch, capsys):
+    from decplm.cli import main
+
+    monkeypatch.setenv("DECPLM_EVAL_EPISODE_LENGTH", "0.2")
+    out = tmp_path / "sweep"
+    argv = ["sweep", "--policy", "s=scripted", "--parts", "team,mass,lose", "--robots", "2", "--masses", "5",
+            "--lose-robots", "2", "--lose-robot", "0.1", "--episodes", "1", "--worlds", "1", "--device", "cpu", "--out", str(out)]
+    assert main(argv) == 0
+    rows = read_rows(out / "sweep.csv")
+    assert [(r["part"], r["mass"], r["robot_loss_time"]) for r in rows] == [("team", 2.0, None), ("mass", 5.0, None), ("lose", 2.0, 0.1)]
+    err = capsys.readouterr().err
+    assert "(+2 together)" in err and "3/3" in err  # one batch of three: the bar ends with all three jobs done
 
 
 def test_sweep_appends_rows_and_resumes(tmp_path):

@@ -384,7 +384,7 @@ def run_sweep(
     out_dir: str | Path,
     make_policy: Callable[[str, str], Policy],
     commit: str = "unknown",
-    on_job: Callable[[dict, int, int], None] | None = None,
+    on_job: Callable[[list[dict], int, int], None] | None = None,
     progress: Callable[[int], None] | None = None,
     training_context: Callable[[str], dict] | None = None,
     time_limit: TimeLimit | None = None,
@@ -402,7 +402,8 @@ def run_sweep(
         out_dir: where ``sweep.csv`` and the authored scenes go.
         make_policy: ``(variant name, policy spec) -> Policy``.
         commit: recorded in each row.
-        on_job: called ``(job, index, total)`` before each job (for a progress line).
+        on_job: called ``(batch, done, total)`` before each batch of jobs (:func:`job_batches`; one job each with
+            ``batch_jobs`` off), with the number of jobs done before it and of all (for a progress line).
         progress: passed to :func:`evaluate_plm` (control steps done).
         training_context: ``policy spec -> {EvaluationConfig field: value}``, what the policy was trained with
             (its low-level policy, contact-frame mode, lift reference); None: the defaults.
@@ -438,10 +439,9 @@ def run_sweep(
             robot_loss_time=config.lose_time if job["part"] == "lose" and len(batch) == 1 else None, solver=config.solver,
             **(training_context(job["spec"]) if training_context is not None else {}),
         )
-        for member in batch:
-            if on_job is not None:
-                on_job(member, index, len(jobs))
-            index += 1
+        if on_job is not None:
+            on_job(batch, index, len(jobs))
+        index += len(batch)
         if job["policy"] not in policies:
             policies[job["policy"]] = make_policy(job["policy"], job["spec"])
         start = time.perf_counter()
