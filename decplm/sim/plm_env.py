@@ -19,9 +19,10 @@ world by :meth:`PLMEnv.randomize_model`, outside the step (between rollouts), no
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import warp as wp
@@ -486,6 +487,8 @@ class PLMEnv(GroupedState):
         self._stagger_draws = 0
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
         self.arm_actuators = self._arm_actuator_table() if config.robot_loss_time is not None else None
+        self._notify_graphs: dict[int, Any] = {}  # model-change flags -> their recorded graph (None: not capturable)
+        self._notify_seen: set[int] = set()
         self.robot_loss_times = wp.full(W, float(config.robot_loss_time if config.robot_loss_time is not None else robot_loss.NO_LOSS),
                                         dtype=float, device=dev)
         """``(world,)`` float, the episode time [s] at which each world's next episodes lose a robot (negative: none);
@@ -565,9 +568,7 @@ class PLMEnv(GroupedState):
         if self.graph is not None:
             wp.capture_launch(self.graph)
             return
-        # Warp 1.19 captures graphs on the CPU too (about 10x faster there); CUDA needs the mempool.
-        capture = self.config.capture_graph and (self.device.is_cpu or wp.is_mempool_enabled(self.device))
-        if capture and getattr(self, "_warm", False):
+        if self._can_capture() and getattr(self, "_warm", False):
             with wp.ScopedCapture(device=self.device) as cap:
                 self._step()
             self.graph = cap.graph
@@ -575,6 +576,38 @@ class PLMEnv(GroupedState):
             return
         self._step()
         self._warm = True
+
+    def _can_capture(self) -> bool:
+        """Whether host calls may be recorded as graphs here: Warp 1.19 captures graphs on the CPU too (about 10x
+        faster there); CUDA needs the mempool (for the allocations a capture makes)."""
+        return self.config.capture_graph and (self.device.is_cpu or wp.is_mempool_enabled(self.device))
+
+    def _notify_model_changed(self, flags: int) -> None:
+        """``solver.notify_model_changed(flags)``, from its second call for these flags on a graph recorded then.
+
+        The notification is a fixed sequence of device work over the model's arrays (an inertial change alone
+        re-derives MuJoCo's constants in some 1,500 kernel launches), which a graph replays without the host's
+        launch overhead, with the same results (tests: every MuJoCo-Warp model array alike after a replay and after
+        the eager call). Should a capture fail, the flags are notified eagerly from then on."""
+        flags = int(flags)
+        graph = self._notify_graphs.get(flags)
+        if graph is not None:
+            wp.capture_launch(graph)
+            return
+        if flags not in self._notify_graphs and flags in self._notify_seen and self._can_capture():
+            try:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self.solver.notify_model_changed(flags)
+            except RuntimeError as error:  # a host synchronization inside, say: eager from now on
+                warnings.warn(f"the model-change notification ({flags}) could not be captured as a graph ({error}); "
+                              "it runs eagerly", RuntimeWarning, stacklevel=2)
+                self._notify_graphs[flags] = None
+            else:
+                self._notify_graphs[flags] = capture.graph
+                wp.capture_launch(capture.graph)
+                return
+        self.solver.notify_model_changed(flags)
+        self._notify_seen.add(flags)
 
     def randomize_model(self) -> None:
         """Write the per-world payload mass (the phase's: 100 kg in phase 1, U(0.1, 2) kg after when randomizing,
@@ -598,12 +631,13 @@ class PLMEnv(GroupedState):
             masses = np.full(self.world_count, self._payload_mass0)
         self._write_robot_inertia(randomized=self.config.randomize)
         self._write_joint_gains(randomized=self.config.randomize)
-        self.set_payload_mass(masses)
+        self._write_payload_mass(masses)
         mu = self.model.shape_material_mu.numpy()
         pads = self.scene.pad_shape
         mu[pads] = (self.randomized.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
         self.model.shape_material_mu.assign(mu)
-        self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES)
+        flags = newton.ModelFlags
+        self._notify_model_changed(flags.JOINT_DOF_FORCE_PROPERTIES | flags.BODY_INERTIAL_PROPERTIES | flags.SHAPE_PROPERTIES)
         self._write_pad_hold_force()
 
     def _write_pad_hold_force(self) -> None:
@@ -620,9 +654,7 @@ class PLMEnv(GroupedState):
     def _write_joint_gains(self, randomized: bool) -> None:
         """Every robot's 18 joint PD gains (stiffness and damping, × the sampled per-robot factors), or the
         authored gains when not randomizing, into the model (the solver's actuators) and into the copies the
-        torque estimate of the rewards reads."""
-        import newton
-
+        torque estimate of the rewards reads. The caller notifies the solver."""
         dofs = self._robot_dof_index  # (world, robot, 18)
         if not hasattr(self, "_joint_ke0"):
             self._joint_ke0 = self.model.joint_target_ke.numpy().astype(np.float64)
@@ -635,12 +667,11 @@ class PLMEnv(GroupedState):
         self.model.joint_target_kd.assign(kd.astype(np.float32))
         self.joint_stiffness.assign(ke[dofs].astype(np.float32))
         self.joint_damping.assign(kd[dofs].astype(np.float32))
-        self.solver.notify_model_changed(newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES)
 
     def _write_robot_inertia(self, randomized: bool) -> None:
         """Robot link masses (× the sampled per-link scale, inertia scaled alike) and base centres of mass (+ the
         sampled offset, base frame), or the authored values when not randomizing. Written to the model only; the
-        caller's :meth:`set_payload_mass` notifies the solver once for both."""
+        caller notifies the solver."""
         bodies = self.robot_bodies
         if not hasattr(self, "_robot_mass0"):
             self._robot_mass0 = self.model.body_mass.numpy()[bodies].astype(np.float64)
@@ -685,6 +716,12 @@ class PLMEnv(GroupedState):
         """Set each world's payload mass [kg] ``(world,)``, scaling its inertia with it (host call)."""
         import newton
 
+        self._write_payload_mass(masses)
+        self._notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+        self._write_pad_hold_force()
+
+    def _write_payload_mass(self, masses: np.ndarray) -> None:
+        """Each world's payload mass [kg] and its scaled inertia into the model only; the caller notifies the solver."""
         masses = np.asarray(masses, dtype=np.float64)
         if masses.shape != (self.world_count,) or not np.all(masses > 0):
             raise DecplmError(f"payload masses must be {self.world_count} positive values, got {masses}")
@@ -702,9 +739,7 @@ class PLMEnv(GroupedState):
         self.model.body_inv_mass.assign(inv_mass)
         self.model.body_inertia.assign(inertia)
         self.model.body_inv_inertia.assign(inv_inertia)
-        self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
         self.payload_masses = masses
-        self._write_pad_hold_force()
 
     def _robot_body_table(self) -> np.ndarray:
         """``(world, robot, 19)`` body indices of each robot's moving links (all but the welded arm base), in the
