@@ -10,6 +10,9 @@ of what the trainer itself measured per iteration (TensorBoard ``perf/``):
 * ``update_s``: the PPO / MAPPO update on that rollout;
 * ``env_steps_per_s``: world control steps per second over both, the trainer's throughput. For the
   pinch-lift-move task ``robot_steps_per_s`` multiplies it by the team size.
+* ``wall_env_steps_per_s``: the same from one iteration's TensorBoard event to the next (their wall times and global
+  steps): everything a run does between two iterations too (logging, the curriculum, the next rollout's
+  randomization), what a training run's wall clock sees.
 
 The locomotion task is one robot per world; the PLM task is ``const+, cf+`` with two robots held in one curriculum
 phase (``phase``, 3 by default: the carry, the training condition; the phases differ in commands and payload mass, so in
@@ -38,16 +41,21 @@ SHIPPED_LOW_LEVEL = Path(__file__).resolve().parent.parent / "assets" / "policie
 
 
 def _perf_scalars(run_dir: Path) -> dict[str, list[float]]:
-    """The ``perf/`` scalars of a run's TensorBoard events, in iteration order."""
+    """The ``perf/`` scalars of a run's TensorBoard events, in iteration order, and under ``wall/steps_per_s`` the
+    global steps per wall-clock second from each iteration's ``perf/collection_time`` event to the next one's."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     values: dict[str, list[float]] = {}
+    timeline: list[tuple[float, int]] = []
     for events in sorted(run_dir.glob("events.out.tfevents.*")):
         accumulator = EventAccumulator(str(events), size_guidance={"scalars": 0})
         accumulator.Reload()
         for tag in accumulator.Tags()["scalars"]:
             if tag.startswith("perf/"):
                 values.setdefault(tag, []).extend(event.value for event in accumulator.Scalars(tag))
+            if tag == "perf/collection_time":
+                timeline += [(event.wall_time, event.step) for event in accumulator.Scalars(tag)]
+    values["wall/steps_per_s"] = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(timeline, timeline[1:]) if b[0] > a[0]]
     return values
 
 
@@ -117,6 +125,8 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
             row["env_steps_per_s"] = world_count * row["steps_per_env"] / row["iteration_s"]
             row["robot_steps_per_s"] = row["env_steps_per_s"] * row["robot_count"]
             row["update_share"] = row["update_s"] / row["iteration_s"]
+            wall = measured["wall/steps_per_s"]  # iteration k's event to k+1's, from the first timed one on
+            row["wall_env_steps_per_s"] = statistics.median(wall) if wall else float("nan")
             print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
             rows.append(row)
             if on_row is not None:
@@ -125,7 +135,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
 
 
 MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "solver", "low_level", "collection_s", "update_s", "env_steps_per_s",
-                 "robot_steps_per_s", "update_share", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
+                 "wall_env_steps_per_s", "robot_steps_per_s", "update_share", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, phase: int | None = None,

@@ -538,6 +538,8 @@ def test_payload_mass_range_override_maps_each_world_s_draw(scene_path):
 
 
 def test_joint_gains_are_randomized_per_robot_and_reach_the_solver(scene_path):
+    import newton
+
     env = make_env(scene_path, phase=2, seed=21)
     dofs = env._robot_dof_index
     ratio_ke = env.model.joint_target_ke.numpy()[dofs] / env._joint_ke0[dofs]
@@ -555,7 +557,8 @@ def test_joint_gains_are_randomized_per_robot_and_reach_the_solver(scene_path):
         plain.step()
     assert plain.graph is not None
     plain.pd_gain_scale.assign(np.array([[[1.0, 1.0]] * 2, [[0.5, 0.5]] * 2], dtype=np.float32))
-    plain._write_joint_gains(randomized=True)
+    plain._write_joint_gains(randomized=True)  # the model's arrays; the caller notifies the solver
+    plain._notify_model_changed(newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES)
     for _ in range(40):
         plain.step()
     error = np.abs(plain.joint_positions.numpy() - plain.joint_targets.numpy())[:, :, :12].mean(axis=(1, 2))
