@@ -101,12 +101,13 @@ def test_same_seed_same_observations_after_20_steps(scene_path, env):
     assert not np.allclose(a, c), "a different seed should give different noise and starts"
 
 
-def test_the_model_change_replayed_from_a_graph_is_the_eager_one(scene_path):
+def test_the_model_change_replayed_from_a_graph_is_the_eager_one(scene_path, device):
     """randomize_model's notification of the solver is recorded as a graph on its second call and replayed after:
-    every MuJoCo-Warp model array, and the bodies a few steps on, as the eager notification (capture off) leaves them."""
+    every MuJoCo-Warp model array, and the bodies a few steps on, as the eager notification (capture off) leaves them
+    (on the CPU bit for bit; a GPU's atomics may order sums differently)."""
     import warp as wp
 
-    envs = [make_env(scene_path, world_count=3, seed=5, capture_graph=capture) for capture in (True, False)]
+    envs = [make_env(scene_path, world_count=3, seed=5, capture_graph=capture, device=device) for capture in (True, False)]
     rng = np.random.default_rng(0)
     for _ in range(4):  # the first call is eager, the second records, the rest replay
         actions, masses = random_actions(rng, envs[0]), rng.uniform(0.2, 9.0, 3)
@@ -120,7 +121,8 @@ def test_the_model_change_replayed_from_a_graph_is_the_eager_one(scene_path):
         graphed, eager = (env.solver.mjw_model for env in envs)
         for name in dir(graphed):
             if isinstance(value := getattr(graphed, name, None), wp.array) and value.size:
-                np.testing.assert_array_equal(value.numpy(), getattr(eager, name).numpy(), err_msg=name)
+                np.testing.assert_allclose(value.numpy(), getattr(eager, name).numpy(), rtol=0 if device == "cpu" else 1e-6,
+                                           atol=0 if device == "cpu" else 1e-9, err_msg=name)
         np.testing.assert_allclose(envs[0].state_0.body_q.numpy(), envs[1].state_0.body_q.numpy(), atol=1e-5)
     assert set(envs[0]._notify_graphs) == {int(f) for f in envs[0]._notify_seen} and all(envs[0]._notify_graphs.values())
     assert not envs[1]._notify_graphs  # capture off: every notification eager
