@@ -514,6 +514,11 @@ def test_model_randomization_changes_only_robot_links_and_payload_within_ranges(
     payload_mass = mass[env.scene.payload_body]
     lo, hi = env.config.randomization.payload_mass_range
     assert np.all((payload_mass >= lo) & (payload_mass <= hi))
+    # inertia scaled with each link's mass, and its inverse with it: each body's inverse inertia times its inertia is 1
+    inertia, inv_inertia = env.model.body_inertia.numpy(), env.model.body_inv_inertia.numpy()
+    np.testing.assert_allclose(inertia[bodies], env._robot_inertia0 * ratio[..., None, None], rtol=1e-5, atol=1e-9)
+    for moved in (bodies, env.scene.payload_body):
+        np.testing.assert_allclose(inv_inertia[moved] @ inertia[moved], np.broadcast_to(np.eye(3), inertia[moved].shape), atol=1e-5)
     # Without randomization the authored values come back.
     plain = make_env(scene_path, phase=2, randomize=False)
     np.testing.assert_allclose(plain.model.body_mass.numpy()[plain.robot_bodies], plain._robot_mass0, rtol=1e-6)

@@ -676,6 +676,9 @@ class PLMEnv(GroupedState):
         if not hasattr(self, "_robot_mass0"):
             self._robot_mass0 = self.model.body_mass.numpy()[bodies].astype(np.float64)
             self._robot_inertia0 = self.model.body_inertia.numpy()[bodies].astype(np.float64)
+            # A scaled inertia's inverse is the inverse scaled back: one batched inversion, not one per call (at
+            # 4,096 worlds, 155,648 3x3 inversions took 136 ms of host time every rollout).
+            self._robot_inv_inertia0 = np.linalg.inv(self._robot_inertia0)
             self._base_com0 = self.model.body_com.numpy()[self.scene.base_body].astype(np.float64)
         scale = self.randomized.link_mass_scale.numpy().astype(np.float64) if randomized else np.ones(bodies.shape)
         offset = self.randomized.base_com.numpy().astype(np.float64) if randomized else np.zeros((*self.scene.base_body.shape, 3))
@@ -685,9 +688,8 @@ class PLMEnv(GroupedState):
         mass = self._robot_mass0 * scale
         body_mass[bodies] = mass
         inv_mass[bodies] = 1.0 / mass
-        scaled = self._robot_inertia0 * scale[..., None, None]
-        inertia[bodies] = scaled
-        inv_inertia[bodies] = np.linalg.inv(scaled)
+        inertia[bodies] = self._robot_inertia0 * scale[..., None, None]
+        inv_inertia[bodies] = self._robot_inv_inertia0 / scale[..., None, None]
         com[self.scene.base_body] = self._base_com0 + offset
         self.model.body_mass.assign(body_mass)
         self.model.body_inv_mass.assign(inv_mass)
@@ -732,9 +734,9 @@ class PLMEnv(GroupedState):
         inv_inertia = self.model.body_inv_inertia.numpy()
         body_mass[payload] = masses
         inv_mass[payload] = 1.0 / masses
-        scaled = self._payload_inertia0[None] * (masses / self._payload_mass0)[:, None, None]
-        inertia[payload] = scaled
-        inv_inertia[payload] = np.linalg.inv(scaled)
+        ratio = (masses / self._payload_mass0)[:, None, None]
+        inertia[payload] = self._payload_inertia0[None] * ratio
+        inv_inertia[payload] = np.linalg.inv(self._payload_inertia0.astype(np.float64))[None] / ratio
         self.model.body_mass.assign(body_mass)
         self.model.body_inv_mass.assign(inv_mass)
         self.model.body_inertia.assign(inertia)
