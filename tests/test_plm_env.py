@@ -128,6 +128,30 @@ def test_the_model_change_replayed_from_a_graph_is_the_eager_one(scene_path, dev
     assert not envs[1]._notify_graphs  # capture off: every notification eager
 
 
+def test_a_model_change_that_cannot_be_recorded_runs_eagerly_with_a_warning(scene_path):
+    import newton
+    import warp as wp
+
+    env = make_env(scene_path, world_count=2)
+    real = env.solver.notify_model_changed
+    calls = []
+
+    def notify(flags):
+        capturing = wp.get_device(env.device).is_capturing
+        calls.append(capturing)
+        if capturing:
+            raise RuntimeError("a host read inside")
+        real(flags)
+
+    env.solver.notify_model_changed = notify
+    flags = int(newton.ModelFlags.SHAPE_PROPERTIES)
+    env._notify_model_changed(flags)  # a first call: eager
+    with pytest.warns(RuntimeWarning, match="could not be captured as a graph .*a host read inside.*runs eagerly"):
+        env._notify_model_changed(flags)  # the recording fails: eager instead
+    env._notify_model_changed(flags)  # and eager from then on, never recorded again
+    assert calls == [False, True, False, False] and env._notify_graphs[flags] is None
+
+
 def test_masked_reset_touches_only_masked_worlds(env):
     rng = np.random.default_rng(2)
     env.reset()

@@ -598,7 +598,8 @@ class PLMEnv(GroupedState):
             try:
                 with wp.ScopedCapture(device=self.device) as capture:
                     self.solver.notify_model_changed(flags)
-            except RuntimeError as error:  # a host synchronization inside, say: eager from now on
+            except Exception as error:  # noqa: BLE001 (any failure to record: a host sync inside, say; eager from now on,
+                # where a real fault raises again)
                 warnings.warn(f"the model-change notification ({flags}) could not be captured as a graph ({error}); "
                               "it runs eagerly", RuntimeWarning, stacklevel=2)
                 self._notify_graphs[flags] = None
