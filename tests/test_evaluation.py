@@ -5,7 +5,7 @@ policy, and bad input fails with a clear message."""
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from importlib.metadata import version
 
 import numpy as np
@@ -116,6 +116,9 @@ def test_configurations_evaluated_together_are_each_their_own(box_scene):
     after = together[2].traces.time > 0.5
     pads = together[2].traces.normal_force[:, after]
     assert np.all(pads[np.arange(3), :, lost] < 1.0) and np.all(pads[np.arange(3), :, 1 - lost].max(axis=1) > 5.0)
+    # the payload's own mass named as a number is the same configuration: one block of worlds, one result for both
+    same = evaluate_plm_together(replace(config, episodes=1), [WorldBlock(), WorldBlock(2.0)], policy)
+    assert same[0].env.world_count == 1 and same[0].summary == same[1].summary and same[0].summary is not same[1].summary
     with pytest.raises(DecplmError, match="positive number of kilograms"):
         evaluate_plm_together(config, [WorldBlock(2.0), WorldBlock(float("nan"))], policy)
     with pytest.raises(DecplmError, match="robot loss time"):

@@ -564,7 +564,8 @@ def evaluate_plm_together(
     and every random draw is keyed by its world index, so the first block's episodes are those of
     :func:`evaluate_plm` in that configuration (to float rounding); the other blocks draw other commands and
     randomization, as a run with other worlds would. A mass sweep then takes one scene, one build and one captured
-    step, and the device runs its worlds side by side instead of one small batch after another.
+    step, and the device runs its worlds side by side instead of one small batch after another. Blocks that ask for
+    the same configuration (the payload's own mass given as a number, say) share one block of worlds and its result.
     ``config.robot_loss_time`` is unused: each block says its own.
 
     Returns:
@@ -582,16 +583,18 @@ def evaluate_plm_together(
             check_robot_loss_time(block.robot_loss_time, config.episode_length, config.robot_count)
     from decplm.sim.scene import default_device
 
-    losses = [b.robot_loss_time for b in blocks]
-    first_loss = next((t for t in losses if t is not None), None)
+    first_loss = next((b.robot_loss_time for b in blocks if b.robot_loss_time is not None), None)
     config = replace(config, robot_loss_time=first_loss)
     scene = resolve_scene(config, work_dir)
+    # One block per distinct configuration: the team sweep's payload at its own mass is also the mass sweep's point.
+    wanted = [(scene.mass if b.mass is None else float(b.mass), b.robot_loss_time) for b in blocks]
+    distinct = list(dict.fromkeys(wanted))
     size = _default_world_count(config, config.device or default_device())
-    env = make_evaluation_env(scene, config, low_level, world_count=size * len(blocks))
+    env = make_evaluation_env(scene, config, low_level, world_count=size * len(distinct))
     if first_loss is not None:
-        env.set_robot_loss_times(np.repeat([math.nan if t is None else t for t in losses], size))
-    masses = [scene.mass if b.mass is None else float(b.mass) for b in blocks]
-    return _evaluate(env, scene, config, policy, masses, False, progress, [t is not None for t in losses])
+        env.set_robot_loss_times(np.repeat([math.nan if t is None else t for _, t in distinct], size))
+    results = _evaluate(env, scene, config, policy, [m for m, _ in distinct], False, progress, [t is not None for _, t in distinct])
+    return [replace(results[distinct.index(key)], summary=dict(results[distinct.index(key)].summary)) for key in wanted]
 
 
 def _evaluate(
