@@ -576,11 +576,8 @@ def evaluate_plm_together(
     """
     if not blocks:
         raise DecplmError("evaluate_plm_together needs at least one configuration (block of worlds)")
-    for block in blocks:
-        if block.mass is not None and not (block.mass > 0 and math.isfinite(block.mass)):
-            raise DecplmError(f"payload mass must be a positive number of kilograms, got {block.mass}")
-        if block.robot_loss_time is not None:
-            check_robot_loss_time(block.robot_loss_time, config.episode_length, config.robot_count)
+    for block in blocks:  # each block as a configuration of its own: the config's checks say what is wrong
+        replace(config, mass=config.mass if block.mass is None else block.mass, robot_loss_time=block.robot_loss_time)
     from decplm.sim.scene import default_device
 
     first_loss = next((b.robot_loss_time for b in blocks if b.robot_loss_time is not None), None)

@@ -499,6 +499,7 @@ class PLMEnv(GroupedState):
         """Where :meth:`randomize_model` maps each world's sampled payload mass in phases 2 and 3 (``None``: the
         sampled mass as it is); set by :meth:`set_payload_mass_range`."""
         self._payload_inertia0 = self.model.body_inertia.numpy()[scene.payload_body[0]].copy()
+        self._payload_inv_inertia0 = np.linalg.inv(self._payload_inertia0.astype(np.float64))
         self._pad_mu0 = float(self.model.shape_material_mu.numpy()[scene.pad_shape[0, 0]])
         self.set_phase(config.phase)
         self.graph = None
@@ -737,7 +738,7 @@ class PLMEnv(GroupedState):
         inv_mass[payload] = 1.0 / masses
         ratio = (masses / self._payload_mass0)[:, None, None]
         inertia[payload] = self._payload_inertia0[None] * ratio
-        inv_inertia[payload] = np.linalg.inv(self._payload_inertia0.astype(np.float64))[None] / ratio
+        inv_inertia[payload] = self._payload_inv_inertia0[None] / ratio
         self.model.body_mass.assign(body_mass)
         self.model.body_inv_mass.assign(inv_mass)
         self.model.body_inertia.assign(inertia)
