@@ -361,14 +361,15 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
     import json
 
     from decplm.provenance import git_commit
-    from decplm.sim.evaluation import EvaluationConfig, reference_gains, report
+    from decplm.sim.evaluation import EvaluationConfig, arm_reference_overrides, reference_gains, report
     from decplm.sim.scene import solver_overrides
 
     _quiet_warp()
     policy = _make_plm_policy(args.policy)
     context = _evaluation_context(args.policy, args.low_level)
     context.update(reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward,
-                                   args.reference_tangential_hold_gain))
+                                   args.reference_tangential_hold_gain, args.reference_grip_gain))
+    context.update(arm_reference_overrides(args.arm_reference))
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
         seed=args.seed, device=args.device, contact_height=args.contact_height, robot_loss_time=args.lose_robot,
@@ -445,7 +446,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             ood_files=tuple(args.ood_files), lose_team_sizes=tuple(args.lose_robots), lose_time=args.lose_robot,
             solver=solver_overrides(args.solver) or None, batch_jobs=not args.separate_jobs,
         )
-        gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
+        gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain,
+                                args.reference_grip_gain)
         context = check_sweep(config, args.low_level, gains)
         jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
         for line in skipped_jobs(config):
@@ -732,6 +734,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "velocity it commands (default 0: it stands and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="--policy reference: its base hold along the "
                    "payload's face [1/s] (default 0: a drift along the face is left alone)")
+    p.add_argument("--reference-grip-gain", type=float, help="--policy reference: its grip loop [m/(N s)], each pad pressing "
+                   "for its own load (default 0: a fixed squeeze; PLMEnvConfig.arm_reference_grip_gain)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
     p.add_argument("--diagnose", type=_names_among(_DIAGNOSES), metavar="drops,tracking",
@@ -742,6 +746,9 @@ def build_parser() -> argparse.ArgumentParser:
                    ".gif (or .mp4 where ffmpeg is installed): a 3/4 view and a top view, with the time and the command")
     p.add_argument("--solver", default=None, help='SolverConfig fields to change for this evaluation, as JSON, e.g. '
                    '\'{"impratio": 100}\' (an A/B of a solver setting on a trained team; recorded in the JSON)')
+    p.add_argument("--arm-reference", default=None, metavar="JSON", help='arm-reference settings to run instead of those the '
+                   'policy trained with, e.g. \'{"arm_squeeze_reference": 0.03}\' (an A/B of a reference setting on a trained '
+                   "team; the JSON's 'arm_reference' shows the values run)")
     p.add_argument("--lose-robot", type=float, metavar="SECONDS", help="at this episode time one robot, drawn per episode from "
                    "the seed, lets go and stands still; the others, told nothing, carry on (its fall and contacts are no robot "
                    "failure; the JSON's 'robot_loss' says which robot each episode lost)")
@@ -787,6 +794,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="the swept reference's base hold along the payload's "
                    "face [1/s] (default 0)")
+    p.add_argument("--reference-grip-gain", type=float, help="the swept reference's grip loop [m/(N s)] (default 0: a fixed squeeze)")
     p.add_argument("--solver", default=None, help='SolverConfig fields to change in every job, as JSON, e.g. \'{"impratio": 100}\' '
                    '(sweep.csv records each row\'s solver settings and refuses a policy\'s rows with others)')
     p.add_argument("--plot-only", action="store_true", help="only redraw report.md, its figures and sweep_summary.json "

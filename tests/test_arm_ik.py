@@ -264,7 +264,8 @@ def test_the_base_hold_waits_for_a_frame_shown_every_step(tmp_path):
     assert env.pad_normal_force.numpy().max() > 5.0, "the squeeze never pressed: the test saw no push to hold against"
 
 
-@pytest.mark.parametrize("name", ["arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain"])
+@pytest.mark.parametrize("name", ["arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain",
+                                  "arm_reference_grip_gain", "arm_reference_grip_margin", "arm_reference_grip_floor"])
 def test_the_reference_gains_must_be_finite_and_not_negative(name):
     from decplm.errors import DecplmError
     from decplm.sim.plm_env import PLMEnvConfig
@@ -273,3 +274,93 @@ def test_the_reference_gains_must_be_finite_and_not_negative(name):
         with pytest.raises(DecplmError, match=f"{name} must be a finite number >= 0"):
             PLMEnvConfig(**{name: bad})
     assert getattr(PLMEnvConfig(**{name: 0.0}), name) == 0.0
+
+
+@wp.kernel
+def _grip_steps(depth: wp.array(dtype=float), forces: wp.array(dtype=wp.vec3), poses: wp.array(dtype=wp.transform), gain: float,
+                margin: float, floor: float, dt: float, pushed: float, out: wp.array(dtype=float)):
+    i = wp.tid()
+    out[i] = arm_ik.grip_depth(depth[i], forces[i], poses[i], gain, margin, floor, dt, pushed)
+
+
+def test_the_grip_loop_presses_for_its_load_against_a_numpy_reference():
+    """One step of the grip loop against the law written out in NumPy: the depth moves by gain × dt × (max(floor,
+    margin × tangential) − normal), the normal force pressing along the pad's −x, the tangential what is left of the
+    force; clamped to [−pushed, GRIP_MAX_DEPTH]; a NaN force leaves the depth."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    count = 64
+    rotations = Rotation.random(count, random_state=5)
+    outward = rotations.apply([1.0, 0.0, 0.0])
+    normal = rng.uniform(-5.0, 80.0, count)  # a negative one: the pad pulled (a sticky solver) reads as 0 N pressed
+    tangent = np.cross(outward, rng.normal(size=(count, 3)))
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    tangential = rng.uniform(0.0, 40.0, count)
+    forces = -normal[:, None] * outward + tangential[:, None] * tangent
+    forces[0] = np.nan
+    depth = rng.uniform(-0.03, 0.03, count)
+    depth[1], depth[2] = 0.0599, -0.0299  # next to the clamps
+    poses = np.zeros((count, 7))
+    poses[:, :3] = rng.uniform(-1.0, 1.0, (count, 3))
+    poses[:, 3:] = rotations.as_quat()
+    gain, margin, floor, dt, pushed = 0.002, 2.5, 20.0, 0.02, 0.03
+    out = wp.zeros(count, dtype=float, device="cpu")
+    wp.launch(_grip_steps, dim=count, inputs=[wp.array(depth.astype(np.float32), dtype=float, device="cpu"),
+                                              wp.array(forces.astype(np.float32), dtype=wp.vec3, device="cpu"),
+                                              wp.array(poses.astype(np.float32), dtype=wp.transform, device="cpu"),
+                                              gain, margin, floor, dt, pushed], outputs=[out], device="cpu")
+    target = np.maximum(floor, margin * tangential)
+    expected = np.clip(depth + gain * dt * (target - np.maximum(normal, 0.0)), -pushed, 0.06)
+    expected[0] = depth[0]
+    np.testing.assert_allclose(out.numpy(), expected, atol=2e-6)
+    big = wp.zeros(1, dtype=float, device="cpu")  # a pad far short of its load goes deeper, to the clamp at most
+    wp.launch(_grip_steps, dim=1, inputs=[wp.array([0.0599], dtype=float, device="cpu"), wp.array([wp.vec3(0.0, 0.0, 0.0)], dtype=wp.vec3, device="cpu"),
+                                          wp.array(poses[:1].astype(np.float32), dtype=wp.transform, device="cpu"), 1.0, margin, floor, dt, pushed],
+              outputs=[big], device="cpu")
+    assert big.numpy()[0] == pytest.approx(0.06)
+
+
+def test_the_grip_loop_needs_the_ik_reference():
+    from decplm.errors import DecplmError
+    from decplm.sim.plm_env import PLMEnvConfig
+
+    with pytest.raises(DecplmError, match="arm_reference_grip_gain needs the IK arm reference"):
+        PLMEnvConfig(arm_reference_grip_gain=0.002)
+    assert PLMEnvConfig(arm_reference_grip_gain=0.002, arm_reference_ik=True).arm_reference_grip_gain == 0.002
+
+
+def test_with_the_grip_loop_the_pads_press_what_it_asks(tmp_path):
+    """The zero action on the IK reference lifting the 2 kg box (no randomization, 2 robots, the frozen low level),
+    the grip loop asking a fixed force of every pad (margin 0, so the floor alone): a second after the lift starts,
+    the pads press within 30 % of 25 N with a floor of 25 N and of 70 N with one of 70 N (the fixed 6 cm squeeze
+    alone presses 41 N here, the loop 23.7 and 69.7 N when this was written), and the box is up in both."""
+    from pathlib import Path
+
+    from decplm.kernels.randomization import RandomizationConfig
+    from decplm.sim.low_level import FrozenLocomotionController
+    from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
+    from decplm.train.plm_task import training_scene_config
+    from decplm.usd.scene import write_scene_usd
+
+    path = write_scene_usd(tmp_path / "scene.usda", training_scene_config(2))
+    legs = str(Path(__file__).parents[1] / "assets/policies/high_level.pt")
+    for floor in (25.0, 70.0):
+        config = PLMEnvConfig(world_count=1, device="cpu", phase=2, seed=3, randomize=False, observation_noise=False,
+                              randomization=RandomizationConfig(payload_mass_range=(2.0, 2.0)), arm_reference_ik=True,
+                              arm_squeeze_reference=0.06, arm_reference_grip_gain=0.004, arm_reference_grip_margin=0.0,
+                              arm_reference_grip_floor=floor)
+        env = PLMEnv(path, config, low_level=FrozenLocomotionController.from_checkpoint(legs, 1, 2, "cpu"))
+        env.reset()
+        pressed = []
+        for _ in range(round((config.timeline.lift_start_time + 1.5) / config.control_dt)):
+            env.actions.zero_()
+            env.step()
+            assert not env.terminated.numpy().any()
+            if env.episode_time.numpy()[0] > config.timeline.lift_start_time + 1.0:
+                pressed.append(env.pad_normal_force.numpy()[0])
+        pressed = np.mean(pressed, axis=0)
+        assert np.all(np.abs(pressed - floor) < 0.3 * floor), f"pads pressed {pressed} N for a floor of {floor} N"
+        depth = env.arm_ik_grip.numpy()[0]
+        assert np.all(depth > -0.06) and np.all(depth < 0.06), f"the grip depth {depth} sits at a clamp"
+        assert env.payload_poses.numpy()[0, 2] - env.payload_rest_height.numpy()[0] > 0.03, "the box is not up"

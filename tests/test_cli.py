@@ -119,12 +119,14 @@ def test_evaluation_takes_the_arm_references_a_run_trained_with(tmp_path):
 
     path = tmp_path / "plm.pt"
     env = {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03, "arm_squeeze_ramp": 0.5, "arm_reference_ik": True,
-           "arm_reference_base_hold_gain": 0.0, "arm_reference_feedforward": 1.0, "arm_reference_tangential_hold_gain": 0.5}
+           "arm_reference_base_hold_gain": 0.0, "arm_reference_feedforward": 1.0, "arm_reference_tangential_hold_gain": 0.5,
+           "arm_reference_grip_gain": 0.002, "arm_reference_grip_margin": 3.0, "arm_reference_grip_floor": 15.0}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"cf_init": True}, "env": env}}, path)
     assert _evaluation_context(str(path)) == {"low_level_policy": None, "contact_frame_mode": "cf_init", **env}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {}, "env": {}}}, path)
     defaults = {"arm_lift_reference": 0.0, "arm_squeeze_reference": 0.0, "arm_squeeze_ramp": 1.0, "arm_reference_ik": False,
-                "arm_reference_base_hold_gain": 3.0, "arm_reference_feedforward": 0.0, "arm_reference_tangential_hold_gain": 0.0}
+                "arm_reference_base_hold_gain": 3.0, "arm_reference_feedforward": 0.0, "arm_reference_tangential_hold_gain": 0.0,
+                "arm_reference_grip_gain": 0.0, "arm_reference_grip_margin": 2.5, "arm_reference_grip_floor": 20.0}
     assert {k: _evaluation_context(str(path))[k] for k in env} == defaults  # a run from before a field: its default
     assert _evaluation_context("scripted") == {"low_level_policy": None, "contact_frame_mode": "cf+", **defaults}
 
@@ -228,3 +230,30 @@ def test_sweep_contact_height_reaches_the_config_and_one_out_of_reach_fails_firs
     assert heights == [0.44]
     assert main([*argv, "--parts", "team,ood"]) != 0  # the log's sides reach 0.35 m
     assert heights == [0.44] and "the log with 2 robots cannot be set up" in capsys.readouterr().err
+
+
+def test_eval_plm_arm_reference_overrides_the_trained_settings_and_bad_ones_fail(tmp_path, monkeypatch, capsys):
+    """``eval plm --arm-reference`` runs a trained team with reference settings other than its own (an A/B); a field
+    that is no arm-reference setting, or a value of the wrong type, fails with a message naming it."""
+    from decplm import cli
+
+    seen = []
+
+    def fake_run(config, policy, replay=False):
+        seen.append(config)
+        raise SystemExit(0)  # nothing to simulate: the config is what this test reads
+
+    monkeypatch.setattr(cli, "_run_plm_evaluation", fake_run)
+    argv = ["eval", "plm", "--policy", str(SHIPPED_POLICIES / "high_level.pt"), "--payload", "box", "--robots", "2", "--episodes", "1",
+            "--json", str(tmp_path / "e.json")]
+    with pytest.raises(SystemExit):
+        main([*argv, "--arm-reference", '{"arm_squeeze_reference": 0.03, "arm_reference_grip_gain": 0.005}'])
+    assert seen[0].arm_squeeze_reference == 0.03 and seen[0].arm_reference_grip_gain == 0.005
+    assert seen[0].arm_reference_ik  # the rest as the team trained
+    for text, message in (('{"impratio": 1}', "--arm-reference takes an object of arm-reference fields"),
+                          ('{"arm_squeeze_reference": "deep"}', "--arm-reference arm_squeeze_reference must be a number, got 'deep'"),
+                          ('{"arm_reference_ik": 1}', "--arm-reference arm_reference_ik must be true or false, got 1"),
+                          ("{squeeze", "--arm-reference is not JSON")):
+        assert main([*argv, "--arm-reference", text]) != 0
+        assert message in capsys.readouterr().err
+    assert len(seen) == 1

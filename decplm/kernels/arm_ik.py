@@ -139,6 +139,35 @@ def _solve(h: mat66, g: vec6) -> vec6:
     return x
 
 
+GRIP_MARGIN = 2.5
+"""Grip loop (``PLMEnvConfig.arm_reference_grip_gain``): the normal force [N] it asks of a pad per newton of the
+load along the payload's face (the pad's tangential force). A robot does not know the pad-payload friction, so the
+margin is against the lowest the training draws (μ 0.6: 2.5 N a newton is a safety of 1.5 there, 2.5 at μ 1)."""
+GRIP_FLOOR = 20.0
+"""Grip loop: the least normal force [N] it asks of a pad, whatever its load (a pinch must survive the moves'
+accelerations and the pushes before the load shows in the pad's tangential force)."""
+GRIP_MAX_DEPTH = wp.constant(0.06)
+"""Grip loop: the farthest [m] it pushes the pad goal past the squeeze reference's; it takes back at most the
+reference's own push (the goal never leaves the frame's outside)."""
+
+
+@wp.func
+def grip_depth(
+    depth: float, pad_force: wp.vec3, pad_pose: wp.transform, gain: float, margin: float, floor: float, dt: float, pushed: float
+) -> float:
+    """One control step of the grip loop: the pad goal's extra depth [m] moves by ``gain`` [m/(N s)] times ``dt`` [s]
+    times how far the pad's normal force falls short of ``max(floor, margin × tangential force)``, clamped to
+    ``[−pushed, GRIP_MAX_DEPTH]`` (``pushed``: the squeeze reference's own push [m]). The forces are the payload's on
+    the pad (world frame); the normal one presses along the pad's −x. A non-finite force leaves the depth."""
+    outward = wp.quat_rotate(wp.transform_get_rotation(pad_pose), wp.vec3(1.0, 0.0, 0.0))
+    normal = -wp.dot(pad_force, outward)
+    tangential = wp.length(pad_force + normal * outward)
+    if not (wp.isfinite(normal) and wp.isfinite(tangential)):
+        return depth
+    target = wp.max(floor, margin * tangential)
+    return wp.clamp(depth + gain * dt * (target - wp.max(normal, 0.0)), -pushed, GRIP_MAX_DEPTH)
+
+
 @wp.kernel
 def arm_ik_reference_kernel(
     shown_contact_frames: wp.array2d(dtype=wp.transform),
@@ -164,8 +193,15 @@ def arm_ik_reference_kernel(
     tangential_gain: float,
     feedforward: float,
     height_gain: float,
+    pad_forces: wp.array2d(dtype=wp.vec3),
+    pad_poses: wp.array2d(dtype=wp.transform),
+    grip_gain: float,
+    grip_margin: float,
+    grip_floor: float,
+    control_dt: float,
     hold: wp.array2d(dtype=wp.transform),
     lift: wp.array2d(dtype=wp.vec2),
+    grip: wp.array2d(dtype=float),
     solution: wp.array3d(dtype=float),
     base_reference: wp.array2d(dtype=wp.vec3),
 ):
@@ -224,6 +260,15 @@ def arm_ik_reference_kernel(
     up = wp.quat_rotate(rotation, wp.vec3(0.0, 0.0, 1.0))
     s = wp.clamp((episode_time[world] - squeeze_start) / squeeze_ramp, 0.0, 1.0)
     pushed = s * squeeze * squeeze_share[world, robot]
+    # The grip loop: from the lift start (the squeeze ramped in), the pad goal goes deeper while the pad presses less
+    # than its load asks (last step's forces), and backs off while it presses more.
+    if grip_gain > 0.0:
+        depth = float(0.0)
+        if not fresh and episode_time[world] >= squeeze_start + squeeze_ramp:
+            depth = grip_depth(grip[world, robot], pad_forces[world, robot], pad_poses[world, robot], grip_gain, grip_margin,
+                               grip_floor, control_dt, pushed)
+        grip[world, robot] = depth
+        pushed = pushed + depth
     goal = wp.transform_get_translation(cf) + wp.vec3(0.0, 0.0, raised + lift[world, robot][1]) + pushed * normal
     for _ in range(iterations):
         frame = pad_frame(q, mount, origins, axes, pad_offset)
@@ -300,6 +345,8 @@ def solve_arm_ik(
     chain: tuple, pad_offset: float, squeeze: float, squeeze_share: wp.array, squeeze_start: float, squeeze_ramp: float, iterations: int,
     base_hold_gain: float, base_yaw_gain: float, tangential_gain: float, feedforward: float, height_gain: float,
     hold: wp.array, lift: wp.array, solution: wp.array, base_reference: wp.array,
+    grip: wp.array | None = None, pad_forces: wp.array | None = None, pad_poses: wp.array | None = None,
+    grip_gain: float = 0.0, grip_margin: float = GRIP_MARGIN, grip_floor: float = GRIP_FLOOR, control_dt: float = 0.02,
 ) -> None:
     """Advance ``solution`` ``(world, robot, 6)`` [rad] by ``iterations`` Gauss-Newton steps toward the pad goal
     (module docstring); a world at its first step starts from ``arm_contact_pose``. ``hold`` ``(world, robot)``
@@ -311,13 +358,22 @@ def solve_arm_ik(
     asks of a base held to the shown frame. ``lift`` ``(world, robot)`` vec2 keeps the lift hold's state (the shown
     frame's height at the squeeze start [m], the goal's height offset [m]: ``height_gain`` [-] times the rise's
     shortfall). The pad goal is pushed ``squeeze`` [m] times ``squeeze_share`` ``(world, robot)`` [-]
-    (:func:`decplm.usd.contacts.balanced_squeeze_shares`) past the frame.
-    ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
+    (:func:`decplm.usd.contacts.balanced_squeeze_shares`) past the frame, and with ``grip_gain`` [m/(N s)] > 0 by
+    the grip loop's depth on top (:func:`grip_depth`, from the lift start, kept in ``grip`` ``(world, robot)`` [m]:
+    ``pad_forces`` (world frame [N], the last step's) and ``pad_poses`` give each pad's normal and tangential force,
+    ``control_dt`` [s] the step). ``chain`` is :func:`arm_chain`'s, as device arrays ``(mount vec3, origins, axes)``."""
     mount, origins, axes = chain
+    if grip_gain > 0 and (grip is None or pad_forces is None or pad_poses is None):
+        raise ValueError("the grip loop needs grip, pad_forces and pad_poses")
+    if grip is None:  # the loop is off: placeholders the kernel does not read
+        grip = wp.zeros(solution.shape[:2], dtype=float, device=solution.device)
+        pad_forces = wp.zeros(solution.shape[:2], dtype=wp.vec3, device=solution.device)
+        pad_poses = wp.zeros(solution.shape[:2], dtype=wp.transform, device=solution.device)
     wp.launch(
         arm_ik_reference_kernel, dim=solution.shape[:2],
         inputs=[shown_contact_frames, contact_frame_commands, episode_step, episode_time, target_payload_poses, payload_rest_height,
                 arm_contact_pose, lower, upper, mount, origins, axes, pad_offset, squeeze, squeeze_share, squeeze_start, squeeze_ramp,
-                iterations, base_hold_gain, base_yaw_gain, tangential_gain, feedforward, height_gain],
-        outputs=[hold, lift, solution, base_reference], device=solution.device,
+                iterations, base_hold_gain, base_yaw_gain, tangential_gain, feedforward, height_gain, pad_forces, pad_poses,
+                grip_gain, grip_margin, grip_floor, control_dt],
+        outputs=[hold, lift, grip, solution, base_reference], device=solution.device,
     )

@@ -100,6 +100,12 @@ class EvaluationConfig:
     arm_reference_tangential_hold_gain: float = PLMEnvConfig.arm_reference_tangential_hold_gain
     """The IK reference's base hold along the payload's face it was trained with [1/s]
     (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_tangential_hold_gain`)."""
+    arm_reference_grip_gain: float = PLMEnvConfig.arm_reference_grip_gain
+    """The IK reference's grip loop it was trained with [m/(N s)] (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_grip_gain`; 0: off)."""
+    arm_reference_grip_margin: float = PLMEnvConfig.arm_reference_grip_margin
+    """The grip loop's normal force per newton of tangential load (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_grip_margin`)."""
+    arm_reference_grip_floor: float = PLMEnvConfig.arm_reference_grip_floor
+    """The grip loop's least normal force [N] (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_reference_grip_floor`)."""
     robot_loss_time: float | None = None
     """Episode time [s] at which one robot, drawn per episode from the seed, lets go and stands still
     (:attr:`decplm.sim.plm_env.PLMEnvConfig.robot_loss_time`); the others, told nothing, carry on. Its fall and its
@@ -137,9 +143,11 @@ def check_robot_loss_time(seconds: float, episode_length: float, robot_count: in
         raise DecplmError(f"losing a robot needs a team of at least {MIN_ROBOTS} robots, got {robot_count}")
 
 
-def reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
-    """The IK reference's base hold, carry feed-forward and hold along the face ``--reference-hold-gain`` /
-    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` ask for (None: as shipped), as
+def reference_gains(
+    policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None, grip: float | None = None
+) -> dict:
+    """The IK reference's base hold, carry feed-forward, hold along the face and grip loop ``--reference-hold-gain`` /
+    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` / ``--reference-grip-gain`` ask for (None: as shipped), as
     :class:`EvaluationConfig` fields; only for ``policy`` ``reference``: a trained policy keeps the values it was
     trained with (they are part of what its actions mean).
 
@@ -148,17 +156,46 @@ def reference_gains(policy: str, hold_gain: float | None, feedforward: float | N
     """
     flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", hold_gain),
              "arm_reference_feedforward": ("--reference-feedforward", feedforward),
-             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential)}
+             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential),
+             "arm_reference_grip_gain": ("--reference-grip-gain", grip)}
     gains = {name: value for name, (_, value) in flags.items() if value is not None}
     if gains and policy != "reference":
         raise DecplmError(
-            "--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the reference's gains "
+            "--reference-hold-gain, --reference-feedforward, --reference-tangential-hold-gain and --reference-grip-gain set the reference's gains "
             "(--policy reference); a trained policy is evaluated with the gains it was trained with"
         )
     for name, value in gains.items():
         if not (math.isfinite(value) and value >= 0):
             raise DecplmError(f"{flags[name][0]} must be a finite number >= 0, got {value}")
     return gains
+
+
+def arm_reference_overrides(text: str | None) -> dict:
+    """``--arm-reference``'s JSON: arm-reference fields (:data:`decplm.sim.plm_env.ARM_REFERENCE_FIELDS`) to change
+    for this evaluation, whatever the policy was trained with, e.g. ``{"arm_squeeze_reference": 0.03}``: an A/B of a
+    reference setting on a trained team (the report's ``arm_reference`` shows the values run). ``{}`` for None or empty.
+
+    Raises:
+        DecplmError: ``text`` is not JSON, names another field, or gives a field a value of another type (a number;
+            true or false for ``arm_reference_ik``).
+    """
+    import json
+
+    if not text:
+        return {}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DecplmError(f"--arm-reference is not JSON: {exc}") from exc
+    if not isinstance(data, dict) or set(data) - set(ARM_REFERENCE_FIELDS):
+        raise DecplmError(f"--arm-reference takes an object of arm-reference fields ({', '.join(ARM_REFERENCE_FIELDS)}); got {text}")
+    out = {}
+    for name, value in data.items():
+        flag = isinstance(PLMEnvConfig.__dataclass_fields__[name].default, bool)
+        if isinstance(value, bool) != flag or not isinstance(value, (int, float)):
+            raise DecplmError(f"--arm-reference {name} must be {'true or false' if flag else 'a number'}, got {value!r}")
+        out[name] = value if flag else float(value)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -174,6 +174,20 @@ class PLMEnvConfig:
     default). With the base hold off, nothing else keeps a base where it stood on its frame: on the pinch-load low
     level, 10 robots' bases slid 10-49 cm along the box's faces and ran into their neighbours
     (``docs/results/sweep_reference_carry_cpu/``)."""
+    arm_reference_grip_gain: float = 0.0
+    """The IK reference's grip loop [m/(N s)]; 0 (the default, as the shipped team trained) turns it off. From the lift
+    start, each robot pushes its pad goal deeper while its pad presses the payload less than its load asks, and backs
+    it off while it presses more: ``max(`` :attr:`arm_reference_grip_floor` ``,`` :attr:`arm_reference_grip_margin`
+    ``× the pad's tangential force)``, the goal moving this many metres a second per newton short
+    (:func:`decplm.kernels.arm_ik.grip_depth`). A fixed squeeze presses about the same whatever the payload weighs
+    and however many robots share it (40-65 N a pad from 2 to 7 robots and 2 to 20 kg in the shipped team's
+    sweep, ``docs/results/high_level/``): too little to lift 10 kg with 2 or 3 robots, 8-11 times what friction
+    needs on the 2 kg box with 4-7. Each robot senses only its own pad, as a wrist force sensor or the arm's joint
+    torques would, so execution stays decentralized. Needs :attr:`arm_reference_ik`."""
+    arm_reference_grip_margin: float = arm_ik.GRIP_MARGIN
+    """The grip loop's normal force per newton of the pad's tangential load [-] (:data:`decplm.kernels.arm_ik.GRIP_MARGIN`)."""
+    arm_reference_grip_floor: float = arm_ik.GRIP_FLOOR
+    """The grip loop's least normal force [N] (:data:`decplm.kernels.arm_ik.GRIP_FLOOR`)."""
     base_command_limits: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
@@ -222,9 +236,12 @@ class PLMEnvConfig:
             raise DecplmError(
                 f"arm_squeeze_reference must be 0 (off) or a squeeze up to {SQUEEZE_REFERENCE_MAX} m, got {self.arm_squeeze_reference}"
             )
-        for name in ("arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain"):
+        for name in ("arm_reference_base_hold_gain", "arm_reference_feedforward", "arm_reference_tangential_hold_gain",
+                     "arm_reference_grip_gain", "arm_reference_grip_margin", "arm_reference_grip_floor"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise DecplmError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+        if self.arm_reference_grip_gain > 0 and not self.arm_reference_ik:
+            raise DecplmError("arm_reference_grip_gain needs the IK arm reference (arm_reference_ik)")
         if self.robot_loss_time is not None and not (math.isfinite(self.robot_loss_time) and 0.0 <= self.robot_loss_time < self.episode_length):
             raise DecplmError(
                 f"robot_loss_time must be a time in the {self.episode_length:g} s episode (0 <= t < {self.episode_length:g} s), got {self.robot_loss_time}"
@@ -251,7 +268,8 @@ SQUEEZE_REFERENCE_MAX = 0.1
 """Largest squeeze reference [m] accepted: past a few centimetres the pads only push the payload away."""
 ARM_REFERENCE_FIELDS = (
     "arm_lift_reference", "arm_squeeze_reference", "arm_squeeze_ramp", "arm_reference_ik", "arm_reference_base_hold_gain",
-    "arm_reference_feedforward", "arm_reference_tangential_hold_gain",
+    "arm_reference_feedforward", "arm_reference_tangential_hold_gain", "arm_reference_grip_gain", "arm_reference_grip_margin",
+    "arm_reference_grip_floor",
 )
 """The :class:`PLMEnvConfig` fields that change what a high-level action means: a policy must be evaluated, exported
 and deployed with the values it was trained with (:func:`decplm.sim.policy_sources.evaluation_context` reads them
@@ -441,7 +459,7 @@ class PLMEnv(GroupedState):
         self.arm_reference = ArmReferenceState(
             arm_contact_pose=z((W, R, 6)), arm_ready_pose=z((W, R, 6)), arm_squeeze_pose=z((W, R, 6)), arm_lift_pose=z((W, R, 6)),
             squeeze_share=z((W, R)), squeeze_fraction=z(W), lift_fraction=z(W), arm_ik_solution=z((W, R, 6)),
-            arm_ik_hold=z((W, R), wp.transform), arm_ik_lift=z((W, R), wp.vec2), base_reference=z((W, R), wp.vec3),
+            arm_ik_hold=z((W, R), wp.transform), arm_ik_lift=z((W, R), wp.vec2), arm_ik_grip=z((W, R)), base_reference=z((W, R), wp.vec3),
         )
         self.task = TaskState(
             payload_T_contact_frame=z((W, R), wp.transform), contact_frame_T_base=z((W, R), wp.transform),
@@ -954,6 +972,9 @@ class PLMEnv(GroupedState):
             feedforward=cfg.arm_reference_feedforward if holds else 0.0,
             height_gain=arm_ik.HEIGHT_GAIN if holds else 0.0,
             hold=arm.arm_ik_hold, lift=arm.arm_ik_lift, solution=arm.arm_ik_solution, base_reference=arm.base_reference,
+            grip=arm.arm_ik_grip, pad_forces=self.sensed.pad_forces, pad_poses=self.team.pad_poses,
+            grip_gain=cfg.arm_reference_grip_gain, grip_margin=cfg.arm_reference_grip_margin, grip_floor=cfg.arm_reference_grip_floor,
+            control_dt=cfg.control_dt,
         )
 
     def _simulate(self) -> None:

@@ -87,6 +87,8 @@ class ArmReferenceState:
     """``(world, robot)`` transform the contact frame the IK reference holds."""
     arm_ik_lift: wp.array
     """``(world, robot)`` vec2 the IK reference's lift hold (frame height at the squeeze start [m], goal offset [m])."""
+    arm_ik_grip: wp.array
+    """``(world, robot)`` float the IK reference's grip loop depth past the squeeze [m] (``arm_reference_grip_gain``)."""
     base_reference: wp.array
     """``(world, robot)`` vec3 base command the IK reference adds to the actions' [m/s, m/s, rad/s]."""
 

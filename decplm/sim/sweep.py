@@ -315,13 +315,16 @@ def arm_reference_label(fields: dict | None) -> str:
     """How a row names the arm reference its policy ran on, from the
     :data:`decplm.sim.plm_env.ARM_REFERENCE_FIELDS` values: ``ik: squeeze 0.06 m, hold 3/s, feed-forward 1`` for
     the IK reference (``PLMEnvConfig.arm_reference_ik``; ``, along the face 2/s`` appended where its tangential hold
-    is on), ``static: squeeze S m, lift L m`` for the static poses, ``none`` for neither; empty for unknown (None)."""
+    is on, ``, grip G m/(N s) xM from F N`` where its grip loop is), ``static: squeeze S m, lift L m`` for the static poses, ``none`` for neither; empty for unknown (None)."""
     if not fields:
         return ""
     if fields.get("arm_reference_ik"):
         along = fields.get("arm_reference_tangential_hold_gain") or 0.0
+        grip = fields.get("arm_reference_grip_gain") or 0.0
+        grip_text = (f", grip {grip:g} m/(N s) x{fields.get('arm_reference_grip_margin', 0.0):g} "
+                     f"from {fields.get('arm_reference_grip_floor', 0.0):g} N") if grip else ""
         return (f"ik: squeeze {fields['arm_squeeze_reference']:g} m, hold {fields['arm_reference_base_hold_gain']:g}/s, "
-                f"feed-forward {fields['arm_reference_feedforward']:g}" + (f", along the face {along:g}/s" if along else ""))
+                f"feed-forward {fields['arm_reference_feedforward']:g}" + (f", along the face {along:g}/s" if along else "") + grip_text)
     if fields.get("arm_squeeze_reference") or fields.get("arm_lift_reference"):
         return f"static: squeeze {fields['arm_squeeze_reference']:g} m, lift {fields['arm_lift_reference']:g} m"
     return "none"
