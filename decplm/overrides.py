@@ -53,6 +53,25 @@ def apply_overrides(config: Any, overrides: dict[str, Any], where: str = "config
     return replace(config, **changes)
 
 
+def json_option(text: str | None, flag: str, what: str, known: tuple[str, ...] | list[str]) -> dict[str, Any]:
+    """A command-line option's JSON object of ``what`` (``--solver``'s SolverConfig fields, ``--arm-reference``'s
+    arm-reference fields), its keys among ``known``; ``{}`` for None or an empty string. The values are the caller's to
+    check.
+
+    Raises:
+        DecplmError: ``text`` is not JSON, or not an object whose keys are all in ``known`` (the message lists them).
+    """
+    if not text:
+        return {}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DecplmError(f"{flag} is not JSON: {exc}") from exc
+    if not isinstance(data, dict) or set(data) - set(known):
+        raise DecplmError(f"{flag} takes an object of {what} ({', '.join(known)}); got {text}")
+    return data
+
+
 def merge_dicts(base: dict, overrides: dict) -> dict:
     """``base`` with ``overrides`` over it, merged key by key where both hold a dict (neither is changed)."""
     merged = dict(base)

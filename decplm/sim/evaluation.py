@@ -38,6 +38,7 @@ from decplm import evaluation_metrics as metrics
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels.commands import CommandSampling
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout
+from decplm.overrides import json_option
 from decplm.sim.plm_env import ACTION_SIZE, ARM_REFERENCE_FIELDS, LowLevelController, PLMEnv, PLMEnvConfig
 from decplm.usd.scene import MAX_ROBOTS, read_scene
 
@@ -179,16 +180,7 @@ def arm_reference_overrides(text: str | None) -> dict:
         DecplmError: ``text`` is not JSON, names another field, or gives a field a value of another type (a number;
             true or false for ``arm_reference_ik``).
     """
-    import json
-
-    if not text:
-        return {}
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DecplmError(f"--arm-reference is not JSON: {exc}") from exc
-    if not isinstance(data, dict) or set(data) - set(ARM_REFERENCE_FIELDS):
-        raise DecplmError(f"--arm-reference takes an object of arm-reference fields ({', '.join(ARM_REFERENCE_FIELDS)}); got {text}")
+    data = json_option(text, "--arm-reference", "arm-reference fields", ARM_REFERENCE_FIELDS)
     out = {}
     for name, value in data.items():
         flag = isinstance(PLMEnvConfig.__dataclass_fields__[name].default, bool)

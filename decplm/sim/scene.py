@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from decplm.errors import DecplmError, UsdFormatError
+from decplm.overrides import json_option
 from decplm.usd.robot import JOINT_NAMES, LEG_NAMES
 from decplm.usd.scene import SceneDescription, read_scene
 
@@ -96,20 +97,11 @@ def solver_overrides(text: str | None) -> dict:
             another type.
     """
     import dataclasses
-    import json
 
-    if not text:
-        return {}
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DecplmError(f"--solver is not JSON: {exc}") from exc
     # Each field's annotation (a string under postponed evaluation, e.g. "int | None") names the JSON types it takes.
     json_types = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,), "None": (type(None),)}
     fields = {f.name: str(f.type) for f in dataclasses.fields(SolverConfig)}
-    if not isinstance(data, dict) or set(data) - set(fields):
-        known = ", ".join(fields)
-        raise DecplmError(f"--solver takes an object of SolverConfig fields ({known}); got {text}")
+    data = json_option(text, "--solver", "SolverConfig fields", list(fields))
     for key, value in data.items():
         names = [name.strip() for name in fields[key].split("|")]
         allowed = tuple(t for name in names for t in json_types[name])
