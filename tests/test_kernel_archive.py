@@ -139,7 +139,7 @@ SHIPPED_ARCHIVES = sorted(kernel_archive.ARCHIVE_DIR.glob("sm_*.tar.xz"))
 @pytest.fixture(scope="module")
 def step_variants(tmp_path_factory) -> dict[str, str]:
     """``{entry name: "module (block size)"}`` of every (module, block size) a PLM env's step in the training
-    condition and a locomotion env's step run, named as a GPU would look them up (zero-sized launches load nothing
+    condition (with and without the IK arm reference) and a locomotion env's step run, named as a GPU would look them up (zero-sized launches load nothing
     and are left out)."""
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
@@ -147,11 +147,15 @@ def step_variants(tmp_path_factory) -> dict[str, str]:
 
     path = write_scene_usd(tmp_path_factory.mktemp("archive") / "box2.usda", SceneConfig(payload="box", robot_count=2))
     env = PLMEnv(path, PLMEnvConfig(world_count=1, device="cpu", phase=3, seed=1, capture_graph=False))
+    # the shipped team's recipe: the IK arm reference (its own module), here with the grip loop on
+    ik_env = PLMEnv(path, PLMEnvConfig(world_count=1, device="cpu", phase=3, seed=1, capture_graph=False, arm_reference_ik=True,
+                                       arm_squeeze_reference=0.06, arm_reference_grip_gain=0.002))
     walker = LocomotionEnv(LocomotionEnvConfig(world_count=1, capture_graph=False), device="cpu")
     walker.reset()
     with recording_block_dims() as requested:
-        env.actions.assign(np.full((1, 2, 9), 0.1, dtype=np.float32))
-        env.step()
+        for plm in (env, ik_env):
+            plm.actions.assign(np.full((1, 2, 9), 0.1, dtype=np.float32))
+            plm.step()
         walker.actions.assign(np.full(walker.actions.shape, 0.1, dtype=np.float32))
         walker.step()
     variants = {}
