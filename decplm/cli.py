@@ -422,7 +422,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
 
     from decplm import time_limit
     from decplm.provenance import git_commit
-    from decplm.sim.evaluation import reference_gains
+    from decplm.sim.evaluation import arm_reference_overrides, reference_gains
     from decplm.sim.scene import solver_overrides
     from decplm.sim.sweep import (
         SweepConfig,
@@ -448,7 +448,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain,
                                 args.reference_grip_gain)
-        context = check_sweep(config, args.low_level, gains)
+        context = check_sweep(config, args.low_level, gains, arm_reference_overrides(args.arm_reference))
         jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
         for line in skipped_jobs(config):
             print(f"decplm: sweep: {line}")
@@ -795,6 +795,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-tangential-hold-gain", type=float, help="the swept reference's base hold along the payload's "
                    "face [1/s] (default 0)")
     p.add_argument("--reference-grip-gain", type=float, help="the swept reference's grip loop [m/(N s)] (default 0: a fixed squeeze)")
+    p.add_argument("--arm-reference", default=None, metavar="JSON", help="arm-reference settings every swept policy runs with "
+                   'instead of its own, e.g. \'{"arm_squeeze_reference": 0.03}\' (an A/B of a reference setting on trained teams; '
+                   "each row's arm_reference names what ran)")
     p.add_argument("--solver", default=None, help='SolverConfig fields to change in every job, as JSON, e.g. \'{"impratio": 100}\' '
                    '(sweep.csv records each row\'s solver settings and refuses a policy\'s rows with others)')
     p.add_argument("--plot-only", action="store_true", help="only redraw report.md, its figures and sweep_summary.json "

@@ -257,3 +257,17 @@ def test_eval_plm_arm_reference_overrides_the_trained_settings_and_bad_ones_fail
         assert main([*argv, "--arm-reference", text]) != 0
         assert message in capsys.readouterr().err
     assert len(seen) == 1
+
+
+def test_sweep_arm_reference_reaches_every_policy_and_one_a_policy_cannot_run_fails_first(tmp_path, monkeypatch, capsys):
+    """``sweep --arm-reference`` runs every swept policy on those reference settings over its own; one a policy cannot
+    run with (the grip loop without the IK reference: the scripted controller) fails before any job runs."""
+    seen, out = _record_sweep_contexts(monkeypatch, tmp_path)
+    argv = ["sweep", "--parts", "team", "--robots", "2", "--out", str(out), "--policy", f"shipped={SHIPPED_POLICIES / 'high_level.pt'}"]
+    assert main([*argv, "--policy", "ref=reference", "--arm-reference", '{"arm_squeeze_reference": 0.03}']) == 0
+    assert [context["arm_squeeze_reference"] for context in seen] == [0.03, 0.03]
+    assert all(context["arm_reference_ik"] for context in seen)  # the rest of each context is the policy's own
+    seen.clear()
+    assert main([*argv, "--policy", "s=scripted", "--arm-reference", '{"arm_reference_grip_gain": 0.005}']) != 0
+    assert not seen
+    assert "s cannot run on that arm reference: arm_reference_grip_gain needs the IK arm reference" in capsys.readouterr().err

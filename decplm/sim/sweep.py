@@ -213,29 +213,42 @@ def check_ood_files(config: SweepConfig) -> None:
             raise DecplmError(f"sweep: {path} with {robots} robots cannot be set up: {error}") from error
 
 
-def check_sweep(config: SweepConfig, low_level: str | None = None, reference_gains: dict | None = None) -> Callable[[str], dict]:
+def check_sweep(
+    config: SweepConfig, low_level: str | None = None, reference_gains: dict | None = None, arm_reference: dict | None = None
+) -> Callable[[str], dict]:
     """Check what a sweep needs before hours of sweeping, and return each policy's training context: the
     :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy spec runs with
-    (:func:`decplm.sim.policy_sources.evaluation_context`, ``low_level`` over every policy's own, and for the
-    ``reference`` the ``reference_gains`` of :func:`decplm.sim.evaluation.reference_gains`).
+    (:func:`decplm.sim.policy_sources.evaluation_context`, ``low_level`` over every policy's own, for the
+    ``reference`` the ``reference_gains`` of :func:`decplm.sim.evaluation.reference_gains`, and over every policy's
+    own arm reference the ``arm_reference`` fields of :func:`decplm.sim.evaluation.arm_reference_overrides`).
 
     Raises:
         DecplmError: reference gains without a swept reference, a contact height or an ``ood_files`` payload a job
-            cannot be set up with, or a policy (or the ``low_level`` file) that cannot be read.
+            cannot be set up with, a policy (or the ``low_level`` file) that cannot be read, or an arm reference a
+            policy cannot run with.
     """
     from decplm.errors import DecplmError
+    from decplm.sim.plm_env import ARM_REFERENCE_FIELDS, PLMEnvConfig
     from decplm.sim.policy_sources import evaluation_context, make_plm_policy
 
     gains = reference_gains or {}
     if gains and all(spec != "reference" for _, spec in config.policies):
-        raise DecplmError("--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the IK "
-                          "reference's gains, and no swept policy is the reference: add --policy NAME=reference")
+        raise DecplmError("--reference-hold-gain, --reference-feedforward, --reference-tangential-hold-gain and --reference-grip-gain "
+                          "set the IK reference's gains, and no swept policy is the reference: add --policy NAME=reference")
     check_contact_height(config)
     check_ood_files(config)
-    for _, spec in config.policies:
+
+    def context(spec: str) -> dict:
+        return {**evaluation_context(spec, low_level), **(gains if spec == "reference" else {}), **(arm_reference or {})}
+
+    for name, spec in config.policies:
         make_plm_policy(spec)  # fail on a bad policy (or --low-level file) before hours of sweeping
-        evaluation_context(spec, low_level)
-    return lambda spec: {**evaluation_context(spec, low_level), **(gains if spec == "reference" else {})}
+        reference = {field: value for field, value in context(spec).items() if field in ARM_REFERENCE_FIELDS}
+        try:
+            PLMEnvConfig(**reference)  # its checks, before any job
+        except DecplmError as exc:
+            raise DecplmError(f"{name} cannot run on that arm reference: {exc}") from exc
+    return context
 
 
 def sweep_jobs(config: SweepConfig) -> list[dict]:
