@@ -73,6 +73,8 @@ class EpisodeTraces:
         robot_fallen: ``(E, R)`` bool, the robot fell.
         robot_contact: ``(E, R)`` bool, the robot touched another robot.
         unstable: ``(E,)`` bool, the simulation went non-finite or exploded (reported apart).
+        robot_contact_time: ``(E,)`` episode time [s] at which robots of the episode first touched (NaN: never);
+            None where the recording did not keep it.
     """
 
     time: np.ndarray
@@ -88,6 +90,7 @@ class EpisodeTraces:
     robot_fallen: np.ndarray
     robot_contact: np.ndarray
     unstable: np.ndarray
+    robot_contact_time: np.ndarray | None = None
 
     @property
     def episode_count(self) -> int:
@@ -246,5 +249,7 @@ def concatenate(parts: list[EpisodeTraces]) -> EpisodeTraces:
     """Episodes of several recordings with the same time axis, as one."""
     if not parts:
         raise ValueError("no traces to concatenate")
-    fields = {name: np.concatenate([getattr(p, name) for p in parts]) for name in EpisodeTraces.__dataclass_fields__ if name != "time"}
+    names = [name for name in EpisodeTraces.__dataclass_fields__ if name != "time"]
+    fields = {name: None if any(getattr(p, name) is None for p in parts) else np.concatenate([getattr(p, name) for p in parts])
+              for name in names}
     return EpisodeTraces(time=parts[0].time, **fields)

@@ -194,6 +194,35 @@ def test_evaluation_counts_robot_robot_collisions_as_failures(box_scene):
     assert env.robot_collision.numpy().tolist() == [0, 1]
 
 
+def test_evaluation_records_when_robots_first_touch(box_scene):
+    """An episode's ``robot_contact_time`` is the step its robots first touched (here world 1's robot 1 is put onto
+    robot 0 before the 10th step); NaN in an episode whose robots never did."""
+
+    class Collider:
+        name = "collider"
+
+        def bind(self, env):
+            self.steps = 0
+
+        def reset(self, env):
+            pass
+
+        def act(self, env):
+            env.actions.zero_()
+            self.steps += 1
+            if self.steps == 10:
+                q = env.state_0.joint_q.numpy()
+                r0, r1 = env.scene.root_q_index[1]
+                q[r1 : r1 + 7] = q[r0 : r0 + 7]
+                q[r1 + 2] += 0.05
+                env.state_0.joint_q.assign(q)
+
+    result = evaluate_plm(short(box_scene, episode_length=0.4, randomize=False), Collider())
+    touched = result.traces.robot_contact_time
+    assert np.isnan(touched[0]) and touched[1] == pytest.approx(10 * 0.02)
+    assert result.traces.robot_contact.tolist() == [[False, False], [True, True]]
+
+
 def test_decentralized_onnx_runner_gives_the_batched_metrics(box_scene, tmp_path):
     from decplm.sim.decentralized import DecentralizedOnnxPolicy
     from decplm.train.checkpoint import actor_critic_from_checkpoint

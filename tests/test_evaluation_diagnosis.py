@@ -18,8 +18,8 @@ def _traces() -> EpisodeTraces:
     """Two 14 s episodes of 2 robots, both lifted 0.1 m by 5 s and commanded to move.
 
     Episode 0 holds to the end, its pads at 20 N. Episode 1 tilts about the payload's x axis from 6 s at 0.25 rad/s,
-    robot 1's pad lets go at 7 s, and the drop check ends it at 8 s (the sample at 8 s is the next episode's), robot
-    1 fallen too."""
+    robot 1's pad lets go at 7 s, robots touch at 7.5 s, and the drop check ends it at 8 s (the sample at 8 s is the next
+    episode's), robot 1 fallen too."""
     time = np.arange(round(14.0 / DT)) * DT
     E, T, R = 2, len(time), 2
     alive = np.ones((E, T), dtype=bool)
@@ -43,7 +43,8 @@ def _traces() -> EpisodeTraces:
         time=time, alive=alive, payload_position=position, payload_rotation=rotation,
         payload_linear_velocity=np.zeros((E, T, 3)), payload_angular_velocity=angular_velocity, command=command,
         rest_height=np.full(E, 0.2), normal_force=force, payload_dropped=np.array([False, True]),
-        robot_fallen=np.array([[False, False], [False, True]]), robot_contact=np.zeros((E, R), dtype=bool), unstable=np.zeros(E, dtype=bool),
+        robot_fallen=np.array([[False, False], [False, True]]), robot_contact=np.array([[False, False], [True, True]]),
+        unstable=np.zeros(E, dtype=bool), robot_contact_time=np.array([np.nan, 7.5]),
     )
 
 
@@ -55,6 +56,7 @@ def test_drop_diagnosis_tells_how_each_episode_ended():
     assert held["pad_force_last_second"] == [20.0, 20.0] and held["move_command"] == [0.2, -0.1, 0.3]
     assert held["raised"] == pytest.approx(0.1) and held["commanded_height"] == 0.1
     assert held["fallen_robots"] == [] and dropped["fallen_robots"] == [1]  # a drop outranks the fall that came with it
+    assert held["robot_contact_time"] is None and dropped["robot_contact_time"] == 7.5
     assert dropped["outcome"] == "dropped" and dropped["end_time"] == 8.0
     assert dropped["cause"] == "tilt" and dropped["tilt_at_end"] == 0.495  # at 7.98 s, past 0.9 of the 0.5 rad limit
     assert dropped["tilt_0.2_time"] == 6.82 and dropped["tilt_0.4_time"] == 7.62  # 0.25 rad/s from 6 s

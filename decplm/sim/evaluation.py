@@ -683,7 +683,9 @@ def _evaluate(
             trace.alive[:, k] = alive
             if config.detect_robot_contacts:
                 # A collision is a world's event: every robot of that world is marked.
-                trace.robot_contact |= (running & env.robot_collision.numpy().astype(bool))[:, None]
+                touching = running & env.robot_collision.numpy().astype(bool)
+                trace.robot_contact |= touching[:, None]
+                trace.robot_contact_time[touching & np.isnan(trace.robot_contact_time)] = time[k]
             pose = env.payload_poses.numpy()
             velocity = env.payload_velocities.numpy()
             trace.payload_position[:, k] = pose[:, :3]
@@ -771,11 +773,13 @@ def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
         robot_fallen=np.zeros((W, R), dtype=bool),
         robot_contact=np.zeros((W, R), dtype=bool),
         unstable=np.zeros(W, dtype=bool),
+        robot_contact_time=np.full(W, np.nan),
     )
 
 
 def _take(trace: metrics.EpisodeTraces, worlds: slice, time: np.ndarray) -> metrics.EpisodeTraces:
-    fields = {name: getattr(trace, name)[worlds] for name in metrics.EpisodeTraces.__dataclass_fields__ if name != "time"}
+    fields = {name: None if getattr(trace, name) is None else getattr(trace, name)[worlds]
+              for name in metrics.EpisodeTraces.__dataclass_fields__ if name != "time"}
     return metrics.EpisodeTraces(time=time, **fields)
 
 
