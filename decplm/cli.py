@@ -368,7 +368,7 @@ def _cmd_eval_plm(args: argparse.Namespace) -> None:
     policy = _make_plm_policy(args.policy)
     context = _evaluation_context(args.policy, args.low_level)
     context.update(reference_gains(args.policy, args.reference_hold_gain, args.reference_feedforward,
-                                   args.reference_tangential_hold_gain, args.reference_grip_gain))
+                                   args.reference_tangential_hold_gain))
     context.update(arm_reference_overrides(args.arm_reference))
     config = EvaluationConfig(
         payload=args.payload, robot_count=args.robots, mass=args.mass, episodes=args.episodes, world_count=args.worlds,
@@ -446,8 +446,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             ood_files=tuple(args.ood_files), lose_team_sizes=tuple(args.lose_robots), lose_time=args.lose_robot,
             solver=solver_overrides(args.solver) or None, batch_jobs=not args.separate_jobs,
         )
-        gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain,
-                                args.reference_grip_gain)
+        gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains, arm_reference_overrides(args.arm_reference))
         jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
         for line in skipped_jobs(config):
@@ -734,8 +733,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "velocity it commands (default 0: it stands and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="--policy reference: its base hold along the "
                    "payload's face [1/s] (default 0: a drift along the face is left alone)")
-    p.add_argument("--reference-grip-gain", type=float, help="--policy reference: its grip loop [m/(N s)], each pad pressing "
-                   "for its own load (default 0: a fixed squeeze; PLMEnvConfig.arm_reference_grip_gain)")
     p.add_argument("--replay", type=_usd_output, help="write the first episode as time-sampled USD to this .usda, .usdc or "
                    ".usd file (and a PNG snapshot beside it)")
     p.add_argument("--diagnose", type=_names_among(_DIAGNOSES), metavar="drops,tracking",
@@ -794,7 +791,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "and holds)")
     p.add_argument("--reference-tangential-hold-gain", type=float, help="the swept reference's base hold along the payload's "
                    "face [1/s] (default 0)")
-    p.add_argument("--reference-grip-gain", type=float, help="the swept reference's grip loop [m/(N s)] (default 0: a fixed squeeze)")
     p.add_argument("--arm-reference", default=None, metavar="JSON", help="arm-reference settings every swept policy runs with "
                    'instead of its own, e.g. \'{"arm_squeeze_reference": 0.03}\' (an A/B of a reference setting on trained teams; '
                    "each row's arm_reference names what ran)")

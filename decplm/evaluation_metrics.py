@@ -73,8 +73,7 @@ class EpisodeTraces:
         robot_fallen: ``(E, R)`` bool, the robot fell.
         robot_contact: ``(E, R)`` bool, the robot touched another robot.
         unstable: ``(E,)`` bool, the simulation went non-finite or exploded (reported apart).
-        robot_contact_time: ``(E,)`` episode time [s] at which robots of the episode first touched (NaN: never);
-            None where the recording did not keep it.
+        robot_contact_time: ``(E,)`` episode time [s] at which robots of the episode first touched (NaN: never).
     """
 
     time: np.ndarray
@@ -90,7 +89,7 @@ class EpisodeTraces:
     robot_fallen: np.ndarray
     robot_contact: np.ndarray
     unstable: np.ndarray
-    robot_contact_time: np.ndarray | None = None
+    robot_contact_time: np.ndarray
 
     @property
     def episode_count(self) -> int:
@@ -249,7 +248,5 @@ def concatenate(parts: list[EpisodeTraces]) -> EpisodeTraces:
     """Episodes of several recordings with the same time axis, as one."""
     if not parts:
         raise ValueError("no traces to concatenate")
-    names = [name for name in EpisodeTraces.__dataclass_fields__ if name != "time"]
-    fields = {name: None if any(getattr(p, name) is None for p in parts) else np.concatenate([getattr(p, name) for p in parts])
-              for name in names}
+    fields = {name: np.concatenate([getattr(p, name) for p in parts]) for name in EpisodeTraces.__dataclass_fields__ if name != "time"}
     return EpisodeTraces(time=parts[0].time, **fields)

@@ -144,11 +144,9 @@ def check_robot_loss_time(seconds: float, episode_length: float, robot_count: in
         raise DecplmError(f"losing a robot needs a team of at least {MIN_ROBOTS} robots, got {robot_count}")
 
 
-def reference_gains(
-    policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None, grip: float | None = None
-) -> dict:
-    """The IK reference's base hold, carry feed-forward, hold along the face and grip loop ``--reference-hold-gain`` /
-    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` / ``--reference-grip-gain`` ask for (None: as shipped), as
+def reference_gains(policy: str, hold_gain: float | None, feedforward: float | None, tangential: float | None = None) -> dict:
+    """The IK reference's base hold, carry feed-forward and hold along the face ``--reference-hold-gain`` /
+    ``--reference-feedforward`` / ``--reference-tangential-hold-gain`` ask for (None: as shipped), as
     :class:`EvaluationConfig` fields; only for ``policy`` ``reference``: a trained policy keeps the values it was
     trained with (they are part of what its actions mean).
 
@@ -157,12 +155,11 @@ def reference_gains(
     """
     flags = {"arm_reference_base_hold_gain": ("--reference-hold-gain", hold_gain),
              "arm_reference_feedforward": ("--reference-feedforward", feedforward),
-             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential),
-             "arm_reference_grip_gain": ("--reference-grip-gain", grip)}
+             "arm_reference_tangential_hold_gain": ("--reference-tangential-hold-gain", tangential)}
     gains = {name: value for name, (_, value) in flags.items() if value is not None}
     if gains and policy != "reference":
         raise DecplmError(
-            "--reference-hold-gain, --reference-feedforward, --reference-tangential-hold-gain and --reference-grip-gain set the reference's gains "
+            "--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the reference's gains "
             "(--policy reference); a trained policy is evaluated with the gains it was trained with"
         )
     for name, value in gains.items():
@@ -778,8 +775,7 @@ def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
 
 
 def _take(trace: metrics.EpisodeTraces, worlds: slice, time: np.ndarray) -> metrics.EpisodeTraces:
-    fields = {name: None if getattr(trace, name) is None else getattr(trace, name)[worlds]
-              for name in metrics.EpisodeTraces.__dataclass_fields__ if name != "time"}
+    fields = {name: getattr(trace, name)[worlds] for name in metrics.EpisodeTraces.__dataclass_fields__ if name != "time"}
     return metrics.EpisodeTraces(time=time, **fields)
 
 

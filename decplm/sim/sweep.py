@@ -233,8 +233,8 @@ def check_sweep(
 
     gains = reference_gains or {}
     if gains and all(spec != "reference" for _, spec in config.policies):
-        raise DecplmError("--reference-hold-gain, --reference-feedforward, --reference-tangential-hold-gain and --reference-grip-gain "
-                          "set the IK reference's gains, and no swept policy is the reference: add --policy NAME=reference")
+        raise DecplmError("--reference-hold-gain, --reference-feedforward and --reference-tangential-hold-gain set the IK "
+                          "reference's gains, and no swept policy is the reference: add --policy NAME=reference")
     check_contact_height(config)
     check_ood_files(config)
 
