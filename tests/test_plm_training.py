@@ -432,6 +432,32 @@ def test_init_takes_the_networks_and_annealing_stage_but_not_the_counters(traine
     assert runner.env.plm_env.phase == 2 and observation.contact_frame_update_rate == 5.0 and not observation.cf_init
 
 
+def test_a_warm_started_run_records_its_lineage_through_saves_resumes_and_further_warm_starts(trained_runs, tmp_path):
+    """``--init`` records what it started from (file, hash, iteration, phases), a checkpoint saved and resumed keeps
+    it, and a warm start from that checkpoint nests it: :func:`lineage` lists the runs oldest first."""
+    from decplm.checkpoints import file_sha256
+    from decplm.train.plm import lineage
+
+    runner, run_dir, _ = trained_runs["mappo-const+,cf+"]
+    first = run_dir / "checkpoints" / "last.pt"
+    parent = load_checkpoint(first)
+    assert lineage(parent)[0]["source"] is None and len(lineage(parent)) == 1  # a fresh policy: no warm start
+    config = small_config(curriculum=CurriculumConfig(start_phase=3, auto_advance=False))
+    warm = PLMRunner(runner.env, config, tmp_path / "warm")
+    warm.initialize_from(first)
+    torch.save(warm.state_dict(), tmp_path / "warm.pt")
+    resumed = PLMRunner(runner.env, config, tmp_path / "resumed")
+    resumed.load(tmp_path / "warm.pt")
+    assert resumed.warm_start == warm.warm_start
+    again = PLMRunner(runner.env, config, tmp_path / "again")
+    again.initialize_from(tmp_path / "warm.pt")
+    runs = lineage(again.state_dict())
+    assert [run["source"] for run in runs] == [str(first), str(tmp_path / "warm.pt"), None]
+    assert runs[0]["sha256"] == file_sha256(first) and runs[1]["sha256"] == file_sha256(tmp_path / "warm.pt")
+    assert runs[0]["iteration"] == parent["iteration"] and runs[0]["switches"] == [list(s) for s in parent["curriculum"]["switches"]]
+    assert runs[1]["iteration"] == 0 and runs[1]["phase"] == 3 and runs[2]["iteration"] == 0
+
+
 def test_init_noise_config_restarts_the_exploration_noise_and_keeps_the_weights(trained_runs, tmp_path):
     runner, run_dir, _ = trained_runs["mappo-const+,cf+"]
     checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")

@@ -41,21 +41,25 @@ def test_shipped_locomotion_policy_stands_when_told_to(policy):
 
 
 def test_shipped_team_went_through_the_curriculum_and_pinches_the_100kg_box():
-    """``high_level.pt`` (weights only, its low level bundled) switched phases 1 -> 2 -> 3 by the success rule and
-    still pinches in this environment: deterministic, 4 phase-1 worlds, pads on the immovable box at 3 s."""
+    """``high_level.pt`` (weights only, its low level bundled) comes from a run that switched phases 1 -> 2 -> 3 by
+    the success rule, fine-tuned in phase 3 (its lineage says so), and still pinches in this environment:
+    deterministic, 4 phase-1 worlds, pads on the immovable box at 3 s."""
     import tempfile
 
     from decplm.sim.evaluation import MLPPolicy
     from decplm.sim.low_level import FrozenLocomotionController
     from decplm.sim.plm_env import PLMEnv, PLMEnvConfig
     from decplm.train.checkpoint import load_checkpoint
+    from decplm.train.plm import lineage
     from decplm.train.plm_task import training_scene_config
     from decplm.usd.scene import write_scene_usd
 
     path = SHIPPED / "high_level.pt"
     checkpoint = load_checkpoint(path)
     assert checkpoint["algorithm"] is None
-    assert [switch[1:] for switch in checkpoint["curriculum"]["switches"]] == [[1, 2], [2, 3]]
+    base, fine_tune = lineage(checkpoint)
+    assert [switch[1:] for switch in base["switches"]] == [[1, 2], [2, 3]] and base["sha256"]
+    assert fine_tune["phase"] == 3 and fine_tune["switches"] == [] and fine_tune["iteration"] > 0
     with tempfile.TemporaryDirectory() as tmp:
         scene = write_scene_usd(Path(tmp) / "scene.usda", training_scene_config(2))
         env = PLMEnv(scene, PLMEnvConfig(world_count=4, device="cpu", phase=1, seed=3),

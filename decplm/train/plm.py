@@ -53,6 +53,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from decplm.checkpoints import file_sha256
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels.action_layout import per_action
 from decplm.time_limit import clock
@@ -614,6 +615,8 @@ class PLMRunner(Runner):
 
             low_level = low_level_bundle(config.low_level_policy)
         self.low_level = low_level
+        self.warm_start: dict[str, Any] | None = None
+        """What this run's networks started from (:func:`warm_start_record`), None for a fresh policy."""
         self.curriculum = CurriculumState(phase=config.curriculum.start_phase)
         self._applied: tuple[int, float, bool] | None = None
         actor = self.actor_critic.actor
@@ -705,6 +708,8 @@ class PLMRunner(Runner):
         checkpoint["plm"] = self.plm_config.to_dict()
         if self.low_level is not None:
             checkpoint["low_level"] = self.low_level
+        if self.warm_start is not None:
+            checkpoint["warm_start"] = self.warm_start
         return checkpoint
 
     def load(self, path: Path | str) -> None:
@@ -714,6 +719,7 @@ class PLMRunner(Runner):
             self.curriculum = CurriculumState.from_dict(checkpoint["curriculum"])
         if isinstance(checkpoint.get("low_level"), dict):
             self.low_level = checkpoint["low_level"]
+        self.warm_start = checkpoint.get("warm_start")
         self._set_phase_noise(restart=False)  # the restored phase's ceiling over the restored noise
         # The env's physics state is not in the checkpoint: the resumed run starts fresh episodes in the
         # restored phase and contact-frame mode.
@@ -735,6 +741,7 @@ class PLMRunner(Runner):
         if noise not in INIT_NOISE_CHOICES:
             raise DecplmError(f"init noise must be one of {', '.join(INIT_NOISE_CHOICES)}; got {noise!r}")
         checkpoint = load_checkpoint(path, map_location=self.device)
+        self.warm_start = warm_start_record(checkpoint, path)
         actor = self.actor_critic.actor
         fresh_log_std = actor.log_std.detach().clone()
         if checkpoint["agent_count"] != self.env.agent_count:
@@ -761,6 +768,38 @@ class PLMRunner(Runner):
         if saved is not None:
             self.curriculum.anneal_stage = int(saved["anneal_stage"])
             self.curriculum.stage_iterations = int(saved["stage_iterations"])
+
+
+def warm_start_record(checkpoint: dict[str, Any], path: Path | str) -> dict[str, Any]:
+    """What a run warm-started (``--init``) from ``path`` records in its checkpoints as ``warm_start``: the file
+    (path and SHA-256), the commit and iteration it was saved at, its team size, its curriculum's phase and
+    switches, and the record of its own warm start (``warm_start``, None for a run from a fresh policy), so a
+    fine-tuned checkpoint carries its whole lineage: ``decplm.train.plm.lineage`` lists it."""
+    curriculum = checkpoint.get("curriculum") or {}
+    return {
+        "source": str(path),
+        "sha256": file_sha256(path),
+        "git_commit": checkpoint.get("git_commit"),
+        "iteration": checkpoint.get("iteration"),
+        "agent_count": checkpoint.get("agent_count"),
+        "phase": curriculum.get("phase"),
+        "switches": [list(switch) for switch in curriculum.get("switches", [])],
+        "warm_start": checkpoint.get("warm_start"),
+    }
+
+
+def lineage(checkpoint: dict[str, Any]) -> list[dict[str, Any]]:
+    """The runs behind ``checkpoint``, oldest first: each warm start's record (:func:`warm_start_record`, without
+    its nested ``warm_start``), then the checkpoint's own run (``source`` None: its phase, switches, iteration)."""
+    own = checkpoint.get("curriculum") or {}
+    runs = [{"source": None, "sha256": None, "git_commit": checkpoint.get("git_commit"),
+             "iteration": checkpoint.get("iteration"), "agent_count": checkpoint.get("agent_count"),
+             "phase": own.get("phase"), "switches": [list(switch) for switch in own.get("switches", [])]}]
+    record = checkpoint.get("warm_start")
+    while record is not None:
+        runs.append({key: value for key, value in record.items() if key != "warm_start"})
+        record = record.get("warm_start")
+    return runs[::-1]
 
 
 ACTOR_STATE_PREFIXES = ("actor.", "policy_normalizer.")
