@@ -448,7 +448,10 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains, arm_reference_overrides(args.arm_reference))
-        jobs = pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
+        def pending():
+            return pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
+
+        jobs = pending()
         for line in skipped_jobs(config):
             print(f"decplm: sweep: {line}")
         print(f"decplm: sweep: {len(jobs)} jobs to run ({args.episodes} episodes each), results in {out / 'sweep.csv'}")
@@ -461,7 +464,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
             limit = None if args.time_limit is None else time_limit.TimeLimit(args.time_limit, start=COMMAND_START)
             run_sweep(config, out, lambda name, spec: _make_plm_policy(spec), commit=git_commit(), on_job=on_job,
                       training_context=context, time_limit=limit)
-            bar.update(bar.total - bar.n)
+            bar.update(len(jobs) - len(pending()) - bar.n)  # the jobs done: short of all where the time limit stopped it
     if not (out / "sweep.csv").exists():
         raise DecplmError(f"no sweep results in {out / 'sweep.csv'}")
     for path in write_sweep_outputs(out / "sweep.csv", out):

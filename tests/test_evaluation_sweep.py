@@ -131,7 +131,8 @@ def test_a_time_limit_starts_only_the_batches_that_fit_and_the_same_call_goes_on
     # 2 robots x 2 configurations: 40 s; then 3 robots: 30 s, expected 1.5 x 10 x 3 + 5 = 50 s; then 4 robots: 40 s
     run_sweep(config, tmp_path, lambda name, spec: None, time_limit=time_limit.TimeLimit(100.0, start=0.0))
     assert [(r["robots"], r["mass"]) for r in read_rows(tmp_path / "sweep.csv")] == [(2, 2.0), (2, 5.0), (3, 2.0)]
-    assert "stopped before the time limit with 1 of 4 jobs to run" in capsys.readouterr().out  # 30 s left < 65 s
+    # On stderr, beside the progress bar: the CLI silences stdout's descriptor while jobs run. 30 s left < 65 s.
+    assert "stopped before the time limit with 1 of 4 jobs to run" in capsys.readouterr().err
     run_sweep(config, tmp_path, lambda name, spec: None, time_limit=time_limit.TimeLimit(100.0, start=now[0]))
     assert [(r["robots"], r["mass"]) for r in read_rows(tmp_path / "sweep.csv")][3:] == [(4, 2.0)]
     with pytest.raises(ValueError, match="positive number of seconds"):

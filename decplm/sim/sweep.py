@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -445,8 +446,9 @@ def run_sweep(
     for batch in job_batches(jobs) if config.batch_jobs else [[job] for job in jobs]:
         job = batch[0]
         if time_limit is not None and not batch_fits(time_limit, cost, len(batch) * job["robots"]):
+            # stderr: the CLI silences file descriptor 1 while the jobs run (MuJoCo-Warp's native printf)
             print(f"decplm: sweep: stopped before the time limit with {len(jobs) - index} of {len(jobs)} jobs to run; "
-                  "the same command goes on where it stopped")
+                  "the same command goes on where it stopped", file=sys.stderr)
             break
         evaluation = EvaluationConfig(
             payload=job["payload"], robot_count=job["robots"], mass=job["mass"] if len(batch) == 1 else None,
