@@ -775,31 +775,27 @@ def warm_start_record(checkpoint: dict[str, Any], path: Path | str) -> dict[str,
     (path and SHA-256), the commit and iteration it was saved at, its team size, its curriculum's phase and
     switches, and the record of its own warm start (``warm_start``, None for a run from a fresh policy), so a
     fine-tuned checkpoint carries its whole lineage: ``decplm.train.plm.lineage`` lists it."""
-    curriculum = checkpoint.get("curriculum") or {}
-    return {
-        "source": str(path),
-        "sha256": file_sha256(path),
-        "git_commit": checkpoint.get("git_commit"),
-        "iteration": checkpoint.get("iteration"),
-        "agent_count": checkpoint.get("agent_count"),
-        "phase": curriculum.get("phase"),
-        "switches": [list(switch) for switch in curriculum.get("switches", [])],
-        "warm_start": checkpoint.get("warm_start"),
-    }
+    return {"source": str(path), "sha256": file_sha256(path), **_run_summary(checkpoint),
+            "warm_start": checkpoint.get("warm_start")}
 
 
 def lineage(checkpoint: dict[str, Any]) -> list[dict[str, Any]]:
     """The runs behind ``checkpoint``, oldest first: each warm start's record (:func:`warm_start_record`, without
     its nested ``warm_start``), then the checkpoint's own run (``source`` None: its phase, switches, iteration)."""
-    own = checkpoint.get("curriculum") or {}
-    runs = [{"source": None, "sha256": None, "git_commit": checkpoint.get("git_commit"),
-             "iteration": checkpoint.get("iteration"), "agent_count": checkpoint.get("agent_count"),
-             "phase": own.get("phase"), "switches": [list(switch) for switch in own.get("switches", [])]}]
+    runs = [{"source": None, "sha256": None, **_run_summary(checkpoint)}]
     record = checkpoint.get("warm_start")
     while record is not None:
         runs.append({key: value for key, value in record.items() if key != "warm_start"})
         record = record.get("warm_start")
     return runs[::-1]
+
+
+def _run_summary(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint's place in its run: commit, iteration, team size, curriculum phase and switches."""
+    curriculum = checkpoint.get("curriculum") or {}
+    return {"git_commit": checkpoint.get("git_commit"), "iteration": checkpoint.get("iteration"),
+            "agent_count": checkpoint.get("agent_count"), "phase": curriculum.get("phase"),
+            "switches": [list(switch) for switch in curriculum.get("switches", [])]}
 
 
 ACTOR_STATE_PREFIXES = ("actor.", "policy_normalizer.")
