@@ -750,3 +750,45 @@ def test_the_shipped_training_banks_are_the_planners_and_spare_a_fresh_cache_the
     monkeypatch.setattr(contact_bank, "sample_box_contact_sets", no_planning)
     bank = contact_bank.sample_box_bank(**args, cache_dir=tmp_path)
     assert bank.pl_T_cf.shape == (128, robots, 4, 4) and not any(tmp_path.iterdir())
+
+
+def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_path, bank_cache):
+    """``training_payload`` as a list: the worlds split by share, one scene and seed each (the box with its bank, the
+    log with its planned set), one batch for the trainer, success pooled over the payloads by count."""
+    from decplm.sim.torch_bridge import MixedPLMTrainingEnv
+
+    assert PLMTrainingConfig(training_payload=["box", "log"], world_count=5).training_world_counts() == (3, 2)
+    assert PLMTrainingConfig(training_payload=("box", "log", "barrel"), training_payload_shares=(1, 1, 2), world_count=8).training_world_counts() == (2, 2, 4)
+    assert PLMTrainingConfig(training_payload=("box", "log"), training_payload_shares=(1000, 1), world_count=3).training_world_counts() == (2, 1)
+    for bad, match in (({"training_payload": ["box", "box"]}, "names a payload twice"), ({"training_payload": []}, "names no payload"),
+                       ({"training_payload": ["box", "lgo"]}, "must be one of"), ({"training_payload": ["box", "log"], "training_payload_shares": (1,)}, "one positive share"),
+                       ({"training_payload": ["box", "log", "couch"], "world_count": 2}, "at least one world each")):
+        with pytest.raises(DecplmError, match=match):
+            small_config(**bad)
+    config = small_config(training_payload=["box", "log"], world_count=3, runner=replace(small_config().runner, max_iterations=1))
+    assert PLMTrainingConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    env = make_env(config, tmp_path, bank_cache)
+    assert isinstance(env, MixedPLMTrainingEnv) and env.names == ("box", "log") and env.world_counts == (2, 1)
+    box, log = (part.plm_env for part in env.parts)
+    assert box.bank.pl_T_cf.shape[:2] == (config.contact_set_count, 2) and not np.any(box.payload_roll_axis)
+    assert log.bank.pl_T_cf.shape[:2] == (1, 2) and np.any(log.payload_roll_axis)
+    assert (box.config.seed, log.config.seed) == (config.seed, config.seed + 1)
+    assert "log" in (tmp_path / "training_scene_2r_1.usda").read_text().lower()
+    observations = env.reset()
+    assert observations["policy"].shape == (3, 2, ACTOR_OBSERVATION_SIZE)
+    # The pooled measures against each part's, weighed by hand.
+    for part in env.parts:
+        for name, value in {"pinch_sum": 1.5, "pinch_count": 2.0, "lift_sum": 0.0, "lift_count": 0.0}.items():
+            part._tallies[name].fill_(value)
+    env.parts[1]._tallies["pinch_sum"].fill_(0.0)
+    env.parts[1]._tallies["pinch_count"].fill_(6.0)
+    metrics = env.success_metrics()
+    assert metrics["pinch_contact_share"] == pytest.approx(1.5 / 8.0) and metrics["pinch_contact_count"] == 8.0
+    assert metrics["box/pinch_contact_share"] == 0.75 and metrics["log/pinch_contact_share"] == 0.0
+    assert math.isnan(metrics["lift_success_share"]) and metrics["lift_success_count"] == 0.0
+    runner = train_plm(env, config, tmp_path)
+    assert runner.iteration == 1
+    from decplm.train.curves import read_scalars
+
+    logged = read_scalars(tmp_path)
+    assert {"curriculum/phase1/box/pinch_contact_count", "curriculum/phase1/log/pinch_contact_count", "curriculum/phase1/pinch_contact_count"} <= set(logged)

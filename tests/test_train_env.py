@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, SupportsStateDict, VecEnv
@@ -198,3 +199,39 @@ def test_rollout_of_a_zero_copy_env_equals_that_of_a_copying_env(tmp_path):
     assert torch.equal(copying.policy_observations, zero_copy.policy_observations)
     assert torch.equal(copying.critic_observations, zero_copy.critic_observations)
     assert torch.equal(copying.returns, zero_copy.returns)
+
+
+def test_concatenated_envs_step_as_their_parts_would_alone_and_resume():
+    """``ConcatVecEnv``: the same worlds, actions and results as stepping each part by itself, extras side by side,
+    a state that restores every part, and parts that the trainer would see differently refused."""
+    from decplm.train.env import ConcatVecEnv
+
+    def parts():
+        return [TargetReachingEnv(3, agent_count=2, episode_length=4, seed=1), TargetReachingEnv(2, agent_count=2, episode_length=4, seed=2)]
+
+    alone, mixed = parts(), ConcatVecEnv(parts())
+    assert isinstance(mixed, VecEnv) and mixed.world_count == 5 and mixed.world_counts == (3, 2)
+    first = mixed.reset()
+    expected = [part.reset() for part in alone]
+    torch.testing.assert_close(first[CRITIC], torch.cat([e[CRITIC] for e in expected]))
+    generator = torch.Generator().manual_seed(0)
+    for step in range(6):
+        if step == 3:  # a resume mid-run: the state of both parts comes back
+            state = mixed.state_dict()
+            mixed = ConcatVecEnv(parts())
+            mixed.load_state_dict(state)
+        actions = torch.rand(5, 2, 2, generator=generator) * 2 - 1
+        got = mixed.step(actions)
+        want = [alone[0].step(actions[:3]), alone[1].step(actions[3:])]
+        for k in (1, 2, 3):
+            torch.testing.assert_close(got[k], torch.cat([w[k] for w in want]))
+        torch.testing.assert_close(got[0][POLICY], torch.cat([w[0][POLICY] for w in want]))
+        extras = got[4]
+        assert extras["reward_term_names"] == alone[0].reward_term_names
+        torch.testing.assert_close(extras["reward_terms"], torch.cat([w[4]["reward_terms"] for w in want]))
+        torch.testing.assert_close(extras["final_observation"][CRITIC], torch.cat([w[4]["final_observation"][CRITIC] for w in want]))
+        torch.testing.assert_close(extras["episode_stats"]["success"], torch.cat([w[4]["episode_stats"]["success"] for w in want]))
+    with pytest.raises(ValueError, match="differs from environment 0 in agent_count, observation_layout"):
+        ConcatVecEnv([TargetReachingEnv(2, agent_count=2), TargetReachingEnv(2, agent_count=3)])
+    with pytest.raises(ValueError, match="cannot be loaded into 2"):
+        ConcatVecEnv(parts()).load_state_dict({"parts": [{}]})

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import torch
 import warp as wp
 
-from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm
+from decplm.train.env import CRITIC, POLICY, ConcatVecEnv, ObservationLayout, ObservationTerm
 
 
 class WarpEnv(Protocol):
@@ -216,3 +216,58 @@ class PLMTrainingEnv(TorchVecEnv):
             "lift_raised_height": share(host["raised_sum"], host["lift_count"]),
             "lift_commanded_height": share(host["commanded_sum"], host["lift_count"]),
         }
+
+
+class MixedPLMTrainingEnv(ConcatVecEnv):
+    """Several :class:`PLMTrainingEnv` (one payload each) trained as one batch, with the curriculum hooks.
+
+    Every hook goes to every part; the success measures are pooled over the parts, each share weighed by how many
+    checks it stands on, and each part's also reported under its name (``"<name>/lift_success_share"``, ...).
+
+    Args:
+        parts: the environments, side by side (:class:`~decplm.train.env.ConcatVecEnv`).
+        names: one name per part, e.g. its payload.
+    """
+
+    SHARE_COUNTS: ClassVar[dict[str, str]] = {
+        "pinch_contact_share": "pinch_contact_count",
+        "lift_success_share": "lift_success_count",
+        "lift_raised_height": "lift_success_count",
+        "lift_commanded_height": "lift_success_count",
+    }
+    """Each pooled measure and the count it is weighed by (what :meth:`PLMTrainingEnv.success_metrics` reports)."""
+
+    def __init__(self, parts: list[PLMTrainingEnv], names: list[str]):
+        super().__init__(parts)
+        if len(names) != len(parts) or len(set(names)) != len(names):
+            raise ValueError(f"{len(parts)} environments need as many distinct names, got {names}")
+        self.names = tuple(names)
+
+    def set_phase(self, phase: int) -> None:
+        for part in self.parts:
+            part.set_phase(phase)
+
+    def set_contact_frame_observation(self, update_rate: float, masked: bool) -> None:
+        for part in self.parts:
+            part.set_contact_frame_observation(update_rate, masked)
+
+    def prepare_rollout(self) -> None:
+        for part in self.parts:
+            part.prepare_rollout()
+
+    def set_lift_mass_warmup(self, start_range: tuple[float, float] | None, fraction: float) -> None:
+        for part in self.parts:
+            part.set_lift_mass_warmup(start_range, fraction)
+
+    def success_metrics(self) -> dict[str, float]:
+        each = [part.success_metrics() for part in self.parts]
+        pooled: dict[str, float] = {}
+        for count_name in sorted(set(self.SHARE_COUNTS.values())):
+            pooled[count_name] = sum(metrics[count_name] for metrics in each)
+        for name, count_name in self.SHARE_COUNTS.items():
+            weighed = [(metrics[name], metrics[count_name]) for metrics in each if metrics[count_name] > 0 and math.isfinite(metrics[name])]
+            total = sum(count for _, count in weighed)
+            pooled[name] = sum(value * count for value, count in weighed) / total if total > 0 else math.nan
+        for part_name, metrics in zip(self.names, each):
+            pooled.update({f"{part_name}/{name}": value for name, value in metrics.items()})
+        return pooled

@@ -182,3 +182,85 @@ class SupportsStateDict(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore what :meth:`state_dict` returned."""
         ...
+
+
+class ConcatVecEnv:
+    """Several :class:`VecEnv` stepped as one, their worlds side by side (the first's worlds first).
+
+    The parts must agree on what the trainer sees: agents per world, action size, observation layout, reward terms
+    and their weights. Each step splits the actions by world, steps every part and concatenates what they return
+    along the world axis (copies: the parts' own tensors are views that the next step overwrites anyway). What makes
+    the parts differ (a payload, a scene) is theirs: e.g. a team trained on a box and a log at once
+    (:attr:`decplm.train.plm.PLMTrainingConfig.training_payload`).
+
+    Args:
+        parts: the environments, at least one, on one device.
+
+    Raises:
+        ValueError: the parts disagree on agents, action size, observation layout or device.
+    """
+
+    def __init__(self, parts: list[VecEnv]):
+        if not parts:
+            raise ValueError("ConcatVecEnv needs at least one environment")
+        first = parts[0]
+        for index, part in enumerate(parts[1:], start=1):
+            mismatch = [name for name in ("agent_count", "action_size", "device") if getattr(part, name) != getattr(first, name)]
+            if part.observation_layout != first.observation_layout:
+                mismatch.append("observation_layout")
+            if mismatch:
+                raise ValueError(f"environment {index} differs from environment 0 in {', '.join(mismatch)}: "
+                                 "the parts of a ConcatVecEnv must look alike to the trainer")
+        self.parts = list(parts)
+        self.world_counts = tuple(part.world_count for part in parts)
+        self.world_count = sum(self.world_counts)
+        self.agent_count = first.agent_count
+        self.action_size = first.action_size
+        self.device = first.device
+        self.observation_layout = first.observation_layout
+
+    @staticmethod
+    def _cat_groups(groups: list[Observations]) -> Observations:
+        return {name: torch.cat([group[name] for group in groups]) for name in groups[0]}
+
+    def reset(self) -> Observations:
+        return self._cat_groups([part.reset() for part in self.parts])
+
+    def step(self, actions: torch.Tensor):
+        results = [part.step(chunk) for part, chunk in zip(self.parts, torch.split(actions, self.world_counts))]
+        observations = self._cat_groups([result[0] for result in results])
+        reward, terminated, truncated = (torch.cat([result[k] for result in results]) for k in (1, 2, 3))
+        return observations, reward, terminated, truncated, self._cat_extras([result[4] for result in results])
+
+    def _cat_extras(self, extras: list[dict[str, Any]]) -> dict[str, Any]:
+        """The parts' extras side by side: per-world tensors concatenated, per-run facts (term names, term
+        weights) taken from the first part, which must share them."""
+        out: dict[str, Any] = {}
+        for key, value in extras[0].items():
+            values = [extra.get(key) for extra in extras]
+            if any(other is None for other in values):
+                continue  # only what every part reports
+            if key in ("reward_term_names", "reward_term_weights"):
+                out[key] = value
+            elif isinstance(value, torch.Tensor):
+                out[key] = torch.cat(values)
+            elif isinstance(value, dict):
+                out[key] = {name: torch.cat([v[name] for v in values]) for name in value if all(name in v for v in values)}
+        names = [extra.get("reward_term_names") for extra in extras]
+        if any(tuple(other or ()) != tuple(names[0] or ()) for other in names):
+            raise ValueError(f"the parts of a ConcatVecEnv report different reward terms: {names}")
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        states = [part.state_dict() if isinstance(part, SupportsStateDict) else {} for part in self.parts]
+        return {"parts": states} if any(states) else {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        states = state.get("parts") if state else None
+        if not states:
+            return
+        if len(states) != len(self.parts):
+            raise ValueError(f"a state of {len(states)} environments cannot be loaded into {len(self.parts)}")
+        for part, part_state in zip(self.parts, states):
+            if isinstance(part, SupportsStateDict):
+                part.load_state_dict(part_state)

@@ -259,14 +259,21 @@ class PLMTrainingConfig:
     (:data:`decplm.sim.contact_bank.TRAINING_MAX_PAD_FORCE`, whose value is the default, says why). None keeps every
     set the force-closure LP passes: the paper's rule ("randomly sampled on its surface subject to force-closure
     feasibility"). Unused for another ``training_payload``."""
-    training_payload: str = "box"
+    training_payload: str | tuple[str, ...] = "box"
     """What the team trains on: ``box`` (the paper's: the box for the team size, with ``contact_set_count`` random
     force-closure contact sets), or another payload (``log``, ``barrel``, ``couch`` or a payload ``.usd`` file) with
     the one contact set the scene plans on it, the robots' random start offsets varying the rest; a mesh file (OBJ,
     STL, PLY, OFF, glTF / GLB, in metres, z up: :mod:`decplm.usd.mesh_payload`) needs ``training_payload_mass``. A box's flat bottom
     resists a couple between the pads that rolls a log, so a box-only policy may learn one
     (evidence: git show 54c4be5:docs/results/plm_gpu_run3.md); a resume may change it (``DECPLM_PLM_CONFIG``), so a
-    training run can alternate payloads between resumes."""
+    training run can alternate payloads between resumes.
+
+    Several payloads (a list, e.g. ``["box", "log"]``) train side by side: the worlds are split between them
+    (:attr:`training_payload_shares`), one scene each, and every rollout and update sees all of them
+    (:class:`decplm.train.env.ConcatVecEnv`)."""
+    training_payload_shares: tuple[float, ...] | None = None
+    """With several ``training_payload``: each one's share of the worlds, in order (positive, normalized); None
+    splits them evenly. Every payload gets at least one world."""
     training_payload_mass: float | None = None
     """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
     3 randomize the mass per world anyway (:attr:`decplm.kernels.randomization.RandomizationConfig.payload_mass_range`)."""
@@ -301,11 +308,49 @@ class PLMTrainingConfig:
         from decplm.usd.payload import PAYLOAD_KINDS
         from decplm.usd.scene import PAYLOAD_FILE_SUFFIXES
 
-        if self.training_payload not in PAYLOAD_KINDS and not str(self.training_payload).lower().endswith(PAYLOAD_FILE_SUFFIXES):
-            raise DecplmError(f"training_payload must be one of {', '.join(PAYLOAD_KINDS)} or a payload file "
-                              f"({', '.join(PAYLOAD_FILE_SUFFIXES)}), got {self.training_payload!r}")
+        if isinstance(self.training_payload, (list, tuple)):
+            object.__setattr__(self, "training_payload", tuple(self.training_payload))
+            if not self.training_payload:
+                raise DecplmError("training_payload names no payload: give one, or a list of several")
+            if len(set(self.training_payload)) != len(self.training_payload):
+                raise DecplmError(f"training_payload names a payload twice: {list(self.training_payload)}")
+        for payload in self.training_payloads:
+            if payload not in PAYLOAD_KINDS and not str(payload).lower().endswith(PAYLOAD_FILE_SUFFIXES):
+                raise DecplmError(f"training_payload must be one of {', '.join(PAYLOAD_KINDS)} or a payload file "
+                                  f"({', '.join(PAYLOAD_FILE_SUFFIXES)}), got {payload!r}")
+        if self.training_payload_shares is not None:
+            shares = tuple(float(share) for share in self.training_payload_shares)
+            object.__setattr__(self, "training_payload_shares", shares)
+            if len(shares) != len(self.training_payloads) or not all(share > 0 for share in shares):
+                raise DecplmError(f"training_payload_shares needs one positive share per training payload "
+                                  f"({list(self.training_payloads)}), got {list(shares)}")
+        if self.world_count < len(self.training_payloads):
+            raise DecplmError(f"{len(self.training_payloads)} training payloads need at least one world each, "
+                              f"got world_count {self.world_count}")
         if self.training_payload_mass is not None and not self.training_payload_mass > 0:
             raise DecplmError(f"training_payload_mass must be a positive mass in kg, got {self.training_payload_mass}")
+
+    @property
+    def training_payloads(self) -> tuple[str, ...]:
+        """``training_payload`` as a tuple (one payload or several)."""
+        payload = self.training_payload
+        return payload if isinstance(payload, tuple) else (payload,)
+
+    def training_world_counts(self) -> tuple[int, ...]:
+        """Worlds each training payload gets, in order: ``training_payload_shares`` of ``world_count`` (even when
+        None), rounded by largest remainder, at least one each; they sum to ``world_count``."""
+        count = len(self.training_payloads)
+        shares = self.training_payload_shares or (1.0,) * count
+        exact = [self.world_count * share / sum(shares) for share in shares]
+        worlds = [int(value) for value in exact]
+        by_remainder = sorted(range(count), key=lambda i: exact[i] - worlds[i], reverse=True)
+        for i in by_remainder[: self.world_count - sum(worlds)]:
+            worlds[i] += 1
+        for i in range(count):  # a tiny share still gets a world, from the largest
+            if worlds[i] == 0:
+                worlds[max(range(count), key=worlds.__getitem__)] -= 1
+                worlds[i] = 1
+        return tuple(worlds)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly nested dict."""

@@ -15,7 +15,7 @@ chosen baseline sees it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from decplm.checkpoints import load_checkpoint
@@ -25,7 +25,7 @@ from decplm.kernels.rewards import RewardConfig
 from decplm.overrides import PLM_CONFIG_ENV, apply_overrides, merge_dicts, read_overrides_file
 from decplm.sim.contact_bank import default_cache_dir, sample_box_bank, training_force_closure
 from decplm.sim.plm_env import LowLevelController, PLMEnv, PLMEnvConfig
-from decplm.sim.torch_bridge import PLMTrainingEnv
+from decplm.sim.torch_bridge import MixedPLMTrainingEnv, PLMTrainingEnv
 from decplm.train.distributed import DistributedContext
 from decplm.train.env import VecEnv
 from decplm.train.plm import (
@@ -61,33 +61,59 @@ def make_plm_training_env(
     config: PLMTrainingConfig,
     device: str,
     work_dir: Path | str,
-    low_level: LowLevelController | None = None,
+    low_level: LowLevelController | dict | str | None = None,
     bank_cache_dir: Path | str | None = "default",
 ) -> VecEnv:
     """The training environment of a run, wrapped for its baseline.
 
     Args:
-        config: the run's configuration (variant, team size, world count, seeds, start phase).
+        config: the run's configuration (variant, team size, world count, seeds, start phase, payloads).
         device: Warp device (``cpu``, ``cuda:0``).
         work_dir: where the training scene USD is written (the run directory).
-        low_level: the frozen locomotion controller; None loads ``config.low_level_policy`` if it names one,
-            else holds the nominal stance (no walking).
+        low_level: the frozen locomotion controller, or the checkpoint (path or bundle) to build it from (needed
+            for several training payloads: one controller per payload's worlds); None loads
+            ``config.low_level_policy`` if it names one, else holds the nominal stance (no walking).
         bank_cache_dir: folder of cached contact-set banks; ``"default"`` for :func:`default_cache_dir`,
             None to plan without a cache.
 
     Returns:
-        A :class:`~decplm.train.env.VecEnv` with the :class:`~decplm.train.plm.CurriculumEnv` hooks.
+        A :class:`~decplm.train.env.VecEnv` with the :class:`~decplm.train.plm.CurriculumEnv` hooks: one
+        :class:`~decplm.sim.torch_bridge.PLMTrainingEnv`, or for several training payloads a
+        :class:`~decplm.sim.torch_bridge.MixedPLMTrainingEnv` of one each (their worlds in ``training_payload``'s
+        order, seeds ``seed``, ``seed + 1``, ...).
 
     Raises:
-        DecplmError: ``config.env`` names a field the training config owns or one that does not exist.
+        DecplmError: ``config.env`` names a field the training config owns or one that does not exist, or a built
+            controller is given for several training payloads.
     """
     owned = sorted(set(config.env) & {"world_count", "device", "seed", "phase", "observation"})
     if owned:
         raise DecplmError(f"env.{owned[0]} is set by the training config (world_count, seed, curriculum, variant), not by env overrides")
-    scene_config = training_scene_config(config.robot_count, config.training_payload, config.training_payload_mass)
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
-    scene_path = write_scene_usd(work_dir / f"training_scene_{config.robot_count}r.usda", scene_config)
+    payloads = config.training_payloads
+    if len(payloads) > 1 and low_level is not None and not isinstance(low_level, (dict, str, Path)):
+        raise DecplmError("several training payloads need the low-level checkpoint (a path or bundle), not one built controller")
+    if low_level is None:
+        low_level = config.low_level_policy or None
+    parts = []
+    for index, (payload, worlds) in enumerate(zip(payloads, config.training_world_counts())):
+        scene_name = f"training_scene_{config.robot_count}r.usda" if len(payloads) == 1 else f"training_scene_{config.robot_count}r_{index}.usda"
+        part_config = replace(config, training_payload=payload, training_payload_shares=None, world_count=worlds, seed=config.seed + index)
+        parts.append(_payload_training_env(part_config, device, work_dir / scene_name, low_level, bank_cache_dir))
+    if len(parts) == 1:
+        return wrap_for_baseline(parts[0], config.baseline)
+    names = [Path(payload).stem if Path(payload).suffix else payload for payload in payloads]
+    if len(set(names)) != len(names):
+        names = [f"{index}:{name}" for index, name in enumerate(names)]
+    return wrap_for_baseline(MixedPLMTrainingEnv(parts, names), config.baseline)
+
+
+def _payload_training_env(config: PLMTrainingConfig, device: str, scene_file: Path, low_level, bank_cache_dir) -> PLMTrainingEnv:
+    """One training payload's environment (``config.training_payload`` a single payload, ``config.world_count`` its
+    worlds): its scene written to ``scene_file``, the box's contact-set bank or the scene's one planned set."""
+    scene_config = training_scene_config(config.robot_count, config.training_payload, config.training_payload_mass)
+    scene_path = write_scene_usd(scene_file, scene_config)
     rate, masked = contact_frame_observation(config, CurriculumState(phase=config.curriculum.start_phase))
     env_config = PLMEnvConfig(
         world_count=config.world_count,
@@ -103,12 +129,12 @@ def make_plm_training_env(
     bank = None  # another payload: the one contact set its scene plans (PLMEnv's default)
     if config.training_payload == "box":
         bank = sample_box_bank(**training_bank_arguments(config, env_config), cache_dir=cache)
-    if low_level is None and config.low_level_policy:
+    if isinstance(low_level, (dict, str, Path)):
         from decplm.sim.low_level import FrozenLocomotionController
 
-        low_level = FrozenLocomotionController.from_checkpoint(config.low_level_policy, config.world_count, config.robot_count, device)
+        low_level = FrozenLocomotionController.from_checkpoint(low_level, config.world_count, config.robot_count, device)
     env = PLMEnv(scene_path, env_config, contact_sets=bank, low_level=low_level)
-    return wrap_for_baseline(PLMTrainingEnv(env, config.success), config.baseline)
+    return PLMTrainingEnv(env, config.success)
 
 
 def check_warm_start(init: str | Path) -> None:
@@ -334,12 +360,7 @@ def train_plm_run(
         # training scene into its own folder; the run's config keeps the run's seed.
         env_config = dataclasses.replace(config, seed=process_seed(config.seed, context.rank))
         work_dir = run.run_dir / f"rank_{context.rank}"
-    low_level = None
-    if bundle is not None:
-        from decplm.sim.low_level import FrozenLocomotionController
-
-        low_level = FrozenLocomotionController.from_checkpoint(bundle, config.world_count, config.robot_count, run.device)
-    env = make_plm_training_env(env_config, run.device, work_dir, low_level=low_level)
+    env = make_plm_training_env(env_config, run.device, work_dir, low_level=bundle)
     train_plm(env, config, run.run_dir, resume=run.resume, init=run.init, low_level=bundle, init_noise=init_noise,
               time_limit_s=time_limit_s, time_limit_start=time_limit_start)
     return run.run_dir / "checkpoints" / "last.pt"
