@@ -792,3 +792,25 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
 
     logged = read_scalars(tmp_path)
     assert {"curriculum/phase1/box/pinch_contact_count", "curriculum/phase1/log/pinch_contact_count", "curriculum/phase1/pinch_contact_count"} <= set(logged)
+    # Team sizes together: one row per robot under the pooled critic, warm-started from the 2-robot run's actor.
+    with pytest.raises(DecplmError, match="needs the team-size-agnostic critic"):
+        small_config(training_payload=["box:2", "box:3"])
+    runner_config = replace(config.runner, model=replace(config.runner.model, critic_kind="pooled"))
+    with pytest.raises(DecplmError, match="is MAPPO's critic"):
+        small_config(baseline="ippo", runner=runner_config)
+    teams = small_config(training_payload=["box:2", "box:3"], world_count=2, runner=runner_config)
+    assert teams.training_groups() == (("box", 2), ("box", 3))
+    team_env = make_env(teams, tmp_path / "teams", bank_cache)
+    assert team_env.names == ("box2", "box3") and team_env.world_count == 1 * 2 + 1 * 3 and team_env.agent_count == 1
+    assert [part.team_size for part in team_env.parts] == [2, 3]
+    critic = team_env.reset()["critic"]
+    present = critic[:, 0, -9:]
+    assert present.sum(-1).tolist() == [1.0, 1.0, 2.0, 2.0, 2.0]  # each row's other robots, of 9 slots
+    team_runner = train_plm(team_env, teams, tmp_path / "teams", init=tmp_path / "checkpoints" / "last.pt")
+    assert team_runner.iteration == 1
+    trained = load_checkpoint(tmp_path / "teams" / "checkpoints" / "last.pt")
+    assert trained["agent_count"] == 1 and trained["warm_start"]["source"] == str(tmp_path / "checkpoints" / "last.pt")
+    started = load_checkpoint(tmp_path / "checkpoints" / "last.pt")["model"]
+    assert not torch.equal(trained["model"]["actor.log_std"], torch.zeros(9)) and set(started) & set(trained["model"])
+    actor = load_plm_actor(tmp_path / "teams" / "checkpoints" / "last.pt", env.observation_layout.groups["policy"], env.action_size)
+    assert actor(torch.zeros(4, 2, ACTOR_OBSERVATION_SIZE)).shape == (4, 2, 9)  # the actor runs any team

@@ -235,3 +235,71 @@ def test_concatenated_envs_step_as_their_parts_would_alone_and_resume():
         ConcatVecEnv([TargetReachingEnv(2, agent_count=2), TargetReachingEnv(2, agent_count=3)])
     with pytest.raises(ValueError, match="cannot be loaded into 2"):
         ConcatVecEnv(parts()).load_state_dict({"parts": [{}]})
+
+
+class _TeamEnv:
+    """A 3-agent stand-in with MAPPO's critic layout: ``[self, other_1, other_2, payload]``, agent r's others
+    the next agents in order."""
+
+    def __init__(self, world_count: int = 2, agent_count: int = 3):
+        self.world_count, self.agent_count, self.action_size, self.device = world_count, agent_count, 2, torch.device("cpu")
+        robot = (ObservationTerm("a", 3), ObservationTerm("b", 1))
+        critic = tuple(ObservationTerm(f"{'self' if k == 0 else f'other_{k}'}/{t.name}", t.size) for k in range(agent_count) for t in robot)
+        self.observation_layout = ObservationLayout({POLICY: robot, CRITIC: (*critic, ObservationTerm("payload", 2))})
+        self.generator = torch.Generator().manual_seed(0)
+        self.last_actions = None
+
+    def _observations(self):
+        policy = torch.randn(self.world_count, self.agent_count, 4, generator=self.generator)
+        payload = torch.randn(self.world_count, 2, generator=self.generator)
+        others = [policy.roll(-k, dims=1) for k in range(self.agent_count)]
+        critic = torch.cat([*others, payload[:, None].expand(-1, self.agent_count, -1)], dim=-1)
+        return {POLICY: policy, CRITIC: critic}
+
+    def reset(self):
+        return self._observations()
+
+    def step(self, actions):
+        self.last_actions = actions.clone()
+        reward = actions.sum(-1)
+        done = torch.tensor([True, False])
+        extras = {"reward_terms": actions.clone(), "reward_term_names": ("x", "y"), "episode_stats": {"s": torch.tensor([1.0, 2.0])},
+                  "final_observation": self._observations(), "episode_counted": torch.tensor([True, False])}
+        return self._observations(), reward, done, ~done, extras
+
+
+def test_flattened_agents_are_rows_with_their_critic_padded_to_the_largest_team():
+    """``FlattenAgentsEnv``: agent r of world w is row 3w + r; its critic input is its own inputs, the others in
+    their slots then zeros, the payload, and which slots hold a robot; a world's flags repeat for its agents."""
+    from decplm.train.env import FlattenAgentsEnv
+    from decplm.train.models import OTHERS_TERM, PRESENT_TERM
+
+    inner = _TeamEnv()
+    env = FlattenAgentsEnv(inner, slots=4)
+    assert (env.world_count, env.agent_count) == (6, 1)
+    names = [term.name for term in env.observation_layout.groups[CRITIC]]
+    assert names == ["self/a", "self/b", OTHERS_TERM, "payload", PRESENT_TERM] and env.observation_layout.size(CRITIC) == 4 + 16 + 2 + 4
+    inner.generator.manual_seed(1)
+    raw = _TeamEnv()
+    raw.generator.manual_seed(1)
+    expected = raw.reset()
+    got = env.reset()
+    critic = got[CRITIC][:, 0]
+    for w in range(2):
+        for r in range(3):
+            row = critic[3 * w + r]
+            torch.testing.assert_close(row[:4], expected[POLICY][w, r])
+            torch.testing.assert_close(row[4:12], torch.cat([expected[POLICY][w, (r + 1) % 3], expected[POLICY][w, (r + 2) % 3]]))
+            assert torch.all(row[12:20] == 0)
+            torch.testing.assert_close(row[20:22], expected[CRITIC][w, r, 12:14])
+            assert row[22:].tolist() == [1.0, 1.0, 0.0, 0.0]
+    torch.testing.assert_close(got[POLICY][:, 0], expected[POLICY].reshape(6, 4))
+    actions = torch.arange(12.0).reshape(6, 1, 2)
+    _, reward, terminated, truncated, extras = env.step(actions)
+    torch.testing.assert_close(inner.last_actions, actions.reshape(2, 3, 2))
+    torch.testing.assert_close(reward, actions.sum(-1))
+    assert terminated.tolist() == [True] * 3 + [False] * 3 and truncated.tolist() == [False] * 3 + [True] * 3
+    assert extras["episode_stats"]["s"].tolist() == [1.0] * 3 + [2.0] * 3 and extras["episode_counted"].tolist() == [True] * 3 + [False] * 3
+    assert extras["reward_terms"].shape == (6, 1, 2) and extras["final_observation"][CRITIC].shape == (6, 1, 26)
+    with pytest.raises(ValueError, match="cannot hold the 2 other agents"):
+        FlattenAgentsEnv(_TeamEnv(), slots=1)

@@ -104,3 +104,43 @@ def test_normalizer_statistics_are_in_the_state_dict(normalize):
     assert ("critic_normalizer.var" in keys) == normalize
     assert "value_normalizer.mean" in keys
     assert math.isinf(model.value_normalizer.clip)
+
+
+def test_the_pooled_critic_reads_any_team_size_and_ignores_order_and_padding():
+    """``critic_kind="pooled"``: the value does not change when the other robots swap slots or when an empty slot
+    holds garbage, does change with a robot added, and its normalizers learn from each row's own inputs only."""
+    from decplm.errors import DecplmError
+    from decplm.train.env import ObservationTerm
+    from decplm.train.models import OTHERS_TERM, PRESENT_TERM, PooledCritic
+
+    terms = (ObservationTerm("self/a", 3), ObservationTerm("self/b", 2), ObservationTerm(OTHERS_TERM, 4 * 5),
+             ObservationTerm("payload", 2), ObservationTerm(PRESENT_TERM, 4))
+    config = ModelConfig(critic_kind="pooled", normalize_observations=True, pooled_encoder_sizes=(8, 6), critic_hidden_sizes=(16,))
+    model = ActorCritic(5, 31, 2, 1, config, critic_terms=terms)
+    critic = model.critic
+    assert isinstance(critic, PooledCritic) and (critic.robot_size, critic.slots, critic.rest_size) == (5, 4, 2)
+    assert isinstance(model.critic_normalizer, torch.nn.Identity)  # the critic normalizes its own parts
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(64, 1, 31, generator=generator) * 3 + 1
+    x[..., -4:] = torch.tensor([1.0, 1.0, 0.0, 0.0])
+    model.update_normalizers(torch.zeros(64, 1, 5), x)
+    torch.testing.assert_close(critic.robot_normalizer.mean, x[:, 0, :5].mean(0))  # own inputs only
+    torch.testing.assert_close(critic.rest_normalizer.mean, x[:, 0, 25:27].mean(0))
+    values = critic(x)
+    assert values.shape == (64, 1)
+    swapped = x.clone()
+    swapped[..., 5:10], swapped[..., 10:15] = x[..., 10:15], x[..., 5:10]
+    torch.testing.assert_close(critic(swapped), values)
+    padded = x.clone()
+    padded[..., 15:25] = 1e3
+    torch.testing.assert_close(critic(padded), values)
+    joined = padded.clone()
+    joined[..., -4:] = torch.tensor([1.0, 1.0, 1.0, 0.0])
+    assert not torch.allclose(critic(joined), values)
+    alone = x.clone()
+    alone[..., -4:] = 0.0
+    assert torch.isfinite(critic(alone)).all()
+    with pytest.raises(DecplmError, match="padded critic observation of FlattenAgentsEnv"):
+        ActorCritic(5, 31, 2, 1, config, critic_terms=terms[:-1])
+    with pytest.raises(DecplmError, match="critic_kind must be one of mlp, pooled"):
+        ActorCritic(5, 31, 2, 1, ModelConfig(critic_kind="set"), critic_terms=terms)

@@ -93,6 +93,8 @@ def weights_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:
 WEIGHTLESS_MODEL_FIELDS = ("init_noise_std", "actor_output_gain", "max_noise_std")
 """Model settings that shape no saved weight (how a new network starts, the ceiling on its noise): a checkpoint
 loads into a run whatever they are, e.g. a phase-1 policy from before the ceiling into a run that has one."""
+CRITIC_MODEL_FIELDS = ("critic_hidden_sizes", "critic_per_agent", "critic_kind", "pooled_encoder_sizes", "normalize_values")
+"""Model settings of the critic alone: a warm start that takes only the actor (``actor_only``) loads whatever they are."""
 
 
 def check_compatible(
@@ -101,6 +103,7 @@ def check_compatible(
     action_size: int,
     agent_count: int | None = None,
     model_config: ModelConfig | None = None,
+    actor_only: bool = False,
 ) -> None:
     """Raise :class:`~decplm.errors.CheckpointMismatchError` naming what differs between a checkpoint and a run.
 
@@ -111,6 +114,8 @@ def check_compatible(
         agent_count: the environment's, when the critics matter (training); None to skip (deployment).
         model_config: the run's network config, when it must match (resuming; fields in
             :data:`WEIGHTLESS_MODEL_FIELDS` may differ); None to skip.
+        actor_only: only the actor is taken (a warm start onto another team or critic): the critic's fields
+            (:data:`CRITIC_MODEL_FIELDS`) may differ too.
     """
     problems = ObservationLayout.from_dict(checkpoint["observation_layout"]).differences(observation_layout)
     if checkpoint["action_size"] != action_size:
@@ -120,7 +125,8 @@ def check_compatible(
     if model_config is not None:
         saved = model_config_from_dict(checkpoint["config"]["model"])
         for name in model_config.__dataclass_fields__:
-            if name not in WEIGHTLESS_MODEL_FIELDS and getattr(saved, name) != getattr(model_config, name):
+            skipped = WEIGHTLESS_MODEL_FIELDS + (CRITIC_MODEL_FIELDS if actor_only else ())
+            if name not in skipped and getattr(saved, name) != getattr(model_config, name):
                 problems.append(
                     f"model.{name}: checkpoint has {getattr(saved, name)!r}, run has {getattr(model_config, name)!r}"
                 )
@@ -142,6 +148,7 @@ def actor_critic_from_checkpoint(checkpoint: dict[str, Any], device: torch.devic
         checkpoint["action_size"],
         checkpoint["agent_count"],
         model_config_from_dict(checkpoint["config"]["model"]),
+        critic_terms=layout.groups["critic"],
     )
     actor_critic.load_state_dict(checkpoint["model"])
     return actor_critic.to(device)

@@ -264,3 +264,105 @@ class ConcatVecEnv:
         for part, part_state in zip(self.parts, states):
             if isinstance(part, SupportsStateDict):
                 part.load_state_dict(part_state)
+
+
+class FlattenAgentsEnv:
+    """A multi-agent :class:`VecEnv` seen one agent a row: ``(world, agent)`` becomes ``(world·agent, 1)``, with a
+    critic observation padded to a fixed number of other agents, so teams of several sizes can train side by side
+    (:class:`ConcatVecEnv`) under one team-size-agnostic critic
+    (:class:`decplm.train.models.PooledCritic`, ``critic_kind="pooled"``).
+
+    The inner critic observation of agent ``r`` must be ``[own (robot), others (agents - 1) × robot, rest]`` with
+    the own inputs first (MAPPO's layout here: the policy group's terms under ``self/``, then ``other_k/``). Its padded
+    form is ``[own, others padded to slots × robot, rest, present (slots)]``. Rewards, reward terms and the policy
+    observation are per agent already; a world's done flags, episode statistics and ``episode_counted`` are repeated
+    for each of its agents (an episode's statistics then weigh by team size). Curriculum hooks pass through.
+
+    Args:
+        env: the multi-agent environment.
+        slots: other-agent slots of the padded critic observation (at least ``agent_count - 1``; the largest team
+            size trained minus one).
+    """
+
+    def __init__(self, env: VecEnv, slots: int):
+        from decplm.train.models import OTHERS_TERM, PRESENT_TERM
+
+        agents = env.agent_count
+        if slots < agents - 1 or slots < 1:
+            raise ValueError(f"{slots} other-agent slots cannot hold the {agents - 1} other agents of this environment")
+        policy_terms = env.observation_layout.groups[POLICY]
+        critic_terms = env.observation_layout.groups[CRITIC]
+        robot = sum(term.size for term in policy_terms)
+        own = [term for term in critic_terms if term.name.startswith("self/")]
+        if sum(term.size for term in own) != robot or list(critic_terms[: len(own)]) != own:
+            raise ValueError("FlattenAgentsEnv needs a critic observation that starts with the agent's own policy inputs ('self/...')")
+        other_count = sum(1 for term in critic_terms if term.name.startswith("other_"))
+        rest_terms = tuple(critic_terms[len(own) + other_count :])
+        self.env = env
+        self.team_size = agents
+        self.slots = slots
+        self.robot_size = robot
+        self.rest_size = sum(term.size for term in rest_terms)
+        self.world_count = env.world_count * agents
+        self.agent_count = 1
+        self.action_size = env.action_size
+        self.device = env.device
+        self.observation_layout = ObservationLayout({
+            **env.observation_layout.groups,
+            CRITIC: (*own, ObservationTerm(OTHERS_TERM, slots * robot), *rest_terms, ObservationTerm(PRESENT_TERM, slots)),
+        })
+        size = self.observation_layout.size(CRITIC)
+        self._critic = torch.zeros((self.world_count, 1, size), device=self.device)
+        self._final_critic = torch.zeros_like(self._critic)
+        for buffer in (self._critic, self._final_critic):
+            buffer[..., size - slots : size - slots + agents - 1] = 1.0
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def _rows(self, tensor: torch.Tensor) -> torch.Tensor:
+        """``(world, agent, ...) -> (world·agent, 1, ...)``."""
+        return tensor.reshape(self.world_count, 1, *tensor.shape[2:])
+
+    def _per_world(self, tensor: torch.Tensor) -> torch.Tensor:
+        """``(world, ...) -> (world·agent, ...)``: a world's value for each of its agents."""
+        return tensor.repeat_interleave(self.team_size, dim=0)
+
+    def _observations(self, observations: Observations, critic: torch.Tensor) -> Observations:
+        inner = observations[CRITIC]
+        r, n = self.robot_size, self.team_size
+        flat = inner.reshape(self.world_count, inner.shape[-1])
+        critic[:, 0, :r] = flat[:, :r]
+        critic[:, 0, r : r * n] = flat[:, r : r * n]
+        rest = r + self.slots * r
+        critic[:, 0, rest : rest + self.rest_size] = flat[:, r * n : r * n + self.rest_size]
+        return {**observations, POLICY: self._rows(observations[POLICY]), CRITIC: critic}
+
+    def reset(self) -> Observations:
+        return self._observations(self.env.reset(), self._critic)
+
+    def step(self, actions: torch.Tensor):
+        observations, reward, terminated, truncated, extras = self.env.step(actions.reshape(-1, self.team_size, self.action_size))
+        out = dict(extras)
+        if "final_observation" in extras:
+            out["final_observation"] = self._observations(extras["final_observation"], self._final_critic)
+        terms = extras.get("reward_terms")
+        if isinstance(terms, torch.Tensor):
+            out["reward_terms"] = self._rows(terms)
+        elif isinstance(terms, dict):
+            out["reward_terms"] = {name: self._rows(term) for name, term in terms.items()}
+        if "episode_stats" in extras:
+            out["episode_stats"] = {name: self._per_world(value) for name, value in extras["episode_stats"].items()}
+        if "episode_counted" in extras:
+            out["episode_counted"] = self._per_world(extras["episode_counted"])
+        return (self._observations(observations, self._critic), self._rows(reward), self._per_world(terminated),
+                self._per_world(truncated), out)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.env.state_dict() if isinstance(self.env, SupportsStateDict) else {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if isinstance(self.env, SupportsStateDict):
+            self.env.load_state_dict(state)

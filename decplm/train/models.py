@@ -47,6 +47,13 @@ class ModelConfig:
     starts each robot with a random bias of about ±0.1 per action (0.1 m/s of base command walks 40 cm by 4 s)."""
     critic_per_agent: bool = True
     """One critic network per agent index (MAPPO), run as one batched module; False: one shared critic."""
+    critic_kind: str = "mlp"
+    """``mlp``: an MLP on the whole critic observation (:class:`Critic`). ``pooled``: a team-size-agnostic critic
+    (:class:`PooledCritic`) on the padded observation of :class:`decplm.train.env.FlattenAgentsEnv`: the robot's own
+    inputs, the other robots' each through one shared encoder and pooled (mean and max over those present), and the
+    rest (the payload state); one set of weights for every team size, so teams of several sizes train together."""
+    pooled_encoder_sizes: tuple[int, ...] = (64, 64)
+    """With ``critic_kind="pooled"``: widths of the shared encoder each other robot's inputs go through."""
     normalize_observations: bool = False
     """Normalize each observation group by running mean and std (rsl_rl's ``empirical_normalization``)."""
     normalize_values: bool = False
@@ -298,6 +305,93 @@ class Critic(nn.Module):
         return self.net(observation).squeeze(-1)
 
 
+CRITIC_KINDS = ("mlp", "pooled")
+"""Values :attr:`ModelConfig.critic_kind` may take."""
+
+OTHERS_TERM = "others"
+"""The padded critic observation's block of the other robots' inputs (``slots × robot size``)."""
+PRESENT_TERM = "others_present"
+"""The padded critic observation's last term: 1 for each slot of :data:`OTHERS_TERM` that holds a robot, else 0."""
+
+
+class PooledCritic(nn.Module):
+    """A state-value function that reads any team size: ``[self, others (slots × robot), rest, present (slots)]``.
+
+    The robot's own inputs and each present other robot's are normalized by one running normalizer (fed with the
+    own inputs of every row, so each robot of every team once), each other robot goes through one shared encoder
+    MLP, their codes are pooled (the mean and the maximum over the robots present, zeros without any), and the
+    value MLP reads ``[self, mean, max, rest, present share]``. Padded slots change nothing: their codes are masked
+    out of both pools.
+
+    Args:
+        robot_size: one robot's inputs (the actor observation's length).
+        slots: other-robot slots (the largest team size minus one).
+        rest_size: what follows the others (the payload state; 0 for none).
+        encoder_sizes: widths of the shared encoder (its last is the code's size).
+        hidden_sizes: widths of the value MLP's hidden layers.
+        activation: a key of :data:`ACTIVATIONS`.
+        normalize: keep running normalizers of the robot inputs and the rest.
+    """
+
+    def __init__(self, robot_size: int, slots: int, rest_size: int, encoder_sizes: tuple[int, ...],
+                 hidden_sizes: tuple[int, ...], activation: str, normalize: bool):
+        super().__init__()
+        if slots < 1 or not encoder_sizes:
+            raise DecplmError(f"a pooled critic needs at least one other-robot slot and an encoder, got {slots} slots, encoder {encoder_sizes}")
+        self.robot_size, self.slots, self.rest_size = robot_size, slots, rest_size
+        self.encoder = nn.Sequential(make_mlp(robot_size, encoder_sizes[:-1], encoder_sizes[-1], activation), ACTIVATIONS[activation]())
+        code = encoder_sizes[-1]
+        self.value_net = make_mlp(robot_size + 2 * code + rest_size + 1, hidden_sizes, 1, activation)
+        self.robot_normalizer: nn.Module = RunningMeanStd(robot_size) if normalize else nn.Identity()
+        self.rest_normalizer: nn.Module = RunningMeanStd(rest_size) if normalize and rest_size else nn.Identity()
+
+    @classmethod
+    def from_terms(cls, terms, config: ModelConfig) -> PooledCritic:
+        """Sized from the critic group's terms (:class:`~decplm.train.env.ObservationTerm`: ``self/...`` terms, then
+        :data:`OTHERS_TERM`, the rest, :data:`PRESENT_TERM` last)."""
+        names = [term.name for term in terms]
+        if OTHERS_TERM not in names or not names or names[-1] != PRESENT_TERM:
+            raise DecplmError(f"critic_kind 'pooled' needs the padded critic observation of FlattenAgentsEnv "
+                              f"(terms '{OTHERS_TERM}' and '{PRESENT_TERM}'); this critic group has {len(names)} other terms")
+        robot = sum(term.size for term in terms if term.name.startswith("self/"))
+        slots = terms[-1].size
+        others = terms[names.index(OTHERS_TERM)].size
+        if robot == 0 or others != slots * robot:
+            raise DecplmError(f"padded critic observation: {others} numbers of others do not make {slots} robots of {robot}")
+        rest = sum(term.size for term in terms) - robot - others - slots
+        return cls(robot, slots, rest, config.pooled_encoder_sizes, config.critic_hidden_sizes, config.activation,
+                   config.normalize_observations)
+
+    def _split(self, observation: torch.Tensor):
+        r, k = self.robot_size, self.slots
+        own = observation[..., :r]
+        others = observation[..., r : r + k * r].unflatten(-1, (k, r))
+        rest = observation[..., r + k * r : r + k * r + self.rest_size]
+        present = observation[..., -k:]
+        return own, others, rest, present
+
+    @torch.no_grad()
+    def update_normalizers(self, observation: torch.Tensor) -> None:
+        """Merge raw observations into the robot and rest normalizers (each row's own inputs, its rest)."""
+        own, _, rest, _ = self._split(observation)
+        if isinstance(self.robot_normalizer, RunningMeanStd):
+            self.robot_normalizer.update(own)
+        if isinstance(self.rest_normalizer, RunningMeanStd):
+            self.rest_normalizer.update(rest)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """Values of raw padded observations ``(..., size) -> (...)``."""
+        own, others, rest, present = self._split(observation)
+        codes = self.encoder(self.robot_normalizer(others))  # (..., slots, code)
+        mask = (present > 0.5).unsqueeze(-1)
+        count = mask.sum(dim=-2)
+        mean = (codes * mask).sum(dim=-2) / count.clamp_min(1)
+        largest = codes.masked_fill(~mask, -torch.inf).amax(dim=-2)
+        largest = torch.where(count > 0, largest, torch.zeros_like(largest))
+        features = [self.robot_normalizer(own), mean, largest, self.rest_normalizer(rest), count.to(own.dtype) / self.slots]
+        return self.value_net(torch.cat(features, dim=-1)).squeeze(-1)
+
+
 class ActorCritic(nn.Module):
     """Everything PPO learns or tracks: actor, critic(s) and the running normalizers.
 
@@ -307,6 +401,7 @@ class ActorCritic(nn.Module):
         action_size: action length.
         agent_count: agents per world (sets the number of per-agent critics).
         config: shapes and switches.
+        critic_terms: the critic group's terms, which a ``pooled`` critic is sized from (unused by ``mlp``).
     """
 
     def __init__(
@@ -316,22 +411,32 @@ class ActorCritic(nn.Module):
         action_size: int,
         agent_count: int,
         config: ModelConfig,
+        critic_terms=None,
     ):
         super().__init__()
+        if config.critic_kind not in CRITIC_KINDS:
+            raise DecplmError(f"model.critic_kind must be one of {', '.join(CRITIC_KINDS)}, got {config.critic_kind!r}")
         self.config = config
         self.actor = GaussianActor(
             policy_observation_size, action_size, config.actor_hidden_sizes, config.activation, config.init_noise_std,
             config.actor_output_gain, config.max_noise_std,
         )
-        self.critic = Critic(
-            critic_observation_size, agent_count, config.critic_hidden_sizes, config.activation, config.critic_per_agent
-        )
-        # Identity when disabled, so callers normalize unconditionally.
+        pooled = config.critic_kind == "pooled"
+        if pooled:
+            if critic_terms is None:
+                raise DecplmError("critic_kind 'pooled' needs the critic group's terms to size its parts")
+            self.critic: nn.Module = PooledCritic.from_terms(critic_terms, config)
+        else:
+            self.critic = Critic(
+                critic_observation_size, agent_count, config.critic_hidden_sizes, config.activation, config.critic_per_agent
+            )
+        # Identity when disabled, so callers normalize unconditionally (a pooled critic normalizes its own parts).
         self.policy_normalizer: nn.Module = nn.Identity()
         self.critic_normalizer: nn.Module = nn.Identity()
         if config.normalize_observations:
             self.policy_normalizer = RunningMeanStd(policy_observation_size)
-            self.critic_normalizer = RunningMeanStd(critic_observation_size)
+            if not pooled:
+                self.critic_normalizer = RunningMeanStd(critic_observation_size)
         # Return targets are never clipped: a large return must still pull the value up.
         self.value_normalizer = RunningMeanStd(1, clip=math.inf) if config.normalize_values else None
 
@@ -339,7 +444,10 @@ class ActorCritic(nn.Module):
         """Merge raw observations ``(..., size)`` into the running statistics (no-op when disabled)."""
         if self.config.normalize_observations:
             self.policy_normalizer.update(policy_observation)
-            self.critic_normalizer.update(critic_observation)
+            if isinstance(self.critic, PooledCritic):
+                self.critic.update_normalizers(critic_observation)
+            else:
+                self.critic_normalizer.update(critic_observation)
 
     def value(self, critic_observation: torch.Tensor) -> torch.Tensor:
         """Value in return units of a normalized critic observation: ``(..., agent, size) -> (..., agent)``."""

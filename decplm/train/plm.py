@@ -270,7 +270,9 @@ class PLMTrainingConfig:
 
     Several payloads (a list, e.g. ``["box", "log"]``) train side by side: the worlds are split between them
     (:attr:`training_payload_shares`), one scene each, and every rollout and update sees all of them
-    (:class:`decplm.train.env.ConcatVecEnv`)."""
+    (:class:`decplm.train.env.ConcatVecEnv`). An entry ``"<payload>:<robots>"`` (``"box:6"``) trains that payload
+    with that team size (``robot_count`` otherwise); teams of several sizes in one run need the team-size-agnostic
+    critic, ``runner.model.critic_kind = "pooled"`` (:class:`decplm.train.models.PooledCritic`)."""
     training_payload_shares: tuple[float, ...] | None = None
     """With several ``training_payload``: each one's share of the worlds, in order (positive, normalized); None
     splits them evenly. Every payload gets at least one world."""
@@ -314,10 +316,18 @@ class PLMTrainingConfig:
                 raise DecplmError("training_payload names no payload: give one, or a list of several")
             if len(set(self.training_payload)) != len(self.training_payload):
                 raise DecplmError(f"training_payload names a payload twice: {list(self.training_payload)}")
-        for payload in self.training_payloads:
+        for payload, robots in self.training_groups():
             if payload not in PAYLOAD_KINDS and not str(payload).lower().endswith(PAYLOAD_FILE_SUFFIXES):
                 raise DecplmError(f"training_payload must be one of {', '.join(PAYLOAD_KINDS)} or a payload file "
-                                  f"({', '.join(PAYLOAD_FILE_SUFFIXES)}), got {payload!r}")
+                                  f"({', '.join(PAYLOAD_FILE_SUFFIXES)}), optionally with ':<robots>', got {payload!r}")
+            if not 2 <= robots <= MAX_ROBOTS:
+                raise DecplmError(f"training_payload {payload!r}: a pinch-lift-move team has 2 to {MAX_ROBOTS} robots, got {robots}")
+        sizes = {robots for _, robots in self.training_groups()}
+        if len(sizes) > 1 and self.runner.model.critic_kind != "pooled":
+            raise DecplmError(f"training_payload trains team sizes {sorted(sizes)} together: that needs the team-size-agnostic "
+                              "critic, runner.model.critic_kind = 'pooled'")
+        if self.runner.model.critic_kind == "pooled" and self.baseline != "mappo":
+            raise DecplmError(f"runner.model.critic_kind 'pooled' is MAPPO's critic; baseline {self.baseline!r} has its own")
         if self.training_payload_shares is not None:
             shares = tuple(float(share) for share in self.training_payload_shares)
             object.__setattr__(self, "training_payload_shares", shares)
@@ -332,9 +342,21 @@ class PLMTrainingConfig:
 
     @property
     def training_payloads(self) -> tuple[str, ...]:
-        """``training_payload`` as a tuple (one payload or several)."""
+        """``training_payload`` as a tuple (one entry or several, each ``<payload>`` or ``<payload>:<robots>``)."""
         payload = self.training_payload
         return payload if isinstance(payload, tuple) else (payload,)
+
+    def training_groups(self) -> tuple[tuple[str, int], ...]:
+        """``(payload, team size)`` of each ``training_payload`` entry: ``"box:6"`` is the box with 6 robots, an entry
+        without ``:<robots>`` trains with ``robot_count``."""
+        groups = []
+        for entry in self.training_payloads:
+            payload, _, robots = str(entry).rpartition(":")
+            if payload and robots.isdigit():
+                groups.append((payload, int(robots)))
+            else:
+                groups.append((str(entry), self.robot_count))
+        return tuple(groups)
 
     def training_world_counts(self) -> tuple[int, ...]:
         """Worlds each training payload gets, in order: ``training_payload_shares`` of ``world_count`` (even when
@@ -789,19 +811,22 @@ class PLMRunner(Runner):
         self.warm_start = warm_start_record(checkpoint, path)
         actor = self.actor_critic.actor
         fresh_log_std = actor.log_std.detach().clone()
-        if checkpoint["agent_count"] != self.env.agent_count:
-            # Another team size: each robot's actor is the same network on any team, but the critics see the whole
-            # team (their inputs grow with it), so they start afresh and learn this team's values.
+        saved_critic = checkpoint.get("config", {}).get("model", {}).get("critic_kind", "mlp")
+        if checkpoint["agent_count"] != self.env.agent_count or saved_critic != self.config.model.critic_kind:
+            # Another team size or critic: each robot's actor is the same network on any team, but the critics see
+            # the whole team (their inputs grow with it), so they start afresh and learn this team's values.
             check_compatible(policy_part(checkpoint), policy_layout(self.env.observation_layout), self.env.action_size,
-                             model_config=self.config.model)
+                             model_config=self.config.model, actor_only=True)
             self.actor_critic.load_state_dict(
                 {k: v for k, v in checkpoint["model"].items() if k.startswith(ACTOR_STATE_PREFIXES)}, strict=False
             )
             warmup = self.config.critic_warmup_iterations
             critics = (f"and learn alone for {warmup} iteration{'s' if warmup != 1 else ''}" if warmup
                        else "(runner.critic_warmup_iterations lets them learn before the actor does)")
-            print(f"decplm: --init {path}: its actor, trained with {checkpoint['agent_count']} robots, on "
-                  f"{self.env.agent_count}; the critics start afresh {critics}")
+            onto = (f"{self.env.agent_count} robots" if self.config.model.critic_kind == saved_critic
+                    else f"the {self.config.model.critic_kind} critic's rows (one a robot)")
+            print(f"decplm: --init {path}: its actor, trained with {checkpoint['agent_count']} robots and the {saved_critic} "
+                  f"critic, on {onto}; the critics start afresh {critics}")
         else:
             check_compatible(checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model)
             self.actor_critic.load_state_dict(checkpoint["model"])

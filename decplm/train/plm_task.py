@@ -27,7 +27,7 @@ from decplm.sim.contact_bank import default_cache_dir, sample_box_bank, training
 from decplm.sim.plm_env import LowLevelController, PLMEnv, PLMEnvConfig
 from decplm.sim.torch_bridge import MixedPLMTrainingEnv, PLMTrainingEnv
 from decplm.train.distributed import DistributedContext
-from decplm.train.env import VecEnv
+from decplm.train.env import FlattenAgentsEnv, VecEnv
 from decplm.train.plm import (
     CurriculumState,
     PLMTrainingConfig,
@@ -36,7 +36,7 @@ from decplm.train.plm import (
     train_plm,
     wrap_for_baseline,
 )
-from decplm.usd.scene import SceneConfig, resolve_payload, write_scene_usd
+from decplm.usd.scene import MAX_ROBOTS, SceneConfig, resolve_payload, write_scene_usd
 
 PLM_CONFIG_FILE = "plm_config.json"
 """The PLM training config a run writes into its run directory (read back by resume)."""
@@ -96,14 +96,21 @@ def make_plm_training_env(
         raise DecplmError("several training payloads need the low-level checkpoint (a path or bundle), not one built controller")
     if low_level is None:
         low_level = config.low_level_policy or None
+    pooled = config.runner.model.critic_kind == "pooled"
     parts = []
-    for index, (payload, worlds) in enumerate(zip(payloads, config.training_world_counts())):
-        scene_name = f"training_scene_{config.robot_count}r.usda" if len(payloads) == 1 else f"training_scene_{config.robot_count}r_{index}.usda"
-        part_config = replace(config, training_payload=payload, training_payload_shares=None, world_count=worlds, seed=config.seed + index)
-        parts.append(_payload_training_env(part_config, device, work_dir / scene_name, low_level, bank_cache_dir))
+    for index, ((payload, robots), worlds) in enumerate(zip(config.training_groups(), config.training_world_counts())):
+        scene_name = f"training_scene_{robots}r.usda" if len(payloads) == 1 else f"training_scene_{robots}r_{index}.usda"
+        part_config = replace(config, training_payload=payload, training_payload_shares=None, robot_count=robots,
+                              world_count=worlds, seed=config.seed + index)
+        part = _payload_training_env(part_config, device, work_dir / scene_name, low_level, bank_cache_dir)
+        # One row per robot, the critic's input padded to the largest team: every team size, one critic.
+        parts.append(FlattenAgentsEnv(part, slots=MAX_ROBOTS - 1) if pooled else part)
     if len(parts) == 1:
         return wrap_for_baseline(parts[0], config.baseline)
-    names = [Path(payload).stem if Path(payload).suffix else payload for payload in payloads]
+    names = []
+    for payload, robots in config.training_groups():
+        name = Path(payload).stem if Path(payload).suffix else payload
+        names.append(f"{name}{robots}" if len({r for _, r in config.training_groups()}) > 1 else name)
     if len(set(names)) != len(names):
         names = [f"{index}:{name}" for index, name in enumerate(names)]
     return wrap_for_baseline(MixedPLMTrainingEnv(parts, names), config.baseline)

@@ -157,7 +157,8 @@ class Runner:
         self.policy_observation_size = layout.size(POLICY)
         self.critic_observation_size = layout.size(CRITIC)
         self.actor_critic = ActorCritic(
-            self.policy_observation_size, self.critic_observation_size, env.action_size, env.agent_count, config.model
+            self.policy_observation_size, self.critic_observation_size, env.action_size, env.agent_count, config.model,
+            critic_terms=layout.groups[CRITIC],
         ).to(self.device)
         self.distributed = current_context(self.device)
         """The training processes (a single one unless a ``torch.distributed`` group is up)."""
