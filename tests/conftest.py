@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 
 # CI and the 2-core machines have no GPU; on a GPU machine, DECPLM_TEST_DEVICES=cuda runs the tests that take a
@@ -28,6 +29,49 @@ def _devices() -> list[str]:
     if wp.is_cuda_available():
         devices.append("cuda:0")
     return devices
+
+
+@pytest.fixture(scope="session", autouse=True)
+def authored_scenes_once(tmp_path_factory):
+    """A scene of a built-in payload is authored once per run: ``decplm.usd.scene.build_scene_stage`` (which
+    ``write_scene_usd``, the evaluations, sweeps and training runs call) keeps each config's stage as USD text in a
+    folder every xdist worker shares, and hands each later caller a fresh stage read from it. The contact planning
+    and the arms' IK behind a scene took about 2 s each time, ~250 s of the suite's test time for 130 scenes of
+    which 59 were the default two-robot box. The text is the authored stage's, so every test reads what authoring
+    made; errors are never kept (each call raises anew), nor a payload file's scene (its file may change). A test
+    that changes what authoring reads (a patched module constant) must not rely on this: its config is the key."""
+    import fcntl
+
+    from pxr import Sdf, Usd
+
+    import decplm.usd.scene as scene_module
+    from decplm.usd.payload import PAYLOAD_KINDS
+
+    base = tmp_path_factory.getbasetemp()
+    folder = (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / "authored-scenes"
+    folder.mkdir(exist_ok=True)
+    build = scene_module.build_scene_stage
+
+    def build_scene_stage(config):
+        if config.payload not in PAYLOAD_KINDS:
+            return build(config)
+        path = folder / f"{hashlib.sha1(repr(config).encode()).hexdigest()}.usda"
+        with open(path.with_suffix(".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # the other worker waits for a scene it is authoring, not author it too
+            if path.exists():
+                text = path.read_text()
+            else:
+                stage = build(config)  # held: the root layer is a weak pointer that dies with its stage
+                text = stage.GetRootLayer().ExportToString()
+                path.with_suffix(".part").write_text(text)
+                path.with_suffix(".part").replace(path)
+        layer = Sdf.Layer.CreateAnonymous(".usda")
+        layer.ImportFromString(text)
+        return Usd.Stage.Open(layer)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(scene_module, "build_scene_stage", build_scene_stage)
+        yield
 
 
 @pytest.fixture(scope="session")
