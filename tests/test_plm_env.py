@@ -417,7 +417,9 @@ def test_torch_bridge_is_zero_copy(env):
 
 
 def _scripted_lift(scene_path, phase: int, seconds: float):
-    env = make_env(scene_path, phase=phase, randomize=False, observation_noise=False)
+    # One world: without randomization or noise a second world steps the same (its own contact set is the scene's),
+    # and the host IK each step, per robot and world, is most of these tests' time.
+    env = make_env(scene_path, phase=phase, randomize=False, observation_noise=False, world_count=1)
     controller = ScriptedPinchLift(env)
     rest = env.payload_poses.numpy()[:, 2].copy()
     heights, forces = [], []
