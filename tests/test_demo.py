@@ -30,23 +30,18 @@ def test_demo_writes_metrics_replay_and_plots(tmp_path):
         assert (out / name).stat().st_size > 10_000, name
 
 
-def test_demo_runs_a_given_team_on_a_given_payload(tmp_path):
+def test_demo_runs_a_given_team_on_a_given_payload(tmp_path, decplm_cli):
     """``--policy``/``--payload``: a team given by its checkpoint (here the shipped one) on the log, with the low level
-    it trained on."""
+    it trained on (in this process: the README's demo above runs in one of its own)."""
     out = tmp_path / "demo"
     policy = SHIPPED_POLICIES / "high_level.pt"
-    env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "DECPLM_EVAL_EPISODE_LENGTH": "1.0"}
-    result = subprocess.run(
-        [sys.executable, "-m", "decplm", "demo", "--out", str(out), "--episodes", "1", "--worlds", "1",
-         "--policy", str(policy), "--payload", "log", "--no-animate"],
-        capture_output=True, text=True, timeout=600, env=env,
-    )
+    result = decplm_cli("demo", "--out", out, "--episodes", "1", "--worlds", "1", "--policy", policy, "--payload", "log",
+                        "--no-animate", DECPLM_EVAL_EPISODE_LENGTH="1.0")
     assert result.returncode == 0, result.stderr[-2000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["policy"] == str(policy) and metrics["payload"] == "log" and metrics["robots"] == 2
     assert metrics["low_level"]["sha256"] == load_checkpoint(policy)["low_level"]["sha256"]  # the one it trained on
     assert "no shipped high-level policy" not in result.stdout
     assert (out / "replay.usda").stat().st_size > 10_000 and not (out / "episode.gif").exists()
-    bad = subprocess.run([sys.executable, "-m", "decplm", "demo", "--out", str(out), "--payload", "lgo"],
-                         capture_output=True, text=True, timeout=300, env=env)
+    bad = decplm_cli("demo", "--out", out, "--payload", "lgo")
     assert bad.returncode != 0 and "lgo" in bad.stderr
