@@ -107,10 +107,9 @@ def make_plm_training_env(
         parts.append(FlattenAgentsEnv(part, slots=MAX_ROBOTS - 1) if pooled else part)
     if len(parts) == 1:
         return wrap_for_baseline(parts[0], config.baseline)
-    names = []
-    for payload, robots in config.training_groups():
-        name = Path(payload).stem if Path(payload).suffix else payload
-        names.append(f"{name}{robots}" if len({r for _, r in config.training_groups()}) > 1 else name)
+    groups = config.training_groups()
+    several_sizes = len({robots for _, robots in groups}) > 1
+    names = [f"{Path(payload).stem}{robots if several_sizes else ''}" for payload, robots in groups]
     if len(set(names)) != len(names):
         names = [f"{index}:{name}" for index, name in enumerate(names)]
     return wrap_for_baseline(MixedPLMTrainingEnv(parts, names), config.baseline)
