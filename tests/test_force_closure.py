@@ -44,6 +44,8 @@ def test_squeeze_shares_balance_the_squeezes_in_the_plane(yaw):
     np.testing.assert_allclose(shares([minus_y, minus_x, plus_x], floor=0.0), [0.0, 1.0, 1.0], atol=1e-6)
     np.testing.assert_allclose(shares([minus_y, minus_x, plus_y, plus_x, plus_x]), [1.0, 1.0, 1.0, 0.5, 0.5], atol=1e-4)
     np.testing.assert_allclose(shares([minus_y, minus_x, plus_y, plus_x]), [1.0] * 4, atol=1e-6)
+    # Two pads on one face with only the side pads' friction against them (a 4-robot box set that stalled SLSQP).
+    np.testing.assert_allclose(shares([minus_y, minus_y, minus_x, plus_x], floor=0.0), [0.0, 0.0, 1.0, 1.0], atol=1e-4)
     angles = np.deg2rad(np.arange(5) * 72.0)  # five pads evenly round a cylinder balance by themselves
     np.testing.assert_allclose(shares(np.stack([-np.cos(angles), -np.sin(angles), 0 * angles], axis=1)), [1.0] * 5, atol=1e-4)
     off = np.deg2rad(3.0)

@@ -200,15 +200,23 @@ def balanced_squeeze_shares(
         return float(np.sum((1.0 - x[:count]) ** 2) + weights @ x)
 
     def gradient(x):
-        return np.concatenate([-2.0 * (1.0 - x[:count]), np.zeros(count), np.zeros(count)]) + weights
+        return np.concatenate([-2.0 * (1.0 - x[:count]), np.zeros(2 * count)]) + weights
 
-    result = minimize(
-        objective, np.zeros(3 * count), jac=gradient, method="SLSQP",
-        bounds=[(0.0, 1.0)] * count + [(None, None)] * count + [(0.0, None)] * count,
-        constraints=[{"type": "eq", "fun": lambda x: balance @ x, "jac": lambda x: balance},
-                     {"type": "ineq", "fun": lambda x: cone @ x, "jac": lambda x: cone}],
-        options={"ftol": 1e-10, "maxiter": 200},
-    )
+    def solve(start: np.ndarray):
+        return minimize(
+            objective, start, jac=gradient, method="SLSQP",
+            bounds=[(0.0, 1.0)] * count + [(None, None)] * count + [(0.0, None)] * count,
+            constraints=[{"type": "eq", "fun": lambda x: balance @ x, "jac": lambda x: balance},
+                         {"type": "ineq", "fun": lambda x: cone @ x, "jac": lambda x: cone}],
+            options={"ftol": 1e-10, "maxiter": 200},
+        )
+
+    result = solve(np.zeros(3 * count))
+    if not result.success:
+        # From x = 0 every cone constraint is active at once, and where the tangential split is not unique (two pads
+        # on a face with only the side pads' friction against them) SLSQP's line search can stall there: start
+        # again from half shares inside the cone.
+        result = solve(np.concatenate([np.full(count, 0.5), np.zeros(count), np.full(count, 0.5 * friction)]))
     if not result.success:  # x = 0 is always feasible: only a solver failure lands here
         raise DecplmError(f"the squeeze balance QP failed: {result.message}")
     return np.clip(result.x[:count], floor, 1.0)
