@@ -803,6 +803,16 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
     team_env = make_env(teams, tmp_path / "teams", bank_cache)
     assert team_env.names == ("box2", "box3") and team_env.world_count == 1 * 2 + 1 * 3 and team_env.agent_count == 1
     assert [part.team_size for part in team_env.parts] == [2, 3]
+    # Each team size trains on the bank a run of that size alone would (the run's seed, not the part's seed + 1).
+    from decplm.sim import contact_bank
+    from decplm.sim.plm_env import PLMEnvConfig
+    from decplm.train.plm_task import training_bank_arguments
+
+    alone = training_bank_arguments(replace(teams, training_payload="box", training_payload_shares=None, robot_count=3), PLMEnvConfig())
+    assert alone["seed"] == teams.seed
+    name = contact_bank.bank_file_name(alone["payload"], 3, alone["set_count"], alone["seed"], "sim", alone["force_closure"], alone["max_pad_force"])
+    with np.load(bank_cache / name) as data:
+        np.testing.assert_array_equal(data["pl_T_cf"], team_env.parts[1].env.plm_env.bank.pl_T_cf)
     critic = team_env.reset()["critic"]
     present = critic[:, 0, -9:]
     assert present.sum(-1).tolist() == [1.0, 1.0, 2.0, 2.0, 2.0]  # each row's other robots, of 9 slots

@@ -48,12 +48,14 @@ def training_scene_config(robot_count: int, payload: str = "box", mass: float | 
     return SceneConfig(payload=payload, robot_count=robot_count, mass=mass)
 
 
-def training_bank_arguments(config: PLMTrainingConfig, env_config: PLMEnvConfig) -> dict:
+def training_bank_arguments(config: PLMTrainingConfig, env_config: PLMEnvConfig, seed: int | None = None) -> dict:
     """The :func:`~decplm.sim.contact_bank.sample_box_bank` arguments of a run that trains on the box: sets the team
-    can hold at the payload's mass on the lowest friction the run draws (``contact_set_max_pad_force`` a pad)."""
+    can hold at the payload's mass on the lowest friction the run draws (``contact_set_max_pad_force`` a pad), drawn
+    with ``seed`` (None: ``config.seed``)."""
     scene_config = training_scene_config(config.robot_count, config.training_payload, config.training_payload_mass)
     return {"payload": resolve_payload(scene_config), "robot_count": config.robot_count, "set_count": config.contact_set_count,
-            "seed": config.seed, "force_closure": training_force_closure(env_config.randomization.friction_range),
+            "seed": config.seed if seed is None else seed,
+            "force_closure": training_force_closure(env_config.randomization.friction_range),
             "max_pad_force": config.contact_set_max_pad_force}
 
 
@@ -80,7 +82,9 @@ def make_plm_training_env(
         A :class:`~decplm.train.env.VecEnv` with the :class:`~decplm.train.plm.CurriculumEnv` hooks: one
         :class:`~decplm.sim.torch_bridge.PLMTrainingEnv`, or for several training payloads a
         :class:`~decplm.sim.torch_bridge.MixedPLMTrainingEnv` of one each (their worlds in ``training_payload``'s
-        order, seeds ``seed``, ``seed + 1``, ...).
+        order, seeds ``seed``, ``seed + 1``, ...; every part's box sets are drawn with ``seed`` itself, so a team size
+        in a mixed run trains on the bank a run of that size alone would, shipped in ``decplm/data/contact_banks`` for
+        the default seed, instead of sampling a new one: minutes of host time at 6-10 robots).
 
     Raises:
         DecplmError: ``config.env`` names a field the training config owns or one that does not exist, or a built
@@ -102,7 +106,7 @@ def make_plm_training_env(
         scene_name = f"training_scene_{robots}r.usda" if len(payloads) == 1 else f"training_scene_{robots}r_{index}.usda"
         part_config = replace(config, training_payload=payload, training_payload_shares=None, robot_count=robots,
                               world_count=worlds, seed=config.seed + index)
-        part = _payload_training_env(part_config, device, work_dir / scene_name, low_level, bank_cache_dir)
+        part = _payload_training_env(part_config, device, work_dir / scene_name, low_level, bank_cache_dir, bank_seed=config.seed)
         # One row per robot, the critic's input padded to the largest team: every team size, one critic.
         parts.append(FlattenAgentsEnv(part, slots=MAX_ROBOTS - 1) if pooled else part)
     if len(parts) == 1:
@@ -115,9 +119,12 @@ def make_plm_training_env(
     return wrap_for_baseline(MixedPLMTrainingEnv(parts, names), config.baseline)
 
 
-def _payload_training_env(config: PLMTrainingConfig, device: str, scene_file: Path, low_level, bank_cache_dir) -> PLMTrainingEnv:
+def _payload_training_env(
+    config: PLMTrainingConfig, device: str, scene_file: Path, low_level, bank_cache_dir, bank_seed: int | None = None,
+) -> PLMTrainingEnv:
     """One training payload's environment (``config.training_payload`` a single payload, ``config.world_count`` its
-    worlds): its scene written to ``scene_file``, the box's contact-set bank or the scene's one planned set."""
+    worlds): its scene written to ``scene_file``, the box's contact-set bank (drawn with ``bank_seed``, None:
+    ``config.seed``) or the scene's one planned set."""
     scene_config = training_scene_config(config.robot_count, config.training_payload, config.training_payload_mass)
     scene_path = write_scene_usd(scene_file, scene_config)
     rate, masked = contact_frame_observation(config, CurriculumState(phase=config.curriculum.start_phase))
@@ -134,7 +141,7 @@ def _payload_training_env(config: PLMTrainingConfig, device: str, scene_file: Pa
     cache = default_cache_dir() if bank_cache_dir == "default" else bank_cache_dir
     bank = None  # another payload: the one contact set its scene plans (PLMEnv's default)
     if config.training_payload == "box":
-        bank = sample_box_bank(**training_bank_arguments(config, env_config), cache_dir=cache)
+        bank = sample_box_bank(**training_bank_arguments(config, env_config, bank_seed), cache_dir=cache)
     if isinstance(low_level, (dict, str, Path)):
         from decplm.sim.low_level import FrozenLocomotionController
 
