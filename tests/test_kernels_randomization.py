@@ -164,3 +164,31 @@ def test_a_light_payloads_disturbance_is_capped_by_its_weight(before_the_lift):
     # The 0.2 kg box: at most 0.1 of its weight up (it cannot be lifted) and a torque far below its tipping torque.
     assert abs(f[0, 2]) <= 0.1 * weight[0] + 1e-6 and np.abs(f[0, 3:]).max() <= 0.025 * weight[0] + 1e-6
     np.testing.assert_allclose(f[2, :3], drawn_force)  # 100 kg: the drawn wrench as it is (the bases: checked above)
+
+
+def test_start_offsets_that_crowd_two_robots_are_dropped_and_the_others_kept():
+    """Hand case of :func:`decplm.kernels.resets.clear_crowded_start_offsets_kernel`: three robots facing +x, bases
+    0.5 m apart along y (feet ±0.17 m to the side: a 0.16 m nominal gap), and a fourth 3 m away. World 0: robots 0
+    and 1 step 5 cm toward each other (a 0.06 m gap, under the 0.1 m clearance): both start nominal; robot 2 steps
+    away from robot 1 and the far robot turns, and both keep their offsets. World 1: robots 0 and 1 step apart and
+    keep them. World 2 is not reset and is left as it is."""
+    from decplm.kernels.resets import clear_crowded_start_offsets_kernel
+
+    device = "cpu"
+    identity = wp.transform_identity()
+    rows = [[wp.transform(wp.vec3(0.0, y, 0.0), wp.quat_identity()) for y in (0.0, 0.5, 1.0, 4.0)]] * 3
+    frames = wp.array(rows, dtype=wp.transform, device=device)
+    stand = wp.array([[identity] * 4] * 3, dtype=wp.transform, device=device)
+    feet = wp.array([[0.18, 0.17, 0.0], [0.18, -0.17, 0.0], [-0.27, 0.17, 0.0], [-0.27, -0.17, 0.0]], dtype=wp.vec3, device=device)
+    drawn = np.array([
+        [[0.0, 0.05, 0.0], [0.0, -0.05, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.1]],
+        [[0.0, -0.05, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+        [[0.0, 0.05, 0.0], [0.0, -0.05, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+    ], dtype=np.float32)
+    offsets = wp.array(drawn, dtype=wp.vec3, device=device)
+    reset = wp.array([1, 1, 0], dtype=wp.int32, device=device)
+    wp.launch(clear_crowded_start_offsets_kernel, dim=3, inputs=[reset, identity, frames, stand, feet, 0.1],
+              outputs=[offsets], device=device)
+    expected = drawn.copy()
+    expected[0, :2] = 0.0
+    np.testing.assert_array_equal(offsets.numpy(), expected)

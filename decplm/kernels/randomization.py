@@ -60,6 +60,14 @@ class RandomizationConfig:
     reference episodes, none with the x offset outward only)."""
     initial_yaw_offset: float = 0.1
     """Half-range [rad] of each robot's initial yaw offset from its nominal start."""
+    start_clearance: float = 0.2
+    """Least horizontal gap [m] between two robots' feet and knees that their start offsets may leave (the layout's
+    own gap where that is smaller): a crowded pair starts at its nominal poses
+    (:func:`decplm.kernels.resets.clear_crowded_start_offsets_kernel`). With 10 robots round the 2 kg box (0.46 m
+    between bases) the offsets put neighbours' front calves on each other within 0.2 s in 3 of 8 worlds (the
+    shipped team, seed 0), each such episode a robot failure; at the nominal poses none touched in the first 0.5 s,
+    nor with this clearance, while 0.1 m still let 2 of the 8 touch by 0.5 s. Two robots stand farther apart than
+    this and keep every offset; the larger the team, the more of its pairs start nominal."""
     action_noise_std: float = 0.02
     """Standard deviation [-] of the Gaussian noise added to every high-level action."""
     action_noise_correlation: float = 0.0

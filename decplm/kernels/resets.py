@@ -65,6 +65,64 @@ def select_contact_sets_kernel(
             arm_lift_pose[world, robot, j] = bank_arm_lift_pose[choice, robot, j]
 
 
+@wp.func
+def start_pose(payload_pose: wp.transform, payload_T_contact_frame: wp.transform, contact_frame_T_base: wp.transform,
+               offset: wp.vec3) -> wp.transform:
+    """A robot's start: its standoff pose moved by ``offset`` (dx, dy in the base's heading frame [m], dyaw [rad])."""
+    shift = wp.transform(wp.vec3(offset[0], offset[1], 0.0), wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), offset[2]))
+    return payload_pose * payload_T_contact_frame * contact_frame_T_base * shift
+
+
+@wp.func
+def leg_gap(a: wp.transform, b: wp.transform, leg_points: wp.array(dtype=wp.vec3)) -> float:
+    """Least horizontal distance [m] between two robots' leg points (base frame) at base poses ``a`` and ``b``."""
+    gap = float(1.0e9)
+    for i in range(leg_points.shape[0]):
+        pa = wp.transform_point(a, leg_points[i])
+        for j in range(leg_points.shape[0]):
+            pb = wp.transform_point(b, leg_points[j])
+            gap = wp.min(gap, wp.length(wp.vec2(pa[0] - pb[0], pa[1] - pb[1])))
+    return gap
+
+
+@wp.kernel
+def clear_crowded_start_offsets_kernel(
+    reset_mask: wp.array(dtype=wp.int32),
+    payload_rest_pose: wp.transform,
+    payload_T_contact_frame: wp.array2d(dtype=wp.transform),
+    contact_frame_T_base: wp.array2d(dtype=wp.transform),
+    leg_points: wp.array(dtype=wp.vec3),
+    clearance: float,
+    initial_pose_offset: wp.array2d(dtype=wp.vec3),
+):
+    """Zero the start offsets of every pair of robots they would bring closer than ``clearance`` (or than the pair's
+    nominal gap, where that is smaller), measured between their ``leg_points`` (feet and knees, base frame); passes
+    repeat until no pair is crowded, since a robot put back may crowd another."""
+    world = wp.tid()
+    if reset_mask[world] == 0:
+        return
+    robots = payload_T_contact_frame.shape[1]
+    zero = wp.vec3(0.0, 0.0, 0.0)
+    for _ in range(robots):
+        changed = int(0)
+        for a in range(robots):
+            for b in range(a + 1, robots):
+                offset_a = initial_pose_offset[world, a]
+                offset_b = initial_pose_offset[world, b]
+                if wp.length(offset_a) == 0.0 and wp.length(offset_b) == 0.0:
+                    continue
+                pl_a, cf_a = payload_T_contact_frame[world, a], contact_frame_T_base[world, a]
+                pl_b, cf_b = payload_T_contact_frame[world, b], contact_frame_T_base[world, b]
+                nominal = leg_gap(start_pose(payload_rest_pose, pl_a, cf_a, zero), start_pose(payload_rest_pose, pl_b, cf_b, zero), leg_points)
+                moved = leg_gap(start_pose(payload_rest_pose, pl_a, cf_a, offset_a), start_pose(payload_rest_pose, pl_b, cf_b, offset_b), leg_points)
+                if moved < wp.min(clearance, nominal):
+                    initial_pose_offset[world, a] = zero
+                    initial_pose_offset[world, b] = zero
+                    changed = 1
+        if changed == 0:
+            break
+
+
 @wp.kernel
 def reset_world_states_kernel(
     reset_mask: wp.array(dtype=wp.int32),
@@ -90,10 +148,9 @@ def reset_world_states_kernel(
     for k in range(6):
         joint_qd[payload_qd_start[world] + k] = 0.0
     for robot in range(root_q_start.shape[1]):
-        nominal = payload_rest_pose * payload_T_contact_frame[world, robot] * contact_frame_T_base[world, robot]
-        offset = initial_pose_offset[world, robot]  # (dx, dy in the base's heading frame [m], dyaw [rad])
-        shift = wp.transform(wp.vec3(offset[0], offset[1], 0.0), wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), offset[2]))
-        write_transform(joint_q, root_q_start[world, robot], nominal * shift)
+        start = start_pose(payload_rest_pose, payload_T_contact_frame[world, robot], contact_frame_T_base[world, robot],
+                           initial_pose_offset[world, robot])
+        write_transform(joint_q, root_q_start[world, robot], start)
         for k in range(6):
             joint_qd[root_qd_start[world, robot] + k] = 0.0
         for j in range(12):

@@ -62,7 +62,7 @@ from decplm.sim.plm_state import (
 )
 from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
 from decplm.usd.contacts import balanced_squeeze_shares, friction_hold_force
-from decplm.usd.robot import PAD_OFFSET, nominal_leg_angles
+from decplm.usd.robot import PAD_OFFSET, leg_points_in_base, nominal_leg_angles
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
 # every module of the step).
@@ -416,6 +416,8 @@ class PLMEnv(GroupedState):
         self.joint_effort = as_f32(gather(self.model.joint_effort_limit.numpy()))
         nominal = np.concatenate([nominal_leg_angles(), np.zeros(6)]).astype(np.float32)
         self.nominal_joint_positions = as_f32(nominal)
+        # Feet and knees in the base frame at the nominal stance: how close two robots' starts may come.
+        self.leg_points = wp.array(leg_points_in_base(self._links(), nominal.astype(float)), dtype=wp.vec3, device=dev)
         self.nominal_legs = as_f32(nominal[:12])
 
         # --- contact-set bank on the device -------------------------------------------------------------
@@ -1175,6 +1177,13 @@ class PLMEnv(GroupedState):
             outputs=[task.payload_T_contact_frame, task.contact_frame_T_base, arm.arm_contact_pose, arm.arm_ready_pose,
                      arm.arm_squeeze_pose, arm.arm_lift_pose, arm.squeeze_share], device=dev,
         )
+        if cfg.randomize and self.robot_count > 1:
+            wp.launch(
+                resets.clear_crowded_start_offsets_kernel, dim=self.world_count,
+                inputs=[ep.reset_mask, self.payload_rest_pose, task.payload_T_contact_frame, task.contact_frame_T_base,
+                        self.leg_points, self.randomization_config.start_clearance],
+                outputs=[drawn.initial_pose_offset], device=dev,
+            )
         if cfg.robot_loss_time is not None:
             robot_loss.choose_lost_robots(
                 reset_mask=ep.reset_mask, seed=cfg.seed + 6, step_counter=ep.step_counter, loss_times=self.robot_loss_times,

@@ -363,6 +363,14 @@ def foot_positions_in_base(links: list[LinkSpec], joint_angles: np.ndarray) -> n
     return np.stack([(poses[f"{leg}_calf"] @ np.array([*GO2_FOOT_OFFSET, 1.0]))[:3] for leg in LEG_NAMES])
 
 
+def leg_points_in_base(links: list[LinkSpec], joint_angles: np.ndarray) -> np.ndarray:
+    """Each leg's knee (the calf joint) and foot sphere centre in the base frame, (8, 3) [m]: feet then knees, in
+    :data:`LEG_NAMES` order."""
+    poses = forward_kinematics(links, joint_angles)
+    knees = np.stack([poses[f"{leg}_calf"][:3, 3] for leg in LEG_NAMES])
+    return np.concatenate([foot_positions_in_base(links, joint_angles), knees])
+
+
 def nominal_joint_angles(arm: tuple[float, ...] = ARM_FOLDED) -> np.ndarray:
     """All 18 joint angles of the nominal stance with the given arm pose [rad]."""
     return np.concatenate([nominal_leg_angles(), np.asarray(arm, dtype=float)])
