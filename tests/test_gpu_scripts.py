@@ -20,13 +20,13 @@ def test_the_shipped_configs_name_only_fields_that_exist():
 
     plm = sorted((ROOT / "configs" / "high_level").glob("*.json"))
     locomotion = sorted((ROOT / "configs" / "locomotion").glob("*.json"))
-    assert [p.name for p in plm] == ["finetune.json", "paper.json", "train.json"] and len(locomotion) == 7
+    assert [p.name for p in plm] == ["finetune.json", "finetune_box_log.json", "paper.json", "train.json"] and len(locomotion) == 7
     for path in plm:
         overrides = json.loads(path.read_text())
         rest = {key: value for key, value in overrides.items() if key != "env"}
         config = apply_overrides(PLMTrainingConfig(), rest, path.name)
         apply_overrides(PLMEnvConfig(), overrides.get("env", {}), f"{path.name}: env")
-        if path.name == "finetune.json":  # phase 3 only, from the base run (--init)
+        if path.name.startswith("finetune"):  # phase 3 only, from the run before (--init)
             assert config.curriculum.start_phase == 3 and not config.curriculum.auto_advance
         else:  # phases 1 -> 2 -> 3
             assert config.curriculum.start_phase == 1 and config.curriculum.auto_advance
@@ -35,6 +35,9 @@ def test_the_shipped_configs_name_only_fields_that_exist():
     assert finetune["env"] == {**train["env"], "arm_squeeze_reference": 0.03} and train["env"]["arm_squeeze_reference"] == 0.06
     assert finetune["runner"] == {**train["runner"], "critic_warmup_iterations": 5}
     assert finetune["curriculum"] == {**train["curriculum"], "start_phase": 3, "auto_advance": False}
+    # The shipped team's last fine-tune is that recipe on the box and the log together.
+    box_log = json.loads((ROOT / "configs" / "high_level" / "finetune_box_log.json").read_text())
+    assert box_log == {**finetune, "training_payload": ["box", "log"]}
     for path in locomotion:
         overrides = json.loads(path.read_text())
         assert set(overrides) <= set(LOCOMOTION_OVERRIDE_KEYS), path.name
