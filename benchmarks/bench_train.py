@@ -14,6 +14,10 @@ of what the trainer itself measured per iteration (TensorBoard ``perf/``):
   steps): everything a run does between two iterations too (logging, the curriculum, the next rollout's
   randomization), what a training run's wall clock sees.
 
+``iteration_s`` is the median over the timed iterations of each one's collection plus update (not the sum of the two
+medians), and the wall-clock figure is taken over the same iterations (iteration k's event to k+1's covers all of
+iteration k+1), so it can never exceed ``env_steps_per_s``: the gap is what runs outside the two timers.
+
 The locomotion task is one robot per world; the PLM task is ``const+, cf+`` with two robots held in one curriculum
 phase (``phase``, 3 by default: the carry, the training condition; the phases differ in commands and payload mass, so in
 contacts and solver work) with the frozen low-level policy shipped in ``assets/policies/locomotion.pt`` when present
@@ -41,8 +45,9 @@ SHIPPED_LOW_LEVEL = Path(__file__).resolve().parent.parent / "assets" / "policie
 
 
 def _perf_scalars(run_dir: Path) -> dict[str, list[float]]:
-    """The ``perf/`` scalars of a run's TensorBoard events, in iteration order, and under ``wall/steps_per_s`` the
-    global steps per wall-clock second from each iteration's ``perf/collection_time`` event to the next one's."""
+    """The ``perf/`` scalars of a run's TensorBoard events, in iteration order, and under ``wall/iteration_s`` the
+    wall-clock seconds from each iteration's ``perf/collection_time`` event to the next one's, per iteration (NaN for the
+    first, which has none before it)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     values: dict[str, list[float]] = {}
@@ -55,7 +60,9 @@ def _perf_scalars(run_dir: Path) -> dict[str, list[float]]:
                 values.setdefault(tag, []).extend(event.value for event in accumulator.Scalars(tag))
             if tag == "perf/collection_time":
                 timeline += [(event.wall_time, event.step) for event in accumulator.Scalars(tag)]
-    values["wall/steps_per_s"] = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(timeline, timeline[1:]) if b[0] > a[0]]
+    # The wall seconds of iteration k + 1: event k to event k + 1 (NaN for the
+    # first, which has none before it). The benchmark's runs log every iteration.
+    values["wall/iteration_s"] = [float("nan")] + [b[0] - a[0] for a, b in zip(timeline, timeline[1:])]
     return values
 
 
@@ -121,12 +128,15 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
             row["iterations_timed"] = len(measured["perf/collection_time"])
             row["collection_s"] = statistics.median(measured["perf/collection_time"])
             row["update_s"] = statistics.median(measured["perf/update_time"])
-            row["iteration_s"] = row["collection_s"] + row["update_s"]
-            row["env_steps_per_s"] = world_count * row["steps_per_env"] / row["iteration_s"]
+            timed = [c + u for c, u in zip(measured["perf/collection_time"], measured["perf/update_time"])]
+            row["iteration_s"] = statistics.median(timed)
+            steps = world_count * row["steps_per_env"]
+            row["env_steps_per_s"] = steps / row["iteration_s"]
             row["robot_steps_per_s"] = row["env_steps_per_s"] * row["robot_count"]
             row["update_share"] = row["update_s"] / row["iteration_s"]
-            wall = measured["wall/steps_per_s"]  # iteration k's event to k+1's, from the first timed one on
-            row["wall_env_steps_per_s"] = statistics.median(wall) if wall else float("nan")
+            # the same iterations on the wall clock (each one's interval holds its two timers and what runs between)
+            wall = [seconds for seconds in measured["wall/iteration_s"] if seconds == seconds]
+            row["wall_env_steps_per_s"] = steps / statistics.median(wall) if wall else float("nan")
             print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
             rows.append(row)
             if on_row is not None:

@@ -123,7 +123,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
         assert row["iterations_timed"] >= 1 and row["collection_s"] > 0 and row["update_s"] > 0
         assert abs(row["env_steps_per_s"] * row["iteration_s"] - 4 * row["steps_per_env"]) < 1e-6 * row["env_steps_per_s"] + 1e-6
         # iteration to iteration on the wall clock: the collection and the update, and what runs between them
-        assert 0 < row["wall_env_steps_per_s"] <= 1.05 * row["env_steps_per_s"]
+        assert 0 < row["wall_env_steps_per_s"] <= 1.01 * row["env_steps_per_s"]  # the same iterations, each one paired
     assert rows[1]["robot_steps_per_s"] == 2 * rows[1]["env_steps_per_s"]
     assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in phase 3 (the carry) by default
     assert rows[1]["solver_iterations_worst"] >= rows[1]["solver_iterations"] >= 1.0  # counted over its rollouts
