@@ -29,6 +29,7 @@ world's, which a batched GPU solve waits for), the figure that sets the cost of 
 
 from __future__ import annotations
 
+import math
 import statistics
 import tempfile
 import time
@@ -135,7 +136,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
             row["robot_steps_per_s"] = row["env_steps_per_s"] * row["robot_count"]
             row["update_share"] = row["update_s"] / row["iteration_s"]
             # the same iterations on the wall clock (each one's interval holds its two timers and what runs between)
-            wall = [seconds for seconds in measured["wall/iteration_s"] if seconds == seconds]
+            wall = [seconds for seconds in measured["wall/iteration_s"] if not math.isnan(seconds)]
             row["wall_env_steps_per_s"] = steps / statistics.median(wall) if wall else float("nan")
             print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
             rows.append(row)
