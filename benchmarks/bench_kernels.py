@@ -161,9 +161,11 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
     rng = np.random.default_rng(seed + world_count * 31 + robot_count)
     W, R = world_count, robot_count
     B = W * (R * BODIES_PER_ROBOT + 1)
-    # pad_force and pad_force_excess are off by default (the paper's terms); on here, so the torch reference checks them.
+    # pad_force, pad_force_excess and robot_clearance are off by default (the paper's terms); on here, so the torch
+    # reference checks them.
     reward_config = rewards.RewardConfig(pad_force=rewards.RewardTerm(1.0, start_time=3.0, phases=(2, 3)),
-                                         pad_force_excess=rewards.RewardTerm(0.5, start_time=3.0, phases=(2, 3)))
+                                         pad_force_excess=rewards.RewardTerm(0.5, start_time=3.0, phases=(2, 3)),
+                                         robot_clearance=rewards.RewardTerm(1.0))
     obs_config = observations.ObservationConfig()
     noise_std = observations.ObservationNoiseConfig().channel_std()
     timeline = commands.CommandTimeline()
@@ -194,6 +196,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         "established": (rng.uniform(size=(W, R)) < 0.6).astype(np.int32),
         "pad_force": rng.uniform(0.0, 90.0, size=(W, R)).astype(np.float32),
         "hold_force": rng.uniform(5.0, 40.0, size=W).astype(np.float32),
+        "robot_gap": rng.uniform(0.0, 0.2, size=(W, R)).astype(np.float32),
         "prev_qd": rng.normal(size=(W, R, JOINTS)).astype(np.float32),
         "actions": rng.normal(size=(W, R, ACTIONS)).astype(np.float32),
         "prev_actions": rng.normal(size=(W, R, ACTIONS)).astype(np.float32),
@@ -332,7 +335,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
     def warp_rewards():
         rewards.compute_reward_terms(
             o["pad"], o["base"], o["payload"], a["target"], a["pl_T_cf"], a["cf_T_base"], a["in_contact"], a["established"],
-            a["pad_force"], a["hold_force"], o["tau"], o["qd"], a["prev_qd"], a["actions"], a["prev_actions"], o["payload_qd"],
+            a["pad_force"], a["hold_force"], a["robot_gap"], o["tau"], o["qd"], a["prev_qd"], a["actions"], a["prev_actions"], o["payload_qd"],
             a["prev_payload_qd"], o["active"], a["episode_time"], term_weights, term_windows, reward_config, o["terms"], o["total"],
         )
 
@@ -372,6 +375,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
             torch.where((t["established"] != 0) & ~touching, -1.0, 0.0),
             torch.where(touching, torch.clamp(t["pad_force"] / cfg.pad_force_target, max=1.0), 0.0),
             torch.where(touching, -torch.clamp(t["pad_force"] / (cfg.pad_force_excess_margin * t["hold_force"][:, None]) - 1.0, min=0.0), 0.0),
+            -torch.clamp(1.0 - t["robot_gap"] / cfg.robot_clearance_distance, min=0.0),
             torch.zeros_like(tangential),  # termination: written after the terminations are known, as the kernel does
         ]
         raw_t = torch.stack(raw, -1)
@@ -490,7 +494,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
                + 2 * _nbytes(o["pad_points"], o["cf_points"], o["base_points"], o["base_targets"])),
         Family("rewards", warp_rewards, torch_rewards, [(k, o[k], lambda k=k: r[k]) for k in ("terms", "total")],
                _nbytes(o["pad"], o["base"], o["payload"], a["target"], a["pl_T_cf"], a["cf_T_base"], a["in_contact"], a["established"], a["pad_force"],
-                       a["hold_force"], o["tau"], o["qd"], a["prev_qd"], a["actions"], a["prev_actions"], o["payload_qd"], a["prev_payload_qd"], o["active"],
+                       a["hold_force"], a["robot_gap"], o["tau"], o["qd"], a["prev_qd"], a["actions"], a["prev_actions"], o["payload_qd"], a["prev_payload_qd"], o["active"],
                        a["episode_time"], o["terms"], o["total"])),
         Family("observations", warp_observations, torch_observations,
                [(k, o[k] if k != "held_cf" else a["held_cf"], lambda k=k: r[k]) for k in ("held_cf", "actor", "actor_noisy", "critic")],

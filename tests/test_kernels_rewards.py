@@ -52,6 +52,7 @@ def make_inputs(rng: np.random.Generator, world_count: int, robot_count: int) ->
         "contact_established": (rng.uniform(size=shape) < 0.6).astype(np.int32),
         "pad_normal_force": rng.uniform(0.0, 90.0, size=shape),  # both sides of the 50 N target
         "pad_hold_force": rng.uniform(5.0, 40.0, size=world_count),  # both sides of the excess margin
+        "robot_gap": rng.uniform(0.0, 0.2, size=shape),  # both sides of the 0.1 m clearance
         "joint_torques": rng.normal(scale=10.0, size=(*shape, JOINTS)),
         "joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),
         "previous_joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),
@@ -150,6 +151,7 @@ def reference(inputs, config: rewards.RewardConfig, phase: int):
         "pad_force_excess": np.where(
             touching, -np.maximum(x["pad_normal_force"] / (config.pad_force_excess_margin * x["pad_hold_force"][:, None]) - 1.0, 0.0), 0.0
         ),
+        "robot_clearance": -np.maximum(1.0 - x["robot_gap"] / config.robot_clearance_distance, 0.0),
         "termination": np.zeros_like(touching, dtype=float),  # written later, by apply_termination_penalty
     }
     t = x["episode_time"][:, None]
@@ -177,7 +179,8 @@ def test_reward_terms_match_reference(device, world_count, robot_count, phase):
     # The defaults leave pad_force and pad_force_excess off (weight 0, the paper's terms); on here, so the reference
     # checks them too.
     config = rewards.RewardConfig(pad_force=rewards.RewardTerm(0.5, start_time=3.0, phases=(2, 3)), pad_force_target=40.0,
-                                  pad_force_excess=rewards.RewardTerm(0.3, start_time=3.0, phases=(2, 3)), pad_force_excess_margin=1.5)
+                                  pad_force_excess=rewards.RewardTerm(0.3, start_time=3.0, phases=(2, 3)), pad_force_excess_margin=1.5,
+                                  robot_clearance=rewards.RewardTerm(2.0, phases=(2, 3)), robot_clearance_distance=0.12)
     terms, total = run_kernel(inputs, config, phase, device)
     expected_terms, expected_total = reference(inputs, config, phase)
     np.testing.assert_allclose(terms, expected_terms, **_tolerance(expected_terms))
@@ -290,3 +293,48 @@ def test_termination_penalty_never_pays_less_than_staying_in_a_steady_penalty(de
 def test_pad_force_target_must_be_a_positive_force():
     with pytest.raises(ValueError, match="pad_force_target"):
         rewards.RewardConfig(pad_force_target=0.0)
+
+
+@wp.kernel
+def _segment_distances(segments: wp.array2d(dtype=wp.vec3), out: wp.array(dtype=float)):
+    i = wp.tid()
+    out[i] = rewards.segment_distance(segments[i, 0], segments[i, 1], segments[i, 2], segments[i, 3])
+
+
+def _sampled_segment_distance(p0, p1, q0, q1, samples=801):
+    s = np.linspace(0.0, 1.0, samples)[:, None]
+    a, b = p0 + s * (p1 - p0), q0 + s * (q1 - q0)
+    return np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1)).min()
+
+
+def test_segment_distance_matches_hand_cases_and_dense_sampling(device):
+    """The least distance between two segments (robot_clearance's measure): hand cases (crossing, parallel, an end
+    nearest, points), then random segments against dense sampling of both."""
+    hand = [  # p0, p1, q0, q1, distance
+        ((0, 0, 0), (1, 0, 0), (0.5, -1, 0.3), (0.5, 1, 0.3), 0.3),  # crossing at a height of 0.3
+        ((0, 0, 0), (1, 0, 0), (0, 0.2, 0), (1, 0.2, 0), 0.2),  # parallel, side by side
+        ((0, 0, 0), (1, 0, 0), (1.5, 0.0, 0), (2.5, 0, 0), 0.5),  # collinear, end to end
+        ((0, 0, 0), (1, 0, 0), (1.3, 0.4, 0), (1.3, 2.0, 0), 0.5),  # the ends (1, 0, 0) and (1.3, 0.4, 0) nearest
+        ((0, 0, 0), (0, 0, 0), (0.3, 0.4, 0), (0.3, 0.4, 0), 0.5),  # two points
+        ((0.5, 0.1, 0), (0.5, 0.1, 0), (0, 0, 0), (1, 0, 0), 0.1),  # a point over a segment's middle
+    ]
+    rng = np.random.default_rng(3)
+    random = rng.normal(scale=0.3, size=(40, 4, 3))
+    segments = np.concatenate([np.array([case[:4] for case in hand], dtype=float), random])
+    out = wp.zeros(len(segments), dtype=float, device=device)
+    wp.launch(_segment_distances, dim=len(segments), inputs=[wp.array(segments.astype(np.float32), dtype=wp.vec3, device=device)],
+              outputs=[out], device=device)
+    got = out.numpy()
+    np.testing.assert_allclose(got[: len(hand)], [case[4] for case in hand], atol=1e-6)
+    expected = [_sampled_segment_distance(*segment) for segment in random]
+    # sampling can only overestimate, by at most half a sample step of each segment
+    step = np.linalg.norm(random[:, 1] - random[:, 0], axis=-1) / 800 + np.linalg.norm(random[:, 3] - random[:, 2], axis=-1) / 800
+    assert np.all(got[len(hand):] <= np.array(expected) + 1e-5)
+    assert np.all(got[len(hand):] >= np.array(expected) - step - 1e-5)
+
+
+def test_robot_clearance_distance_must_be_positive():
+    with pytest.raises(ValueError, match="robot_clearance_distance"):
+        rewards.RewardConfig(robot_clearance_distance=0.0)
+    assert not rewards.RewardConfig().uses_robot_gaps()  # off by default: the env measures no gaps
+    assert rewards.RewardConfig(robot_clearance=rewards.RewardTerm(1.0, phases=(3,))).uses_robot_gaps()

@@ -505,6 +505,51 @@ def test_robot_collisions_are_detected_only_between_different_robots(scene_path)
     assert env.robot_collision.numpy().tolist() == [1, 0]
 
 
+def _leg_segments(env, world: int, robot: int) -> np.ndarray:
+    """``(8, 2, 3)`` a robot's thigh (hip to knee) and calf (knee to foot) segments in the world, from ``body_q``."""
+    from scipy.spatial.transform import Rotation
+
+    from decplm.usd.robot import GO2_FOOT_OFFSET
+
+    body_q = env.state_0.body_q.numpy()
+    thighs, calves = env.leg_bodies.numpy()[world, robot, :4], env.leg_bodies.numpy()[world, robot, 4:]
+    foot = lambda b: body_q[b, :3] + Rotation.from_quat(body_q[b, 3:]).apply(GO2_FOOT_OFFSET)
+    return np.array([(body_q[t, :3], body_q[c, :3]) for t, c in zip(thighs, calves)] + [(body_q[c, :3], foot(c)) for c in calves])
+
+
+def test_robot_clearance_measures_the_least_leg_segment_distance_between_robots(scene_path):
+    """With ``robot_clearance`` on, each robot's ``robot_gap`` is the least distance between its leg segments and the
+    other robot's (against dense sampling of the segments); a robot put onto the other one gets a gap near 0 and the
+    term near -1, and with the term off nothing is measured."""
+    from decplm.kernels.rewards import NO_OTHER_ROBOT_GAP, RewardConfig, RewardTerm
+
+    rewards = RewardConfig(robot_clearance=RewardTerm(1.0), robot_clearance_distance=3.0)  # wide: the gap shows in the term
+    env = make_env(scene_path, randomize=False, observation_noise=False, rewards=rewards)
+    env.actions.zero_()
+    env.step()
+    s = np.linspace(0.0, 1.0, 201)[:, None]
+    points = lambda segments: (segments[:, None, 0] + s[None] * (segments[:, None, 1] - segments[:, None, 0])).reshape(-1, 3)
+    gaps = env.reward_state.robot_gap.numpy()
+    for w in range(2):
+        a, b = points(_leg_segments(env, w, 0)), points(_leg_segments(env, w, 1))
+        sampled = np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1)).min()
+        assert gaps[w, 0] == pytest.approx(gaps[w, 1]) and sampled - 2e-3 <= gaps[w, 0] <= sampled + 1e-5
+    assert np.all(gaps > 0.5)  # two robots on opposite faces of the box stand far apart
+    k = TERM_NAMES.index("robot_clearance")
+    np.testing.assert_allclose(env.reward_terms.numpy()[..., k], -(1.0 - gaps / 3.0), rtol=1e-5)
+    q = env.state_0.joint_q.numpy()
+    r0, r1 = env.scene.root_q_index[0]
+    q[r1 : r1 + 7] = q[r0 : r0 + 7]  # robot 1 of world 0 onto robot 0
+    env.state_0.joint_q.assign(q)
+    env.step()
+    assert env.reward_state.robot_gap.numpy()[0].max() < 0.05 and env.reward_terms.numpy()[0, :, k].max() < -0.98
+    off = make_env(scene_path, randomize=False, observation_noise=False)
+    off.actions.zero_()
+    off.step()
+    assert not off.measures_robot_gaps and np.all(off.reward_state.robot_gap.numpy() == np.float32(NO_OTHER_ROBOT_GAP))
+    assert np.all(off.reward_terms.numpy()[..., k] == 0.0)
+
+
 def test_a_fall_ends_the_episode_with_the_termination_penalty(scene_path):
     env = make_env(scene_path, randomize=False, observation_noise=False, phase=2)
     env.actions.zero_()

@@ -54,6 +54,7 @@ TERM_NAMES: tuple[str, ...] = (
     "lost_contact",
     "pad_force",
     "pad_force_excess",
+    "robot_clearance",
     "termination",
 )
 """Stable term names, in buffer order; logged as ``reward/<name>``."""
@@ -89,7 +90,14 @@ TERM_OUTSIDE_CONTACT_REGION = wp.constant(TERM_NAMES.index("outside_contact_regi
 TERM_LOST_CONTACT = wp.constant(TERM_NAMES.index("lost_contact"))
 TERM_PAD_FORCE = wp.constant(TERM_NAMES.index("pad_force"))
 TERM_PAD_FORCE_EXCESS = wp.constant(TERM_NAMES.index("pad_force_excess"))
+TERM_ROBOT_CLEARANCE = wp.constant(TERM_NAMES.index("robot_clearance"))
 TERM_TERMINATION = wp.constant(TERM_NAMES.index("termination"))
+LEG_SEGMENT_POINTS = wp.constant(8)
+"""Per robot, the bodies whose frames bound its leg segments: the four thighs (frame at the hip's outboard end), then
+the four calves (frame at the knee), in :data:`~decplm.usd.robot.LEG_NAMES` order: thigh ``i`` runs from its frame
+to calf ``i``'s, calf ``i`` from its frame to its foot."""
+NO_OTHER_ROBOT_GAP = wp.constant(1.0e9)
+"""``robot_gap`` [m] where a world has no other robot."""
 
 _TIMELINE = CommandTimeline()
 _FOREVER = math.inf
@@ -192,6 +200,17 @@ class RewardConfig:
     pad_force_excess_margin: float = 2.0
     """Multiple of the friction-hold force ``F_hold`` [-] a pad may press with before :attr:`pad_force_excess`
     penalizes it (the randomized friction, mass and the move's accelerations need some margin above 1)."""
+    robot_clearance: RewardTerm = RewardTerm(0.0)
+    """``−max(1 − g / g*, 0)`` [-]: how far the least distance ``g`` [m] between this robot's leg segments (thighs and
+    calves, hip to knee to foot) and any other robot's of the world has fallen inside :attr:`robot_clearance_distance`
+    ``g*`` (−1 when two segments cross). Evaluation counts two robots' bodies touching as a robot failure, and nothing
+    else in the reward sees a neighbour: a team carrying a box with 10 robots keeps its pinch but brings neighbours'
+    calves together during the move (7 of 8 CPU probe episodes of the team shipped before this term). The
+    distance rises smoothly from the segments' centre lines, so the term warns before the shells (calf radius 13 mm,
+    thigh 17 mm, foot 22 mm) touch. Off by default (weight 0, the paper has no such term)."""
+    robot_clearance_distance: float = 0.1
+    """Distance [m] between two robots' leg segments below which :attr:`robot_clearance` penalizes it: the leg shells
+    touch at about 0.03-0.045 m."""
     termination: RewardTerm = RewardTerm(20.0)
     """``−(1 + termination_remaining_rate · T_left)`` [-] on the step a world's episode ends by a drop or a fall
     (not a time-out), for every robot of it, ``T_left`` [s] being what remained of the episode. Written by
@@ -233,8 +252,14 @@ class RewardConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.pad_force_excess_margin) and self.pad_force_excess_margin > 0.0):
             raise ValueError(f"RewardConfig.pad_force_excess_margin must be a positive number, got {self.pad_force_excess_margin}")
+        if not (math.isfinite(self.robot_clearance_distance) and self.robot_clearance_distance > 0.0):
+            raise ValueError(f"RewardConfig.robot_clearance_distance must be a positive distance [m], got {self.robot_clearance_distance}")
         if not self.pad_force_target > 0.0:
             raise ValueError(f"RewardConfig.pad_force_target must be a positive force [N], got {self.pad_force_target}")
+
+    def uses_robot_gaps(self) -> bool:
+        """Whether :attr:`robot_clearance` is on in any phase (the env then measures ``robot_gap`` every step)."""
+        return any(self.robot_clearance.weight_in_phase(phase) != 0.0 for phase in PHASES)
 
     def term(self, name: str) -> RewardTerm:
         """The :class:`RewardTerm` called ``name`` (one of :data:`TERM_NAMES`)."""
@@ -280,9 +305,76 @@ def squared_sum(values: wp.array3d(dtype=float), world: int, robot: int, start: 
     return total
 
 
+@wp.func
+def segment_distance(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> float:
+    """Least distance [m] between segments ``p0 p1`` and ``q0 q1`` (either may be a point)."""
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    s = float(0.0)
+    t = float(0.0)
+    tiny = 1.0e-12
+    if a <= tiny and e <= tiny:
+        return wp.length(r)
+    if a <= tiny:
+        t = wp.clamp(f / e, 0.0, 1.0)
+    else:
+        c = wp.dot(d1, r)
+        if e <= tiny:
+            s = wp.clamp(-c / a, 0.0, 1.0)
+        else:
+            b = wp.dot(d1, d2)
+            denominator = a * e - b * b
+            if denominator > tiny:
+                s = wp.clamp((b * f - c * e) / denominator, 0.0, 1.0)
+            t = (b * s + f) / e
+            if t < 0.0:
+                t = 0.0
+                s = wp.clamp(-c / a, 0.0, 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = wp.clamp((b - c) / a, 0.0, 1.0)
+    return wp.length(p0 + d1 * s - (q0 + d2 * t))
+
+
+@wp.func
+def leg_segment_end(body_q: wp.array(dtype=wp.transform), leg_bodies: wp.array3d(dtype=wp.int32), world: int, robot: int,
+                    segment: int, foot_offset: wp.vec3) -> wp.vec3:
+    """The far end of leg segment ``segment`` (0-3 thighs, 4-7 calves): the calf's frame, or the foot."""
+    if segment < 4:
+        return wp.transform_get_translation(body_q[leg_bodies[world, robot, segment + 4]])
+    return wp.transform_point(body_q[leg_bodies[world, robot, segment]], foot_offset)
+
+
 # ----------------------------------------------------------------------------------------------------
 # kernels
 # ----------------------------------------------------------------------------------------------------
+
+
+@wp.kernel
+def compute_robot_gaps_kernel(
+    body_q: wp.array(dtype=wp.transform),
+    leg_bodies: wp.array3d(dtype=wp.int32),
+    foot_offset: wp.vec3,
+    robot_gap: wp.array2d(dtype=float),
+):
+    world, robot = wp.tid()
+    gap = float(NO_OTHER_ROBOT_GAP)
+    for other in range(leg_bodies.shape[1]):
+        if other == robot:
+            continue
+        for i in range(LEG_SEGMENT_POINTS):
+            a0 = wp.transform_get_translation(body_q[leg_bodies[world, robot, i]])
+            a1 = leg_segment_end(body_q, leg_bodies, world, robot, i, foot_offset)
+            for j in range(LEG_SEGMENT_POINTS):
+                b0 = wp.transform_get_translation(body_q[leg_bodies[world, other, j]])
+                b1 = leg_segment_end(body_q, leg_bodies, world, other, j, foot_offset)
+                gap = wp.min(gap, segment_distance(a0, a1, b0, b1))
+    robot_gap[world, robot] = gap
+
 
 
 @wp.kernel
@@ -297,6 +389,7 @@ def compute_reward_terms_kernel(
     contact_established: wp.array2d(dtype=wp.int32),
     pad_normal_force: wp.array2d(dtype=float),
     pad_hold_force: wp.array(dtype=float),
+    robot_gap: wp.array2d(dtype=float),
     joint_torques: wp.array3d(dtype=float),
     joint_velocities: wp.array3d(dtype=float),
     previous_joint_velocities: wp.array3d(dtype=float),
@@ -317,6 +410,7 @@ def compute_reward_terms_kernel(
     contact_region_radius: float,
     pad_force_target: float,
     pad_force_excess_margin: float,
+    robot_clearance_distance: float,
     control_dt: float,
     terms: wp.array3d(dtype=float),
     total: wp.array2d(dtype=float),
@@ -404,6 +498,7 @@ def compute_reward_terms_kernel(
     raw[TERM_PAD_FORCE] = wp.where(touching, wp.min(pad_normal_force[world, robot] / pad_force_target, 1.0), 0.0)
     excess = pad_normal_force[world, robot] / (pad_force_excess_margin * pad_hold_force[world]) - 1.0
     raw[TERM_PAD_FORCE_EXCESS] = wp.where(touching, -wp.max(excess, 0.0), 0.0)
+    raw[TERM_ROBOT_CLEARANCE] = -wp.max(1.0 - robot_gap[world, robot] / robot_clearance_distance, 0.0)
     raw[TERM_TERMINATION] = 0.0  # known only after the terminations: apply_termination_penalty writes it
 
     weighted_sum = float(0.0)
@@ -477,6 +572,7 @@ def compute_reward_terms(
     contact_established: wp.array,
     pad_normal_force: wp.array,
     pad_hold_force: wp.array,
+    robot_gap: wp.array,
     joint_torques: wp.array,
     joint_velocities: wp.array,
     previous_joint_velocities: wp.array,
@@ -507,6 +603,8 @@ def compute_reward_terms(
         pad_normal_force: ``(world, robot)`` float, the pad's normal force on the payload [N].
         pad_hold_force: ``(world,)`` float, the normal force [N] each pad needs for friction alone to hold the
             payload's weight (:attr:`RewardConfig.pad_force_excess`).
+        robot_gap: ``(world, robot)`` float, the least distance [m] between the robot's leg segments and another
+            robot's (:func:`compute_robot_gaps`; :data:`NO_OTHER_ROBOT_GAP` when not measured).
         joint_torques: ``(world, robot, joint)`` float applied joint torques [N·m].
         joint_velocities: ``(world, robot, joint)`` float [rad/s], legs first (12) then arm (6).
         previous_joint_velocities: ``(world, robot, joint)`` float, one control step earlier [rad/s].
@@ -539,6 +637,7 @@ def compute_reward_terms(
             contact_established,
             pad_normal_force,
             pad_hold_force,
+            robot_gap,
             joint_torques,
             joint_velocities,
             previous_joint_velocities,
@@ -559,11 +658,27 @@ def compute_reward_terms(
             config.contact_region_radius,
             config.pad_force_target,
             config.pad_force_excess_margin,
+            config.robot_clearance_distance,
             config.control_dt,
         ],
         outputs=[terms, total],
         device=total.device,
     )
+
+
+def compute_robot_gaps(body_q: wp.array, leg_bodies: wp.array, foot_offset, robot_gap: wp.array) -> None:
+    """Each robot's least distance to another robot of its world, between leg segments (the ``robot_clearance`` term).
+
+    Args:
+        body_q: ``(body,)`` transform, every body's pose in the world (Newton's ``State.body_q``).
+        leg_bodies: ``(world, robot, 8)`` int32 body indices, :data:`LEG_SEGMENT_POINTS` order (thighs, then calves).
+        foot_offset: the foot sphere's centre in the calf frame [m] (:data:`~decplm.usd.robot.GO2_FOOT_OFFSET`).
+        robot_gap: ``(world, robot)`` float output [m], :data:`NO_OTHER_ROBOT_GAP` for a robot alone in its world.
+    """
+    if leg_bodies.shape[2] != LEG_SEGMENT_POINTS:
+        raise ValueError(f"leg_bodies needs {LEG_SEGMENT_POINTS} bodies per robot (4 thighs, 4 calves), has {leg_bodies.shape[2]}")
+    wp.launch(compute_robot_gaps_kernel, dim=robot_gap.shape, inputs=[body_q, leg_bodies, wp.vec3(*foot_offset)],
+              outputs=[robot_gap], device=robot_gap.device)
 
 
 def apply_termination_penalty(

@@ -62,7 +62,7 @@ from decplm.sim.plm_state import (
 )
 from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
 from decplm.usd.contacts import balanced_squeeze_shares, friction_hold_force
-from decplm.usd.robot import PAD_OFFSET, leg_points_in_base, nominal_leg_angles
+from decplm.usd.robot import GO2_FOOT_OFFSET, LEG_NAMES, PAD_OFFSET, leg_points_in_base, nominal_leg_angles
 
 # Nothing differentiates through these kernels: no adjoint code to generate and compile (a cold start compiles
 # every module of the step).
@@ -419,6 +419,9 @@ class PLMEnv(GroupedState):
         # Feet and knees in the base frame at the nominal stance: how close two robots' starts may come.
         self.leg_points = wp.array(leg_points_in_base(self._links(), nominal.astype(float)), dtype=wp.vec3, device=dev)
         self.nominal_legs = as_f32(nominal[:12])
+        # Thighs then calves of every robot: the leg segments the robot_clearance term measures between robots.
+        self.leg_bodies = as_i32(self._leg_body_table())
+        self.measures_robot_gaps = config.rewards.uses_robot_gaps() and self.robot_count > 1
 
         # --- contact-set bank on the device -------------------------------------------------------------
         self.bank_pl_T_cf = wp.array(_transforms(self.bank.pl_T_cf), dtype=wp.transform, device=dev)
@@ -474,7 +477,7 @@ class PLMEnv(GroupedState):
         )
         self.reward_state = RewardState(
             term_weights=z(TERM_COUNT), term_windows=z(TERM_COUNT, wp.vec2), reward_terms=z((W, R, TERM_COUNT)), reward=z((W, R)),
-            pad_hold_force=z(W),
+            pad_hold_force=z(W), robot_gap=wp.full((W, R), rewards.NO_OTHER_ROBOT_GAP, dtype=float, device=dev),
         )
         self.episode = EpisodeState(
             episode_time=z(W), episode_step=z(W, wp.int32), step_counter=z(1, wp.int32), payload_dropped=z(W, wp.int32),
@@ -785,6 +788,19 @@ class PLMEnv(GroupedState):
             raise DecplmError(f"expected {MOVING_LINKS} moving links per robot, found {table.shape[2]}")
         return table
 
+    def _leg_body_table(self) -> np.ndarray:
+        """``(world, robot, 8)`` body indices of each robot's four thighs then four calves (``LEG_NAMES`` order)."""
+        labels = list(self.model.body_label)
+        table = np.zeros((self.world_count, self.robot_count, rewards.LEG_SEGMENT_POINTS), dtype=np.int64)
+        for w in range(self.world_count):
+            for r in range(self.robot_count):
+                own = {labels[int(b)].rsplit("/", 1)[-1]: int(b) for b in self.robot_bodies[w, r]}
+                try:
+                    table[w, r] = [own[f"{leg}_{link}"] for link in ("thigh", "calf") for leg in LEG_NAMES]
+                except KeyError as missing:
+                    raise DecplmError(f"robot {r} of world {w} has no leg link {missing}") from None
+        return table
+
     def _make_robot_collision_sensor(self, SensorContact) -> None:
         """A sensor over every robot body (but the welded arm base) against the same bodies, and a mask of
         which (row, column) pairs belong to different robots."""
@@ -1055,12 +1071,14 @@ class PLMEnv(GroupedState):
         )
         if self.config.robot_loss_time is not None:
             robot_loss.zero_lost_arm_torques(robot_lost=act.robot_lost, torques=team.joint_torques)
+        if self.measures_robot_gaps:
+            rewards.compute_robot_gaps(self.state_0.body_q, self.leg_bodies, GO2_FOOT_OFFSET, scores.robot_gap)
         rewards.compute_reward_terms(
             pad_poses=team.pad_poses, base_poses=team.base_poses, payload_poses=team.payload_poses,
             target_payload_poses=task.target_payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
             contact_frame_T_base=task.contact_frame_T_base, in_contact=sensed.in_contact,
             contact_established=sensed.contact_established, pad_normal_force=sensed.pad_normal_force,
-            pad_hold_force=scores.pad_hold_force, joint_torques=team.joint_torques,
+            pad_hold_force=scores.pad_hold_force, robot_gap=scores.robot_gap, joint_torques=team.joint_torques,
             joint_velocities=team.joint_velocities, previous_joint_velocities=team.previous_joint_velocities,
             actions=act.noisy_actions, previous_actions=act.previous_actions, payload_velocities=team.payload_velocities,
             previous_payload_velocities=team.previous_payload_velocities, active_commands=task.active_commands,

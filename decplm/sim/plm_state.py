@@ -144,6 +144,9 @@ class RewardState:
     pad_hold_force: wp.array
     """``(world,)`` float the normal force [N] each pad needs for friction alone to hold the world's payload,
     ``M g / (μ N)`` (the ``pad_force_excess`` term), rewritten where the payload mass or the pad friction changes."""
+    robot_gap: wp.array
+    """``(world, robot)`` float the least distance [m] between the robot's leg segments and another robot's of its
+    world, measured each step while the ``robot_clearance`` term is on (else ``NO_OTHER_ROBOT_GAP``)."""
 
 
 @dataclass(frozen=True)
