@@ -346,6 +346,8 @@ def _print_plm_summary(summary: dict) -> None:
         f"fall_rate {summary['fall_rate']:.1f} % ({summary['fallen_episodes']} with a fall, "
         f"{summary['robot_contact_episodes']} with robots touching), normal force per robot [{forces}] N"
     )
+    if math.isfinite(summary.get("least_robot_gap", math.nan)):
+        print(f"least distance between two robots' legs: {summary['least_robot_gap']:.3f} m (the median episode's)")
     if (loss := summary.get("robot_loss")) is not None:
         print(f"robot lost at {loss['time']:g} s in {loss['lost_episodes']} of {summary['episodes']} episodes "
               f"(per robot index: {', '.join(map(str, loss['lost_per_robot']))}); its falls and contacts are not counted")

@@ -74,6 +74,8 @@ class EpisodeTraces:
         robot_contact: ``(E, R)`` bool, the robot touched another robot.
         unstable: ``(E,)`` bool, the simulation went non-finite or exploded (reported apart).
         robot_contact_time: ``(E,)`` episode time [s] at which robots of the episode first touched (NaN: never).
+        least_robot_gap: ``(E,)`` the least distance [m] between two robots' leg segments over the episode
+            (:attr:`~decplm.sim.plm_env.PLMEnvConfig.measure_robot_gaps`; NaN: not measured, or one robot).
     """
 
     time: np.ndarray
@@ -90,6 +92,7 @@ class EpisodeTraces:
     robot_contact: np.ndarray
     unstable: np.ndarray
     robot_contact_time: np.ndarray
+    least_robot_gap: np.ndarray
 
     @property
     def episode_count(self) -> int:
@@ -210,6 +213,12 @@ def _mean_or_nan(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else float("nan")
 
 
+def _median_or_nan(values: np.ndarray) -> float:
+    finite = np.asarray(values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    return float(np.median(finite)) if finite.size else float("nan")
+
+
 def percent(flags: np.ndarray) -> float:
     """Share of True entries of ``flags`` in percent (NaN for no entries)."""
     flags = np.asarray(flags, dtype=bool)
@@ -223,7 +232,10 @@ def summarize(traces: EpisodeTraces, windows: MetricWindows = MetricWindows()) -
         ``lin_vel_error``, ``ang_vel_error``, ``height_error``, ``drop_rate``, ``fall_rate``,
         ``normal_force_per_robot`` (list), and the counts behind them: ``episodes``, ``dropped_episodes``,
         ``failed_episodes`` (split into ``fallen_episodes``, a robot fell, and ``robot_contact_episodes``, two
-        robots touched; an episode can count in both), ``never_lifted_episodes``, ``unstable_episodes``.
+        robots touched; an episode can count in both), ``never_lifted_episodes``, ``unstable_episodes``, and
+        ``least_robot_gap``, the median over episodes of each one's least distance [m] between two robots' leg
+        segments (NaN where none was measured): how much room a team keeps, which the contact count only shows once
+        it is gone.
     """
     dropped = dropped_episodes(traces, windows)
     failed = failed_episodes(traces)
@@ -241,6 +253,7 @@ def summarize(traces: EpisodeTraces, windows: MetricWindows = MetricWindows()) -
         "fallen_episodes": int(np.asarray(traces.robot_fallen, dtype=bool).any(axis=1).sum()),
         "robot_contact_episodes": int(np.asarray(traces.robot_contact, dtype=bool).any(axis=1).sum()),
         "unstable_episodes": int(np.asarray(traces.unstable, dtype=bool).sum()),
+        "least_robot_gap": _median_or_nan(traces.least_robot_gap),
     }
 
 

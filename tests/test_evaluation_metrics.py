@@ -36,6 +36,7 @@ def make_traces(episodes: int = 2, seconds: float = 14.0, robots: int = 2, yaw: 
         normal_force=np.full((episodes, T, robots), 30.0), payload_dropped=np.zeros(episodes, dtype=bool),
         robot_fallen=np.zeros((episodes, robots), dtype=bool), robot_contact=np.zeros((episodes, robots), dtype=bool),
         unstable=np.zeros(episodes, dtype=bool), robot_contact_time=np.full(episodes, np.nan),
+        least_robot_gap=np.full(episodes, np.nan),
     )
 
 
@@ -101,6 +102,13 @@ def test_robot_failure_is_a_fall_or_a_robot_robot_contact():
     summary = m.summarize(traces)
     assert summary["fall_rate"] == pytest.approx(40.0) and summary["robot_contact_episodes"] == 1
     assert summary["fallen_episodes"] == 1
+
+
+def test_least_robot_gap_is_the_median_over_the_episodes_that_measured_it():
+    traces = make_traces(episodes=4, robots=3)
+    assert math.isnan(m.summarize(traces)["least_robot_gap"])  # not measured
+    traces.least_robot_gap[:] = [0.02, np.nan, 0.10, 0.16]
+    assert m.summarize(traces)["least_robot_gap"] == pytest.approx(0.10)
 
 
 def test_normal_force_is_the_hold_window_mean_per_robot():

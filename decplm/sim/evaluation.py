@@ -502,6 +502,7 @@ def make_evaluation_env(
         observation_noise=config.observation_noise,
         observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
         detect_robot_collisions=config.detect_robot_contacts,
+        measure_robot_gaps=config.detect_robot_contacts,
         robot_loss_time=config.robot_loss_time,
         **({"solver": replace(SolverConfig(), **config.solver)} if config.solver else {}),
         **{name: getattr(config, name) for name in ARM_REFERENCE_FIELDS},
@@ -683,6 +684,9 @@ def _evaluate(
                 touching = running & env.robot_collision.numpy().astype(bool)
                 trace.robot_contact |= touching[:, None]
                 trace.robot_contact_time[touching & np.isnan(trace.robot_contact_time)] = time[k]
+                if env.measures_robot_gaps:
+                    closest = env.robot_gap.numpy().min(axis=1)
+                    trace.least_robot_gap[running] = np.fmin(trace.least_robot_gap[running], closest[running])
             pose = env.payload_poses.numpy()
             velocity = env.payload_velocities.numpy()
             trace.payload_position[:, k] = pose[:, :3]
@@ -771,6 +775,7 @@ def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
         robot_contact=np.zeros((W, R), dtype=bool),
         unstable=np.zeros(W, dtype=bool),
         robot_contact_time=np.full(W, np.nan),
+        least_robot_gap=np.full(W, np.nan),
     )
 
 

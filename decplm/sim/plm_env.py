@@ -210,6 +210,10 @@ class PLMEnvConfig:
     of (robots × 19 bodies)² entries per world, so evaluation turns it on and training leaves it off."""
     robot_collision_threshold: float = 1.0
     """Contact force [N] between two robots' bodies above which they count as colliding."""
+    measure_robot_gaps: bool = False
+    """Measure each robot's least distance to another robot's leg segments every step (``reward_state.robot_gap``)
+    even while the ``robot_clearance`` term, which needs it, is off: evaluation turns it on to report how close
+    teams come (eight segments against eight per pair of robots, a small kernel)."""
     simulate_physics: bool = True
     """Run the solver; ``False`` only for benchmarks that time everything else in the step."""
     robot_loss_time: float | None = None
@@ -421,7 +425,7 @@ class PLMEnv(GroupedState):
         self.nominal_legs = as_f32(nominal[:12])
         # Thighs then calves of every robot: the leg segments the robot_clearance term measures between robots.
         self.leg_bodies = as_i32(self._leg_body_table())
-        self.measures_robot_gaps = config.rewards.uses_robot_gaps() and self.robot_count > 1
+        self.measures_robot_gaps = (config.rewards.uses_robot_gaps() or config.measure_robot_gaps) and self.robot_count > 1
 
         # --- contact-set bank on the device -------------------------------------------------------------
         self.bank_pl_T_cf = wp.array(_transforms(self.bank.pl_T_cf), dtype=wp.transform, device=dev)

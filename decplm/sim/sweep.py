@@ -61,7 +61,7 @@ COLUMNS = (
     "part", "policy", "payload", "robots", "mass", "contact_height", "episodes", "seed", "lin_vel_error", "ang_vel_error",
     "height_error", "drop_rate", "fall_rate", "normal_force_mean", "normal_force_per_robot", "unstable_episodes",
     "device", "wall_s", "commit", "low_level", *COUNTS, "arm_reference", "robot_loss_time", "lost_per_robot",
-    *FRICTION_HOLD_COLUMNS, "solver",
+    *FRICTION_HOLD_COLUMNS, "solver", "least_robot_gap",
 )
 """The CSV's columns; ``low_level`` names the frozen low-level policy a row ran on (:func:`low_level_label`),
 ``robot_loss_time`` the time [s] a ``lose`` row's robot was lost at (empty: none lost) and ``lost_per_robot`` how many
@@ -69,7 +69,8 @@ of its episodes lost each robot index (``;``-separated; the episodes that ended 
 ``arm_reference`` the arm reference and its gains (:func:`arm_reference_label`),
 ``contact_height`` the pads' height above the ground that the sweep asked for (empty: each payload's default),
 :data:`FRICTION_HOLD_COLUMNS` the pad force friction alone would need, beside ``normal_force_mean``, ``solver`` the
-physics' solver settings (:func:`solver_label`)."""
+physics' solver settings (:func:`solver_label`), ``least_robot_gap`` the median episode's least distance [m]
+between two robots' leg segments (:func:`decplm.evaluation_metrics.summarize`; empty for one robot)."""
 
 @dataclass(frozen=True)
 class SweepConfig:
@@ -381,7 +382,7 @@ def read_rows(csv_path: str | Path) -> list[dict]:
                 row[key] = int(row[key])
             for key in ("mass", "lin_vel_error", "ang_vel_error", "height_error", "drop_rate", "fall_rate", "normal_force_mean", "wall_s"):
                 row[key] = float(row[key]) if row[key] not in ("", "nan") else math.nan
-            for key in FRICTION_HOLD_COLUMNS:
+            for key in (*FRICTION_HOLD_COLUMNS, "least_robot_gap"):
                 row[key] = float(row[key]) if row.get(key) not in (None, "", "nan") else math.nan
             row["normal_force_per_robot"] = [float(v) for v in row["normal_force_per_robot"].split(";") if v]
             row["low_level"] = row.get("low_level") or ""
@@ -520,6 +521,7 @@ def _append_row(csv_path: Path, config: SweepConfig, job: dict, result, solver: 
         # nominal at the middle μ, the least force at the highest μ, the most at the lowest
         **dict(zip(FRICTION_HOLD_COLUMNS, (round(hold[0], 4), round(hold[2], 4), round(hold[1], 4)))),
         "solver": solver_label(solver),
+        "least_robot_gap": round(gap, 4) if math.isfinite(gap := summary.get("least_robot_gap", math.nan)) else "",
     }
     new_file = not csv_path.exists()
     with open(csv_path, "a", newline="") as file:
