@@ -277,6 +277,12 @@ def test_flattened_agents_are_rows_with_their_critic_padded_to_the_largest_team(
     inner = _TeamEnv()
     env = FlattenAgentsEnv(inner, slots=4)
     assert (env.world_count, env.agent_count) == (6, 1)
+    # rows are robots; the worlds simulated (what global_step and steps per second count) stay the inner env's, also
+    # through a concatenation
+    from decplm.train.env import ConcatVecEnv, simulated_world_count
+
+    assert simulated_world_count(env) == 2 and simulated_world_count(inner) == 2
+    assert simulated_world_count(ConcatVecEnv([env, FlattenAgentsEnv(_TeamEnv(), slots=4)])) == 4
     names = [term.name for term in env.observation_layout.groups[CRITIC]]
     assert names == ["self/a", "self/b", OTHERS_TERM, "payload", PRESENT_TERM] and env.observation_layout.size(CRITIC) == 4 + 16 + 2 + 4
     inner.generator.manual_seed(1)
@@ -303,3 +309,17 @@ def test_flattened_agents_are_rows_with_their_critic_padded_to_the_largest_team(
     assert extras["reward_terms"].shape == (6, 1, 2) and extras["final_observation"][CRITIC].shape == (6, 1, 26)
     with pytest.raises(ValueError, match="cannot hold the 2 other agents"):
         FlattenAgentsEnv(_TeamEnv(), slots=1)
+
+
+def test_a_run_on_flattened_agents_counts_worlds_not_robot_rows(tmp_path):
+    """``global_step`` and ``perf/steps_per_second`` count the worlds simulated: a run on 2 worlds of 3 robots laid
+    out as 6 rows advances 2 world steps a control step."""
+    from decplm.train.env import FlattenAgentsEnv
+    from decplm.train.models import ModelConfig
+    from decplm.train.runner import Runner, RunnerConfig
+
+    config = RunnerConfig(steps_per_env=4, max_iterations=2, progress_bar=False, model=ModelConfig((8,), (8,), critic_kind="pooled"))
+    runner = Runner(FlattenAgentsEnv(_TeamEnv(), slots=4), config, tmp_path)
+    assert runner.storage.rewards.shape[1] == 6  # the rollout holds every robot row
+    runner.learn()
+    assert runner.global_step == 2 * 4 * 2

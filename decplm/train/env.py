@@ -171,6 +171,13 @@ class VecEnv(Protocol):
         ...
 
 
+def simulated_world_count(env: VecEnv) -> int:
+    """The worlds an env simulates per step: its ``simulated_world_count`` where it has one (an env whose rows are
+    not worlds, :class:`FlattenAgentsEnv`), else its ``world_count``. The runner's ``global_step`` and
+    ``perf/steps_per_second`` count these."""
+    return int(getattr(env, "simulated_world_count", env.world_count))
+
+
 @runtime_checkable
 class SupportsStateDict(Protocol):
     """An environment whose full state can be saved in and restored from a checkpoint."""
@@ -214,6 +221,8 @@ class ConcatVecEnv:
         self.parts = list(parts)
         self.world_counts = tuple(part.world_count for part in parts)
         self.world_count = sum(self.world_counts)
+        self.simulated_world_count = sum(simulated_world_count(part) for part in parts)
+        """Worlds simulated per step (a part that lays robots out as rows counts its worlds, not its rows)."""
         self.agent_count = first.agent_count
         self.action_size = first.action_size
         self.device = first.device
@@ -304,6 +313,8 @@ class FlattenAgentsEnv:
         self.robot_size = robot
         self.rest_size = sum(term.size for term in rest_terms)
         self.world_count = env.world_count * agents
+        self.simulated_world_count = simulated_world_count(env)
+        """Worlds simulated per step: the inner env's (``world_count`` counts robot rows)."""
         self.agent_count = 1
         self.action_size = env.action_size
         self.device = env.device

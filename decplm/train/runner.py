@@ -59,7 +59,7 @@ from decplm.train.distributed import (
     max_over_processes,
     process_seed,
 )
-from decplm.train.env import CRITIC, POLICY, Observations, SupportsStateDict, VecEnv
+from decplm.train.env import CRITIC, POLICY, Observations, SupportsStateDict, VecEnv, simulated_world_count
 from decplm.train.models import ActorCritic, ModelConfig, RunningMeanStd
 from decplm.train.ppo import PPO, PPOConfig
 from decplm.train.storage import RolloutStorage
@@ -163,13 +163,16 @@ class Runner:
         self.distributed = current_context(self.device)
         """The training processes (a single one unless a ``torch.distributed`` group is up)."""
         self.algorithm = PPO(self.actor_critic, config.ppo, self.distributed)
-        self.total_world_count = env.world_count
+        self.simulated_world_count = simulated_world_count(env)
+        """Worlds this process simulates per policy step: ``env.world_count``, unless the env lays a world's robots
+        out as rows of their own (:class:`~decplm.train.env.FlattenAgentsEnv`), whose rows are robots."""
+        self.total_world_count = self.simulated_world_count
         """Worlds stepped per policy step by all processes together."""
         if self.distributed.enabled:
             for module in self.actor_critic.modules():
                 if isinstance(module, RunningMeanStd):
                     module.distributed = True
-            world_count = torch.tensor(env.world_count, device=self.device)
+            world_count = torch.tensor(self.simulated_world_count, device=self.device)
             self.total_world_count = int(all_reduce_sum_(world_count).item())
         self.storage = RolloutStorage(
             config.steps_per_env,
@@ -509,7 +512,7 @@ class Runner:
     def _scalars(
         self, sums: dict[str, torch.Tensor], stats: dict[str, float], collection_time: float, update_time: float
     ) -> dict[str, float]:
-        step_count = self.env.world_count * self.config.steps_per_env
+        step_count = self.simulated_world_count * self.config.steps_per_env
         steps_per_second = step_count / (collection_time + update_time)
         if self.distributed.enabled:
             sums, steps_per_second = self._sum_over_processes(sums, steps_per_second)
