@@ -543,6 +543,17 @@ def test_robot_clearance_measures_the_least_leg_segment_distance_between_robots(
     env.state_0.joint_q.assign(q)
     env.step()
     assert env.reward_state.robot_gap.numpy()[0].max() < 0.05 and env.reward_terms.numpy()[0, :, k].max() < -0.98
+    # a lost robot is left out: world 0's pile measures nothing once robot 1 is lost, world 1 is unchanged
+    import warp as wp
+
+    from decplm.kernels.rewards import compute_robot_gaps
+    from decplm.usd.robot import GO2_FOOT_OFFSET
+
+    lost = wp.array(np.array([[0, 1], [0, 0]], dtype=np.int32), dtype=wp.int32, device=env.device)
+    gaps = wp.zeros((2, 2), dtype=float, device=env.device)
+    compute_robot_gaps(env.state_0.body_q, env.leg_bodies, lost, GO2_FOOT_OFFSET, gaps)
+    assert np.all(gaps.numpy()[0] == np.float32(NO_OTHER_ROBOT_GAP))
+    np.testing.assert_array_equal(gaps.numpy()[1], env.reward_state.robot_gap.numpy()[1])
     off = make_env(scene_path, randomize=False, observation_noise=False)
     off.actions.zero_()
     off.step()

@@ -358,13 +358,16 @@ def leg_segment_end(body_q: wp.array(dtype=wp.transform), leg_bodies: wp.array3d
 def compute_robot_gaps_kernel(
     body_q: wp.array(dtype=wp.transform),
     leg_bodies: wp.array3d(dtype=wp.int32),
+    robot_lost: wp.array2d(dtype=wp.int32),
     foot_offset: wp.vec3,
     robot_gap: wp.array2d(dtype=float),
 ):
     world, robot = wp.tid()
     gap = float(NO_OTHER_ROBOT_GAP)
     for other in range(leg_bodies.shape[1]):
-        if other == robot:
+        # A lost robot (robot_loss_time) stands where it let go: no neighbour the team must keep clear of, as its
+        # contacts are no robot failure.
+        if other == robot or robot_lost[world, other] != 0 or robot_lost[world, robot] != 0:
             continue
         for i in range(LEG_SEGMENT_POINTS):
             a0 = wp.transform_get_translation(body_q[leg_bodies[world, robot, i]])
@@ -666,18 +669,21 @@ def compute_reward_terms(
     )
 
 
-def compute_robot_gaps(body_q: wp.array, leg_bodies: wp.array, foot_offset, robot_gap: wp.array) -> None:
+def compute_robot_gaps(body_q: wp.array, leg_bodies: wp.array, robot_lost: wp.array, foot_offset, robot_gap: wp.array) -> None:
     """Each robot's least distance to another robot of its world, between leg segments (the ``robot_clearance`` term).
 
     Args:
         body_q: ``(body,)`` transform, every body's pose in the world (Newton's ``State.body_q``).
         leg_bodies: ``(world, robot, 8)`` int32 body indices, :data:`LEG_SEGMENT_POINTS` order (thighs, then calves).
+        robot_lost: ``(world, robot)`` int32, 1 for a lost robot (left out: its gap and the others' to it are not
+            measured).
         foot_offset: the foot sphere's centre in the calf frame [m] (:data:`~decplm.usd.robot.GO2_FOOT_OFFSET`).
-        robot_gap: ``(world, robot)`` float output [m], :data:`NO_OTHER_ROBOT_GAP` for a robot alone in its world.
+        robot_gap: ``(world, robot)`` float output [m], :data:`NO_OTHER_ROBOT_GAP` for a robot alone in its world
+            (or lost, or whose others are all lost).
     """
     if leg_bodies.shape[2] != LEG_SEGMENT_POINTS:
         raise ValueError(f"leg_bodies needs {LEG_SEGMENT_POINTS} bodies per robot (4 thighs, 4 calves), has {leg_bodies.shape[2]}")
-    wp.launch(compute_robot_gaps_kernel, dim=robot_gap.shape, inputs=[body_q, leg_bodies, wp.vec3(*foot_offset)],
+    wp.launch(compute_robot_gaps_kernel, dim=robot_gap.shape, inputs=[body_q, leg_bodies, robot_lost, wp.vec3(*foot_offset)],
               outputs=[robot_gap], device=robot_gap.device)
 
 

@@ -1076,7 +1076,7 @@ class PLMEnv(GroupedState):
         if self.config.robot_loss_time is not None:
             robot_loss.zero_lost_arm_torques(robot_lost=act.robot_lost, torques=team.joint_torques)
         if self.measures_robot_gaps:
-            rewards.compute_robot_gaps(self.state_0.body_q, self.leg_bodies, GO2_FOOT_OFFSET, scores.robot_gap)
+            rewards.compute_robot_gaps(self.state_0.body_q, self.leg_bodies, act.robot_lost, GO2_FOOT_OFFSET, scores.robot_gap)
         rewards.compute_reward_terms(
             pad_poses=team.pad_poses, base_poses=team.base_poses, payload_poses=team.payload_poses,
             target_payload_poses=task.target_payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
