@@ -529,7 +529,7 @@ def test_logged_reward_terms_are_contributions_that_sum_to_the_reward(tmp_path, 
     runner.reset_env()
     sums = runner.collect()
     terms = {name: value.item() for name, value in sums.items() if name.startswith("reward/")}
-    assert len(terms) == rewards.TERM_COUNT == 22  # every term is logged, the ones weighted 0 too
+    assert len(terms) == rewards.TERM_COUNT == 23  # every term is logged, the ones weighted 0 too
     # Weighted: the phase-1 leg-motion penalty carries its 10x phase scale, and the terms add up to the reward.
     assert sum(terms.values()) == pytest.approx(runner.storage.rewards.mean().item(), rel=1e-4, abs=1e-6)
     assert terms["reward/leg_motion"] <= 0.0 and terms["reward/height_tracking"] == 0.0
