@@ -824,3 +824,24 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
     assert not torch.equal(trained["model"]["actor.log_std"], torch.zeros(9)) and set(started) & set(trained["model"])
     actor = load_plm_actor(tmp_path / "teams" / "checkpoints" / "last.pt", env.observation_layout.groups["policy"], env.action_size)
     assert actor(torch.zeros(4, 2, ACTOR_OBSERVATION_SIZE)).shape == (4, 2, 9)  # the actor runs any team
+
+
+def test_success_is_pooled_over_processes_by_count_for_every_measure(monkeypatch):
+    """Over processes (a multi-GPU run) each measure is count-weighted like over a mixed run's parts: the shares, and
+    the lift's raised and commanded heights, which stand on the lift checks' count."""
+    import torch
+
+    from decplm.train import plm
+
+    mine = {"pinch_contact_share": 0.5, "pinch_contact_count": 4.0, "lift_success_share": math.nan, "lift_success_count": 0.0,
+            "lift_raised_height": math.nan, "lift_commanded_height": math.nan}
+    other = {"pinch_contact_share": 1.0, "pinch_contact_count": 12.0, "lift_success_share": 0.25, "lift_success_count": 8.0,
+             "lift_raised_height": 0.1, "lift_commanded_height": 0.2}
+    names, counts = list(plm.success_weights(mine)), sorted(set(plm.success_weights(mine).values()))
+    weighed = lambda m: [m[n] * m[plm.SUCCESS_WEIGHTS[n]] if m[plm.SUCCESS_WEIGHTS[n]] > 0 else 0.0 for n in names] + [m[c] for c in counts]
+    monkeypatch.setattr(plm, "all_reduce_sum_", lambda values: values + torch.tensor(weighed(other), dtype=torch.float64))
+    pooled = plm._success_over_processes(mine, torch.device("cpu"))
+    expected = plm.pool_success_metrics([mine, other])
+    assert pooled == pytest.approx(expected)
+    assert pooled["pinch_contact_share"] == pytest.approx((0.5 * 4 + 1.0 * 12) / 16) and pooled["pinch_contact_count"] == 16.0
+    assert pooled["lift_raised_height"] == pytest.approx(0.1) and pooled["lift_success_count"] == 8.0

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any, ClassVar, Protocol
+from typing import Any, Protocol
 
 import torch
 import warp as wp
 
 from decplm.train.env import CRITIC, POLICY, ConcatVecEnv, ObservationLayout, ObservationTerm
+from decplm.train.plm import pool_success_metrics
 
 
 class WarpEnv(Protocol):
@@ -229,14 +230,6 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         names: one name per part, e.g. its payload.
     """
 
-    SHARE_COUNTS: ClassVar[dict[str, str]] = {
-        "pinch_contact_share": "pinch_contact_count",
-        "lift_success_share": "lift_success_count",
-        "lift_raised_height": "lift_success_count",
-        "lift_commanded_height": "lift_success_count",
-    }
-    """Each pooled measure and the count it is weighed by (what :meth:`PLMTrainingEnv.success_metrics` reports)."""
-
     def __init__(self, parts: list[PLMTrainingEnv], names: list[str]):
         super().__init__(parts)
         if len(names) != len(parts) or len(set(names)) != len(names):
@@ -261,13 +254,7 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
 
     def success_metrics(self) -> dict[str, float]:
         each = [part.success_metrics() for part in self.parts]
-        pooled: dict[str, float] = {}
-        for count_name in sorted(set(self.SHARE_COUNTS.values())):
-            pooled[count_name] = sum(metrics[count_name] for metrics in each)
-        for name, count_name in self.SHARE_COUNTS.items():
-            weighed = [(metrics[name], metrics[count_name]) for metrics in each if metrics[count_name] > 0 and math.isfinite(metrics[name])]
-            total = sum(count for _, count in weighed)
-            pooled[name] = sum(value * count for value, count in weighed) / total if total > 0 else math.nan
+        pooled = pool_success_metrics(each)
         for part_name, metrics in zip(self.names, each):
             pooled.update({f"{part_name}/{name}": value for name, value in metrics.items()})
         return pooled

@@ -947,21 +947,50 @@ def train_plm(
     return runner
 
 
+SUCCESS_WEIGHTS: dict[str, str] = {
+    "pinch_contact_share": "pinch_contact_count",
+    "lift_success_share": "lift_success_count",
+    "lift_raised_height": "lift_success_count",
+    "lift_commanded_height": "lift_success_count",
+}
+"""Each success measure of :meth:`CurriculumEnv.success_metrics` that is a mean over checks, and the count of checks
+it stands on: what pooling weighs it by (over parts of a mixed run, over processes)."""
+
+
+def success_weights(metrics: dict[str, float]) -> dict[str, str]:
+    """The measures of ``metrics`` to pool and their counts: :data:`SUCCESS_WEIGHTS` where present, and any other
+    ``<name>_share`` beside a ``<name>_count``."""
+    weights = {name: count for name, count in SUCCESS_WEIGHTS.items() if name in metrics and count in metrics}
+    weights.update({name: f"{name[:-6]}_count" for name in metrics
+                    if name.endswith("_share") and name not in weights and f"{name[:-6]}_count" in metrics})
+    return weights
+
+
+def pool_success_metrics(each: list[dict[str, float]]) -> dict[str, float]:
+    """Success measures of several sets of worlds as one: each count summed, each measure count-weighted over the
+    sets where it was measured (NaN where none was). The sets must report the same measures."""
+    weights = success_weights(each[0])
+    pooled = {count: float(sum(metrics[count] for metrics in each)) for count in sorted(set(weights.values()))}
+    for name, count in weights.items():
+        weighed = [(metrics[name], metrics[count]) for metrics in each if metrics[count] > 0 and math.isfinite(metrics[name])]
+        total = sum(n for _, n in weighed)
+        pooled[name] = sum(value * n for value, n in weighed) / total if total > 0 else math.nan
+    return pooled
+
+
 def _success_over_processes(metrics: dict[str, float], device: torch.device) -> dict[str, float]:
-    """Each ``<name>_share`` with its ``<name>_count`` pooled over the processes (count-weighted), so every
-    process sees the same success and switches curriculum phase at the same iteration."""
-    stems = sorted(name[: -len("_share")] for name in metrics if name.endswith("_share") and f"{name[:-6]}_count" in metrics)
-    values = []
-    for stem in stems:
-        count = float(metrics[f"{stem}_count"])
-        share = float(metrics[f"{stem}_share"])
-        values += [share * count if count > 0 and math.isfinite(share) else 0.0, count]
+    """The success measures (:func:`success_weights`) pooled over the processes, count-weighted, so every process sees
+    the same success and switches curriculum phase at the same iteration."""
+    weights = success_weights(metrics)
+    names, counts = list(weights), sorted(set(weights.values()))
+    values = [float(metrics[name]) * float(metrics[weights[name]])
+              if metrics[weights[name]] > 0 and math.isfinite(metrics[name]) else 0.0 for name in names]
+    values += [float(metrics[count]) for count in counts]
     pooled = all_reduce_sum_(torch.tensor(values, dtype=torch.float64, device=device)).tolist()
     out = dict(metrics)
-    for k, stem in enumerate(stems):
-        total, count = pooled[2 * k], pooled[2 * k + 1]
-        out[f"{stem}_share"] = total / count if count > 0 else math.nan
-        out[f"{stem}_count"] = count
+    out.update(zip(counts, pooled[len(names):]))
+    for name, total in zip(names, pooled[: len(names)]):
+        out[name] = total / out[weights[name]] if out[weights[name]] > 0 else math.nan
     return out
 
 
