@@ -52,7 +52,7 @@ def make_inputs(rng: np.random.Generator, world_count: int, robot_count: int) ->
         "contact_established": (rng.uniform(size=shape) < 0.6).astype(np.int32),
         "pad_normal_force": rng.uniform(0.0, 90.0, size=shape),  # both sides of the 50 N target
         "pad_hold_force": rng.uniform(5.0, 40.0, size=world_count),  # both sides of the excess margin
-        "robot_gap": rng.uniform(0.0, 0.2, size=shape),  # both sides of the 0.1 m clearance
+        "robot_gap": rng.uniform(0.0, 0.2, size=shape),  # both sides of the clearance (0.12 m below)
         "joint_torques": rng.normal(scale=10.0, size=(*shape, JOINTS)),
         "joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),
         "previous_joint_velocities": rng.normal(scale=2.0, size=(*shape, JOINTS)),

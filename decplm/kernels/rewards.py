@@ -208,9 +208,12 @@ class RewardConfig:
     calves together during the move (7 of 8 CPU probe episodes of the team shipped before this term). The
     distance rises smoothly from the segments' centre lines, so the term warns before the shells (calf radius 13 mm,
     thigh 17 mm, foot 22 mm) touch. Off by default (weight 0, the paper has no such term)."""
-    robot_clearance_distance: float = 0.1
-    """Distance [m] between two robots' leg segments below which :attr:`robot_clearance` penalizes it: the leg shells
-    touch at about 0.03-0.045 m."""
+    robot_clearance_distance: float = 0.06
+    """Distance [m] between two robots' leg segments below which :attr:`robot_clearance` penalizes it. The leg shells
+    touch at about 0.03-0.045 m; a pinch that stands still keeps more: with 10 robots on the 2 kg box, the zero action
+    on the IK arm reference (``decplm eval plm --policy reference``, 8 CPU episodes) brings neighbours from 0.152 m
+    at the start to 0.053-0.085 m, and none touch, where the shipped team, carrying, comes to 0.002-0.061 m. At 0.1 m
+    the term would also penalize that standing pinch."""
     termination: RewardTerm = RewardTerm(20.0)
     """``−(1 + termination_remaining_rate · T_left)`` [-] on the step a world's episode ends by a drop or a fall
     (not a time-out), for every robot of it, ``T_left`` [s] being what remained of the episode. Written by
