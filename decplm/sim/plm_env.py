@@ -793,16 +793,20 @@ class PLMEnv(GroupedState):
         return table
 
     def _leg_body_table(self) -> np.ndarray:
-        """``(world, robot, 8)`` body indices of each robot's four thighs then four calves (``LEG_NAMES`` order)."""
+        """``(world, robot, 8)`` body indices of each robot's four thighs then four calves (``LEG_NAMES`` order): their
+        slots among a robot's moving links (:meth:`_robot_body_table`, the template's order), the same for every robot."""
         labels = list(self.model.body_label)
-        table = np.zeros((self.world_count, self.robot_count, rewards.LEG_SEGMENT_POINTS), dtype=np.int64)
-        for w in range(self.world_count):
-            for r in range(self.robot_count):
-                own = {labels[int(b)].rsplit("/", 1)[-1]: int(b) for b in self.robot_bodies[w, r]}
-                try:
-                    table[w, r] = [own[f"{leg}_{link}"] for link in ("thigh", "calf") for leg in LEG_NAMES]
-                except KeyError as missing:
-                    raise DecplmError(f"robot {r} of world {w} has no leg link {missing}") from None
+        wanted = [f"{leg}_{link}" for link in ("thigh", "calf") for leg in LEG_NAMES]
+        names = lambda w, r: [labels[int(b)].rsplit("/", 1)[-1] for b in self.robot_bodies[w, r]]
+        template = names(0, 0)
+        missing = [name for name in wanted if name not in template]
+        if missing:
+            raise DecplmError(f"the robots have no leg links {missing}")
+        slots = [template.index(name) for name in wanted]
+        table = self.robot_bodies[:, :, slots]
+        for w, r in {(w, r) for w in (0, self.world_count - 1) for r in range(self.robot_count)}:
+            if [names(w, r)[k] for k in slots] != wanted:
+                raise DecplmError(f"robot {r} of world {w} orders its links unlike robot 0 of world 0")
         return table
 
     def _make_robot_collision_sensor(self, SensorContact) -> None:
