@@ -760,9 +760,17 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
     assert PLMTrainingConfig(training_payload=["box", "log"], world_count=5).training_world_counts() == (3, 2)
     assert PLMTrainingConfig(training_payload=("box", "log", "barrel"), training_payload_shares=(1, 1, 2), world_count=8).training_world_counts() == (2, 2, 4)
     assert PLMTrainingConfig(training_payload=("box", "log"), training_payload_shares=(1000, 1), world_count=3).training_world_counts() == (2, 1)
+    # Shares of the robots: each part's robot rows follow its share (2 x 1000 = 10 x 200), its worlds its share / team size.
+    pooled = replace(PLMTrainingConfig().runner, model=replace(PLMTrainingConfig().runner.model, critic_kind="pooled"))
+    by_robots = PLMTrainingConfig(training_payload=("box:2", "box:10"), world_count=1200, runner=pooled,
+                                  training_payload_share_unit="robots")
+    assert by_robots.training_world_counts() == (1000, 200)
+    assert replace(by_robots, training_payload_shares=(1, 3), world_count=8).training_world_counts() == (5, 3)
+    assert replace(by_robots, training_payload_share_unit="worlds").training_world_counts() == (600, 600)
     for bad, match in (({"training_payload": ["box", "box"]}, "names a payload twice"), ({"training_payload": []}, "names no payload"),
                        ({"training_payload": ["box", "lgo"]}, "must be one of"), ({"training_payload": ["box", "log"], "training_payload_shares": (1,)}, "one positive share"),
-                       ({"training_payload": ["box", "log", "couch"], "world_count": 2}, "at least one world each")):
+                       ({"training_payload": ["box", "log", "couch"], "world_count": 2}, "at least one world each"),
+                       ({"training_payload": ["box", "log"], "training_payload_share_unit": "rows"}, "share_unit must be one of")):
         with pytest.raises(DecplmError, match=match):
             small_config(**bad)
     config = small_config(training_payload=["box", "log"], world_count=3, runner=replace(small_config().runner, max_iterations=1))

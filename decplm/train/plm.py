@@ -67,6 +67,8 @@ BASELINES = ("mappo", "ippo", "centralized")
 """Training schemes: MAPPO (CTDE, the default), IPPO (local critics), one centralized team policy."""
 PHASES = (1, 2, 3)
 """Curriculum phases: 1 pinch, 2 pinch + lift, 3 pinch + lift + move."""
+SHARE_UNITS = ("worlds", "robots")
+"""What ``PLMTrainingConfig.training_payload_shares`` divide between the training payloads."""
 INIT_NOISE_CHOICES = ("checkpoint", "config")
 """What a warm start (``--init``) does with the exploration noise: keep the checkpoint's, or restart at the config's."""
 PHASE3_INIT_NOISE_STD = per_action(arm=0.03, base=0.15)
@@ -274,8 +276,14 @@ class PLMTrainingConfig:
     with that team size (``robot_count`` otherwise); teams of several sizes in one run need the team-size-agnostic
     critic, ``runner.model.critic_kind = "pooled"`` (:class:`decplm.train.models.PooledCritic`)."""
     training_payload_shares: tuple[float, ...] | None = None
-    """With several ``training_payload``: each one's share of the worlds, in order (positive, normalized); None
-    splits them evenly. Every payload gets at least one world."""
+    """With several ``training_payload``: each one's share (of the worlds, or of the robots: see
+    :attr:`training_payload_share_unit`), in order (positive, normalized); None splits them evenly. Every payload
+    gets at least one world."""
+    training_payload_share_unit: str = "worlds"
+    """What :attr:`training_payload_shares` divide: ``"worlds"`` (the default), or ``"robots"``, where a share is of the
+    robots, i.e. of the batch's rows under the pooled critic, so a 10-robot part given the share of a 2-robot part
+    gets a fifth of its worlds. Under ``"worlds"`` large teams fill most of the actor's batch (a world of 10 robots is
+    10 rows) and most of the step's cost."""
     training_payload_mass: float | None = None
     """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
     3 randomize the mass per world anyway (:attr:`decplm.kernels.randomization.RandomizationConfig.payload_mass_range`)."""
@@ -334,6 +342,9 @@ class PLMTrainingConfig:
             if len(shares) != len(self.training_payloads) or not all(share > 0 for share in shares):
                 raise DecplmError(f"training_payload_shares needs one positive share per training payload "
                                   f"({list(self.training_payloads)}), got {list(shares)}")
+        if self.training_payload_share_unit not in SHARE_UNITS:
+            raise DecplmError(f"training_payload_share_unit must be one of {', '.join(SHARE_UNITS)}, "
+                              f"got {self.training_payload_share_unit!r}")
         if self.world_count < len(self.training_payloads):
             raise DecplmError(f"{len(self.training_payloads)} training payloads need at least one world each, "
                               f"got world_count {self.world_count}")
@@ -360,9 +371,12 @@ class PLMTrainingConfig:
 
     def training_world_counts(self) -> tuple[int, ...]:
         """Worlds each training payload gets, in order: ``training_payload_shares`` of ``world_count`` (even when
-        None), rounded by largest remainder, at least one each; they sum to ``world_count``."""
+        None; shares of the robots divided by each team's size under ``training_payload_share_unit = "robots"``),
+        rounded by largest remainder, at least one each; they sum to ``world_count``."""
         count = len(self.training_payloads)
         shares = self.training_payload_shares or (1.0,) * count
+        if self.training_payload_share_unit == "robots":
+            shares = tuple(share / robots for share, (_, robots) in zip(shares, self.training_groups()))
         exact = [self.world_count * share / sum(shares) for share in shares]
         worlds = [int(value) for value in exact]
         by_remainder = sorted(range(count), key=lambda i: exact[i] - worlds[i], reverse=True)
