@@ -431,6 +431,17 @@ def test_init_takes_the_networks_and_annealing_stage_but_not_the_counters(traine
     observation = runner.env.plm_env.config.observation
     assert runner.env.plm_env.phase == 2 and observation.contact_frame_update_rate == 5.0 and not observation.cf_init
 
+    # From a cf+ checkpoint (it never annealed; its counter only counts iterations) the schedule starts at its first rate.
+    _, plus_dir, _ = trained_runs["mappo-const+,cf+"]
+    plus = load_checkpoint(plus_dir / "checkpoints" / "last.pt")
+    plus["curriculum"]["stage_iterations"] = 1579
+    torch.save(weights_copy(plus), tmp_path / "plus.pt")
+    from_plus = PLMRunner(runner.env, config, tmp_path / "from_plus")
+    from_plus.initialize_from(tmp_path / "plus.pt")
+    assert from_plus.curriculum.anneal_stage == 0 and from_plus.curriculum.stage_iterations == 0
+    from_plus.apply_curriculum()
+    assert runner.env.plm_env.config.observation.contact_frame_update_rate == config.annealing.rates[0]
+
 
 def test_a_warm_started_run_records_its_lineage_through_saves_resumes_and_further_warm_starts(trained_runs, tmp_path):
     """``--init`` records what it started from (file, hash, iteration, phases), a checkpoint saved and resumed keeps

@@ -809,7 +809,8 @@ class PLMRunner(Runner):
 
     def initialize_from(self, path: Path | str, noise: str = "checkpoint") -> None:
         """Warm-start the networks and normalizers (not the optimizer or counters) from another run's checkpoint,
-        e.g. phase 2 from a phase-1 policy; the ``cf_init`` annealing stage carries over.
+        e.g. phase 2 from a phase-1 policy; the ``cf_init`` annealing stage carries over from a ``cf_init`` checkpoint
+        (from a ``cf+`` one, a ``cf_init`` run starts the schedule at its first rate).
 
         Args:
             path: the checkpoint (a full one or a weights-only copy).
@@ -849,7 +850,10 @@ class PLMRunner(Runner):
                 actor.log_std.copy_(fresh_log_std)
         actor.clamp_noise_()
         saved = checkpoint.get("curriculum")
-        if saved is not None:
+        # The cf_init schedule goes on where a cf_init run left it; a cf+ run never annealed (its counter only counts
+        # iterations), so a cf_init run from its weights starts the schedule at the first rate.
+        saved_cf_init = bool((checkpoint.get("plm") or {}).get("variant", {}).get("cf_init", False))
+        if saved is not None and saved_cf_init:
             self.curriculum.anneal_stage = int(saved["anneal_stage"])
             self.curriculum.stage_iterations = int(saved["stage_iterations"])
 
