@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -235,6 +237,34 @@ def test_concatenated_envs_step_as_their_parts_would_alone_and_resume():
         ConcatVecEnv([TargetReachingEnv(2, agent_count=2), TargetReachingEnv(2, agent_count=3)])
     with pytest.raises(ValueError, match="cannot be loaded into 2"):
         ConcatVecEnv(parts()).load_state_dict({"parts": [{}]})
+
+
+def test_named_parts_report_their_own_episode_statistics(tmp_path):
+    """``ConcatVecEnv(parts, names)``: each part's episode statistics over its own ended episodes (the pooled mean
+    weighs the parts by their rows); ``episode_means`` divides a grouped sum by its group's count."""
+    from decplm.train.env import ConcatVecEnv
+    from decplm.train.models import ModelConfig
+    from decplm.train.runner import Runner, RunnerConfig, episode_means
+
+    assert episode_means({"episode/s": 3.0, "episode/a/s": 1.0, "episode/a/episodes": 4.0, "episode/b/s": 0.0,
+                          "episode/b/episodes": 0.0, "return": 9.0}, ended=6.0) == pytest.approx(
+        {"episode/s": 0.5, "episode/a/s": 0.25, "episode/b/s": math.nan}, nan_ok=True)
+    parts = [TargetReachingEnv(3, agent_count=2, episode_length=4, seed=1), TargetReachingEnv(2, agent_count=2, episode_length=5, seed=2)]
+    mixed = ConcatVecEnv(parts, names=["short", "long"])
+    torch.manual_seed(0)
+    runner = Runner(mixed, RunnerConfig(steps_per_env=12, progress_bar=False, model=ModelConfig((8,), (8,))), tmp_path)
+    runner.reset_env()
+    sums = {name: float(value) for name, value in runner.collect().items()}
+    ended = (runner.storage.truncated | runner.storage.terminated).float()  # (step, world)
+    assert sums["episode/short/episodes"] == ended[:, :3].sum() and sums["episode/long/episodes"] == ended[:, 3:].sum()
+    assert sums["episode/short/success"] + sums["episode/long/success"] == pytest.approx(sums["episode/success"])
+    means = episode_means(sums, sums["ended"])
+    assert "episode/short/episodes" not in means
+    pooled = (means["episode/short/success"] * sums["episode/short/episodes"]
+              + means["episode/long/success"] * sums["episode/long/episodes"]) / sums["ended"]
+    assert means["episode/success"] == pytest.approx(pooled)
+    with pytest.raises(ValueError, match="as many distinct names"):
+        ConcatVecEnv(parts, names=["a", "a"])
 
 
 class _TeamEnv:

@@ -223,7 +223,8 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
     """Several :class:`PLMTrainingEnv` (one payload each) trained as one batch, with the curriculum hooks.
 
     Every hook goes to every part; the success measures are pooled over the parts, each share weighed by how many
-    checks it stands on, and each part's also reported under its name (``"<name>/lift_success_share"``, ...).
+    checks it stands on, and each part's also reported under its name (``"<name>/lift_success_share"``, ...), as
+    are its episode statistics (``episode/<name>/payload_dropped``, ...).
 
     Args:
         parts: the environments, side by side (:class:`~decplm.train.env.ConcatVecEnv`).
@@ -231,10 +232,7 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
     """
 
     def __init__(self, parts: list[PLMTrainingEnv], names: list[str]):
-        super().__init__(parts)
-        if len(names) != len(parts) or len(set(names)) != len(names):
-            raise ValueError(f"{len(parts)} environments need as many distinct names, got {names}")
-        self.names = tuple(names)
+        super().__init__(parts, names)
 
     def set_phase(self, phase: int) -> None:
         for part in self.parts:

@@ -171,6 +171,11 @@ class VecEnv(Protocol):
         ...
 
 
+GROUP_EPISODES = "episodes"
+"""The episode statistic ``"<group>/episodes"`` (1 in the group's rows) that makes the trainer average every
+``"<group>/<stat>"`` over the group's own ended episodes (:class:`ConcatVecEnv` with names)."""
+
+
 def simulated_world_count(env: VecEnv) -> int:
     """The worlds an env simulates per step: its ``simulated_world_count`` where it has one (an env whose rows are
     not worlds, :class:`FlattenAgentsEnv`), else its ``world_count``. The runner's ``global_step`` and
@@ -202,14 +207,23 @@ class ConcatVecEnv:
 
     Args:
         parts: the environments, at least one, on one device.
+        names: one distinct name per part, or None. Named parts' episode statistics are also reported per part,
+            as ``"<name>/<stat>"`` with ``"<name>/episodes"`` marking the part's rows (see :data:`GROUP_EPISODES`):
+            the trainer averages each over that part's ended episodes only, where the pooled mean weighs the parts
+            by their rows.
 
     Raises:
-        ValueError: the parts disagree on agents, action size, observation layout or device.
+        ValueError: the parts disagree on agents, action size, observation layout or device, or the names are not
+            one distinct name per part.
     """
 
-    def __init__(self, parts: list[VecEnv]):
+    def __init__(self, parts: list[VecEnv], names: list[str] | None = None):
         if not parts:
             raise ValueError("ConcatVecEnv needs at least one environment")
+        if names is not None and (len(names) != len(parts) or len(set(names)) != len(names)):
+            raise ValueError(f"{len(parts)} environments need as many distinct names, got {list(names)}")
+        self.names = None if names is None else tuple(names)
+        self._part_masks: list[torch.Tensor] | None = None
         first = parts[0]
         for index, part in enumerate(parts[1:], start=1):
             mismatch = [name for name in ("agent_count", "action_size", "device") if getattr(part, name) != getattr(first, name)]
@@ -255,10 +269,25 @@ class ConcatVecEnv:
                 out[key] = torch.cat(values)
             elif isinstance(value, dict):
                 out[key] = {name: torch.cat([v[name] for v in values]) for name in value if all(name in v for v in values)}
+        if self.names is not None and "episode_stats" in out:
+            out["episode_stats"].update(self._part_episode_stats(out["episode_stats"]))
         names = [extra.get("reward_term_names") for extra in extras]
         if any(tuple(other or ()) != tuple(names[0] or ()) for other in names):
             raise ValueError(f"the parts of a ConcatVecEnv report different reward terms: {names}")
         return out
+
+    def _part_episode_stats(self, pooled: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Each named part's episode statistics over the whole batch (zero outside its rows) and its row marker."""
+        if self._part_masks is None:
+            self._part_masks = [
+                torch.cat([torch.full((count,), float(k == index), device=self.device) for k, count in enumerate(self.world_counts)])
+                for index in range(len(self.parts))
+            ]
+        stats: dict[str, torch.Tensor] = {}
+        for name, mask in zip(self.names, self._part_masks):
+            stats.update({f"{name}/{stat}": value.float() * mask for stat, value in pooled.items()})
+            stats[f"{name}/{GROUP_EPISODES}"] = mask
+        return stats
 
     def state_dict(self) -> dict[str, Any]:
         states = [part.state_dict() if isinstance(part, SupportsStateDict) else {} for part in self.parts]

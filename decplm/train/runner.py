@@ -26,6 +26,7 @@ only when a single-process checkpoint is resumed by a single process; otherwise 
 from __future__ import annotations
 
 import json
+import math
 import random
 import signal
 import threading
@@ -59,7 +60,15 @@ from decplm.train.distributed import (
     max_over_processes,
     process_seed,
 )
-from decplm.train.env import CRITIC, POLICY, Observations, SupportsStateDict, VecEnv, simulated_world_count
+from decplm.train.env import (
+    CRITIC,
+    GROUP_EPISODES,
+    POLICY,
+    Observations,
+    SupportsStateDict,
+    VecEnv,
+    simulated_world_count,
+)
 from decplm.train.models import ActorCritic, ModelConfig, RunningMeanStd
 from decplm.train.ppo import PPO, PPOConfig
 from decplm.train.storage import RolloutStorage
@@ -137,6 +146,22 @@ def _synchronize(device: torch.device) -> None:
     # Timings must include queued GPU work.
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+
+
+def episode_means(sums: dict[str, float], ended: float) -> dict[str, float]:
+    """``episode/*`` sums as means over ended episodes: a grouped ``episode/<group>/<stat>`` over its group's own
+    (``episode/<group>/episodes``, which is not itself logged; NaN while the group has none), the rest over all."""
+    means = {}
+    for name, value in sums.items():
+        if not name.startswith("episode/") or name.endswith(f"/{GROUP_EPISODES}"):
+            continue
+        group = name.rpartition("/")[0]
+        count = sums.get(f"{group}/{GROUP_EPISODES}") if group != "episode" else None
+        if count is None:
+            means[name] = value / ended
+        else:
+            means[name] = value / count if count > 0 else math.nan
+    return means
 
 
 class Runner:
@@ -522,7 +547,7 @@ class Runner:
         if ended > 0:
             scalars["charts/episode_return"] = host["return"] / ended
             scalars["charts/episode_length"] = host["length"] / ended
-            scalars.update({name: value / ended for name, value in host.items() if name.startswith("episode/")})
+            scalars.update(episode_means(host, ended))
         scalars["charts/learning_rate"] = stats["learning_rate"]
         if self.config.critic_warmup_iterations:
             scalars["charts/actor_learning"] = float(self.iteration > self.config.critic_warmup_iterations)
