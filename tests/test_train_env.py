@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 
@@ -246,9 +244,10 @@ def test_named_parts_report_their_own_episode_statistics(tmp_path):
     from decplm.train.models import ModelConfig
     from decplm.train.runner import Runner, RunnerConfig, episode_means
 
+    # A group without ended episodes is left out (as the pooled means are while none has ended).
     assert episode_means({"episode/s": 3.0, "episode/a/s": 1.0, "episode/a/episodes": 4.0, "episode/b/s": 0.0,
                           "episode/b/episodes": 0.0, "return": 9.0}, ended=6.0) == pytest.approx(
-        {"episode/s": 0.5, "episode/a/s": 0.25, "episode/b/s": math.nan}, nan_ok=True)
+        {"episode/s": 0.5, "episode/a/s": 0.25})
     parts = [TargetReachingEnv(3, agent_count=2, episode_length=4, seed=1), TargetReachingEnv(2, agent_count=2, episode_length=5, seed=2)]
     mixed = ConcatVecEnv(parts, names=["short", "long"])
     torch.manual_seed(0)

@@ -283,9 +283,10 @@ class ConcatVecEnv:
                 torch.cat([torch.full((count,), float(k == index), device=self.device) for k, count in enumerate(self.world_counts)])
                 for index in range(len(self.parts))
             ]
+        values = {stat: value.float() for stat, value in pooled.items()}
         stats: dict[str, torch.Tensor] = {}
         for name, mask in zip(self.names, self._part_masks):
-            stats.update({f"{name}/{stat}": value.float() * mask for stat, value in pooled.items()})
+            stats.update({f"{name}/{stat}": value * mask for stat, value in values.items()})
             stats[f"{name}/{GROUP_EPISODES}"] = mask
         return stats
 

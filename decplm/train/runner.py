@@ -26,7 +26,6 @@ only when a single-process checkpoint is resumed by a single process; otherwise 
 from __future__ import annotations
 
 import json
-import math
 import random
 import signal
 import threading
@@ -150,17 +149,16 @@ def _synchronize(device: torch.device) -> None:
 
 def episode_means(sums: dict[str, float], ended: float) -> dict[str, float]:
     """``episode/*`` sums as means over ended episodes: a grouped ``episode/<group>/<stat>`` over its group's own
-    (``episode/<group>/episodes``, which is not itself logged; NaN while the group has none), the rest over all."""
+    (``episode/<group>/episodes``, which is not itself logged; left out, as the pooled means are, while the group
+    has none ended), the rest over all."""
     means = {}
     for name, value in sums.items():
         if not name.startswith("episode/") or name.endswith(f"/{GROUP_EPISODES}"):
             continue
         group = name.rpartition("/")[0]
-        count = sums.get(f"{group}/{GROUP_EPISODES}") if group != "episode" else None
-        if count is None:
-            means[name] = value / ended
-        else:
-            means[name] = value / count if count > 0 else math.nan
+        count = sums.get(f"{group}/{GROUP_EPISODES}", ended)
+        if count > 0:
+            means[name] = value / count
     return means
 
 
