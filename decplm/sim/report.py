@@ -543,7 +543,7 @@ def lose_markdown(rows: list[dict]) -> str:
              "| --- | ---: | ---: | ---: |" + " ---: |" * len(METRIC_NAMES)]
     for r in sorted(_part(rows, "lose"), key=lambda r: (r["policy"], r["robots"])):
         lines.append(f"| {_md(r['policy'])} | {r['robots']} | {_cell(r['robot_loss_time'], 1)} | {r['episodes']} | "
-                     + " | ".join(_cell(r[m], 3) for m in METRIC_NAMES) + " |")
+                     + " | ".join(_cell(r[m], 1 if m.endswith("_rate") else 3) for m in METRIC_NAMES) + " |")
     return "\n".join(lines) + "\n"
 
 
