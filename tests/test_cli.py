@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from decplm.cli import SHIPPED_POLICIES, build_parser, main
+from decplm.errors import DecplmError
 from decplm.usd.scene import read_scene
 
 
@@ -122,13 +123,30 @@ def test_evaluation_takes_the_arm_references_a_run_trained_with(tmp_path):
            "arm_reference_base_hold_gain": 0.0, "arm_reference_feedforward": 1.0, "arm_reference_tangential_hold_gain": 0.5,
            "arm_reference_grip_gain": 0.002, "arm_reference_grip_margin": 3.0, "arm_reference_grip_floor": 15.0}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {"cf_init": True}, "env": env}}, path)
-    assert _evaluation_context(str(path)) == {"low_level_policy": None, "contact_frame_mode": "cf_init", **env}
+    assert _evaluation_context(str(path)) == {"low_level_policy": None, "contact_frame_mode": "cf_init", "contact_frame_hold": "base", **env}
     torch.save({"format_version": FORMAT_VERSION, "plm": {"variant": {}, "env": {}}}, path)
     defaults = {"arm_lift_reference": 0.0, "arm_squeeze_reference": 0.0, "arm_squeeze_ramp": 1.0, "arm_reference_ik": False,
                 "arm_reference_base_hold_gain": 3.0, "arm_reference_feedforward": 0.0, "arm_reference_tangential_hold_gain": 0.0,
                 "arm_reference_grip_gain": 0.0, "arm_reference_grip_margin": 2.5, "arm_reference_grip_floor": 20.0}
     assert {k: _evaluation_context(str(path))[k] for k in env} == defaults  # a run from before a field: its default
-    assert _evaluation_context("scripted") == {"low_level_policy": None, "contact_frame_mode": "cf+", **defaults}
+    assert _evaluation_context("scripted") == {"low_level_policy": None, "contact_frame_mode": "cf+", "contact_frame_hold": "base", **defaults}
+
+
+def test_evaluation_takes_the_contact_frame_hold_a_run_trained_with(tmp_path):
+    import torch
+
+    from decplm.cli import _evaluation_context
+    from decplm.sim.evaluation import EvaluationConfig
+    from decplm.train.checkpoint import FORMAT_VERSION
+
+    path = tmp_path / "plm.pt"
+    torch.save({"format_version": FORMAT_VERSION,
+                "plm": {"variant": {"cf_init": True}, "annealing": {"contact_frame_hold": "odometry"}}}, path)
+    context = _evaluation_context(str(path))
+    assert (context["contact_frame_mode"], context["contact_frame_hold"]) == ("cf_init", "odometry")
+    assert EvaluationConfig(payload="box", robot_count=2, **context).contact_frame_hold == "odometry"
+    with pytest.raises(DecplmError, match="contact-frame hold must be one of base, odometry, got 'world'"):
+        EvaluationConfig(payload="box", robot_count=2, contact_frame_hold="world")
 
 
 def test_a_low_level_path_from_another_machine_resolves_to_this_checkout(tmp_path):

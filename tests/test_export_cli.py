@@ -70,7 +70,8 @@ def test_an_exported_actor_keeps_the_arm_references_it_was_trained_with(tmp_path
     plm_fields = {"policy": [(f.name, f.size) for f in actor_observation_layout()],
                   "critic": [(f.name, f.size) for f in critic_observation_layout(1)]}
     high, _ = checkpoint_for(plm_fields, 9, seed=0)
-    high["plm"] = {"variant": {"cf_init": False}, "env": {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03, "arm_reference_ik": True}}
+    high["plm"] = {"variant": {"cf_init": True}, "annealing": {"contact_frame_hold": "odometry"},
+                   "env": {"arm_lift_reference": 0.2, "arm_squeeze_reference": 0.03, "arm_reference_ik": True}}
     save_checkpoint(tmp_path / "plm.pt", high)
     out = tmp_path / "actor.onnx"
     result = run_cli("export", "--policy", str(tmp_path / "plm.pt"), "--onnx", str(out))
@@ -80,6 +81,9 @@ def test_an_exported_actor_keeps_the_arm_references_it_was_trained_with(tmp_path
     context = _evaluation_context(str(out))
     assert (context["arm_lift_reference"], context["arm_squeeze_reference"], context["arm_squeeze_ramp"]) == (0.2, 0.03, 1.0)
     assert sidecar["arm_reference_ik"] is True and context["arm_reference_ik"] is True
+    # and how it was shown its contact frame: an exported cf_init actor is evaluated in the cf_init mode
+    assert (sidecar["contact_frame_mode"], sidecar["contact_frame_hold"]) == ("cf_init", "odometry")
+    assert (context["contact_frame_mode"], context["contact_frame_hold"]) == ("cf_init", "odometry")
     out.with_suffix(".json").unlink()
     assert _evaluation_context(str(out))["arm_lift_reference"] == 0.0
     assert _evaluation_context(str(out))["arm_squeeze_reference"] == 0.0

@@ -102,9 +102,10 @@ def test_actor_observations_match_reference(device, world_count, robot_count, cf
         assert np.all(from_warp(out)[late][..., ACTOR["contact_frame_pose"].slice] == 0.0)
 
 
+@pytest.mark.parametrize("hold", ["base", "odometry"])
 @pytest.mark.parametrize("rate,expected_period", [(50.0, 1), (25.0, 2), (5.0, 10), (0.25, 200), (0.0, 0)])
-def test_held_contact_frame_refresh_rate(device, rate, expected_period):
-    config = obs.ObservationConfig(contact_frame_update_rate=rate)
+def test_held_contact_frame_refresh_rate(device, rate, expected_period, hold):
+    config = obs.ObservationConfig(contact_frame_update_rate=rate, contact_frame_hold=hold)
     assert config.contact_frame_update_period == expected_period
     rng = np.random.default_rng(int(rate * 4))
     world_count, robot_count = 256, 2
@@ -114,20 +115,32 @@ def test_held_contact_frame_refresh_rate(device, rate, expected_period):
     episode_step = rng.integers(0, 400, size=world_count).astype(np.int32)
     episode_step[:3] = [0, 1, 200]
     held = random_transforms(rng, (world_count, robot_count))
-    out = to_warp(held, wp.transform, device)
+    held_world = random_transforms(rng, (world_count, robot_count))
+    out, out_world = to_warp(held, wp.transform, device), to_warp(held_world, wp.transform, device)
     obs.update_held_contact_frame_poses(
         to_warp(base, wp.transform, device), to_warp(payload, wp.transform, device), to_warp(pl_T_cf, wp.transform, device),
-        wp.array(episode_step, device=device), config, out,
+        wp.array(episode_step, device=device), config, out, out_world,
     )
-    fresh = transform_multiply(transform_inverse(base), transform_multiply(payload[:, None], pl_T_cf))
+    world_frame = transform_multiply(payload[:, None], pl_T_cf)
     due = episode_step == 0
     if expected_period:
         due |= episode_step % expected_period == 0
-    expected = np.where(due[:, None, None], fresh, held)
-    result = from_warp(out)
-    np.testing.assert_allclose(result[..., :3], expected[..., :3], atol=5e-5)
-    sign = np.sign(np.sum(result[..., 3:] * expected[..., 3:], -1, keepdims=True))
-    np.testing.assert_allclose(result[..., 3:] * sign, expected[..., 3:], atol=5e-5)
+    expected_world = np.where(due[:, None, None], world_frame, held_world)
+    # base: a pose not due keeps its last value; odometry: the (kept) world frame in today's base frame, every step
+    fresh = transform_multiply(transform_inverse(base), world_frame)
+    if hold == "base":
+        expected = np.where(due[:, None, None], fresh, held)
+    else:
+        expected = transform_multiply(transform_inverse(base), expected_world)
+    for result, reference in ((from_warp(out), expected), (from_warp(out_world), expected_world)):
+        np.testing.assert_allclose(result[..., :3], reference[..., :3], atol=5e-5)
+        sign = np.sign(np.sum(result[..., 3:] * reference[..., 3:], -1, keepdims=True))
+        np.testing.assert_allclose(result[..., 3:] * sign, reference[..., 3:], atol=5e-5)
+
+
+def test_contact_frame_hold_is_checked():
+    with pytest.raises(ValueError, match="contact_frame_hold must be one of base, odometry"):
+        obs.ObservationConfig(contact_frame_hold="world")
 
 
 def noise_reference(clean, std, seed, step):

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_kernels_reference import transform_inverse, transform_multiply
 
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels import rewards
@@ -441,6 +442,27 @@ def test_init_takes_the_networks_and_annealing_stage_but_not_the_counters(traine
     assert from_plus.curriculum.anneal_stage == 0 and from_plus.curriculum.stage_iterations == 0
     from_plus.apply_curriculum()
     assert runner.env.plm_env.config.observation.contact_frame_update_rate == config.annealing.rates[0]
+
+
+def test_the_annealing_keeps_the_contact_frame_hold_the_config_chose(tmp_path, bank_cache):
+    """``annealing.contact_frame_hold`` reaches the env, a stage switch changes the rate and the mask only, and with
+    ``odometry`` the shown frame is the last refreshed world frame in today's base frame."""
+    with pytest.raises(DecplmError, match="annealing.contact_frame_hold must be one of base, odometry"):
+        AnnealingConfig(contact_frame_hold="world")
+    config = small_config(variant=Variant.parse("const+,cf_init"), annealing=AnnealingConfig(contact_frame_hold="odometry"))
+    env = make_env(config, tmp_path, bank_cache)
+    assert env.plm_env.config.observation.contact_frame_hold == "odometry"
+    env.set_contact_frame_observation(0.25, False)
+    plm_env = env.plm_env
+    observation = plm_env.config.observation
+    assert (observation.contact_frame_hold, observation.contact_frame_update_rate, observation.cf_init) == ("odometry", 0.25, False)
+    plm_env.reset()
+    for _ in range(3):
+        plm_env.step()
+    world = plm_env.task.held_world_contact_frames.numpy()
+    shown = plm_env.task.held_contact_frames.numpy()
+    expected = transform_multiply(transform_inverse(plm_env.team.base_poses.numpy()), world)
+    np.testing.assert_allclose(shown[..., :3], expected[..., :3], atol=1e-4)
 
 
 def test_a_warm_started_run_records_its_lineage_through_saves_resumes_and_further_warm_starts(trained_runs, tmp_path):

@@ -18,7 +18,9 @@ previous_action                9  the robot's own previous high-level action [-]
 
 ``contact_frame_pose`` is *held*: :func:`update_held_contact_frame_poses` refreshes it at a configured rate
 (50 Hz = every control step, 0 Hz = only at the episode's first step), and in the ``cf_init`` mode it is shown
-for the first ``cf_init_visible_time`` seconds only (zeros after).
+for the first ``cf_init_visible_time`` seconds only (zeros after). Between refreshes it is held in the base frame
+(``contact_frame_hold="base"``: the pose as last seen) or in the world (``"odometry"``: the frame where it was last
+seen, shown in the robot's current base frame, as a robot that tracks its own motion would show it).
 
 Critic observation of robot r (:func:`critic_observation_layout`): the actor observations of robots
 r, r+1, …, r+N−1 (cyclic), then privileged payload state: the payload pose in its target's frame (7),
@@ -152,6 +154,10 @@ def observation_layout_record(robot_count: int) -> dict:
     }
 
 
+CONTACT_FRAME_HOLDS = ("base", "odometry")
+"""What a held contact frame keeps between refreshes (:attr:`ObservationConfig.contact_frame_hold`)."""
+
+
 @dataclass(frozen=True)
 class ObservationConfig:
     """How the contact-frame pose is shown and how the clock is clipped."""
@@ -162,6 +168,11 @@ class ObservationConfig:
     """Episode time [s] during which ``bT_cf`` is shown in the ``cf_init`` mode."""
     contact_frame_update_rate: float = 50.0
     """Rate [Hz] at which the shown ``bT_cf`` is refreshed; 0 keeps the first step's value (annealed 50→0)."""
+    contact_frame_hold: str = "base"
+    """What a held ``bT_cf`` keeps between refreshes: ``"base"``, the pose in the base frame as last refreshed (it
+    goes stale as the robot moves); ``"odometry"``, the contact frame fixed in the world where it was last refreshed,
+    shown in the current base frame every step (stale only as far as the payload has moved since: before the lift,
+    not at all). The same at 50 Hz."""
     control_rate: float = 50.0
     """Control (policy) rate [Hz]."""
     t_sync_clip: float = 5.0
@@ -170,6 +181,8 @@ class ObservationConfig:
     def __post_init__(self) -> None:
         if self.contact_frame_update_rate < 0.0 or self.contact_frame_update_rate > self.control_rate:
             raise ValueError("contact_frame_update_rate must lie in [0, control_rate]")
+        if self.contact_frame_hold not in CONTACT_FRAME_HOLDS:
+            raise ValueError(f"contact_frame_hold must be one of {', '.join(CONTACT_FRAME_HOLDS)}, got {self.contact_frame_hold!r}")
 
     @property
     def contact_frame_update_period(self) -> int:
@@ -262,6 +275,8 @@ def update_held_contact_frame_poses_kernel(
     payload_T_contact_frame: wp.array2d(dtype=wp.transform),
     episode_step: wp.array(dtype=wp.int32),
     update_period: int,
+    odometry: int,
+    held_world_poses: wp.array2d(dtype=wp.transform),
     held_poses: wp.array2d(dtype=wp.transform),
 ):
     world, robot = wp.tid()
@@ -270,8 +285,9 @@ def update_held_contact_frame_poses_kernel(
     if update_period > 0:
         refresh = refresh or (step % update_period) == 0
     if refresh:
-        contact_frame = wp.transform_multiply(payload_poses[world], payload_T_contact_frame[world, robot])
-        held_poses[world, robot] = wp.transform_multiply(wp.transform_inverse(base_poses[world, robot]), contact_frame)
+        held_world_poses[world, robot] = wp.transform_multiply(payload_poses[world], payload_T_contact_frame[world, robot])
+    if refresh or odometry != 0:
+        held_poses[world, robot] = wp.transform_multiply(wp.transform_inverse(base_poses[world, robot]), held_world_poses[world, robot])
 
 
 @wp.kernel
@@ -368,25 +384,31 @@ def update_held_contact_frame_poses(
     episode_step: wp.array,
     config: ObservationConfig,
     held_poses: wp.array,
+    held_world_poses: wp.array,
 ) -> None:
     """Refreshes the shown ``bT_cf = base⁻¹ ∘ payload ∘ plT_cf`` where a refresh is due.
 
     A refresh is due at a world's first step (``episode_step == 0``) and every
-    ``config.contact_frame_update_period`` steps after (never, for rate 0).
+    ``config.contact_frame_update_period`` steps after (never, for rate 0). It also keeps the refreshed frame in the
+    world (``payload ∘ plT_cf``); with ``config.contact_frame_hold == "odometry"`` the shown pose is that world frame
+    in the current base frame at every step, refreshed or not.
 
     Args:
         base_poses: ``(world, robot)`` transform, robot base in the world [m, unit quaternion].
         payload_poses: ``(world,)`` transform, payload root in the world.
         payload_T_contact_frame: ``(world, robot)`` transform, ``plT_cf``.
         episode_step: ``(world,)`` int32 control steps since the episode started.
-        config: update rate.
-        held_poses: ``(world, robot)`` transform, updated in place where due.
+        config: update rate and hold.
+        held_poses: ``(world, robot)`` transform, the shown pose in the base frame, updated in place.
+        held_world_poses: ``(world, robot)`` transform, the contact frame in the world at its last refresh, updated in
+            place where due.
     """
     wp.launch(
         update_held_contact_frame_poses_kernel,
         dim=held_poses.shape,
-        inputs=[base_poses, payload_poses, payload_T_contact_frame, episode_step, config.contact_frame_update_period],
-        outputs=[held_poses],
+        inputs=[base_poses, payload_poses, payload_T_contact_frame, episode_step, config.contact_frame_update_period,
+                int(config.contact_frame_hold == "odometry")],
+        outputs=[held_world_poses, held_poses],
         device=held_poses.device,
     )
 

@@ -37,7 +37,7 @@ import numpy as np
 from decplm import evaluation_metrics as metrics
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels.commands import CommandSampling
-from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, actor_observation_layout
+from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, CONTACT_FRAME_HOLDS, actor_observation_layout
 from decplm.overrides import json_option
 from decplm.sim.plm_env import ACTION_SIZE, ARM_REFERENCE_FIELDS, LowLevelController, PLMEnv, PLMEnvConfig
 from decplm.usd.scene import MAX_ROBOTS, read_scene
@@ -85,6 +85,9 @@ class EvaluationConfig:
     contact_frame_mode: str = "cf+"
     """``cf+`` (``bT_cf`` shown all episode at 50 Hz) or ``cf_init`` (shown for 2 s from the first step, masked
     after: the deployment mode of cf_init policies)."""
+    contact_frame_hold: str = "base"
+    """What the shown frame keeps between refreshes, as the policy was trained
+    (:attr:`decplm.kernels.observations.ObservationConfig.contact_frame_hold`): ``base`` or ``odometry``."""
     arm_lift_reference: float = 0.0
     """The lift reference the policy was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`;
     0: none): part of what its actions mean, so an evaluation must use the training run's value."""
@@ -130,6 +133,8 @@ class EvaluationConfig:
             check_robot_loss_time(self.robot_loss_time, self.episode_length, self.robot_count)
         if self.contact_frame_mode not in ("cf+", "cf_init"):
             raise DecplmError(f"contact-frame mode must be cf+ or cf_init, got {self.contact_frame_mode!r}")
+        if self.contact_frame_hold not in CONTACT_FRAME_HOLDS:
+            raise DecplmError(f"contact-frame hold must be one of {', '.join(CONTACT_FRAME_HOLDS)}, got {self.contact_frame_hold!r}")
 
 
 def check_robot_loss_time(seconds: float, episode_length: float, robot_count: int | None) -> None:
@@ -500,7 +505,8 @@ def make_evaluation_env(
         sampling=CommandSampling.evaluation(),
         randomize=config.randomize,
         observation_noise=config.observation_noise,
-        observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0),
+        observation=ObservationConfig(cf_init=cf_init, contact_frame_update_rate=0.0 if cf_init else 50.0,
+                                      contact_frame_hold=config.contact_frame_hold),
         detect_robot_collisions=config.detect_robot_contacts,
         measure_robot_gaps=config.detect_robot_contacts,
         robot_loss_time=config.robot_loss_time,

@@ -472,7 +472,8 @@ class PLMEnv(GroupedState):
         )
         self.task = TaskState(
             payload_T_contact_frame=z((W, R), wp.transform), contact_frame_T_base=z((W, R), wp.transform),
-            held_contact_frames=z((W, R), wp.transform), payload_commands=z(W, wp.vec4), active_commands=z(W, wp.vec4),
+            held_contact_frames=z((W, R), wp.transform), held_world_contact_frames=z((W, R), wp.transform),
+            payload_commands=z(W, wp.vec4), active_commands=z(W, wp.vec4),
             contact_frame_commands=z((W, R), wp.vec4), target_payload_poses=z(W, wp.transform),
         )
         self.sensed = SensedContacts(
@@ -1163,6 +1164,7 @@ class PLMEnv(GroupedState):
         observations.update_held_contact_frame_poses(
             base_poses=team.base_poses, payload_poses=team.payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
             episode_step=self.episode.episode_step, config=cfg.observation, held_poses=task.held_contact_frames,
+            held_world_poses=task.held_world_contact_frames,
         )
         observations.assemble_actor_observations(
             base_poses=team.base_poses, base_velocities=team.base_velocities, joint_positions=team.joint_positions,

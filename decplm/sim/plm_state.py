@@ -103,6 +103,8 @@ class TaskState:
     """``(world, robot)`` transform of each base in its contact frame."""
     held_contact_frames: wp.array
     """``(world, robot)`` transform the contact frame each robot is shown (cf+ / cf_init schedule), base frame."""
+    held_world_contact_frames: wp.array
+    """``(world, robot)`` transform of each contact frame in the world at its last refresh (the ``odometry`` hold)."""
     payload_commands: wp.array
     """``(world,)`` vec4 the episode's payload command (v_x, v_y [m/s], w_z [rad/s], height [m])."""
     active_commands: wp.array

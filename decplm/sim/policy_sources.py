@@ -106,10 +106,18 @@ def policy_training_context(spec: str) -> tuple[str | None, str]:
     return context["low_level_policy"], context["contact_frame_mode"]
 
 
+def contact_frame_settings(plm: dict[str, Any]) -> dict[str, str]:
+    """How a PLM checkpoint's policy was shown its contact frame, from the checkpoint's ``plm`` record:
+    ``contact_frame_mode`` (``cf_init`` for a ``cf_init`` variant, else ``cf+``) and ``contact_frame_hold`` (its
+    ``annealing.contact_frame_hold``, else ``base``: a run from before the field)."""
+    return {"contact_frame_mode": "cf_init" if (plm.get("variant") or {}).get("cf_init") else "cf+",
+            "contact_frame_hold": (plm.get("annealing") or {}).get("contact_frame_hold", "base")}
+
+
 def evaluation_context(spec: str, low_level: str | None = None) -> dict[str, Any]:
     """The :class:`~decplm.sim.evaluation.EvaluationConfig` fields a policy's training decides, for ``decplm eval
-    plm``, ``decplm demo`` and sweeps: the low-level checkpoint and the contact-frame mode a PLM training checkpoint
-    was trained with, and its arm references (``PLMEnvConfig.ARM_REFERENCE_FIELDS``: the lift and squeeze
+    plm``, ``decplm demo`` and sweeps: the low-level checkpoint, the contact-frame mode and hold a PLM training
+    checkpoint was trained with, and its arm references (``PLMEnvConfig.ARM_REFERENCE_FIELDS``: the lift and squeeze
     references, from the run's env overrides, or from the JSON sidecar ``decplm export`` writes beside an ONNX actor);
     the IK reference for ``reference``; the defaults otherwise (scripted, a run without them, an ONNX file without its
     sidecar). ``low_level`` (a ``--low-level`` file), if given, replaces the low-level checkpoint whatever the policy
@@ -120,7 +128,7 @@ def evaluation_context(spec: str, low_level: str | None = None) -> dict[str, Any
         return {**evaluation_context(spec), "low_level_policy": low_level}
     from decplm.sim.plm_env import arm_reference_settings
 
-    context = {"low_level_policy": None, "contact_frame_mode": "cf+", **arm_reference_settings({})}
+    context = {"low_level_policy": None, "contact_frame_mode": "cf+", "contact_frame_hold": "base", **arm_reference_settings({})}
     if spec == "reference":  # it walks on the shipped low level (its base holds need one)
         from decplm.sim.evaluation import REFERENCE_SQUEEZE
 
@@ -130,13 +138,14 @@ def evaluation_context(spec: str, low_level: str | None = None) -> dict[str, Any
         return context
     path = Path(spec)
     if path.suffix.lower() == ".onnx" and path.with_suffix(".json").exists():
-        context.update(arm_reference_settings(json.loads(path.with_suffix(".json").read_text())))
+        sidecar = json.loads(path.with_suffix(".json").read_text())
+        context.update(arm_reference_settings(sidecar))
+        context.update({name: sidecar[name] for name in ("contact_frame_mode", "contact_frame_hold") if name in sidecar})
     if spec == "scripted" or path.suffix.lower() != ".pt" or not path.exists():
         return context
     checkpoint = load_checkpoint(path)
     plm = checkpoint.get("plm") or {}
-    if (plm.get("variant") or {}).get("cf_init"):
-        context["contact_frame_mode"] = "cf_init"
+    context.update(contact_frame_settings(plm))
     context.update(arm_reference_settings(plm.get("env") or {}))
     if isinstance(checkpoint.get("low_level"), dict):
         context["low_level_policy"] = str(path)  # the low level it trained on travels inside it (low_level_bundle)

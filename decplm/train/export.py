@@ -134,8 +134,10 @@ def export_policy(checkpoint: dict, source: str, onnx_path: Path | str) -> dict:
     }
     if kind == "high_level":
         from decplm.sim.plm_env import arm_reference_settings
+        from decplm.sim.policy_sources import contact_frame_settings
 
         sidecar.update(arm_reference_settings((checkpoint.get("plm") or {}).get("env") or {}))
+        sidecar.update(contact_frame_settings(checkpoint.get("plm") or {}))
     onnx_path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
     return sidecar
 

@@ -56,6 +56,7 @@ from tqdm import tqdm
 from decplm.checkpoints import file_sha256
 from decplm.errors import CheckpointMismatchError, DecplmError
 from decplm.kernels.action_layout import per_action
+from decplm.kernels.observations import CONTACT_FRAME_HOLDS
 from decplm.time_limit import clock
 from decplm.train.checkpoint import check_compatible, load_checkpoint, save_checkpoint
 from decplm.train.distributed import all_reduce_sum_, process_seed
@@ -200,10 +201,16 @@ class AnnealingConfig:
     """Refresh rates [Hz], one per stage; the last stage (0 Hz) is the deployment mode (shown 2 s, masked after)."""
     stage_iterations: int = 300
     """Iterations spent at each rate before the next (the last stage lasts to the end)."""
+    contact_frame_hold: str = "base"
+    """What the shown frame keeps between refreshes (:attr:`decplm.kernels.observations.ObservationConfig.contact_frame_hold`):
+    ``"base"``, the pose in the base frame as last refreshed (the paper does not say); ``"odometry"``, the frame where it
+    was last seen in the world, shown in the current base frame. The same at 50 Hz, so it only acts in ``cf_init``."""
 
     def __post_init__(self) -> None:
         if not self.rates or self.rates[-1] != 0.0 or self.stage_iterations < 1:
             raise DecplmError("annealing needs rates ending at 0 Hz and a positive stage length")
+        if self.contact_frame_hold not in CONTACT_FRAME_HOLDS:
+            raise DecplmError(f"annealing.contact_frame_hold must be one of {', '.join(CONTACT_FRAME_HOLDS)}, got {self.contact_frame_hold!r}")
 
 
 def default_plm_runner_config() -> RunnerConfig:

@@ -134,7 +134,7 @@ def _payload_training_env(
         seed=config.seed,
         phase=config.curriculum.start_phase,
         rewards=RewardConfig(use_constellation=config.variant.constellation),
-        observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate),
+        observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate, contact_frame_hold=config.annealing.contact_frame_hold),
         stagger_episodes=True,  # every reset of all worlds (start, resume, phase or cf-rate switch) would sync them
     )
     env_config = apply_overrides(env_config, config.env, "env")
