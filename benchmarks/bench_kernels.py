@@ -203,6 +203,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         "prev_payload_qd": rng.normal(size=(W, 6)).astype(np.float32),
         "nominal_q": rng.normal(size=JOINTS).astype(np.float32),
         "held_cf": _transforms(rng, (W, R)),
+        "held_world_cf": _transforms(rng, (W, R)),
         "reset_mask": (rng.uniform(size=W) < 0.05).astype(np.int32),
         "body_world": np.concatenate([np.repeat(np.arange(W), R * BODIES_PER_ROBOT), np.arange(W)]).astype(np.int32),
     }
@@ -210,7 +211,8 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
     pad_offset_np = np.array([0.05, 0, 0, 0, 0, 0, 1], dtype=np.float32)
 
     dtypes = {"body_q": wp.transform, "body_qd": wp.spatial_vector, "pl_T_cf": wp.transform, "cf_T_base": wp.transform,
-              "target": wp.transform, "held_commands": wp.vec4, "prev_payload_qd": wp.spatial_vector, "held_cf": wp.transform}
+              "target": wp.transform, "held_commands": wp.vec4, "prev_payload_qd": wp.spatial_vector, "held_cf": wp.transform,
+              "held_world_cf": wp.transform}
     a = {k: wp.array(v, dtype=dtypes.get(k, wp.int32 if v.dtype == np.int32 else float), device=wp_device) for k, v in host.items()}
     t = {k: torch.from_numpy(v.astype(np.int64) if v.dtype == np.int32 else v).to(torch_device) for k, v in host.items()}
 
@@ -386,7 +388,8 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
 
     # observations ----------------------------------------------------------------------------------
     def warp_observations():
-        observations.update_held_contact_frame_poses(o["base"], o["payload"], a["pl_T_cf"], a["episode_step"], obs_config, a["held_cf"])
+        observations.update_held_contact_frame_poses(o["base"], o["payload"], a["pl_T_cf"], a["episode_step"], obs_config, a["held_cf"],
+                                                     a["held_world_cf"])
         observations.assemble_actor_observations(
             o["base"], o["base_qd"], o["q"], a["nominal_q"], o["qd"], a["held_cf"], o["cf_cmd"], a["episode_time"],
             a["prev_actions"], obs_config, o["actor"],
@@ -499,7 +502,8 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
         Family("observations", warp_observations, torch_observations,
                [(k, o[k] if k != "held_cf" else a["held_cf"], lambda k=k: r[k]) for k in ("held_cf", "actor", "actor_noisy", "critic")],
                _nbytes(o["base"], o["payload"], a["pl_T_cf"], a["episode_step"], o["base_qd"], o["q"], o["qd"], o["cf_cmd"], a["episode_time"],
-                       a["prev_actions"], o["critic"], o["payload_qd"], a["target"]) + 2 * _nbytes(a["held_cf"]) + 3 * _nbytes(o["actor"])),
+                       a["prev_actions"], o["critic"], o["payload_qd"], a["target"], a["held_world_cf"]) + 2 * _nbytes(a["held_cf"])
+               + 3 * _nbytes(o["actor"])),
         Family("terminations", warp_terminations, torch_terminations,
                [(k, o[k], lambda k=k: r[k]) for k in ("dropped", "fallen", "terminated", "truncated", "unstable")],
                _nbytes(o["payload"], a["rest_height"], o["active"], o["base"], a["episode_time"], o["dropped"], o["fallen"], o["terminated"],
