@@ -419,6 +419,13 @@ def _policy_pair(text: str) -> tuple[str, str]:
     return name.strip(), spec.strip()
 
 
+def _add_eval(text: str) -> tuple[str, str]:
+    part, sep, path = text.partition("=")
+    if not sep or not part or not path:
+        raise argparse.ArgumentTypeError(f"expected PART=JSON (e.g. team=runs/box10.json), got {text!r}")
+    return part.strip(), path
+
+
 def _cmd_sweep(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
@@ -428,6 +435,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from decplm.sim.scene import solver_overrides
     from decplm.sim.sweep import (
         SweepConfig,
+        add_evaluations,
         check_sweep,
         expected_arm_references,
         expected_low_levels,
@@ -439,7 +447,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
 
     _quiet_warp()
     out = Path(args.out)
-    if not args.plot_only:
+    if not args.plot_only or args.add_evals:
         config = SweepConfig(
             policies=tuple(args.policies or [("scripted", "scripted")]), parts=tuple(p.strip() for p in args.parts.split(",") if p.strip()),
             team_sizes=tuple(args.robots), masses=tuple(args.masses), mass_team_sizes=tuple(args.mass_robots),
@@ -450,6 +458,11 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         )
         gains = reference_gains("reference", args.reference_hold_gain, args.reference_feedforward, args.reference_tangential_hold_gain)
         context = check_sweep(config, args.low_level, gains, arm_reference_overrides(args.arm_reference))
+        out.mkdir(parents=True, exist_ok=True)
+        for (_, path), row in zip(args.add_evals, add_evaluations(config, out / "sweep.csv", args.add_evals, context)):
+            print(f"decplm: sweep: added {path} as the {row['part']} row of {row['policy']}, {row['payload']}, "
+                  f"{row['robots']} robots, {row['mass']:g} kg")
+    if not args.plot_only:
         def pending():
             return pending_jobs(config, out / "sweep.csv", expected_low_levels(config, context), expected_arm_references(config, context))
 
@@ -773,6 +786,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ood-payload", dest="ood_files", action="append", type=_ood_payload, default=[], metavar="FILE:ROBOTS[:KG]",
                    help="a payload file the ood part runs too, repeatable: a payload .usd(a) (KG: default its own) or "
                    f"{MESH_HELP.replace('--mass', 'KG')}, e.g. crate.obj:3:4")
+    p.add_argument("--add-eval", dest="add_evals", action="append", type=_add_eval, default=[], metavar="PART=JSON",
+                   help="a decplm eval plm JSON to add to sweep.csv as a row of PART (team, mass, ood or lose), repeatable: "
+                   "a configuration evaluated on its own joins the sweep, which then skips it as done (its episodes, seed, "
+                   "policy, low level and arm reference must be the sweep's), e.g. team=runs/box10.json; with --plot-only, "
+                   "added before the figures are drawn")
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--time-limit", type=_positive_seconds, metavar="SECONDS", help="stop before SECONDS from the command's "

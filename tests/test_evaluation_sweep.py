@@ -188,6 +188,53 @@ def test_sweep_appends_rows_and_resumes(tmp_path):
     assert [job["robots"] for job in pending_jobs(dataclasses.replace(config, team_sizes=(3,), solver={"impratio": 10.0}), csv_path)] == [3]
 
 
+def test_an_evaluation_json_joins_the_sweep_as_the_row_the_sweep_would_write(tmp_path):
+    """``--add-eval team=box2.json``: a configuration evaluated on its own (``decplm eval plm``) becomes the row the sweep
+    writes for it (all but the wall time, which a JSON does not have), the sweep then skips it, and a JSON that does not
+    fit the sweep is refused with what differs."""
+    import json
+
+    from decplm.sim.evaluation import EvaluationConfig, evaluate_plm, report
+    from decplm.sim.sweep import add_evaluations
+
+    config = SweepConfig(policies=(("still", "still"),), parts=("team",), team_sizes=(2,), episodes=1, world_count=1,
+                         device="cpu", episode_length=0.3)
+    swept = read_rows(run_sweep(config, tmp_path / "swept", lambda name, spec: StillPolicy(), commit="abc"))
+    result = evaluate_plm(EvaluationConfig(payload="box", robot_count=2, episodes=1, world_count=1, device="cpu",
+                                           episode_length=0.3), StillPolicy())
+    evaluation = tmp_path / "box2.json"
+    evaluation.write_text(json.dumps(report(result, "abc")))
+    csv_path = tmp_path / "added" / "sweep.csv"
+    csv_path.parent.mkdir()
+    added = add_evaluations(config, csv_path, [("team", evaluation)])
+    assert len(added) == 1
+    [row] = read_rows(csv_path)
+    assert math.isnan(row["wall_s"]) and row["commit"] == "abc"
+    for column in COLUMNS:
+        if column != "wall_s":
+            assert row[column] == pytest.approx(swept[0][column], nan_ok=True) if isinstance(row[column], (float, list)) else row[column] == swept[0][column], column
+    assert pending_jobs(config, csv_path) == []
+
+    def refused(part, match, **change):
+        path = tmp_path / f"{part}_{len(change)}.json"
+        path.write_text(json.dumps({**json.loads(evaluation.read_text()), **change}))
+        with pytest.raises(DecplmError, match=match):
+            add_evaluations(config, tmp_path / "other.csv", [(part, path)])
+
+    with pytest.raises(DecplmError, match="has this row already"):
+        add_evaluations(config, csv_path, [("team", evaluation)])
+    refused("team", "1 episodes at seed 3, and this sweep runs 1 at seed 0", seed=3)
+    refused("ood", "a ood row on the box", )
+    refused("team", "evaluated 'mover', which is none of this sweep's policies", policy="mover")
+    refused("lose", "a lose row needs a robot lost")
+    refused("team", r"low_level 'locomotion.pt@0123456789ab', and this sweep expects 'held stance'",
+            low_level={"source": "locomotion.pt", "sha256": "0123456789abcdef"})
+    refused("teams", "unknown sweep part 'teams'")
+    with pytest.raises(DecplmError, match="cannot read it as a decplm eval plm JSON"):
+        add_evaluations(config, csv_path, [("team", tmp_path / "missing.json")])
+    assert len(read_rows(csv_path)) == 1  # nothing written by a refused call
+
+
 def test_sweep_upgrades_an_old_csv_and_refuses_to_mix_low_levels(tmp_path):
     import csv
 

@@ -502,14 +502,28 @@ def job_batches(jobs: list[dict]) -> list[list[dict]]:
 
 def _append_row(csv_path: Path, config: SweepConfig, job: dict, result, solver: dict | None, wall: float, commit: str) -> None:
     """Append ``job``'s row, from its evaluation ``result``, to the CSV (its header first into a new file)."""
-    summary = result.summary
+    row = _summary_row({**result.summary, "robots": job["robots"], "seed": config.seed}, job["part"], job["policy"], job["payload"],
+                       config.contact_height, solver_label(solver), wall, commit, pad_payload_friction(result.env))
+    new_file = not csv_path.exists()
+    with open(csv_path, "a", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=COLUMNS)
+        if new_file:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def _summary_row(summary: dict, part: str, policy: str, payload: str, contact_height: float | None, solver: str, wall: float,
+                 commit: str, friction: tuple[float, ...]) -> dict:
+    """A CSV row (:data:`COLUMNS`) of an evaluation's summary. ``friction``: the pads' μ as :func:`pad_payload_friction`
+    gives it (nominal, lowest, highest), or the randomization's (low, high) range; one pad a robot."""
     forces = summary["normal_force_per_robot"]
-    pads = result.env.scene.pad_shape.shape[1]  # one pad a robot, pressed on the payload
-    hold = [friction_hold_force(summary["mass"], pads, mu) for mu in pad_payload_friction(result.env)]
-    row = {
-        "part": job["part"], "policy": job["policy"], "payload": job["payload"], "robots": job["robots"],
-        "mass": summary["mass"], "contact_height": "" if config.contact_height is None else config.contact_height,
-        "episodes": summary["episodes"], "seed": config.seed,
+    if len(friction) == 2:
+        friction = ((friction[0] + friction[1]) / 2, friction[0], friction[1])
+    hold = [friction_hold_force(summary["mass"], summary["robots"], mu) for mu in friction]
+    return {
+        "part": part, "policy": policy, "payload": payload, "robots": summary["robots"],
+        "mass": summary["mass"], "contact_height": "" if contact_height is None else contact_height,
+        "episodes": summary["episodes"], "seed": summary["seed"],
         **{name: summary[name] for name, _ in METRICS},
         "normal_force_mean": float(np.mean(finite)) if (finite := [f for f in forces if math.isfinite(f)]) else math.nan,
         "normal_force_per_robot": ";".join(f"{f:.4g}" for f in forces),
@@ -520,15 +534,100 @@ def _append_row(csv_path: Path, config: SweepConfig, job: dict, result, solver: 
         "lost_per_robot": ";".join(str(n) for n in summary["robot_loss"]["lost_per_robot"]) if "robot_loss" in summary else "",
         # nominal at the middle μ, the least force at the highest μ, the most at the lowest
         **dict(zip(FRICTION_HOLD_COLUMNS, (round(hold[0], 4), round(hold[2], 4), round(hold[1], 4)))),
-        "solver": solver_label(solver),
+        "solver": solver,
         "least_robot_gap": round(gap, 4) if math.isfinite(gap := summary.get("least_robot_gap", math.nan)) else "",
     }
+
+
+def add_evaluations(
+    config: SweepConfig,
+    csv_path: str | Path,
+    evaluations: list[tuple[str, str | Path]],
+    training_context: Callable[[str], dict] | None = None,
+) -> list[dict]:
+    """Append ``decplm eval plm`` JSONs to the sweep's CSV as rows of ``part``, so that a configuration evaluated on
+    its own (one process a configuration, side by side on a GPU) joins the sweep and the sweep skips it as done.
+
+    Each ``(part, path)`` must be a row the sweep could have run: its policy (the JSON's ``policy``) one of
+    ``config.policies``' specs, its episodes and seed the sweep's, its low level, arm reference and solver settings
+    those the sweep expects of that policy (as :func:`pending_jobs` checks), no such row in the CSV yet, and
+    ``lose`` with a robot lost at ``config.lose_time``. The wall time is left empty (``nan``: the JSON has none).
+    The friction-hold columns are computed at the evaluation's default pad friction range
+    (:attr:`decplm.kernels.randomization.RandomizationConfig.friction_range`), as a sweep of a built-in payload
+    computes them.
+
+    Returns:
+        The rows written.
+
+    Raises:
+        DecplmError: a file is missing or is not an evaluation JSON, or its row does not fit the sweep (the message
+            names what differs).
+    """
+    from decplm.errors import DecplmError
+    from decplm.kernels.randomization import RandomizationConfig
+
+    csv_path = Path(csv_path)
+    low_levels = expected_low_levels(config, training_context)
+    arm_references = expected_arm_references(config, training_context)
+    solver = solver_label(config.solver)
+    rows = []
+    for part, path in evaluations:
+        path = Path(path)
+        if part not in SWEEP_PARTS:
+            raise DecplmError(f"--add-eval {part}={path}: unknown sweep part {part!r}; choose from {', '.join(SWEEP_PARTS)}")
+        try:
+            summary = json.loads(path.read_text())
+        except (OSError, ValueError) as error:
+            raise DecplmError(f"--add-eval {part}={path}: cannot read it as a decplm eval plm JSON ({error})") from error
+        missing = [key for key in ("policy", "payload", "robots", "mass", "episodes", "seed", "device", "commit",
+                                   "normal_force_per_robot", *COUNTS, *(name for name, _ in METRICS)) if key not in summary]
+        if missing:
+            raise DecplmError(f"--add-eval {part}={path}: not a decplm eval plm JSON (no {', '.join(missing)})")
+        names = [name for name, spec in config.policies if _same_policy(spec, summary["policy"])]
+        if not names:
+            raise DecplmError(f"--add-eval {part}={path}: it evaluated {summary['policy']!r}, which is none of this sweep's "
+                              f"policies ({', '.join(spec for _, spec in config.policies)})")
+        name = names[0]
+        loss = summary.get("robot_loss")
+        problems = []
+        if (summary["episodes"], summary["seed"]) != (config.episodes, config.seed):
+            problems.append(f"{summary['episodes']} episodes at seed {summary['seed']}, and this sweep runs {config.episodes} at seed {config.seed}")
+        if (part == "ood") == (summary["payload"] == "box"):
+            problems.append(f"a {part} row on the {summary['payload']}" + (" (the box is the team, mass and lose parts' payload)" if part == "ood" else ""))
+        if (part == "lose") != (loss is not None) or (loss is not None and loss["time"] != config.lose_time):
+            problems.append("a lose row needs a robot lost at the sweep's --lose-robot time" if part == "lose"
+                            else f"a robot lost at {loss['time']:g} s in a {part} row")
+        if config.contact_height is not None:
+            problems.append("pads at a chosen contact height (an evaluation's JSON does not record the height it was asked for)")
+        row = _summary_row(summary, part, name, summary["payload"], config.contact_height, solver_label(summary.get("solver")), math.nan,
+                           summary["commit"], RandomizationConfig().friction_range)
+        for column, want in (("solver", solver), ("low_level", low_levels.get(name)), ("arm_reference", arm_references.get(name))):
+            if want is not None and row[column] != want:
+                problems.append(f"{column} {row[column]!r}, and this sweep expects {want!r}")
+        def key(r):
+            return r["part"], r["policy"], str(r["payload"]), int(r["robots"]), int(r["episodes"]), int(r["seed"]), float(r["mass"])
+
+        if any(key(r) == key(row) for r in read_rows(csv_path) + rows):
+            problems.append(f"{csv_path} has this row already (delete it there to replace it)")
+        if problems:
+            raise DecplmError(f"--add-eval {part}={path} does not fit this sweep: " + "; ".join(problems))
+        rows.append(row)
+    _upgrade_header(csv_path)
     new_file = not csv_path.exists()
     with open(csv_path, "a", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=COLUMNS)
         if new_file:
             writer.writeheader()
-        writer.writerow(row)
+        writer.writerows(rows)
+    return rows
+
+
+def _same_policy(spec: str, evaluated: str) -> bool:
+    """Whether a sweep's policy spec names what an evaluation JSON's ``policy`` ran: the same string, or the same file."""
+    if spec == evaluated:
+        return True
+    a, b = Path(spec), Path(evaluated)
+    return a.exists() and b.exists() and a.resolve() == b.resolve()
 
 
 def _upgrade_header(csv_path: Path) -> None:
