@@ -504,12 +504,17 @@ def _append_row(csv_path: Path, config: SweepConfig, job: dict, result, solver: 
     """Append ``job``'s row, from its evaluation ``result``, to the CSV (its header first into a new file)."""
     row = _summary_row({**result.summary, "robots": job["robots"], "seed": config.seed}, job["part"], job["policy"], job["payload"],
                        config.contact_height, solver_label(solver), wall, commit, pad_payload_friction(result.env))
+    _write_rows(csv_path, [row])
+
+
+def _write_rows(csv_path: Path, rows: list[dict]) -> None:
+    """Append ``rows`` to the CSV, its header first into a new file."""
     new_file = not csv_path.exists()
     with open(csv_path, "a", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=COLUMNS)
         if new_file:
             writer.writeheader()
-        writer.writerow(row)
+        writer.writerows(rows)
 
 
 def _summary_row(summary: dict, part: str, policy: str, payload: str, contact_height: float | None, solver: str, wall: float,
@@ -613,12 +618,7 @@ def add_evaluations(
             raise DecplmError(f"--add-eval {part}={path} does not fit this sweep: " + "; ".join(problems))
         rows.append(row)
     _upgrade_header(csv_path)
-    new_file = not csv_path.exists()
-    with open(csv_path, "a", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=COLUMNS)
-        if new_file:
-            writer.writeheader()
-        writer.writerows(rows)
+    _write_rows(csv_path, rows)
     return rows
 
 
