@@ -519,11 +519,9 @@ def _write_rows(csv_path: Path, rows: list[dict]) -> None:
 
 def _summary_row(summary: dict, part: str, policy: str, payload: str, contact_height: float | None, solver: str, wall: float,
                  commit: str, friction: tuple[float, ...]) -> dict:
-    """A CSV row (:data:`COLUMNS`) of an evaluation's summary. ``friction``: the pads' μ as :func:`pad_payload_friction`
-    gives it (nominal, lowest, highest), or the randomization's (low, high) range; one pad a robot."""
+    """A CSV row (:data:`COLUMNS`) of an evaluation's summary. ``friction``: the pads' μ (nominal, lowest, highest), as
+    :func:`pad_payload_friction` gives it; one pad a robot."""
     forces = summary["normal_force_per_robot"]
-    if len(friction) == 2:
-        friction = ((friction[0] + friction[1]) / 2, friction[0], friction[1])
     hold = [friction_hold_force(summary["mass"], summary["robots"], mu) for mu in friction]
     return {
         "part": part, "policy": policy, "payload": payload, "robots": summary["robots"],
@@ -575,6 +573,13 @@ def add_evaluations(
     low_levels = expected_low_levels(config, training_context)
     arm_references = expected_arm_references(config, training_context)
     solver = solver_label(config.solver)
+    low, high = RandomizationConfig().friction_range
+    friction = ((low + high) / 2, low, high)
+
+    def key(r):
+        return r["part"], r["policy"], str(r["payload"]), int(r["robots"]), int(r["episodes"]), int(r["seed"]), float(r["mass"])
+
+    have = {key(r) for r in read_rows(csv_path)}
     rows = []
     for part, path in evaluations:
         path = Path(path)
@@ -605,18 +610,16 @@ def add_evaluations(
         if config.contact_height is not None:
             problems.append("pads at a chosen contact height (an evaluation's JSON does not record the height it was asked for)")
         row = _summary_row(summary, part, name, summary["payload"], config.contact_height, solver_label(summary.get("solver")), math.nan,
-                           summary["commit"], RandomizationConfig().friction_range)
+                           summary["commit"], friction)
         for column, want in (("solver", solver), ("low_level", low_levels.get(name)), ("arm_reference", arm_references.get(name))):
             if want is not None and row[column] != want:
                 problems.append(f"{column} {row[column]!r}, and this sweep expects {want!r}")
-        def key(r):
-            return r["part"], r["policy"], str(r["payload"]), int(r["robots"]), int(r["episodes"]), int(r["seed"]), float(r["mass"])
-
-        if any(key(r) == key(row) for r in read_rows(csv_path) + rows):
+        if key(row) in have:
             problems.append(f"{csv_path} has this row already (delete it there to replace it)")
         if problems:
             raise DecplmError(f"--add-eval {part}={path} does not fit this sweep: " + "; ".join(problems))
         rows.append(row)
+        have.add(key(row))
     _upgrade_header(csv_path)
     _write_rows(csv_path, rows)
     return rows
