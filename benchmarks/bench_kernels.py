@@ -389,7 +389,7 @@ def build_workload(world_count: int, robot_count: int, wp_device: str, torch_dev
     # observations ----------------------------------------------------------------------------------
     def warp_observations():
         observations.update_held_contact_frame_poses(o["base"], o["payload"], a["pl_T_cf"], a["episode_step"], obs_config, a["held_cf"],
-                                                     a["held_world_cf"])
+                                                     a["held_world_cf"], timeline.lift_start_time)
         observations.assemble_actor_observations(
             o["base"], o["base_qd"], o["q"], a["nominal_q"], o["qd"], a["held_cf"], o["cf_cmd"], a["episode_time"],
             a["prev_actions"], obs_config, o["actor"],

@@ -145,7 +145,7 @@ def test_evaluation_takes_the_contact_frame_hold_a_run_trained_with(tmp_path):
     context = _evaluation_context(str(path))
     assert (context["contact_frame_mode"], context["contact_frame_hold"]) == ("cf_init", "odometry")
     assert EvaluationConfig(payload="box", robot_count=2, **context).contact_frame_hold == "odometry"
-    with pytest.raises(DecplmError, match="contact-frame hold must be one of base, odometry, got 'world'"):
+    with pytest.raises(DecplmError, match="contact-frame hold must be one of base, odometry, lift, got 'world'"):
         EvaluationConfig(payload="box", robot_count=2, contact_frame_hold="world")
 
 

@@ -102,7 +102,7 @@ def test_actor_observations_match_reference(device, world_count, robot_count, cf
         assert np.all(from_warp(out)[late][..., ACTOR["contact_frame_pose"].slice] == 0.0)
 
 
-@pytest.mark.parametrize("hold", ["base", "odometry"])
+@pytest.mark.parametrize("hold", ["base", "odometry", "lift"])
 @pytest.mark.parametrize("rate,expected_period", [(50.0, 1), (25.0, 2), (5.0, 10), (0.25, 200), (0.0, 0)])
 def test_held_contact_frame_refresh_rate(device, rate, expected_period, hold):
     config = obs.ObservationConfig(contact_frame_update_rate=rate, contact_frame_hold=hold)
@@ -113,25 +113,27 @@ def test_held_contact_frame_refresh_rate(device, rate, expected_period, hold):
     payload = random_transforms(rng, (world_count,))
     pl_T_cf = random_transforms(rng, (world_count, robot_count))
     episode_step = rng.integers(0, 400, size=world_count).astype(np.int32)
-    episode_step[:3] = [0, 1, 200]
+    episode_step[:5] = [0, 1, 200, 149, 150]
     held = random_transforms(rng, (world_count, robot_count))
     held_world = random_transforms(rng, (world_count, robot_count))
     out, out_world = to_warp(held, wp.transform, device), to_warp(held_world, wp.transform, device)
     obs.update_held_contact_frame_poses(
         to_warp(base, wp.transform, device), to_warp(payload, wp.transform, device), to_warp(pl_T_cf, wp.transform, device),
-        wp.array(episode_step, device=device), config, out, out_world,
+        wp.array(episode_step, device=device), config, out, out_world, lift_start_time=3.0,
     )
     world_frame = transform_multiply(payload[:, None], pl_T_cf)
     due = episode_step == 0
     if expected_period:
         due |= episode_step % expected_period == 0
     expected_world = np.where(due[:, None, None], world_frame, held_world)
-    # base: a pose not due keeps its last value; odometry: the (kept) world frame in today's base frame, every step
+    # base: a pose not due keeps its last value; odometry: the (kept) world frame in today's base frame, every step;
+    # lift: odometry for the 150 steps (3 s at 50 Hz) before the lift, base after
     fresh = transform_multiply(transform_inverse(base), world_frame)
-    if hold == "base":
-        expected = np.where(due[:, None, None], fresh, held)
-    else:
-        expected = transform_multiply(transform_inverse(base), expected_world)
+    kept = np.where(due[:, None, None], fresh, held)
+    tracked = transform_multiply(transform_inverse(base), expected_world)
+    in_world = {"base": np.zeros(world_count, bool), "odometry": np.ones(world_count, bool), "lift": episode_step < 150}[hold]
+    assert config.contact_frame_odometry_steps(3.0) == {"base": 0, "odometry": 2**31 - 1, "lift": 150}[hold]
+    expected = np.where(in_world[:, None, None], tracked, kept)
     for result, reference in ((from_warp(out), expected), (from_warp(out_world), expected_world)):
         np.testing.assert_allclose(result[..., :3], reference[..., :3], atol=5e-5)
         sign = np.sign(np.sum(result[..., 3:] * reference[..., 3:], -1, keepdims=True))
@@ -139,7 +141,7 @@ def test_held_contact_frame_refresh_rate(device, rate, expected_period, hold):
 
 
 def test_contact_frame_hold_is_checked():
-    with pytest.raises(ValueError, match="contact_frame_hold must be one of base, odometry"):
+    with pytest.raises(ValueError, match="contact_frame_hold must be one of base, odometry, lift"):
         obs.ObservationConfig(contact_frame_hold="world")
 
 

@@ -447,7 +447,7 @@ def test_init_takes_the_networks_and_annealing_stage_but_not_the_counters(traine
 def test_the_annealing_keeps_the_contact_frame_hold_the_config_chose(tmp_path, bank_cache):
     """``annealing.contact_frame_hold`` reaches the env, a stage switch changes the rate and the mask only, and with
     ``odometry`` the shown frame is the last refreshed world frame in today's base frame."""
-    with pytest.raises(DecplmError, match="annealing.contact_frame_hold must be one of base, odometry"):
+    with pytest.raises(DecplmError, match="annealing.contact_frame_hold must be one of base, odometry, lift"):
         AnnealingConfig(contact_frame_hold="world")
     config = small_config(variant=Variant.parse("const+,cf_init"), annealing=AnnealingConfig(contact_frame_hold="odometry"))
     env = make_env(config, tmp_path, bank_cache)

@@ -20,7 +20,9 @@ previous_action                9  the robot's own previous high-level action [-]
 (50 Hz = every control step, 0 Hz = only at the episode's first step), and in the ``cf_init`` mode it is shown
 for the first ``cf_init_visible_time`` seconds only (zeros after). Between refreshes it is held in the base frame
 (``contact_frame_hold="base"``: the pose as last seen) or in the world (``"odometry"``: the frame where it was last
-seen, shown in the robot's current base frame, as a robot that tracks its own motion would show it).
+seen, shown in the robot's current base frame, as a robot that tracks its own motion would show it), or in the world
+until the lift starts and in the base frame after (``"lift"``: the payload rests until the lift, then moves with
+the robots that hold it).
 
 Critic observation of robot r (:func:`critic_observation_layout`): the actor observations of robots
 r, r+1, …, r+N−1 (cyclic), then privileged payload state: the payload pose in its target's frame (7),
@@ -154,7 +156,7 @@ def observation_layout_record(robot_count: int) -> dict:
     }
 
 
-CONTACT_FRAME_HOLDS = ("base", "odometry")
+CONTACT_FRAME_HOLDS = ("base", "odometry", "lift")
 """What a held contact frame keeps between refreshes (:attr:`ObservationConfig.contact_frame_hold`)."""
 
 
@@ -172,7 +174,8 @@ class ObservationConfig:
     """What a held ``bT_cf`` keeps between refreshes: ``"base"``, the pose in the base frame as last refreshed (it
     goes stale as the robot moves); ``"odometry"``, the contact frame fixed in the world where it was last refreshed,
     shown in the current base frame every step (stale only as far as the payload has moved since: before the lift,
-    not at all). The same at 50 Hz."""
+    not at all); ``"lift"``, held in the world until the lift starts (the payload rests where it was seen) and in the
+    base frame from then (the payload moves with the robots that hold it). All three are the same at 50 Hz."""
     control_rate: float = 50.0
     """Control (policy) rate [Hz]."""
     t_sync_clip: float = 5.0
@@ -190,6 +193,11 @@ class ObservationConfig:
         if self.contact_frame_update_rate == 0.0:
             return 0
         return max(1, int(round(self.control_rate / self.contact_frame_update_rate)))
+
+    def contact_frame_odometry_steps(self, lift_start_time: float) -> int:
+        """Control steps from an episode's start during which a held frame is kept in the world (the hold's rule):
+        none for ``base``, all for ``odometry``, until ``lift_start_time`` [s] for ``lift``."""
+        return {"base": 0, "odometry": 2**31 - 1, "lift": int(round(lift_start_time * self.control_rate))}[self.contact_frame_hold]
 
     @property
     def visible_time(self) -> float:
@@ -275,7 +283,7 @@ def update_held_contact_frame_poses_kernel(
     payload_T_contact_frame: wp.array2d(dtype=wp.transform),
     episode_step: wp.array(dtype=wp.int32),
     update_period: int,
-    odometry: int,
+    odometry_steps: int,
     held_world_poses: wp.array2d(dtype=wp.transform),
     held_poses: wp.array2d(dtype=wp.transform),
 ):
@@ -286,7 +294,7 @@ def update_held_contact_frame_poses_kernel(
         refresh = refresh or (step % update_period) == 0
     if refresh:
         held_world_poses[world, robot] = wp.transform_multiply(payload_poses[world], payload_T_contact_frame[world, robot])
-    if refresh or odometry != 0:
+    if refresh or step < odometry_steps:
         held_poses[world, robot] = wp.transform_multiply(wp.transform_inverse(base_poses[world, robot]), held_world_poses[world, robot])
 
 
@@ -385,13 +393,15 @@ def update_held_contact_frame_poses(
     config: ObservationConfig,
     held_poses: wp.array,
     held_world_poses: wp.array,
+    lift_start_time: float,
 ) -> None:
     """Refreshes the shown ``bT_cf = base⁻¹ ∘ payload ∘ plT_cf`` where a refresh is due.
 
     A refresh is due at a world's first step (``episode_step == 0``) and every
     ``config.contact_frame_update_period`` steps after (never, for rate 0). It also keeps the refreshed frame in the
-    world (``payload ∘ plT_cf``); with ``config.contact_frame_hold == "odometry"`` the shown pose is that world frame
-    in the current base frame at every step, refreshed or not.
+    world (``payload ∘ plT_cf``). Between refreshes the shown pose is that world frame in the current base frame while
+    ``config.contact_frame_hold`` keeps it in the world (``odometry``: always; ``lift``: before ``lift_start_time``),
+    else the pose as last shown.
 
     Args:
         base_poses: ``(world, robot)`` transform, robot base in the world [m, unit quaternion].
@@ -402,12 +412,13 @@ def update_held_contact_frame_poses(
         held_poses: ``(world, robot)`` transform, the shown pose in the base frame, updated in place.
         held_world_poses: ``(world, robot)`` transform, the contact frame in the world at its last refresh, updated in
             place where due.
+        lift_start_time: episode time [s] at which the lift starts (the ``lift`` hold's switch), the command timeline's.
     """
     wp.launch(
         update_held_contact_frame_poses_kernel,
         dim=held_poses.shape,
         inputs=[base_poses, payload_poses, payload_T_contact_frame, episode_step, config.contact_frame_update_period,
-                int(config.contact_frame_hold == "odometry")],
+                config.contact_frame_odometry_steps(lift_start_time)],
         outputs=[held_world_poses, held_poses],
         device=held_poses.device,
     )

@@ -87,7 +87,7 @@ class EvaluationConfig:
     after: the deployment mode of cf_init policies)."""
     contact_frame_hold: str = "base"
     """What the shown frame keeps between refreshes, as the policy was trained
-    (:attr:`decplm.kernels.observations.ObservationConfig.contact_frame_hold`): ``base`` or ``odometry``."""
+    (:attr:`decplm.kernels.observations.ObservationConfig.contact_frame_hold`): ``base``, ``odometry`` or ``lift``."""
     arm_lift_reference: float = 0.0
     """The lift reference the policy was trained with (:attr:`decplm.sim.plm_env.PLMEnvConfig.arm_lift_reference`;
     0: none): part of what its actions mean, so an evaluation must use the training run's value."""

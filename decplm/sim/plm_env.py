@@ -1164,7 +1164,7 @@ class PLMEnv(GroupedState):
         observations.update_held_contact_frame_poses(
             base_poses=team.base_poses, payload_poses=team.payload_poses, payload_T_contact_frame=task.payload_T_contact_frame,
             episode_step=self.episode.episode_step, config=cfg.observation, held_poses=task.held_contact_frames,
-            held_world_poses=task.held_world_contact_frames,
+            held_world_poses=task.held_world_contact_frames, lift_start_time=cfg.timeline.lift_start_time,
         )
         observations.assemble_actor_observations(
             base_poses=team.base_poses, base_velocities=team.base_velocities, joint_positions=team.joint_positions,

@@ -104,7 +104,7 @@ class TaskState:
     held_contact_frames: wp.array
     """``(world, robot)`` transform the contact frame each robot is shown (cf+ / cf_init schedule), base frame."""
     held_world_contact_frames: wp.array
-    """``(world, robot)`` transform of each contact frame in the world at its last refresh (the ``odometry`` hold)."""
+    """``(world, robot)`` transform of each contact frame in the world at its last refresh (the ``odometry`` and ``lift`` holds)."""
     payload_commands: wp.array
     """``(world,)`` vec4 the episode's payload command (v_x, v_y [m/s], w_z [rad/s], height [m])."""
     active_commands: wp.array
