@@ -762,3 +762,33 @@ def test_solver_statistics_count_every_worlds_iterations_and_the_worst_worlds(sc
     env.actions.assign(random_actions(rng, env))
     env.step()  # the captured step counts too
     assert env.solver_iterations()["substeps"] == env.config.substeps and env.solver_iterations()["mean"] >= 1.0
+
+
+def test_robot_pair_tables_match_a_loop_over_the_sensor():
+    """The robot contact sensor's tables, built with arrays, against the per-entry rule: a column is "other" when it is
+    a body of another robot of the row's world, and padding (past a row's counterparts) is 0."""
+    from decplm.sim.plm_env import robot_pair_tables
+
+    rng = np.random.default_rng(0)
+    world_count, robot_count, links = 3, 4, 2
+    # Body indices with gaps (a payload and ground bodies in between), not in world-robot order.
+    bodies = rng.permutation(np.arange(100))[: world_count * robot_count * links].reshape(world_count, robot_count, links)
+    owner = {int(b): (w, r) for (w, r, _), b in np.ndenumerate(bodies)}
+    sensing = rng.permutation(bodies.reshape(-1))
+    width = robot_count * links + 1
+    counterparts = []
+    for b in sensing:  # the row's world's robot bodies in random order, one row short, one with an unknown body
+        w = owner[int(b)][0]
+        row = list(rng.permutation(bodies[w].reshape(-1)))
+        counterparts.append(row[: rng.integers(robot_count * links - 1, robot_count * links + 1)] + ([99] if b == sensing[0] else []))
+    other, row_world, row_robot, column_robot = robot_pair_tables(bodies, sensing, counterparts, width)
+    for i, b in enumerate(sensing):
+        w, r = owner[int(b)]
+        assert (row_world[i], row_robot[i]) == (w, r)
+        for j in range(width):
+            c = int(counterparts[i][j]) if j < len(counterparts[i]) else None
+            assert other[i, j] == (1 if c in owner and owner[c][1] != r else 0)
+            assert column_robot[i, j] == (owner[c][1] if c in owner else 0)
+    assert other.dtype == row_world.dtype == column_robot.dtype == np.int32
+    with pytest.raises(DecplmError, match="no robot's body"):
+        robot_pair_tables(bodies, [int(sensing[0]), 1000], counterparts[:2], width)

@@ -331,6 +331,46 @@ def _transforms(matrices: np.ndarray) -> np.ndarray:
     return np.concatenate([flat[:, :3, 3], quat], axis=1).reshape(*matrices.shape[:-2], 7).astype(np.float32)
 
 
+def robot_pair_tables(
+    robot_bodies: np.ndarray, sensing_indices, counterpart_indices, width: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The robot contact sensor's tables, from its rows and their (ragged) columns.
+
+    Args:
+        robot_bodies: ``(world, robot, link)`` body index of each robot link the sensor covers.
+        sensing_indices: ``(row,)`` the body of each sensor row (each one of ``robot_bodies``).
+        counterpart_indices: per row, the bodies of its columns (at most ``width``; the rest are padding).
+        width: columns of the sensor's force matrix.
+
+    Returns:
+        ``other`` ``(row, width)``: 1 where the column is a body of another robot than the row's (0 for padding);
+        ``row_world`` and ``row_robot`` ``(row,)``: the row's world and robot; ``column_robot`` ``(row, width)``: the
+        column's robot, 0 where the column is no robot's. All int32.
+    """
+    bodies = np.asarray(robot_bodies, dtype=np.int64)
+    world_count, robot_count = bodies.shape[:2]
+    size = int(bodies.max()) + 1
+    robot_of = np.full(size, -1, dtype=np.int64)
+    world_of = np.full(size, -1, dtype=np.int64)
+    robot_of[bodies] = np.arange(robot_count)[None, :, None]
+    world_of[bodies] = np.arange(world_count)[:, None, None]
+    sensing = np.asarray(sensing_indices, dtype=np.int64)
+    if np.any((sensing < 0) | (sensing >= size)) or np.any(robot_of[np.clip(sensing, 0, size - 1)] < 0):
+        raise DecplmError("the robot contact sensor has a row that is no robot's body")
+    row_world, row_robot = world_of[sensing], robot_of[sensing]
+    lengths = np.fromiter((len(c) for c in counterpart_indices), dtype=np.int64, count=len(sensing))
+    flat = np.concatenate([np.asarray(c, dtype=np.int64).reshape(-1) for c in counterpart_indices] or [np.zeros(0, np.int64)])
+    row_of_entry = np.repeat(np.arange(len(sensing)), lengths)
+    column_of_entry = np.arange(len(flat)) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    known = (flat >= 0) & (flat < size)
+    column_owner = np.where(known, robot_of[np.clip(flat, 0, size - 1)], -1)
+    other = np.zeros((len(sensing), width), dtype=np.int32)
+    column_robot = np.zeros((len(sensing), width), dtype=np.int32)
+    other[row_of_entry, column_of_entry] = (column_owner >= 0) & (column_owner != row_robot[row_of_entry])
+    column_robot[row_of_entry, column_of_entry] = np.maximum(column_owner, 0)
+    return other, row_world.astype(np.int32), row_robot.astype(np.int32), column_robot
+
+
 class PLMEnv(GroupedState):
     """Pinch-lift-move on Newton + MuJoCo-Warp; implements :class:`decplm.sim.torch_bridge.WarpEnv`.
 
@@ -813,30 +853,13 @@ class PLMEnv(GroupedState):
     def _make_robot_collision_sensor(self, SensorContact) -> None:
         """A sensor over every robot body (but the welded arm base) against the same bodies, and a mask of
         which (row, column) pairs belong to different robots."""
-        owner = {}
-        rows = []
-        for w in range(self.world_count):
-            for r in range(self.robot_count):
-                for b in self.robot_bodies[w, r]:
-                    rows.append(int(b))
-                    owner[int(b)] = (w, r)
+        rows = [int(b) for b in self.robot_bodies.reshape(-1)]
         self.robot_sensor = SensorContact(self.model, sensing_bodies=rows, counterpart_bodies=rows, request_contact_attributes=False, measure_total=False)
-        columns = self.robot_sensor.counterpart_indices
-        width = self.robot_sensor.force_matrix.shape[1]
-        other = np.zeros((len(rows), width), dtype=np.int32)
-        row_world = np.zeros(len(rows), dtype=np.int32)
-        row_robot = np.zeros(len(rows), dtype=np.int32)
-        column_robot = np.zeros((len(rows), width), dtype=np.int32)  # 0 where the column is no robot's (masked out)
-        for i, b in enumerate(self.robot_sensor.sensing_indices):
-            w, r = owner[b]
-            row_world[i], row_robot[i] = w, r
-            for j, c in enumerate(columns[i]):
-                other[i, j] = 1 if c in owner and owner[c][1] != r else 0
-                column_robot[i, j] = owner[c][1] if c in owner else 0
-        self._robot_pair_mask = wp.array(other, dtype=wp.int32, device=self.device)
-        self._robot_row_world = wp.array(row_world, dtype=wp.int32, device=self.device)
-        self._robot_row_robot = wp.array(row_robot, dtype=wp.int32, device=self.device)
-        self._robot_column_robot = wp.array(column_robot, dtype=wp.int32, device=self.device)
+        tables = robot_pair_tables(self.robot_bodies, self.robot_sensor.sensing_indices, self.robot_sensor.counterpart_indices,
+                                   self.robot_sensor.force_matrix.shape[1])
+        self._robot_pair_mask, self._robot_row_world, self._robot_row_robot, self._robot_column_robot = (
+            wp.array(table, dtype=wp.int32, device=self.device) for table in tables
+        )
 
     def _arm_actuator_table(self) -> wp.array:
         """``(robot, 6)`` int32 the MuJoCo actuator that drives each robot's arm joints (the same in every world): what
