@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -59,7 +60,8 @@ def actor_reference(x, config: obs.ObservationConfig) -> np.ndarray:
     out[..., ACTOR["projected_gravity"].slice] = quat_rotate_inv(q, np.broadcast_to([0.0, 0.0, -1.0], q[..., :3].shape))
     out[..., ACTOR["joint_positions"].slice] = x["joint_positions"] - x["nominal_joint_positions"]
     out[..., ACTOR["joint_velocities"].slice] = x["joint_velocities"]
-    shown = (t < config.visible_time)[:, None, None]
+    masked = np.arange(len(t)) < config.masked_world_count(len(t))
+    shown = ((t < config.visible_time) | ~masked)[:, None, None]
     out[..., ACTOR["contact_frame_pose"].slice] = np.where(shown, canonical(x["held_contact_frame_poses"]), 0.0)
     out[..., ACTOR["contact_frame_command"].slice] = x["contact_frame_commands"]
     out[..., ACTOR["t_sync"].start] = np.clip(t, 0.0, config.t_sync_clip)[:, None]
@@ -90,22 +92,27 @@ def test_layout_sizes_and_record():
 
 
 @pytest.mark.parametrize("world_count,robot_count", SIZES)
-@pytest.mark.parametrize("cf_init", [False, True])
-def test_actor_observations_match_reference(device, world_count, robot_count, cf_init):
+@pytest.mark.parametrize("cf_init,share", [(False, 1.0), (True, 1.0), (True, 0.3)])
+def test_actor_observations_match_reference(device, world_count, robot_count, cf_init, share):
     rng = np.random.default_rng(world_count + robot_count + cf_init)
     x = make_inputs(rng, world_count, robot_count)
-    config = obs.ObservationConfig(cf_init=cf_init)
+    config = obs.ObservationConfig(cf_init=cf_init, cf_init_world_share=share)
     out = run_actor(x, config, device)
     np.testing.assert_allclose(from_warp(out), actor_reference(x, config), atol=2e-5)
-    if cf_init:  # masked after 2 s: the seven pose entries are exact zeros
+    if cf_init:  # masked after 2 s in the first share of the worlds: the seven pose entries are exact zeros
         late = x["episode_time"] >= config.cf_init_visible_time
-        assert np.all(from_warp(out)[late][..., ACTOR["contact_frame_pose"].slice] == 0.0)
+        first = np.arange(world_count) < math.ceil(share * world_count)
+        pose = from_warp(out)[..., ACTOR["contact_frame_pose"].slice]
+        assert np.all(pose[late & first] == 0.0)
+        assert not np.any(np.all(pose[late & ~first] == 0.0, axis=-1))  # the others still see a (unit-quaternion) pose
 
 
-@pytest.mark.parametrize("hold", ["base", "odometry", "lift"])
+@pytest.mark.parametrize("hold,masked_share", [("base", None), ("odometry", None), ("lift", None), ("base", 0.5)])
 @pytest.mark.parametrize("rate,expected_period", [(50.0, 1), (25.0, 2), (5.0, 10), (0.25, 200), (0.0, 0)])
-def test_held_contact_frame_refresh_rate(device, rate, expected_period, hold):
-    config = obs.ObservationConfig(contact_frame_update_rate=rate, contact_frame_hold=hold)
+def test_held_contact_frame_refresh_rate(device, rate, expected_period, hold, masked_share):
+    # masked_share: cf_init in the first half of the worlds, which refresh at their first step only
+    config = obs.ObservationConfig(contact_frame_update_rate=rate, contact_frame_hold=hold, cf_init=masked_share is not None,
+                                   cf_init_world_share=masked_share or 1.0)
     assert config.contact_frame_update_period == expected_period
     rng = np.random.default_rng(int(rate * 4))
     world_count, robot_count = 256, 2
@@ -124,7 +131,11 @@ def test_held_contact_frame_refresh_rate(device, rate, expected_period, hold):
     world_frame = transform_multiply(payload[:, None], pl_T_cf)
     due = episode_step == 0
     if expected_period:
-        due |= episode_step % expected_period == 0
+        periodic = episode_step % expected_period == 0
+        if masked_share is not None:
+            assert config.masked_world_count(world_count) == world_count // 2
+            periodic &= np.arange(world_count) >= world_count // 2
+        due |= periodic
     expected_world = np.where(due[:, None, None], world_frame, held_world)
     # base: a pose not due keeps its last value; odometry: the (kept) world frame in today's base frame, every step;
     # lift: odometry for the 150 steps (3 s at 50 Hz) before the lift, base after
@@ -235,3 +246,13 @@ def test_critic_observations_without_payload_state_are_the_robots_inputs_only(de
     too_wide = wp.empty((world_count, robot_count, size + obs.PRIVILEGED_SIZE), dtype=float, device=device)
     with pytest.raises(ValueError, match="critic observations need"):
         obs.assemble_critic_observations(*inputs, too_wide, payload_state=False)
+
+
+def test_cf_init_world_share_is_checked_and_counts_the_first_worlds():
+    assert obs.ObservationConfig(cf_init=False, cf_init_world_share=0.5).masked_world_count(10) == 0
+    assert obs.ObservationConfig(cf_init=True).masked_world_count(10) == 10
+    assert obs.ObservationConfig(cf_init=True, cf_init_world_share=0.3).masked_world_count(10) == 3
+    assert obs.ObservationConfig(cf_init=True, cf_init_world_share=0.01).masked_world_count(10) == 1
+    for bad in (0.0, 1.5, -0.1):
+        with pytest.raises(ValueError, match="cf_init_world_share must lie in"):
+            obs.ObservationConfig(cf_init=True, cf_init_world_share=bad)

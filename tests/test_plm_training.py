@@ -156,14 +156,34 @@ def test_cf_init_anneals_the_update_rate_then_masks_and_cf_plus_never_does():
     for iteration in range(1, 12):
         advance_curriculum(state, {}, cf_init, iteration)
         seen.append(contact_frame_observation(cf_init, state))
-    rates = [rate for rate, _ in seen]
+    rates = [rate for rate, _, _ in seen]
     assert rates[0] == 50.0 and rates[2] == 25.0 and rates[4] == 5.0 and rates[6] == 0.25 and rates[8:] == [0.0] * 4
-    assert [masked for _, masked in seen] == [False] * 8 + [True] * 4
+    assert [masked for _, masked, _ in seen] == [False] * 8 + [True] * 4
+    assert {share for _, _, share in seen} == {1.0}
     cf_plus = small_config(annealing=annealing)
     state = CurriculumState(phase=1)
     for iteration in range(1, 12):
         advance_curriculum(state, {}, cf_plus, iteration)
-    assert contact_frame_observation(cf_plus, state) == (50.0, False)
+    assert contact_frame_observation(cf_plus, state) == (50.0, False, 1.0)
+
+
+def test_the_mask_ramp_masks_more_worlds_by_tenths_at_the_stage_befores_rate():
+    with pytest.raises(DecplmError, match="mask_ramp_iterations must be >= 0"):
+        AnnealingConfig(mask_ramp_iterations=-1)
+    with pytest.raises(DecplmError, match="needs a stage before the last"):
+        AnnealingConfig(rates=(0.0,), mask_ramp_iterations=5)
+    config = small_config(variant=Variant.parse("const+,cf_init"),
+                          annealing=AnnealingConfig(rates=(5.0, 0.0), stage_iterations=2, mask_ramp_iterations=20))
+    state = CurriculumState(phase=3)
+    seen = [contact_frame_observation(config, state)]
+    for iteration in range(1, 26):
+        advance_curriculum(state, {}, config, iteration)
+        seen.append(contact_frame_observation(config, state))
+    assert seen[:2] == [(5.0, False, 1.0)] * 2
+    ramp = seen[2:22]  # the last stage's first 20 iterations: 0.1, 0.1, 0.2, 0.2, ... 1.0, 1.0
+    assert [share for _, _, share in ramp] == [pytest.approx(k / 10) for k in range(1, 11) for _ in range(2)]
+    assert all(rate == 5.0 and masked for rate, masked, _ in ramp)
+    assert seen[22:] == [(0.0, True, 1.0)] * 4
 
 
 def test_bank_sets_lie_on_the_box_sides_are_cached_and_start_robots_at_reach(tmp_path, bank_cache):
@@ -463,6 +483,11 @@ def test_the_annealing_keeps_the_contact_frame_hold_the_config_chose(tmp_path, b
     shown = plm_env.task.held_contact_frames.numpy()
     expected = transform_multiply(transform_inverse(plm_env.team.base_poses.numpy()), world)
     np.testing.assert_allclose(shown[..., :3], expected[..., :3], atol=1e-4)
+    # A step of the mask's ramp: the first worlds go to cf_init, the rest keep the rate
+    env.set_contact_frame_observation(0.25, True, 0.5)
+    observation = plm_env.config.observation
+    assert (observation.cf_init, observation.cf_init_world_share, observation.contact_frame_update_rate) == (True, 0.5, 0.25)
+    assert observation.masked_world_count(plm_env.world_count) == math.ceil(plm_env.world_count / 2)
 
 
 def test_a_warm_started_run_records_its_lineage_through_saves_resumes_and_further_warm_starts(trained_runs, tmp_path):

@@ -18,7 +18,8 @@ previous_action                9  the robot's own previous high-level action [-]
 
 ``contact_frame_pose`` is *held*: :func:`update_held_contact_frame_poses` refreshes it at a configured rate
 (50 Hz = every control step, 0 Hz = only at the episode's first step), and in the ``cf_init`` mode it is shown
-for the first ``cf_init_visible_time`` seconds only (zeros after). Between refreshes it is held in the base frame
+for the first ``cf_init_visible_time`` seconds only (zeros after), in every world or, while a schedule ramps the
+mode in, in the first ``cf_init_world_share`` of them. Between refreshes it is held in the base frame
 (``contact_frame_hold="base"``: the pose as last seen) or in the world (``"odometry"``: the frame where it was last
 seen, shown in the robot's current base frame, as a robot that tracks its own motion would show it), or in the world
 until the lift starts and in the base frame after (``"lift"``: the payload rests until the lift, then moves with
@@ -33,6 +34,7 @@ paper's critics do.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,6 +170,10 @@ class ObservationConfig:
     """``True`` for the ``cf_init`` mode: ``bT_cf`` shown for ``cf_init_visible_time`` only, zeros after."""
     cf_init_visible_time: float = 2.0
     """Episode time [s] during which ``bT_cf`` is shown in the ``cf_init`` mode."""
+    cf_init_world_share: float = 1.0
+    """With ``cf_init``, the share of the worlds (the first ones) in that mode: refreshed at their first step only and
+    shown for ``cf_init_visible_time``; the others are shown throughout at ``contact_frame_update_rate``. 1: every
+    world (evaluation and the paper's schedule); less while the annealing ramps the mask in."""
     contact_frame_update_rate: float = 50.0
     """Rate [Hz] at which the shown ``bT_cf`` is refreshed; 0 keeps the first step's value (annealed 50→0)."""
     contact_frame_hold: str = "base"
@@ -186,6 +192,14 @@ class ObservationConfig:
             raise ValueError("contact_frame_update_rate must lie in [0, control_rate]")
         if self.contact_frame_hold not in CONTACT_FRAME_HOLDS:
             raise ValueError(f"contact_frame_hold must be one of {', '.join(CONTACT_FRAME_HOLDS)}, got {self.contact_frame_hold!r}")
+        if not 0.0 < self.cf_init_world_share <= 1.0:
+            raise ValueError(f"cf_init_world_share must lie in (0, 1], got {self.cf_init_world_share}")
+
+    def masked_world_count(self, world_count: int) -> int:
+        """How many worlds (the first ones) are in the ``cf_init`` mode: none without it."""
+        if not self.cf_init:
+            return 0
+        return min(world_count, max(1, math.ceil(self.cf_init_world_share * world_count - 1e-9)))
 
     @property
     def contact_frame_update_period(self) -> int:
@@ -284,13 +298,14 @@ def update_held_contact_frame_poses_kernel(
     episode_step: wp.array(dtype=wp.int32),
     update_period: int,
     odometry_steps: int,
+    masked_worlds: int,
     held_world_poses: wp.array2d(dtype=wp.transform),
     held_poses: wp.array2d(dtype=wp.transform),
 ):
     world, robot = wp.tid()
     step = episode_step[world]
     refresh = step == 0
-    if update_period > 0:
+    if update_period > 0 and world >= masked_worlds:
         refresh = refresh or (step % update_period) == 0
     if refresh:
         held_world_poses[world, robot] = wp.transform_multiply(payload_poses[world], payload_T_contact_frame[world, robot])
@@ -310,6 +325,7 @@ def assemble_actor_observations_kernel(
     episode_time: wp.array(dtype=float),
     previous_actions: wp.array3d(dtype=float),
     visible_time: float,
+    masked_worlds: int,
     t_sync_clip: float,
     observations: wp.array3d(dtype=float),
 ):
@@ -323,7 +339,7 @@ def assemble_actor_observations_kernel(
         observations[world, robot, OFFSET_JOINT_POSITIONS + j] = joint_positions[world, robot, j] - nominal_joint_positions[j]
         observations[world, robot, OFFSET_JOINT_VELOCITIES + j] = joint_velocities[world, robot, j]
     t = episode_time[world]
-    if t < visible_time:
+    if t < visible_time or world >= masked_worlds:
         write_pose(observations, world, robot, OFFSET_CONTACT_FRAME_POSE, held_contact_frame_poses[world, robot])
     else:
         for i in range(7):
@@ -398,7 +414,8 @@ def update_held_contact_frame_poses(
     """Refreshes the shown ``bT_cf = base⁻¹ ∘ payload ∘ plT_cf`` where a refresh is due.
 
     A refresh is due at a world's first step (``episode_step == 0``) and every
-    ``config.contact_frame_update_period`` steps after (never, for rate 0). It also keeps the refreshed frame in the
+    ``config.contact_frame_update_period`` steps after (never, for rate 0, nor in a world in the ``cf_init`` mode:
+    :meth:`ObservationConfig.masked_world_count`). It also keeps the refreshed frame in the
     world (``payload ∘ plT_cf``). Between refreshes the shown pose is that world frame in the current base frame while
     ``config.contact_frame_hold`` keeps it in the world (``odometry``: always; ``lift``: before ``lift_start_time``),
     else the pose as last shown.
@@ -418,7 +435,7 @@ def update_held_contact_frame_poses(
         update_held_contact_frame_poses_kernel,
         dim=held_poses.shape,
         inputs=[base_poses, payload_poses, payload_T_contact_frame, episode_step, config.contact_frame_update_period,
-                config.contact_frame_odometry_steps(lift_start_time)],
+                config.contact_frame_odometry_steps(lift_start_time), config.masked_world_count(held_poses.shape[0])],
         outputs=[held_world_poses, held_poses],
         device=held_poses.device,
     )
@@ -469,6 +486,7 @@ def assemble_actor_observations(
             episode_time,
             previous_actions,
             config.visible_time,
+            config.masked_world_count(observations.shape[0]),
             config.t_sync_clip,
         ],
         outputs=[observations],

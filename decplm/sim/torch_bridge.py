@@ -187,9 +187,10 @@ class PLMTrainingEnv(TorchVecEnv):
         self.plm_env.set_phase(phase)
         self.plm_env.randomize_model()
 
-    def set_contact_frame_observation(self, update_rate: float, masked: bool) -> None:
+    def set_contact_frame_observation(self, update_rate: float, masked: bool, masked_share: float = 1.0) -> None:
         env = self.plm_env
-        env.set_observation(replace(env.config.observation, contact_frame_update_rate=float(update_rate), cf_init=bool(masked)))
+        env.set_observation(replace(env.config.observation, contact_frame_update_rate=float(update_rate), cf_init=bool(masked),
+                                    cf_init_world_share=float(masked_share)))
 
     def prepare_rollout(self) -> None:
         self.plm_env.randomize_model()
@@ -238,9 +239,9 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         for part in self.parts:
             part.set_phase(phase)
 
-    def set_contact_frame_observation(self, update_rate: float, masked: bool) -> None:
+    def set_contact_frame_observation(self, update_rate: float, masked: bool, masked_share: float = 1.0) -> None:
         for part in self.parts:
-            part.set_contact_frame_observation(update_rate, masked)
+            part.set_contact_frame_observation(update_rate, masked, masked_share)
 
     def prepare_rollout(self) -> None:
         for part in self.parts:

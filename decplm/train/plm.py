@@ -205,10 +205,19 @@ class AnnealingConfig:
     """What the shown frame keeps between refreshes (:attr:`decplm.kernels.observations.ObservationConfig.contact_frame_hold`):
     ``"base"``, the pose in the base frame as last refreshed (the paper does not say); ``"odometry"``, the frame where it
     was last seen in the world, shown in the current base frame. The same at 50 Hz, so it only acts in ``cf_init``."""
+    mask_ramp_iterations: int = 0
+    """Iterations over which the last stage brings the mask in: the share of worlds in the ``cf_init`` mode rises by
+    tenths from 0.1 to 1 (:attr:`decplm.kernels.observations.ObservationConfig.cf_init_world_share`) while the
+    others stay at the stage before's rate. 0: every world at once (the paper's schedule). A team fine-tuned from a
+    ``cf+`` one stops pressing when every world loses its frame at once (docs/training.md)."""
 
     def __post_init__(self) -> None:
         if not self.rates or self.rates[-1] != 0.0 or self.stage_iterations < 1:
             raise DecplmError("annealing needs rates ending at 0 Hz and a positive stage length")
+        if self.mask_ramp_iterations < 0:
+            raise DecplmError(f"annealing.mask_ramp_iterations must be >= 0, got {self.mask_ramp_iterations}")
+        if self.mask_ramp_iterations and len(self.rates) < 2:
+            raise DecplmError("annealing.mask_ramp_iterations needs a stage before the last (its rate shows the frame to the worlds not yet masked)")
         if self.contact_frame_hold not in CONTACT_FRAME_HOLDS:
             raise DecplmError(f"annealing.contact_frame_hold must be one of {', '.join(CONTACT_FRAME_HOLDS)}, got {self.contact_frame_hold!r}")
 
@@ -431,8 +440,9 @@ class CurriculumEnv(Protocol):
         """Switch the curriculum phase and re-randomize the model; the caller then resets every world."""
         ...
 
-    def set_contact_frame_observation(self, update_rate: float, masked: bool) -> None:
-        """Refresh ``bT_cf`` at ``update_rate`` Hz; ``masked``: show it for the first 2 s only (``cf_init``)."""
+    def set_contact_frame_observation(self, update_rate: float, masked: bool, masked_share: float = 1.0) -> None:
+        """Refresh ``bT_cf`` at ``update_rate`` Hz; ``masked``: show it for the first 2 s only (``cf_init``), in the
+        first ``masked_share`` of the worlds (the others at ``update_rate`` throughout)."""
         ...
 
     def prepare_rollout(self) -> None:
@@ -660,13 +670,21 @@ def lift_mass_warmup(config: PLMTrainingConfig, state: CurriculumState) -> tuple
     return tuple(c.lift_mass_warmup), min(state.phase_iterations / c.lift_mass_warmup_iterations, 1.0)
 
 
-def contact_frame_observation(config: PLMTrainingConfig, state: CurriculumState) -> tuple[float, bool]:
-    """``(update_rate [Hz], masked)`` of the contact-frame observation at ``state``."""
+def contact_frame_observation(config: PLMTrainingConfig, state: CurriculumState) -> tuple[float, bool, float]:
+    """``(update_rate [Hz], masked, masked share)`` of the contact-frame observation at ``state``: with ``masked``,
+    the first ``masked share`` of the worlds are in the ``cf_init`` mode and the others shown at ``update_rate``."""
     if not config.variant.cf_init:
-        return DEFAULT_CONTACT_FRAME_RATE, False
-    rate = config.annealing.rates[state.anneal_stage]
+        return DEFAULT_CONTACT_FRAME_RATE, False, 1.0
+    annealing = config.annealing
+    rate = annealing.rates[state.anneal_stage]
     # Every stage before the last shows the pose all episode; the last (0 Hz) is cf_init itself.
-    return rate, state.anneal_stage == len(config.annealing.rates) - 1
+    if state.anneal_stage < len(annealing.rates) - 1:
+        return rate, False, 1.0
+    ramp = annealing.mask_ramp_iterations
+    if ramp == 0 or state.stage_iterations >= ramp:
+        return rate, True, 1.0
+    tenths = min(10, 1 + (10 * state.stage_iterations) // ramp)
+    return annealing.rates[-2], True, tenths / 10
 
 
 class PLMRunner(Runner):
@@ -706,7 +724,7 @@ class PLMRunner(Runner):
         self.warm_start: dict[str, Any] | None = None
         """What this run's networks started from (:func:`warm_start_record`), None for a fresh policy."""
         self.curriculum = CurriculumState(phase=config.curriculum.start_phase)
-        self._applied: tuple[int, float, bool] | None = None
+        self._applied: tuple[int, float, bool, float] | None = None
         actor = self.actor_critic.actor
         # Phases without their own noise stay under the runner's ceiling; phase 3 may have its own
         # (CurriculumConfig.phase3_init_noise_std / phase3_max_noise_std), as log std per action.
@@ -736,15 +754,20 @@ class PLMRunner(Runner):
         """Put the environment in the state's phase and contact-frame mode (resetting it if either changed), and
         its payload masses where phase 2's warm-up has them."""
         self.env.set_lift_mass_warmup(*lift_mass_warmup(self.plm_config, self.curriculum))
-        rate, masked = contact_frame_observation(self.plm_config, self.curriculum)
-        wanted = (self.curriculum.phase, rate, masked)
+        rate, masked, share = contact_frame_observation(self.plm_config, self.curriculum)
+        wanted = (self.curriculum.phase, rate, masked, share)
         if wanted == self._applied:
             return
         if self._applied is None or self._applied[0] != self.curriculum.phase:
             self.env.set_phase(self.curriculum.phase)
-        self.env.set_contact_frame_observation(rate, masked)
+        self.env.set_contact_frame_observation(rate, masked, share)
+        # A step of the mask's ramp masks more worlds from their next step on; anything else starts every world anew.
+        ramp_step = self._applied is not None and self._applied[:3] == wanted[:3]
         self._applied = wanted
-        self.reset_env()
+        if ramp_step:
+            self.env.prepare_rollout()
+        else:
+            self.reset_env()
 
     def learn(self) -> dict[str, float]:
         self.apply_curriculum()
@@ -757,10 +780,10 @@ class PLMRunner(Runner):
         if self.distributed.enabled:
             metrics = _success_over_processes(metrics, self.device)
         state = self.curriculum
-        rate, masked = contact_frame_observation(self.plm_config, state)
+        rate, masked, share = contact_frame_observation(self.plm_config, state)
         scalars["curriculum/phase"] = float(state.phase)
         scalars["curriculum/contact_frame_update_rate"] = rate
-        scalars["curriculum/contact_frame_masked"] = float(masked)
+        scalars["curriculum/contact_frame_masked"] = share if masked else 0.0  # the share of worlds in cf_init
         start, fraction = lift_mass_warmup(self.plm_config, state)
         if start is not None:
             scalars["curriculum/lift_mass_warmup_fraction"] = fraction

@@ -127,14 +127,15 @@ def _payload_training_env(
     ``config.seed``) or the scene's one planned set."""
     scene_config = training_scene_config(config.robot_count, config.training_payload, config.training_payload_mass)
     scene_path = write_scene_usd(scene_file, scene_config)
-    rate, masked = contact_frame_observation(config, CurriculumState(phase=config.curriculum.start_phase))
+    rate, masked, share = contact_frame_observation(config, CurriculumState(phase=config.curriculum.start_phase))
     env_config = PLMEnvConfig(
         world_count=config.world_count,
         device=device,
         seed=config.seed,
         phase=config.curriculum.start_phase,
         rewards=RewardConfig(use_constellation=config.variant.constellation),
-        observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate, contact_frame_hold=config.annealing.contact_frame_hold),
+        observation=ObservationConfig(cf_init=masked, contact_frame_update_rate=rate, contact_frame_hold=config.annealing.contact_frame_hold,
+                                      cf_init_world_share=share),
         stagger_episodes=True,  # every reset of all worlds (start, resume, phase or cf-rate switch) would sync them
     )
     env_config = apply_overrides(env_config, config.env, "env")
