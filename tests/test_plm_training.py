@@ -911,3 +911,24 @@ def test_success_is_pooled_over_processes_by_count_for_every_measure(monkeypatch
     assert pooled == pytest.approx(expected)
     assert pooled["pinch_contact_share"] == pytest.approx((0.5 * 4 + 1.0 * 12) / 16) and pooled["pinch_contact_count"] == 16.0
     assert pooled["lift_raised_height"] == pytest.approx(0.1) and pooled["lift_success_count"] == 8.0
+
+
+def test_the_mask_ramp_switches_the_env_without_resetting_it_between_tenths(trained_runs, tmp_path):
+    """The ramp's steps (its end included) change the masked share in place; entering the last stage resets."""
+    runner, _, _ = trained_runs["mappo-const+,cf_init"]
+    annealing = AnnealingConfig(rates=(5.0, 0.0), stage_iterations=1, mask_ramp_iterations=2)
+    ramp = PLMRunner(runner.env, small_config(variant=Variant.parse("const+,cf_init"), annealing=annealing), tmp_path / "ramp")
+    resets = []
+    ramp.reset_env = lambda: resets.append(ramp.curriculum.stage_iterations)
+    seen = []
+    before = runner.env.plm_env.config.observation
+    try:
+        for iteration in range(1, 5):
+            ramp.apply_curriculum()
+            observation = runner.env.plm_env.config.observation
+            seen.append((observation.contact_frame_update_rate, observation.cf_init, observation.cf_init_world_share))
+            advance_curriculum(ramp.curriculum, {}, ramp.plm_config, iteration)
+    finally:
+        runner.env.plm_env.set_observation(before)  # the fixture's env is shared
+    assert seen == [(5.0, False, 1.0), (5.0, True, 0.1), (5.0, True, 0.6), (0.0, True, 1.0)]
+    assert len(resets) == 2  # the run's start and the last stage's start

@@ -761,8 +761,9 @@ class PLMRunner(Runner):
         if self._applied is None or self._applied[0] != self.curriculum.phase:
             self.env.set_phase(self.curriculum.phase)
         self.env.set_contact_frame_observation(rate, masked, share)
-        # A step of the mask's ramp masks more worlds from their next step on; anything else starts every world anew.
-        ramp_step = self._applied is not None and self._applied[:3] == wanted[:3]
+        # A step of the mask's ramp (its end included: a masked world ignores the rate) masks more worlds from their
+        # next step on; anything else starts every world anew.
+        ramp_step = self._applied is not None and self._applied[0] == wanted[0] and self._applied[2] and masked
         self._applied = wanted
         if ramp_step:
             self.env.prepare_rollout()
