@@ -794,8 +794,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=500, help="episodes per configuration (default: 500)")
     p.add_argument("--worlds", type=_positive_int, help="worlds per configuration (default: 500 on a GPU, 4 on a CPU)")
     p.add_argument("--time-limit", type=_positive_seconds, metavar="SECONDS", help="stop before SECONDS from the command's "
-                   "start: a batch of jobs starts only where it is expected to end before it (every finished row is in "
-                   "sweep.csv; the same command goes on)")
+                   "start: a batch of jobs starts only where it is expected to end before it, the first configuration "
+                   "alone timing the rest (every finished row is in sweep.csv; the same command goes on)")
     p.add_argument("--separate-jobs", action="store_true", help="one configuration at a time (default: a team size's "
                    "team, mass and lose configurations run together in one environment, a block of --worlds worlds each)")
     p.add_argument("--seed", type=int, default=0)

@@ -137,6 +137,13 @@ def test_a_time_limit_starts_only_the_batches_that_fit_and_the_same_call_goes_on
     assert [(r["robots"], r["mass"]) for r in read_rows(tmp_path / "sweep.csv")][3:] == [(4, 2.0)]
     with pytest.raises(ValueError, match="positive number of seconds"):
         time_limit.TimeLimit(0.0)
+    # A call's first batch has no estimate: its first configuration runs alone (10 robots: 100 s), and the other four
+    # (1.5 x 10 x 4 x 10 + 5 = 605 s) do not start with 200 s left, where all five together would have taken 500 s.
+    heavy = SweepConfig(policies=(("a", "x"),), parts=("mass",), masses=(2.0, 5.0, 10.0, 15.0, 20.0), mass_team_sizes=(10,))
+    start = now[0]
+    run_sweep(heavy, tmp_path / "heavy", lambda name, spec: None, time_limit=time_limit.TimeLimit(300.0, start=start))
+    assert [(r["robots"], r["mass"]) for r in read_rows(tmp_path / "heavy" / "sweep.csv")] == [(10, 2.0)]
+    assert now[0] - start == 100.0
 
 
 def test_the_command_line_runs_a_batch_and_its_progress_bar_counts_its_jobs(tmp_path, monkeypatch, capsys):

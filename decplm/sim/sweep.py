@@ -410,7 +410,8 @@ def run_sweep(
     """Run every job not yet in ``out_dir/sweep.csv`` (:func:`pending_jobs`) and append its row as it finishes.
 
     With ``time_limit`` it starts a batch of jobs (:func:`job_batches`) only where it is expected to end before the
-    limit (:func:`batch_fits`) and otherwise stops, every finished row written: the same call again goes on.
+    limit (:func:`batch_fits`) and otherwise stops, every finished row written: the same call again goes on. The
+    call's first batch, which nothing estimates yet, runs its first configuration alone first.
 
     A CSV written before the ``low_level``, :data:`COUNTS`, ``arm_reference`` or :data:`FRICTION_HOLD_COLUMNS`
     columns existed gets them (empty in its old rows) before the first new row.
@@ -444,7 +445,13 @@ def run_sweep(
     policies: dict[str, Policy] = {}
     index = 0
     cost: float | None = None  # wall seconds per (configuration x robot) of the last batch
-    for batch in job_batches(jobs) if config.batch_jobs else [[job] for job in jobs]:
+    queue = job_batches(jobs) if config.batch_jobs else [[job] for job in jobs]
+    while queue:
+        batch = queue.pop(0)
+        if time_limit is not None and cost is None and len(batch) > 1:
+            # Nothing to estimate a batch from yet: its first configuration runs alone and times the rest.
+            queue.insert(0, batch[1:])
+            batch = batch[:1]
         job = batch[0]
         if time_limit is not None and not batch_fits(time_limit, cost, len(batch) * job["robots"]):
             # stderr: the CLI silences file descriptor 1 while the jobs run (MuJoCo-Warp's native printf)
