@@ -358,16 +358,19 @@ def robot_pair_tables(
     if np.any((sensing < 0) | (sensing >= size)) or np.any(robot_of[np.clip(sensing, 0, size - 1)] < 0):
         raise DecplmError("the robot contact sensor has a row that is no robot's body")
     row_world, row_robot = world_of[sensing], robot_of[sensing]
-    lengths = np.fromiter((len(c) for c in counterpart_indices), dtype=np.int64, count=len(sensing))
-    flat = np.concatenate([np.asarray(c, dtype=np.int64).reshape(-1) for c in counterpart_indices] or [np.zeros(0, np.int64)])
-    row_of_entry = np.repeat(np.arange(len(sensing)), lengths)
-    column_of_entry = np.arange(len(flat)) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    known = (flat >= 0) & (flat < size)
-    column_owner = np.where(known, robot_of[np.clip(flat, 0, size - 1)], -1)
     other = np.zeros((len(sensing), width), dtype=np.int32)
     column_robot = np.zeros((len(sensing), width), dtype=np.int32)
-    other[row_of_entry, column_of_entry] = (column_owner >= 0) & (column_owner != row_robot[row_of_entry])
-    column_robot[row_of_entry, column_of_entry] = np.maximum(column_owner, 0)
+    # Newton gives the rows of one world the same list: each list is read once, for all its rows together.
+    groups: dict[int, tuple[Any, list[int]]] = {}
+    for row, columns in enumerate(counterpart_indices):
+        groups.setdefault(id(columns), (columns, []))[1].append(row)
+    for columns, rows in groups.values():
+        columns = np.asarray(columns, dtype=np.int64).reshape(-1)
+        known = (columns >= 0) & (columns < size)
+        owners = np.where(known, robot_of[np.clip(columns, 0, size - 1)], -1)
+        rows = np.asarray(rows)
+        other[rows, : len(owners)] = (owners >= 0) & (owners != row_robot[rows][:, None])
+        column_robot[rows, : len(owners)] = np.maximum(owners, 0)
     return other, row_world.astype(np.int32), row_robot.astype(np.int32), column_robot
 
 
