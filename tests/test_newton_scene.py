@@ -257,3 +257,28 @@ def test_solver_config_rejects_unknown_choices():
         with pytest.raises(DecplmError, match=named):
             SolverConfig(**bad)
     assert SolverConfig(algorithm="cg", jacobian="dense", cone="pyramidal").algorithm == "cg"
+
+
+def test_physics_step_keeps_the_50_hz_control_step():
+    """A physics step changes the substeps, never the policies' rate: PLMEnvConfig derives them, and refuses what
+    does not make up the 0.02 s control step in an even number of substeps."""
+    from dataclasses import replace
+
+    from decplm.errors import DecplmError
+    from decplm.sim.plm_env import PLMEnvConfig
+    from decplm.sim.scene import SolverConfig
+
+    assert PLMEnvConfig().substeps == 4 and PLMEnvConfig().control_dt == pytest.approx(0.02)
+    faster = PLMEnvConfig(solver=SolverConfig(physics_dt=0.01))
+    assert faster.substeps == 2 and faster.control_dt == pytest.approx(0.02)
+    assert PLMEnvConfig(solver=SolverConfig(physics_dt=0.0025)).substeps == 8
+    with pytest.raises(DecplmError, match="into an even number of substeps.*it makes 3"):
+        PLMEnvConfig(solver=SolverConfig(physics_dt=0.02 / 3))
+    with pytest.raises(DecplmError, match="it makes 1"):
+        PLMEnvConfig(solver=SolverConfig(physics_dt=0.02))
+    with pytest.raises(DecplmError, match="positive"):
+        PLMEnvConfig(solver=SolverConfig(physics_dt=0.0))
+    # An override of the physics step alone on a resolved config (a run's env overrides) names the fix.
+    with pytest.raises(DecplmError, match="substeps 4 x physics_dt 0.01 s is not the 0.02 s control step: give substeps 2"):
+        replace(PLMEnvConfig(), solver=SolverConfig(physics_dt=0.01))
+    assert replace(PLMEnvConfig(), solver=SolverConfig(physics_dt=0.01), substeps=None).substeps == 2

@@ -60,7 +60,7 @@ from decplm.sim.plm_state import (
     TaskState,
     TeamState,
 )
-from decplm.sim.scene import LoadedScene, SolverConfig, load_scene
+from decplm.sim.scene import LoadedScene, SolverConfig, control_substeps, load_scene
 from decplm.usd.contacts import balanced_squeeze_shares, friction_hold_force
 from decplm.usd.robot import GO2_FOOT_OFFSET, LEG_NAMES, PAD_OFFSET, leg_points_in_base, nominal_leg_angles
 
@@ -192,8 +192,11 @@ class PLMEnvConfig:
     """Limits of the base command sent to the low-level policy (|v_x|, |v_y| [m/s], |w_z| [rad/s])."""
     contact_force_threshold: float = 1.0
     """Pad normal force [N] above which a pad counts as touching the payload."""
-    substeps: int = 4
-    """Physics substeps per control step (200 Hz physics under 50 Hz control)."""
+    substeps: int | None = None
+    """Physics substeps per control step; None (the default): the control step (``1 / observation.control_rate``,
+    0.02 s) over :attr:`SolverConfig.physics_dt`, 4 at the default 200 Hz. Always even (the captured step swaps
+    Newton's two states once a substep and must end on the one it started from), and ``substeps × physics_dt`` is the
+    control step: a physics step that does not divide it so is refused, since it would change the policies' 50 Hz."""
     solver: SolverConfig = field(default_factory=SolverConfig)
     """MuJoCo-Warp settings (see its docstrings for the pinch choices)."""
     capture_graph: bool = True
@@ -230,6 +233,7 @@ class PLMEnvConfig:
     CUDA, where a fresh kernel cache otherwise compiles for minutes before the first step."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "substeps", control_substeps(self.solver.physics_dt, 1.0 / self.observation.control_rate, self.substeps))
         if self.phase not in PHASE_EPISODE_LENGTH:
             raise DecplmError(f"phase must be 1, 2 or 3, got {self.phase}")
         if self.world_count < 1:

@@ -7,6 +7,8 @@ Index arrays shaped ``(world, robot, ...)`` locate each robot's bodies, joints a
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -23,7 +25,11 @@ class SolverConfig:
     """MuJoCo-Warp settings. The friction-pinch choices follow Newton's grasp recipe (facts/newton.md §3.1)."""
 
     physics_dt: float = 0.005
-    """Physics step [s] (200 Hz)."""
+    """Physics step [s] (200 Hz). The control step stays 0.02 s: the env takes ``0.02 / physics_dt`` substeps
+    (:func:`control_substeps`). A coarser step is not free: at 0.01 s the step costs about half (CPU, 16 worlds:
+    16.0 against 29.2 ms standing, 45.7 against 78.8 ms carrying), but the shipped team, trained at 200 Hz, drops
+    7 of 64 boxes against 1 and falls in 5 episodes against none (2 robots, CPU, seed 0), and the IK reference
+    holds fewer boxes lifted (13 of 16 worlds against 15)."""
     cone: str = "elliptic"
     """Friction cone; elliptic holds a pinch without the slip the pyramidal cone shows (facts §6)."""
     impratio: float = 10.0
@@ -86,6 +92,27 @@ class SolverConfig:
             if getattr(self, name) < 1:
                 raise DecplmError(f"SolverConfig.{name} must be at least 1, got {getattr(self, name)}")
 
+
+
+def control_substeps(physics_dt: float, control_dt: float, substeps: int | None = None) -> int:
+    """Physics substeps per control step: ``substeps`` checked, or (None) ``control_dt / physics_dt``.
+
+    Raises:
+        DecplmError: the physics step is not positive, does not divide the control step into an even number of
+            substeps (a captured step swaps Newton's two states once a substep), or ``substeps × physics_dt`` is not
+            the control step (the policies' rate would change with it).
+    """
+    if not (math.isfinite(physics_dt) and physics_dt > 0.0):
+        raise DecplmError(f"SolverConfig.physics_dt must be a positive number of seconds, got {physics_dt}")
+    derived = round(control_dt / physics_dt)
+    divides = derived >= 2 and derived % 2 == 0 and math.isclose(derived * physics_dt, control_dt, rel_tol=1e-6)
+    if not divides:
+        raise DecplmError(f"physics_dt {physics_dt:g} s must divide the {control_dt:g} s control step into an even number of "
+                          f"substeps (0.01, 0.005, 0.0025 s, ...): it makes {control_dt / physics_dt:g}")
+    if substeps is not None and substeps != derived:
+        raise DecplmError(f"substeps {substeps} x physics_dt {physics_dt:g} s is not the {control_dt:g} s control step: "
+                          f"give substeps {derived}, or None to derive it")
+    return derived
 
 
 def solver_overrides(text: str | None) -> dict:
