@@ -76,6 +76,9 @@ class EpisodeTraces:
         robot_contact_time: ``(E,)`` episode time [s] at which robots of the episode first touched (NaN: never).
         least_robot_gap: ``(E,)`` the least distance [m] between two robots' leg segments over the episode
             (:attr:`~decplm.sim.plm_env.PLMEnvConfig.measure_robot_gaps`; NaN: not measured, or one robot).
+        pad_shift: ``(E, R, 3)`` how far each pad moved over the payload from the lift start to the episode's last
+            sample, in the payload's frame [m] (a pad creeping round a barrel, or the payload sinking in the pinch);
+            NaN where the episode ended before the lift started.
     """
 
     time: np.ndarray
@@ -93,6 +96,7 @@ class EpisodeTraces:
     unstable: np.ndarray
     robot_contact_time: np.ndarray
     least_robot_gap: np.ndarray
+    pad_shift: np.ndarray
 
     @property
     def episode_count(self) -> int:
@@ -112,6 +116,15 @@ def yaw_of_quaternions(q: np.ndarray) -> np.ndarray:
     """Yaw [rad] (rotation about world z of the frame's x axis) of quaternions ``(..., 4)`` (x, y, z, w)."""
     x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def rotate_into_frame(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """World vectors ``v`` ``(..., 3)`` expressed in frames of orientation ``q`` ``(..., 4)`` (x, y, z, w), which
+    broadcast against them: the inverse rotation, ``q* v q``."""
+    q = np.asarray(q, dtype=np.float64)
+    u, w = -q[..., :3], q[..., 3:4]  # the conjugate's vector part
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
 
 
 def heading_frame_planar_velocity(linear_velocity: np.ndarray, yaw: np.ndarray) -> np.ndarray:

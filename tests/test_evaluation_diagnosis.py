@@ -45,6 +45,7 @@ def _traces() -> EpisodeTraces:
         rest_height=np.full(E, 0.2), normal_force=force, payload_dropped=np.array([False, True]),
         robot_fallen=np.array([[False, False], [False, True]]), robot_contact=np.array([[False, False], [True, True]]),
         unstable=np.zeros(E, dtype=bool), robot_contact_time=np.array([np.nan, 7.5]), least_robot_gap=np.array([0.14, 0.02]),
+        pad_shift=np.array([[[0.0, 0.0, 0.002], [0.0, 0.0, 0.002]], [[0.0, 0.0, 0.0], [0.0, 0.03, 0.04]]]),
     )
 
 
@@ -65,6 +66,8 @@ def test_drop_diagnosis_tells_how_each_episode_ended():
     assert dropped["turn_axis_payload_frame"] == [1.0, 0.0, 0.0] and dropped["turn_angle"] == 0.495
     assert dropped["yaw_turn"] == pytest.approx(0.0, abs=1e-6)
     assert dropped["pad_release_time"] == [None, 7.0] and dropped["pad_force_last_second"] == [20.0, 0.0]
+    assert held["pad_slide"] == [0.002, 0.002] and dropped["pad_slide"] == [0.0, 0.05]
+    assert dropped["pad_shift"] == [[0.0, 0.0, 0.0], [0.0, 0.03, 0.04]]
     # A log may roll about its length: the same turn about the roll axis is no tilt.
     rolled = drop_diagnosis(_traces(), MetricWindows(), tilt_limit=0.5, roll_axis=np.array([1.0, 0.0, 0.0]))
     assert rolled["per_episode"][1]["tilt_at_end"] == 0.0 and rolled["per_episode"][1]["cause"] == "lagging its height"
@@ -122,6 +125,11 @@ def test_eval_plm_diagnose_adds_the_diagnoses_to_the_json(tmp_path, decplm_cli):
     dropped = sum(e["outcome"] == "dropped" for e in drops["per_episode"])
     assert report["drop_rate"] >= 100.0 * dropped / 2  # never-lifted episodes count as drops too
     assert all(len(e["pad_first_press_time"]) == 2 for e in drops["per_episode"])
+    # Each pad's shift is measured on the payload: a pad holding a raised box moves far less than the box rose (in
+    # the world frame it would move with it).
+    raised = [e for e in drops["per_episode"] if e["outcome"] == "held" and e["raised"] > 0.05]
+    assert raised, drops["per_episode"]
+    assert all(len(e["pad_slide"]) == 2 and max(e["pad_slide"]) < 0.5 * e["raised"] for e in raised)
     assert tracking["episodes_in_the_move"] == len(tracking["per_episode"]) <= 2
     refused = decplm_cli(*args, "--diagnose", "drops,pinch")
     assert refused.returncode == 2 and "expected distinct names among drops, tracking" in refused.stderr
@@ -132,3 +140,22 @@ def test_diagnose_refuses_an_unknown_name():
 
     with pytest.raises(DecplmError, match="unknown diagnosis pinch"):
         diagnose(None, MetricWindows(), ("pinch",))
+
+
+def test_drop_diagnosis_has_no_pad_shift_for_an_episode_ended_before_the_lift():
+    traces = _traces()
+    traces.pad_shift[1] = np.nan  # ended before the lift start: nothing to compare with
+    out = drop_diagnosis(traces, MetricWindows(), tilt_limit=0.5, roll_axis=np.zeros(3))["per_episode"]
+    assert out[1]["pad_shift"] is None and out[1]["pad_slide"] is None and out[0]["pad_slide"] == [0.002, 0.002]
+
+
+def test_rotate_into_frame_is_the_inverse_rotation():
+    from scipy.spatial.transform import Rotation
+
+    from decplm.evaluation_metrics import rotate_into_frame
+
+    rng = np.random.default_rng(0)
+    q = Rotation.random(5, random_state=1).as_quat()  # (x, y, z, w)
+    v = rng.normal(size=(5, 3, 3))  # 3 vectors in each of 5 frames
+    expected = np.stack([Rotation.from_quat(q[i]).inv().apply(v[i]) for i in range(5)])
+    assert np.allclose(rotate_into_frame(q[:, None, :], v), expected)

@@ -36,7 +36,7 @@ def make_traces(episodes: int = 2, seconds: float = 14.0, robots: int = 2, yaw: 
         normal_force=np.full((episodes, T, robots), 30.0), payload_dropped=np.zeros(episodes, dtype=bool),
         robot_fallen=np.zeros((episodes, robots), dtype=bool), robot_contact=np.zeros((episodes, robots), dtype=bool),
         unstable=np.zeros(episodes, dtype=bool), robot_contact_time=np.full(episodes, np.nan),
-        least_robot_gap=np.full(episodes, np.nan),
+        least_robot_gap=np.full(episodes, np.nan), pad_shift=np.full((episodes, robots, 3), np.nan),
     )
 
 

@@ -655,6 +655,7 @@ def _evaluate(
     lost_parts: list[list[np.ndarray]] = [[] for _ in masses]  # per block, per round: the robot lost, -1 where none
     replay: dict[str, list[np.ndarray]] = {name: [] for name in _REPLAY_FIELDS}
     time = np.arange(1, steps + 1) * dt
+    lift_start = env.config.timeline.lift_start_time - 1e-6
     for round_index in range(rounds):
         env.reset()
         if config.randomize:
@@ -664,6 +665,7 @@ def _evaluate(
         take = min(block, config.episodes - round_index * block)
         trace = _allocate(W, steps, R)
         trace.rest_height[:] = env.payload_rest_height.numpy()
+        pad_start = np.full((W, R, 3), np.nan)
         ended = np.zeros(W, dtype=bool)
         chosen = env.lost_robot.numpy().copy()
         lost = np.zeros(W, dtype=bool)
@@ -694,6 +696,11 @@ def _evaluate(
                     closest = env.robot_gap.numpy().min(axis=1)
                     trace.least_robot_gap[running] = np.fmin(trace.least_robot_gap[running], closest[running])
             pose = env.payload_poses.numpy()
+            if time[k] >= lift_start:  # where each pad sits on the payload, against where it sat at the lift start
+                pads = metrics.rotate_into_frame(pose[:, None, 3:7], env.pad_poses.numpy()[:, :, :3] - pose[:, None, :3])
+                first = alive & np.isnan(pad_start[:, 0, 0])
+                pad_start[first] = pads[first]
+                trace.pad_shift[alive] = pads[alive] - pad_start[alive]
             velocity = env.payload_velocities.numpy()
             trace.payload_position[:, k] = pose[:, :3]
             trace.payload_rotation[:, k] = pose[:, 3:7]
@@ -782,6 +789,7 @@ def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
         unstable=np.zeros(W, dtype=bool),
         robot_contact_time=np.full(W, np.nan),
         least_robot_gap=np.full(W, np.nan),
+        pad_shift=np.full((W, R, 3), np.nan, dtype=np.float32),
     )
 
 

@@ -70,7 +70,9 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
         past 0.2 / 0.4 rad), ``turn_0.2_time``/``turn_0.5_time`` [s] (turned from the start about any axis: a log
         rolling between the pads), ``turn_axis_payload_frame`` and ``turn_angle`` [rad] (start to end, in the
         payload's start frame), ``yaw_turn`` [rad], ``pad_force_last_second`` [N] per pad, ``pad_first_press_time``
-        and ``pad_release_time`` [s] per pad (:func:`release_time`; None: never), ``move_command`` (v_x, v_y [m/s] in
+        and ``pad_release_time`` [s] per pad (:func:`release_time`; None: never), ``pad_shift`` [m] per pad (how far
+        it moved over the payload from the lift start to the end, in the payload's frame: x, y, z) and ``pad_slide``
+        [m] (its length; both None for an episode that ended before the lift started), ``move_command`` (v_x, v_y [m/s] in
         the payload's heading frame, w_z [rad/s]; None for an episode that ended before the move);
         ``drop_rate_by_command`` (:func:`drop_rate_by_command`); ``payload_tilt_limit``, ``payload_roll_axis``.
     """
@@ -124,6 +126,10 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
             "pad_force_last_second": [round(float(v), 1) for v in forces[second:].mean(axis=0)],
             "pad_first_press_time": [first_time(f > PRESS_FORCE) for f in forces.T],
             "pad_release_time": [release_time(time[: last + 1], f) for f in forces.T],
+            "pad_shift": (None if np.isnan(traces.pad_shift[e]).any()
+                          else [[round(float(v), 3) for v in shift] for shift in traces.pad_shift[e]]),
+            "pad_slide": (None if np.isnan(traces.pad_shift[e]).any()
+                          else [round(float(v), 3) for v in np.linalg.norm(traces.pad_shift[e], axis=1)]),
             "move_command": ([round(float(v), 3) for v in traces.command[e, last, :3]]
                              if time[last] >= windows.move_window[0] else None),
         })
