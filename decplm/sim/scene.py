@@ -8,7 +8,6 @@ Index arrays shaped ``(world, robot, ...)`` locate each robot's bodies, joints a
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
