@@ -55,6 +55,12 @@ class MetricWindows:
     counts as a drop ("never lifted")."""
 
 
+PAD_SLIDE_DISTANCE = 0.03
+"""How far [m] a pad must have moved over the payload from its place at the lift start for
+:attr:`EpisodeTraces.pad_slide_time` (a pad that holds moves 1-3 cm as the squeeze and the load settle: the shipped
+team's on the 2-robot box, a median 2.6 cm by the episode's end)."""
+
+
 @dataclass
 class EpisodeTraces:
     """Recorded episodes, one sample per control step. ``E`` episodes, ``T`` samples, ``R`` robots.
@@ -79,6 +85,8 @@ class EpisodeTraces:
         pad_shift: ``(E, R, 3)`` how far each pad moved over the payload from the lift start to the episode's last
             sample, in the payload's frame [m] (a pad creeping round a barrel, or the payload sinking in the pinch);
             NaN where the episode ended before the lift started.
+        pad_slide_time: ``(E, R)`` episode time [s] at which each pad had first moved :data:`PAD_SLIDE_DISTANCE` over
+            the payload from where it sat at the lift start (NaN: never): whether a pad slips in the lift or in the walk.
     """
 
     time: np.ndarray
@@ -97,6 +105,7 @@ class EpisodeTraces:
     robot_contact_time: np.ndarray
     least_robot_gap: np.ndarray
     pad_shift: np.ndarray
+    pad_slide_time: np.ndarray
 
     @property
     def episode_count(self) -> int:

@@ -46,6 +46,7 @@ def _traces() -> EpisodeTraces:
         robot_fallen=np.array([[False, False], [False, True]]), robot_contact=np.array([[False, False], [True, True]]),
         unstable=np.zeros(E, dtype=bool), robot_contact_time=np.array([np.nan, 7.5]), least_robot_gap=np.array([0.14, 0.02]),
         pad_shift=np.array([[[0.0, 0.0, 0.002], [0.0, 0.0, 0.002]], [[0.0, 0.0, 0.0], [0.0, 0.03, 0.04]]]),
+        pad_slide_time=np.array([[np.nan, np.nan], [np.nan, 7.04]]),
     )
 
 
@@ -68,6 +69,7 @@ def test_drop_diagnosis_tells_how_each_episode_ended():
     assert dropped["pad_release_time"] == [None, 7.0] and dropped["pad_force_last_second"] == [20.0, 0.0]
     assert held["pad_slide"] == [0.002, 0.002] and dropped["pad_slide"] == [0.0, 0.05]
     assert dropped["pad_shift"] == [[0.0, 0.0, 0.0], [0.0, 0.03, 0.04]]
+    assert held["pad_slide_time"] == [None, None] and dropped["pad_slide_time"] == [None, 7.04]
     # A log may roll about its length: the same turn about the roll axis is no tilt.
     rolled = drop_diagnosis(_traces(), MetricWindows(), tilt_limit=0.5, roll_axis=np.array([1.0, 0.0, 0.0]))
     assert rolled["per_episode"][1]["tilt_at_end"] == 0.0 and rolled["per_episode"][1]["cause"] == "lagging its height"
@@ -130,6 +132,10 @@ def test_eval_plm_diagnose_adds_the_diagnoses_to_the_json(tmp_path, decplm_cli):
     raised = [e for e in drops["per_episode"] if e["outcome"] == "held" and e["raised"] > 0.05]
     assert raised, drops["per_episode"]
     assert all(len(e["pad_slide"]) == 2 and max(e["pad_slide"]) < 0.5 * e["raised"] for e in raised)
+    # A pad that ends more than 3 cm from its lift-start place got there at a time between the lift start and the end.
+    for e in drops["per_episode"]:
+        for slide, when in zip(e["pad_slide"] or [], e["pad_slide_time"]):
+            assert (when is not None) >= (slide > 0.03) and (when is None or 3.0 <= when <= e["end_time"])
     assert tracking["episodes_in_the_move"] == len(tracking["per_episode"]) <= 2
     refused = decplm_cli(*args, "--diagnose", "drops,pinch")
     assert refused.returncode == 2 and "expected distinct names among drops, tracking" in refused.stderr

@@ -37,6 +37,7 @@ def make_traces(episodes: int = 2, seconds: float = 14.0, robots: int = 2, yaw: 
         robot_fallen=np.zeros((episodes, robots), dtype=bool), robot_contact=np.zeros((episodes, robots), dtype=bool),
         unstable=np.zeros(episodes, dtype=bool), robot_contact_time=np.full(episodes, np.nan),
         least_robot_gap=np.full(episodes, np.nan), pad_shift=np.full((episodes, robots, 3), np.nan),
+        pad_slide_time=np.full((episodes, robots), np.nan),
     )
 
 

@@ -701,6 +701,8 @@ def _evaluate(
                 first = alive & np.isnan(pad_start[:, 0, 0])
                 pad_start[first] = pads[first]
                 trace.pad_shift[alive] = pads[alive] - pad_start[alive]
+                slid = alive[:, None] & np.isnan(trace.pad_slide_time) & (np.linalg.norm(pads - pad_start, axis=2) > metrics.PAD_SLIDE_DISTANCE)
+                trace.pad_slide_time[slid] = time[k]
             velocity = env.payload_velocities.numpy()
             trace.payload_position[:, k] = pose[:, :3]
             trace.payload_rotation[:, k] = pose[:, 3:7]
@@ -790,6 +792,7 @@ def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
         robot_contact_time=np.full(W, np.nan),
         least_robot_gap=np.full(W, np.nan),
         pad_shift=np.full((W, R, 3), np.nan, dtype=np.float32),
+        pad_slide_time=np.full((W, R), np.nan),
     )
 
 

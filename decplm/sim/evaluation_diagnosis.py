@@ -72,7 +72,9 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
         payload's start frame), ``yaw_turn`` [rad], ``pad_force_last_second`` [N] per pad, ``pad_first_press_time``
         and ``pad_release_time`` [s] per pad (:func:`release_time`; None: never), ``pad_shift`` [m] per pad (how far
         it moved over the payload from the lift start to the end, in the payload's frame: x, y, z) and ``pad_slide``
-        [m] (its length; both None for an episode that ended before the lift started), ``move_command`` (v_x, v_y [m/s] in
+        [m] (its length; both None for an episode that ended before the lift started), ``pad_slide_time`` [s] per pad
+        (when it had first moved :data:`~decplm.evaluation_metrics.PAD_SLIDE_DISTANCE` over the payload; None:
+        never), ``move_command`` (v_x, v_y [m/s] in
         the payload's heading frame, w_z [rad/s]; None for an episode that ended before the move);
         ``drop_rate_by_command`` (:func:`drop_rate_by_command`); ``payload_tilt_limit``, ``payload_roll_axis``.
     """
@@ -130,6 +132,7 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
                           else [[round(float(v), 3) for v in shift] for shift in traces.pad_shift[e]]),
             "pad_slide": (None if np.isnan(traces.pad_shift[e]).any()
                           else [round(float(v), 3) for v in np.linalg.norm(traces.pad_shift[e], axis=1)]),
+            "pad_slide_time": [None if np.isnan(t) else rounded(t) for t in traces.pad_slide_time[e]],
             "move_command": ([round(float(v), 3) for v in traces.command[e, last, :3]]
                              if time[last] >= windows.move_window[0] else None),
         })
