@@ -57,9 +57,10 @@ class MetricWindows:
 
 PAD_SLIDE_DISTANCE = 0.03
 """How far [m] a pad must have moved over the payload from its place at the lift start for
-:attr:`EpisodeTraces.pad_slide_time`. A pad that holds settles by about as much: the shipped team's pads on the
-2-robot box end a median 2.6 cm (the 90th percentile 4 cm) from where they sat at the lift start, on the 3-robot
-barrel 12 cm; so the time tells when a pad had moved this far, and a slip shows as an early time."""
+:attr:`EpisodeTraces.pad_slide_time`. A pad that holds settles by about as much: in the shipped team's held
+episodes the pad that moved most ends a median 2.6 cm (the 90th percentile 4 cm) from where it sat at the lift
+start on the 2-robot box, 12 cm on the 3-robot barrel; so the time tells when a pad had moved this far, and a slip
+shows as an early time."""
 
 
 @dataclass
