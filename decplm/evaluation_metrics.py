@@ -130,12 +130,12 @@ def yaw_of_quaternions(q: np.ndarray) -> np.ndarray:
 
 
 def rotate_into_frame(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """World vectors ``v`` ``(..., 3)`` expressed in frames of orientation ``q`` ``(..., 4)`` (x, y, z, w), which
-    broadcast against them: the inverse rotation, ``q* v q``."""
-    q = np.asarray(q, dtype=np.float64)
-    u, w = -q[..., :3], q[..., 3:4]  # the conjugate's vector part
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    """World vectors ``v`` ``(N, ..., 3)`` expressed in the frames of orientations ``q`` ``(N, 4)`` (x, y, z, w), the
+    ``n``-th frame for ``v[n]``: the inverse rotation (scipy's)."""
+    from scipy.spatial.transform import Rotation
+
+    to_frame = Rotation.from_quat(np.asarray(q, dtype=np.float64)).inv().as_matrix()  # (N, 3, 3)
+    return np.einsum("nij,n...j->n...i", to_frame, v)
 
 
 def heading_frame_planar_velocity(linear_velocity: np.ndarray, yaw: np.ndarray) -> np.ndarray:

@@ -164,4 +164,4 @@ def test_rotate_into_frame_is_the_inverse_rotation():
     q = Rotation.random(5, random_state=1).as_quat()  # (x, y, z, w)
     v = rng.normal(size=(5, 3, 3))  # 3 vectors in each of 5 frames
     expected = np.stack([Rotation.from_quat(q[i]).inv().apply(v[i]) for i in range(5)])
-    assert np.allclose(rotate_into_frame(q[:, None, :], v), expected)
+    assert np.allclose(rotate_into_frame(q, v), expected)

@@ -697,11 +697,12 @@ def _evaluate(
                     trace.least_robot_gap[running] = np.fmin(trace.least_robot_gap[running], closest[running])
             pose = env.payload_poses.numpy()
             if time[k] >= lift_start:  # where each pad sits on the payload, against where it sat at the lift start
-                pads = metrics.rotate_into_frame(pose[:, None, 3:7], env.pad_poses.numpy()[:, :, :3] - pose[:, None, :3])
+                pads = metrics.rotate_into_frame(pose[:, 3:7], env.pad_poses.numpy()[:, :, :3] - pose[:, None, :3])
                 first = alive & np.isnan(pad_start[:, 0, 0])
                 pad_start[first] = pads[first]
-                trace.pad_shift[alive] = pads[alive] - pad_start[alive]
-                slid = alive[:, None] & np.isnan(trace.pad_slide_time) & (np.linalg.norm(pads - pad_start, axis=2) > metrics.PAD_SLIDE_DISTANCE)
+                shift = pads - pad_start
+                trace.pad_shift[alive] = shift[alive]
+                slid = alive[:, None] & np.isnan(trace.pad_slide_time) & (np.linalg.norm(shift, axis=2) > metrics.PAD_SLIDE_DISTANCE)
                 trace.pad_slide_time[slid] = time[k]
             velocity = env.payload_velocities.numpy()
             trace.payload_position[:, k] = pose[:, :3]

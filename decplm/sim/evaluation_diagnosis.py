@@ -106,6 +106,7 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
         turn = (rotations[0].inv() * rotations).magnitude()
         forces = traces.normal_force[e, : last + 1]  # (steps, robot)
         second = max(0, last + 1 - round(1.0 / dt))
+        unshifted = bool(np.isnan(traces.pad_shift[e]).any())  # ended before the lift started
         cause = None
         if traces.payload_dropped[e]:  # the last state before the end shows the tilt that ended it, or nearly
             cause = "tilt" if tilt[-1] > 0.9 * tilt_limit else "lagging its height"
@@ -128,10 +129,8 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
             "pad_force_last_second": [round(float(v), 1) for v in forces[second:].mean(axis=0)],
             "pad_first_press_time": [first_time(f > PRESS_FORCE) for f in forces.T],
             "pad_release_time": [release_time(time[: last + 1], f) for f in forces.T],
-            "pad_shift": (None if np.isnan(traces.pad_shift[e]).any()
-                          else [[round(float(v), 3) for v in shift] for shift in traces.pad_shift[e]]),
-            "pad_slide": (None if np.isnan(traces.pad_shift[e]).any()
-                          else [round(float(v), 3) for v in np.linalg.norm(traces.pad_shift[e], axis=1)]),
+            "pad_shift": None if unshifted else [[round(float(v), 3) for v in shift] for shift in traces.pad_shift[e]],
+            "pad_slide": None if unshifted else [round(float(v), 3) for v in np.linalg.norm(traces.pad_shift[e], axis=1)],
             "pad_slide_time": [None if np.isnan(t) else rounded(t) for t in traces.pad_slide_time[e]],
             "move_command": ([round(float(v), 3) for v in traces.command[e, last, :3]]
                              if time[last] >= windows.move_window[0] else None),
