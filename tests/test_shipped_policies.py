@@ -42,8 +42,8 @@ def test_shipped_locomotion_policy_stands_when_told_to(policy):
 
 def test_shipped_team_went_through_the_curriculum_and_pinches_the_100kg_box():
     """``high_level.pt`` (weights only, its low level bundled) comes from a run that switched phases 1 -> 2 -> 3 by
-    the success rule, fine-tuned in phase 3 (its lineage says so: the 3 cm squeeze on the box, then the box and the
-    log together), and still pinches in this environment:
+    the success rule, fine-tuned in phase 3 (its lineage says so: the 3 cm squeeze on the box, the box and the log
+    together, then those two and an upright cylinder, the config's own file), and still pinches in this environment:
     deterministic, 4 phase-1 worlds, pads on the immovable box at 3 s."""
     import tempfile
 
@@ -60,9 +60,10 @@ def test_shipped_team_went_through_the_curriculum_and_pinches_the_100kg_box():
     assert checkpoint["algorithm"] is None
     base, *fine_tunes = lineage(checkpoint)
     assert [switch[1:] for switch in base["switches"]] == [[1, 2], [2, 3]] and base["sha256"]
-    assert len(fine_tunes) == 2 and fine_tunes[0]["sha256"]
+    assert len(fine_tunes) == 3 and all(run["sha256"] for run in fine_tunes[:2])
     assert all(run["phase"] == 3 and run["switches"] == [] and run["iteration"] > 0 for run in fine_tunes)
-    assert list(checkpoint["plm"]["training_payload"]) == ["box", "log"]
+    *built_in, cylinder = checkpoint["plm"]["training_payload"]
+    assert built_in == ["box", "log"] and (Path(__file__).parents[1] / cylinder).is_file(), cylinder
     with tempfile.TemporaryDirectory() as tmp:
         scene = write_scene_usd(Path(tmp) / "scene.usda", training_scene_config(2))
         env = PLMEnv(scene, PLMEnvConfig(world_count=4, device="cpu", phase=1, seed=3),
