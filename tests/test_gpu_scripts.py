@@ -20,7 +20,8 @@ def test_the_shipped_configs_name_only_fields_that_exist():
 
     plm = sorted((ROOT / "configs" / "high_level").glob("*.json"))
     locomotion = sorted((ROOT / "configs" / "locomotion").glob("*.json"))
-    assert [p.name for p in plm] == ["finetune.json", "finetune_box_log.json", "paper.json", "train.json"] and len(locomotion) == 7
+    assert [p.name for p in plm] == ["finetune.json", "finetune_box_log.json", "finetune_cylinder.json", "paper.json", "train.json"]
+    assert len(locomotion) == 7
     for path in plm:
         overrides = json.loads(path.read_text())
         rest = {key: value for key, value in overrides.items() if key != "env"}
@@ -38,6 +39,13 @@ def test_the_shipped_configs_name_only_fields_that_exist():
     # The shipped team's last fine-tune is that recipe on the box and the log together.
     box_log = json.loads((ROOT / "configs" / "high_level" / "finetune_box_log.json").read_text())
     assert box_log == {**finetune, "training_payload": ["box", "log"]}
+    # The shipped team's last fine-tune is that one with an upright cylinder (a file in configs/) and payloads to 4 kg.
+    cylinder = json.loads((ROOT / "configs" / "high_level" / "finetune_cylinder.json").read_text())
+    *built_in, cylinder_file = cylinder["training_payload"]
+    assert built_in == ["box", "log"] and (ROOT / cylinder_file).is_file()
+    assert cylinder["env"] == {**box_log["env"], "randomization": {"payload_mass_range": [0.1, 4.0]}}
+    assert {k: v for k, v in cylinder.items() if k not in ("env", "training_payload")} == {
+        k: v for k, v in box_log.items() if k not in ("env", "training_payload")}
     for path in locomotion:
         overrides = json.loads(path.read_text())
         assert set(overrides) <= set(LOCOMOTION_OVERRIDE_KEYS), path.name
