@@ -36,10 +36,10 @@ def test_the_shipped_configs_name_only_fields_that_exist():
     assert finetune["env"] == {**train["env"], "arm_squeeze_reference": 0.03} and train["env"]["arm_squeeze_reference"] == 0.06
     assert finetune["runner"] == {**train["runner"], "critic_warmup_iterations": 5}
     assert finetune["curriculum"] == {**train["curriculum"], "start_phase": 3, "auto_advance": False}
-    # The shipped team's last fine-tune is that recipe on the box and the log together.
+    # The second fine-tune is that recipe on the box and the log together.
     box_log = json.loads((ROOT / "configs" / "high_level" / "finetune_box_log.json").read_text())
     assert box_log == {**finetune, "training_payload": ["box", "log"]}
-    # The shipped team's last fine-tune is that one with an upright cylinder (a file in configs/) and payloads to 4 kg.
+    # The shipped team's last fine-tune is the second with an upright cylinder (a file in configs/) and payloads to 4 kg.
     cylinder = json.loads((ROOT / "configs" / "high_level" / "finetune_cylinder.json").read_text())
     *built_in, cylinder_file = cylinder["training_payload"]
     assert built_in == ["box", "log"] and (ROOT / cylinder_file).is_file()
