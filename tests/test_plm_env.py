@@ -3,6 +3,8 @@ graph == eager, and physics that can do the task (a scripted pinch lifts the box
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from grouped_state_checks import assert_grouped_buffers
@@ -99,6 +101,124 @@ def test_same_seed_same_observations_after_20_steps(scene_path, env):
     a, b, c = (e.observations["policy"].numpy() for e in (env, other, third))
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c), "a different seed should give different noise and starts"
+
+
+def _random_low_level(world_count: int, robot_count: int):
+    """A frozen low-level policy of small random weights: its last actions are state the step carries."""
+    from decplm.sim.low_level import FrozenLocomotionController
+    from decplm.sim.policy_weights import MLPWeights
+
+    rng = np.random.default_rng(5)
+    sizes = [54, 32, 12]
+    weights = MLPWeights(
+        weights=tuple(rng.normal(0, 0.05, (o, i)).astype(np.float32) for i, o in zip(sizes[:-1], sizes[1:])),
+        biases=tuple(rng.normal(0, 0.05, o).astype(np.float32) for o in sizes[1:]),
+        input_mean=np.zeros(54, np.float32),
+        input_inv_std=np.ones(54, np.float32),
+    )
+    return FrozenLocomotionController(weights, world_count, robot_count, "cpu")
+
+
+def _fill_with_junk(array) -> None:
+    """NaN into a float array, 1 into an integer one, True into a bool one: values no step leaves behind."""
+    kind = array.numpy().dtype.kind
+    array.fill_(True if kind == "b" else 1 if kind in "iu" else float("nan"))
+
+
+def _state_bytes(state) -> int:
+    if isinstance(state, dict):
+        return sum(_state_bytes(value) for value in state.values())
+    return state.nbytes if isinstance(state, np.ndarray) else 0
+
+
+def test_a_saved_state_continues_the_episodes_exactly_in_another_env(scene_path):
+    """``state_dict`` / ``load_state_dict``: env B, built like env A and stepped with other actions, every buffer the
+    state leaves out (its own, Newton's, MuJoCo-Warp's, the low level's) then set to NaN or 1, loads A's state; from
+    there both step alike, bit for bit (Warp on the CPU is deterministic): observations, rewards, terminations,
+    final observations, and the whole state after 30 steps with a forced reset and lost robots in them. A was put in
+    another phase, contact-frame mode and payload-mass range than its config's (B must take them from the state),
+    and one world started a new episode after A's model was last randomized (B must write the model from what it
+    was written from, not from that world's new draws). The IK reference with its grip loop, the loss of a robot
+    and a frozen low level each carry state of their own. The state is ~1 kB a robot."""
+    from dataclasses import fields
+
+    from decplm.sim.plm_env import UNSAVED_BUFFERS
+    from decplm.sim.plm_state import STATE_GROUPS
+
+    W, R = 3, 2
+    config = PLMEnvConfig(world_count=W, device="cpu", phase=3, seed=3, stagger_episodes=True, arm_reference_ik=True,
+                          arm_squeeze_reference=0.06, arm_reference_grip_gain=2e-4, robot_loss_time=0.3)
+    a, b = (PLMEnv(load_scene(scene_path, W, "cpu"), config, low_level=_random_low_level(W, R)) for _ in range(2))
+    a.set_phase(2)
+    a.set_observation(replace(a.config.observation, cf_init=True, contact_frame_update_rate=5.0, cf_init_world_share=0.5))
+    a.set_payload_mass_range((2.0, 8.0))
+    a.reset()
+    rng, other = np.random.default_rng(0), np.random.default_rng(9)
+    for step in range(30):
+        if step == 25:  # a rollout's start, then a world that draws anew before the save
+            a.randomize_model()
+            a.reset_worlds(np.array([True, False, False]))
+        a.actions.assign(random_actions(rng, a))
+        a.step()
+    for _ in range(3):
+        b.actions.assign(random_actions(other, b) * 3.0)
+        b.step()
+    state = a.state_dict()
+    assert _state_bytes(state) / W < 1100 * R + 300, f"{_state_bytes(state) / W:.0f} bytes a world"
+
+    for group, cls in STATE_GROUPS.items():
+        for f in fields(cls):
+            if f.name in UNSAVED_BUFFERS:
+                _fill_with_junk(getattr(getattr(b, group), f.name))
+    for array in (b.state_0.body_q, b.state_0.body_qd, b.state_0.body_f, b.state_1.body_q, b.state_1.body_qd, b.state_1.body_f,
+                  b.state_1.joint_q, b.state_1.joint_qd, b.clean_actor_observations, *b.observations.values(),
+                  *b.final_observations.values(), b.low_level.policy.inputs, b.low_level.policy.outputs):
+        _fill_with_junk(array)
+    for name in ("qpos", "qvel", "qacc", "ctrl", "qfrc_applied", "xfrc_applied"):
+        _fill_with_junk(getattr(b.solver.mjw_data, name))
+    b.load_state_dict(state)
+    assert b.phase == 2 and b.config.observation == a.config.observation and b.payload_mass_range_override == (2.0, 8.0)
+    for group in ("policy", "critic"):
+        np.testing.assert_array_equal(b.observations[group].numpy(), a.observations[group].numpy())
+
+    for step in range(30):
+        if step == 10:
+            for env in (a, b):
+                env.forced_reset.assign(np.array([0, 1, 0], np.int32))
+        actions = random_actions(rng, a)
+        for env in (a, b):
+            env.actions.assign(actions)
+            env.step()
+        for name in ("reward", "reward_terms", "terminated", "truncated", "robot_lost"):
+            np.testing.assert_array_equal(getattr(b, name).numpy(), getattr(a, name).numpy(), err_msg=f"{name} at step {step}")
+        for group in ("policy", "critic"):
+            np.testing.assert_array_equal(b.observations[group].numpy(), a.observations[group].numpy(), err_msg=f"{group} at step {step}")
+            np.testing.assert_array_equal(b.final_observations[group].numpy(), a.final_observations[group].numpy())
+    assert a.episode_step.numpy()[1] < 30 and a.robot_lost.numpy().any()  # the forced reset, the losses happened
+    after_a, after_b = a.state_dict(), b.state_dict()
+    for part, arrays in after_a.items():
+        if isinstance(arrays, dict) and part != "signature":
+            for name, value in arrays.items():
+                np.testing.assert_array_equal(np.asarray(after_b[part][name]), np.asarray(value), err_msg=f"{part}.{name}")
+
+
+def test_a_state_for_another_env_is_refused_naming_what_differs_and_changes_nothing(env):
+    state = env.state_dict()
+    other_env = {**state, "signature": {**state["signature"], "world_count": 3, "payload": "log"}}
+    with pytest.raises(DecplmError, match=r"world_count: saved 3, this env has 2; payload: saved 'log', this env has 'box'"):
+        env.load_state_dict(other_env)
+    resized = {**state, "task": {**state["task"], "payload_commands": np.zeros((3, 4), np.float32)}}
+    with pytest.raises(DecplmError, match=r"task\.payload_commands: saved float32 \(3, 4\), this env has float32 \(2, 4\)"):
+        env.load_state_dict(resized)
+    with pytest.raises(DecplmError, match=r"low_level: saved \['last_actions'\], which this env's low-level controller does not keep"):
+        env.load_state_dict({**state, "low_level": {"last_actions": np.zeros((2, 2, 12), np.float32)}})
+    with pytest.raises(DecplmError, match="format 0, this decplm reads format 1"):
+        env.load_state_dict({**state, "format": 0})
+    after = env.state_dict()  # every refused state was refused before anything was written
+    for part, arrays in state.items():
+        if isinstance(arrays, dict) and part != "signature":
+            for name, value in arrays.items():
+                np.testing.assert_array_equal(np.asarray(after[part][name]), np.asarray(value), err_msg=f"{part}.{name}")
 
 
 def test_the_model_change_replayed_from_a_graph_is_the_eager_one(scene_path, device):

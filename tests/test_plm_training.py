@@ -326,6 +326,62 @@ def test_every_variant_and_baseline_trains_and_writes_checkpoints(trained_runs, 
     assert sum(tag.startswith("reward/") for tag in tags) == len(plm_env.reward_term_names)
 
 
+def _assert_same_tensors(got, want, where: str = "") -> None:
+    """Every tensor in two nested dicts alike, bit for bit (other values equal)."""
+    if isinstance(want, dict):
+        assert set(got) == set(want), where
+        for key, value in want.items():
+            _assert_same_tensors(got[key], value, f"{where}.{key}")
+    elif isinstance(want, torch.Tensor):
+        assert torch.equal(got, want), f"{where} differs"
+    elif where != ".token":
+        assert got == want, where
+
+
+def test_a_resumed_run_continues_its_episodes_as_if_never_stopped_and_an_old_checkpoint_starts_fresh_ones(
+    trained_runs, tmp_path, bank_cache, capsys
+):
+    """A run stopped after its first iteration and resumed by a new process (the env built anew) continues the
+    episodes it had in progress (``checkpoints/last_env.pt``, matched to ``last.pt``): its second iteration is the
+    uninterrupted run's, bit for bit (weights, the runner's episode counters, every number of the env's state). A
+    checkpoint without them (one from before they were kept; one whose file went missing) resumes as before, with
+    fresh episodes."""
+    from decplm.train.checkpoint import save_checkpoint
+
+    _, reference_dir, _ = trained_runs["mappo-const+,cf+"]
+    config = small_config(baseline="mappo", variant=Variant.parse("const+,cf+"))
+    train_plm(make_env(config, tmp_path, bank_cache), replace(config, runner=replace(config.runner, max_iterations=1)), tmp_path)
+    checkpoints = tmp_path / "checkpoints"
+    stopped = load_checkpoint(checkpoints / "last.pt")
+    assert stopped["runner"] is None and stopped["env"] is None and stopped["pending_episodes"]["file"] == "last_env.pt"
+    pending = load_checkpoint(checkpoints / "last_env.pt")
+    assert pending["token"] == stopped["pending_episodes"]["token"] and pending["iteration"] == 1
+    assert pending["env"]["episode"]["episode_step"].tolist() == [4, 4]  # one rollout of 4 steps into the episodes
+
+    env = make_env(config, tmp_path, bank_cache)
+    resumed = train_plm(env, config, tmp_path, resume=True)
+    assert "fresh episodes" not in capsys.readouterr().out
+    assert env.plm_env.episode_step.numpy().tolist() == [8, 8] and resumed.episode_length.tolist() == [8.0, 8.0]
+    reference = load_checkpoint(reference_dir / "checkpoints" / "last.pt")
+    _assert_same_tensors(load_checkpoint(checkpoints / "last.pt")["model"], reference["model"], "model")
+    _assert_same_tensors(load_checkpoint(checkpoints / "last_env.pt"), load_checkpoint(reference_dir / "checkpoints" / "last_env.pt"))
+
+    # A checkpoint from before: the runner's counters inside it, no state of the env's (a PLMEnv had none).
+    old = {key: value for key, value in stopped.items() if key not in ("pending_episodes", "curriculum_applied")}
+    old.update(env={}, runner={key: pending[key] for key in ("episode_return", "episode_length")})
+    old["runner"]["observations"] = env.observe()
+    save_checkpoint(tmp_path / "old" / "checkpoints" / "last.pt", old)
+    save_checkpoint(tmp_path / "lost" / "checkpoints" / "last.pt", stopped)  # its last_env.pt left behind
+    for name, said in (("old", None), ("lost", "last_env.pt does not exist")):
+        runner = PLMRunner(env, config, tmp_path / name)
+        runner.load(tmp_path / name / "checkpoints" / "last.pt")
+        out = capsys.readouterr().out
+        assert runner.observations is None and runner._applied is None
+        assert (said in out and "starting fresh episodes" in out) if said else "fresh episodes" not in out, out
+    runner.learn()  # iteration 2 from fresh episodes
+    assert env.plm_env.episode_step.numpy().tolist() == [4, 4] and runner.episode_length.tolist() == [4.0, 4.0]
+
+
 def test_critic_inputs_grow_with_three_robots(tmp_path, bank_cache):
     config = small_config(robot_count=3)
     env = make_env(config, tmp_path, bank_cache)
@@ -717,8 +773,9 @@ def test_the_noise_ceiling_holds_through_updates_and_is_checked():
         GaussianActor(4, 3, (8,), "elu", 0.1, max_noise_std=(0.1, 0.2))
 
 
-def test_a_run_trains_on_another_payload_with_its_planned_contact_set_and_resumes_on_the_box(tmp_path, bank_cache):
-    """``training_payload``: the log's scene and its one planned set; a resume may go back to the box's bank."""
+def test_a_run_trains_on_another_payload_with_its_planned_contact_set_and_resumes_on_the_box(tmp_path, bank_cache, capsys):
+    """``training_payload``: the log's scene and its one planned set; a resume may go back to the box's bank (with
+    fresh episodes: the log's do not fit the box's env)."""
     with pytest.raises(DecplmError, match="training_payload must be one of box, log"):
         small_config(training_payload="lgo")
     config = small_config(training_payload="log", runner=replace(small_config().runner, max_iterations=1))
@@ -734,8 +791,11 @@ def test_a_run_trains_on_another_payload_with_its_planned_contact_set_and_resume
     box = replace(config, training_payload="box", runner=replace(config.runner, max_iterations=2))
     box_env = make_env(box, tmp_path, bank_cache)
     assert box_env.plm_env.bank.pl_T_cf.shape[:2] == (box.contact_set_count, 2) and not np.any(box_env.plm_env.payload_roll_axis)
+    capsys.readouterr()
     resumed = train_plm(box_env, box, tmp_path, resume=True)
     assert resumed.iteration == 2
+    out = capsys.readouterr().out
+    assert "do not fit this env" in out and "payload: saved 'log', this env has 'box'" in out and "starting fresh episodes" in out, out
 
 
 def test_phase_three_starts_its_own_exploration_noise_at_the_switch_and_keeps_its_ceiling_on_resume(trained_runs, tmp_path):
@@ -890,6 +950,13 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
     assert not torch.equal(trained["model"]["actor.log_std"], torch.zeros(9)) and set(started) & set(trained["model"])
     actor = load_plm_actor(tmp_path / "teams" / "checkpoints" / "last.pt", env.observation_layout.groups["policy"], env.action_size)
     assert actor(torch.zeros(4, 2, ACTOR_OBSERVATION_SIZE)).shape == (4, 2, 9)  # the actor runs any team
+    # Both runs' episodes resume, through the payloads' parts and the pooled critic's rows (observed again).
+    for run, run_env, run_config, run_dir in ((runner, env, config, tmp_path), (team_runner, team_env, teams, tmp_path / "teams")):
+        resumed = PLMRunner(run_env, run_config, run_dir)
+        resumed.load(run_dir / "checkpoints" / "last.pt")
+        assert resumed._applied is not None and torch.equal(resumed.episode_length, run.episode_length)
+        for group in ("policy", "critic"):
+            assert torch.equal(resumed.observations[group], run.observations[group]), group
 
 
 def test_success_is_pooled_over_processes_by_count_for_every_measure(monkeypatch):

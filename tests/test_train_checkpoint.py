@@ -222,7 +222,8 @@ def test_a_shipping_copy_resumes_with_the_learned_state_and_fresh_episodes(tmp_p
     original = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
     save_checkpoint(tmp_path / "ship.pt", shipping_copy(original))
     shipped = load_checkpoint(tmp_path / "ship.pt")
-    assert shipped["runner"] is None and shipped["env"] is None and original["runner"] is not None
+    assert shipped["runner"] is None and shipped["env"] is None and shipped["pending_episodes"] is None
+    assert original["pending_episodes"] is not None  # the toy env's episodes: beside last.pt, not in the copy
     resumed = Runner(_env(), _config(max_iterations=5), tmp_path / "resumed")
     resumed.load(tmp_path / "ship.pt")
     assert "worlds" not in capsys.readouterr().out  # no world-count message: there were no episodes to match

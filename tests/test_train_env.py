@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from decplm.errors import DecplmError
 from decplm.train.env import CRITIC, POLICY, ObservationLayout, ObservationTerm, SupportsStateDict, VecEnv
 from decplm.train.toy import TargetReachingEnv
 
@@ -233,7 +234,7 @@ def test_concatenated_envs_step_as_their_parts_would_alone_and_resume():
         torch.testing.assert_close(extras["episode_stats"]["success"], torch.cat([w[4]["episode_stats"]["success"] for w in want]))
     with pytest.raises(ValueError, match="differs from environment 0 in agent_count, observation_layout"):
         ConcatVecEnv([TargetReachingEnv(2, agent_count=2), TargetReachingEnv(2, agent_count=3)])
-    with pytest.raises(ValueError, match="cannot be loaded into 2"):
+    with pytest.raises(DecplmError, match="cannot be loaded into 2"):
         ConcatVecEnv(parts()).load_state_dict({"parts": [{}]})
 
 

@@ -91,6 +91,12 @@ class FrozenLocomotionController:
         controller.provenance = {key: checkpoint.get(key) for key in ("source", "sha256", "git_commit", "iteration")}
         return controller
 
+    def state_buffers(self) -> dict[str, wp.array]:
+        """What it carries from one step to the next, saved with the env's state (:meth:`decplm.sim.plm_env.PLMEnv.state_dict`):
+        ``last_actions`` ``(world, robot, 12)``, the clipped actions of the last step that its next observation holds
+        (the foot contacts stay zero, its other buffers are rewritten each step)."""
+        return {"last_actions": self.last_actions}
+
     def compute(self, env) -> None:
         team, act = env.team, env.actuation
         wp.launch(_clear_reset_rows_kernel, dim=self.last_actions.shape, inputs=[env.episode.reset_mask], outputs=[self.last_actions], device=env.device)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -292,6 +292,39 @@ def arm_reference_settings(overrides: dict) -> dict:
     return {name: type(defaults[name].default)(overrides.get(name, defaults[name].default)) for name in ARM_REFERENCE_FIELDS}
 
 
+STATE_FORMAT = 1
+"""Layout version of :meth:`PLMEnv.state_dict` (:meth:`PLMEnv.load_state_dict` reads this one only)."""
+UNSAVED_BUFFERS = frozenset({
+    # The step's input (the caller writes the actions before each step) and what every step writes before anything
+    # reads it: the last step's outputs.
+    "actions", "noisy_actions", "joint_targets", "previous_payload_velocities", "previous_joint_velocities", "joint_torques",
+    "pad_normal_force", "in_contact", "reward_terms", "reward", "payload_dropped", "robot_fallen", "unstable", "terminated",
+    "truncated", "episode_counted", "solver_reset_mask",
+    # What PLMEnv.load_state_dict derives again: the team's state (gathered from Newton's), the contact-frame commands
+    # (observed), the phase's reward tables (set_phase) and the friction-hold force (from the model).
+    "base_poses", "base_velocities", "pad_poses", "payload_poses", "payload_velocities", "joint_positions",
+    "joint_velocities", "contact_frame_commands", "term_weights", "term_windows", "pad_hold_force",
+})
+"""Buffers of the grouped state (:data:`~decplm.sim.plm_state.STATE_GROUPS`) that :meth:`PLMEnv.state_dict` leaves out."""
+SOLVER_CARRIED = ("qacc_warmstart", "act", "time")
+"""MuJoCo-Warp ``Data`` arrays that carry from one physics step to the next: the solve's warm start, actuator
+activations, the clock. The rest of ``Data`` each substep writes from Newton's state and control (``qpos``, ``qvel``,
+``ctrl``, the applied forces) or recomputes from them (kinematics, contacts, constraint rows, the mass matrix)."""
+CURRICULUM_OBSERVATION_FIELDS = ("contact_frame_update_rate", "cf_init", "cf_init_world_share")
+"""The :class:`ObservationConfig` fields the training curriculum changes between steps (:meth:`PLMEnv.set_observation`)."""
+
+
+def _host_layout(array: wp.array) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of ``array.numpy()``, without the copy."""
+    dtype = array.dtype
+    scalar = getattr(dtype, "_wp_scalar_type_", dtype)
+    return tuple(array.shape) + tuple(getattr(dtype, "_shape_", ())), np.dtype(wp.dtype_to_numpy(scalar))
+
+
+def _host_copy(array: wp.array) -> np.ndarray:
+    return np.array(array.numpy(), copy=True)  # on the CPU .numpy() is a view of the live buffer
+
+
 @dataclass(frozen=True)
 class ContactSetBank:
     """Contact sets a world may start an episode with, and each robot's arm poses for them.
@@ -311,7 +344,11 @@ class ContactSetBank:
 
 
 class LowLevelController(Protocol):
-    """Turns base velocity commands into leg joint targets, on the device, inside the step."""
+    """Turns base velocity commands into leg joint targets, on the device, inside the step.
+
+    A controller that carries arrays from one step to the next (its last actions, an observation history) also has
+    ``state_buffers() -> dict[str, wp.array]`` naming them: :meth:`PLMEnv.state_dict` saves them and
+    :meth:`PLMEnv.load_state_dict` restores them in place."""
 
     def compute(self, env: PLMEnv) -> None:
         """Write ``env.actuation.leg_targets`` ``(world, robot, 12)`` from ``env.actuation.base_commands`` and
@@ -384,7 +421,8 @@ class PLMEnv(GroupedState):
     Its buffers are grouped by what they hold (:data:`decplm.sim.plm_state.STATE_GROUPS`: ``team``,
     ``actuation``, ``arm_reference``, ``task``, ``sensed``, ``reward_state``, ``episode``, ``randomized``), and
     :meth:`step` runs the stages over them. Every buffer can also be read by its own name (``env.actions`` is
-    ``env.actuation.actions``).
+    ``env.actuation.actions``). :meth:`state_dict` and :meth:`load_state_dict` carry its episodes over to another env
+    of the same config (a resumed training run's), which then steps on exactly as this one would.
     """
 
     state_groups = STATE_GROUPS
@@ -560,6 +598,11 @@ class PLMEnv(GroupedState):
         self.body_world = self.model.body_world
         self.articulation_mask = z(self.model.articulation_count, wp.bool)
         self._stagger_draws = 0
+        self._model_draws: dict[str, np.ndarray] = {}
+        """What the model's randomized properties were last written from (:meth:`randomize_model`, :meth:`set_payload_mass`):
+        ``payload_mass`` ``(world,)`` [kg], ``pad_friction`` ``(world,)``, ``link_mass_scale`` ``(world, robot, 19)``,
+        ``base_com`` ``(world, robot, 3)`` [m], ``pd_gain_scale`` ``(world, robot, 2)``; a saved state carries it, since
+        worlds reset after the last write have drawn the next values already (``randomized``)."""
         self.termination_config = replace(config.terminations, episode_length=config.episode_length)
         self.arm_actuators = self._arm_actuator_table() if config.robot_loss_time is not None else None
         self._notify_graphs: dict[int, Any] = {}  # model-change flags -> their recorded graph (None: not capturable)
@@ -638,6 +681,129 @@ class PLMEnv(GroupedState):
         self._reset_masked_worlds()
         self._observe()
 
+    # -------------------------------------------------------------------------------------------------------
+    # saving and restoring
+    # -------------------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the next steps read of this env, so that an env built with the same config continues them
+        exactly as this one would (:meth:`load_state_dict`; a resumed training run continues its episodes with it).
+        A host call between steps (it synchronizes); the values are NumPy arrays and plain Python values.
+
+        It holds: every buffer of the grouped state but :data:`UNSAVED_BUFFERS`; Newton's joint coordinates and
+        velocities (its bodies' poses and velocities are their forward kinematics, and each substep writes the solver's
+        ``qpos``/``qvel`` from them); MuJoCo-Warp's :data:`SOLVER_CARRIED`; what the model's randomized properties were
+        last written from (payload masses, pad friction, link masses, base centres of mass, PD gains: worlds reset since
+        then have drawn their next values already); the low-level controller's buffers (its ``state_buffers()``, where
+        it has them); what the host calls between steps set (phase, the contact-frame observation mode, the payload-mass
+        range, the robot-loss times, the staggered starts' draw counter); and the env's signature (world and robot
+        counts, payload, model sizes), which :meth:`load_state_dict` checks. The random streams are counter-based:
+        ``step_counter`` is their state. About 1 kB a robot and 0.25 kB a world (``tests/test_plm_env.py`` bounds it).
+        """
+        return {
+            "format": STATE_FORMAT,
+            "signature": self._state_signature(),
+            **{part: {name: _host_copy(array) for name, array in arrays.items()} for part, arrays in self._saved_arrays().items()},
+            "model": {name: value.copy() for name, value in self._model_draws.items()},
+            "phase": int(self.phase),
+            "observation": {name: getattr(self.config.observation, name) for name in CURRICULUM_OBSERVATION_FIELDS},
+            "payload_mass_range": None if self.payload_mass_range_override is None else list(self.payload_mass_range_override),
+            "stagger_draws": int(self._stagger_draws),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`'s state: restore it, re-write the model's randomized properties from it
+        (MuJoCo-Warp re-derives its constants as after :meth:`randomize_model`), and derive the team's state and the
+        observations again, so that ``observations`` are the saved env's. The last step's outputs (reward,
+        terminations, final observations, episode statistics) are not restored: the next step writes them. A host
+        call between steps. The state is checked whole before anything is written: a refused one changes nothing.
+
+        Raises:
+            DecplmError: the state is of another layout version, or for another env (world count, robot count,
+                payload, model sizes, buffer shapes, the low-level controller's buffers): the message names what differs.
+        """
+        import newton
+
+        self._check_state(state)
+        # Host-side settings first: set_phase and set_observation drop the captured graph (their scalars change).
+        self.set_phase(int(state["phase"]))
+        self.set_observation(replace(self.config.observation, **state["observation"]))
+        mass_range = state["payload_mass_range"]
+        self.set_payload_mass_range(None if mass_range is None else tuple(float(v) for v in mass_range))
+        self._stagger_draws = int(state["stagger_draws"])
+        # The model before the solver's data: the notification may work in that data.
+        model = state["model"]
+        self._write_robot_inertia(randomized=True, scale=model["link_mass_scale"], offset=model["base_com"])
+        self._write_joint_gains(randomized=True, scale=model["pd_gain_scale"])
+        self._write_payload_mass(np.asarray(model["payload_mass"]))
+        self._write_pad_friction(model["pad_friction"])
+        self._notify_model_written()
+        for part, arrays in self._saved_arrays().items():
+            for name, array in arrays.items():
+                array.assign(np.ascontiguousarray(state[part][name]))
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        self._gather()
+        self._observe()
+
+    def _state_signature(self) -> dict[str, Any]:
+        """What an env state must have been saved from: world and robot counts, payload, model sizes."""
+        model, description = self.model, self.scene.description
+        return {
+            "world_count": int(self.world_count), "robot_count": int(self.robot_count), "payload": str(description.payload_kind),
+            "payload_mass": float(description.payload_mass), "body_count": int(model.body_count), "shape_count": int(model.shape_count),
+            "joint_coord_count": int(model.joint_coord_count), "joint_dof_count": int(model.joint_dof_count),
+        }
+
+    def _saved_arrays(self) -> dict[str, dict[str, wp.array]]:
+        """Part of the state → name → the device array it saves: each state group's buffers but
+        :data:`UNSAVED_BUFFERS` (part ``"<group>"``), ``"newton"``, ``"solver"``, ``"low_level"`` and ``"host_set"``."""
+        parts = {
+            name: {f.name: getattr(getattr(self, name), f.name) for f in fields(cls) if f.name not in UNSAVED_BUFFERS}
+            for name, cls in self.state_groups.items()
+        }
+        parts["newton"] = {"joint_q": self.state_0.joint_q, "joint_qd": self.state_0.joint_qd}
+        parts["solver"] = {name: getattr(self.solver.mjw_data, name) for name in SOLVER_CARRIED}
+        low_level = getattr(self.low_level, "state_buffers", None)
+        parts["low_level"] = low_level() if low_level is not None else {}
+        parts["host_set"] = {"robot_loss_times": self.robot_loss_times}
+        return parts
+
+    def _check_state(self, state: Any) -> None:
+        """Raise :class:`DecplmError` naming every way ``state`` does not fit this env."""
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            found = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise DecplmError(f"the env state is of format {found}, this decplm reads format {STATE_FORMAT}")
+        missing = [key for key in ("signature", "model", "phase", "observation", "payload_mass_range", "stagger_draws") if key not in state]
+        if missing:
+            raise DecplmError(f"the env state has no {', '.join(missing)}: it is no PLMEnv state")
+        saved = state["signature"] or {}
+        problems = [f"{key}: saved {saved.get(key)!r}, this env has {value!r}" for key, value in self._state_signature().items()
+                    if saved.get(key) != value]
+        if problems:  # another env altogether: its arrays would only repeat it
+            raise DecplmError("the env state does not fit this env: " + "; ".join(problems))
+        W, R = self.world_count, self.robot_count
+        expected = {
+            f"{part}.{name}": _host_layout(array) for part, arrays in self._saved_arrays().items() for name, array in arrays.items()
+        }
+        expected.update({
+            "model.payload_mass": ((W,), np.dtype(np.float64)), "model.pad_friction": ((W,), np.dtype(np.float32)),
+            "model.link_mass_scale": ((W, R, MOVING_LINKS), np.dtype(np.float32)), "model.base_com": ((W, R, 3), np.dtype(np.float32)),
+            "model.pd_gain_scale": ((W, R, 2), np.dtype(np.float32)),
+        })
+        for key, (shape, dtype) in expected.items():
+            part, name = key.split(".")
+            value = state.get(part, {}).get(name) if isinstance(state.get(part), dict) else None
+            value = None if value is None else np.asarray(value)
+            if value is None or value.shape != shape or value.dtype != dtype:
+                found = "nothing" if value is None else f"{value.dtype} {value.shape}"
+                problems.append(f"{key}: saved {found}, this env has {dtype} {shape}")
+        if state["phase"] not in PHASE_EPISODE_LENGTH or set(state["observation"]) != set(CURRICULUM_OBSERVATION_FIELDS):
+            problems.append(f"phase and observation: saved {state['phase']!r} and {sorted(state['observation'])}")
+        unknown = sorted(set(state.get("low_level") or {}) - set(self._saved_arrays()["low_level"]))
+        if unknown:
+            problems.append(f"low_level: saved {unknown}, which this env's low-level controller does not keep")
+        if problems:
+            raise DecplmError("the env state does not fit this env: " + "; ".join(problems))
+
     def step(self) -> None:
         """One control step for every world (reads ``self.actuation.actions``). Captured as a graph after the first call
         on devices that allow it."""
@@ -693,8 +859,6 @@ class PLMEnv(GroupedState):
 
         A host call between rollouts (it synchronizes): these properties cannot change inside a captured step.
         """
-        import newton
-
         if self.phase == 1:
             masses = np.full(self.world_count, self.randomization_config.pinch_payload_mass)
         elif self.config.randomize:
@@ -706,16 +870,29 @@ class PLMEnv(GroupedState):
                 masses = new_low + np.clip(fraction, 0.0, 1.0) * (new_high - new_low)
         else:
             masses = np.full(self.world_count, self._payload_mass0)
-        self._write_robot_inertia(randomized=self.config.randomize)
-        self._write_joint_gains(randomized=self.config.randomize)
+        randomized = self.config.randomize
+        self._write_robot_inertia(randomized=randomized)
+        self._write_joint_gains(randomized=randomized)
         self._write_payload_mass(masses)
-        mu = self.model.shape_material_mu.numpy()
-        pads = self.scene.pad_shape
-        mu[pads] = (self.randomized.rand_friction.numpy()[:, None] if self.config.randomize else self._pad_mu0)
-        self.model.shape_material_mu.assign(mu)
+        self._write_pad_friction(self.randomized.rand_friction.numpy() if randomized else np.full(self.world_count, self._pad_mu0))
+        self._notify_model_written()
+
+    def _notify_model_written(self) -> None:
+        """After the model writes of :meth:`randomize_model` (or a restored state's): MuJoCo-Warp re-derives its
+        constants, and the friction-hold force follows the new masses and friction."""
+        import newton
+
         flags = newton.ModelFlags
         self._notify_model_changed(flags.JOINT_DOF_FORCE_PROPERTIES | flags.BODY_INERTIAL_PROPERTIES | flags.SHAPE_PROPERTIES)
         self._write_pad_hold_force()
+
+    def _write_pad_friction(self, friction: np.ndarray) -> None:
+        """Each world's pad friction coefficient [-] ``(world,)`` into the model only; the caller notifies the solver."""
+        friction = np.asarray(friction, dtype=np.float32)
+        mu = self.model.shape_material_mu.numpy()
+        mu[self.scene.pad_shape] = friction[:, None]
+        self.model.shape_material_mu.assign(mu)
+        self._model_draws["pad_friction"] = friction.copy()
 
     def _write_pad_hold_force(self) -> None:
         """Each world's friction-hold force per pad, ``M g / (μ N)`` [N], from the model's payload mass and pad and
@@ -728,15 +905,20 @@ class PLMEnv(GroupedState):
         hold = friction_hold_force(mass, self.robot_count, pair_mu)
         self.reward_state.pad_hold_force.assign(hold.astype(np.float32))
 
-    def _write_joint_gains(self, randomized: bool) -> None:
+    def _write_joint_gains(self, randomized: bool, scale: np.ndarray | None = None) -> None:
         """Every robot's 18 joint PD gains (stiffness and damping, × the sampled per-robot factors), or the
         authored gains when not randomizing, into the model (the solver's actuators) and into the copies the
-        torque estimate of the rewards reads. The caller notifies the solver."""
+        torque estimate of the rewards reads. The caller notifies the solver.
+
+        ``scale``: ``(world, robot, 2)`` the factors to write instead (a restored state's)."""
         dofs = self._robot_dof_index  # (world, robot, 18)
         if not hasattr(self, "_joint_ke0"):
             self._joint_ke0 = self.model.joint_target_ke.numpy().astype(np.float64)
             self._joint_kd0 = self.model.joint_target_kd.numpy().astype(np.float64)
-        scale = self.randomized.pd_gain_scale.numpy().astype(np.float64) if randomized else np.ones((*dofs.shape[:2], 2))
+        if scale is None:
+            scale = self.randomized.pd_gain_scale.numpy() if randomized else np.ones((*dofs.shape[:2], 2), dtype=np.float32)
+        self._model_draws["pd_gain_scale"] = np.array(scale, dtype=np.float32)
+        scale = np.asarray(scale).astype(np.float64)
         ke, kd = self._joint_ke0.copy(), self._joint_kd0.copy()
         ke[dofs] *= scale[..., 0:1]
         kd[dofs] *= scale[..., 1:2]
@@ -745,10 +927,13 @@ class PLMEnv(GroupedState):
         self.joint_stiffness.assign(ke[dofs].astype(np.float32))
         self.joint_damping.assign(kd[dofs].astype(np.float32))
 
-    def _write_robot_inertia(self, randomized: bool) -> None:
+    def _write_robot_inertia(self, randomized: bool, scale: np.ndarray | None = None, offset: np.ndarray | None = None) -> None:
         """Robot link masses (× the sampled per-link scale, inertia scaled alike) and base centres of mass (+ the
         sampled offset, base frame), or the authored values when not randomizing. Written to the model only; the
-        caller notifies the solver."""
+        caller notifies the solver.
+
+        ``scale`` ``(world, robot, 19)`` and ``offset`` ``(world, robot, 3)`` [m]: the values to write instead (a
+        restored state's)."""
         bodies = self.robot_bodies
         if not hasattr(self, "_robot_mass0"):
             self._robot_mass0 = self.model.body_mass.numpy()[bodies].astype(np.float64)
@@ -757,8 +942,12 @@ class PLMEnv(GroupedState):
             # 4,096 worlds, 155,648 3x3 inversions took 136 ms of host time every rollout).
             self._robot_inv_inertia0 = np.linalg.inv(self._robot_inertia0)
             self._base_com0 = self.model.body_com.numpy()[self.scene.base_body].astype(np.float64)
-        scale = self.randomized.link_mass_scale.numpy().astype(np.float64) if randomized else np.ones(bodies.shape)
-        offset = self.randomized.base_com.numpy().astype(np.float64) if randomized else np.zeros((*self.scene.base_body.shape, 3))
+        if scale is None:
+            scale = self.randomized.link_mass_scale.numpy() if randomized else np.ones(bodies.shape, dtype=np.float32)
+            offset = self.randomized.base_com.numpy() if randomized else np.zeros((*self.scene.base_body.shape, 3), dtype=np.float32)
+        self._model_draws["link_mass_scale"] = np.array(scale, dtype=np.float32)
+        self._model_draws["base_com"] = np.array(offset, dtype=np.float32)
+        scale, offset = np.asarray(scale).astype(np.float64), np.asarray(offset).astype(np.float64)
         body_mass, inv_mass = self.model.body_mass.numpy(), self.model.body_inv_mass.numpy()
         inertia, inv_inertia = self.model.body_inertia.numpy(), self.model.body_inv_inertia.numpy()
         com = self.model.body_com.numpy()
@@ -819,6 +1008,7 @@ class PLMEnv(GroupedState):
         self.model.body_inertia.assign(inertia)
         self.model.body_inv_inertia.assign(inv_inertia)
         self.payload_masses = masses
+        self._model_draws["payload_mass"] = masses.copy()
 
     def _robot_body_table(self) -> np.ndarray:
         """``(world, robot, 19)`` body indices of each robot's moving links (all but the welded arm base), in the

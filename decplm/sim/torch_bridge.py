@@ -15,9 +15,11 @@ import math
 from dataclasses import replace
 from typing import Any, Protocol
 
+import numpy as np
 import torch
 import warp as wp
 
+from decplm.errors import DecplmError
 from decplm.train.env import CRITIC, POLICY, ConcatVecEnv, ObservationLayout, ObservationTerm
 from decplm.train.plm import pool_success_metrics
 
@@ -111,13 +113,42 @@ class TorchVecEnv:
         return self._observations, self._reward, self._terminated.bool(), self._truncated.bool(), extras
 
     def state_dict(self) -> dict[str, Any]:
+        """The wrapped env's ``state_dict()`` (``{}`` where it has none), its arrays as CPU tensors (what a checkpoint
+        file loads with ``weights_only``)."""
         state = getattr(self.env, "state_dict", None)
-        return state() if state else {}
+        return _tensors(state()) if state else {}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Hand :meth:`state_dict`'s state back to the wrapped env (its tensors as NumPy arrays again)."""
         load = getattr(self.env, "load_state_dict", None)
         if load and state:
-            load(state)
+            load(_arrays(state))
+
+    def observe(self) -> dict[str, torch.Tensor]:
+        """The env's observations of its current state (the views :meth:`step` returns)."""
+        return self._observations
+
+
+def _tensors(value: Any) -> Any:
+    """``value`` with every NumPy array in its dicts and lists as a CPU tensor."""
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(value))
+    if isinstance(value, dict):
+        return {key: _tensors(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_tensors(item) for item in value)
+    return value
+
+
+def _arrays(value: Any) -> Any:
+    """The inverse of :func:`_tensors`: every tensor as a NumPy array."""
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu().numpy()
+    if isinstance(value, dict):
+        return {key: _arrays(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_arrays(item) for item in value)
+    return value
 
 
 class PLMTrainingEnv(TorchVecEnv):
@@ -144,6 +175,22 @@ class PLMTrainingEnv(TorchVecEnv):
         self._height_command = wp.to_torch(env.payload_commands)[:, 3]
         zero = lambda: torch.zeros((), device=self.device)
         self._tallies = {name: zero() for name in ("pinch_sum", "pinch_count", "lift_sum", "lift_count", "raised_sum", "commanded_sum")}
+
+    def state_dict(self) -> dict[str, Any]:
+        """The :class:`PLMEnv`'s state (:meth:`~decplm.sim.plm_env.PLMEnv.state_dict`) and the success tallies since
+        the last :meth:`success_metrics`."""
+        state = super().state_dict()
+        return {**state, "success_tallies": {name: value.detach().cpu().clone() for name, value in self._tallies.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if not state:  # an env without a state saved it (a checkpoint from before a PLMEnv had one): nothing to restore
+            return
+        tallies = state.get("success_tallies")
+        if tallies is None or set(tallies) != set(self._tallies):
+            raise DecplmError(f"the env state's success tallies are {sorted(tallies or {})}, this env keeps {sorted(self._tallies)}")
+        super().load_state_dict({key: value for key, value in state.items() if key != "success_tallies"})
+        for name, value in self._tallies.items():
+            value.copy_(tallies[name])
 
     def step(self, actions: torch.Tensor):
         # What each episode looked like before this step: one that ends inside it is reset before the tally.

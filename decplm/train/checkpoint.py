@@ -12,8 +12,10 @@ A checkpoint is one ``torch.save`` dict (loadable with ``weights_only=True``) ho
   (:meth:`decplm.train.env.ObservationLayout.to_dict`), ``action_size``, ``agent_count``;
 * ``model`` (the :class:`decplm.train.models.ActorCritic` state, normalizer statistics included),
   ``algorithm`` (optimizer state and adapted learning rate), ``rng`` (torch, CUDA, NumPy and Python states),
-  ``runner`` (pending observations, running episode counters) and ``env`` (the env's own state, or None).
-  :func:`shipping_copy` sets both to None: a policy to ship keeps everything learned but not the pending
+  ``runner`` (pending observations, running episode counters) and ``env`` (the env's own state, or None), or, for
+  an env with a state of its own, both None and ``pending_episodes`` (``file``, ``token``): the file beside the
+  checkpoint that holds them (:meth:`decplm.train.runner.Runner.save`).
+  :func:`shipping_copy` drops them: a policy to ship keeps everything learned but not the pending
   episodes (at 4,096 worlds they were 1.9 of a locomotion checkpoint's 2.9 MB); :func:`weights_copy` drops the
   optimizer and RNG states too (a policy to start runs from or evaluate, not to resume).
 """
@@ -74,12 +76,13 @@ def save_checkpoint(path: Path | str, checkpoint: dict[str, Any]) -> None:
 
 
 def shipping_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:
-    """``checkpoint`` without its pending episodes (``runner`` and ``env`` None): what a policy to ship needs.
+    """``checkpoint`` without its pending episodes (``runner``, ``env`` and ``pending_episodes`` None): what a policy
+    to ship needs.
 
     Weights, normalizers, optimizer, learning rate, iteration and RNG stay, so a run resumed or warm-started from
     the copy learns on as from the original; it starts fresh episodes, as a resume with another world count does.
     """
-    return {**checkpoint, "runner": None, "env": None}
+    return {**checkpoint, "runner": None, "env": None, "pending_episodes": None}
 
 
 def weights_copy(checkpoint: dict[str, Any]) -> dict[str, Any]:

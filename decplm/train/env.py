@@ -31,8 +31,10 @@ pure-torch toy task of :mod:`decplm.train.toy`) implements :class:`VecEnv`:
 Episode return and length are counted by the trainer from ``reward`` and the done flags.
 
 An environment that also has ``state_dict() -> dict`` and ``load_state_dict(dict)`` (see
-:class:`SupportsStateDict`) gets its state stored in training checkpoints, so that a resumed run continues
-exactly where the interrupted one stopped; without them, a resumed run starts from ``reset()``.
+:class:`SupportsStateDict`) gets its state stored beside training checkpoints, so that a resumed run continues
+exactly where the interrupted one stopped; without them, a resumed run starts from ``reset()``. One that also has
+``observe() -> obs`` (the observations of its current state, as the last ``reset`` or ``step`` returned them) gets
+them from there after a restore instead of from the file.
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import torch
+
+from decplm.errors import DecplmError
 
 POLICY = "policy"
 """Name of the actor's observation group."""
@@ -192,7 +196,8 @@ class SupportsStateDict(Protocol):
         ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state_dict` returned."""
+        """Restore what :meth:`state_dict` returned; raise :class:`~decplm.errors.DecplmError` naming what differs for
+        a state saved from another environment (world count, team, payload)."""
         ...
 
 
@@ -299,10 +304,18 @@ class ConcatVecEnv:
         if not states:
             return
         if len(states) != len(self.parts):
-            raise ValueError(f"a state of {len(states)} environments cannot be loaded into {len(self.parts)}")
-        for part, part_state in zip(self.parts, states):
+            raise DecplmError(f"a state of {len(states)} environments cannot be loaded into {len(self.parts)}")
+        for index, (part, part_state) in enumerate(zip(self.parts, states)):
             if isinstance(part, SupportsStateDict):
-                part.load_state_dict(part_state)
+                try:
+                    part.load_state_dict(part_state)
+                except DecplmError as error:
+                    name = self.names[index] if self.names is not None else str(index)
+                    raise DecplmError(f"part {name}: {error}") from error
+
+    def observe(self) -> Observations:
+        """The parts' observations of their current state, side by side (as :meth:`step` returns them)."""
+        return self._cat_groups([part.observe() for part in self.parts])
 
 
 class FlattenAgentsEnv:
@@ -407,3 +420,7 @@ class FlattenAgentsEnv:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if isinstance(self.env, SupportsStateDict):
             self.env.load_state_dict(state)
+
+    def observe(self) -> Observations:
+        """The inner env's observations of its current state, one agent a row (as :meth:`step` returns them)."""
+        return self._observations(self.env.observe(), self._critic)

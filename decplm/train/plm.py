@@ -35,7 +35,8 @@ range over 200 iterations; logged as ``curriculum/lift_mass_warmup_fraction``), 
 immovable box is not first tried on boxes it can knock over. At the switch into phase 3 the exploration noise
 restarts at phase 3's own, under its own ceiling (``phase3_init_noise_std``, ``phase3_max_noise_std``: wider on the
 base command, which the carry needs and the pinch does not). Phase, annealing stage and the recent success
-measures are in every checkpoint, so a resumed run continues in the same phase and stage.
+measures are in every checkpoint, so a resumed run continues in the same phase and stage, and the episodes in progress
+(beside ``last.pt``: :meth:`PLMRunner.load`) where it can.
 
 This module sees torch only. The environment side (phase switches, the success measures, the contact-frame
 observation mode) comes through :class:`CurriculumEnv`, implemented by :class:`decplm.sim.torch_bridge.PLMTrainingEnv`.
@@ -483,6 +484,10 @@ class VecEnvWrapper:
     def step(self, actions: torch.Tensor):
         return self.env.step(actions)
 
+    def observe(self) -> Observations:
+        """The observations of the current state, as :meth:`step` returns them (after a restored state)."""
+        return self.env.observe()
+
 
 class LocalCriticEnv(VecEnvWrapper):
     """IPPO: the critic group is the policy group, so robot ``r``'s critic sees only robot ``r``'s local inputs."""
@@ -499,6 +504,9 @@ class LocalCriticEnv(VecEnvWrapper):
 
     def reset(self) -> Observations:
         return self._local(self.env.reset())
+
+    def observe(self) -> Observations:
+        return self._local(self.env.observe())
 
     def step(self, actions: torch.Tensor):
         observations, reward, terminated, truncated, extras = self.env.step(actions)
@@ -539,6 +547,9 @@ class CentralizedTeamEnv(VecEnvWrapper):
 
     def reset(self) -> Observations:
         return self._join(self.env.reset())
+
+    def observe(self) -> Observations:
+        return self._join(self.env.observe())
 
     def step(self, actions: torch.Tensor):
         team_actions = actions.reshape(actions.shape[0], self.team_size, -1)
@@ -817,6 +828,8 @@ class PLMRunner(Runner):
     def state_dict(self) -> dict[str, Any]:
         checkpoint = super().state_dict()
         checkpoint["curriculum"] = self.curriculum.to_dict()
+        # The phase and contact-frame mode the env was last put in: a resume that continues its episodes is in them.
+        checkpoint["curriculum_applied"] = None if self._applied is None else list(self._applied)
         checkpoint["plm"] = self.plm_config.to_dict()
         if self.low_level is not None:
             checkpoint["low_level"] = self.low_level
@@ -825,6 +838,13 @@ class PLMRunner(Runner):
         return checkpoint
 
     def load(self, path: Path | str) -> None:
+        """Continue from a checkpoint (:meth:`decplm.train.runner.Runner.load`) in its curriculum phase and
+        contact-frame mode. Where the env took back the episodes in progress at the save (``last_env.pt``: their
+        physics, clocks, commands, random draws, the model's randomized properties, the env's phase and mode), they go
+        on as they would have without the interruption; :meth:`apply_curriculum` resets them only where this run's
+        config wants another phase or mode than the saved run had. Without them (a checkpoint from before they were
+        kept, a copy, another world count, payload or team split), the run starts fresh, staggered episodes in the
+        restored phase and mode."""
         super().load(path)
         checkpoint = load_checkpoint(path, map_location="cpu")
         if "curriculum" in checkpoint:
@@ -833,10 +853,13 @@ class PLMRunner(Runner):
             self.low_level = checkpoint["low_level"]
         self.warm_start = checkpoint.get("warm_start")
         self._set_phase_noise(restart=False)  # the restored phase's ceiling over the restored noise
-        # The env's physics state is not in the checkpoint: the resumed run starts fresh episodes in the
-        # restored phase and contact-frame mode.
-        self._applied = None
-        self.observations = None
+        applied = checkpoint.get("curriculum_applied")
+        if self.observations is not None and applied is not None:
+            phase, rate, masked, share = applied
+            self._applied = (int(phase), float(rate), bool(masked), float(share))
+        else:
+            self._applied = None
+            self.observations = None
 
     def initialize_from(self, path: Path | str, noise: str = "checkpoint") -> None:
         """Warm-start the networks and normalizers (not the optimizer or counters) from another run's checkpoint,

@@ -6,13 +6,17 @@ Entry point: :func:`train`. Layout of a run directory::
     run_dir/events.out.tfevents.*            TensorBoard scalars (x axis: global world steps)
     run_dir/checkpoints/iteration_000050.pt  every save_interval iterations
     run_dir/checkpoints/last.pt              the newest checkpoint (also written on a clean exit)
+    run_dir/checkpoints/last_env.pt          the episodes in progress at that save (an env with a state of its own)
 
 A run stopped by Ctrl-C or SIGTERM finishes its current iteration, saves and returns; so does a run given a
 time limit (``train(..., time_limit_s=...)``, ``decplm train ... --time-limit``) when the next iteration and its
 checkpoint would not end before it (:mod:`decplm.time_limit`). A run killed
 outright resumes from its newest checkpoint (``train(..., resume=True)``) with the same iteration counter,
-optimizer, normalizers, RNG and (for an env with ``state_dict``) env state, and continues its TensorBoard
-curves from that step.
+optimizer, normalizers, RNG and (for an env with ``state_dict``) the episodes in progress, and continues its
+TensorBoard curves from that step. Those episodes (the env's state, the runner's per-world return and length
+counters) are kept beside ``last.pt`` in ``last_env.pt``, matched to it by a token that both hold
+(:meth:`Runner.save`): a checkpoint stays the size of what was learned, and a copy of it (``decplm export``, a
+numbered checkpoint resumed after a later save) starts fresh episodes.
 
 Several processes (torchrun, one per GPU; see :mod:`decplm.train.distributed`) train one policy when a
 ``torch.distributed`` process group is up before :func:`train`: each steps its own env, gradients and
@@ -30,6 +34,7 @@ import random
 import signal
 import threading
 import time
+import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Self
@@ -71,6 +76,9 @@ from decplm.train.env import (
 from decplm.train.models import ActorCritic, ModelConfig, RunningMeanStd
 from decplm.train.ppo import PPO, PPOConfig
 from decplm.train.storage import RolloutStorage
+
+PENDING_EPISODES_FILE = "last_env.pt"
+"""The file beside ``last.pt`` that holds the episodes in progress at its save (see :meth:`Runner.save`)."""
 
 
 @dataclass(frozen=True)
@@ -235,8 +243,8 @@ class Runner:
         return self.run_dir / "checkpoints"
 
     def state_dict(self) -> dict[str, Any]:
-        """The checkpoint dict (see :mod:`decplm.train.checkpoint`)."""
-        env_state = self.env.state_dict() if isinstance(self.env, SupportsStateDict) else None
+        """The checkpoint dict (see :mod:`decplm.train.checkpoint`) without the episodes in progress (``runner`` and
+        ``env`` None): :meth:`save` adds those, or writes them beside it."""
         return {
             "format_version": FORMAT_VERSION,
             "git_commit": self._commit,
@@ -251,16 +259,32 @@ class Runner:
             "model": self.actor_critic.state_dict(),
             "algorithm": self.algorithm.state_dict(),
             "rng": rng_state(),
-            "runner": {
-                "observations": self.observations,
-                "episode_return": self.episode_return,
-                "episode_length": self.episode_length,
-            },
-            "env": env_state,
+            "runner": None,
+            "env": None,
         }
 
+    def pending_episodes(self) -> dict[str, Any] | None:
+        """The episodes in progress: the env's state (``env``: its ``state_dict()``, None for an env without one), the
+        per-world ``episode_return`` and ``episode_length`` counters, and ``observations``, the ones the next step starts
+        from, unless the env gives them again after a restore (``observe()``). None under several processes: each has
+        its own episodes, and a resume restores none."""
+        if self.distributed.enabled:
+            return None
+        env_state = self.env.state_dict() if isinstance(self.env, SupportsStateDict) else None
+        pending: dict[str, Any] = {"env": env_state, "episode_return": self.episode_return, "episode_length": self.episode_length}
+        if not (env_state and callable(getattr(self.env, "observe", None))):
+            pending["observations"] = self.observations
+        return pending
+
     def save(self) -> Path:
-        """Write ``iteration_<n>.pt`` and ``last.pt`` atomically (rank 0 only); returns the numbered file."""
+        """Write ``iteration_<n>.pt`` and ``last.pt`` atomically (rank 0 only); returns the numbered file.
+
+        The episodes in progress of an env with a state of its own go to ``last_env.pt`` beside them (written first,
+        atomically as well), with a fresh token that the checkpoints record (``pending_episodes``: file and token), so
+        that a resume takes them only with the checkpoint of the same save: a checkpoint file keeps the size of what
+        was learned (a few MB; the episodes of 4,096 worlds of 2 robots are 9 MB more), and a copy of it carries no
+        episodes. For an env without such a state, the counters and observations stay inside the checkpoint
+        (``runner``)."""
         path = self.checkpoint_dir / f"iteration_{self.iteration:06d}.pt"
         self._last_saved_iteration = self.iteration
         if not self.distributed.is_main:
@@ -270,6 +294,15 @@ class Runner:
             self._writer.flush()
         started = time_limits.clock()
         checkpoint = self.state_dict()
+        pending = self.pending_episodes()
+        if pending is not None and pending["env"]:
+            token = uuid.uuid4().hex
+            save_checkpoint(self.checkpoint_dir / PENDING_EPISODES_FILE,
+                            {"format_version": FORMAT_VERSION, "token": token, "iteration": self.iteration, **pending})
+            checkpoint["pending_episodes"] = {"file": PENDING_EPISODES_FILE, "token": token}
+        elif pending is not None:
+            checkpoint["env"] = pending.pop("env")
+            checkpoint["runner"] = pending
         save_checkpoint(path, checkpoint)
         save_checkpoint(self.checkpoint_dir / "last.pt", checkpoint)
         if self.time_limit is not None:
@@ -277,7 +310,12 @@ class Runner:
         return path
 
     def load(self, path: Path | str) -> None:
-        """Continue from a checkpoint; raises CheckpointMismatchError if it was made for another env or model."""
+        """Continue from a checkpoint; raises CheckpointMismatchError if it was made for another env or model.
+
+        The episodes in progress at its save continue where they can: the same process count (one), world count and
+        env (its ``load_state_dict`` accepts the state), and for a checkpoint that keeps them beside it, that file
+        from the same save. Otherwise, and for a checkpoint without them (a shipped copy, a run from before they were
+        kept), the run starts fresh episodes, saying why in one printed line where it had episodes to continue."""
         checkpoint = load_checkpoint(path, map_location=self.device)
         check_compatible(
             checkpoint, self.env.observation_layout, self.env.action_size, self.env.agent_count, self.config.model
@@ -297,38 +335,68 @@ class Runner:
             set_rng_state(checkpoint["rng"])
         else:
             _seed_all(process_seed(self.config.seed, self.distributed.rank, self.iteration))
-        runner_state = checkpoint["runner"]
+        pending = self._saved_pending_episodes(Path(path), checkpoint)
         # A run resumed with another world count (e.g. a CPU-trained stage continued on the GPU) keeps the learned
         # state (weights, optimizer, normalizers, iteration) but cannot continue the pending episodes; nor can one
         # resumed from a shipped copy, which has none (checkpoint.shipping_copy).
-        same_worlds = runner_state is not None and tuple(runner_state["episode_return"].shape) == tuple(
-            self.episode_return.shape
-        )
-        if runner_state is not None and not same_worlds:
+        same_worlds = pending is not None and tuple(pending["episode_return"].shape) == tuple(self.episode_return.shape)
+        if pending is not None and not same_worlds:
             print(
-                f"decplm: {path} was saved with {runner_state['episode_return'].shape[0]} worlds, this run has "
+                f"decplm: {path} was saved with {pending['episode_return'].shape[0]} worlds, this run has "
                 f"{self.env.world_count}: starting fresh episodes"
             )
-        if (
-            restore_process_state
-            and same_worlds
-            and checkpoint["env"] is not None
-            and isinstance(self.env, SupportsStateDict)
-        ):
-            self.env.load_state_dict(checkpoint["env"])
-            self.observations = runner_state["observations"]
-            self.episode_return.copy_(runner_state["episode_return"])
-            self.episode_length.copy_(runner_state["episode_length"])
-        else:
+        if not (restore_process_state and same_worlds and self._restore_pending_episodes(Path(path), pending)):
             # Without the env's state the pending episode cannot be continued: start fresh ones.
             self.observations = None
         self._last_saved_iteration = self.iteration
+
+    def _saved_pending_episodes(self, path: Path, checkpoint: dict[str, Any]) -> dict[str, Any] | None:
+        """The episodes in progress that ``checkpoint`` was saved with (:meth:`pending_episodes`), from the file beside
+        it where it keeps them there; None where it has none, or that file is missing or from another save."""
+        record = checkpoint.get("pending_episodes")
+        if record is None:
+            runner_state = checkpoint.get("runner")
+            return None if runner_state is None else {**runner_state, "env": checkpoint.get("env")}
+        file = path.parent / record["file"]
+        try:
+            pending = load_checkpoint(file, map_location=self.device)
+        except CheckpointMismatchError as error:
+            print(f"decplm: the episodes {path} was saved with are not readable ({error}): starting fresh episodes")
+            return None
+        if pending.get("token") != record["token"]:
+            print(f"decplm: {file} holds the episodes of iteration {pending.get('iteration')}'s save, not of {path}'s: "
+                  "starting fresh episodes")
+            return None
+        return pending
+
+    def _restore_pending_episodes(self, path: Path, pending: dict[str, Any]) -> bool:
+        """Put the env and the episode counters where ``pending`` has them; False (nothing restored) where the env has
+        no state to restore or refuses this one (another payload, team, world split: said in one printed line)."""
+        env_state = pending.get("env")
+        observations = pending.get("observations")
+        observe = getattr(self.env, "observe", None)
+        if env_state is None or not isinstance(self.env, SupportsStateDict) or (observations is None and not callable(observe)):
+            return False
+        try:
+            self.env.load_state_dict(env_state)
+        except DecplmError as error:
+            print(f"decplm: {path}'s episodes in progress do not fit this env ({error}): starting fresh episodes")
+            return False
+        self.observations = self._checked_observations(observe()) if observations is None else observations
+        self.episode_return.copy_(pending["episode_return"])
+        self.episode_length.copy_(pending["episode_length"])
+        return True
 
     # -- the loop ---------------------------------------------------------------------------------------
 
     def reset_env(self) -> None:
         """Start fresh episodes everywhere (checking the observation shapes against the layout)."""
-        observations = self.env.reset()
+        self.observations = self._checked_observations(self.env.reset())
+        self.episode_return.zero_()
+        self.episode_length.zero_()
+
+    def _checked_observations(self, observations: Observations) -> Observations:
+        """``observations`` from the env, their shapes checked against its observation layout."""
         expected = {
             POLICY: (self.env.world_count, self.env.agent_count, self.policy_observation_size),
             CRITIC: (self.env.world_count, self.env.agent_count, self.critic_observation_size),
@@ -339,9 +407,7 @@ class Runner:
                     f"env observation group '{group}' has shape {tuple(observations[group].shape)}, "
                     f"its observation_layout says {shape} (world, agent, size)"
                 )
-        self.observations = observations
-        self.episode_return.zero_()
-        self.episode_length.zero_()
+        return observations
 
     @torch.no_grad()
     def collect(self) -> dict[str, torch.Tensor]:
