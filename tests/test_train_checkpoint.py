@@ -85,7 +85,7 @@ def test_checkpoint_round_trip(uninterrupted, tmp_path):
     reference, _, _ = uninterrupted
     checkpoint = load_checkpoint(reference.run_dir / "checkpoints" / "last.pt")
     assert checkpoint["iteration"] == ITERATIONS and checkpoint["global_step"] == ITERATIONS * WORLDS * STEPS
-    assert checkpoint["git_commit"] == "unknown" or len(checkpoint["git_commit"]) == 40
+    assert checkpoint["git_commit"] == "unknown" or len(checkpoint["git_commit"].removesuffix("+dirty")) == 40
     assert checkpoint["software"] == software_versions() and checkpoint["software"]["torch"] == torch.__version__
     assert checkpoint["config"] == _config().to_dict()
     assert RunnerConfig.from_dict(checkpoint["config"]) == _config()
@@ -265,6 +265,34 @@ def test_the_commit_is_read_once_per_process(tmp_path):
     first = git_commit(tmp_path)
     commit("second")
     assert git_commit(tmp_path) == first and len(first) == 40
+
+
+def test_the_commit_says_when_the_tracked_code_differs_from_it(tmp_path):
+    """A working tree with uncommitted edits (e.g. copied to a GPU machine) records ``<commit>+dirty``; untracked files
+    and edits outside the directory asked about do not count."""
+    import shutil
+    import subprocess
+
+    from decplm.provenance import DIRTY_SUFFIX, git_commit
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    read = git_commit.__wrapped__  # past the once-per-process cache
+    package = tmp_path / "package"
+    package.mkdir()
+    (package / "code.py").write_text("x = 1\n")
+    (tmp_path / "notes.md").write_text("notes\n")
+    subprocess.run(["git", "init", "-q"], cwd=tmp_path, check=True)
+    subprocess.run(["git", "add", "."], cwd=tmp_path, check=True)
+    subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c"], cwd=tmp_path, check=True)
+    clean = read(package)
+    assert len(clean) == 40
+    (package / "new.py").write_text("y = 2\n")  # untracked
+    (tmp_path / "notes.md").write_text("edited\n")  # tracked, outside the package
+    assert read(package) == clean
+    (package / "code.py").write_text("x = 2\n")
+    assert read(package) == clean + DIRTY_SUFFIX
+    assert read(tmp_path / "not-a-directory") == "unknown"
 
 
 def test_an_unreadable_checkpoint_fails_with_a_message_naming_it(tmp_path):
