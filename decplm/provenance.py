@@ -6,7 +6,6 @@ import functools
 import subprocess
 from pathlib import Path
 
-
 DIRTY_SUFFIX = "+dirty"
 """What :func:`git_commit` appends to the commit when the package's tracked files differ from it."""
 
