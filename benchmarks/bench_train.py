@@ -14,6 +14,11 @@ of what the trainer itself measured per iteration (TensorBoard ``perf/``):
   steps): everything a run does between two iterations too (logging, the curriculum, the next rollout's
   randomization), what a training run's wall clock sees.
 
+Where the collection's time goes comes from one more rollout timed part by part after the timed iterations
+(:func:`collection_split`): the policy, the env's step as the trainer calls it, the runner's bookkeeping, and the
+simulation's own step alone (``sim_step_ms``), so that a gap between the trainer's env step and the simulation's,
+or a large share outside the env, is seen before a remedy is chosen.
+
 ``iteration_s`` is the median over the timed iterations of each one's collection plus update (not the sum of the two
 medians), and the wall-clock figure is taken over the same iterations (iteration k's event to k+1's covers all of
 iteration k+1), so it can never exceed ``env_steps_per_s``: the gap is what runs outside the two timers.
@@ -76,8 +81,9 @@ def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: P
 
     config = replace(RunnerConfig(), max_iterations=iterations, save_interval=10**9)
     env = LocomotionEnv(LocomotionEnvConfig(world_count=world_count), device=device)
-    train(TorchVecEnv(env), config, run_dir)
-    return {"robot_count": 1, "steps_per_env": config.steps_per_env, "low_level": None, "phase": None}
+    runner = train(TorchVecEnv(env), config, run_dir)
+    return {"robot_count": 1, "steps_per_env": config.steps_per_env, "low_level": None, "phase": None,
+            **collection_split(runner, env)}
 
 
 def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, phase: int, solver: dict | None) -> dict:
@@ -91,7 +97,8 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
                      curriculum=replace(config.curriculum, start_phase=phase, auto_advance=False),
                      env={**config.env, "solver_statistics": True, **({"solver": solver} if solver else {})})
     env = make_plm_training_env(config, device, run_dir)
-    train_plm(env, config, run_dir)
+    runner = train_plm(env, config, run_dir)
+    split = collection_split(runner, env.plm_env)  # MAPPO's env is the training wrapper itself
     from decplm.sim.sweep import low_level_file_label
 
     # The legs the rollouts walked on, as the sweeps name them (locomotion.pt@<SHA-256 prefix>).
@@ -99,7 +106,45 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     counted = env.plm_env.solver_iterations()  # MAPPO's env is the training wrapper itself
     return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
             "variant": config.variant.name, "phase": config.curriculum.start_phase,
-            "solver_iterations": counted["mean"], "solver_iterations_worst": counted["worst"], **({"solver": solver} if solver else {})}
+            "solver_iterations": counted["mean"], "solver_iterations_worst": counted["worst"], **({"solver": solver} if solver else {}),
+            **split}
+
+
+def collection_split(runner, warp_env) -> dict:
+    """Where a rollout's time goes, from one more rollout of the trained ``runner`` timed part by part
+    (:class:`decplm.train.runner.CollectionTimer`: it synchronizes at every boundary, so its parts, not their sum,
+    are the figures), and ``warp_env``'s own step alone, ``steps_per_env`` times with the rollout's last actions
+    (the simulation without the torch side).
+
+    Rows get ``collection_{policy,env,bookkeeping,returns}_ms`` per control step [ms], ``collection_env_share`` (the
+    env's part of the four) and ``sim_step_ms`` (``warp_env.step()`` alone [ms]): ``collection_env_ms`` well above
+    ``sim_step_ms`` is time spent in the wrappers between the trainer and the simulation, a large policy or
+    bookkeeping part time spent in the runner's own small torch operations.
+    """
+    import torch
+
+    from decplm.train.runner import CollectionTimer
+
+    def synchronize():
+        if runner.device.type == "cuda":
+            torch.cuda.synchronize(runner.device)
+
+    steps = runner.config.steps_per_env
+    runner.collection_timer = timer = CollectionTimer(runner.device)
+    try:
+        runner.collect()
+    finally:
+        runner.collection_timer = None
+    row = {f"collection_{part}_ms": 1e3 * seconds / steps for part, seconds in timer.seconds.items()}
+    row["collection_env_share"] = timer.seconds["env"] / sum(timer.seconds.values())
+    with torch.no_grad():
+        synchronize()
+        start = time.perf_counter()
+        for _ in range(steps):
+            warp_env.step()
+        synchronize()
+    row["sim_step_ms"] = 1e3 * (time.perf_counter() - start) / steps
+    return row
 
 
 def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tuple[str, ...] = TASKS, iterations: int = 6,
@@ -146,7 +191,8 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
 
 
 MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "solver", "low_level", "collection_s", "update_s", "env_steps_per_s",
-                 "wall_env_steps_per_s", "robot_steps_per_s", "update_share", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
+                 "wall_env_steps_per_s", "robot_steps_per_s", "update_share", "collection_env_share", "collection_policy_ms", "collection_env_ms",
+                 "collection_bookkeeping_ms", "sim_step_ms", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, phase: int | None = None,

@@ -130,8 +130,13 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
     assert rows[1]["solver"] == {"impratio": 100.0} and "solver" not in rows[0]
     assert rows[0]["low_level"] is None and rows[1]["low_level"].startswith("locomotion.pt@")  # the legs, by hash
     assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
+    for row in rows:  # one more rollout timed part by part, and the simulation's step alone
+        parts = [row[f"collection_{part}_ms"] for part in ("policy", "env", "bookkeeping", "returns")]
+        assert min(parts) > 0 and row["collection_env_share"] == pytest.approx(row["collection_env_ms"] / sum(parts))
+        assert row["sim_step_ms"] > 0
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
     table = (tmp_path / "train.md").read_text()
+    assert "| collection_env_share |" in table.splitlines()[0]
     assert table.count("\n") == 4 and table.count('| {"impratio":100.0} |') == 1  # the changed solver, in the PLM row only
 
 

@@ -38,3 +38,30 @@ def test_toy_task_is_learned(tmp_path, agent_count):
     print(f"agent_count {agent_count}: random {random_score:.3f}, trained {trained_score:.3f}")
     assert random_score < THRESHOLD
     assert trained_score > THRESHOLD
+
+
+def test_a_timed_rollout_charges_the_env_its_own_step_and_collects_the_same_rollout(tmp_path):
+    """``Runner.collection_timer`` (``decplm bench train``'s split): an env whose step sleeps 20 ms is charged at
+    least that a step and the policy not; the timed rollout stores what an untimed one from the same state does."""
+    import time
+
+    from decplm.train.runner import CollectionTimer, Runner
+
+    class SlowEnv(TargetReachingEnv):
+        def step(self, actions):
+            time.sleep(0.02)
+            return super().step(actions)
+
+    config = RunnerConfig(steps_per_env=4, progress_bar=False, model=ModelConfig(actor_hidden_sizes=(8,), critic_hidden_sizes=(8,)))
+    rollouts = []
+    for timed in (False, True):
+        torch.manual_seed(0)
+        runner = Runner(SlowEnv(8, seed=0), config, tmp_path / str(timed))
+        runner.reset_env()
+        runner.collection_timer = timer = CollectionTimer(runner.device) if timed else None
+        runner.collect()
+        rollouts.append(runner.storage.actions.clone())
+    assert set(timer.seconds) == set(CollectionTimer.PARTS)
+    assert timer.seconds["env"] >= 4 * 0.02 and timer.seconds["policy"] < 4 * 0.02
+    assert all(seconds > 0 for seconds in timer.seconds.values())
+    torch.testing.assert_close(rollouts[1], rollouts[0], rtol=0, atol=0)

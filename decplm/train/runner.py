@@ -155,6 +155,36 @@ def _synchronize(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+class CollectionTimer:
+    """Where one rollout's time goes (:meth:`Runner.collect` with :attr:`Runner.collection_timer` set): the policy
+    (normalizers, sampling, values, the final observations' values, storage), the env's step (the torch views, every
+    wrapper and the simulation), the runner's episode bookkeeping, and the returns (GAE).
+
+    Each mark waits for the device, so a timed rollout runs slower than an untimed one (a few hundred
+    synchronizations); the split is what to read, not the sum. ``decplm bench train`` times one such rollout after
+    its timed iterations.
+    """
+
+    PARTS = ("policy", "env", "bookkeeping", "returns")
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.seconds = dict.fromkeys(self.PARTS, 0.0)
+        """Part → seconds [s] summed over the rollout."""
+        self._last = 0.0
+
+    def start(self) -> None:
+        _synchronize(self.device)
+        self._last = time.perf_counter()
+
+    def mark(self, part: str) -> None:
+        """Charge the time since the last mark (or :meth:`start`) to ``part``."""
+        _synchronize(self.device)
+        now = time.perf_counter()
+        self.seconds[part] += now - self._last
+        self._last = now
+
+
 def episode_means(sums: dict[str, float], ended: float) -> dict[str, float]:
     """``episode/*`` sums as means over ended episodes: a grouped ``episode/<group>/<stat>`` over its group's own
     (``episode/<group>/episodes``, which is not itself logged; left out, as the pooled means are, while the group
@@ -234,6 +264,8 @@ class Runner:
         self._commit = git_commit()
         self._software = software_versions()
         self._writer: SummaryWriter | None = None
+        self.collection_timer: CollectionTimer | None = None
+        """Set, the next :meth:`collect` charges its time to the timer's parts (it synchronizes at every mark)."""
 
     # -- checkpoints ------------------------------------------------------------------------------------
 
@@ -427,6 +459,9 @@ class Runner:
         storage.clear()
         observations = self.observations
         assert observations is not None
+        timer = self.collection_timer
+        if timer is not None:
+            timer.start()
         for _ in range(self.config.steps_per_env):
             actor_critic.update_normalizers(observations[POLICY], observations[CRITIC])
             policy_observations = actor_critic.policy_normalizer(observations[POLICY])
@@ -434,8 +469,12 @@ class Runner:
             actions, log_probs, means, stds = self.algorithm.act(policy_observations)
             values = actor_critic.value(critic_observations)
             storage.add_observations(policy_observations, critic_observations, actions, log_probs, means, stds, values)
+            if timer is not None:
+                timer.mark("policy")
 
             observations, reward, terminated, truncated, extras = env.step(actions)
+            if timer is not None:
+                timer.mark("env")
 
             final = extras.get("final_observation")
             # A time-out's future is worth the value of the state reached; without it, of the state left.
@@ -444,6 +483,8 @@ class Runner:
             else:
                 bootstrap_values = actor_critic.value(actor_critic.critic_normalizer(final[CRITIC]))
             storage.add_outcome(reward, terminated, truncated, bootstrap_values)
+            if timer is not None:
+                timer.mark("policy")  # the final observations' values and the storage, as above
 
             ended = (terminated | truncated).float()  # (world,)
             # Episodes the env cut short on purpose (staggered starts) end, but stay out of the statistics.
@@ -464,11 +505,15 @@ class Runner:
                     reward_sums[name] = reward_sums.get(name, 0.0) + term.mean()
             for name, stat in extras.get("episode_stats", {}).items():
                 episode_stat_sums[name] = episode_stat_sums.get(name, 0.0) + (stat.float() * counted).sum()
+            if timer is not None:
+                timer.mark("bookkeeping")
 
         self.observations = observations
         critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
         last_values = actor_critic.value(critic_observations)
         storage.compute_returns(last_values, self.config.ppo.gamma, self.config.ppo.gae_lambda)
+        if timer is not None:
+            timer.mark("returns")
         if term_sum is not None:
             # Logged as contributions to the reward (weight × term) where the env gives raw terms and weights.
             term_sum = term_sum * term_weights if term_weights is not None else term_sum
