@@ -1,4 +1,4 @@
-"""CLI smoke test: ``decplm train locomotion`` (2 short iterations, then a resume) and ``decplm eval locomotion``
+"""CLI smoke test: ``decplm train locomotion`` (2 short iterations, then a resume continuing its episodes) and ``decplm eval locomotion``
 on the checkpoint it wrote (in the test's process), a missing policy refused by ``python -m decplm``."""
 
 from __future__ import annotations
@@ -33,7 +33,10 @@ def test_train_resume_and_eval_locomotion(tmp_path, decplm_cli):
     assert checkpoint["observation_layout"]["policy"][-1] == ["arm_joint_pos", 6]
     assert json.loads((run_dir / "locomotion_env.json").read_text())["world_count"] == 4
 
-    run_cli(["train", "locomotion", "--resume", str(run_dir), "--iterations", "3"])
+    assert checkpoint["pending_episodes"]["file"] == "last_env.pt" and (run_dir / "checkpoints" / "last_env.pt").exists()
+
+    resumed = run_cli(["train", "locomotion", "--resume", str(run_dir), "--iterations", "3"])
+    assert "fresh episodes" not in resumed.stdout, resumed.stdout[-2000:]  # the episodes in progress continue
     assert torch.load(run_dir / "checkpoints" / "last.pt", weights_only=False)["iteration"] == 3
 
     out = tmp_path / "eval.json"

@@ -1,4 +1,5 @@
-"""LocomotionEnv smoke tests on 2 CPU worlds: shapes, seeded determinism, masked resets, NaN recovery.
+"""LocomotionEnv smoke tests on 2 CPU worlds: shapes, seeded determinism, masked resets, NaN recovery, and a saved
+state continued exactly in another env (or refused by name).
 
 Two environments built with the same seed are stepped in lockstep; every test changes one of them in one way
 and checks that exactly the intended worlds differ.
@@ -6,11 +7,14 @@ and checks that exactly the intended worlds differ.
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 import warp as wp
 from grouped_state_checks import assert_grouped_buffers
 
+from decplm.errors import DecplmError
 from decplm.kernels import locomotion as L
 from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
 from decplm.sim.torch_bridge import TorchVecEnv
@@ -153,3 +157,127 @@ def test_a_buffer_name_in_two_groups_is_refused_when_the_env_class_is_made():
 
     with pytest.raises(TypeError, match="buffer 'reward' is in both 'a' and 'b'"):
         type("TwoRewards", (GroupedState,), {"state_groups": {"a": One, "b": Two}})
+
+
+def _fill_with_junk(array) -> None:
+    """NaN into a float array, 1 into an integer one, True into a bool one: values no step leaves behind."""
+    kind = array.numpy().dtype.kind
+    array.fill_(True if kind == "b" else 1 if kind in "iu" else float("nan"))
+
+
+def _state_bytes(state) -> int:
+    if isinstance(state, dict):
+        return sum(_state_bytes(value) for value in state.values())
+    return state.nbytes if isinstance(state, np.ndarray) else 0
+
+
+def _assert_same_state(got: dict, want: dict) -> None:
+    """Every array of two env states alike, bit for bit, and their other values equal."""
+    assert set(got) == set(want)
+    for part, arrays in want.items():
+        if isinstance(arrays, dict) and part not in ("signature", "host_rng"):
+            for name, value in arrays.items():
+                np.testing.assert_array_equal(np.asarray(got[part][name]), np.asarray(value), err_msg=f"{part}.{name}")
+        else:
+            assert got[part] == arrays, part
+
+
+def test_a_saved_state_continues_the_episodes_exactly_in_another_env():
+    """``state_dict`` / ``load_state_dict``: env B, built like env A and stepped with other actions, every buffer the
+    state leaves out (its own, Newton's, MuJoCo-Warp's, the observations) then set to NaN or 1, loads A's state; from
+    there both step alike, bit for bit (Warp on the CPU is deterministic): observations, rewards, terminations, final
+    observations, episode statistics, and the whole state after 30 steps with time-outs, a host reset and a
+    ``randomize_dynamics`` in them, under frequent pad forces, kicks, command draws and pinch loads. A had drawn its
+    dynamics twice more than B and changed its command distribution (B must take them, and its host RNG, from the
+    state). The state is ~0.6 kB a world."""
+    from dataclasses import replace
+
+    from decplm.sim.locomotion_env import UNSAVED_BUFFERS
+    from decplm.sim.locomotion_state import STATE_GROUPS
+
+    W = 3
+    config = LocomotionEnvConfig(
+        world_count=W, seed=4, commands=L.VelocityCommandConfig(resample_time=0.2),
+        pushes=L.PushConfig(pad_force_hold_time=0.1, push_interval=0.1), pinch_load=L.PinchLoadConfig(probability=0.5, ramp_time=0.1),
+        terminations=replace(L.LocomotionTerminationConfig(), episode_length=0.5),
+    )
+    a, b = (LocomotionEnv(config, device="cpu") for _ in range(2))
+    a.randomize_dynamics()
+    a.randomize_dynamics()
+    a.set_command_config(L.VelocityCommandConfig(lin_vel_x=0.5, lin_vel_y=0.3, ang_vel_z=0.8, resample_time=0.1))
+    a.reset()
+    b.reset()
+    rng, other = np.random.default_rng(0), np.random.default_rng(9)
+    for _ in range(30):
+        a.actions.assign(rng.normal(scale=0.5, size=(W, 1, 12)).astype(np.float32))
+        a.step()
+    for _ in range(3):
+        b.actions.assign(other.normal(scale=1.5, size=(W, 1, 12)).astype(np.float32))
+        b.step()
+    state = a.state_dict()
+    assert _state_bytes(state) / W < 700, f"{_state_bytes(state) / W:.0f} bytes a world"
+
+    for group, cls in STATE_GROUPS.items():
+        for f in fields(cls):
+            if f.name in UNSAVED_BUFFERS:
+                _fill_with_junk(getattr(getattr(b, group), f.name))
+    for array in (b.state_0.body_q, b.state_0.body_qd, b.state_0.body_f, b.state_1.body_q, b.state_1.body_qd, b.state_1.body_f,
+                  b.state_1.joint_q, b.state_1.joint_qd, b.control.joint_target_q, b.clean_policy_observations,
+                  *b.observations.values(), *b.final_observations.values(), *b.episode_stats.values()):
+        _fill_with_junk(array)
+    for name in ("qpos", "qvel", "qacc", "ctrl", "qfrc_applied", "xfrc_applied"):
+        _fill_with_junk(getattr(b.solver.mjw_data, name))
+    b.load_state_dict(state)
+    np.testing.assert_array_equal(b.friction, a.friction)
+    np.testing.assert_array_equal(b.model.body_mass.numpy(), a.model.body_mass.numpy())
+    for group in ("policy", "critic"):
+        np.testing.assert_array_equal(b.observations[group].numpy(), a.observations[group].numpy())
+
+    ended = kicked = 0
+    for step in range(30):
+        if step == 8:
+            for env in (a, b):
+                env.reset(np.array([False, True, False]))
+        if step == 15:  # a rollout's start: both draw the same dynamics from the restored host RNG
+            for env in (a, b):
+                env.randomize_dynamics()
+        actions = rng.normal(scale=0.5, size=(W, 1, 12)).astype(np.float32)
+        for env in (a, b):
+            env.actions.assign(actions)
+            env.step()
+        for name in ("reward", "reward_terms", "terminated", "truncated"):
+            np.testing.assert_array_equal(getattr(b, name).numpy(), getattr(a, name).numpy(), err_msg=f"{name} at step {step}")
+        for group in ("policy", "critic"):
+            np.testing.assert_array_equal(b.observations[group].numpy(), a.observations[group].numpy(), err_msg=f"{group} at step {step}")
+            np.testing.assert_array_equal(b.final_observations[group].numpy(), a.final_observations[group].numpy())
+        for name, value in a.episode_stats.items():
+            np.testing.assert_array_equal(b.episode_stats[name].numpy(), value.numpy(), err_msg=f"{name} at step {step}")
+        ended += int((a.terminated.numpy() | a.truncated.numpy()).sum())
+        kicked += int(np.abs(a.push_velocities.numpy()).sum() > 0)
+    assert ended and kicked and a.pinch_loaded.numpy().any() and np.abs(a.pad_forces.numpy()).sum() > 0
+    _assert_same_state(b.state_dict(), a.state_dict())
+
+
+def test_a_state_for_another_env_is_refused_naming_what_differs_and_changes_nothing(pair):
+    env = pair[0]
+    state = env.state_dict()
+    friction = env.model.shape_material_mu.numpy().copy()
+    other_env = {**state, "signature": {**state["signature"], "world_count": 3, "arm_preset": "d1"}}
+    with pytest.raises(DecplmError, match=r"world_count: saved 3, this env has 2; arm_preset: saved 'd1', this env has 'sim'"):
+        env.load_state_dict(other_env)
+    resized = {**state, "disturbances": {**state["disturbances"], "pinch_load": np.zeros((3, 1, 3), np.float32)},
+               "dynamics": {**state["dynamics"], "friction": np.zeros(2, np.float64)}}
+    with pytest.raises(DecplmError, match=r"disturbances\.pinch_load: saved float32 \(3, 1, 3\), this env has float32 \(2, 1, 3\); "
+                                          r"dynamics\.friction: saved float64 \(2,\), this env has float32 \(2,\)"):
+        env.load_state_dict(resized)
+    with pytest.raises(DecplmError, match=r"host_rng: saved .*this env draws from PCG64"):
+        env.load_state_dict({**state, "host_rng": {"bit_generator": "MT19937", "state": {"key": [], "pos": 0}}})
+    with pytest.raises(DecplmError, match="the env state has no dynamics: it is no LocomotionEnv state"):
+        env.load_state_dict({key: value for key, value in state.items() if key != "dynamics"})
+    with pytest.raises(DecplmError, match="format 0, this decplm reads format 1"):
+        env.load_state_dict({**state, "format": 0})
+    with pytest.raises(DecplmError, match="a checkpoint from before a LocomotionEnv kept one"):
+        env.load_state_dict({})
+    # Every refused state was refused before anything was written.
+    _assert_same_state(env.state_dict(), state)
+    np.testing.assert_array_equal(env.model.shape_material_mu.numpy(), friction)

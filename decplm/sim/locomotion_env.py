@@ -11,6 +11,10 @@ captured as a graph (a CUDA graph on the GPU, Warp's CPU graph on the CPU) and r
 (fall, time out, or a non-finite / exploding state) are reset inside the step, masked, without touching the
 other worlds. Friction and base mass are randomized per world when the environment is built (Isaac Lab's
 "startup" events); :meth:`LocomotionEnv.randomize_dynamics` draws them again.
+
+:meth:`LocomotionEnv.state_dict` keeps the episodes in progress as host values, and
+:meth:`LocomotionEnv.load_state_dict` continues them exactly in another env built with the same config (a resumed
+``decplm train locomotion`` run does).
 """
 
 from __future__ import annotations
@@ -38,6 +42,15 @@ from decplm.sim.locomotion_state import (
     EpisodeState,
     RewardState,
     RobotState,
+)
+from decplm.sim.saved_state import (
+    array_layouts,
+    assign_arrays,
+    carried_arrays,
+    check_state,
+    host_copies,
+    model_sizes,
+    refuse,
 )
 from decplm.sim.scene import SolverConfig, default_device, import_usd_template, replicate_worlds
 from decplm.usd.robot import ARM_FOLDED, JOINT_NAMES, LEG_NAMES, RobotConfig, nominal_joint_angles
@@ -188,6 +201,24 @@ def _seeds(seed: int) -> dict[str, int]:
     return {name: (seed * 7919 + 104729 * (k + 1)) % (2**31 - 1) for k, name in enumerate(names)}
 
 
+STATE_FORMAT = 1
+"""Layout version of :meth:`LocomotionEnv.state_dict` (:meth:`LocomotionEnv.load_state_dict` reads this one only)."""
+UNSAVED_BUFFERS = frozenset({
+    # The step's input (the caller writes the actions before each step) and what every step writes before anything
+    # reads it: the last step's outputs (leg targets, applied pad forces, PD torques, touch-downs, rewards, the
+    # unstable flags, terminations and the reset masks, fk_mask being a view of solver_reset_mask).
+    "actions", "leg_targets", "applied_pad_forces", "leg_torques", "first_contact", "reward", "reward_terms", "unstable",
+    "terminated", "truncated", "reset_mask", "solver_reset_mask", "fk_mask",
+    # What LocomotionEnv.load_state_dict derives again: the robot's state (gathered from Newton's) and the last
+    # control step's joint velocities (every step ends with them a copy of the gathered ones).
+    "base_poses", "base_velocities", "joint_positions", "joint_velocities", "previous_joint_velocities",
+})
+"""Buffers of the grouped state (:data:`~decplm.sim.locomotion_state.STATE_GROUPS`) that :meth:`LocomotionEnv.state_dict`
+leaves out. The rest carry from one step to the next (foot contacts, which the observation reads, and air times; last
+actions and commands; the disturbances; the running tracking errors; the episode clock and the random streams'
+``step_counter``) or are the constant zeros the step reads (``no_push``, ``no_reset``)."""
+
+
 class LocomotionEnv(GroupedState):
     """``world_count`` single-robot worlds for the low-level policy; implements :class:`~decplm.sim.torch_bridge.WarpEnv`.
 
@@ -238,10 +269,11 @@ class LocomotionEnv(GroupedState):
         self.standing_height = float(np.array(template.joint_q)[2])
 
         self._host_rng = np.random.default_rng(config.seed)
+        self._dynamics_draws: dict[str, np.ndarray] = {}
         self._nominal_body_mass = model.body_mass.numpy().copy()
         self._nominal_body_inertia = model.body_inertia.numpy().copy()
         self._write_dynamics()
-        self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+        self._notify_dynamics_written()
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()
         newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
@@ -339,17 +371,28 @@ class LocomotionEnv(GroupedState):
 
     # -- dynamics randomization (host side, outside the step) -------------------------------------------------
 
-    def _write_dynamics(self) -> None:
+    def _write_dynamics(self, friction: np.ndarray | None = None, base_mass_offset: np.ndarray | None = None) -> None:
+        """Each world's friction [-] and base mass offset [kg] into the model: drawn from the host RNG (friction, then
+        offset), or the ones given (a restored state's); the caller notifies the solver
+        (:meth:`_notify_dynamics_written`). What it wrote is kept for :meth:`state_dict`.
+
+        Args:
+            friction: ``(world,)`` float32 friction coefficient of every robot shape, or None to draw it.
+            base_mass_offset: ``(world,)`` float64 mass added to the trunk [kg], or None to draw it.
+        """
         W, d = self.world_count, self.config.dynamics
+        if friction is None:
+            friction = self._host_rng.uniform(*d.friction_range, size=W).astype(np.float32)
+        if base_mass_offset is None:
+            base_mass_offset = self._host_rng.uniform(*d.base_mass_offset_range, size=W)
+        friction, offset = np.array(friction, dtype=np.float32), np.array(base_mass_offset, dtype=np.float64)
         mu = self.model.shape_material_mu.numpy()
-        friction = self._host_rng.uniform(*d.friction_range, size=W).astype(np.float32)
         robot_shapes = W * self._shapes_per_world  # replicated shapes come first, the ground plane last
         mu[:robot_shapes] = np.repeat(friction, self._shapes_per_world)
         self.model.shape_material_mu.assign(mu)
         mass = self._nominal_body_mass.copy()
         inertia = self._nominal_body_inertia.copy()
         base = np.arange(W) * self._bodies_per_world + self._base_local
-        offset = self._host_rng.uniform(*d.base_mass_offset_range, size=W)
         scale = (mass[base] + offset) / mass[base]
         mass[base] *= scale
         inertia[base] *= scale[:, None, None]
@@ -359,17 +402,104 @@ class LocomotionEnv(GroupedState):
         self.model.body_inv_inertia.assign(np.linalg.inv(inertia).astype(np.float32))
         self.friction = friction
         self.base_mass_offset = offset.astype(np.float32)
+        self._dynamics_draws = {"friction": friction.copy(), "base_mass_offset": offset.copy()}
+
+    def _notify_dynamics_written(self) -> None:
+        """After :meth:`_write_dynamics`: MuJoCo-Warp re-derives its constants from the model's friction and masses."""
+        import newton
+
+        self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
 
     def randomize_dynamics(self) -> None:
         """Draw new per-world friction and base mass (host work; call between rollouts, not inside a graph)."""
-        import newton
-
         self._write_dynamics()
-        self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+        self._notify_dynamics_written()
 
     def set_command_config(self, commands: L.VelocityCommandConfig) -> None:
-        """Change the command distribution in place (a captured graph stays valid); takes effect at the next draw."""
+        """Change the command distribution in place (a captured graph stays valid); takes effect at the next draw
+        (:meth:`state_dict` keeps it)."""
         self.command_parameters.assign(commands.parameters(self.config.control_dt))
+
+    # -- saving and restoring (host side, between steps) -------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the next steps read of this env, so that an env built with the same config continues them
+        exactly as this one would (:meth:`load_state_dict`; a resumed training run continues its episodes with it).
+        A host call between steps (it synchronizes); the values are NumPy arrays and plain Python values.
+
+        It holds: every buffer of the grouped state but :data:`UNSAVED_BUFFERS`; Newton's joint coordinates and
+        velocities (its bodies' poses and velocities are their forward kinematics, and each substep writes the solver's
+        ``qpos``/``qvel`` from them); MuJoCo-Warp's carried arrays (:data:`~decplm.sim.saved_state.SOLVER_CARRIED`);
+        what the model's randomized dynamics were last written from (``dynamics``: each world's friction and base mass
+        offset); what the host sets between steps (the command distribution of :meth:`set_command_config`) and the
+        host RNG :meth:`randomize_dynamics` draws from (``host_rng``, its bit generator's state); and the env's
+        signature (world count, arm preset, model sizes), which :meth:`load_state_dict` checks. The kernels' random
+        streams are counter-based: ``step_counter`` is their state. About 0.6 kB a world
+        (``tests/test_locomotion_env.py`` bounds it).
+        """
+        return {
+            "format": STATE_FORMAT,
+            "signature": self._state_signature(),
+            **host_copies(self._saved_arrays()),
+            "dynamics": {name: value.copy() for name, value in self._dynamics_draws.items()},
+            "host_rng": self._host_rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`'s state: restore it, re-write the model's randomized dynamics from it
+        (MuJoCo-Warp re-derives its constants as after :meth:`randomize_dynamics`), clear Newton's applied body forces,
+        and derive the bodies (forward kinematics), the robot's state and the observations again, so that
+        ``observations`` are the saved env's. The last step's outputs (reward, terminations, final observations,
+        episode statistics) are not restored: the next step writes them. A host call between steps; a captured graph
+        stays valid (every array is written in place). The state is checked whole before anything is written: a
+        refused one changes nothing.
+
+        Raises:
+            DecplmError: the state is of another layout version, or for another env (world count, arm preset, model
+                sizes, buffer shapes, another host RNG): the message names what differs.
+        """
+        import newton
+
+        self._check_state(state)
+        self._host_rng.bit_generator.state = state["host_rng"]
+        # The model before the solver's data: the notification may work in that data.
+        dynamics = state["dynamics"]
+        self._write_dynamics(dynamics["friction"], dynamics["base_mass_offset"])
+        self._notify_dynamics_written()
+        assign_arrays(self._saved_arrays(), state)
+        # Every body's applied force is zero but the pad's, which the next step's act stage writes before the solver
+        # reads it (in both states).
+        for newton_state in (self.state_0, self.state_1):
+            newton_state.body_f.zero_()
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        self._observe()
+
+    def _state_signature(self) -> dict[str, Any]:
+        """What an env state must have been saved from: world count, arm preset, model sizes."""
+        return {"world_count": int(self.world_count), "arm_preset": str(self.config.arm_preset), **model_sizes(self.model)}
+
+    def _saved_arrays(self) -> dict[str, dict[str, wp.array]]:
+        """Part of the state → name → the device array it saves: each state group's buffers but
+        :data:`UNSAVED_BUFFERS` (part ``"<group>"``), ``"newton"``, ``"solver"`` and ``"host_set"``."""
+        parts = carried_arrays(self, UNSAVED_BUFFERS)
+        parts["host_set"] = {"command_parameters": self.command_parameters}
+        return parts
+
+    def _check_state(self, state: Any) -> None:
+        """Raise :class:`DecplmError` naming every way ``state`` does not fit this env."""
+        W = self.world_count
+        layouts = {
+            **array_layouts(self._saved_arrays()),
+            "dynamics.friction": ((W,), np.dtype(np.float32)), "dynamics.base_mass_offset": ((W,), np.dtype(np.float64)),
+        }
+        problems = check_state(state, kind="LocomotionEnv", state_format=STATE_FORMAT, signature=self._state_signature(),
+                               layouts=layouts, keys=("dynamics", "host_rng"))
+        probe = type(self._host_rng.bit_generator)()
+        try:  # on a generator of its own: a refused state leaves this env's as it was
+            probe.state = state["host_rng"]
+        except (TypeError, ValueError, KeyError) as error:
+            problems.append(f"host_rng: saved {state['host_rng']!r} ({error}), this env draws from {type(probe).__name__}")
+        refuse(problems)
 
     # -- the step ----------------------------------------------------------------------------------------
 
@@ -425,11 +555,16 @@ class LocomotionEnv(GroupedState):
             reset_mask=self.episode.reset_mask, config=c.pushes, dt=c.control_dt, seed=seeds["pushes"], step_counter=self.episode.step_counter,
             pad_forces=self.disturbances.pad_forces, push_velocities=self.disturbances.push_velocities, advance_others=advance_others,
         )
+        self._observe()
+
+    def _observe(self) -> None:
+        """The robot's state gathered from Newton's, and the observations of it, the actor's with this step's noise
+        (the end of every reset phase, and of :meth:`load_state_dict`)."""
         self._gather()
         wp.copy(self.robot.previous_joint_velocities, self.robot.joint_velocities)
         self._assemble(self.clean_policy_observations, self.observations["critic"])
         add_observation_noise(
-            self.clean_policy_observations, channel_std=self.noise_std, seed=seeds["noise"], step_counter=self.episode.step_counter,
+            self.clean_policy_observations, channel_std=self.noise_std, seed=self._seeds["noise"], step_counter=self.episode.step_counter,
             noisy_observations=self.observations["policy"],
         )
 

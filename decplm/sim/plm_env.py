@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -59,6 +59,15 @@ from decplm.sim.plm_state import (
     SensedContacts,
     TaskState,
     TeamState,
+)
+from decplm.sim.saved_state import (
+    array_layouts,
+    assign_arrays,
+    carried_arrays,
+    check_state,
+    host_copies,
+    model_sizes,
+    refuse,
 )
 from decplm.sim.scene import LoadedScene, SolverConfig, control_substeps, load_scene
 from decplm.usd.contacts import balanced_squeeze_shares, friction_hold_force
@@ -306,23 +315,8 @@ UNSAVED_BUFFERS = frozenset({
     "joint_velocities", "contact_frame_commands", "term_weights", "term_windows", "pad_hold_force",
 })
 """Buffers of the grouped state (:data:`~decplm.sim.plm_state.STATE_GROUPS`) that :meth:`PLMEnv.state_dict` leaves out."""
-SOLVER_CARRIED = ("qacc_warmstart", "act", "time")
-"""MuJoCo-Warp ``Data`` arrays that carry from one physics step to the next: the solve's warm start, actuator
-activations, the clock. The rest of ``Data`` each substep writes from Newton's state and control (``qpos``, ``qvel``,
-``ctrl``, the applied forces) or recomputes from them (kinematics, contacts, constraint rows, the mass matrix)."""
 CURRICULUM_OBSERVATION_FIELDS = ("contact_frame_update_rate", "cf_init", "cf_init_world_share")
 """The :class:`ObservationConfig` fields the training curriculum changes between steps (:meth:`PLMEnv.set_observation`)."""
-
-
-def _host_layout(array: wp.array) -> tuple[tuple[int, ...], np.dtype]:
-    """Shape and dtype of ``array.numpy()``, without the copy."""
-    dtype = array.dtype
-    scalar = getattr(dtype, "_wp_scalar_type_", dtype)
-    return tuple(array.shape) + tuple(getattr(dtype, "_shape_", ())), np.dtype(wp.dtype_to_numpy(scalar))
-
-
-def _host_copy(array: wp.array) -> np.ndarray:
-    return np.array(array.numpy(), copy=True)  # on the CPU .numpy() is a view of the live buffer
 
 
 @dataclass(frozen=True)
@@ -691,8 +685,8 @@ class PLMEnv(GroupedState):
 
         It holds: every buffer of the grouped state but :data:`UNSAVED_BUFFERS`; Newton's joint coordinates and
         velocities (its bodies' poses and velocities are their forward kinematics, and each substep writes the solver's
-        ``qpos``/``qvel`` from them); MuJoCo-Warp's :data:`SOLVER_CARRIED`; what the model's randomized properties were
-        last written from (payload masses, pad friction, link masses, base centres of mass, PD gains: worlds reset since
+        ``qpos``/``qvel`` from them); MuJoCo-Warp's carried arrays (:data:`~decplm.sim.saved_state.SOLVER_CARRIED`);
+        what the model's randomized properties were last written from (payload masses, pad friction, link masses, base centres of mass, PD gains: worlds reset since
         then have drawn their next values already); the low-level controller's buffers (its ``state_buffers()``, where
         it has them); what the host calls between steps set (phase, the contact-frame observation mode, the payload-mass
         range, the robot-loss times, the staggered starts' draw counter); and the env's signature (world and robot
@@ -702,7 +696,7 @@ class PLMEnv(GroupedState):
         return {
             "format": STATE_FORMAT,
             "signature": self._state_signature(),
-            **{part: {name: _host_copy(array) for name, array in arrays.items()} for part, arrays in self._saved_arrays().items()},
+            **host_copies(self._saved_arrays()),
             "model": {name: value.copy() for name, value in self._model_draws.items()},
             "phase": int(self.phase),
             "observation": {name: getattr(self.config.observation, name) for name in CURRICULUM_OBSERVATION_FIELDS},
@@ -737,9 +731,7 @@ class PLMEnv(GroupedState):
         self._write_payload_mass(np.asarray(model["payload_mass"]))
         self._write_pad_friction(model["pad_friction"])
         self._notify_model_written()
-        for part, arrays in self._saved_arrays().items():
-            for name, array in arrays.items():
-                array.assign(np.ascontiguousarray(state[part][name]))
+        assign_arrays(self._saved_arrays(), state)
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
         self._gather()
         self._observe()
@@ -749,19 +741,13 @@ class PLMEnv(GroupedState):
         model, description = self.model, self.scene.description
         return {
             "world_count": int(self.world_count), "robot_count": int(self.robot_count), "payload": str(description.payload_kind),
-            "payload_mass": float(description.payload_mass), "body_count": int(model.body_count), "shape_count": int(model.shape_count),
-            "joint_coord_count": int(model.joint_coord_count), "joint_dof_count": int(model.joint_dof_count),
+            "payload_mass": float(description.payload_mass), **model_sizes(model),
         }
 
     def _saved_arrays(self) -> dict[str, dict[str, wp.array]]:
         """Part of the state → name → the device array it saves: each state group's buffers but
         :data:`UNSAVED_BUFFERS` (part ``"<group>"``), ``"newton"``, ``"solver"``, ``"low_level"`` and ``"host_set"``."""
-        parts = {
-            name: {f.name: getattr(getattr(self, name), f.name) for f in fields(cls) if f.name not in UNSAVED_BUFFERS}
-            for name, cls in self.state_groups.items()
-        }
-        parts["newton"] = {"joint_q": self.state_0.joint_q, "joint_qd": self.state_0.joint_qd}
-        parts["solver"] = {name: getattr(self.solver.mjw_data, name) for name in SOLVER_CARRIED}
+        parts = carried_arrays(self, UNSAVED_BUFFERS)
         low_level = getattr(self.low_level, "state_buffers", None)
         parts["low_level"] = low_level() if low_level is not None else {}
         parts["host_set"] = {"robot_loss_times": self.robot_loss_times}
@@ -769,40 +755,21 @@ class PLMEnv(GroupedState):
 
     def _check_state(self, state: Any) -> None:
         """Raise :class:`DecplmError` naming every way ``state`` does not fit this env."""
-        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-            found = state.get("format") if isinstance(state, dict) else type(state).__name__
-            raise DecplmError(f"the env state is of format {found}, this decplm reads format {STATE_FORMAT}")
-        missing = [key for key in ("signature", "model", "phase", "observation", "payload_mass_range", "stagger_draws") if key not in state]
-        if missing:
-            raise DecplmError(f"the env state has no {', '.join(missing)}: it is no PLMEnv state")
-        saved = state["signature"] or {}
-        problems = [f"{key}: saved {saved.get(key)!r}, this env has {value!r}" for key, value in self._state_signature().items()
-                    if saved.get(key) != value]
-        if problems:  # another env altogether: its arrays would only repeat it
-            raise DecplmError("the env state does not fit this env: " + "; ".join(problems))
         W, R = self.world_count, self.robot_count
-        expected = {
-            f"{part}.{name}": _host_layout(array) for part, arrays in self._saved_arrays().items() for name, array in arrays.items()
-        }
-        expected.update({
+        layouts = {
+            **array_layouts(self._saved_arrays()),
             "model.payload_mass": ((W,), np.dtype(np.float64)), "model.pad_friction": ((W,), np.dtype(np.float32)),
             "model.link_mass_scale": ((W, R, MOVING_LINKS), np.dtype(np.float32)), "model.base_com": ((W, R, 3), np.dtype(np.float32)),
             "model.pd_gain_scale": ((W, R, 2), np.dtype(np.float32)),
-        })
-        for key, (shape, dtype) in expected.items():
-            part, name = key.split(".")
-            value = state.get(part, {}).get(name) if isinstance(state.get(part), dict) else None
-            value = None if value is None else np.asarray(value)
-            if value is None or value.shape != shape or value.dtype != dtype:
-                found = "nothing" if value is None else f"{value.dtype} {value.shape}"
-                problems.append(f"{key}: saved {found}, this env has {dtype} {shape}")
+        }
+        problems = check_state(state, kind="PLMEnv", state_format=STATE_FORMAT, signature=self._state_signature(), layouts=layouts,
+                               keys=("model", "phase", "observation", "payload_mass_range", "stagger_draws"))
         if state["phase"] not in PHASE_EPISODE_LENGTH or set(state["observation"]) != set(CURRICULUM_OBSERVATION_FIELDS):
             problems.append(f"phase and observation: saved {state['phase']!r} and {sorted(state['observation'])}")
         unknown = sorted(set(state.get("low_level") or {}) - set(self._saved_arrays()["low_level"]))
         if unknown:
             problems.append(f"low_level: saved {unknown}, which this env's low-level controller does not keep")
-        if problems:
-            raise DecplmError("the env state does not fit this env: " + "; ".join(problems))
+        refuse(problems)
 
     def step(self) -> None:
         """One control step for every world (reads ``self.actuation.actions``). Captured as a graph after the first call

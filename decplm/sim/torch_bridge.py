@@ -119,9 +119,11 @@ class TorchVecEnv:
         return _tensors(state()) if state else {}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Hand :meth:`state_dict`'s state back to the wrapped env (its tensors as NumPy arrays again)."""
+        """Hand :meth:`state_dict`'s state back to the wrapped env (its tensors as NumPy arrays again); an empty one
+        too, where the env keeps a state: it refuses that one (a checkpoint from before it kept one), and the runner
+        starts fresh episodes instead of continuing from the saved observations alone."""
         load = getattr(self.env, "load_state_dict", None)
-        if load and state:
+        if load:
             load(_arrays(state))
 
     def observe(self) -> dict[str, torch.Tensor]:
