@@ -72,7 +72,8 @@ def _perf_scalars(run_dir: Path) -> dict[str, list[float]]:
     return values
 
 
-def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: Path, phase: int, solver: dict | None) -> dict:
+def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: Path, phase: int, solver: dict | None,
+                      plm: dict | None) -> dict:
     from dataclasses import replace
 
     from decplm.sim.locomotion_env import LocomotionEnv, LocomotionEnvConfig
@@ -83,12 +84,14 @@ def _train_locomotion(world_count: int, device: str, iterations: int, run_dir: P
     env = LocomotionEnv(LocomotionEnvConfig(world_count=world_count), device=device)
     runner = train(TorchVecEnv(env), config, run_dir)
     return {"robot_count": 1, "steps_per_env": config.steps_per_env, "low_level": None, "phase": None,
-            **collection_split(runner, env)}
+            **collection_split(runner, env.step)}
 
 
-def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, phase: int, solver: dict | None) -> dict:
+def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, phase: int, solver: dict | None,
+               plm: dict | None) -> dict:
     from dataclasses import replace
 
+    from decplm.overrides import apply_overrides
     from decplm.train.plm import PLMTrainingConfig, train_plm
     from decplm.train.plm_task import make_plm_training_env
 
@@ -96,28 +99,33 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     config = replace(config, runner=replace(config.runner, max_iterations=iterations, save_interval=10**9),
                      curriculum=replace(config.curriculum, start_phase=phase, auto_advance=False),
                      env={**config.env, "solver_statistics": True, **({"solver": solver} if solver else {})})
+    if plm:
+        config = apply_overrides(config, plm, "--plm")
     env = make_plm_training_env(config, device, run_dir)
     runner = train_plm(env, config, run_dir)
-    split = collection_split(runner, env.plm_env)  # MAPPO's env is the training wrapper itself
+    # MAPPO's env is the training wrapper itself: one PLM env, or one a training payload
+    sims = [part.plm_env for part in env.parts] if hasattr(env, "parts") else [env.plm_env]
+    split = collection_split(runner, lambda: [sim.step() for sim in sims])
     from decplm.sim.sweep import low_level_file_label
 
     # The legs the rollouts walked on, as the sweeps name them (locomotion.pt@<SHA-256 prefix>).
     low_level = low_level_file_label(config.low_level_policy) if config.low_level_policy else "stance held"
-    counted = env.plm_env.solver_iterations()  # MAPPO's env is the training wrapper itself
+    counts = [sim.solver_iterations() for sim in sims]
+    mean = sum(count["mean"] * sim.world_count for count, sim in zip(counts, sims)) / sum(sim.world_count for sim in sims)
     return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
             "variant": config.variant.name, "phase": config.curriculum.start_phase,
-            "solver_iterations": counted["mean"], "solver_iterations_worst": counted["worst"], **({"solver": solver} if solver else {}),
-            **split}
+            "solver_iterations": mean, "solver_iterations_worst": max(count["worst"] for count in counts),
+            **({"solver": solver} if solver else {}), **({"plm": plm} if plm else {}), **split}
 
 
-def collection_split(runner, warp_env) -> dict:
+def collection_split(runner, simulate) -> dict:
     """Where a rollout's time goes, from one more rollout of the trained ``runner`` timed part by part
     (:class:`decplm.train.runner.CollectionTimer`: it synchronizes at every boundary, so its parts, not their sum,
-    are the figures), and ``warp_env``'s own step alone, ``steps_per_env`` times with the rollout's last actions
-    (the simulation without the torch side).
+    are the figures), and ``simulate()`` (the simulation's own step: every Warp env of the run) alone,
+    ``steps_per_env`` times with the rollout's last actions, without the torch side.
 
     Rows get ``collection_{policy,env,bookkeeping,returns}_ms`` per control step [ms], ``collection_env_share`` (the
-    env's part of the four) and ``sim_step_ms`` (``warp_env.step()`` alone [ms]): ``collection_env_ms`` well above
+    env's part of the four) and ``sim_step_ms`` (``simulate()`` alone [ms]): ``collection_env_ms`` well above
     ``sim_step_ms`` is time spent in the wrappers between the trainer and the simulation, a large policy or
     bookkeeping part time spent in the runner's own small torch operations.
     """
@@ -141,18 +149,20 @@ def collection_split(runner, warp_env) -> dict:
         synchronize()
         start = time.perf_counter()
         for _ in range(steps):
-            warp_env.step()
+            simulate()
         synchronize()
     row["sim_step_ms"] = 1e3 * (time.perf_counter() - start) / steps
     return row
 
 
 def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tuple[str, ...] = TASKS, iterations: int = 6,
-        warmup: int = 2, on_row=None, phase: int = DEFAULT_PLM_PHASE, solver: dict | None = None) -> list[dict]:
+        warmup: int = 2, on_row=None, phase: int = DEFAULT_PLM_PHASE, solver: dict | None = None,
+        plm: dict | None = None) -> list[dict]:
     """Train each task for ``warmup + iterations`` iterations per world count; one row per (task, world count).
 
     ``world_counts`` is one list for every task, or a list per task name; ``phase`` is the PLM task's (held), and
-    ``solver`` changes fields of its :class:`~decplm.sim.scene.SolverConfig` (recorded in its rows)."""
+    ``solver`` changes fields of its :class:`~decplm.sim.scene.SolverConfig` and ``plm`` of its
+    :class:`~decplm.train.plm.PLMTrainingConfig` (e.g. several ``training_payload``; both recorded in its rows)."""
     from decplm.sim.devices import device_name
 
     trainers = {"locomotion": _train_locomotion, "plm": _train_plm}
@@ -163,7 +173,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
                 run_dir = Path(tmp) / "run"
                 start = time.perf_counter()
                 row = {"device": device_name(device), "task": task, "world_count": world_count}
-                row.update(trainers[task](world_count, device, warmup + iterations, run_dir, phase, solver))
+                row.update(trainers[task](world_count, device, warmup + iterations, run_dir, phase, solver, plm))
                 row["wall_s"] = time.perf_counter() - start
                 perf = _perf_scalars(run_dir)
             measured = {name: values[warmup:] for name, values in perf.items()}
@@ -190,13 +200,13 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
     return rows
 
 
-MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "solver", "low_level", "collection_s", "update_s", "env_steps_per_s",
+MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "solver", "plm", "low_level", "collection_s", "update_s", "env_steps_per_s",
                  "wall_env_steps_per_s", "robot_steps_per_s", "update_share", "collection_env_share", "collection_policy_ms", "collection_env_ms",
                  "collection_bookkeeping_ms", "sim_step_ms", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, phase: int | None = None,
-                 tasks: tuple[str, ...] | None = None, solver: dict | None = None) -> None:
+                 tasks: tuple[str, ...] | None = None, solver: dict | None = None, plm: dict | None = None) -> None:
     """Entry point of ``decplm bench train``."""
     import warp as wp
 
@@ -210,5 +220,5 @@ def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: 
     device = resolve_device(device)
     worlds = world_counts or (DEFAULT_GPU_WORLDS if device.startswith("cuda") else DEFAULT_CPU_WORLDS)
     write = results_writer(json_path, lambda rows: markdown_table(rows, MARKDOWN_KEYS), warp=wp.__version__)
-    write(run(device, worlds, tasks=tasks or TASKS, on_row=write, phase=phase or DEFAULT_PLM_PHASE, solver=solver))
+    write(run(device, worlds, tasks=tasks or TASKS, on_row=write, phase=phase or DEFAULT_PLM_PHASE, solver=solver, plm=plm))
     print(f"wrote {json_path} and its .md table")

@@ -561,6 +561,17 @@ def _load_benchmark(name: str):
     return module
 
 
+def _plm_overrides(text: str | None) -> dict:
+    """``bench train --plm``'s JSON: :class:`~decplm.train.plm.PLMTrainingConfig` fields (checked by name here, by
+    value when applied)."""
+    from dataclasses import fields
+
+    from decplm.overrides import json_option
+    from decplm.train.plm import PLMTrainingConfig
+
+    return json_option(text, "--plm", "PLMTrainingConfig fields", [f.name for f in fields(PLMTrainingConfig)])
+
+
 def _cmd_bench(args: argparse.Namespace) -> None:
     module_name = {"kernels": "bench_kernels", "env": "bench_env", "train": "bench_train", "cold": "bench_cold"}[args.target]
     module = _load_benchmark(module_name)
@@ -575,6 +586,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         raise DecplmError("--kernels applies to 'decplm bench cold' only")
     if args.phase is not None and args.target != "train":
         raise DecplmError("--phase applies to 'decplm bench train' only")
+    if args.plm is not None and args.target != "train":
+        raise DecplmError("--plm applies to 'decplm bench train' only")
     if args.tasks is not None and args.target not in ("train", "cold"):
         raise DecplmError("--tasks applies to 'decplm bench train' and 'decplm bench cold' only")
     if args.target == "env":
@@ -589,7 +602,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     elif args.target == "train":
         from decplm.sim.scene import solver_overrides
 
-        extra = {"phase": args.phase, "tasks": args.tasks, "solver": solver_overrides(args.solver)}
+        extra = {"phase": args.phase, "tasks": args.tasks, "solver": solver_overrides(args.solver), "plm": _plm_overrides(args.plm)}
     module.run_from_cli(device=args.device, world_counts=args.worlds, json_path=args.json, **extra)
 
 
@@ -846,6 +859,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train: locomotion, plm or both (default locomotion,plm); cold: eval, train or both (default)")
     p.add_argument("--solver", default=None, help='env, and train\'s PLM task: SolverConfig fields to change, as JSON, e.g. '
                    '\'{"impratio": 100}\' (recorded in each row)')
+    p.add_argument("--plm", default=None, metavar="JSON", help="train: PLMTrainingConfig fields to change for the PLM task, "
+                   'e.g. \'{"training_payload": ["box", "log"], "overlap_payload_steps": true}\' (recorded in each row)')
     p.add_argument("--action-noise-correlation", type=float, default=None, metavar="RHO",
                    help="env: the training condition's action noise as an AR(1) process of this step-to-step "
                    "correlation (default 0: independent draws; recorded in each row)")

@@ -116,7 +116,9 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
 
     out = tmp_path / "train.json"
     solver = '{"impratio": 100}'  # the PLM task's solver changed for an A/B run, recorded in its rows
-    assert main(["bench", "train", "--device", "cpu", "--worlds", "4", "--solver", solver, "--json", str(out)]) == 0
+    # The PLM task on two payloads side by side, their simulations overlapped (each on its own stream on a GPU)
+    plm = '{"training_payload": ["box", "log"], "overlap_payload_steps": true}'
+    assert main(["bench", "train", "--device", "cpu", "--worlds", "4", "--solver", solver, "--plm", plm, "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [(row["task"], row["world_count"]) for row in rows] == [("locomotion", 4), ("plm", 4)]
     for row in rows:
@@ -128,6 +130,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
     assert rows[0]["phase"] is None and rows[1]["phase"] == 3  # held in phase 3 (the carry) by default
     assert rows[1]["solver_iterations_worst"] >= rows[1]["solver_iterations"] >= 1.0  # counted over its rollouts
     assert rows[1]["solver"] == {"impratio": 100.0} and "solver" not in rows[0]
+    assert rows[1]["plm"] == {"training_payload": ["box", "log"], "overlap_payload_steps": True} and "plm" not in rows[0]
     assert rows[0]["low_level"] is None and rows[1]["low_level"].startswith("locomotion.pt@")  # the legs, by hash
     assert all(row["update_share"] == pytest.approx(row["update_s"] / row["iteration_s"]) for row in rows)
     for row in rows:  # one more rollout timed part by part, and the simulation's step alone
@@ -135,6 +138,7 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
         assert min(parts) > 0 and row["collection_env_share"] == pytest.approx(row["collection_env_ms"] / sum(parts))
         assert row["sim_step_ms"] > 0
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
+    assert main(["bench", "train", "--device", "cpu", "--plm", '{"training_payloads": ["box"]}', "--json", str(out)]) != 0
     table = (tmp_path / "train.md").read_text()
     assert "| collection_env_share |" in table.splitlines()[0]
     assert table.count("\n") == 4 and table.count('| {"impratio":100.0} |') == 1  # the changed solver, in the PLM row only

@@ -959,6 +959,33 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
             assert torch.equal(resumed.observations[group], run.observations[group]), group
 
 
+def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_other(tmp_path, bank_cache):
+    """``overlap_payload_steps``: every part's torch side, then every simulation (on CUDA each on its own stream),
+    then every part's torch side after it; the steps are those of one part after the other, bit for bit
+    (observations, rewards, ends, the success tallies), and the call order is the overlapped one."""
+    config = small_config(training_payload=["box", "log"], world_count=3)
+    envs = [make_env(replace(config, overlap_payload_steps=overlap), tmp_path / str(overlap), bank_cache) for overlap in (False, True)]
+    assert [env.overlap_steps for env in envs] == [False, True]
+    calls = []
+    for index, part in enumerate(envs[1].parts):
+        for name in ("begin_step", "simulate", "end_step"):
+            method = getattr(part, name)
+            setattr(part, name, lambda *args, _method=method, _call=(name, index): (calls.append(_call), _method(*args))[1])
+    for env in envs:
+        env.set_phase(3)
+        env.reset()
+    rng = np.random.default_rng(0)
+    for step in range(12):
+        actions = torch.as_tensor(rng.uniform(-1.0, 1.0, (3, 2, envs[0].action_size)), dtype=torch.float32)
+        (obs_a, reward_a, term_a, trunc_a, _), (obs_b, reward_b, term_b, trunc_b, _) = (env.step(actions) for env in envs)
+        for group in obs_a:
+            torch.testing.assert_close(obs_b[group], obs_a[group], rtol=0, atol=0, msg=f"{group} at step {step}")
+        torch.testing.assert_close(reward_b, reward_a, rtol=0, atol=0)
+        assert torch.equal(term_b, term_a) and torch.equal(trunc_b, trunc_a)
+    assert envs[1].success_metrics() == pytest.approx(envs[0].success_metrics(), nan_ok=True)
+    assert calls[:6] == [("begin_step", 0), ("begin_step", 1), ("simulate", 0), ("simulate", 1), ("end_step", 0), ("end_step", 1)]
+
+
 def test_success_is_pooled_over_processes_by_count_for_every_measure(monkeypatch):
     """Over processes (a multi-GPU run) each measure is count-weighted like over a mixed run's parts: the shares, and
     the lift's raised and commanded heights, which stand on the lift checks' count."""

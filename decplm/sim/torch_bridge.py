@@ -98,8 +98,21 @@ class TorchVecEnv:
         return self._observations
 
     def step(self, actions: torch.Tensor):
+        self.begin_step(actions)
+        self.simulate()
+        return self.end_step()
+
+    # A step in three parts, so that several envs' simulations can run side by side (MixedPLMTrainingEnv).
+    def begin_step(self, actions: torch.Tensor) -> None:
+        """The torch side before the simulation: ``actions`` into the env's action buffer."""
         self._actions.copy_(actions)
+
+    def simulate(self) -> None:
+        """The env's own step (Warp work on the device's current stream)."""
         self.env.step()
+
+    def end_step(self):
+        """The torch side after the simulation: what :meth:`step` returns."""
         extras = {
             "reward_terms": self._terms,
             "reward_term_names": self.env.reward_term_names,
@@ -194,11 +207,15 @@ class PLMTrainingEnv(TorchVecEnv):
         for name, value in self._tallies.items():
             value.copy_(tallies[name])
 
-    def step(self, actions: torch.Tensor):
+    def begin_step(self, actions: torch.Tensor) -> None:
         # What each episode looked like before this step: one that ends inside it is reset before the tally.
-        before = (self._episode_time.clone(), self._height_command.clone(), self._payload_height - self._rest_height)
-        result = super().step(actions)
-        self._tally(*before)
+        self._before = (self._episode_time.clone(), self._height_command.clone(), self._payload_height - self._rest_height)
+        super().begin_step(actions)
+
+    def end_step(self):
+        result = super().end_step()
+        self._tally(*self._before)
+        self._before = None
         return result
 
     @torch.no_grad()
@@ -281,8 +298,44 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         names: one name per part, e.g. its payload.
     """
 
-    def __init__(self, parts: list[PLMTrainingEnv], names: list[str]):
+    def __init__(self, parts: list[PLMTrainingEnv], names: list[str], overlap_steps: bool = False):
+        """``overlap_steps``: run the parts' simulations side by side, each on a CUDA stream of its own (see
+        :meth:`_step_parts`; :attr:`decplm.train.plm.PLMTrainingConfig.overlap_payload_steps`)."""
         super().__init__(parts, names)
+        self.overlap_steps = bool(overlap_steps)
+        self._streams: list[wp.Stream] | None = None
+        self._torch_stream: tuple[int, wp.Stream] | None = None  # torch's current stream's handle, as a Warp stream
+
+    def _step_parts(self, chunks: tuple[torch.Tensor, ...]) -> list[tuple]:
+        """With :attr:`overlap_steps` and parts that are :class:`TorchVecEnv` themselves: every part's torch side
+        first, then every simulation, then every part's torch side after it. On CUDA each simulation (a captured
+        graph of many small kernels, which one part's worlds leave the card mostly idle in) goes on a stream of its
+        own, after the work queued before it on torch's and Warp's current streams, and both of those wait for all of
+        them before anything reads their results. The same arithmetic as one part after the other: the parts share
+        no buffer."""
+        if not self.overlap_steps or not all(isinstance(part, TorchVecEnv) for part in self.parts):
+            return super()._step_parts(chunks)
+        for part, chunk in zip(self.parts, chunks):
+            part.begin_step(chunk)
+        device = wp.get_device(self.parts[0].env.device)
+        if device.is_cuda:
+            current = torch.cuda.current_stream(self.device)
+            if self._torch_stream is None or self._torch_stream[0] != current.cuda_stream:
+                self._torch_stream = (current.cuda_stream, wp.stream_from_torch(current))
+            torch_stream, warp_stream = self._torch_stream[1], wp.get_stream(device)
+            if self._streams is None:
+                self._streams = [wp.Stream(device) for _ in self.parts]
+            for part, stream in zip(self.parts, self._streams):
+                stream.wait_stream(torch_stream)
+                with wp.ScopedStream(stream):  # also waits for Warp's current stream
+                    part.simulate()
+            for stream in self._streams:
+                torch_stream.wait_stream(stream)
+                warp_stream.wait_stream(stream)
+        else:
+            for part in self.parts:
+                part.simulate()
+        return [part.end_step() for part in self.parts]
 
     def set_phase(self, phase: int) -> None:
         for part in self.parts:

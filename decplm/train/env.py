@@ -255,10 +255,15 @@ class ConcatVecEnv:
         return self._cat_groups([part.reset() for part in self.parts])
 
     def step(self, actions: torch.Tensor):
-        results = [part.step(chunk) for part, chunk in zip(self.parts, torch.split(actions, self.world_counts))]
+        results = self._step_parts(torch.split(actions, self.world_counts))
         observations = self._cat_groups([result[0] for result in results])
         reward, terminated, truncated = (torch.cat([result[k] for result in results]) for k in (1, 2, 3))
         return observations, reward, terminated, truncated, self._cat_extras([result[4] for result in results])
+
+    def _step_parts(self, chunks: tuple[torch.Tensor, ...]) -> list[tuple]:
+        """Each part's ``step`` result for its share of the actions, one part after the other (a subclass may
+        overlap them)."""
+        return [part.step(chunk) for part, chunk in zip(self.parts, chunks)]
 
     def _cat_extras(self, extras: list[dict[str, Any]]) -> dict[str, Any]:
         """The parts' extras side by side: per-world tensors concatenated, per-run facts (term names, term

@@ -301,6 +301,13 @@ class PLMTrainingConfig:
     robots, i.e. of the batch's rows under the pooled critic, so a 10-robot part given the share of a 2-robot part
     gets a fifth of its worlds. Under ``"worlds"`` large teams fill most of the actor's batch (a world of 10 robots is
     10 rows) and most of the step's cost."""
+    overlap_payload_steps: bool = False
+    """With several ``training_payload``: step the payloads' simulations side by side, each on a CUDA stream of its
+    own (:class:`decplm.sim.torch_bridge.MixedPLMTrainingEnv`), instead of one after the other. A part's worlds alone
+    leave the card mostly idle (a 4,096-world run on three payloads stepped 76,000 env steps/s on an H100 where one
+    payload stepped 117,000). The same arithmetic either way; off by default until ``decplm bench train`` has
+    measured it on a GPU (``--plm '{"overlap_payload_steps": true, ...}'``). Not with the pooled critic, whose parts
+    are laid out as rows of robots: those step one after the other."""
     training_payload_mass: float | None = None
     """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
     3 randomize the mass per world anyway (:attr:`decplm.kernels.randomization.RandomizationConfig.payload_mass_range`)."""

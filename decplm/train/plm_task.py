@@ -116,7 +116,7 @@ def make_plm_training_env(
     names = [f"{Path(payload).stem}{robots if several_sizes else ''}" for payload, robots in groups]
     if len(set(names)) != len(names):
         names = [f"{index}:{name}" for index, name in enumerate(names)]
-    return wrap_for_baseline(MixedPLMTrainingEnv(parts, names), config.baseline)
+    return wrap_for_baseline(MixedPLMTrainingEnv(parts, names, overlap_steps=config.overlap_payload_steps), config.baseline)
 
 
 def _payload_training_env(
