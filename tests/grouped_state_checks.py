@@ -1,9 +1,11 @@
-"""The check both environments' grouped state passes (:mod:`decplm.sim.grouped_state`)."""
+"""The checks both environments' grouped state and saved state pass (:mod:`decplm.sim.grouped_state`,
+:mod:`decplm.sim.saved_state`)."""
 
 from __future__ import annotations
 
 from dataclasses import fields
 
+import numpy as np
 import pytest
 
 
@@ -22,3 +24,34 @@ def assert_grouped_buffers(env, state_groups: dict[str, type], rebind: tuple[str
         setattr(env, name, getattr(env, other))
     with pytest.raises(AttributeError, match="no attribute 'no_such_buffer'"):
         env.no_such_buffer  # noqa: B018
+
+
+def fill_with_junk(array) -> None:
+    """NaN into a float array, 1 into an integer one, True into a bool one: values no step leaves behind."""
+    kind = array.numpy().dtype.kind
+    array.fill_(True if kind == "b" else 1 if kind in "iu" else float("nan"))
+
+
+def state_bytes(state) -> int:
+    """Bytes of the NumPy arrays in a nested dict (an env's saved state)."""
+    if isinstance(state, dict):
+        return sum(state_bytes(value) for value in state.values())
+    return state.nbytes if isinstance(state, np.ndarray) else 0
+
+
+def assert_same_tensors(got, want, where: str = "") -> None:
+    """Every tensor in two nested dicts (and lists) alike, bit for bit; other values equal but a ``token``'s."""
+    import torch
+
+    if isinstance(want, dict):
+        assert set(got) == set(want), where
+        for key, value in want.items():
+            assert_same_tensors(got[key], value, f"{where}.{key}")
+    elif isinstance(want, (list, tuple)):
+        assert len(got) == len(want), where
+        for index, value in enumerate(want):
+            assert_same_tensors(got[index], value, f"{where}[{index}]")
+    elif isinstance(want, torch.Tensor):
+        assert torch.equal(got, want), f"{where} differs"
+    elif where != ".token":
+        assert got == want, where

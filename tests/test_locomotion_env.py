@@ -12,7 +12,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 import warp as wp
-from grouped_state_checks import assert_grouped_buffers
+from grouped_state_checks import assert_grouped_buffers, fill_with_junk, state_bytes
 
 from decplm.errors import DecplmError
 from decplm.kernels import locomotion as L
@@ -159,18 +159,6 @@ def test_a_buffer_name_in_two_groups_is_refused_when_the_env_class_is_made():
         type("TwoRewards", (GroupedState,), {"state_groups": {"a": One, "b": Two}})
 
 
-def _fill_with_junk(array) -> None:
-    """NaN into a float array, 1 into an integer one, True into a bool one: values no step leaves behind."""
-    kind = array.numpy().dtype.kind
-    array.fill_(True if kind == "b" else 1 if kind in "iu" else float("nan"))
-
-
-def _state_bytes(state) -> int:
-    if isinstance(state, dict):
-        return sum(_state_bytes(value) for value in state.values())
-    return state.nbytes if isinstance(state, np.ndarray) else 0
-
-
 def _assert_same_state(got: dict, want: dict) -> None:
     """Every array of two env states alike, bit for bit, and their other values equal."""
     assert set(got) == set(want)
@@ -215,18 +203,18 @@ def test_a_saved_state_continues_the_episodes_exactly_in_another_env():
         b.actions.assign(other.normal(scale=1.5, size=(W, 1, 12)).astype(np.float32))
         b.step()
     state = a.state_dict()
-    assert _state_bytes(state) / W < 700, f"{_state_bytes(state) / W:.0f} bytes a world"
+    assert state_bytes(state) / W < 700, f"{state_bytes(state) / W:.0f} bytes a world"
 
     for group, cls in STATE_GROUPS.items():
         for f in fields(cls):
             if f.name in UNSAVED_BUFFERS:
-                _fill_with_junk(getattr(getattr(b, group), f.name))
+                fill_with_junk(getattr(getattr(b, group), f.name))
     for array in (b.state_0.body_q, b.state_0.body_qd, b.state_0.body_f, b.state_1.body_q, b.state_1.body_qd, b.state_1.body_f,
                   b.state_1.joint_q, b.state_1.joint_qd, b.control.joint_target_q, b.clean_policy_observations,
                   *b.observations.values(), *b.final_observations.values(), *b.episode_stats.values()):
-        _fill_with_junk(array)
+        fill_with_junk(array)
     for name in ("qpos", "qvel", "qacc", "ctrl", "qfrc_applied", "xfrc_applied"):
-        _fill_with_junk(getattr(b.solver.mjw_data, name))
+        fill_with_junk(getattr(b.solver.mjw_data, name))
     b.load_state_dict(state)
     np.testing.assert_array_equal(b.friction, a.friction)
     np.testing.assert_array_equal(b.model.body_mass.numpy(), a.model.body_mass.numpy())

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-import torch
+from grouped_state_checks import assert_same_tensors
 
 from decplm.train.checkpoint import load_checkpoint, save_checkpoint
 from decplm.train.distributed import DistributedContext
@@ -17,22 +17,6 @@ def _train(run_dir, iterations: int, resume: bool):
     run = start_locomotion_run(device="cpu", worlds=None if resume else 2, iterations=iterations,
                                resume=str(run_dir) if resume else None, out=str(run_dir), context=DistributedContext())
     return train_locomotion_run(run, DistributedContext())
-
-
-def _assert_same_tensors(got, want, where: str = "") -> None:
-    """Every tensor in two nested dicts (and lists) alike, bit for bit (other values equal, but the save's token)."""
-    if isinstance(want, dict):
-        assert set(got) == set(want), where
-        for key, value in want.items():
-            _assert_same_tensors(got[key], value, f"{where}.{key}")
-    elif isinstance(want, (list, tuple)):
-        assert len(got) == len(want), where
-        for index, value in enumerate(want):
-            _assert_same_tensors(got[index], value, f"{where}[{index}]")
-    elif isinstance(want, torch.Tensor):
-        assert torch.equal(got, want), f"{where} differs"
-    elif where != ".token":
-        assert got == want, where
 
 
 def test_a_resumed_run_continues_its_episodes_as_if_never_stopped_and_an_old_checkpoint_starts_fresh_ones(
@@ -69,9 +53,9 @@ def test_a_resumed_run_continues_its_episodes_as_if_never_stopped_and_an_old_che
     resumed = load_checkpoint(checkpoints / "last.pt")
     assert resumed["iteration"] == reference["iteration"] == 2
     for part in ("model", "algorithm", "rng"):
-        _assert_same_tensors(resumed[part], reference[part], part)
+        assert_same_tensors(resumed[part], reference[part], part)
     saved_episodes = load_checkpoint(checkpoints / "last_env.pt")
-    _assert_same_tensors(saved_episodes, load_checkpoint(reference_dir / "checkpoints" / "last_env.pt"))
+    assert_same_tensors(saved_episodes, load_checkpoint(reference_dir / "checkpoints" / "last_env.pt"))
     assert saved_episodes["env"]["episode"]["episode_step"].tolist() == [3, 3]  # 8 steps: one 5-step episode ended
 
     # A checkpoint from before: the runner's counters and observations inside it, the env's state empty.

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from grouped_state_checks import assert_grouped_buffers
+from grouped_state_checks import assert_grouped_buffers, fill_with_junk, state_bytes
 
 from decplm.errors import DecplmError
 from decplm.kernels.observations import ACTOR_OBSERVATION_SIZE, critic_observation_size
@@ -119,18 +119,6 @@ def _random_low_level(world_count: int, robot_count: int):
     return FrozenLocomotionController(weights, world_count, robot_count, "cpu")
 
 
-def _fill_with_junk(array) -> None:
-    """NaN into a float array, 1 into an integer one, True into a bool one: values no step leaves behind."""
-    kind = array.numpy().dtype.kind
-    array.fill_(True if kind == "b" else 1 if kind in "iu" else float("nan"))
-
-
-def _state_bytes(state) -> int:
-    if isinstance(state, dict):
-        return sum(_state_bytes(value) for value in state.values())
-    return state.nbytes if isinstance(state, np.ndarray) else 0
-
-
 def test_a_saved_state_continues_the_episodes_exactly_in_another_env(scene_path):
     """``state_dict`` / ``load_state_dict``: env B, built like env A and stepped with other actions, every buffer the
     state leaves out (its own, Newton's, MuJoCo-Warp's, the low level's) then set to NaN or 1, loads A's state; from
@@ -164,18 +152,18 @@ def test_a_saved_state_continues_the_episodes_exactly_in_another_env(scene_path)
         b.actions.assign(random_actions(other, b) * 3.0)
         b.step()
     state = a.state_dict()
-    assert _state_bytes(state) / W < 1100 * R + 300, f"{_state_bytes(state) / W:.0f} bytes a world"
+    assert state_bytes(state) / W < 1100 * R + 300, f"{state_bytes(state) / W:.0f} bytes a world"
 
     for group, cls in STATE_GROUPS.items():
         for f in fields(cls):
             if f.name in UNSAVED_BUFFERS:
-                _fill_with_junk(getattr(getattr(b, group), f.name))
+                fill_with_junk(getattr(getattr(b, group), f.name))
     for array in (b.state_0.body_q, b.state_0.body_qd, b.state_0.body_f, b.state_1.body_q, b.state_1.body_qd, b.state_1.body_f,
                   b.state_1.joint_q, b.state_1.joint_qd, b.clean_actor_observations, *b.observations.values(),
                   *b.final_observations.values(), b.low_level.policy.inputs, b.low_level.policy.outputs):
-        _fill_with_junk(array)
+        fill_with_junk(array)
     for name in ("qpos", "qvel", "qacc", "ctrl", "qfrc_applied", "xfrc_applied"):
-        _fill_with_junk(getattr(b.solver.mjw_data, name))
+        fill_with_junk(getattr(b.solver.mjw_data, name))
     b.load_state_dict(state)
     assert b.phase == 2 and b.config.observation == a.config.observation and b.payload_mass_range_override == (2.0, 8.0)
     for group in ("policy", "critic"):

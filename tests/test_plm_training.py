@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from grouped_state_checks import assert_same_tensors
 from test_kernels_reference import transform_inverse, transform_multiply
 
 from decplm.errors import CheckpointMismatchError, DecplmError
@@ -326,18 +327,6 @@ def test_every_variant_and_baseline_trains_and_writes_checkpoints(trained_runs, 
     assert sum(tag.startswith("reward/") for tag in tags) == len(plm_env.reward_term_names)
 
 
-def _assert_same_tensors(got, want, where: str = "") -> None:
-    """Every tensor in two nested dicts alike, bit for bit (other values equal)."""
-    if isinstance(want, dict):
-        assert set(got) == set(want), where
-        for key, value in want.items():
-            _assert_same_tensors(got[key], value, f"{where}.{key}")
-    elif isinstance(want, torch.Tensor):
-        assert torch.equal(got, want), f"{where} differs"
-    elif where != ".token":
-        assert got == want, where
-
-
 def test_a_resumed_run_continues_its_episodes_as_if_never_stopped_and_an_old_checkpoint_starts_fresh_ones(
     trained_runs, tmp_path, bank_cache, capsys
 ):
@@ -363,8 +352,8 @@ def test_a_resumed_run_continues_its_episodes_as_if_never_stopped_and_an_old_che
     assert "fresh episodes" not in capsys.readouterr().out
     assert env.plm_env.episode_step.numpy().tolist() == [8, 8] and resumed.episode_length.tolist() == [8.0, 8.0]
     reference = load_checkpoint(reference_dir / "checkpoints" / "last.pt")
-    _assert_same_tensors(load_checkpoint(checkpoints / "last.pt")["model"], reference["model"], "model")
-    _assert_same_tensors(load_checkpoint(checkpoints / "last_env.pt"), load_checkpoint(reference_dir / "checkpoints" / "last_env.pt"))
+    assert_same_tensors(load_checkpoint(checkpoints / "last.pt")["model"], reference["model"], "model")
+    assert_same_tensors(load_checkpoint(checkpoints / "last_env.pt"), load_checkpoint(reference_dir / "checkpoints" / "last_env.pt"))
 
     # A checkpoint from before: the runner's counters inside it, no state of the env's (a PLMEnv had none).
     old = {key: value for key, value in stopped.items() if key not in ("pending_episodes", "curriculum_applied")}

@@ -34,6 +34,7 @@ from decplm.kernels.actuation import estimate_pd_torques
 from decplm.kernels.observations import add_observation_noise
 from decplm.kernels.state import gather_body_poses, gather_body_velocities, gather_joint_values
 from decplm.kernels.terminations import TerminationConfig, detect_unstable_worlds
+from decplm.sim import saved_state
 from decplm.sim.grouped_state import GroupedState
 from decplm.sim.locomotion_state import (
     STATE_GROUPS,
@@ -42,15 +43,6 @@ from decplm.sim.locomotion_state import (
     EpisodeState,
     RewardState,
     RobotState,
-)
-from decplm.sim.saved_state import (
-    array_layouts,
-    assign_arrays,
-    carried_arrays,
-    check_state,
-    host_copies,
-    model_sizes,
-    refuse,
 )
 from decplm.sim.scene import SolverConfig, default_device, import_usd_template, replicate_worlds
 from decplm.usd.robot import ARM_FOLDED, JOINT_NAMES, LEG_NAMES, RobotConfig, nominal_joint_angles
@@ -423,13 +415,12 @@ class LocomotionEnv(GroupedState):
     # -- saving and restoring (host side, between steps) -------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything the next steps read of this env, so that an env built with the same config continues them
-        exactly as this one would (:meth:`load_state_dict`; a resumed training run continues its episodes with it).
-        A host call between steps (it synchronizes); the values are NumPy arrays and plain Python values.
+        """The episodes in progress, as :meth:`decplm.sim.plm_env.PLMEnv.state_dict` saves its own: what an env built
+        with the same config needs to continue them exactly (:meth:`load_state_dict`), as NumPy arrays and plain values,
+        taken between steps.
 
-        It holds: every buffer of the grouped state but :data:`UNSAVED_BUFFERS`; Newton's joint coordinates and
-        velocities (its bodies' poses and velocities are their forward kinematics, and each substep writes the solver's
-        ``qpos``/``qvel`` from them); MuJoCo-Warp's carried arrays (:data:`~decplm.sim.saved_state.SOLVER_CARRIED`);
+        Besides what every grouped env carries (:func:`decplm.sim.saved_state.carried_arrays`: the grouped state but
+        :data:`UNSAVED_BUFFERS`, Newton's joint coordinates and velocities, MuJoCo-Warp's carried arrays), it holds
         what the model's randomized dynamics were last written from (``dynamics``: each world's friction and base mass
         offset); what the host sets between steps (the command distribution of :meth:`set_command_config`) and the
         host RNG :meth:`randomize_dynamics` draws from (``host_rng``, its bit generator's state); and the env's
@@ -440,7 +431,7 @@ class LocomotionEnv(GroupedState):
         return {
             "format": STATE_FORMAT,
             "signature": self._state_signature(),
-            **host_copies(self._saved_arrays()),
+            **saved_state.host_copies(self._saved_arrays()),
             "dynamics": {name: value.copy() for name, value in self._dynamics_draws.items()},
             "host_rng": self._host_rng.bit_generator.state,
         }
@@ -466,7 +457,7 @@ class LocomotionEnv(GroupedState):
         dynamics = state["dynamics"]
         self._write_dynamics(dynamics["friction"], dynamics["base_mass_offset"])
         self._notify_dynamics_written()
-        assign_arrays(self._saved_arrays(), state)
+        saved_state.assign_arrays(self._saved_arrays(), state)
         # Every body's applied force is zero but the pad's, which the next step's act stage writes before the solver
         # reads it (in both states).
         for newton_state in (self.state_0, self.state_1):
@@ -476,12 +467,12 @@ class LocomotionEnv(GroupedState):
 
     def _state_signature(self) -> dict[str, Any]:
         """What an env state must have been saved from: world count, arm preset, model sizes."""
-        return {"world_count": int(self.world_count), "arm_preset": str(self.config.arm_preset), **model_sizes(self.model)}
+        return {"world_count": int(self.world_count), "arm_preset": str(self.config.arm_preset), **saved_state.model_sizes(self.model)}
 
     def _saved_arrays(self) -> dict[str, dict[str, wp.array]]:
         """Part of the state → name → the device array it saves: each state group's buffers but
         :data:`UNSAVED_BUFFERS` (part ``"<group>"``), ``"newton"``, ``"solver"`` and ``"host_set"``."""
-        parts = carried_arrays(self, UNSAVED_BUFFERS)
+        parts = saved_state.carried_arrays(self, UNSAVED_BUFFERS)
         parts["host_set"] = {"command_parameters": self.command_parameters}
         return parts
 
@@ -489,17 +480,17 @@ class LocomotionEnv(GroupedState):
         """Raise :class:`DecplmError` naming every way ``state`` does not fit this env."""
         W = self.world_count
         layouts = {
-            **array_layouts(self._saved_arrays()),
+            **saved_state.array_layouts(self._saved_arrays()),
             "dynamics.friction": ((W,), np.dtype(np.float32)), "dynamics.base_mass_offset": ((W,), np.dtype(np.float64)),
         }
-        problems = check_state(state, kind="LocomotionEnv", state_format=STATE_FORMAT, signature=self._state_signature(),
+        problems = saved_state.check_state(state, kind="LocomotionEnv", state_format=STATE_FORMAT, signature=self._state_signature(),
                                layouts=layouts, keys=("dynamics", "host_rng"))
         probe = type(self._host_rng.bit_generator)()
         try:  # on a generator of its own: a refused state leaves this env's as it was
             probe.state = state["host_rng"]
         except (TypeError, ValueError, KeyError) as error:
             problems.append(f"host_rng: saved {state['host_rng']!r} ({error}), this env draws from {type(probe).__name__}")
-        refuse(problems)
+        saved_state.refuse(problems)
 
     # -- the step ----------------------------------------------------------------------------------------
 
