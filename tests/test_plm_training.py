@@ -948,13 +948,19 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
             assert torch.equal(resumed.observations[group], run.observations[group]), group
 
 
-def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_other(tmp_path, bank_cache):
+@pytest.mark.parametrize("payloads", [["box", "log"], ["box:2", "box:3"]])
+def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_other(tmp_path, bank_cache, payloads):
     """``overlap_payload_steps``: every part's torch side, then every simulation (on CUDA each on its own stream),
     then every part's torch side after it; the steps are those of one part after the other, bit for bit
-    (observations, rewards, ends, the success tallies), and the call order is the overlapped one."""
-    config = small_config(training_payload=["box", "log"], world_count=3)
+    (observations, rewards, ends, the success tallies), and the call order is the overlapped one. Two payloads, and
+    two team sizes under the pooled critic (its parts one robot a row)."""
+    runner = small_config().runner
+    if payloads[1] == "box:3":
+        runner = replace(runner, model=replace(runner.model, critic_kind="pooled"))
+    config = small_config(training_payload=payloads, world_count=3, runner=runner)
     envs = [make_env(replace(config, overlap_payload_steps=overlap), tmp_path / str(overlap), bank_cache) for overlap in (False, True)]
     assert [env.overlap_steps for env in envs] == [False, True]
+    world_count, agent_count = envs[0].world_count, envs[0].agent_count
     calls = []
     for index, part in enumerate(envs[1].parts):
         for name in ("begin_step", "simulate", "end_step"):
@@ -965,7 +971,7 @@ def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_othe
         env.reset()
     rng = np.random.default_rng(0)
     for step in range(12):
-        actions = torch.as_tensor(rng.uniform(-1.0, 1.0, (3, 2, envs[0].action_size)), dtype=torch.float32)
+        actions = torch.as_tensor(rng.uniform(-1.0, 1.0, (world_count, agent_count, envs[0].action_size)), dtype=torch.float32)
         (obs_a, reward_a, term_a, trunc_a, _), (obs_b, reward_b, term_b, trunc_b, _) = (env.step(actions) for env in envs)
         for group in obs_a:
             torch.testing.assert_close(obs_b[group], obs_a[group], rtol=0, atol=0, msg=f"{group} at step {step}")

@@ -20,7 +20,7 @@ import torch
 import warp as wp
 
 from decplm.errors import DecplmError
-from decplm.train.env import CRITIC, POLICY, ConcatVecEnv, ObservationLayout, ObservationTerm
+from decplm.train.env import CRITIC, POLICY, ConcatVecEnv, FlattenAgentsEnv, ObservationLayout, ObservationTerm
 from decplm.train.plm import pool_success_metrics
 
 
@@ -286,6 +286,11 @@ class PLMTrainingEnv(TorchVecEnv):
         }
 
 
+def _steps_in_parts(env) -> bool:
+    """Whether ``env``'s step comes in :class:`TorchVecEnv`'s three parts (itself, or one agent a row of one)."""
+    return isinstance(env, TorchVecEnv) or (isinstance(env, FlattenAgentsEnv) and isinstance(env.env, TorchVecEnv))
+
+
 class MixedPLMTrainingEnv(ConcatVecEnv):
     """Several :class:`PLMTrainingEnv` (one payload each) trained as one batch, with the curriculum hooks.
 
@@ -307,17 +312,18 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         self._torch_stream: tuple[int, wp.Stream] | None = None  # torch's current stream's handle, as a Warp stream
 
     def _step_parts(self, chunks: tuple[torch.Tensor, ...]) -> list[tuple]:
-        """With :attr:`overlap_steps` and parts that are :class:`TorchVecEnv` themselves: every part's torch side
+        """With :attr:`overlap_steps` and parts that are :class:`TorchVecEnv` (or one agent a row of one, under the
+        pooled critic: :class:`~decplm.train.env.FlattenAgentsEnv`): every part's torch side
         first, then every simulation, then every part's torch side after it. On CUDA each simulation (a captured
         graph of many small kernels, which one part's worlds leave the card mostly idle in) goes on a stream of its
         own, after the work queued before it on torch's and Warp's current streams, and both of those wait for all of
         them before anything reads their results. The same arithmetic as one part after the other: the parts share
         no buffer."""
-        if not self.overlap_steps or not all(isinstance(part, TorchVecEnv) for part in self.parts):
+        if not self.overlap_steps or not all(map(_steps_in_parts, self.parts)):
             return super()._step_parts(chunks)
         for part, chunk in zip(self.parts, chunks):
             part.begin_step(chunk)
-        device = wp.get_device(self.parts[0].env.device)
+        device = wp.device_from_torch(self.device)
         if device.is_cuda:
             current = torch.cuda.current_stream(self.device)
             if self._torch_stream is None or self._torch_stream[0] != current.cuda_stream:

@@ -403,7 +403,25 @@ class FlattenAgentsEnv:
         return self._observations(self.env.reset(), self._critic)
 
     def step(self, actions: torch.Tensor):
-        observations, reward, terminated, truncated, extras = self.env.step(actions.reshape(-1, self.team_size, self.action_size))
+        return self._flattened(self.env.step(self._team_actions(actions)))
+
+    # An inner env whose step comes in three parts (decplm.sim.torch_bridge.TorchVecEnv) keeps them here.
+    def begin_step(self, actions: torch.Tensor) -> None:
+        self.env.begin_step(self._team_actions(actions))
+
+    def simulate(self) -> None:
+        self.env.simulate()
+
+    def end_step(self):
+        return self._flattened(self.env.end_step())
+
+    def _team_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        """``(world·agent, 1, action) -> (world, agent, action)``."""
+        return actions.reshape(-1, self.team_size, self.action_size)
+
+    def _flattened(self, result: tuple):
+        """The inner env's step result, one agent a row."""
+        observations, reward, terminated, truncated, extras = result
         out = dict(extras)
         if "final_observation" in extras:
             out["final_observation"] = self._observations(extras["final_observation"], self._final_critic)

@@ -306,8 +306,8 @@ class PLMTrainingConfig:
     own (:class:`decplm.sim.torch_bridge.MixedPLMTrainingEnv`), instead of one after the other. A part's worlds alone
     leave the card mostly idle (a 4,096-world run on three payloads stepped 76,000 env steps/s on an H100 where one
     payload stepped 117,000). The same arithmetic either way; off by default until ``decplm bench train`` has
-    measured it on a GPU (``--plm '{"overlap_payload_steps": true, ...}'``). Not with the pooled critic, whose parts
-    are laid out as rows of robots: those step one after the other."""
+    measured it on a GPU (``--plm '{"overlap_payload_steps": true, ...}'``). Team sizes trained together (the pooled
+    critic's parts, one robot a row) overlap too."""
     training_payload_mass: float | None = None
     """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
     3 randomize the mass per world anyway (:attr:`decplm.kernels.randomization.RandomizationConfig.payload_mass_range`)."""
