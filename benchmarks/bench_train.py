@@ -9,7 +9,8 @@ of what the trainer itself measured per iteration (TensorBoard ``perf/``):
   storage);
 * ``update_s``: the PPO / MAPPO update on that rollout;
 * ``env_steps_per_s``: world control steps per second over both, the trainer's throughput. For the
-  pinch-lift-move task ``robot_steps_per_s`` multiplies it by the team size.
+  pinch-lift-move task ``robot_steps_per_s`` multiplies it by the team size (``robot_count``; with several
+  team sizes trained together, their mean over the worlds).
 * ``wall_env_steps_per_s``: the same from one iteration's TensorBoard event to the next (their wall times and global
   steps): everything a run does between two iterations too (logging, the curriculum, the next rollout's
   randomization), what a training run's wall clock sees.
@@ -112,7 +113,10 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     low_level = low_level_file_label(config.low_level_policy) if config.low_level_policy else "stance held"
     counts = [sim.solver_iterations() for sim in sims]
     mean = sum(count["mean"] * sim.world_count for count, sim in zip(counts, sims)) / sum(sim.world_count for sim in sims)
-    return {"robot_count": config.robot_count, "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
+    # Robots a world: the team size, or over several team sizes their mean (robot_steps_per_s counts every robot)
+    robots = sum(sim.world_count * sim.robot_count for sim in sims) / sum(sim.world_count for sim in sims)
+    return {"robot_count": int(robots) if robots == int(robots) else round(robots, 4),
+            "steps_per_env": config.runner.steps_per_env, "low_level": low_level,
             "variant": config.variant.name, "phase": config.curriculum.start_phase,
             "solver_iterations": mean, "solver_iterations_worst": max(count["worst"] for count in counts),
             **({"solver": solver} if solver else {}), **({"plm": plm} if plm else {}), **split}
