@@ -948,16 +948,17 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
             assert torch.equal(resumed.observations[group], run.observations[group]), group
 
 
-@pytest.mark.parametrize("payloads", [["box", "log"], ["box:2", "box:3"]])
+@pytest.mark.parametrize("payloads", [["box", "log"], ["box:2", "box:3"], ["box"]])
 def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_other(tmp_path, bank_cache, payloads):
     """``overlap_payload_steps``: every part's torch side, then every simulation (on CUDA each on its own stream),
     then every part's torch side after it; the steps are those of one part after the other, bit for bit
-    (observations, rewards, ends, the success tallies), and the call order is the overlapped one. Two payloads, and
-    two team sizes under the pooled critic (its parts one robot a row)."""
+    (observations, rewards, ends, the success tallies), and the call order is the overlapped one. Two payloads, two
+    team sizes under the pooled critic (its parts one robot a row), and one payload in two parts
+    (``payload_parts``)."""
     runner = small_config().runner
-    if payloads[1] == "box:3":
+    if payloads[-1] == "box:3":
         runner = replace(runner, model=replace(runner.model, critic_kind="pooled"))
-    config = small_config(training_payload=payloads, world_count=3, runner=runner)
+    config = small_config(training_payload=payloads, world_count=3, runner=runner, payload_parts=2 if payloads == ["box"] else 1)
     envs = [make_env(replace(config, overlap_payload_steps=overlap), tmp_path / str(overlap), bank_cache) for overlap in (False, True)]
     assert [env.overlap_steps for env in envs] == [False, True]
     world_count, agent_count = envs[0].world_count, envs[0].agent_count
@@ -979,6 +980,29 @@ def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_othe
         assert torch.equal(term_b, term_a) and torch.equal(trunc_b, trunc_a)
     assert envs[1].success_metrics() == pytest.approx(envs[0].success_metrics(), nan_ok=True)
     assert calls[:6] == [("begin_step", 0), ("begin_step", 1), ("simulate", 0), ("simulate", 1), ("end_step", 0), ("end_step", 1)]
+
+
+def test_a_payload_in_parts_is_one_group_with_its_worlds_split_and_its_own_seeds(tmp_path, bank_cache):
+    """``payload_parts``: each payload's worlds as that many environments (5 = 3 + 2 worlds, 3 = 2 + 1), seeds
+    counting on over all parts, one contact-set bank; the logs name the payloads, their parts pooled."""
+    config = small_config(training_payload=["box", "log"], world_count=8, payload_parts=2)
+    env = make_env(config, tmp_path, bank_cache)
+    assert env.names == ("box", "box", "log", "log") and env.world_counts == (2, 2, 2, 2)
+    assert [part.plm_env.config.seed for part in env.parts] == [config.seed + k for k in range(4)]
+    np.testing.assert_array_equal(env.parts[0].plm_env.bank.pl_T_cf, env.parts[1].plm_env.bank.pl_T_cf)
+    assert sorted(path.name for path in tmp_path.glob("training_scene_*")) == [f"training_scene_2r_{k}.usda" for k in range(4)]
+    for part, (done, count) in zip(env.parts, ((1.0, 2.0), (0.0, 2.0), (2.0, 2.0), (0.0, 1.0))):
+        for name, value in {"pinch_sum": done, "pinch_count": count, "lift_sum": 0.0, "lift_count": 0.0}.items():
+            part._tallies[name].fill_(value)
+    metrics = env.success_metrics()
+    assert metrics["box/pinch_contact_share"] == pytest.approx(0.25) and metrics["box/pinch_contact_count"] == 4.0
+    assert metrics["log/pinch_contact_share"] == pytest.approx(2 / 3) and metrics["pinch_contact_count"] == 7.0
+    assert "box.1/pinch_contact_share" not in metrics
+    assert make_env(small_config(world_count=5, payload_parts=2), tmp_path / "one", bank_cache).world_counts == (3, 2)
+    for bad, match in (({"payload_parts": 0}, "payload_parts must be a whole number"),
+                       ({"training_payload": ["box", "log"], "world_count": 3, "payload_parts": 2}, "at least one world a part")):
+        with pytest.raises(DecplmError, match=match):
+            small_config(**bad)
 
 
 def test_success_is_pooled_over_processes_by_count_for_every_measure(monkeypatch):

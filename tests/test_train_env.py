@@ -263,8 +263,14 @@ def test_named_parts_report_their_own_episode_statistics(tmp_path):
     pooled = (means["episode/short/success"] * sums["episode/short/episodes"]
               + means["episode/long/success"] * sums["episode/long/episodes"]) / sums["ended"]
     assert means["episode/success"] == pytest.approx(pooled)
-    with pytest.raises(ValueError, match="as many distinct names"):
-        ConcatVecEnv(parts, names=["a", "a"])
+    # Parts that share a name are one group: its rows are both parts'
+    shared = ConcatVecEnv([TargetReachingEnv(3, agent_count=2, seed=1), TargetReachingEnv(2, agent_count=2, seed=2),
+                           TargetReachingEnv(1, agent_count=2, seed=3)], names=["a", "b", "a"])
+    stats = shared._part_episode_stats({"success": torch.arange(6.0)})
+    assert stats["a/episodes"].tolist() == [1, 1, 1, 0, 0, 1] and stats["b/episodes"].tolist() == [0, 0, 0, 1, 1, 0]
+    assert stats["a/success"].tolist() == [0, 1, 2, 0, 0, 5] and set(stats) == {"a/success", "a/episodes", "b/success", "b/episodes"}
+    with pytest.raises(ValueError, match="as many names"):
+        ConcatVecEnv(parts, names=["a"])
 
 
 class _TeamEnv:

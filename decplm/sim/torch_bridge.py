@@ -295,8 +295,9 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
     """Several :class:`PLMTrainingEnv` (one payload each) trained as one batch, with the curriculum hooks.
 
     Every hook goes to every part; the success measures are pooled over the parts, each share weighed by how many
-    checks it stands on, and each part's also reported under its name (``"<name>/lift_success_share"``, ...), as
-    are its episode statistics (``episode/<name>/payload_dropped``, ...).
+    checks it stands on, and each name's also reported under it (``"<name>/lift_success_share"``, ...; parts that share
+    a name, one payload's worlds in several parts, pooled as one), as are its episode statistics
+    (``episode/<name>/payload_dropped``, ...).
 
     Args:
         parts: the environments, side by side (:class:`~decplm.train.env.ConcatVecEnv`).
@@ -362,6 +363,7 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
     def success_metrics(self) -> dict[str, float]:
         each = [part.success_metrics() for part in self.parts]
         pooled = pool_success_metrics(each)
-        for part_name, metrics in zip(self.names, each):
-            pooled.update({f"{part_name}/{name}": value for name, value in metrics.items()})
+        for group in dict.fromkeys(self.names):  # parts that share a name (one payload's) pooled as one
+            metrics = pool_success_metrics([m for m, name in zip(each, self.names) if name == group])
+            pooled.update({f"{group}/{name}": value for name, value in metrics.items()})
         return pooled

@@ -212,21 +212,21 @@ class ConcatVecEnv:
 
     Args:
         parts: the environments, at least one, on one device.
-        names: one distinct name per part, or None. Named parts' episode statistics are also reported per part,
-            as ``"<name>/<stat>"`` with ``"<name>/episodes"`` marking the part's rows (see :data:`GROUP_EPISODES`):
-            the trainer averages each over that part's ended episodes only, where the pooled mean weighs the parts
-            by their rows.
+        names: one name per part, or None. Named parts' episode statistics are also reported per name, as
+            ``"<name>/<stat>"`` with ``"<name>/episodes"`` marking its rows (see :data:`GROUP_EPISODES`): the trainer
+            averages each over that name's ended episodes only, where the pooled mean weighs the parts by their rows.
+            Parts may share a name (one payload's worlds stepped as several environments): their rows are one group.
 
     Raises:
         ValueError: the parts disagree on agents, action size, observation layout or device, or the names are not
-            one distinct name per part.
+            one a part.
     """
 
     def __init__(self, parts: list[VecEnv], names: list[str] | None = None):
         if not parts:
             raise ValueError("ConcatVecEnv needs at least one environment")
-        if names is not None and (len(names) != len(parts) or len(set(names)) != len(names)):
-            raise ValueError(f"{len(parts)} environments need as many distinct names, got {list(names)}")
+        if names is not None and len(names) != len(parts):
+            raise ValueError(f"{len(parts)} environments need as many names, got {list(names)}")
         self.names = None if names is None else tuple(names)
         self._part_masks: list[torch.Tensor] | None = None
         first = parts[0]
@@ -287,15 +287,17 @@ class ConcatVecEnv:
         return out
 
     def _part_episode_stats(self, pooled: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Each named part's episode statistics over the whole batch (zero outside its rows) and its row marker."""
+        """Each name's episode statistics over the whole batch (zero outside its parts' rows) and its row marker."""
+        names = tuple(dict.fromkeys(self.names))
         if self._part_masks is None:
             self._part_masks = [
-                torch.cat([torch.full((count,), float(k == index), device=self.device) for k, count in enumerate(self.world_counts)])
-                for index in range(len(self.parts))
+                torch.cat([torch.full((count,), float(part_name == name), device=self.device)
+                           for part_name, count in zip(self.names, self.world_counts)])
+                for name in names
             ]
         values = {stat: value.float() for stat, value in pooled.items()}
         stats: dict[str, torch.Tensor] = {}
-        for name, mask in zip(self.names, self._part_masks):
+        for name, mask in zip(names, self._part_masks):
             stats.update({f"{name}/{stat}": value * mask for stat, value in values.items()})
             stats[f"{name}/{GROUP_EPISODES}"] = mask
         return stats

@@ -308,6 +308,12 @@ class PLMTrainingConfig:
     payload stepped 117,000). The same arithmetic either way; off by default until ``decplm bench train`` has
     measured it on a GPU (``--plm '{"overlap_payload_steps": true, ...}'``). Team sizes trained together (the pooled
     critic's parts, one robot a row) overlap too."""
+    payload_parts: int = 1
+    """Environments each training payload's worlds are stepped as (about equal world counts, one scene and seed
+    each, one bank of contact sets), so that :attr:`overlap_payload_steps` can run them side by side: on a GPU a step
+    of a few thousand worlds is many small kernels that leave the card partly idle. The parts of a payload are one
+    group in the logs (``curriculum/box/...``); the same learning as one environment of their worlds, up to the
+    randomization's draws."""
     training_payload_mass: float | None = None
     """Mass of the training scene's payload [kg]; None keeps the payload's own (a mesh file has none). Phases 2 and
     3 randomize the mass per world anyway (:attr:`decplm.kernels.randomization.RandomizationConfig.payload_mass_range`)."""
@@ -369,9 +375,12 @@ class PLMTrainingConfig:
         if self.training_payload_share_unit not in SHARE_UNITS:
             raise DecplmError(f"training_payload_share_unit must be one of {', '.join(SHARE_UNITS)}, "
                               f"got {self.training_payload_share_unit!r}")
-        if self.world_count < len(self.training_payloads):
-            raise DecplmError(f"{len(self.training_payloads)} training payloads need at least one world each, "
-                              f"got world_count {self.world_count}")
+        if not (isinstance(self.payload_parts, int) and self.payload_parts >= 1):
+            raise DecplmError(f"payload_parts must be a whole number of environments, at least 1, got {self.payload_parts!r}")
+        if self.world_count < len(self.training_payloads) * self.payload_parts:
+            need = ("need at least one world each" if self.payload_parts == 1
+                    else f"in {self.payload_parts} parts each need at least one world a part")
+            raise DecplmError(f"{len(self.training_payloads)} training payloads {need}, got world_count {self.world_count}")
         if self.training_payload_mass is not None and not self.training_payload_mass > 0:
             raise DecplmError(f"training_payload_mass must be a positive mass in kg, got {self.training_payload_mass}")
 

@@ -101,22 +101,25 @@ def make_plm_training_env(
     if low_level is None:
         low_level = config.low_level_policy or None
     pooled = config.runner.model.critic_kind == "pooled"
-    parts = []
-    for index, ((payload, robots), worlds) in enumerate(zip(config.training_groups(), config.training_world_counts())):
-        scene_name = f"training_scene_{robots}r.usda" if len(payloads) == 1 else f"training_scene_{robots}r_{index}.usda"
-        part_config = replace(config, training_payload=payload, training_payload_shares=None, robot_count=robots,
-                              world_count=worlds, seed=config.seed + index)
-        part = _payload_training_env(part_config, device, work_dir / scene_name, low_level, bank_cache_dir, bank_seed=config.seed)
-        # One row per robot, the critic's input padded to the largest team: every team size, one critic.
-        parts.append(FlattenAgentsEnv(part, slots=MAX_ROBOTS - 1) if pooled else part)
-    if len(parts) == 1:
-        return wrap_for_baseline(parts[0], config.baseline)
     groups = config.training_groups()
     several_sizes = len({robots for _, robots in groups}) > 1
     names = [f"{Path(payload).stem}{robots if several_sizes else ''}" for payload, robots in groups]
     if len(set(names)) != len(names):
         names = [f"{index}:{name}" for index, name in enumerate(names)]
-    return wrap_for_baseline(MixedPLMTrainingEnv(parts, names, overlap_steps=config.overlap_payload_steps), config.baseline)
+    parts, part_names, k = [], [], config.payload_parts
+    for index, ((payload, robots), worlds) in enumerate(zip(groups, config.training_world_counts())):
+        for split, split_worlds in enumerate(worlds // k + (j < worlds % k) for j in range(k)):
+            number = index * k + split  # the part's seed offset and scene
+            scene_name = f"training_scene_{robots}r.usda" if len(payloads) * k == 1 else f"training_scene_{robots}r_{number}.usda"
+            part_config = replace(config, training_payload=payload, training_payload_shares=None, robot_count=robots,
+                                  world_count=split_worlds, seed=config.seed + number, payload_parts=1)
+            part = _payload_training_env(part_config, device, work_dir / scene_name, low_level, bank_cache_dir, bank_seed=config.seed)
+            # One row per robot, the critic's input padded to the largest team: every team size, one critic.
+            parts.append(FlattenAgentsEnv(part, slots=MAX_ROBOTS - 1) if pooled else part)
+            part_names.append(names[index])
+    if len(parts) == 1:
+        return wrap_for_baseline(parts[0], config.baseline)
+    return wrap_for_baseline(MixedPLMTrainingEnv(parts, part_names, overlap_steps=config.overlap_payload_steps), config.baseline)
 
 
 def _payload_training_env(
