@@ -982,6 +982,27 @@ def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_othe
     assert calls[:6] == [("begin_step", 0), ("begin_step", 1), ("simulate", 0), ("simulate", 1), ("end_step", 0), ("end_step", 1)]
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the parts' own streams are CUDA's")
+def test_overlapped_steps_on_cuda_are_read_after_every_part_has_simulated(tmp_path, bank_cache):
+    """On a GPU, each part's simulation on a stream of its own: from the same state the overlapped steps equal one
+    part after the other but for the solver's atomics (1e-4 here). A read before a part's graph had finished would
+    see the step before's values: its bodies centimetres off, its rewards whole terms off."""
+    from decplm.train.plm_task import make_plm_training_env
+
+    config = small_config(training_payload=["box", "log"], world_count=64, payload_parts=2)
+    envs = [make_plm_training_env(replace(config, overlap_payload_steps=overlap), "cuda", tmp_path / str(overlap), bank_cache_dir=bank_cache)
+            for overlap in (False, True)]
+    for env in envs:
+        env.set_phase(3)
+        env.reset()
+    generator = torch.Generator(device="cuda").manual_seed(0)
+    for step in range(4):  # the first eager, the second captured, then replayed
+        actions = torch.rand((64, 2, envs[0].action_size), device="cuda", generator=generator) * 2 - 1
+        (obs_a, reward_a, *_), (obs_b, reward_b, *_) = (env.step(actions) for env in envs)
+        torch.testing.assert_close(obs_b["policy"], obs_a["policy"], atol=1e-4, rtol=0, msg=f"step {step}")
+        torch.testing.assert_close(reward_b, reward_a, atol=1e-4, rtol=0, msg=f"step {step}")
+
+
 def test_a_payload_in_parts_is_one_group_with_its_worlds_split_and_its_own_seeds(tmp_path, bank_cache):
     """``payload_parts``: each payload's worlds as that many environments (5 = 3 + 2 worlds, 3 = 2 + 1), seeds
     counting on over all parts, one contact-set bank; the logs name the payloads, their parts pooled."""
