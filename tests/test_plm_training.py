@@ -982,7 +982,7 @@ def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_othe
     assert calls[:6] == [("begin_step", 0), ("begin_step", 1), ("simulate", 0), ("simulate", 1), ("end_step", 0), ("end_step", 1)]
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="the parts' own streams are CUDA's")
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the parts' own streams are CUDA's (DECPLM_TEST_DEVICES=cuda shows the GPU)")
 def test_overlapped_steps_on_cuda_are_read_after_every_part_has_simulated(tmp_path, bank_cache):
     """On a GPU, each part's simulation on a stream of its own: from the same state the overlapped steps equal one
     part after the other but for the solver's atomics (1e-4 here). A read before a part's graph had finished would
