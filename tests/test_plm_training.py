@@ -1021,7 +1021,9 @@ def test_a_payload_in_parts_is_one_group_with_its_worlds_split_and_its_own_seeds
     assert "box.1/pinch_contact_share" not in metrics
     assert make_env(small_config(world_count=5, payload_parts=2), tmp_path / "one", bank_cache).world_counts == (3, 2)
     for bad, match in (({"payload_parts": 0}, "payload_parts must be a whole number"),
-                       ({"training_payload": ["box", "log"], "world_count": 3, "payload_parts": 2}, "at least one world a part")):
+                       ({"training_payload": ["box", "log"], "world_count": 3, "payload_parts": 2}, "at least one world a part"),
+                       ({"training_payload": ["box", "log"], "training_payload_shares": [1000, 1], "world_count": 4, "payload_parts": 2},
+                        r"the shares give \{'box': 3, 'log': 1\}: every payload needs at least 2 worlds")):
         with pytest.raises(DecplmError, match=match):
             small_config(**bad)
 

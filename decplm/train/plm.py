@@ -381,6 +381,10 @@ class PLMTrainingConfig:
             need = ("need at least one world each" if self.payload_parts == 1
                     else f"in {self.payload_parts} parts each need at least one world a part")
             raise DecplmError(f"{len(self.training_payloads)} training payloads {need}, got world_count {self.world_count}")
+        if self.payload_parts > 1 and min(self.training_world_counts()) < self.payload_parts:
+            counts = dict(zip(self.training_payloads, self.training_world_counts()))
+            raise DecplmError(f"payload_parts {self.payload_parts} splits each training payload's worlds, but the shares give "
+                              f"{counts}: every payload needs at least {self.payload_parts} worlds")
         if self.training_payload_mass is not None and not self.training_payload_mass > 0:
             raise DecplmError(f"training_payload_mass must be a positive mass in kg, got {self.training_payload_mass}")
 
