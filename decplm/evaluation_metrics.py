@@ -89,6 +89,9 @@ class EpisodeTraces:
             NaN where the episode ended before the lift started.
         pad_slide_time: ``(E, R)`` episode time [s] at which each pad had first moved :data:`PAD_SLIDE_DISTANCE` over
             the payload from where it sat at the lift start (NaN: never): whether a pad slips in the lift or in the walk.
+        robot_contact_pair: ``(E, 2)`` int, the two robots nearest each other (their leg segments) at the step robots
+            first touched: which neighbours met, as far as the gaps tell (the contact sensor flags only the world);
+            -1 where robots never touched or the gaps were not measured.
     """
 
     time: np.ndarray
@@ -108,6 +111,7 @@ class EpisodeTraces:
     least_robot_gap: np.ndarray
     pad_shift: np.ndarray
     pad_slide_time: np.ndarray
+    robot_contact_pair: np.ndarray
 
     @property
     def episode_count(self) -> int:
@@ -279,6 +283,13 @@ def summarize(traces: EpisodeTraces, windows: MetricWindows = MetricWindows()) -
         "unstable_episodes": int(np.asarray(traces.unstable, dtype=bool).sum()),
         "least_robot_gap": _median_or_nan(traces.least_robot_gap),
     }
+
+
+def nearest_pair(gaps: np.ndarray) -> np.ndarray:
+    """``(n, 2)`` the two robots nearest each other in each of ``n`` worlds, lower index first, from ``(n, R)`` each
+    robot's least distance to another robot: the closest pair's distance is each one's least, so theirs are the two
+    smallest (ties go to the lower indices)."""
+    return np.sort(np.argsort(np.asarray(gaps), axis=1, kind="stable")[:, :2], axis=1)
 
 
 def concatenate(parts: list[EpisodeTraces]) -> EpisodeTraces:

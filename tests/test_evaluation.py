@@ -221,6 +221,7 @@ def test_evaluation_records_when_robots_first_touch(box_scene):
     touched = result.traces.robot_contact_time
     assert np.isnan(touched[0]) and touched[1] == pytest.approx(10 * 0.02)
     assert result.traces.robot_contact.tolist() == [[False, False], [True, True]]
+    assert result.traces.robot_contact_pair.tolist() == [[-1, -1], [0, 1]]  # which robots met, where any did
     # the least distance between the two robots' legs: the standing pair's (far apart) and the pile's (about none)
     gaps = result.traces.least_robot_gap
     assert gaps[0] > 0.5 and gaps[1] < 0.05

@@ -46,7 +46,7 @@ def _traces() -> EpisodeTraces:
         robot_fallen=np.array([[False, False], [False, True]]), robot_contact=np.array([[False, False], [True, True]]),
         unstable=np.zeros(E, dtype=bool), robot_contact_time=np.array([np.nan, 7.5]), least_robot_gap=np.array([0.14, 0.02]),
         pad_shift=np.array([[[0.0, 0.0, 0.002], [0.0, 0.0, 0.002]], [[0.0, 0.0, 0.0], [0.0, 0.03, 0.04]]]),
-        pad_slide_time=np.array([[np.nan, np.nan], [np.nan, 7.04]]),
+        pad_slide_time=np.array([[np.nan, np.nan], [np.nan, 7.04]]), robot_contact_pair=np.array([[-1, -1], [0, 1]]),
     )
 
 
@@ -59,6 +59,7 @@ def test_drop_diagnosis_tells_how_each_episode_ended():
     assert held["raised"] == pytest.approx(0.1) and held["commanded_height"] == 0.1
     assert held["fallen_robots"] == [] and dropped["fallen_robots"] == [1]  # a drop outranks the fall that came with it
     assert held["robot_contact_time"] is None and dropped["robot_contact_time"] == 7.5
+    assert held["touching_robots"] is None and dropped["touching_robots"] == [0, 1]
     assert held["least_robot_gap"] == 0.14 and dropped["least_robot_gap"] == 0.02
     assert dropped["outcome"] == "dropped" and dropped["end_time"] == 8.0
     assert dropped["cause"] == "tilt" and dropped["tilt_at_end"] == 0.495  # at 7.98 s, past 0.9 of the 0.5 rad limit

@@ -37,7 +37,7 @@ def make_traces(episodes: int = 2, seconds: float = 14.0, robots: int = 2, yaw: 
         robot_fallen=np.zeros((episodes, robots), dtype=bool), robot_contact=np.zeros((episodes, robots), dtype=bool),
         unstable=np.zeros(episodes, dtype=bool), robot_contact_time=np.full(episodes, np.nan),
         least_robot_gap=np.full(episodes, np.nan), pad_shift=np.full((episodes, robots, 3), np.nan),
-        pad_slide_time=np.full((episodes, robots), np.nan),
+        pad_slide_time=np.full((episodes, robots), np.nan), robot_contact_pair=np.full((episodes, 2), -1),
     )
 
 
@@ -103,6 +103,11 @@ def test_robot_failure_is_a_fall_or_a_robot_robot_contact():
     summary = m.summarize(traces)
     assert summary["fall_rate"] == pytest.approx(40.0) and summary["robot_contact_episodes"] == 1
     assert summary["fallen_episodes"] == 1
+
+
+def test_the_nearest_pair_is_the_two_robots_of_the_least_gaps():
+    gaps = np.array([[0.5, 0.02, 0.03, 0.9], [0.1, 0.4, 0.3, 0.1], [0.2, 0.2, 0.2, 0.2]])
+    assert m.nearest_pair(gaps).tolist() == [[1, 2], [0, 3], [0, 1]]
 
 
 def test_least_robot_gap_is_the_median_over_the_episodes_that_measured_it():

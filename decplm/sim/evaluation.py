@@ -690,11 +690,13 @@ def _evaluate(
             if config.detect_robot_contacts:
                 # A collision is a world's event: every robot of that world is marked.
                 touching = running & env.robot_collision.numpy().astype(bool)
+                first_touch = touching & np.isnan(trace.robot_contact_time)
                 trace.robot_contact |= touching[:, None]
-                trace.robot_contact_time[touching & np.isnan(trace.robot_contact_time)] = time[k]
+                trace.robot_contact_time[first_touch] = time[k]
                 if env.measures_robot_gaps:
-                    closest = env.robot_gap.numpy().min(axis=1)
-                    trace.least_robot_gap[running] = np.fmin(trace.least_robot_gap[running], closest[running])
+                    gaps = env.robot_gap.numpy()  # (world, robot): each robot's least distance to another's legs
+                    trace.least_robot_gap[running] = np.fmin(trace.least_robot_gap[running], gaps.min(axis=1)[running])
+                    trace.robot_contact_pair[first_touch] = metrics.nearest_pair(gaps[first_touch])
             pose = env.payload_poses.numpy()
             if time[k] >= lift_start:  # where each pad sits on the payload, against where it sat at the lift start
                 pads = metrics.rotate_into_frame(pose[:, 3:7], env.pad_poses.numpy()[:, :, :3] - pose[:, None, :3])
@@ -794,6 +796,7 @@ def _allocate(W: int, T: int, R: int) -> metrics.EpisodeTraces:
         least_robot_gap=np.full(W, np.nan),
         pad_shift=np.full((W, R, 3), np.nan, dtype=np.float32),
         pad_slide_time=np.full((W, R), np.nan),
+        robot_contact_pair=np.full((W, 2), -1, dtype=np.int64),
     )
 
 

@@ -63,7 +63,8 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
         ``per_episode``: for each episode its ``outcome`` (dropped, never lifted, robot fell, robots touched, held),
         ``cause`` of a drop (``tilt``: tilted past 90 % of the limit at its end, else ``lagging its height``),
         ``fallen_robots`` (the robots that fell, by index; a fall ends the episode, so ``end_time`` is when),
-        ``robot_contact_time`` [s] (when robots first touched; None: never), ``least_robot_gap`` [m] (the least
+        ``robot_contact_time`` [s] (when robots first touched; None: never), ``touching_robots`` (the two robots
+        nearest each other then, by index: the pair that met; None: never, or not measured), ``least_robot_gap`` [m] (the least
         distance between two robots' leg segments; None: not measured),
         ``end_time`` [s], ``raised`` [m] (payload height over its rest height at the end), ``commanded_height`` [m],
         ``tilt_at_end`` [rad] and ``tilt_0.2_time``/``tilt_0.4_time`` [s] (the tilt as the drop check measures it first
@@ -116,6 +117,7 @@ def drop_diagnosis(traces: EpisodeTraces, windows: MetricWindows, tilt_limit: fl
             "cause": cause,
             "fallen_robots": [int(r) for r in np.flatnonzero(traces.robot_fallen[e])],
             "robot_contact_time": None if np.isnan(traces.robot_contact_time[e]) else rounded(traces.robot_contact_time[e]),
+            "touching_robots": None if traces.robot_contact_pair[e, 0] < 0 else [int(r) for r in traces.robot_contact_pair[e]],
             "least_robot_gap": None if np.isnan(traces.least_robot_gap[e]) else rounded(traces.least_robot_gap[e], 3),
             "end_time": rounded(time[min(last + 1, len(time) - 1)]),
             "raised": rounded(traces.payload_position[e, last, 2] - traces.rest_height[e], 3),
