@@ -137,10 +137,6 @@ def collection_split(runner, simulate) -> dict:
 
     from decplm.train.runner import CollectionTimer
 
-    def synchronize():
-        if runner.device.type == "cuda":
-            torch.cuda.synchronize(runner.device)
-
     steps = runner.config.steps_per_env
     runner.collection_timer = timer = CollectionTimer(runner.device)
     try:
@@ -149,13 +145,13 @@ def collection_split(runner, simulate) -> dict:
         runner.collection_timer = None
     row = {f"collection_{part}_ms": 1e3 * seconds / steps for part, seconds in timer.seconds.items()}
     row["collection_env_share"] = timer.seconds["env"] / sum(timer.seconds.values())
+    alone = CollectionTimer(runner.device)  # the simulation alone, charged as the env
     with torch.no_grad():
-        synchronize()
-        start = time.perf_counter()
+        alone.start()
         for _ in range(steps):
             simulate()
-        synchronize()
-    row["sim_step_ms"] = 1e3 * (time.perf_counter() - start) / steps
+        alone.mark("env")
+    row["sim_step_ms"] = 1e3 * alone.seconds["env"] / steps
     return row
 
 

@@ -309,6 +309,7 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         :meth:`_step_parts`; :attr:`decplm.train.plm.PLMTrainingConfig.overlap_payload_steps`)."""
         super().__init__(parts, names)
         self.overlap_steps = bool(overlap_steps)
+        self._overlapped = self.overlap_steps and all(map(_steps_in_parts, self.parts))  # the parts are fixed: once
         self._streams: list[wp.Stream] | None = None
         self._torch_stream: tuple[int, wp.Stream] | None = None  # torch's current stream's handle, as a Warp stream
 
@@ -320,7 +321,7 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         own, after the work queued before it on torch's and Warp's current streams, and both of those wait for all of
         them before anything reads their results. The same arithmetic as one part after the other: the parts share
         no buffer."""
-        if not self.overlap_steps or not all(map(_steps_in_parts, self.parts)):
+        if not self._overlapped:
             return super()._step_parts(chunks)
         for part, chunk in zip(self.parts, chunks):
             part.begin_step(chunk)

@@ -185,6 +185,19 @@ class CollectionTimer:
         self._last = now
 
 
+class _NoTimer:
+    """What :meth:`Runner.collect` marks without a :class:`CollectionTimer`: nothing (no synchronization)."""
+
+    def start(self) -> None:
+        pass
+
+    def mark(self, part: str) -> None:
+        pass
+
+
+_NO_TIMER = _NoTimer()
+
+
 def episode_means(sums: dict[str, float], ended: float) -> dict[str, float]:
     """``episode/*`` sums as means over ended episodes: a grouped ``episode/<group>/<stat>`` over its group's own
     (``episode/<group>/episodes``, which is not itself logged; left out, as the pooled means are, while the group
@@ -459,9 +472,8 @@ class Runner:
         storage.clear()
         observations = self.observations
         assert observations is not None
-        timer = self.collection_timer
-        if timer is not None:
-            timer.start()
+        timer = self.collection_timer or _NO_TIMER
+        timer.start()
         for _ in range(self.config.steps_per_env):
             actor_critic.update_normalizers(observations[POLICY], observations[CRITIC])
             policy_observations = actor_critic.policy_normalizer(observations[POLICY])
@@ -469,12 +481,10 @@ class Runner:
             actions, log_probs, means, stds = self.algorithm.act(policy_observations)
             values = actor_critic.value(critic_observations)
             storage.add_observations(policy_observations, critic_observations, actions, log_probs, means, stds, values)
-            if timer is not None:
-                timer.mark("policy")
+            timer.mark("policy")
 
             observations, reward, terminated, truncated, extras = env.step(actions)
-            if timer is not None:
-                timer.mark("env")
+            timer.mark("env")
 
             final = extras.get("final_observation")
             # A time-out's future is worth the value of the state reached; without it, of the state left.
@@ -483,8 +493,7 @@ class Runner:
             else:
                 bootstrap_values = actor_critic.value(actor_critic.critic_normalizer(final[CRITIC]))
             storage.add_outcome(reward, terminated, truncated, bootstrap_values)
-            if timer is not None:
-                timer.mark("policy")  # the final observations' values and the storage, as above
+            timer.mark("policy")  # the final observations' values and the storage, as above
 
             ended = (terminated | truncated).float()  # (world,)
             # Episodes the env cut short on purpose (staggered starts) end, but stay out of the statistics.
@@ -505,15 +514,13 @@ class Runner:
                     reward_sums[name] = reward_sums.get(name, 0.0) + term.mean()
             for name, stat in extras.get("episode_stats", {}).items():
                 episode_stat_sums[name] = episode_stat_sums.get(name, 0.0) + (stat.float() * counted).sum()
-            if timer is not None:
-                timer.mark("bookkeeping")
+            timer.mark("bookkeeping")
 
         self.observations = observations
         critic_observations = actor_critic.critic_normalizer(observations[CRITIC])
         last_values = actor_critic.value(critic_observations)
         storage.compute_returns(last_values, self.config.ppo.gamma, self.config.ppo.gae_lambda)
-        if timer is not None:
-            timer.mark("returns")
+        timer.mark("returns")
         if term_sum is not None:
             # Logged as contributions to the reward (weight × term) where the env gives raw terms and weights.
             term_sum = term_sum * term_weights if term_weights is not None else term_sum
