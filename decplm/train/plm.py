@@ -303,15 +303,16 @@ class PLMTrainingConfig:
     10 rows) and most of the step's cost."""
     overlap_payload_steps: bool = False
     """With several ``training_payload``: step the payloads' simulations side by side, each on a CUDA stream of its
-    own (:class:`decplm.sim.torch_bridge.MixedPLMTrainingEnv`), instead of one after the other. A part's worlds alone
-    leave the card mostly idle (a 4,096-world run on three payloads stepped 76,000 env steps/s on an H100 where one
-    payload stepped 117,000). The same arithmetic either way; off by default until ``decplm bench train`` has
-    measured it on a GPU (``--plm '{"overlap_payload_steps": true, ...}'``). Team sizes trained together (the pooled
+    own (:class:`decplm.sim.torch_bridge.MixedPLMTrainingEnv`), instead of one after the other. The same arithmetic
+    either way. Measured on an H100 it gains nothing (``benchmarks/results/train_h100.json``, c6701b6, 4,096 worlds:
+    three payloads 69,300 env steps/s overlapped against 69,800 one after the other; the box in two overlapped
+    parts 86,200 against 105,100 as one), so it is off by default. Team sizes trained together (the pooled
     critic's parts, one robot a row) overlap too."""
     payload_parts: int = 1
     """Environments each training payload's worlds are stepped as (about equal world counts, one scene and seed
-    each, one bank of contact sets), so that :attr:`overlap_payload_steps` can run them side by side: on a GPU a step
-    of a few thousand worlds is many small kernels that leave the card partly idle. The parts of a payload are one
+    each, one bank of contact sets), so that :attr:`overlap_payload_steps` can run them side by side. Each part
+    costs a step of its own: on an H100 a 1,365-world part's step took 56 % of a 4,096-world one's, and the box
+    in two overlapped parts trained 18 % slower than in one (``benchmarks/results/train_h100.json``). The parts of a payload are one
     group in the logs (``curriculum/box/...``); the same learning as one environment of their worlds, up to the
     randomization's draws."""
     training_payload_mass: float | None = None
