@@ -17,8 +17,9 @@ of what the trainer itself measured per iteration (TensorBoard ``perf/``):
 
 Where the collection's time goes comes from one more rollout timed part by part after the timed iterations
 (:func:`collection_split`): the policy, the env's step as the trainer calls it, the runner's bookkeeping, and the
-simulation's own step alone (``sim_step_ms``), so that a gap between the trainer's env step and the simulation's,
-or a large share outside the env, is seen before a remedy is chosen.
+simulation's own step alone (``sim_step_ms``; for a run in parts, several training payloads or team sizes, each
+part's alone too: ``sim_step_part_ms``), so that a gap between the trainer's env step and the simulation's, a large
+share outside the env, or a part costing more than its share of the worlds, is seen before a remedy is chosen.
 
 ``iteration_s`` is the median over the timed iterations of each one's collection plus update (not the sum of the two
 medians), and the wall-clock figure is taken over the same iterations (iteration k's event to k+1's covers all of
@@ -106,7 +107,7 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     runner = train_plm(env, config, run_dir)
     # MAPPO's env is the training wrapper itself: one PLM env, or one a training payload
     sims = [part.plm_env for part in env.parts] if hasattr(env, "parts") else [env.plm_env]
-    split = collection_split(runner, lambda: [sim.step() for sim in sims])
+    split = collection_split(runner, lambda: [sim.step() for sim in sims], parts=[sim.step for sim in sims])
     from decplm.sim.sweep import low_level_file_label
 
     # The legs the rollouts walked on, as the sweeps name them (locomotion.pt@<SHA-256 prefix>).
@@ -122,7 +123,7 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
             **({"solver": solver} if solver else {}), **({"plm": plm} if plm else {}), **split}
 
 
-def collection_split(runner, simulate) -> dict:
+def collection_split(runner, simulate, parts=()) -> dict:
     """Where a rollout's time goes, from one more rollout of the trained ``runner`` timed part by part
     (:class:`decplm.train.runner.CollectionTimer`: it synchronizes at every boundary, so its parts, not their sum,
     are the figures), and ``simulate()`` (the simulation's own step: every Warp env of the run) alone,
@@ -131,7 +132,9 @@ def collection_split(runner, simulate) -> dict:
     Rows get ``collection_{policy,env,bookkeeping,returns}_ms`` per control step [ms], ``collection_env_share`` (the
     env's part of the four) and ``sim_step_ms`` (``simulate()`` alone [ms]): ``collection_env_ms`` well above
     ``sim_step_ms`` is time spent in the wrappers between the trainer and the simulation, a large policy or
-    bookkeeping part time spent in the runner's own small torch operations.
+    bookkeeping part time spent in the runner's own small torch operations. With several ``parts`` (one step
+    function each: a run's training payloads or team sizes), ``sim_step_part_ms`` is each one's step alone [ms], in
+    order: a part's cost against its share of the worlds is what stepping a run in parts costs.
     """
     import torch
 
@@ -145,14 +148,23 @@ def collection_split(runner, simulate) -> dict:
         runner.collection_timer = None
     row = {f"collection_{part}_ms": 1e3 * seconds / steps for part, seconds in timer.seconds.items()}
     row["collection_env_share"] = timer.seconds["env"] / sum(timer.seconds.values())
-    alone = CollectionTimer(runner.device)  # the simulation alone, charged as the env
     with torch.no_grad():
-        alone.start()
-        for _ in range(steps):
-            simulate()
-        alone.mark("env")
-    row["sim_step_ms"] = 1e3 * alone.seconds["env"] / steps
+        row["sim_step_ms"] = 1e3 * _seconds_alone(simulate, steps, runner.device) / steps
+        if len(parts) > 1:
+            row["sim_step_part_ms"] = [1e3 * _seconds_alone(part, steps, runner.device) / steps for part in parts]
     return row
+
+
+def _seconds_alone(step, count: int, device) -> float:
+    """Seconds of ``count`` calls of ``step`` with nothing else queued on the device (synchronized before and after)."""
+    from decplm.train.runner import CollectionTimer
+
+    timer = CollectionTimer(device)
+    timer.start()
+    for _ in range(count):
+        step()
+    timer.mark("env")
+    return timer.seconds["env"]
 
 
 def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tuple[str, ...] = TASKS, iterations: int = 6,
@@ -202,7 +214,7 @@ def run(device: str, world_counts: list[int] | dict[str, list[int]], tasks: tupl
 
 MARKDOWN_KEYS = ["device", "task", "phase", "world_count", "robot_count", "solver", "plm", "low_level", "collection_s", "update_s", "env_steps_per_s",
                  "wall_env_steps_per_s", "robot_steps_per_s", "update_share", "collection_env_share", "collection_policy_ms", "collection_env_ms",
-                 "collection_bookkeeping_ms", "sim_step_ms", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
+                 "collection_bookkeeping_ms", "sim_step_ms", "sim_step_part_ms", "solver_iterations", "solver_iterations_worst", "iterations_timed"]
 
 
 def run_from_cli(device: str | None, world_counts: list[int] | None, json_path: str, phase: int | None = None,

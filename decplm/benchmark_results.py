@@ -10,7 +10,7 @@ from pathlib import Path
 
 def markdown_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
     """``rows`` as a Markdown table of ``keys``: step rates with thousands separators, other floats to 3 decimals,
-    mappings (a row's changed solver settings) as compact JSON."""
+    mappings (a row's changed solver settings) as compact JSON, lists of numbers (one a part) comma-separated."""
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for row in rows:
         cells = []
@@ -18,6 +18,8 @@ def markdown_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
             value = row.get(key, "")
             if isinstance(value, dict):
                 cells.append(json.dumps(value, separators=(",", ":")))
+            elif isinstance(value, list) and all(isinstance(item, (int, float)) for item in value):
+                cells.append(", ".join(f"{item:.3f}" if isinstance(item, float) else str(item) for item in value))
             elif isinstance(value, float) and "steps_per_s" in key:
                 cells.append(f"{value:,.0f}")
             else:

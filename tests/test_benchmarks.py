@@ -137,10 +137,16 @@ def test_training_benchmark_reports_what_the_trainer_timed(tmp_path):
         parts = [row[f"collection_{part}_ms"] for part in ("policy", "env", "bookkeeping", "returns")]
         assert min(parts) > 0 and row["collection_env_share"] == pytest.approx(row["collection_env_ms"] / sum(parts))
         assert row["sim_step_ms"] > 0
+    # The two payloads' simulations, each stepped alone: a run in parts pays each one's step
+    assert "sim_step_part_ms" not in rows[0] and len(rows[1]["sim_step_part_ms"]) == 2
+    assert all(part > 0 for part in rows[1]["sim_step_part_ms"])
     assert main(["bench", "train", "--device", "cpu", "--tasks", "plm,walk", "--json", str(out)]) != 0
     assert main(["bench", "train", "--device", "cpu", "--plm", '{"training_payloads": ["box"]}', "--json", str(out)]) != 0
     table = (tmp_path / "train.md").read_text()
     assert "| collection_env_share |" in table.splitlines()[0]
+    header, _, walk, carry = ([cell.strip() for cell in line.split("|")] for line in table.splitlines())
+    column = header.index("sim_step_part_ms")  # the PLM row's two part times, comma-separated
+    assert walk[column] == "" and [float(x) for x in carry[column].split(", ")] == pytest.approx(rows[1]["sim_step_part_ms"], abs=1e-3)
     assert table.count("\n") == 4 and table.count('| {"impratio":100.0} |') == 1  # the changed solver, in the PLM row only
 
 
