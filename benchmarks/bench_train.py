@@ -107,7 +107,8 @@ def _train_plm(world_count: int, device: str, iterations: int, run_dir: Path, ph
     runner = train_plm(env, config, run_dir)
     # MAPPO's env is the training wrapper itself: one PLM env, or one a training payload
     sims = [part.plm_env for part in env.parts] if hasattr(env, "parts") else [env.plm_env]
-    split = collection_split(runner, lambda: [sim.step() for sim in sims], parts=[sim.step for sim in sims])
+    # The simulation as the trainer steps it (a mixed run's parts one after the other, or overlapped as one graph)
+    split = collection_split(runner, env.simulate, parts=[sim.step for sim in sims])
     from decplm.sim.sweep import low_level_file_label
 
     # The legs the rollouts walked on, as the sweeps name them (locomotion.pt@<SHA-256 prefix>).

@@ -950,10 +950,11 @@ def test_several_training_payloads_split_the_worlds_and_train_side_by_side(tmp_p
 
 @pytest.mark.parametrize("payloads", [["box", "log"], ["box:2", "box:3"], ["box"]])
 def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_other(tmp_path, bank_cache, payloads):
-    """``overlap_payload_steps``: every part's torch side, then every simulation (on CUDA each on its own stream),
-    then every part's torch side after it; the steps are those of one part after the other, bit for bit
-    (observations, rewards, ends, the success tallies), and the call order is the overlapped one. Two payloads, two
-    team sizes under the pooled critic (its parts one robot a row), and one payload in two parts
+    """``overlap_payload_steps``: every part's torch side, then every simulation, then every part's torch side after
+    it; from the third step the simulations replay as one recorded graph (on CUDA a branch a part), recorded again
+    after a phase switch has each part record its own anew. The steps are those of one part after the other, bit for
+    bit (observations, rewards, ends, the success tallies), and the call order is the overlapped one. Two payloads,
+    two team sizes under the pooled critic (its parts one robot a row), and one payload in two parts
     (``payload_parts``)."""
     runner = small_config().runner
     if payloads[-1] == "box:3":
@@ -971,22 +972,32 @@ def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_othe
         env.set_phase(3)
         env.reset()
     rng = np.random.default_rng(0)
+    joint = []  # the joint graph each step ran after
     for step in range(12):
+        if step == 6:  # new reward tables and episode length: every part records its step anew, then the joint graph
+            for env in envs:
+                env.set_phase(2)
         actions = torch.as_tensor(rng.uniform(-1.0, 1.0, (world_count, agent_count, envs[0].action_size)), dtype=torch.float32)
         (obs_a, reward_a, term_a, trunc_a, _), (obs_b, reward_b, term_b, trunc_b, _) = (env.step(actions) for env in envs)
         for group in obs_a:
             torch.testing.assert_close(obs_b[group], obs_a[group], rtol=0, atol=0, msg=f"{group} at step {step}")
         torch.testing.assert_close(reward_b, reward_a, rtol=0, atol=0)
         assert torch.equal(term_b, term_a) and torch.equal(trunc_b, trunc_a)
+        joint.append(envs[1]._joint_graph)
     assert envs[1].success_metrics() == pytest.approx(envs[0].success_metrics(), nan_ok=True)
     assert calls[:6] == [("begin_step", 0), ("begin_step", 1), ("simulate", 0), ("simulate", 1), ("end_step", 0), ("end_step", 1)]
+    # Eager, then each part's own graph (the joint one recorded beside them), then the joint one replayed; after the
+    # switch the parts record theirs again and a new joint graph replays from the step after.
+    assert joint[0] is None and joint[1] is not None and len({id(graph) for graph in joint[1:6]}) == 1
+    assert joint[6] is not None and joint[6] is not joint[5] and len({id(graph) for graph in joint[6:]}) == 1
+    assert [name for name, _ in calls].count("simulate") == 3 * len(envs[1].parts)  # the parts' own steps: 3 each
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="the parts' own streams are CUDA's (DECPLM_TEST_DEVICES=cuda shows the GPU)")
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the joint graph's branches are CUDA's (DECPLM_TEST_DEVICES=cuda shows the GPU)")
 def test_overlapped_steps_on_cuda_are_read_after_every_part_has_simulated(tmp_path, bank_cache):
-    """On a GPU, each part's simulation on a stream of its own: from the same state the overlapped steps equal one
-    part after the other but for the solver's atomics (1e-4 here). A read before a part's graph had finished would
-    see the step before's values: its bodies centimetres off, its rewards whole terms off."""
+    """On a GPU, the parts' simulations as branches of one graph: from the same state the overlapped steps equal one
+    part after the other but for the solver's atomics (1e-4 here). A read before a branch had finished would see the
+    step before's values: its bodies centimetres off, its rewards whole terms off."""
     from decplm.train.plm_task import make_plm_training_env
 
     config = small_config(training_payload=["box", "log"], world_count=64, payload_parts=2)
@@ -996,7 +1007,7 @@ def test_overlapped_steps_on_cuda_are_read_after_every_part_has_simulated(tmp_pa
         env.set_phase(3)
         env.reset()
     generator = torch.Generator(device="cuda").manual_seed(0)
-    for step in range(4):  # the first eager, the second captured, then replayed
+    for step in range(5):  # the first eager, the second each part's graph (the joint one recorded), then the joint one
         actions = torch.rand((64, 2, envs[0].action_size), device="cuda", generator=generator) * 2 - 1
         (obs_a, reward_a, *_), (obs_b, reward_b, *_) = (env.step(actions) for env in envs)
         torch.testing.assert_close(obs_b["policy"], obs_a["policy"], atol=1e-4, rtol=0, msg=f"step {step}")

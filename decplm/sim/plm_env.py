@@ -786,6 +786,12 @@ class PLMEnv(GroupedState):
         self._step()
         self._warm = True
 
+    def step_uncaptured(self) -> None:
+        """The step's device work launched as it is, whatever :attr:`graph` holds: what :meth:`step` records as
+        its graph, for a caller recording several environments' steps as one
+        (:class:`decplm.sim.torch_bridge.MixedPLMTrainingEnv`). Call it after :meth:`step` has recorded its own."""
+        self._step()
+
     def _can_capture(self) -> bool:
         """Whether host calls may be recorded as graphs here: Warp 1.19 captures graphs on the CPU too (about 10x
         faster there); CUDA needs the mempool (for the allocations a capture makes)."""

@@ -12,6 +12,7 @@ Because the tensors are views, their contents change at the next ``step``; the t
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import replace
 from typing import Any, Protocol
 
@@ -286,9 +287,14 @@ class PLMTrainingEnv(TorchVecEnv):
         }
 
 
-def _steps_in_parts(env) -> bool:
-    """Whether ``env``'s step comes in :class:`TorchVecEnv`'s three parts (itself, or one agent a row of one)."""
-    return isinstance(env, TorchVecEnv) or (isinstance(env, FlattenAgentsEnv) and isinstance(env.env, TorchVecEnv))
+def _warp_env(env):
+    """The Warp environment under a part whose step comes in :class:`TorchVecEnv`'s three parts (itself, or one
+    agent a row of one), if it records its step as a graph (a :class:`~decplm.sim.plm_env.PLMEnv`); else None."""
+    if isinstance(env, FlattenAgentsEnv):
+        env = env.env
+    if not isinstance(env, TorchVecEnv):
+        return None
+    return env.env if hasattr(env.env, "step_uncaptured") and hasattr(env.env, "graph") else None
 
 
 class MixedPLMTrainingEnv(ConcatVecEnv):
@@ -305,45 +311,79 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
     """
 
     def __init__(self, parts: list[PLMTrainingEnv], names: list[str], overlap_steps: bool = False):
-        """``overlap_steps``: run the parts' simulations side by side, each on a CUDA stream of its own (see
-        :meth:`_step_parts`; :attr:`decplm.train.plm.PLMTrainingConfig.overlap_payload_steps`)."""
+        """``overlap_steps``: step the parts' simulations as one recorded graph (see :meth:`_step_parts`;
+        :attr:`decplm.train.plm.PLMTrainingConfig.overlap_payload_steps`)."""
         super().__init__(parts, names)
         self.overlap_steps = bool(overlap_steps)
-        self._overlapped = self.overlap_steps and all(map(_steps_in_parts, self.parts))  # the parts are fixed: once
+        self._sims = [_warp_env(part) for part in self.parts]
+        self._overlapped = self.overlap_steps and all(sim is not None for sim in self._sims)  # the parts are fixed: once
+        self._joint_graph = None
+        self._joint_from: list | None = None  # the parts' own graphs the joint one was recorded beside
+        self._joint_failed = False
         self._streams: list[wp.Stream] | None = None
-        self._torch_stream: tuple[int, wp.Stream] | None = None  # torch's current stream's handle, as a Warp stream
 
     def _step_parts(self, chunks: tuple[torch.Tensor, ...]) -> list[tuple]:
-        """With :attr:`overlap_steps` and parts that are :class:`TorchVecEnv` (or one agent a row of one, under the
-        pooled critic: :class:`~decplm.train.env.FlattenAgentsEnv`): every part's torch side
-        first, then every simulation, then every part's torch side after it. On CUDA each simulation (a captured
-        graph of many small kernels, which one part's worlds leave the card mostly idle in) goes on a stream of its
-        own, after the work queued before it on torch's and Warp's current streams, and both of those wait for all of
-        them before anything reads their results. The same arithmetic as one part after the other: the parts share
-        no buffer."""
+        """With :attr:`overlap_steps` and parts that are :class:`TorchVecEnv` over a
+        :class:`~decplm.sim.plm_env.PLMEnv` (or one agent a row of one, under the pooled critic:
+        :class:`~decplm.train.env.FlattenAgentsEnv`): every part's torch side first, then every simulation as one
+        graph, then every part's torch side after it.
+
+        The joint graph records every part's step once each part has recorded its own (its second step), and
+        replays while those stay the ones it was recorded beside (a part records anew when its kernels' scalar
+        arguments change, a phase switch say; the joint graph then follows at the next step). On CUDA each part is
+        a branch of its own in that graph (a stream forked from the graph's start and joined back), so that parts
+        whose worlds leave the card mostly idle run side by side; on the CPU they follow one another. The same
+        arithmetic as one part after the other: the parts share no buffer."""
         if not self._overlapped:
             return super()._step_parts(chunks)
         for part, chunk in zip(self.parts, chunks):
             part.begin_step(chunk)
-        device = wp.device_from_torch(self.device)
-        if device.is_cuda:
-            current = torch.cuda.current_stream(self.device)
-            if self._torch_stream is None or self._torch_stream[0] != current.cuda_stream:
-                self._torch_stream = (current.cuda_stream, wp.stream_from_torch(current))
-            torch_stream, warp_stream = self._torch_stream[1], wp.get_stream(device)
-            if self._streams is None:
-                self._streams = [wp.Stream(device) for _ in self.parts]
-            for part, stream in zip(self.parts, self._streams):
-                stream.wait_stream(torch_stream)
-                with wp.ScopedStream(stream):  # also waits for Warp's current stream
-                    part.simulate()
-            for stream in self._streams:
-                torch_stream.wait_stream(stream)
-                warp_stream.wait_stream(stream)
-        else:
+        self.simulate()
+        return [part.end_step() for part in self.parts]
+
+    def simulate(self) -> None:
+        """Every part's simulation, as :meth:`step` runs them (the joint graph with :attr:`overlap_steps`, else one
+        part after the other), without the torch side: what ``decplm bench train`` times as the simulation's step."""
+        if not self._overlapped:
             for part in self.parts:
                 part.simulate()
-        return [part.end_step() for part in self.parts]
+            return
+        graphs = [sim.graph for sim in self._sims]
+        if self._joint_graph is not None and all(g is not None and g is j for g, j in zip(graphs, self._joint_from)):
+            wp.capture_launch(self._joint_graph)
+            return
+        for part in self.parts:  # eager, or each part's own graph (recorded from its second step)
+            part.simulate()
+        graphs = [sim.graph for sim in self._sims]
+        if not self._joint_failed and all(g is not None for g in graphs):
+            self._joint_graph, self._joint_from = self._record_joint_step(), graphs
+
+    def _record_joint_step(self):
+        """Every part's step recorded as one graph (not run): on CUDA each part a branch forked from the start and
+        joined back before the next part's is recorded, so no branch is open while another records its solver's
+        loop. A failed recording is warned of once and the parts step one after the other from then on."""
+        device = self._sims[0].device
+        try:
+            with wp.ScopedCapture(device=device) as capture:
+                if device.is_cuda:
+                    main = wp.get_stream(device)
+                    if self._streams is None:
+                        self._streams = [wp.Stream(device) for _ in self.parts]
+                    start = main.record_event()
+                    for sim, stream in zip(self._sims, self._streams):
+                        stream.wait_event(start)
+                        with wp.ScopedStream(stream, sync_enter=False):
+                            sim.step_uncaptured()
+                        main.wait_stream(stream)
+                else:
+                    for sim in self._sims:
+                        sim.step_uncaptured()
+        except Exception as error:  # noqa: BLE001 (any failure to record; the parts' own graphs still step them)
+            warnings.warn(f"the training payloads' steps could not be recorded as one graph ({error}); they step one after "
+                          "the other", RuntimeWarning, stacklevel=3)
+            self._joint_failed = True
+            return None
+        return capture.graph
 
     def set_phase(self, phase: int) -> None:
         for part in self.parts:

@@ -302,12 +302,13 @@ class PLMTrainingConfig:
     gets a fifth of its worlds. Under ``"worlds"`` large teams fill most of the actor's batch (a world of 10 robots is
     10 rows) and most of the step's cost."""
     overlap_payload_steps: bool = False
-    """With several ``training_payload``: step the payloads' simulations side by side, each on a CUDA stream of its
-    own (:class:`decplm.sim.torch_bridge.MixedPLMTrainingEnv`), instead of one after the other. The same arithmetic
-    either way. Measured on an H100 it gains nothing (``benchmarks/results/train_h100.json``, c6701b6, 4,096 worlds:
-    three payloads 69,300 env steps/s overlapped against 69,800 one after the other; the box in two overlapped
-    parts 86,200 against 105,100 as one), so it is off by default. Team sizes trained together (the pooled
-    critic's parts, one robot a row) overlap too."""
+    """With several ``training_payload``: step the payloads' simulations as one recorded graph, on CUDA each part a
+    branch of its own (:class:`decplm.sim.torch_bridge.MixedPLMTrainingEnv`), instead of one part's graph after the
+    other. The same arithmetic either way. A part's step is mostly fixed cost (a 1,365-world part took 56 % of a
+    4,096-world step on an H100), which branches side by side could share. The first form of this option, each
+    part's own graph on a CUDA stream of its own, gained nothing on an H100 (``benchmarks/results/train_h100.json``,
+    c6701b6, 4,096 worlds: three payloads 69,300 env steps/s against 69,800); the branches are not measured yet, so
+    it stays off by default. Team sizes trained together (the pooled critic's parts, one robot a row) overlap too."""
     payload_parts: int = 1
     """Environments each training payload's worlds are stepped as (about equal world counts, one scene and seed
     each, one bank of contact sets), so that :attr:`overlap_payload_steps` can run them side by side. Each part
