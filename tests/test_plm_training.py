@@ -993,6 +993,29 @@ def test_overlapped_payload_steps_give_the_same_steps_as_one_part_after_the_othe
     assert [name for name, _ in calls].count("simulate") == 3 * len(envs[1].parts)  # the parts' own steps: 3 each
 
 
+def test_a_joint_graph_that_cannot_be_recorded_leaves_the_parts_stepping_their_own(tmp_path, bank_cache):
+    """Should the parts' steps fail to record as one graph, that is warned of once and each part goes on with its
+    own graph: the same steps as without the overlap."""
+    config = small_config(training_payload=["box", "log"], world_count=2)
+    envs = [make_env(replace(config, overlap_payload_steps=overlap), tmp_path / str(overlap), bank_cache) for overlap in (False, True)]
+
+    def unrecordable():
+        raise RuntimeError("a host read inside the step")
+
+    envs[1]._sims[1].step_uncaptured = unrecordable
+    for env in envs:
+        env.set_phase(3)
+        env.reset()
+    actions = torch.full((envs[0].world_count, envs[0].agent_count, envs[0].action_size), 0.3)
+    with pytest.warns(RuntimeWarning, match="could not be recorded as one graph .*a host read inside the step") as warned:
+        for _ in range(5):
+            (obs_a, reward_a, *_), (obs_b, reward_b, *_) = (env.step(actions) for env in envs)
+            torch.testing.assert_close(obs_b["policy"], obs_a["policy"], rtol=0, atol=0)
+            torch.testing.assert_close(reward_b, reward_a, rtol=0, atol=0)
+    assert len([w for w in warned if "one graph" in str(w.message)]) == 1
+    assert envs[1]._joint_failed and envs[1]._joint_graph is None and all(sim.graph is not None for sim in envs[1]._sims)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the joint graph's branches are CUDA's (DECPLM_TEST_DEVICES=cuda shows the GPU)")
 def test_overlapped_steps_on_cuda_are_read_after_every_part_has_simulated(tmp_path, bank_cache):
     """On a GPU, the parts' simulations as branches of one graph: from the same state the overlapped steps equal one
