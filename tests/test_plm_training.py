@@ -1007,11 +1007,15 @@ def test_a_joint_graph_that_cannot_be_recorded_leaves_the_parts_stepping_their_o
         env.set_phase(3)
         env.reset()
     actions = torch.full((envs[0].world_count, envs[0].agent_count, envs[0].action_size), 0.3)
+
+    def steps():  # each step's policy observations and rewards, both envs (copies: the env's tensors are views)
+        return [[(obs["policy"].clone(), reward.clone()) for obs, reward, *_ in (env.step(actions) for env in envs)] for _ in range(5)]
+
     with pytest.warns(RuntimeWarning, match="could not be recorded as one graph .*a host read inside the step") as warned:
-        for _ in range(5):
-            (obs_a, reward_a, *_), (obs_b, reward_b, *_) = (env.step(actions) for env in envs)
-            torch.testing.assert_close(obs_b["policy"], obs_a["policy"], rtol=0, atol=0)
-            torch.testing.assert_close(reward_b, reward_a, rtol=0, atol=0)
+        stepped = steps()
+    for (obs_a, reward_a), (obs_b, reward_b) in stepped:
+        torch.testing.assert_close(obs_b, obs_a, rtol=0, atol=0)
+        torch.testing.assert_close(reward_b, reward_a, rtol=0, atol=0)
     assert len([w for w in warned if "one graph" in str(w.message)]) == 1
     assert envs[1]._joint_failed and envs[1]._joint_graph is None and all(sim.graph is not None for sim in envs[1]._sims)
 
