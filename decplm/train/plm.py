@@ -313,7 +313,8 @@ class PLMTrainingConfig:
     """Environments each training payload's worlds are stepped as (about equal world counts, one scene and seed
     each, one bank of contact sets), so that :attr:`overlap_payload_steps` can run them side by side. Each part
     costs a step of its own: on an H100 a 1,365-world part's step took 56 % of a 4,096-world one's, and the box
-    in two overlapped parts trained 18 % slower than in one (``benchmarks/results/train_h100.json``). The parts of a payload are one
+    in two parts trained 18 % slower than in one under the overlap's first form (``benchmarks/results/train_h100.json``,
+    c6701b6); the joint graph's branches are not measured yet. The parts of a payload are one
     group in the logs (``curriculum/box/...``); the same learning as one environment of their worlds, up to the
     randomization's draws."""
     training_payload_mass: float | None = None
