@@ -21,7 +21,7 @@ import torch
 import warp as wp
 
 from decplm.errors import DecplmError
-from decplm.train.env import CRITIC, POLICY, ConcatVecEnv, FlattenAgentsEnv, ObservationLayout, ObservationTerm
+from decplm.train.env import CRITIC, POLICY, ConcatVecEnv, ObservationLayout, ObservationTerm
 from decplm.train.plm import pool_success_metrics
 
 
@@ -287,14 +287,11 @@ class PLMTrainingEnv(TorchVecEnv):
         }
 
 
-def _warp_env(env):
-    """The Warp environment under a part whose step comes in :class:`TorchVecEnv`'s three parts (itself, or one
-    agent a row of one), if it records its step as a graph (a :class:`~decplm.sim.plm_env.PLMEnv`); else None."""
-    if isinstance(env, FlattenAgentsEnv):
-        env = env.env
-    if not isinstance(env, TorchVecEnv):
-        return None
-    return env.env if hasattr(env.env, "step_uncaptured") and hasattr(env.env, "graph") else None
+def _recorded_sim(part):
+    """The :class:`~decplm.sim.plm_env.PLMEnv` under a :class:`PLMTrainingEnv` part (itself, or one agent a row of
+    one: :class:`~decplm.train.env.FlattenAgentsEnv` forwards it), whose step it records as a graph; else None."""
+    sim = getattr(part, "plm_env", None)
+    return sim if hasattr(sim, "step_uncaptured") else None
 
 
 class MixedPLMTrainingEnv(ConcatVecEnv):
@@ -315,7 +312,7 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         :attr:`decplm.train.plm.PLMTrainingConfig.overlap_payload_steps`)."""
         super().__init__(parts, names)
         self.overlap_steps = bool(overlap_steps)
-        self._sims = [_warp_env(part) for part in self.parts]
+        self._sims = [_recorded_sim(part) for part in self.parts]
         self._overlapped = self.overlap_steps and all(sim is not None for sim in self._sims)  # the parts are fixed: once
         self._joint_graph = None
         self._joint_from: list | None = None  # the parts' own graphs the joint one was recorded beside
@@ -323,10 +320,9 @@ class MixedPLMTrainingEnv(ConcatVecEnv):
         self._streams: list[wp.Stream] | None = None
 
     def _step_parts(self, chunks: tuple[torch.Tensor, ...]) -> list[tuple]:
-        """With :attr:`overlap_steps` and parts that are :class:`TorchVecEnv` over a
-        :class:`~decplm.sim.plm_env.PLMEnv` (or one agent a row of one, under the pooled critic:
-        :class:`~decplm.train.env.FlattenAgentsEnv`): every part's torch side first, then every simulation as one
-        graph, then every part's torch side after it.
+        """With :attr:`overlap_steps` and parts that are :class:`PLMTrainingEnv` (or one agent a row of one, under the
+        pooled critic: :class:`~decplm.train.env.FlattenAgentsEnv`): every part's torch side first, then every
+        simulation as one graph, then every part's torch side after it.
 
         The joint graph records every part's step once each part has recorded its own (its second step), and
         replays while those stay the ones it was recorded beside (a part records anew when its kernels' scalar
